@@ -1,0 +1,127 @@
+"""Elementary motion detectors (paper 3.2.2, Fig. 1b): a first-order temporal low-pass per pixel,
+then each pixel b is correlated with its left and its upper neighbour a:
+
+    R = LP(a) * b - a * LP(b),
+
+positive for motion from a towards b: component 0 for rightward, component 1 for downward motion.
+Pixels in column 0 have no left neighbour and pixels in row 0 no upper one: their component is 0.
+
+Discretisation: LP_n = LP_{n-1} + alpha (x_n - LP_{n-1}) with alpha = 1 - exp(-dt / tau_lp), and R
+uses LP_n of the current frame. For a sine grating of temporal frequency f the mean response is
+proportional to -Im H_lp(f) |H_hp(f)|^2 (see `temporal_frequency_response`), whose optimum is
+7.2 Hz for the paper's tau_lp = 45 ms and tau_hp = 33 ms at 350 frames/s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from . import fixedpoint as fx
+from .geometry import IMAGE_SIZE
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _emd_float(x, lp, alpha, flow):
+    # Row by row, so the row above (already updated this frame) is still in cache.
+    rows, cols = x.shape
+    for v in range(rows):
+        for u in range(cols):
+            lp[v, u] += alpha * (x[v, u] - lp[v, u])
+        flow[0, v, 0] = 0.0
+        for u in range(1, cols):
+            flow[0, v, u] = lp[v, u - 1] * x[v, u] - x[v, u - 1] * lp[v, u]
+        if v > 0:
+            for u in range(cols):
+                flow[1, v, u] = lp[v - 1, u] * x[v, u] - x[v - 1, u] * lp[v, u]
+        else:
+            for u in range(cols):
+                flow[1, v, u] = 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sat(v, q_min, q_max):
+    return min(max(v, q_min), q_max)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _correlate_fixed(lp_a, a, lp_b, b, q_min, q_max):
+    """sat(sat(round(LP(a) b)) - sat(round(a LP(b)))) on Q10.7 operands, rounded half-up."""
+    p1 = _sat((lp_a * b + 64) >> 7, q_min, q_max)
+    p2 = _sat((a * lp_b + 64) >> 7, q_min, q_max)
+    return _sat(p1 - p2, q_min, q_max)
+
+
+@njit(cache=True, nogil=True)
+def _emd_fixed(x, lp_state, lp, alpha_q, guard, q_min, q_max, flow):
+    rows, cols = x.shape
+    half_guard = np.int64(1) << (guard - 1)
+    for v in range(rows):
+        xr, sr, lr = x[v], lp_state[v], lp[v]
+        for u in range(cols):
+            s = sr[u]
+            s += (alpha_q * ((np.int64(xr[u]) << guard) - s) + 64) >> 7
+            sr[u] = s
+            lr[u] = _sat((s + half_guard) >> guard, q_min, q_max)
+        flow[0, v, 0] = 0
+        for u in range(1, cols):
+            flow[0, v, u] = _correlate_fixed(lr[u - 1], np.int64(xr[u - 1]), lr[u], np.int64(xr[u]), q_min, q_max)
+        if v > 0:
+            xu, lu = x[v - 1], lp[v - 1]
+            for u in range(cols):
+                flow[1, v, u] = _correlate_fixed(lu[u], np.int64(xu[u]), lr[u], np.int64(xr[u]), q_min, q_max)
+        else:
+            for u in range(cols):
+                flow[1, v, u] = 0
+
+
+class MotionDetector:
+    """Low-pass + correlation stage; `step(x)` returns a new (2, 240, 240) flow array."""
+
+    def __init__(self, tau_lp: float, fps: float, arithmetic: str = "float"):
+        if tau_lp <= 0 or fps <= 0:
+            raise ValueError(f"MotionDetector needs tau_lp > 0 and fps > 0, got {tau_lp!r}, {fps!r}")
+        self.arithmetic = arithmetic
+        self.alpha = float(-np.expm1(-1.0 / (fps * tau_lp)))
+        shape = (IMAGE_SIZE, IMAGE_SIZE)
+        if arithmetic == "fixed":
+            self.alpha_q = fx.quantise_alpha(self.alpha)
+            self.tau_effective = fx.alpha_time_constant(self.alpha_q, fps)
+            self._state = np.zeros(shape, np.int64)
+            self._lp = np.zeros(shape, np.int64)
+        else:
+            self.tau_effective = tau_lp
+            self._lp = np.zeros(shape, np.float32)
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        """Local motion from the pre-processed image x: float32, or int32 Q10.7 raw in fixed mode."""
+        if self.arithmetic == "fixed":
+            flow = np.empty((2,) + x.shape, np.int32)
+            _emd_fixed(x, self._state, self._lp, self.alpha_q, fx.STATE_GUARD_BITS, fx.Q_MIN, fx.Q_MAX, flow)
+        else:
+            flow = np.empty((2,) + x.shape, np.float32)
+            _emd_float(x, self._lp, np.float32(self.alpha), flow)
+        return flow
+
+
+def filter_responses(f_hz, fps: float, tau_lp: float, tau_hp: float):
+    """Complex frequency responses (H_lp, H_hp) of the discrete filters above at f_hz."""
+    z_inv = np.exp(-2j * np.pi * np.asarray(f_hz, dtype=np.float64) / fps)
+    a_lp = -np.expm1(-1.0 / (fps * tau_lp))
+    a_hp = -np.expm1(-1.0 / (fps * tau_hp))
+    h_lp = a_lp / (1.0 - (1.0 - a_lp) * z_inv)
+    h_hp = (1.0 - a_hp) * (1.0 - z_inv) / (1.0 - (1.0 - a_hp) * z_inv)
+    return h_lp, h_hp
+
+
+def temporal_frequency_response(f_hz, fps: float, tau_lp: float, tau_hp: float) -> np.ndarray:
+    """Mean EMD response to a sine grating of temporal frequency f_hz, up to the contrast and
+    spatial factor sin(2 pi dphi / lambda): -Im H_lp |H_hp|^2 of the discrete filters."""
+    h_lp, h_hp = filter_responses(f_hz, fps, tau_lp, tau_hp)
+    return -np.imag(h_lp) * np.abs(h_hp) ** 2
+
+
+def optimal_temporal_frequency(fps: float, tau_lp: float, tau_hp: float) -> float:
+    """Temporal frequency (Hz) of the EMD's response optimum, by a fine grid search."""
+    f = np.linspace(0.05, fps / 4, 200_000)
+    return float(f[np.argmax(temporal_frequency_response(f, fps, tau_lp, tau_hp))])

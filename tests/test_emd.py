@@ -1,0 +1,74 @@
+import numpy as np
+import pytest
+
+from sensor_core import fixedpoint as fx
+from sensor_core.config import FPS, TAU_HP, TAU_LP
+from sensor_core.emd import MotionDetector, optimal_temporal_frequency, temporal_frequency_response
+
+
+def moving_pattern(n_frames, dx=0.0, dy=0.0, period=16.0, amplitude=4.0):
+    """A plaid of sines translating by (dx, dy) pixels per frame."""
+    v, u = np.mgrid[0:240, 0:240].astype(np.float64)
+    for n in range(n_frames):
+        uu, vv = u - dx * n, v - dy * n
+        yield (amplitude * (np.sin(2 * np.pi * uu / period) + np.sin(2 * np.pi * vv / period))).astype(np.float32)
+
+
+@pytest.mark.parametrize("dx,dy,sign_x,sign_y", [(0.5, 0, 1, 0), (-0.5, 0, -1, 0), (0, 0.5, 0, 1), (0, -0.5, 0, -1)])
+def test_flow_sign_follows_motion(dx, dy, sign_x, sign_y):
+    emd = MotionDetector(TAU_LP, FPS)
+    for x in moving_pattern(40, dx, dy):
+        flow = emd.step(x)
+    mx, my = flow[0, 1:, 1:].mean(), flow[1, 1:, 1:].mean()
+    big = max(abs(mx), abs(my))
+    assert np.sign(mx) == sign_x or (sign_x == 0 and abs(mx) < 1e-3 * big)
+    assert np.sign(my) == sign_y or (sign_y == 0 and abs(my) < 1e-3 * big)
+    assert big > 0
+
+
+def test_kernel_matches_the_documented_difference_equations():
+    emd = MotionDetector(TAU_LP, FPS)
+    alpha = np.float32(emd.alpha)
+    lp = None
+    for x in moving_pattern(10, 0.3, 0.7):
+        lp = x.copy() * 0 if lp is None else lp
+        lp = lp + alpha * (x - lp)
+        flow = emd.step(x)
+    ref_h = lp[:, :-1] * x[:, 1:] - x[:, :-1] * lp[:, 1:]
+    ref_v = lp[:-1, :] * x[1:, :] - x[:-1, :] * lp[1:, :]
+    np.testing.assert_allclose(flow[0, :, 1:], ref_h, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(flow[1, 1:, :], ref_v, rtol=1e-4, atol=1e-4)
+    assert np.all(flow[0, :, 0] == 0) and np.all(flow[1, 0, :] == 0)
+
+
+def test_each_step_returns_a_new_array():
+    emd = MotionDetector(TAU_LP, FPS)
+    frames = list(moving_pattern(3, 0.5))
+    a = emd.step(frames[0])
+    b = emd.step(frames[1])
+    assert a is not b and not np.shares_memory(a, b)
+
+
+def test_fixed_point_emd_tracks_float():
+    fl, fi = MotionDetector(TAU_LP, FPS, "float"), MotionDetector(TAU_LP, FPS, "fixed")
+    for x in moving_pattern(60, 0.4, 0.2):
+        a = fl.step(x)
+        b = fi.step(fx.quantise(x))
+    b = fx.to_real(b)
+    # the quantised coefficient (8/128, tau 44.3 ms) changes the gain slightly; shape must agree
+    corr = np.corrcoef(a.ravel(), b.ravel())[0, 1]
+    assert corr > 0.99
+    assert b[1].mean() == pytest.approx(a[1].mean(), rel=0.05)
+
+
+def test_theoretical_temporal_frequency_optimum_is_the_papers():
+    f_opt = optimal_temporal_frequency(FPS, TAU_LP, TAU_HP)
+    assert f_opt == pytest.approx(7.23, abs=0.05)          # NOTES: exact alpha gives 7.23 Hz
+    assert temporal_frequency_response(f_opt, FPS, TAU_LP, TAU_HP) > 0
+    assert temporal_frequency_response(f_opt, FPS, TAU_LP, TAU_HP) > temporal_frequency_response(2 * f_opt, FPS, TAU_LP, TAU_HP)
+
+
+@pytest.mark.parametrize("tau", [0.0, -0.01])
+def test_bad_time_constant(tau):
+    with pytest.raises(ValueError, match="tau_lp"):
+        MotionDetector(tau, FPS)
