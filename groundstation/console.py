@@ -26,12 +26,14 @@ def run_console(scene: str, seed: int, axis_deg: float, rate_dps: float, step_ax
     window = deque(maxlen=int(fps / 2))        # the last 0.5 s of estimates
     print(f"simulated sensor: scene {scene} (seed {seed}), {fps:.0f} frames/s; Ctrl-C stops", file=out)
     print("   time   true axis  rate |  est axis   rate  valid  | late frames", file=out)
-    start = time.perf_counter()
     next_print = 0.5
     late = 0
+    start = None
     try:
         while duration_s is None or sensor.t_s < duration_s:
             result, truth = sensor.step()
+            if start is None:           # the first frame loads the compiled kernels: start the clock after it
+                start = time.perf_counter() - 1.0 / fps
             window.append((result.axis_deg, result.rate_dps))
             due = start + sensor.frame_index / fps
             lag = due - time.perf_counter()

@@ -2,7 +2,12 @@
 """Derive the VS network coupling matrix W from the compartment model in sensor_core.network and
 write it to resources/coupling.json (model parameters included, so the file documents itself).
 
-    python scripts/derive_coupling.py [--g-gap 2.0] [--g-inh 0.5] [-o resources/coupling.json]
+    python scripts/derive_coupling.py [--g-gap 0.5] [--g-inh 0.25] [-o resources/coupling.json]
+
+The default strengths were chosen with the simulator (README, "Accuracy"): stronger gap junctions
+help on fine, homogeneous textures and hurt on scenes whose contrast varies over tens of degrees
+(a bright sky over textured ground, one dense sector), because the network then mixes the large,
+texture-dependent responses of distal cells into the two cells that fix the crossing.
 """
 
 import argparse
@@ -19,8 +24,8 @@ DEFAULT_OUT = Path(__file__).resolve().parents[1] / "resources" / "coupling.json
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--g-gap", type=float, default=2.0, help="gap-junction conductance / leak (default 2.0)")
-    ap.add_argument("--g-inh", type=float, default=0.5, help="VS1-VS10 inhibition / leak (default 0.5)")
+    ap.add_argument("--g-gap", type=float, default=0.5, help="gap-junction conductance / leak (default 0.5)")
+    ap.add_argument("--g-inh", type=float, default=0.25, help="VS1-VS10 inhibition / leak (default 0.25)")
     ap.add_argument("-o", "--out", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(argv)
     try:
@@ -37,7 +42,10 @@ def main(argv=None) -> int:
                   "generated_by": "scripts/derive_coupling.py"},
         "matrix": np.round(w, 6).tolist(),
     }
-    args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    rows = ",\n".join("  " + json.dumps(row) for row in doc.pop("matrix"))
+    text = json.dumps(doc, indent=1)[:-2] + ',\n "matrix": [\n' + rows + "\n ]\n}\n"   # one row per line
+    json.loads(text)
+    args.out.write_text(text)
     print(f"wrote {args.out}")
     return 0
 

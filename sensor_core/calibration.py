@@ -48,7 +48,12 @@ class Calibration:
     gain_axis_deg, gain: relative slope gain of the profile as a function of the axis; the slope is
         divided by the interpolated gain before the rate map.
     slope -> rate_dps: |normalised slope| (axon units per degree) to |rate| on the lower branch of
-        the bell curve; the last entry is the velocity optimum: a steeper slope is saturated.
+        the bell curve, up to the velocity optimum; beyond the table the map continues in
+        proportion (rate / slope of the last entry). The slope grows with the square of the scene's
+        contrast, so the rate is a crude estimate, as the paper says of its own.
+    saturation_steepness: |slope| / RMS(axon) (1/deg) at or above which the rotation is flagged as
+        beyond the velocity optimum. The ratio cancels the contrast: it only grows as the distal
+        cells pass their velocity optimum and the profile flattens away from the crossing.
     min_motion: RMS axon response below which the frame has too little motion for an estimate.
     """
 
@@ -59,6 +64,7 @@ class Calibration:
     slope: np.ndarray
     rate_dps: np.ndarray
     min_motion: float
+    saturation_steepness: float = math.inf
     source: str = "identity"
 
     def __post_init__(self):
@@ -79,6 +85,8 @@ class Calibration:
         if not (isinstance(self.min_motion, (int, float)) and math.isfinite(self.min_motion)
                 and self.min_motion >= 0):
             raise ValueError(f"calibration {where}: min_motion must be a finite number >= 0")
+        if not (isinstance(self.saturation_steepness, (int, float)) and self.saturation_steepness > 0):
+            raise ValueError(f"calibration {where}: saturation_steepness must be a number > 0")
 
     @classmethod
     def identity(cls) -> "Calibration":
@@ -94,6 +102,7 @@ class Calibration:
             return cls(crossing_deg=doc["axis"]["crossing_deg"], axis_deg=doc["axis"]["axis_deg"],
                        gain_axis_deg=doc["gain"]["axis_deg"], gain=doc["gain"]["gain"],
                        slope=doc["rate"]["slope"], rate_dps=doc["rate"]["rate_dps"],
+                       saturation_steepness=doc["rate"].get("saturation_steepness", math.inf),
                        min_motion=doc["min_motion"], source=source)
         except (KeyError, TypeError) as exc:
             raise ValueError(f"calibration {source}: missing entry {exc}") from None
@@ -101,7 +110,8 @@ class Calibration:
     def to_dict(self) -> dict:
         return {"axis": {"crossing_deg": self.crossing_deg.tolist(), "axis_deg": self.axis_deg.tolist()},
                 "gain": {"axis_deg": self.gain_axis_deg.tolist(), "gain": self.gain.tolist()},
-                "rate": {"slope": self.slope.tolist(), "rate_dps": self.rate_dps.tolist()},
+                "rate": {"slope": self.slope.tolist(), "rate_dps": self.rate_dps.tolist(),
+                         "saturation_steepness": self.saturation_steepness},
                 "min_motion": self.min_motion}
 
     @classmethod
@@ -138,9 +148,13 @@ class Calibration:
             return float(y[-1] + (crossing_deg - x[-1]) * (y[-1] - y[-2]) / (x[-1] - x[-2]))
         return float(np.interp(crossing_deg, x, y))
 
-    def rate(self, slope: float, axis_deg: float) -> tuple[float, bool]:
+    def rate(self, slope: float, axis_deg: float, steepness: float = 0.0) -> tuple[float, bool]:
         """(signed rate deg/s, saturated). Saturated means beyond the velocity optimum: rate is NaN."""
-        norm = abs(slope) / float(np.interp(axis_deg, self.gain_axis_deg, self.gain))
-        if norm >= self.slope[-1]:
+        if steepness >= self.saturation_steepness:
             return math.nan, True
-        return math.copysign(float(np.interp(norm, self.slope, self.rate_dps)), slope), False
+        norm = abs(slope) / float(np.interp(axis_deg, self.gain_axis_deg, self.gain))
+        if norm > self.slope[-1]:
+            magnitude = norm * float(self.rate_dps[-1] / self.slope[-1])
+        else:
+            magnitude = float(np.interp(norm, self.slope, self.rate_dps))
+        return math.copysign(magnitude, slope), False

@@ -54,25 +54,28 @@ def _correlate_fixed(lp_a, a, lp_b, b, q_min, q_max):
 
 @njit(cache=True, nogil=True)
 def _emd_fixed(x, lp_state, lp, alpha_q, guard, q_min, q_max, flow):
+    """Q10.7 EMD on int64 lanes; writes flow as float32 values raw / 128 (exact: 18 < 24 bits)."""
     rows, cols = x.shape
     half_guard = np.int64(1) << (guard - 1)
+    inv_one = np.float32(1.0 / 128.0)
     for v in range(rows):
         xr, sr, lr = x[v], lp_state[v], lp[v]
         for u in range(cols):
-            s = sr[u]
-            s += (alpha_q * ((np.int64(xr[u]) << guard) - s) + 64) >> 7
+            s = sr[u] + ((alpha_q * ((xr[u] << guard) - sr[u]) + 64) >> 7)
             sr[u] = s
             lr[u] = _sat((s + half_guard) >> guard, q_min, q_max)
-        flow[0, v, 0] = 0
+        f0 = flow[0, v]
+        f0[0] = 0.0
         for u in range(1, cols):
-            flow[0, v, u] = _correlate_fixed(lr[u - 1], np.int64(xr[u - 1]), lr[u], np.int64(xr[u]), q_min, q_max)
+            f0[u] = np.float32(_correlate_fixed(lr[u - 1], xr[u - 1], lr[u], xr[u], q_min, q_max)) * inv_one
+        f1 = flow[1, v]
         if v > 0:
             xu, lu = x[v - 1], lp[v - 1]
             for u in range(cols):
-                flow[1, v, u] = _correlate_fixed(lu[u], np.int64(xu[u]), lr[u], np.int64(xr[u]), q_min, q_max)
+                f1[u] = np.float32(_correlate_fixed(lu[u], xu[u], lr[u], xr[u], q_min, q_max)) * inv_one
         else:
             for u in range(cols):
-                flow[1, v, u] = 0
+                f1[u] = 0.0
 
 
 class MotionDetector:
@@ -94,12 +97,13 @@ class MotionDetector:
             self._lp = np.zeros(shape, np.float32)
 
     def step(self, x: np.ndarray) -> np.ndarray:
-        """Local motion from the pre-processed image x: float32, or int32 Q10.7 raw in fixed mode."""
+        """Local motion (2, 240, 240) float32 from the pre-processed image x (float32, or int64 Q10.7
+        raw in fixed mode, where every flow value is an exact multiple of 1/128)."""
+        flow = np.empty((2,) + x.shape, np.float32)
         if self.arithmetic == "fixed":
-            flow = np.empty((2,) + x.shape, np.int32)
-            _emd_fixed(x, self._state, self._lp, self.alpha_q, fx.STATE_GUARD_BITS, fx.Q_MIN, fx.Q_MAX, flow)
+            _emd_fixed(x, self._state, self._lp, np.int64(self.alpha_q), np.int64(fx.STATE_GUARD_BITS),
+                       np.int64(fx.Q_MIN), np.int64(fx.Q_MAX), flow)
         else:
-            flow = np.empty((2,) + x.shape, np.float32)
             _emd_float(x, self._lp, np.float32(self.alpha), flow)
         return flow
 

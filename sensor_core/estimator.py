@@ -9,8 +9,9 @@ calibration maps both to deg/s and degrees.
 Validity (flags as in the ICD CELLS record, plus a reason for people):
 - too little motion: RMS of the axon profile below the calibration's motion floor;
 - no crossing, or several crossings: no single sign change, so no axis;
-- rate saturated: the slope is at or past the velocity optimum, where the bell curve cannot tell a
-  fast rotation from a slower one; the axis stays valid, the rate is NaN.
+- rate saturated: the profile's shape (|slope| / RMS, which cancels the contrast) says the distal
+  cells are past their velocity optimum, where the bell curve cannot tell a fast rotation from a
+  slower one; the axis stays valid, the rate is NaN.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ class RotationEstimator:
         if c.count > 1:
             return Estimate(c.azimuth_deg, c.slope, math.nan, math.nan, 0, REASON_SEVERAL_CROSSINGS, motion)
         axis = self.calibration.axis(c.azimuth_deg)
-        rate, saturated = self.calibration.rate(c.slope, axis)
+        rate, saturated = self.calibration.rate(c.slope, axis, abs(c.slope) / motion if motion > 0 else 0.0)
         if saturated:
             return Estimate(c.azimuth_deg, c.slope, axis, math.nan, FLAG_AXIS_VALID | FLAG_RATE_SATURATED,
                             REASON_RATE_SATURATED, motion)

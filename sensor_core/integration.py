@@ -3,7 +3,8 @@
 VS_k sums the downward motion over image columns [24(k-1), 24k) inside the image circle; HSN, HSE
 and HSS sum the rightward motion over rows [0, 80), [80, 160), [160, 240) inside the circle. The
 dendritic vector is VS1..VS10, HSN, HSE, HSS. In fixed-point mode the Q10.7 flow values add up
-exactly in 64-bit accumulators and each cell saturates to 32 bits (the CAN field width).
+exactly (float64 accumulators hold sums of up to 2**53 / 128, far beyond a frame's) and each cell
+saturates to 32 bits (the CAN field width).
 """
 
 from __future__ import annotations
@@ -40,19 +41,14 @@ class WideFieldIntegrator:
     def __init__(self, arithmetic: str = "float"):
         self.arithmetic = arithmetic
         inside = circle_mask()
-        if arithmetic == "fixed":       # exact integer sums, saturated to 32 bits at the end
-            self._weight = inside.astype(np.int64)
-            self._col_acc = np.zeros(IMAGE_SIZE, np.int64)
-            self._cells_dtype = np.int64
-        else:                           # 240-term partial sums in float32, bands in float64
-            self._weight = inside.astype(np.float32)
-            self._col_acc = np.zeros(IMAGE_SIZE, np.float32)
-            self._cells_dtype = np.float64
+        self._weight = inside.astype(np.float32)
+        # float: 240-term partial sums in float32; fixed: exact sums of multiples of 1/128 in float64
+        self._col_acc = np.zeros(IMAGE_SIZE, np.float64 if arithmetic == "fixed" else np.float32)
 
     def integrate(self, flow: np.ndarray) -> np.ndarray:
-        """(13,) float64 dendritic values from a (2, 240, 240) flow array (fixed mode: Q10.7 raw)."""
-        cells = np.empty(N_CELLS, self._cells_dtype)
+        """(13,) float64 dendritic values from a (2, 240, 240) float32 flow array."""
+        cells = np.empty(N_CELLS, np.float64)
         _integrate(flow, self._weight, self._col_acc, cells)
         if self.arithmetic == "fixed":
-            return np.clip(cells, fx.ACC_MIN, fx.ACC_MAX) / fx.ONE
+            return np.clip(cells, fx.ACC_MIN / fx.ONE, fx.ACC_MAX / fx.ONE)
         return cells

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import fixedpoint as fx
 from .agc import AutoGain
 from .config import PipelineConfig
 from .emd import MotionDetector
@@ -77,8 +76,6 @@ class Pipeline:
         gain = self.agc.update(frame)
         flow = self.detector.step(self.preprocessor.step(frame))
         dendrites = self.integrator.integrate(flow)
-        if self.config.arithmetic == "fixed":
-            flow = flow.astype(np.float32) * np.float32(1.0 / fx.ONE)
         axon = self.network.couple(dendrites)
         est = self.estimator.estimate(axon)
         flags = est.flags | (FLAG_GAIN_AT_LIMIT if self.agc.at_limit else 0)

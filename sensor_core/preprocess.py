@@ -37,16 +37,15 @@ def _highpass_float(x, mean, alpha, out):
 
 
 @njit(cache=True, nogil=True)
-def _highpass_fixed(frame, lut, mean, alpha_q, guard, q_min, q_max, out):
-    half_guard = 1 << (guard - 1)
-    for v in range(frame.shape[0]):
-        for u in range(frame.shape[1]):
-            x = np.int64(lut[frame[v, u]])
-            m = np.int64(mean[v, u])
-            m += (alpha_q * ((x << guard) - m) + 64) >> 7
-            mean[v, u] = m
-            y = x - ((m + half_guard) >> guard)
-            out[v, u] = min(max(y, q_min), q_max)
+def _highpass_fixed(x, mean, alpha_q, guard, q_min, q_max, out):
+    half_guard = np.int64(1) << (guard - 1)
+    for v in range(x.shape[0]):
+        xr, mr, yr = x[v], mean[v], out[v]
+        for u in range(x.shape[1]):
+            xv = np.int64(xr[u])
+            m = mr[u] + ((alpha_q * ((xv << guard) - mr[u]) + 64) >> 7)
+            mr[u] = m
+            yr[u] = min(max(xv - ((m + half_guard) >> guard), q_min), q_max)
 
 
 class Preprocessor:
@@ -64,7 +63,7 @@ class Preprocessor:
             self.tau_effective = fx.alpha_time_constant(self.alpha_q, fps)
             self.lut = fx.quantise(lut)
             self._mean = np.zeros(shape, np.int64)
-            self._out = np.zeros(shape, np.int32)
+            self._out = np.zeros(shape, np.int64)     # 64-bit lanes vectorise the filter and the EMD
         else:
             self.tau_effective = tau_hp
             self.lut = lut
@@ -76,15 +75,15 @@ class Preprocessor:
         self._primed = False
 
     def step(self, frame: np.ndarray) -> np.ndarray:
-        """High-passed log image (float32 values, or int32 Q10.7 raw in fixed mode), reused buffer."""
+        """High-passed log image (float32 values, or int64 Q10.7 raw in fixed mode), reused buffer."""
         if not self._primed:
             start = self.lut[frame]
             self._mean[...] = (start.astype(np.int64) << fx.STATE_GUARD_BITS) if self.arithmetic == "fixed" else start
             self._primed = True
+        x = cv2.LUT(frame, self.lut)    # a vectorised table look-up, ~3x faster than a gather in the loop
         if self.arithmetic == "fixed":
-            _highpass_fixed(frame, self.lut, self._mean, self.alpha_q, fx.STATE_GUARD_BITS,
-                            fx.Q_MIN, fx.Q_MAX, self._out)
+            _highpass_fixed(x, self._mean, np.int64(self.alpha_q), np.int64(fx.STATE_GUARD_BITS),
+                            np.int64(fx.Q_MIN), np.int64(fx.Q_MAX), self._out)
         else:
-            # cv2.LUT is a vectorised table look-up, about 3x faster than a gather in the loop
-            _highpass_float(cv2.LUT(frame, self.lut), self._mean, np.float32(self.alpha), self._out)
+            _highpass_float(x, self._mean, np.float32(self.alpha), self._out)
         return self._out

@@ -98,12 +98,16 @@ class SimulatedSensor:
 
     def __init__(self, scene: Scene | str, motion: MotionProfile, seed: int = 0,
                  config: PipelineConfig | None = None, noise_fraction: float = NOISE_FRACTION,
-                 illumination: Callable[[float], float] = constant_illumination):
-        self.scene = make_scene(scene, seed) if isinstance(scene, str) else scene
+                 illumination: Callable[[float], float] = constant_illumination,
+                 renderer: FisheyeRenderer | None = None):
+        if renderer is None:
+            scene = make_scene(scene, seed) if isinstance(scene, str) else scene
+            renderer = FisheyeRenderer(scene)
+        self.renderer = renderer
+        self.scene = renderer.scene
         self.motion = motion
         self.pipeline = Pipeline(config)
         self.fps = self.pipeline.config.fps
-        self.renderer = FisheyeRenderer(self.scene)
         self.camera = CameraModel(seed=seed + 7919, noise_fraction=noise_fraction)
         self.illumination = illumination
         self.orientation = np.eye(3)

@@ -53,8 +53,8 @@ def test_fixed_point_emd_tracks_float():
     fl, fi = MotionDetector(TAU_LP, FPS, "float"), MotionDetector(TAU_LP, FPS, "fixed")
     for x in moving_pattern(60, 0.4, 0.2):
         a = fl.step(x)
-        b = fi.step(fx.quantise(x))
-    b = fx.to_real(b)
+        b = fi.step(fx.quantise(x).astype(np.int64))
+    assert np.all(b * fx.ONE == np.round(b * fx.ONE))          # every value a multiple of 1/128
     # the quantised coefficient (8/128, tau 44.3 ms) changes the gain slightly; shape must agree
     corr = np.corrcoef(a.ravel(), b.ravel())[0, 1]
     assert corr > 0.99

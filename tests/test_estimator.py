@@ -45,11 +45,17 @@ def test_flags_and_reasons():
     e = est.estimate(np.array([1, -1, 1, -1, 1, 1, 1, 1, 1, 1.0]))
     assert e.flags == 0 and e.reason == REASON_SEVERAL_CROSSINGS
     cal = Calibration(crossing_deg=[-90, 90], axis_deg=[-90, 90], gain_axis_deg=[-90, 90], gain=[1, 1],
-                      slope=[0, 0.01], rate_dps=[0, 200], min_motion=0.5)
+                      slope=[0, 0.01], rate_dps=[0, 200], min_motion=0.5, saturation_steepness=0.03)
     est = RotationEstimator(cal)
     e = est.estimate(sine_profile(0, 0.1))
     assert e.flags == 0 and e.reason == REASON_LITTLE_MOTION
-    e = est.estimate(sine_profile(0, 5.0))            # slope 5 * pi/180 = 0.087 > 0.01
+    # a sine profile has |slope| / RMS = (pi / 180) / 0.74 = 0.024 per degree: not saturated at any
+    # amplitude, however steep (a high-contrast scene is not a fast rotation)
+    e = est.estimate(sine_profile(0, 5.0))
+    assert e.flags == FLAG_AXIS_VALID | FLAG_RATE_VALID and e.rate_dps > 200
+    # a profile flattened away from the crossing (distal cells past their optimum) is saturated
+    flat = np.clip(sine_profile(0, 5.0), -0.8, 0.8)         # RMS 0.8, slope 0.086: ratio 0.11
+    e = est.estimate(flat)
     assert e.flags == FLAG_AXIS_VALID | FLAG_RATE_SATURATED and math.isnan(e.rate_dps)
     e = est.estimate(sine_profile(0, 0.4) * 1.5)      # RMS 0.42 < 0.5: too little motion
     assert e.reason == REASON_LITTLE_MOTION
@@ -67,7 +73,13 @@ def test_calibration_maps_axis_and_rate_monotonically():
     assert cal.axis(-90) == pytest.approx(-70 - 10 * 70 / 80)      # linear extrapolation
     rate, sat = cal.rate(-2.0, 0.0)                                   # normalised slope 1
     assert rate == pytest.approx(-100) and not sat
-    rate, sat = cal.rate(4.0, 0.0)
+    rate, sat = cal.rate(4.0, 0.0)                                    # beyond the table: in proportion
+    assert rate == pytest.approx(150 * 2 / 2) and not sat
+    rate, sat = cal.rate(1.0, 0.0, steepness=1.0)                     # default: never saturated
+    assert not sat
+    sat_cal = Calibration(crossing_deg=[-1, 1], axis_deg=[-1, 1], gain_axis_deg=[-1, 1], gain=[1, 1],
+                          slope=[0, 1], rate_dps=[0, 1], min_motion=0, saturation_steepness=0.05)
+    rate, sat = sat_cal.rate(0.5, 0.0, steepness=0.06)
     assert sat and math.isnan(rate)
     assert cal.peak_rate_dps == 150
 

@@ -28,21 +28,23 @@ def test_motion_outside_the_image_circle_is_ignored():
 
 
 def test_fixed_point_integration_is_exact_and_saturates():
-    flow = np.zeros((2, 240, 240), np.int32)
-    flow[1, :, :24] = fx.quantise(0.5)
+    flow = np.zeros((2, 240, 240), np.float32)
+    flow[1, :, :24] = fx.to_real(fx.Q_MAX - 3)     # Q10.7 values arrive as exact float32 multiples of 1/128
     d = WideFieldIntegrator("fixed").integrate(flow)
-    assert d[0] == 0.5 * circle_mask()[:, :24].sum()
-    flow[0] = fx.Q_MAX                   # HSE's ~17,000 pixels at full scale exceed a 32-bit cell
+    assert d[0] * fx.ONE == (fx.Q_MAX - 3) * circle_mask()[:, :24].sum()     # exact to the last bit
+    flow[0] = fx.to_real(fx.Q_MAX)      # HSE's ~17,000 pixels at full scale exceed a 32-bit cell
     d = WideFieldIntegrator("fixed").integrate(flow)
     assert d[11] == fx.ACC_MAX / fx.ONE
 
 
 def test_coupling_model_shape_matches_the_paper():
-    w = chain_coupling(2.0, 0.5)
-    np.testing.assert_allclose(w, w.T, atol=1e-12)
+    w = load_coupling()
+    np.testing.assert_allclose(w, w.T, atol=1e-6)
     for k in range(1, N_VS - 1):
         assert w[k, k] > w[k, k - 1] > 0 and w[k, k] > w[k, k + 1] > 0     # self > neighbours
-        assert w[k, k + 1] > 0.3 * w[k, k]                                 # neighbours only slightly less
+        assert w[k, k + 1] > 0.2 * w[k, k]                                 # neighbours clearly coupled
+    for k in range(N_VS - 2):
+        assert w[k, k + 1] > w[k, k + 2]                                   # falls off with distance
     assert w[0, N_VS - 1] < 0 and w[N_VS - 1, 0] < 0                       # VS1 <-> VS10 inhibit
     assert abs(w[4, 0]) < 0.15 * w[4, 4]                                    # distal cells: little
     np.testing.assert_allclose(chain_coupling(0.0, 0.0), np.eye(N_VS))

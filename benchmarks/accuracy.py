@@ -1,0 +1,87 @@
+#!/usr/bin/env python3
+"""Axis accuracy of the simulated sensor, as in the paper's Table 1.
+
+For every scene, the camera rotates for 1 s about each axis from -60 to 60 deg in 15 deg steps at
+each rate from 30 to 100 deg/s in 5 deg/s steps; each trial's estimate is the median of the valid
+axis estimates over its last 0.5 s. Prints the axis RMSD per scene, the worst trial and the number
+of trials without any estimate. Scenes A-F are never used to build the calibration.
+
+    python benchmarks/accuracy.py [--scenes A,B,C,D,E,F] [--arithmetic float|fixed] [--jobs 2]
+                                  [--rate-step 5] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from sensor_core import PipelineConfig
+from sensor_core.scenes import ARTIFICIAL, NATURALISTIC, SCENE_NAMES
+from sensor_core.trials import run_trial
+
+AXES = np.arange(-60.0, 60.1, 15.0)
+PAPER_RMSD = {"A": 3.00, "B": 3.65, "C": 4.59, "D": 9.01, "E": 14.44, "F": 18.42}
+TARGET = {**{s: 2.0 for s in ARTIFICIAL}, **{s: 4.0 for s in NATURALISTIC}}
+
+
+def _trial(args):
+    scene, axis, rate, arithmetic, seed = args
+    return run_trial(scene, axis, rate, seed=seed, config=PipelineConfig(arithmetic=arithmetic))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", default=",".join(ARTIFICIAL + NATURALISTIC))
+    ap.add_argument("--arithmetic", default="float", choices=("float", "fixed"))
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--rate-step", type=float, default=5.0, help="rate step in deg/s (default 5)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None, help="also write the trials to this JSON file")
+    args = ap.parse_args(argv)
+    scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
+    bad = [s for s in scenes if s not in SCENE_NAMES]
+    if bad or args.jobs < 1 or args.rate_step <= 0:
+        print(f"accuracy: unknown scene(s) {bad}; choose from {', '.join(SCENE_NAMES)}" if bad
+              else "accuracy: --jobs and --rate-step must be positive", file=sys.stderr)
+        return 2
+    rates = np.arange(30.0, 100.0 + 1e-9, args.rate_step)
+    jobs = [(s, a, r, args.arithmetic, args.seed) for s in scenes for a in AXES for r in rates]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.jobs) as pool:
+        results = list(pool.map(_trial, jobs, chunksize=3))
+    elapsed = time.perf_counter() - t0
+    print(f"axis accuracy, {args.arithmetic} arithmetic: {len(AXES)} axes x {len(rates)} rates per scene, "
+          f"1 s trials, median of the last 0.5 s ({len(jobs)} trials in {elapsed:.0f} s)")
+    print("scene  kind          RMSD    target  paper   worst trial             no estimate  valid frames")
+    summary, all_ok = {}, True
+    for s in scenes:
+        rs = [r for r in results if r.scene == s]
+        err = np.array([r.axis_deg - r.axis_true_deg for r in rs])
+        missing = int(np.sum(~np.isfinite(err)))
+        rmsd = float(np.sqrt(np.nanmean(err ** 2))) if missing < len(rs) else math.nan
+        worst = max(rs, key=lambda r: abs(r.axis_deg - r.axis_true_deg) if math.isfinite(r.axis_deg) else 1e9)
+        kind = "artificial" if s in ARTIFICIAL else "naturalistic" if s in NATURALISTIC else "other"
+        target = TARGET.get(s, math.nan)
+        ok = missing == 0 and (not math.isfinite(target) or rmsd <= target)
+        all_ok &= ok
+        summary[s] = {"rmsd_deg": rmsd, "missing": missing, "trials": len(rs), "target_deg": target,
+                      "paper_deg": PAPER_RMSD.get(s), "valid_frames": float(np.mean([r.valid_fraction for r in rs]))}
+        print(f"{s:5}  {kind:12}  {rmsd:5.2f}°  {target:5.1f}°  {PAPER_RMSD.get(s, math.nan):5.2f}°  "
+              f"{worst.axis_true_deg:+5.0f}° @ {worst.rate_true_dps:3.0f}°/s -> {worst.axis_deg:+6.1f}°  "
+              f"{missing:6d}       {100 * summary[s]['valid_frames']:5.1f} %  {'ok' if ok else 'MISSED'}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"summary": summary, "trials": [r.__class__.__name__ and {k: getattr(r, k) for k in r.__slots__}
+                                                      for r in results]}, fh, indent=1)
+    return 0 if all_ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,164 @@
+#!/usr/bin/env python3
+"""Speed and memory of Pipeline.step on one core, against a straightforward numpy implementation
+of the same stages run in the same process on the same frames.
+
+    python benchmarks/bench_pipeline.py [--frames 3000] [--repeats 3]
+
+Prints frames/s for float and fixed-point arithmetic, the numpy baselines, the speed-up, the
+largest difference between the two implementations' dendrites (they compute the same thing), and
+the memory one pipeline holds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+import tracemalloc
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+
+from sensor_core import Pipeline, PipelineConfig
+from sensor_core import fixedpoint as fx
+from sensor_core.camera import CameraModel
+from sensor_core.geometry import VS_CENTRES_DEG, VS_SPACING_DEG, circle_mask, rotation_matrix, axis_vector
+from sensor_core.preprocess import log_lut
+from sensor_core.render import FisheyeRenderer
+from sensor_core.scenes import make_scene
+
+
+class NumpyPipeline:
+    """The same computation written the obvious way with whole-array numpy expressions."""
+
+    def __init__(self, config: PipelineConfig):
+        self.c = config
+        self.fixed = config.arithmetic == "fixed"
+        self.a_hp = -math.expm1(-1 / (config.fps * config.tau_hp))
+        self.a_lp = -math.expm1(-1 / (config.fps * config.tau_lp))
+        self.lut = log_lut(config.log_scale)
+        self.mask = circle_mask()
+        self.mean = self.lp = None
+        self.gain_lp = None
+        if self.fixed:
+            self.lut = fx.quantise(self.lut).astype(np.int64)
+            self.a_hp, self.a_lp = fx.quantise_alpha(self.a_hp), fx.quantise_alpha(self.a_lp)
+
+    def step(self, frame):
+        m = frame[self.mask].mean()                                   # automatic gain
+        self.gain_lp = m if self.gain_lp is None else self.gain_lp + (m - self.gain_lp) / self.c.fps
+        x = self.lut[frame]
+        if self.fixed:
+            g = fx.STATE_GUARD_BITS
+            if self.mean is None:
+                self.mean, self.lp = x << g, np.zeros_like(x)
+            self.mean = self.mean + ((self.a_hp * ((x << g) - self.mean) + 64) >> 7)
+            hp = np.clip(x - ((self.mean + (1 << (g - 1))) >> g), fx.Q_MIN, fx.Q_MAX)
+            self.lp = self.lp + ((self.a_lp * ((hp << g) - self.lp) + 64) >> 7)
+            lp = np.clip((self.lp + (1 << (g - 1))) >> g, fx.Q_MIN, fx.Q_MAX)
+
+            def corr(la, a, lb, b):
+                p1 = np.clip((la * b + 64) >> 7, fx.Q_MIN, fx.Q_MAX)
+                p2 = np.clip((a * lb + 64) >> 7, fx.Q_MIN, fx.Q_MAX)
+                return np.clip(p1 - p2, fx.Q_MIN, fx.Q_MAX)
+        else:
+            if self.mean is None:
+                self.mean, self.lp = x.copy(), np.zeros_like(x)
+            self.mean = self.mean + self.a_hp * (x - self.mean)
+            hp = x - self.mean
+            self.lp = self.lp + self.a_lp * (hp - self.lp)
+            lp = self.lp
+
+            def corr(la, a, lb, b):
+                return la * b - a * lb
+        flow = np.zeros((2,) + frame.shape, hp.dtype)
+        flow[0, :, 1:] = corr(lp[:, :-1], hp[:, :-1], lp[:, 1:], hp[:, 1:])
+        flow[1, 1:, :] = corr(lp[:-1, :], hp[:-1, :], lp[1:, :], hp[1:, :])
+        masked = flow * self.mask
+        vs = masked[1].sum(axis=0).reshape(10, 24).sum(axis=1)
+        hs = masked[0].sum(axis=1).reshape(3, 80).sum(axis=1)
+        d = np.concatenate([vs, hs]).astype(np.float64)
+        if self.fixed:
+            d = np.clip(d, fx.ACC_MIN, fx.ACC_MAX) / fx.ONE
+        x10 = d[:10].copy()
+        x10[9] += d[10]
+        axon = self.c.coupling @ x10
+        s = np.signbit(axon)
+        k = np.nonzero(s[:-1] != s[1:])[0]
+        crossing = VS_CENTRES_DEG[k[0]] + VS_SPACING_DEG * axon[k[0]] / (axon[k[0]] - axon[k[0] + 1]) if k.size else math.nan
+        return d, crossing
+
+
+def frames_for(n_unique: int) -> list[np.ndarray]:
+    renderer = FisheyeRenderer(make_scene("A", 0))
+    cam = CameraModel(seed=0)
+    step = rotation_matrix(axis_vector(20.0), math.radians(60.0) / 350.0)
+    orientation, frames = np.eye(3), []
+    for _ in range(n_unique):
+        frames.append(cam.expose(renderer.render(orientation)))
+        orientation = orientation @ step
+    return frames
+
+
+def rate(step, frames, n: int, repeats: int) -> float:
+    for f in frames[:8]:
+        step(f)
+    best = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for i in range(n):
+            step(frames[i % len(frames)])
+        best = max(best, n / (time.perf_counter() - t0))
+    return best
+
+
+def pipeline_bytes(config: PipelineConfig) -> int:
+    tracemalloc.start()
+    p = Pipeline(config)
+    p.step(np.zeros((240, 240), np.uint8))
+    size = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
+    del p
+    return size
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=3000)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    if args.frames < 10 or args.repeats < 1:
+        print("bench_pipeline: --frames must be >= 10 and --repeats >= 1", file=sys.stderr)
+        return 2
+    frames = frames_for(64)
+    print(f"Pipeline.step on one core, 240x240, {args.frames} frames (best of {args.repeats}), scene A rotating")
+    for arithmetic, goal in (("float", 7000), ("fixed", 3500)):
+        cfg = PipelineConfig(arithmetic=arithmetic)
+        ours = Pipeline(cfg)
+        base = NumpyPipeline(cfg)
+        r_ours = rate(ours.step, frames, args.frames, args.repeats)
+        r_base = rate(base.step, frames, max(args.frames // 10, 10), args.repeats)
+        a, b = Pipeline(cfg), NumpyPipeline(cfg)
+        diffs, scale, diff_x = [], 0.0, 0.0
+        for f in frames:
+            ra, (db, xb) = a.step(f), b.step(f)
+            diffs.append(float(np.max(np.abs(ra.dendrites - db))))
+            scale = max(scale, float(np.max(np.abs(db))))
+            if math.isfinite(xb) and math.isfinite(ra.crossing_deg):
+                diff_x = max(diff_x, abs(ra.crossing_deg - xb))
+        diff = max(diffs) / scale
+        print(f"{arithmetic:5}: {r_ours:7.0f} frames/s ({1e6 / r_ours:5.1f} us/frame, goal >= {goal}: "
+              f"{'met' if r_ours >= goal else 'MISSED'}); numpy baseline {r_base:6.0f} frames/s; "
+              f"speed-up {r_ours / r_base:4.1f}x; largest dendrite difference / largest dendrite {diff:.1e}, "
+              f"crossing difference {diff_x:.1e} deg")
+        print(f"       memory held by one pipeline: {pipeline_bytes(cfg) / 2**20:.2f} MiB "
+              f"(plus {2 * 240 * 240 * 4 / 2**20:.2f} MiB for each StepResult's flow)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""Generate the sensor calibration from the simulator and write resources/calibration.json.
+
+Runs the uncalibrated pipeline (raw zero-crossing, slope in axon units per degree) on a set of
+calibration scenes that never includes an evaluation scene, and builds the monotone maps of
+sensor_core.calibration. The default set is broad: the dedicated calibration generators
+(cal-dots, cal-pink, cal-mix) at seeds 0 and 1, plus the artificial and naturalistic generators
+at seed 100, i.e. other panoramas of the same kinds (the evaluation uses seed 0). `--strict` uses
+the dedicated calibration generators only; README quotes the accuracy of both.
+
+1. axis: for axes -70..70 deg and rates 30..100 deg/s, the median raw crossing of each trial;
+   averaged per axis over scenes and rates, it is the crossing -> axis table;
+2. gain: the slope at 60 deg/s as a function of the axis, relative to the mean over axes;
+3. rate: for the roll axis and rates 10..1000 deg/s, the normalised slope; the table runs from 0
+   to the velocity optimum (the peak of the bell curve). The profile's steepness |slope| / RMS,
+   which does not depend on contrast, at twice the optimum is the saturation threshold;
+4. min_motion: the RMS axon response of a static camera looking at each calibration scene, times
+   a safety factor, so that sensor noise alone never gives an estimate.
+
+    python scripts/make_calibration.py [--jobs 2] [--strict] [-o resources/calibration.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from sensor_core import Calibration, PipelineConfig
+from sensor_core.scenes import ARTIFICIAL, CALIBRATION, NATURALISTIC
+from sensor_core.trials import run_trial
+
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "resources" / "calibration.json"
+AXES = np.arange(-70.0, 70.1, 10.0)     # beyond ~75 deg the raw crossing leaves the outer cells
+AXIS_RATES = (30.0, 50.0, 75.0, 100.0)
+GAIN_RATE = 60.0
+CURVE_RATES = np.round(np.geomspace(10.0, 1000.0, 25), 1)
+NOISE_SAFETY = 3.0
+SATURATION_FACTOR = 2.0     # flag "beyond the optimum" once the shape says twice the optimum rate
+
+
+def _raw_trial(args):
+    scene, axis, rate, seed = args
+    cfg = PipelineConfig(calibration=Calibration.identity())
+    return run_trial(scene, axis, rate, seed=seed, config=cfg)
+
+
+def _static_motion(args):
+    scene, seed = args
+    cfg = PipelineConfig(calibration=Calibration.identity())
+    r = run_trial(scene, 0.0, 0.0, seed=seed, duration_s=2.0, window_s=1.5, config=cfg)
+    return r.motion_max
+
+
+def strictly_increasing(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop points that would make x non-increasing (keeps the map invertible)."""
+    keep_x, keep_y = [x[0]], [y[0]]
+    for xi, yi in zip(x[1:], y[1:]):
+        if xi > keep_x[-1] and yi > keep_y[-1]:
+            keep_x.append(xi)
+            keep_y.append(yi)
+    return np.array(keep_x), np.array(keep_y)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--strict", action="store_true", help="dedicated calibration generators only")
+    ap.add_argument("-o", "--out", type=Path, default=DEFAULT_OUT)
+    args = ap.parse_args(argv)
+    if args.jobs < 1:
+        print("make_calibration: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    scenes = [(s, seed) for s in CALIBRATION for seed in (0, 1)]
+    if not args.strict:
+        scenes += [(s, 100) for s in ARTIFICIAL + NATURALISTIC]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.jobs) as pool:
+        axis_jobs = [(s, a, r, seed) for s, seed in scenes for a in AXES for r in AXIS_RATES]
+        gain_jobs = [(s, a, GAIN_RATE, seed) for s, seed in scenes for a in AXES]
+        curve_jobs = [(s, 0.0, r, seed) for s, seed in scenes for r in CURVE_RATES]
+        axis_res = list(pool.map(_raw_trial, axis_jobs, chunksize=4))
+        gain_res = list(pool.map(_raw_trial, gain_jobs, chunksize=4))
+        curve_res = list(pool.map(_raw_trial, curve_jobs, chunksize=2))
+        static = list(pool.map(_static_motion, scenes))
+
+    crossings = np.array([[r.crossing_deg for r in axis_res if r.axis_true_deg == a] for a in AXES])
+    found = np.isfinite(crossings).mean(axis=1)
+    if np.any(found < 0.5):
+        bad = ", ".join(f"{a:+.0f}" for a in AXES[found < 0.5])
+        print(f"make_calibration: most trials at axis {bad} deg gave no single crossing; cannot calibrate",
+              file=sys.stderr)
+        return 1
+    mean_crossing = np.nanmean(crossings, axis=1)
+    cross_x, axis_y = strictly_increasing(mean_crossing, AXES)
+
+    gain_slopes = np.array([np.nanmean([r.slope for r in gain_res if r.axis_true_deg == a]) for a in AXES])
+    gain = gain_slopes / gain_slopes.mean()
+
+    curve = np.array([np.nanmean([r.slope for r in curve_res if r.rate_true_dps == rate]) for rate in CURVE_RATES])
+    curve = curve / float(np.interp(0.0, AXES, gain))            # normalise to the roll axis' gain
+    peak = int(np.argmax(curve))
+    slope_x, rate_y = strictly_increasing(np.concatenate([[0.0], curve[:peak + 1]]),
+                                          np.concatenate([[0.0], CURVE_RATES[:peak + 1]]))
+    min_motion = NOISE_SAFETY * max(static)
+    steep = np.array([np.nanmedian([r.steepness for r in curve_res if r.rate_true_dps == rate]) for rate in CURVE_RATES])
+    k_sat = int(np.argmin(np.abs(CURVE_RATES - SATURATION_FACTOR * CURVE_RATES[peak])))
+    saturation_steepness = float(steep[k_sat])
+
+    cal = Calibration(crossing_deg=cross_x, axis_deg=axis_y, gain_axis_deg=AXES, gain=gain,
+                      slope=slope_x, rate_dps=rate_y, min_motion=min_motion,
+                      saturation_steepness=saturation_steepness, source="make_calibration")
+    doc = {"description": "Sensor calibration generated by scripts/make_calibration.py from the simulator "
+                          "on the calibration scenes only",
+           "scenes": [f"{s}:{seed}" for s, seed in scenes], "strict": args.strict,
+           "arithmetic": "float", **cal.to_dict(),
+           "diagnostics": {"crossing_spread_deg": np.nanstd(crossings, axis=1).round(3).tolist(),
+                           "trials_with_crossing": found.round(3).tolist(),
+                           "curve_rates_dps": CURVE_RATES.tolist(), "curve_slope": curve.round(6).tolist(),
+                           "peak_rate_dps": float(CURVE_RATES[peak]),
+                           "curve_steepness": steep.round(6).tolist(), "static_motion": [round(m, 4) for m in static],
+                           "noise_safety": NOISE_SAFETY, "seconds": round(time.perf_counter() - t0, 1)}}
+    args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {args.out} in {time.perf_counter() - t0:.0f} s: velocity optimum {CURVE_RATES[peak]:.0f} deg/s, "
+          f"motion floor {min_motion:.3g}, crossing bias at +-60 deg: "
+          f"{np.interp(60, AXES, mean_crossing) - 60:+.1f} / {np.interp(-60, AXES, mean_crossing) + 60:+.1f} deg")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
