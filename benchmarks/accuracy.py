@@ -7,7 +7,7 @@ axis estimates over its last 0.5 s. Prints the axis RMSD per scene, the worst tr
 of trials without any estimate. Scenes A-F are never used to build the calibration.
 
     python benchmarks/accuracy.py [--scenes A,B,C,D,E,F] [--arithmetic float|fixed] [--jobs 2]
-                                  [--rate-step 5] [--json FILE]
+                                  [--rate-step 5] [--calibration FILE] [--json FILE]
 """
 
 from __future__ import annotations
@@ -32,8 +32,9 @@ TARGET = {**{s: 2.0 for s in ARTIFICIAL}, **{s: 4.0 for s in NATURALISTIC}}
 
 
 def _trial(args):
-    scene, axis, rate, arithmetic, seed = args
-    return run_trial(scene, axis, rate, seed=seed, config=PipelineConfig(arithmetic=arithmetic))
+    scene, axis, rate, arithmetic, seed, calibration = args
+    return run_trial(scene, axis, rate, seed=seed,
+                     config=PipelineConfig(arithmetic=arithmetic, calibration=calibration))
 
 
 def main(argv=None) -> int:
@@ -43,6 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--rate-step", type=float, default=5.0, help="rate step in deg/s (default 5)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--calibration", default=None, help="calibration JSON (default: the shipped one)")
     ap.add_argument("--json", default=None, help="also write the trials to this JSON file")
     args = ap.parse_args(argv)
     scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
@@ -51,13 +53,18 @@ def main(argv=None) -> int:
         print(f"accuracy: unknown scene(s) {bad}; choose from {', '.join(SCENE_NAMES)}" if bad
               else "accuracy: --jobs and --rate-step must be positive", file=sys.stderr)
         return 2
+    try:
+        PipelineConfig(calibration=args.calibration)
+    except ValueError as exc:
+        print(f"accuracy: {exc}", file=sys.stderr)
+        return 2
     rates = np.arange(30.0, 100.0 + 1e-9, args.rate_step)
-    jobs = [(s, a, r, args.arithmetic, args.seed) for s in scenes for a in AXES for r in rates]
+    jobs = [(s, a, r, args.arithmetic, args.seed, args.calibration) for s in scenes for a in AXES for r in rates]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs) as pool:
         results = list(pool.map(_trial, jobs, chunksize=3))
     elapsed = time.perf_counter() - t0
-    print(f"axis accuracy, {args.arithmetic} arithmetic: {len(AXES)} axes x {len(rates)} rates per scene, "
+    print(f"axis accuracy, {args.arithmetic} arithmetic, calibration {args.calibration or 'shipped'}: {len(AXES)} axes x {len(rates)} rates per scene, "
           f"1 s trials, median of the last 0.5 s ({len(jobs)} trials in {elapsed:.0f} s)")
     print("scene  kind          RMSD    target  paper   worst trial             no estimate  valid frames")
     summary, all_ok = {}, True
@@ -78,8 +85,8 @@ def main(argv=None) -> int:
               f"{missing:6d}       {100 * summary[s]['valid_frames']:5.1f} %  {'ok' if ok else 'MISSED'}")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"summary": summary, "trials": [r.__class__.__name__ and {k: getattr(r, k) for k in r.__slots__}
-                                                      for r in results]}, fh, indent=1)
+            json.dump({"summary": summary, "trials": [{k: getattr(r, k) for k in r.__slots__} for r in results]},
+                      fh, indent=1)
     return 0 if all_ok else 1
 
 

@@ -89,7 +89,9 @@ class NumpyPipeline:
         axon = self.c.coupling @ x10
         s = np.signbit(axon)
         k = np.nonzero(s[:-1] != s[1:])[0]
-        crossing = VS_CENTRES_DEG[k[0]] + VS_SPACING_DEG * axon[k[0]] / (axon[k[0]] - axon[k[0] + 1]) if k.size else math.nan
+        if k.size != 1:                      # no crossing, or several: no estimate
+            return d, math.nan
+        crossing = VS_CENTRES_DEG[k[0]] + VS_SPACING_DEG * axon[k[0]] / (axon[k[0]] - axon[k[0] + 1])
         return d, crossing
 
 
@@ -148,7 +150,7 @@ def main(argv=None) -> int:
             ra, (db, xb) = a.step(f), b.step(f)
             diffs.append(float(np.max(np.abs(ra.dendrites - db))))
             scale = max(scale, float(np.max(np.abs(db))))
-            if math.isfinite(xb) and math.isfinite(ra.crossing_deg):
+            if math.isfinite(xb) and math.isfinite(ra.axis_deg):
                 diff_x = max(diff_x, abs(ra.crossing_deg - xb))
         diff = max(diffs) / scale
         print(f"{arithmetic:5}: {r_ours:7.0f} frames/s ({1e6 / r_ours:5.1f} us/frame, goal >= {goal}: "

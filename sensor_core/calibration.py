@@ -9,13 +9,13 @@ invertible and an estimate cannot jump backwards.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from .datafiles import read_json
 
 CALIBRATION_RESOURCE = "calibration.json"
 
@@ -117,21 +117,7 @@ class Calibration:
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Calibration":
         """Load a calibration JSON; None loads the shipped resources/calibration.json."""
-        where = str(path) if path is not None else f"resources/{CALIBRATION_RESOURCE}"
-        try:
-            if path is None:
-                text = resources.files("resources").joinpath(CALIBRATION_RESOURCE).read_text()
-            else:
-                text = Path(path).read_text()
-            doc = json.loads(text)
-        except FileNotFoundError:
-            if path is None:            # before scripts/make_calibration.py has been run
-                return cls.identity()
-            raise ValueError(f"calibration file {where}: does not exist") from None
-        except OSError as exc:
-            raise ValueError(f"calibration file {where}: cannot be read ({exc.strerror or exc})") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"calibration file {where}: not valid JSON ({exc})") from None
+        doc, where = read_json(path, CALIBRATION_RESOURCE, "calibration")
         return cls.from_dict(doc, where)
 
     @property

@@ -16,12 +16,11 @@ negatively by the most distal one, as in the paper's Fig. 2b.
 
 from __future__ import annotations
 
-import json
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from .datafiles import read_json
 from .geometry import N_VS
 
 COUPLING_RESOURCE = "coupling.json"
@@ -58,17 +57,7 @@ def validate_coupling(w, what: str = "coupling matrix") -> np.ndarray:
 
 def load_coupling(path: str | Path | None = None) -> np.ndarray:
     """Load W from a coupling JSON ({"matrix": [[...]], "model": {...}}); None loads the default."""
-    where = str(path) if path is not None else f"resources/{COUPLING_RESOURCE}"
-    try:
-        if path is None:
-            text = resources.files("resources").joinpath(COUPLING_RESOURCE).read_text()
-        else:
-            text = Path(path).read_text()
-        doc = json.loads(text)
-    except OSError as exc:
-        raise ValueError(f"coupling file {where}: cannot be read ({exc.strerror or exc})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"coupling file {where}: not valid JSON ({exc})") from None
+    doc, where = read_json(path, COUPLING_RESOURCE, "coupling")
     if not isinstance(doc, dict) or "matrix" not in doc:
         raise ValueError(f"coupling file {where}: missing the 'matrix' entry")
     return validate_coupling(doc["matrix"], f"coupling file {where}")

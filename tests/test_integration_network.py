@@ -70,7 +70,7 @@ def test_malformed_coupling_file_raises_one_clear_error(tmp_path, content, messa
 
 
 def test_missing_coupling_file(tmp_path):
-    with pytest.raises(ValueError, match="cannot be read"):
+    with pytest.raises(ValueError, match="does not exist"):
         load_coupling(tmp_path / "nope.json")
 
 
