@@ -1,0 +1,305 @@
+"""Hypothesis fuzzing of every decoder: random bytes, truncations, bit flips of valid encodings and
+hostile length/count fields never raise, keep internal buffers bounded and account for the input."""
+
+import json
+import math
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from transports import icd
+from transports.codecs import (
+    SERIAL_MAX_PACKET, CanCellFrame, CanDecoder, Cells, CellsRecord, ControlError, FrameAssembler,
+    FrameFormatError, FrameHeader, ImageRaw, Meta, RawSection, SequenceTracker, SerialDecoder,
+    StatusRecord, decode_command, decode_frame, encode_cells, encode_frame, encode_status,
+    fragment_frame,
+)
+
+FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+U32 = icd.SEQ_MODULUS
+
+cell_values = st.floats(allow_nan=True, allow_infinity=True, width=64)
+records = st.builds(
+    CellsRecord, st.integers(0, U32 - 1), st.integers(0, U32 - 1), st.integers(0, icd.N_CAMERAS - 1),
+    st.integers(0, 255), st.tuples(*[cell_values] * icd.N_DENDRITES), st.tuples(*[cell_values] * icd.N_AXON),
+    cell_values, cell_values)
+status_records = st.builds(StatusRecord, st.integers(0, U32 - 1), st.integers(0, U32 - 1),
+                           st.floats(0, 255, allow_nan=False), st.integers(0, 2**16 - 1), st.integers(0, 255),
+                           st.integers(0, 2**16 - 1), st.integers(0, U32 - 1))
+
+
+def feed_in_chunks(decoder, data, cuts):
+    cuts = sorted({c % (len(data) + 1) for c in cuts} | {0, len(data)})
+    out = []
+    for a, b in zip(cuts, cuts[1:]):
+        out += decoder.feed(data[a:b])
+        assert decoder.buffered <= SERIAL_MAX_PACKET
+    return out
+
+
+def expected_serial_outcomes(stream: bytes) -> int:
+    """Packets a decoder must have classified after `stream`: complete non-empty ones, plus a
+    trailing incomplete one already known to be oversize."""
+    parts = stream.split(b"\x00")
+    return sum(1 for p in parts[:-1] if p) + (len(parts[-1]) > SERIAL_MAX_PACKET)
+
+
+def serial_outcomes(decoder: SerialDecoder) -> int:
+    return decoder.messages + decoder.crc_errors + decoder.malformed + decoder.oversize
+
+
+# ============================================================================ serial
+
+@FUZZ
+@given(st.binary(max_size=3000), st.lists(st.integers(0, 10**6), max_size=20))
+def test_serial_random_bytes(data, cuts):
+    decoder = SerialDecoder()
+    feed_in_chunks(decoder, data, cuts)
+    assert serial_outcomes(decoder) == expected_serial_outcomes(data)
+    assert decoder.bytes == len(data)
+
+
+@FUZZ
+@given(st.lists(st.one_of(records, status_records), min_size=1, max_size=20), st.data())
+def test_serial_round_trip_truncation_and_bit_flips(messages, data):
+    packets = [encode_cells(m) if isinstance(m, CellsRecord) else encode_status(m) for m in messages]
+    stream = b"".join(packets)
+    decoder = SerialDecoder()
+    decoded = feed_in_chunks(decoder, stream, data.draw(st.lists(st.integers(0, 10**6), max_size=10)))
+    assert len(decoded) == len(messages) and decoder.messages == len(messages)
+    for got, sent in zip(decoded, messages):
+        encode = encode_cells if isinstance(sent, CellsRecord) else encode_status
+        assert encode(got) == encode(sent)           # equal after quantisation
+        if isinstance(sent, CellsRecord):
+            for g, s in zip(got.dendrites, sent.dendrites):
+                if math.isfinite(s) and abs(s) < 2**31 / icd.CELL_SCALE - 1:
+                    assert abs(g - s) <= 0.5 / icd.CELL_SCALE
+
+    cut = data.draw(st.integers(0, len(stream)))
+    truncated = SerialDecoder()
+    got = truncated.feed(stream[:cut])
+    assert len(got) == stream[:cut].count(0) and truncated.malformed == truncated.crc_errors == 0
+
+    flipped = bytearray(stream)
+    bit = data.draw(st.integers(0, 8 * len(stream) - 1))
+    flipped[bit // 8] ^= 1 << (bit % 8)
+    noisy = SerialDecoder()
+    got = feed_in_chunks(noisy, bytes(flipped), data.draw(st.lists(st.integers(0, 10**6), max_size=10)))
+    assert serial_outcomes(noisy) == expected_serial_outcomes(bytes(flipped))
+    assert len(got) >= len(messages) - 2             # a flipped delimiter costs at most two records
+    originals = {p for p in packets}
+    for m in got:                                    # nothing corrupted gets through the CRC
+        assert (encode_cells(m) if isinstance(m, CellsRecord) else encode_status(m)) in originals
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.integers(0, 2000), st.integers(0, 255)), max_size=30))
+def test_serial_hostile_packets_stay_bounded(runs):
+    """Long runs without a delimiter, lone delimiters and valid records mixed."""
+    decoder = SerialDecoder()
+    valid = encode_cells(CellsRecord(1, 2, 0, 0, (1.0,) * icd.N_DENDRITES, (2.0,) * icd.N_AXON, 0.0, 0.0))
+    stream = b""
+    for length, byte in runs:
+        piece = bytes([byte or 1]) * length + (b"\x00" if byte % 3 == 0 else b"") + (valid if byte % 5 == 0 else b"")
+        stream += piece
+        decoder.feed(piece)
+        assert decoder.buffered <= SERIAL_MAX_PACKET
+    assert serial_outcomes(decoder) == expected_serial_outcomes(stream)
+
+
+# ============================================================================ UDP
+
+header_fields = st.tuples(st.sampled_from([icd.UDP_MAGIC, b"VSCX"]), st.sampled_from([icd.UDP_VERSION, 0, 255]),
+                          st.integers(0, 255), st.integers(0, 2**16 - 1), st.integers(0, 2**16 - 1),
+                          st.integers(0, U32 - 1),
+                          st.one_of(st.integers(0, U32 - 1), st.sampled_from([U32 - 1, icd.MAX_FRAME_LEN,
+                                                                                icd.MAX_FRAME_LEN + 1])),
+                          st.integers(0, U32 - 1), st.integers(0, 2**16 - 1))
+
+
+def assembler_invariants(a: FrameAssembler) -> None:
+    assert a.datagrams == (a.fragments + a.messages + a.malformed + a.duplicate_fragments + a.stale_fragments)
+    assert a.in_flight <= icd.REASSEMBLY_MAX_IN_FLIGHT
+    assert a.buffered_bytes <= min(a.bytes, icd.REASSEMBLY_MAX_IN_FLIGHT * icd.MAX_FRAME_LEN)
+    assert len(a._finished) <= a.FINISHED_MEMORY + 2
+
+
+@FUZZ
+@given(st.lists(st.one_of(st.binary(max_size=1500),
+                          st.tuples(header_fields, st.binary(max_size=1500)).map(
+                              lambda t: icd.UDP_HEADER.pack(*t[0]) + t[1])), max_size=40))
+def test_udp_random_and_hostile_datagrams(datagrams):
+    assembler = FrameAssembler()
+    now = 0.0
+    for d in datagrams:
+        assembler.feed(d, now)
+        now += 0.05
+        assembler_invariants(assembler)
+
+
+@FUZZ
+@given(st.integers(0, U32 - 1), st.integers(0, 2**16 - 1), st.binary(max_size=64))
+def test_udp_lying_headers_allocate_nothing(frame_id, frag_count, payload):
+    assembler = FrameAssembler()
+    for frame_len in (U32 - 1, icd.MAX_FRAME_LEN + 1, icd.MAX_FRAME_LEN):
+        header = FrameHeader(icd.UDP_KIND_FRAGMENT, frag_count - 1 if frag_count else 0, frag_count,
+                             frame_id, frame_len, 0).pack()
+        assembler.feed(header + payload, 0.0)
+    assert assembler.in_flight == 0 and assembler.malformed == 3 and assembler.buffered_bytes == 0
+
+
+@st.composite
+def frames(draw):
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    height, width = draw(st.integers(0, 40)), draw(st.integers(0, 40))
+    sections = [Meta(draw(st.integers(0, U32 - 1)), draw(st.integers(0, 2**64 - 1)), 1.0, 2.0, width, height, 0),
+                ImageRaw(width, height, rng.integers(0, 256, (height, width), dtype=np.uint8)),
+                Cells((1.5,) * icd.N_DENDRITES, (-0.25,) * icd.N_AXON, math.nan, 3.0),
+                RawSection(draw(st.integers(6, 255)), draw(st.binary(max_size=4000)))]
+    return encode_frame(draw(st.permutations(sections)))
+
+
+@FUZZ
+@given(st.lists(frames(), min_size=1, max_size=4), st.data())
+def test_udp_shuffled_dropped_duplicated_and_flipped_fragments(frame_list, data):
+    originals = {fid: fb for fid, fb in enumerate(frame_list)}
+    datagrams = [d for fid, fb in originals.items() for d in fragment_frame(fid, fb)]
+    datagrams = data.draw(st.permutations(datagrams))
+    operations = data.draw(st.lists(st.tuples(st.integers(0, len(datagrams) - 1), st.sampled_from("ddf"),
+                                              st.integers(0, 8 * 1424)), max_size=8))
+    datagrams = [bytearray(d) for d in datagrams]
+    for index, op, bit in operations:
+        if op == "d":
+            datagrams.append(bytearray(datagrams[index]))
+        elif op == "f":
+            target = datagrams[index]
+            target[(bit // 8) % len(target)] ^= 1 << (bit % 8)
+    assembler = FrameAssembler()
+    delivered = []
+    for i, d in enumerate(datagrams):
+        delivered += assembler.feed(bytes(d), now=i * 1e-3)
+        assembler_invariants(assembler)
+    ids = [f.frame_id for f in delivered]
+    assert len(ids) == len(set(ids))                             # each frame at most once
+    # only intact frames (crc32); a flip in the header's frame_id (which no checksum of the ICD
+    # covers, UDP's own does) can relabel a frame, never change its content
+    contents = {encode_frame(decode_frame(fb).sections()) for fb in originals.values()}
+    for frame in delivered:
+        assert encode_frame(frame.sections()) in contents
+    if not any(op == "f" for _, op, _ in operations):
+        assert sorted(ids) == sorted(originals)
+    assert assembler.frames == len(ids)
+
+
+@FUZZ
+@given(frames(), st.data())
+def test_decode_frame_raises_only_its_own_error(frame_bytes, data):
+    candidates = [frame_bytes[:data.draw(st.integers(0, len(frame_bytes)))], data.draw(st.binary(max_size=200))]
+    flipped = bytearray(frame_bytes)
+    if flipped:
+        bit = data.draw(st.integers(0, 8 * len(flipped) - 1))
+        flipped[bit // 8] ^= 1 << (bit % 8)
+    candidates.append(bytes(flipped))
+    section_id = data.draw(st.integers(0, 255))
+    huge = data.draw(st.sampled_from([U32 - 1, icd.MAX_FRAME_LEN, 2**31]))
+    candidates.append(icd.SECTION_HEADER.pack(section_id, 0, huge) + data.draw(st.binary(max_size=100)))
+    h, w = data.draw(st.integers(0, 2**16 - 1)), data.draw(st.integers(0, 2**16 - 1))
+    candidates.append(icd.SECTION_HEADER.pack(icd.SECTION_FLOW, 0, (12 + 4 * h * w) % U32)
+                      + icd.FLOW_HEADER.pack(1, 1.0, h, w))
+    candidates.append(icd.SECTION_HEADER.pack(icd.SECTION_META, 0, icd.META.size)
+                      + icd.META.pack(0, 0, 1.0, 1.0, w, h, 0)
+                      + icd.SECTION_HEADER.pack(icd.SECTION_IMAGE_RAW, 0, 16) + bytes(16))
+    for candidate in candidates:
+        try:
+            frame = decode_frame(candidate)
+        except FrameFormatError:
+            continue
+        if frame.image is not None and hasattr(frame.image, "pixels"):
+            assert frame.image.pixels.size == frame.image.width * frame.image.height
+
+
+# ============================================================================ UDP control
+
+json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=10),
+                           lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner,
+                                                                                          max_size=4),
+                           max_leaves=10)
+
+
+@FUZZ
+@given(st.one_of(st.binary(max_size=1600),
+                 st.dictionaries(st.sampled_from(["cmd", "port", "stream_fps", "image", "jpeg_quality",
+                                                  "flow_stride", "x"]),
+                                 st.one_of(json_values, st.sampled_from(["subscribe", "set", "status", "raw",
+                                                                         "jpeg"]))).map(
+                     lambda d: json.dumps(d).encode())))
+def test_decode_command_raises_only_control_error(payload):
+    try:
+        command = decode_command(payload)
+    except ControlError as exc:
+        assert str(exc)
+        return
+    assert len(payload) <= icd.CONTROL_MAX_BYTES
+    assert type(command).__name__ in ("Subscribe", "SetStream", "StatusRequest")
+
+
+# ============================================================================ CAN
+
+@FUZZ
+@given(st.lists(st.tuples(st.one_of(st.integers(0, 2**29 - 1),
+                                    st.integers(icd.CAN_BASE_ID, icd.CAN_BASE_ID + 0x20)),
+                          st.binary(max_size=12)), max_size=60))
+def test_can_random_frames(frames_in):
+    decoder = CanDecoder()
+    for arbitration_id, data in frames_in:
+        decoder.feed(arbitration_id, data, 0.0)
+        assert decoder.open_sets <= icd.N_CAMERAS
+    assert decoder.frames == len(frames_in)
+    assert decoder.frames == (decoder.accepted_frames + decoder.ignored + decoder.malformed + decoder.orphans
+                              + decoder.duplicate_frames)
+    assert decoder.accepted_frames >= icd.CAN_FRAMES_PER_CAMERA_FRAME * decoder.messages
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.integers(0, icd.N_CAMERAS - 1), st.integers(0, U32 - 1),
+                          st.tuples(*[cell_values] * icd.N_DENDRITES)), min_size=1, max_size=8),
+       st.data())
+def test_can_round_trip_with_drops_and_duplicates(sets, data):
+    frames_out = [CanCellFrame(c, s, d) for c, s, d in sets]
+    wire = [f for frame in frames_out for f in frame.encode()]
+    decoder = CanDecoder()
+    got = [m for i, d in wire for m in decoder.feed(i, d, 1.0)]
+    assert len(got) == len(frames_out)
+    for m, sent in zip(got, frames_out):
+        assert CanCellFrame(m.camera, m.seq, m.dendrites).encode() == sent.encode()
+    drops = data.draw(st.sets(st.integers(0, len(wire) - 1), max_size=5))
+    dups = data.draw(st.sets(st.integers(0, len(wire) - 1), max_size=5))
+    mangled = [f for i, f in enumerate(wire) if i not in drops for f in ([f, f] if i in dups else [f])]
+    lossy = CanDecoder()
+    got = [m for i, d in mangled for m in lossy.feed(i, d, 1.0)]
+    assert len(got) <= len(frames_out)
+    originals = {(f.camera, f.seq): f.encode() for f in frames_out}
+    for m in got:
+        assert (m.camera, m.seq) in originals
+
+
+# ============================================================================ sequence tracker
+
+@FUZZ
+@given(st.integers(0, U32 - 1), st.lists(st.booleans(), min_size=1, max_size=300), st.randoms())
+def test_sequence_tracker_lost_is_what_never_arrived(start, keep, rnd):
+    received = [(start + i) % U32 for i, k in enumerate(keep) if k]
+    if not received:
+        return
+    order = received[:]
+    for i in range(0, len(order), 8):                            # reorder within blocks of 8
+        block = order[i:i + 8]
+        rnd.shuffle(block)
+        order[i:i + 8] = block
+    tracker = SequenceTracker()
+    for seq in order:
+        tracker.update(seq)
+    first_kept, last_kept = keep.index(True), len(keep) - 1 - keep[::-1].index(True)
+    assert tracker.lost == (last_kept - first_kept + 1) - len(received)
+    assert tracker.duplicates == 0 and tracker.restarts == 0

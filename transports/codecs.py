@@ -1,0 +1,1178 @@
+"""Pure wire codecs of SPEC section 4: feed bytes, get messages; no sockets, threads or Qt.
+
+Every decoder here is an object you feed what arrived (serial bytes, UDP datagrams, CAN frames);
+it returns the complete messages and counts everything else. A decoder never raises on what it is
+fed and keeps its memory bounded: every length field is checked before anything is allocated.
+Encoders are plain functions (or methods of the CAN message) for the sender side, used by the
+hardware stand-ins and the tests; they raise ValueError on values the wire cannot carry.
+
+Sections: shared helpers, serial (4.1), UDP frames (4.2), UDP control (4.3), CAN (4.4).
+All numbers come from `transports.icd`.
+"""
+
+from __future__ import annotations
+
+import binascii
+import json
+import math
+import struct
+import zlib
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Mapping, Union
+
+import numpy as np
+
+from transports import icd
+
+__all__ = [
+    # shared
+    "SequenceTracker", "cobs_encode", "cobs_decode", "SERIAL_MAX_PACKET",
+    # serial
+    "CellsRecord", "StatusRecord", "SerialMessage", "encode_cells", "encode_status", "SerialDecoder",
+    # UDP frames
+    "FrameHeader", "Meta", "ImageRaw", "ImageJpeg", "Flow", "Cells", "RawSection", "Frame",
+    "FrameFormatError", "encode_frame", "decode_frame", "fragment_frame", "parse_header",
+    "DaemonStatus", "ControlAck", "encode_daemon_status", "encode_control_ack", "FrameAssembler",
+    # UDP control
+    "ControlError", "Subscribe", "SetStream", "StatusRequest", "ControlCommand",
+    "encode_command", "decode_command", "validate_command",
+    # CAN
+    "CanCellFrame", "CellsFromCan", "CanDecoder",
+]
+
+_U32 = icd.SEQ_MODULUS - 1
+_I32_MIN, _I32_MAX = -(2**31), 2**31 - 1
+_I16_MIN, _I16_MAX = -(2**15), 2**15 - 1
+_U16_MAX, _U8_MAX = 2**16 - 1, 2**8 - 1
+_FLT_MAX = float(np.finfo(np.float32).max)
+_INV_CELL_SCALE = 1.0 / icd.CELL_SCALE          # a power of two: raw * it == raw / 128 exactly
+_INV_GAIN_SCALE = 1.0 / icd.GAIN_SCALE
+
+
+# ============================================================================ shared helpers
+
+def _quantise(value: float, scale: float, lo: int, hi: int) -> int:
+    """round(value / scale) saturated to [lo, hi]; NaN -> 0. Infinities saturate."""
+    x = value / scale
+    if x != x:
+        return 0
+    if x >= hi:
+        return hi
+    if x <= lo:
+        return lo
+    return round(x)
+
+
+def _saturate_int(value: int, hi: int) -> int:
+    return 0 if value < 0 else hi if value > hi else int(value)
+
+
+def _to_f32_range(value: float) -> float:
+    """Python floats beyond the float32 range become +-inf instead of making struct raise."""
+    value = float(value)
+    if value != value or abs(value) <= _FLT_MAX:
+        return value
+    return math.copysign(math.inf, value)
+
+
+class SequenceTracker:
+    """Counts lost, duplicate and reordered messages of one u32 counter that wraps (seq, frame_id).
+
+    Keeps a bitmap of the last `WINDOW` counter values. A forward jump of d counts d - 1 lost; a
+    late arrival inside the window that was missing counts as reordered and is taken back from
+    lost; one already seen is a duplicate. A value further back than the window counts as
+    reordered; if the next value follows it, the sender restarted: the tracker re-anchors there and
+    counts a restart instead (one stray late value does not re-anchor).
+    """
+
+    WINDOW = 64
+    __slots__ = ("highest", "_mask", "_span", "_restart_at", "lost", "duplicates", "reordered", "restarts")
+
+    def __init__(self) -> None:
+        self.highest: int | None = None
+        self._mask = 0
+        self._span = 0          # how far `highest` is from the earliest value seen (capped)
+        self._restart_at: int | None = None   # the value that would confirm a restart
+        self.lost = 0
+        self.duplicates = 0
+        self.reordered = 0
+        self.restarts = 0
+
+    def update(self, seq: int) -> None:
+        highest = self.highest
+        if highest is None:
+            self.highest, self._mask, self._span = seq, 1, 0
+            return
+        d = (seq - highest) & _U32
+        window = self.WINDOW
+        if self._restart_at is not None:
+            confirmed, self._restart_at = seq == self._restart_at, None
+            if confirmed:
+                self.reordered -= 1
+                self.restarts += 1
+                self.highest, self._mask, self._span = seq, 0b11, 1
+                return
+        if d == 1:                                  # the common case first
+            self.highest = seq
+            self._mask = ((self._mask << 1) | 1) & ((1 << window) - 1)
+            if self._span < window:
+                self._span += 1
+        elif d == 0:
+            self.duplicates += 1
+        elif d < icd.SEQ_MODULUS // 2:
+            self.lost += d - 1
+            self.highest = seq
+            self._mask = (((self._mask << d) | 1) & ((1 << window) - 1)) if d < window else 1
+            self._span = min(window, self._span + d)
+        else:
+            back = (highest - seq) & _U32
+            if back < window:
+                bit = 1 << back
+                if self._mask & bit:
+                    self.duplicates += 1
+                else:
+                    self._mask |= bit
+                    self.reordered += 1
+                    if back < self._span:           # it had been counted lost
+                        self.lost -= 1
+                    else:                           # before the earliest so far: the gap to it is lost
+                        self.lost += back - self._span - 1
+                        self._span = back
+            else:
+                self.reordered += 1
+                self._restart_at = (seq + 1) & _U32
+
+
+def cobs_encode(data: bytes) -> bytes:
+    """Consistent-overhead byte stuffing: the result contains no 0x00 (the delimiter is not added)."""
+    out = bytearray()
+    blocks = bytes(data).split(b"\x00")
+    last = len(blocks) - 1
+    for index, block in enumerate(blocks):
+        peeled = False
+        while len(block) >= 0xFE:
+            out.append(0xFF)
+            out += block[:0xFE]
+            block = block[0xFE:]
+            peeled = True
+        if index == last and peeled and not block:
+            break                                   # canonical: no trailing empty block after 0xFF
+        out.append(len(block) + 1)
+        out += block
+    return bytes(out)
+
+
+def cobs_decode(packet: bytes) -> bytes:
+    """Inverse of cobs_encode (packet without its delimiter). Raises ValueError if not valid COBS."""
+    packet = bytes(packet)
+    out = bytearray()
+    n, i = len(packet), 0
+    while i < n:
+        code = packet[i]
+        if code == 0:
+            raise ValueError("a COBS packet contains no 0x00 byte")
+        end = i + code
+        if end > n:
+            raise ValueError("a COBS block runs past the end of the packet")
+        block = packet[i + 1:end]
+        if 0 in block:
+            raise ValueError("a COBS packet contains no 0x00 byte")
+        out += block
+        i = end
+        if code != 0xFF and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+def _cobs_max_len(n: int) -> int:
+    return n + 1 + n // 0xFE
+
+
+# ============================================================================ 4.1 serial
+
+@dataclass(frozen=True, slots=True)
+class CellsRecord:
+    """One full-rate cell record (serial type CELLS). axis_deg / rate_dps are NaN when invalid."""
+
+    seq: int
+    t_us: int
+    camera: int
+    flags: int
+    dendrites: tuple[float, ...]    # VS1..VS10, HSN, HSE, HSS
+    axon: tuple[float, ...]         # VS1..VS10 axon terminals
+    axis_deg: float
+    rate_dps: float
+
+    @property
+    def axis_valid(self) -> bool:
+        return bool(self.flags & icd.FLAG_AXIS_VALID)
+
+    @property
+    def rate_valid(self) -> bool:
+        return bool(self.flags & icd.FLAG_RATE_VALID)
+
+
+@dataclass(frozen=True, slots=True)
+class StatusRecord:
+    """The ARM board's ~1 Hz status (serial type STATUS)."""
+
+    seq: int
+    t_us: int
+    gain: float
+    exposure_us: int
+    mean_pixel: int
+    can_errors: int
+    uptime_s: int
+
+
+SerialMessage = Union[CellsRecord, StatusRecord]
+
+_CELLS_HEAD = icd.SERIAL_HEADER.pack(icd.SERIAL_TYPE_CELLS, icd.SERIAL_VERSION_CELLS)
+_STATUS_HEAD = icd.SERIAL_HEADER.pack(icd.SERIAL_TYPE_STATUS, icd.SERIAL_VERSION_STATUS)
+_SERIAL_OVERHEAD = icd.SERIAL_HEADER.size + icd.SERIAL_CRC.size
+_CELLS_BODY = _SERIAL_OVERHEAD + icd.SERIAL_CELLS_PAYLOAD_SIZE
+_STATUS_BODY = _SERIAL_OVERHEAD + icd.SERIAL_STATUS_PAYLOAD_SIZE
+#: longest valid serial packet without its delimiter; anything longer is dropped as oversize
+SERIAL_MAX_PACKET = _cobs_max_len(max(_CELLS_BODY, _STATUS_BODY))
+_SERIAL_MIN_PACKET = 1 + _SERIAL_OVERHEAD      # the code byte plus an empty payload
+
+
+def _serial_packet(head: bytes, payload: bytes) -> bytes:
+    body = head + payload
+    body += icd.SERIAL_CRC.pack(binascii.crc_hqx(body, icd.SERIAL_CRC_INIT))
+    return cobs_encode(body) + icd.SERIAL_DELIMITER
+
+
+def encode_cells(record: CellsRecord) -> bytes:
+    """One CELLS packet, COBS(body) + 0x00. Cells are quantised to raw = round(value * 128) and
+    saturated to i32; axis/rate to 0.01 deg / 0.1 deg/s saturated to i16. A NaN axis or rate goes
+    out as 0 with its valid flag cleared; seq and t_us are taken modulo 2**32."""
+    if len(record.dendrites) != icd.N_DENDRITES or len(record.axon) != icd.N_AXON:
+        raise ValueError(f"a CELLS record carries {icd.N_DENDRITES} dendrites and {icd.N_AXON} axon "
+                         f"values, got {len(record.dendrites)} and {len(record.axon)}")
+    if not 0 <= record.camera < icd.N_CAMERAS:
+        raise ValueError(f"camera must be 0..{icd.N_CAMERAS - 1}, got {record.camera!r}")
+    if not 0 <= record.flags <= _U8_MAX:
+        raise ValueError(f"flags must fit in a u8, got {record.flags!r}")
+    flags = record.flags
+    axis, rate = record.axis_deg, record.rate_dps
+    if axis != axis:
+        flags &= ~icd.FLAG_AXIS_VALID
+    if rate != rate:
+        flags &= ~icd.FLAG_RATE_VALID
+    axis_raw = _quantise(axis, icd.AXIS_SCALE_DEG, _I16_MIN, _I16_MAX) if flags & icd.FLAG_AXIS_VALID else 0
+    rate_raw = _quantise(rate, icd.RATE_SCALE_DPS, _I16_MIN, _I16_MAX) if flags & icd.FLAG_RATE_VALID else 0
+    cells = [_quantise(v, _INV_CELL_SCALE, _I32_MIN, _I32_MAX) for v in record.dendrites]
+    cells += [_quantise(v, _INV_CELL_SCALE, _I32_MIN, _I32_MAX) for v in record.axon]
+    payload = icd.SERIAL_CELLS_PAYLOAD.pack(record.seq & _U32, record.t_us & _U32, record.camera,
+                                            flags, *cells, axis_raw, rate_raw)
+    return _serial_packet(_CELLS_HEAD, payload)
+
+
+def encode_status(record: StatusRecord) -> bytes:
+    """One STATUS packet. gain = round(gain * 256); every field saturates to its wire width."""
+    gain = record.gain
+    gain_raw = 0 if gain != gain else _quantise(gain, _INV_GAIN_SCALE, 0, _U16_MAX)
+    payload = icd.SERIAL_STATUS_PAYLOAD.pack(
+        record.seq & _U32, record.t_us & _U32, gain_raw, _saturate_int(record.exposure_us, _U16_MAX),
+        _saturate_int(record.mean_pixel, _U8_MAX), _saturate_int(record.can_errors, _U16_MAX),
+        _saturate_int(record.uptime_s, _U32))
+    return _serial_packet(_STATUS_HEAD, payload)
+
+
+class SerialDecoder:
+    """COBS/CRC framing of the serial link: feed() any chunk of bytes, get complete records.
+
+    Every non-empty delimited packet ends up in exactly one of `messages`, `crc_errors`,
+    `malformed` (bad COBS, unknown type/version, wrong length for its type, camera out of range) and
+    `oversize` (longer than SERIAL_MAX_PACKET: dropped as it streams in, never buffered whole).
+    Empty packets (0x00 0x00) are idle fill and not counted. `lost`, `duplicates`, `reordered` come
+    from the CELLS seq per camera (u32 wrap); duplicates and late records are still delivered.
+    """
+
+    COUNTERS = ("messages", "bytes", "crc_errors", "malformed", "oversize", "lost", "duplicates",
+                "reordered", "restarts")
+
+    def __init__(self) -> None:
+        self.messages = 0
+        self.bytes = 0
+        self.crc_errors = 0
+        self.malformed = 0
+        self.oversize = 0
+        self._buf = b""
+        self._discarding = False    # inside an oversize packet: drop up to the next delimiter
+        self.trackers = tuple(SequenceTracker() for _ in range(icd.N_CAMERAS))
+
+    @property
+    def buffered(self) -> int:
+        """Bytes held for an incomplete packet (at most SERIAL_MAX_PACKET)."""
+        return len(self._buf)
+
+    lost = property(lambda self: sum(t.lost for t in self.trackers))
+    duplicates = property(lambda self: sum(t.duplicates for t in self.trackers))
+    reordered = property(lambda self: sum(t.reordered for t in self.trackers))
+    restarts = property(lambda self: sum(t.restarts for t in self.trackers))
+
+    def counters(self) -> dict[str, int]:
+        return {name: getattr(self, name) for name in self.COUNTERS}
+
+    def feed(self, data: bytes) -> list[SerialMessage]:
+        if not isinstance(data, bytes):
+            data = bytes(data)
+        self.bytes += len(data)
+        if self._discarding:
+            end = data.find(0)
+            if end < 0:
+                return []
+            self._discarding = False
+            buf = data[end + 1:]
+        else:
+            buf = self._buf + data if self._buf else data
+        parts = buf.split(b"\x00")
+        tail = parts.pop()
+        if len(tail) > SERIAL_MAX_PACKET:
+            self.oversize += 1
+            self._discarding = True
+            self._buf = b""
+        else:
+            self._buf = tail
+        if not parts:
+            return []
+
+        out: list[SerialMessage] = []
+        append = out.append
+        crc_hqx = binascii.crc_hqx
+        crc_init = icd.SERIAL_CRC_INIT
+        unpack_cells = icd.SERIAL_CELLS_PAYLOAD.unpack_from
+        unpack_status = icd.SERIAL_STATUS_PAYLOAD.unpack_from
+        cells_len = _cobs_max_len(_CELLS_BODY)
+        status_len = _cobs_max_len(_STATUS_BODY)
+        t_cells, v_cells = icd.SERIAL_TYPE_CELLS, icd.SERIAL_VERSION_CELLS
+        t_status, v_status = icd.SERIAL_TYPE_STATUS, icd.SERIAL_VERSION_STATUS
+        n_dend = 4 + icd.N_DENDRITES
+        n_cells = n_dend + icd.N_AXON
+        n_cameras = icd.N_CAMERAS
+        axis_bit, rate_bit = icd.FLAG_AXIS_VALID, icd.FLAG_RATE_VALID
+        axis_scale, rate_scale = icd.AXIS_SCALE_DEG, icd.RATE_SCALE_DPS
+        to_value = _INV_CELL_SCALE.__mul__
+        trackers = self.trackers
+        nan = math.nan
+        messages = crc_errors = malformed = oversize = 0
+
+        for packet in parts:
+            n = len(packet)
+            if n < _SERIAL_MIN_PACKET:
+                if n:
+                    malformed += 1
+                continue
+            if n > SERIAL_MAX_PACKET:
+                oversize += 1
+                continue
+            # COBS decode in place: each code byte's position becomes the 0x00 it stands for; the
+            # decoded body is body[1:]. A packet this short cannot hold a 0xFF block legitimately,
+            # and a 0xFF code runs past the end, which the length check rejects.
+            body = bytearray(packet)
+            i = 0
+            while i < n:
+                code = packet[i]
+                body[i] = 0
+                i += code
+            if i != n:
+                malformed += 1
+                continue
+            if crc_hqx(body[1:n - 2], crc_init) != body[n - 2] | (body[n - 1] << 8):
+                crc_errors += 1
+                continue
+            kind, version = body[1], body[2]
+            if kind == t_cells and version == v_cells and n == cells_len:
+                v = unpack_cells(body, 3)
+                camera = v[2]
+                if camera >= n_cameras:
+                    malformed += 1
+                    continue
+                flags = v[3]
+                append(CellsRecord(
+                    v[0], v[1], camera, flags,
+                    tuple(map(to_value, v[4:n_dend])), tuple(map(to_value, v[n_dend:n_cells])),
+                    v[n_cells] * axis_scale if flags & axis_bit else nan,
+                    v[n_cells + 1] * rate_scale if flags & rate_bit else nan))
+                trackers[camera].update(v[0])
+                messages += 1
+            elif kind == t_status and version == v_status and n == status_len:
+                v = unpack_status(body, 3)
+                append(StatusRecord(v[0], v[1], v[2] * _INV_GAIN_SCALE, v[3], v[4], v[5], v[6]))
+                messages += 1
+            else:
+                malformed += 1
+
+        self.messages += messages
+        self.crc_errors += crc_errors
+        self.malformed += malformed
+        self.oversize += oversize
+        return out
+
+
+# ============================================================================ 4.2 UDP frames
+
+class FrameFormatError(ValueError):
+    """A reassembled frame whose sections do not parse (decode_frame)."""
+
+
+@dataclass(frozen=True, slots=True)
+class FrameHeader:
+    """The 24-byte header of every datagram from the camera daemon."""
+
+    kind: int
+    frag_index: int
+    frag_count: int
+    frame_id: int
+    frame_len: int
+    frame_crc32: int
+    version: int = icd.UDP_VERSION
+    reserved: int = 0
+
+    def pack(self) -> bytes:
+        return icd.UDP_HEADER.pack(icd.UDP_MAGIC, self.version, self.kind, self.frag_index,
+                                   self.frag_count, self.frame_id, self.frame_len, self.frame_crc32,
+                                   self.reserved)
+
+
+def parse_header(datagram: bytes) -> FrameHeader | None:
+    """The header of a datagram, or None if it is too short, too long or not ours (magic)."""
+    if not icd.UDP_HEADER_SIZE <= len(datagram) <= icd.UDP_HEADER_SIZE + icd.UDP_MAX_PAYLOAD:
+        return None
+    magic, version, kind, index, count, frame_id, frame_len, crc, reserved = \
+        icd.UDP_HEADER.unpack_from(datagram)
+    if magic != icd.UDP_MAGIC:
+        return None
+    return FrameHeader(kind, index, count, frame_id, frame_len, crc, version, reserved)
+
+
+@dataclass(frozen=True, slots=True)
+class Meta:
+    seq: int
+    t_us: int
+    gain: float
+    exposure_us: float
+    width: int
+    height: int
+    camera: int
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ImageRaw:
+    """8-bit image, row-major; `pixels` is a read-only uint8 array of shape (height, width)."""
+
+    width: int
+    height: int
+    pixels: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class ImageJpeg:
+    data: bytes
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Flow:
+    """Local motion sampled every `stride` pixels: values[0] rightward, values[1] downward, float32
+    (2, h, w), read-only once decoded. On the wire raw i16 = round(value / scale), saturated."""
+
+    stride: int
+    scale: float
+    h: int
+    w: int
+    values: np.ndarray
+
+    @classmethod
+    def from_values(cls, values: np.ndarray, stride: int) -> "Flow":
+        """A Flow whose scale maps the largest finite |value| to at most FLOW_RAW_MAX."""
+        values = np.asarray(values, dtype=np.float32)
+        if values.ndim != 3 or values.shape[0] != 2:
+            raise ValueError(f"flow values must have shape (2, h, w), got {values.shape}")
+        finite = np.abs(values[np.isfinite(values)])
+        peak = float(finite.max()) if finite.size else 0.0
+        scale = np.float32(peak / icd.FLOW_RAW_MAX) if peak > 0 else np.float32(1.0)
+        while scale > 0 and peak / float(scale) > icd.FLOW_RAW_MAX:  # float32 rounding went down
+            scale = np.nextafter(scale, np.float32(np.inf))
+        if scale == 0:      # denormal peaks: the smallest positive float32 still represents them
+            scale = np.nextafter(np.float32(0), np.float32(1))
+        return cls(stride, float(scale), values.shape[1], values.shape[2], values)
+
+    def raw(self) -> np.ndarray:
+        """The i16 samples as sent: round(value / scale), NaN -> 0, saturated."""
+        scaled = np.asarray(self.values, dtype=np.float64) / float(np.float32(self.scale))
+        scaled = np.nan_to_num(scaled, nan=0.0, posinf=icd.FLOW_RAW_MAX, neginf=-icd.FLOW_RAW_MAX)
+        return np.clip(np.rint(scaled), -icd.FLOW_RAW_MAX, icd.FLOW_RAW_MAX).astype(icd.FLOW_SAMPLE_DTYPE)
+
+
+@dataclass(frozen=True, slots=True)
+class Cells:
+    """The cell values of the frame (UDP CELLS section); axis_deg / rate_dps NaN when invalid."""
+
+    dendrites: tuple[float, ...]
+    axon: tuple[float, ...]
+    axis_deg: float
+    rate_dps: float
+
+
+@dataclass(frozen=True, slots=True)
+class RawSection:
+    """A section this codec does not interpret, for senders of extensions (and tests)."""
+
+    section_id: int
+    data: bytes
+
+
+Section = Union[Meta, ImageRaw, ImageJpeg, Flow, Cells, RawSection]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Frame:
+    """One reassembled camera-daemon frame; a section absent from the frame is None."""
+
+    frame_id: int
+    meta: Meta | None = None
+    image: ImageRaw | ImageJpeg | None = None
+    flow: Flow | None = None
+    cells: Cells | None = None
+    unknown_sections: int = 0
+    sender: Any = None
+
+    def sections(self) -> list[Section]:
+        """The known sections present, in canonical order, ready for encode_frame."""
+        return [s for s in (self.meta, self.image, self.flow, self.cells) if s is not None]
+
+
+@dataclass(frozen=True, slots=True)
+class DaemonStatus:
+    """A kind-2 datagram: the daemon's status as a read-only JSON object."""
+
+    fields: Mapping[str, Any]
+    sender: Any = None
+
+
+@dataclass(frozen=True, slots=True)
+class ControlAck:
+    """A kind-3 datagram: the daemon's answer to a control command.
+    JSON: {"cmd": str, "ok": bool, "error": str|null, "settings": {...}}."""
+
+    cmd: str
+    ok: bool
+    error: str | None = None
+    settings: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    sender: Any = None
+
+
+def _section(section_id: int, data: bytes) -> bytes:
+    return icd.SECTION_HEADER.pack(section_id, 0, len(data)) + data
+
+
+def encode_frame(sections) -> bytes:
+    """Frame bytes from sections (Meta, ImageRaw, ImageJpeg, Flow, Cells, RawSection).
+    Raises ValueError for what decode_frame would reject (duplicates, an ImageRaw without a
+    matching Meta, more than MAX_FRAME_LEN bytes) and for fields that overflow their wire type."""
+    try:
+        return _encode_frame(list(sections))
+    except struct.error as exc:
+        raise ValueError(f"a frame field does not fit its wire type: {exc}") from None
+
+
+def _encode_frame(sections: list) -> bytes:
+    seen: set[type] = set()
+    meta = next((s for s in sections if isinstance(s, Meta)), None)
+    chunks = []
+    for s in sections:
+        kind = type(s)
+        if kind is not RawSection:
+            if kind in seen or (kind in (ImageRaw, ImageJpeg) and {ImageRaw, ImageJpeg} & seen):
+                raise ValueError(f"a frame carries at most one {kind.__name__} and one image")
+            seen.add(kind)
+        if kind is Meta:
+            if not 0 <= s.camera < icd.N_CAMERAS:
+                raise ValueError(f"camera must be 0..{icd.N_CAMERAS - 1}, got {s.camera!r}")
+            chunks.append(_section(icd.SECTION_META, icd.META.pack(
+                s.seq & _U32, s.t_us, _to_f32_range(s.gain), _to_f32_range(s.exposure_us),
+                s.width, s.height, s.camera)))
+        elif kind is ImageRaw:
+            pixels = np.ascontiguousarray(s.pixels, dtype=np.uint8)
+            if meta is None or pixels.shape != (s.height, s.width) or (meta.height, meta.width) != pixels.shape:
+                raise ValueError("IMAGE_RAW needs a META section of the same width and height")
+            chunks.append(_section(icd.SECTION_IMAGE_RAW, pixels.tobytes()))
+        elif kind is ImageJpeg:
+            chunks.append(_section(icd.SECTION_IMAGE_JPEG, bytes(s.data)))
+        elif kind is Flow:
+            if not icd.FLOW_STRIDE_RANGE[0] <= s.stride <= icd.FLOW_STRIDE_RANGE[1]:
+                raise ValueError(f"flow stride must be in {icd.FLOW_STRIDE_RANGE}, got {s.stride!r}")
+            if np.shape(s.values) != (2, s.h, s.w):
+                raise ValueError(f"flow values must have shape (2, {s.h}, {s.w})")
+            if not (math.isfinite(s.scale) and s.scale > 0):
+                raise ValueError(f"flow scale must be finite and > 0, got {s.scale!r}")
+            chunks.append(_section(icd.SECTION_FLOW, icd.FLOW_HEADER.pack(s.stride, s.scale, s.h, s.w)
+                                   + s.raw().tobytes()))
+        elif kind is Cells:
+            if len(s.dendrites) != icd.N_DENDRITES or len(s.axon) != icd.N_AXON:
+                raise ValueError(f"CELLS carries {icd.N_DENDRITES} dendrites and {icd.N_AXON} axon values")
+            values = (*s.dendrites, *s.axon, s.axis_deg, s.rate_dps)
+            chunks.append(_section(icd.SECTION_CELLS, icd.UDP_CELLS.pack(*map(_to_f32_range, values))))
+        elif kind is RawSection:
+            chunks.append(_section(s.section_id, bytes(s.data)))
+        else:
+            raise ValueError(f"not a frame section: {s!r}")
+    frame = b"".join(chunks)
+    if len(frame) > icd.MAX_FRAME_LEN:
+        raise ValueError(f"frame of {len(frame)} bytes exceeds {icd.MAX_FRAME_LEN}")
+    return frame
+
+
+#: receiver policy: more sections than this in one frame is treated as hostile
+MAX_SECTIONS_PER_FRAME = 64
+_KNOWN_SECTIONS = (icd.SECTION_META, icd.SECTION_IMAGE_RAW, icd.SECTION_IMAGE_JPEG,
+                   icd.SECTION_FLOW, icd.SECTION_CELLS)
+
+
+def decode_frame(frame_bytes: bytes, frame_id: int = 0, sender: Any = None) -> Frame:
+    """Parse the sections of a frame; unknown ids are skipped and counted in `unknown_sections`.
+    Every length is checked before use; raises FrameFormatError (a ValueError) and nothing else."""
+    buf = frame_bytes if isinstance(frame_bytes, bytes) else bytes(frame_bytes)
+    n = len(buf)
+    if n > icd.MAX_FRAME_LEN:
+        raise FrameFormatError(f"frame of {n} bytes exceeds {icd.MAX_FRAME_LEN}")
+    header = icd.SECTION_HEADER
+    found: dict[int, tuple[int, int]] = {}
+    unknown = count = 0
+    pos = 0
+    while pos < n:
+        count += 1
+        if count > MAX_SECTIONS_PER_FRAME:
+            raise FrameFormatError(f"more than {MAX_SECTIONS_PER_FRAME} sections")
+        if n - pos < header.size:
+            raise FrameFormatError("truncated section header")
+        section_id, _, length = header.unpack_from(buf, pos)
+        pos += header.size
+        if length > n - pos:
+            raise FrameFormatError(f"section {section_id} claims {length} bytes, {n - pos} left")
+        if section_id in _KNOWN_SECTIONS:
+            if section_id in found:
+                raise FrameFormatError(f"section {section_id} appears twice")
+            found[section_id] = (pos, length)
+        else:
+            unknown += 1
+        pos += length
+
+    meta = image = flow = cells = None
+    if icd.SECTION_META in found:
+        pos, length = found[icd.SECTION_META]
+        if length != icd.META.size:
+            raise FrameFormatError(f"META of {length} bytes, expected {icd.META.size}")
+        meta = Meta(*icd.META.unpack_from(buf, pos))
+        if meta.camera >= icd.N_CAMERAS:
+            raise FrameFormatError(f"META camera {meta.camera} out of range")
+    if icd.SECTION_IMAGE_RAW in found and icd.SECTION_IMAGE_JPEG in found:
+        raise FrameFormatError("a frame carries one image, raw or JPEG")
+    if icd.SECTION_IMAGE_RAW in found:
+        pos, length = found[icd.SECTION_IMAGE_RAW]
+        if meta is None:
+            raise FrameFormatError("IMAGE_RAW without META: its shape is unknown")
+        if length != meta.width * meta.height:
+            raise FrameFormatError(f"IMAGE_RAW of {length} bytes for {meta.width}x{meta.height}")
+        pixels = np.frombuffer(buf, np.uint8, length, pos).reshape(meta.height, meta.width)
+        image = ImageRaw(meta.width, meta.height, pixels)   # read-only: a view of bytes
+    elif icd.SECTION_IMAGE_JPEG in found:
+        pos, length = found[icd.SECTION_IMAGE_JPEG]
+        image = ImageJpeg(buf[pos:pos + length])
+    if icd.SECTION_FLOW in found:
+        pos, length = found[icd.SECTION_FLOW]
+        if length < icd.FLOW_HEADER.size:
+            raise FrameFormatError(f"FLOW of {length} bytes is shorter than its header")
+        stride, scale, h, w = icd.FLOW_HEADER.unpack_from(buf, pos)
+        samples = 2 * h * w
+        if length != icd.FLOW_HEADER.size + samples * np.dtype(icd.FLOW_SAMPLE_DTYPE).itemsize:
+            raise FrameFormatError(f"FLOW of {length} bytes for 2x{h}x{w} samples")
+        if stride == 0 or not math.isfinite(scale):
+            raise FrameFormatError(f"FLOW stride {stride}, scale {scale}")
+        raw = np.frombuffer(buf, icd.FLOW_SAMPLE_DTYPE, samples, pos + icd.FLOW_HEADER.size)
+        values = raw.astype(np.float32).reshape(2, h, w)
+        values *= np.float32(scale)
+        values.flags.writeable = False
+        flow = Flow(stride, scale, h, w, values)
+    if icd.SECTION_CELLS in found:
+        pos, length = found[icd.SECTION_CELLS]
+        if length != icd.UDP_CELLS.size:
+            raise FrameFormatError(f"CELLS of {length} bytes, expected {icd.UDP_CELLS.size}")
+        v = icd.UDP_CELLS.unpack_from(buf, pos)
+        nd = icd.N_DENDRITES
+        cells = Cells(v[:nd], v[nd:nd + icd.N_AXON], v[-2], v[-1])
+    return Frame(frame_id, meta, image, flow, cells, unknown, sender)
+
+
+def _frag_count(frame_len: int) -> int:
+    return max(1, -(-frame_len // icd.UDP_MAX_PAYLOAD))
+
+
+def fragment_frame(frame_id: int, frame_bytes: bytes) -> list[bytes]:
+    """The kind-1 datagrams of one frame: header + at most UDP_MAX_PAYLOAD bytes each."""
+    frame_bytes = bytes(frame_bytes)
+    n = len(frame_bytes)
+    if n > icd.MAX_FRAME_LEN:
+        raise ValueError(f"frame of {n} bytes exceeds {icd.MAX_FRAME_LEN}")
+    count = _frag_count(n)
+    crc = zlib.crc32(frame_bytes)
+    frame_id &= _U32
+    pack, step = icd.UDP_HEADER.pack, icd.UDP_MAX_PAYLOAD
+    return [pack(icd.UDP_MAGIC, icd.UDP_VERSION, icd.UDP_KIND_FRAGMENT, i, count, frame_id, n, crc, 0)
+            + frame_bytes[i * step:(i + 1) * step] for i in range(count)]
+
+
+def _json_datagram(kind: int, obj: Mapping[str, Any]) -> bytes:
+    payload = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    if len(payload) > icd.UDP_MAX_PAYLOAD:
+        raise ValueError(f"JSON payload of {len(payload)} bytes exceeds {icd.UDP_MAX_PAYLOAD}")
+    return FrameHeader(kind, 0, 1, 0, len(payload), zlib.crc32(payload)).pack() + payload
+
+
+def encode_daemon_status(status: DaemonStatus) -> bytes:
+    """A kind-2 datagram carrying the status fields as JSON."""
+    return _json_datagram(icd.UDP_KIND_STATUS, dict(status.fields))
+
+
+def encode_control_ack(ack: ControlAck) -> bytes:
+    """A kind-3 datagram answering a control command."""
+    return _json_datagram(icd.UDP_KIND_ACK, {"cmd": ack.cmd, "ok": bool(ack.ok), "error": ack.error,
+                                             "settings": dict(ack.settings)})
+
+
+class _Assembly:
+    __slots__ = ("frame_len", "frag_count", "crc", "started", "parts", "received")
+
+    def __init__(self, frame_len: int, frag_count: int, crc: int, started: float) -> None:
+        self.frame_len, self.frag_count, self.crc, self.started = frame_len, frag_count, crc, started
+        self.parts: list = [None] * frag_count
+        self.received = 0
+
+
+_DELIVERED, _ABANDONED = True, False
+
+
+class FrameAssembler:
+    """Reassembles camera-daemon datagrams into Frames; decodes status (kind 2) and acks (kind 3).
+
+    feed(datagram, now, sender) with `now` a monotonic time in seconds and `sender` any hashable
+    (e.g. the (host, port) of the datagram): frames are keyed by (sender, frame_id). Kind 2/3
+    datagrams are decoded from their JSON payload alone (their other header fields are ignored).
+    Accounting:
+    datagrams = fragments + messages + malformed + duplicate_fragments + stale_fragments, where
+    stale fragments belong to a frame that timed out, was evicted or failed its CRC. Each frame
+    started ends as one of frames, crc_errors, malformed_frames, timeouts, evicted, or is in flight.
+    lost_frames / reordered_frames come from the frame_id of delivered frames (u32 wrap), per sender.
+    Memory: at most REASSEMBLY_MAX_IN_FLIGHT frames of at most MAX_FRAME_LEN, stored as the
+    fragments received; finished frame ids are remembered for a bounded time and number.
+    """
+
+    COUNTERS = ("datagrams", "bytes", "fragments", "messages", "frames", "crc_errors", "malformed",
+                "malformed_frames", "timeouts", "evicted", "duplicate_fragments", "stale_fragments",
+                "unknown_sections", "lost_frames", "reordered_frames")
+    FINISHED_MEMORY = 64            # frame ids remembered to drop late fragments of finished frames
+    FINISHED_MEMORY_S = 4 * icd.REASSEMBLY_TIMEOUT_S
+    MAX_SENDERS = 16                # frame_id trackers kept (one per sender)
+
+    def __init__(self, max_in_flight: int = icd.REASSEMBLY_MAX_IN_FLIGHT,
+                 timeout_s: float = icd.REASSEMBLY_TIMEOUT_S) -> None:
+        self.max_in_flight = max_in_flight
+        self.timeout_s = timeout_s
+        self.datagrams = self.bytes = self.fragments = self.messages = self.frames = 0
+        self.crc_errors = self.malformed = self.malformed_frames = self.timeouts = self.evicted = 0
+        self.duplicate_fragments = self.stale_fragments = self.unknown_sections = 0
+        self._assemblies: OrderedDict[tuple, _Assembly] = OrderedDict()   # oldest first
+        self._finished: OrderedDict[tuple, tuple[float, bool]] = OrderedDict()
+        self._trackers: OrderedDict[Any, SequenceTracker] = OrderedDict()
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._assemblies)
+
+    @property
+    def buffered_bytes(self) -> int:
+        """Payload bytes held by incomplete frames."""
+        return sum(len(p) for a in self._assemblies.values() for p in a.parts if p is not None)
+
+    lost_frames = property(lambda self: sum(t.lost for t in self._trackers.values()))
+    reordered_frames = property(lambda self: sum(t.reordered for t in self._trackers.values()))
+
+    def counters(self) -> dict[str, int]:
+        return {name: getattr(self, name) for name in self.COUNTERS}
+
+    def expire(self, now: float) -> None:
+        """Drop frames whose first fragment is older than the timeout (feed calls this too)."""
+        assemblies = self._assemblies
+        while assemblies:
+            key, a = next(iter(assemblies.items()))
+            if now - a.started < self.timeout_s:
+                break
+            del assemblies[key]
+            self.timeouts += 1
+            self._finish(key, now, _ABANDONED)
+        finished = self._finished
+        while finished:
+            key, (when, _) = next(iter(finished.items()))
+            if now - when < self.FINISHED_MEMORY_S and len(finished) <= self.FINISHED_MEMORY:
+                break
+            del finished[key]
+
+    def _finish(self, key: tuple, now: float, state: bool) -> None:
+        self._finished[key] = (now, state)
+        self._finished.move_to_end(key)
+
+    def feed(self, datagram: bytes, now: float, sender: Any = None) -> list:
+        self.datagrams += 1
+        n = len(datagram)
+        self.bytes += n
+        if self._assemblies or self._finished:
+            self.expire(now)
+        if not icd.UDP_HEADER_SIZE <= n <= icd.UDP_HEADER_SIZE + icd.UDP_MAX_PAYLOAD:
+            self.malformed += 1
+            return []
+        magic, version, kind, index, count, frame_id, frame_len, crc, _ = \
+            icd.UDP_HEADER.unpack_from(datagram)
+        if magic != icd.UDP_MAGIC or version != icd.UDP_VERSION:
+            self.malformed += 1
+            return []
+        if kind == icd.UDP_KIND_FRAGMENT:
+            return self._fragment(datagram, n, index, count, frame_id, frame_len, crc, now, sender)
+        if kind == icd.UDP_KIND_STATUS or kind == icd.UDP_KIND_ACK:
+            message = self._json_message(kind, datagram[icd.UDP_HEADER_SIZE:], sender)
+            if message is None:
+                self.malformed += 1
+                return []
+            self.messages += 1
+            return [message]
+        self.malformed += 1
+        return []
+
+    def _json_message(self, kind: int, payload: bytes, sender: Any):
+        try:
+            obj = _loads_object(payload)
+        except ControlError:
+            return None
+        if kind == icd.UDP_KIND_STATUS:
+            return DaemonStatus(MappingProxyType(obj), sender)
+        cmd, ok, error = obj.get("cmd"), obj.get("ok"), obj.get("error")
+        settings = obj.get("settings", {})
+        if not (isinstance(cmd, str) and isinstance(ok, bool) and (error is None or isinstance(error, str))
+                and isinstance(settings, dict)):
+            return None
+        return ControlAck(cmd, ok, error, MappingProxyType(settings), sender)
+
+    def _fragment(self, datagram, n, index, count, frame_id, frame_len, crc, now, sender) -> list:
+        step = icd.UDP_MAX_PAYLOAD
+        if frame_len > icd.MAX_FRAME_LEN or count != _frag_count(frame_len) or index >= count:
+            self.malformed += 1
+            return []
+        size = n - icd.UDP_HEADER_SIZE
+        if size != (step if index < count - 1 else frame_len - step * (count - 1)):
+            self.malformed += 1
+            return []
+        key = (sender, frame_id)
+        assemblies = self._assemblies
+        a = assemblies.get(key)
+        if a is None:
+            done = self._finished.get(key)
+            if done is not None:
+                if done[1] is _DELIVERED:
+                    self.duplicate_fragments += 1
+                else:
+                    self.stale_fragments += 1
+                return []
+            if len(assemblies) >= self.max_in_flight:
+                old_key, _ = assemblies.popitem(last=False)
+                self.evicted += 1
+                self._finish(old_key, now, _ABANDONED)
+            a = assemblies[key] = _Assembly(frame_len, count, crc, now)
+        elif a.frame_len != frame_len or a.frag_count != count or a.crc != crc:
+            self.malformed += 1
+            return []
+        parts = a.parts
+        if parts[index] is not None:
+            self.duplicate_fragments += 1
+            return []
+        parts[index] = datagram[icd.UDP_HEADER_SIZE:]
+        self.fragments += 1
+        a.received += 1
+        if a.received < count:
+            return []
+
+        del assemblies[key]
+        frame_bytes = b"".join(parts)
+        if zlib.crc32(frame_bytes) != crc:
+            self.crc_errors += 1
+            self._finish(key, now, _ABANDONED)
+            return []
+        self._finish(key, now, _DELIVERED)
+        try:
+            frame = decode_frame(frame_bytes, frame_id, sender)
+        except FrameFormatError:
+            self.malformed_frames += 1
+            return []
+        self.frames += 1
+        self.unknown_sections += frame.unknown_sections
+        self._tracker(sender).update(frame_id)
+        return [frame]
+
+    def _tracker(self, sender: Any) -> SequenceTracker:
+        tracker = self._trackers.get(sender)
+        if tracker is None:
+            if len(self._trackers) >= self.MAX_SENDERS:
+                self._trackers.popitem(last=False)
+            tracker = self._trackers[sender] = SequenceTracker()
+        return tracker
+
+
+# ============================================================================ 4.3 UDP control
+
+class ControlError(ValueError):
+    """A control command or JSON payload that breaks SPEC 4.3; the message says why, in one sentence."""
+
+
+@dataclass(frozen=True, slots=True)
+class Subscribe:
+    """Stream to this port of the sender; repeat every SUBSCRIBE_INTERVAL_S."""
+
+    port: int = icd.GS_PORT
+
+
+@dataclass(frozen=True, slots=True)
+class SetStream:
+    """Change stream settings; None leaves a setting unchanged (at least one must be given)."""
+
+    stream_fps: float | None = None
+    image: str | None = None
+    jpeg_quality: int | None = None
+    flow_stride: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class StatusRequest:
+    """Ask the daemon for a status datagram."""
+
+
+ControlCommand = Union[Subscribe, SetStream, StatusRequest]
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not JSON")
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    obj = dict(pairs)
+    if len(obj) != len(pairs):
+        raise ValueError("duplicate key in a JSON object")
+    return obj
+
+
+def _loads_object(payload: bytes) -> dict[str, Any]:
+    """One JSON object from at most CONTROL_MAX_BYTES of UTF-8, with json.loads only."""
+    if len(payload) > icd.CONTROL_MAX_BYTES:
+        raise ControlError(f"a control datagram is at most {icd.CONTROL_MAX_BYTES} bytes, got {len(payload)}")
+    try:
+        text = bytes(payload).decode("utf-8")
+        obj = json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_unique_keys)
+    except UnicodeDecodeError:
+        raise ControlError("a control datagram must be UTF-8") from None
+    except (ValueError, RecursionError) as exc:
+        raise ControlError(f"not a valid JSON object: {exc}") from None
+    if not isinstance(obj, dict):
+        raise ControlError("a control datagram must hold one JSON object")
+    return obj
+
+
+def _check_int(obj: Mapping, key: str, bounds: tuple[int, int]) -> int:
+    value = obj[key]
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ControlError(f'"{key}" must be an integer, got {value!r}')
+    if not bounds[0] <= value <= bounds[1]:
+        raise ControlError(f'"{key}" must be in {bounds[0]}..{bounds[1]}, got {value}')
+    return value
+
+
+def validate_command(obj: Mapping[str, Any]) -> ControlCommand:
+    """The command a decoded JSON object stands for; raises ControlError for unknown commands,
+    unknown keys, wrong types and out-of-range values."""
+    if not isinstance(obj, Mapping):
+        raise ControlError("a control command is a JSON object")
+    cmd = obj.get("cmd")
+    if not isinstance(cmd, str):
+        raise ControlError('a control command needs "cmd" as a string')
+    allowed = {icd.CMD_SUBSCRIBE: {"port"},
+               icd.CMD_SET: {"stream_fps", "image", "jpeg_quality", "flow_stride"},
+               icd.CMD_STATUS: set()}.get(cmd)
+    if allowed is None:
+        raise ControlError(f'unknown command "{cmd}"')
+    extra = set(obj) - allowed - {"cmd"}
+    if extra:
+        raise ControlError(f'unknown key(s) for "{cmd}": {", ".join(sorted(map(str, extra)))}')
+    if cmd == icd.CMD_SUBSCRIBE:
+        if "port" not in obj:
+            raise ControlError('"subscribe" needs a "port"')
+        return Subscribe(_check_int(obj, "port", icd.PORT_RANGE))
+    if cmd == icd.CMD_STATUS:
+        return StatusRequest()
+    if not set(obj) & allowed:
+        raise ControlError('"set" needs at least one setting')
+    fps = obj.get("stream_fps")
+    if fps is not None:
+        if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not math.isfinite(fps):
+            raise ControlError(f'"stream_fps" must be a number, got {fps!r}')
+        if not 0 < fps <= icd.STREAM_FPS_MAX:
+            raise ControlError(f'"stream_fps" must be in (0, {icd.STREAM_FPS_MAX:g}], got {fps}')
+        fps = float(fps)
+    image = obj.get("image")
+    if image is not None and image not in icd.IMAGE_ENCODINGS:
+        raise ControlError(f'"image" must be one of {", ".join(icd.IMAGE_ENCODINGS)}, got {image!r}')
+    quality = _check_int(obj, "jpeg_quality", icd.JPEG_QUALITY_RANGE) if "jpeg_quality" in obj else None
+    stride = _check_int(obj, "flow_stride", icd.FLOW_STRIDE_RANGE) if "flow_stride" in obj else None
+    if ("stream_fps" in obj and fps is None) or ("image" in obj and image is None):
+        raise ControlError("a setting must not be null")
+    return SetStream(fps, image, quality, stride)
+
+
+def decode_command(payload: bytes) -> ControlCommand:
+    """Parse and validate one control datagram; raises ControlError (and nothing else)."""
+    return validate_command(_loads_object(payload))
+
+
+def encode_command(command: ControlCommand) -> bytes:
+    """The JSON datagram of a command; raises ControlError if it would not validate."""
+    if isinstance(command, Subscribe):
+        obj: dict[str, Any] = {"cmd": icd.CMD_SUBSCRIBE, "port": command.port}
+    elif isinstance(command, SetStream):
+        obj = {"cmd": icd.CMD_SET}
+        for key in ("stream_fps", "image", "jpeg_quality", "flow_stride"):
+            value = getattr(command, key)
+            if value is not None:
+                obj[key] = value
+    elif isinstance(command, StatusRequest):
+        obj = {"cmd": icd.CMD_STATUS}
+    else:
+        raise ControlError(f"not a control command: {command!r}")
+    validate_command(obj)
+    payload = json.dumps(obj, separators=(",", ":")).encode("utf-8")
+    if len(payload) > icd.CONTROL_MAX_BYTES:
+        raise ControlError(f"a control datagram is at most {icd.CONTROL_MAX_BYTES} bytes")
+    return payload
+
+
+# ============================================================================ 4.4 CAN
+
+@dataclass(frozen=True, slots=True)
+class CanCellFrame:
+    """The 13 dendritic cell values of one camera frame as the FPGA sends them on CAN."""
+
+    camera: int
+    seq: int
+    dendrites: tuple[float, ...]    # VS1..VS10, HSN, HSE, HSS
+
+    def encode(self) -> list[tuple[int, bytes]]:
+        """The 7 (arbitration_id, 8-byte data) frames; raw = round(value * 128) saturated to i32,
+        NaN -> 0, seq modulo 2**32."""
+        if not 0 <= self.camera < icd.N_CAMERAS:
+            raise ValueError(f"camera must be 0..{icd.N_CAMERAS - 1}, got {self.camera!r}")
+        if len(self.dendrites) != icd.N_DENDRITES:
+            raise ValueError(f"a CAN cell frame carries {icd.N_DENDRITES} values, got {len(self.dendrites)}")
+        raw = [_quantise(v, _INV_CELL_SCALE, _I32_MIN, _I32_MAX) for v in self.dendrites]
+        frames = [(icd.can_id(self.camera, 0), icd.CAN_FIRST.pack(self.seq & _U32, raw[0]))]
+        pack = icd.CAN_PAIR.pack
+        for k in range(1, icd.CAN_FRAMES_PER_CAMERA_FRAME):
+            frames.append((icd.can_id(self.camera, k), pack(raw[2 * k - 1], raw[2 * k])))
+        return frames
+
+
+@dataclass(frozen=True, slots=True)
+class CellsFromCan:
+    """A camera frame reassembled from its 7 CAN frames; received_at is `now` of the last one."""
+
+    camera: int
+    seq: int
+    dendrites: tuple[float, ...]
+    received_at: float
+
+
+class _CanSet:
+    __slots__ = ("seq", "mask", "raw")
+
+    def __init__(self) -> None:
+        self.seq: int | None = None     # None: no set open
+        self.mask = 0
+        self.raw = [0] * icd.N_DENDRITES
+
+
+class CanDecoder:
+    """Reassembles the 7 CAN frames of a camera frame, per camera.
+
+    k = 0 (seq, VS1) opens a set; k = 1..6 fill it; the set is delivered when all 7 are in. A k = 0
+    with another seq while a set is open abandons it (`abandoned`); a duplicate k in an open set is a
+    `duplicate_frames`; k > 0 with no open set is an `orphans`. Accounting:
+    frames = accepted_frames + ignored (not our identifiers) + malformed (DLC != 8) + orphans +
+    duplicate_frames. lost / duplicates / reordered come from the seq of delivered sets per camera.
+    """
+
+    COUNTERS = ("frames", "bytes", "messages", "accepted_frames", "ignored", "malformed", "orphans",
+                "duplicate_frames", "abandoned", "lost", "duplicates", "reordered", "restarts")
+
+    def __init__(self) -> None:
+        self.frames = self.bytes = self.messages = self.accepted_frames = 0
+        self.ignored = self.malformed = self.orphans = self.duplicate_frames = self.abandoned = 0
+        self._sets = tuple(_CanSet() for _ in range(icd.N_CAMERAS))
+        self.trackers = tuple(SequenceTracker() for _ in range(icd.N_CAMERAS))
+        self._full = (1 << icd.CAN_FRAMES_PER_CAMERA_FRAME) - 1
+
+    lost = property(lambda self: sum(t.lost for t in self.trackers))
+    duplicates = property(lambda self: sum(t.duplicates for t in self.trackers))
+    reordered = property(lambda self: sum(t.reordered for t in self.trackers))
+    restarts = property(lambda self: sum(t.restarts for t in self.trackers))
+
+    @property
+    def open_sets(self) -> int:
+        return sum(s.seq is not None for s in self._sets)
+
+    def counters(self) -> dict[str, int]:
+        return {name: getattr(self, name) for name in self.COUNTERS}
+
+    def feed(self, arbitration_id: int, data: bytes, now: float) -> list[CellsFromCan]:
+        self.frames += 1
+        self.bytes += len(data)
+        camera, k = divmod(arbitration_id - icd.CAN_BASE_ID, icd.CAN_CAMERA_STRIDE)
+        if not (0 <= camera < icd.N_CAMERAS and k < icd.CAN_FRAMES_PER_CAMERA_FRAME):
+            self.ignored += 1
+            return []
+        if len(data) != icd.CAN_DLC:
+            self.malformed += 1
+            return []
+        s = self._sets[camera]
+        if k == 0:
+            seq, first = icd.CAN_FIRST.unpack(data)
+            if s.seq is not None:
+                if s.seq == seq:
+                    self.duplicate_frames += 1
+                    return []
+                self.abandoned += 1
+            s.seq, s.mask = seq, 1
+            s.raw[0] = first
+        else:
+            if s.seq is None:
+                self.orphans += 1
+                return []
+            bit = 1 << k
+            if s.mask & bit:
+                self.duplicate_frames += 1
+                return []
+            s.mask |= bit
+            s.raw[2 * k - 1], s.raw[2 * k] = icd.CAN_PAIR.unpack(data)
+        self.accepted_frames += 1
+        if s.mask != self._full:
+            return []
+        seq, s.seq = s.seq, None
+        self.messages += 1
+        self.trackers[camera].update(seq)
+        return [CellsFromCan(camera, seq, tuple(map(_INV_CELL_SCALE.__mul__, s.raw)), now)]

@@ -1,0 +1,121 @@
+"""The interface control document (SPEC section 4) as constants: every wire number exactly once.
+
+Codecs, links, stand-ins and tests import these names; nobody retypes a number of the ICD. Struct
+layouts are precompiled `struct.Struct` objects built from the counts below, and their sizes are
+checked against the sizes the ICD states when this module is imported.
+"""
+
+from __future__ import annotations
+
+import struct
+
+# The cell layout and the CELLS flag bits are produced by the pipeline; sensor_core owns them.
+from sensor_core.config import FPS as SENSOR_FPS
+from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID
+from sensor_core.fixedpoint import ONE as CELL_SCALE     # cell value = raw / 128 (serial and CAN)
+from sensor_core.geometry import N_HS, N_VS
+
+# --- shared -----------------------------------------------------------------------------------
+BYTE_ORDER = "little"               # every multi-byte field on every link
+SEQ_MODULUS = 2**32                 # seq, t_us (serial) and frame_id are u32 counters that wrap
+N_CAMERAS = 2                       # camera index 0 or 1
+N_DENDRITES = N_VS + N_HS           # dendritic vector order: VS1..VS10, HSN, HSE, HSS
+N_AXON = N_VS                       # VS1..VS10 axon terminals
+
+# --- 4.1 serial: ARM -> host ------------------------------------------------------------------
+SERIAL_BAUD = 921_600               # 8N1 default
+SERIAL_DELIMITER = b"\x00"          # packet = COBS(body) + 0x00
+SERIAL_CRC_INIT = 0xFFFF            # CRC-16/CCITT-FALSE: binascii.crc_hqx(data, SERIAL_CRC_INIT)
+
+SERIAL_TYPE_CELLS = 0x01
+SERIAL_TYPE_STATUS = 0x02
+SERIAL_VERSION_CELLS = 1
+SERIAL_VERSION_STATUS = 1
+SERIAL_CELLS_PAYLOAD_SIZE = 106
+
+SERIAL_HEADER = struct.Struct("<BB")        # type u8 | version u8
+SERIAL_CRC = struct.Struct("<H")            # crc u16 after the payload
+SERIAL_CELLS_PAYLOAD = struct.Struct(f"<IIBB{N_DENDRITES}i{N_AXON}ihh")
+# seq u32, t_us u32, gain u16 (/256), exposure_us u16, mean_pixel u8, can_errors u16, uptime_s u32
+SERIAL_STATUS_PAYLOAD = struct.Struct("<IIHHBHI")
+SERIAL_STATUS_PAYLOAD_SIZE = SERIAL_STATUS_PAYLOAD.size   # 19: the ICD gives the fields, not the sum
+
+# flags: bit0 axis valid, bit1 rate valid, bit2 rate saturated, bit3 gain at limit (imported above)
+
+AXIS_SCALE_DEG = 0.01               # axis_cdeg: value = raw * 0.01 deg
+RATE_SCALE_DPS = 0.1                # rate_ddps: value = raw * 0.1 deg/s
+GAIN_SCALE = 256                    # status gain: value = raw / 256
+
+# --- 4.2 UDP: camera daemon -> ground station -------------------------------------------------
+GS_PORT = 5005                      # default ground-station port
+DAEMON_PORT = 5006                  # default camera-daemon (control) port
+
+UDP_MAGIC = b"VSCD"
+UDP_VERSION = 1
+UDP_KIND_FRAGMENT = 1
+UDP_KIND_STATUS = 2                 # JSON payload, one datagram
+UDP_KIND_ACK = 3                    # control ack, JSON payload
+UDP_HEADER_SIZE = 24
+UDP_MAX_PAYLOAD = 1400              # no IP fragmentation; fragment i carries [1400 i, 1400 i + n)
+MAX_FRAME_LEN = 4 * 1024 * 1024     # 4 MiB
+
+# magic 4s, version u8, kind u8, frag_index u16, frag_count u16, frame_id u32, frame_len u32,
+# frame_crc32 u32 (zlib.crc32 of the whole frame), reserved u16 (0)
+UDP_HEADER = struct.Struct("<4sBBHHIIIH")
+
+SECTION_HEADER = struct.Struct("<BBI")      # id u8 | reserved u8 | len u32, then data[len]
+SECTION_META = 1
+SECTION_IMAGE_RAW = 2
+SECTION_IMAGE_JPEG = 3
+SECTION_FLOW = 4
+SECTION_CELLS = 5
+
+META = struct.Struct("<IQffHHB")            # seq, t_us u64, gain, exposure_us, width, height, camera
+FLOW_HEADER = struct.Struct("<B3xfHH")      # stride u8, 3 pad bytes, scale f32, h u16, w u16
+FLOW_SAMPLE_DTYPE = "<i2"                   # then i16[2][h][w]: component 0 rightward, 1 downward
+FLOW_RAW_MAX = 2**15 - 1                    # the encoder maps max |value| to at most this
+UDP_CELLS = struct.Struct(f"<{N_DENDRITES}f{N_AXON}fff")   # dendrites, axon, axis_deg, rate_dps
+
+# Receiver policy for reassembly (design decisions of this project, not wire fields).
+REASSEMBLY_MAX_IN_FLIGHT = 8        # frames being assembled at once; the oldest is evicted
+REASSEMBLY_TIMEOUT_S = 0.5          # an incomplete frame is dropped this long after its first fragment
+
+# --- 4.3 UDP control: ground station -> camera daemon ------------------------------------------
+CONTROL_MAX_BYTES = UDP_MAX_PAYLOAD  # one UTF-8 JSON object per datagram, at most 1400 bytes
+SUBSCRIBE_INTERVAL_S = 1.0          # the ground station repeats "subscribe" this often
+SUBSCRIPTION_TIMEOUT_S = 5.0        # the daemon stops streaming this long after the last one
+CMD_SUBSCRIBE = "subscribe"
+CMD_SET = "set"
+CMD_STATUS = "status"
+IMAGE_ENCODINGS = ("raw", "jpeg")
+DEFAULT_STREAM_FPS = 12.0
+DEFAULT_IMAGE_ENCODING = "raw"
+DEFAULT_JPEG_QUALITY = 80
+DEFAULT_FLOW_STRIDE = 4
+# Validation ranges of the "set" command (design decisions; the ICD gives examples only).
+PORT_RANGE = (1, 65535)
+STREAM_FPS_MAX = SENSOR_FPS         # never faster than the sensor frame rate
+JPEG_QUALITY_RANGE = (1, 100)
+FLOW_STRIDE_RANGE = (1, 255)        # stride travels as u8 in the FLOW section
+
+# --- 4.4 CAN: FPGA -> ARM ---------------------------------------------------------------------
+CAN_BITRATE = 1_000_000
+CAN_BASE_ID = 0x100                 # identifier = 0x100 + 0x10 * camera + k (11-bit)
+CAN_CAMERA_STRIDE = 0x10
+CAN_FRAMES_PER_CAMERA_FRAME = 7     # k = 0..6
+CAN_DLC = 8
+CAN_FIRST = struct.Struct("<Ii")    # k = 0: seq u32, VS1 i32
+CAN_PAIR = struct.Struct("<ii")     # k = 1..6: two cells (VS2,VS3 .. VS10,HSN .. HSE,HSS)
+
+
+def can_id(camera: int, k: int) -> int:
+    """The 11-bit identifier of frame k of a camera frame from `camera`."""
+    return CAN_BASE_ID + CAN_CAMERA_STRIDE * camera + k
+
+
+# The stated sizes and the layouts must agree; a typo in a format fails at import, not on the wire.
+assert SERIAL_CELLS_PAYLOAD.size == SERIAL_CELLS_PAYLOAD_SIZE
+assert UDP_HEADER.size == UDP_HEADER_SIZE
+assert CAN_FIRST.size == CAN_PAIR.size == CAN_DLC
+assert 1 + N_DENDRITES == 2 * CAN_FRAMES_PER_CAMERA_FRAME    # seq + 13 cells fill 7 frames
+assert FLOW_HEADER.size == 12 and META.size == 25 and UDP_CELLS.size == 4 * (N_DENDRITES + N_AXON + 2)

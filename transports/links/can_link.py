@@ -1,0 +1,59 @@
+"""CAN link: reads the FPGA's cell frames from any python-can interface ("virtual" in tests)."""
+
+from __future__ import annotations
+
+import time
+
+import can
+
+from ..codecs import CanDecoder
+from .base import Link
+
+RECV_TIMEOUT_S = 0.1
+
+
+def parse_can(text: str) -> tuple[str, str]:
+    """'INTERFACE:CHANNEL' (e.g. 'socketcan:can0', 'virtual:bench') -> (interface, channel)."""
+    interface, sep, channel = text.partition(":")
+    if not sep or not interface or not channel:
+        raise ValueError(f"expected INTERFACE:CHANNEL such as socketcan:can0 or virtual:bench, got {text!r}")
+    return interface, channel
+
+
+class CanReader(Link):
+    name = "can"
+
+    def __init__(self, interface: str = "virtual", channel: str = "vs-sensor", bus: can.BusABC | None = None,
+                 name: str | None = None, **bus_kwargs):
+        super().__init__(name)
+        self.decoder = CanDecoder()
+        self.stats.attach_codec(self.decoder)
+        self._own_bus = bus is None
+        if bus is None:
+            try:
+                bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False, **bus_kwargs)
+            except (can.CanError, OSError, ValueError, ImportError) as exc:
+                raise ValueError(f"cannot open CAN interface {interface}:{channel}: {exc}") from None
+        self.bus = bus
+
+    def _run(self) -> None:
+        self.stats.connected = True
+        self.stats.status = f"{self.bus.channel_info}"
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(RECV_TIMEOUT_S)
+            except can.CanError as exc:
+                self.stats.count("bus_errors")
+                self.stats.status = f"bus error: {exc}"
+                continue
+            if msg is None:
+                continue
+            now = time.monotonic()
+            self.stats.count("frames")
+            for cells in self.decoder.feed(msg.arbitration_id, bytes(msg.data), now):
+                self.stats.record(len(msg.data) * 7, now)
+                self._deliver(cells)
+
+    def _close(self) -> None:
+        if self._own_bus:
+            self.bus.shutdown()

@@ -1,0 +1,117 @@
+"""`sensor-standin`: the simulated sensor on real links (CAN -> ARM -> serial, camera daemon -> UDP)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+
+from sensor_core.scenes import SCENE_NAMES
+from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
+
+from .. import icd
+from ..links.can_link import parse_can
+from ..links.udp import parse_host_port
+from .daemon import StreamSettings
+from .faults import Faults
+from .runner import StandIn, StandInOptions
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="sensor-standin", description=__doc__)
+    ap.add_argument("--serial", default="pty", help="'pty' (create a pair and print the path to open), "
+                    "a port path or pyserial URL to write to, or 'none' (default pty)")
+    ap.add_argument("--udp-target", action="append", default=[], metavar="HOST:PORT",
+                    help="stream frames to this address (repeatable); subscribers are served as well")
+    ap.add_argument("--control-port", type=int, default=icd.DAEMON_PORT, help="daemon control port (default 5006)")
+    ap.add_argument("--stream-fps", type=float, default=12.0, help="UDP frames per second, 0.1..350 (default 12)")
+    ap.add_argument("--image", choices=("raw", "jpeg"), default="raw")
+    ap.add_argument("--flow-stride", type=int, default=4, help="flow sample stride in pixels (default 4)")
+    ap.add_argument("--scene", default="A", help=f"one of {', '.join(SCENE_NAMES)}")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--axis", type=float, default=20.0, help="rotation axis azimuth, deg, in (-90, 90)")
+    ap.add_argument("--rate", type=float, default=60.0, help="rotation rate, deg/s (signed)")
+    ap.add_argument("--profile", choices=("constant", "steps", "sine"), default="constant",
+                    help="constant rotation; steps through -60..60 deg every --dwell s; sinusoidal rate")
+    ap.add_argument("--dwell", type=float, default=2.0, help="seconds per axis for --profile steps")
+    ap.add_argument("--period", type=float, default=4.0, help="period of the rate for --profile sine, s")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    ap.add_argument("--can", default=None, metavar="IF:CH", help="python-can interface:channel (default: in-process virtual)")
+    ap.add_argument("--arithmetic", choices=("float", "fixed"), default="float")
+    ap.add_argument("--udp-loss", type=float, default=0.0, help="drop this %% of datagrams")
+    ap.add_argument("--udp-corrupt", type=float, default=0.0, help="flip a bit in this %% of datagrams")
+    ap.add_argument("--udp-reorder", type=float, default=0.0, help="swap this %% of datagrams with the next")
+    ap.add_argument("--serial-noise", type=float, default=0.0, help="replace this %% of serial bytes")
+    ap.add_argument("--quiet", action="store_true", help="no status line")
+    return ap
+
+
+def options_from_args(args, ap) -> StandInOptions:
+    if args.scene not in SCENE_NAMES:
+        ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
+    if not -90 < args.axis < 90:
+        ap.error(f"--axis must lie in (-90, 90) deg, got {args.axis}")
+    if not 0.1 <= args.stream_fps <= 350:
+        ap.error(f"--stream-fps must be 0.1..350, got {args.stream_fps}")
+    if not 1 <= args.flow_stride <= 240:
+        ap.error(f"--flow-stride must be 1..240, got {args.flow_stride}")
+    if args.duration is not None and args.duration <= 0:
+        ap.error("--duration must be > 0")
+    try:
+        targets = [parse_host_port(t) for t in args.udp_target]
+        can_if, can_ch = parse_can(args.can) if args.can else ("virtual", None)
+        faults = Faults(args.udp_loss, args.udp_corrupt, args.udp_reorder, args.serial_noise, args.seed)
+        if args.profile == "steps":
+            motion = AxisSteps((-60.0, -30.0, 0.0, 30.0, 60.0), args.dwell, args.rate)
+        elif args.profile == "sine":
+            motion = SinusoidalRate(args.axis, args.rate, args.period)
+        else:
+            motion = ConstantRotation(args.axis, args.rate)
+    except ValueError as exc:
+        ap.error(str(exc))
+    return StandInOptions(scene=args.scene, seed=args.seed, motion=motion,
+                          serial=None if args.serial == "none" else args.serial, udp_targets=targets,
+                          control_port=args.control_port,
+                          stream=StreamSettings(args.stream_fps, args.image, 80, args.flow_stride),
+                          can_interface=can_if, can_channel=can_ch, faults=faults, arithmetic=args.arithmetic)
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    options = options_from_args(args, ap)
+    try:
+        standin = StandIn(options)
+    except ValueError as exc:
+        print(f"sensor-standin: {exc}", file=sys.stderr)
+        return 2
+    if standin.serial_path:
+        print(f"serial: {standin.serial_path}", flush=True)
+    print(f"control: {standin.daemon.control_address[0]}:{standin.daemon.control_address[1]}"
+          f"{'; streaming to ' + ', '.join(f'{h}:{p}' for h, p in options.udp_targets) if options.udp_targets else ''}",
+          flush=True)
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *a: stopping.append(1))
+    standin.start()
+    t0 = time.monotonic()
+    try:
+        while not stopping and (args.duration is None or time.monotonic() - t0 < args.duration):
+            time.sleep(1.0)
+            if not args.quiet:
+                p = standin.pacing
+                print(f"{time.monotonic() - t0:6.0f} s  frames {p.frames}  late {p.late_frames}  "
+                      f"jitter {p.jitter_ms():.2f} ms  CELLS {standin.arm.records}  "
+                      f"UDP frames {standin.daemon.frames_sent}", flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        standin.stop()
+    p = standin.pacing
+    print(f"stopped: {p.frames} frames, {p.late_frames} late (max {p.max_lateness_ms:.1f} ms), "
+          f"{standin.arm.records} CELLS, {standin.daemon.frames_sent} UDP frames", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""The camera daemon stand-in: streams image + flow + cells frames over UDP at the stream rate to
+a fixed target and/or to subscribers, and obeys the control commands of SPEC 4.3."""
+
+from __future__ import annotations
+
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from .. import icd
+from ..codecs import (Cells, ControlAck, ControlError, Flow, ImageJpeg, ImageRaw, Meta, SetStream, StatusRequest,
+                      Subscribe, decode_command, encode_control_ack, encode_frame, fragment_frame)
+from .faults import FaultInjector
+
+SUBSCRIPTION_TIMEOUT_S = 5.0        # SPEC 4.3: stop 5 s after the last subscribe
+
+
+@dataclass(frozen=True)
+class StreamSettings:
+    stream_fps: float = 12.0
+    image: str = "raw"
+    jpeg_quality: int = 80
+    flow_stride: int = 4
+
+
+@dataclass(frozen=True, eq=False)
+class Snapshot:
+    """What the FPGA loop hands to the daemon for the newest frame."""
+    seq: int
+    t_us: int
+    gain: float
+    exposure_us: float
+    image: np.ndarray
+    flow: np.ndarray
+    dendrites: tuple
+    axon: tuple
+    axis_deg: float
+    rate_dps: float
+    camera: int = 0
+
+
+class CameraDaemon:
+    def __init__(self, settings: StreamSettings, targets: list[tuple[str, int]], control_port: int | None,
+                 faults: FaultInjector, bind_host: str = "127.0.0.1"):
+        self.settings = settings
+        self.targets = list(targets)
+        self.faults = faults
+        self.subscribers: dict[tuple[str, int], float] = {}
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8 * 1024 * 1024)
+        try:
+            self.sock.bind((bind_host, control_port or 0))
+        except OSError as exc:
+            self.sock.close()
+            raise ValueError(f"cannot open the control port {bind_host}:{control_port}: {exc.strerror or exc}") from None
+        self.control_address = self.sock.getsockname()
+        self._latest: Snapshot | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="standin-daemon", daemon=True)
+        self.frame_id = 0
+        self.frames_sent = 0
+        self.datagrams_sent = 0
+        self.send_errors = 0
+        self.commands = 0
+        self.bad_commands = 0
+
+    def start(self) -> "CameraDaemon":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+    def offer(self, snapshot: Snapshot) -> None:
+        """Latest-only mailbox: the FPGA loop never waits for the daemon."""
+        with self._lock:
+            self._latest = snapshot
+
+    def destinations(self, now: float) -> list[tuple[str, int]]:
+        self.subscribers = {a: t for a, t in self.subscribers.items() if now - t <= SUBSCRIPTION_TIMEOUT_S}
+        return self.targets + [a for a in self.subscribers if a not in self.targets]
+
+    def _run(self) -> None:
+        next_send = time.monotonic()
+        while not self._stop.is_set():
+            timeout = max(0.0, next_send - time.monotonic())
+            ready, _, _ = select.select([self.sock], [], [], min(timeout, 0.1))
+            if ready:
+                self._handle_control()
+                continue
+            now = time.monotonic()
+            if now < next_send:
+                continue
+            next_send = max(next_send + 1.0 / self.settings.stream_fps, now - 0.5)
+            with self._lock:
+                snapshot = self._latest
+            dests = self.destinations(now)
+            if snapshot is None or not dests:
+                continue
+            self._send_frame(snapshot, dests)
+
+    def encode(self, s: Snapshot) -> bytes:
+        st = self.settings
+        h, w = s.image.shape
+        if st.image == "jpeg":
+            ok, buf = cv2.imencode(".jpg", s.image, [cv2.IMWRITE_JPEG_QUALITY, st.jpeg_quality])
+            image = ImageJpeg(buf.tobytes())
+        else:
+            image = ImageRaw(w, h, s.image)
+        flow = Flow.from_values(np.ascontiguousarray(s.flow[:, ::st.flow_stride, ::st.flow_stride]), st.flow_stride)
+        return encode_frame([Meta(s.seq, s.t_us, s.gain, s.exposure_us, w, h, s.camera), image, flow,
+                             Cells(s.dendrites, s.axon, s.axis_deg, s.rate_dps)])
+
+    def _send_frame(self, snapshot: Snapshot, dests) -> None:
+        datagrams = self.faults.datagrams(fragment_frame(self.frame_id, self.encode(snapshot)))
+        self.frame_id = (self.frame_id + 1) % icd.SEQ_MODULUS
+        for dest in dests:
+            for d in datagrams:
+                try:
+                    self.sock.sendto(d, dest)
+                    self.datagrams_sent += 1
+                except OSError:
+                    self.send_errors += 1
+        self.frames_sent += 1
+
+    def _handle_control(self) -> None:
+        try:
+            data, sender = self.sock.recvfrom(65536)
+        except OSError:
+            return
+        self.commands += 1
+        try:
+            command = decode_command(data)
+        except ControlError as exc:
+            self.bad_commands += 1
+            self._ack(sender, ControlAck("?", False, str(exc), self._settings_dict()))
+            return
+        if isinstance(command, Subscribe):
+            self.subscribers[(sender[0], command.port)] = time.monotonic()
+            self._ack(sender, ControlAck(icd.CMD_SUBSCRIBE, True, None, self._settings_dict()))
+        elif isinstance(command, SetStream):
+            changes = {k: getattr(command, k) for k in ("stream_fps", "image", "jpeg_quality", "flow_stride")
+                       if getattr(command, k) is not None}
+            self.settings = replace(self.settings, **changes)
+            self._ack(sender, ControlAck(icd.CMD_SET, True, None, self._settings_dict()))
+        elif isinstance(command, StatusRequest):
+            self._ack(sender, ControlAck(icd.CMD_STATUS, True, None, {**self._settings_dict(),
+                      "frames_sent": self.frames_sent, "subscribers": len(self.subscribers)}))
+
+    def _settings_dict(self) -> dict:
+        s = self.settings
+        return {"stream_fps": s.stream_fps, "image": s.image, "jpeg_quality": s.jpeg_quality, "flow_stride": s.flow_stride}
+
+    def _ack(self, dest, ack: ControlAck) -> None:
+        try:
+            self.sock.sendto(encode_control_ack(ack), dest)
+        except OSError:
+            self.send_errors += 1

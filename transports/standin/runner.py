@@ -1,0 +1,189 @@
+"""The stand-in as one object: the simulated camera and FPGA stage paced at the frame rate,
+the ARM stage behind a CAN bus, the camera daemon on UDP, the serial output on a pty or a port."""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+import serial
+
+from sensor_core import PipelineConfig
+from sensor_core.simulator import MotionProfile, SimulatedSensor
+
+from .. import icd
+from ..codecs import CanCellFrame
+from .arm import ArmStage
+from .daemon import CameraDaemon, Snapshot, StreamSettings
+from .faults import FaultInjector, Faults
+
+EXPOSURE_US = 2850.0            # paper 3.4: 2.85 ms per frame indoors
+
+
+@dataclass
+class StandInOptions:
+    scene: str = "A"
+    seed: int = 0
+    motion: MotionProfile | None = None
+    serial: str | None = "pty"                  # "pty", a port path/URL, or None
+    udp_targets: list = field(default_factory=list)
+    control_port: int | None = icd.DAEMON_PORT
+    stream: StreamSettings = field(default_factory=StreamSettings)
+    can_interface: str = "virtual"
+    can_channel: str | None = None              # default: a private virtual channel
+    faults: Faults = field(default_factory=Faults)
+    arithmetic: str = "float"
+    realtime: bool = True
+
+
+@dataclass
+class PacingStats:
+    frames: int = 0
+    late_frames: int = 0                # frames produced more than one period after their due time
+    max_lateness_ms: float = 0.0
+    _intervals: list = field(default_factory=list)
+
+    def jitter_ms(self) -> float:
+        a = np.asarray(self._intervals[-2000:])
+        return float(a.std() * 1000) if a.size > 1 else math.nan
+
+
+class SerialOut:
+    """Where the ARM writes: the master side of a fresh pty, or an existing port or URL."""
+
+    def __init__(self, spec: str):
+        self.master = None
+        self.port = None
+        if spec == "pty":
+            self.master, slave = os.openpty()
+            tty.setraw(slave)                      # no newline translation of 0x0D / 0x0A
+            tty.setraw(self.master)
+            self._slave = slave                    # kept open so writes do not fail before a reader opens it
+            self.path = os.ttyname(slave)
+            os.set_blocking(self.master, False)
+        else:
+            try:
+                self.port = serial.serial_for_url(spec, baudrate=icd.SERIAL_BAUD, write_timeout=0)
+            except (serial.SerialException, ValueError, OSError) as exc:
+                raise ValueError(f"cannot open serial port {spec}: {exc}") from None
+            self.path = spec
+
+    def write(self, data: bytes) -> None:
+        if self.master is not None:
+            try:
+                os.write(self.master, data)
+            except BlockingIOError:
+                raise OSError("pty full: nobody is reading") from None
+        else:
+            try:
+                self.port.write(data)
+            except serial.SerialTimeoutException:
+                raise OSError("serial port full") from None
+
+    def close(self) -> None:
+        if self.master is not None:
+            os.close(self.master)
+            os.close(self._slave)
+        if self.port is not None:
+            self.port.close()
+
+
+class StandIn:
+    def __init__(self, options: StandInOptions):
+        from sensor_core.simulator import ConstantRotation
+        self.options = o = options
+        self.config = PipelineConfig(arithmetic=o.arithmetic)
+        self.sensor = SimulatedSensor(o.scene, o.motion or ConstantRotation(20.0, 60.0), seed=o.seed, config=self.config)
+        self.fps = self.config.fps
+        self.faults = FaultInjector(o.faults)
+        channel = o.can_channel or f"vs-standin-{os.getpid()}-{id(self)}"
+        try:
+            self.fpga_bus = can.Bus(interface=o.can_interface, channel=channel)
+            self.arm_bus = can.Bus(interface=o.can_interface, channel=channel)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise ValueError(f"cannot open CAN interface {o.can_interface}:{channel}: {exc}") from None
+        self.can_channel = channel
+        self.serial_out = SerialOut(o.serial) if o.serial else None
+        self._camera_state = {"gain": 1.0, "mean_pixel": 0.0, "exposure_us": EXPOSURE_US, "gain_at_limit": False}
+        self.arm = ArmStage(self.arm_bus, self.serial_out.write if self.serial_out else (lambda b: None),
+                            self.config, lambda: self._camera_state, self.faults.serial)
+        self.daemon = CameraDaemon(o.stream, o.udp_targets, o.control_port, self.faults)
+        self.pacing = PacingStats()
+        self.truth: list[tuple[int, float, float]] = []     # (seq, axis, rate) per frame, for tests
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.can_frames_sent = 0
+
+    @property
+    def serial_path(self) -> str | None:
+        return self.serial_out.path if self.serial_out else None
+
+    def start(self) -> "StandIn":
+        self.arm.start()
+        self.daemon.start()
+        self._thread = threading.Thread(target=self._run, name="standin-fpga", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        self.arm.stop()
+        self.daemon.stop()
+        self.fpga_bus.shutdown()
+        self.arm_bus.shutdown()
+        if self.serial_out:
+            self.serial_out.close()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._thread.join(timeout) is None and not self._thread.is_alive()
+
+    def run_frames(self, n: int | None) -> None:
+        """Run n frames (None: until stop) in the calling thread, paced unless realtime is off."""
+        period = 1.0 / self.fps
+        start = None
+        last = None
+        k = 0
+        while (n is None or k < n) and not self._stop.is_set():
+            self.step()
+            now = time.perf_counter()
+            if start is None:
+                start = now - period          # the first frame loads compiled kernels: not late
+            if last is not None:
+                self.pacing._intervals.append(now - last)
+            last = now
+            k += 1
+            if self.options.realtime:
+                due = start + k * period
+                lateness = now - due
+                if lateness > period:
+                    self.pacing.late_frames += 1
+                    self.pacing.max_lateness_ms = max(self.pacing.max_lateness_ms, 1000 * lateness)
+                elif lateness < 0:
+                    time.sleep(-lateness)
+
+    def _run(self) -> None:
+        self.run_frames(None)
+
+    def step(self) -> None:
+        result, truth = self.sensor.step()
+        seq = result.frame_index % icd.SEQ_MODULUS
+        self.truth.append((seq, truth.axis_deg, truth.rate_dps))
+        if len(self.truth) > 100_000:
+            del self.truth[:50_000]
+        for arbitration_id, data in CanCellFrame(0, seq, tuple(result.dendrites.tolist())).encode():
+            self.fpga_bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+            self.can_frames_sent += 1
+        self._camera_state = {"gain": result.gain, "mean_pixel": result.mean_pixel, "exposure_us": EXPOSURE_US,
+                              "gain_at_limit": bool(result.flags & icd.FLAG_GAIN_AT_LIMIT)}
+        self.daemon.offer(Snapshot(seq, int(round(truth.t_s * 1e6)), result.gain, EXPOSURE_US,
+                                   self.sensor.last_frame, result.flow, tuple(result.dendrites.tolist()),
+                                   tuple(result.axon.tolist()), result.axis_deg, result.rate_dps))
+        self.pacing.frames += 1
