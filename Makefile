@@ -25,6 +25,8 @@ test: $(STAMP) lint
 bench: $(STAMP)
 	$(PY) benchmarks/bench_pipeline.py
 	$(PY) benchmarks/bench_render.py
+	$(PY) benchmarks/bench_codecs.py
+	$(PY) benchmarks/bench_links.py
 
 calibration: $(STAMP)
 	$(PY) scripts/make_calibration.py

@@ -98,3 +98,98 @@ def test_stale_serial_port_is_reopened(tmp_path):
     snap = link.stats.snapshot()
     link.stop()
     assert not snap.connected and "cannot open" in snap.status and snap.stale()
+
+
+def test_allow_list_drops_and_counts_other_senders():
+    import socket
+    from transports.codecs import encode_frame, fragment_frame, Cells
+    udp = UdpReceiver(("127.0.0.1", 0), allow={"127.0.0.2"})
+    got = []
+    udp.subscribe(got.append)
+    udp.start()
+    datagrams = fragment_frame(1, encode_frame([Cells(tuple([1.0] * 13), tuple([2.0] * 10), 5.0, 6.0)]))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for d in datagrams * 3:
+            s.sendto(d, udp.address)                # from 127.0.0.1: not on the list
+    time.sleep(0.3)
+    udp.stop()
+    assert got == [] and udp.stats.snapshot().counters["not_allowed"] == 3 * len(datagrams)
+
+
+def test_can_traffic_of_the_standin_decodes_with_the_dbc_and_the_can_link():
+    import can
+    import cantools
+    from importlib import resources
+    db = cantools.database.load_file(str(resources.files("resources") / "vs_sensor.dbc"))
+    options = StandInOptions(scene="B", motion=ConstantRotation(0.0, 40.0), serial=None, control_port=0)
+    standin = StandIn(options)
+    sniffer = can.Bus(interface="virtual", channel=standin.can_channel)
+    reader = CanReader(interface="virtual", channel=standin.can_channel)
+    cells = []
+    reader.subscribe(cells.append)
+    reader.start()
+    standin.start()
+    time.sleep(1.0)
+    standin.stop()
+    frames = []
+    while (msg := sniffer.recv(0.05)) is not None:
+        frames.append(msg)
+    sniffer.shutdown()
+    reader.stop()
+    assert len(frames) >= 7 * 200 and all(m.arbitration_id in range(0x100, 0x107) for m in frames)
+    first = next(i for i, m in enumerate(frames) if m.arbitration_id == 0x100)
+    decoded = {}
+    for m in frames[first:first + 7]:
+        decoded.update(db.decode_message(m.arbitration_id, m.data))
+    by_seq = {c.seq: c for c in cells}
+    c = by_seq[int(decoded[next(k for k in decoded if "seq" in k.lower())])]
+    vs1 = next(v for k, v in decoded.items() if k.upper().endswith("VS1"))
+    assert vs1 == pytest.approx(c.dendrites[0], abs=1 / 128)
+    snap = reader.stats.snapshot()
+    assert snap.messages == len(cells) and snap.counters.get("malformed", 0) == 0
+
+
+def test_stream_settings_are_obeyed_and_acknowledged():
+    options = StandInOptions(scene="B", serial=None, control_port=0, stream=StreamSettings(5.0, "raw", 80, 4))
+    standin = StandIn(options)
+    client = UdpControlClient(standin.daemon.control_address)
+    acks = []
+    client.subscribe(acks.append)
+    client.start()
+    standin.start()
+    client.set_stream(stream_fps=30.0, image="jpeg", flow_stride=8)
+    client.request_status()
+    time.sleep(0.5)
+    standin.stop()
+    client.stop()
+    assert standin.daemon.settings == StreamSettings(30.0, "jpeg", 80, 8)
+    assert [a.cmd for a in acks][:2] == ["set", "status"] and all(a.ok for a in acks)
+    with pytest.raises(ValueError):
+        client.set_stream(stream_fps=-1)                        # refused before it is sent
+
+
+def test_serial_port_that_vanishes_is_reported_and_retried():
+    import os
+    import tty
+    m, s = os.openpty()
+    tty.setraw(s)
+    link = SerialReader(os.ttyname(s))
+    link.start()
+    time.sleep(0.3)
+    assert link.stats.snapshot().connected
+    os.close(m)                                                 # the device goes away
+    os.close(s)
+    time.sleep(1.5)
+    snap = link.stats.snapshot()
+    link.stop()
+    assert not snap.connected
+    assert snap.counters.get("port_lost", 0) >= 1 and ("vanished" in snap.status or "cannot open" in snap.status)
+
+
+def test_nothing_from_a_wire_is_evaluated_or_unpickled():
+    from pathlib import Path
+    import transports
+    for path in Path(transports.__file__).parent.rglob("*.py"):
+        text = path.read_text()
+        for bad in ("eval(", "exec(", "pickle", "marshal", "yaml.load("):
+            assert bad not in text, f"{path.name} uses {bad}"
