@@ -9,7 +9,7 @@ import pytest
 
 from sensor_core.simulator import ConstantRotation
 from transports import icd
-from transports.codecs import CellsRecord, ControlAck, Frame, StatusRecord
+from transports.codecs import CellsRecord, ControlAck, DaemonStatus, Frame, StatusRecord
 from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
 from transports.standin import StandIn, StandInOptions
 from transports.standin.daemon import StreamSettings
@@ -23,9 +23,9 @@ def run_standin(seconds, faults=Faults(), stream_fps=20.0, control=False):
                              control_port=0, stream=StreamSettings(stream_fps, "raw", 80, 4), faults=faults)
     standin = StandIn(options)
     serial_link = SerialReader(standin.serial_path)
-    cells, status, frames, acks = [], [], [], []
+    cells, status, frames, acks, statuses = [], [], [], [], []
     serial_link.subscribe(lambda m: (cells if isinstance(m, CellsRecord) else status).append(m))
-    udp.subscribe(lambda m: frames.append(m) if isinstance(m, Frame) else None)
+    udp.subscribe(lambda m: frames.append(m) if isinstance(m, Frame) else statuses.append(m))
     client = None
     if control:
         client = UdpControlClient(standin.daemon.control_address, subscribe_port=udp.address[1])
@@ -42,11 +42,11 @@ def run_standin(seconds, faults=Faults(), stream_fps=20.0, control=False):
     standin.stop()
     for link in (serial_link, udp) + ((client,) if client else ()):
         link.stop()
-    return standin, serial_link, udp, cells, status, frames, acks
+    return standin, serial_link, udp, cells, status, frames, acks, statuses
 
 
 def test_every_record_and_frame_arrives_and_matches():
-    standin, serial_link, udp, cells, status, frames, _ = run_standin(2.5)
+    standin, serial_link, udp, cells, status, frames, _, statuses = run_standin(2.5)
     assert standin.arm.records > 600
     assert len(cells) == standin.arm.records                       # nothing lost on a clean pty
     seqs = [c.seq for c in cells]
@@ -59,6 +59,8 @@ def test_every_record_and_frame_arrives_and_matches():
     # the ARM recomputed the network from the CAN values: equal to the pipeline's within the
     # 1/128 quantisation of the dendrites and the 0.01 deg of the serial field
     assert len(frames) == standin.daemon.frames_sent
+    assert statuses and all(isinstance(m, DaemonStatus) for m in statuses)     # kind 2, once a second
+    assert statuses[-1].fields["stream_fps"] == 20.0
     f = frames[-1]
     assert f.image.pixels.shape == (240, 240) and f.flow.values.shape == (2, 60, 60)
     assert f.meta.seq in set(seqs)
@@ -69,7 +71,7 @@ def test_every_record_and_frame_arrives_and_matches():
 
 
 def test_injected_loss_is_counted():
-    standin, serial_link, udp, cells, _, frames, _ = run_standin(
+    standin, serial_link, udp, cells, _, frames, _, _ = run_standin(
         2.5, Faults(udp_loss_percent=0.5, serial_noise_percent=0.05, seed=3))
     snap_udp = udp.stats.snapshot()
     sent = standin.daemon.frames_sent
@@ -86,7 +88,7 @@ def test_injected_loss_is_counted():
 
 
 def test_subscription_and_stream_settings_over_the_control_channel():
-    standin, _, udp, _, _, frames, acks = run_standin(2.0, stream_fps=10.0, control=True)
+    standin, _, udp, _, _, frames, acks, _ = run_standin(2.0, stream_fps=10.0, control=True)
     assert any(isinstance(a, ControlAck) and a.ok and a.cmd == "subscribe" for a in acks)
     assert len(frames) >= 10                      # the daemon streamed to the subscriber only
 

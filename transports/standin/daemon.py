@@ -13,11 +13,13 @@ import cv2
 import numpy as np
 
 from .. import icd
-from ..codecs import (Cells, ControlAck, ControlError, Flow, ImageJpeg, ImageRaw, Meta, SetStream, StatusRequest,
-                      Subscribe, decode_command, encode_control_ack, encode_frame, fragment_frame)
+from ..codecs import (Cells, ControlAck, ControlError, DaemonStatus, Flow, ImageJpeg, ImageRaw, Meta, SetStream,
+                      StatusRequest, Subscribe, decode_command, encode_control_ack, encode_daemon_status, encode_frame,
+                      fragment_frame)
 from .faults import FaultInjector
 
 SUBSCRIPTION_TIMEOUT_S = 5.0        # SPEC 4.3: stop 5 s after the last subscribe
+STATUS_PERIOD_S = 1.0               # a kind-2 status datagram to every destination once a second
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,8 @@ class CameraDaemon:
 
     def _run(self) -> None:
         next_send = time.monotonic()
+        next_status = next_send + STATUS_PERIOD_S
+        started = next_send
         while not self._stop.is_set():
             timeout = max(0.0, next_send - time.monotonic())
             ready, _, _ = select.select([self.sock], [], [], min(timeout, 0.1))
@@ -103,6 +107,16 @@ class CameraDaemon:
             with self._lock:
                 snapshot = self._latest
             dests = self.destinations(now)
+            if now >= next_status:
+                next_status += STATUS_PERIOD_S
+                status = encode_daemon_status(DaemonStatus({**self._settings_dict(), "frames_sent": self.frames_sent,
+                                                            "subscribers": len(self.subscribers),
+                                                            "uptime_s": round(now - started, 1)}))
+                for dest in dests:
+                    try:
+                        self.sock.sendto(status, dest)
+                    except OSError:
+                        self.send_errors += 1
             if snapshot is None or not dests:
                 continue
             self._send_frame(snapshot, dests)
