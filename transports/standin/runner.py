@@ -119,6 +119,7 @@ class StandIn:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.can_frames_sent = 0
+        self.on_truth = None                    # optional callback(seq, axis_deg, rate_dps) per frame
 
     @property
     def serial_path(self) -> str | None:
@@ -176,6 +177,8 @@ class StandIn:
         result, truth = self.sensor.step()
         seq = result.frame_index % icd.SEQ_MODULUS
         self.truth.append((seq, truth.axis_deg, truth.rate_dps))
+        if self.on_truth is not None:
+            self.on_truth(seq, truth.axis_deg, truth.rate_dps)
         if len(self.truth) > 100_000:
             del self.truth[:50_000]
         for arbitration_id, data in CanCellFrame(0, seq, tuple(result.dendrites.tolist())).encode():

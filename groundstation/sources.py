@@ -1,0 +1,128 @@
+"""Sources of data for the monitor: live links, or the simulated sensor on the same links.
+
+Every source owns its links (and, when simulated, the stand-in), connects them to a DataHub and
+stops them. The simulated source runs `transports.standin` on loopback UDP and a pty, so the
+monitor's receive path is the very one it uses with the real sensor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from sensor_core.simulator import AxisSteps, ConstantRotation, MotionProfile
+from transports import icd
+from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
+from transports.standin import StandIn, StandInOptions
+from transports.standin.daemon import StreamSettings
+from transports.standin.faults import Faults
+
+from .hub import DataHub
+
+SIMULATED_BIND = "127.0.0.1"
+LIVE_BIND = "0.0.0.0"
+
+
+@dataclass
+class LiveConfig:
+    udp: tuple[str, int] | None = (LIVE_BIND, icd.GS_PORT)
+    serial: str | None = None
+    can: tuple[str, str] | None = None
+    daemon: tuple[str, int] | None = None        # control port of the camera daemon, to subscribe
+    allow: set[str] | None = None
+
+
+@dataclass
+class SimulatedConfig:
+    scene: str = "A"
+    seed: int = 0
+    motion: MotionProfile = field(default_factory=lambda: AxisSteps((-45.0, -15.0, 15.0, 45.0), 3.0, 60.0))
+    stream_fps: float = 30.0
+    faults: Faults = field(default_factory=Faults)
+
+
+class Source:
+    kind = "source"
+
+    def __init__(self, hub: DataHub):
+        self.hub = hub
+        self.links: list = []
+        self.control: UdpControlClient | None = None
+        self.standin: StandIn | None = None
+
+    def _add(self, link, on_message) -> None:
+        link.subscribe(on_message)
+        self.links.append(link)
+        self.hub.links[link.name] = link
+
+    def start(self) -> "Source":
+        for link in self.links:
+            link.start()
+        if self.standin is not None:
+            self.standin.start()
+        return self
+
+    def stop(self) -> None:
+        if self.standin is not None:
+            self.standin.stop()
+        for link in self.links:
+            link.stop()
+
+    def describe(self) -> str:
+        return self.kind
+
+
+class LiveSource(Source):
+    kind = "live"
+
+    def __init__(self, hub: DataHub, config: LiveConfig):
+        super().__init__(hub)
+        self.config = config
+        if config.udp:
+            udp = UdpReceiver(config.udp, allow=config.allow)
+            self._add(udp, hub.on_udp)
+            if config.daemon:
+                self.control = UdpControlClient(config.daemon, subscribe_port=udp.address[1])
+                self._add(self.control, hub.on_udp)
+        if config.serial:
+            self._add(SerialReader(config.serial), hub.on_serial)
+        if config.can:
+            self._add(CanReader(*config.can), lambda m: None)
+
+    def describe(self) -> str:
+        parts = []
+        if self.config.udp:
+            parts.append(f"UDP {self.config.udp[0]}:{self.config.udp[1]}")
+        if self.config.serial:
+            parts.append(f"serial {self.config.serial}")
+        if self.config.can:
+            parts.append(f"CAN {self.config.can[0]}:{self.config.can[1]}")
+        return "live: " + ", ".join(parts)
+
+
+class SimulatedSource(Source):
+    """The stand-in on loopback: CELLS over a pty, frames over UDP (subscribed on the control port),
+    the CAN link listening to the stand-in's virtual bus, and the simulator's truth."""
+
+    kind = "simulated"
+
+    def __init__(self, hub: DataHub, config: SimulatedConfig):
+        super().__init__(hub)
+        self.config = config
+        udp = UdpReceiver((SIMULATED_BIND, 0))
+        self._add(udp, hub.on_udp)
+        self.standin = StandIn(StandInOptions(scene=config.scene, seed=config.seed, motion=config.motion,
+                                              serial="pty", udp_targets=[], control_port=0,
+                                              stream=StreamSettings(config.stream_fps, "raw", 80, 4),
+                                              faults=config.faults))
+        self.standin.on_truth = hub.on_truth
+        self._add(SerialReader(self.standin.serial_path), hub.on_serial)
+        self._add(CanReader(interface="virtual", channel=self.standin.can_channel), lambda m: None)
+        self.control = UdpControlClient(self.standin.daemon.control_address, subscribe_port=udp.address[1])
+        self._add(self.control, hub.on_udp)
+
+    def describe(self) -> str:
+        return f"simulated: scene {self.config.scene}, serial {self.standin.serial_path}"
+
+
+def constant_motion(axis_deg: float, rate_dps: float) -> MotionProfile:
+    return ConstantRotation(axis_deg, rate_dps)
