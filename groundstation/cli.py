@@ -1,12 +1,15 @@
 """Command line of the ground station (entry point `groundstation`).
 
-Until the desktop monitor lands, `groundstation --simulate` runs the terminal monitor of the
-simulated sensor.
+    groundstation [monitor] --simulate | --udp HOST:PORT | --serial PORT | --can IF:CH  [options]
+    groundstation console [--scene A] [--axis 20] [--rate 60]     # terminal monitor, no Qt
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import os
 import sys
 
 
@@ -33,14 +36,45 @@ def _axis(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     from sensor_core.scenes import SCENE_NAMES
     ap = argparse.ArgumentParser(prog="groundstation", description="Ground station of the VS ego-rotation sensor.")
-    ap.add_argument("--simulate", action="store_true", help="run the built-in simulated sensor (terminal monitor)")
-    ap.add_argument("--scene", default="A", help=f"simulated scene, one of {', '.join(SCENE_NAMES)} (default A)")
-    ap.add_argument("--seed", type=int, default=0, help="scene and noise seed (default 0)")
-    ap.add_argument("--axis", type=_axis, default=20.0, help="rotation axis azimuth, deg (default 20)")
-    ap.add_argument("--rate", type=float, default=60.0, help="rotation rate, deg/s, signed (default 60)")
-    ap.add_argument("--steps", action="store_true", help="step the axis through -60..60 deg every 2 s")
-    ap.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds")
+    ap.add_argument("command", nargs="?", default="monitor", choices=("monitor", "console"),
+                    help="monitor: the desktop window (default); console: the terminal monitor")
+    src = ap.add_argument_group("source (monitor: --simulate, or any of --udp/--serial/--can)")
+    src.add_argument("--simulate", action="store_true", help="run the built-in simulated sensor on loopback links")
+    src.add_argument("--udp", metavar="HOST:PORT", help="receive camera frames (live: 0.0.0.0:5005)")
+    src.add_argument("--serial", metavar="PORT", help="read CELLS from a serial port or pyserial URL")
+    src.add_argument("--can", metavar="IF:CH", help="listen to the FPGA's CAN frames (python-can interface:channel)")
+    src.add_argument("--daemon", metavar="HOST:PORT", help="camera daemon control port to subscribe to (e.g. 192.168.1.10:5006)")
+    src.add_argument("--allow", metavar="IP[,IP]", help="accept UDP only from these senders")
+    sim = ap.add_argument_group("simulated sensor")
+    sim.add_argument("--scene", default="A", help=f"one of {', '.join(SCENE_NAMES)} (default A)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--axis", type=_axis, default=None, help="constant rotation axis, deg (default: steps -45..45)")
+    sim.add_argument("--rate", type=float, default=60.0, help="rotation rate, deg/s (default 60)")
+    sim.add_argument("--steps", action="store_true", help="console: step the axis through -60..60 deg every 2 s")
+    sim.add_argument("--udp-loss", type=float, default=0.0, help="simulated: drop this %% of UDP datagrams")
+    out = ap.add_argument_group("tests and documentation")
+    out.add_argument("--screenshot", metavar="FILE", help="save a PNG of the whole window before quitting")
+    out.add_argument("--quit-after", type=_positive, metavar="SECONDS", help="quit after this many seconds")
+    out.add_argument("--stats", metavar="FILE", help="write redraw, link and latency figures as JSON on exit")
+    out.add_argument("--duration", type=_positive, default=None, help="console: stop after this many seconds")
     return ap
+
+
+def _no_display() -> bool:
+    platform = os.environ.get("QT_QPA_PLATFORM", "")
+    if platform and platform != "xcb" and platform != "wayland":
+        return False                                   # offscreen, minimal, vnc...: the user chose
+    return not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _json_safe(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,10 +83,53 @@ def main(argv: list[str] | None = None) -> int:
     from sensor_core.scenes import SCENE_NAMES
     if args.scene not in SCENE_NAMES:
         ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
-    if not args.simulate:
-        ap.error("only --simulate is available so far (the live monitor comes with the GUI)")
-    from .console import run_console
-    return run_console(args.scene, args.seed, args.axis, args.rate, args.steps, args.duration)
+    if args.command == "console":
+        from .console import run_console
+        return run_console(args.scene, args.seed, 20.0 if args.axis is None else args.axis, args.rate, args.steps,
+                           args.duration)
+    if not (args.simulate or args.udp or args.serial or args.can):
+        ap.error("choose a source: --simulate, or --udp HOST:PORT / --serial PORT / --can IF:CH for the live sensor")
+    if args.simulate and (args.udp or args.serial or args.can):
+        ap.error("--simulate runs its own links; do not combine it with --udp, --serial or --can")
+    if _no_display():
+        print("groundstation: no display here; run it under a virtual screen (xvfb-run -a groundstation --simulate), "
+              "or offscreen with QT_QPA_PLATFORM=offscreen and --screenshot, or use the terminal monitor "
+              "(groundstation console).", file=sys.stderr)
+        return 1
+    source_args = _source_config(args, ap)
+    from .monitor import run_monitor
+    stats = run_monitor(source_args, screenshot=args.screenshot, quit_after=args.quit_after)
+    if stats is None:
+        return 1
+    if args.stats:
+        try:
+            with open(args.stats, "w") as fh:
+                json.dump(_json_safe(stats), fh, indent=1)
+        except OSError as exc:
+            print(f"groundstation: cannot write --stats {args.stats}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
+    return 0
+
+
+def _source_config(args, ap):
+    from sensor_core.simulator import ConstantRotation
+    from transports.links.can_link import parse_can
+    from transports.links.udp import parse_host_port
+    from transports.standin.faults import Faults
+
+    from .sources import LIVE_BIND, LiveConfig, SimulatedConfig
+    try:
+        if args.simulate:
+            cfg = SimulatedConfig(scene=args.scene, seed=args.seed, faults=Faults(udp_loss_percent=args.udp_loss))
+            if args.axis is not None:
+                cfg.motion = ConstantRotation(args.axis, args.rate)
+            return cfg
+        return LiveConfig(udp=parse_host_port(args.udp, default_host=LIVE_BIND) if args.udp else None,
+                          serial=args.serial, can=parse_can(args.can) if args.can else None,
+                          daemon=parse_host_port(args.daemon) if args.daemon else None,
+                          allow=set(a.strip() for a in args.allow.split(",")) if args.allow else None)
+    except ValueError as exc:
+        ap.error(str(exc))
 
 
 if __name__ == "__main__":

@@ -50,7 +50,8 @@ class ArmStage:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(2.0)
+        if self._thread.is_alive():
+            self._thread.join(2.0)
 
     def _send(self, packet: bytes) -> None:
         try:

@@ -78,7 +78,8 @@ class CameraDaemon:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(2.0)
+        if self._thread.is_alive():
+            self._thread.join(2.0)
         self.sock.close()
 
     def offer(self, snapshot: Snapshot) -> None:

@@ -90,8 +90,10 @@ class SerialOut:
         if self.master is not None:
             os.close(self.master)
             os.close(self._slave)
+            self.master = None
         if self.port is not None:
             self.port.close()
+            self.port = None
 
 
 class StandIn:
@@ -133,6 +135,10 @@ class StandIn:
         return self
 
     def stop(self) -> None:
+        """Stops every stage; calling it again does nothing."""
+        if getattr(self, "_stopped", False):
+            return
+        self._stopped = True
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)

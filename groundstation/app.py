@@ -1,0 +1,258 @@
+"""The desktop monitor: live camera image with the flow overlaid, VS responses with the
+zero-crossing, axis and rate strip charts, the axis dial, link health, stream controls.
+
+Threads: the links' workers receive and decode into the DataHub; this window redraws from a
+60 Hz QTimer with the newest data and never receives one signal per record.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from transports.codecs import ImageJpeg, ImageRaw
+
+from .hub import DataHub, percentile
+from .widgets import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts
+
+REDRAW_INTERVAL_MS = 16              # ~60 Hz
+LINK_PANEL_PERIOD_S = 0.2
+SETTINGS_ORG, SETTINGS_APP = "vs-groundstation", "monitor"
+DEFAULT_SIZE = (1280, 800)
+
+
+class MonitorWindow(QtWidgets.QMainWindow):
+    def __init__(self, hub: DataHub, source=None, settings: QtCore.QSettings | None = None):
+        super().__init__()
+        self.hub = hub
+        self.source = source
+        self.settings = settings if settings is not None else QtCore.QSettings(SETTINGS_ORG, SETTINGS_APP)
+        self.setWindowTitle("VS ego-rotation ground station")
+        self.setObjectName("MonitorWindow")
+        self.paused = False
+        self.started = time.monotonic()
+        self.thread_cpu_start = time.thread_time()     # CPU time of the GUI thread alone
+        self.redraws = 0
+        self.redraw_seconds = 0.0
+        self.latencies_ms: list[float] = []
+        self.frame_latencies_ms: list[float] = []
+        self.frames_shown = 0
+        self._last_links = 0.0
+        self._last_seq = None
+        self._build()
+        self._restore()
+        self.timer = QtCore.QTimer(self)
+        self.timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
+        self.timer.timeout.connect(self.redraw)
+        self.timer.start(REDRAW_INTERVAL_MS)
+
+    # --- layout ------------------------------------------------------------------------------
+    def _dock(self, title: str, widget: QtWidgets.QWidget, area) -> QtWidgets.QDockWidget:
+        dock = QtWidgets.QDockWidget(title, self)
+        dock.setObjectName(title.replace(" ", "_"))
+        dock.setWidget(widget)
+        self.addDockWidget(area, dock)
+        return dock
+
+    def _build(self) -> None:
+        Right, Bottom, Left = (QtCore.Qt.DockWidgetArea.RightDockWidgetArea, QtCore.Qt.DockWidgetArea.BottomDockWidgetArea,
+                               QtCore.Qt.DockWidgetArea.LeftDockWidgetArea)
+        self.camera = CameraView()
+        self.setCentralWidget(self.camera)
+        self.profile = ProfilePlot()
+        self.strips = StripCharts()
+        self.dial = AxisDial()
+        self.links = LinkPanel()
+        self.controls = self._build_controls()
+        self.profile_dock = self._dock("VS responses", self.profile, Right)
+        self.dial_dock = self._dock("Axis dial", self.dial, Right)
+        self.strips_dock = self._dock("Axis and rate", self.strips, Bottom)
+        self.links_dock = self._dock("Links", self.links, Bottom)
+        self.controls_dock = self._dock("Controls", self.controls, Left)
+        self.resize(*DEFAULT_SIZE)
+        self.clock_label = QtWidgets.QLabel()
+        self.source_label = QtWidgets.QLabel(self.source.describe() if self.source else "no source")
+        self.fps_label = QtWidgets.QLabel()
+        bar = self.statusBar()
+        bar.addWidget(self.clock_label)
+        bar.addWidget(self.source_label, 1)
+        bar.addPermanentWidget(self.fps_label)
+        self._build_menu()
+
+    def _build_controls(self) -> QtWidgets.QWidget:
+        w = QtWidgets.QWidget()
+        form = QtWidgets.QFormLayout(w)
+        self.stream_fps = QtWidgets.QDoubleSpinBox(minimum=0.5, maximum=350.0, value=30.0, decimals=1)
+        self.image_mode = QtWidgets.QComboBox()
+        self.image_mode.addItems(["raw", "jpeg"])
+        self.flow_stride = QtWidgets.QSpinBox(minimum=1, maximum=32, value=4)
+        apply = QtWidgets.QPushButton("Send to camera")
+        apply.clicked.connect(self.send_stream_settings)
+        self.arrow_stride = QtWidgets.QSpinBox(minimum=1, maximum=16, value=1)
+        self.arrow_stride.valueChanged.connect(lambda v: setattr(self.camera, "arrow_stride", v))
+        self.arrow_scale = QtWidgets.QDoubleSpinBox(minimum=0.0, maximum=1e6, value=0.0, decimals=3)
+        self.arrow_scale.setSpecialValueText("auto")
+        self.arrow_scale.valueChanged.connect(self._set_arrow_scale)
+        self.colour = QtWidgets.QCheckBox("colour by magnitude")
+        self.colour.toggled.connect(lambda on: setattr(self.camera, "colour_by_magnitude", on))
+        self.fields = QtWidgets.QCheckBox("receptive fields")
+        self.fields.toggled.connect(lambda on: setattr(self.camera, "show_fields", on))
+        self.dendrites = QtWidgets.QCheckBox("dendrites instead of axons")
+        self.dendrites.toggled.connect(lambda on: setattr(self.profile, "mode", "dendrites" if on else "axon"))
+        self.pause_button = QtWidgets.QPushButton("Pause (Space)")
+        self.pause_button.setCheckable(True)
+        self.pause_button.toggled.connect(self.set_paused)
+        snap = QtWidgets.QPushButton("Snapshot PNG (Ctrl+S)")
+        snap.clicked.connect(lambda: self.snapshot())
+        form.addRow(QtWidgets.QLabel("<b>Camera stream</b>"))
+        form.addRow("frames/s", self.stream_fps)
+        form.addRow("image", self.image_mode)
+        form.addRow("flow stride", self.flow_stride)
+        form.addRow(apply)
+        form.addRow(QtWidgets.QLabel("<b>Display</b>"))
+        form.addRow("arrow stride", self.arrow_stride)
+        form.addRow("arrow scale", self.arrow_scale)
+        form.addRow(self.colour)
+        form.addRow(self.fields)
+        form.addRow(self.dendrites)
+        form.addRow(self.pause_button)
+        form.addRow(snap)
+        return w
+
+    def _build_menu(self) -> None:
+        menu = self.menuBar().addMenu("&View")
+        for dock in (self.profile_dock, self.dial_dock, self.strips_dock, self.links_dock, self.controls_dock):
+            menu.addAction(dock.toggleViewAction())
+        shortcuts = [("Space", lambda: self.pause_button.toggle()), ("Ctrl+S", lambda: self.snapshot()),
+                     ("F", lambda: self.fields.toggle()), ("C", lambda: self.colour.toggle()),
+                     ("D", lambda: self.dendrites.toggle()), ("Ctrl+Q", self.close)]
+        for key, slot in shortcuts:
+            action = QtGui.QAction(self)
+            action.setShortcut(QtGui.QKeySequence(key))
+            action.triggered.connect(slot)
+            self.addAction(action)
+
+    def _set_arrow_scale(self, value: float) -> None:
+        self.camera.auto_scale = value == 0.0
+        if value:
+            self.camera.arrow_scale = value
+
+    def _restore(self) -> None:
+        geometry = self.settings.value("geometry")
+        state = self.settings.value("state")
+        if geometry is not None:
+            self.restoreGeometry(geometry)
+        if state is not None:
+            self.restoreState(state)
+
+    def closeEvent(self, event) -> None:
+        self.timer.stop()
+        self.settings.setValue("geometry", self.saveGeometry())
+        self.settings.setValue("state", self.saveState())
+        super().closeEvent(event)
+
+    # --- actions -------------------------------------------------------------------------------
+    def set_paused(self, paused: bool) -> None:
+        self.paused = paused
+
+    def send_stream_settings(self) -> None:
+        control = getattr(self.source, "control", None)
+        if control is None:
+            self.statusBar().showMessage("no camera daemon to send settings to", 3000)
+            return
+        try:
+            control.set_stream(stream_fps=float(self.stream_fps.value()), image=self.image_mode.currentText(),
+                               flow_stride=int(self.flow_stride.value()))
+            self.statusBar().showMessage("stream settings sent", 2000)
+        except (ValueError, OSError) as exc:
+            self.statusBar().showMessage(f"stream settings not sent: {exc}", 5000)
+
+    def snapshot(self, path: str | Path | None = None) -> Path | None:
+        if path is None:
+            path = Path.cwd() / time.strftime("groundstation-%Y%m%d-%H%M%S.png")
+        path = Path(path)
+        ok = self.grab().save(str(path))
+        self.statusBar().showMessage(f"saved {path}" if ok else f"could not save {path}", 4000)
+        return path if ok else None
+
+    # --- the redraw loop ------------------------------------------------------------------------
+    def redraw(self) -> None:
+        t0 = time.perf_counter()
+        now = self.hub.clock()
+        if not self.paused:
+            self._draw_frame(now)
+            self._draw_cells(now)
+        if now - self._last_links >= LINK_PANEL_PERIOD_S:
+            self._last_links = now
+            self.links.show(self.hub.link_snapshots())
+            elapsed = now - self.started
+            self.clock_label.setText(f"session {int(elapsed // 3600):02d}:{int(elapsed % 3600 // 60):02d}:{elapsed % 60:04.1f}")
+            fps = self.redraws / self.redraw_seconds_window() if self.redraws else 0.0
+            self.fps_label.setText(f"{fps:4.0f} redraws/s  dropped frames {self.hub.frames.dropped}")
+        self.redraws += 1
+        self.redraw_seconds += time.perf_counter() - t0
+
+    def redraw_seconds_window(self) -> float:
+        return max(time.monotonic() - self.started, 1e-6)
+
+    def _draw_frame(self, now: float) -> None:
+        received = self.hub.frames.take()
+        if received is None:
+            return
+        frame = received.frame
+        image = None
+        if isinstance(frame.image, ImageRaw):
+            image = frame.image.pixels
+        elif isinstance(frame.image, ImageJpeg):
+            decoded = cv2.imdecode(np.frombuffer(frame.image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+            image = decoded if decoded is not None else None
+        flow = frame.flow.values if frame.flow is not None else None
+        self.camera.show(image, flow, frame.flow.stride if frame.flow is not None else 1)
+        self.frames_shown += 1
+        self.frame_latencies_ms.append(1000.0 * (self.hub.clock() - received.t_rx))
+
+    def _draw_cells(self, now: float) -> None:
+        rows = self.hub.history()
+        if not rows.size:
+            return
+        last = rows[-1]
+        if self._last_seq == int(last["seq"]) and rows.size > 1:
+            return                                  # nothing new since the last redraw
+        self._last_seq = int(last["seq"])
+        from sensor_core.estimator import FLAG_AXIS_VALID, zero_crossing
+        crossing = zero_crossing(last["axon"].astype(np.float64)).azimuth_deg
+        valid = bool(last["flags"] & FLAG_AXIS_VALID)
+        reason = "" if valid else "no valid estimate"
+        self.profile.show(last["axon"], last["dendrites"], crossing, float(last["axis"]), float(last["rate"]), reason)
+        truth = self.hub.truth_history()
+        t = rows["t_rx"] - now
+        if truth.size:
+            self.strips.show(t, rows["axis"], rows["rate"], truth["t_rx"] - now, truth["axis"], truth["rate"])
+            truth_axis = float(truth["axis"][-1])
+        else:
+            self.strips.show(t, rows["axis"], rows["rate"])
+            truth_axis = None
+        self.dial.show(float(last["axis"]), float(last["rate"]), valid, truth_axis)
+        self.latencies_ms.append(1000.0 * (self.hub.clock() - float(last["t_rx"])))
+
+    # --- figures for --stats and the benchmark -----------------------------------------------------
+    def stats(self) -> dict:
+        elapsed = max(time.monotonic() - self.started, 1e-6)
+        snaps = {s.name: {"messages_per_s": s.messages_per_s, "bytes_per_s": s.bytes_per_s,
+                          "loss_percent": s.loss_percent, "last_seen_age_s": s.last_seen_age_s,
+                          "counters": s.counters} for s in self.hub.link_snapshots()}
+        lat = self.latencies_ms[20:] or self.latencies_ms
+        return {"redraw_fps": self.redraws / elapsed, "redraw_ms_mean": 1000 * self.redraw_seconds / max(self.redraws, 1),
+                "gui_busy_fraction": self.redraw_seconds / elapsed,
+                "gui_thread_cpu_fraction": (time.thread_time() - self.thread_cpu_start) / elapsed,
+                "links": snaps,
+                "latency_ms": {"median": percentile(lat, 50), "p95": percentile(lat, 95),
+                               "frame_median": percentile(self.frame_latencies_ms, 50)},
+                "frames_shown": self.frames_shown, "dropped_display_frames": self.hub.frames.dropped,
+                "elapsed_s": elapsed}

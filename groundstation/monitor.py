@@ -1,0 +1,48 @@
+"""Starts a source and the monitor window in one QApplication; used by the command line."""
+
+from __future__ import annotations
+
+import sys
+
+from PySide6 import QtCore, QtWidgets
+
+from .app import MonitorWindow
+from .hub import DataHub
+from .sources import LiveConfig, LiveSource, SimulatedConfig, SimulatedSource
+
+
+def open_source(hub: DataHub, config):
+    return SimulatedSource(hub, config) if isinstance(config, SimulatedConfig) else LiveSource(hub, config)
+
+
+def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = None,
+                quit_after: float | None = None) -> dict | None:
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    hub = DataHub()
+    try:
+        source = open_source(hub, config)
+    except ValueError as exc:
+        print(f"groundstation: {exc}", file=sys.stderr)
+        return None
+    source.start()
+    window = MonitorWindow(hub, source)
+    window.show()
+    result: dict = {}
+
+    def finish():
+        if screenshot:
+            if window.snapshot(screenshot) is None:
+                print(f"groundstation: could not write the screenshot {screenshot}", file=sys.stderr)
+        result.update(window.stats())
+        window.close()
+        app.quit()
+
+    if quit_after:
+        QtCore.QTimer.singleShot(int(quit_after * 1000), finish)
+    app.aboutToQuit.connect(lambda: result or result.update(window.stats()))
+    try:
+        app.exec()
+    finally:
+        source.stop()
+    window.deleteLater()
+    return result

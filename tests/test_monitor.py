@@ -1,0 +1,85 @@
+"""The monitor window on the simulated sensor, offscreen: it starts, fills its views from the real
+receive path, follows the axis, shows link loss and staleness, and takes a non-blank screenshot.
+pytest-qt fails any test in which an exception reaches the event loop."""
+
+import numpy as np
+import pytest
+from PySide6 import QtCore
+
+from groundstation.app import MonitorWindow
+from groundstation.hub import DataHub
+from groundstation.sources import SimulatedConfig, SimulatedSource
+from sensor_core.simulator import AxisSteps
+from transports.standin.faults import Faults
+
+
+@pytest.fixture
+def monitor(qtbot, tmp_path):
+    made = []
+
+    def make(config: SimulatedConfig):
+        hub = DataHub()
+        source = SimulatedSource(hub, config).start()
+        settings = QtCore.QSettings(str(tmp_path / "monitor.ini"), QtCore.QSettings.Format.IniFormat)
+        window = MonitorWindow(hub, source, settings)
+        qtbot.addWidget(window)
+        window.show()
+        made.append((window, source))
+        return window, source
+
+    yield make
+    for window, source in made:
+        window.close()
+        source.stop()
+
+
+def test_window_fills_from_the_simulated_sensor_within_3_s(monitor, qtbot):
+    window, _ = monitor(SimulatedConfig(scene="B"))
+    qtbot.waitUntil(lambda: window.frames_shown > 0 and window.hub.cells.count > 100, timeout=3000)
+    qtbot.waitUntil(lambda: np.isfinite(window.profile.marker_x), timeout=3000)
+    assert window.camera.arrow_count > 0
+    assert window.redraws > 10
+
+
+def test_zero_crossing_marker_follows_the_axis_when_it_steps(monitor, qtbot):
+    window, _ = monitor(SimulatedConfig(scene="B", motion=AxisSteps((-45.0, 45.0), 1.5, 60.0)))
+    centre = 5.5                                    # cell index of the forward direction
+    def truth_axis():
+        t = window.hub.truth.last(1)
+        return float(t["axis"][0]) if t.size else None
+    qtbot.waitUntil(lambda: truth_axis() == -45.0 and window.profile.marker_x < centre - 1.5, timeout=4000)
+    qtbot.waitUntil(lambda: truth_axis() == 45.0 and window.profile.marker_x > centre + 1.5, timeout=4000)
+
+
+def test_link_panel_shows_loss_and_staleness(monitor, qtbot):
+    window, source = monitor(SimulatedConfig(scene="B", faults=Faults(udp_loss_percent=2.0, seed=1)))
+    qtbot.waitUntil(lambda: window.links.row_state("udp") == "bad" and window.links.row_state("serial") == "ok",
+                    timeout=4000)
+    source.stop()                                   # the sensor goes quiet
+    qtbot.waitUntil(lambda: window.links.row_state("serial") == "bad", timeout=3000)
+
+
+def test_screenshot_is_not_blank(monitor, qtbot, tmp_path):
+    window, _ = monitor(SimulatedConfig(scene="A"))
+    qtbot.waitUntil(lambda: window.frames_shown > 2, timeout=3000)
+    path = window.snapshot(tmp_path / "shot.png")
+    assert path is not None and path.stat().st_size > 10_000
+    image = window.grab().toImage()
+    values = np.array([image.pixelColor(x, y).value() for x in range(0, image.width(), 17)
+                       for y in range(0, image.height(), 17)])
+    assert values.std() > 10 and len(set(values.tolist())) > 20
+
+
+def test_layout_is_saved_and_restored(qtbot, tmp_path):
+    settings = QtCore.QSettings(str(tmp_path / "layout.ini"), QtCore.QSettings.Format.IniFormat)
+    hub = DataHub()
+    w = MonitorWindow(hub, None, settings)
+    qtbot.addWidget(w)
+    w.show()
+    w.links_dock.hide()
+    w.close()
+    w2 = MonitorWindow(hub, None, settings)
+    qtbot.addWidget(w2)
+    w2.show()
+    assert not w2.links_dock.isVisible() and w2.profile_dock.isVisible()
+    w2.close()

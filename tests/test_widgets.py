@@ -1,0 +1,329 @@
+"""The monitor's display widgets, offscreen: they build, take data through show(), draw what the data
+says (arrow count and direction, marker position, gaps, row colours) and render non-blank.
+Assertions are on content, never on exact pixels (../shared/NOTES.md)."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from PySide6 import QtCore, QtGui
+
+from groundstation.widgets import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts, crossing_to_index
+from sensor_core.geometry import IMAGE_SIZE, N_VS, VS_CENTRES_DEG, circle_mask
+
+
+def _make(qtbot, cls, w=None, h=None, **kwargs):
+    widget = cls(**kwargs)
+    qtbot.addWidget(widget)
+    if w is not None:
+        widget.resize(w, h)
+    widget.show()                      # no arguments: QWidget.show()
+    qtbot.waitExposed(widget)
+    return widget
+
+
+def _colours(widget) -> np.ndarray:
+    """(h, w, 3) uint8 RGB of the widget as rendered."""
+    image = widget.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
+    w, h, bpl = image.width(), image.height(), image.bytesPerLine()
+    return np.frombuffer(image.constBits(), np.uint8, count=h * bpl).reshape(h, bpl)[:, :3 * w].reshape(h, w, 3).copy()
+
+
+def _uniform_flow(h=60, w=60, right=1.0, down=0.0):
+    flow = np.zeros((2, h, w), np.float32)
+    flow[0], flow[1] = right, down
+    return flow
+
+
+def _expected_samples(h, w, stride, n):
+    inside = circle_mask()
+    return sum(1 for i in range(0, h, n) for j in range(0, w, n)
+               if i * stride < IMAGE_SIZE and j * stride < IMAGE_SIZE and inside[i * stride, j * stride])
+
+
+def _arrow_points(cam: CameraView):
+    x, y = cam.arrow_curves()[0].getData()
+    return x.reshape(-1, 6), y.reshape(-1, 6)
+
+
+# --- CameraView ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("arrow_stride", [1, 2, 3])
+def test_camera_draws_three_segments_per_sample_inside_the_circle(qtbot, arrow_stride):
+    cam = _make(qtbot, CameraView, 400, 420, arrow_stride=arrow_stride)
+    cam.show(None, _uniform_flow(), 4)
+    expected = _expected_samples(60, 60, 4, arrow_stride)
+    assert 0 < expected < (60 // arrow_stride + 1) ** 2
+    assert cam.arrow_count == 3 * expected
+    x, _ = _arrow_points(cam)
+    assert len(x) == expected
+    starts = np.hypot(x[:, 0] - 0.5 - 119.5, _arrow_points(cam)[1][:, 0] - 0.5 - 119.5)
+    assert starts.max() <= 120.0
+
+
+def test_camera_arrows_point_along_the_flow(qtbot):
+    cam = _make(qtbot, CameraView, 400, 420, arrow_stride=2)
+    cam.show(None, _uniform_flow(right=1.0), 4)
+    x, y = _arrow_points(cam)
+    assert np.all(x[:, 1] > x[:, 0]) and np.allclose(y[:, 1], y[:, 0])     # shaft to the right
+    assert np.all(x[:, 3] < x[:, 1]) and np.all(x[:, 5] < x[:, 1])         # head behind the tip
+    assert np.all(y[:, 3] != y[:, 5])                                      # ... on both sides
+    assert np.all(x[:, 2] == x[:, 1]) and np.all(x[:, 4] == x[:, 1])       # head starts at the tip
+    cam.show(None, _uniform_flow(right=0.0, down=2.0), 4)
+    x, y = _arrow_points(cam)
+    assert np.all(y[:, 1] > y[:, 0]) and np.allclose(x[:, 1], x[:, 0])     # downward = +row = +y
+
+
+def test_camera_arrow_positions_and_scales(qtbot):
+    cam = _make(qtbot, CameraView, 400, 420, arrow_stride=2, auto_scale=False, arrow_scale=5.0)
+    cam.show(None, _uniform_flow(right=1.5), 4)
+    x, y = _arrow_points(cam)
+    assert np.allclose(x[:, 1] - x[:, 0], 7.5)                            # 5 px per flow unit
+    # sample (i, j) starts at the centre of pixel (row 4i, col 4j)
+    assert np.allclose((x[:, 0] - 0.5) % 8, 0) and np.allclose((y[:, 0] - 0.5) % 8, 0)
+    cam.auto_scale = True                                                  # redraws the last flow
+    x, _ = _arrow_points(cam)
+    assert np.allclose(x[:, 1] - x[:, 0], 2 * 4 * 2)                       # 98th pct = 2 display strides
+    # tiny, NaN and zero vectors are skipped; no NaN reaches the curve
+    flow = _uniform_flow(right=1.0)
+    flow[:, 10:20] = np.nan
+    flow[:, 30:40] = 0.0
+    flow[0, 40:50] = 1e-9
+    cam.show(None, flow, 4)
+    x, y = _arrow_points(cam)
+    assert np.isfinite(x).all() and np.isfinite(y).all()
+    kept = sum(1 for i in range(0, 60, 2) for j in range(0, 60, 2)
+               if circle_mask()[4 * i, 4 * j] and not (10 <= i < 20 or 30 <= i < 50))
+    assert cam.arrow_count == 3 * kept
+    cam.show(None, None, 4)
+    assert cam.arrow_count == 0 and len(cam.arrow_curves()[0].getData()[0]) == 0
+    cam.show(None, np.zeros((2, 60, 60)), 4)                              # all still: nothing, no error
+    assert cam.arrow_count == 0
+
+
+def test_camera_accepts_opencv_layout_and_other_strides(qtbot):
+    cam = _make(qtbot, CameraView, 300, 320, arrow_stride=1)
+    flow = np.zeros((30, 30, 2), np.float32)
+    flow[..., 1] = -1.0                                                    # upward
+    cam.show(None, flow, 8)
+    assert cam.arrow_count == 3 * _expected_samples(30, 30, 8, 1)
+    x, y = _arrow_points(cam)
+    assert np.all(y[:, 1] < y[:, 0])
+
+
+def test_camera_colour_by_magnitude_uses_a_fixed_set_of_items(qtbot):
+    cam = _make(qtbot, CameraView, 400, 420, arrow_stride=2, auto_scale=False, arrow_scale=1.0)
+    n_items = len(cam.view.addedItems)
+    flow = _uniform_flow(right=1.0)
+    flow[0, :, 30:] = 12.0                                                 # long arrows on the right half
+    cam.show(None, flow, 4)
+    single = cam.arrow_count
+    cam.colour_by_magnitude = True
+    assert cam.arrow_count == single and len(cam.view.addedItems) == n_items
+    counts = [len(c.getData()[0]) // 6 if c.getData()[0] is not None else 0 for c in cam.arrow_curves()]
+    assert counts[0] == 0                                                  # single-colour curve emptied
+    assert sum(counts) * 3 == single
+    short, long_ = counts[1], counts[4]                                    # 1 px < 0.5 grid; 12 px >= 1.5 grid
+    assert short > 0 and long_ > 0 and counts[2] == counts[3] == 0
+    for _ in range(3):
+        cam.show(None, flow, 4)
+    assert len(cam.view.addedItems) == n_items
+
+
+def test_camera_image_reaches_the_image_item_on_the_fast_path(qtbot):
+    cam = _make(qtbot, CameraView, 400, 420)
+    frame = (np.arange(IMAGE_SIZE * IMAGE_SIZE) % 251).astype(np.uint8).reshape(IMAGE_SIZE, IMAGE_SIZE)
+    cam.show(frame, _uniform_flow(), 4)
+    assert np.array_equal(cam.image_item.image, frame)
+    assert cam.image_item.image is not frame                               # our copy: the caller may reuse its buffer
+    frame[:] = 0
+    assert cam.image_item.image.max() > 0
+    pixels = _colours(cam)
+    assert cam.image_item.levels is None
+    assert cam.image_item.qimage.format() == QtGui.QImage.Format.Format_Grayscale8
+    assert pixels.std() > 10
+    cam.show(None, None, 4)
+    assert cam.image_item.image is None
+
+
+def test_camera_fields_overlay_toggles(qtbot):
+    cam = _make(qtbot, CameraView, 400, 420)
+    assert not cam.show_fields and not cam._field_lines.isVisible()
+    cam.show_fields = True
+    assert cam._field_lines.isVisible() and cam._circle.isVisible()
+    x, y = cam._field_lines.getData()
+    assert len(x) == 2 * (9 + 2)                                           # 9 VS boundaries, 2 HS boundaries
+    vs_x = x[:18:2]
+    assert np.allclose(vs_x, 24 * np.arange(1, 10))
+    r = np.hypot(x - 120.0, y - 120.0)
+    assert np.allclose(r, 120.0)                                           # every end on the circle
+    assert np.allclose(y[18:], [80, 80, 160, 160])
+    assert _colours(cam).std() > 0
+
+
+# --- ProfilePlot -----------------------------------------------------------------------------------
+def test_profile_marker_at_the_crossing_and_hidden_without_one(qtbot):
+    prof = _make(qtbot, ProfilePlot, 500, 260)
+    axon = np.linspace(-4.5, 4.5, N_VS)                                   # zero between VS5 and VS6
+    dendrites = np.r_[axon, 1.0, -2.0, 0.5]
+    prof.show(axon, dendrites, 0.0, 0.0, 55.0)
+    assert prof.marker_x == pytest.approx(5.5)
+    assert prof.marker.isVisible() and prof.marker.value() == pytest.approx(5.5)
+    assert prof.text.toPlainText() == "axis +0.0°  rate +55.0 °/s"
+    assert np.allclose(prof.curve.getData()[1], axon)
+    assert np.allclose(prof.bars.opts["height"], [1.0, -2.0, 0.5])
+    prof.show(axon, dendrites, float(VS_CENTRES_DEG[2]), -40.0, -10.0)
+    assert prof.marker_x == pytest.approx(3.0)
+    assert crossing_to_index(float(VS_CENTRES_DEG[9])) == pytest.approx(10.0)
+    prof.show(axon, dendrites, math.nan, math.nan, math.nan, "no crossing")
+    assert math.isnan(prof.marker_x) and not prof.marker.isVisible()
+    assert prof.text.toPlainText() == "no estimate: no crossing"
+    prof.show(np.full(N_VS, np.nan), np.full(13, np.nan), math.nan, math.nan, math.nan)   # no data at all
+    prof.grab()
+    prof.show(axon, dendrites, math.nan, math.nan, math.nan, "no crossing")
+    prof.mode = "dendrites"
+    assert np.allclose(prof.curve.getData()[1], dendrites[:N_VS])
+    with pytest.raises(ValueError):
+        prof.mode = "soma"
+    assert _colours(prof).std() > 0
+
+
+def test_profile_range_is_symmetric_fixed_and_adapts_slowly(qtbot):
+    prof = _make(qtbot, ProfilePlot, 500, 260)
+    axon = np.linspace(-100.0, 100.0, N_VS)
+    prof.show(axon, np.r_[axon, 0, 0, 0], 0.0, 0.0, 1.0)
+    vb = prof.plot.getViewBox()
+    assert vb.autoRangeEnabled() == [False, False]
+    lo, hi = vb.viewRange()[1]
+    assert lo == pytest.approx(-hi) and hi >= 100.0
+    small = axon / 100.0
+    prof.show(small, np.r_[small, 0, 0, 0], 0.0, 0.0, 1.0)
+    assert vb.viewRange()[1][1] >= 0.9 * hi                                # not straight down
+    for _ in range(400):
+        prof.show(small, np.r_[small, 0, 0, 0], 0.0, 0.0, 1.0)
+    assert 1.0 <= vb.viewRange()[1][1] < 2.0                               # ... but eventually
+    assert vb.autoRangeEnabled() == [False, False]
+
+
+# --- StripCharts -----------------------------------------------------------------------------------
+def _column_has(pixels, x, colour, tol=40):
+    col = pixels[:, x, :].astype(int)
+    return bool((np.abs(col - np.array(colour)).sum(axis=1) < tol).any())
+
+
+def test_strip_charts_show_nan_as_gaps_and_truth(qtbot):
+    strips = _make(qtbot, StripCharts, 900, 360)
+    t = np.linspace(-10.0, 0.0, 3500)
+    axis = np.full(3500, 45.0, np.float32)
+    rate = np.full(3500, 100.0, np.float32)
+    gap = (t > -6.0) & (t < -4.0)
+    axis[gap] = np.nan
+    rate[gap] = np.nan
+    strips.show(t, axis, rate)
+    assert strips.points == 3500 and strips.truth_points == 0
+    for c in (strips.axis_curve, strips.rate_curve):
+        assert c.opts["connect"] == "finite" and not c.opts["skipFiniteCheck"]
+    vb = strips.axis_plot.getViewBox()
+    assert vb.autoRangeEnabled() == [False, False]
+    assert vb.viewRange()[0] == pytest.approx([-10.0, 0.0])
+    assert strips.rate_plot.getViewBox().viewRange()[1] == pytest.approx([-300.0, 300.0])
+    pixels = _colours(strips)
+
+    def column(t_s):
+        scene = vb.mapViewToScene(QtCore.QPointF(t_s, 45.0))
+        return int(round(strips.mapFromScene(scene).x()))
+
+    assert _column_has(pixels, column(-8.3), StripCharts.AXIS_COLOUR)
+    assert _column_has(pixels, column(-1.7), StripCharts.AXIS_COLOUR)
+    assert not _column_has(pixels, column(-5.1), StripCharts.AXIS_COLOUR)   # the gap
+    truth_t = np.linspace(-10.0, 0.0, 1000)
+    strips.show(t, axis, rate, truth_t, np.full(1000, 30.0), np.full(1000, 90.0))
+    assert strips.truth_points == 1000
+    assert np.allclose(strips.truth_axis_curve.getData()[1], 30.0)
+    assert _column_has(_colours(strips), column(-5.1), StripCharts.TRUTH_COLOUR)
+    strips.show(t, axis, rate)                                             # truth gone: cleared
+    cleared = strips.truth_axis_curve.getData()[0]
+    assert strips.truth_points == 0 and (cleared is None or cleared.size == 0)
+    assert not _column_has(_colours(strips), column(-5.1), StripCharts.TRUTH_COLOUR)
+    strips.rate_range = 500.0
+    assert strips.rate_plot.getViewBox().viewRange()[1] == pytest.approx([-500.0, 500.0])
+    strips.show(np.array([]), np.array([]), np.array([]))                  # empty history is fine
+    assert strips.points == 0
+
+
+# --- AxisDial --------------------------------------------------------------------------------------
+def _has_colour(pixels, colour: QtGui.QColor, tol=30) -> bool:
+    ref = np.array([colour.red(), colour.green(), colour.blue()])
+    return bool((np.abs(pixels.astype(int) - ref).sum(axis=2) < tol).any())
+
+
+def test_axis_dial_renders_valid_invalid_and_truth(qtbot):
+    dial = _make(qtbot, AxisDial)
+    assert dial.sizeHint().width() == 220 and dial.sizeHint().height() == 160
+    dial.resize(220, 160)
+    dial.show(20.0, 150.0, True, 10.0)
+    assert dial.text == "axis +20.0° / +150.0 °/s"
+    pixels = _colours(dial)
+    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 10
+    assert _has_colour(pixels, AxisDial.POSITIVE) and _has_colour(pixels, AxisDial.TRUTH)
+    dial.show(-30.0, -80.0, True)
+    pixels = _colours(dial)
+    assert _has_colour(pixels, AxisDial.NEGATIVE) and not _has_colour(pixels, AxisDial.TRUTH)
+    dial.show(-30.0, -80.0, False)
+    pixels = _colours(dial)
+    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 5
+    assert not _has_colour(pixels, AxisDial.NEGATIVE) and _has_colour(pixels, AxisDial.INVALID)
+    dial.show(math.nan, math.nan, False)
+    assert dial.text == "no estimate"
+    assert _colours(dial).std() > 0
+
+
+def test_axis_dial_requests_a_repaint_only_on_change(qtbot):
+    dial = _make(qtbot, AxisDial)
+    dial.show(12.3, 45.6, True)
+    n = dial.repaints_requested
+    dial.show(12.3, 45.6, True)
+    dial.show(12.31, 45.61, True)                                          # below the display resolution
+    assert dial.repaints_requested == n
+    dial.show(12.3, 45.6, True, 0.0)
+    dial.show(12.3, 45.6, False, 0.0)
+    assert dial.repaints_requested == n + 2
+
+
+# --- LinkPanel -------------------------------------------------------------------------------------
+def _snap(name, age=0.01, loss=0.0, crc=0, malformed=0, connected=True, status=""):
+    return SimpleNamespace(name=name, connected=connected, messages_per_s=350.0, bytes_per_s=40_000.0,
+                           loss_percent=loss, last_seen_age_s=age, counters={"crc_errors": crc, "malformed": malformed},
+                           status=status)
+
+
+def test_link_panel_colours_rows_by_health(qtbot):
+    panel = _make(qtbot, LinkPanel, 640, 160, warn_hold_s=0.0)
+    assert panel.row_state("serial") == "bad"                               # before the first update
+    panel.show([_snap("serial", status="open /dev/ttyACM0"), _snap("udp", age=2.5), _snap("can", loss=3.0),
+                _snap("never", age=math.inf)])
+    assert panel.rowCount() == 4
+    assert panel.row_state("serial") == "ok"
+    assert panel.row_state("udp") == "bad"                                  # stale
+    assert panel.row_state("can") == "bad"                                  # lossy
+    assert panel.row_state("never") == "bad"
+    assert panel.item(0, 0).toolTip() == "open /dev/ttyACM0"
+    assert panel.item(0, 3).text() == "40.0" and panel.item(3, 7).text() == "never"
+    assert panel.item(0, 0).background().color() != panel.item(1, 0).background().color()
+    panel.show([_snap("serial", crc=2), _snap("udp"), _snap("can"), _snap("never", age=0.2)])
+    assert panel.row_state("serial") == "warn"                              # errors grew
+    assert [panel.row_state(n) for n in ("udp", "can", "never")] == ["ok", "ok", "ok"]
+    panel.show([_snap("serial", crc=2), _snap("udp"), _snap("can"), _snap("never", connected=False)])
+    assert panel.row_state("serial") == "ok" and panel.row_state("never") == "bad"
+    panel.show([_snap("serial", malformed=1, crc=2)])                      # the set of links changed
+    assert panel.rowCount() == 1 and panel.row_state("serial") == "warn"
+    assert panel.row_state("udp") == "bad"                                  # no longer shown: never seen
+    assert _colours(panel).std() > 0
+
+
+def test_link_panel_holds_the_warning_for_a_while(qtbot):
+    panel = _make(qtbot, LinkPanel, warn_hold_s=60.0)
+    panel.show([_snap("serial")])
+    panel.show([_snap("serial", crc=1)])
+    panel.show([_snap("serial", crc=1)])
+    assert panel.row_state("serial") == "warn"
