@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_render.py
 	$(PY) benchmarks/bench_codecs.py
 	$(PY) benchmarks/bench_links.py
+	$(PY) benchmarks/bench_gui.py
 
 calibration: $(STAMP)
 	$(PY) scripts/make_calibration.py

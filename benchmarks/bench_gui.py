@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     print(f"  serial {links['serial']['messages_per_s']:.0f} records/s, UDP {links['udp']['messages_per_s']:.1f} messages/s "
           f"(frames + 1 status/s), frames shown {stats['frames_shown']}, dropped display frames "
           f"{stats['dropped_display_frames']}")
-    print(f"  latency receive -> redraw: median {stats['latency_ms']['median']:.1f} ms, p95 {stats['latency_ms']['p95']:.1f} ms "
+    print(f"  latency receive -> paint: median {stats['latency_ms']['median']:.1f} ms, p95 {stats['latency_ms']['p95']:.1f} ms "
           f"(goal median <= 30); UDP frames median {stats['latency_ms']['frame_median']:.1f} ms")
     print(f"  GUI thread CPU: {100 * stats['gui_thread_cpu_fraction']:.0f} % of one core (goal <= 50 %)")
     return 0

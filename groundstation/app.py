@@ -28,7 +28,8 @@ DEFAULT_SIZE = (1280, 800)
 
 
 class MonitorWindow(QtWidgets.QMainWindow):
-    def __init__(self, hub: DataHub, source=None, settings: QtCore.QSettings | None = None):
+    def __init__(self, hub: DataHub, source=None, settings: QtCore.QSettings | None = None,
+                 restore_layout: bool = True):
         super().__init__()
         self.hub = hub
         self.source = source
@@ -45,8 +46,11 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.frames_shown = 0
         self._last_links = 0.0
         self._last_seq = None
+        self._pending_rx: float | None = None          # receive time of the newest record drawn, not yet painted
         self._build()
-        self._restore()
+        self.strips.viewport().installEventFilter(self)
+        if restore_layout:
+            self._restore()
         self.timer = QtCore.QTimer(self)
         self.timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
         self.timer.timeout.connect(self.redraw)
@@ -126,6 +130,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
         return w
 
     def _build_menu(self) -> None:
+        source_menu = self.menuBar().addMenu("&Source")
+        choose = source_menu.addAction("Choose source...")
+        choose.setShortcut(QtGui.QKeySequence("Ctrl+O"))
+        choose.triggered.connect(self.choose_source)
         menu = self.menuBar().addMenu("&View")
         for dock in (self.profile_dock, self.dial_dock, self.strips_dock, self.links_dock, self.controls_dock):
             menu.addAction(dock.toggleViewAction())
@@ -158,6 +166,31 @@ class MonitorWindow(QtWidgets.QMainWindow):
         super().closeEvent(event)
 
     # --- actions -------------------------------------------------------------------------------
+    def choose_source(self) -> None:
+        from sensor_core.scenes import SCENE_NAMES
+
+        from .source_dialog import SourceDialog
+        dialog = SourceDialog(self, SCENE_NAMES)
+        if dialog.exec() == QtWidgets.QDialog.DialogCode.Accepted and dialog.config is not None:
+            self.switch_source(dialog.config)
+
+    def switch_source(self, config) -> bool:
+        """Stop the current source and start another on a fresh hub; False (and a message) if it
+        cannot be opened, in which case the old source keeps running."""
+        from .monitor import open_source
+        hub = DataHub()
+        try:
+            source = open_source(hub, config)
+        except ValueError as exc:
+            self.statusBar().showMessage(f"cannot open the source: {exc}", 8000)
+            return False
+        if self.source is not None:
+            self.source.stop()
+        self.hub, self.source = hub, source.start()
+        self._last_seq = None
+        self.source_label.setText(source.describe())
+        return True
+
     def set_paused(self, paused: bool) -> None:
         self.paused = paused
 
@@ -239,7 +272,14 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.strips.show(t, rows["axis"], rows["rate"])
             truth_axis = None
         self.dial.show(float(last["axis"]), float(last["rate"]), valid, truth_axis)
-        self.latencies_ms.append(1000.0 * (self.hub.clock() - float(last["t_rx"])))
+        self._pending_rx = float(last["t_rx"])
+
+    def eventFilter(self, watched, event) -> bool:
+        # receive -> paint: measured when Qt paints the strip chart that shows the newest record
+        if event.type() == QtCore.QEvent.Type.Paint and self._pending_rx is not None:
+            self.latencies_ms.append(1000.0 * (self.hub.clock() - self._pending_rx))
+            self._pending_rx = None
+        return super().eventFilter(watched, event)
 
     # --- figures for --stats and the benchmark -----------------------------------------------------
     def stats(self) -> dict:

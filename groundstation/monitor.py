@@ -25,7 +25,8 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
         print(f"groundstation: {exc}", file=sys.stderr)
         return None
     source.start()
-    window = MonitorWindow(hub, source)
+    # a screenshot for documentation uses the default 1280x800 layout, not the operator's saved one
+    window = MonitorWindow(hub, source, restore_layout=screenshot is None)
     window.show()
     result: dict = {}
 

@@ -83,3 +83,22 @@ def test_layout_is_saved_and_restored(qtbot, tmp_path):
     w2.show()
     assert not w2.links_dock.isVisible() and w2.profile_dock.isVisible()
     w2.close()
+
+
+def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
+    from groundstation.source_dialog import SourceDialog
+    from groundstation.sources import LiveConfig
+    window, _ = monitor(SimulatedConfig(scene="B"))
+    qtbot.waitUntil(lambda: window.hub.cells.count > 50, timeout=3000)
+    dialog = SourceDialog(window, ["A", "B"])
+    qtbot.addWidget(dialog)
+    dialog.live.setChecked(True)
+    dialog.udp.setText("127.0.0.1:notaport")
+    with pytest.raises(ValueError, match="port"):
+        dialog.build_config()
+    old_hub = window.hub
+    assert not window.switch_source(LiveConfig(udp=("203.0.113.1", 5005)))     # not an address of ours
+    assert window.hub is old_hub
+    assert window.switch_source(SimulatedConfig(scene="A"))
+    qtbot.waitUntil(lambda: window.hub is not old_hub and window.hub.cells.count > 50, timeout=3000)
+    window.source.stop()
