@@ -112,6 +112,11 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.pause_button = QtWidgets.QPushButton("Pause (Space)")
         self.pause_button.setCheckable(True)
         self.pause_button.toggled.connect(self.set_paused)
+        self.record_button = QtWidgets.QPushButton("Record (Ctrl+R)")
+        self.record_button.setCheckable(True)
+        self.record_button.toggled.connect(self.set_recording)
+        self.record_label = QtWidgets.QLabel("not recording")
+        self.recorder = None
         snap = QtWidgets.QPushButton("Snapshot PNG (Ctrl+S)")
         snap.clicked.connect(lambda: self.snapshot())
         form.addRow(QtWidgets.QLabel("<b>Camera stream</b>"))
@@ -127,6 +132,9 @@ class MonitorWindow(QtWidgets.QMainWindow):
         form.addRow(self.dendrites)
         form.addRow(self.pause_button)
         form.addRow(snap)
+        form.addRow(QtWidgets.QLabel("<b>Recording</b>"))
+        form.addRow(self.record_button)
+        form.addRow(self.record_label)
         return w
 
     def _build_menu(self) -> None:
@@ -138,6 +146,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         for dock in (self.profile_dock, self.dial_dock, self.strips_dock, self.links_dock, self.controls_dock):
             menu.addAction(dock.toggleViewAction())
         shortcuts = [("Space", lambda: self.pause_button.toggle()), ("Ctrl+S", lambda: self.snapshot()),
+                     ("Ctrl+R", lambda: self.record_button.toggle()),
                      ("F", lambda: self.fields.toggle()), ("C", lambda: self.colour.toggle()),
                      ("D", lambda: self.dendrites.toggle()), ("Ctrl+Q", self.close)]
         for key, slot in shortcuts:
@@ -161,6 +170,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
 
     def closeEvent(self, event) -> None:
         self.timer.stop()
+        self.set_recording(False)
         self.settings.setValue("geometry", self.saveGeometry())
         self.settings.setValue("state", self.saveState())
         super().closeEvent(event)
@@ -177,7 +187,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
     def switch_source(self, config) -> bool:
         """Stop the current source and start another on a fresh hub; False (and a message) if it
         cannot be opened, in which case the old source keeps running."""
-        from .monitor import open_source
+        from .sources import open_source
         hub = DataHub()
         try:
             source = open_source(hub, config)
@@ -186,10 +196,40 @@ class MonitorWindow(QtWidgets.QMainWindow):
             return False
         if self.source is not None:
             self.source.stop()
+        self.set_recording(False)
         self.hub, self.source = hub, source.start()
         self._last_seq = None
         self.source_label.setText(source.describe())
         return True
+
+    def set_recording(self, on: bool, path: str | Path | None = None) -> None:
+        """Start or stop recording everything the links deliver (fed by the link workers, not here)."""
+        from .recorder import Recorder
+        if on and self.recorder is None:
+            path = Path(path) if path else Path.cwd() / time.strftime("groundstation-%Y%m%d-%H%M%S.mcap")
+            try:
+                self.recorder = Recorder(path, self.hub, session={"source": self.source.describe() if self.source else ""})
+            except ValueError as exc:
+                self.statusBar().showMessage(str(exc), 8000)
+                self.record_button.setChecked(False)
+                return
+            self.statusBar().showMessage(f"recording to {path}", 4000)
+        elif not on and self.recorder is not None:
+            recorder, self.recorder = self.recorder, None
+            error = recorder.stop()
+            self.record_label.setText(f"saved {recorder.path.name}" if not error else error)
+            if self.record_button.isChecked():
+                self.record_button.setChecked(False)
+
+    def _update_record_label(self) -> None:
+        r = self.recorder
+        if r is None:
+            return
+        if not r.running:                       # disk full or unwritable: stop cleanly, keep monitoring
+            self.statusBar().showMessage(r.error or "recording stopped", 10000)
+            self.set_recording(False)
+            return
+        self.record_label.setText(f"● {r.elapsed_s:6.1f} s  {r.bytes_written / 1e6:6.1f} MB  drops {r.dropped}")
 
     def set_paused(self, paused: bool) -> None:
         self.paused = paused
@@ -224,6 +264,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if now - self._last_links >= LINK_PANEL_PERIOD_S:
             self._last_links = now
             self.links.show(self.hub.link_snapshots())
+            self._update_record_label()
             elapsed = now - self.started
             self.clock_label.setText(f"session {int(elapsed // 3600):02d}:{int(elapsed % 3600 // 60):02d}:{elapsed % 60:04.1f}")
             fps = self.redraws / self.redraw_seconds_window() if self.redraws else 0.0

@@ -2,6 +2,9 @@
 
     groundstation [monitor] --simulate | --udp HOST:PORT | --serial PORT | --can IF:CH  [options]
     groundstation console [--scene A] [--axis 20] [--rate 60]     # terminal monitor, no Qt
+    groundstation record [--simulate | --udp .. | --serial .. | --can ..] -o FILE [--duration S]
+    groundstation info FILE [--json]
+    groundstation recover FILE -o OUT
 """
 
 from __future__ import annotations
@@ -77,7 +80,70 @@ def _json_safe(obj):
     return obj
 
 
+FILE_COMMANDS = ("record", "info", "recover", "export", "replay")
+
+
+def _add_source_options(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--simulate", action="store_true", help="the built-in simulated sensor")
+    ap.add_argument("--udp", metavar="HOST:PORT")
+    ap.add_argument("--serial", metavar="PORT")
+    ap.add_argument("--can", metavar="IF:CH")
+    ap.add_argument("--daemon", metavar="HOST:PORT")
+    ap.add_argument("--allow", metavar="IP[,IP]")
+    ap.add_argument("--scene", default="A")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--axis", type=_axis, default=None)
+    ap.add_argument("--rate", type=float, default=60.0)
+    ap.add_argument("--udp-loss", type=float, default=0.0)
+
+
+def file_command(command: str, argv: list[str]) -> int:
+    from . import recording_cli
+    ap = argparse.ArgumentParser(prog=f"groundstation {command}")
+    if command == "record":
+        _add_source_options(ap)
+        ap.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write")
+        ap.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds")
+        args = ap.parse_args(argv)
+        if not (args.simulate or args.udp or args.serial or args.can):
+            ap.error("choose a source: --simulate, or --udp HOST:PORT / --serial PORT / --can IF:CH")
+        return recording_cli.record(_source_config(args, ap), args.output, args.duration)
+    ap.add_argument("file", help="an MCAP recording")
+    if command == "info":
+        ap.add_argument("--json", action="store_true", help="machine-readable output")
+        args = ap.parse_args(argv)
+        return recording_cli.info(args.file, args.json)
+    if command == "recover":
+        ap.add_argument("-o", "--output", required=True, metavar="OUT")
+        args = ap.parse_args(argv)
+        return recording_cli.recover(args.file, args.output)
+    if command == "export":
+        from .export import FORMATS, export, text_progress
+        ap.add_argument("--to", required=True, choices=FORMATS)
+        ap.add_argument("--out", default=None, metavar="PATH")
+        args = ap.parse_args(argv)
+        try:
+            path = export(args.file, args.to, args.out, progress=text_progress())
+        except ValueError as exc:
+            print(f"groundstation export: {exc}", file=sys.stderr)
+            return 2
+        print(f"wrote {path}")
+        return 0
+    if command == "replay":
+        args = ap.parse_args(argv)
+        if _no_display():
+            print("groundstation: no display here; replay under a virtual screen (xvfb-run -a groundstation replay FILE) "
+                  "or inspect the file with groundstation info / export.", file=sys.stderr)
+            return 1
+        from .monitor import run_replay
+        return run_replay(args.file)
+    raise AssertionError(command)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in FILE_COMMANDS:
+        return file_command(argv[0], argv[1:])
     ap = build_parser()
     args = ap.parse_args(argv)
     from sensor_core.scenes import SCENE_NAMES

@@ -116,7 +116,10 @@ class DataHub:
             r("udp", message, now)
 
     def on_truth(self, seq: int, axis_deg: float, rate_dps: float) -> None:
-        self.truth.push((self.clock(), axis_deg, rate_dps))
+        now = self.clock()
+        self.truth.push((now, axis_deg, rate_dps))
+        for r in self.recorders:
+            r("truth", (seq, axis_deg, rate_dps), now)
 
     # --- called by the GUI ---------------------------------------------------------------------
     def history(self, seconds: float = HISTORY_S) -> np.ndarray:

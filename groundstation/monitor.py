@@ -8,11 +8,7 @@ from PySide6 import QtCore, QtWidgets
 
 from .app import MonitorWindow
 from .hub import DataHub
-from .sources import LiveConfig, LiveSource, SimulatedConfig, SimulatedSource
-
-
-def open_source(hub: DataHub, config):
-    return SimulatedSource(hub, config) if isinstance(config, SimulatedConfig) else LiveSource(hub, config)
+from .sources import LiveConfig, SimulatedConfig, open_source
 
 
 def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = None,

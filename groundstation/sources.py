@@ -126,3 +126,8 @@ class SimulatedSource(Source):
 
 def constant_motion(axis_deg: float, rate_dps: float) -> MotionProfile:
     return ConstantRotation(axis_deg, rate_dps)
+
+
+def open_source(hub: DataHub, config) -> Source:
+    """The source for a LiveConfig or SimulatedConfig (ValueError with a sentence if it cannot open)."""
+    return SimulatedSource(hub, config) if isinstance(config, SimulatedConfig) else LiveSource(hub, config)

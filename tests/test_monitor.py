@@ -102,3 +102,17 @@ def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
     assert window.switch_source(SimulatedConfig(scene="A"))
     qtbot.waitUntil(lambda: window.hub is not old_hub and window.hub.cells.count > 50, timeout=3000)
     window.source.stop()
+
+
+def test_record_button_records_while_the_monitor_runs(monitor, qtbot, tmp_path):
+    from groundstation.mcap_io import scan
+    window, _ = monitor(SimulatedConfig(scene="B"))
+    qtbot.waitUntil(lambda: window.hub.cells.count > 50, timeout=3000)
+    window.set_recording(True, tmp_path / "gui.mcap")
+    window.record_button.setChecked(True)
+    qtbot.waitUntil(lambda: "MB" in window.record_label.text(), timeout=3000)
+    qtbot.wait(1000)
+    window.record_button.setChecked(False)
+    assert window.recorder is None and "saved" in window.record_label.text()
+    cells = [m for m in scan(tmp_path / "gui.mcap") if m.topic == "/serial/cells"]
+    assert len(cells) > 300

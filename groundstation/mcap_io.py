@@ -1,0 +1,83 @@
+"""Reading recordings, complete or cut short: a linear scan that stops cleanly at a truncation.
+
+`mcap.reader.make_reader(...).iter_messages()` on a seekable file looks for the summary and fails
+on a file whose writer was killed (../shared/NOTES.md); `scan()` reads record by record with the
+non-seeking StreamReader and stops at the first incomplete or corrupt record.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedMessage:
+    topic: str
+    log_time: int           # ns, ground-station receive time
+    publish_time: int       # ns, sensor time
+    sequence: int
+    data: bytes
+    schema: str             # schema name ('' for schemaless channels)
+    message_encoding: str
+    channel_id: int = 0
+
+
+@dataclass
+class Scan:
+    """Iterate a recording's messages in file order; afterwards `complete` says whether the footer
+    was reached and `stopped_by` names what ended a truncated file."""
+
+    path: Path
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    metadata: dict[str, dict] = field(default_factory=dict)
+    complete: bool = False
+    stopped_by: str = ""
+    messages: int = 0
+
+    def __iter__(self) -> Iterator[RecordedMessage]:
+        try:
+            fh = open(self.path, "rb")
+        except OSError as exc:
+            raise ValueError(f"cannot open {self.path}: {exc.strerror or exc}") from None
+        with fh:
+            try:
+                for record in StreamReader(fh, record_size_limit=64 * 2**20).records:
+                    if isinstance(record, Schema):
+                        self.schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        self.channels[record.id] = record
+                    elif isinstance(record, Message):
+                        channel = self.channels.get(record.channel_id)
+                        if channel is None:
+                            continue
+                        schema = self.schemas.get(channel.schema_id)
+                        self.messages += 1
+                        yield RecordedMessage(channel.topic, record.log_time, record.publish_time, record.sequence,
+                                              bytes(record.data), schema.name if schema else "",
+                                              channel.message_encoding, record.channel_id)
+                    elif isinstance(record, Metadata):
+                        self.metadata[record.name] = dict(record.metadata)
+                    elif isinstance(record, Footer):
+                        self.complete = True
+            except (McapError, EOFError, struct.error, zlib.error, ValueError, KeyError, IndexError) as exc:
+                self.stopped_by = f"{type(exc).__name__}: {exc}"[:200]
+            except Exception as exc:            # a decompressor's own error type on a torn chunk
+                self.stopped_by = f"{type(exc).__name__}: {exc}"[:200]
+        if not self.complete and not self.stopped_by:
+            self.stopped_by = "end of file before the footer"
+
+
+def scan(path: str | Path) -> Scan:
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file")
+    return Scan(path)
