@@ -27,6 +27,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_codecs.py
 	$(PY) benchmarks/bench_links.py
 	$(PY) benchmarks/bench_gui.py
+	$(PY) benchmarks/bench_record.py
 
 calibration: $(STAMP)
 	$(PY) scripts/make_calibration.py
