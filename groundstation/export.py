@@ -1,0 +1,847 @@
+"""Export a recording (MCAP, complete or cut short) to CSV, HDF5, NumPy .npz or an MP4 video.
+
+Every export reads the file twice with `mcap_io.scan`: a survey counts the messages per topic and
+measures image and flow sizes, so the second pass fills preallocated arrays (or HDF5 datasets, a
+block of frames at a time) and never holds an image twice. Messages that do not decode are
+skipped and counted. The output is written under a temporary name and renamed when complete, so
+a failed export leaves no half-written file behind. No Qt here: the CLI and the GUI both call it.
+
+Array layout (npz keys `<prefix>_<name>`, HDF5 datasets `<topic>/<name>`):
+  /serial/cells  serial_cells_*   log_time, publish_time (int64 ns), seq, t_us, camera, flags,
+                                  axis_deg, rate_dps (NaN: no estimate), dendrites (n, 13), axon (n, 10)
+  /camera/cells  camera_cells_*   log_time, publish_time, frame_id, seq, t_us, axis_deg, rate_dps,
+                                  dendrites, axon
+  /serial/status serial_status_*  log_time, publish_time, seq, t_us, gain, exposure_us, mean_pixel,
+                                  can_errors, uptime_s
+  /sim/truth     sim_truth_*      log_time, publish_time, seq (-1 if absent), axis_deg, rate_dps
+  /camera/image  camera_image_*   log_time, publish_time, width, height, jpeg, pixels (n, H, W) uint8
+  /camera/flow   camera_flow_*    log_time, publish_time, stride, scale, h, w, values (n, 2, h, w) float32
+  other JSON topics (/link/stats, /recorder/events, ...): log_time, publish_time, json (the text)
+Images or flows whose size changes within a recording are padded to the largest (pixels with 0,
+flow with NaN); width/height and h/w give each frame's own size.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import math
+import os
+import re
+import struct
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, TextIO
+
+import numpy as np
+
+from sensor_core.geometry import CELL_NAMES
+from transports import icd
+
+from . import topics
+from .mcap_io import RecordedMessage, scan
+
+FORMATS = ("csv", "hdf5", "npz", "mp4")
+SUFFIXES = {"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4"}
+_ALIASES = {"h5": "hdf5"}
+
+Progress = Callable[[int, int], None]
+
+AXON_NAMES = tuple(f"axon_{name}" for name in CELL_NAMES[:icd.N_AXON])
+SERIAL_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "camera", "flags", "axis_deg", "rate_dps",
+                      *CELL_NAMES, *AXON_NAMES)
+CAMERA_CSV_COLUMNS = ("log_time_s", "publish_time_s", "frame_id", "seq", "t_us", "axis_deg", "rate_dps",
+                      *CELL_NAMES, *AXON_NAMES)
+
+VIDEO_FALLBACK_FPS = 12.0
+VIDEO_TARGET_PX = 720           # the camera image is upscaled by an integer factor (1..3) towards this
+ARROW_SPACING_PX = 20           # least distance between drawn flow arrows in the video
+_DECODE_ERRORS = (ValueError, KeyError, TypeError, IndexError, AttributeError, struct.error)
+
+
+# --- progress -------------------------------------------------------------------------------------
+
+class TextProgress:
+    """A one-line bar on a text stream, `export csv [#####.....] 42 %`, redrawn with '\\r' at most
+    `max_rate` times a second and ended with a newline when done reaches total (or on close())."""
+
+    def __init__(self, stream: TextIO | None = None, label: str | None = None, width: int = 30,
+                 max_rate: float = 10.0):
+        self.stream = stream if stream is not None else sys.stderr
+        self.label = label              # export() fills in "export <format>" when left None
+        self.width = width
+        self.min_interval = 1.0 / max_rate
+        self._last = -math.inf
+        self._open = False              # a line is drawn and not yet ended
+
+    def __call__(self, done: int, total: int) -> None:
+        finished = total <= 0 or done >= total
+        now = time.monotonic()
+        if not finished and self._open and now - self._last < self.min_interval:
+            return
+        self._last = now
+        fraction = 1.0 if total <= 0 else min(max(done / total, 0.0), 1.0)
+        filled = int(fraction * self.width)
+        bar = "#" * filled + "." * (self.width - filled)
+        self.stream.write(f"\r{self.label or 'export'} [{bar}] {int(fraction * 100):3d} %")
+        self._open = True
+        if finished:
+            self.close()
+        else:
+            self.stream.flush()
+
+    def close(self) -> None:
+        """End the line (export() calls this when it fails half way)."""
+        if self._open:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._open = False
+
+
+def text_progress(stream: TextIO | None = None, label: str | None = None) -> TextProgress:
+    """A progress(done, total) callable drawing a one-line bar on `stream` (default stderr)."""
+    return TextProgress(stream, label)
+
+
+class _Ticker:
+    """Calls progress about 200 times over the pass, not once per message."""
+
+    def __init__(self, progress: Progress | None, total: int):
+        self.progress, self.total = progress, total
+        self.step = max(1, total // 200)
+        self.done = 0
+        if progress is not None:
+            progress(0, total)
+
+    def tick(self) -> None:
+        self.done += 1
+        if self.progress is not None and self.done % self.step == 0 and self.done < self.total:
+            self.progress(self.done, self.total)
+
+    def finish(self) -> None:
+        if self.progress is not None:
+            self.progress(self.total, self.total)
+
+
+# --- decoding -------------------------------------------------------------------------------------
+
+def _nan(x) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _floats(values, n: int) -> list[float]:
+    if len(values) != n:
+        raise ValueError(f"expected {n} values, got {len(values)}")
+    return [_nan(v) for v in values]
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(height, width) from a JPEG's start-of-frame marker, without decoding it."""
+    i = 2
+    while i + 9 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:                 # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            height, width = struct.unpack_from(">HH", data, i + 5)
+            return height, width
+        i += 2 + length
+    return None
+
+
+def _is_jpeg_message(msg: RecordedMessage, d: dict) -> bool:
+    return msg.schema == "foxglove.CompressedImage" or ("format" in d and "width" not in d)
+
+
+def _image_size(msg: RecordedMessage) -> tuple[int, int] | None:
+    """(height, width) of a /camera/image message, cheaply; None if it does not decode."""
+    try:
+        d = json.loads(msg.data)
+        if _is_jpeg_message(msg, d):
+            data = base64.b64decode(d["data"])
+            return _jpeg_size(data) or _decode_image(msg)[0].shape
+        height, width = int(d["height"]), int(d["width"])
+        if not (0 < height and 0 < width and height * width <= len(d["data"]) * 3 // 4):
+            return None             # sizes the data cannot fill: do not allocate for them
+        return height, width
+    except _DECODE_ERRORS:
+        return None
+
+
+def _decode_image(msg: RecordedMessage) -> tuple[np.ndarray, bool]:
+    """(uint8 (height, width) pixels, was JPEG) of a /camera/image message; ValueError if it does not decode."""
+    import cv2
+    d = json.loads(msg.data)
+    data = base64.b64decode(d["data"])
+    if _is_jpeg_message(msg, d):
+        # ignore EXIF orientation, so the size is the one the start-of-frame marker gives
+        pixels = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+        if pixels is None:
+            raise ValueError("JPEG does not decode")
+        return pixels, True
+    width, height, encoding = int(d["width"]), int(d["height"]), d.get("encoding", "mono8")
+    channels = {"mono8": 1, "8UC1": 1, "rgb8": 3, "bgr8": 3}.get(encoding)
+    if channels is None:
+        raise ValueError(f"unsupported raw image encoding {encoding!r}")
+    step = int(d.get("step") or width * channels)
+    rows = np.frombuffer(data, np.uint8, count=height * step).reshape(height, step)
+    pixels = rows[:, :width * channels]
+    if channels == 3:
+        code = cv2.COLOR_RGB2GRAY if encoding == "rgb8" else cv2.COLOR_BGR2GRAY
+        pixels = cv2.cvtColor(np.ascontiguousarray(pixels.reshape(height, width, 3)), code)
+    return pixels, False
+
+
+# Columns of the per-topic tables: name -> (dtype, trailing shape, units or None).
+_TIMES = {"log_time": (np.int64, (), "ns"), "publish_time": (np.int64, (), "ns")}
+_CELL_VALUES = {"dendrites": (np.float64, (icd.N_DENDRITES,), None), "axon": (np.float64, (icd.N_AXON,), None)}
+_ESTIMATE = {"axis_deg": (np.float64, (), "deg"), "rate_dps": (np.float64, (), "deg/s")}
+
+
+def _row_serial_cells(msg: RecordedMessage) -> tuple:
+    r = topics.decode_serial_cells(msg.data)
+    return (msg.log_time, msg.publish_time, r.seq, r.t_us, r.camera, r.flags, r.axis_deg, r.rate_dps,
+            _floats(r.dendrites, icd.N_DENDRITES), _floats(r.axon, icd.N_AXON))
+
+
+def _row_camera_cells(msg: RecordedMessage) -> tuple:
+    d = json.loads(msg.data)
+    return (msg.log_time, msg.publish_time, int(d["frame_id"]), int(d["seq"]), int(d["t_us"]),
+            _nan(d["axis_deg"]), _nan(d["rate_dps"]),
+            _floats(d["dendrites"], icd.N_DENDRITES), _floats(d["axon"], icd.N_AXON))
+
+
+def _row_status(msg: RecordedMessage) -> tuple:
+    d = json.loads(msg.data)
+    return (msg.log_time, msg.publish_time, int(d["seq"]), int(d["t_us"]), float(d["gain"]),
+            float(d["exposure_us"]), int(d["mean_pixel"]), int(d["can_errors"]), int(d["uptime_s"]))
+
+
+def _row_truth(msg: RecordedMessage) -> tuple:
+    d = json.loads(msg.data)
+    return (msg.log_time, msg.publish_time, int(d.get("seq", -1)), _nan(d["axis_deg"]), _nan(d["rate_dps"]))
+
+
+def _row_json(msg: RecordedMessage) -> tuple:
+    return msg.log_time, msg.publish_time, msg.data.decode("utf-8", "replace")
+
+
+@dataclass(frozen=True)
+class _TopicKind:
+    columns: dict           # small columns, in row order
+    row: Callable | None    # message -> row tuple (None: images and flows, decoded by the big-array path)
+    big: str = ""           # name of the per-frame array column, if any
+
+
+_KINDS: dict[str, _TopicKind] = {
+    topics.SERIAL_CELLS: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
+                                     "camera": (np.int8, (), None), "flags": (np.uint8, (), None),
+                                     **_ESTIMATE, **_CELL_VALUES}, _row_serial_cells),
+    topics.CAMERA_CELLS: _TopicKind({**_TIMES, "frame_id": (np.int64, (), None), "seq": (np.int64, (), None),
+                                     "t_us": (np.int64, (), "us"), **_ESTIMATE, **_CELL_VALUES}, _row_camera_cells),
+    topics.SERIAL_STATUS: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
+                                      "gain": (np.float64, (), None), "exposure_us": (np.float64, (), "us"),
+                                      "mean_pixel": (np.int64, (), None), "can_errors": (np.int64, (), None),
+                                      "uptime_s": (np.int64, (), "s")}, _row_status),
+    topics.SIM_TRUTH: _TopicKind({**_TIMES, "seq": (np.int64, (), None), **_ESTIMATE}, _row_truth),
+    topics.CAMERA_IMAGE: _TopicKind({**_TIMES, "width": (np.int32, (), "px"), "height": (np.int32, (), "px"),
+                                     "jpeg": (np.bool_, (), None)}, None, big="pixels"),
+    topics.CAMERA_FLOW: _TopicKind({**_TIMES, "stride": (np.int32, (), "px"), "scale": (np.float32, (), None),
+                                    "h": (np.int32, (), None), "w": (np.int32, (), None)}, None, big="values"),
+}
+_JSON_KIND = _TopicKind({**_TIMES, "json": (object, (), None)}, _row_json)
+_BIG_UNITS = {"pixels": "8-bit grey level", "values": "EMD response, arbitrary units (component 0 rightward, "
+                                                      "1 downward; sample (i, j) at pixel (i*stride, j*stride))"}
+
+
+def _kind_of(msg_topic: str, message_encoding: str) -> _TopicKind | None:
+    kind = _KINDS.get(msg_topic)
+    if kind is None and message_encoding == "json":
+        return _JSON_KIND
+    return kind
+
+
+def _prefix(topic: str) -> str:
+    return re.sub(r"[^0-9A-Za-z]+", "_", topic.strip("/")) or "topic"
+
+
+# --- the survey (first pass) ----------------------------------------------------------------------
+
+@dataclass
+class _Survey:
+    counts: dict[str, int] = field(default_factory=dict)
+    encodings: dict[str, str] = field(default_factory=dict)
+    total: int = 0
+    image_hw: tuple[int, int] = (0, 0)      # the largest image
+    first_image_hw: tuple[int, int] | None = None
+    flow_hw: tuple[int, int] = (0, 0)       # the largest flow grid
+    image_times: list[tuple[int, int]] = field(default_factory=list)   # (publish, log) ns
+    flow_magnitudes: list[np.ndarray] = field(default_factory=list)    # a sample per frame (mp4)
+    flow_strides: list[int] = field(default_factory=list)
+    metadata: dict = field(default_factory=dict)
+    complete: bool = False
+    stopped_by: str = ""
+
+
+def _survey(path: Path, sizes: bool, magnitudes: bool = False) -> _Survey:
+    s = _Survey()
+    recording = scan(path)
+    for msg in recording:
+        s.total += 1
+        s.counts[msg.topic] = s.counts.get(msg.topic, 0) + 1
+        s.encodings.setdefault(msg.topic, msg.message_encoding)
+        if not sizes:
+            continue
+        if msg.topic == topics.CAMERA_IMAGE:
+            hw = _image_size(msg)
+            if hw is not None:
+                s.image_hw = (max(s.image_hw[0], hw[0]), max(s.image_hw[1], hw[1]))
+                s.first_image_hw = s.first_image_hw or hw
+                s.image_times.append((msg.publish_time, msg.log_time))
+        elif msg.topic == topics.CAMERA_FLOW:
+            try:
+                if magnitudes:
+                    stride, _, values = topics.decode_flow(msg.data)
+                    h, w = values.shape[1:]
+                    magnitude = np.hypot(values[0], values[1]).ravel()
+                    step = max(1, magnitude.size // 256)
+                    s.flow_magnitudes.append(magnitude[::step])
+                    s.flow_strides.append(stride)
+                else:
+                    stride, _, h, w = icd.FLOW_HEADER.unpack_from(msg.data)
+            except _DECODE_ERRORS:
+                continue
+            s.flow_hw = (max(s.flow_hw[0], h), max(s.flow_hw[1], w))
+    s.metadata, s.complete, s.stopped_by = recording.metadata, recording.complete, recording.stopped_by
+    return s
+
+
+def _nothing_to_export(path: Path, s: _Survey, what: str) -> ValueError:
+    if s.total == 0 and not s.complete:
+        return ValueError(f"{path} is not a readable MCAP recording or holds no messages ({s.stopped_by}).")
+    return ValueError(f"{path} holds no {what} messages to export.")
+
+
+# --- output files ---------------------------------------------------------------------------------
+
+def _partial(out: Path) -> Path:
+    """The temporary name the export writes to (same folder and suffix, for renaming and for OpenCV)."""
+    return out.with_name(f".{out.stem}.partial{out.suffix}")
+
+
+def _cannot_write(out: Path, exc: BaseException) -> ValueError:
+    reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+    return ValueError(f"cannot write {out}: {reason}.")
+
+
+def _check_output(path: Path, out: Path) -> None:
+    if out.exists() and out.is_dir():
+        raise ValueError(f"cannot write {out}: it is a directory.")
+    if not out.parent.is_dir():
+        raise ValueError(f"cannot write {out}: the folder {out.parent} does not exist.")
+    try:
+        if out.exists() and out.samefile(path):
+            raise ValueError(f"refusing to overwrite the recording {path} with its own export.")
+    except OSError:
+        pass
+
+
+def _remove(p: Path) -> None:
+    try:
+        p.unlink()
+    except OSError:
+        pass
+
+
+# --- CSV ------------------------------------------------------------------------------------------
+
+def _seconds(ns: int) -> str:
+    return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
+
+
+def _cell(x):
+    return "" if x is None or (isinstance(x, float) and x != x) else x
+
+
+def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
+    s = _survey(path, sizes=False)
+    if not s.counts.get(topics.SERIAL_CELLS):
+        raise _nothing_to_export(path, s, topics.SERIAL_CELLS)
+    camera_out = out.with_name(out.stem + ".camera.csv")
+    with_camera = bool(s.counts.get(topics.CAMERA_CELLS))
+    targets = [(out, _partial(out))] + ([(camera_out, _partial(camera_out))] if with_camera else [])
+    files = []
+    try:
+        try:
+            files = [open(tmp, "w", newline="", encoding="utf-8") for _, tmp in targets]
+        except OSError as exc:
+            raise _cannot_write(targets[len(files)][0], exc) from None
+        serial = csv.writer(files[0])
+        serial.writerow(SERIAL_CSV_COLUMNS)
+        camera = csv.writer(files[1]) if with_camera else None
+        if camera:
+            camera.writerow(CAMERA_CSV_COLUMNS)
+        ticker = _Ticker(progress, s.total)
+        for msg in scan(path):
+            ticker.tick()
+            try:
+                if msg.topic == topics.SERIAL_CELLS:
+                    r = topics.decode_serial_cells(msg.data)
+                    if len(r.dendrites) != icd.N_DENDRITES or len(r.axon) != icd.N_AXON:
+                        continue
+                    serial.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), r.seq, r.t_us, r.camera,
+                                     r.flags, _cell(r.axis_deg), _cell(r.rate_dps),
+                                     *map(_cell, r.dendrites), *map(_cell, r.axon)))
+                elif camera and msg.topic == topics.CAMERA_CELLS:
+                    row = _row_camera_cells(msg)
+                    camera.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, row[2:7]),
+                                     *map(_cell, row[7]), *map(_cell, row[8])))
+            except _DECODE_ERRORS:
+                continue
+        for fh in files:
+            fh.close()
+        for final, tmp in targets:
+            os.replace(tmp, final)
+        ticker.finish()
+    except OSError as exc:
+        raise _cannot_write(out, exc) from None
+    finally:
+        for fh in files:
+            fh.close()
+        for _, tmp in targets:
+            _remove(tmp)
+    return out
+
+
+# --- arrays (npz, HDF5) ---------------------------------------------------------------------------
+
+class _Blocked:
+    """Rows of a big HDF5 dataset written a block at a time (appended in order, padded with fill)."""
+
+    def __init__(self, dataset, fill, rows: int):
+        self.dataset, self.fill = dataset, fill
+        self.buffer = np.full((rows, *dataset.shape[1:]), fill, dataset.dtype)
+        self.start = 0
+        self.count = 0
+
+    def put(self, i: int, value: np.ndarray) -> None:
+        if i != self.start + self.count:
+            raise IndexError("rows are written in order")
+        _pad_into(self.buffer[self.count], value)
+        self.count += 1
+        if self.count == len(self.buffer):
+            self.flush()
+
+    def flush(self) -> None:
+        if self.count:
+            self.dataset[self.start:self.start + self.count] = self.buffer[:self.count]
+            self.buffer.fill(self.fill)
+            self.start += self.count
+            self.count = 0
+
+    def finish(self, n: int) -> None:
+        self.flush()
+        self.dataset.resize(n, axis=0)
+
+
+class _InMemory:
+    def __init__(self, shape, dtype, fill):
+        self.array = np.full(shape, fill, dtype)
+
+    def put(self, i: int, value: np.ndarray) -> None:
+        _pad_into(self.array[i], value)
+
+
+def _pad_into(row: np.ndarray, value: np.ndarray) -> None:
+    row[tuple(slice(0, n) for n in value.shape)] = value
+
+
+class _Table:
+    """The arrays of one topic: small columns converted a block of rows at a time into
+    preallocated arrays, plus an optional big per-frame array (an _InMemory or _Blocked)."""
+
+    BLOCK = 4096
+
+    def __init__(self, topic: str, kind: _TopicKind, n: int, big=None):
+        self.topic, self.kind, self.capacity = topic, kind, n
+        self.arrays = {name: np.empty((n, *tail), dtype) for name, (dtype, tail, _) in kind.columns.items()}
+        self.big = big
+        self.count = 0
+        self._rows: list[tuple] = []
+
+    @property
+    def full(self) -> bool:
+        return self.count + len(self._rows) >= self.capacity
+
+    def append(self, row: tuple, big_value: np.ndarray | None = None) -> None:
+        if big_value is not None:
+            self.big.put(self.count + len(self._rows), big_value)
+        self._rows.append(row)
+        if len(self._rows) >= self.BLOCK:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._rows:
+            return
+        k = len(self._rows)
+        for (name, (dtype, _, _)), column in zip(self.kind.columns.items(), zip(*self._rows)):
+            self.arrays[name][self.count:self.count + k] = np.asarray(column, dtype=dtype)
+        self.count += k
+        self._rows.clear()
+
+    def columns(self) -> dict[str, np.ndarray]:
+        self.flush()
+        return {name: a[:self.count] for name, a in self.arrays.items()}
+
+    def units(self) -> dict[str, str]:
+        u = {name: unit for name, (_, _, unit) in self.kind.columns.items() if unit}
+        if self.kind.big:
+            u[self.kind.big] = _BIG_UNITS[self.kind.big]
+        return u
+
+
+def _fill_tables(path: Path, s: _Survey, make_big, progress: Progress | None) -> tuple[dict[str, _Table], int]:
+    """Second pass: decode every message into its topic's table. Returns (tables, skipped messages)."""
+    tables: dict[str, _Table] = {}
+    for topic, n in s.counts.items():
+        kind = _kind_of(topic, s.encodings[topic])
+        if kind is not None:
+            tables[topic] = _Table(topic, kind, n, make_big(topic, kind, n) if kind.big else None)
+    skipped = 0
+    ticker = _Ticker(progress, s.total)
+    for msg in scan(path):
+        ticker.tick()
+        table = tables.get(msg.topic)
+        if table is None or table.full:         # a file still growing: keep what the survey counted
+            continue
+        try:
+            if msg.topic == topics.CAMERA_IMAGE:
+                pixels, jpeg = _decode_image(msg)
+                if pixels.shape[0] > s.image_hw[0] or pixels.shape[1] > s.image_hw[1]:
+                    raise ValueError("image larger than surveyed")
+                table.append((msg.log_time, msg.publish_time, pixels.shape[1], pixels.shape[0], jpeg), pixels)
+            elif msg.topic == topics.CAMERA_FLOW:
+                stride, scale, values = topics.decode_flow(msg.data)
+                if values.shape[1] > s.flow_hw[0] or values.shape[2] > s.flow_hw[1]:
+                    raise ValueError("flow larger than surveyed")
+                table.append((msg.log_time, msg.publish_time, stride, scale, values.shape[1], values.shape[2]),
+                             values)
+            else:
+                table.append(table.kind.row(msg))
+        except _DECODE_ERRORS:
+            skipped += 1
+    for table in tables.values():
+        table.flush()
+    ticker.finish()
+    return tables, skipped
+
+
+def _big_shape(s: _Survey, topic: str, n: int) -> tuple[tuple[int, ...], type, float]:
+    # at least 1 x 1, for a topic none of whose messages decoded in the survey (HDF5 chunks must not be empty)
+    if topic == topics.CAMERA_IMAGE:
+        return (n, *(max(1, d) for d in s.image_hw)), np.uint8, 0
+    return (n, 2, *(max(1, d) for d in s.flow_hw)), np.float32, np.nan
+
+
+def _check_arrays_input(path: Path, s: _Survey) -> None:
+    if not any(t in _KINDS for t in s.counts):
+        raise _nothing_to_export(path, s, "sensor (cells, status, truth, image or flow)")
+
+
+def _info(path: Path, s: _Survey, skipped: int) -> dict:
+    return {"source": str(path), "complete": s.complete, "stopped_by": s.stopped_by, "skipped_messages": skipped}
+
+
+def _export_npz(path: Path, out: Path, progress: Progress | None) -> Path:
+    s = _survey(path, sizes=True)
+    _check_arrays_input(path, s)
+
+    def make_big(topic, kind, n):
+        shape, dtype, fill = _big_shape(s, topic, n)
+        return _InMemory(shape, dtype, fill)
+
+    tables, skipped = _fill_tables(path, s, make_big, progress)
+    arrays: dict[str, np.ndarray] = {}
+    units: dict[str, str] = {}
+    for topic, table in tables.items():
+        prefix = _prefix(topic)
+        for name, a in table.columns().items():
+            arrays[f"{prefix}_{name}"] = a.astype(str) if a.dtype == object else a
+        if table.big is not None:
+            arrays[f"{prefix}_{table.kind.big}"] = table.big.array[:table.count]
+        units.update({f"{prefix}_{name}": unit for name, unit in table.units().items()})
+    arrays["metadata"] = np.array(json.dumps(s.metadata))
+    arrays["units"] = np.array(json.dumps(units))
+    arrays["cell_names"] = np.array(CELL_NAMES)
+    arrays["info"] = np.array(json.dumps(_info(path, s, skipped)))
+    tmp = _partial(out)
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise _cannot_write(out, exc) from None
+    finally:
+        _remove(tmp)
+    return out
+
+
+# gzip (readable everywhere HDF5 is: MATLAB, h5py, HDFView) at its fastest level; shuffle helps the
+# float columns and flows most (about 2x), noisy camera images gain little
+_H5_COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+
+
+def _export_hdf5(path: Path, out: Path, progress: Progress | None) -> Path:
+    import h5py
+    s = _survey(path, sizes=True)
+    _check_arrays_input(path, s)
+    tmp = _partial(out)
+    try:
+        try:
+            f = h5py.File(tmp, "w")
+        except OSError as exc:
+            raise _cannot_write(out, exc) from None
+        with f:
+            big: dict[str, _Blocked] = {}
+
+            def make_big(topic, kind, n):
+                shape, dtype, fill = _big_shape(s, topic, n)
+                dataset = f.create_dataset(f"{topic}/{kind.big}", shape=shape, maxshape=(None, *shape[1:]),
+                                           dtype=dtype, chunks=(1, *shape[1:]), fillvalue=fill, **_H5_COMPRESSION)
+                big[topic] = _Blocked(dataset, fill, rows=32)
+                return big[topic]
+
+            tables, skipped = _fill_tables(path, s, make_big, progress)
+            for topic, table in tables.items():
+                group = f.require_group(topic)
+                group.attrs["topic"] = topic
+                group.attrs["messages"] = table.count
+                for name, a in table.columns().items():
+                    if a.dtype == object:
+                        group.create_dataset(name, data=a.astype(str).astype(object), dtype=h5py.string_dtype())
+                    else:
+                        group.create_dataset(name, data=a, **(_H5_COMPRESSION if len(a) else {}))
+                if topic in big:
+                    big[topic].finish(table.count)
+                for name, unit in table.units().items():
+                    group[name].attrs["units"] = unit
+                for name in ("dendrites", "axon"):
+                    if name in group:
+                        group[name].attrs["columns"] = list(CELL_NAMES[:group[name].shape[1]])
+            f.attrs["metadata"] = json.dumps(s.metadata)
+            f.attrs["cell_names"] = list(CELL_NAMES)
+            for key, value in _info(path, s, skipped).items():
+                f.attrs[key] = value
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise _cannot_write(out, exc) from None
+    finally:
+        _remove(tmp)
+    return out
+
+
+# --- MP4 ------------------------------------------------------------------------------------------
+
+def _frame_rate(times: list[tuple[int, int]]) -> float:
+    """The median image rate, from sensor time (publish_time), else receive time; fallback 12 fps."""
+    for column in (0, 1):
+        t = np.array([row[column] for row in times], dtype=np.int64)
+        dt = np.diff(t)
+        dt = dt[dt > 0]
+        if dt.size:
+            fps = 1e9 / float(np.median(dt))
+            if 0.5 <= fps <= 240:
+                return fps
+    return VIDEO_FALLBACK_FPS
+
+
+def _colormap():
+    import cv2
+    ramp = np.arange(256, dtype=np.uint8).reshape(1, 256)
+    return cv2.applyColorMap(ramp, getattr(cv2, "COLORMAP_TURBO", cv2.COLORMAP_JET))[0]
+
+
+def _fmt(x: float, spec: str) -> str:
+    return "--" if x is None or not math.isfinite(x) else format(x, spec)
+
+
+class _Renderer:
+    def __init__(self, height: int, width: int, arrow_gain: float, colours: np.ndarray):
+        self.height, self.width = height, width
+        self.up = max(1, min(3, VIDEO_TARGET_PX // max(height, width)))
+        self.size = (width * self.up, height * self.up)     # (w, h) as OpenCV wants
+        self.arrow_gain = arrow_gain                        # source pixels per flow unit
+        self.colours = colours
+
+    def render(self, pixels: np.ndarray, flow, cells: dict | None) -> np.ndarray:
+        import cv2
+        sy, sx = self.height / pixels.shape[0], self.width / pixels.shape[1]
+        if (sy, sx) != (1.0, 1.0):      # an image of another size than the first: fit it to the video
+            pixels = cv2.resize(pixels, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        frame = cv2.resize(cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR), self.size, interpolation=cv2.INTER_NEAREST)
+        if flow is not None and self.arrow_gain > 0:
+            self._arrows(frame, flow, sx, sy)
+        if cells is not None:
+            t = cells.get("t_us")
+            text = (f"t {_fmt(None if t is None else t / 1e6, '.3f')} s   axis {_fmt(cells['axis_deg'], '+.1f')} deg"
+                    f"   rate {_fmt(cells['rate_dps'], '+.1f')} deg/s")
+        else:
+            text = "no camera cells for this frame"
+        band = frame[:32]
+        band //= 2                                          # darken behind the text line
+        for colour, thickness in (((0, 0, 0), 3), ((255, 255, 255), 1)):
+            cv2.putText(frame, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, colour, thickness, cv2.LINE_AA)
+        return frame
+
+    def _arrows(self, frame: np.ndarray, flow, sx: float, sy: float) -> None:
+        import cv2
+        stride, values = flow
+        stride = max(1, stride)
+        scale = self.up
+        # every sample at stride 4 would put arrows 12 px apart; draw a sub-grid at least ARROW_SPACING_PX apart
+        step = max(1, math.ceil(ARROW_SPACING_PX / (stride * min(sx, sy) * scale)))
+        h, w = values.shape[1:]
+        u, v = values[0, ::step, ::step], values[1, ::step, ::step]
+        rows, cols = np.mgrid[0:h:step, 0:w:step]
+        x0 = (cols * stride * sx + 0.5) * scale - 0.5
+        y0 = (rows * stride * sy + 0.5) * scale - 0.5
+        dx = u * (self.arrow_gain * sx * scale)
+        dy = v * (self.arrow_gain * sy * scale)
+        keep = np.isfinite(dx) & np.isfinite(dy) & (np.hypot(dx, dy) >= 1.0) & (x0 < frame.shape[1]) \
+            & (y0 < frame.shape[0])
+        if not keep.any():
+            return
+        dx, dy = dx[keep], dy[keep]
+        magnitude = np.hypot(dx, dy)
+        typical = 2 * stride * min(sx, sy) * scale           # the drawn length of the 98th percentile
+        level = np.clip(magnitude / typical * 200, 0, 255).astype(np.intp)
+        # EMD flow is heavy-tailed: clip the few longest arrows at 1.5x typical (their colour tells)
+        shorten = np.minimum(1.0, 1.5 * typical / magnitude)
+        starts = np.stack([x0[keep], y0[keep]], -1)
+        ends = (starts + np.stack([dx * shorten, dy * shorten], -1)).round().astype(np.intp)
+        starts = starts.round().astype(np.intp)
+        for (xa, ya), (xb, yb), c in zip(starts.tolist(), ends.tolist(), level.tolist()):
+            b, g, r = self.colours[c]
+            cv2.arrowedLine(frame, (xa, ya), (xb, yb), (int(b), int(g), int(r)), 1, cv2.LINE_AA, 0, 0.3)
+
+
+def _export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
+    import cv2
+    s = _survey(path, sizes=True, magnitudes=True)
+    if not s.image_times or s.first_image_hw is None:
+        raise _nothing_to_export(path, s, topics.CAMERA_IMAGE)
+    fps = _frame_rate(s.image_times)
+    arrow_gain = 0.0
+    if s.flow_magnitudes:
+        sample = np.concatenate(s.flow_magnitudes)
+        sample = sample[np.isfinite(sample)]
+        p98 = float(np.percentile(sample, 98)) if sample.size else 0.0
+        if p98 > 0:     # the 98th-percentile magnitude is drawn two strides long
+            arrow_gain = 2.0 * max(1.0, float(np.median(s.flow_strides))) / p98
+    s.flow_magnitudes.clear()
+    renderer = _Renderer(*s.first_image_hw, arrow_gain, _colormap())
+    tmp = _partial(out)
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, renderer.size, True)
+    try:
+        if not writer.isOpened():
+            raise ValueError(f"cannot write {out}: OpenCV could not open an mp4v video writer for it "
+                             f"(does the folder exist, and does the name end in .mp4?).")
+        pending: list[dict] = []        # the frames being assembled, oldest first
+
+        def emit(entry: dict) -> None:
+            if "image" in entry:
+                writer.write(renderer.render(entry["image"], entry.get("flow"), entry.get("cells")))
+
+        def add(kind: str, publish_time: int, value) -> None:
+            # one frame's image, flow and cells share the sensor time; with equal times (no META)
+            # the newest frame still lacking this kind takes it
+            for entry in reversed(pending):
+                if entry["t"] == publish_time and kind not in entry:
+                    entry[kind] = value
+                    return
+            pending.append({"t": publish_time, kind: value})
+            while len(pending) > 8:
+                emit(pending.pop(0))
+
+        ticker = _Ticker(progress, s.total)
+        for msg in scan(path):
+            ticker.tick()
+            try:
+                if msg.topic == topics.CAMERA_IMAGE:
+                    add("image", msg.publish_time, _decode_image(msg)[0])
+                elif msg.topic == topics.CAMERA_FLOW:
+                    stride, _, values = topics.decode_flow(msg.data)
+                    add("flow", msg.publish_time, (stride, values))
+                elif msg.topic == topics.CAMERA_CELLS:
+                    d = json.loads(msg.data)
+                    add("cells", msg.publish_time, {"t_us": d.get("t_us"), "axis_deg": _nan(d.get("axis_deg")),
+                                                    "rate_dps": _nan(d.get("rate_dps"))})
+            except _DECODE_ERRORS:
+                continue
+        for entry in pending:
+            emit(entry)
+        writer.release()
+        if not tmp.is_file() or tmp.stat().st_size == 0:
+            raise ValueError(f"cannot write {out}: OpenCV wrote no video.")
+        os.replace(tmp, out)
+        ticker.finish()
+    except OSError as exc:
+        raise _cannot_write(out, exc) from None
+    finally:
+        writer.release()
+        _remove(tmp)
+    return out
+
+
+# --- entry point ----------------------------------------------------------------------------------
+
+_EXPORTERS = {"csv": _export_csv, "hdf5": _export_hdf5, "npz": _export_npz, "mp4": _export_mp4}
+
+
+def default_output(path: str | Path, to: str) -> Path:
+    """The input path with the format's suffix: rec.mcap -> rec.csv / rec.h5 / rec.npz / rec.mp4."""
+    return Path(path).with_suffix(SUFFIXES[_format(to)])
+
+
+def _format(to: str) -> str:
+    fmt = _ALIASES.get(str(to).lower().lstrip("."), str(to).lower().lstrip("."))
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown export format {to!r}; choose one of {', '.join(FORMATS)}.")
+    return fmt
+
+
+def export(path, to: str, out: str | Path | None = None, progress: Progress | None = None) -> Path:
+    """Export the recording at `path` to format `to` (one of FORMATS); returns the written path.
+
+    csv writes the serial cells to `out` and, if the recording has camera cells, those to
+    `<stem>.camera.csv` beside it. Raises ValueError (one sentence) for an unknown format, a
+    missing or unreadable input, an input without the messages the format needs, or an output
+    that cannot be written. `progress(done, total)` is called as messages are processed.
+    """
+    fmt = _format(to)
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a directory, not a recording.")
+    if not path.is_file():
+        raise ValueError(f"{path}: no such recording.")
+    if not os.access(path, os.R_OK):
+        raise ValueError(f"cannot read {path}: permission denied.")
+    out = Path(out) if out is not None else path.with_suffix(SUFFIXES[fmt])
+    _check_output(path, out)
+    if isinstance(progress, TextProgress) and progress.label is None:
+        progress.label = f"export {fmt}"
+    try:
+        return _EXPORTERS[fmt](path, out, progress)
+    finally:
+        if isinstance(progress, TextProgress):
+            progress.close()
