@@ -1,8 +1,8 @@
 """The recorder: a thread fed directly by the link workers, writing MCAP.
 
-Crash safety: the open chunk is closed and written (`Writer.flush()`) every FLUSH_PERIOD_S
-(0.5 s) and the file is fsync'ed every FSYNC_PERIOD_S (1 s): a `kill -9` loses at most the last
-half second, a power loss at most a second and a half. Back pressure: the queue between the links
+Crash safety: every FLUSH_PERIOD_S (0.5 s) the open chunk is closed and written
+(`Writer.flush()`) and the file is fsync'ed: a `kill -9` or a power loss loses at most the last
+half second (plus whatever a drive's own write cache holds back). Back pressure: the queue between the links
 and the recorder is bounded; when it is full a message is dropped and counted, and the count is
 written into the file as a /recorder/events message, so a gap in a recording is never silent.
 A write error (disk full, unwritable path) stops the recording cleanly: what was flushed stays
@@ -29,7 +29,6 @@ from transports.codecs import CellsRecord, Frame, StatusRecord
 from . import topics
 
 FLUSH_PERIOD_S = 0.5
-FSYNC_PERIOD_S = 1.0
 STATS_PERIOD_S = 1.0
 QUEUE_CAPACITY = 20_000             # ~57 s of 350 Hz records, or ~1.5 GB of frames never: frames are ~290 kB
 CHUNK_SIZE = 4 * 1024 * 1024        # the flush timer, not the size, closes chunks at the stream rates
@@ -137,7 +136,6 @@ class Recorder:
 
     def _run(self) -> None:
         next_flush = time.monotonic() + FLUSH_PERIOD_S
-        next_sync = time.monotonic() + FSYNC_PERIOD_S
         next_stats = time.monotonic() + STATS_PERIOD_S
         try:
             while not (self._stop.is_set() and self._queue.empty()):
@@ -157,9 +155,7 @@ class Recorder:
                 if now >= next_flush:
                     next_flush = now + FLUSH_PERIOD_S
                     self._writer.flush()
-                    if now >= next_sync:
-                        next_sync = now + FSYNC_PERIOD_S
-                        os.fsync(self._fh.fileno())
+                    os.fsync(self._fh.fileno())
             self._writer.finish()
             self._fh.flush()
             os.fsync(self._fh.fileno())
