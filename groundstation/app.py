@@ -47,7 +47,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self._last_links = 0.0
         self._last_seq = None
         self._pending_rx: float | None = None          # receive time of the newest record drawn, not yet painted
+        self.timeline = None
+        self.timeline_dock = None
         self._build()
+        self._attach_timeline()
         self.strips.viewport().installEventFilter(self)
         if restore_layout:
             self._restore()
@@ -142,6 +145,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
         choose = source_menu.addAction("Choose source...")
         choose.setShortcut(QtGui.QKeySequence("Ctrl+O"))
         choose.triggered.connect(self.choose_source)
+        open_recording = source_menu.addAction("Open recording...")
+        open_recording.triggered.connect(self.open_recording)
         menu = self.menuBar().addMenu("&View")
         for dock in (self.profile_dock, self.dial_dock, self.strips_dock, self.links_dock, self.controls_dock):
             menu.addAction(dock.toggleViewAction())
@@ -184,6 +189,23 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if dialog.exec() == QtWidgets.QDialog.DialogCode.Accepted and dialog.config is not None:
             self.switch_source(dialog.config)
 
+    def open_recording(self) -> None:
+        from .sources import ReplayConfig
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open recording", str(Path.cwd()), "MCAP (*.mcap)")
+        if path:
+            self.switch_source(ReplayConfig(path))
+
+    def _attach_timeline(self) -> None:
+        """A replay gets the timeline (play/pause, speed, steps, scrubbing); other sources none."""
+        is_replay = getattr(self.source, "kind", "") == "replay"
+        if is_replay and self.timeline is None:
+            from .timeline import TimelineBar
+            self.timeline = TimelineBar()
+            self.timeline_dock = self._dock("Timeline", self.timeline, QtCore.Qt.DockWidgetArea.BottomDockWidgetArea)
+        if self.timeline is not None:
+            self.timeline.attach(self.source if is_replay else None)
+            self.timeline_dock.setVisible(is_replay)
+
     def switch_source(self, config) -> bool:
         """Stop the current source and start another on a fresh hub; False (and a message) if it
         cannot be opened, in which case the old source keeps running."""
@@ -200,6 +222,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.hub, self.source = hub, source.start()
         self._last_seq = None
         self.source_label.setText(source.describe())
+        self._attach_timeline()
         return True
 
     def set_recording(self, on: bool, path: str | Path | None = None) -> None:
@@ -261,11 +284,14 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if not self.paused:
             self._draw_frame(now)
             self._draw_cells(now)
-        if now - self._last_links >= LINK_PANEL_PERIOD_S:
-            self._last_links = now
+        if self.timeline is not None and self.timeline_dock.isVisible():
+            self.timeline.refresh()
+        wall = time.monotonic()
+        if wall - self._last_links >= LINK_PANEL_PERIOD_S:
+            self._last_links = wall
             self.links.show(self.hub.link_snapshots())
             self._update_record_label()
-            elapsed = now - self.started
+            elapsed = wall - self.started           # wall time, also during a replay
             self.clock_label.setText(f"session {int(elapsed // 3600):02d}:{int(elapsed % 3600 // 60):02d}:{elapsed % 60:04.1f}")
             fps = self.redraws / self.redraw_seconds_window() if self.redraws else 0.0
             self.fps_label.setText(f"{fps:4.0f} redraws/s  dropped frames {self.hub.frames.dropped}")

@@ -43,3 +43,23 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
         source.stop()
     window.deleteLater()
     return result
+
+
+def run_replay(path: str) -> int:
+    """The monitor on a recording, with the timeline; 2 with one sentence if the file is unusable."""
+    from .sources import ReplayConfig
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    hub = DataHub()
+    try:
+        source = open_source(hub, ReplayConfig(path))
+    except ValueError as exc:
+        print(f"groundstation replay: {exc}", file=sys.stderr)
+        return 2
+    source.start()
+    window = MonitorWindow(hub, source)
+    window.show()
+    try:
+        app.exec()
+    finally:
+        source.stop()
+    return 0

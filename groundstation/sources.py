@@ -40,6 +40,11 @@ class SimulatedConfig:
     faults: Faults = field(default_factory=Faults)
 
 
+@dataclass
+class ReplayConfig:
+    path: str
+
+
 class Source:
     kind = "source"
 
@@ -129,5 +134,9 @@ def constant_motion(axis_deg: float, rate_dps: float) -> MotionProfile:
 
 
 def open_source(hub: DataHub, config) -> Source:
-    """The source for a LiveConfig or SimulatedConfig (ValueError with a sentence if it cannot open)."""
+    """The source for a LiveConfig, SimulatedConfig or ReplayConfig (ValueError with a sentence if
+    it cannot open)."""
+    if isinstance(config, ReplayConfig):
+        from .replay import open_replay
+        return open_replay(hub, config.path)
     return SimulatedSource(hub, config) if isinstance(config, SimulatedConfig) else LiveSource(hub, config)

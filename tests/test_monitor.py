@@ -116,3 +116,28 @@ def test_record_button_records_while_the_monitor_runs(monitor, qtbot, tmp_path):
     assert window.recorder is None and "saved" in window.record_label.text()
     cells = [m for m in scan(tmp_path / "gui.mcap") if m.topic == "/serial/cells"]
     assert len(cells) > 300
+
+
+def test_replay_in_the_monitor_plays_a_recording_with_the_timeline(qtbot, tmp_path):
+    from groundstation.recorder import Recorder
+    from groundstation.sources import ReplayConfig
+    hub = DataHub()
+    source = SimulatedSource(hub, SimulatedConfig(scene="B")).start()
+    recorder = Recorder(tmp_path / "r.mcap", hub)
+    qtbot.wait(2000)
+    source.stop()
+    assert recorder.stop() is None
+    settings = QtCore.QSettings(str(tmp_path / "replay.ini"), QtCore.QSettings.Format.IniFormat)
+    window = MonitorWindow(DataHub(), None, settings)
+    qtbot.addWidget(window)
+    window.show()
+    assert window.switch_source(ReplayConfig(str(tmp_path / "r.mcap")))
+    assert window.timeline is not None and window.timeline_dock.isVisible()
+    window.source.speed = 2.0
+    window.source.play()
+    qtbot.waitUntil(lambda: window.frames_shown > 3 and np.isfinite(window.profile.marker_x), timeout=4000)
+    window.source.pause()
+    window.source.seek(0.5)
+    qtbot.waitUntil(lambda: abs(window.source.position_s - 0.5) < 0.05, timeout=2000)
+    window.close()
+    window.source.stop()
