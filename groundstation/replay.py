@@ -39,6 +39,7 @@ from . import topics
 from .hub import HISTORY_S, DataHub
 from .mcap_io import RecordedMessage, scan
 from .sources import Source
+from .topics import decode_camera_cells, decode_flow_message, decode_image, decode_serial_status, decode_truth
 
 log = logging.getLogger(__name__)
 
@@ -62,58 +63,6 @@ def _serial_wire(payload: int) -> int:
 
 _CELLS_WIRE = _serial_wire(icd.SERIAL_CELLS_PAYLOAD.size)       # 112 bytes, for the link panel's kB/s
 _STATUS_WIRE = _serial_wire(icd.SERIAL_STATUS_PAYLOAD.size)
-
-
-# ============================================================================ decoders
-
-def _nan(x) -> float:
-    return math.nan if x is None else float(x)
-
-
-def decode_serial_status(data: bytes) -> StatusRecord:
-    d = json.loads(data)
-    return StatusRecord(int(d["seq"]), int(d["t_us"]), float(d["gain"]), int(d["exposure_us"]),
-                        int(d["mean_pixel"]), int(d["can_errors"]), int(d["uptime_s"]))
-
-
-def decode_truth(data: bytes) -> tuple[int, float, float]:
-    """(seq, axis_deg, rate_dps) of a /sim/truth message."""
-    d = json.loads(data)
-    return int(d.get("seq") or 0), _nan(d["axis_deg"]), _nan(d["rate_dps"])
-
-
-def decode_camera_cells(data: bytes) -> tuple[int, int, int, Cells]:
-    """(frame_id, seq, t_us, Cells) of a /camera/cells message."""
-    d = json.loads(data)
-    dendrites, axon = tuple(float(v) for v in d["dendrites"]), tuple(float(v) for v in d["axon"])
-    if len(dendrites) != icd.N_DENDRITES or len(axon) != icd.N_AXON:
-        raise ValueError("camera cells of the wrong length")
-    return (int(d["frame_id"]), int(d["seq"]), int(d["t_us"]),
-            Cells(dendrites, axon, _nan(d["axis_deg"]), _nan(d["rate_dps"])))
-
-
-def decode_image(data: bytes, schema: str = "") -> ImageRaw | ImageJpeg:
-    """A /camera/image message (foxglove.RawImage mono8 or foxglove.CompressedImage jpeg)."""
-    d = json.loads(data)
-    pixels = base64.b64decode(d["data"], validate=True)
-    if schema == "foxglove.CompressedImage" or "format" in d:
-        return ImageJpeg(pixels)
-    if d["encoding"] != "mono8":
-        raise ValueError(f"unsupported image encoding {d['encoding']!r}")
-    width, height, step = int(d["width"]), int(d["height"]), int(d["step"])
-    if width <= 0 or height <= 0 or step < width or len(pixels) < step * height:
-        raise ValueError("image data shorter than width x height")
-    a = np.frombuffer(pixels, np.uint8, count=step * height).reshape(height, step)
-    if step != width:
-        a = np.ascontiguousarray(a[:, :width])
-        a.setflags(write=False)
-    return ImageRaw(width, height, a)
-
-
-def decode_flow_message(data: bytes) -> Flow:
-    stride, scale, values = topics.decode_flow(data)     # raises ValueError / struct.error when short
-    values.setflags(write=False)
-    return Flow(int(stride), float(scale), values.shape[1], values.shape[2], values)
 
 
 # ============================================================================ the recording

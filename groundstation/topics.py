@@ -13,6 +13,8 @@ import math
 import struct
 
 from transports import icd
+import numpy as np
+
 from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, StatusRecord
 
 SERIAL_CELLS = "/serial/cells"
@@ -141,7 +143,52 @@ def encode_flow(flow: Flow) -> bytes:
 
 def decode_flow(data: bytes):
     """(stride, scale, values float32 (2, h, w)) from a /camera/flow message."""
-    import numpy as np
     stride, scale, h, w = _FLOW_HEAD.unpack_from(data)
     raw = np.frombuffer(data, "<i2", count=2 * h * w, offset=_FLOW_HEAD.size).reshape(2, h, w)
     return stride, scale, raw.astype(np.float32) * np.float32(scale)
+
+
+def decode_serial_status(data: bytes) -> StatusRecord:
+    d = json.loads(data)
+    return StatusRecord(int(d["seq"]), int(d["t_us"]), float(d["gain"]), int(d["exposure_us"]),
+                        int(d["mean_pixel"]), int(d["can_errors"]), int(d["uptime_s"]))
+
+
+def decode_truth(data: bytes) -> tuple[int, float, float]:
+    """(seq, axis_deg, rate_dps) of a /sim/truth message."""
+    d = json.loads(data)
+    return int(d.get("seq") or 0), _nan(d["axis_deg"]), _nan(d["rate_dps"])
+
+
+def decode_camera_cells(data: bytes) -> tuple[int, int, int, Cells]:
+    """(frame_id, seq, t_us, Cells) of a /camera/cells message."""
+    d = json.loads(data)
+    dendrites, axon = tuple(float(v) for v in d["dendrites"]), tuple(float(v) for v in d["axon"])
+    if len(dendrites) != icd.N_DENDRITES or len(axon) != icd.N_AXON:
+        raise ValueError("camera cells of the wrong length")
+    return (int(d["frame_id"]), int(d["seq"]), int(d["t_us"]),
+            Cells(dendrites, axon, _nan(d["axis_deg"]), _nan(d["rate_dps"])))
+
+
+def decode_image(data: bytes, schema: str = "") -> ImageRaw | ImageJpeg:
+    """A /camera/image message (foxglove.RawImage mono8 or foxglove.CompressedImage jpeg)."""
+    d = json.loads(data)
+    pixels = base64.b64decode(d["data"], validate=True)
+    if schema == "foxglove.CompressedImage" or "format" in d:
+        return ImageJpeg(pixels)
+    if d["encoding"] != "mono8":
+        raise ValueError(f"unsupported image encoding {d['encoding']!r}")
+    width, height, step = int(d["width"]), int(d["height"]), int(d["step"])
+    if width <= 0 or height <= 0 or step < width or len(pixels) < step * height:
+        raise ValueError("image data shorter than width x height")
+    a = np.frombuffer(pixels, np.uint8, count=step * height).reshape(height, step)
+    if step != width:
+        a = np.ascontiguousarray(a[:, :width])
+        a.setflags(write=False)
+    return ImageRaw(width, height, a)
+
+
+def decode_flow_message(data: bytes) -> Flow:
+    stride, scale, values = decode_flow(data)     # raises ValueError / struct.error when short
+    values.setflags(write=False)
+    return Flow(int(stride), float(scale), values.shape[1], values.shape[2], values)
