@@ -11,7 +11,6 @@ from .base import Link
 
 RCVBUF_BYTES = 8 * 1024 * 1024      # room for ~30 full frames while the worker is descheduled
 POLL_S = 0.1
-SUBSCRIBE_PERIOD_S = 1.0            # SPEC 4.3: repeat subscribe every second
 
 
 def parse_host_port(text: str, default_host: str = "127.0.0.1", default_port: int | None = None) -> tuple[str, int]:
@@ -129,7 +128,7 @@ class UdpControlClient(Link):
                     self.send(Subscribe(self.subscribe_port))
                 except OSError as exc:
                     self.stats.status = f"cannot reach the daemon: {exc.strerror or exc}"
-                next_subscribe = now + SUBSCRIBE_PERIOD_S
+                next_subscribe = now + icd.SUBSCRIBE_INTERVAL_S
             try:
                 data, sender = self.sock.recvfrom(65536)
             except (socket.timeout, ConnectionRefusedError):

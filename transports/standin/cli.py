@@ -25,9 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--udp-target", action="append", default=[], metavar="HOST:PORT",
                     help="stream frames to this address (repeatable); subscribers are served as well")
     ap.add_argument("--control-port", type=int, default=icd.DAEMON_PORT, help="daemon control port (default 5006)")
-    ap.add_argument("--stream-fps", type=float, default=12.0, help="UDP frames per second, 0.1..350 (default 12)")
+    ap.add_argument("--stream-fps", type=float, default=icd.DEFAULT_STREAM_FPS, help="UDP frames per second, 0.1..350 (default 12)")
     ap.add_argument("--image", choices=("raw", "jpeg"), default="raw")
-    ap.add_argument("--flow-stride", type=int, default=4, help="flow sample stride in pixels (default 4)")
+    ap.add_argument("--flow-stride", type=int, default=icd.DEFAULT_FLOW_STRIDE, help="flow sample stride in pixels (default 4)")
     ap.add_argument("--scene", default="A", help=f"one of {', '.join(SCENE_NAMES)}")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--axis", type=float, default=20.0, help="rotation axis azimuth, deg, in (-90, 90)")
@@ -73,7 +73,7 @@ def options_from_args(args, ap) -> StandInOptions:
     return StandInOptions(scene=args.scene, seed=args.seed, motion=motion,
                           serial=None if args.serial == "none" else args.serial, udp_targets=targets,
                           control_port=args.control_port,
-                          stream=StreamSettings(args.stream_fps, args.image, 80, args.flow_stride),
+                          stream=StreamSettings(args.stream_fps, args.image, icd.DEFAULT_JPEG_QUALITY, args.flow_stride),
                           can_interface=can_if, can_channel=can_ch, faults=faults, arithmetic=args.arithmetic)
 
 

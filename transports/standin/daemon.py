@@ -18,16 +18,15 @@ from ..codecs import (Cells, ControlAck, ControlError, DaemonStatus, Flow, Image
                       fragment_frame)
 from .faults import FaultInjector
 
-SUBSCRIPTION_TIMEOUT_S = 5.0        # SPEC 4.3: stop 5 s after the last subscribe
 STATUS_PERIOD_S = 1.0               # a kind-2 status datagram to every destination once a second
 
 
 @dataclass(frozen=True)
 class StreamSettings:
-    stream_fps: float = 12.0
+    stream_fps: float = icd.DEFAULT_STREAM_FPS
     image: str = "raw"
-    jpeg_quality: int = 80
-    flow_stride: int = 4
+    jpeg_quality: int = icd.DEFAULT_JPEG_QUALITY
+    flow_stride: int = icd.DEFAULT_FLOW_STRIDE
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,7 +87,7 @@ class CameraDaemon:
             self._latest = snapshot
 
     def destinations(self, now: float) -> list[tuple[str, int]]:
-        self.subscribers = {a: t for a, t in self.subscribers.items() if now - t <= SUBSCRIPTION_TIMEOUT_S}
+        self.subscribers = {a: t for a, t in self.subscribers.items() if now - t <= icd.SUBSCRIPTION_TIMEOUT_S}
         return self.targets + [a for a in self.subscribers if a not in self.targets]
 
     def _run(self) -> None:
