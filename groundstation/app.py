@@ -7,8 +7,6 @@ Threads: the links' workers receive and decode into the DataHub; this window red
 
 from __future__ import annotations
 
-import json
-import math
 import time
 from pathlib import Path
 
@@ -16,6 +14,8 @@ import cv2
 import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from sensor_core.estimator import FLAG_AXIS_VALID, zero_crossing
+from transports import icd
 from transports.codecs import ImageJpeg, ImageRaw
 
 from .hub import DataHub, percentile
@@ -95,7 +95,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
     def _build_controls(self) -> QtWidgets.QWidget:
         w = QtWidgets.QWidget()
         form = QtWidgets.QFormLayout(w)
-        self.stream_fps = QtWidgets.QDoubleSpinBox(minimum=0.5, maximum=350.0, value=30.0, decimals=1)
+        self.stream_fps = QtWidgets.QDoubleSpinBox(minimum=0.5, maximum=icd.STREAM_FPS_MAX, value=30.0, decimals=1)
         self.image_mode = QtWidgets.QComboBox()
         self.image_mode.addItems(["raw", "jpeg"])
         self.flow_stride = QtWidgets.QSpinBox(minimum=1, maximum=32, value=4)
@@ -293,13 +293,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self._update_record_label()
             elapsed = wall - self.started           # wall time, also during a replay
             self.clock_label.setText(f"session {int(elapsed // 3600):02d}:{int(elapsed % 3600 // 60):02d}:{elapsed % 60:04.1f}")
-            fps = self.redraws / self.redraw_seconds_window() if self.redraws else 0.0
+            fps = self.redraws / max(time.monotonic() - self.started, 1e-6) if self.redraws else 0.0
             self.fps_label.setText(f"{fps:4.0f} redraws/s  dropped frames {self.hub.frames.dropped}")
         self.redraws += 1
         self.redraw_seconds += time.perf_counter() - t0
-
-    def redraw_seconds_window(self) -> float:
-        return max(time.monotonic() - self.started, 1e-6)
 
     def _draw_frame(self, now: float) -> None:
         received = self.hub.frames.take()
@@ -325,7 +322,6 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if self._last_seq == int(last["seq"]) and rows.size > 1:
             return                                  # nothing new since the last redraw
         self._last_seq = int(last["seq"])
-        from sensor_core.estimator import FLAG_AXIS_VALID, zero_crossing
         crossing = zero_crossing(last["axon"].astype(np.float64)).azimuth_deg
         valid = bool(last["flags"] & FLAG_AXIS_VALID)
         reason = "" if valid else "no valid estimate"

@@ -19,8 +19,6 @@ holding the HISTORY_S before the new position.
 
 from __future__ import annotations
 
-import base64
-import json
 import logging
 import math
 import struct
@@ -32,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from transports import icd
-from transports.codecs import Cells, Flow, Frame, ImageJpeg, ImageRaw, Meta, SequenceTracker, StatusRecord
+from transports.codecs import Frame, ImageJpeg, ImageRaw, Meta, SequenceTracker
 from transports.stats import RATE_WINDOW_S, LinkStats
 
 from . import topics

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from sensor_core.simulator import AxisSteps, ConstantRotation, MotionProfile
+from sensor_core.simulator import AxisSteps, MotionProfile
 from transports import icd
 from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
 from transports.standin import StandIn, StandInOptions
@@ -127,10 +127,6 @@ class SimulatedSource(Source):
 
     def describe(self) -> str:
         return f"simulated: scene {self.config.scene}, serial {self.standin.serial_path}"
-
-
-def constant_motion(axis_deg: float, rate_dps: float) -> MotionProfile:
-    return ConstantRotation(axis_deg, rate_dps)
 
 
 def open_source(hub: DataHub, config) -> Source:

@@ -57,7 +57,7 @@ def _emd_fixed(x, lp_state, lp, alpha_q, guard, q_min, q_max, flow):
     """Q10.7 EMD on int64 lanes; writes flow as float32 values raw / 128 (exact: 18 < 24 bits)."""
     rows, cols = x.shape
     half_guard = np.int64(1) << (guard - 1)
-    inv_one = np.float32(1.0 / 128.0)
+    inv_one = np.float32(1.0 / fx.ONE)
     for v in range(rows):
         xr, sr, lr = x[v], lp_state[v], lp[v]
         for u in range(cols):

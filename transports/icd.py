@@ -11,8 +11,8 @@ import struct
 
 # The cell layout and the CELLS flag bits are produced by the pipeline; sensor_core owns them.
 from sensor_core.config import FPS as SENSOR_FPS
-from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID
-from sensor_core.fixedpoint import ONE as CELL_SCALE     # cell value = raw / 128 (serial and CAN)
+from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID  # noqa: F401
+from sensor_core.fixedpoint import ONE as CELL_SCALE  # noqa: F401  (cell value = raw / 128, serial and CAN)
 from sensor_core.geometry import N_HS, N_VS
 
 # --- shared -----------------------------------------------------------------------------------

@@ -7,7 +7,6 @@ board does, with the same sensor_core stages the pipeline uses.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from typing import Callable

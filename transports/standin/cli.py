@@ -52,8 +52,8 @@ def options_from_args(args, ap) -> StandInOptions:
         ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
     if not -90 < args.axis < 90:
         ap.error(f"--axis must lie in (-90, 90) deg, got {args.axis}")
-    if not 0.1 <= args.stream_fps <= 350:
-        ap.error(f"--stream-fps must be 0.1..350, got {args.stream_fps}")
+    if not 0.1 <= args.stream_fps <= icd.STREAM_FPS_MAX:
+        ap.error(f"--stream-fps must be 0.1..{icd.STREAM_FPS_MAX:g}, got {args.stream_fps}")
     if not 1 <= args.flow_stride <= 240:
         ap.error(f"--flow-stride must be 1..240, got {args.flow_stride}")
     if args.duration is not None and args.duration <= 0:
