@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench calibration accuracy clean
+.PHONY: run test lint bench calibration accuracy experiments clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,9 @@ calibration: $(STAMP)
 
 accuracy: $(STAMP)
 	$(PY) benchmarks/accuracy.py
+
+experiments: $(STAMP)
+	$(PY) -m sensor_core.experiments all
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

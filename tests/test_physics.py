@@ -10,8 +10,8 @@ from sensor_core import Pipeline, PipelineConfig
 from sensor_core.config import FPS
 from sensor_core.emd import optimal_temporal_frequency
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_VALID
+from sensor_core.experiments.tasks import grating
 from sensor_core.geometry import rotation_matrix
-from sensor_core.scenes import DriftingGrating
 from sensor_core.simulator import ConstantRotation, SimulatedSensor, illumination_step
 from sensor_core.trials import renderer_for, run_trial
 
@@ -68,18 +68,8 @@ def test_profile_crosses_zero_at_the_true_axis():
 
 
 def grating_response(wavelength_deg, tf_hz, seconds=0.6):
-    """Mean VS response to a grating drifting downward at tf_hz (the paper's arena, 4.1)."""
-    grating = DriftingGrating(wavelength_deg, contrast=0.3)   # the log stage stays nearly linear
-    from sensor_core.camera import CameraModel
-    cam = CameraModel(seed=3)
-    pipe = Pipeline()
-    speed = tf_hz * wavelength_deg
-    acc, n_frames = 0.0, int(seconds * FPS)
-    for n in range(n_frames):
-        r = pipe.step(cam.expose(grating.render(speed * n / FPS)))
-        if n >= n_frames // 2:
-            acc += r.dendrites[3:7].mean()          # VS4..VS7, the central cells
-    return acc / (n_frames - n_frames // 2)
+    """VS7's mean response to a grating drifting downward at tf_hz (the paper's arena, 4.1)."""
+    return grating(wavelength_deg, tf_hz, seed=3, duration=seconds)["vs7"]
 
 
 @pytest.mark.parametrize("wavelength", [12.0, 24.0, 48.0])

@@ -1,0 +1,138 @@
+"""Rotation-axis accuracy (paper 4.3, Table 1 and Fig. 9) and what changes it.
+
+Table 1: per scene, 1-s rotations about equatorial axes -60..60 deg in 15 deg steps at 30..100
+deg/s in 5 deg/s steps; each trial's estimate is the median of the valid axis estimates over its
+last 0.5 s (sensor_core.trials); RMSD over the trials, float and fixed-point arithmetic, the raw
+zero-crossing (what the paper reports) and our calibrated axis. Scenes are seed 0, which the
+calibration never sees. Fig. 9: the estimate against the rate, 10..100 deg/s, for the paper's
+seven real-world axes. Effects, on a coarser grid (rates in 10 deg/s steps): the coupling matrix
+(raw crossing; the shipped calibration belongs to the shipped matrix), sensor noise (none, 4x)
+and illumination changes during a rotation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..scenes import ARTIFICIAL, NATURALISTIC
+from .tasks import COUPLINGS, ILLUMINATIONS, Task
+
+NAME = "axis"
+SCENES = ARTIFICIAL + NATURALISTIC
+PAPER_RMSD = {"A": 3.00, "B": 3.65, "C": 4.59, "D": 9.01, "E": 14.44, "F": 18.42}
+PAPER_CONTRAST = {"A": (1.39, 0.28, 0.19), "B": (1.36, 0.26, 0.17), "C": (1.38, 0.31, 0.16),
+                  "D": (1.70, 0.17, 0.06), "E": (1.39, 0.20, 0.04), "F": (1.42, 0.20, 0.07)}
+GOAL_RMSD = {**{s: 2.0 for s in ARTIFICIAL}, **{s: 4.0 for s in NATURALISTIC}}
+FIG9_AXES = (-60.0, -30.0, -15.0, 0.0, 15.0, 30.0, 60.0)      # the paper's real-world axes
+NOISE_LEVELS = (0.0, 4.0)                                     # x the paper's camera noise
+ILLUMINATION_RATE = 60.0
+ARITHMETICS = ("float", "fixed")
+
+
+def sweep(quick: bool) -> dict:
+    if quick:
+        return {"scenes": ["A", "D"], "axes": [-60.0, 0.0, 45.0], "rates": [30.0, 100.0],
+                "fig9_rates": [10.0, 30.0, 100.0], "fig9_axes": [-60.0, 0.0],
+                "effect_axes": [0.0, 45.0], "effect_rates": [100.0], "illumination_scenes": ["A"],
+                "illumination_axes": [0.0], "illuminations": list(ILLUMINATIONS)[:1]}
+    return {"scenes": list(SCENES), "axes": np.arange(-60.0, 60.1, 15.0).tolist(),
+            "rates": np.arange(30.0, 100.1, 5.0).tolist(), "fig9_rates": np.arange(10.0, 100.1, 5.0).tolist(),
+            "fig9_axes": list(FIG9_AXES), "effect_axes": np.arange(-60.0, 60.1, 15.0).tolist(),
+            "effect_rates": np.arange(30.0, 100.1, 10.0).tolist(), "illumination_scenes": list(SCENES),
+            "illumination_axes": [-30.0, 0.0, 30.0], "illuminations": list(ILLUMINATIONS)}
+
+
+def _trial(scene, axis, rate, arithmetic="float", coupling="shipped", noise=1.0) -> Task:
+    """Every variant parameter is spelled out, so equal trials of different groups are one task."""
+    return Task.make("trial", scene=scene, axis=axis, rate=rate, seed=0, arithmetic=arithmetic,
+                     coupling=coupling, noise=float(noise))
+
+
+def _groups(s: dict) -> dict[str, list[Task]]:
+    g = {"contrast": [Task.make("scene_contrast", scene=sc, seed=0) for sc in s["scenes"]]}
+    for ar in ARITHMETICS:
+        g[f"table-{ar}"] = [_trial(sc, a, r, arithmetic=ar) for sc in s["scenes"] for a in s["axes"] for r in s["rates"]]
+    g["fig9"] = [_trial(sc, a, r) for sc in s["scenes"] for a in s["fig9_axes"] for r in s["fig9_rates"]]
+    effect = [(sc, a, r) for sc in s["scenes"] for a in s["effect_axes"] for r in s["effect_rates"]]
+    for c in COUPLINGS:
+        g[f"coupling-{c}"] = [_trial(*x, coupling=c) for x in effect]
+    for n in (1.0, *NOISE_LEVELS):
+        g[f"noise-{n:g}"] = [_trial(*x, noise=n) for x in effect]
+    g["illumination"] = [Task.make("illumination", scene=sc, axis=a, rate=ILLUMINATION_RATE, change=ch, seed=0)
+                         for sc in s["illumination_scenes"] for a in s["illumination_axes"] for ch in s["illuminations"]]
+    return g
+
+
+def plan(quick: bool) -> list[Task]:
+    seen: dict[Task, None] = {}
+    for tasks in _groups(sweep(quick)).values():
+        seen.update(dict.fromkeys(tasks))
+    return list(seen)
+
+
+def rmsd(errors) -> float:
+    e = np.asarray(errors, dtype=np.float64)
+    e = e[np.isfinite(e)]
+    return float(np.sqrt(np.mean(e ** 2))) if e.size else math.nan
+
+
+def _scene_stats(results: dict, tasks: list[Task], scene: str) -> dict:
+    rs = [(t.args, results[t]) for t in tasks if t.args["scene"] == scene]
+    cal = [r["axis_deg"] - a["axis"] for a, r in rs]
+    raw = [r["crossing_deg"] - a["axis"] for a, r in rs]
+    finite = [(abs(e), a) for e, (a, _) in zip(cal, rs) if math.isfinite(e)]
+    worst = max(finite, key=lambda x: x[0]) if finite else (math.nan, {"axis": math.nan, "rate": math.nan})
+    return {"rmsd_deg": rmsd(cal), "raw_rmsd_deg": rmsd(raw), "trials": len(rs),
+            "missing": int(sum(not math.isfinite(e) for e in cal)),
+            "valid_frames": float(np.mean([r["valid_fraction"] for _, r in rs])) if rs else math.nan,
+            "worst": {"axis": worst[1]["axis"], "rate": worst[1]["rate"], "abs_error_deg": worst[0]}}
+
+
+def summarise(results: dict, quick: bool) -> dict:
+    s = sweep(quick)
+    g = _groups(s)
+    table = []
+    for sc in s["scenes"]:
+        contrast = results[Task.make("scene_contrast", scene=sc, seed=0)]
+        row = {"scene": sc, "kind": "artificial" if sc in ARTIFICIAL else "naturalistic",
+               "C_RMS": contrast["C_RMS"], "C_MAD": contrast["C_MAD"], "C_RAPS": contrast["C_RAPS"],
+               "paper_contrast": PAPER_CONTRAST[sc], "paper_rmsd_deg": PAPER_RMSD[sc], "goal_deg": GOAL_RMSD[sc]}
+        for ar in ARITHMETICS:
+            row[ar] = _scene_stats(results, g[f"table-{ar}"], sc)
+        row["meets_goal"] = bool(row["float"]["missing"] == 0 and row["float"]["rmsd_deg"] <= GOAL_RMSD[sc]
+                                 and row["fixed"]["rmsd_deg"] <= GOAL_RMSD[sc])
+        table.append(row)
+    fig9 = {}
+    for sc in s["scenes"]:
+        fig9[sc] = {f"{a:g}": [results[_trial(sc, a, r)]["axis_deg"] for r in s["fig9_rates"]] for a in s["fig9_axes"]}
+    effects = {}
+    for name in [f"coupling-{c}" for c in COUPLINGS] + [f"noise-{n:g}" for n in (1.0, *NOISE_LEVELS)]:
+        effects[name] = {sc: _scene_stats(results, g[name], sc) for sc in s["scenes"]}
+    illum = {}
+    for ch in s["illuminations"]:
+        rows = [results[t] for t in g["illumination"] if t.args["change"] == ch]
+        illum[ch] = {w: {"valid_fraction": float(np.mean([r[w]["valid_fraction"] for r in rows])),
+                         "median_abs_error_deg": float(np.nanmedian([r[w]["abs_error_deg"] for r in rows]))}
+                     for w in ("before", "transient", "after")}
+        illum[ch]["trials"] = len(rows)
+    return {"sweep": s, "table": table, "fig9": fig9, "effects": effects, "illumination": illum,
+            "paper": {"rmsd_deg": PAPER_RMSD, "contrast": PAPER_CONTRAST}, "goal_deg": GOAL_RMSD}
+
+
+def text(summary: dict) -> str:
+    lines = ["Axis accuracy (RMSD over the Table 1 sweep; raw = the paper's uncalibrated zero-crossing)",
+             "scene kind          C_RMS C_MAD C_RAPS | raw    float  fixed  | paper  goal  "]
+    for r in summary["table"]:
+        lines.append(f"{r['scene']:5} {r['kind']:12}  {r['C_RMS']:5.2f} {r['C_MAD']:5.2f} {r['C_RAPS']:5.3f} | "
+                     f"{r['float']['raw_rmsd_deg']:5.2f}° {r['float']['rmsd_deg']:5.2f}° {r['fixed']['rmsd_deg']:5.2f}° | "
+                     f"{r['paper_rmsd_deg']:5.2f}° {r['goal_deg']:4.1f}°  {'ok' if r['meets_goal'] else 'MISSED'}")
+    lines.append("effects (raw crossing RMSD / calibrated RMSD, coarser rate grid):")
+    for name, per in summary["effects"].items():
+        lines.append(f"  {name:18} " + "  ".join(f"{sc} {v['raw_rmsd_deg']:5.2f}/{v['rmsd_deg']:5.2f}" for sc, v in per.items()))
+    lines.append("illumination changes (median |axis error|, valid share: before / 0.25 s after / last 0.5 s):")
+    for ch, v in summary["illumination"].items():
+        lines.append(f"  {ch:18} " + "  ".join(
+            f"{w} {v[w]['median_abs_error_deg']:4.1f}° {100 * v[w]['valid_fraction']:3.0f}%" for w in ("before", "transient", "after")))
+    return "\n".join(lines)

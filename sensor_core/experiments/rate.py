@@ -1,0 +1,95 @@
+"""Rotation-rate response (paper 4.4, Fig. 10) and the rate estimate's error.
+
+The camera rolls (rotation about the rostro-caudal axis, axis 0 deg) at rates from 10 to 1000
+deg/s. Trials differ in the scene's panorama (generator seeds 0..3 of each scene; the calibration
+uses seed 100), so the spread covers texture, like the paper's repeated trials. Per rate: the
+slope at the zero-crossing (the paper's raw rate signal, bell-shaped) and our calibrated rate,
+whose map covers the lower branch of the bell only; beyond it the estimate is flagged saturated.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .tasks import Task
+from .velocity import log_peak
+
+NAME = "rate"
+SCENES = ("A", "B", "C", "D", "E", "F")
+PAPER = {"peak_range_dps": (100.0, 251.0), "trials": 22}
+ERROR_RANGE_DPS = (10.0, 200.0)
+
+
+def sweep(quick: bool) -> dict:
+    if quick:
+        return {"scenes": ["A", "D"], "rates": [10.0, 50.0, 150.0, 400.0, 1000.0], "seeds": [0, 1]}
+    return {"scenes": list(SCENES), "rates": np.round(np.geomspace(10.0, 1000.0, 21), 1).tolist(),
+            "seeds": [0, 1, 2, 3]}
+
+
+def _task(scene, rate, seed) -> Task:
+    return Task.make("trial", scene=scene, axis=0.0, rate=rate, seed=seed, arithmetic="float",
+                     coupling="shipped", noise=1.0)
+
+
+def plan(quick: bool) -> list[Task]:
+    s = sweep(quick)
+    return [_task(sc, r, seed) for sc in s["scenes"] for seed in s["seeds"] for r in s["rates"]]
+
+
+def _nan_stats(a: np.ndarray) -> tuple[list, list]:
+    mean, std = [], []
+    for row in a:
+        v = row[np.isfinite(row)]
+        mean.append(float(v.mean()) if v.size else None)
+        std.append(float(v.std()) if v.size else None)
+    return mean, std
+
+
+def summarise(results: dict, quick: bool) -> dict:
+    s = sweep(quick)
+    rates = np.array(s["rates"])
+    lo, hi = ERROR_RANGE_DPS
+    in_range = (rates >= lo) & (rates <= hi)
+    per_scene, all_rel = {}, []
+    for sc in s["scenes"]:
+        slope = np.array([[abs(results[_task(sc, r, seed)]["slope"]) for seed in s["seeds"]] for r in rates])
+        est = np.array([[results[_task(sc, r, seed)]["rate_dps"] for seed in s["seeds"]] for r in rates])
+        s_mean, s_std = _nan_stats(slope)
+        e_mean, e_std = _nan_stats(est)
+        peaks = [log_peak(rates, slope[:, j]) for j in range(slope.shape[1]) if np.all(np.isfinite(slope[:, j]))]
+        rel = (est[in_range] / rates[in_range, None]) - 1.0
+        finite = rel[np.isfinite(rel)]
+        all_rel.extend(finite.tolist())
+        per_scene[sc] = {
+            "slope_mean": s_mean, "slope_std": s_std, "rate_mean": e_mean, "rate_std": e_std,
+            "peak_dps": float(np.median(peaks)) if peaks else math.nan,
+            "peak_range_dps": [float(min(peaks)), float(max(peaks))] if peaks else [math.nan, math.nan],
+            "rate_valid": float(np.isfinite(est[in_range]).mean()),
+            "median_ratio": float(np.median(finite + 1.0)) if finite.size else math.nan,
+            "median_abs_rel_error": float(np.median(np.abs(finite))) if finite.size else math.nan,
+        }
+    a = np.abs(np.array(all_rel))
+    return {"sweep": s, "scenes": per_scene, "error_range_dps": list(ERROR_RANGE_DPS),
+            "overall": {"median_abs_rel_error": float(np.median(a)) if a.size else math.nan,
+                        "p90_abs_rel_error": float(np.percentile(a, 90)) if a.size else math.nan,
+                        "estimates": int(a.size)},
+            "paper": {"peak_range_dps": list(PAPER["peak_range_dps"]), "trials": PAPER["trials"]}}
+
+
+def text(summary: dict) -> str:
+    lo, hi = summary["error_range_dps"]
+    lines = [f"Rate response (roll, {len(summary['sweep']['seeds'])} panoramas per scene); "
+             f"paper peaks {summary['paper']['peak_range_dps'][0]:.0f}..{summary['paper']['peak_range_dps'][1]:.0f} °/s",
+             f"scene  slope peak (range over trials)   estimate/true over {lo:.0f}..{hi:.0f} °/s: median ratio, "
+             "median |error|, valid"]
+    for sc, v in summary["scenes"].items():
+        lines.append(f"{sc:5}  {v['peak_dps']:6.0f} °/s ({v['peak_range_dps'][0]:.0f}..{v['peak_range_dps'][1]:.0f})"
+                     f"            {v['median_ratio']:5.2f}  {100 * v['median_abs_rel_error']:5.0f} %  "
+                     f"{100 * v['rate_valid']:4.0f} %")
+    o = summary["overall"]
+    lines.append(f"all scenes: median |error| {100 * o['median_abs_rel_error']:.0f} %, "
+                 f"90th percentile {100 * o['p90_abs_rel_error']:.0f} % ({o['estimates']} estimates)")
+    return "\n".join(lines)

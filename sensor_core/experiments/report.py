@@ -1,0 +1,272 @@
+"""Figures (PNG, matplotlib's Agg backend) and docs/results.md from the experiment summaries.
+
+matplotlib is the `experiments` extra: the pipeline never needs it, and it is imported only when a
+figure is drawn.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .. import geometry
+
+FIGURES = {"velocity-tuning": ["fig5_velocity_tuning.png"],
+           "receptive-fields": ["fig6_7_receptive_fields.png"],
+           "axis": ["fig9_axis_vs_rate.png"],
+           "rate": ["fig10_rate_response.png"]}
+
+
+def _pyplot():
+    try:
+        import matplotlib
+    except ImportError:
+        raise RuntimeError("figures need matplotlib: pip install 'vs-groundstation[experiments]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _nan(values):
+    return np.array([math.nan if v is None else v for v in values], dtype=float)
+
+
+def velocity_figure(summary: dict, path: Path) -> None:
+    plt = _pyplot()
+    fig, (ax_v, ax_f) = plt.subplots(1, 2, figsize=(10, 4))
+    for c, colour in zip(summary["curves"].values(), ("tab:blue", "tab:orange", "tab:green")):
+        lab = f"λ = {c['wavelength_deg']:g}°"
+        ax_v.errorbar(c["velocity_dps"], c["response"], yerr=c["std"], fmt="o-", ms=3, color=colour, label=lab)
+        ax_v.axvline(c["velocity_optimum_dps"], color=colour, lw=0.8)
+        ax_v.axvline(c["paper_velocity_optimum_dps"], color=colour, lw=0.8, ls=":")
+        ax_f.errorbar(c["tf_hz"], c["response"], yerr=c["std"], fmt="o-", ms=3, color=colour, label=lab)
+    th = summary["theory"]
+    ax_f.plot(th["tf_hz"], th["response"], "k--", lw=1, label="theory (discrete filters)")
+    ax_f.axvline(summary["paper"]["tf_optimum_hz"], color="grey", ls=":", lw=1, label="paper 7.3 Hz")
+    ax_v.set(xscale="log", xlabel="velocity (°/s)", ylabel="normalised VS7 response",
+             title="a  velocity tuning (solid: ours, dotted: paper's optima)")
+    ax_f.set(xscale="log", xlabel="temporal frequency (Hz)", title="b  temporal-frequency tuning")
+    for ax in (ax_v, ax_f):
+        ax.axhline(0, color="k", lw=0.5)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def receptive_field_figure(summary: dict, path: Path) -> None:
+    plt = _pyplot()
+    dend = np.array(summary["maps"]["dendrite_vertical"], dtype=float)
+    axon = np.array(summary["maps"]["axon_vertical"], dtype=float)
+    fig, axes = plt.subplots(2, geometry.N_VS, figsize=(15, 3.6))
+    for row, (maps, name) in enumerate(((dend, "dendrite"), (axon, "axon terminal"))):
+        for k in range(geometry.N_VS):
+            m = maps[k]
+            lim = np.nanmax(np.abs(m)) or 1.0
+            ax = axes[row, k]
+            ax.imshow(m, cmap="RdBu_r", vmin=-lim, vmax=lim, extent=(-1, 1, -1, 1), interpolation="nearest")
+            ax.add_patch(plt.Circle((0, 0), 1, fill=False, lw=0.5, color="k"))
+            x = math.sin(math.radians(geometry.VS_CENTRES_DEG[k]) / 2) / math.sin(math.pi / 4)
+            ax.axvline(x, color="k", lw=0.4, ls=":")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if row == 0:
+                ax.set_title(geometry.CELL_NAMES[k], fontsize=9)
+            if k == 0:
+                ax.set_ylabel(name, fontsize=9)
+    fig.suptitle("Receptive fields, vertical component (red: downward motion excites), frontal hemisphere "
+                 "in equisolid bins; dotted: the cell's column", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def axis_figure(summary: dict, path: Path) -> None:
+    plt = _pyplot()
+    scenes = list(summary["fig9"])
+    rates = summary["sweep"]["fig9_rates"]
+    cols = min(3, len(scenes))
+    rows = math.ceil(len(scenes) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.3 * rows), squeeze=False, sharey=True)
+    cmap = plt.get_cmap("coolwarm")
+    for i, sc in enumerate(scenes):
+        ax = axes[i // cols, i % cols]
+        per_axis = summary["fig9"][sc]
+        for j, (a, est) in enumerate(per_axis.items()):
+            colour = cmap(j / max(1, len(per_axis) - 1))
+            ax.plot(rates, _nan(est), "o-", ms=2.5, lw=1, color=colour, label=f"{float(a):+.0f}°")
+            ax.axhline(float(a), color=colour, lw=0.6, ls="--")
+        ax.set(title=f"scene {sc}", xlabel="rate (°/s)")
+        ax.grid(alpha=0.3)
+        if i % cols == 0:
+            ax.set_ylabel("axis estimate (°)")
+    for k in range(len(scenes), rows * cols):
+        axes[k // cols, k % cols].axis("off")
+    axes[0, -1].legend(fontsize=6, title="true axis", title_fontsize=6, loc="lower right")
+    fig.suptitle("Axis estimate against rate (dashed: truth); calibrated, float arithmetic", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def rate_figure(summary: dict, path: Path) -> None:
+    plt = _pyplot()
+    rates = np.array(summary["sweep"]["rates"])
+    fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(11, 4))
+    lo, hi = summary["paper"]["peak_range_dps"]
+    ax_s.axvspan(lo, hi, color="grey", alpha=0.15, label="paper's peaks")
+    for sc, v in summary["scenes"].items():
+        m, s = _nan(v["slope_mean"]), _nan(v["slope_std"])
+        line, = ax_s.plot(rates, m, "o-", ms=2.5, label=f"{sc} (peak {v['peak_dps']:.0f} °/s)")
+        ax_s.fill_between(rates, m - s, m + s, color=line.get_color(), alpha=0.2)
+        rm, rs = _nan(v["rate_mean"]), _nan(v["rate_std"])
+        ax_r.plot(rates, rm, "o-", ms=2.5, color=line.get_color(), label=sc)
+        ax_r.fill_between(rates, rm - rs, rm + rs, color=line.get_color(), alpha=0.2)
+    ax_r.plot(rates, rates, "k--", lw=1, label="truth")
+    ax_s.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="|slope| at the crossing (axon units/°)",
+             title="a  raw rate signal (mean ± sd over panoramas)")
+    ax_r.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="calibrated rate (°/s)",
+             title="b  calibrated estimate (NaN beyond the optimum: flagged)")
+    for ax in (ax_s, ax_r):
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+DRAW = {"velocity-tuning": velocity_figure, "receptive-fields": receptive_field_figure,
+        "axis": axis_figure, "rate": rate_figure}
+
+
+def draw(name: str, summary: dict, out: Path) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / f for f in FIGURES[name]]
+    DRAW[name](summary, paths[0])
+    return paths
+
+
+# --------------------------------------------------------------------------------------------
+# results.md
+
+
+def _f(v, fmt="{:.2f}"):
+    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+
+
+def markdown(summaries: dict, meta: dict) -> str:
+    """docs/results.md: every figure and table with the paper's numbers beside ours."""
+    out = ["# Results: the paper's experiments in simulation", "",
+           f"Generated by `{meta['command']}` on {meta['date']} (sweep: {meta['sweep']}; "
+           f"{meta['tasks']} tasks, {meta['computed']} computed in {meta['seconds']:.0f} s with "
+           f"{meta['executor']}, {meta['cached']} from the cache; code fingerprint {meta['fingerprint']}). "
+           "Do not edit by hand: rerun the command.", ""]
+    if "velocity-tuning" in summaries:
+        v = summaries["velocity-tuning"]
+        out += ["## Velocity and temporal-frequency tuning (paper Fig. 5)", "",
+                f"Sine gratings (contrast {v['sweep']['contrast']}) drift downward over the whole field; "
+                f"{v['sweep']['cell']}'s mean dendritic response over the second half of a 1-s run, "
+                f"{len(v['sweep']['seeds'])} noise seeds per point (paper: n = {v['paper']['trials']}).", "",
+                "| wavelength | velocity optimum, ours | paper | temporal-frequency optimum, ours | paper |",
+                "|---|---|---|---|---|"]
+        for c in v["curves"].values():
+            out.append(f"| {c['wavelength_deg']:g}° | {c['velocity_optimum_dps']:.0f} °/s | "
+                       f"{c['paper_velocity_optimum_dps']:.0f} °/s | {c['tf_optimum_hz']:.2f} Hz | "
+                       f"{v['paper']['tf_optimum_hz']} Hz |")
+        out += ["", f"Theory for the discrete filters (τ_lp 45 ms, τ_hp 33 ms at 350 frames/s): "
+                f"{v['theory']['tf_optimum_hz']:.2f} Hz.", "", "![Fig. 5](fig5_velocity_tuning.png)", ""]
+    if "receptive-fields" in summaries:
+        r = summaries["receptive-fields"]
+        out += ["## Receptive fields of VS1–VS10 (paper Figs. 6 and 7)", "",
+                f"A {r['sweep']['square_deg']}° square sweeps the frontal hemisphere at {r['sweep']['speed_dps']:.0f} °/s "
+                f"along {r['sweep']['lines']} meridians and {r['sweep']['lines']} parallels, both ways, "
+                f"{len(r['sweep']['seeds'])} noise seeds; responses filed in {r['sweep']['bins']}×{r['sweep']['bins']} "
+                f"equisolid bins ({100 * r['coverage']:.0f} % of the hemisphere's bins visited; paper: n = "
+                f"{r['paper']['trials']}). Centre: azimuth of the positive lobe's centroid; width: its spread in azimuth "
+                "(weighted sd); r(rotation): correlation with the flow field of the rotation that drives the cell "
+                "hardest (axis 90° to its left); best axis: the equatorial rotation whose flow correlates best.", "",
+                "| cell | column | dendrite centre | width | r(rotation) | axon centre | width | r(rotation) | axon best axis (r) |",
+                "|---|---|---|---|---|---|---|---|---|"]
+        for c in r["cells"]:
+            d, a = c["dendrite"], c["axon"]
+            out.append(f"| {c['cell']} | {c['column_az_deg']:+.1f}° | {_f(d['centre_az_deg'], '{:+.1f}°')} | "
+                       f"{_f(d['width_deg'], '{:.1f}°')} | {_f(d['template_r'])} | "
+                       f"{_f(a['centre_az_deg'], '{:+.1f}°')} | {_f(a['width_deg'], '{:.1f}°')} | {_f(a['template_r'])} | "
+                       f"{_f(a['matched_axis_deg'], '{:+.0f}°')} ({_f(a['matched_r'])}) |")
+        out += ["", "![Figs. 6 and 7](fig6_7_receptive_fields.png)", ""]
+    if "axis" in summaries:
+        out += _axis_markdown(summaries["axis"])
+    if "rate" in summaries:
+        out += _rate_markdown(summaries["rate"])
+    return "\n".join(out) + "\n"
+
+
+def _axis_markdown(a: dict) -> list[str]:
+    s = a["sweep"]
+    out = ["## Rotation-axis accuracy (paper Table 1)", "",
+           f"Axes {s['axes'][0]:+.0f}..{s['axes'][-1]:+.0f}° in {len(s['axes'])} steps, rates "
+           f"{s['rates'][0]:.0f}..{s['rates'][-1]:.0f} °/s in {len(s['rates'])} steps, 1-s trials, median of the "
+           "last 0.5 s. Contrast metrics of the sensor's own view of each scene (paper's definitions; C_RAPS is "
+           "our reading of them, see `sensor_core/experiments/tasks.py`), paper's values in brackets. "
+           "*Raw* is the uncalibrated zero-crossing, which is what the paper reports.", "",
+           "| scene | kind | C_RMS | C_MAD | C_RAPS | RMSD raw | RMSD calibrated, float | fixed point | paper | goal | worst trial (float) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in a["table"]:
+        pc = r["paper_contrast"]
+        w = r["float"]["worst"]
+        verdict = "met" if r["meets_goal"] else "**missed**"
+        out.append(f"| {r['scene']} | {r['kind']} | {r['C_RMS']:.2f} ({pc[0]}) | {r['C_MAD']:.2f} ({pc[1]}) | "
+                   f"{r['C_RAPS']:.3f} ({pc[2]}) | {_f(r['float']['raw_rmsd_deg'])}° | **{_f(r['float']['rmsd_deg'])}°** | "
+                   f"{_f(r['fixed']['rmsd_deg'])}° | {r['paper_rmsd_deg']:.2f}° | ≤ {r['goal_deg']:.1f}° {verdict} | "
+                   f"{w['axis']:+.0f}° at {w['rate']:.0f} °/s: {_f(w['abs_error_deg'], '{:.1f}°')} |")
+    out += ["", "Against the paper (calibrated, float): " + "; ".join(
+        f"{r['scene']} {r['paper_rmsd_deg'] / r['float']['rmsd_deg']:.1f}× smaller" for r in a["table"]
+        if math.isfinite(r["float"]["rmsd_deg"]) and r["float"]["rmsd_deg"] > 0) + ".", "",
+        "![Fig. 9](fig9_axis_vs_rate.png)", "",
+        "### What the calibration, the coupling and the noise change", "",
+        f"Coarser grid: axes {s['effect_axes'][0]:+.0f}..{s['effect_axes'][-1]:+.0f}°, rates {s['effect_rates'][0]:.0f}..{s['effect_rates'][-1]:.0f} °/s in "
+        f"{len(s['effect_rates'])} steps. Each cell: RMSD of the raw crossing / of the calibrated axis. The "
+        "shipped calibration was built for the shipped coupling, so for the other matrices only the raw column "
+        "compares like with like.", "",
+        "| variant | " + " | ".join(a["sweep"]["scenes"]) + " |", "|---|" + "---|" * len(a["sweep"]["scenes"])]
+    names = {"coupling-shipped": "coupling shipped (g_gap 0.5, g_inh 0.25)", "coupling-uncoupled": "uncoupled (W = I)",
+             "coupling-strong": "strong (g_gap 2, g_inh 0.5)", "noise-1": "camera noise ×1 (paper's 2.2 %)",
+             "noise-0": "no camera noise", "noise-4": "camera noise ×4"}
+    for key, per in a["effects"].items():
+        if key == "noise-1":
+            continue              # the same trials as coupling-shipped
+        out.append(f"| {names.get(key, key)} | " + " | ".join(
+            f"{_f(v['raw_rmsd_deg'])} / {_f(v['rmsd_deg'])}" for v in per.values()) + " |")
+    out += ["", "Illumination changes at t = 1 s during a 60 °/s rotation of 4 s (median |axis error| and share of "
+            "valid frames, over scenes " + ", ".join(s["illumination_scenes"]) + " and axes "
+            + ", ".join(f"{x:+.0f}°" for x in s["illumination_axes"]) + "):", "",
+            "| change | 0.5 s before | 0.25 s after | 2.5–3 s after |", "|---|---|---|---|"]
+    for ch, v in a["illumination"].items():
+        out.append(f"| {ch} | " + " | ".join(
+            f"{_f(v[w]['median_abs_error_deg'], '{:.1f}°')}, {100 * v[w]['valid_fraction']:.0f} % valid"
+            for w in ("before", "transient", "after")) + " |")
+    out.append("")
+    return out
+
+
+def _rate_markdown(r: dict) -> list[str]:
+    lo, hi = r["error_range_dps"]
+    out = ["## Rotation-rate response (paper Fig. 10)", "",
+           f"Roll (axis 0°) at {len(r['sweep']['rates'])} rates from {r['sweep']['rates'][0]:.0f} to "
+           f"{r['sweep']['rates'][-1]:.0f} °/s, {len(r['sweep']['seeds'])} panoramas per scene (paper: n = "
+           f"{r['paper']['trials']} trials). Peak: a parabola in log rate through each trial's largest |slope|; "
+           f"paper: peaks between {r['paper']['peak_range_dps'][0]:.0f} and {r['paper']['peak_range_dps'][1]:.0f} °/s.", "",
+           f"| scene | peak, median (range) | estimate / truth over {lo:.0f}..{hi:.0f} °/s, median | median abs. error | rate valid |",
+           "|---|---|---|---|---|"]
+    for sc, v in r["scenes"].items():
+        out.append(f"| {sc} | {_f(v['peak_dps'], '{:.0f}')} °/s ({_f(v['peak_range_dps'][0], '{:.0f}')}–"
+                   f"{_f(v['peak_range_dps'][1], '{:.0f}')}) | {_f(v['median_ratio'])} | "
+                   f"{_f(100 * v['median_abs_rel_error'], '{:.0f}')} % | {100 * v['rate_valid']:.0f} % |")
+    o = r["overall"]
+    out += ["", f"Over all scenes and {lo:.0f}..{hi:.0f} °/s the rate estimate's median absolute error is "
+            f"{100 * o['median_abs_rel_error']:.0f} % (90th percentile {100 * o['p90_abs_rel_error']:.0f} %, "
+            f"{o['estimates']} estimates).", "", "![Fig. 10](fig10_rate_response.png)", ""]
+    return out

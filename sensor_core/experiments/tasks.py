@@ -1,0 +1,254 @@
+"""The unit of work of every experiment: a Task (kind + parameters) and the pure function that
+computes it.
+
+A task is small, picklable and hashable, so any concurrent.futures.Executor (a process pool, a
+dask.distributed cluster) can run it and its result can be cached under its parameters. Results
+are plain JSON values (numbers, lists, dicts): they travel between processes and into the cache
+unchanged. Nothing here does I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import geometry
+from ..camera import CameraModel
+from ..config import FPS, NOISE_FRACTION, PipelineConfig
+from ..network import chain_coupling
+from ..pipeline import Pipeline
+from ..scenes import DriftingGrating, SquareStimulus, contrast_metrics
+from ..simulator import ConstantRotation, SimulatedSensor, illumination_flicker, illumination_step
+from ..trials import renderer_for, run_trial
+
+#: VS network variants the experiments compare (chain model of sensor_core.network, SPEC 7)
+COUPLINGS = {
+    "shipped": None,                               # resources/coupling.json (g_gap 0.5, g_inh 0.25)
+    "uncoupled": (0.0, 0.0),                       # W = identity: the raw dendritic profile
+    "strong": (2.0, 0.5),                          # neighbours ~0.5 of self, as the paper's Fig. 2b
+}
+
+#: illumination changes during a rotation (SimulatedSensor's illumination profiles)
+ILLUMINATION_T_S = 1.0                             # when the step happens / the flicker starts
+ILLUMINATIONS = {
+    "dim x0.25": ("step", 0.25),
+    "bright x4": ("step", 4.0),
+    "flicker 20% 7 Hz": ("flicker", 0.2, 7.0),     # at the EMD's temporal-frequency optimum
+}
+
+#: the paper's receptive-field stimulus (4.2): a 5.7 deg square at 120 deg/s, 92 % Michelson
+RF_SQUARE_DEG = 5.7
+RF_SPEED_DPS = 120.0
+RF_SETTLE_S = 0.3                                  # static square before each sweep: filters settle
+
+#: C_RAPS band (paper 4.3): 0.0649..0.6486 cycles/deg, i.e. 0.05..0.5 cycles per sensor pixel
+RAPS_BAND_CPD = (0.0649, 0.6486)
+DEG_PER_PX = geometry.HALF_FOV_DEG / geometry.CIRCLE_RADIUS_PX
+
+
+@dataclass(frozen=True, slots=True)
+class Task:
+    """One computation: `kind` names a function of this module, `params` its keyword arguments
+    (sorted (name, value) pairs, so equal parameters give equal, hashable tasks)."""
+
+    kind: str
+    params: tuple
+
+    @classmethod
+    def make(cls, kind: str, **params) -> "Task":
+        if kind not in KINDS:
+            raise ValueError(f"unknown task kind {kind!r}")
+        clean = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in params.items()}
+        return cls(kind, tuple(sorted(clean.items())))
+
+    @property
+    def args(self) -> dict:
+        return dict(self.params)
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, **self.args}
+
+
+def run_task(task: Task) -> dict:
+    """Compute one task (the function every executor runs)."""
+    return KINDS[task.kind](**task.args)
+
+
+# --------------------------------------------------------------------------------------------
+# kinds
+
+
+def _config(arithmetic: str, coupling: str) -> PipelineConfig:
+    if coupling not in COUPLINGS:
+        raise ValueError(f"unknown coupling {coupling!r}; choose from {', '.join(COUPLINGS)}")
+    g = COUPLINGS[coupling]
+    return PipelineConfig(arithmetic=arithmetic, coupling=None if g is None else chain_coupling(*g))
+
+
+def trial(scene: str, axis: float, rate: float, seed: int = 0, arithmetic: str = "float",
+          coupling: str = "shipped", noise: float = 1.0) -> dict:
+    """One 1-s constant rotation (sensor_core.trials.run_trial); noise scales the camera noise."""
+    r = run_trial(scene, axis, rate, seed=seed, config=_config(arithmetic, coupling),
+                  noise_fraction=NOISE_FRACTION * noise)
+    return {k: getattr(r, k) for k in r.__slots__ if k != "scene"}
+
+
+def grating(wavelength: float, tf: float, seed: int = 0, contrast: float = 0.3,
+            duration: float = 1.0) -> dict:
+    """Response to a sine grating drifting downward at temporal frequency tf (paper 4.1).
+
+    Mean dendritic response over the second half of the run (the filters settle in the first):
+    VS7 as in the paper's Fig. 5, and the mean of VS1..VS10. Contrast 0.3 keeps the log stage
+    nearly linear (at 0.9 its harmonics pull the optimum down to ~6.5 Hz).
+    """
+    stim = DriftingGrating(wavelength, contrast=contrast)
+    cam = CameraModel(seed=seed)
+    pipe = Pipeline()
+    speed = tf * wavelength
+    n = int(round(duration * FPS))
+    vs7, vs_all = [], []
+    for k in range(n):
+        r = pipe.step(cam.expose(stim.render(speed * k / FPS)))
+        if k >= n // 2:
+            vs7.append(float(r.dendrites[6]))
+            vs_all.append(float(r.dendrites[:geometry.N_VS].mean()))
+    return {"vs7": float(np.mean(vs7)), "vs_mean": float(np.mean(vs_all)),
+            "velocity_dps": speed}
+
+
+def equisolid_bin(az_deg, el_deg, bins: int):
+    """Index (row, col) of the equal-area (equisolid) bin of the frontal hemisphere holding each
+    direction; -1 behind the camera. Row 0 is the top (elevation +90)."""
+    d = geometry.direction(np.asarray(az_deg, float), np.asarray(el_deg, float))
+    theta = np.arccos(np.clip(d[..., 0], -1.0, 1.0))
+    rho = np.sin(theta / 2) / math.sin(math.pi / 4)          # 1 at 90 deg from the optical axis
+    lateral = np.hypot(d[..., 1], d[..., 2])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = np.where(lateral > 0, rho * d[..., 1] / lateral, 0.0)    # right
+        y = np.where(lateral > 0, rho * d[..., 2] / lateral, 0.0)    # up
+    col = np.clip(((x + 1) / 2 * bins).astype(int), 0, bins - 1)
+    row = np.clip(((1 - y) / 2 * bins).astype(int), 0, bins - 1)
+    front = theta <= math.pi / 2 + 1e-9
+    return np.where(front, row, -1), np.where(front, col, -1)
+
+
+def rf_sweep(orientation: str, line: float, direction: int, seed: int = 0, bins: int = 36) -> dict:
+    """A small bright square sweeping one line of the frontal hemisphere (paper 4.2).
+
+    orientation "v": along the meridian at azimuth `line` from elevation -90 to +90 (direction +1,
+    upward) or back (-1); "h": along the parallel at elevation `line` from azimuth -90 to +90
+    (+1, rightward) or back. Returns, per equisolid bin the square's centre passed through, the
+    frame count and the summed dendritic (13) and axon (10) responses.
+    """
+    if orientation not in ("v", "h") or direction not in (1, -1):
+        raise ValueError("rf_sweep needs orientation 'v' or 'h' and direction +1 or -1")
+    stim = SquareStimulus(size_deg=RF_SQUARE_DEG)
+    cam = CameraModel(seed=seed)
+    pipe = Pipeline()
+    span = 180.0
+    n_move = int(round(span / RF_SPEED_DPS * FPS))
+    n_settle = int(round(RF_SETTLE_S * FPS))
+    step = RF_SPEED_DPS / FPS
+    sums: dict[int, list] = {}
+    for k in range(n_settle + n_move):
+        s = -90.0 + max(0, k - n_settle) * step
+        pos = s if direction == 1 else -s
+        az, el = (line, pos) if orientation == "v" else (pos, line)
+        r = pipe.step(cam.expose(stim.render(az, el)))
+        if k < n_settle:
+            continue
+        row, col = equisolid_bin(az, el, bins)
+        if row < 0:
+            continue
+        key = int(row) * bins + int(col)
+        acc = sums.setdefault(key, [0, np.zeros(geometry.N_CELLS), np.zeros(geometry.N_VS)])
+        acc[0] += 1
+        acc[1] += r.dendrites
+        acc[2] += r.axon
+    return {"bins": bins,
+            "cells": [[key, acc[0], acc[1].tolist(), acc[2].tolist()] for key, acc in sorted(sums.items())]}
+
+
+def raps_contrast(image: np.ndarray, mask: np.ndarray, band_cpd=RAPS_BAND_CPD,
+                  deg_per_px: float = DEG_PER_PX) -> float:
+    """C_RAPS: square root of the image's power within the sensor's spatial coding band.
+
+    Our reading of the paper (4.3), whose normalisation is not given: the image (0..1) minus its
+    mean inside the mask, zero outside (so the circle's rim adds no edge); the 2-D power spectrum
+    normalised by Parseval (summing all of it gives the variance); the power radially averaged in
+    rings of 1/N cycles/pixel; C_RAPS = sqrt(mean ring power x number of rings in the band), which
+    is the RMS of the band-passed image. The band 0.0649..0.6486 cycles/deg is 0.05..0.5 cycles
+    per 0.77 deg sensor pixel, the paper's "up to the Nyquist limit".
+    """
+    img = np.asarray(image, dtype=np.float64)
+    m = np.asarray(mask, dtype=bool)
+    centred = np.where(m, img - img[m].mean(), 0.0)
+    n_rows, n_cols = centred.shape
+    power = np.abs(np.fft.fft2(centred)) ** 2 / (centred.size * m.sum())
+    fy = np.fft.fftfreq(n_rows)[:, None]
+    fx = np.fft.fftfreq(n_cols)[None, :]
+    f_cpd = np.hypot(fy, fx) / deg_per_px
+    ring = np.round(np.hypot(fy, fx) * max(n_rows, n_cols)).astype(int)
+    lo, hi = band_cpd
+    in_band = (f_cpd >= lo) & (f_cpd <= hi)
+    rings = np.unique(ring[in_band])
+    ring_power = np.array([power[in_band & (ring == k)].sum() for k in rings])
+    return float(math.sqrt(ring_power.mean() * len(rings))) if len(rings) else 0.0
+
+
+def scene_contrast(scene: str, seed: int = 0) -> dict:
+    """C_RMS, C_MAD and C_RAPS of what the sensor sees of a scene at the start of every trial
+    (the fisheye view, camera frame = world frame, no noise), inside the image circle."""
+    image = renderer_for(scene, seed).render(np.eye(3))
+    mask = geometry.circle_mask()
+    metrics = contrast_metrics(image, mask)
+    metrics["C_RAPS"] = raps_contrast(image, mask)
+    return metrics
+
+
+def illumination(scene: str, axis: float, rate: float, change: str, seed: int = 0,
+                 duration: float = 4.0) -> dict:
+    """A rotation during which the light changes at ILLUMINATION_T_S: axis error and valid share
+    before the change, during the 0.25 s after it, and over the last 0.5 s (2.5..3 s after it)."""
+    spec = ILLUMINATIONS[change]
+    light = (illumination_step(ILLUMINATION_T_S, spec[1]) if spec[0] == "step"
+             else _flicker_after(ILLUMINATION_T_S, spec[1], spec[2]))
+    sensor = SimulatedSensor(scene, ConstantRotation(axis, rate), seed=seed,
+                             illumination=light, renderer=renderer_for(scene, seed))
+    n = int(round(duration * sensor.fps))
+    t = np.arange(n) / sensor.fps
+    axes = np.full(n, np.nan)
+    gains = np.zeros(n)
+    for k in range(n):
+        r, _ = sensor.step()
+        axes[k] = r.axis_deg
+        gains[k] = r.gain
+    windows = {"before": (ILLUMINATION_T_S - 0.5, ILLUMINATION_T_S),
+               "transient": (ILLUMINATION_T_S, ILLUMINATION_T_S + 0.25),
+               "after": (duration - 0.5, duration)}
+    out = {}
+    for name, (a, b) in windows.items():
+        sel = (t >= a) & (t < b)
+        err = axes[sel] - axis
+        ok = np.isfinite(err)
+        out[name] = {"valid_fraction": float(ok.mean()),
+                     "abs_error_deg": float(np.median(np.abs(err[ok]))) if ok.any() else math.nan}
+    out["gain_before"] = float(gains[int(ILLUMINATION_T_S * sensor.fps) - 1])
+    out["gain_end"] = float(gains[-1])
+    return out
+
+
+def _flicker_after(t0: float, depth: float, freq: float):
+    flicker = illumination_flicker(depth, freq)
+    return lambda t: 1.0 if t < t0 else flicker(t)
+
+
+KINDS = {
+    "trial": trial,
+    "grating": grating,
+    "rf_sweep": rf_sweep,
+    "scene_contrast": scene_contrast,
+    "illumination": illumination,
+}

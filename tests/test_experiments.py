@@ -1,0 +1,190 @@
+"""The experiment harness on tiny sweeps: the science of each task, the cache, the executors
+(inline, process pool, a dask LocalCluster), the command line and the report it writes."""
+
+import json
+import math
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+from sensor_core import geometry
+from sensor_core.experiments import EXPERIMENTS, axis, rate, receptive_fields, velocity
+from sensor_core.experiments.cli import main
+from sensor_core.experiments.receptive_fields import bin_directions, rotation_template
+from sensor_core.experiments.runner import Cache, InlineExecutor, run_tasks
+from sensor_core.experiments.tasks import (DEG_PER_PX, RAPS_BAND_CPD, Task, equisolid_bin, grating,
+                                           raps_contrast, rf_sweep, run_task)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+# --------------------------------------------------------------------------------------------
+# tasks: the science
+
+
+def test_grating_response_is_direction_selective_and_tuned():
+    down = grating(24.0, 7.3, duration=0.6)["vs7"]
+    up = grating(24.0, -7.3, duration=0.6)["vs7"]
+    slow = grating(24.0, 1.0, duration=0.6)["vs7"]
+    fast = grating(24.0, 40.0, duration=0.6)["vs7"]
+    assert down > 0 > up                        # VS cells: downward is the preferred direction
+    assert down > 2 * slow and down > 2 * fast  # a temporal-frequency optimum between 1 and 40 Hz
+
+
+def test_a_square_sweeping_down_a_cells_column_excites_that_cell():
+    az = float(geometry.VS_CENTRES_DEG[2])      # VS3's column
+    down = rf_sweep("v", az, -1, bins=12)
+    up = rf_sweep("v", az, 1, bins=12)
+
+    def total(res, cell):
+        return sum(dend[cell] for _, _, dend, _ in res["cells"]) / sum(n for _, n, _, _ in res["cells"])
+
+    assert total(down, 2) > 0 > total(up, 2)
+    assert total(down, 2) > 5 * abs(total(down, 7))      # VS8 looks elsewhere
+
+
+def test_equisolid_bins_hold_equal_solid_angles():
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(400_000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v = v[v[:, 0] > 0]                                    # uniform on the frontal hemisphere
+    az = np.degrees(np.arctan2(v[:, 1], v[:, 0]))
+    el = np.degrees(np.arcsin(v[:, 2]))
+    row, col = equisolid_bin(az, el, 12)
+    counts = np.bincount(row * 12 + col, minlength=144).reshape(12, 12)
+    _, inside = bin_directions(12)
+    # bins wholly inside the disc (the rim bins are cut by the circle)
+    centre = (np.arange(12) + 0.5) / 6 - 1
+    full = np.hypot(np.abs(centre)[None, :] + 1 / 12, np.abs(centre)[:, None] + 1 / 12) <= 1
+    c = counts[full & inside]
+    assert c.std() / c.mean() < 0.05, c
+
+
+def test_rotation_template_is_zero_on_the_axis_and_signed_by_the_right_hand_rule():
+    t = rotation_template(0.0, 36)                        # roll
+    # equator, right edge (VS10 side) moves down, left edge up; the centre (on the axis) not at all
+    assert t[17, 35] > 0.9 and t[17, 0] < -0.9
+    assert abs(t[17, 17]) < 0.1
+
+
+def test_raps_contrast_measures_power_within_the_sensors_band():
+    n = geometry.IMAGE_SIZE
+    x = np.arange(n) * DEG_PER_PX
+    mask = np.ones((n, n), bool)
+    in_band = 0.5 + 0.2 * np.sin(2 * np.pi * 0.2 * x)[None, :].repeat(n, 0)       # 0.2 cycles/deg
+    below = 0.5 + 0.2 * np.sin(2 * np.pi * 0.01 * x)[None, :].repeat(n, 0)        # 0.01 cycles/deg
+    assert RAPS_BAND_CPD[0] < 0.2 < RAPS_BAND_CPD[1]
+    assert raps_contrast(in_band, mask) == pytest.approx(0.2 / math.sqrt(2), rel=0.1)   # the grating's RMS
+    assert raps_contrast(below, mask) < 0.02
+    assert raps_contrast(np.full((n, n), 0.5), mask) == 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# runner: cache and executors
+
+
+TINY = [Task.make("trial", scene="A", axis=a, rate=60.0, seed=0, arithmetic="float", coupling="shipped",
+                  noise=1.0) for a in (-20.0, 30.0)]
+
+
+def test_tasks_with_equal_parameters_are_one_task():
+    a = Task.make("trial", scene="A", axis=1.0, rate=2.0)
+    b = Task.make("trial", rate=2.0, axis=1.0, scene="A")
+    assert a == b and hash(a) == hash(b) and Cache.key(a) == Cache.key(b)
+    with pytest.raises(ValueError):
+        Task.make("no-such-kind")
+
+
+def test_cache_round_trip_keeps_nan_and_is_keyed_by_code(tmp_path):
+    task = TINY[0]
+    cache = Cache(tmp_path, "fingerprint-1")
+    assert cache.get(task) is None
+    cache.put(task, {"x": 1.5, "missing": math.nan, "list": [1.0, math.nan]})
+    got = cache.get(task)
+    assert got["x"] == 1.5 and math.isnan(got["missing"]) and math.isnan(got["list"][1])
+    assert Cache(tmp_path, "fingerprint-2").get(task) is None      # the model changed: recompute
+    cache._path(task).write_text('{"task": ')                       # a half-written file
+    assert cache.get(task) is None
+
+
+def test_results_are_the_same_inline_in_a_process_pool_and_from_the_cache(tmp_path):
+    cache = Cache(tmp_path, "f")
+    inline, stats = run_tasks(TINY, InlineExecutor(), Cache(None), progress=False)
+    assert stats["computed"] == 2
+    with ProcessPoolExecutor(2) as pool:
+        pooled, _ = run_tasks(TINY, pool, cache, progress=False)
+    again, stats = run_tasks(TINY, InlineExecutor(), cache, progress=False)
+    assert stats == {**stats, "cached": 2, "computed": 0}
+    for t in TINY:
+        assert inline[t] == pooled[t] == again[t]
+        assert abs(inline[t]["axis_deg"] - t.args["axis"]) < 5      # and they are estimates of the axis
+
+
+def test_a_dask_local_cluster_runs_the_same_tasks():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        remote, stats = run_tasks(TINY, client.get_executor(), Cache(None), progress=False)
+    local, _ = run_tasks(TINY, InlineExecutor(), Cache(None), progress=False)
+    assert stats["computed"] == 2
+    assert remote == local
+
+
+# --------------------------------------------------------------------------------------------
+# command line and report, on sweeps shrunk to a few tasks
+
+
+@pytest.fixture
+def tiny_sweeps(monkeypatch):
+    monkeypatch.setattr(velocity, "WAVELENGTHS_DEG", (24.0,))
+    monkeypatch.setattr(velocity, "sweep", lambda quick: {"tf_hz": [2.0, 7.0, 20.0], "seeds": [0]})
+    monkeypatch.setattr(receptive_fields, "sweep", lambda quick: {"bins": 6, "lines": 2, "seeds": [0]})
+    monkeypatch.setattr(axis, "sweep", lambda quick: {
+        "scenes": ["A"], "axes": [0.0], "rates": [60.0], "fig9_rates": [60.0], "fig9_axes": [0.0],
+        "effect_axes": [0.0], "effect_rates": [60.0], "illumination_scenes": ["A"], "illumination_axes": [0.0],
+        "illuminations": ["dim x0.25"]})
+    monkeypatch.setattr(rate, "sweep", lambda quick: {"scenes": ["A"], "rates": [30.0, 60.0, 300.0], "seeds": [0]})
+
+
+def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweeps, tmp_path, capsys):
+    out, cache = tmp_path / "docs", tmp_path / "cache"
+    args = ["all", "--quick", "--jobs", "1", "--out", str(out), "--cache", str(cache), "--no-progress"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "computed" in printed and "Axis accuracy" in printed
+    md = (out / "results.md").read_text()
+    for heading in ("Fig. 5", "Figs. 6 and 7", "Table 1", "Fig. 10", "Illumination"):
+        assert heading in md
+    assert "3.00°" in md                                   # the paper's RMSD for A beside ours
+    for names in __import__("sensor_core.experiments.report", fromlist=["FIGURES"]).FIGURES.values():
+        for name in names:
+            data = (out / name).read_bytes()
+            assert data.startswith(PNG_MAGIC) and len(data) > 5000, name
+            assert f"({name})" in md
+    assert main(args[:-1] + ["--json", "--no-progress"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["meta"]["computed"] == 0 and doc["meta"]["cached"] == doc["meta"]["tasks"] > 10
+    row = doc["results"]["axis"]["table"][0]
+    assert row["scene"] == "A" and row["float"]["rmsd_deg"] < 5 and row["C_RAPS"] > 0
+    assert set(doc["results"]) == set(EXPERIMENTS)
+
+
+def test_bad_options_end_with_one_sentence(tmp_path, capsys):
+    assert main(["rate", "--quick", "--jobs", "0"]) == 2
+    assert "--jobs" in capsys.readouterr().err
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["rate", "--quick", "--out", str(blocker / "sub"), "--no-cache"]) == 2
+    assert "cannot write" in capsys.readouterr().err
+    assert main(["rate", "--quick", "--scheduler", "tcp://127.0.0.1:9", "--no-cache"]) == 2
+    assert "dask scheduler" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["no-such-experiment"])
+
+
+def test_every_task_kind_a_plan_uses_runs(tiny_sweeps):
+    kinds = {t.kind for m in EXPERIMENTS.values() for t in m.plan(True)}
+    assert kinds == {"trial", "grating", "rf_sweep", "scene_contrast", "illumination"}
+    contrast = run_task(Task.make("scene_contrast", scene="A", seed=0))
+    assert 0 < contrast["C_MAD"] < 0.5 and 0 < contrast["C_RAPS"] < contrast["std"]
