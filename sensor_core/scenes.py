@@ -39,6 +39,9 @@ NATURALISTIC = ("D", "E", "F")
 CALIBRATION = ("cal-dots", "cal-pink", "cal-mix")
 UNIFORM = "uniform"
 SCENE_NAMES: tuple[str, ...] = ARTIFICIAL + NATURALISTIC + CALIBRATION + (UNIFORM,)
+#: Controls for the experiments: a naturalistic scene with the one feature that limits its axis
+#: accuracy removed, from the same random draws (same seed: the rest of the panorama is identical).
+CONTROLS = ("D-no-sky", "E-no-trunks")
 KINDS = ("artificial", "naturalistic", "grating", "uniform", "calibration", "custom")
 
 DEFAULT_HEIGHT = 1024
@@ -56,7 +59,7 @@ _SCENE_CACHE_SIZE = 12
 def _kind_of(name: str) -> str:
     if name in ARTIFICIAL:
         return "artificial"
-    if name in NATURALISTIC:
+    if name in NATURALISTIC or name in CONTROLS:
         return "naturalistic"
     if name in CALIBRATION:
         return "calibration"
@@ -447,24 +450,25 @@ def _lon_grid(height: int) -> np.ndarray:
     return np.broadcast_to(lon.astype(np.float32)[None, :], (height, 2 * height))
 
 
-def _scene_d(rng, height):
+def _scene_d(rng, height, sky: bool = True):
     """D: open landscape. Wavy horizon (1/f profile, std 2.5 deg); sky above (0.62 at the horizon
     fading to 0.54 at the zenith) with faint soft clouds (+0.1 at most); ground below with
     log-normal 1/f texture (median 0.34, log-contrast 0.3). Power spectrum ~1/f^2.
+    sky=False (control D-no-sky): the ground texture everywhere.
     """
     ground_f, cloud_f = _sphere_fields(rng, height, _power_law(1.0))
     lat = _lat_grid(height)
     horizon = _horizon_profile(rng, height, 2.5)[None, :]
-    sky = 0.62 - 0.08 * np.sin(np.maximum(lat, 0)) + 0.10 * _smoothstep(cloud_f, 0.3, 1.8)
+    sky_values = 0.62 - 0.08 * np.sin(np.maximum(lat, 0)) + 0.10 * _smoothstep(cloud_f, 0.3, 1.8)
     ground = 0.34 * np.exp(0.30 * ground_f)
-    return np.where(lat > horizon, sky, ground)
+    return np.where(lat > horizon, sky_values, ground) if sky else ground
 
 
-def _scene_e(rng, height):
+def _scene_e(rng, height, trunks: bool = True):
     """E: forest. Foliage background of log-normal 1/f texture (log-contrast 0.2) getting brighter
     upwards (canopy gaps) and darker towards the forest floor, with 28-40 dark vertical tree trunks
     (constant azimuth width 1.2-10 deg, from the nadir up to 5-75 deg elevation, textured bark),
-    nearer (wider) trunks in front.
+    nearer (wider) trunks in front. trunks=False (control E-no-trunks): the foliage alone.
     """
     foliage_f, bark_f = _sphere_fields(rng, height, _power_law(1.0))
     lat = _lat_grid(height)
@@ -480,7 +484,8 @@ def _scene_e(rng, height):
         shade = np.float32(rng.uniform(0.7, 1.3))
         y0 = int(round((90.0 - top) * rows_per_deg))
         cols = np.abs((np.rad2deg(lon) - lon0 + 180.0) % 360.0 - 180.0) <= hw
-        pano[y0:, cols] = np.clip(bark[y0:, cols] * shade, 0.0, 1.0)
+        if trunks:
+            pano[y0:, cols] = np.clip(bark[y0:, cols] * shade, 0.0, 1.0)
     return pano
 
 
@@ -575,22 +580,27 @@ _GENERATORS = {
     UNIFORM: _scene_uniform,
 }
 assert tuple(_GENERATORS) == SCENE_NAMES
+# a control is generated from its base scene's random stream, so only the removed feature differs
+_CONTROLS = {"D-no-sky": ("D", lambda rng, h: _scene_d(rng, h, sky=False)),
+             "E-no-trunks": ("E", lambda rng, h: _scene_e(rng, h, trunks=False))}
+assert tuple(_CONTROLS) == CONTROLS
 
 
 @lru_cache(maxsize=_SCENE_CACHE_SIZE)
 def _cached_scene(name: str, seed: int, height: int) -> Scene:
-    pano = _GENERATORS[name](_rng(name, seed), height)
+    base, generator = _CONTROLS.get(name, (name, _GENERATORS.get(name)))
+    pano = generator(_rng(base, seed), height)
     pano = np.clip(np.asarray(pano, dtype=np.float32), 0.0, 1.0)
     return Scene(name=name, seed=seed, kind=_kind_of(name), panorama=pano)
 
 
 def make_scene(name: str, seed: int = 0, height: int = DEFAULT_HEIGHT) -> Scene:
-    """The scene ``name`` (one of SCENE_NAMES) for ``seed``, as an (height, 2 height) panorama.
+    """The scene ``name`` (one of SCENE_NAMES or CONTROLS) for ``seed``, as an (height, 2 height) panorama.
 
     Identical (name, seed, height) give identical panoramas; recent scenes are cached (they are
     read-only, so sharing them is safe). Building one at height 1024 takes about a second.
     """
-    if name not in _GENERATORS:
+    if name not in _GENERATORS and name not in _CONTROLS:
         raise ValueError(f"unknown scene {name!r}; valid names: {', '.join(SCENE_NAMES)}")
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")

@@ -5,9 +5,11 @@ deg/s in 5 deg/s steps; each trial's estimate is the median of the valid axis es
 last 0.5 s (sensor_core.trials); RMSD over the trials, float and fixed-point arithmetic, the raw
 zero-crossing (what the paper reports) and our calibrated axis. Scenes are seed 0, which the
 calibration never sees. Fig. 9: the estimate against the rate, 10..100 deg/s, for the paper's
-seven real-world axes. Effects, on a coarser grid (rates in 10 deg/s steps): the coupling matrix
-(raw crossing; the shipped calibration belongs to the shipped matrix), sensor noise (none, 4x)
-and illumination changes during a rotation.
+seven real-world axes. Effects, on a coarser grid (rates 30, 50, 75, 100 deg/s): the coupling matrix
+(raw crossing; the shipped calibration belongs to the shipped matrix), sensor noise (none, 4x),
+negative rates, controls (D without its sky, E without its trunks, sensor_core.scenes.CONTROLS)
+and illumination changes during a rotation. Table 1 is repeated on two other panoramas of each
+scene (seeds 1 and 2), to show how much of a scene's RMSD belongs to one panorama.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import math
 
 import numpy as np
 
-from ..scenes import ARTIFICIAL, NATURALISTIC
+from ..scenes import ARTIFICIAL, CONTROLS, NATURALISTIC
 from .tasks import COUPLINGS, ILLUMINATIONS, Task
 
 NAME = "axis"
@@ -36,17 +38,19 @@ def sweep(quick: bool) -> dict:
         return {"scenes": ["A", "D"], "axes": [-60.0, 0.0, 45.0], "rates": [30.0, 100.0],
                 "fig9_rates": [10.0, 30.0, 100.0], "fig9_axes": [-60.0, 0.0],
                 "effect_axes": [0.0, 45.0], "effect_rates": [100.0], "illumination_scenes": ["A"],
-                "illumination_axes": [0.0], "illuminations": list(ILLUMINATIONS)[:1]}
+                "illumination_axes": [0.0], "illuminations": list(ILLUMINATIONS)[:1],
+                "other_seeds": [], "controls": ["D-no-sky"]}
     return {"scenes": list(SCENES), "axes": np.arange(-60.0, 60.1, 15.0).tolist(),
             "rates": np.arange(30.0, 100.1, 5.0).tolist(), "fig9_rates": np.arange(10.0, 100.1, 5.0).tolist(),
             "fig9_axes": list(FIG9_AXES), "effect_axes": np.arange(-60.0, 60.1, 15.0).tolist(),
-            "effect_rates": np.arange(30.0, 100.1, 10.0).tolist(), "illumination_scenes": list(SCENES),
-            "illumination_axes": [-30.0, 0.0, 30.0], "illuminations": list(ILLUMINATIONS)}
+            "effect_rates": [30.0, 50.0, 75.0, 100.0], "illumination_scenes": list(SCENES),
+            "illumination_axes": [-30.0, 0.0, 30.0], "illuminations": list(ILLUMINATIONS),
+            "other_seeds": [1, 2], "controls": list(CONTROLS)}
 
 
-def _trial(scene, axis, rate, arithmetic="float", coupling="shipped", noise=1.0) -> Task:
+def _trial(scene, axis, rate, arithmetic="float", coupling="shipped", noise=1.0, seed=0) -> Task:
     """Every variant parameter is spelled out, so equal trials of different groups are one task."""
-    return Task.make("trial", scene=scene, axis=axis, rate=rate, seed=0, arithmetic=arithmetic,
+    return Task.make("trial", scene=scene, axis=axis, rate=rate, seed=seed, arithmetic=arithmetic,
                      coupling=coupling, noise=float(noise))
 
 
@@ -60,6 +64,10 @@ def _groups(s: dict) -> dict[str, list[Task]]:
         g[f"coupling-{c}"] = [_trial(*x, coupling=c) for x in effect]
     for n in (1.0, *NOISE_LEVELS):
         g[f"noise-{n:g}"] = [_trial(*x, noise=n) for x in effect]
+    for seed in s["other_seeds"]:
+        g[f"seed-{seed}"] = [_trial(sc, a, r, seed=seed) for sc in s["scenes"] for a in s["axes"] for r in s["rates"]]
+    g["negative-rates"] = [_trial(sc, a, -r) for sc, a, r in effect]
+    g["controls"] = [_trial(c, a, r) for c in s["controls"] for a in s["effect_axes"] for r in s["effect_rates"]]
     g["illumination"] = [Task.make("illumination", scene=sc, axis=a, rate=ILLUMINATION_RATE, change=ch, seed=0)
                          for sc in s["illumination_scenes"] for a in s["illumination_axes"] for ch in s["illuminations"]]
     return g
@@ -108,8 +116,12 @@ def summarise(results: dict, quick: bool) -> dict:
     for sc in s["scenes"]:
         fig9[sc] = {f"{a:g}": [results[_trial(sc, a, r)]["axis_deg"] for r in s["fig9_rates"]] for a in s["fig9_axes"]}
     effects = {}
-    for name in [f"coupling-{c}" for c in COUPLINGS] + [f"noise-{n:g}" for n in (1.0, *NOISE_LEVELS)]:
+    for name in [f"coupling-{c}" for c in COUPLINGS] + [f"noise-{n:g}" for n in (1.0, *NOISE_LEVELS)] + ["negative-rates"]:
         effects[name] = {sc: _scene_stats(results, g[name], sc) for sc in s["scenes"]}
+    for row in table:
+        row["other_seeds"] = {str(seed): _scene_stats(results, g[f"seed-{seed}"], row["scene"])["rmsd_deg"]
+                              for seed in s["other_seeds"]}
+    controls = {c: {"base": c.split("-")[0], **_scene_stats(results, g["controls"], c)} for c in s["controls"]}
     illum = {}
     for ch in s["illuminations"]:
         rows = [results[t] for t in g["illumination"] if t.args["change"] == ch]
@@ -117,7 +129,7 @@ def summarise(results: dict, quick: bool) -> dict:
                          "median_abs_error_deg": float(np.nanmedian([r[w]["abs_error_deg"] for r in rows]))}
                      for w in ("before", "transient", "after")}
         illum[ch]["trials"] = len(rows)
-    return {"sweep": s, "table": table, "fig9": fig9, "effects": effects, "illumination": illum,
+    return {"sweep": s, "table": table, "fig9": fig9, "effects": effects, "illumination": illum, "controls": controls,
             "paper": {"rmsd_deg": PAPER_RMSD, "contrast": PAPER_CONTRAST}, "goal_deg": GOAL_RMSD}
 
 
@@ -131,6 +143,13 @@ def text(summary: dict) -> str:
     lines.append("effects (raw crossing RMSD / calibrated RMSD, coarser rate grid):")
     for name, per in summary["effects"].items():
         lines.append(f"  {name:18} " + "  ".join(f"{sc} {v['raw_rmsd_deg']:5.2f}/{v['rmsd_deg']:5.2f}" for sc, v in per.items()))
+    for c, v in summary["controls"].items():
+        base = summary["effects"]["coupling-shipped"].get(v["base"], {}).get("rmsd_deg", math.nan)
+        lines.append(f"  control {c:12} {v['rmsd_deg']:5.2f}° (with the feature: {base:5.2f}°)")
+    for r in summary["table"]:
+        if r["other_seeds"]:
+            lines.append(f"  scene {r['scene']} on other panoramas: " + ", ".join(
+                f"seed {k} {v:5.2f}°" for k, v in r["other_seeds"].items()))
     lines.append("illumination changes (median |axis error|, valid share: before / 0.25 s after / last 0.5 s):")
     for ch, v in summary["illumination"].items():
         lines.append(f"  {ch:18} " + "  ".join(

@@ -129,7 +129,7 @@ def rate_figure(summary: dict, path: Path) -> None:
     ax_s.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="|slope| at the crossing (axon units/°)",
              title="a  raw rate signal (mean ± sd over panoramas)")
     ax_r.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="calibrated rate (°/s)",
-             title="b  calibrated estimate (NaN beyond the optimum: flagged)")
+             title="b  calibrated estimate (frames flagged beyond the optimum left out)")
     for ax in (ax_s, ax_r):
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
@@ -164,6 +164,7 @@ def markdown(summaries: dict, meta: dict) -> str:
            f"{meta['tasks']} tasks, {meta['computed']} computed in {meta['seconds']:.0f} s with "
            f"{meta['executor']}, {meta['cached']} from the cache; code fingerprint {meta['fingerprint']}). "
            "Do not edit by hand: rerun the command.", ""]
+    out += _verdict(summaries)
     if "velocity-tuning" in summaries:
         v = summaries["velocity-tuning"]
         out += ["## Velocity and temporal-frequency tuning (paper Fig. 5)", "",
@@ -204,6 +205,92 @@ def markdown(summaries: dict, meta: dict) -> str:
     return "\n".join(out) + "\n"
 
 
+CONTROL_REMOVES = {"D-no-sky": "its sky (ground texture everywhere)", "E-no-trunks": "its tree trunks"}
+CONTROL_MECHANISM = {
+    "D-no-sky": "The sky is almost textureless: the side of the view that the rotation fills with sky loses "
+                "its response, the profile becomes lopsided and its crossing slides towards the textured side.",
+    "E-no-trunks": "Long straight edges tilted by the rotation move sideways across the detectors, which see "
+                   "only motion across an edge (the aperture problem): part of that motion reads as vertical, "
+                   "strongest near the axis, on the two cells that fix the crossing.",
+}
+
+
+def _verdict(summaries: dict) -> list[str]:
+    """The goals of issue 6 and the paper's figures against ours, with the reasons for each miss."""
+    out = ["## Summary", "", "| what | paper | ours | goal | verdict |", "|---|---|---|---|---|"]
+    why = []
+    if "velocity-tuning" in summaries:
+        v = summaries["velocity-tuning"]
+        ours = ", ".join(f"{c['velocity_optimum_dps']:.0f}" for c in v["curves"].values())
+        paper = ", ".join(f"{c['paper_velocity_optimum_dps']:.0f}" for c in v["curves"].values())
+        tf = [c["tf_optimum_hz"] for c in v["curves"].values()]
+        waves = ", ".join(f"{c['wavelength_deg']:g}" for c in v["curves"].values())
+        out.append(f"| velocity optima (°/s), λ = {waves}° "
+                   f"| {paper} | {ours} | – | temporal-frequency optimum {min(tf):.2f}–{max(tf):.2f} Hz "
+                   f"(paper {v['paper']['tf_optimum_hz']} Hz) |")
+    if "receptive-fields" in summaries:
+        cells = summaries["receptive-fields"]["cells"]
+        rd = np.nanmean([c["dendrite"]["template_r"] for c in cells])
+        ra = np.nanmean([c["axon"]["template_r"] for c in cells])
+        wd = np.nanmean([c["dendrite"]["width_deg"] for c in cells])
+        wa = np.nanmean([c["axon"]["width_deg"] for c in cells])
+        out.append(f"| receptive fields | axon fields broader than dendritic ones, like rotation flow fields "
+                   f"| width {wd:.1f}° → {wa:.1f}°, correlation with the rotation's flow field {rd:.2f} → {ra:.2f} "
+                   f"| – | {'as in the paper' if ra > rd and wa > wd else '**differs**'} |")
+    if "axis" in summaries:
+        a = summaries["axis"]
+        for r in a["table"]:
+            ours = r["float"]["rmsd_deg"]
+            better = r["paper_rmsd_deg"] / ours if ours > 0 else math.nan
+            out.append(f"| axis RMSD, scene {r['scene']} ({r['kind']}) | {r['paper_rmsd_deg']:.2f}° | "
+                       f"{_f(ours)}° (fixed {_f(r['fixed']['rmsd_deg'])}°, raw {_f(r['float']['raw_rmsd_deg'])}°) | "
+                       f"≤ {r['goal_deg']:.1f}° | {'met' if r['meets_goal'] else '**missed**'}; "
+                       f"{better:.1f}× smaller than the paper's |")
+        missed = [r["scene"] for r in a["table"] if not r["meets_goal"]]
+        if missed:
+            quiet = a["effects"].get("noise-0", {})
+            noisy = a["effects"].get("noise-1", {})
+            evidence = "; ".join(f"{sc}: {_f(noisy[sc]['rmsd_deg'])}° with the camera's noise, "
+                                 f"{_f(quiet[sc]['rmsd_deg'])}° without" for sc in missed if sc in quiet and sc in noisy)
+            why.append(f"- **Axis on {', '.join(missed)}.** The errors come from the scene, not from sensor noise "
+                       f"({evidence}).")
+            for c, v in a.get("controls", {}).items():
+                base = a["effects"]["coupling-shipped"].get(v["base"])
+                if v["base"] in missed and base:
+                    why.append(f"  - {v['base']} without {CONTROL_REMOVES.get(c, c)} ({c}, same panorama otherwise): "
+                               f"{_f(v['rmsd_deg'])}° instead of {_f(base['rmsd_deg'])}° on the coarser grid. "
+                               + CONTROL_MECHANISM.get(c, ""))
+            why.append("  - The ARM sees only 10 VS and 3 HS sums; with one constant axis a cell's texture-made "
+                       "signal cannot be told from its share of the rotation. Weaker coupling plus a correction for "
+                       "the profile's asymmetry brought D under 4° in a colleague's offline study but put A over 2° "
+                       "and left E unchanged (README, Accuracy); per-cell motion-energy sums or orientation-aware "
+                       "sums on the FPGA would need a change of the ICD.")
+    if "rate" in summaries:
+        r = summaries["rate"]
+        peaks = [v["peak_dps"] for v in r["scenes"].values() if math.isfinite(v["peak_dps"])]
+        lo, hi = r["paper"]["peak_range_dps"]
+        inside = all(lo <= p <= hi for p in peaks)
+        out.append(f"| rate response peak | {lo:.0f}–{hi:.0f} °/s | {min(peaks):.0f}–{max(peaks):.0f} °/s (median per scene) "
+                   f"| – | {'within the paper’s range' if inside else 'partly outside the paper’s range'} |")
+        ratios = [v["median_ratio"] for v in r["scenes"].values() if math.isfinite(v["median_ratio"])]
+        e_lo, e_hi = r["error_range_dps"]
+        o = r["overall"]
+        out.append(f"| rate estimate error, {e_lo:.0f}–{e_hi:.0f} °/s | not reported | median "
+                   f"{100 * o['median_abs_rel_error']:.0f} % (90th percentile {100 * o['p90_abs_rel_error']:.0f} %) "
+                   f"| stated | estimate/truth {min(ratios):.2f}–{max(ratios):.2f} across scenes |")
+        why.append(f"- **Rate.** The slope at the crossing grows with the square of the scene's contrast, so one "
+                   f"calibration reads a contrast-rich scene high and a dull one low (median estimate/truth "
+                   f"{min(ratios):.2f}–{max(ratios):.2f} across the scenes). The paper calls its slope \"a crude "
+                   "estimate of the rate\", notes the EMD's quadratic dependence on contrast, and shows the rate "
+                   "only as a bell-shaped response, without an error. Nothing the ARM receives measures the "
+                   "contrast; a contrast-free rate needs either a second, differently tuned detector or the image "
+                   "contrast on the CAN bus.")
+    out.append("")
+    if why:
+        out += ["Where we miss, and why:", "", *why, ""]
+    return out
+
+
 def _axis_markdown(a: dict) -> list[str]:
     s = a["sweep"]
     out = ["## Rotation-axis accuracy (paper Table 1)", "",
@@ -212,8 +299,8 @@ def _axis_markdown(a: dict) -> list[str]:
            "last 0.5 s. Contrast metrics of the sensor's own view of each scene (paper's definitions; C_RAPS is "
            "our reading of them, see `sensor_core/experiments/tasks.py`), paper's values in brackets. "
            "*Raw* is the uncalibrated zero-crossing, which is what the paper reports.", "",
-           "| scene | kind | C_RMS | C_MAD | C_RAPS | RMSD raw | RMSD calibrated, float | fixed point | paper | goal | worst trial (float) |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| scene | kind | C_RMS | C_MAD | C_RAPS | RMSD raw | RMSD calibrated, float | fixed point | paper | goal | worst trial (float) | other panoramas (float) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in a["table"]:
         pc = r["paper_contrast"]
         w = r["float"]["worst"]
@@ -221,7 +308,8 @@ def _axis_markdown(a: dict) -> list[str]:
         out.append(f"| {r['scene']} | {r['kind']} | {r['C_RMS']:.2f} ({pc[0]}) | {r['C_MAD']:.2f} ({pc[1]}) | "
                    f"{r['C_RAPS']:.3f} ({pc[2]}) | {_f(r['float']['raw_rmsd_deg'])}° | **{_f(r['float']['rmsd_deg'])}°** | "
                    f"{_f(r['fixed']['rmsd_deg'])}° | {r['paper_rmsd_deg']:.2f}° | ≤ {r['goal_deg']:.1f}° {verdict} | "
-                   f"{w['axis']:+.0f}° at {w['rate']:.0f} °/s: {_f(w['abs_error_deg'], '{:.1f}°')} |")
+                   f"{w['axis']:+.0f}° at {w['rate']:.0f} °/s: {_f(w['abs_error_deg'], '{:.1f}°')} | "
+                   + (", ".join(f"seed {k}: {_f(v)}°" for k, v in r["other_seeds"].items()) or "–") + " |")
     out += ["", "Against the paper (calibrated, float): " + "; ".join(
         f"{r['scene']} {r['paper_rmsd_deg'] / r['float']['rmsd_deg']:.1f}× smaller" for r in a["table"]
         if math.isfinite(r["float"]["rmsd_deg"]) and r["float"]["rmsd_deg"] > 0) + ".", "",
@@ -234,12 +322,21 @@ def _axis_markdown(a: dict) -> list[str]:
         "| variant | " + " | ".join(a["sweep"]["scenes"]) + " |", "|---|" + "---|" * len(a["sweep"]["scenes"])]
     names = {"coupling-shipped": "coupling shipped (g_gap 0.5, g_inh 0.25)", "coupling-uncoupled": "uncoupled (W = I)",
              "coupling-strong": "strong (g_gap 2, g_inh 0.5)", "noise-1": "camera noise ×1 (paper's 2.2 %)",
-             "noise-0": "no camera noise", "noise-4": "camera noise ×4"}
+             "noise-0": "no camera noise", "noise-4": "camera noise ×4",
+             "negative-rates": "negative rates (−30..−100 °/s)"}
     for key, per in a["effects"].items():
         if key == "noise-1":
             continue              # the same trials as coupling-shipped
         out.append(f"| {names.get(key, key)} | " + " | ".join(
             f"{_f(v['raw_rmsd_deg'])} / {_f(v['rmsd_deg'])}" for v in per.values()) + " |")
+    if a.get("controls"):
+        out += ["", "Controls: a naturalistic scene with the one feature that limits it removed, the rest of the "
+                "panorama identical (same grid, shipped coupling and calibration):", "",
+                "| control | RMSD raw / calibrated | the scene itself |", "|---|---|---|"]
+        for c, v in a["controls"].items():
+            base = a["effects"]["coupling-shipped"].get(v["base"])
+            out.append(f"| {c} | {_f(v['raw_rmsd_deg'])} / {_f(v['rmsd_deg'])} | "
+                       + (f"{_f(base['raw_rmsd_deg'])} / {_f(base['rmsd_deg'])}" if base else "–") + " |")
     out += ["", "Illumination changes at t = 1 s during a 60 °/s rotation of 4 s (median |axis error| and share of "
             "valid frames, over scenes " + ", ".join(s["illumination_scenes"]) + " and axes "
             + ", ".join(f"{x:+.0f}°" for x in s["illumination_axes"]) + "):", "",

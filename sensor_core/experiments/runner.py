@@ -119,6 +119,7 @@ class Progress:
         self.stream = stream or sys.stderr
         self.enabled = enabled and total > 0
         self.done = 0
+        self.skipped = 0                 # cache hits: done without taking time
         self.t0 = time.monotonic()
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._next_report = 0.1
@@ -129,9 +130,11 @@ class Progress:
             return
         frac = self.done / self.total
         elapsed = time.monotonic() - self.t0
-        eta = elapsed / frac - elapsed if frac > 0 else math.nan
+        computed = self.done - self.skipped
+        eta = elapsed / computed * (self.total - self.done) if computed > 0 else math.nan
         bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
-        line = f"{self.label:16} [{bar}] {self.done}/{self.total}  {elapsed:5.0f} s, ~{eta:4.0f} s left"
+        left = f"~{eta:4.0f} s left" if math.isfinite(eta) else "from the cache"
+        line = f"{self.label} [{bar}] {self.done}/{self.total}  {elapsed:5.0f} s, {left}"
         if self._tty:
             self.stream.write("\r" + line + ("\n" if self.done == self.total else ""))
             self.stream.flush()
@@ -158,6 +161,7 @@ def run_tasks(tasks, executor: Executor, cache: Cache, label: str = "tasks", pro
         else:
             results[t] = hit
     bar = Progress(label, len(unique), stream=stream, enabled=progress)
+    bar.skipped = len(results)
     bar.update(len(results))
     t0 = time.monotonic()
     futures = {executor.submit(run_task, t): t for t in sorted(todo, key=_sort_key)}
