@@ -38,6 +38,7 @@ def run_standin(seconds, faults=Faults(), stream_fps=20.0, control=False):
     time.sleep(seconds)
     standin._stop.set()
     standin._thread.join(5)
+    standin.daemon.stop()                   # it re-sends the latest frame until stopped: stop it first
     time.sleep(0.5)                         # let the last records and datagrams drain
     standin.stop()
     for link in (serial_link, udp) + ((client,) if client else ()):
