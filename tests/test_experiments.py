@@ -100,8 +100,9 @@ def test_cache_round_trip_keeps_nan_and_is_keyed_by_code(tmp_path):
     task = TINY[0]
     cache = Cache(tmp_path, "fingerprint-1")
     assert cache.get(task) is None
-    cache.put(task, {"x": 1.5, "missing": math.nan, "list": [1.0, math.nan]})
-    got = cache.get(task)
+    cache.put(task, {"x": 1.5, "missing": math.nan, "list": [1.0, math.nan]}, seconds=0.25)
+    got, seconds = cache.get(task)
+    assert seconds == 0.25
     assert got["x"] == 1.5 and math.isnan(got["missing"]) and math.isnan(got["list"][1])
     assert Cache(tmp_path, "fingerprint-2").get(task) is None      # the model changed: recompute
     cache._path(task).write_text('{"task": ')                       # a half-written file
@@ -143,7 +144,7 @@ def tiny_sweeps(monkeypatch):
     monkeypatch.setattr(axis, "sweep", lambda quick: {
         "scenes": ["A"], "axes": [0.0], "rates": [60.0], "fig9_rates": [60.0], "fig9_axes": [0.0],
         "effect_axes": [0.0], "effect_rates": [60.0], "illumination_scenes": ["A"], "illumination_axes": [0.0],
-        "illuminations": ["dim x0.25"], "other_seeds": [1], "controls": ["D-no-sky"]})
+        "illuminations": ["constant", "dim x0.25"], "other_seeds": [1], "controls": ["D-no-sky"]})
     monkeypatch.setattr(rate, "sweep", lambda quick: {"scenes": ["A"], "rates": [30.0, 60.0, 300.0], "seeds": [0]})
 
 
@@ -168,6 +169,8 @@ def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweep
     row = doc["results"]["axis"]["table"][0]
     assert row["scene"] == "A" and row["float"]["rmsd_deg"] < 5 and row["C_RAPS"] > 0
     assert set(doc["results"]) == set(EXPERIMENTS)
+    dim = doc["results"]["axis"]["illumination"]["dim x0.25"]["after"]
+    assert dim["valid_fraction"] > 0.9 and dim["median_shift_deg"] < 3.0    # log + high-pass: light-proof
 
 
 def test_bad_options_end_with_one_sentence(tmp_path, capsys):

@@ -38,7 +38,7 @@ def sweep(quick: bool) -> dict:
         return {"scenes": ["A", "D"], "axes": [-60.0, 0.0, 45.0], "rates": [30.0, 100.0],
                 "fig9_rates": [10.0, 30.0, 100.0], "fig9_axes": [-60.0, 0.0],
                 "effect_axes": [0.0, 45.0], "effect_rates": [100.0], "illumination_scenes": ["A"],
-                "illumination_axes": [0.0], "illuminations": list(ILLUMINATIONS)[:1],
+                "illumination_axes": [0.0], "illuminations": list(ILLUMINATIONS)[:2],
                 "other_seeds": [], "controls": ["D-no-sky"]}
     return {"scenes": list(SCENES), "axes": np.arange(-60.0, 60.1, 15.0).tolist(),
             "rates": np.arange(30.0, 100.1, 5.0).tolist(), "fig9_rates": np.arange(10.0, 100.1, 5.0).tolist(),
@@ -124,11 +124,19 @@ def summarise(results: dict, quick: bool) -> dict:
     controls = {c: {"base": c.split("-")[0], **_scene_stats(results, g["controls"], c)} for c in s["controls"]}
     illum = {}
     for ch in s["illuminations"]:
-        rows = [results[t] for t in g["illumination"] if t.args["change"] == ch]
-        illum[ch] = {w: {"valid_fraction": float(np.mean([r[w]["valid_fraction"] for r in rows])),
-                         "median_abs_error_deg": float(np.nanmedian([r[w]["abs_error_deg"] for r in rows]))}
-                     for w in ("before", "transient", "after")}
-        illum[ch]["trials"] = len(rows)
+        if ch == "constant":
+            continue
+        pairs = [(t.args, results[t], results[Task.make("illumination", **{**t.args, "change": "constant"})])
+                 for t in g["illumination"] if t.args["change"] == ch]
+        illum[ch] = {"trials": len(pairs)}
+        for w in ("before", "transient", "after"):
+            shift = [abs(r[w]["axis_deg"] - c[w]["axis_deg"]) for _, r, c in pairs]
+            err = [abs(r[w]["axis_deg"] - a["axis"]) for a, r, _ in pairs]
+            illum[ch][w] = {"valid_fraction": float(np.mean([r[w]["valid_fraction"] for _, r, _ in pairs])),
+                            "constant_valid_fraction": float(np.mean([c[w]["valid_fraction"] for _, _, c in pairs])),
+                            "median_shift_deg": float(np.nanmedian(shift)) if np.isfinite(shift).any() else math.nan,
+                            "max_shift_deg": float(np.nanmax(shift)) if np.isfinite(shift).any() else math.nan,
+                            "median_abs_error_deg": float(np.nanmedian(err)) if np.isfinite(err).any() else math.nan}
     return {"sweep": s, "table": table, "fig9": fig9, "effects": effects, "illumination": illum, "controls": controls,
             "paper": {"rmsd_deg": PAPER_RMSD, "contrast": PAPER_CONTRAST}, "goal_deg": GOAL_RMSD}
 
@@ -150,8 +158,10 @@ def text(summary: dict) -> str:
         if r["other_seeds"]:
             lines.append(f"  scene {r['scene']} on other panoramas: " + ", ".join(
                 f"seed {k} {v:5.2f}°" for k, v in r["other_seeds"].items()))
-    lines.append("illumination changes (median |axis error|, valid share: before / 0.25 s after / last 0.5 s):")
+    lines.append("illumination changes (axis shift against constant light, median/max, and valid share: "
+                 "before / 0.25 s after / 2.5-3 s after):")
     for ch, v in summary["illumination"].items():
         lines.append(f"  {ch:18} " + "  ".join(
-            f"{w} {v[w]['median_abs_error_deg']:4.1f}° {100 * v[w]['valid_fraction']:3.0f}%" for w in ("before", "transient", "after")))
+            f"{w} {v[w]['median_shift_deg']:4.1f}/{v[w]['max_shift_deg']:4.1f}° {100 * v[w]['valid_fraction']:3.0f}%"
+            for w in ("before", "transient", "after")))
     return "\n".join(lines)

@@ -106,7 +106,7 @@ def main(argv=None) -> int:
             print(EXPERIMENTS[n].text(summaries[n]))
             print()
         print(f"{stats['tasks']} tasks: {stats['cached']} from the cache, {stats['computed']} computed in "
-              f"{stats['seconds']:.1f} s on {executor_name}")
+              f"{stats['seconds']:.1f} s on {executor_name} (all tasks: {stats['task_seconds']:.0f} worker-seconds)")
         for p in written:
             print(f"wrote {p}")
     return 0

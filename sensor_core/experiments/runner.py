@@ -82,20 +82,23 @@ class Cache:
         return self.root / f"{self.key(task)}.json"
 
     def get(self, task: Task):
+        """(result, seconds it took to compute), or None when the task must be computed."""
         if self.root is None:
             return None
         try:
             doc = json.loads(self._path(task).read_text())
         except (OSError, ValueError):
             return None               # missing or half-written: compute again
-        return _restore(doc["result"]) if doc.get("task") == task.describe() else None
+        if doc.get("task") != task.describe() or "result" not in doc:
+            return None
+        return _restore(doc["result"]), float(doc.get("seconds", 0.0))
 
-    def put(self, task: Task, result: dict) -> None:
+    def put(self, task: Task, result: dict, seconds: float = 0.0) -> None:
         if self.root is None:
             return
         path = self._path(task)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"task": task.describe(), "result": _clean(result)}))
+        tmp.write_text(json.dumps({"task": task.describe(), "result": _clean(result), "seconds": seconds}))
         os.replace(tmp, path)
 
 
@@ -144,6 +147,13 @@ class Progress:
             self._next_report = math.floor(frac * 10 + 1) / 10
 
 
+def timed_task(task: Task) -> tuple[dict, float]:
+    """What the executors run: the task's result and the seconds it took on its worker."""
+    t0 = time.perf_counter()
+    result = run_task(task)
+    return result, time.perf_counter() - t0
+
+
 def _sort_key(task: Task):
     a = task.args
     return (str(a.get("scene", "")), a.get("seed", 0), task.kind, json.dumps(task.describe(), sort_keys=True))
@@ -154,25 +164,28 @@ def run_tasks(tasks, executor: Executor, cache: Cache, label: str = "tasks", pro
     """Results of every task (from the cache or computed on the executor) and run statistics."""
     unique = list(dict.fromkeys(tasks))
     results, todo = {}, []
+    task_seconds = 0.0
     for t in unique:
         hit = cache.get(t)
         if hit is None:
             todo.append(t)
         else:
-            results[t] = hit
+            results[t] = hit[0]
+            task_seconds += hit[1]
     bar = Progress(label, len(unique), stream=stream, enabled=progress)
     bar.skipped = len(results)
     bar.update(len(results))
     t0 = time.monotonic()
-    futures = {executor.submit(run_task, t): t for t in sorted(todo, key=_sort_key)}
+    futures = {executor.submit(timed_task, t): t for t in sorted(todo, key=_sort_key)}
     for f in as_completed(futures):
         t = futures[f]
-        result = f.result()
-        cache.put(t, result)
+        result, seconds = f.result()
+        cache.put(t, result, seconds)
+        task_seconds += seconds
         results[t] = _restore(_clean(result))        # the same values a cache hit would give
         bar.update()
     return results, {"tasks": len(unique), "cached": len(unique) - len(todo), "computed": len(todo),
-                     "seconds": time.monotonic() - t0}
+                     "seconds": time.monotonic() - t0, "task_seconds": task_seconds}
 
 
 class ExecutorFactory:

@@ -33,6 +33,7 @@ COUPLINGS = {
 #: illumination changes during a rotation (SimulatedSensor's illumination profiles)
 ILLUMINATION_T_S = 1.0                             # when the step happens / the flicker starts
 ILLUMINATIONS = {
+    "constant": ("step", 1.0),                     # the twin every change is compared with
     "dim x0.25": ("step", 0.25),
     "bright x4": ("step", 4.0),
     "flicker 20% 7 Hz": ("flicker", 0.2, 7.0),     # at the EMD's temporal-frequency optimum
@@ -210,8 +211,9 @@ def scene_contrast(scene: str, seed: int = 0) -> dict:
 
 def illumination(scene: str, axis: float, rate: float, change: str, seed: int = 0,
                  duration: float = 4.0) -> dict:
-    """A rotation during which the light changes at ILLUMINATION_T_S: axis error and valid share
-    before the change, during the 0.25 s after it, and over the last 0.5 s (2.5..3 s after it)."""
+    """A rotation during which the light changes at ILLUMINATION_T_S: median axis estimate and
+    valid share before the change, during the 0.25 s after it, and over the last 0.5 s (2.5..3 s
+    after it)."""
     spec = ILLUMINATIONS[change]
     light = (illumination_step(ILLUMINATION_T_S, spec[1]) if spec[0] == "step"
              else _flicker_after(ILLUMINATION_T_S, spec[1], spec[2]))
@@ -231,10 +233,10 @@ def illumination(scene: str, axis: float, rate: float, change: str, seed: int = 
     out = {}
     for name, (a, b) in windows.items():
         sel = (t >= a) & (t < b)
-        err = axes[sel] - axis
-        ok = np.isfinite(err)
+        est = axes[sel]
+        ok = np.isfinite(est)
         out[name] = {"valid_fraction": float(ok.mean()),
-                     "abs_error_deg": float(np.median(np.abs(err[ok]))) if ok.any() else math.nan}
+                     "axis_deg": float(np.median(est[ok])) if ok.any() else math.nan}
     out["gain_before"] = float(gains[int(ILLUMINATION_T_S * sensor.fps) - 1])
     out["gain_end"] = float(gains[-1])
     return out
