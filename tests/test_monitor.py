@@ -2,6 +2,8 @@
 receive path, follows the axis, shows link loss and staleness, and takes a non-blank screenshot.
 pytest-qt fails any test in which an exception reaches the event loop."""
 
+import json
+
 import numpy as np
 import pytest
 from PySide6 import QtCore
@@ -115,7 +117,10 @@ def test_record_button_records_while_the_monitor_runs(monitor, qtbot, tmp_path):
     window.record_button.setChecked(False)
     assert window.recorder is None and "saved" in window.record_label.text()
     cells = [m for m in scan(tmp_path / "gui.mcap") if m.topic == "/serial/cells"]
-    assert len(cells) > 300
+    # every record from the first to the last one recorded, none lost (the in-process simulator's
+    # rate depends on the machine: 140-350 records/s here, so no fixed count)
+    seqs = [json.loads(m.data)["seq"] for m in cells]
+    assert len(seqs) > 50 and seqs == list(range(seqs[0], seqs[0] + len(seqs))), seqs[:5]
 
 
 def test_replay_in_the_monitor_plays_a_recording_with_the_timeline(qtbot, tmp_path):

@@ -42,7 +42,7 @@ def test_five_second_recording_holds_every_record_in_order(five_seconds):
     path, received, source, recorder, error = five_seconds
     assert error is None and recorder.dropped == 0
     seqs = [json.loads(m.data)["seq"] for m in scan(path) if m.topic == topics.SERIAL_CELLS]
-    assert len(seqs) > 5 * 330
+    assert len(seqs) > 5 * 100          # the in-process simulator's rate depends on the machine (140-350/s)
     assert seqs == received                                      # every record that arrived, in order
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))     # and nothing was lost on the way
     assert abs(len(seqs) - source.standin.arm.records) <= 2      # ... of what the ARM stage sent

@@ -607,7 +607,7 @@ def test_a_session_recorded_by_the_recorder_replays_what_arrived_live(tmp_path):
         return [(m, t) for _, m, t in seen if isinstance(m, kind)]
 
     live_cells, replay_cells = of(CellsRecord, live), of(CellsRecord, replayed)
-    assert len(live_cells) > 300 and [m.seq for m, _ in replay_cells] == [m.seq for m, _ in live_cells]
+    assert len(live_cells) > 100 and [m.seq for m, _ in replay_cells] == [m.seq for m, _ in live_cells]
     assert all(a.dendrites == b.dendrites and a.axon == b.axon for (a, _), (b, _) in zip(live_cells, replay_cells))
     t_live = np.array([t for _, t in live_cells])
     t_replay = np.array([t for _, t in replay_cells])
@@ -621,4 +621,4 @@ def test_a_session_recorded_by_the_recorder_replays_what_arrived_live(tmp_path):
         assert (a.meta.seq, a.meta.t_us, a.meta.width, a.meta.height) == (b.meta.seq, b.meta.t_us, b.meta.width,
                                                                          b.meta.height)
     assert len(of(StatusRecord, replayed)) == len(of(StatusRecord, live))
-    assert replay_hub.truth.count == hub.truth.count > 300
+    assert replay_hub.truth.count == hub.truth.count > 100
