@@ -18,7 +18,9 @@ from pathlib import Path
 from . import EXPERIMENTS, report
 from .runner import Cache, ExecutorFactory, _clean, code_fingerprint, default_cache_dir, run_tasks
 
-DEFAULT_DOCS = Path("docs")
+_CHECKOUT = Path(__file__).resolve().parents[2]
+# a source checkout regenerates its own docs/ wherever the command runs from; an installed copy ./docs
+DEFAULT_DOCS = _CHECKOUT / "docs" if (_CHECKOUT / "pyproject.toml").exists() else Path("docs")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -35,7 +37,7 @@ def _parser() -> argparse.ArgumentParser:
                     help=f"result cache (default {default_cache_dir()})")
     ap.add_argument("--no-cache", action="store_true", help="compute every task, store nothing")
     ap.add_argument("--out", type=Path, default=None, metavar="DIR",
-                    help="write the figures (and, for all, results.md) here; `all` defaults to docs/ "
+                    help=f"write the figures (and, for all, results.md) here; `all` defaults to {DEFAULT_DOCS} "
                          "unless --quick")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return ap

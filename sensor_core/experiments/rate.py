@@ -20,6 +20,7 @@ NAME = "rate"
 SCENES = ("A", "B", "C", "D", "E", "F")
 PAPER = {"peak_range_dps": (100.0, 251.0), "trials": 22}
 ERROR_RANGE_DPS = (10.0, 200.0)
+FAST_DPS = 400.0          # well beyond every scene's optimum: the estimate should be flagged there
 
 
 def sweep(quick: bool) -> dict:
@@ -68,11 +69,12 @@ def summarise(results: dict, quick: bool) -> dict:
             "peak_dps": float(np.median(peaks)) if peaks else math.nan,
             "peak_range_dps": [float(min(peaks)), float(max(peaks))] if peaks else [math.nan, math.nan],
             "rate_valid": float(np.isfinite(est[in_range]).mean()),
+            "flagged_fast": float((~np.isfinite(est[rates >= FAST_DPS])).mean()) if np.any(rates >= FAST_DPS) else math.nan,
             "median_ratio": float(np.median(finite + 1.0)) if finite.size else math.nan,
             "median_abs_rel_error": float(np.median(np.abs(finite))) if finite.size else math.nan,
         }
     a = np.abs(np.array(all_rel))
-    return {"sweep": s, "scenes": per_scene, "error_range_dps": list(ERROR_RANGE_DPS),
+    return {"sweep": s, "scenes": per_scene, "error_range_dps": list(ERROR_RANGE_DPS), "fast_dps": FAST_DPS,
             "overall": {"median_abs_rel_error": float(np.median(a)) if a.size else math.nan,
                         "p90_abs_rel_error": float(np.percentile(a, 90)) if a.size else math.nan,
                         "estimates": int(a.size)},
@@ -84,11 +86,11 @@ def text(summary: dict) -> str:
     lines = [f"Rate response (roll, {len(summary['sweep']['seeds'])} panoramas per scene); "
              f"paper peaks {summary['paper']['peak_range_dps'][0]:.0f}..{summary['paper']['peak_range_dps'][1]:.0f} °/s",
              f"scene  slope peak (range over trials)   estimate/true over {lo:.0f}..{hi:.0f} °/s: median ratio, "
-             "median |error|, valid"]
+             f"median |error|, valid; flagged saturated at >= {summary['fast_dps']:.0f} °/s"]
     for sc, v in summary["scenes"].items():
         lines.append(f"{sc:5}  {v['peak_dps']:6.0f} °/s ({v['peak_range_dps'][0]:.0f}..{v['peak_range_dps'][1]:.0f})"
                      f"            {v['median_ratio']:5.2f}  {100 * v['median_abs_rel_error']:5.0f} %  "
-                     f"{100 * v['rate_valid']:4.0f} %")
+                     f"{100 * v['rate_valid']:4.0f} %   {100 * v['flagged_fast']:4.0f} %")
     o = summary["overall"]
     lines.append(f"all scenes: median |error| {100 * o['median_abs_rel_error']:.0f} %, "
                  f"90th percentile {100 * o['p90_abs_rel_error']:.0f} % ({o['estimates']} estimates)")

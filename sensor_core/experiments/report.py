@@ -129,7 +129,7 @@ def rate_figure(summary: dict, path: Path) -> None:
     ax_s.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="|slope| at the crossing (axon units/°)",
              title="a  raw rate signal (mean ± sd over panoramas)")
     ax_r.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="calibrated rate (°/s)",
-             title="b  calibrated estimate (frames flagged beyond the optimum left out)")
+             title="b  calibrated estimate (flagged frames left out)")
     for ax in (ax_s, ax_r):
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
@@ -289,6 +289,14 @@ def _verdict(summaries: dict) -> list[str]:
                    "only as a bell-shaped response, without an error. Nothing the ARM receives measures the "
                    "contrast; a contrast-free rate needs either a second, differently tuned detector or the image "
                    "contrast on the CAN bus.")
+        flagged = {sc: v["flagged_fast"] for sc, v in r["scenes"].items() if math.isfinite(v.get("flagged_fast", math.nan))}
+        if flagged and min(flagged.values()) < 0.9:
+            why.append(f"- **Saturation flag.** At ≥ {r['fast_dps']:.0f} °/s, beyond every scene's optimum, the "
+                       "\"rate beyond the velocity optimum\" flag withholds the rate (no valid rate in the trial's "
+                       "window) in " + ", ".join(f"{sc} {100 * f:.0f} %" for sc, f in flagged.items())
+                       + " of the trials. It judges the profile's shape (|slope| / RMS) against a threshold taken "
+                       "from the calibration scenes; where it does not fire, a fast rotation reads as a slow one "
+                       "with nothing to warn the user.")
     out.append("")
     if why:
         out += ["Where we miss, and why:", "", *why, ""]
@@ -363,12 +371,13 @@ def _rate_markdown(r: dict) -> list[str]:
            f"{r['sweep']['rates'][-1]:.0f} °/s, {len(r['sweep']['seeds'])} panoramas per scene (paper: n = "
            f"{r['paper']['trials']} trials). Peak: a parabola in log rate through each trial's largest |slope|; "
            f"paper: peaks between {r['paper']['peak_range_dps'][0]:.0f} and {r['paper']['peak_range_dps'][1]:.0f} °/s.", "",
-           f"| scene | peak, median (range) | estimate / truth over {lo:.0f}..{hi:.0f} °/s, median | median abs. error | rate valid |",
-           "|---|---|---|---|---|"]
+           f"| scene | peak, median (range) | estimate / truth over {lo:.0f}..{hi:.0f} °/s, median | median abs. error | rate valid | rate withheld (flagged) at ≥ {r['fast_dps']:.0f} °/s |",
+           "|---|---|---|---|---|---|"]
     for sc, v in r["scenes"].items():
         out.append(f"| {sc} | {_f(v['peak_dps'], '{:.0f}')} °/s ({_f(v['peak_range_dps'][0], '{:.0f}')}–"
                    f"{_f(v['peak_range_dps'][1], '{:.0f}')}) | {_f(v['median_ratio'])} | "
-                   f"{_f(100 * v['median_abs_rel_error'], '{:.0f}')} % | {100 * v['rate_valid']:.0f} % |")
+                   f"{_f(100 * v['median_abs_rel_error'], '{:.0f}')} % | {100 * v['rate_valid']:.0f} % | "
+                   f"{_f(100 * v['flagged_fast'], '{:.0f}')} % of trials |")
     o = r["overall"]
     out += ["", f"Over all scenes and {lo:.0f}..{hi:.0f} °/s the rate estimate's median absolute error is "
             f"{100 * o['median_abs_rel_error']:.0f} % (90th percentile {100 * o['p90_abs_rel_error']:.0f} %, "
