@@ -132,6 +132,18 @@ def test_a_dask_local_cluster_runs_the_same_tasks():
     assert remote == local
 
 
+def test_the_command_line_runs_on_a_dask_scheduler_by_address(monkeypatch, capsys):
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(rate, "sweep", lambda quick: {"scenes": ["A"], "rates": [30.0, 300.0], "seeds": [0]})
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        assert main(["rate", "--quick", "--scheduler", cluster.scheduler_address, "--no-cache",
+                     "--json", "--no-progress"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["meta"]["computed"] == 2 and doc["meta"]["executor"].startswith("dask scheduler tcp://")
+    assert doc["results"]["rate"]["scenes"]["A"]["slope_mean"][1] > doc["results"]["rate"]["scenes"]["A"]["slope_mean"][0]
+
+
 # --------------------------------------------------------------------------------------------
 # command line and report, on sweeps shrunk to a few tasks
 
