@@ -257,7 +257,7 @@ def _verdict(summaries: dict) -> list[str]:
             evidence = "; ".join(f"{sc}: {_f(noisy[sc]['rmsd_deg'])}° with the camera's noise, "
                                  f"{_f(quiet[sc]['rmsd_deg'])}° without" for sc in missed if sc in quiet and sc in noisy)
             why.append(f"- **Axis on {', '.join(missed)}.** The errors come from the scene, not from sensor noise "
-                       f"({evidence}).")
+                       f"(coarser grid: {evidence}).")
             for c, v in a.get("controls", {}).items():
                 base = a["effects"]["coupling-shipped"].get(v["base"])
                 if v["base"] in missed and base:
