@@ -33,12 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from sensor_core import Calibration, PipelineConfig
+from sensor_core.calibration import AXIS_SWEEP_DEG, AXIS_SWEEP_RATES_DPS, crossing_table, monotone_table
 from sensor_core.scenes import ARTIFICIAL, CALIBRATION, NATURALISTIC
 from sensor_core.trials import run_trial
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "resources" / "calibration.json"
-AXES = np.arange(-70.0, 70.1, 10.0)     # beyond ~75 deg the raw crossing leaves the outer cells
-AXIS_RATES = (30.0, 50.0, 75.0, 100.0)
+AXES = np.array(AXIS_SWEEP_DEG)
+AXIS_RATES = AXIS_SWEEP_RATES_DPS
 GAIN_RATE = 60.0
 CURVE_RATES = np.round(np.geomspace(10.0, 1000.0, 25), 1)
 NOISE_SAFETY = 3.0
@@ -56,16 +57,6 @@ def _static_motion(args):
     cfg = PipelineConfig(calibration=Calibration.identity())
     r = run_trial(scene, 0.0, 0.0, seed=seed, duration_s=2.0, window_s=1.5, config=cfg)
     return r.motion_max
-
-
-def strictly_increasing(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Drop points that would make x non-increasing (keeps the map invertible)."""
-    keep_x, keep_y = [x[0]], [y[0]]
-    for xi, yi in zip(x[1:], y[1:]):
-        if xi > keep_x[-1] and yi > keep_y[-1]:
-            keep_x.append(xi)
-            keep_y.append(yi)
-    return np.array(keep_x), np.array(keep_y)
 
 
 def main(argv=None) -> int:
@@ -98,7 +89,7 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 1
     mean_crossing = np.nanmean(crossings, axis=1)
-    cross_x, axis_y = strictly_increasing(mean_crossing, AXES)
+    cross_x, axis_y = crossing_table(AXES, crossings)
 
     gain_slopes = np.array([np.nanmean([r.slope for r in gain_res if r.axis_true_deg == a]) for a in AXES])
     gain = gain_slopes / gain_slopes.mean()
@@ -106,7 +97,7 @@ def main(argv=None) -> int:
     curve = np.array([np.nanmean([r.slope for r in curve_res if r.rate_true_dps == rate]) for rate in CURVE_RATES])
     curve = curve / float(np.interp(0.0, AXES, gain))            # normalise to the roll axis' gain
     peak = int(np.argmax(curve))
-    slope_x, rate_y = strictly_increasing(np.concatenate([[0.0], curve[:peak + 1]]),
+    slope_x, rate_y = monotone_table(np.concatenate([[0.0], curve[:peak + 1]]),
                                           np.concatenate([[0.0], CURVE_RATES[:peak + 1]]))
     min_motion = NOISE_SAFETY * max(static)
     steep = np.array([np.nanmedian([r.steepness for r in curve_res if r.rate_true_dps == rate]) for rate in CURVE_RATES])

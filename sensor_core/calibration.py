@@ -18,6 +18,10 @@ import numpy as np
 from .datafiles import read_json
 
 CALIBRATION_RESOURCE = "calibration.json"
+#: the axis sweep scripts/make_calibration.py calibrates on (beyond ~75 deg the raw crossing
+#: leaves the outer cells), and the rates of its trials
+AXIS_SWEEP_DEG = tuple(float(a) for a in np.arange(-70.0, 70.1, 10.0))
+AXIS_SWEEP_RATES_DPS = (30.0, 50.0, 75.0, 100.0)
 
 
 def _table(values, what: str, where: str, positive: bool = False) -> np.ndarray:
@@ -38,6 +42,27 @@ def _table(values, what: str, where: str, positive: bool = False) -> np.ndarray:
 def _strictly_increasing(arr: np.ndarray, what: str, where: str) -> None:
     if np.any(np.diff(arr) <= 0):
         raise ValueError(f"calibration {where}: {what} is not strictly increasing (non-monotone)")
+
+
+def monotone_table(x, y) -> tuple[np.ndarray, np.ndarray]:
+    """Drop the points that would make x or y non-increasing, so the map stays invertible."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    keep_x, keep_y = [x[0]], [y[0]]
+    for xi, yi in zip(x[1:], y[1:]):
+        if xi > keep_x[-1] and yi > keep_y[-1]:
+            keep_x.append(xi)
+            keep_y.append(yi)
+    return np.array(keep_x), np.array(keep_y)
+
+
+def crossing_table(axes_deg, crossings_deg) -> tuple[np.ndarray, np.ndarray]:
+    """The crossing -> axis table from raw crossings measured at known axes.
+
+    crossings_deg[i] holds the trials' median raw crossings for axes_deg[i] (NaN where a trial had
+    none); their mean per axis, made strictly increasing, maps a crossing back to the axis.
+    """
+    mean = np.nanmean(np.asarray(crossings_deg, dtype=np.float64), axis=1)
+    return monotone_table(mean, axes_deg)
 
 
 @dataclass(frozen=True, eq=False)

@@ -156,7 +156,8 @@ def tiny_sweeps(monkeypatch):
     monkeypatch.setattr(axis, "sweep", lambda quick: {
         "scenes": ["A"], "axes": [0.0], "rates": [60.0], "fig9_rates": [60.0], "fig9_axes": [0.0],
         "effect_axes": [0.0], "effect_rates": [60.0], "illumination_scenes": ["A"], "illumination_axes": [0.0],
-        "illuminations": ["constant", "dim x0.25"], "other_seeds": [1], "controls": ["D-no-sky"]})
+        "illuminations": ["constant", "dim x0.25"], "other_seeds": [1], "controls": ["D-no-sky"],
+        "cal_scenes": ["cal-pink"], "cal_seeds": [0], "cal_axes": [-40.0, 0.0, 40.0], "cal_rates": [60.0]})
     monkeypatch.setattr(rate, "sweep", lambda quick: {"scenes": ["A"], "rates": [30.0, 60.0, 300.0], "seeds": [0]})
 
 

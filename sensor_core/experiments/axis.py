@@ -6,7 +6,8 @@ last 0.5 s (sensor_core.trials); RMSD over the trials, float and fixed-point ari
 zero-crossing (what the paper reports) and our calibrated axis. Scenes are seed 0, which the
 calibration never sees. Fig. 9: the estimate against the rate, 10..100 deg/s, for the paper's
 seven real-world axes. Effects, on a coarser grid (rates 30, 50, 75, 100 deg/s): the coupling matrix
-(raw crossing; the shipped calibration belongs to the shipped matrix), sensor noise (none, 4x),
+(raw crossing, and each matrix recalibrated on the calibration generators alone, the strict
+set of scripts/make_calibration.py), sensor noise (none, 4x),
 negative rates, controls (D without its sky, E without its trunks, sensor_core.scenes.CONTROLS)
 and illumination changes during a rotation. Table 1 is repeated on two other panoramas of each
 scene (seeds 1 and 2), to show how much of a scene's RMSD belongs to one panorama.
@@ -18,7 +19,8 @@ import math
 
 import numpy as np
 
-from ..scenes import ARTIFICIAL, CONTROLS, NATURALISTIC
+from ..calibration import AXIS_SWEEP_DEG, AXIS_SWEEP_RATES_DPS, crossing_table
+from ..scenes import ARTIFICIAL, CALIBRATION, CONTROLS, NATURALISTIC
 from .tasks import COUPLINGS, ILLUMINATIONS, Task
 
 NAME = "axis"
@@ -39,13 +41,15 @@ def sweep(quick: bool) -> dict:
                 "fig9_rates": [10.0, 30.0, 100.0], "fig9_axes": [-60.0, 0.0],
                 "effect_axes": [0.0, 45.0], "effect_rates": [100.0], "illumination_scenes": ["A"],
                 "illumination_axes": [0.0], "illuminations": list(ILLUMINATIONS)[:2],
-                "other_seeds": [], "controls": ["D-no-sky"]}
+                "other_seeds": [], "controls": ["D-no-sky"], "cal_scenes": ["cal-pink"], "cal_seeds": [0],
+                "cal_axes": [-70.0, -35.0, 0.0, 35.0, 70.0], "cal_rates": [100.0]}
     return {"scenes": list(SCENES), "axes": np.arange(-60.0, 60.1, 15.0).tolist(),
             "rates": np.arange(30.0, 100.1, 5.0).tolist(), "fig9_rates": np.arange(10.0, 100.1, 5.0).tolist(),
             "fig9_axes": list(FIG9_AXES), "effect_axes": np.arange(-60.0, 60.1, 15.0).tolist(),
             "effect_rates": [30.0, 50.0, 75.0, 100.0], "illumination_scenes": list(SCENES),
             "illumination_axes": [-30.0, 0.0, 30.0], "illuminations": list(ILLUMINATIONS),
-            "other_seeds": [1, 2], "controls": list(CONTROLS)}
+            "other_seeds": [1, 2], "controls": list(CONTROLS), "cal_scenes": list(CALIBRATION), "cal_seeds": [0, 1],
+            "cal_axes": list(AXIS_SWEEP_DEG), "cal_rates": list(AXIS_SWEEP_RATES_DPS)}
 
 
 def _trial(scene, axis, rate, arithmetic="float", coupling="shipped", noise=1.0, seed=0) -> Task:
@@ -62,6 +66,11 @@ def _groups(s: dict) -> dict[str, list[Task]]:
     effect = [(sc, a, r) for sc in s["scenes"] for a in s["effect_axes"] for r in s["effect_rates"]]
     for c in COUPLINGS:
         g[f"coupling-{c}"] = [_trial(*x, coupling=c) for x in effect]
+    for c in COUPLINGS:                  # each matrix gets its own crossing -> axis table (strict set)
+        g[f"calibrate-{c}"] = [Task.make("trial", scene=sc, axis=a, rate=r, seed=seed, arithmetic="float",
+                                         coupling=c, noise=1.0)
+                               for sc in s["cal_scenes"] for seed in s["cal_seeds"] for a in s["cal_axes"]
+                               for r in s["cal_rates"]]
     for n in (1.0, *NOISE_LEVELS):
         g[f"noise-{n:g}"] = [_trial(*x, noise=n) for x in effect]
     for seed in s["other_seeds"]:
@@ -118,6 +127,18 @@ def summarise(results: dict, quick: bool) -> dict:
     effects = {}
     for name in [f"coupling-{c}" for c in COUPLINGS] + [f"noise-{n:g}" for n in (1.0, *NOISE_LEVELS)] + ["negative-rates"]:
         effects[name] = {sc: _scene_stats(results, g[name], sc) for sc in s["scenes"]}
+    recalibrated = {}
+    for c in COUPLINGS:
+        trials = [(t.args, results[t]) for t in g[f"calibrate-{c}"]]
+        crossings = [[r["crossing_deg"] for a, r in trials if a["axis"] == axis] for axis in s["cal_axes"]]
+        cross_x, axis_y = crossing_table(s["cal_axes"], crossings)
+        recal = {}
+        for sc in s["scenes"]:
+            errs = [float(np.interp(results[t]["crossing_deg"], cross_x, axis_y)) - t.args["axis"]
+                    if math.isfinite(results[t]["crossing_deg"]) else math.nan
+                    for t in g[f"coupling-{c}"] if t.args["scene"] == sc]
+            recal[sc] = rmsd(errs)
+        recalibrated[c] = recal
     for row in table:
         row["other_seeds"] = {str(seed): _scene_stats(results, g[f"seed-{seed}"], row["scene"])["rmsd_deg"]
                               for seed in s["other_seeds"]}
@@ -138,6 +159,7 @@ def summarise(results: dict, quick: bool) -> dict:
                             "max_shift_deg": float(np.nanmax(shift)) if np.isfinite(shift).any() else math.nan,
                             "median_abs_error_deg": float(np.nanmedian(err)) if np.isfinite(err).any() else math.nan}
     return {"sweep": s, "table": table, "fig9": fig9, "effects": effects, "illumination": illum, "controls": controls,
+            "recalibrated": recalibrated,
             "paper": {"rmsd_deg": PAPER_RMSD, "contrast": PAPER_CONTRAST}, "goal_deg": GOAL_RMSD}
 
 
@@ -151,6 +173,9 @@ def text(summary: dict) -> str:
     lines.append("effects (raw crossing RMSD / calibrated RMSD, coarser rate grid):")
     for name, per in summary["effects"].items():
         lines.append(f"  {name:18} " + "  ".join(f"{sc} {v['raw_rmsd_deg']:5.2f}/{v['rmsd_deg']:5.2f}" for sc, v in per.items()))
+    for c, per in summary["recalibrated"].items():
+        lines.append(f"  coupling-{c:9} recalibrated on the calibration generators: "
+                     + "  ".join(f"{sc} {v:5.2f}" for sc, v in per.items()))
     for c, v in summary["controls"].items():
         base = summary["effects"]["coupling-shipped"].get(v["base"], {}).get("rmsd_deg", math.nan)
         lines.append(f"  control {c:12} {v['rmsd_deg']:5.2f}° (with the feature: {base:5.2f}°)")

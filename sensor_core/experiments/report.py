@@ -329,8 +329,10 @@ def _axis_markdown(a: dict) -> list[str]:
         "### What the calibration, the coupling and the noise change", "",
         f"Coarser grid: axes {s['effect_axes'][0]:+.0f}..{s['effect_axes'][-1]:+.0f}°, rates {s['effect_rates'][0]:.0f}..{s['effect_rates'][-1]:.0f} °/s in "
         f"{len(s['effect_rates'])} steps. Each cell: RMSD of the raw crossing / of the calibrated axis. The "
-        "shipped calibration was built for the shipped coupling, so for the other matrices only the raw column "
-        "compares like with like.", "",
+        "shipped calibration was built for the shipped coupling, so for the other matrices the second figure "
+        "is not like for like; the rows *recalibrated* give each matrix its own crossing → axis table from the "
+        "calibration generators alone (" + ", ".join(s["cal_scenes"]) + f"; seeds {s['cal_seeds']}; the strict set "
+        "of `scripts/make_calibration.py`).", "",
         "| variant | " + " | ".join(a["sweep"]["scenes"]) + " |", "|---|" + "---|" * len(a["sweep"]["scenes"])]
     names = {"coupling-shipped": "coupling shipped (g_gap 0.5, g_inh 0.25)", "coupling-uncoupled": "uncoupled (W = I)",
              "coupling-strong": "strong (g_gap 2, g_inh 0.5)", "noise-1": "camera noise ×1 (paper's 2.2 %)",
@@ -341,6 +343,8 @@ def _axis_markdown(a: dict) -> list[str]:
             continue              # the same trials as coupling-shipped
         out.append(f"| {names.get(key, key)} | " + " | ".join(
             f"{_f(v['raw_rmsd_deg'])} / {_f(v['rmsd_deg'])}" for v in per.values()) + " |")
+    for c, per in a.get("recalibrated", {}).items():
+        out.append(f"| {names.get(f'coupling-{c}', c)}, recalibrated | " + " | ".join(f"{_f(v)}" for v in per.values()) + " |")
     if a.get("controls"):
         out += ["", "Controls: a naturalistic scene with the one feature that limits it removed, the rest of the "
                 "panorama identical (same grid, shipped coupling and calibration):", "",
