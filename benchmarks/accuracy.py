@@ -23,12 +23,12 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from sensor_core import PipelineConfig
+from sensor_core.experiments.axis import GOAL_RMSD as TARGET
+from sensor_core.experiments.axis import PAPER_RMSD
 from sensor_core.scenes import ARTIFICIAL, NATURALISTIC, SCENE_NAMES
 from sensor_core.trials import run_trial
 
 AXES = np.arange(-60.0, 60.1, 15.0)
-PAPER_RMSD = {"A": 3.00, "B": 3.65, "C": 4.59, "D": 9.01, "E": 14.44, "F": 18.42}
-TARGET = {**{s: 2.0 for s in ARTIFICIAL}, **{s: 4.0 for s in NATURALISTIC}}
 
 
 def _trial(args):

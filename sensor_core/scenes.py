@@ -39,9 +39,10 @@ NATURALISTIC = ("D", "E", "F")
 CALIBRATION = ("cal-dots", "cal-pink", "cal-mix")
 UNIFORM = "uniform"
 SCENE_NAMES: tuple[str, ...] = ARTIFICIAL + NATURALISTIC + CALIBRATION + (UNIFORM,)
-#: Controls for the experiments: a naturalistic scene with the one feature that limits its axis
-#: accuracy removed, from the same random draws (same seed: the rest of the panorama is identical).
-CONTROLS = ("D-no-sky", "E-no-trunks")
+#: Controls for the experiments (name -> base scene): a naturalistic scene with the one feature that
+#: limits its axis accuracy removed, from the base scene's random draws (same seed: the rest of the
+#: panorama is identical).
+CONTROLS = {"D-no-sky": "D", "E-no-trunks": "E"}
 KINDS = ("artificial", "naturalistic", "grating", "uniform", "calibration", "custom")
 
 DEFAULT_HEIGHT = 1024
@@ -581,15 +582,15 @@ _GENERATORS = {
 }
 assert tuple(_GENERATORS) == SCENE_NAMES
 # a control is generated from its base scene's random stream, so only the removed feature differs
-_CONTROLS = {"D-no-sky": ("D", lambda rng, h: _scene_d(rng, h, sky=False)),
-             "E-no-trunks": ("E", lambda rng, h: _scene_e(rng, h, trunks=False))}
-assert tuple(_CONTROLS) == CONTROLS
+_CONTROLS = {"D-no-sky": lambda rng, h: _scene_d(rng, h, sky=False),
+             "E-no-trunks": lambda rng, h: _scene_e(rng, h, trunks=False)}
+assert tuple(_CONTROLS) == tuple(CONTROLS)
 
 
 @lru_cache(maxsize=_SCENE_CACHE_SIZE)
 def _cached_scene(name: str, seed: int, height: int) -> Scene:
-    base, generator = _CONTROLS.get(name, (name, _GENERATORS.get(name)))
-    pano = generator(_rng(base, seed), height)
+    generator = _CONTROLS.get(name) or _GENERATORS[name]
+    pano = generator(_rng(CONTROLS.get(name, name), seed), height)
     pano = np.clip(np.asarray(pano, dtype=np.float32), 0.0, 1.0)
     return Scene(name=name, seed=seed, kind=_kind_of(name), panorama=pano)
 

@@ -11,6 +11,7 @@ import pytest
 from sensor_core import geometry
 from sensor_core.experiments import EXPERIMENTS, axis, rate, receptive_fields, velocity
 from sensor_core.experiments.cli import main
+from sensor_core.experiments.report import FIGURES
 from sensor_core.experiments.receptive_fields import bin_directions, rotation_template
 from sensor_core.experiments.runner import Cache, InlineExecutor, run_tasks
 from sensor_core.experiments.tasks import (DEG_PER_PX, RAPS_BAND_CPD, Task, equisolid_bin, grating,
@@ -171,7 +172,7 @@ def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweep
     for heading in ("Fig. 5", "Figs. 6 and 7", "Table 1", "Fig. 10", "Illumination"):
         assert heading in md
     assert "3.00°" in md                                   # the paper's RMSD for A beside ours
-    for names in __import__("sensor_core.experiments.report", fromlist=["FIGURES"]).FIGURES.values():
+    for names in FIGURES.values():
         for name in names:
             data = (out / name).read_bytes()
             assert data.startswith(PNG_MAGIC) and len(data) > 5000, name

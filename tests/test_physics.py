@@ -11,6 +11,7 @@ from sensor_core.config import FPS
 from sensor_core.emd import optimal_temporal_frequency
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_VALID
 from sensor_core.experiments.tasks import grating
+from sensor_core.experiments.velocity import log_peak
 from sensor_core.geometry import rotation_matrix
 from sensor_core.simulator import ConstantRotation, SimulatedSensor, illumination_step
 from sensor_core.trials import renderer_for, run_trial
@@ -79,10 +80,7 @@ def test_velocity_optimum_is_at_a_temporal_frequency_of_7_3_hz(wavelength):
     assert np.all(resp > 0), resp                    # downward drift -> positive VS response
     k = int(np.argmax(resp))
     assert 0 < k < len(tfs) - 1, resp
-    # parabola through the peak and its neighbours in log frequency
-    x = np.log(tfs[k - 1:k + 2])
-    a, b, _ = np.polyfit(x, resp[k - 1:k + 2], 2)
-    f_peak = math.exp(-b / (2 * a))
+    f_peak = log_peak(tfs, resp)                     # parabola through the peak in log frequency
     assert f_peak == pytest.approx(7.3, rel=0.10), (f_peak, resp)
     # the discrete filters' theory agrees
     assert optimal_temporal_frequency(FPS, 0.045, 0.033) == pytest.approx(f_peak, rel=0.10)

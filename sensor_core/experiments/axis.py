@@ -142,7 +142,7 @@ def summarise(results: dict, quick: bool) -> dict:
     for row in table:
         row["other_seeds"] = {str(seed): _scene_stats(results, g[f"seed-{seed}"], row["scene"])["rmsd_deg"]
                               for seed in s["other_seeds"]}
-    controls = {c: {"base": c.split("-")[0], **_scene_stats(results, g["controls"], c)} for c in s["controls"]}
+    controls = {c: {"base": CONTROLS[c], **_scene_stats(results, g["controls"], c)} for c in s["controls"]}
     illum = {}
     for ch in s["illuminations"]:
         if ch == "constant":

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from . import EXPERIMENTS, report
-from .runner import Cache, ExecutorFactory, _clean, code_fingerprint, default_cache_dir, run_tasks
+from .runner import Cache, ExecutorFactory, json_safe, code_fingerprint, default_cache_dir, run_tasks
 
 _CHECKOUT = Path(__file__).resolve().parents[2]
 # a source checkout regenerates its own docs/ wherever the command runs from; an installed copy ./docs
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
         except RuntimeError as exc:
             return _fail(str(exc))
     if args.json:
-        json.dump(_clean({"meta": meta, "results": summaries}), sys.stdout)
+        json.dump(json_safe({"meta": meta, "results": summaries}), sys.stdout)
         sys.stdout.write("\n")
     else:
         for n in names:

@@ -26,11 +26,11 @@ import math
 import numpy as np
 
 from .. import geometry
-from .tasks import Task
+from .tasks import RF_SPEED_DPS, RF_SQUARE_DEG, Task
 
 NAME = "receptive-fields"
 WIDTH_BAND_DEG = 30.0          # the width is measured within +-30 deg of the equator
-PAPER = {"bins": 36, "trials": 21, "square_deg": 5.7, "speed_dps": 120.0}
+PAPER = {"bins": 36, "trials": 21, "square_deg": RF_SQUARE_DEG, "speed_dps": RF_SPEED_DPS}
 
 
 def sweep(quick: bool) -> dict:

@@ -44,24 +44,24 @@ def code_fingerprint() -> str:
     return h.hexdigest()[:16]
 
 
-def _clean(value):
+def json_safe(value):
     """JSON cannot hold NaN: store None, read it back as NaN."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
-def _restore(value):
+def from_json(value):
     if value is None:
         return math.nan
     if isinstance(value, dict):
-        return {k: _restore(v) for k, v in value.items()}
+        return {k: from_json(v) for k, v in value.items()}
     if isinstance(value, list):
-        return [_restore(v) for v in value]
+        return [from_json(v) for v in value]
     return value
 
 
@@ -91,14 +91,14 @@ class Cache:
             return None               # missing or half-written: compute again
         if doc.get("task") != task.describe() or "result" not in doc:
             return None
-        return _restore(doc["result"]), float(doc.get("seconds", 0.0))
+        return from_json(doc["result"]), float(doc.get("seconds", 0.0))
 
     def put(self, task: Task, result: dict, seconds: float = 0.0) -> None:
         if self.root is None:
             return
         path = self._path(task)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"task": task.describe(), "result": _clean(result), "seconds": seconds}))
+        tmp.write_text(json.dumps({"task": task.describe(), "result": json_safe(result), "seconds": seconds}))
         os.replace(tmp, path)
 
 
@@ -117,12 +117,12 @@ class InlineExecutor(Executor):
 class Progress:
     """A one-line progress bar on stderr (a line every 10 % when stderr is not a terminal)."""
 
-    def __init__(self, label: str, total: int, stream=None, enabled: bool = True):
+    def __init__(self, label: str, total: int, stream=None, enabled: bool = True, skipped: int = 0):
         self.label, self.total = label, total
         self.stream = stream or sys.stderr
         self.enabled = enabled and total > 0
         self.done = 0
-        self.skipped = 0                 # cache hits: done without taking time
+        self.skipped = skipped           # cache hits: done without taking time
         self.t0 = time.monotonic()
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._next_report = 0.1
@@ -172,8 +172,7 @@ def run_tasks(tasks, executor: Executor, cache: Cache, label: str = "tasks", pro
         else:
             results[t] = hit[0]
             task_seconds += hit[1]
-    bar = Progress(label, len(unique), stream=stream, enabled=progress)
-    bar.skipped = len(results)
+    bar = Progress(label, len(unique), stream=stream, enabled=progress, skipped=len(results))
     bar.update(len(results))
     t0 = time.monotonic()
     futures = {executor.submit(timed_task, t): t for t in sorted(todo, key=_sort_key)}
@@ -182,7 +181,7 @@ def run_tasks(tasks, executor: Executor, cache: Cache, label: str = "tasks", pro
         result, seconds = f.result()
         cache.put(t, result, seconds)
         task_seconds += seconds
-        results[t] = _restore(_clean(result))        # the same values a cache hit would give
+        results[t] = from_json(json_safe(result))        # the same values a cache hit would give
         bar.update()
     return results, {"tasks": len(unique), "cached": len(unique) - len(todo), "computed": len(todo),
                      "seconds": time.monotonic() - t0, "task_seconds": task_seconds}

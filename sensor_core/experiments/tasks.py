@@ -194,9 +194,9 @@ def raps_contrast(image: np.ndarray, mask: np.ndarray, band_cpd=RAPS_BAND_CPD,
     ring = np.round(np.hypot(fy, fx) * max(n_rows, n_cols)).astype(int)
     lo, hi = band_cpd
     in_band = (f_cpd >= lo) & (f_cpd <= hi)
-    rings = np.unique(ring[in_band])
-    ring_power = np.array([power[in_band & (ring == k)].sum() for k in rings])
-    return float(math.sqrt(ring_power.mean() * len(rings))) if len(rings) else 0.0
+    sums = np.bincount(ring[in_band], weights=power[in_band])
+    ring_power = sums[np.bincount(ring[in_band]) > 0]            # the rings the band holds
+    return float(math.sqrt(ring_power.mean() * len(ring_power))) if len(ring_power) else 0.0
 
 
 def scene_contrast(scene: str, seed: int = 0) -> dict:
