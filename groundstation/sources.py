@@ -67,10 +67,15 @@ class Source:
         return self
 
     def stop(self) -> None:
+        """Stops the stand-in first and lets the links take what it already sent (a simulated
+        session's file then holds every record the ARM stage wrote), then the links."""
         if self.standin is not None:
-            self.standin.stop()
+            self.standin.halt()
+            self.standin.drain()
         for link in self.links:
             link.stop()
+        if self.standin is not None:
+            self.standin.stop()
 
     def describe(self) -> str:
         return self.kind

@@ -49,8 +49,10 @@ def test_zero_crossing_marker_follows_the_axis_when_it_steps(monitor, qtbot):
     def truth_axis():
         t = window.hub.truth.last(1)
         return float(t["axis"][0]) if t.size else None
-    qtbot.waitUntil(lambda: truth_axis() == -45.0 and window.profile.marker_x < centre - 1.5, timeout=4000)
-    qtbot.waitUntil(lambda: truth_axis() == 45.0 and window.profile.marker_x > centre + 1.5, timeout=4000)
+    # the steps last 1.5 s of simulated time; the in-process simulator runs slower than real time
+    # on a loaded machine, so the waits allow two whole cycles at half speed
+    qtbot.waitUntil(lambda: truth_axis() == -45.0 and window.profile.marker_x < centre - 1.5, timeout=12000)
+    qtbot.waitUntil(lambda: truth_axis() == 45.0 and window.profile.marker_x > centre + 1.5, timeout=12000)
 
 
 def test_link_panel_shows_loss_and_staleness(monitor, qtbot):

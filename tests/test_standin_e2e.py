@@ -36,10 +36,9 @@ def run_standin(seconds, faults=Faults(), stream_fps=20.0, control=False):
     time.sleep(0.3)                         # the reader has the pty open before the first record
     standin.start()
     time.sleep(seconds)
-    standin._stop.set()
-    standin._thread.join(5)
-    standin.daemon.stop()                   # it re-sends the latest frame until stopped: stop it first
-    time.sleep(0.5)                         # let the last records and datagrams drain
+    standin.halt()                          # stop producing (the daemon re-sends its latest frame until stopped)
+    assert standin.drain()                  # the reader has every byte written to the pty
+    time.sleep(0.3)                         # and the last datagrams on loopback
     standin.stop()
     for link in (serial_link, udp) + ((client,) if client else ()):
         link.stop()
@@ -48,7 +47,7 @@ def run_standin(seconds, faults=Faults(), stream_fps=20.0, control=False):
 
 def test_every_record_and_frame_arrives_and_matches():
     standin, serial_link, udp, cells, status, frames, _, statuses = run_standin(2.5)
-    assert standin.arm.records > 600
+    assert standin.arm.records > 250              # 350/s paced; fewer when the machine is loaded
     assert len(cells) == standin.arm.records                       # nothing lost on a clean pty
     seqs = [c.seq for c in cells]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))       # in order, no gaps

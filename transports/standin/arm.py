@@ -38,6 +38,7 @@ class ArmStage:
         self.records = 0
         self.status_records = 0
         self.write_errors = 0
+        self.can_frames = 0                 # CAN frames taken off the bus
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="standin-arm", daemon=True)
         self._started = time.monotonic()
@@ -64,6 +65,7 @@ class ArmStage:
             msg = self.bus.recv(0.05)
             now = time.monotonic()
             if msg is not None:
+                self.can_frames += 1
                 for cells in self.decoder.feed(msg.arbitration_id, bytes(msg.data), now):
                     self._send(encode_cells(self.cells_record(cells.seq, cells.camera, cells.dendrites)))
                     self.records += 1

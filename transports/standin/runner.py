@@ -3,8 +3,10 @@ the ARM stage behind a CAN bus, the camera daemon on UDP, the serial output on a
 
 from __future__ import annotations
 
+import fcntl
 import math
 import os
+import termios
 import threading
 import time
 import tty
@@ -86,6 +88,16 @@ class SerialOut:
             except serial.SerialTimeoutException:
                 raise OSError("serial port full") from None
 
+    def unread(self) -> int:
+        """Bytes written to the pty that its reader has not read yet (0 for a real port, whose
+        driver owns its buffer)."""
+        if self.master is None:
+            return 0
+        try:
+            return int.from_bytes(fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"), "little")
+        except OSError:
+            return 0
+
     def close(self) -> None:
         if self.master is not None:
             os.close(self.master)
@@ -134,16 +146,37 @@ class StandIn:
         self._thread.start()
         return self
 
-    def stop(self) -> None:
-        """Stops every stage; calling it again does nothing."""
-        if getattr(self, "_stopped", False):
+    def halt(self) -> None:
+        """Stops producing (camera/FPGA, ARM, daemon) but keeps the serial port open, so a reader
+        can still take what was already written (see `drain`)."""
+        if getattr(self, "_halted", False):
             return
-        self._stopped = True
+        self._halted = True
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)
-        self.arm.stop()
         self.daemon.stop()
+        deadline = time.monotonic() + 1.0           # the ARM takes the frames still on the bus
+        while self.arm.can_frames < self.can_frames_sent and time.monotonic() < deadline:
+            time.sleep(0.002)
+        self.arm.stop()
+
+    def drain(self, timeout: float = 2.0) -> bool:
+        """Waits until the serial reader has read every byte written; False if it did not within
+        `timeout` (nobody reading, or a real port)."""
+        deadline = time.monotonic() + timeout
+        while self.serial_out is not None and self.serial_out.unread() > 0:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
+    def stop(self) -> None:
+        """Stops every stage and closes the buses and the port; calling it again does nothing."""
+        if getattr(self, "_stopped", False):
+            return
+        self._stopped = True
+        self.halt()
         self.fpga_bus.shutdown()
         self.arm_bus.shutdown()
         if self.serial_out:
