@@ -4,7 +4,10 @@ sensor is) streams 350 Hz CELLS over a pty and 30 full frames/s over loopback UD
 (offscreen) ingests both and redraws from its 60 Hz timer. Prints redraws/s, receive-to-paint
 latency, GUI-thread CPU and dropped display frames, from the monitor's own --stats.
 
-    python benchmarks/bench_gui.py [--seconds 10] [--stream-fps 30]
+With --simulate the monitor runs as `make run` starts it (`groundstation --simulate`: the built-in
+simulated sensor, 20 UDP frames/s, plus its CAN tap) instead of talking to a stand-in started here.
+
+    python benchmarks/bench_gui.py [--seconds 10] [--stream-fps 30] [--simulate]
 """
 
 from __future__ import annotations
@@ -25,11 +28,48 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def run_monitor(source_args: list[str], seconds: float) -> tuple[dict, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        stats_path = os.path.join(tmp, "stats.json")
+        env = {**os.environ, "QT_QPA_PLATFORM": "offscreen"}
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "groundstation.cli", *source_args, "--quit-after", str(seconds),
+                        "--stats", stats_path], env=env, check=True)
+        wall = time.perf_counter() - t0
+        with open(stats_path) as fh:
+            return json.load(fh), wall
+
+
+def report(stats: dict) -> None:
+    links = stats["links"]
+    print(f"  redraws: {stats['redraw_fps']:.1f}/s (goal >= 50), mean redraw {stats['redraw_ms_mean']:.2f} ms")
+    print(f"  serial {links['serial']['messages_per_s']:.0f} records/s in the last second, UDP "
+          f"{links['udp']['messages_per_s']:.1f} messages/s (frames + 1 status/s), frames shown {stats['frames_shown']}, "
+          f"dropped display frames {stats['dropped_display_frames']}")
+    print(f"  latency receive -> paint: median {stats['latency_ms']['median']:.1f} ms, p95 {stats['latency_ms']['p95']:.1f} ms "
+          f"(goal median <= 30); UDP frames median {stats['latency_ms']['frame_median']:.1f} ms")
+    print(f"  GUI thread CPU: {100 * stats['gui_thread_cpu_fraction']:.0f} % of one core (goal <= 50 %)")
+
+
+def simulated(seconds: float) -> int:
+    stats, wall = run_monitor(["--simulate", "--scene", "A"], seconds)
+    links = stats["links"]
+    print(f"monitor offscreen on its simulated sensor (groundstation --simulate, as make run), {seconds:.0f} s, "
+          f"process ran {wall:.1f} s:")
+    report(stats)
+    print(f"  whole run: {links['serial']['messages']} serial records (CELLS + STATUS), {links['can']['messages']} "
+          f"cell sets over the CAN tap, {links['can']['counters'].get('malformed', 0)} malformed slcan lines")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--stream-fps", type=float, default=30.0)
+    ap.add_argument("--simulate", action="store_true", help="the monitor's own simulated sensor (make run)")
     args = ap.parse_args(argv)
+    if args.simulate:
+        return simulated(args.seconds)
     port = free_udp_port()
     standin = subprocess.Popen([sys.executable, "-m", "transports.standin.cli", "--serial", "pty", "--quiet",
                                 "--control-port", "0", "--udp-target", f"127.0.0.1:{port}",
@@ -41,27 +81,13 @@ def main(argv=None) -> int:
             print(f"bench_gui: the stand-in did not start ({line!r})", file=sys.stderr)
             return 1
         pty = line.split(": ", 1)[1]
-        with tempfile.TemporaryDirectory() as tmp:
-            stats_path = os.path.join(tmp, "stats.json")
-            env = {**os.environ, "QT_QPA_PLATFORM": "offscreen"}
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "groundstation.cli", "--udp", f"127.0.0.1:{port}", "--serial", pty,
-                            "--quit-after", str(args.seconds), "--stats", stats_path], env=env, check=True)
-            wall = time.perf_counter() - t0
-            stats = json.load(open(stats_path))
+        stats, wall = run_monitor(["--udp", f"127.0.0.1:{port}", "--serial", pty], args.seconds)
     finally:
         standin.terminate()
         standin.wait(10)
-    links = stats["links"]
     print(f"monitor offscreen, 1280x800, {args.seconds:.0f} s, stand-in in another process "
           f"(350 Hz CELLS on a pty, {args.stream_fps:.0f} UDP frames/s), process ran {wall:.1f} s:")
-    print(f"  redraws: {stats['redraw_fps']:.1f}/s (goal >= 50), mean redraw {stats['redraw_ms_mean']:.2f} ms")
-    print(f"  serial {links['serial']['messages_per_s']:.0f} records/s, UDP {links['udp']['messages_per_s']:.1f} messages/s "
-          f"(frames + 1 status/s), frames shown {stats['frames_shown']}, dropped display frames "
-          f"{stats['dropped_display_frames']}")
-    print(f"  latency receive -> paint: median {stats['latency_ms']['median']:.1f} ms, p95 {stats['latency_ms']['p95']:.1f} ms "
-          f"(goal median <= 30); UDP frames median {stats['latency_ms']['frame_median']:.1f} ms")
-    print(f"  GUI thread CPU: {100 * stats['gui_thread_cpu_fraction']:.0f} % of one core (goal <= 50 %)")
+    report(stats)
     return 0
 
 

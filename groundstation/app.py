@@ -347,7 +347,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
     # --- figures for --stats and the benchmark -----------------------------------------------------
     def stats(self) -> dict:
         elapsed = max(time.monotonic() - self.started, 1e-6)
-        snaps = {s.name: {"messages_per_s": s.messages_per_s, "bytes_per_s": s.bytes_per_s,
+        snaps = {s.name: {"messages": s.messages, "messages_per_s": s.messages_per_s, "bytes_per_s": s.bytes_per_s,
                           "loss_percent": s.loss_percent, "last_seen_age_s": s.last_seen_age_s,
                           "counters": s.counters} for s in self.hub.link_snapshots()}
         lat = self.latencies_ms[20:] or self.latencies_ms

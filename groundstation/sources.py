@@ -1,8 +1,9 @@
 """Sources of data for the monitor: live links, or the simulated sensor on the same links.
 
 Every source owns its links (and, when simulated, the stand-in), connects them to a DataHub and
-stops them. The simulated source runs `transports.standin` on loopback UDP and a pty, so the
-monitor's receive path is the very one it uses with the real sensor.
+stops them. The simulated source runs `transports.standin` in its own process (as the sensor is
+its own computer) on loopback UDP, a pty for CELLS and a pty carrying the CAN bus as slcan text, so
+the monitor's receive path is the very one it uses with the real sensor.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ from dataclasses import dataclass, field
 from sensor_core.simulator import AxisSteps, MotionProfile
 from transports import icd
 from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
-from transports.standin import StandIn, StandInOptions
+from transports.standin import StandInOptions
+from transports.standin.process import StandInProcess
 from transports.standin.daemon import StreamSettings
 from transports.standin.faults import Faults
 
@@ -52,7 +54,7 @@ class Source:
         self.hub = hub
         self.links: list = []
         self.control: UdpControlClient | None = None
-        self.standin: StandIn | None = None
+        self.standin: StandInProcess | None = None
 
     def _add(self, link, on_message) -> None:
         link.subscribe(on_message)
@@ -71,7 +73,6 @@ class Source:
         session's file then holds every record the ARM stage wrote), then the links."""
         if self.standin is not None:
             self.standin.halt()
-            self.standin.drain()
         for link in self.links:
             link.stop()
         if self.standin is not None:
@@ -110,8 +111,9 @@ class LiveSource(Source):
 
 
 class SimulatedSource(Source):
-    """The stand-in on loopback: CELLS over a pty, frames over UDP (subscribed on the control port),
-    the CAN link listening to the stand-in's virtual bus, and the simulator's truth."""
+    """The stand-in in a child process on loopback: CELLS over a pty, frames over UDP (subscribed
+    on the control port), the CAN link reading the stand-in's slcan tap, and the simulator's truth.
+    Raises ValueError with a sentence if the stand-in cannot start."""
 
     kind = "simulated"
 
@@ -120,14 +122,14 @@ class SimulatedSource(Source):
         self.config = config
         udp = UdpReceiver((SIMULATED_BIND, 0))
         self._add(udp, hub.on_udp)
-        self.standin = StandIn(StandInOptions(scene=config.scene, seed=config.seed, motion=config.motion,
-                                              serial="pty", udp_targets=[], control_port=0,
-                                              stream=StreamSettings(config.stream_fps, "raw", 80, 4),
-                                              faults=config.faults))
-        self.standin.on_truth = hub.on_truth
+        self.standin = StandInProcess(StandInOptions(scene=config.scene, seed=config.seed, motion=config.motion,
+                                                     serial="pty", udp_targets=[], control_port=0,
+                                                     stream=StreamSettings(config.stream_fps, "raw", 80, 4),
+                                                     faults=config.faults, can_tap="pty"),
+                                      on_truth=hub.on_truth)
         self._add(SerialReader(self.standin.serial_path), hub.on_serial)
-        self._add(CanReader(interface="virtual", channel=self.standin.can_channel), lambda m: None)
-        self.control = UdpControlClient(self.standin.daemon.control_address, subscribe_port=udp.address[1])
+        self._add(CanReader(interface="slcan-stream", channel=self.standin.can_tap_path), lambda m: None)
+        self.control = UdpControlClient(self.standin.control_address, subscribe_port=udp.address[1])
         self._add(self.control, hub.on_udp)
 
     def describe(self) -> str:

@@ -40,7 +40,7 @@ def test_window_fills_from_the_simulated_sensor_within_3_s(monitor, qtbot):
     qtbot.waitUntil(lambda: window.frames_shown > 0 and window.hub.cells.count > 100, timeout=3000)
     qtbot.waitUntil(lambda: np.isfinite(window.profile.marker_x), timeout=3000)
     assert window.camera.arrow_count > 0
-    assert window.redraws > 10
+    qtbot.waitUntil(lambda: window.redraws > 10, timeout=1000)     # and it keeps redrawing (60 Hz timer)
 
 
 def test_zero_crossing_marker_follows_the_axis_when_it_steps(monitor, qtbot):

@@ -45,8 +45,8 @@ def test_five_second_recording_holds_every_record_in_order(five_seconds):
     assert len(seqs) > 5 * 100          # the in-process simulator's rate depends on the machine (140-350/s)
     assert seqs == received                                      # every record that arrived, in order
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))     # and nothing was lost on the way
-    arm = source.standin.arm                                     # ... of what the ARM stage sent:
-    assert arm.write_errors == 0 and len(seqs) == arm.records    # stopping drains the port first
+    sent = source.standin.counters                               # ... of what the ARM stage sent:
+    assert sent["serial_write_errors"] == 0 and len(seqs) == sent["cells_records"]   # stopping drains first
 
 
 def test_recording_is_complete_and_opens_with_the_standard_reader(five_seconds):

@@ -1,4 +1,5 @@
-"""CAN link: reads the FPGA's cell frames from any python-can interface ("virtual" in tests)."""
+"""CAN link: reads the FPGA's cell frames from any python-can interface ("virtual" in tests), or
+from an slcan text stream ("slcan-stream:PORT", e.g. the stand-in's CAN tap on a pty)."""
 
 from __future__ import annotations
 
@@ -8,12 +9,14 @@ import can
 
 from ..codecs import CanDecoder
 from .base import Link
+from .slcan_stream import SlcanStreamBus
 
 RECV_TIMEOUT_S = 0.1
 
 
 def parse_can(text: str) -> tuple[str, str]:
-    """'INTERFACE:CHANNEL' (e.g. 'socketcan:can0', 'virtual:bench') -> (interface, channel)."""
+    """'INTERFACE:CHANNEL' (e.g. 'socketcan:can0', 'virtual:bench', 'slcan-stream:/dev/pts/4')
+    -> (interface, channel)."""
     interface, sep, channel = text.partition(":")
     if not sep or not interface or not channel:
         raise ValueError(f"expected INTERFACE:CHANNEL such as socketcan:can0 or virtual:bench, got {text!r}")
@@ -31,7 +34,10 @@ class CanReader(Link):
         self._own_bus = bus is None
         if bus is None:
             try:
-                bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False, **bus_kwargs)
+                if interface == "slcan-stream":
+                    bus = SlcanStreamBus(channel, **bus_kwargs)
+                else:
+                    bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False, **bus_kwargs)
             except (can.CanError, OSError, ValueError, ImportError) as exc:
                 raise ValueError(f"cannot open CAN interface {interface}:{channel}: {exc}") from None
         self.bus = bus
@@ -46,6 +52,9 @@ class CanReader(Link):
                 self.stats.count("bus_errors")
                 self.stats.status = f"bus error: {exc}"
                 continue
+            except ValueError:                     # a garbled line from a text interface (slcan)
+                self.stats.count("malformed")
+                continue
             if msg is None:
                 continue
             now = time.monotonic()
@@ -55,5 +64,9 @@ class CanReader(Link):
                 self._deliver(cells)
 
     def _close(self) -> None:
-        if self._own_bus:
-            self.bus.shutdown()
+        if self._own_bus and not getattr(self, "_closed", False):
+            self._closed = True
+            try:
+                self.bus.shutdown()
+            except (can.CanError, OSError, ValueError):
+                pass                               # the port went away first: nothing to release

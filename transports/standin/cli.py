@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--period", type=float, default=4.0, help="period of the rate for --profile sine, s")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     ap.add_argument("--can", default=None, metavar="IF:CH", help="python-can interface:channel (default: in-process virtual)")
+    ap.add_argument("--can-tap", default=None, metavar="PORT", help="'pty' or a port: copy the bus's frames there as "
+                    "slcan text, for another process (groundstation --can slcan-stream:PATH)")
     ap.add_argument("--arithmetic", choices=("float", "fixed"), default="float")
     ap.add_argument("--udp-loss", type=float, default=0.0, help="drop this %% of datagrams")
     ap.add_argument("--udp-corrupt", type=float, default=0.0, help="flip a bit in this %% of datagrams")
@@ -74,7 +76,8 @@ def options_from_args(args, ap) -> StandInOptions:
                           serial=None if args.serial == "none" else args.serial, udp_targets=targets,
                           control_port=args.control_port,
                           stream=StreamSettings(args.stream_fps, args.image, icd.DEFAULT_JPEG_QUALITY, args.flow_stride),
-                          can_interface=can_if, can_channel=can_ch, faults=faults, arithmetic=args.arithmetic)
+                          can_interface=can_if, can_channel=can_ch, can_tap=args.can_tap, faults=faults,
+                          arithmetic=args.arithmetic)
 
 
 def main(argv=None) -> int:
@@ -88,6 +91,8 @@ def main(argv=None) -> int:
         return 2
     if standin.serial_path:
         print(f"serial: {standin.serial_path}", flush=True)
+    if standin.can_tap_path:
+        print(f"can: slcan-stream:{standin.can_tap_path}", flush=True)
     print(f"control: {standin.daemon.control_address[0]}:{standin.daemon.control_address[1]}"
           f"{'; streaming to ' + ', '.join(f'{h}:{p}' for h, p in options.udp_targets) if options.udp_targets else ''}",
           flush=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import fcntl
 import math
 import os
+import select
 import termios
 import threading
 import time
@@ -22,9 +23,11 @@ from sensor_core.simulator import MotionProfile, SimulatedSensor
 from .. import icd
 from ..codecs import CanCellFrame
 from .arm import ArmStage
+from .can_tap import SlcanTap
 from .daemon import CameraDaemon, Snapshot, StreamSettings
 from .faults import FaultInjector, Faults
 
+PTY_WAIT_S = 0.02              # how long a write waits for a lagging pty reader before giving up
 EXPOSURE_US = 2850.0            # paper 3.4: 2.85 ms per frame indoors
 
 
@@ -39,6 +42,7 @@ class StandInOptions:
     stream: StreamSettings = field(default_factory=StreamSettings)
     can_interface: str = "virtual"
     can_channel: str | None = None              # default: a private virtual channel
+    can_tap: str | None = None                  # "pty" or a port: the bus's frames as slcan text
     faults: Faults = field(default_factory=Faults)
     arithmetic: str = "float"
     realtime: bool = True
@@ -77,11 +81,22 @@ class SerialOut:
             self.path = spec
 
     def write(self, data: bytes) -> None:
+        """Writes all of ``data`` or, when the pty is full (nobody reading), none of it: OSError. A
+        write the pty took in part waits up to PTY_WAIT_S for room for the rest, so that records are
+        not cut while a reader is merely lagging (if it still fails, the reader's decoder counts the
+        cut record as malformed)."""
         if self.master is not None:
-            try:
-                os.write(self.master, data)
-            except BlockingIOError:
-                raise OSError("pty full: nobody is reading") from None
+            view = memoryview(data)
+            deadline = None
+            while view:
+                try:
+                    view = view[os.write(self.master, view):]
+                except BlockingIOError:
+                    if deadline is None and len(view) == len(data):
+                        raise OSError("pty full: nobody is reading") from None
+                    deadline = deadline or time.monotonic() + PTY_WAIT_S
+                    if time.monotonic() > deadline or not select.select([], [self.master], [], PTY_WAIT_S)[1]:
+                        raise OSError("pty full: the reader lags") from None
         else:
             try:
                 self.port.write(data)
@@ -124,6 +139,7 @@ class StandIn:
             raise ValueError(f"cannot open CAN interface {o.can_interface}:{channel}: {exc}") from None
         self.can_channel = channel
         self.serial_out = SerialOut(o.serial) if o.serial else None
+        self.can_tap = SlcanTap(SerialOut(o.can_tap)) if o.can_tap else None
         self._camera_state = {"gain": 1.0, "mean_pixel": 0.0, "exposure_us": EXPOSURE_US, "gain_at_limit": False}
         self.arm = ArmStage(self.arm_bus, self.serial_out.write if self.serial_out else (lambda b: None),
                             self.config, lambda: self._camera_state, self.faults.serial)
@@ -138,6 +154,10 @@ class StandIn:
     @property
     def serial_path(self) -> str | None:
         return self.serial_out.path if self.serial_out else None
+
+    @property
+    def can_tap_path(self) -> str | None:
+        return self.can_tap.path if self.can_tap else None
 
     def start(self) -> "StandIn":
         self.arm.start()
@@ -165,7 +185,8 @@ class StandIn:
         """Waits until the serial reader has read every byte written; False if it did not within
         `timeout` (nobody reading, or a real port)."""
         deadline = time.monotonic() + timeout
-        while self.serial_out is not None and self.serial_out.unread() > 0:
+        outs = [out for out in (self.serial_out, self.can_tap) if out]
+        while any(out.unread() > 0 for out in outs):
             if time.monotonic() > deadline:
                 return False
             time.sleep(0.005)
@@ -181,6 +202,8 @@ class StandIn:
         self.arm_bus.shutdown()
         if self.serial_out:
             self.serial_out.close()
+        if self.can_tap:
+            self.can_tap.close()
 
     def wait(self, timeout: float | None = None) -> bool:
         return self._thread.join(timeout) is None and not self._thread.is_alive()
@@ -220,9 +243,13 @@ class StandIn:
             self.on_truth(seq, truth.axis_deg, truth.rate_dps)
         if len(self.truth) > 100_000:
             del self.truth[:50_000]
-        for arbitration_id, data in CanCellFrame(0, seq, tuple(result.dendrites.tolist())).encode():
-            self.fpga_bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
-            self.can_frames_sent += 1
+        messages = [can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+                    for arbitration_id, data in CanCellFrame(0, seq, tuple(result.dendrites.tolist())).encode()]
+        for message in messages:
+            self.fpga_bus.send(message)
+        self.can_frames_sent += len(messages)
+        if self.can_tap is not None:
+            self.can_tap.send(messages)
         self._camera_state = {"gain": result.gain, "mean_pixel": result.mean_pixel, "exposure_us": EXPOSURE_US,
                               "gain_at_limit": bool(result.flags & icd.FLAG_GAIN_AT_LIMIT)}
         self.daemon.offer(Snapshot(seq, int(round(truth.t_s * 1e6)), result.gain, EXPOSURE_US,

@@ -1,0 +1,123 @@
+"""The simulated sensor in its own process: the options cross as JSON, the ground station's links
+read its pty, UDP stream and CAN tap, a child that cannot start says why, and a child never
+outlives the ground station. The CAN tap's slcan text parses back to the very frames sent, and a
+garbled line is counted, not fatal."""
+
+import os
+import subprocess
+import sys
+import textwrap
+import time
+
+import can
+import pytest
+
+from groundstation.hub import DataHub
+from groundstation.sources import SimulatedConfig, SimulatedSource
+from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
+from transports.codecs import CanCellFrame, CellsRecord
+from transports.links import CanReader
+from transports.links.slcan_stream import parse_slcan_line
+from transports.standin import StandInOptions
+from transports.standin.can_tap import slcan_line
+from transports.standin.daemon import StreamSettings
+from transports.standin.faults import Faults
+from transports.standin.process import StandInProcess, options_from_json, options_to_json
+
+
+@pytest.mark.parametrize("motion", [None, ConstantRotation(20.0, -60.0), AxisSteps((-45.0, 0.0, 45.0), 1.5, 80.0),
+                                    SinusoidalRate(10.0, 100.0, 4.0, 5.0)])
+def test_options_cross_to_the_child_as_json(motion):
+    options = StandInOptions(scene="D", seed=3, motion=motion, udp_targets=[("127.0.0.1", 5005)], control_port=0,
+                             stream=StreamSettings(30.0, "jpeg", 70, 2), faults=Faults(1.0, 0.5, 0.25, 0.1, 7),
+                             arithmetic="fixed", can_tap="pty")
+    assert options_from_json(options_to_json(options)) == options
+
+
+def test_the_simulated_sensor_runs_in_its_own_process_at_full_rate():
+    hub = DataHub()
+    cells = []
+    hub.recorders.append(lambda link, m, t: cells.append(m.seq) if isinstance(m, CellsRecord) else None)
+    source = SimulatedSource(hub, SimulatedConfig(scene="A")).start()
+    assert source.standin.alive and source.standin._proc.pid != os.getpid()
+    time.sleep(3.0)
+    can_link = hub.links["can"]
+    source.stop()
+    sent = source.standin.counters
+    assert not source.standin.alive                                  # the child is reaped
+    assert sent["drained"] and sent["cells_records"] == len(cells) > 300
+    assert cells == list(range(cells[0], cells[0] + len(cells)))     # CELLS on the pty: all, in order
+    can_snap = can_link.stats.snapshot()                             # the CAN bus through the tap
+    assert sent["can_tap_frames"] == sent["can_frames_sent"] == 7 * sent["cells_records"]
+    assert can_snap.messages == sent["cells_records"] and can_snap.counters.get("malformed", 0) == 0
+    assert hub.truth.count == sent["frames"]                         # the simulator's truth, every frame
+    assert hub.links["udp"].stats.snapshot().messages > 10
+
+
+def test_a_child_that_cannot_start_says_why():
+    with pytest.raises(ValueError, match="scene"):
+        StandInProcess(StandInOptions(scene="no-such-scene", control_port=0))
+
+
+def test_the_child_does_not_outlive_a_killed_ground_station():
+    script = textwrap.dedent("""
+        import os, sys
+        from transports.standin import StandInOptions
+        from transports.standin.process import StandInProcess
+        p = StandInProcess(StandInOptions(scene="A", control_port=0)).start()
+        print(p._proc.pid, flush=True)
+        os._exit(0)                      # no clean-up, as if killed
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    pid = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        # a zombie (reaped by init later) has left: check its state
+        with open(f"/proc/{pid}/stat") as fh:
+            if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
+                return
+        time.sleep(0.1)
+    os.kill(pid, 9)
+    pytest.fail("the stand-in process kept running after its parent died")
+
+
+@pytest.mark.parametrize("arbitration_id, extended, data", [(0x123, False, b"\xde\xad\xbe\xef\x00\x11\x22\x33"),
+                                                          (0x7FF, False, b""), (0x1ABCDE12, True, b"\x01\x02\x03")])
+def test_slcan_lines_parse_back_to_the_frame(arbitration_id, extended, data):
+    msg = can.Message(arbitration_id=arbitration_id, is_extended_id=extended, data=data)
+    back = parse_slcan_line(slcan_line(msg).rstrip(b"\r"))
+    assert (back.arbitration_id, back.is_extended_id, bytes(back.data)) == (arbitration_id, extended, data)
+
+
+@pytest.mark.parametrize("line", [b"t12", b"t1238DEAD", b"t123XZZ", b"x", b"t1239" + b"00" * 9, b"T123"])
+def test_malformed_slcan_lines_are_refused(line):
+    with pytest.raises(ValueError, match="malformed slcan line"):
+        parse_slcan_line(line)
+
+
+def test_can_link_on_an_slcan_stream_counts_a_garbled_line_and_keeps_reading():
+    import tty
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    link = CanReader(interface="slcan-stream", channel=os.ttyname(slave))
+    got = []
+    link.subscribe(got.append)
+    link.start()
+    frames = [can.Message(arbitration_id=i, data=d, is_extended_id=False)
+              for seq in (10, 11) for i, d in CanCellFrame(0, seq, tuple(float(k) for k in range(13))).encode()]
+    lines = [slcan_line(m) for m in frames]
+    os.write(master, b"".join(lines[:7]) + b"t1Q\r" + b"".join(lines[7:]))
+    deadline = time.monotonic() + 3
+    while len(got) < 2 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    snap = link.stats.snapshot()
+    link.stop()
+    os.close(master)
+    os.close(slave)
+    assert [c.seq for c in got] == [10, 11] and got[1].dendrites == tuple(float(k) for k in range(13))
+    assert snap.counters.get("malformed") == 1

@@ -1,0 +1,74 @@
+"""A receive-only python-can bus for a stream of slcan (Lawicel) text, such as the stand-in's CAN
+tap on a pty (transports.standin.can_tap).
+
+python-can's own ``slcan`` interface talks to adapters (it sends open/close and bitrate commands)
+and reads one byte per call: at the stand-in's 2,450 frames/s that alone took 27 % of a core of
+the ground station's process. This bus reads whatever is waiting, splits it on the ``\\r`` line
+ends and parses whole lines; it sends nothing. For a real adapter use ``slcan:PORT``; for a tap,
+``slcan-stream:PORT`` (any pyserial URL).
+
+A line that is not a well-formed data frame raises ValueError from ``recv`` once, so the reader
+counts it; the lines after it are unaffected.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import can
+import serial
+
+_EXTENDED, _STANDARD = ord("T"), ord("t")
+
+
+def parse_slcan_line(line: bytes) -> can.Message:
+    """``t1238DEADBEEF00112233`` (or ``T`` + 8 hex id digits) -> a data frame; ValueError if malformed."""
+    try:
+        kind = line[0]
+        id_digits = 8 if kind == _EXTENDED else 3 if kind == _STANDARD else 0
+        if not id_digits:
+            raise ValueError
+        dlc = int(line[1 + id_digits:2 + id_digits])
+        data = bytes.fromhex(line[2 + id_digits:].decode("ascii"))
+        if not 0 <= dlc <= 8 or len(data) != dlc:
+            raise ValueError
+        return can.Message(timestamp=time.time(), arbitration_id=int(line[1:1 + id_digits], 16),
+                           is_extended_id=kind == _EXTENDED, dlc=dlc, data=data)
+    except (ValueError, IndexError, UnicodeDecodeError):
+        raise ValueError(f"malformed slcan line {bytes(line[:24])!r}") from None
+
+
+class SlcanStreamBus(can.BusABC):
+    """Frames parsed from an slcan text stream on ``channel`` (a port path or pyserial URL)."""
+
+    def __init__(self, channel: str, **kwargs):
+        try:
+            self._port = serial.serial_for_url(channel, timeout=0.05)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise ValueError(f"cannot open {channel}: {exc}") from None
+        self.channel_info = f"slcan stream on {channel}"
+        self._buffer = bytearray()
+        self._lines: deque = deque()
+        super().__init__(channel=channel, **kwargs)
+
+    def _recv_internal(self, timeout: float | None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._lines:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            self._port.timeout = remaining
+            data = self._port.read(max(1, self._port.in_waiting))
+            if not data:
+                return None, False
+            self._buffer += data
+            *lines, rest = self._buffer.replace(b"\a", b"\r").split(b"\r")
+            self._buffer = bytearray(rest)
+            self._lines.extend(line for line in lines if line)
+        return parse_slcan_line(self._lines.popleft()), False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("an slcan stream is receive-only")
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._port.close()

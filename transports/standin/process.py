@@ -1,0 +1,207 @@
+"""The stand-in in its own process, as the real sensor is its own computer.
+
+In one process the stand-in's threads (render, camera, FPGA pipeline, ARM, daemon) and the ground
+station's (links, hub, GUI) share one interpreter lock: on two cores the monitor then received
+160 CELLS records/s instead of 350. `StandInProcess` runs `StandIn` in a child interpreter
+(``python -m transports.standin.process FD``) and keeps only the links in the caller's process:
+CELLS on the stand-in's pty, frames over UDP, the CAN bus through the stand-in's slcan tap (a pty),
+exactly as the ground station meets the hardware.
+
+Control and the simulator's truth travel over a socket pair as JSON arrays, one per
+length-prefixed message (multiprocessing.connection's framing, bytes only; the options go as JSON
+too, the motion profile by class name from a fixed list):
+
+    child -> parent   ("ready", serial_path, control_address, can_tap_path)   once, after construction
+                      ("error", sentence)                                      construction failed
+                      ("truth", seq, axis_deg, rate_dps)                       every frame
+                      ("halted", counters)                                     after "halt" and the drain
+    parent -> child   ("start",), ("halt",), ("stop",)
+
+The child stops by itself when the parent goes away (the socket closes), so it never outlives a
+killed ground station.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import socket
+import subprocess
+import sys
+import threading
+from multiprocessing.connection import Connection
+
+from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
+
+from .daemon import StreamSettings
+from .faults import Faults
+from .runner import StandInOptions
+
+MOTIONS = {cls.__name__: cls for cls in (ConstantRotation, AxisSteps, SinusoidalRate)}
+
+START_TIMEOUT_S = 60.0          # imports, scene synthesis and the kernels' cache load, on a slow machine
+HALT_TIMEOUT_S = 15.0
+
+
+def options_to_json(options: StandInOptions) -> str:
+    fields = dataclasses.asdict(dataclasses.replace(options, motion=None))
+    motion = options.motion
+    if motion is not None:
+        if type(motion).__name__ not in MOTIONS:
+            raise ValueError(f"a stand-in process runs only these motion profiles: {', '.join(MOTIONS)}")
+        fields["motion"] = {"kind": type(motion).__name__, **dataclasses.asdict(motion)}
+    return json.dumps(fields)
+
+
+def options_from_json(text: str) -> StandInOptions:
+    fields = json.loads(text)
+    motion = fields.pop("motion")
+    if motion is not None:
+        kind = MOTIONS[motion.pop("kind")]
+        motion = kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in motion.items()})
+    return StandInOptions(**{**fields, "motion": motion, "udp_targets": [tuple(t) for t in fields["udp_targets"]],
+                             "stream": StreamSettings(**fields["stream"]), "faults": Faults(**fields["faults"])})
+
+
+def _send_json(conn: Connection, message) -> None:
+    conn.send_bytes(json.dumps(message).encode())
+
+
+def _recv_json(conn: Connection):
+    return json.loads(conn.recv_bytes())
+
+
+class StandInProcess:
+    """`StandIn` in a child process. ``on_truth(seq, axis_deg, rate_dps)`` is called on a reader
+    thread for every simulated frame. After `halt`, ``counters`` holds the child's final figures
+    (``cells_records``, ``serial_write_errors``, ``frames``, ``late_frames``, ``can_frames_sent``,
+    ``can_tap_frames``, ``can_tap_dropped``, ``udp_frames_sent``, ``drained``)."""
+
+    def __init__(self, options: StandInOptions, on_truth=None, start_timeout: float = START_TIMEOUT_S):
+        if options.serial not in ("pty", None) or options.can_interface != "virtual":
+            raise ValueError("a stand-in process writes to its own pty and keeps its CAN bus inside; "
+                             "use sensor-standin for real ports and interfaces")
+        payload = options_to_json(options).encode()
+        self.on_truth = on_truth
+        self.counters: dict = {}
+        self._halted = threading.Event()
+        self._lock = threading.Lock()
+        ours, theirs = socket.socketpair()
+        self._conn = Connection(ours.detach())
+        self._proc = subprocess.Popen([sys.executable, "-m", "transports.standin.process", str(theirs.fileno())],
+                                      pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL)
+        theirs.close()
+        self._conn.send_bytes(payload)
+        if not self._conn.poll(start_timeout):
+            self._kill()
+            raise ValueError(f"the simulated sensor did not start within {start_timeout:.0f} s")
+        try:
+            first = _recv_json(self._conn)
+        except (EOFError, OSError, ValueError):
+            self._kill()
+            raise ValueError("the simulated sensor's process ended while starting (see its message above)") from None
+        if first[0] == "error":
+            self._kill()
+            raise ValueError(first[1])
+        _, self.serial_path, control, self.can_tap_path = first
+        self.control_address = tuple(control)
+        self._reader = threading.Thread(target=self._read, name="standin-process", daemon=True)
+        self._reader.start()
+
+    def _send(self, *message) -> None:
+        with self._lock:
+            try:
+                _send_json(self._conn, message)
+            except OSError:
+                pass                                # the child is gone; stop() reaps it
+
+    def _read(self) -> None:
+        while True:
+            try:
+                message = _recv_json(self._conn)
+            except (EOFError, OSError, ValueError):
+                self._halted.set()
+                return
+            if message[0] == "truth":
+                if self.on_truth is not None:
+                    self.on_truth(*message[1:])
+            elif message[0] == "halted":
+                self.counters = message[1]
+                self._halted.set()
+
+    def start(self) -> "StandInProcess":
+        self._send("start")
+        return self
+
+    def halt(self) -> dict:
+        """Stops producing and waits until what was written is read (the links must still run);
+        returns the counters."""
+        self._send("halt")
+        self._halted.wait(HALT_TIMEOUT_S)
+        return self.counters
+
+    def stop(self) -> None:
+        """Ends the child (after `halt` if it was not called); calling it again does nothing."""
+        if self._proc.poll() is None:
+            if not self._halted.is_set():
+                self.halt()
+            self._send("stop")
+            try:
+                self._proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                self._kill()
+        self._conn.close()
+
+    def _kill(self) -> None:
+        self._proc.kill()
+        self._proc.wait()
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.poll() is None
+
+
+def _child(fd: int) -> int:
+    from .runner import StandIn
+    conn = Connection(fd)
+    lock = threading.Lock()
+
+    def send(*message) -> None:
+        with lock:
+            try:
+                _send_json(conn, message)
+            except OSError:
+                pass                                # the parent went away: the command loop ends
+
+    try:
+        standin = StandIn(options_from_json(conn.recv_bytes().decode()))
+    except (ValueError, OSError, TypeError, KeyError) as exc:
+        send("error", str(exc))
+        return 2
+    standin.on_truth = lambda seq, axis, rate: send("truth", seq, axis, rate)
+    send("ready", standin.serial_path, standin.daemon.control_address, standin.can_tap_path)
+    try:
+        while True:
+            try:
+                command = _recv_json(conn)[0]
+            except (EOFError, OSError, ValueError):
+                return 0                            # the parent went away
+            if command == "start":
+                standin.start()
+            elif command == "halt":
+                standin.halt()
+                drained = standin.drain()
+                tap = standin.can_tap
+                send("halted", {"cells_records": standin.arm.records, "serial_write_errors": standin.arm.write_errors,
+                                "frames": standin.pacing.frames, "late_frames": standin.pacing.late_frames,
+                                "can_frames_sent": standin.can_frames_sent,
+                                "can_tap_frames": tap.frames if tap else 0, "can_tap_dropped": tap.dropped if tap else 0,
+                                "udp_frames_sent": standin.daemon.frames_sent, "drained": drained})
+            elif command == "stop":
+                return 0
+    finally:
+        standin.stop()
+
+
+if __name__ == "__main__":
+    sys.exit(_child(int(sys.argv[1])))
