@@ -57,8 +57,10 @@ def simulated(seconds: float) -> int:
     print(f"monitor offscreen on its simulated sensor (groundstation --simulate, as make run), {seconds:.0f} s, "
           f"process ran {wall:.1f} s:")
     report(stats)
-    print(f"  whole run: {links['serial']['messages']} serial records (CELLS + STATUS), {links['can']['messages']} "
-          f"cell sets over the CAN tap, {links['can']['counters'].get('malformed', 0)} malformed slcan lines")
+    elapsed = stats["elapsed_s"]
+    print(f"  whole run: {links['serial']['messages']} serial records (CELLS + STATUS) in {elapsed:.1f} s "
+          f"({links['serial']['messages'] / elapsed:.0f}/s), {links['can']['messages']} cell sets over the CAN tap, "
+          f"{links['can']['counters'].get('malformed', 0)} malformed slcan lines")
     return 0
 
 
