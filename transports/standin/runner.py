@@ -1,5 +1,7 @@
 """The stand-in as one object: the simulated camera and FPGA stage paced at the frame rate,
-the ARM stage behind a CAN bus, the camera daemon on UDP, the serial output on a pty or a port."""
+the ARM stage behind a CAN bus, the camera daemon on UDP, the serial output on a pty or a port,
+and optionally a CAN tap (the bus's frames as slcan text on a pty, for another process).
+`transports.standin.process` runs it in a child process."""
 
 from __future__ import annotations
 
@@ -167,8 +169,8 @@ class StandIn:
         return self
 
     def halt(self) -> None:
-        """Stops producing (camera/FPGA, ARM, daemon) but keeps the serial port open, so a reader
-        can still take what was already written (see `drain`)."""
+        """Stops producing (camera/FPGA, daemon, then the ARM once it has taken the frames still on
+        the bus) but keeps the ports open, so readers can still take what was written (`drain`)."""
         if getattr(self, "_halted", False):
             return
         self._halted = True
@@ -182,8 +184,8 @@ class StandIn:
         self.arm.stop()
 
     def drain(self, timeout: float = 2.0) -> bool:
-        """Waits until the serial reader has read every byte written; False if it did not within
-        `timeout` (nobody reading, or a real port)."""
+        """Waits until the readers of the serial pty and of the CAN tap have read every byte written;
+        False if they did not within `timeout` (nobody reading). Real ports count as read."""
         deadline = time.monotonic() + timeout
         outs = [out for out in (self.serial_out, self.can_tap) if out]
         while any(out.unread() > 0 for out in outs):
