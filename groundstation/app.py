@@ -211,11 +211,17 @@ class MonitorWindow(QtWidgets.QMainWindow):
         cannot be opened, in which case the old source keeps running."""
         from .sources import open_source
         hub = DataHub()
+        self.statusBar().showMessage("opening the source…")
+        self.statusBar().repaint()
+        QtWidgets.QApplication.setOverrideCursor(QtCore.Qt.CursorShape.WaitCursor)   # a simulated one takes seconds
         try:
             source = open_source(hub, config)
         except ValueError as exc:
             self.statusBar().showMessage(f"cannot open the source: {exc}", 8000)
             return False
+        finally:
+            QtWidgets.QApplication.restoreOverrideCursor()
+        self.statusBar().clearMessage()
         if self.source is not None:
             self.source.stop()
         self.set_recording(False)
@@ -291,6 +297,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self._last_links = wall
             self.links.show(self.hub.link_snapshots())
             self._update_record_label()
+            if self.source is not None and self.source_label.text() != (text := self.source.describe()):
+                self.source_label.setText(text)         # e.g. the simulated sensor's process ended
             elapsed = wall - self.started           # wall time, also during a replay
             self.clock_label.setText(f"session {int(elapsed // 3600):02d}:{int(elapsed % 3600 // 60):02d}:{elapsed % 60:04.1f}")
             fps = self.redraws / max(time.monotonic() - self.started, 1e-6) if self.redraws else 0.0

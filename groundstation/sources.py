@@ -133,7 +133,9 @@ class SimulatedSource(Source):
         self._add(self.control, hub.on_udp)
 
     def describe(self) -> str:
-        return f"simulated: scene {self.config.scene}, serial {self.standin.serial_path}"
+        text = f"simulated: scene {self.config.scene}, serial {self.standin.serial_path}"
+        failure = self.standin.failure()
+        return f"{text} — stopped: {failure}; Ctrl+O starts another source" if failure else text
 
 
 def open_source(hub: DataHub, config) -> Source:

@@ -63,6 +63,17 @@ def test_link_panel_shows_loss_and_staleness(monitor, qtbot):
     qtbot.waitUntil(lambda: window.links.row_state("serial") == "bad", timeout=3000)
 
 
+def test_a_simulated_sensor_that_dies_is_reported_and_the_window_lives_on(monitor, qtbot):
+    import os
+    import signal
+    window, source = monitor(SimulatedConfig(scene="B"))
+    qtbot.waitUntil(lambda: window.links.row_state("serial") == "ok", timeout=4000)
+    os.kill(source.standin._proc.pid, signal.SIGKILL)              # the sensor's process crashes
+    qtbot.waitUntil(lambda: "ended (killed by signal 9)" in window.source_label.text(), timeout=3000)
+    qtbot.waitUntil(lambda: window.links.row_state("serial") == "bad", timeout=4000)
+    assert window.isVisible() and window.redraws > 0
+
+
 def test_screenshot_is_not_blank(monitor, qtbot, tmp_path):
     window, _ = monitor(SimulatedConfig(scene="A"))
     qtbot.waitUntil(lambda: window.frames_shown > 2, timeout=3000)

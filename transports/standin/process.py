@@ -136,6 +136,7 @@ class StandInProcess:
     def halt(self) -> dict:
         """Stops producing and waits until what was written is read (the links must still run);
         returns the counters."""
+        self._stopping = True
         self._send("halt")
         self._halted.wait(HALT_TIMEOUT_S)
         return self.counters
@@ -159,6 +160,14 @@ class StandInProcess:
     @property
     def alive(self) -> bool:
         return self._proc.poll() is None
+
+    def failure(self) -> str | None:
+        """A sentence if the child ended without being asked to (a crash, a kill), else None."""
+        status = self._proc.poll()
+        if status is None or getattr(self, "_stopping", False):
+            return None
+        how = f"killed by signal {-status}" if status < 0 else f"exit status {status}"
+        return f"the simulated sensor's process ended ({how})"
 
 
 def _child(fd: int) -> int:
