@@ -84,6 +84,7 @@ class StandInProcess:
         payload = options_to_json(options).encode()
         self.on_truth = on_truth
         self.counters: dict = {}
+        self._stopping = False                      # halt/stop asked for: the child's end is no failure
         self._halted = threading.Event()
         self._lock = threading.Lock()
         ours, theirs = socket.socketpair()
@@ -150,12 +151,14 @@ class StandInProcess:
             try:
                 self._proc.wait(10.0)
             except subprocess.TimeoutExpired:
-                self._kill()
+                self._proc.kill()
+                self._proc.wait()
         self._conn.close()
 
     def _kill(self) -> None:
         self._proc.kill()
         self._proc.wait()
+        self._conn.close()
 
     @property
     def alive(self) -> bool:
@@ -164,7 +167,7 @@ class StandInProcess:
     def failure(self) -> str | None:
         """A sentence if the child ended without being asked to (a crash, a kill), else None."""
         status = self._proc.poll()
-        if status is None or getattr(self, "_stopping", False):
+        if status is None or self._stopping:
             return None
         how = f"killed by signal {-status}" if status < 0 else f"exit status {status}"
         return f"the simulated sensor's process ended ({how})"
