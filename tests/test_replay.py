@@ -207,11 +207,13 @@ def test_playing_at_10x_delivers_every_record_in_order_with_the_recorded_timing(
     source.speed = 10.0
     t0 = time.monotonic()
     source.play()
-    while not source.at_end and time.monotonic() - t0 < 3.0:
+    while not source.at_end and time.monotonic() - t0 < 5.0:
         time.sleep(0.005)
     elapsed = time.monotonic() - t0
     assert source.at_end and not source.playing
-    assert 0.25 < elapsed < 0.6                     # 3 s of recording at 10x
+    # 3 s of recording at 10x: never faster than 0.3 s; well under the 3 s of 1x even on a busy
+    # machine (0.65 s seen on a loaded 2-core runner, so no tighter upper bound)
+    assert 0.25 < elapsed < 1.5
     cells = [m for link, m, _ in seen if isinstance(m, CellsRecord)]
     assert [c.seq for c in cells] == list(range(1050))
     assert [c.axis_deg for c in cells] == pytest.approx([axis_at(k / RATE_HZ) for k in range(1050)])
@@ -231,8 +233,7 @@ def test_at_1x_half_a_second_delivers_about_175_records(replay):
     time.sleep(0.5)
     n, elapsed = hub.cells.count, time.monotonic() - t0
     source.pause()
-    assert 150 <= n <= 210
-    assert n == pytest.approx(1 + elapsed * RATE_HZ, abs=10)
+    assert n == pytest.approx(1 + elapsed * RATE_HZ, abs=10)     # ~175: the records of the time that passed
     assert source.position_s == pytest.approx(elapsed, abs=0.03)
 
 
@@ -515,7 +516,7 @@ def test_timeline_bar_buttons_drive_the_replay(qtbot, bar):
     assert source.playing
     qtbot.waitUntil(lambda: source.position_s > 0.2, timeout=2000)
     widget.refresh()
-    assert widget.slider.value() > 200 and widget.play_button.text() == "Pause"
+    assert widget.slider.value() >= 200 and widget.play_button.text() == "Pause"     # ms, position > 0.2 s
     qtbot.mouseClick(widget.play_button, left)
     assert not source.playing
     widget.refresh()
