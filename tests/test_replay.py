@@ -228,13 +228,15 @@ def test_playing_at_10x_delivers_every_record_in_order_with_the_recorded_timing(
 
 def test_at_1x_half_a_second_delivers_about_175_records(replay):
     hub, source = replay()
-    source.play()
     t0 = time.monotonic()
+    source.play()
     time.sleep(0.5)
-    n, elapsed = hub.cells.count, time.monotonic() - t0
-    source.pause()
-    assert n == pytest.approx(1 + elapsed * RATE_HZ, abs=10)     # ~175: the records of the time that passed
-    assert source.position_s == pytest.approx(elapsed, abs=0.03)
+    source.pause()                                  # delivers what is due up to the position
+    elapsed = time.monotonic() - t0
+    # the position followed the wall clock (at least the 0.5 s slept, at most the time that passed)
+    assert 0.5 <= source.position_s <= elapsed
+    # and every record up to it arrived: t = 0, 1/350, ... <= position (~175 records)
+    assert hub.cells.count == 1 + math.floor(source.position_s * RATE_HZ + 1e-9)
 
 
 def test_the_replay_clock_advances_with_wall_time_times_speed(replay):
