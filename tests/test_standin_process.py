@@ -17,9 +17,8 @@ from groundstation.sources import SimulatedConfig, SimulatedSource
 from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
 from transports.codecs import CanCellFrame, CellsRecord
 from transports.links import CanReader
-from transports.links.slcan_stream import parse_slcan_line
+from transports.links.slcan_stream import parse_slcan_line, slcan_line
 from transports.standin import StandInOptions
-from transports.standin.can_tap import slcan_line
 from transports.standin.daemon import StreamSettings
 from transports.standin.faults import Faults
 from transports.standin.process import StandInProcess, options_from_json, options_to_json

@@ -64,8 +64,8 @@ class CanReader(Link):
                 self._deliver(cells)
 
     def _close(self) -> None:
-        if self._own_bus and not getattr(self, "_closed", False):
-            self._closed = True
+        if self._own_bus:
+            self._own_bus = False                  # stop() may come twice: release the bus once
             try:
                 self.bus.shutdown()
             except (can.CanError, OSError, ValueError):

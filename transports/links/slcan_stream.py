@@ -1,5 +1,6 @@
 """A receive-only python-can bus for a stream of slcan (Lawicel) text, such as the stand-in's CAN
-tap on a pty (transports.standin.can_tap).
+tap on a pty (transports.standin.can_tap), and the text format both use (slcan_line /
+parse_slcan_line).
 
 python-can's own ``slcan`` interface talks to adapters (it sends open/close and bitrate commands)
 and reads one byte per call: at the stand-in's 2,450 frames/s that alone took 27 % of a core of
@@ -20,6 +21,16 @@ import can
 import serial
 
 _EXTENDED, _STANDARD = ord("T"), ord("t")
+
+
+def slcan_line(msg: can.Message) -> bytes:
+    """The slcan text of one data frame (standard or extended id, 0..8 bytes)."""
+    data = bytes(msg.data)
+    if msg.is_extended_id:
+        head = f"T{msg.arbitration_id:08X}{len(data)}"
+    else:
+        head = f"t{msg.arbitration_id:03X}{len(data)}"
+    return head.encode("ascii") + data.hex().upper().encode("ascii") + b"\r"
 
 
 def parse_slcan_line(line: bytes) -> can.Message:
