@@ -8,6 +8,8 @@ the monitor's receive path is the very one it uses with the real sensor.
 
 from __future__ import annotations
 
+import logging
+import time
 from dataclasses import dataclass, field
 
 from sensor_core.simulator import AxisSteps, MotionProfile
@@ -20,8 +22,11 @@ from transports.standin.faults import Faults
 
 from .hub import DataHub
 
+log = logging.getLogger(__name__)
+
 SIMULATED_BIND = "127.0.0.1"
 LIVE_BIND = "0.0.0.0"
+LINK_READY_TIMEOUT_S = 10.0             # the simulated sensor's pty opens in milliseconds; this is for a stalled machine
 
 
 @dataclass
@@ -62,9 +67,16 @@ class Source:
         self.hub.links[link.name] = link
 
     def start(self) -> "Source":
+        """Starts the links, then the simulated sensor once every link can receive: a serial port
+        opened after the sensor's first records would discard them (pyserial flushes on open)."""
         for link in self.links:
             link.start()
         if self.standin is not None:
+            deadline = time.monotonic() + LINK_READY_TIMEOUT_S
+            for link in self.links:
+                if not link.wait_ready(max(0.0, deadline - time.monotonic())):
+                    log.warning("%s link not open after %.0f s; starting the simulated sensor anyway: %s",
+                                link.name, LINK_READY_TIMEOUT_S, link.stats.status)
             self.standin.start()
         return self
 

@@ -12,9 +12,15 @@ log = logging.getLogger(__name__)
 
 
 class Link:
-    """Base of every link. Subclasses implement `_run()`, which loops until `self._stop` is set."""
+    """Base of every link. Subclasses implement `_run()`, which loops until `self._stop` is set.
+
+    `wait_ready()` returns once the link can receive: a link whose socket or bus is open from its
+    constructor is ready when its worker starts; one that opens its port on the worker
+    (`opens_in_worker`, the serial link) calls `_set_ready()` after the open. A sender that must not
+    lose its first messages (the simulated sensor) starts after it."""
 
     name = "link"
+    opens_in_worker = False
 
     def __init__(self, name: str | None = None):
         self.name = name or self.name
@@ -22,6 +28,7 @@ class Link:
         self._subscribers: list[Callable] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
 
     def subscribe(self, callback: Callable) -> None:
         """callback(message) is called on the worker thread for every decoded message."""
@@ -41,7 +48,16 @@ class Link:
             self._thread.start()
         return self
 
+    def _set_ready(self) -> None:
+        self._ready.set()
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """True once the link can receive (False if `timeout` passed first)."""
+        return self._ready.wait(timeout)
+
     def _guarded_run(self) -> None:
+        if not self.opens_in_worker:
+            self._set_ready()
         try:
             self._run()
         except Exception:

@@ -17,7 +17,12 @@ READ_CHUNK = 4096
 
 
 class SerialReader(Link):
+    """pyserial's `open()` discards what the port received before it (it flushes the input), so a
+    sender that must not lose its first records waits for `wait_ready()`: set after the first
+    successful open."""
+
     name = "serial"
+    opens_in_worker = True
 
     def __init__(self, url: str, baudrate: int = icd.SERIAL_BAUD, name: str | None = None):
         super().__init__(name)
@@ -26,7 +31,8 @@ class SerialReader(Link):
         self.decoder = SerialDecoder()
         self.stats.attach_codec(self.decoder)
         self._port: serial.SerialBase | None = None
-        self.reopens = 0
+        self.opens = 0                      # successful opens: more than one means the port came back
+        self.failed_opens = 0
 
     def _open(self) -> bool:
         try:
@@ -35,14 +41,16 @@ class SerialReader(Link):
             self.stats.connected = False
             self.stats.status = f"{self.url}: cannot open ({exc}); retrying every {REOPEN_PERIOD_S:.0f} s"
             return False
+        self.opens += 1
         self.stats.connected = True
-        self.stats.status = f"{self.url}: open"
+        self.stats.status = f"{self.url}: open" if self.opens == 1 else f"{self.url}: open again"
+        self._set_ready()
         return True
 
     def _run(self) -> None:
         while not self._stop.is_set():
             if self._port is None and not self._open():
-                self.reopens += 1
+                self.failed_opens += 1
                 self._stop.wait(REOPEN_PERIOD_S)
                 continue
             try:
