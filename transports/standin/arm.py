@@ -3,11 +3,15 @@
 
 It recomputes the network and the estimate from the CAN values (multiples of 1/128), as the
 board does, with the same sensor_core stages the pipeline uses.
+
+It has no thread of its own: the stand-in's frame loop calls `poll()` after the FPGA stage has put
+a frame's CAN frames on the bus, and the ARM takes whatever the bus holds. A thread blocked on the
+bus woke for every one of the 7 frames and took the interpreter lock from the FPGA stage each time:
+that cost the simulated camera more CPU than its own pipeline.
 """
 
 from __future__ import annotations
 
-import threading
 import time
 from typing import Callable
 
@@ -39,19 +43,9 @@ class ArmStage:
         self.status_records = 0
         self.write_errors = 0
         self.can_frames = 0                 # CAN frames taken off the bus
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="standin-arm", daemon=True)
         self._started = time.monotonic()
+        self._next_status = self._started + STATUS_PERIOD_S
         self.last_seq = None
-
-    def start(self) -> "ArmStage":
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(2.0)
 
     def _send(self, packet: bytes) -> None:
         try:
@@ -59,21 +53,20 @@ class ArmStage:
         except OSError:
             self.write_errors += 1          # nobody reading the pty, or the port went away
 
-    def _run(self) -> None:
-        next_status = time.monotonic() + STATUS_PERIOD_S
-        while not self._stop.is_set():
-            msg = self.bus.recv(0.05)
-            now = time.monotonic()
-            if msg is not None:
-                self.can_frames += 1
-                for cells in self.decoder.feed(msg.arbitration_id, bytes(msg.data), now):
-                    self._send(encode_cells(self.cells_record(cells.seq, cells.camera, cells.dendrites)))
-                    self.records += 1
-                    self.last_seq = cells.seq
-            if now >= next_status:
-                next_status += STATUS_PERIOD_S
-                self._send(encode_status(self.status_record(now)))
-                self.status_records += 1
+    def poll(self) -> None:
+        """Takes every CAN frame waiting on the bus, writes a CELLS record for each complete set, and
+        STATUS when its second is due. Called from the stand-in's frame loop."""
+        now = time.monotonic()
+        while (msg := self.bus.recv(0)) is not None:
+            self.can_frames += 1
+            for cells in self.decoder.feed(msg.arbitration_id, bytes(msg.data), now):
+                self._send(encode_cells(self.cells_record(cells.seq, cells.camera, cells.dendrites)))
+                self.records += 1
+                self.last_seq = cells.seq
+        if now >= self._next_status:
+            self._next_status += STATUS_PERIOD_S
+            self._send(encode_status(self.status_record(now)))
+            self.status_records += 1
 
     def cells_record(self, seq: int, camera: int, dendrites) -> CellsRecord:
         d = np.asarray(dendrites, dtype=np.float64)

@@ -66,7 +66,7 @@ class CameraDaemon:
         self._thread = threading.Thread(target=self._run, name="standin-daemon", daemon=True)
         self.frame_id = 0
         self.frames_sent = 0
-        self.datagrams_sent = 0
+        self.datagrams_sent = 0              # every datagram to a destination: fragments and status (not acks)
         self.send_errors = 0
         self.commands = 0
         self.bad_commands = 0
@@ -115,6 +115,7 @@ class CameraDaemon:
                 for dest in dests:
                     try:
                         self.sock.sendto(status, dest)
+                        self.datagrams_sent += 1
                     except OSError:
                         self.send_errors += 1
             if snapshot is None or not dests:

@@ -13,7 +13,7 @@ too, the motion profile by class name from a fixed list):
 
     child -> parent   ("ready", serial_path, control_address, can_tap_path)   once, after construction
                       ("error", sentence)                                      construction failed
-                      ("truth", seq, axis_deg, rate_dps)                       every frame
+                      ("truth", [[seq, axis_deg, rate_dps], ...])              every TRUTH_BATCH frames
                       ("halted", counters)                                     after "halt" and the drain
     parent -> child   ("start",), ("halt",), ("stop",)
 
@@ -39,6 +39,7 @@ from .runner import StandInOptions
 
 MOTIONS = {cls.__name__: cls for cls in (ConstantRotation, AxisSteps, SinusoidalRate)}
 
+TRUTH_BATCH = 16               # frames of truth per message (46 ms): one send per frame cost the sensor's thread a syscall
 START_TIMEOUT_S = 60.0          # imports, scene synthesis and the kernels' cache load, on a slow machine
 HALT_TIMEOUT_S = 15.0
 
@@ -74,7 +75,7 @@ def _recv_json(conn: Connection):
 class StandInProcess:
     """`StandIn` in a child process. ``on_truth(seq, axis_deg, rate_dps)`` is called on a reader
     thread for every simulated frame. After `halt`, ``counters`` holds the child's final figures
-    (``cells_records``, ``serial_write_errors``, ``frames``, ``late_frames``, ``can_frames_sent``,
+    (``cells_records``, ``serial_write_errors``, ``frames``, ``late_frames``, ``frame_rate_hz``, ``can_frames_sent``,
     ``can_tap_frames``, ``can_tap_dropped``, ``udp_frames_sent``, ``drained``)."""
 
     def __init__(self, options: StandInOptions, on_truth=None, start_timeout: float = START_TIMEOUT_S):
@@ -125,7 +126,8 @@ class StandInProcess:
                 return
             if message[0] == "truth":
                 if self.on_truth is not None:
-                    self.on_truth(*message[1:])
+                    for seq, axis, rate in message[1]:
+                        self.on_truth(seq, axis, rate)
             elif message[0] == "halted":
                 self.counters = message[1]
                 self._halted.set()
@@ -190,7 +192,15 @@ def _child(fd: int) -> int:
     except (ValueError, OSError, TypeError, KeyError) as exc:
         send("error", str(exc))
         return 2
-    standin.on_truth = lambda seq, axis, rate: send("truth", seq, axis, rate)
+    truth: list = []
+
+    def on_truth(seq, axis, rate) -> None:          # on the sensor's thread
+        truth.append((seq, axis, rate))
+        if len(truth) >= TRUTH_BATCH:
+            send("truth", truth[:])
+            truth.clear()
+
+    standin.on_truth = on_truth
     send("ready", standin.serial_path, standin.daemon.control_address, standin.can_tap_path)
     try:
         while True:
@@ -202,10 +212,14 @@ def _child(fd: int) -> int:
                 standin.start()
             elif command == "halt":
                 standin.halt()
+                if truth:                           # the sensor's thread has stopped: the rest is ours
+                    send("truth", truth[:])
+                    truth.clear()
                 drained = standin.drain()
                 tap = standin.can_tap
                 send("halted", {"cells_records": standin.arm.records, "serial_write_errors": standin.arm.write_errors,
                                 "frames": standin.pacing.frames, "late_frames": standin.pacing.late_frames,
+                                "frame_rate_hz": standin.pacing.rate_hz(),
                                 "can_frames_sent": standin.can_frames_sent,
                                 "can_tap_frames": tap.frames if tap else 0, "can_tap_dropped": tap.dropped if tap else 0,
                                 "udp_frames_sent": standin.daemon.frames_sent, "drained": drained})

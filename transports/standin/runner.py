@@ -13,9 +13,11 @@ import termios
 import threading
 import time
 import tty
+from collections import deque
 from dataclasses import dataclass, field
 
 import can
+import cv2
 import numpy as np
 import serial
 
@@ -29,6 +31,7 @@ from .can_tap import SlcanTap
 from .daemon import CameraDaemon, Snapshot, StreamSettings
 from .faults import FaultInjector, Faults
 
+JITTER_FRAMES = 2000            # inter-frame intervals kept for the pacing jitter
 PTY_WAIT_S = 0.02              # how long a write waits for a lagging pty reader before giving up
 EXPOSURE_US = 2850.0            # paper 3.4: 2.85 ms per frame indoors
 
@@ -55,10 +58,18 @@ class PacingStats:
     frames: int = 0
     late_frames: int = 0                # frames produced more than one period after their due time
     max_lateness_ms: float = 0.0
-    _intervals: list = field(default_factory=list)
+    first_frame_s: float | None = None  # perf_counter when the first and the newest frame were done
+    last_frame_s: float | None = None
+    _intervals: deque = field(default_factory=lambda: deque(maxlen=JITTER_FRAMES))   # bounded: it ran for hours
+
+    def rate_hz(self) -> float:
+        """Frames produced per second of wall time, first to newest frame (nan before two)."""
+        if self.frames < 2 or self.last_frame_s == self.first_frame_s:
+            return math.nan
+        return (self.frames - 1) / (self.last_frame_s - self.first_frame_s)
 
     def jitter_ms(self) -> float:
-        a = np.asarray(self._intervals[-2000:])
+        a = np.asarray(self._intervals)
         return float(a.std() * 1000) if a.size > 1 else math.nan
 
 
@@ -128,6 +139,10 @@ class SerialOut:
 class StandIn:
     def __init__(self, options: StandInOptions):
         from sensor_core.simulator import ConstantRotation
+        # OpenCV splits each remap of the renderer over a pool of worker threads that spin while
+        # they wait: on 2 cores that cost 0.65 ms of CPU a frame (1.56 ms instead of 0.91 ms for the
+        # whole simulated camera). The sensor's stages are threads of their own: one each.
+        cv2.setNumThreads(1)
         self.options = o = options
         self.config = PipelineConfig(arithmetic=o.arithmetic)
         self.sensor = SimulatedSensor(o.scene, o.motion or ConstantRotation(20.0, 60.0), seed=o.seed, config=self.config)
@@ -147,7 +162,6 @@ class StandIn:
                             self.config, lambda: self._camera_state, self.faults.serial)
         self.daemon = CameraDaemon(o.stream, o.udp_targets, o.control_port, self.faults)
         self.pacing = PacingStats()
-        self.truth: list[tuple[int, float, float]] = []     # (seq, axis, rate) per frame, for tests
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.can_frames_sent = 0
@@ -162,7 +176,6 @@ class StandIn:
         return self.can_tap.path if self.can_tap else None
 
     def start(self) -> "StandIn":
-        self.arm.start()
         self.daemon.start()
         self._thread = threading.Thread(target=self._run, name="standin-fpga", daemon=True)
         self._thread.start()
@@ -179,9 +192,10 @@ class StandIn:
             self._thread.join(5.0)
         self.daemon.stop()
         deadline = time.monotonic() + 1.0           # the ARM takes the frames still on the bus
+        self.arm.poll()
         while self.arm.can_frames < self.can_frames_sent and time.monotonic() < deadline:
             time.sleep(0.002)
-        self.arm.stop()
+            self.arm.poll()
 
     def drain(self, timeout: float = 2.0) -> bool:
         """Waits until the readers of the serial pty and of the CAN tap have read every byte written;
@@ -223,7 +237,9 @@ class StandIn:
                 start = now - period          # the first frame loads compiled kernels: not late
             if last is not None:
                 self.pacing._intervals.append(now - last)
-            last = now
+            if self.pacing.first_frame_s is None:
+                self.pacing.first_frame_s = now
+            self.pacing.last_frame_s = last = now
             k += 1
             if self.options.realtime:
                 due = start + k * period
@@ -240,11 +256,8 @@ class StandIn:
     def step(self) -> None:
         result, truth = self.sensor.step()
         seq = result.frame_index % icd.SEQ_MODULUS
-        self.truth.append((seq, truth.axis_deg, truth.rate_dps))
         if self.on_truth is not None:
             self.on_truth(seq, truth.axis_deg, truth.rate_dps)
-        if len(self.truth) > 100_000:
-            del self.truth[:50_000]
         messages = [can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
                     for arbitration_id, data in CanCellFrame(0, seq, tuple(result.dendrites.tolist())).encode()]
         for message in messages:
@@ -254,6 +267,7 @@ class StandIn:
             self.can_tap.send(messages)
         self._camera_state = {"gain": result.gain, "mean_pixel": result.mean_pixel, "exposure_us": EXPOSURE_US,
                               "gain_at_limit": bool(result.flags & icd.FLAG_GAIN_AT_LIMIT)}
+        self.arm.poll()                             # the ARM takes the set off its bus
         self.daemon.offer(Snapshot(seq, int(round(truth.t_s * 1e6)), result.gain, EXPOSURE_US,
                                    self.sensor.last_frame, result.flow, tuple(result.dendrites.tolist()),
                                    tuple(result.axon.tolist()), result.axis_deg, result.rate_dps))
