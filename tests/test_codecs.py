@@ -8,6 +8,7 @@ import random
 import zlib
 from pathlib import Path
 
+import cantools
 import numpy as np
 import pytest
 
@@ -510,7 +511,6 @@ def test_can_frames_follow_the_icd_and_round_trip():
 
 
 def test_can_frames_decode_with_the_dbc():
-    cantools = pytest.importorskip("cantools")
     db = cantools.database.load_file(str(DBC_PATH))
     names = [f"VS{i}" for i in range(1, icd.N_VS + 1)] + ["HSN", "HSE", "HSS"]
     assert sorted(m.frame_id for m in db.messages) == sorted(
@@ -534,11 +534,14 @@ def test_can_abandoned_orphan_duplicate_and_foreign_frames():
     first, second = can_frame(1).encode(), can_frame(2).encode()
     feed = lambda frames: [m for i, d in frames for m in decoder.feed(i, d, 0.0)]   # noqa: E731
     assert feed(first[:4]) == []
-    assert feed(second[:1] + second[:2] + second[3:]) == []        # 2 abandons 1; k=0 repeated; k=2 missing
-    assert feed([second[2]])[0].seq == 2
+    assert feed(second[:1] + second[:1] + second[1:3] + second[2:3]) == []   # 2 abandons 1; k=0 and k=2 repeated
+    assert feed(second[3:])[0].seq == 2                                      # ... and the set completes
+    third, fourth = can_frame(3).encode(), can_frame(4).encode()
+    assert feed(third[:3] + third[4:] + [third[3]]) == []          # a k after the newest one: the next frame's
+    assert feed(fourth[1:]) == []                                  # k = 0 of 4 lost: its k = 1..6 are orphans
     assert feed([second[5], (0x123, bytes(8)), (0x7FF, bytes(8)), (icd.can_id(0, 1), bytes(7))]) == []
     assert (decoder.abandoned, decoder.duplicate_frames, decoder.orphans, decoder.ignored,
-            decoder.malformed, decoder.messages) == (1, 1, 1, 2, 1, 1)
+            decoder.malformed, decoder.messages) == (2, 2, 8, 2, 1, 1)
     assert decoder.frames == (decoder.accepted_frames + decoder.ignored + decoder.malformed + decoder.orphans
                               + decoder.duplicate_frames)
 

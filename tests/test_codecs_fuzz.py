@@ -5,15 +5,16 @@ import json
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+import pytest
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from transports import icd
 from transports.codecs import (
     SERIAL_MAX_PACKET, CanCellFrame, CanDecoder, Cells, CellsRecord, ControlError, FrameAssembler,
-    FrameFormatError, FrameHeader, ImageRaw, Meta, RawSection, SequenceTracker, SerialDecoder,
-    StatusRecord, decode_command, decode_frame, encode_cells, encode_frame, encode_status,
-    fragment_frame,
+    FrameFormatError, FrameHeader, ImageRaw, Meta, RawSection, SequenceTracker, SerialDecoder, SetStream,
+    StatusRecord, StatusRequest, Subscribe, decode_command, decode_frame, encode_cells, encode_command,
+    encode_frame, encode_status, fragment_frame,
 )
 
 FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -150,14 +151,20 @@ def test_udp_lying_headers_allocate_nothing(frame_id, frag_count, payload):
 
 
 @st.composite
-def frames(draw):
+def frames_with_sections(draw):
+    """(the sections, their frame bytes) of a frame in a random section order."""
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     height, width = draw(st.integers(0, 40)), draw(st.integers(0, 40))
     sections = [Meta(draw(st.integers(0, U32 - 1)), draw(st.integers(0, 2**64 - 1)), 1.0, 2.0, width, height, 0),
                 ImageRaw(width, height, rng.integers(0, 256, (height, width), dtype=np.uint8)),
                 Cells((1.5,) * icd.N_DENDRITES, (-0.25,) * icd.N_AXON, math.nan, 3.0),
                 RawSection(draw(st.integers(6, 255)), draw(st.binary(max_size=4000)))]
-    return encode_frame(draw(st.permutations(sections)))
+    sections = draw(st.permutations(sections))
+    return sections, encode_frame(sections)
+
+
+def frames():
+    return frames_with_sections().map(lambda pair: pair[1])
 
 
 @FUZZ
@@ -193,8 +200,30 @@ def test_udp_shuffled_dropped_duplicated_and_flipped_fragments(frame_list, data)
 
 
 @FUZZ
-@given(frames(), st.data())
-def test_decode_frame_raises_only_its_own_error(frame_bytes, data):
+@given(frames_with_sections(), st.data())
+def test_decode_frame_raises_only_its_own_error(frame, data):
+    sections, frame_bytes = frame
+    # the undamaged frame decodes to what was encoded, field by field
+    decoded = decode_frame(frame_bytes, frame_id=9)
+    meta, image, cells, raw = (next(x for x in sections if isinstance(x, kind))
+                               for kind in (Meta, ImageRaw, Cells, RawSection))
+    assert decoded.frame_id == 9 and decoded.meta == meta
+    assert (decoded.image.width, decoded.image.height) == (meta.width, meta.height)
+    np.testing.assert_array_equal(decoded.image.pixels, image.pixels)
+    assert decoded.image.pixels.shape == (meta.height, meta.width)
+    assert decoded.cells.dendrites == (1.5,) * 13 and decoded.cells.axon == (-0.25,) * 10
+    assert math.isnan(decoded.cells.axis_deg) and decoded.cells.rate_dps == 3.0
+    assert decoded.flow is None and decoded.unknown_sections == 1       # the RawSection, skipped
+    # the section layout on the wire (id u8, reserved u8, len u32, data): the raw section is
+    # found where its length says and carries its bytes unchanged
+    pos, found = 0, {}
+    while pos < len(frame_bytes):
+        section_id, _, length = icd.SECTION_HEADER.unpack_from(frame_bytes, pos)
+        found[section_id] = frame_bytes[pos + 6:pos + 6 + length]
+        pos += 6 + length
+    assert pos == len(frame_bytes) and found[raw.section_id] == raw.data
+    assert found[2] == image.pixels.tobytes()
+
     candidates = [frame_bytes[:data.draw(st.integers(0, len(frame_bytes)))], data.draw(st.binary(max_size=200))]
     flipped = bytearray(frame_bytes)
     if flipped:
@@ -227,6 +256,32 @@ json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats
                            max_leaves=10)
 
 
+# SPEC 4.3 and the ICD's ranges, as numbers: a UDP port, at most the sensor's 350 frames/s, raw or
+# JPEG, a JPEG quality in percent, a stride that travels as u8
+PORTS, MAX_STREAM_FPS, IMAGES, QUALITIES, STRIDES = (1, 65535), 350.0, ("raw", "jpeg"), (1, 100), (1, 255)
+
+
+def check_decoded_command(command, obj: dict) -> None:
+    """The command says what the JSON object said, within the ICD's ranges, and survives a round trip."""
+    if isinstance(command, Subscribe):
+        assert set(obj) == {"cmd", "port"} and obj["cmd"] == "subscribe"
+        assert type(obj["port"]) is int and command.port == obj["port"] and PORTS[0] <= command.port <= PORTS[1]
+    elif isinstance(command, StatusRequest):
+        assert obj == {"cmd": "status"}
+    else:
+        assert isinstance(command, SetStream) and obj["cmd"] == "set"
+        keys = set(obj) - {"cmd"}
+        assert keys and keys <= {"stream_fps", "image", "jpeg_quality", "flow_stride"}
+        for key in ("stream_fps", "image", "jpeg_quality", "flow_stride"):
+            assert getattr(command, key) == obj.get(key)             # None where the JSON left it out
+        if command.stream_fps is not None:
+            assert 0 < command.stream_fps <= MAX_STREAM_FPS
+        assert command.image in (None, *IMAGES)
+        for value, (lo, hi) in ((command.jpeg_quality, QUALITIES), (command.flow_stride, STRIDES)):
+            assert value is None or (type(value) is int and lo <= value <= hi)
+    assert decode_command(encode_command(command)) == command
+
+
 @FUZZ
 @given(st.one_of(st.binary(max_size=1600),
                  st.dictionaries(st.sampled_from(["cmd", "port", "stream_fps", "image", "jpeg_quality",
@@ -240,8 +295,23 @@ def test_decode_command_raises_only_control_error(payload):
     except ControlError as exc:
         assert str(exc)
         return
-    assert len(payload) <= icd.CONTROL_MAX_BYTES
-    assert type(command).__name__ in ("Subscribe", "SetStream", "StatusRequest")
+    assert len(payload) <= 1400
+    check_decoded_command(command, json.loads(payload.decode("utf-8")))
+
+
+valid_commands = st.one_of(
+    st.fixed_dictionaries({"cmd": st.just("subscribe"), "port": st.integers(*PORTS)}),
+    st.just({"cmd": "status"}),
+    st.fixed_dictionaries({"cmd": st.just("set")}, optional={
+        "stream_fps": st.one_of(st.floats(0, MAX_STREAM_FPS, exclude_min=True), st.integers(1, 350)),
+        "image": st.sampled_from(IMAGES), "jpeg_quality": st.integers(*QUALITIES),
+        "flow_stride": st.integers(*STRIDES)}).filter(lambda d: len(d) > 1))
+
+
+@FUZZ
+@given(valid_commands)
+def test_every_valid_command_decodes_to_what_it_says(obj):
+    check_decoded_command(decode_command(json.dumps(obj).encode()), obj)
 
 
 # ============================================================================ CAN
@@ -261,10 +331,16 @@ def test_can_random_frames(frames_in):
     assert decoder.accepted_frames >= icd.CAN_FRAMES_PER_CAMERA_FRAME * decoder.messages
 
 
+can_sets = st.lists(st.tuples(st.integers(0, icd.N_CAMERAS - 1), st.integers(0, U32 - 1),
+                             st.tuples(*[cell_values] * icd.N_DENDRITES)), min_size=1, max_size=8)
+
+
+def mangle(wire, drops, dups):
+    return [f for i, f in enumerate(wire) if i not in drops for f in ([f, f] if i in dups else [f])]
+
+
 @FUZZ
-@given(st.lists(st.tuples(st.integers(0, icd.N_CAMERAS - 1), st.integers(0, U32 - 1),
-                          st.tuples(*[cell_values] * icd.N_DENDRITES)), min_size=1, max_size=8),
-       st.data())
+@given(can_sets, st.data())
 def test_can_round_trip_with_drops_and_duplicates(sets, data):
     frames_out = [CanCellFrame(c, s, d) for c, s, d in sets]
     wire = [f for frame in frames_out for f in frame.encode()]
@@ -275,13 +351,33 @@ def test_can_round_trip_with_drops_and_duplicates(sets, data):
         assert CanCellFrame(m.camera, m.seq, m.dendrites).encode() == sent.encode()
     drops = data.draw(st.sets(st.integers(0, len(wire) - 1), max_size=5))
     dups = data.draw(st.sets(st.integers(0, len(wire) - 1), max_size=5))
-    mangled = [f for i, f in enumerate(wire) if i not in drops for f in ([f, f] if i in dups else [f])]
     lossy = CanDecoder()
-    got = [m for i, d in mangled for m in lossy.feed(i, d, 1.0)]
+    got = [m for i, d in mangle(wire, drops, dups) for m in lossy.feed(i, d, 1.0)]
     assert len(got) <= len(frames_out)
-    originals = {(f.camera, f.seq): f.encode() for f in frames_out}
+    originals = {(f.camera, f.seq) for f in frames_out}
     for m in got:
         assert (m.camera, m.seq) in originals
+    # a set none of whose 7 frames was dropped is always delivered (duplicates are only repeats)
+    untouched = {k for k in range(len(frames_out)) if not set(range(7 * k, 7 * k + 7)) & drops}
+    assert len(got) >= len(untouched)
+
+
+@FUZZ
+@example(sets=[(0, 1, tuple(float(v) for v in range(13))), (0, 2, tuple(100.0 + v for v in range(13)))],
+         drops={6, 7}, dups=set())
+@given(st.lists(st.tuples(st.integers(0, icd.N_CAMERAS - 1), st.integers(0, U32 - 1),
+                          st.tuples(*[cell_values] * icd.N_DENDRITES)), min_size=1, max_size=8,
+                unique_by=lambda t: (t[0], t[1])),      # a frame's k=0 is the only one with its seq:
+       st.sets(st.integers(0, 55), max_size=5),         # two frames of one camera under one seq are
+       st.sets(st.integers(0, 55), max_size=5))         # not told apart by any receiver
+def test_can_drops_and_duplicates_never_mix_two_camera_frames(sets, drops, dups):
+    frames_out = [CanCellFrame(c, s, d) for c, s, d in sets]
+    wire = [f for frame in frames_out for f in frame.encode()]
+    decoder = CanDecoder()
+    got = [m for i, d in mangle(wire, drops, dups) for m in decoder.feed(i, d, 1.0)]
+    sent = {(f.camera, f.seq): f.encode() for f in frames_out}
+    for m in got:       # every delivered set is, value for value, the one sent under its (camera, seq)
+        assert CanCellFrame(m.camera, m.seq, m.dendrites).encode() == sent[(m.camera, m.seq)], m
 
 
 # ============================================================================ sequence tracker
@@ -289,9 +385,8 @@ def test_can_round_trip_with_drops_and_duplicates(sets, data):
 @FUZZ
 @given(st.integers(0, U32 - 1), st.lists(st.booleans(), min_size=1, max_size=300), st.randoms())
 def test_sequence_tracker_lost_is_what_never_arrived(start, keep, rnd):
+    assume(any(keep))
     received = [(start + i) % U32 for i, k in enumerate(keep) if k]
-    if not received:
-        return
     order = received[:]
     for i in range(0, len(order), 8):                            # reorder within blocks of 8
         block = order[i:i + 8]

@@ -1099,20 +1099,25 @@ class CellsFromCan:
 
 
 class _CanSet:
-    __slots__ = ("seq", "mask", "raw")
+    __slots__ = ("seq", "mask", "raw", "last_k", "last_data")
 
     def __init__(self) -> None:
         self.seq: int | None = None     # None: no set open
         self.mask = 0
         self.raw = [0] * icd.N_DENDRITES
+        self.last_k = 0                 # the FPGA sends k = 0..6 in order, and CAN keeps the order
+        self.last_data = b""
 
 
 class CanDecoder:
     """Reassembles the 7 CAN frames of a camera frame, per camera.
 
-    k = 0 (seq, VS1) opens a set; k = 1..6 fill it; the set is delivered when all 7 are in. A k = 0
-    with another seq while a set is open abandons it (`abandoned`); a duplicate k in an open set is a
-    `duplicate_frames`; k > 0 with no open set is an `orphans`. Accounting:
+    k = 0 (seq, VS1) opens a set; k = 1..6 fill it; the set is delivered when all 7 are in. Another
+    k = 0 while a set is open abandons it (`abandoned`) and opens a new one; a repeat of the set's newest frame
+    (same k, same bytes) is a `duplicate_frames`; k > 0 with no open set is an `orphans`. The frames of
+    a set arrive in k order, so a k at or below the newest one that is not such a repeat belongs to the
+    next camera frame, whose k = 0 was lost: the open set is abandoned and that frame is an orphan,
+    never mixed into the set (only a loss of 7 or more frames in a row can still go unseen). Accounting:
     frames = accepted_frames + ignored (not our identifiers) + malformed (DLC != 8) + orphans +
     duplicate_frames. lost / duplicates / reordered come from the seq of delivered sets per camera.
     """
@@ -1153,7 +1158,7 @@ class CanDecoder:
         if k == 0:
             seq, first = icd.CAN_FIRST.unpack(data)
             if s.seq is not None:
-                if s.seq == seq:
+                if s.last_k == 0 and data == s.last_data:
                     self.duplicate_frames += 1
                     return []
                 self.abandoned += 1
@@ -1163,12 +1168,17 @@ class CanDecoder:
             if s.seq is None:
                 self.orphans += 1
                 return []
-            bit = 1 << k
-            if s.mask & bit:
-                self.duplicate_frames += 1
+            if k <= s.last_k:
+                if k == s.last_k and data == s.last_data:
+                    self.duplicate_frames += 1
+                    return []
+                s.seq = None                        # the next camera frame, its k = 0 lost
+                self.abandoned += 1
+                self.orphans += 1
                 return []
-            s.mask |= bit
+            s.mask |= 1 << k
             s.raw[2 * k - 1], s.raw[2 * k] = icd.CAN_PAIR.unpack(data)
+        s.last_k, s.last_data = k, data
         self.accepted_frames += 1
         if s.mask != self._full:
             return []

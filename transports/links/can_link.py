@@ -57,8 +57,7 @@ class CanReader(Link):
                 continue
             if msg is None:
                 continue
-            now = time.monotonic()
-            self.stats.count("frames")
+            now = time.monotonic()                 # the decoder counts the frames (merged into stats)
             for cells in self.decoder.feed(msg.arbitration_id, bytes(msg.data), now):
                 self.stats.record(len(msg.data) * 7, now)
                 self._deliver(cells)
