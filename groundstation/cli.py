@@ -14,6 +14,7 @@ import json
 import math
 import os
 import sys
+from pathlib import Path
 
 
 def _positive(text: str) -> float:
@@ -105,9 +106,11 @@ def file_command(command: str, argv: list[str]) -> int:
         ap.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write")
         ap.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds")
         args = ap.parse_args(argv)
-        if not (args.simulate or args.udp or args.serial or args.can):
-            ap.error("choose a source: --simulate, or --udp HOST:PORT / --serial PORT / --can IF:CH")
-        return recording_cli.record(_source_config(args, ap), args.output, args.duration)
+        config = _source_config(args, ap)
+        folder = Path(args.output).resolve().parent
+        if not folder.is_dir():
+            ap.error(f"cannot record to {args.output}: the folder {folder} does not exist")
+        return recording_cli.record(config, args.output, args.duration)
     ap.add_argument("file", help="an MCAP recording")
     if command == "info":
         ap.add_argument("--json", action="store_true", help="machine-readable output")
@@ -131,6 +134,9 @@ def file_command(command: str, argv: list[str]) -> int:
         return 0
     if command == "replay":
         args = ap.parse_args(argv)
+        if not Path(args.file).is_file():
+            print(f"groundstation replay: {args.file}: no such file", file=sys.stderr)
+            return 2
         if _no_display():
             print("groundstation: no display here; replay under a virtual screen (xvfb-run -a groundstation replay FILE) "
                   "or inspect the file with groundstation info / export.", file=sys.stderr)
@@ -153,20 +159,16 @@ def main(argv: list[str] | None = None) -> int:
         from .console import run_console
         return run_console(args.scene, args.seed, 20.0 if args.axis is None else args.axis, args.rate, args.steps,
                            args.duration)
-    if not (args.simulate or args.udp or args.serial or args.can):
-        ap.error("choose a source: --simulate, or --udp HOST:PORT / --serial PORT / --can IF:CH for the live sensor")
-    if args.simulate and (args.udp or args.serial or args.can):
-        ap.error("--simulate runs its own links; do not combine it with --udp, --serial or --can")
+    source_args = _source_config(args, ap)          # a bad option is named before anything else is said
     if _no_display():
         print("groundstation: no display here; run it under a virtual screen (xvfb-run -a groundstation --simulate), "
               "or offscreen with QT_QPA_PLATFORM=offscreen and --screenshot, or use the terminal monitor "
               "(groundstation console).", file=sys.stderr)
         return 1
-    source_args = _source_config(args, ap)
     from .monitor import run_monitor
     stats = run_monitor(source_args, screenshot=args.screenshot, quit_after=args.quit_after)
     if stats is None:
-        return 1
+        return 2                                    # the source could not be opened: said on stderr
     if args.stats:
         try:
             with open(args.stats, "w") as fh:
@@ -178,12 +180,20 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _source_config(args, ap):
+    """The source the options name; ends the command (exit 2, one sentence) if they name none or a bad one."""
     from sensor_core.simulator import ConstantRotation
     from transports.links.can_link import parse_can
     from transports.links.udp import parse_host_port
     from transports.standin.faults import Faults
 
     from .sources import LIVE_BIND, LiveConfig, SimulatedConfig
+    from sensor_core.scenes import SCENE_NAMES
+    if not (args.simulate or args.udp or args.serial or args.can):
+        ap.error("choose a source: --simulate, or --udp HOST:PORT / --serial PORT / --can IF:CH for the live sensor")
+    if args.simulate and (args.udp or args.serial or args.can):
+        ap.error("--simulate runs its own links; do not combine it with --udp, --serial or --can")
+    if args.simulate and args.scene not in SCENE_NAMES:
+        ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
     try:
         if args.simulate:
             cfg = SimulatedConfig(scene=args.scene, seed=args.seed, faults=Faults(udp_loss_percent=args.udp_loss))

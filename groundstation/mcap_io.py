@@ -1,7 +1,7 @@
 """Reading recordings, complete or cut short: a linear scan that stops cleanly at a truncation.
 
 `mcap.reader.make_reader(...).iter_messages()` on a seekable file looks for the summary and fails
-on a file whose writer was killed (../shared/NOTES.md); `scan()` reads record by record with the
+on a file whose writer was killed (no summary, no footer); `scan()` reads record by record with the
 non-seeking StreamReader and stops at the first incomplete or corrupt record.
 """
 
@@ -76,8 +76,20 @@ class Scan:
             self.stopped_by = "end of file before the footer"
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 def scan(path: str | Path) -> Scan:
+    """A Scan of the recording at `path`; ValueError with a sentence if there is no file or it is not
+    MCAP (a file cut short inside its first bytes is still MCAP enough to say so)."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise ValueError(f"cannot open {path}: {exc.strerror or exc}") from None
+    if not MCAP_MAGIC.startswith(head) or not head:
+        raise ValueError(f"{path}: not an MCAP recording")
     return Scan(path)

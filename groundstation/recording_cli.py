@@ -17,7 +17,8 @@ from .mcap_io import scan
 from .recorder import Recorder
 
 
-def record(config, out: str, duration_s: float | None, status=sys.stderr) -> int:
+def record(config, out: str, duration_s: float | None, status=None) -> int:
+    status = status or sys.stderr
     from .sources import open_source
     hub = DataHub()
     try:
@@ -93,7 +94,8 @@ def summarise(path: str) -> dict:
             "recorder_dropped": dropped, "metadata": s.metadata}
 
 
-def info(path: str, as_json: bool, out=sys.stdout) -> int:
+def info(path: str, as_json: bool, out=None) -> int:
+    out = out or sys.stdout
     try:
         summary = summarise(path)
     except ValueError as exc:
