@@ -59,6 +59,9 @@ CAMERA_CSV_COLUMNS = ("log_time_s", "publish_time_s", "frame_id", "seq", "t_us",
 VIDEO_FALLBACK_FPS = 12.0
 VIDEO_TARGET_PX = 720           # the camera image is upscaled by an integer factor (1..3) towards this
 ARROW_SPACING_PX = 20           # least distance between drawn flow arrows in the video
+TEXT_ORIGIN = (8, 22)           # baseline start of the time/axis/rate line (OpenCV Hershey simplex)
+TEXT_SCALE = 0.6
+_OUTLINE = tuple((dx, dy) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dx or dy)
 _DECODE_ERRORS = (ValueError, KeyError, TypeError, IndexError, AttributeError, struct.error)
 
 
@@ -69,8 +72,9 @@ class TextProgress:
     `max_rate` times a second and ended with a newline when done reaches total (or on close())."""
 
     def __init__(self, stream: TextIO | None = None, label: str | None = None, width: int = 30,
-                 max_rate: float = 10.0):
+                 max_rate: float = 10.0, clock: Callable[[], float] = time.monotonic):
         self.stream = stream if stream is not None else sys.stderr
+        self._clock = clock
         self.label = label              # export() fills in "export <format>" when left None
         self.width = width
         self.min_interval = 1.0 / max_rate
@@ -79,7 +83,7 @@ class TextProgress:
 
     def __call__(self, done: int, total: int) -> None:
         finished = total <= 0 or done >= total
-        now = time.monotonic()
+        now = self._clock()
         if not finished and self._open and now - self._last < self.min_interval:
             return
         self._last = now
@@ -101,9 +105,10 @@ class TextProgress:
             self._open = False
 
 
-def text_progress(stream: TextIO | None = None, label: str | None = None) -> TextProgress:
+def text_progress(stream: TextIO | None = None, label: str | None = None,
+                  clock: Callable[[], float] = time.monotonic) -> TextProgress:
     """A progress(done, total) callable drawing a one-line bar on `stream` (default stderr)."""
-    return TextProgress(stream, label)
+    return TextProgress(stream, label, clock=clock)
 
 
 class _Ticker:
@@ -699,8 +704,12 @@ class _Renderer:
             text = "no camera cells for this frame"
         band = frame[:32]
         band //= 2                                          # darken behind the text line
-        for colour, thickness in (((0, 0, 0), 3), ((255, 255, 255), 1)):
-            cv2.putText(frame, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, colour, thickness, cv2.LINE_AA)
+        # a dark outline: the thin text shifted by a pixel each way (OpenCV advances the glyphs of
+        # thicker text further, so a thickness-3 outline ran ahead of the white text: "deg/ss")
+        for dx, dy in _OUTLINE:
+            cv2.putText(frame, text, (TEXT_ORIGIN[0] + dx, TEXT_ORIGIN[1] + dy), cv2.FONT_HERSHEY_SIMPLEX, TEXT_SCALE,
+                        (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(frame, text, TEXT_ORIGIN, cv2.FONT_HERSHEY_SIMPLEX, TEXT_SCALE, (255, 255, 255), 1, cv2.LINE_AA)
         return frame
 
     def _arrows(self, frame: np.ndarray, flow, sx: float, sy: float) -> None:

@@ -13,6 +13,7 @@ into the caller.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import platform
@@ -28,6 +29,8 @@ from transports.codecs import CellsRecord, Frame, StatusRecord
 
 from . import topics
 
+log = logging.getLogger(__name__)
+
 FLUSH_PERIOD_S = 0.5
 STATS_PERIOD_S = 1.0
 QUEUE_CAPACITY = 20_000             # ~57 s of 350 Hz records, or ~1.5 GB of frames never: frames are ~290 kB
@@ -36,7 +39,7 @@ CHUNK_SIZE = 4 * 1024 * 1024        # the flush timer, not the size, closes chun
 
 class Recorder:
     def __init__(self, path: str | Path, hub=None, session: dict | None = None,
-                 compression: CompressionType = CompressionType.ZSTD, opener=open):
+                 compression: CompressionType = CompressionType.ZSTD, opener=open, queue_capacity: int | None = None):
         self.path = Path(path)
         self.hub = hub
         self.error: str | None = None
@@ -44,7 +47,7 @@ class Recorder:
         self.written = 0
         self.frames = 0
         self.records = 0
-        self._queue: queue.Queue = queue.Queue(QUEUE_CAPACITY)
+        self._queue: queue.Queue = queue.Queue(QUEUE_CAPACITY if queue_capacity is None else queue_capacity)
         self._stop = threading.Event()
         self._dropped_reported = 0
         # receive times are monotonic; log_time is wall clock: one offset fixed at the start
@@ -53,15 +56,22 @@ class Recorder:
             self._fh = opener(self.path, "wb")
         except OSError as exc:
             raise ValueError(f"cannot record to {self.path}: {exc.strerror or exc}") from None
-        self._writer = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=compression)
-        self._writer.start(profile="", library="vs-groundstation")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self.started = time.monotonic()
-        self._writer.add_metadata("session", {
-            "start_time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "host": socket.gethostname(),
-            "python": platform.python_version(), "settings": json.dumps(session or {}, default=str),
-            "versions": json.dumps(_versions())})
+        try:                                        # the header is the first write: a full disk shows here
+            self._writer = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=compression)
+            self._writer.start(profile="", library="vs-groundstation")
+            self._writer.add_metadata("session", {
+                "start_time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "host": socket.gethostname(),
+                "python": platform.python_version(), "settings": json.dumps(session or {}, default=str),
+                "versions": json.dumps(_versions())})
+        except OSError as exc:
+            try:
+                self._fh.close()
+            except OSError:
+                pass
+            raise ValueError(f"cannot record to {self.path}: {exc.strerror or exc}") from None
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
         if hub is not None:
@@ -134,6 +144,13 @@ class Recorder:
         self._write(topics.LINK_STATS, "vs.LinkStats", topics.dumps({"links": links, "recorder_dropped": self.dropped}),
                     now, 0)
 
+    def _report_drops(self, now: float) -> None:
+        if self.dropped != self._dropped_reported:
+            dropped = self.dropped
+            self._write(topics.RECORDER_EVENTS, "vs.RecorderEvent",
+                        topics.dumps({"event": "dropped", "dropped": dropped}), now, 0)
+            self._dropped_reported = dropped
+
     def _run(self) -> None:
         next_flush = time.monotonic() + FLUSH_PERIOD_S
         next_stats = time.monotonic() + STATS_PERIOD_S
@@ -144,23 +161,28 @@ class Recorder:
                     self._record(link, message, t_rx)
                 except queue.Empty:
                     pass
+                except (ValueError, TypeError, KeyError, AttributeError) as exc:   # a message that cannot be encoded
+                    self.dropped += 1
+                    log.warning("recorder: dropped a %s message it cannot encode: %s", link, exc)
                 now = time.monotonic()
                 if now >= next_stats:
                     next_stats += STATS_PERIOD_S
                     self._link_stats(now)
-                    if self.dropped != self._dropped_reported:
-                        self._write(topics.RECORDER_EVENTS, "vs.RecorderEvent",
-                                    topics.dumps({"event": "dropped", "dropped": self.dropped}), now, 0)
-                        self._dropped_reported = self.dropped
+                    self._report_drops(now)
                 if now >= next_flush:
                     next_flush = now + FLUSH_PERIOD_S
                     self._writer.flush()
                     os.fsync(self._fh.fileno())
+            self._report_drops(time.monotonic())     # drops since the last 1 s tick go into the file too
             self._writer.finish()
             self._fh.flush()
             os.fsync(self._fh.fileno())
         except OSError as exc:
             self.error = f"recording stopped: cannot write {self.path}: {exc.strerror or exc}"
+            self._stop.set()
+        except Exception as exc:                    # never a silent end: the GUI and `record` show this
+            log.exception("recorder stopped by an error")
+            self.error = f"recording stopped by an error: {type(exc).__name__}: {exc}"
             self._stop.set()
         finally:
             try:

@@ -1,32 +1,50 @@
-"""Export of recordings to CSV, HDF5, npz and MP4: what is written comes back out, a cut-short
-recording still exports what it holds, and bad inputs get one clear ValueError."""
+"""Export of recordings to CSV, HDF5, npz and MP4: what the recorder was given comes back out, a
+cut-short recording still exports what it holds, the MP4 shows the time, axis and rate legibly,
+the `groundstation export` command works, and bad inputs get one clear sentence.
+
+The recordings are written by the real `groundstation.recorder.Recorder`, offered message objects
+with known values at known receive times, so an encode/decode pair that agreed on a mistake (NaN,
+swapped fields, times) would show. Only `write_undecodable` builds a file by hand: the recorder
+cannot write messages that do not decode, and export must skip those."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import math
 import shutil
+import time
 
 import cv2
 import h5py
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from groundstation import recorder as recorder_module
 from groundstation import topics
-from groundstation.export import CAMERA_CSV_COLUMNS, FORMATS, SERIAL_CSV_COLUMNS, export, text_progress
+from groundstation.cli import main as cli_main
+from groundstation.export import (CAMERA_CSV_COLUMNS, FORMATS, SERIAL_CSV_COLUMNS, TEXT_SCALE, export,
+                                  text_progress)
+from groundstation.hub import DataHub
 from groundstation.mcap_io import scan
+from groundstation.recorder import Recorder
 from sensor_core.geometry import CELL_NAMES
 from transports import icd
 from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
 
-T0_NS = 1_700_000_000_123_456_789
-FRAME_US = 83_333                         # 12 fps
+T_RX0 = 4096.0                  # receive times, s (monotonic); all steps below are powers of two, so
+CELL_DT = 1 / 256               # t_rx * 1e9 is exact and log_time = t_rx in ns + one offset, to the ns
+FRAME_DT = 1 / 16
+FRAME_US = 62_500               # 16 frames/s of sensor time
+FLOW_SCALE = 1 / 16             # flow values are multiples of it: exact through the i16 wire format
 N_CELLS, N_RAW, N_TRUTH = 200, 10, 3
 SIZE, STRIDE = 240, 8
 SESSION = {"scene": "A", "operator": "test", "note": "ünïcode"}
+LINK_STATS_JSON = '{"links":{},"recorder_dropped":0}'      # a hub without links
 
 
 def _serial_record(i: int) -> CellsRecord:
@@ -42,91 +60,103 @@ def _camera_cells(k: int) -> Cells:
                  math.nan if k == 2 else 10.0 + k, 30.0 - k)
 
 
-def write_recording(path, *, n_cells=N_CELLS, n_raw=N_RAW, jpeg=True, n_truth=N_TRUTH, chunk_size=1 << 20,
-                    finish=True, stride_of=lambda k: STRIDE, corrupt=False):
-    """A small recording like the recorder's: frames (image, flow, camera cells) interleaved with
-    350 Hz serial cells, one JPEG frame (with cells, without flow), truth, status and link stats.
-    Returns what was written, decoded as an export should give it back."""
+def _flow(rng, stride: int) -> Flow:
+    raw = rng.integers(-800, 800, (2, SIZE // stride, SIZE // stride))
+    return Flow(stride, FLOW_SCALE, SIZE // stride, SIZE // stride, (raw * FLOW_SCALE).astype(np.float32))
+
+
+def record_session(path, *, n_cells=N_CELLS, n_raw=N_RAW, jpeg=True, n_truth=N_TRUTH, stride_of=lambda k: STRIDE,
+                   chunk_size=None, link_stats=False):
+    """A recording made by the real Recorder: frames (raw image, flow, camera cells) among serial
+    cells every 1/256 s, one JPEG frame (cells, no flow), truth (link "truth", a (seq, axis, rate)
+    tuple) and a status record, offered in receive-time order as the link workers would.
+    Returns what was offered, as an export should give it back, with the log_time of each."""
     rng = np.random.default_rng(1)
-    fh = open(path, "wb")
-    w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-    w.start(profile="", library="test_export")
-    schema = {name: w.register_schema(name, "jsonschema", json.dumps(body).encode())
-              for name, body in topics.SCHEMAS.items()}
-    channel = {topic: w.register_channel(topic, "json", schema[name]) for topic, name in topics.TOPIC_SCHEMA.items()}
-    raw_channel = w.register_channel(topics.CAMERA_IMAGE, "json", schema["foxglove.RawImage"])
-    jpeg_channel = w.register_channel(topics.CAMERA_IMAGE, "json", schema["foxglove.CompressedImage"])
-    flow_channel = w.register_channel(topics.CAMERA_FLOW, topics.FLOW_ENCODING, 0, {"layout": topics.FLOW_LAYOUT})
-    w.add_metadata("session", SESSION)
+    offers = []                                   # (t_rx, link, message)
     expected = {"serial": [], "serial_log": [], "frames": [], "truth": [], "status": []}
-    cells_per_frame = max(1, n_cells // (n_raw + 1))
-    serial_i = 0
-
-    def add(ch, log, pub, data, seq=0):
-        w.add_message(ch, log_time=log, data=data, publish_time=pub, sequence=seq)
-
-    def serial_burst(count):
-        nonlocal serial_i
-        for _ in range(count):
-            if serial_i >= n_cells:
-                return
-            r = _serial_record(serial_i)
-            log = T0_NS + serial_i * 2_857_143
-            add(channel[topics.SERIAL_CELLS], log, r.t_us * 1000, topics.encode_serial_cells(r), r.seq)
-            expected["serial"].append(r)
-            expected["serial_log"].append(log)
-            serial_i += 1
-
+    for i in range(n_cells):
+        offers.append((T_RX0 + i * CELL_DT, "serial", _serial_record(i)))
     for k in range(n_raw + (1 if jpeg else 0)):
         t_us = 10_000 + k * FRAME_US
-        pub, log = t_us * 1000, T0_NS + k * FRAME_US * 1000 + 5_000_000
         meta = Meta(500 + k, t_us, 1.0, 2000.0, SIZE, SIZE, 0)
         if k < n_raw:
             pixels = rng.integers(0, 256, (SIZE, SIZE), dtype=np.uint8)
-            frame = Frame(k, meta=meta, image=ImageRaw(SIZE, SIZE, pixels), cells=_camera_cells(k))
-            name, data = topics.encode_image(frame, pub)
-            add(raw_channel, log, pub, data, k)
-            stride = stride_of(k)
-            flow = Flow.from_values(rng.normal(0, 3, (2, SIZE // stride, SIZE // stride)), stride)
-            flow_bytes = topics.encode_flow(flow)
-            add(flow_channel, log, pub, flow_bytes, k)
-            flow_values = topics.decode_flow(flow_bytes)[2]
+            flow = _flow(rng, stride_of(k))
+            frame = Frame(k, meta, ImageRaw(SIZE, SIZE, pixels), flow, _camera_cells(k))
         else:
             yy, xx = np.mgrid[0:SIZE, 0:SIZE]
             ok, buf = cv2.imencode(".jpg", ((xx + yy) % 256).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 80])
             assert ok
-            frame = Frame(k, meta=meta, image=ImageJpeg(buf.tobytes()), cells=_camera_cells(k))
-            name, data = topics.encode_image(frame, pub)
-            add(jpeg_channel, log, pub, data, k)
-            pixels = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
-            flow_values = None
-        add(channel[topics.CAMERA_CELLS], log, pub, topics.encode_camera_cells(frame), k)
-        expected["frames"].append({"log": log, "pub": pub, "t_us": t_us, "pixels": pixels, "flow": flow_values,
-                                   "cells": frame.cells, "jpeg": k >= n_raw})
-        serial_burst(cells_per_frame)
-    serial_burst(n_cells)
+            frame = Frame(k, meta, ImageJpeg(buf.tobytes()), None, _camera_cells(k))
+            pixels, flow = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE), None
+        t_rx = T_RX0 + k * FRAME_DT + 1 / 512
+        offers.append((t_rx, "udp", frame))
+        expected["frames"].append({"t_rx": t_rx, "pub": t_us * 1000, "t_us": t_us, "pixels": pixels,
+                                   "flow": flow, "cells": frame.cells, "jpeg": k >= n_raw})
     for j in range(n_truth):
-        log = T0_NS + j * 1_000_000_000
-        truth = {"seq": 1000 + j, "axis_deg": 20.0 + j, "rate_dps": 60.0}
-        add(channel[topics.SIM_TRUTH], log, log, topics.dumps(truth))
-        expected["truth"].append((log, truth))
+        offers.append((T_RX0 + j * 0.5 + 1 / 1024, "truth", (1000 + j, 20.0 + j, 60.0)))
     status = StatusRecord(7, 1_000_000, 1.5, 2000, 128, 3, 1)
-    add(channel[topics.SERIAL_STATUS], T0_NS, 1_000_000_000, topics.encode_serial_status(status))
-    expected["status"].append(status)
-    add(channel[topics.LINK_STATS], T0_NS, T0_NS, topics.dumps({"links": {"udp": {"frames": 11}}}))
-    if corrupt:                 # messages that do not decode: skipped, the rest still exports
-        add(channel[topics.SERIAL_CELLS], T0_NS, 0, b'{"seq": 1, "t_us": ')
-        add(flow_channel, T0_NS, 0, b"\x04\x00\x00\x00")
-    if finish:
-        w.finish()
-    fh.close()
+    offers.append((T_RX0 + 1 / 2048, "serial", status))
+    offers.sort(key=lambda o: o[0])
+
+    with contextlib.ExitStack() as stack:
+        if chunk_size is not None:              # the recorder's chunks are closed by size, not only by its flush
+            stack.enter_context(pytest.MonkeyPatch.context()).setattr(recorder_module, "CHUNK_SIZE", chunk_size)
+        wall0, mono0 = time.time_ns(), time.monotonic_ns()
+        recorder = Recorder(path, DataHub() if link_stats else None, session=SESSION)
+        wall1, mono1 = time.time_ns(), time.monotonic_ns()
+    for t_rx, link, message in offers:
+        recorder.offer(link, message, t_rx)
+    n = sum(len(m.sections()) - (m.meta is not None) if isinstance(m, Frame) else 1 for _, _, m in offers)
+    if link_stats:                              # the 1 Hz /link/stats message, once
+        deadline = time.monotonic() + 30
+        while recorder.written <= n and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert recorder.stop() is None and recorder.dropped == 0
+    assert recorder.written >= n
+
+    with open(path, "rb") as fh:                # the offset of log_time from t_rx, bracketed by the clocks
+        first = next(m for _, _, m in make_reader(fh).iter_messages(log_time_order=False))
+    offset = first.log_time - int(offers[0][0] * 1e9)
+    assert wall0 - mono1 <= offset <= wall1 - mono0
+
+    def log(t_rx):
+        return int(t_rx * 1e9) + offset
+
+    for t_rx, link, message in offers:
+        if isinstance(message, CellsRecord):
+            expected["serial"].append(message)
+            expected["serial_log"].append(log(t_rx))
+        elif link == "truth":
+            expected["truth"].append((log(t_rx), message))
+    for f in expected["frames"]:
+        f["log"] = log(f["t_rx"])
+    expected["status"] = [(log(T_RX0 + 1 / 2048), status)]
     return expected
+
+
+def write_undecodable(path):
+    """What the real recorder cannot write: a serial record and a flow that do not decode, between
+    good ones (made with the recorder's encoders; the layout is the recorder's)."""
+    with open(path, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test_export")
+        sid = w.register_schema("vs.SerialCells", "jsonschema", json.dumps(topics.SCHEMAS["vs.SerialCells"]).encode())
+        cells_ch = w.register_channel(topics.SERIAL_CELLS, "json", sid)
+        flow_ch = w.register_channel(topics.CAMERA_FLOW, topics.FLOW_ENCODING, 0, {"layout": topics.FLOW_LAYOUT})
+        good_flow = topics.encode_flow(Flow(4, 0.5, 2, 2, np.ones((2, 2, 2), np.float32)))
+        for k, data in enumerate([topics.encode_serial_cells(_serial_record(0)), b'{"seq": 1, "t_us": ',
+                                  topics.encode_serial_cells(_serial_record(2))]):
+            w.add_message(cells_ch, log_time=k, data=data, publish_time=k, sequence=k)
+        for k, data in enumerate([good_flow, b"\x04\x00\x00\x00"]):
+            w.add_message(flow_ch, log_time=k, data=data, publish_time=k, sequence=k)
+        w.finish()
 
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     path = tmp_path_factory.mktemp("rec") / "session.mcap"
-    return path, write_recording(path)
+    return path, record_session(path, link_stats=True)
 
 
 def _float_or_nan(text: str) -> float:
@@ -145,7 +175,7 @@ def _read_csv(path):
 
 # --- CSV --------------------------------------------------------------------------------------------
 
-def test_csv_has_one_row_per_serial_cells_message_with_the_values_written(recording, tmp_path):
+def test_csv_has_one_row_per_serial_cells_message_with_the_values_offered(recording, tmp_path):
     path, expected = recording
     out = export(path, "csv", tmp_path / "cells.csv")
     assert out == tmp_path / "cells.csv"
@@ -154,14 +184,15 @@ def test_csv_has_one_row_per_serial_cells_message_with_the_values_written(record
     assert header[8:21] == list(CELL_NAMES) and header[21:] == [f"axon_VS{k}" for k in range(1, 11)]
     assert len(rows) == N_CELLS
     for row, r, log in zip(rows, expected["serial"], expected["serial_log"]):
-        assert row[0] == f"{log // 10**9}.{log % 10**9:09d}"
-        assert int(row[1].replace(".", "")) == r.t_us * 1000
+        assert row[0] == f"{log // 10**9}.{log % 10**9:09d}"                       # receive time, wall clock
+        assert row[1] == f"{r.t_us // 10**6}.{r.t_us % 10**6:06d}000"              # sensor time
         assert [int(v) for v in row[2:6]] == [r.seq, r.t_us, r.camera, r.flags]
         assert (row[6] == "") == math.isnan(r.axis_deg) and (row[7] == "") == math.isnan(r.rate_dps)
         assert _same(_float_or_nan(row[6]), r.axis_deg) and _same(_float_or_nan(row[7]), r.rate_dps)
         assert [float(v) for v in row[8:21]] == list(r.dendrites)
         assert [float(v) for v in row[21:31]] == list(r.axon)
     assert sum(row[6] == "" for row in rows) == sum(math.isnan(r.axis_deg) for r in expected["serial"]) > 0
+    assert sum(row[7] == "" for row in rows) == sum(math.isnan(r.rate_dps) for r in expected["serial"]) > 0
 
 
 def test_csv_writes_camera_cells_beside_the_main_file(recording, tmp_path):
@@ -175,16 +206,18 @@ def test_csv_writes_camera_cells_beside_the_main_file(recording, tmp_path):
     assert len(rows) == len(expected["frames"])
     for k, (row, f) in enumerate(zip(rows, expected["frames"])):
         c = f["cells"]
+        assert row[0] == f"{f['log'] // 10**9}.{f['log'] % 10**9:09d}"
         assert [int(v) for v in row[2:5]] == [k, 500 + k, f["t_us"]]
         assert _same(_float_or_nan(row[5]), c.axis_deg) and _same(_float_or_nan(row[6]), c.rate_dps)
         assert [float(v) for v in row[7:20]] == list(c.dendrites) and [float(v) for v in row[20:]] == list(c.axon)
+    assert rows[2][5] == "" and rows[2][6] == "28.0"                       # frame 2 has no axis estimate
     assert not list(tmp_path.glob(".*partial*"))
 
 
 # --- npz and HDF5 -------------------------------------------------------------------------------
 
 def _check_arrays(get, expected):
-    """`get(topic, name)` reads one exported array; compare everything against what was written."""
+    """`get(topic, name)` reads one exported array; compare everything against what was offered."""
     serial = expected["serial"]
     n = len(serial)
     assert get(topics.SERIAL_CELLS, "axis_deg").dtype == np.float64
@@ -207,23 +240,44 @@ def _check_arrays(get, expected):
     assert get(topics.CAMERA_IMAGE, "jpeg").tolist() == [f["jpeg"] for f in frames]
     assert get(topics.CAMERA_IMAGE, "publish_time").tolist() == [f["pub"] for f in frames]
     assert get(topics.CAMERA_IMAGE, "log_time").tolist() == [f["log"] for f in frames]
+    assert get(topics.CAMERA_IMAGE, "width").tolist() == [SIZE] * len(frames)
 
     flows = [f for f in frames if f["flow"] is not None]
     values = get(topics.CAMERA_FLOW, "values")
     assert values.dtype == np.float32 and values.shape == (len(flows), 2, SIZE // STRIDE, SIZE // STRIDE)
-    np.testing.assert_array_equal(values, np.stack([f["flow"] for f in flows]))
+    np.testing.assert_array_equal(values, np.stack([f["flow"].values for f in flows]))
     assert get(topics.CAMERA_FLOW, "stride").tolist() == [STRIDE] * len(flows)
+    assert get(topics.CAMERA_FLOW, "scale").tolist() == [FLOW_SCALE] * len(flows)
     assert get(topics.CAMERA_FLOW, "publish_time").tolist() == [f["pub"] for f in flows]
+    assert get(topics.CAMERA_FLOW, "log_time").tolist() == [f["log"] for f in flows]
 
-    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "axis_deg"), [f["cells"].axis_deg for f in frames])
-    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "dendrites"), [f["cells"].dendrites for f in frames])
+    cells = [f["cells"] for f in frames]
+    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "axis_deg"), [c.axis_deg for c in cells])
+    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "rate_dps"), [c.rate_dps for c in cells])
+    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "dendrites"), [c.dendrites for c in cells])
+    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "axon"), [c.axon for c in cells])
     assert get(topics.CAMERA_CELLS, "frame_id").tolist() == list(range(len(frames)))
+    assert get(topics.CAMERA_CELLS, "seq").tolist() == [500 + k for k in range(len(frames))]
+    assert get(topics.CAMERA_CELLS, "t_us").tolist() == [f["t_us"] for f in frames]
 
-    assert get(topics.SIM_TRUTH, "log_time").tolist() == [log for log, _ in expected["truth"]]
-    assert get(topics.SIM_TRUTH, "axis_deg").tolist() == [t["axis_deg"] for _, t in expected["truth"]]
-    assert get(topics.SIM_TRUTH, "seq").tolist() == [t["seq"] for _, t in expected["truth"]]
-    assert get(topics.SERIAL_STATUS, "gain").tolist() == [1.5]
-    assert get(topics.SERIAL_STATUS, "uptime_s").tolist() == [1]
+    truth = expected["truth"]
+    assert get(topics.SIM_TRUTH, "log_time").tolist() == [log for log, _ in truth]
+    assert get(topics.SIM_TRUTH, "publish_time").tolist() == [0] * len(truth)
+    assert get(topics.SIM_TRUTH, "seq").tolist() == [seq for _, (seq, _, _) in truth]
+    assert get(topics.SIM_TRUTH, "axis_deg").tolist() == [axis for _, (_, axis, _) in truth]
+    assert get(topics.SIM_TRUTH, "rate_dps").tolist() == [rate for _, (_, _, rate) in truth]
+
+    (status_log, status), = expected["status"]
+    assert get(topics.SERIAL_STATUS, "log_time").tolist() == [status_log]
+    assert get(topics.SERIAL_STATUS, "publish_time").tolist() == [status.t_us * 1000]
+    for name in ("seq", "t_us", "gain", "exposure_us", "mean_pixel", "can_errors", "uptime_s"):
+        assert get(topics.SERIAL_STATUS, name).tolist() == [getattr(status, name)], name
+
+
+def _check_session_metadata(metadata: dict):
+    assert set(metadata) == {"session"}
+    assert set(metadata["session"]) == {"start_time_utc", "host", "python", "settings", "versions"}
+    assert json.loads(metadata["session"]["settings"]) == SESSION
 
 
 def test_npz_holds_every_topic_as_flat_arrays(recording, tmp_path):
@@ -232,13 +286,14 @@ def test_npz_holds_every_topic_as_flat_arrays(recording, tmp_path):
     with np.load(out) as z:                                # no pickles: loads with allow_pickle=False
         data = {k: z[k] for k in z.files}
     _check_arrays(lambda topic, name: data[f"{topic.strip('/').replace('/', '_')}_{name}"], expected)
-    assert "serial_cells_axis_deg" in data and "camera_flow_values" in data
-    assert json.loads(str(data["metadata"])) == {"session": SESSION}
+    _check_session_metadata(json.loads(str(data["metadata"])))
     units = json.loads(str(data["units"]))
     assert units["serial_cells_axis_deg"] == "deg" and units["serial_cells_log_time"] == "ns"
+    assert units["serial_cells_rate_dps"] == "deg/s"
     assert data["cell_names"].tolist() == list(CELL_NAMES)
-    assert json.loads(str(data["link_stats_json"][0])) == {"links": {"udp": {"frames": 11}}}
-    assert json.loads(str(data["info"]))["complete"] is True
+    assert set(data["link_stats_json"].tolist()) == {LINK_STATS_JSON}      # other JSON topics: their text
+    assert json.loads(str(data["info"])) == {"source": str(path), "complete": True, "stopped_by": "",
+                                             "skipped_messages": 0}
 
 
 def test_hdf5_has_a_group_per_topic_with_units_and_the_session_metadata(recording, tmp_path):
@@ -249,27 +304,27 @@ def test_hdf5_has_a_group_per_topic_with_units_and_the_session_metadata(recordin
         assert f["/serial/cells/axis_deg"].attrs["units"] == "deg"
         assert f["/serial/cells/rate_dps"].attrs["units"] == "deg/s"
         assert f["/camera/image/publish_time"].attrs["units"] == "ns"
+        assert f["/serial/cells"].attrs["messages"] == N_CELLS
         assert list(f["/serial/cells/dendrites"].attrs["columns"]) == list(CELL_NAMES)
-        assert json.loads(f.attrs["metadata"]) == {"session": SESSION}
+        _check_session_metadata(json.loads(f.attrs["metadata"]))
         assert bool(f.attrs["complete"]) is True
-        assert json.loads(f["/link/stats/json"][0].decode()) == {"links": {"udp": {"frames": 11}}}
+        assert {s.decode() for s in f["/link/stats/json"][()]} == {LINK_STATS_JSON}
     default = path.with_suffix(".h5")
     assert not default.exists()                       # the explicit out was used
 
 
-def test_a_change_of_flow_stride_pads_the_coarser_flows_and_bad_messages_are_skipped(tmp_path):
+def test_a_change_of_flow_stride_pads_the_coarser_flows(tmp_path):
     path = tmp_path / "stride.mcap"
-    expected = write_recording(path, n_cells=30, n_raw=4, jpeg=False, stride_of=lambda k: 8 if k < 2 else 4,
-                               corrupt=True)
+    expected = record_session(path, n_cells=30, n_raw=4, jpeg=False, stride_of=lambda k: 8 if k < 2 else 4)
     with np.load(export(path, "npz")) as z:
         values, h, w = z["camera_flow_values"], z["camera_flow_h"], z["camera_flow_w"]
         assert values.shape == (4, 2, 60, 60)
         assert z["camera_flow_stride"].tolist() == [8, 8, 4, 4] and h.tolist() == [30, 30, 60, 60]
         for k, f in enumerate(expected["frames"]):
-            np.testing.assert_array_equal(values[k, :, :h[k], :w[k]], f["flow"])
+            np.testing.assert_array_equal(values[k, :, :h[k], :w[k]], f["flow"].values)
         assert np.isnan(values[0, :, 30:, :]).all() and np.isnan(values[0, :, :, 30:]).all()
         assert len(z["serial_cells_seq"]) == 30
-        assert json.loads(str(z["info"]))["skipped_messages"] == 2
+        assert json.loads(str(z["info"]))["skipped_messages"] == 0
     _, rows = _read_csv(export(path, "csv"))
     assert len(rows) == 30
     cap = cv2.VideoCapture(str(export(path, "mp4")))
@@ -277,17 +332,25 @@ def test_a_change_of_flow_stride_pads_the_coarser_flows_and_bad_messages_are_ski
     cap.release()
 
 
+def test_messages_that_do_not_decode_are_skipped_and_counted(tmp_path):
+    path = tmp_path / "bad.mcap"
+    write_undecodable(path)
+    with np.load(export(path, "npz")) as z:
+        assert z["serial_cells_seq"].tolist() == [1000, 1002]
+        assert z["camera_flow_values"].shape == (1, 2, 2, 2)
+        assert json.loads(str(z["info"]))["skipped_messages"] == 2
+    _, rows = _read_csv(export(path, "csv"))
+    assert [int(r[2]) for r in rows] == [1000, 1002]
+
+
 # --- MP4 ----------------------------------------------------------------------------------------
 
-def test_mp4_has_one_upscaled_frame_per_camera_image(recording, tmp_path):
-    path, expected = recording
-    out = export(path, "mp4", tmp_path / "x.mp4")
-    cap = cv2.VideoCapture(str(out))
+def _read_video(path):
+    cap = cv2.VideoCapture(str(path))
     try:
         assert cap.isOpened()
-        assert int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)) == 720 and int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) == 720
-        assert cap.get(cv2.CAP_PROP_FPS) == pytest.approx(1e6 / FRAME_US, rel=0.01)
-        assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(expected["frames"])
+        info = {"width": int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), "height": int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+                "fps": cap.get(cv2.CAP_PROP_FPS), "count": int(cap.get(cv2.CAP_PROP_FRAME_COUNT))}
         frames = []
         while True:
             ok, frame = cap.read()
@@ -296,7 +359,15 @@ def test_mp4_has_one_upscaled_frame_per_camera_image(recording, tmp_path):
             frames.append(frame)
     finally:
         cap.release()
-    assert len(frames) == len(expected["frames"])
+    return info, frames
+
+
+def test_mp4_has_one_upscaled_frame_per_camera_image(recording, tmp_path):
+    path, expected = recording
+    info, frames = _read_video(export(path, "mp4", tmp_path / "x.mp4"))
+    assert info["width"] == 720 and info["height"] == 720
+    assert info["fps"] == pytest.approx(1e6 / FRAME_US, rel=0.01)          # the sensor's frame rate
+    assert info["count"] == len(frames) == len(expected["frames"])
     # the image is there (3x nearest upscale, lossy codec), and arrows colour the frames with flow
     first = cv2.cvtColor(frames[0], cv2.COLOR_BGR2GRAY)[60:, :].astype(float)
     source = np.kron(expected["frames"][0]["pixels"], np.ones((3, 3)))[60:, :]
@@ -306,11 +377,59 @@ def test_mp4_has_one_upscaled_frame_per_camera_image(recording, tmp_path):
     assert min(coloured[:-1]) > 0.005 and coloured[-1] < 0.0005   # the JPEG frame has no flow: no arrows
 
 
+OVERLAY_FRAMES = [                 # (axis_deg, rate_dps) of each frame's camera cells; None: no cells
+    (20.0, 60.5), (math.nan, math.nan), (60.5, 20.0), (-7.25, math.nan), None]
+OVERLAY_TEXT = [                   # what each frame must say (t is the sensor time, 10 ms + k / 16 s)
+    ("t 0.010 s", "axis +20.0 deg", "rate +60.5 deg/s"),
+    ("t 0.072 s", "axis -- deg", "rate -- deg/s"),
+    ("t 0.135 s", "axis +60.5 deg", "rate +20.0 deg/s"),
+    ("t 0.198 s", "axis -7.2 deg", "rate -- deg/s"),
+    ("no camera cells for this frame",)]
+
+
+def _text_template(text: str) -> np.ndarray:
+    """`text` as white-on-black pixels in the video's font, cropped to the ink plus a pixel."""
+    canvas = np.zeros((40, 720), np.uint8)
+    cv2.putText(canvas, text, (4, 26), cv2.FONT_HERSHEY_SIMPLEX, TEXT_SCALE, 255, 1, cv2.LINE_AA)
+    rows, cols = np.flatnonzero(canvas.any(1)), np.flatnonzero(canvas.any(0))
+    return canvas[rows[0] - 1:rows[-1] + 2, cols[0] - 1:cols[-1] + 2].astype(np.float32)
+
+
+def test_mp4_frames_carry_the_time_axis_and_rate_legibly(tmp_path):
+    path = tmp_path / "overlay.mcap"
+    recorder = Recorder(path)
+    for k, estimate in enumerate(OVERLAY_FRAMES):
+        cells = None if estimate is None else Cells((0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON, *estimate)
+        frame = Frame(k, Meta(k, 10_000 + k * FRAME_US, 1.0, 900.0, SIZE, SIZE, 0),
+                      ImageRaw(SIZE, SIZE, np.full((SIZE, SIZE), 200, np.uint8)), None, cells)
+        recorder.offer("udp", frame, T_RX0 + k * FRAME_DT)
+    assert recorder.stop() is None
+    _, frames = _read_video(export(path, "mp4", tmp_path / "overlay.mp4"))
+    assert len(frames) == len(OVERLAY_FRAMES)
+    cv2.imwrite(str(tmp_path / "overlay-0.png"), frames[0])          # to look at when this fails
+    candidates = sorted({text for texts in OVERLAY_TEXT for text in texts})
+    templates = {text: _text_template(text) for text in candidates}
+    for k, (frame, texts) in enumerate(zip(frames, OVERLAY_TEXT)):
+        band = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)[:32].astype(np.float32)       # the text line
+        score = {text: float(cv2.matchTemplate(band, t, cv2.TM_CCOEFF_NORMED).max()) for text, t in templates.items()}
+        for text in texts:
+            # the expected text is there, and reads better than any other frame's text of its kind
+            rivals = [c for c in candidates if c.split()[0] == text.split()[0] and c != text]
+            assert score[text] > 0.7, (k, text, score)
+            assert all(score[text] > score[r] + 0.04 for r in rivals), (k, text, score)
+        # a dark outline one pixel round the white text, not a copy running ahead of it ("deg/ss")
+        bright, dark = np.flatnonzero((band > 170).any(0)), np.flatnonzero((band < 40).any(0))
+        assert bright.size and dark.size
+        assert bright[0] - 3 <= dark[0] and dark[-1] <= bright[-1] + 3, (k, bright[[0, -1]], dark[[0, -1]])
+    assert np.median(cv2.cvtColor(frames[0], cv2.COLOR_BGR2GRAY)[:32]) == pytest.approx(100, abs=6)   # darkened
+    assert np.median(cv2.cvtColor(frames[0], cv2.COLOR_BGR2GRAY)[40:]) == pytest.approx(200, abs=6)
+
+
 # --- truncated recordings -----------------------------------------------------------------------
 
 def test_a_recording_cut_in_the_middle_exports_what_it_holds(tmp_path):
     full = tmp_path / "full.mcap"
-    expected = write_recording(full, chunk_size=32 * 1024, finish=False)
+    expected = record_session(full, chunk_size=32 * 1024)
     cut = tmp_path / "cut.mcap"
     data = full.read_bytes()
     cut.write_bytes(data[:len(data) // 2])
@@ -349,7 +468,7 @@ def test_bad_format_or_input_raise_one_clear_value_error(recording, tmp_path):
         export(tmp_path, "npz")
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all" * 10)
-    with pytest.raises(ValueError, match="not a readable MCAP recording"):
+    with pytest.raises(ValueError, match="not an? (readable )?MCAP recording"):
         export(junk, "hdf5")
     with pytest.raises(ValueError, match="does not exist"):
         export(path, "csv", tmp_path / "no" / "such" / "folder.csv")
@@ -360,11 +479,11 @@ def test_bad_format_or_input_raise_one_clear_value_error(recording, tmp_path):
 
 def test_a_recording_without_the_needed_topic_is_refused(tmp_path):
     frames_only = tmp_path / "frames.mcap"
-    write_recording(frames_only, n_cells=0, n_raw=2, jpeg=False, n_truth=0)
+    record_session(frames_only, n_cells=0, n_raw=2, jpeg=False, n_truth=0)
     with pytest.raises(ValueError, match="no /serial/cells messages"):
         export(frames_only, "csv")
     cells_only = tmp_path / "cells.mcap"
-    write_recording(cells_only, n_cells=20, n_raw=0, jpeg=False)
+    record_session(cells_only, n_cells=20, n_raw=0, jpeg=False)
     with pytest.raises(ValueError, match="no /camera/image messages"):
         export(cells_only, "mp4")
     for fmt in ("npz", "hdf5"):
@@ -382,18 +501,85 @@ def test_progress_reports_from_zero_to_the_total(recording, tmp_path, fmt):
     assert [d for d, _ in calls] == sorted(d for d, _ in calls)
 
 
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
 def test_text_progress_draws_a_throttled_bar_ending_in_a_newline(recording, tmp_path):
+    clock = FakeClock()
     stream = io.StringIO()
-    bar = text_progress(stream)
-    for done in range(2001):
+    bar = text_progress(stream, clock=clock)
+    for done in range(2001):                             # 2,000 steps over 1.95 s of the bar's clock
+        clock.t = done / 1024
         bar(done, 2000)
     text = stream.getvalue()
     assert text.endswith("100 %\n") and text.count("\n") == 1
-    assert 2 <= text.count("\r") <= 5                    # 10 updates/s at most, not 2,000
+    assert text.count("\r") == 21                        # 10 redraws/s at most: 0, 103/1024 s, ... 1957/1024 s, the end
     assert "[" + "#" * 30 + "]" in text
+
+    stream = io.StringIO()
+    bar = text_progress(stream, clock=FakeClock())      # no time passes: the first and the last only
+    for done in range(2001):
+        bar(done, 2000)
+    assert stream.getvalue().count("\r") == 2 and stream.getvalue().endswith("100 %\n")
 
     stream = io.StringIO()
     path, _ = recording
     export(path, "csv", tmp_path / "c.csv", progress=text_progress(stream))
     last = stream.getvalue().split("\r")[-1]
     assert last.startswith("export csv [###") and last.endswith("100 %\n")
+
+
+# --- the command line ---------------------------------------------------------------------------
+
+def run_cli(argv, capsys):
+    """(exit status, stdout, stderr) of `groundstation ARGV`; argparse's errors exit 2 by SystemExit."""
+    capsys.readouterr()
+    try:
+        code = cli_main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+@pytest.fixture(scope="module")
+def small_recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cli") / "small.mcap"
+    return path, record_session(path, n_cells=20, n_raw=2, jpeg=False, n_truth=1)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_the_export_command_writes_the_file_and_says_so(small_recording, tmp_path, capsys, fmt):
+    path, expected = small_recording
+    out = tmp_path / f"out.{fmt}"
+    code, stdout, stderr = run_cli(["export", str(path), "--to", fmt, "--out", str(out)], capsys)
+    assert (code, stdout) == (0, f"wrote {out}\n") and out.is_file()
+    assert stderr.endswith("100 %\n") and f"export {fmt} [" in stderr       # the progress bar, on stderr
+    if fmt == "npz":
+        with np.load(out) as z:
+            assert z["serial_cells_seq"].tolist() == [r.seq for r in expected["serial"]]
+    copy = tmp_path / "copy.mcap"
+    shutil.copy(path, copy)
+    code, stdout, _ = run_cli(["export", str(copy), "--to", fmt], capsys)      # beside the input by default
+    default = copy.with_suffix({"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4"}[fmt])
+    assert (code, stdout) == (0, f"wrote {default}\n") and default.is_file()
+
+
+def test_the_export_command_refuses_a_missing_file_or_format_with_status_2(small_recording, tmp_path, capsys):
+    path, _ = small_recording
+    missing = tmp_path / "missing.mcap"
+    code, stdout, stderr = run_cli(["export", str(missing), "--to", "csv"], capsys)
+    assert (code, stdout) == (2, "") and stderr == f"groundstation export: {missing}: no such recording.\n"
+    code, stdout, stderr = run_cli(["export", str(path), "--to", "csv", "--out", str(tmp_path / "no" / "x.csv")],
+                                   capsys)
+    assert code == 2 and stderr.count("\n") == 1 and "does not exist" in stderr
+    code, stdout, stderr = run_cli(["export", str(path), "--to", "xls"], capsys)
+    assert (code, stdout) == (2, "") and "invalid choice: 'xls'" in stderr.splitlines()[-1]   # argparse's usage + error
+    code, _, stderr = run_cli(["export", str(path)], capsys)
+    assert code == 2 and "--to" in stderr.splitlines()[-1]
+    assert not list(tmp_path.glob("*.csv")) and not list(tmp_path.glob(".*partial*"))

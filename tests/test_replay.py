@@ -1,6 +1,12 @@
 """Replay: a recording plays into a DataHub with the live message types and timing, at any speed;
 pause, step and seek do what a user expects of a player, the hub's 10 s history follows the
-position, a truncated file still plays, and the timeline bar drives it all."""
+position, a truncated file still plays, and the timeline bar drives it all.
+
+The recordings are written by the real `groundstation.recorder.Recorder`, offered message objects
+at chosen receive times (as the link workers would), so what replays is compared with what went
+in. Files are built by hand only where the recorder cannot write them (a message that does not
+decode). Timing: where a test needs the replay to be at a given position it drives the replay's
+injectable wall clock (`FakeWall`); real-time tests bound only what a slow machine cannot break."""
 
 import json
 import math
@@ -8,17 +14,20 @@ import time
 
 import numpy as np
 import pytest
-from mcap.writer import CompressionType, Writer
+from mcap.reader import make_reader
+from mcap.writer import Writer
 
+from groundstation import recorder as recorder_module
 from groundstation import topics
 from groundstation.hub import HISTORY_S, DataHub
+from groundstation.recorder import Recorder
 from groundstation.replay import SPEED_MAX, SPEED_MIN, Recording, ReplaySource
+from support import DEADLINE_S, wait_for
 from transports import icd
-from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageRaw, Meta, StatusRecord
+from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
 
 RATE_HZ = 350
 FPS = 12
-T0_NS = 1_700_000_000 * 10**9           # wall-clock log_time of the first record
 IMAGE_SIZE = 48
 FLOW_SHAPE = (2, 12, 12)
 
@@ -32,70 +41,48 @@ def rate_at(t: float) -> float:
     return 100.0 * math.sin(t)
 
 
-def _ns(t: float) -> int:
-    return T0_NS + round(t * 1e9)
+def record(path, offers, chunk_size=None, session=None, link_stats=False):
+    """Offer `offers` [(t_rx, link, message)] to the real Recorder in that order; returns the path.
+    With `link_stats`, the recorder has a hub and runs until it wrote its 1 Hz /link/stats once."""
+    with pytest.MonkeyPatch.context() as mp:
+        if chunk_size is not None:          # chunks closed by size too, so a cut file holds some whole ones
+            mp.setattr(recorder_module, "CHUNK_SIZE", chunk_size)
+        recorder = Recorder(path, DataHub() if link_stats else None, session=session)
+    for t_rx, link, message in offers:
+        recorder.offer(link, message, t_rx)
+    if link_stats:                          # the messages offered (a frame is one per section but META) ...
+        n = sum(len(m.sections()) - (m.meta is not None) if isinstance(m, Frame) else 1 for _, _, m in offers)
+        wait_for(lambda: recorder.written > n, what="the recorder's /link/stats")        # ... and one more
+    assert recorder.stop() is None and recorder.dropped == 0
+    return path
 
 
 def write_recording(path, seconds: float = 3.0, chunk_size: int = 64 * 1024, flow_stride: int = 4):
-    """`seconds` of 350 Hz serial cells (seq k at t = k/350, the axis a function of t), 12 frames/s of
-    raw image + flow + camera cells (frame f at t = f/12 + 1 ms, every pixel = f), truth with every
-    record, 1 Hz status, link stats: as the recorder writes them (groundstation/recorder.py)."""
-    with open(path, "wb") as fh:
-        w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        w.start(profile="", library="test_replay")
-        schema_ids = {name: w.register_schema(name, "jsonschema", json.dumps(schema).encode())
-                      for name, schema in topics.SCHEMAS.items()}
-
-        def channel(topic, schema):
-            return w.register_channel(topic, "json", schema_ids[schema])
-
-        cells_ch = channel(topics.SERIAL_CELLS, "vs.SerialCells")
-        status_ch = channel(topics.SERIAL_STATUS, "vs.SerialStatus")
-        truth_ch = channel(topics.SIM_TRUTH, "vs.SimTruth")
-        image_ch = channel(topics.CAMERA_IMAGE, "foxglove.RawImage")
-        camcells_ch = channel(topics.CAMERA_CELLS, "vs.CameraCells")
-        stats_ch = channel(topics.LINK_STATS, "vs.LinkStats")
-        flow_ch = w.register_channel(topics.CAMERA_FLOW, topics.FLOW_ENCODING, 0, {"layout": topics.FLOW_LAYOUT})
-        w.add_metadata("session", {"test": "replay"})
-
-        events = []                                     # (t, order, writer call)
-        n = round(seconds * RATE_HZ)
-        for k in range(n):
-            t = k / RATE_HZ
-            t_us = round(t * 1e6)
-            rec = CellsRecord(k, t_us, 0, icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID,
-                              tuple(float(np.sin(k / 50 + i)) for i in range(icd.N_DENDRITES)),
-                              tuple(float(np.cos(k / 50 + i)) for i in range(icd.N_AXON)), axis_at(t), rate_at(t))
-            events.append((t, 0, lambda rec=rec, t=t, t_us=t_us: w.add_message(
-                cells_ch, _ns(t), topics.encode_serial_cells(rec), t_us * 1000, rec.seq)))
-            truth = topics.dumps({"seq": k, "axis_deg": axis_at(t) + 1.0, "rate_dps": rate_at(t)})
-            events.append((t, 1, lambda t=t, k=k, truth=truth: w.add_message(truth_ch, _ns(t), truth, 0, k)))
-        for s in range(int(seconds)):
-            t = s + 0.5
-            status = StatusRecord(s, round(t * 1e6), 1.5 + s, 800, 120 + s, 0, s)
-            events.append((t, 2, lambda t=t, status=status: w.add_message(
-                status_ch, _ns(t), topics.encode_serial_status(status), status.t_us * 1000, status.seq)))
-        for f in range(int(seconds * FPS)):
-            t = f / FPS + 0.001
-            t_us = round(t * 1e6)
-            pixels = np.full((IMAGE_SIZE, IMAGE_SIZE), f, np.uint8)
-            flow = Flow.from_values(np.full(FLOW_SHAPE, 0.1 * (f + 1), np.float32), flow_stride)
-            frame = Frame(f, Meta(f, t_us, 1.0, 900.0, IMAGE_SIZE, IMAGE_SIZE, 0), ImageRaw(IMAGE_SIZE, IMAGE_SIZE, pixels),
-                          flow, Cells(tuple([0.5] * icd.N_DENDRITES), tuple([0.25] * icd.N_AXON), axis_at(t), rate_at(t)))
-            publish = t_us * 1000
-
-            def write_frame(t=t, frame=frame, publish=publish, flow=flow):
-                w.add_message(image_ch, _ns(t), topics.encode_image(frame, publish)[1], publish, frame.frame_id)
-                w.add_message(flow_ch, _ns(t), topics.encode_flow(flow), publish, frame.frame_id)
-                w.add_message(camcells_ch, _ns(t), topics.encode_camera_cells(frame), publish, frame.frame_id)
-            events.append((t, 3, write_frame))
-        for s in range(int(seconds)):                 # not played, only counted
-            events.append((s + 0.0002, 4, lambda s=s: w.add_message(stats_ch, _ns(s + 0.0002),
-                                                                     topics.dumps({"links": {}}), 0)))
-        for _, _, write in sorted(events, key=lambda e: (e[0], e[1])):
-            write()
-        w.finish()
-    return path
+    """`seconds` of 350 Hz serial cells (seq k received at t = k/350 s, the axis a function of t), 12
+    frames/s of raw image + flow + camera cells (frame f at t = f/12 + 1 ms, every pixel = f), truth
+    with every record, 1 Hz status: offered to the recorder in receive-time order."""
+    events = []                                     # (t, order among equal t, link, message)
+    n = round(seconds * RATE_HZ)
+    for k in range(n):
+        t = k / RATE_HZ
+        rec = CellsRecord(k, round(t * 1e6), 0, icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID,
+                          tuple(float(np.sin(k / 50 + i)) for i in range(icd.N_DENDRITES)),
+                          tuple(float(np.cos(k / 50 + i)) for i in range(icd.N_AXON)), axis_at(t), rate_at(t))
+        events.append((t, 0, "serial", rec))
+        events.append((t, 1, "truth", (k, axis_at(t) + 1.0, rate_at(t))))
+    for s in range(int(seconds)):
+        t = s + 0.5
+        events.append((t, 2, "serial", StatusRecord(s, round(t * 1e6), 1.5 + s, 800, 120 + s, 0, s)))
+    for f in range(int(seconds * FPS)):
+        t = f / FPS + 0.001
+        t_us = round(t * 1e6)
+        pixels = np.full((IMAGE_SIZE, IMAGE_SIZE), f, np.uint8)
+        flow = Flow.from_values(np.full(FLOW_SHAPE, 0.1 * (f + 1), np.float32), flow_stride)
+        frame = Frame(f, Meta(f, t_us, 1.0, 900.0, IMAGE_SIZE, IMAGE_SIZE, 0), ImageRaw(IMAGE_SIZE, IMAGE_SIZE, pixels),
+                      flow, Cells(tuple([0.5] * icd.N_DENDRITES), tuple([0.25] * icd.N_AXON), axis_at(t), rate_at(t)))
+        events.append((t, 3, "udp", frame))
+    events.sort(key=lambda e: (e[0], e[1]))
+    return record(path, [(t, link, message) for t, _, link, message in events], chunk_size, {"test": "replay"})
 
 
 @pytest.fixture(scope="module")
@@ -144,14 +131,16 @@ def seqs(hub) -> list[int]:
 
 # --- loading --------------------------------------------------------------------------------
 
-def test_load_reports_duration_counts_and_completeness(recording):
+def test_load_reports_duration_counts_and_completeness(recording, recording_path):
     assert recording.complete and recording.stopped_by == ""
     assert recording.duration_s == pytest.approx(1049 / RATE_HZ, abs=1e-6)
-    assert recording.start_ns == T0_NS
+    with open(recording_path, "rb") as fh:
+        log_times = [m.log_time for _, _, m in make_reader(fh).iter_messages()]
+    assert recording.start_ns == min(log_times) and recording.end_ns == max(log_times)
     assert recording.counts[topics.SERIAL_CELLS] == 1050 and recording.counts[topics.SIM_TRUTH] == 1050
     assert recording.counts[topics.CAMERA_IMAGE] == recording.counts[topics.CAMERA_FLOW] == 36
     assert recording.counts[topics.CAMERA_CELLS] == 36 and recording.counts[topics.SERIAL_STATUS] == 3
-    assert len(recording.frames) == 36 and recording.metadata["session"] == {"test": "replay"}
+    assert len(recording.frames) == 36 and json.loads(recording.metadata["session"]["settings"]) == {"test": "replay"}
     times = [m.log_time for m in recording.messages]
     assert times == sorted(times)
 
@@ -168,11 +157,7 @@ def test_missing_empty_and_foreign_files_give_one_sentence(tmp_path):
 
 
 def test_a_recording_without_messages_is_refused(tmp_path):
-    path = tmp_path / "nothing.mcap"
-    with open(path, "wb") as fh:
-        w = Writer(fh)
-        w.start()
-        w.finish()
+    path = record(tmp_path / "nothing.mcap", [])               # started and stopped: session metadata only
     with pytest.raises(ValueError, match="no messages"):
         Recording.load(path)
 
@@ -190,10 +175,8 @@ def test_a_file_cut_in_half_still_loads_and_plays(recording_path, tmp_path):
     try:
         source.speed = 10.0
         source.play()
-        deadline = time.monotonic() + 3.0
-        while not source.at_end and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert source.at_end and seqs(hub) == list(range(n))
+        wait_for(lambda: source.at_end, what="the end of the cut file")
+        assert seqs(hub) == list(range(n))
         assert "truncated" in source.describe()
     finally:
         source.stop()
@@ -207,13 +190,13 @@ def test_playing_at_10x_delivers_every_record_in_order_with_the_recorded_timing(
     source.speed = 10.0
     t0 = time.monotonic()
     source.play()
-    while not source.at_end and time.monotonic() - t0 < 5.0:
-        time.sleep(0.005)
+    wait_for(lambda: source.at_end, what="the end at 10x")
     elapsed = time.monotonic() - t0
-    assert source.at_end and not source.playing
-    # 3 s of recording at 10x: never faster than 0.3 s; well under the 3 s of 1x even on a busy
-    # machine (0.65 s seen on a loaded 2-core runner, so no tighter upper bound)
-    assert 0.25 < elapsed < 1.5
+    assert not source.playing
+    # 2.997 s of recording at 10x is never played faster than 0.2997 s of the wall clock; a busy
+    # machine can make it slower by any amount, so no upper bound here (the exact mapping of wall
+    # time to position is the FakeWall test below)
+    assert elapsed >= 1049 / RATE_HZ / 10
     cells = [m for link, m, _ in seen if isinstance(m, CellsRecord)]
     assert [c.seq for c in cells] == list(range(1050))
     assert [c.axis_deg for c in cells] == pytest.approx([axis_at(k / RATE_HZ) for k in range(1050)])
@@ -246,33 +229,49 @@ def test_the_replay_clock_advances_with_wall_time_times_speed(replay):
     assert seqs(hub) == [0]                          # paused at 0, the first instant delivered
     source.play()
     wall.t += 0.5
-    deadline = time.monotonic() + 2.0
-    while hub.cells.count < 176 and time.monotonic() < deadline:
-        time.sleep(0.005)
-    time.sleep(0.03)
+    wait_for(lambda: hub.cells.count >= 176, what="the worker to play 0.5 s")     # the worker thread delivers
+    assert source.position_s == pytest.approx(0.5)
+    source.pause()                                   # the position stays at 0.5 s: nothing beyond it
     assert seqs(hub) == list(range(176))             # t = 0 .. 0.5 s inclusive
     source.speed = 2.0
+    source.play()
     wall.t += 0.25                                   # 0.5 s more of the recording
-    deadline = time.monotonic() + 2.0
-    while hub.cells.count < 351 and time.monotonic() < deadline:
-        time.sleep(0.005)
-    time.sleep(0.03)
+    wait_for(lambda: hub.cells.count >= 351, what="the worker to play 0.5 s at 2x")
+    source.pause()
     assert hub.cells.count == 351 and source.position_s == pytest.approx(1.0)
+    wall.t += 0.5                                    # paused: the position stays
+    source.speed = 10.0
+    source.play()
+    wall.t += 0.125                                  # 1.25 s of recording in 0.125 s of the wall clock
+    wait_for(lambda: hub.cells.count >= 788, what="the worker to play 1.25 s at 10x")
+    assert source.position_s == 2.25
+    source.pause()
+    assert seqs(hub) == list(range(788))             # t <= 2.25 s
+    source.play()
+    wall.t += 0.0625                                 # 2.875 s: short of the end (2.997 s) ...
+    assert source.position_s == 2.875 and not source.at_end
+    wall.t += 0.015625                               # ... and past it: playing stops by itself at the end
+    wait_for(lambda: source.at_end and not source.playing, what="the end")
+    assert seqs(hub)[-1] == 1049 and source.position_s == pytest.approx(1049 / RATE_HZ)
 
 
 def test_pause_stops_delivery_and_the_clock(replay):
-    hub, source = replay()
+    wall = FakeWall()
+    hub, source = replay(wall_clock=wall)
     source.play()
-    time.sleep(0.2)
-    source.pause()
+    wall.t += 0.25
+    source.pause()                                   # delivers everything up to the position, at once
     n, position, now = hub.cells.count, source.position_s, hub.clock()
-    time.sleep(0.2)
-    assert not source.playing and n > 20
+    assert not source.playing and position == 0.25 and n == 1 + 87
+    assert seqs(hub) == list(range(n))               # everything up to the position
+    wall.t += 5.0                                    # time passes while paused: nothing moves
+    time.sleep(0.05)                                 # (and the worker, were it running, would have had a turn)
     assert hub.cells.count == n and source.position_s == position and hub.clock() == now
-    assert seqs(hub)[-1] == math.floor(position * RATE_HZ + 1e-9)     # everything up to the position
     source.play()
-    time.sleep(0.1)
-    assert hub.cells.count > n and seqs(hub) == list(range(hub.cells.count))   # resumes without a gap
+    wall.t += 0.125
+    wait_for(lambda: hub.cells.count >= n + 44, what="the worker to resume")
+    source.pause()
+    assert source.position_s == 0.375 and seqs(hub) == list(range(n + 44))   # no gap, no repeat
 
 
 def test_speed_is_limited_to_a_tenth_to_ten_times(replay):
@@ -376,9 +375,7 @@ def test_playing_after_a_seek_continues_without_gaps_or_repeats(replay):
     source.seek(2.0)
     source.speed = 10.0
     source.play()
-    deadline = time.monotonic() + 2.0
-    while not source.at_end and time.monotonic() < deadline:
-        time.sleep(0.005)
+    wait_for(lambda: source.at_end, what="the end")
     assert [m.seq for _, m, _ in seen if isinstance(m, CellsRecord)] == list(range(701, 1050))
     assert seqs(hub) == list(range(1050))
     frame_ids = [m.frame_id for _, m, _ in seen if isinstance(m, Frame)]
@@ -386,12 +383,17 @@ def test_playing_after_a_seek_continues_without_gaps_or_repeats(replay):
 
 
 def test_play_at_the_end_starts_again(replay):
-    hub, source = replay()
+    wall = FakeWall()
+    hub, source = replay(wall_clock=wall)
     source.seek(99)
+    assert source.at_end
     source.play()
-    time.sleep(0.05)
-    assert source.playing and source.position_s < 0.2
-    assert seqs(hub)[0] == 0 and seqs(hub)[-1] < 100
+    assert source.playing and source.position_s == 0.0
+    wait_for(lambda: hub.cells.count == 1, what="the first instant")
+    wall.t += 0.125
+    wait_for(lambda: hub.cells.count >= 44, what="the worker to play 0.125 s")
+    source.pause()
+    assert seqs(hub) == list(range(44))               # from the start, t = 0 .. 0.125 s
 
 
 # --- frames and links -------------------------------------------------------------------------
@@ -401,9 +403,7 @@ def test_frames_arrive_as_frame_objects_with_image_flow_and_cells(replay):
     seen = delivered(hub)
     source.speed = 10.0
     source.play()
-    deadline = time.monotonic() + 2.0
-    while not source.at_end and time.monotonic() < deadline:
-        time.sleep(0.005)
+    wait_for(lambda: source.at_end, what="the end")
     frames = [(m, t) for link, m, t in seen if link == "udp"]
     assert [f.frame_id for f, _ in frames] == list(range(36))
     for f, t_rx in frames:
@@ -438,11 +438,13 @@ def test_seek_and_step_show_the_frame_nearest_in_time(replay):
 
 
 def test_link_panel_shows_the_recorded_rates_on_pseudo_links(replay):
-    hub, source = replay()
+    wall = FakeWall()
+    hub, source = replay(wall_clock=wall)
     source.start()
     source.speed = 5.0
     source.play()
-    time.sleep(0.4)
+    wall.t += 0.375                                           # 1.875 s of the recording
+    wait_for(lambda: hub.cells.count >= 657, what="the worker to play 1.875 s")
     source.pause()
     snaps = {s.name: s for s in hub.link_snapshots()}
     assert set(snaps) == {"serial", "udp"}
@@ -451,7 +453,8 @@ def test_link_panel_shows_the_recorded_rates_on_pseudo_links(replay):
     assert serial.messages_per_s == pytest.approx(RATE_HZ, abs=5)       # the recording's rate, at 5x
     assert serial.loss_percent == 0 and serial.last_seen_age_s < 0.01 and serial.bytes_per_s > RATE_HZ * 100
     assert udp.messages_per_s >= FPS - 1 and udp.last_seen_age_s < 1 / FPS + 0.01
-    time.sleep(0.3)
+    wall.t += 3.0
+    time.sleep(0.05)
     assert not hub.link_snapshots()[0].stale()               # paused is not a dead link
     source.seek(2.0)                                          # rates are right straight after a seek
     snaps = {s.name: s for s in hub.link_snapshots()}
@@ -460,23 +463,35 @@ def test_link_panel_shows_the_recorded_rates_on_pseudo_links(replay):
 
 
 def test_a_gap_in_the_recording_counts_as_lost(tmp_path):
-    path = tmp_path / "gap.mcap"
+    offers = [(k / RATE_HZ, "serial", CellsRecord(k, k * 2857, 0, 3, (0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON,
+                                                   1.0, 2.0)) for k in list(range(50)) + list(range(60, 100))]
+    source = ReplaySource(DataHub(), Recording.load(record(tmp_path / "gap.mcap", offers)))
+    try:
+        source.seek(1.0)
+        serial = source.hub.link_snapshots()[0]
+        assert serial.lost == 10 and serial.counters.get("malformed", 0) == 0 and source.hub.cells.count == 90
+    finally:
+        source.stop()
+
+
+def test_a_message_that_does_not_decode_counts_as_malformed(tmp_path):
+    # written by hand: the recorder cannot write a message that does not decode
+    path = tmp_path / "malformed.mcap"
     with open(path, "wb") as fh:
         w = Writer(fh)
         w.start()
         sid = w.register_schema("vs.SerialCells", "jsonschema", json.dumps(topics.SCHEMAS["vs.SerialCells"]).encode())
         ch = w.register_channel(topics.SERIAL_CELLS, "json", sid)
-        for k in list(range(50)) + list(range(60, 100)):
+        for k in range(3):
             rec = CellsRecord(k, k * 2857, 0, 3, (0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON, 1.0, 2.0)
-            w.add_message(ch, _ns(k / RATE_HZ), topics.encode_serial_cells(rec), k * 2857000, k)
-        w.add_message(ch, _ns(0.3), b"{not json", 0, 0)
+            w.add_message(ch, 10**9 + k * 2_857_143, topics.encode_serial_cells(rec), k * 2857000, k)
+        w.add_message(ch, 10**9 + 1_000_000, b"{not json", 0, 0)
         w.finish()
-    hub = DataHub()
-    source = ReplaySource(hub, Recording.load(path))
+    source = ReplaySource(DataHub(), Recording.load(path))
     try:
         source.seek(1.0)
-        serial = hub.link_snapshots()[0]
-        assert serial.lost == 10 and serial.counters["malformed"] == 1 and hub.cells.count == 90
+        serial = source.hub.link_snapshots()[0]
+        assert serial.counters["malformed"] == 1 and serial.lost == 0 and source.hub.cells.count == 3
     finally:
         source.stop()
 
@@ -486,18 +501,19 @@ def test_a_gap_in_the_recording_counts_as_lost(tmp_path):
 @pytest.fixture
 def bar(qtbot, replay):
     from groundstation.timeline import TimelineBar
-    hub, source = replay()
+    wall = FakeWall()
+    hub, source = replay(wall_clock=wall)
     source.start()
     widget = TimelineBar()
     qtbot.addWidget(widget)
     widget.attach(source)
     widget.show()
     qtbot.waitExposed(widget)
-    return widget, hub, source
+    return widget, hub, source, wall
 
 
 def test_timeline_bar_shows_duration_and_position(bar):
-    widget, hub, source = bar
+    widget, hub, source, _ = bar
     assert widget.slider.minimum() == 0 and widget.slider.maximum() == round(source.recording.duration_s * 1000)
     assert widget.time_label.text() == "0.0 / 3.0 s"
     assert [widget.speed_combo.itemText(i) for i in range(widget.speed_combo.count())] == \
@@ -510,20 +526,21 @@ def test_timeline_bar_shows_duration_and_position(bar):
 
 def test_timeline_bar_buttons_drive_the_replay(qtbot, bar):
     from PySide6 import QtCore
-    widget, hub, source = bar
+    widget, hub, source, wall = bar
     left = QtCore.Qt.MouseButton.LeftButton
     widget.speed_combo.setCurrentIndex(widget.speed_combo.findText("2x"))
     assert source.speed == 2.0
     qtbot.mouseClick(widget.play_button, left)
     assert source.playing
-    qtbot.waitUntil(lambda: source.position_s > 0.2, timeout=2000)
+    wall.t += 0.125                                            # 0.25 s of the recording at 2x
     widget.refresh()
-    assert widget.slider.value() >= 200 and widget.play_button.text() == "Pause"     # ms, position > 0.2 s
+    assert widget.slider.value() == 250 and widget.play_button.text() == "Pause"     # ms
     qtbot.mouseClick(widget.play_button, left)
     assert not source.playing
     widget.refresh()
     assert widget.play_button.text() == "Play"
     newest = seqs(hub)[-1]
+    assert newest == 87                                        # every record up to 0.25 s
     qtbot.mouseClick(widget.step_forward_button, left)
     assert seqs(hub)[-1] == newest + 1
     qtbot.mouseClick(widget.step_back_button, left)
@@ -534,7 +551,7 @@ def test_timeline_bar_buttons_drive_the_replay(qtbot, bar):
 
 def test_timeline_bar_keyboard_and_scrubbing(qtbot, bar):
     from PySide6 import QtCore
-    widget, hub, source = bar
+    widget, hub, source, _ = bar
     Key = QtCore.Qt.Key
     widget.slider.setFocus()
     qtbot.keyClick(widget.slider, Key.Key_End)
@@ -560,7 +577,7 @@ def test_timeline_bar_keyboard_and_scrubbing(qtbot, bar):
     # a drag: the replay follows (coalesced), refresh() does not pull the handle back, release seeks
     widget.slider.setSliderDown(True)
     widget.slider.setSliderPosition(2000)
-    qtbot.waitUntil(lambda: source.position_s == pytest.approx(2.0), timeout=1000)
+    qtbot.waitUntil(lambda: source.position_s == pytest.approx(2.0), timeout=10_000)
     assert widget.time_label.text() == "2.0 / 3.0 s"
     widget.slider.setSliderPosition(2500)
     source.seek(0.5)                                          # e.g. the replay moving on meanwhile
@@ -579,49 +596,90 @@ def test_timeline_bar_without_a_replay_is_disabled(qtbot):
     assert widget.time_label.text() == "0.0 / 0.0 s"
 
 
-# --- against the real recorder ----------------------------------------------------------------
+# --- what the recorder was given, replayed -------------------------------------------------------
 
-def test_a_session_recorded_by_the_recorder_replays_what_arrived_live(tmp_path):
-    from groundstation.recorder import Recorder
-    from groundstation.sources import SimulatedConfig, SimulatedSource
-    path = tmp_path / "live.mcap"
+def _same(a, b) -> bool:
+    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+
+
+def _same_fields(a, b, names) -> bool:
+    return all(_same(getattr(a, n), getattr(b, n)) for n in names)
+
+
+def test_what_the_recorder_was_offered_replays_as_it_was_offered(tmp_path):
+    """Serial cells with and without estimates (NaN), status, truth, raw and JPEG frames with and
+    without flow and cells, offered to the real recorder at known receive times: the replay hands
+    the hub the same messages, in the same order, with the same spacing in time."""
+    import cv2
+    rng = np.random.default_rng(7)
+    offers = []
+    t = time.monotonic()                 # receive times near the recorder's own clock, as its /link/stats use it
+    for k in range(70):
+        t += float(rng.uniform(0.001, 0.004))
+        offers.append((t, "serial", CellsRecord(
+            k, 2857 * k, k % 2, 0 if k % 5 == 0 else 3, tuple(rng.normal(size=icd.N_DENDRITES).tolist()),
+            tuple(rng.normal(size=icd.N_AXON).tolist()), math.nan if k % 5 == 0 else float(rng.uniform(-90, 90)),
+            math.nan if k % 7 == 0 else float(rng.uniform(-300, 300)))))
+        if k % 10 == 4:
+            t += 0.0005
+            offers.append((t, "truth", (k, float(rng.uniform(-90, 90)), 60.0)))
+        if k % 25 == 1:
+            t += 0.0005
+            offers.append((t, "serial", StatusRecord(k, 2857 * k, 1.25, 800 + k, 100 + k, k, k // 10)))
+        if k % 10 == 9:
+            f = k // 10
+            t += 0.0005
+            meta = Meta(100 + f, 2857 * k + 7, 1.0, 900.0, 32, 24, 0)
+            cells = None if f == 3 else Cells(tuple(rng.normal(size=icd.N_DENDRITES).tolist()),
+                                              tuple(rng.normal(size=icd.N_AXON).tolist()),
+                                              math.nan if f == 1 else -12.5 * f, math.nan if f == 2 else 7.0 * f)
+            if f == 4:
+                ok, jpeg = cv2.imencode(".jpg", rng.integers(0, 256, (24, 32), dtype=np.uint8))
+                image, flow = ImageJpeg(jpeg.tobytes()), None
+            else:
+                image = ImageRaw(32, 24, rng.integers(0, 256, (24, 32), dtype=np.uint8))
+                flow = None if f == 5 else Flow(4, 0.125, 6, 8, (rng.integers(-500, 500, (2, 6, 8)) * 0.125)
+                                                .astype(np.float32))
+            offers.append((t, "udp", Frame(f, meta, image, flow, cells)))
+    recording = Recording.load(record(tmp_path / "offered.mcap", offers, link_stats=True))
+    assert recording.counts[topics.LINK_STATS] >= 1           # in the file, not played
+
     hub = DataHub()
-    live = delivered(hub)
-    source = SimulatedSource(hub, SimulatedConfig(scene="B"))
-    recorder = Recorder(path, hub)
-    source.start()
-    time.sleep(2.0)
-    source.stop()
-    assert recorder.stop() is None
-
-    replay_hub = DataHub()
-    replayed = delivered(replay_hub)
-    replay = ReplaySource(replay_hub, Recording.load(path))
+    replayed = delivered(hub)
+    wall = FakeWall()
+    source = ReplaySource(hub, recording, wall_clock=wall)
     try:
-        replay.speed = 10.0
-        replay.play()
-        deadline = time.monotonic() + 5.0
-        while not replay.at_end and time.monotonic() < deadline:
-            time.sleep(0.01)
+        source.play()
+        wall.t += 100.0                                       # past the end: the worker delivers it all
+        wait_for(lambda: source.at_end, what="the end")
     finally:
-        replay.stop()
+        source.stop()
 
-    def of(kind, seen):
-        return [(m, t) for _, m, t in seen if isinstance(m, kind)]
-
-    live_cells, replay_cells = of(CellsRecord, live), of(CellsRecord, replayed)
-    assert len(live_cells) > 100 and [m.seq for m, _ in replay_cells] == [m.seq for m, _ in live_cells]
-    assert all(a.dendrites == b.dendrites and a.axon == b.axon for (a, _), (b, _) in zip(live_cells, replay_cells))
-    t_live = np.array([t for _, t in live_cells])
-    t_replay = np.array([t for _, t in replay_cells])
-    assert (t_replay - t_replay[0]) == pytest.approx(t_live - t_live[0], abs=1e-6)   # the receive timing
-    live_frames, replay_frames = of(Frame, live), of(Frame, replayed)
-    assert len(live_frames) > 10 and [f.frame_id for f, _ in replay_frames] == [f.frame_id for f, _ in live_frames]
-    for (a, _), (b, _) in zip(live_frames, replay_frames):
-        assert np.array_equal(a.image.pixels, b.image.pixels) and np.array_equal(a.flow.values, b.flow.values)
-        assert (a.flow.stride, a.flow.scale) == (b.flow.stride, b.flow.scale)
-        assert np.array_equal(np.array(a.cells.dendrites + a.cells.axon), np.array(b.cells.dendrites + b.cells.axon))
-        assert (a.meta.seq, a.meta.t_us, a.meta.width, a.meta.height) == (b.meta.seq, b.meta.t_us, b.meta.width,
-                                                                         b.meta.height)
-    assert len(of(StatusRecord, replayed)) == len(of(StatusRecord, live))
-    assert replay_hub.truth.count == hub.truth.count > 100
+    assert [(link, type(m)) for link, m, _ in replayed] == [(link, type(m)) for _, link, m in offers]
+    for (_, got, _), (_, _, sent) in zip(replayed, offers):
+        if isinstance(sent, CellsRecord):
+            assert _same_fields(got, sent, CellsRecord.__slots__), (got, sent)
+        elif isinstance(sent, StatusRecord):
+            assert got == sent
+        elif isinstance(sent, tuple):                          # truth: (seq, axis_deg, rate_dps)
+            assert got == sent
+        else:
+            assert got.frame_id == sent.frame_id and got.meta.t_us == sent.meta.t_us
+            if sent.cells is None:
+                assert got.cells is None
+            else:
+                assert _same_fields(got.cells, sent.cells, Cells.__slots__) and got.meta.seq == sent.meta.seq
+            if isinstance(sent.image, ImageJpeg):
+                assert isinstance(got.image, ImageJpeg) and got.image.data == sent.image.data
+            else:
+                assert np.array_equal(got.image.pixels, sent.image.pixels)
+                assert (got.meta.width, got.meta.height) == (sent.image.width, sent.image.height)
+            if sent.flow is None:
+                assert got.flow is None
+            else:
+                assert (got.flow.stride, got.flow.scale, got.flow.h, got.flow.w) == (4, 0.125, 6, 8)
+                assert np.array_equal(got.flow.values, sent.flow.values)
+    assert sum(isinstance(m, Frame) and isinstance(m.image, ImageJpeg) for _, m, _ in replayed) == 1
+    t_replayed = np.array([t_rx for _, _, t_rx in replayed])
+    t_offered = np.array([t_rx for t_rx, _, _ in offers])
+    assert t_replayed - t_replayed[0] == pytest.approx(t_offered - t_offered[0], abs=2e-9)     # the receive timing

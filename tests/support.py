@@ -1,0 +1,41 @@
+"""Helpers shared by the tests.
+
+On a busy machine a test waits for a condition with a generous deadline, never for a fixed time
+followed by a count: `wait_until` (a bool) and `wait_for` (asserts, naming what it waited for).
+`colour_name` says what a user would call a colour on screen, judged from the pixels themselves."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+DEADLINE_S = 30.0                   # for conditions that take a fraction of a second on an idle machine
+
+
+def wait_until(condition: Callable[[], bool], timeout: float = DEADLINE_S, interval: float = 0.005) -> bool:
+    """True as soon as `condition()` holds; False if it still does not after `timeout` seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if condition():
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(interval)
+
+
+def wait_for(condition: Callable[[], bool], timeout: float = DEADLINE_S, what: str = "the condition") -> None:
+    """Like `wait_until`, but fails the test (naming `what`) when the deadline passes."""
+    assert wait_until(condition, timeout), f"timed out after {timeout:.0f} s waiting for {what}"
+
+
+def colour_name(rgb) -> str:
+    """"green", "amber", "red" or "other": red dominant with green and blue alike; amber = red and
+    green both high, blue clearly lower; green dominant."""
+    r, g, b = (int(v) for v in rgb)
+    if g > r + 20 and g > b + 20:
+        return "green"
+    if r > 200 and g > 160 and b < g - 50 and r >= g:
+        return "amber"
+    if r > g + 50 and r > b + 50 and abs(g - b) < 40:
+        return "red"
+    return "other"
