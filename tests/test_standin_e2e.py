@@ -1,22 +1,38 @@
 """End to end over real links: the stand-in writes CELLS to a pty and streams frames over loopback
-UDP; the ground station's links read them. What is sent is received or counted as lost."""
+UDP; the ground station's links read them. What is sent is received or counted as lost.
 
+Nothing here sleeps for a fixed time and then counts: a test runs the stand-in until it has sent
+enough, then waits (with a generous deadline) until the receiver has what the sender says it sent,
+so a busy machine makes the tests slower, not red."""
+
+import json
 import math
-import time
+import os
+import socket
+import tty
+from importlib import resources
 
+import can
+import cantools
 import numpy as np
 import pytest
 
+from sensor_core.geometry import CELL_NAMES, N_VS
 from sensor_core.simulator import ConstantRotation
+from support import DEADLINE_S, wait_until
 from transports import icd
-from transports.codecs import CellsRecord, ControlAck, DaemonStatus, Frame, StatusRecord
+from transports.codecs import (Cells, CellsRecord, ControlAck, DaemonStatus, Frame, StatusRecord, encode_cells,
+                               encode_frame, fragment_frame)
 from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
 from transports.standin import StandIn, StandInOptions
 from transports.standin.daemon import StreamSettings
 from transports.standin.faults import Faults
 
 
-def run_standin(seconds, faults=Faults(), stream_fps=20.0, control=False):
+
+def run_standin(records, faults=Faults(), stream_fps=20.0, control=False):
+    """Runs the stand-in until its ARM stage has written `records` CELLS records, then stops it and
+    waits until the links have taken everything it sent."""
     udp = UdpReceiver(("127.0.0.1", 0))
     target = [] if control else [udp.address]
     options = StandInOptions(scene="B", motion=ConstantRotation(30.0, 60.0), serial="pty", udp_targets=target,
@@ -33,46 +49,60 @@ def run_standin(seconds, faults=Faults(), stream_fps=20.0, control=False):
         client.start()
     serial_link.start()
     udp.start()
-    time.sleep(0.3)                         # the reader has the pty open before the first record
+    assert serial_link.wait_ready(DEADLINE_S)   # the pty is open: nothing written from now on is discarded
     standin.start()
-    time.sleep(seconds)
-    standin.halt()                          # stop producing (the daemon re-sends its latest frame until stopped)
-    assert standin.drain()                  # the reader has every byte written to the pty
-    time.sleep(0.3)                         # and the last datagrams on loopback
+    assert wait_until(lambda: standin.arm.records >= records, DEADLINE_S * 2)
+    standin.halt()                              # stop producing (the daemon re-sends its latest frame until stopped)
+    assert standin.drain()                      # the reader has every byte written to the pty
+    assert wait_until(lambda: udp.assembler.datagrams == standin.daemon.datagrams_sent, DEADLINE_S)
     standin.stop()
     for link in (serial_link, udp) + ((client,) if client else ()):
         link.stop()
     return standin, serial_link, udp, cells, status, frames, acks, statuses
 
 
+def shipped_coupling() -> np.ndarray:
+    """W as the resource file holds it (not through the code under test)."""
+    return np.array(json.loads((resources.files("resources") / "coupling.json").read_text())["matrix"])
+
+
 def test_every_record_and_frame_arrives_and_matches():
-    standin, serial_link, udp, cells, status, frames, _, statuses = run_standin(2.5)
-    assert standin.arm.records > 250              # 350/s paced; fewer when the machine is loaded
-    assert len(cells) == standin.arm.records                       # nothing lost on a clean pty
+    standin, serial_link, udp, cells, status, frames, _, statuses = run_standin(700)
+    assert len(cells) == standin.arm.records >= 700                # nothing lost on a clean pty
     seqs = [c.seq for c in cells]
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))       # in order, no gaps
+    assert seqs == list(range(len(seqs)))                          # from the very first frame, in order
     assert serial_link.stats.snapshot().counters.get("crc_errors", 0) == 0
-    assert len(status) >= 2
+    assert len(status) >= 1 and all(isinstance(s, StatusRecord) for s in status)
     # the ARM's estimate follows the simulated rotation (axis 30 deg)
     axes = np.array([c.axis_deg for c in cells[-300:]])
     assert np.isfinite(axes).mean() > 0.9 and abs(np.nanmedian(axes) - 30.0) < 5.0
-    # the ARM recomputed the network from the CAN values: equal to the pipeline's within the
-    # 1/128 quantisation of the dendrites and the 0.01 deg of the serial field
-    assert len(frames) == standin.daemon.frames_sent
+    # the ARM recomputed the network from the CAN values: axon = W d with d10 = VS10 + HSN, to the
+    # 1/128 of the serial field
+    w = shipped_coupling()
+    d = np.array([c.dendrites for c in cells])
+    network_input = d[:, :N_VS].copy()
+    network_input[:, N_VS - 1] += d[:, N_VS]
+    np.testing.assert_allclose(np.array([c.axon for c in cells]), network_input @ w.T, atol=1 / 256 + 1e-9)
+    assert np.all(d * 128 == np.round(d * 128))                    # the CAN values: multiples of 1/128
+    # every frame the daemon sent arrived, and its cells are the pipeline's for that seq
+    assert len(frames) == standin.daemon.frames_sent > 0
     assert statuses and all(isinstance(m, DaemonStatus) for m in statuses)     # kind 2, once a second
     assert statuses[-1].fields["stream_fps"] == 20.0
     f = frames[-1]
     assert f.image.pixels.shape == (240, 240) and f.flow.values.shape == (2, 60, 60)
-    assert f.meta.seq in set(seqs)
-    match = next(c for c in cells if c.seq == f.meta.seq)
-    np.testing.assert_allclose(match.dendrites, f.cells.dendrites, atol=1 / 128 + 1e-3, rtol=1e-6)
-    if math.isfinite(match.axis_deg) and math.isfinite(f.cells.axis_deg):
-        assert abs(match.axis_deg - f.cells.axis_deg) < 0.05
+    by_seq = {c.seq: c for c in cells}
+    matched = [(by_seq[f.meta.seq], f) for f in frames if f.meta.seq in by_seq]
+    assert len(matched) >= len(frames) - 2                          # a frame may repeat the last seq after halt
+    for record, frame in matched:
+        np.testing.assert_allclose(record.dendrites, frame.cells.dendrites, atol=1 / 256 + 1e-3, rtol=1e-6)
+    both = [(r.axis_deg, f.cells.axis_deg) for r, f in matched if math.isfinite(r.axis_deg) and math.isfinite(f.cells.axis_deg)]
+    assert len(both) > 0.8 * len(matched)
+    assert max(abs(a - b) for a, b in both) < 0.5                   # the ARM's estimate = the pipeline's
 
 
 def test_injected_loss_is_counted():
     standin, serial_link, udp, cells, _, frames, _, _ = run_standin(
-        2.5, Faults(udp_loss_percent=0.5, serial_noise_percent=0.05, seed=3))
+        700, Faults(udp_loss_percent=0.5, serial_noise_percent=0.05, seed=3))
     snap_udp = udp.stats.snapshot()
     sent = standin.daemon.frames_sent
     # a frame that lost one of its ~52 fragments never completes; it shows as a frame_id gap
@@ -83,28 +113,43 @@ def test_injected_loss_is_counted():
     snap_serial = serial_link.stats.snapshot()
     corrupted = snap_serial.counters.get("crc_errors", 0) + snap_serial.counters.get("malformed", 0)
     assert corrupted > 0
-    # records received + lost accounts for every record the ARM wrote (one may be in flight)
+    # records received + lost accounts for every record the ARM wrote (a noisy last record may go uncounted)
     assert abs(len(cells) + snap_serial.lost - standin.arm.records) <= 2
 
 
+def test_corrupted_and_reordered_datagrams_never_deliver_a_wrong_frame():
+    standin, serial_link, udp, cells, _, frames, _, _ = run_standin(
+        700, Faults(udp_corrupt_percent=0.5, udp_reorder_percent=3.0, seed=5))
+    counters = udp.stats.snapshot().counters
+    assert counters["crc_errors"] + counters["malformed"] > 0      # the flipped bits were seen ...
+    assert 0 < len(frames) < standin.daemon.frames_sent            # ... and those frames dropped
+    ids = [f.frame_id for f in frames]
+    assert ids == sorted(set(ids))                                 # once each, in order
+    by_seq = {c.seq: c for c in cells}
+    for f in frames:                                               # every delivered frame is intact
+        assert f.image.pixels.shape == (240, 240)
+        record = by_seq[f.meta.seq]
+        np.testing.assert_allclose(record.dendrites, f.cells.dendrites, atol=1 / 256 + 1e-3, rtol=1e-6)
+
+
 def test_subscription_and_stream_settings_over_the_control_channel():
-    standin, _, udp, _, _, frames, acks, _ = run_standin(2.0, stream_fps=10.0, control=True)
+    standin, _, udp, _, _, frames, acks, _ = run_standin(700, stream_fps=10.0, control=True)
     assert any(isinstance(a, ControlAck) and a.ok and a.cmd == "subscribe" for a in acks)
-    assert len(frames) >= 10                      # the daemon streamed to the subscriber only
+    # the daemon streamed to the subscriber only (no fixed target), and every frame it sent arrived
+    assert len(frames) == standin.daemon.frames_sent >= 5
 
 
-def test_stale_serial_port_is_reopened(tmp_path):
+def test_a_serial_port_that_cannot_be_opened_is_reported_and_retried(tmp_path):
     link = SerialReader(str(tmp_path / "no-such-port"))
     link.start()
-    time.sleep(0.3)
+    assert wait_until(lambda: link.failed_opens >= 2, DEADLINE_S)   # retried every second
     snap = link.stats.snapshot()
     link.stop()
-    assert not snap.connected and "cannot open" in snap.status and snap.stale()
+    assert not snap.connected and "cannot open" in snap.status and "retrying" in snap.status and snap.stale()
+    assert not link.wait_ready(0)
 
 
 def test_allow_list_drops_and_counts_other_senders():
-    import socket
-    from transports.codecs import encode_frame, fragment_frame, Cells
     udp = UdpReceiver(("127.0.0.1", 0), allow={"127.0.0.2"})
     got = []
     udp.subscribe(got.append)
@@ -113,15 +158,12 @@ def test_allow_list_drops_and_counts_other_senders():
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for d in datagrams * 3:
             s.sendto(d, udp.address)                # from 127.0.0.1: not on the list
-    time.sleep(0.3)
+    counted = wait_until(lambda: udp.stats.snapshot().counters.get("not_allowed", 0) >= 3 * len(datagrams), DEADLINE_S)
     udp.stop()
-    assert got == [] and udp.stats.snapshot().counters["not_allowed"] == 3 * len(datagrams)
+    assert counted and got == [] and udp.stats.snapshot().counters["not_allowed"] == 3 * len(datagrams)
 
 
 def test_can_traffic_of_the_standin_decodes_with_the_dbc_and_the_can_link():
-    import can
-    import cantools
-    from importlib import resources
     db = cantools.database.load_file(str(resources.files("resources") / "vs_sensor.dbc"))
     options = StandInOptions(scene="B", motion=ConstantRotation(0.0, 40.0), serial=None, control_port=0)
     standin = StandIn(options)
@@ -131,22 +173,28 @@ def test_can_traffic_of_the_standin_decodes_with_the_dbc_and_the_can_link():
     reader.subscribe(cells.append)
     reader.start()
     standin.start()
-    time.sleep(1.0)
+    assert wait_until(lambda: len(cells) >= 200, DEADLINE_S * 2)
+    standin.halt()
+    sent = standin.can_frames_sent
+    assert wait_until(lambda: reader.stats.snapshot().counters.get("frames", 0) == sent, DEADLINE_S)
     standin.stop()
     frames = []
-    while (msg := sniffer.recv(0.05)) is not None:
+    while (msg := sniffer.recv(0)) is not None:
         frames.append(msg)
     sniffer.shutdown()
     reader.stop()
-    assert len(frames) >= 7 * 200 and all(m.arbitration_id in range(0x100, 0x107) for m in frames)
-    first = next(i for i, m in enumerate(frames) if m.arbitration_id == 0x100)
-    decoded = {}
-    for m in frames[first:first + 7]:
-        decoded.update(db.decode_message(m.arbitration_id, m.data))
+    # every frame the FPGA stage sent is on the bus: 7 per camera frame, identifiers 0x100..0x106
+    assert len(frames) == sent == icd.CAN_FRAMES_PER_CAMERA_FRAME * len(cells)
+    assert [m.arbitration_id for m in frames] == [icd.CAN_BASE_ID + k for k in range(7)] * len(cells)
     by_seq = {c.seq: c for c in cells}
-    c = by_seq[int(decoded[next(k for k in decoded if "seq" in k.lower())])]
-    vs1 = next(v for k, v in decoded.items() if k.upper().endswith("VS1"))
-    assert vs1 == pytest.approx(c.dendrites[0], abs=1 / 128)
+    for start in (0, 7 * (len(cells) // 2), len(frames) - 7):     # first, middle and last cell set
+        decoded = {}
+        for m in frames[start:start + 7]:
+            decoded.update(db.decode_message(m.arbitration_id, m.data))
+        c = by_seq[decoded.pop("SEQ")]
+        assert sorted(decoded) == sorted(CELL_NAMES)
+        for cell, name in enumerate(CELL_NAMES):
+            assert decoded[name] == pytest.approx(c.dendrites[cell], abs=1 / 256)
     snap = reader.stats.snapshot()
     assert snap.messages == len(cells) and snap.counters.get("malformed", 0) == 0
 
@@ -161,31 +209,55 @@ def test_stream_settings_are_obeyed_and_acknowledged():
     standin.start()
     client.set_stream(stream_fps=30.0, image="jpeg", flow_stride=8)
     client.request_status()
-    time.sleep(0.5)
+    answered = wait_until(lambda: len(acks) >= 2, DEADLINE_S)
     standin.stop()
     client.stop()
-    assert standin.daemon.settings == StreamSettings(30.0, "jpeg", 80, 8)
+    assert answered and standin.daemon.settings == StreamSettings(30.0, "jpeg", 80, 8)
     assert [a.cmd for a in acks][:2] == ["set", "status"] and all(a.ok for a in acks)
+    assert acks[1].settings["flow_stride"] == 8 and acks[1].settings["image"] == "jpeg"
     with pytest.raises(ValueError):
         client.set_stream(stream_fps=-1)                        # refused before it is sent
 
 
-def test_serial_port_that_vanishes_is_reported_and_retried():
-    import os
-    import tty
-    m, s = os.openpty()
-    tty.setraw(s)
-    link = SerialReader(os.ttyname(s))
+def _cells_packet(seq: int) -> bytes:
+    return encode_cells(CellsRecord(seq, seq * 2857, 0, 0, tuple([0.5] * 13), tuple([0.25] * 10), math.nan, math.nan))
+
+
+def _pty():
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    return master, slave
+
+
+def test_a_serial_port_that_vanishes_is_reported_and_read_again_when_it_comes_back(tmp_path):
+    # a stable name for a device that comes and goes, as udev's /dev/serial/by-id/... links are
+    port = tmp_path / "ttyVS"
+    master, slave = _pty()
+    port.symlink_to(os.ttyname(slave))
+    link = SerialReader(str(port))
+    got = []
+    link.subscribe(lambda m: got.append(m.seq))
     link.start()
-    time.sleep(0.3)
-    assert link.stats.snapshot().connected
-    os.close(m)                                                 # the device goes away
-    os.close(s)
-    time.sleep(1.5)
+    assert link.wait_ready(DEADLINE_S) and link.stats.snapshot().connected
+    os.write(master, b"".join(_cells_packet(s) for s in range(5)))
+    assert wait_until(lambda: len(got) == 5, DEADLINE_S)
+    os.close(master)                                            # the device goes away
+    os.close(slave)
+    assert wait_until(lambda: not link.stats.snapshot().connected, DEADLINE_S)
+    snap = link.stats.snapshot()
+    assert snap.counters.get("port_lost", 0) == 1 and ("vanished" in snap.status or "cannot open" in snap.status)
+    master, slave = _pty()                                      # ... and is plugged in again
+    port.unlink()
+    port.symlink_to(os.ttyname(slave))
+    assert wait_until(lambda: link.opens == 2, DEADLINE_S)
+    os.write(master, b"".join(_cells_packet(s) for s in range(5, 10)))
+    assert wait_until(lambda: len(got) == 10, DEADLINE_S)
     snap = link.stats.snapshot()
     link.stop()
-    assert not snap.connected
-    assert snap.counters.get("port_lost", 0) >= 1 and ("vanished" in snap.status or "cannot open" in snap.status)
+    os.close(master)
+    os.close(slave)
+    assert got == list(range(10)) and snap.connected and "open again" in snap.status
 
 
 def test_nothing_from_a_wire_is_evaluated_or_unpickled():

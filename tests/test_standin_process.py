@@ -10,13 +10,16 @@ import textwrap
 import time
 
 import can
+import numpy as np
 import pytest
 
 from groundstation.hub import DataHub
 from groundstation.sources import SimulatedConfig, SimulatedSource
+from sensor_core.config import FPS
 from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
+from support import wait_until
 from transports.codecs import CanCellFrame, CellsRecord
-from transports.links import CanReader
+from transports.links import CanReader, SerialReader
 from transports.links.slcan_stream import parse_slcan_line, slcan_line
 from transports.standin import StandInOptions
 from transports.standin.daemon import StreamSettings
@@ -33,24 +36,71 @@ def test_options_cross_to_the_child_as_json(motion):
     assert options_from_json(options_to_json(options)) == options
 
 
-def test_the_simulated_sensor_runs_in_its_own_process_at_full_rate():
+def _run_simulated(records: int):
+    """Runs the simulated sensor until `records` CELLS records arrived; returns the source (stopped,
+    so its counters say what the child sent) and the (seq, receive time) of every record."""
     hub = DataHub()
-    cells = []
-    hub.recorders.append(lambda link, m, t: cells.append(m.seq) if isinstance(m, CellsRecord) else None)
+    received = []
+    hub.recorders.append(lambda link, m, t: received.append((m.seq, t)) if isinstance(m, CellsRecord) else None)
     source = SimulatedSource(hub, SimulatedConfig(scene="A")).start()
     assert source.standin.alive and source.standin._proc.pid != os.getpid()
-    time.sleep(3.0)
-    can_link = hub.links["can"]
+    assert wait_until(lambda: len(received) >= records, 120)
     source.stop()
+    return source, hub, received
+
+
+def _sensor_rate_alone(frames: int) -> float:
+    """The simulated sensor's frame rate with nothing reading it: this machine's baseline, now."""
+    produced = []
+    standin = StandInProcess(StandInOptions(scene="A", serial=None, control_port=0),
+                             on_truth=lambda seq, axis, rate: produced.append(seq)).start()
+    try:
+        assert wait_until(lambda: len(produced) >= frames, 120)
+    finally:
+        standin.stop()
+    return standin.counters["frame_rate_hz"]
+
+
+def test_the_simulated_sensor_runs_in_its_own_process_at_full_rate():
+    alone = _sensor_rate_alone(3 * int(FPS))
+    source, hub, received = _run_simulated(5 * int(FPS))
     sent = source.standin.counters
     assert not source.standin.alive                                  # the child is reaped
-    assert sent["drained"] and sent["cells_records"] == len(cells) > 300
-    assert cells == list(range(cells[0], cells[0] + len(cells)))     # CELLS on the pty: all, in order
-    can_snap = can_link.stats.snapshot()                             # the CAN bus through the tap
+    seqs = [s for s, _ in received]
+    # every CELLS record the ARM stage wrote arrived, in order, from the first frame on
+    assert sent["drained"] and sent["cells_records"] == len(seqs) and seqs == list(range(len(seqs)))
+    # the sensor holds its 350 Hz while the ground station reads it: as fast as it runs with nobody
+    # reading (measured just before, on this machine, whatever else it is doing), up to 350. The
+    # stand-in on threads inside the station ran at 0.46-0.71 of that.
+    produced = sent["frame_rate_hz"]
+    assert produced >= 0.85 * min(FPS, alone), f"{produced:.0f} frames/s with the station, {alone:.0f} alone"
+    assert produced <= 1.02 * FPS                                    # paced, never faster
+    # ... and the station takes the records as fast as they come: records per second of its own clock
+    # after the first second (the child catches up after loading its kernels) = the production rate
+    t = np.array([t for _, t in received])
+    steady = t[t >= t[0] + 1.0]
+    received_hz = (steady.size - 1) / (steady[-1] - steady[0])
+    assert 0.9 < received_hz / produced < 1.1, f"{received_hz:.0f} records/s received, {produced:.0f} produced"
+    can_snap = hub.links["can"].stats.snapshot()                     # the CAN bus through the tap
     assert sent["can_tap_frames"] == sent["can_frames_sent"] == 7 * sent["cells_records"]
     assert can_snap.messages == sent["cells_records"] and can_snap.counters.get("malformed", 0) == 0
     assert hub.truth.count == sent["frames"]                         # the simulator's truth, every frame
     assert hub.links["udp"].stats.snapshot().messages > 10
+
+
+def test_a_serial_port_opened_late_loses_no_record(monkeypatch):
+    # pyserial's open() discards what the pty holds: a reader that opens after the sensor started
+    # would silently lose the first records. The source starts the sensor only once its links are open.
+    original = SerialReader._open
+
+    def late_open(self):
+        time.sleep(0.5)
+        return original(self)
+
+    monkeypatch.setattr(SerialReader, "_open", late_open)
+    source, _, received = _run_simulated(FPS)
+    seqs = [s for s, _ in received]
+    assert seqs == list(range(len(seqs))) and len(seqs) == source.standin.counters["cells_records"]
 
 
 def test_a_child_that_cannot_start_says_why():
@@ -75,10 +125,13 @@ def test_the_child_does_not_outlive_a_killed_ground_station():
             os.kill(pid, 0)
         except ProcessLookupError:
             return
-        # a zombie (reaped by init later) has left: check its state
-        with open(f"/proc/{pid}/stat") as fh:
-            if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
-                return
+        # a zombie (reaped by init later) has left: check its state (it may vanish meanwhile)
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    return
+        except FileNotFoundError:
+            return
         time.sleep(0.1)
     os.kill(pid, 9)
     pytest.fail("the stand-in process kept running after its parent died")
