@@ -1,8 +1,8 @@
 """Display widgets of the desktop monitor: thin views that redraw from plain numpy arrays.
 
 Every widget has a `show(...)` method that the monitor's 30-60 Hz redraw timer calls with the
-newest data; no widget owns a thread, a socket or a timer. `show()` is cheap by construction
-(../shared/NOTES.md): all graphics items are made once in the constructor and only fed new data,
+newest data; no widget owns a thread, a socket or a timer. `show()` is cheap by construction:
+all graphics items are made once in the constructor and only fed new data,
 the point buffers handed to Qt are preallocated and reused, the arrow geometry is built with numpy
 without a Python loop per arrow, the view ranges are fixed (never auto-range), pens and brushes are
 made once, and the QPainter dial repaints only when what it shows has changed.
@@ -10,7 +10,7 @@ made once, and the QPainter dial repaints only when what it shows has changed.
 Coordinates in `CameraView` are those of `pg.ImageItem`: pixel (row r, col c) covers the square
 [c, c+1) x [r, r+1), so a pixel's centre is at (x, y) = (c + 0.5, r + 0.5), the column bands of the
 VS cells end exactly at x = 24k, the HS row bands at y = 80 and 160, and the image circle
-(centre 119.5 in pixel indices, radius 120 px; ../shared/SPEC.md section 2) is centred at
+(centre 119.5 in pixel indices, radius 120 px; docs/conventions.md section 3) is centred at
 (120, 120) in the view. Flow samples are drawn from the centre of their pixel.
 """
 
@@ -838,7 +838,8 @@ class LinkPanel(QtWidgets.QTableWidget):
     malformed counters grew since the previous call (held for `warn_hold_s` so a one-call
     increase stays visible; 0 for exactly "since the last call"); green ("ok") otherwise. The
     link's `status` string is the row's tooltip. Rows are made when the set of link names changes;
-    otherwise only cells whose text changed are touched.
+    otherwise only cells whose text changed are touched. `clock` (seconds, monotonic) times the
+    amber hold; tests pass a fake one.
     """
 
     COLUMNS = ("link", "state", "msg/s", "kB/s", "loss %", "CRC err", "malformed", "age")
@@ -846,8 +847,9 @@ class LinkPanel(QtWidgets.QTableWidget):
                "bad": QtGui.QColor(245, 150, 150)}
 
     def __init__(self, parent=None, *, stale_s: float = 1.0, loss_limit_percent: float = 1.0,
-                 warn_hold_s: float = 2.0):
+                 warn_hold_s: float = 2.0, clock=time.monotonic):
         super().__init__(0, len(self.COLUMNS), parent)
+        self._clock = clock
         self.stale_s = float(stale_s)
         self.loss_limit_percent = float(loss_limit_percent)
         self.warn_hold_s = float(warn_hold_s)
@@ -908,7 +910,7 @@ class LinkPanel(QtWidgets.QTableWidget):
         names = tuple(s.name for s in snapshots)
         if names != self._names:
             self._rebuild(names)
-        now = time.monotonic()
+        now = self._clock()
         for r, s in enumerate(snapshots):
             counters = s.counters or {}
             crc, malformed = int(counters.get("crc_errors", 0)), int(counters.get("malformed", 0))

@@ -1,17 +1,31 @@
 """The monitor window on the simulated sensor, offscreen: it starts, fills its views from the real
-receive path, follows the axis, shows link loss and staleness, and takes a non-blank screenshot.
-pytest-qt fails any test in which an exception reaches the event loop."""
+receive path, follows the axis, shows link loss, staleness and errors (amber), takes a non-blank
+screenshot, obeys its keyboard shortcuts, sends stream settings the camera daemon applies, and
+survives a recording that fails. pytest-qt fails any test in which an exception reaches the event
+loop. Every wait is a qtbot.waitUntil with a generous deadline (the simulated sensor is a child
+process that takes seconds to start on a busy machine), never a fixed sleep followed by a count."""
 
+import errno
 import json
+import os
+import re
+import statistics
+import threading
+import time
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
-from PySide6 import QtCore
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from groundstation.app import MonitorWindow
 from groundstation.hub import DataHub
 from groundstation.sources import SimulatedConfig, SimulatedSource
 from sensor_core.simulator import AxisSteps
+from support import colour_name
+from transports import icd
+from transports.codecs import ControlAck, Frame, ImageJpeg, ImageRaw
 from transports.standin.faults import Faults
 
 
@@ -49,8 +63,8 @@ def test_zero_crossing_marker_follows_the_axis_when_it_steps(monitor, qtbot):
     def truth_axis():
         t = window.hub.truth.last(1)
         return float(t["axis"][0]) if t.size else None
-    # the steps last 1.5 s of simulated time; the in-process simulator runs slower than real time
-    # on a loaded machine, so the waits allow two whole cycles at half speed
+    # the steps last 1.5 s of simulated time; the simulated sensor (a child process) can fall
+    # behind real time on a loaded machine, so the waits allow two whole cycles at half speed
     qtbot.waitUntil(lambda: truth_axis() == -45.0 and window.profile.marker_x < centre - 1.5, timeout=12000)
     qtbot.waitUntil(lambda: truth_axis() == 45.0 and window.profile.marker_x > centre + 1.5, timeout=12000)
 
@@ -114,8 +128,12 @@ def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
     old_hub = window.hub
     assert not window.switch_source(LiveConfig(udp=("203.0.113.1", 5005)))     # not an address of ours
     assert window.hub is old_hub
-    assert window.switch_source(SimulatedConfig(scene="A"))
-    qtbot.waitUntil(lambda: window.hub is not old_hub and window.hub.cells.count > 50, timeout=3000)
+    old_source = window.source
+    # scene B again (another seed): building scene A's panorama takes seconds longer, which only
+    # slows this test down; what matters is that a new source feeds a new hub
+    assert window.switch_source(SimulatedConfig(scene="B", seed=1))
+    assert window.source is not old_source and not old_source.standin.alive
+    qtbot.waitUntil(lambda: window.hub is not old_hub and window.hub.cells.count > 50, timeout=5000)
     window.source.stop()
 
 
@@ -126,12 +144,12 @@ def test_record_button_records_while_the_monitor_runs(monitor, qtbot, tmp_path):
     window.set_recording(True, tmp_path / "gui.mcap")
     window.record_button.setChecked(True)
     qtbot.waitUntil(lambda: "MB" in window.record_label.text(), timeout=3000)
-    qtbot.wait(1000)
+    qtbot.waitUntil(lambda: window.recorder.records > 200, timeout=10000)    # not a fixed wait, then a count
     window.record_button.setChecked(False)
     assert window.recorder is None and "saved" in window.record_label.text()
     cells = [m for m in scan(tmp_path / "gui.mcap") if m.topic == "/serial/cells"]
-    # every record from the first to the last one recorded, none lost (the in-process simulator's
-    # rate depends on the machine: 140-350 records/s here, so no fixed count)
+    # every record from the first to the last one recorded, none lost (the simulated sensor's rate
+    # depends on how busy the machine is, so no fixed count)
     seqs = [json.loads(m.data)["seq"] for m in cells]
     assert len(seqs) > 50 and seqs == list(range(seqs[0], seqs[0] + len(seqs))), seqs[:5]
 
@@ -142,7 +160,10 @@ def test_replay_in_the_monitor_plays_a_recording_with_the_timeline(qtbot, tmp_pa
     hub = DataHub()
     source = SimulatedSource(hub, SimulatedConfig(scene="B")).start()
     recorder = Recorder(tmp_path / "r.mcap", hub)
-    qtbot.wait(2000)
+    # about two seconds of data, however long the simulated sensor takes to start on a busy machine
+    # (a fixed 2 s wait recorded too little under load, and at 2x a short recording can end before a
+    # starved GUI thread has redrawn 4 times)
+    qtbot.waitUntil(lambda: recorder.frames >= 60 and recorder.records >= 700, timeout=30000)
     source.stop()
     assert recorder.stop() is None
     settings = QtCore.QSettings(str(tmp_path / "replay.ini"), QtCore.QSettings.Format.IniFormat)
@@ -153,9 +174,294 @@ def test_replay_in_the_monitor_plays_a_recording_with_the_timeline(qtbot, tmp_pa
     assert window.timeline is not None and window.timeline_dock.isVisible()
     window.source.speed = 2.0
     window.source.play()
-    qtbot.waitUntil(lambda: window.frames_shown > 3 and np.isfinite(window.profile.marker_x), timeout=4000)
+    qtbot.waitUntil(lambda: window.frames_shown > 3 and np.isfinite(window.profile.marker_x), timeout=8000)
     window.source.pause()
     window.source.seek(0.5)
     qtbot.waitUntil(lambda: abs(window.source.position_s - 0.5) < 0.05, timeout=2000)
     window.close()
     window.source.stop()
+
+
+# --- helpers for the tests below -------------------------------------------------------------------
+def _focus(qtbot, window) -> None:
+    """Make the window the active one with the camera view focused (what a user has after a click
+    on the image), so that its shortcuts receive the keys; offscreen this works without a WM."""
+    window.activateWindow()
+    window.camera.setFocus()
+    qtbot.waitUntil(lambda: window.isActiveWindow() and QtWidgets.QApplication.focusWidget() is window.camera,
+                    timeout=3000)
+
+
+def _row_colour(panel, name: str) -> str:
+    """The rendered background of the link's row: the most common colour in its first cell."""
+    names = [panel.item(r, 0).text() for r in range(panel.rowCount())]
+    if name not in names:
+        return "absent"
+    rect = panel.visualItemRect(panel.item(names.index(name), 0)).adjusted(1, 1, -1, -1)
+    image = panel.viewport().grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
+    w, h, bpl = image.width(), image.height(), image.bytesPerLine()
+    pixels = np.frombuffer(image.constBits(), np.uint8, count=h * bpl).reshape(h, bpl)[:, :3 * w].reshape(h, w, 3)
+    block = pixels[rect.top():rect.bottom() + 1, rect.left():rect.right() + 1].reshape(-1, 3)
+    if not len(block):
+        return "hidden"
+    values, counts = np.unique(block, axis=0, return_counts=True)
+    return colour_name(values[counts.argmax()])
+
+
+def _panel_row(panel, name: str) -> dict:
+    names = [panel.item(r, 0).text() for r in range(panel.rowCount())]
+    r = names.index(name)
+    return {panel.COLUMNS[c]: panel.item(r, c).text() for c in range(panel.columnCount())}
+
+
+# --- amber in the live monitor ---------------------------------------------------------------------
+def test_serial_noise_turns_the_serial_row_amber_without_loss_over_1_percent(monitor, qtbot):
+    # serial_noise_percent replaces that share of the serial bytes by random ones. A CELLS record is
+    # about 110 bytes on the wire, so 0.003 % of the bytes hits about 0.33 % of the records (about one
+    # a second at 350 records/s): each one fails its CRC and shows up as a sequence gap, i.e. about
+    # 0.3 % loss (under the 1 % red limit) while the CRC/malformed counters keep growing (amber for
+    # 2 s after each growth).
+    window, _ = monitor(SimulatedConfig(scene="B", faults=Faults(serial_noise_percent=0.003, seed=3)))
+    panel = window.links
+
+    def amber_and_not_lossy():
+        if panel.row_state("serial") != "warn" or _row_colour(panel, "serial") != "amber":
+            return False
+        row = _panel_row(panel, "serial")
+        return float(row["loss %"]) <= 1.0 and int(row["CRC err"]) + int(row["malformed"]) > 0
+
+    qtbot.waitUntil(amber_and_not_lossy, timeout=20000)
+    row = _panel_row(panel, "serial")
+    assert row["state"] == "connected" and int(row["msg/s"]) > 50
+    assert _panel_row(panel, "udp")["CRC err"] == "0"              # the noise is on the serial link only
+
+
+# --- keyboard shortcuts ------------------------------------------------------------------------------
+def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
+    from groundstation.mcap_io import scan
+    monkeypatch.chdir(tmp_path)                                    # Ctrl+S and Ctrl+R write into the cwd
+    window, _ = monitor(SimulatedConfig(scene="B"))
+    hub = window.hub
+    qtbot.waitUntil(lambda: window.frames_shown > 2 and hub.cells.count > 100
+                    and window.profile.curve.getData()[1] is not None, timeout=10000)
+    _focus(qtbot, window)
+    Ctrl = QtCore.Qt.KeyboardModifier.ControlModifier
+    K = QtCore.Qt.Key
+
+    # Space: the views freeze while data keeps arriving in the hub ...
+    qtbot.keyClick(window, K.Key_Space)
+    assert window.paused and window.pause_button.isChecked()
+    shown = window.frames_shown
+    image = window.camera.image_item.image.copy()
+    profile = window.profile.curve.getData()[1].copy()
+    dial = window.dial.text
+    cells, frames, redraws = hub.cells.count, hub.frames.put_count, window.redraws
+    qtbot.waitUntil(lambda: hub.cells.count > cells + 350 and hub.frames.put_count > frames + 10
+                    and window.redraws > redraws + 30, timeout=10000)
+    assert window.frames_shown == shown
+    assert np.array_equal(window.camera.image_item.image, image)
+    assert np.array_equal(window.profile.curve.getData()[1], profile)
+    assert window.dial.text == dial
+    # ... and Space again lets them move on
+    qtbot.keyClick(window, K.Key_Space)
+    assert not window.paused and not window.pause_button.isChecked()
+    qtbot.waitUntil(lambda: window.frames_shown > shown
+                    and not np.array_equal(window.camera.image_item.image, image)
+                    and not np.array_equal(window.profile.curve.getData()[1], profile), timeout=5000)
+
+    # Ctrl+S: a PNG of the window in the current directory
+    qtbot.keyClick(window, K.Key_S, Ctrl)
+    shots = list(tmp_path.glob("groundstation-*.png"))
+    assert len(shots) == 1, shots
+    assert shots[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shots[0].stat().st_size > 10_000
+    png = QtGui.QImage(str(shots[0]))
+    assert (png.width(), png.height()) == (window.width(), window.height())
+    assert window.statusBar().currentMessage() == f"saved {Path.cwd() / shots[0].name}"
+
+    # F, C, D toggle the fields overlay, colour by magnitude and dendrites, and back
+    qtbot.keyClick(window, K.Key_F)
+    qtbot.keyClick(window, K.Key_C)
+    qtbot.keyClick(window, K.Key_D)
+    assert window.fields.isChecked() and window.camera.show_fields and window.camera._field_lines.isVisible()
+    assert window.colour.isChecked() and window.camera.colour_by_magnitude
+    assert window.dendrites.isChecked() and window.profile.mode == "dendrites"
+    assert window.profile.plot.getAxis("left").labelText == "VS dendrites"
+    for key in (K.Key_F, K.Key_C, K.Key_D):
+        qtbot.keyClick(window, key)
+    assert not window.camera.show_fields and not window.camera._field_lines.isVisible()
+    assert not window.camera.colour_by_magnitude and window.profile.mode == "axon"
+
+    # Ctrl+R starts a recording in the current directory, Ctrl+R again stops it
+    qtbot.keyClick(window, K.Key_R, Ctrl)
+    assert window.recorder is not None and window.record_button.isChecked()
+    path = window.recorder.path
+    assert path.parent == Path.cwd() and path.suffix == ".mcap"
+    qtbot.waitUntil(lambda: window.recorder.records > 50 and "MB" in window.record_label.text(), timeout=5000)
+    qtbot.keyClick(window, K.Key_R, Ctrl)
+    assert window.recorder is None and not window.record_button.isChecked()
+    assert window.record_label.text() == f"saved {path.name}"
+    assert len([m for m in scan(path) if m.topic == "/serial/cells"]) > 50
+
+    # Ctrl+Q closes the window (and with it the redraw timer)
+    qtbot.keyClick(window, K.Key_Q, Ctrl)
+    assert not window.isVisible() and not window.timer.isActive()
+
+
+# --- stream settings -----------------------------------------------------------------------------------
+def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbot):
+    window, _ = monitor(SimulatedConfig(scene="B"))               # starts raw images, flow stride 4, 30 frames/s
+    seen: list = []                                                # everything the UDP links deliver, as received
+
+    def tap(link, message, t_rx):
+        if link == "udp":
+            seen.append((t_rx, message))
+
+    window.hub.recorders.append(tap)
+    qtbot.waitUntil(lambda: any(isinstance(m, Frame) for _, m in list(seen)), timeout=10000)
+    first = next(m for _, m in list(seen) if isinstance(m, Frame))
+    assert isinstance(first.image, ImageRaw) and first.flow.stride == 4
+
+    window.stream_fps.setValue(4.0)
+    window.image_mode.setCurrentText("jpeg")
+    window.flow_stride.setValue(8)
+    send = [b for b in window.controls.findChildren(QtWidgets.QPushButton) if b.text() == "Send to camera"]
+    assert len(send) == 1
+    start = len(seen)
+    qtbot.mouseClick(send[0], QtCore.Qt.MouseButton.LeftButton)
+    wanted = {"stream_fps": 4.0, "image": "jpeg", "flow_stride": 8}
+
+    def acked():                                                   # the daemon's answer to the set command
+        return any(isinstance(m, ControlAck) and m.cmd == icd.CMD_SET and m.ok
+                   and {k: m.settings.get(k) for k in wanted} == wanted for _, m in seen[start:])
+
+    qtbot.waitUntil(acked, timeout=5000)
+
+    def jpeg_frames():
+        return [(t, m) for t, m in seen[start:] if isinstance(m, Frame) and isinstance(m.image, ImageJpeg)]
+
+    qtbot.waitUntil(lambda: len(jpeg_frames()) >= 7, timeout=15000)
+    frames = jpeg_frames()
+    for _, f in frames:                                            # JPEG images, flow every 8th pixel
+        assert f.flow.stride == 8 and f.flow.values.shape == (2, 30, 30)
+    image = cv2.imdecode(np.frombuffer(frames[-1][1].image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert image is not None and image.shape == (240, 240)
+    # 4 frames/s: the frames arrive about 0.25 s apart (at the previous 30 frames/s, 0.033 s). The
+    # median gap is robust to a few frames bunched by a busy machine.
+    assert statistics.median(np.diff([t for t, _ in frames])) > 0.125
+    # the daemon's own once-a-second status says so too, and the window shows the JPEG frames
+    qtbot.waitUntil(lambda: window.hub.daemon_status is not None
+                    and window.hub.daemon_status.fields.get("stream_fps") == 4.0
+                    and window.hub.daemon_status.fields.get("image") == "jpeg", timeout=5000)
+    shown = window.frames_shown
+    qtbot.waitUntil(lambda: window.frames_shown > shown + 1, timeout=5000)
+    assert window.camera.image_item.image.shape == (240, 240)
+    window.hub.recorders.remove(tap)
+
+
+# --- a recorder failing inside the GUI ----------------------------------------------------------------
+class _Disk:
+    """A file that fills up like a disk after `fail_after` bytes (ENOSPC), or writes slowly (every
+    write call takes `delay_s`) while the event `slow` is set."""
+
+    def __init__(self, path, mode, fail_after=None, slow=None, delay_s=0.0):
+        self._f = open(path, mode)
+        self.fail_after, self.slow, self.delay_s = fail_after, slow, delay_s
+        self.written = 0
+
+    def write(self, data) -> int:
+        if self.slow is not None and self.slow.is_set():
+            time.sleep(self.delay_s)
+        if self.fail_after is not None and self.written + len(data) > self.fail_after:
+            room = self.fail_after - self.written
+            self._f.write(bytes(data[:room]))
+            self.written += room
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.written += len(data)
+        return self._f.write(data)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def fileno(self) -> int:
+        return self._f.fileno()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def test_a_disk_full_from_the_first_byte_refuses_the_recording_with_a_message(qtbot, tmp_path, monkeypatch):
+    import groundstation.recorder as recorder_module
+    real_recorder = recorder_module.Recorder
+
+    class FullDiskRecorder(real_recorder):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, opener=lambda path, mode: _Disk(path, mode, fail_after=0), **kwargs)
+
+    monkeypatch.setattr(recorder_module, "Recorder", FullDiskRecorder)
+    settings = QtCore.QSettings(str(tmp_path / "full.ini"), QtCore.QSettings.Format.IniFormat)
+    window = MonitorWindow(DataHub(), None, settings)
+    qtbot.addWidget(window)
+    window.show()
+    window.set_recording(True, tmp_path / "never.mcap")
+    assert window.recorder is None and not window.record_button.isChecked()
+    assert window.statusBar().currentMessage() == f"cannot record to {tmp_path / 'never.mcap'}: No space left on device"
+    window.close()
+
+
+def test_a_failing_recording_stops_with_a_message_and_the_monitor_runs_on(monitor, qtbot, tmp_path, monkeypatch):
+    import groundstation.recorder as recorder_module
+    real_recorder = recorder_module.Recorder
+    disks: list[_Disk] = []
+
+    def recorder_on(**disk):
+        """The GUI's next Recorder writes through a _Disk (the window imports Recorder at call time)."""
+        def opener(path, mode):
+            disks.append(_Disk(path, mode, **disk))
+            return disks[-1]
+
+        class DiskRecorder(real_recorder):
+            def __init__(self, *args, **kwargs):
+                super().__init__(*args, opener=opener, **kwargs)
+
+        monkeypatch.setattr(recorder_module, "Recorder", DiskRecorder)
+
+    window, _ = monitor(SimulatedConfig(scene="B"))
+    qtbot.waitUntil(lambda: window.frames_shown > 2 and window.hub.cells.count > 100, timeout=10000)
+
+    # 1. the disk fills up after 1 MB (about a second of recording): one sentence in the status bar,
+    # the record button pops out, the monitor keeps redrawing
+    recorder_on(fail_after=1_000_000)
+    path = tmp_path / "full.mcap"
+    window.set_recording(True, path)
+    window.record_button.setChecked(True)
+    assert window.recorder is not None
+    qtbot.waitUntil(lambda: window.recorder is None, timeout=15000)
+    message = f"recording stopped: cannot write {path}: No space left on device"
+    assert window.statusBar().currentMessage() == message
+    assert not window.record_button.isChecked() and window.record_label.text() == message
+    assert disks[-1].written == 1_000_000                          # it failed part-way, not at the start
+    shown, redraws = window.frames_shown, window.redraws
+    qtbot.waitUntil(lambda: window.frames_shown > shown + 3 and window.redraws > redraws + 30, timeout=5000)
+    assert window.isVisible()
+
+    # 2. a disk too slow for the stream, with a small queue: messages are dropped and the record
+    # label counts them
+    monkeypatch.setattr(recorder_module, "QUEUE_CAPACITY", 8)
+    slow = threading.Event()
+    slow.set()
+    recorder_on(slow=slow, delay_s=0.2)
+    window.set_recording(True, tmp_path / "slow.mcap")
+    window.record_button.setChecked(True)
+
+    def drops_shown() -> int:
+        m = re.search(r"drops (\d+)", window.record_label.text())
+        return int(m.group(1)) if m else 0
+
+    qtbot.waitUntil(lambda: drops_shown() > 0, timeout=10000)
+    assert window.recorder.dropped >= drops_shown() and window.recorder.running
+    slow.clear()                                                   # the disk catches up: a clean stop
+    window.record_button.setChecked(False)
+    assert window.recorder is None and window.record_label.text() == "saved slow.mcap"

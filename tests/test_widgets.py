@@ -1,16 +1,18 @@
 """The monitor's display widgets, offscreen: they build, take data through show(), draw what the data
 says (arrow count and direction, marker position, gaps, row colours) and render non-blank.
-Assertions are on content, never on exact pixels (../shared/NOTES.md)."""
+Assertions are on content (colours present or absent, as a user would judge them), never on a
+byte-exact screenshot: font rendering differs between machines."""
 
 import math
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from PySide6 import QtCore, QtGui
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from groundstation.widgets import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts, crossing_to_index
-from sensor_core.geometry import IMAGE_SIZE, N_VS, VS_CENTRES_DEG, circle_mask
+from sensor_core.geometry import IMAGE_SIZE, N_VS, VS_CENTRES_DEG
+from support import colour_name
 
 
 def _make(qtbot, cls, w=None, h=None, **kwargs):
@@ -30,16 +32,28 @@ def _colours(widget) -> np.ndarray:
     return np.frombuffer(image.constBits(), np.uint8, count=h * bpl).reshape(h, bpl)[:, :3 * w].reshape(h, w, 3).copy()
 
 
+def _colour_count(pixels: np.ndarray, rgb, tol=60) -> int:
+    """Pixels within `tol` (sum of |dR| + |dG| + |dB|) of a colour."""
+    return int((np.abs(pixels.astype(int) - np.array(rgb[:3])).sum(axis=2) < tol).sum())
+
+
 def _uniform_flow(h=60, w=60, right=1.0, down=0.0):
     flow = np.zeros((2, h, w), np.float32)
     flow[0], flow[1] = right, down
     return flow
 
 
-def _expected_samples(h, w, stride, n):
-    inside = circle_mask()
-    return sum(1 for i in range(0, h, n) for j in range(0, w, n)
-               if i * stride < IMAGE_SIZE and j * stride < IMAGE_SIZE and inside[i * stride, j * stride])
+# Flow samples inside the image circle, counted by hand once (not with the widget's rule): sample
+# (i, j) sits on pixel (row i*stride, col j*stride), and pixel (r, c) is inside the circle (centre
+# 119.5, radius 120 px) iff (2r - 239)^2 + (2c - 239)^2 <= 240^2 = 57600, in integers (never equal:
+# a sum of two odd squares is 2 mod 8, 57600 is 0 mod 8). Counting the (i, j) that pass, row by row:
+#   60x60 flow, stride 4, every sample:    2,827 (rows of 5, 17, 22, 27, ... 60 ... 25, 21, 15);
+#                                          cross-check: circle area pi*120^2 / 16 px per sample = 2,827.4
+#   60x60 flow, stride 4, every 2nd:         707 (rows 3, 11, 15, 19, ... 30 ... 17, 15, 11); area / 64 = 706.9
+#   60x60 flow, stride 4, every 3rd:         311 (rows 1, 9, 13, 15, ... 20 ... 16, 15, 11, 9); area / 144 = 314.2
+#   30x30 flow, stride 8, every sample:      707 (the same pixels as every 2nd sample at stride 4)
+SAMPLES_60_STRIDE4 = {1: 2827, 2: 707, 3: 311}
+SAMPLES_30_STRIDE8 = 707
 
 
 def _arrow_points(cam: CameraView):
@@ -52,8 +66,7 @@ def _arrow_points(cam: CameraView):
 def test_camera_draws_three_segments_per_sample_inside_the_circle(qtbot, arrow_stride):
     cam = _make(qtbot, CameraView, 400, 420, arrow_stride=arrow_stride)
     cam.show(None, _uniform_flow(), 4)
-    expected = _expected_samples(60, 60, 4, arrow_stride)
-    assert 0 < expected < (60 // arrow_stride + 1) ** 2
+    expected = SAMPLES_60_STRIDE4[arrow_stride]
     assert cam.arrow_count == 3 * expected
     x, _ = _arrow_points(cam)
     assert len(x) == expected
@@ -92,9 +105,11 @@ def test_camera_arrow_positions_and_scales(qtbot):
     cam.show(None, flow, 4)
     x, y = _arrow_points(cam)
     assert np.isfinite(x).all() and np.isfinite(y).all()
-    kept = sum(1 for i in range(0, 60, 2) for j in range(0, 60, 2)
-               if circle_mask()[4 * i, 4 * j] and not (10 <= i < 20 or 30 <= i < 50))
-    assert cam.arrow_count == 3 * kept
+    # of the 707 samples of every 2nd row and column inside the circle, flow rows 0-9 and 20-29 and
+    # 50-59 stay (NaN rows 10-19, zero rows 30-39, tiny rows 40-49 go): sample rows 0, 2, 4, 6, 8
+    # hold 3 + 11 + 15 + 19 + 21 = 69, rows 20-28 hold 29 + 29 + 29 + 29 + 30 = 146, rows 50-58 hold
+    # 23 + 21 + 17 + 15 + 11 = 87: 302 arrows
+    assert cam.arrow_count == 3 * 302
     cam.show(None, None, 4)
     assert cam.arrow_count == 0 and len(cam.arrow_curves()[0].getData()[0]) == 0
     cam.show(None, np.zeros((2, 60, 60)), 4)                              # all still: nothing, no error
@@ -106,7 +121,7 @@ def test_camera_accepts_opencv_layout_and_other_strides(qtbot):
     flow = np.zeros((30, 30, 2), np.float32)
     flow[..., 1] = -1.0                                                    # upward
     cam.show(None, flow, 8)
-    assert cam.arrow_count == 3 * _expected_samples(30, 30, 8, 1)
+    assert cam.arrow_count == 3 * SAMPLES_30_STRIDE8
     x, y = _arrow_points(cam)
     assert np.all(y[:, 1] < y[:, 0])
 
@@ -178,8 +193,22 @@ def test_profile_marker_at_the_crossing_and_hidden_without_one(qtbot):
     prof.show(axon, dendrites, math.nan, math.nan, math.nan, "no crossing")
     assert math.isnan(prof.marker_x) and not prof.marker.isVisible()
     assert prof.text.toPlainText() == "no estimate: no crossing"
+    drawn = _colours(prof)
+    assert _colour_count(drawn, ProfilePlot.CURVE_COLOUR) > 0 and _colour_count(drawn, ProfilePlot.HS_COLOUR) > 0
+    prof.show(axon, dendrites, 0.0, 0.0, 55.0)
+    assert _colour_count(_colours(prof), ProfilePlot.MARKER_COLOUR) > 0
     prof.show(np.full(N_VS, np.nan), np.full(13, np.nan), math.nan, math.nan, math.nan)   # no data at all
-    prof.grab()
+    # what a user sees: "no estimate", no marker, and nothing in the data colours: no profile line or
+    # points, no HS bars, no marker, i.e. nothing that looks like a value
+    assert prof.text.toPlainText() == "no estimate" and prof.text.isVisible()
+    assert math.isnan(prof.marker_x) and not prof.marker.isVisible()
+    x, _ = prof.curve.getData()
+    assert x is None or len(x) == 0
+    empty = _colours(prof)
+    assert _colour_count(empty, (230, 230, 230), tol=30) > 0                 # the text is painted
+    for colour in (ProfilePlot.CURVE_COLOUR, ProfilePlot.MARKER_COLOUR, ProfilePlot.HS_COLOUR):
+        assert _colour_count(empty, colour) == 0, colour
+    assert empty.std() > 0                                                 # the axes are still drawn
     prof.show(axon, dendrites, math.nan, math.nan, math.nan, "no crossing")
     prof.mode = "dendrites"
     assert np.allclose(prof.curve.getData()[1], dendrites[:N_VS])
@@ -297,28 +326,103 @@ def _snap(name, age=0.01, loss=0.0, crc=0, malformed=0, connected=True, status="
                            status=status)
 
 
+class _Clock:
+    def __init__(self, t=100.0):
+        self.t = t
+
+    def __call__(self):
+        return self.t
+
+
+def _row_colours(panel: LinkPanel) -> list[str]:
+    """The colour a user sees on each row, from the rendered pixels: the most common colour inside
+    every cell of the row (the text covers a minority of a cell), and all cells must agree."""
+    QtWidgets.QApplication.processEvents()
+    pixels = _colours(panel.viewport())
+    seen = []
+    for r in range(panel.rowCount()):
+        cells = set()
+        for c in range(panel.columnCount()):
+            rect = panel.visualItemRect(panel.item(r, c)).adjusted(1, 1, -1, -1)
+            block = pixels[rect.top():rect.bottom() + 1, rect.left():rect.right() + 1].reshape(-1, 3)
+            assert len(block) > 50, (r, c, rect)
+            values, counts = np.unique(block, axis=0, return_counts=True)
+            cells.add(colour_name(values[counts.argmax()]))
+        assert len(cells) == 1, (r, cells)                                 # the whole row, one colour
+        seen.append(cells.pop())
+    return seen
+
+
+def test_colour_name_classifies_plain_colours():
+    assert colour_name((0, 200, 0)) == "green" and colour_name((255, 0, 0)) == "red"
+    assert colour_name((255, 190, 0)) == "amber" and colour_name((255, 255, 255)) == "other"
+    assert colour_name((0, 0, 255)) == "other" and colour_name((128, 128, 128)) == "other"
+
+
 def test_link_panel_colours_rows_by_health(qtbot):
     panel = _make(qtbot, LinkPanel, 640, 160, warn_hold_s=0.0)
     assert panel.row_state("serial") == "bad"                               # before the first update
     panel.show([_snap("serial", status="open /dev/ttyACM0"), _snap("udp", age=2.5), _snap("can", loss=3.0),
                 _snap("never", age=math.inf)])
     assert panel.rowCount() == 4
-    assert panel.row_state("serial") == "ok"
-    assert panel.row_state("udp") == "bad"                                  # stale
-    assert panel.row_state("can") == "bad"                                  # lossy
-    assert panel.row_state("never") == "bad"
+    assert [panel.row_state(n) for n in ("serial", "udp", "can", "never")] == ["ok", "bad", "bad", "bad"]
+    assert _row_colours(panel) == ["green", "red", "red", "red"]            # fine, stale, lossy, never seen
     assert panel.item(0, 0).toolTip() == "open /dev/ttyACM0"
     assert panel.item(0, 3).text() == "40.0" and panel.item(3, 7).text() == "never"
-    assert panel.item(0, 0).background().color() != panel.item(1, 0).background().color()
+    assert panel.item(1, 7).text() == "2.5 s" and panel.item(2, 4).text() == "3.00"
     panel.show([_snap("serial", crc=2), _snap("udp"), _snap("can"), _snap("never", age=0.2)])
     assert panel.row_state("serial") == "warn"                              # errors grew
-    assert [panel.row_state(n) for n in ("udp", "can", "never")] == ["ok", "ok", "ok"]
+    assert _row_colours(panel) == ["amber", "green", "green", "green"]      # ... and the others recovered
     panel.show([_snap("serial", crc=2), _snap("udp"), _snap("can"), _snap("never", connected=False)])
+    assert _row_colours(panel) == ["green", "green", "green", "red"]        # no growth, hold 0; disconnected
     assert panel.row_state("serial") == "ok" and panel.row_state("never") == "bad"
     panel.show([_snap("serial", malformed=1, crc=2)])                      # the set of links changed
     assert panel.rowCount() == 1 and panel.row_state("serial") == "warn"
+    assert _row_colours(panel) == ["amber"]                                # malformed counts as an error too
     assert panel.row_state("udp") == "bad"                                  # no longer shown: never seen
-    assert _colours(panel).std() > 0
+    panel.show([_snap("serial", malformed=2, loss=5.0)])                   # errors grew, but lossy: red wins
+    assert _row_colours(panel) == ["red"]
+
+
+def test_link_panel_boundaries_match_the_readme(qtbot):
+    # README: "red when the link is stale (> 1 s) or lossy (> 1 %)": exactly 1 s and exactly 1 %
+    # are still green, anything above is red
+    panel = _make(qtbot, LinkPanel, 640, 200)
+    panel.show([_snap("loss 1.000", loss=1.0), _snap("loss 1.001", loss=1.001),
+                _snap("age 1.000", age=1.0), _snap("age 1.001", age=1.001), _snap("age 0.999", age=0.999)])
+    assert _row_colours(panel) == ["green", "red", "green", "red", "green"]
+    assert [panel.row_state(s) for s in ("loss 1.000", "loss 1.001", "age 1.000", "age 1.001")] == \
+        ["ok", "bad", "ok", "bad"]
+    assert panel.item(0, 4).text() == "1.00" and panel.item(2, 7).text() == "1.0 s"
+    assert panel.item(4, 7).text() == "999 ms"
+
+
+def test_link_panel_amber_is_held_2_s_by_default_then_expires(qtbot):
+    # README: "amber when errors grew in the last 2 s"
+    clock = _Clock(100.0)
+    panel = _make(qtbot, LinkPanel, 640, 120, clock=clock)
+    assert panel.warn_hold_s == 2.0                                         # the default
+    panel.show([_snap("serial", crc=0), _snap("can")])
+    assert _row_colours(panel) == ["green", "green"]
+    clock.t = 100.5
+    panel.show([_snap("serial", crc=3), _snap("can")])                     # CRC errors grew at t = 100.5
+    assert _row_colours(panel) == ["amber", "green"]
+    for t in (101.0, 102.0, 102.49):                                       # no further growth: still amber
+        clock.t = t
+        panel.show([_snap("serial", crc=3), _snap("can")])
+        assert _row_colours(panel) == ["amber", "green"], t
+    clock.t = 102.5                                                        # 2 s after the growth: over
+    panel.show([_snap("serial", crc=3), _snap("can")])
+    assert _row_colours(panel) == ["green", "green"] and panel.row_state("serial") == "ok"
+    clock.t = 110.0
+    panel.show([_snap("serial", crc=3, malformed=1), _snap("can")])        # grows again: amber again
+    assert _row_colours(panel) == ["amber", "green"]
+    clock.t = 111.9
+    panel.show([_snap("serial", crc=3, malformed=1), _snap("can")])
+    assert panel.row_state("serial") == "warn"
+    clock.t = 112.1
+    panel.show([_snap("serial", crc=3, malformed=1), _snap("can")])
+    assert _row_colours(panel) == ["green", "green"]
 
 
 def test_link_panel_holds_the_warning_for_a_while(qtbot):
