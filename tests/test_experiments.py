@@ -124,7 +124,7 @@ def test_results_are_the_same_inline_in_a_process_pool_and_from_the_cache(tmp_pa
 
 
 def test_a_dask_local_cluster_runs_the_same_tasks():
-    distributed = pytest.importorskip("distributed")
+    import distributed          # the test extra installs it: a missing one fails here, loudly
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
         remote, stats = run_tasks(TINY, client.get_executor(), Cache(None), progress=False)
@@ -134,7 +134,7 @@ def test_a_dask_local_cluster_runs_the_same_tasks():
 
 
 def test_the_command_line_runs_on_a_dask_scheduler_by_address(monkeypatch, capsys):
-    distributed = pytest.importorskip("distributed")
+    import distributed          # the test extra installs it: a missing one fails here, loudly
     monkeypatch.setattr(rate, "sweep", lambda quick: {"scenes": ["A"], "rates": [30.0, 300.0], "seeds": [0]})
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
@@ -187,21 +187,76 @@ def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweep
     assert dim["valid_fraction"] > 0.9 and dim["median_shift_deg"] < 3.0    # log + high-pass: light-proof
 
 
+def one_line(err: str) -> str:
+    """The single line a bad invocation printed on stderr (README: one sentence)."""
+    assert err.endswith("\n") and err.count("\n") == 1, err
+    return err.rstrip("\n")
+
+
 def test_bad_options_end_with_one_sentence(tmp_path, capsys):
     assert main(["rate", "--quick", "--jobs", "0"]) == 2
-    assert "--jobs" in capsys.readouterr().err
+    assert one_line(capsys.readouterr().err) == "experiments: --jobs must be at least 1"
     blocker = tmp_path / "file"
     blocker.write_text("")
     assert main(["rate", "--quick", "--out", str(blocker / "sub"), "--no-cache"]) == 2
-    assert "cannot write" in capsys.readouterr().err
+    assert one_line(capsys.readouterr().err).startswith(
+        f"experiments: cannot write to the output directory {blocker / 'sub'}: ")
     assert main(["rate", "--quick", "--scheduler", "tcp://127.0.0.1:9", "--no-cache"]) == 2
-    assert "dask scheduler" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
+    assert one_line(capsys.readouterr().err).startswith(
+        "experiments: cannot reach the dask scheduler at tcp://127.0.0.1:9: ")
+    with pytest.raises(SystemExit) as exit_info:          # argparse: an unknown experiment
         main(["no-such-experiment"])
+    assert exit_info.value.code == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "Traceback" not in captured.err
+    # argparse prints its usage block first; the sentence is the last line
+    assert captured.err.splitlines()[-1] == (
+        "python -m sensor_core.experiments: error: argument experiment: invalid choice: 'no-such-experiment' "
+        "(choose from 'velocity-tuning', 'receptive-fields', 'axis', 'rate', 'all')")
+
+
+# the smallest parameters that still exercise each kind of task (SPEC/README: what each measures)
+SMALLEST = {
+    # 1 s of rotation at 60 deg/s about the equatorial axis at azimuth 30 deg
+    "trial": dict(scene="A", axis=30.0, rate=60.0, seed=0),
+    # 0.3 s of a 24 deg grating drifting downward at the optimum
+    "grating": dict(wavelength=24.0, tf=7.3, duration=0.3),
+    # one downward sweep of VS3's column (1.8 s of sensor time), 6x6 bins
+    "rf_sweep": dict(orientation="v", line=-46.25, direction=-1, bins=6),
+    "scene_contrast": dict(scene="A", seed=0),
+    # 1.5 s: the light drops to a quarter at 1 s; "after" is then the last 0.5 s
+    "illumination": dict(scene="A", axis=-20.0, rate=60.0, change="dim x0.25", duration=1.5),
+}
 
 
 def test_every_task_kind_a_plan_uses_runs(tiny_sweeps):
     kinds = {t.kind for m in EXPERIMENTS.values() for t in m.plan(True)}
-    assert kinds == {"trial", "grating", "rf_sweep", "scene_contrast", "illumination"}
-    contrast = run_task(Task.make("scene_contrast", scene="A", seed=0))
-    assert 0 < contrast["C_MAD"] < 0.5 and 0 < contrast["C_RAPS"] < contrast["std"]
+    assert kinds == {"trial", "grating", "rf_sweep", "scene_contrast", "illumination"} == set(SMALLEST)
+    results = {kind: run_task(Task.make(kind, **params)) for kind, params in SMALLEST.items()}
+
+    trial = results["trial"]
+    assert trial["valid_fraction"] > 0.8
+    assert abs(trial["axis_deg"] - 30.0) < 5.0                  # the estimate finds the axis
+    assert trial["slope"] > 0 and trial["rate_dps"] > 0        # positive rate: the profile rises
+
+    g = results["grating"]
+    assert g["vs7"] > 0 and g["vs_mean"] > 0                     # downward drift: VS cells excited
+    assert g["velocity_dps"] == pytest.approx(7.3 * 24.0)
+
+    rf = results["rf_sweep"]
+    frames = sum(n for _, n, _, _ in rf["cells"])
+    assert rf["bins"] == 6 and frames == round(180 / 120 * 350)   # 525 frames, all in the front half
+    vs = np.sum([dend for _, _, dend, _ in rf["cells"]], axis=0)[:10]
+    assert vs[2] > 0 and vs[2] == vs.max()                      # VS3, whose column it swept, most
+
+    c = results["scene_contrast"]
+    assert 0 < c["C_MAD"] < 0.5 and 0 < c["C_RAPS"] < c["std"]
+    assert all(math.isfinite(v) for v in c.values())
+
+    light = results["illumination"]
+    assert light["before"]["valid_fraction"] > 0.8 and abs(light["before"]["axis_deg"] + 20.0) < 5.0
+    assert light["after"]["valid_fraction"] > 0.8 and abs(light["after"]["axis_deg"] + 20.0) < 5.0
+    # the automatic gain answers the dimming: the 1-s low-pass of the mean pixel falls by
+    # 0.75 (1 - exp(-t)) of the target, and the gain grows by 0.25/s times that relative error:
+    # 0.25 * 0.75 * (0.5 - (1 - exp(-0.5))) = +2.0 % in 0.5 s
+    assert light["gain_end"] / light["gain_before"] == pytest.approx(1.020, abs=0.008)

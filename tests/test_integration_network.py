@@ -1,3 +1,4 @@
+import importlib.resources
 import json
 
 import numpy as np
@@ -50,10 +51,58 @@ def test_coupling_model_shape_matches_the_paper():
     np.testing.assert_allclose(chain_coupling(0.0, 0.0), np.eye(N_VS))
 
 
+def compartment_chain(g_leak: float, g_gap: float, g_inh: float) -> np.ndarray:
+    """W of the README's model, built here from its description (not from sensor_core.network).
+
+    Ten isopotential axon compartments V_1..V_10, each with a leak g_leak and fed by its dendrite as a
+    current g_leak d_k; gap junctions g_gap (V_k - V_j) to each neighbour j = k +- 1 (an open chain: VS1
+    and VS10 have one neighbour each); VS1 and VS10 inhibit each other by a graded synapse, a current
+    g_inh V_partner. Kirchhoff at steady state: sum of currents out = current in, i.e. A V = g_leak d."""
+    n = 10
+    rows = []
+    for k in range(n):
+        row = [0.0] * n
+        row[k] = g_leak
+        for j in (k - 1, k + 1):
+            if 0 <= j < n:
+                row[k] += g_gap
+                row[j] -= g_gap
+        rows.append(row)
+    rows[0][n - 1] += g_inh
+    rows[n - 1][0] += g_inh
+    return g_leak * np.linalg.inv(np.array(rows))
+
+
+def shipped_coupling_file() -> dict:
+    return json.loads((importlib.resources.files("resources") / "coupling.json").read_text())
+
+
 def test_shipped_coupling_is_the_documented_model():
-    doc = json.loads((__import__("importlib").resources.files("resources") / "coupling.json").read_text())
+    doc = shipped_coupling_file()
     m = doc["model"]
-    np.testing.assert_allclose(load_coupling(), chain_coupling(m["g_gap"], m["g_inh"], m["g_leak"]), atol=1e-6)
+    assert (m["g_leak"], m["g_gap"], m["g_inh"]) == (1.0, 0.5, 0.25)          # README: what we ship
+    shipped = np.array(doc["matrix"])
+    np.testing.assert_allclose(shipped, compartment_chain(1.0, 0.5, 0.25), atol=1e-6)  # the file: 6 decimals
+    np.testing.assert_array_equal(load_coupling(), shipped)                  # and what the pipeline loads
+
+
+def test_shipped_coupling_has_the_readme_values():
+    # README "VS network": self 0.58, neighbours 0.155, then 0.04, 0.01, and -0.14 between VS1 and
+    # VS10, to the printed precision. These are the cells away from the ends of the chain (VS3..VS8),
+    # where every cell has two neighbours on each side; the end cells VS1 and VS10 have one
+    # neighbour, so self 0.76 and neighbour 0.20 there.
+    w = load_coupling()
+    for k in range(2, 8):
+        assert round(w[k, k], 2) == 0.58, (k, w[k, k])
+    for k in range(2, 7):
+        assert round(w[k, k + 1], 3) == round(w[k + 1, k], 3) == 0.155, (k, w[k, k + 1])
+    for k in range(1, 7):
+        assert round(w[k, k + 2], 2) == 0.04, (k, w[k, k + 2])
+    for k in range(0, 7):
+        assert round(w[k, k + 3], 2) == 0.01, (k, w[k, k + 3])
+    assert round(w[0, 9], 2) == round(w[9, 0], 2) == -0.14
+    assert round(w[0, 0], 2) == round(w[9, 9], 2) == 0.76
+    assert round(w[0, 1], 2) == round(w[9, 8], 2) == 0.20
 
 
 @pytest.mark.parametrize("content,message", [

@@ -1,5 +1,7 @@
 """Physics of the simulated sensor: signs, the zero-crossing, the velocity optimum, and what the
-pre-processing suppresses. Each test drives the real renderer, camera model and pipeline."""
+pre-processing suppresses. Each test drives the real pipeline, most of them through the real
+renderer and camera model; the velocity optimum is also measured on frames built in this file and
+compared with the filter theory written out here."""
 
 import math
 
@@ -8,10 +10,8 @@ import pytest
 
 from sensor_core import Pipeline, PipelineConfig
 from sensor_core.config import FPS
-from sensor_core.emd import optimal_temporal_frequency
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_VALID
 from sensor_core.experiments.tasks import grating
-from sensor_core.experiments.velocity import log_peak
 from sensor_core.geometry import rotation_matrix
 from sensor_core.simulator import ConstantRotation, SimulatedSensor, illumination_step
 from sensor_core.trials import renderer_for, run_trial
@@ -68,22 +68,102 @@ def test_profile_crosses_zero_at_the_true_axis():
     assert np.sqrt(np.mean(errors ** 2)) < 3.5, errors
 
 
-def grating_response(wavelength_deg, tf_hz, seconds=0.6):
-    """VS7's mean response to a grating drifting downward at tf_hz (the paper's arena, 4.1)."""
-    return grating(wavelength_deg, tf_hz, seed=3, duration=seconds)["vs7"]
+# ------------------------------------------------------------------ velocity tuning (paper 4.1)
+# Theory, written out here from the documented filters rather than taken from sensor_core.emd: an
+# EMD with a first-order high-pass in its input lines responds to a sine grating of temporal
+# frequency f in proportion to (-Im H_lp) |H_hp|^2.
+
+TAU_LP_S, TAU_HP_S, DT_S = 0.045, 0.033, 1 / 350
 
 
-@pytest.mark.parametrize("wavelength", [12.0, 24.0, 48.0])
-def test_velocity_optimum_is_at_a_temporal_frequency_of_7_3_hz(wavelength):
-    tfs = np.geomspace(2.0, 25.0, 11)
-    resp = np.array([grating_response(wavelength, f) for f in tfs])
+def continuous_optimum_hz(tau_lp: float, tau_hp: float) -> float:
+    """Maximum of w tau_lp / (1 + w^2 tau_lp^2) * w^2 tau_hp^2 / (1 + w^2 tau_hp^2), in closed form:
+    d/dw log R = 0 gives, with x = w^2, 3 + x (tau_lp^2 + tau_hp^2) - x^2 tau_lp^2 tau_hp^2 = 0."""
+    s, p = tau_lp ** 2 + tau_hp ** 2, tau_lp ** 2 * tau_hp ** 2
+    x = (s + math.sqrt(s * s + 12 * p)) / (2 * p)
+    return math.sqrt(x) / (2 * math.pi)
+
+
+def discrete_response(f_hz, tau_lp: float = TAU_LP_S, tau_hp: float = TAU_HP_S, dt: float = DT_S):
+    """(-Im H_lp) |H_hp|^2 of LP_n = LP_(n-1) + a (x_n - LP_(n-1)) and y_n = x_n - LP_n(x), with the
+    exact pole a = 1 - exp(-dt / tau), at z = exp(i 2 pi f dt)."""
+    z_inv = np.exp(-2j * np.pi * np.asarray(f_hz, float) * dt)
+    a_lp, a_hp = 1 - math.exp(-dt / tau_lp), 1 - math.exp(-dt / tau_hp)
+    h_lp = a_lp / (1 - (1 - a_lp) * z_inv)
+    h_hp = 1 - a_hp / (1 - (1 - a_hp) * z_inv)
+    return -h_lp.imag * np.abs(h_hp) ** 2
+
+
+def discrete_optimum_hz() -> float:
+    f = np.arange(1.0, 30.0, 1e-4)                  # 0.1 mHz grid
+    return float(f[np.argmax(discrete_response(f))])
+
+
+def test_the_theory_gives_the_notes_optima():
+    assert continuous_optimum_hz(TAU_LP_S, TAU_HP_S) == pytest.approx(7.24, abs=0.005)   # continuous time
+    assert discrete_optimum_hz() == pytest.approx(7.23, abs=0.005)                        # 350 frames/s
+
+
+def log_parabola_peak(f_hz, response, points: int = 5) -> float:
+    """Peak of a parabola in log frequency through the `points` samples around the largest one."""
+    k = int(np.argmax(response))
+    half = points // 2
+    assert half <= k < len(f_hz) - half, ("the largest response is at the edge of the sweep", response)
+    sel = slice(k - half, k + half + 1)
+    a, b, _ = np.polyfit(np.log(f_hz[sel]), response[sel], 2)
+    assert a < 0
+    return math.exp(-b / (2 * a))
+
+
+def image_grating_response(wavelength_px: float, tf_hz: float, seconds: float = 0.6, contrast: float = 0.3):
+    """Mean VS1..VS10 response, and the largest |HSN|, |HSE|, |HSS|, to horizontal stripes drifting
+    down the image.
+
+    The frames are built here as pixel values, 127.5 (1 + c sin(2 pi (row - v t) / wavelength)) rounded,
+    moving down (+row) at v = tf * wavelength px/s, and fed straight to the pipeline (no renderer,
+    no camera model); the second half of the run is averaged (the filters settle in the first)."""
+    pipe = Pipeline()
+    rows = np.arange(240.0)
+    speed = tf_hz * wavelength_px
+    n = int(round(seconds * 350))
+    vs, hs = [], []
+    for k in range(n):
+        column = np.rint(127.5 * (1 + contrast * np.sin(2 * np.pi * (rows - speed * k / 350) / wavelength_px)))
+        frame = np.ascontiguousarray(np.broadcast_to(column.astype(np.uint8)[:, None], (240, 240)))
+        r = pipe.step(frame)
+        if k >= n // 2:
+            vs.append(r.dendrites[:10].mean())
+            hs.append(np.abs(r.dendrites[10:]).max())
+    return float(np.mean(vs)), float(np.max(hs))
+
+
+TFS_HZ = np.geomspace(3.0, 16.0, 15)
+
+
+@pytest.mark.parametrize("wavelength_px", [16.0, 31.0, 62.0])     # 12, 24, 48 deg at the 0.77 deg pixels
+def test_velocity_optimum_is_at_a_temporal_frequency_of_7_3_hz(wavelength_px):
+    measured = [image_grating_response(wavelength_px, f) for f in TFS_HZ]
+    resp = np.array([vs for vs, _ in measured])
     assert np.all(resp > 0), resp                    # downward drift -> positive VS response
-    k = int(np.argmax(resp))
-    assert 0 < k < len(tfs) - 1, resp
-    f_peak = log_peak(tfs, resp)                     # parabola through the peak in log frequency
-    assert f_peak == pytest.approx(7.3, rel=0.10), (f_peak, resp)
-    # the discrete filters' theory agrees
-    assert optimal_temporal_frequency(FPS, 0.045, 0.033) == pytest.approx(f_peak, rel=0.10)
+    assert max(hs for _, hs in measured) < 1e-6 * resp.min()      # and no horizontal motion at all
+    f_peak = log_parabola_peak(TFS_HZ, resp)
+    assert f_peak == pytest.approx(7.3, rel=0.10), (f_peak, resp)  # the paper's optimum
+    # the theory's optimum 7.23 Hz; backward Euler (6.96 Hz), forward Euler (7.52 Hz) or the fixed-point
+    # coefficients (7.43 Hz) would be 2.8-4 % away
+    assert f_peak == pytest.approx(discrete_optimum_hz(), rel=0.015), f_peak
+    # and the whole tuning curve has the theory's shape (up to the contrast and spatial factors)
+    theory = discrete_response(TFS_HZ)
+    np.testing.assert_allclose(resp / resp.max(), theory / theory.max(), atol=0.02)
+
+
+def test_the_papers_arena_grating_has_the_same_optimum():
+    """The velocity experiment's own stimulus (stripes in elevation on the sphere, drifting down,
+    through the camera model) at 24 deg, on the five sweep frequencies around the optimum."""
+    tfs = TFS_HZ[5:10]                                             # 5.2 .. 9.9 Hz
+    resp = np.array([grating(24.0, f, seed=3, duration=0.6)["vs7"] for f in tfs])
+    assert np.all(resp > 0), resp
+    assert 0 < int(np.argmax(resp)) < len(tfs) - 1, resp
+    assert log_parabola_peak(tfs, resp) == pytest.approx(discrete_optimum_hz(), rel=0.015), resp
 
 
 def test_static_scene_gives_no_valid_estimate():

@@ -169,6 +169,82 @@ def test_fast_path_matches_reference_including_scene_frame():
         assert np.percentile(diff[MASK], 99.9) < 5e-3
 
 
+# An independent reference for a handful of pixels: the lens of SPEC 2 and the panorama layout of
+# the scenes module's docstring written out here, and a bilinear look-up by hand (no pixel_rays, no
+# cv2.remap, no prefiltered copy). The panorama is a sum of spherical harmonics, Re((d.e1 + i d.e2)^l)
+# for orthonormal e1, e2 (harmonic polynomials, so each term is a pure degree-l harmonic); a Gaussian
+# blur of sigma on the sphere scales a degree-l harmonic by exp(-l (l + 1) sigma^2 / 2), which is how
+# much the renderer's 0.35 deg prefilter may change each term.
+HARMONICS = [  # (amplitude, degree, e1, e2)
+    (0.20, 12, (0.6, 0.0, 0.8), (0.0, 1.0, 0.0)),
+    (0.15, 7, (0.0, 0.8, -0.6), (1.0, 0.0, 0.0)),
+    (0.10, 3, (0.0, 0.0, 1.0), (0.6, -0.8, 0.0)),
+]
+PREFILTER_SIGMA_RAD = np.deg2rad(0.35)
+LENS_PIXELS = [(119, 119), (120, 120), (150, 100), (200, 119), (60, 180), (90, 210), (200, 40), (10, 119),
+               (119, 3), (2, 119), (237, 119), (119, 238), (35, 35)]      # (col, row); the last five > 90 deg
+
+
+def harmonic_texture(d: np.ndarray, blur_sigma_rad: float = 0.0) -> np.ndarray:
+    value = 0.5
+    for amplitude, degree, e1, e2 in HARMONICS:
+        gain = np.exp(-degree * (degree + 1) * blur_sigma_rad ** 2 / 2)
+        value = value + gain * amplitude * np.real((d @ np.array(e1) + 1j * (d @ np.array(e2))) ** degree)
+    return value
+
+
+def spec_lens_ray(u: int, v: int) -> np.ndarray:
+    """SPEC 2: r = hypot(u - c, v - c) / 120, theta = r 92.5 deg, psi = atan2(v - c, u - c), c = 119.5."""
+    r = np.hypot(u - 119.5, v - 119.5) / 120
+    theta, psi = np.deg2rad(r * 92.5), np.arctan2(v - 119.5, u - 119.5)
+    return np.array([np.cos(theta), np.sin(theta) * np.cos(psi), -np.sin(theta) * np.sin(psi)])
+
+
+def bilinear_lookup(pano: np.ndarray, d: np.ndarray) -> float:
+    """Column x holds longitude -180 + 360 (x + 1/2) / W, row y latitude 90 - 180 (y + 1/2) / H."""
+    height, width = pano.shape
+    lon, lat = np.arctan2(d[1], d[0]), np.arcsin(d[2])
+    x = (lon + np.pi) / (2 * np.pi) * width - 0.5
+    y = (np.pi / 2 - lat) / np.pi * height - 0.5
+    x0, y0 = int(np.floor(x)), int(np.floor(y))
+    fx, fy = x - x0, y - y0
+    assert 0 <= y0 < height - 1                       # the chosen pixels keep away from the poles
+    p = lambda row, col: float(pano[row, col % width])    # noqa: E731  (longitude wraps)
+    return ((1 - fy) * ((1 - fx) * p(y0, x0) + fx * p(y0, x0 + 1))
+            + fy * ((1 - fx) * p(y0 + 1, x0) + fx * p(y0 + 1, x0 + 1)))
+
+
+def quaternion_rotation(w, x, y, z) -> np.ndarray:
+    w, x, y, z = np.array([w, x, y, z]) / np.linalg.norm([w, x, y, z])
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("orientation", [np.eye(3), quaternion_rotation(0.9, 0.2, -0.3, 0.25)],
+                         ids=["forward", "oblique"])
+def test_pixels_show_the_panorama_where_the_spec_lens_points(orientation):
+    lon = np.deg2rad(-180 + 360 * (np.arange(2 * H) + 0.5) / (2 * H))
+    lat = np.deg2rad(90 - 180 * (np.arange(H) + 0.5) / H)
+    d = np.stack([np.cos(lat)[:, None] * np.cos(lon), np.cos(lat)[:, None] * np.sin(lon),
+                  np.broadcast_to(np.sin(lat)[:, None], (H, 2 * H))], axis=-1)
+    pano = harmonic_texture(d).astype(np.float32)
+    image = FisheyeRenderer(Scene("harmonics", 0, "custom", pano)).render(orientation)
+    # the most the prefilter may change a value (plus 1e-4 for bilinear interpolation on 0.35 deg
+    # rows and float32)
+    prefilter_bound = sum(a * (1 - np.exp(-l * (l + 1) * PREFILTER_SIGMA_RAD ** 2 / 2)) for a, l, _, _ in HARMONICS)
+    assert 5e-4 < prefilter_bound < 1e-3                # 0.76e-3
+    looked_up = []
+    for u, v in LENS_PIXELS:
+        world = orientation @ spec_lens_ray(u, v)          # orientation: camera to world
+        looked_up.append(bilinear_lookup(pano, world))
+        assert abs(image[v, u] - looked_up[-1]) <= prefilter_bound + 1e-4, (u, v)
+        # with the prefilter's attenuation of each harmonic the analytic value is closer still
+        assert abs(image[v, u] - harmonic_texture(world, PREFILTER_SIGMA_RAD)) <= 2e-4, (u, v)
+    assert np.ptp(looked_up) > 0.3                      # the pixels sample real structure
+    assert image[34, 34] == 0.0 and image[0, 0] == 0.0  # r = 1.007 and 1.41: outside the image circle
+
+
 def test_prefilter_removes_texture_finer_than_the_pixels():
     # 0.6 deg stripes (finer than the 0.77 deg pixels) would alias into coarse moire patterns;
     # prefiltered they render as near-uniform grey, while 12 deg stripes keep their contrast.

@@ -100,8 +100,12 @@ def test_scene_validates_its_panorama():
     with pytest.raises(ValueError):
         Scene("bad", 0, "custom", np.zeros((8, 8), np.float32))
     source = np.zeros((8, 16), np.float32)
-    Scene("copy", 0, "custom", source)
-    source[0, 0] = 1.0                                  # the caller's array stays theirs
+    scene = Scene("copy", 0, "custom", source)
+    source[0, 0] = 1.0                                  # the caller's array stays theirs ...
+    assert source.flags.writeable
+    assert scene.panorama[0, 0] == 0.0 and np.all(scene.panorama == 0.0)   # ... and the scene keeps its own
+    assert not np.shares_memory(scene.panorama, source)
+    assert not scene.panorama.flags.writeable
 
 
 # ---------------------------------------------------------------------------------- statistics
