@@ -2,7 +2,7 @@
 
 Link workers push into it from their own threads (cheap: one ring-buffer write per 350 Hz
 record, one mailbox swap per UDP frame); the GUI's redraw timer pulls the newest data at 30-60 Hz.
-There is never one Qt signal per record (../shared/NOTES.md).
+There is never one Qt signal per record: PySide's queued signals are slow at such rates.
 """
 
 from __future__ import annotations

@@ -11,7 +11,8 @@ Rounding and guard bits, as emulated by the fixed-point kernels:
 - Filter coefficients: alpha is held in units of 1/128 (7 fraction bits), rounded to nearest.
 - Filter states carry STATE_GUARD_BITS extra fraction bits (Q10.15, 26 bits, two 16-bit SDRAM
   words). Without them alpha*(x - y) rounds to zero for |x - y| below ~1/(2 alpha) LSB and the filter
-  sticks short of its input (../shared/NOTES.md); with 8 guard bits the dead band is 1/256 LSB.
+  sticks short of its input (docs/conventions.md section 12); with 8 guard bits the update stops
+  within 64/alpha_q units of 2**-15 (1/32 LSB for alpha_q = 8) and the output still reaches its input.
   The state is rounded to Q10.7 (half-up) before it leaves the filter.
 - Wide-field sums accumulate Q10.7 flow values exactly in wide registers and saturate to 32 bits,
   the width of the CAN cell fields.
@@ -32,7 +33,7 @@ ACC_MIN = -(1 << 31)
 
 
 def quantise(x) -> np.ndarray:
-    """Real values to saturated Q10.7 raw integers (round half away from zero), int32."""
+    """Real values to saturated Q10.7 raw integers (round half to even, as numpy rounds), int32."""
     raw = np.round(np.asarray(x, dtype=np.float64) * ONE)
     return np.clip(raw, Q_MIN, Q_MAX).astype(np.int32)
 

@@ -1,6 +1,6 @@
 """Sensor geometry: the fisheye lens, the receptive fields and the rotation conventions.
 
-Everything here follows ../shared/SPEC.md section 2 and is the single source of truth for the
+Everything here follows docs/conventions.md (sections 1-6) and is the single source of truth for the
 image size, the lens and the cell layout; other modules import these names rather than retype them.
 
 Camera frame: X forward (optical axis), Y right, Z up. A pixel at (col u, row v) has

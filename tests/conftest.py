@@ -1,5 +1,5 @@
 """Shared fixtures. Qt is imported here so that a broken Qt install fails loudly instead of
-silently skipping the GUI tests (../shared/NOTES.md)."""
+silently skipping the GUI tests."""
 
 import os
 
