@@ -32,6 +32,7 @@ from .daemon import CameraDaemon, Snapshot, StreamSettings
 from .faults import FaultInjector, Faults
 
 JITTER_FRAMES = 2000            # inter-frame intervals kept for the pacing jitter
+SERIAL_LAG_GRACE_S = 0.5       # how long the ARM's USB serial waits for a lagging host (pty: ~4 KB, 100 ms of records)
 PTY_WAIT_S = 0.02              # how long a write waits for a lagging pty reader before giving up
 EXPOSURE_US = 2850.0            # paper 3.4: 2.85 ms per frame indoors
 
@@ -74,11 +75,19 @@ class PacingStats:
 
 
 class SerialOut:
-    """Where the ARM writes: the master side of a fresh pty, or an existing port or URL."""
+    """Where the ARM writes: the master side of a fresh pty, or an existing port or URL.
 
-    def __init__(self, spec: str):
+    `lag_grace_s` is how long a write waits for a reader that lags before it gives up: the ARM's
+    USB CDC link waits for the host (USB flow control), so its records are not lost while the ground
+    station is briefly descheduled; a CAN adapter does not wait (0: the tap drops whole frames at
+    once). After a write that waited in vain, later writes fail at once until the reader takes data
+    again, so a port that nobody reads costs the sender one wait, not one per record."""
+
+    def __init__(self, spec: str, lag_grace_s: float = 0.0):
         self.master = None
         self.port = None
+        self.lag_grace_s = lag_grace_s
+        self._stalled = False
         if spec == "pty":
             self.master, slave = os.openpty()
             tty.setraw(slave)                      # no newline translation of 0x0D / 0x0A
@@ -94,21 +103,26 @@ class SerialOut:
             self.path = spec
 
     def write(self, data: bytes) -> None:
-        """Writes all of ``data`` or, when the pty is full (nobody reading), none of it: OSError. A
-        write the pty took in part waits up to PTY_WAIT_S for room for the rest, so that records are
-        not cut while a reader is merely lagging (if it still fails, the reader's decoder counts the
-        cut record as malformed)."""
+        """Writes all of ``data`` or none of it (OSError) when the pty stays full for `lag_grace_s`.
+        A write the pty took in part waits at least PTY_WAIT_S for room for the rest, so that records
+        are not cut while a reader merely lags (if it still fails, the reader's decoder counts the cut
+        record as malformed)."""
         if self.master is not None:
             view = memoryview(data)
             deadline = None
             while view:
                 try:
                     view = view[os.write(self.master, view):]
+                    self._stalled = False
                 except BlockingIOError:
-                    if deadline is None and len(view) == len(data):
+                    whole = len(view) == len(data)
+                    if whole and (self._stalled or not self.lag_grace_s):
                         raise OSError("pty full: nobody is reading") from None
-                    deadline = deadline or time.monotonic() + PTY_WAIT_S
-                    if time.monotonic() > deadline or not select.select([], [self.master], [], PTY_WAIT_S)[1]:
+                    if deadline is None:
+                        deadline = time.monotonic() + (self.lag_grace_s if whole else max(PTY_WAIT_S, self.lag_grace_s))
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0 or not select.select([], [self.master], [], remaining)[1]:
+                        self._stalled = self._stalled or whole
                         raise OSError("pty full: the reader lags") from None
         else:
             try:
@@ -155,7 +169,7 @@ class StandIn:
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise ValueError(f"cannot open CAN interface {o.can_interface}:{channel}: {exc}") from None
         self.can_channel = channel
-        self.serial_out = SerialOut(o.serial) if o.serial else None
+        self.serial_out = SerialOut(o.serial, SERIAL_LAG_GRACE_S) if o.serial else None
         self.can_tap = SlcanTap(SerialOut(o.can_tap)) if o.can_tap else None
         self._camera_state = {"gain": 1.0, "mean_pixel": 0.0, "exposure_us": EXPOSURE_US, "gain_at_limit": False}
         self.arm = ArmStage(self.arm_bus, self.serial_out.write if self.serial_out else (lambda b: None),
