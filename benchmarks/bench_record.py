@@ -18,9 +18,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from groundstation.hub import DataHub
-from groundstation.recorder import Recorder
-from groundstation.sources import LiveConfig, LiveSource
+from groundstation.streams.hub import DataHub
+from groundstation.recording.recorder import Recorder
+from groundstation.streams.live import LiveConfig, LiveSource
 
 
 def cpu_s() -> float:

@@ -99,7 +99,7 @@ def _add_source_options(ap: argparse.ArgumentParser) -> None:
 
 
 def file_command(command: str, argv: list[str]) -> int:
-    from . import recording_cli
+    from groundstation.recording import commands
     ap = argparse.ArgumentParser(prog=f"groundstation {command}")
     if command == "record":
         _add_source_options(ap)
@@ -110,18 +110,26 @@ def file_command(command: str, argv: list[str]) -> int:
         folder = Path(args.output).resolve().parent
         if not folder.is_dir():
             ap.error(f"cannot record to {args.output}: the folder {folder} does not exist")
-        return recording_cli.record(config, args.output, args.duration)
+        from groundstation.sources import open_source
+        from groundstation.streams.hub import DataHub
+        hub = DataHub()
+        try:
+            source = open_source(hub, config)
+        except ValueError as exc:
+            print(f"groundstation record: {exc}", file=sys.stderr)
+            return 2
+        return commands.record(hub, source, args.output, args.duration, settings={"config": repr(config)})
     ap.add_argument("file", help="an MCAP recording")
     if command == "info":
         ap.add_argument("--json", action="store_true", help="machine-readable output")
         args = ap.parse_args(argv)
-        return recording_cli.info(args.file, args.json)
+        return commands.info(args.file, args.json)
     if command == "recover":
         ap.add_argument("-o", "--output", required=True, metavar="OUT")
         args = ap.parse_args(argv)
-        return recording_cli.recover(args.file, args.output)
+        return commands.recover(args.file, args.output)
     if command == "export":
-        from .export import FORMATS, export, text_progress
+        from groundstation.recording.export import FORMATS, export, text_progress
         ap.add_argument("--to", required=True, choices=FORMATS)
         ap.add_argument("--out", default=None, metavar="PATH")
         args = ap.parse_args(argv)
@@ -141,7 +149,7 @@ def file_command(command: str, argv: list[str]) -> int:
             print("groundstation: no display here; replay under a virtual screen (xvfb-run -a groundstation replay FILE) "
                   "or inspect the file with groundstation info / export.", file=sys.stderr)
             return 1
-        from .monitor import run_replay
+        from groundstation.monitor.run import run_replay
         return run_replay(args.file)
     raise AssertionError(command)
 
@@ -156,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.scene not in SCENE_NAMES:
         ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
     if args.command == "console":
-        from .console import run_console
+        from groundstation.console import run_console
         return run_console(args.scene, args.seed, 20.0 if args.axis is None else args.axis, args.rate, args.steps,
                            args.duration)
     source_args = _source_config(args, ap)          # a bad option is named before anything else is said
@@ -165,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
               "or offscreen with QT_QPA_PLATFORM=offscreen and --screenshot, or use the terminal monitor "
               "(groundstation console).", file=sys.stderr)
         return 1
-    from .monitor import run_monitor
+    from groundstation.monitor.run import run_monitor
     stats = run_monitor(source_args, screenshot=args.screenshot, quit_after=args.quit_after)
     if stats is None:
         return 2                                    # the source could not be opened: said on stderr
@@ -186,7 +194,8 @@ def _source_config(args, ap):
     from transports.links.udp import parse_host_port
     from transports.standin.faults import Faults
 
-    from .sources import LIVE_BIND, LiveConfig, SimulatedConfig
+    from groundstation.streams.live import LIVE_BIND, LiveConfig
+    from groundstation.streams.simulated import SimulatedConfig
     from sensor_core.scenes import SCENE_NAMES
     if not (args.simulate or args.udp or args.serial or args.can):
         ap.error("choose a source: --simulate, or --udp HOST:PORT / --serial PORT / --can IF:CH for the live sensor")

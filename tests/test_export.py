@@ -2,7 +2,7 @@
 cut-short recording still exports what it holds, the MP4 shows the time, axis and rate legibly,
 the `groundstation export` command works, and bad inputs get one clear sentence.
 
-The recordings are written by the real `groundstation.recorder.Recorder`, offered message objects
+The recordings are written by the real `groundstation.recording.recorder.Recorder`, offered message objects
 with known values at known receive times, so an encode/decode pair that agreed on a mistake (NaN,
 swapped fields, times) would show. Only `write_undecodable` builds a file by hand: the recorder
 cannot write messages that do not decode, and export must skip those."""
@@ -24,14 +24,14 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from groundstation import recorder as recorder_module
+from groundstation.recording import recorder as recorder_module
 from groundstation import topics
 from groundstation.cli import main as cli_main
-from groundstation.export import (CAMERA_CSV_COLUMNS, FORMATS, SERIAL_CSV_COLUMNS, TEXT_SCALE, export,
+from groundstation.recording.export import (CAMERA_CSV_COLUMNS, FORMATS, SERIAL_CSV_COLUMNS, TEXT_SCALE, export,
                                   text_progress)
-from groundstation.hub import DataHub
-from groundstation.mcap_io import scan
-from groundstation.recorder import Recorder
+from groundstation.streams.hub import DataHub
+from groundstation.recording.mcap_io import scan
+from groundstation.recording.recorder import Recorder
 from sensor_core.geometry import CELL_NAMES
 from transports import icd
 from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord

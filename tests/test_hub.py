@@ -1,6 +1,6 @@
 import numpy as np
 
-from groundstation.hub import CELLS_CAPACITY, DataHub, Mailbox, RingBuffer
+from groundstation.streams.hub import CELLS_CAPACITY, DataHub, Mailbox, RingBuffer
 from transports.codecs import CellsRecord
 
 

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from groundstation.app import MonitorWindow
-from groundstation.hub import DataHub
-from groundstation.sources import SimulatedConfig, SimulatedSource
+from groundstation.monitor.window import MonitorWindow
+from groundstation.streams.hub import DataHub
+from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from sensor_core.simulator import AxisSteps
 from support import colour_name
 from transports import icd
@@ -115,8 +115,8 @@ def test_layout_is_saved_and_restored(qtbot, tmp_path):
 
 
 def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
-    from groundstation.source_dialog import SourceDialog
-    from groundstation.sources import LiveConfig
+    from groundstation.monitor.source_dialog import SourceDialog
+    from groundstation.streams.live import LiveConfig
     window, _ = monitor(SimulatedConfig(scene="B"))
     qtbot.waitUntil(lambda: window.hub.cells.count > 50, timeout=3000)
     dialog = SourceDialog(window, ["A", "B"])
@@ -138,7 +138,7 @@ def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
 
 
 def test_record_button_records_while_the_monitor_runs(monitor, qtbot, tmp_path):
-    from groundstation.mcap_io import scan
+    from groundstation.recording.mcap_io import scan
     window, _ = monitor(SimulatedConfig(scene="B"))
     qtbot.waitUntil(lambda: window.hub.cells.count > 50, timeout=3000)
     window.set_recording(True, tmp_path / "gui.mcap")
@@ -155,8 +155,8 @@ def test_record_button_records_while_the_monitor_runs(monitor, qtbot, tmp_path):
 
 
 def test_replay_in_the_monitor_plays_a_recording_with_the_timeline(qtbot, tmp_path):
-    from groundstation.recorder import Recorder
-    from groundstation.sources import ReplayConfig
+    from groundstation.recording.recorder import Recorder
+    from groundstation.recording.replay import ReplayConfig
     hub = DataHub()
     source = SimulatedSource(hub, SimulatedConfig(scene="B")).start()
     recorder = Recorder(tmp_path / "r.mcap", hub)
@@ -238,7 +238,7 @@ def test_serial_noise_turns_the_serial_row_amber_without_loss_over_1_percent(mon
 
 # --- keyboard shortcuts ------------------------------------------------------------------------------
 def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
-    from groundstation.mcap_io import scan
+    from groundstation.recording.mcap_io import scan
     monkeypatch.chdir(tmp_path)                                    # Ctrl+S and Ctrl+R write into the cwd
     window, _ = monitor(SimulatedConfig(scene="B"))
     hub = window.hub
@@ -393,7 +393,7 @@ class _Disk:
 
 
 def test_a_disk_full_from_the_first_byte_refuses_the_recording_with_a_message(qtbot, tmp_path, monkeypatch):
-    import groundstation.recorder as recorder_module
+    import groundstation.recording.recorder as recorder_module
     real_recorder = recorder_module.Recorder
 
     class FullDiskRecorder(real_recorder):
@@ -412,7 +412,7 @@ def test_a_disk_full_from_the_first_byte_refuses_the_recording_with_a_message(qt
 
 
 def test_a_failing_recording_stops_with_a_message_and_the_monitor_runs_on(monitor, qtbot, tmp_path, monkeypatch):
-    import groundstation.recorder as recorder_module
+    import groundstation.recording.recorder as recorder_module
     real_recorder = recorder_module.Recorder
     disks: list[_Disk] = []
 

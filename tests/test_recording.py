@@ -30,11 +30,11 @@ from mcap.reader import make_reader
 
 from groundstation import topics
 from groundstation.cli import main as cli_main
-from groundstation.export import export
-from groundstation.hub import DataHub
-from groundstation.recorder import FLUSH_PERIOD_S, Recorder
-from groundstation.recording_cli import info, recover
-from groundstation.sources import SimulatedConfig, SimulatedSource
+from groundstation.recording.export import export
+from groundstation.streams.hub import DataHub
+from groundstation.recording.recorder import FLUSH_PERIOD_S, Recorder
+from groundstation.recording.commands import info, recover
+from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from support import wait_for
 from transports import icd
 from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
@@ -484,7 +484,7 @@ def test_recover_refuses_the_same_file_and_a_missing_input(session, tmp_path, ca
 
 KILLED_CHILD = r"""
 import sys, time
-from groundstation.recorder import Recorder
+from groundstation.recording.recorder import Recorder
 from transports.codecs import CellsRecord
 
 t_rx = []                          # the receive time (ns) of every record offered, by seq

@@ -2,7 +2,7 @@
 pause, step and seek do what a user expects of a player, the hub's 10 s history follows the
 position, a truncated file still plays, and the timeline bar drives it all.
 
-The recordings are written by the real `groundstation.recorder.Recorder`, offered message objects
+The recordings are written by the real `groundstation.recording.recorder.Recorder`, offered message objects
 at chosen receive times (as the link workers would), so what replays is compared with what went
 in. Files are built by hand only where the recorder cannot write them (a message that does not
 decode). Timing: where a test needs the replay to be at a given position it drives the replay's
@@ -17,12 +17,12 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from groundstation import recorder as recorder_module
+from groundstation.recording import recorder as recorder_module
 from groundstation import topics
-from groundstation.hub import HISTORY_S, DataHub
-from groundstation.recorder import Recorder
-from groundstation.replay import SPEED_MAX, SPEED_MIN, Recording, ReplaySource
-from support import DEADLINE_S, wait_for
+from groundstation.streams.hub import HISTORY_S, DataHub
+from groundstation.recording.recorder import Recorder
+from groundstation.recording.replay import SPEED_MAX, SPEED_MIN, Recording, ReplaySource
+from support import wait_for
 from transports import icd
 from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
 
@@ -500,7 +500,7 @@ def test_a_message_that_does_not_decode_counts_as_malformed(tmp_path):
 
 @pytest.fixture
 def bar(qtbot, replay):
-    from groundstation.timeline import TimelineBar
+    from groundstation.monitor.timeline import TimelineBar
     wall = FakeWall()
     hub, source = replay(wall_clock=wall)
     source.start()
@@ -588,7 +588,7 @@ def test_timeline_bar_keyboard_and_scrubbing(qtbot, bar):
 
 
 def test_timeline_bar_without_a_replay_is_disabled(qtbot):
-    from groundstation.timeline import TimelineBar
+    from groundstation.monitor.timeline import TimelineBar
     widget = TimelineBar()
     qtbot.addWidget(widget)
     widget.refresh()

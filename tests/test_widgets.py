@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from groundstation.widgets import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts, crossing_to_index
+from groundstation.monitor.views import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts, crossing_to_index
 from sensor_core.geometry import IMAGE_SIZE, N_VS, VS_CENTRES_DEG
 from support import colour_name
 

@@ -6,9 +6,11 @@ import sys
 
 from PySide6 import QtCore, QtWidgets
 
-from .app import MonitorWindow
-from .hub import DataHub
-from .sources import LiveConfig, SimulatedConfig, open_source
+from groundstation.monitor.window import MonitorWindow
+from groundstation.streams.hub import DataHub
+from groundstation.streams.live import LiveConfig
+from groundstation.streams.simulated import SimulatedConfig
+from groundstation.sources import open_source
 
 
 def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = None,
@@ -47,7 +49,7 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
 
 def run_replay(path: str) -> int:
     """The monitor on a recording, with the timeline; 2 with one sentence if the file is unusable."""
-    from .sources import ReplayConfig
+    from groundstation.recording.replay import ReplayConfig
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     hub = DataHub()
     try:

@@ -9,7 +9,8 @@ from transports import icd
 from transports.links.can_link import parse_can
 from transports.links.udp import parse_host_port
 
-from .sources import LIVE_BIND, LiveConfig, SimulatedConfig
+from groundstation.streams.live import LIVE_BIND, LiveConfig
+from groundstation.streams.simulated import SimulatedConfig
 
 
 def present_serial_ports() -> list[str]:

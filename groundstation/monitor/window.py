@@ -18,8 +18,8 @@ from sensor_core.estimator import FLAG_AXIS_VALID, zero_crossing
 from transports import icd
 from transports.codecs import ImageJpeg, ImageRaw
 
-from .hub import DataHub, percentile
-from .widgets import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts
+from groundstation.streams.hub import DataHub, percentile
+from groundstation.monitor.views import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts
 
 REDRAW_INTERVAL_MS = 16              # ~60 Hz
 LINK_PANEL_PERIOD_S = 0.2
@@ -184,13 +184,13 @@ class MonitorWindow(QtWidgets.QMainWindow):
     def choose_source(self) -> None:
         from sensor_core.scenes import SCENE_NAMES
 
-        from .source_dialog import SourceDialog
+        from groundstation.monitor.source_dialog import SourceDialog
         dialog = SourceDialog(self, SCENE_NAMES)
         if dialog.exec() == QtWidgets.QDialog.DialogCode.Accepted and dialog.config is not None:
             self.switch_source(dialog.config)
 
     def open_recording(self) -> None:
-        from .sources import ReplayConfig
+        from groundstation.recording.replay import ReplayConfig
         path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open recording", str(Path.cwd()), "MCAP (*.mcap)")
         if path:
             self.switch_source(ReplayConfig(path))
@@ -199,7 +199,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         """A replay gets the timeline (play/pause, speed, steps, scrubbing); other sources none."""
         is_replay = getattr(self.source, "kind", "") == "replay"
         if is_replay and self.timeline is None:
-            from .timeline import TimelineBar
+            from groundstation.monitor.timeline import TimelineBar
             self.timeline = TimelineBar()
             self.timeline_dock = self._dock("Timeline", self.timeline, QtCore.Qt.DockWidgetArea.BottomDockWidgetArea)
         if self.timeline is not None:
@@ -209,7 +209,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
     def switch_source(self, config) -> bool:
         """Stop the current source and start another on a fresh hub; False (and a message) if it
         cannot be opened, in which case the old source keeps running."""
-        from .sources import open_source
+        from groundstation.sources import open_source
         hub = DataHub()
         self.statusBar().showMessage("opening the source…")
         self.statusBar().repaint()
@@ -233,7 +233,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
 
     def set_recording(self, on: bool, path: str | Path | None = None) -> None:
         """Start or stop recording everything the links deliver (fed by the link workers, not here)."""
-        from .recorder import Recorder
+        from groundstation.recording.recorder import Recorder
         if on and self.recorder is None:
             path = Path(path) if path else Path.cwd() / time.strftime("groundstation-%Y%m%d-%H%M%S.mcap")
             try:

@@ -11,23 +11,19 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from . import topics
-from .hub import DataHub
-from .mcap_io import scan
-from .recorder import Recorder
+from groundstation import topics
+from groundstation.streams.hub import DataHub
+from groundstation.recording.mcap_io import scan
+from groundstation.recording.recorder import Recorder
 
 
-def record(config, out: str, duration_s: float | None, status=None) -> int:
+def record(hub: DataHub, source, out: str, duration_s: float | None, settings: dict | None = None,
+           status=None) -> int:
+    """Records what `source` (opened on `hub`, not started) delivers into `out` until the duration
+    passes or SIGTERM/Ctrl-C; stops the source. `settings` go into the file's session metadata."""
     status = status or sys.stderr
-    from .sources import open_source
-    hub = DataHub()
     try:
-        source = open_source(hub, config)
-    except ValueError as exc:
-        print(f"groundstation record: {exc}", file=sys.stderr)
-        return 2
-    try:
-        recorder = Recorder(out, hub, session={"source": source.describe(), "config": repr(config)})
+        recorder = Recorder(out, hub, session={"source": source.describe(), **(settings or {})})
     except ValueError as exc:
         source.stop()
         print(f"groundstation record: {exc}", file=sys.stderr)

@@ -41,8 +41,8 @@ import numpy as np
 from sensor_core.geometry import CELL_NAMES
 from transports import icd
 
-from . import topics
-from .mcap_io import RecordedMessage, scan
+from groundstation import topics
+from groundstation.recording.mcap_io import RecordedMessage, scan
 
 FORMATS = ("csv", "hdf5", "npz", "mp4")
 SUFFIXES = {"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4"}

@@ -27,7 +27,7 @@ from mcap.writer import CompressionType, Writer
 
 from transports.codecs import CellsRecord, Frame, StatusRecord
 
-from . import topics
+from groundstation import topics
 
 log = logging.getLogger(__name__)
 

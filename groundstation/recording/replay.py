@@ -33,11 +33,11 @@ from transports import icd
 from transports.codecs import Frame, ImageJpeg, ImageRaw, Meta, SequenceTracker
 from transports.stats import RATE_WINDOW_S, LinkStats
 
-from . import topics
-from .hub import HISTORY_S, DataHub
-from .mcap_io import RecordedMessage, scan
-from .sources import Source
-from .topics import decode_camera_cells, decode_flow_message, decode_image, decode_serial_status, decode_truth
+from groundstation import topics
+from groundstation.streams.hub import HISTORY_S, DataHub
+from groundstation.recording.mcap_io import RecordedMessage, scan
+from groundstation.streams.source import Source
+from groundstation.topics import decode_camera_cells, decode_flow_message, decode_image, decode_serial_status, decode_truth
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +64,12 @@ _STATUS_WIRE = _serial_wire(icd.SERIAL_STATUS_PAYLOAD.size)
 
 
 # ============================================================================ the recording
+
+@dataclass
+class ReplayConfig:
+    """A recording to replay, as a source of the hub."""
+    path: str
+
 
 @dataclass(frozen=True, slots=True)
 class RecordedFrame:

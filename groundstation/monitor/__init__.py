@@ -1,0 +1,1 @@
+"""The desktop monitor: the only part of the project that imports Qt."""

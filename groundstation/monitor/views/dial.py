@@ -1,0 +1,146 @@
+"""The axis dial: the estimated axis on the equator seen from above."""
+
+from __future__ import annotations
+
+import math
+
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from .common import QT_SHOW, finite_or_none
+
+
+class AxisDial(QtWidgets.QWidget):
+    """The horizon seen from above: forward (0°) up, -90° left, +90° right, ticks every 15°.
+
+    The estimated axis is a needle whose length and width grow with |rate| (full at
+    `rate_full_scale` °/s) and whose colour gives the sign (orange positive, blue negative); the
+    simulator's truth is a thin dashed green needle. Invalid estimates are grey. The text under the
+    pivot reads "axis +12.3° / +45.6 °/s". `show()` repaints only when the shown values change
+    (at 0.1° and 0.1 °/s resolution).
+    """
+
+    BACKGROUND = QtGui.QColor(25, 25, 28)
+    DIAL = QtGui.QColor(200, 200, 200)
+    POSITIVE = QtGui.QColor(255, 150, 40)
+    NEGATIVE = QtGui.QColor(60, 150, 255)
+    NEUTRAL = QtGui.QColor(235, 235, 235)
+    INVALID = QtGui.QColor(120, 120, 120)
+    TRUTH = QtGui.QColor(90, 230, 120)
+
+    def __init__(self, parent=None, *, rate_full_scale: float = 300.0):
+        super().__init__(parent)
+        self.rate_full_scale = float(rate_full_scale)
+        self.setMinimumSize(160, 110)
+        self.setSizePolicy(QtWidgets.QSizePolicy.Policy.Expanding, QtWidgets.QSizePolicy.Policy.Expanding)
+        self._dial_pen = QtGui.QPen(self.DIAL, 1.5)
+        self._tick_pen = QtGui.QPen(self.DIAL, 1.0)
+        self._needle_pen = QtGui.QPen(self.POSITIVE, 3.0)
+        self._needle_pen.setCapStyle(QtCore.Qt.PenCapStyle.RoundCap)
+        self._truth_pen = QtGui.QPen(self.TRUTH, 1.5, QtCore.Qt.PenStyle.DashLine)
+        self._text_pen = QtGui.QPen(self.NEUTRAL)
+        self._invalid_text_pen = QtGui.QPen(self.INVALID)
+        self._hub_brush = QtGui.QBrush(self.DIAL)
+        self._font = QtGui.QFont()
+        self._font.setPointSize(10)
+        self._small_font = QtGui.QFont()
+        self._small_font.setPointSize(7)
+        self._geometry_size = None
+        self._key = None
+        self.axis_deg = math.nan
+        self.rate_dps = math.nan
+        self.valid = False
+        self.truth_axis_deg: float | None = None
+        self.text = "no estimate"
+        self.repaints_requested = 0            # show() calls that changed something (for tests)
+
+    def sizeHint(self) -> QtCore.QSize:
+        return QtCore.QSize(220, 160)
+
+    def show(self, axis_deg: float = QT_SHOW, rate_dps: float = math.nan, valid: bool = False,
+             truth_axis_deg: float | None = None) -> None:
+        if axis_deg is QT_SHOW:
+            return super().show()
+        key = (finite_or_none(axis_deg), finite_or_none(rate_dps), bool(valid), finite_or_none(truth_axis_deg))
+        if key == self._key:
+            return
+        self._key = key
+        self.axis_deg, self.rate_dps, self.valid = float(axis_deg), float(rate_dps), bool(valid)
+        self.truth_axis_deg = None if truth_axis_deg is None else float(truth_axis_deg)
+        if math.isfinite(self.axis_deg):
+            rate = f"{self.rate_dps:+.1f} °/s" if math.isfinite(self.rate_dps) else "--- °/s"
+            self.text = f"axis {self.axis_deg:+.1f}° / {rate}"
+        else:
+            self.text = "no estimate"
+        self.repaints_requested += 1
+        self.update()
+
+    # geometry depends only on the size: computed once per resize
+    def _layout(self) -> None:
+        w, h = self.width(), self.height()
+        if self._geometry_size == (w, h):
+            return
+        self._geometry_size = (w, h)
+        fm = QtGui.QFontMetricsF(self._font)
+        text_h = fm.height() * 1.4
+        label = QtGui.QFontMetricsF(self._small_font).height() + 2.0
+        margin = 4.0
+        r = max(min((w - 2 * margin) / 2.0 - 2.0 * label, h - 2 * margin - label - text_h), 10.0)
+        cx, cy = w / 2.0, margin + label + r
+        self._cx, self._cy, self._r = cx, cy, r
+        self._arc_rect = QtCore.QRectF(cx - r, cy - r, 2 * r, 2 * r)
+        self._ticks = []
+        self._tick_labels = []
+        for deg in range(-90, 91, 15):
+            s, c = math.sin(math.radians(deg)), math.cos(math.radians(deg))
+            inner = r * (0.86 if deg % 45 == 0 else 0.92)
+            self._ticks.append(QtCore.QLineF(cx + inner * s, cy - inner * c, cx + r * s, cy - r * c))
+            if deg % 30 == 0:
+                lr = r + label * 0.9
+                self._tick_labels.append((QtCore.QPointF(cx + lr * s, cy - lr * c), f"{deg:+d}" if deg else "0"))
+        self._text_rect = QtCore.QRectF(0.0, cy + 2.0, w, text_h)
+
+    def _needle_end(self, deg: float, length: float) -> QtCore.QPointF:
+        a = math.radians(max(-90.0, min(90.0, deg)))
+        return QtCore.QPointF(self._cx + length * math.sin(a), self._cy - length * math.cos(a))
+
+    def paintEvent(self, event) -> None:
+        self._layout()
+        p = QtGui.QPainter(self)
+        try:
+            p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing, True)
+            p.fillRect(self.rect(), self.BACKGROUND)
+            centre = QtCore.QPointF(self._cx, self._cy)
+            p.setPen(self._dial_pen)
+            p.drawArc(self._arc_rect, 0, 180 * 16)
+            p.drawLine(QtCore.QLineF(self._cx - self._r, self._cy, self._cx + self._r, self._cy))
+            p.setPen(self._tick_pen)
+            p.drawLines(self._ticks)
+            p.setFont(self._small_font)
+            fm = p.fontMetrics()
+            for pt, label in self._tick_labels:
+                tw = fm.horizontalAdvance(label)
+                p.drawText(QtCore.QPointF(pt.x() - tw / 2.0, pt.y() + fm.ascent() / 2.0 - 1.0), label)
+            if self.truth_axis_deg is not None and math.isfinite(self.truth_axis_deg):
+                p.setPen(self._truth_pen)
+                p.drawLine(centre, self._needle_end(self.truth_axis_deg, self._r))
+            if math.isfinite(self.axis_deg):
+                frac = min(abs(self.rate_dps) / self.rate_full_scale, 1.0) if math.isfinite(self.rate_dps) else 0.0
+                if not self.valid:
+                    colour = self.INVALID
+                elif not math.isfinite(self.rate_dps) or self.rate_dps == 0.0:
+                    colour = self.NEUTRAL
+                else:
+                    colour = self.POSITIVE if self.rate_dps > 0 else self.NEGATIVE
+                self._needle_pen.setColor(colour)
+                self._needle_pen.setWidthF(2.0 + 4.0 * frac)
+                p.setPen(self._needle_pen)
+                p.drawLine(centre, self._needle_end(self.axis_deg, self._r * (0.3 + 0.7 * frac)))
+            p.setPen(QtCore.Qt.PenStyle.NoPen)
+            p.setBrush(self._hub_brush)
+            p.drawEllipse(centre, 3.0, 3.0)
+            p.setFont(self._font)
+            p.setPen(self._text_pen if self.valid else self._invalid_text_pen)
+            p.drawText(self._text_rect, int(QtCore.Qt.AlignmentFlag.AlignHCenter | QtCore.Qt.AlignmentFlag.AlignTop),
+                       self.text)
+        finally:
+            p.end()

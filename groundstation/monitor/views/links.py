@@ -1,0 +1,131 @@
+"""The link panel: one row of health figures per link."""
+
+from __future__ import annotations
+
+import math
+import time
+
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from .common import QT_SHOW
+
+
+class LinkPanel(QtWidgets.QTableWidget):
+    """One row per link: name, state, messages/s, kB/s, loss %, CRC errors, malformed, age.
+
+    Row colour: red ("bad") when the link is stale (last seen more than `stale_s` ago, or never),
+    lossy (loss above `loss_limit_percent`) or disconnected; amber ("warn") when its CRC or
+    malformed counters grew since the previous call (held for `warn_hold_s` so a one-call
+    increase stays visible; 0 for exactly "since the last call"); green ("ok") otherwise. The
+    link's `status` string is the row's tooltip. Rows are made when the set of link names changes;
+    otherwise only cells whose text changed are touched. `clock` (seconds, monotonic) times the
+    amber hold; tests pass a fake one.
+    """
+
+    COLUMNS = ("link", "state", "msg/s", "kB/s", "loss %", "CRC err", "malformed", "age")
+    BRUSHES = {"ok": QtGui.QColor(190, 235, 190), "warn": QtGui.QColor(255, 215, 120),
+               "bad": QtGui.QColor(245, 150, 150)}
+
+    def __init__(self, parent=None, *, stale_s: float = 1.0, loss_limit_percent: float = 1.0,
+                 warn_hold_s: float = 2.0, clock=time.monotonic):
+        super().__init__(0, len(self.COLUMNS), parent)
+        self._clock = clock
+        self.stale_s = float(stale_s)
+        self.loss_limit_percent = float(loss_limit_percent)
+        self.warn_hold_s = float(warn_hold_s)
+        self.setHorizontalHeaderLabels(self.COLUMNS)
+        self.verticalHeader().hide()
+        self.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.setSelectionMode(QtWidgets.QAbstractItemView.SelectionMode.NoSelection)
+        self.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)
+        self.setAlternatingRowColors(False)
+        self.setWordWrap(False)
+        header = self.horizontalHeader()
+        # Stretch: widths follow the widget's size only, never the cell contents (no re-layout per call)
+        header.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Stretch)
+        header.setMinimumSectionSize(36)
+        fm = self.fontMetrics()
+        self.verticalHeader().setDefaultSectionSize(fm.height() + 6)
+        self._brushes = {k: QtGui.QBrush(v) for k, v in self.BRUSHES.items()}
+        self._fg = QtGui.QBrush(QtGui.QColor(0, 0, 0))
+        self._names: tuple[str, ...] = ()
+        self._items: list[list[QtWidgets.QTableWidgetItem]] = []
+        self._texts: list[list[str]] = []
+        self._states: dict[str, str] = {}
+        self._tooltips: dict[str, str] = {}
+        self._errors: dict[str, int] = {}
+        self._warn_until: dict[str, float] = {}
+
+    def sizeHint(self) -> QtCore.QSize:
+        return QtCore.QSize(620, 120)
+
+    def _rebuild(self, names: tuple[str, ...]) -> None:
+        self._names = names
+        self.setRowCount(len(names))
+        self._items, self._texts = [], []
+        align_right = QtCore.Qt.AlignmentFlag.AlignRight | QtCore.Qt.AlignmentFlag.AlignVCenter
+        for r in range(len(names)):
+            row = []
+            for c in range(len(self.COLUMNS)):
+                item = QtWidgets.QTableWidgetItem("")
+                item.setForeground(self._fg)
+                if c >= 2:
+                    item.setTextAlignment(align_right)
+                self.setItem(r, c, item)
+                row.append(item)
+            self._items.append(row)
+            self._texts.append([""] * len(self.COLUMNS))
+        self._states = {}                             # new items: colour and tooltip set on this call
+        self._tooltips = {}
+
+    @staticmethod
+    def _age_text(age: float) -> str:
+        if not math.isfinite(age):
+            return "never"
+        return f"{age * 1000.0:.0f} ms" if age < 1.0 else f"{age:.1f} s"
+
+    def show(self, snapshots: list = QT_SHOW) -> None:
+        if snapshots is QT_SHOW:
+            return super().show()
+        names = tuple(s.name for s in snapshots)
+        if names != self._names:
+            self._rebuild(names)
+        now = self._clock()
+        for r, s in enumerate(snapshots):
+            counters = s.counters or {}
+            crc, malformed = int(counters.get("crc_errors", 0)), int(counters.get("malformed", 0))
+            errors = crc + malformed
+            previous = self._errors.get(s.name)
+            self._errors[s.name] = errors
+            if previous is not None and errors > previous:
+                self._warn_until[s.name] = now + self.warn_hold_s
+                grew = True
+            else:
+                grew = now < self._warn_until.get(s.name, -math.inf)
+            age = float(s.last_seen_age_s)
+            stale = not (age <= self.stale_s)                 # inf (never) and NaN are stale
+            lossy = float(s.loss_percent) > self.loss_limit_percent
+            state = "bad" if (stale or lossy or not s.connected) else ("warn" if grew else "ok")
+            texts = (s.name, "connected" if s.connected else "disconnected", f"{s.messages_per_s:.0f}",
+                     f"{s.bytes_per_s / 1000.0:.1f}", f"{s.loss_percent:.2f}", str(crc), str(malformed),
+                     self._age_text(age))
+            items, cached = self._items[r], self._texts[r]
+            for c, text in enumerate(texts):
+                if cached[c] != text:
+                    cached[c] = text
+                    items[c].setText(text)
+            if self._states.get(s.name) != state:
+                self._states[s.name] = state
+                brush = self._brushes[state]
+                for item in items:
+                    item.setBackground(brush)
+            status = str(getattr(s, "status", "") or "")
+            if self._tooltips.get(s.name) != status:
+                self._tooltips[s.name] = status
+                for item in items:
+                    item.setToolTip(status)
+
+    def row_state(self, name: str) -> str:
+        """"ok", "warn" or "bad" for the link's row. A link the panel has not shown (yet, or no longer)
+        counts as never seen, i.e. "bad", so that polling this before the first update is safe."""
+        return self._states.get(name, "bad")

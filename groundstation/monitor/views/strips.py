@@ -1,0 +1,135 @@
+"""Axis and rate strip charts of the last seconds."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6 import QtCore
+
+from .common import QT_SHOW, fixed_plot, full_viewport_updates
+
+
+class StripCharts(pg.GraphicsLayoutWidget):
+    """Axis (deg, -90..90) and rate (deg/s, +-rate_range) over the last `window_s` seconds.
+
+    `show(t_s, axis, rate, truth_t=None, truth_axis=None, truth_rate=None)`, times in seconds
+    relative to now (<= 0). NaN means "no estimate" and shows as a gap: the estimate curves use
+    connect='finite' with the finite check on (pyqtgraph 0.14 masks non-finite points for
+    'finite' in both its path and segment builders; the check only decides whether it may skip
+    that work). Ground truth (dashed) is drawn when given and removed when not.
+    """
+
+    AXIS_COLOUR = (255, 210, 0)
+    RATE_COLOUR = (0, 220, 220)
+    TRUTH_COLOUR = (255, 110, 200)
+
+    def __init__(self, parent=None, *, rate_range: float = 300.0, window_s: float = 10.0):
+        super().__init__(parent)
+        full_viewport_updates(self)
+        self._window_s = float(window_s)
+        self._rate_range = float(rate_range)
+        self.axis_plot: pg.PlotItem = self.addPlot(row=0, col=0)
+        self.rate_plot: pg.PlotItem = self.addPlot(row=1, col=0)
+        self.rate_plot.setXLink(self.axis_plot)
+        fixed_plot(self.axis_plot, (-self._window_s, 0.0), (-90.0, 90.0))
+        fixed_plot(self.rate_plot, (-self._window_s, 0.0), (-self._rate_range, self._rate_range))
+        self.axis_plot.setLabel("left", "axis", units="°")
+        self.rate_plot.setLabel("left", "rate", units="°/s")
+        self.rate_plot.setLabel("bottom", "time", units="s")
+        self.axis_plot.getAxis("bottom").setStyle(showValues=False)
+        for p in (self.axis_plot, self.rate_plot):
+            p.getAxis("left").enableAutoSIPrefix(False)
+            p.getAxis("left").setWidth(55)
+            p.showGrid(x=True, y=True, alpha=0.2)
+            p.setClipToView(True)
+            p.setDownsampling(auto=True, mode="peak")
+            p.addItem(pg.InfiniteLine(pos=0.0, angle=0, pen=pg.mkPen((110, 110, 110), width=1)))
+        self.axis_plot.addLegend(offset=(5, 5), labelTextSize="8pt")
+
+        truth_pen = pg.mkPen(self.TRUTH_COLOUR, width=1, style=QtCore.Qt.PenStyle.DashLine)
+
+        def curve(plot, pen, name, segmented):
+            c = plot.plot(pen=pen, name=name, connect="finite", skipFiniteCheck=False)
+            c.setClipToView(True)
+            c.setDownsampling(auto=True, method="peak")
+            # solid estimate curves: drawLines from a reused segment buffer (NaN gaps become
+            # missing segments), faster than building a QPainterPath split at every gap; the
+            # dashed truth must stay one path or the dash pattern restarts at every sub-pixel segment
+            c.curve.setSegmentedLineMode("on" if segmented else "off")
+            return c
+
+        self.truth_axis_curve = curve(self.axis_plot, truth_pen, "truth", False)
+        self.truth_rate_curve = curve(self.rate_plot, truth_pen, None, False)
+        self.axis_curve = curve(self.axis_plot, pg.mkPen(self.AXIS_COLOUR, width=1), "estimate", True)
+        self.rate_curve = curve(self.rate_plot, pg.mkPen(self.RATE_COLOUR, width=1), None, True)
+        self._buf = np.empty((3, 0))                  # t, axis, rate (float64, contiguous)
+        self._tbuf = np.empty((3, 0))                 # truth t, axis, rate
+        self._truth_shown = False
+        self.points = 0                               # estimate points last shown (for tests)
+        self.truth_points = 0
+
+    def sizeHint(self) -> QtCore.QSize:
+        return QtCore.QSize(700, 300)
+
+    @property
+    def rate_range(self) -> float:
+        return self._rate_range
+
+    @rate_range.setter
+    def rate_range(self, value: float) -> None:
+        value = float(value)
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"rate_range must be positive, got {value!r}")
+        self._rate_range = value
+        self.rate_plot.setYRange(-value, value, padding=0.0)
+
+    @property
+    def window_s(self) -> float:
+        return self._window_s
+
+    @window_s.setter
+    def window_s(self, value: float) -> None:
+        value = float(value)
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"window_s must be positive, got {value!r}")
+        self._window_s = value
+        self.axis_plot.setXRange(-value, 0.0, padding=0.0)
+
+    @staticmethod
+    def _fill(buf: np.ndarray, t, a, r) -> tuple[np.ndarray, int]:
+        n = len(t)
+        if not (len(a) == len(r) == n):
+            raise ValueError(f"t, axis and rate differ in length: {n}, {len(a)}, {len(r)}")
+        if n > buf.shape[1]:
+            buf = np.empty((3, max(n, 2 * buf.shape[1], 4096)))
+        np.copyto(buf[0, :n], t)
+        np.copyto(buf[1, :n], a)
+        np.copyto(buf[2, :n], r)
+        return buf, n
+
+    def show(self, t_s: np.ndarray = QT_SHOW, axis: np.ndarray | None = None, rate: np.ndarray | None = None,
+             truth_t=None, truth_axis=None, truth_rate=None) -> None:
+        if t_s is QT_SHOW:
+            return super().show()
+        if axis is None or rate is None:
+            raise TypeError("StripCharts.show() needs t_s, axis and rate")
+        self._buf, n = self._fill(self._buf, t_s, axis, rate)
+        b = self._buf
+        self.axis_curve.setData(b[0, :n], b[1, :n])
+        self.rate_curve.setData(b[0, :n], b[2, :n])
+        self.points = n
+        if truth_t is not None and truth_axis is not None and truth_rate is not None:
+            self._tbuf, m = self._fill(self._tbuf, truth_t, truth_axis, truth_rate)
+            tb = self._tbuf
+            self.truth_axis_curve.setData(tb[0, :m], tb[1, :m])
+            self.truth_rate_curve.setData(tb[0, :m], tb[2, :m])
+            self._truth_shown = True
+            self.truth_points = m
+        elif self._truth_shown:
+            empty = self._tbuf[0, :0]
+            self.truth_axis_curve.setData(empty, empty)
+            self.truth_rate_curve.setData(empty, empty)
+            self._truth_shown = False
+            self.truth_points = 0

@@ -1,0 +1,56 @@
+"""The simulated sensor: `transports.standin` in its own process (as the sensor is its own computer)
+on loopback UDP, a pty for CELLS and a pty carrying the CAN bus as slcan text, so the monitor's
+receive path is the very one it uses with the real sensor."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from sensor_core.simulator import AxisSteps, MotionProfile
+from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
+from transports.standin import StandInOptions
+from transports.standin.daemon import StreamSettings
+from transports.standin.faults import Faults
+from transports.standin.process import StandInProcess
+
+from .hub import DataHub
+from .source import Source
+
+SIMULATED_BIND = "127.0.0.1"
+
+
+@dataclass
+class SimulatedConfig:
+    scene: str = "A"
+    seed: int = 0
+    motion: MotionProfile = field(default_factory=lambda: AxisSteps((-45.0, -15.0, 15.0, 45.0), 3.0, 60.0))
+    stream_fps: float = 30.0
+    faults: Faults = field(default_factory=Faults)
+
+
+class SimulatedSource(Source):
+    """The stand-in in a child process on loopback: CELLS over a pty, frames over UDP (subscribed
+    on the control port), the CAN link reading the stand-in's slcan tap, and the simulator's truth.
+    Raises ValueError with a sentence if the stand-in cannot start."""
+
+    kind = "simulated"
+
+    def __init__(self, hub: DataHub, config: SimulatedConfig):
+        super().__init__(hub)
+        self.config = config
+        udp = UdpReceiver((SIMULATED_BIND, 0))
+        self._add(udp, hub.on_udp)
+        self.standin = StandInProcess(StandInOptions(scene=config.scene, seed=config.seed, motion=config.motion,
+                                                     serial="pty", udp_targets=[], control_port=0,
+                                                     stream=StreamSettings(config.stream_fps, "raw", 80, 4),
+                                                     faults=config.faults, can_tap="pty"),
+                                      on_truth=hub.on_truth)
+        self._add(SerialReader(self.standin.serial_path), hub.on_serial)
+        self._add(CanReader(interface="slcan-stream", channel=self.standin.can_tap_path), lambda m: None)
+        self.control = UdpControlClient(self.standin.control_address, subscribe_port=udp.address[1])
+        self._add(self.control, hub.on_udp)
+
+    def describe(self) -> str:
+        text = f"simulated: scene {self.config.scene}, serial {self.standin.serial_path}"
+        failure = self.standin.failure()
+        return f"{text} — stopped: {failure}; Ctrl+O starts another source" if failure else text
