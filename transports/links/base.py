@@ -69,7 +69,7 @@ class Link:
     def _run(self) -> None:                     # pragma: no cover - abstract
         raise NotImplementedError
 
-    def stop(self, timeout: float = 2.0) -> None:
+    def stop(self, timeout: float = 5.0) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)

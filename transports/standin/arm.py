@@ -42,16 +42,20 @@ class ArmStage:
         self.records = 0
         self.status_records = 0
         self.write_errors = 0
+        self.bytes_written = 0              # what the port took: a reader that has as many has every record
         self.can_frames = 0                 # CAN frames taken off the bus
         self._started = time.monotonic()
         self._next_status = self._started + STATUS_PERIOD_S
         self.last_seq = None
 
     def _send(self, packet: bytes) -> None:
+        packet = self.noise(packet)
         try:
-            self.write(self.noise(packet))
+            self.write(packet)
         except OSError:
             self.write_errors += 1          # nobody reading the pty, or the port went away
+        else:
+            self.bytes_written += len(packet)
 
     def poll(self) -> None:
         """Takes every CAN frame waiting on the bus, writes a CELLS record for each complete set, and
