@@ -91,3 +91,20 @@ def receptive_field_index() -> tuple[np.ndarray, np.ndarray]:
     vs = np.where(inside, cols, -1).astype(np.int8)
     hs = np.where(inside, rows, -1).astype(np.int8)
     return vs, hs
+
+
+# --- two cameras (docs/conventions.md section 9) ---------------------------------------------------
+N_CAMERAS = 2
+#: camera-to-body rotation of each camera: camera 0's frame is the body frame; camera 1 looks
+#: backward, its frame camera 0's turned 180 deg about Z (X1 = -X, Y1 = -Y, Z1 = Z)
+CAMERA_MOUNTS = (np.eye(3), np.diag([-1.0, -1.0, 1.0]))
+#: a body rotation (axis azimuth theta, rate omega) reads (theta, CAMERA_RATE_SIGN[i] * omega) in
+#: camera i's own frame: camera 1 names the same line from its other end
+CAMERA_RATE_SIGN = (1.0, -1.0)
+#: azimuth of camera i's forward direction in the body frame
+CAMERA_YAW_DEG = (0.0, 180.0)
+
+
+def body_azimuth(camera: int, azimuth_deg):
+    """A camera-frame azimuth (deg) as a body-frame azimuth in [-180, 180)."""
+    return (np.asarray(azimuth_deg, dtype=np.float64) + CAMERA_YAW_DEG[camera] + 180.0) % 360.0 - 180.0

@@ -24,6 +24,8 @@ the output image.
 
 from __future__ import annotations
 
+import copy
+
 import cv2
 import numpy as np
 
@@ -120,6 +122,18 @@ class FisheyeRenderer:
         self._map_x = np.empty((n_rows, n_cols), np.float32)
         self._map_y = np.empty((n_rows, n_cols), np.float32)
         self._values = np.empty((n_rows, n_cols), np.float32)
+
+    def sibling(self) -> "FisheyeRenderer":
+        """A renderer of the same prefiltered panorama with buffers of its own (cheap: the
+        panorama, maps and rays are shared, read-only), for a second camera on another thread."""
+        other = copy.copy(self)
+        other._m64 = np.empty_like(self._m64)
+        other._m32 = np.empty_like(self._m32)
+        other._rotated = np.empty_like(self._rotated)
+        other._map_x = np.empty_like(self._map_x)
+        other._map_y = np.empty_like(self._map_y)
+        other._values = np.empty_like(self._values)
+        return other
 
     def render(self, orientation: np.ndarray) -> np.ndarray:
         """Image (240, 240) float32 for ``orientation``, the camera-to-world rotation (3x3)."""

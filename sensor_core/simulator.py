@@ -16,7 +16,7 @@ import numpy as np
 
 from .camera import CameraModel
 from .config import NOISE_FRACTION, PipelineConfig
-from .geometry import axis_vector, rotation_matrix
+from .geometry import CAMERA_MOUNTS, axis_vector, rotation_matrix
 from .pipeline import Pipeline, StepResult
 from .render import FisheyeRenderer
 from .scenes import Scene, make_scene
@@ -94,23 +94,30 @@ def illumination_flicker(depth: float, freq_hz: float) -> Callable[[float], floa
 
 
 class SimulatedSensor:
-    """Renders the scene from the moving camera, exposes it and runs the pipeline, frame by frame."""
+    """Renders the scene from the moving camera, exposes it and runs the pipeline, frame by frame.
+
+    `camera` is the camera's place on the body (`geometry.CAMERA_MOUNTS`: 0 forward, 1 backward);
+    the motion profile and `orientation` are the body's, so two sensors with the same motion see
+    the same rotation from their two ends (`SimulatedRig`)."""
 
     def __init__(self, scene: Scene | str, motion: MotionProfile, seed: int = 0,
                  config: PipelineConfig | None = None, noise_fraction: float = NOISE_FRACTION,
                  illumination: Callable[[float], float] = constant_illumination,
-                 renderer: FisheyeRenderer | None = None):
+                 renderer: FisheyeRenderer | None = None, camera: int = 0):
         if renderer is None:
             scene = make_scene(scene, seed) if isinstance(scene, str) else scene
             renderer = FisheyeRenderer(scene)
         self.renderer = renderer
         self.scene = renderer.scene
         self.motion = motion
+        self.camera_index = camera
+        self.mount = CAMERA_MOUNTS[camera]
         self.pipeline = Pipeline(config)
         self.fps = self.pipeline.config.fps
-        self.camera = CameraModel(seed=seed + 7919, noise_fraction=noise_fraction)
+        # each camera its own noise: the seeds of camera 0 are the single-camera sensor's
+        self.camera = CameraModel(seed=seed + 7919 + 104_729 * camera, noise_fraction=noise_fraction)
         self.illumination = illumination
-        self.orientation = np.eye(3)
+        self.orientation = np.eye(3)                # the body's (camera 0's) orientation
         self.frame_index = 0
         self.last_frame: np.ndarray | None = None
 
@@ -121,7 +128,8 @@ class SimulatedSensor:
     def step(self) -> tuple[StepResult, Truth]:
         t = self.t_s
         axis_deg, rate_dps = self.motion.at(t)
-        frame = self.camera.expose(self.renderer.render(self.orientation), self.illumination(t))
+        view = self.orientation if self.camera_index == 0 else self.orientation @ self.mount
+        frame = self.camera.expose(self.renderer.render(view), self.illumination(t))
         result = self.pipeline.step(frame)
         self.camera.gain = result.gain
         self.last_frame = frame
@@ -133,3 +141,29 @@ class SimulatedSensor:
 
     def run(self, n_frames: int) -> list[tuple[StepResult, Truth]]:
         return [self.step() for _ in range(n_frames)]
+
+
+class SimulatedRig:
+    """One or two cameras on one body, in lock-step: the same scene (one renderer), the same motion,
+    each camera with its own noise and pipeline. `step()` gives every camera's result for one frame."""
+
+    def __init__(self, scene: Scene | str, motion: MotionProfile, cameras: int = 2, seed: int = 0,
+                 config: PipelineConfig | None = None, noise_fraction: float = NOISE_FRACTION,
+                 illumination: Callable[[float], float] = constant_illumination,
+                 renderer: FisheyeRenderer | None = None):
+        if cameras not in (1, 2):
+            raise ValueError(f"a rig has 1 or 2 cameras, got {cameras!r}")
+        first = SimulatedSensor(scene, motion, seed, config, noise_fraction, illumination, renderer, camera=0)
+        # one prefiltered panorama; each camera its own render buffers, so cameras may step on
+        # threads of their own (the renderer's remap and the pipeline's kernels release the GIL)
+        self.sensors = [first] + [SimulatedSensor(first.scene, motion, seed, config, noise_fraction, illumination,
+                                                  first.renderer.sibling(), camera=i) for i in range(1, cameras)]
+        self.fps = first.fps
+
+    @property
+    def frame_index(self) -> int:
+        return self.sensors[0].frame_index
+
+    def step(self) -> tuple[list[StepResult], Truth]:
+        results = [sensor.step() for sensor in self.sensors]
+        return [r for r, _ in results], results[0][1]

@@ -45,10 +45,10 @@ def decode_one(packet: bytes):
 
 # ============================================================================ serial
 
-def test_cells_round_trip_is_exact_up_to_quantisation():
+def test_v1_cells_round_trip_is_exact_up_to_quantisation():
     for seq in range(50):
         record = cells_record(seq, camera=seq % icd.N_CAMERAS)
-        packet = encode_cells(record)
+        packet = encode_cells(record, version=1)
         decoded = decode_one(packet)
         assert (decoded.seq, decoded.t_us, decoded.camera, decoded.flags) == \
                (record.seq, record.t_us, record.camera, record.flags)
@@ -57,13 +57,13 @@ def test_cells_round_trip_is_exact_up_to_quantisation():
             assert abs(got - sent) <= CELL_LSB / 2               # ... the nearest one
         assert abs(decoded.axis_deg - record.axis_deg) <= icd.AXIS_SCALE_DEG / 2 + 1e-12
         assert abs(decoded.rate_dps - record.rate_dps) <= icd.RATE_SCALE_DPS / 2 + 1e-12
-        assert encode_cells(decoded) == packet                   # quantisation is idempotent
+        assert encode_cells(decoded, version=1) == packet        # quantisation is idempotent
 
 
-def test_cells_saturate_and_nan_clears_the_valid_flags():
+def test_v1_cells_saturate_and_nan_clears_the_valid_flags():
     record = CellsRecord(U32 + 5, U32 + 9, 1, 0xFF, (1e12, -1e12, math.inf, -math.inf, math.nan) + (0.0,) * 8,
                          (0.0,) * icd.N_AXON, 1e9, math.nan)
-    decoded = decode_one(encode_cells(record))
+    decoded = decode_one(encode_cells(record, version=1))
     assert (decoded.seq, decoded.t_us) == (5, 9)                 # u32 counters wrap
     assert decoded.dendrites[:5] == (I32_MAX * CELL_LSB, -(I32_MAX + 1) * CELL_LSB,
                                      I32_MAX * CELL_LSB, -(I32_MAX + 1) * CELL_LSB, 0.0)
@@ -72,29 +72,32 @@ def test_cells_saturate_and_nan_clears_the_valid_flags():
     assert decoded.flags == 0xFF & ~icd.FLAG_RATE_VALID          # the other flag bits travel as they are
 
 
-def test_invalid_flags_decode_as_nan_even_with_a_finite_value():
+@pytest.mark.parametrize("version", [1, 2])
+def test_invalid_flags_decode_as_nan_even_with_a_finite_value(version):
     record = cells_record(flags=icd.FLAG_GAIN_AT_LIMIT, axis=10.0, rate=20.0)
-    decoded = decode_one(encode_cells(record))
+    decoded = decode_one(encode_cells(record, version=version))
     assert math.isnan(decoded.axis_deg) and math.isnan(decoded.rate_dps)
     assert decoded.flags == icd.FLAG_GAIN_AT_LIMIT
 
 
-def test_encode_rejects_what_the_wire_cannot_carry():
+@pytest.mark.parametrize("version", [1, 2])
+def test_encode_rejects_what_the_wire_cannot_carry(version):
     with pytest.raises(ValueError):
-        encode_cells(cells_record(camera=icd.N_CAMERAS))
+        encode_cells(cells_record(camera=icd.N_CAMERAS), version=version)
     bad = cells_record()
     with pytest.raises(ValueError):
-        encode_cells(CellsRecord(1, 1, 0, 0, bad.dendrites[:-1], bad.axon, 0.0, 0.0))
+        encode_cells(CellsRecord(1, 1, 0, 0, bad.dendrites[:-1], bad.axon, 0.0, 0.0), version=version)
 
 
-def test_status_round_trip_and_saturation():
-    record = StatusRecord(U32 - 1, 123456, 2.71828, 1500, 131, 3, 86400)
-    decoded = decode_one(encode_status(record))
+@pytest.mark.parametrize("version, camera", [(1, 0), (2, 0), (2, 1)])
+def test_status_round_trip_and_saturation(version, camera):
+    record = StatusRecord(U32 - 1, 123456, 2.71828, 1500, 131, 3, 86400, camera)
+    decoded = decode_one(encode_status(record, version=version))
     assert (decoded.seq, decoded.t_us, decoded.exposure_us, decoded.mean_pixel, decoded.can_errors,
-            decoded.uptime_s) == (U32 - 1, 123456, 1500, 131, 3, 86400)
+            decoded.uptime_s, decoded.camera) == (U32 - 1, 123456, 1500, 131, 3, 86400, camera)
     assert abs(decoded.gain - record.gain) <= 1 / icd.GAIN_SCALE / 2
     assert (decoded.gain * icd.GAIN_SCALE).is_integer()
-    huge = decode_one(encode_status(StatusRecord(0, 0, 1e9, 10**6, 999, -4, 2**40)))
+    huge = decode_one(encode_status(StatusRecord(0, 0, 1e9, 10**6, 999, -4, 2**40, camera), version=version))
     assert (huge.gain, huge.exposure_us, huge.mean_pixel, huge.can_errors, huge.uptime_s) == \
            ((2**16 - 1) / icd.GAIN_SCALE, 2**16 - 1, 255, 0, U32 - 1)
 
@@ -102,7 +105,7 @@ def test_status_round_trip_and_saturation():
 def test_packet_is_cobs_of_body_with_little_endian_ccitt_false_crc():
     assert binascii.crc_hqx(b"123456789", icd.SERIAL_CRC_INIT) == 0x29B1   # the CRC-16/CCITT-FALSE check value
     record = CellsRecord(0, 0, 0, 0, (0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON, 0.0, 0.0)
-    packet = encode_cells(record)
+    packet = encode_cells(record, version=1)
     assert packet.count(0) == 1 and packet.endswith(icd.SERIAL_DELIMITER)  # an all-zero payload is stuffed
     body = cobs_decode(packet[:-1])
     assert body[:2] == bytes([icd.SERIAL_TYPE_CELLS, icd.SERIAL_VERSION_CELLS])
@@ -180,7 +183,7 @@ def test_wrong_length_unknown_type_version_and_camera_are_malformed():
         body = bytes([kind, version]) + payload
         return cobs_encode(body + binascii.crc_hqx(body, icd.SERIAL_CRC_INIT).to_bytes(2, "little")) + b"\x00"
 
-    good = cobs_decode(encode_cells(cells_record())[:-1])[2:-2]
+    good = cobs_decode(encode_cells(cells_record(), version=1)[:-1])[2:-2]
     bad_camera = bytearray(good)
     bad_camera[8] = icd.N_CAMERAS
     decoder = SerialDecoder()

@@ -1,8 +1,10 @@
 """Hypothesis fuzzing of every decoder: random bytes, truncations, bit flips of valid encodings and
 hostile length/count fields never raise, keep internal buffers bounded and account for the input."""
 
+import binascii
 import json
 import math
+import struct
 
 import numpy as np
 from hypothesis import HealthCheck, assume, example, given, settings
@@ -10,10 +12,10 @@ from hypothesis import strategies as st
 
 from transports import icd
 from transports.codecs import (
-    SERIAL_MAX_PACKET, CanCellFrame, CanDecoder, Cells, CellsRecord, ControlError, FrameAssembler,
+    SERIAL_MAX_PACKET, CanCellFrame, CanDecoder, Cells, CellsRecord, ControlError, EstimateRecord, FrameAssembler,
     FrameFormatError, FrameHeader, ImageRaw, Meta, RawSection, SequenceTracker, SerialDecoder, SetStream,
-    StatusRecord, StatusRequest, Subscribe, decode_command, decode_frame, encode_cells, encode_command,
-    encode_frame, encode_status, fragment_frame,
+    StatusRecord, StatusRequest, Subscribe, cobs_encode, decode_command, decode_frame, encode_cells,
+    encode_command, encode_estimate, encode_frame, encode_status, fragment_frame,
 )
 
 FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -27,6 +29,31 @@ records = st.builds(
 status_records = st.builds(StatusRecord, st.integers(0, U32 - 1), st.integers(0, U32 - 1),
                            st.floats(0, 255, allow_nan=False), st.integers(0, 2**16 - 1), st.integers(0, 255),
                            st.integers(0, 2**16 - 1), st.integers(0, U32 - 1))
+# ICD v2: cells are finite (the encoder refuses NaN and infinities), extra sums up to the cap,
+# STATUS per camera, and the fused ESTIMATE (a valid axis lies in [-90, 90])
+finite_values = st.floats(allow_nan=False, allow_infinity=False, width=64)
+v2_records = st.builds(
+    CellsRecord, st.integers(0, U32 - 1), st.integers(0, U32 - 1), st.integers(0, icd.N_CAMERAS - 1),
+    st.integers(0, 255), st.tuples(*[finite_values] * icd.N_DENDRITES), st.tuples(*[finite_values] * icd.N_AXON),
+    cell_values, cell_values, st.lists(finite_values, max_size=icd.SERIAL_MAX_EXTRA).map(tuple))
+v2_status_records = st.builds(StatusRecord, st.integers(0, U32 - 1), st.integers(0, U32 - 1),
+                              st.floats(0, 255, allow_nan=False), st.integers(0, 2**16 - 1), st.integers(0, 255),
+                              st.integers(0, 2**16 - 1), st.integers(0, U32 - 1), st.integers(0, icd.N_CAMERAS - 1))
+estimates = st.integers(1, icd.N_CAMERAS).flatmap(lambda n: st.builds(
+    EstimateRecord, st.integers(0, U32 - 1), st.integers(0, U32 - 1), st.integers(0, 255),
+    st.integers(0, 2**n - 1), st.just(n), st.one_of(st.floats(-90, 90), st.just(math.nan)), cell_values))
+# (message, version) pairs of every serial (type, version) there is
+wire_messages = st.one_of(records.map(lambda r: (r, 1)), v2_records.map(lambda r: (r, 2)),
+                          status_records.map(lambda r: (r, 1)), v2_status_records.map(lambda r: (r, 2)),
+                          estimates.map(lambda r: (r, 2)))
+
+
+def encode_message(message, version: int) -> bytes:
+    if isinstance(message, CellsRecord):
+        return encode_cells(message, version=version)
+    if isinstance(message, StatusRecord):
+        return encode_status(message, version=version)
+    return encode_estimate(message)
 
 
 def feed_in_chunks(decoder, data, cuts):
@@ -60,21 +87,44 @@ def test_serial_random_bytes(data, cuts):
     assert decoder.bytes == len(data)
 
 
+def check_block_float(got, sent) -> None:
+    """Within half a mantissa step of what was sent: the step is at most 2 peak / 32767.5 (the
+    exponent is the smallest that fits) but not below 2**-128; a peak beyond 32767.5 * 2**127 saturates."""
+    peak = max(map(abs, sent), default=0.0)
+    if peak >= 32767.5 * 2.0**127:
+        return
+    for g, s in zip(got, sent):
+        assert abs(g - s) <= max(peak / 32767.5, 2.0**-129)
+
+
 @FUZZ
-@given(st.lists(st.one_of(records, status_records), min_size=1, max_size=20), st.data())
-def test_serial_round_trip_truncation_and_bit_flips(messages, data):
-    packets = [encode_cells(m) if isinstance(m, CellsRecord) else encode_status(m) for m in messages]
+@given(st.lists(wire_messages, min_size=1, max_size=20), st.data())
+def test_serial_round_trip_truncation_and_bit_flips(pairs, data):
+    """A stream of every serial (type, version) mixed: v1 and v2 CELLS of both cameras, STATUS v1 and
+    v2, ESTIMATE."""
+    messages = [m for m, _ in pairs]
+    packets = [encode_message(m, v) for m, v in pairs]
     stream = b"".join(packets)
     decoder = SerialDecoder()
     decoded = feed_in_chunks(decoder, stream, data.draw(st.lists(st.integers(0, 10**6), max_size=10)))
     assert len(decoded) == len(messages) and decoder.messages == len(messages)
-    for got, sent in zip(decoded, messages):
-        encode = encode_cells if isinstance(sent, CellsRecord) else encode_status
-        assert encode(got) == encode(sent)           # equal after quantisation
-        if isinstance(sent, CellsRecord):
+    for got, (sent, version) in zip(decoded, pairs):
+        assert type(got) is type(sent)
+        if isinstance(sent, CellsRecord) and version == 2:
+            # what was decoded decodes to itself again (block floating point is idempotent on values)
+            assert repr(SerialDecoder().feed(encode_message(got, 2))) == repr([got])
+            for group in ("dendrites", "axon", "extra"):
+                check_block_float(getattr(got, group), getattr(sent, group))
+            assert len(got.extra) == len(sent.extra)
+        else:
+            assert encode_message(got, version) == encode_message(sent, version)   # equal after quantisation
+        if isinstance(sent, CellsRecord) and version == 1:
+            assert got.extra == ()
             for g, s in zip(got.dendrites, sent.dendrites):
                 if math.isfinite(s) and abs(s) < 2**31 / icd.CELL_SCALE - 1:
                     assert abs(g - s) <= 0.5 / icd.CELL_SCALE
+        if isinstance(sent, (CellsRecord, StatusRecord)):
+            assert got.camera == (sent.camera if version == 2 or isinstance(sent, CellsRecord) else 0)
 
     cut = data.draw(st.integers(0, len(stream)))
     truncated = SerialDecoder()
@@ -88,9 +138,9 @@ def test_serial_round_trip_truncation_and_bit_flips(messages, data):
     got = feed_in_chunks(noisy, bytes(flipped), data.draw(st.lists(st.integers(0, 10**6), max_size=10)))
     assert serial_outcomes(noisy) == expected_serial_outcomes(bytes(flipped))
     assert len(got) >= len(messages) - 2             # a flipped delimiter costs at most two records
-    originals = {p for p in packets}
+    originals = {repr(m) for m in decoded}
     for m in got:                                    # nothing corrupted gets through the CRC
-        assert (encode_cells(m) if isinstance(m, CellsRecord) else encode_status(m)) in originals
+        assert repr(m) in originals
 
 
 @FUZZ
@@ -106,6 +156,50 @@ def test_serial_hostile_packets_stay_bounded(runs):
         decoder.feed(piece)
         assert decoder.buffered <= SERIAL_MAX_PACKET
     assert serial_outcomes(decoder) == expected_serial_outcomes(stream)
+
+
+def crc_packet(kind: int, version: int, payload: bytes) -> bytes:
+    body = bytes([kind, version]) + payload
+    return cobs_encode(body + (binascii.crc_hqx(body, icd.SERIAL_CRC_INIT)).to_bytes(2, "little")) + b"\x00"
+
+
+@st.composite
+def cells_v2_payloads(draw):
+    """CELLS v2 payloads with hostile counts and exponents, and lengths that agree with them or not."""
+    n_dendrites = draw(st.sampled_from([13, 13, 13, 12, 14, 0, 255]))
+    n_axon = draw(st.sampled_from([10, 10, 10, 9, 11, 0, 255]))
+    n_extra = draw(st.one_of(st.integers(0, icd.SERIAL_MAX_EXTRA + 2), st.just(255)))
+    head = struct.pack("<IIBBBBBbbb", draw(st.integers(0, U32 - 1)), draw(st.integers(0, U32 - 1)),
+                       draw(st.integers(0, 3)), draw(st.integers(0, 255)), n_dendrites, n_axon, n_extra,
+                       *draw(st.tuples(*[st.integers(-128, 127)] * 3)))
+    length = max(0, 2 * (n_dendrites + n_axon + 2 + n_extra) + draw(st.sampled_from([0, 0, 0, -2, -1, 1, 2])))
+    return head + draw(st.binary(min_size=min(length, 200), max_size=min(length, 200)))
+
+
+@FUZZ
+@given(st.lists(st.one_of(
+    st.tuples(st.sampled_from([icd.SERIAL_TYPE_CELLS, icd.SERIAL_TYPE_STATUS, icd.SERIAL_TYPE_ESTIMATE, 0, 4, 255]),
+              st.sampled_from([0, 1, 2, 3, 255]), st.binary(max_size=120)),
+    st.tuples(st.just(icd.SERIAL_TYPE_CELLS), st.just(2), cells_v2_payloads())), max_size=30))
+def test_serial_packets_with_a_good_crc_and_hostile_contents(packets):
+    """The CRC holds, so only the (type, version) and the contents decide: every packet is a message
+    or malformed, and whatever is delivered is well-formed."""
+    stream = b"".join(crc_packet(k, v, p) for k, v, p in packets)
+    decoder = SerialDecoder()
+    got = feed_in_chunks(decoder, stream, [])
+    assert decoder.crc_errors == 0
+    assert serial_outcomes(decoder) == expected_serial_outcomes(stream)
+    assert decoder.messages == len(got)
+    for m in got:
+        if isinstance(m, CellsRecord):
+            assert len(m.dendrites) == icd.N_DENDRITES and len(m.axon) == icd.N_AXON
+            assert len(m.extra) <= icd.SERIAL_MAX_EXTRA and 0 <= m.camera < icd.N_CAMERAS
+            assert all(math.isfinite(v) for v in m.dendrites + m.axon + m.extra)
+        elif isinstance(m, StatusRecord):
+            assert 0 <= m.camera < icd.N_CAMERAS
+        else:
+            assert isinstance(m, EstimateRecord) and 1 <= m.n_cameras <= icd.N_CAMERAS
+            assert 0 <= m.cameras < 2**m.n_cameras
 
 
 # ============================================================================ UDP

@@ -11,6 +11,7 @@ import os
 import socket
 import tty
 from importlib import resources
+from types import SimpleNamespace
 
 import can
 import cantools
@@ -21,8 +22,8 @@ from sensor_core.geometry import CELL_NAMES, N_VS
 from sensor_core.simulator import ConstantRotation
 from support import DEADLINE_S, wait_until
 from transports import icd
-from transports.codecs import (Cells, CellsRecord, ControlAck, DaemonStatus, Frame, StatusRecord, encode_cells,
-                               encode_frame, fragment_frame)
+from transports.codecs import (Cells, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Frame, StatusRecord,
+                               encode_cells, encode_frame, fragment_frame)
 from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
 from transports.standin import StandIn, StandInOptions
 from transports.standin.daemon import StreamSettings
@@ -30,22 +31,25 @@ from transports.standin.faults import Faults
 
 
 
-def run_standin(records, faults=Faults(), stream_fps=20.0, control=False):
+def run_standin(records, faults=Faults(), stream_fps=20.0, control=False, cameras=1, serial_version=2):
     """Runs the stand-in until its ARM stage has written `records` CELLS records, then stops it and
-    waits until the links have taken everything it sent."""
+    waits until the links have taken everything it sent. Returns what each link received."""
     udp = UdpReceiver(("127.0.0.1", 0))
     target = [] if control else [udp.address]
     options = StandInOptions(scene="B", motion=ConstantRotation(30.0, 60.0), serial="pty", udp_targets=target,
-                             control_port=0, stream=StreamSettings(stream_fps, "raw", 80, 4), faults=faults)
+                             control_port=0, stream=StreamSettings(stream_fps, "raw", 80, 4), faults=faults,
+                             cameras=cameras, serial_version=serial_version)
     standin = StandIn(options)
     serial_link = SerialReader(standin.serial_path)
-    cells, status, frames, acks, statuses = [], [], [], [], []
-    serial_link.subscribe(lambda m: (cells if isinstance(m, CellsRecord) else status).append(m))
-    udp.subscribe(lambda m: frames.append(m) if isinstance(m, Frame) else statuses.append(m))
+    got = SimpleNamespace(standin=standin, serial_link=serial_link, udp=udp, cells=[], status=[], estimates=[],
+                          frames=[], acks=[], statuses=[])
+    kinds = {CellsRecord: got.cells, StatusRecord: got.status, EstimateRecord: got.estimates}
+    serial_link.subscribe(lambda m: kinds[type(m)].append(m))
+    udp.subscribe(lambda m: (got.frames if isinstance(m, Frame) else got.statuses).append(m))
     client = None
     if control:
         client = UdpControlClient(standin.daemon.control_address, subscribe_port=udp.address[1])
-        client.subscribe(lambda m: acks.append(m))
+        client.subscribe(got.acks.append)
         client.start()
     serial_link.start()
     udp.start()
@@ -55,12 +59,12 @@ def run_standin(records, faults=Faults(), stream_fps=20.0, control=False):
     standin.halt()                              # stop producing (the daemon re-sends its latest frame until stopped)
     assert standin.drain()                      # the reader has every byte written to the pty ...
     assert wait_until(lambda: serial_link.decoder.bytes == standin.arm.bytes_written, DEADLINE_S)   # ... decoded
-    assert wait_until(lambda: len(cells) + len(status) == serial_link.decoder.messages, DEADLINE_S)  # ... delivered
+    assert wait_until(lambda: sum(map(len, kinds.values())) == serial_link.decoder.messages, DEADLINE_S)  # ... delivered
     assert wait_until(lambda: udp.assembler.datagrams == standin.daemon.datagrams_sent, DEADLINE_S)
     standin.stop()
     for link in (serial_link, udp) + ((client,) if client else ()):
         link.stop()
-    return standin, serial_link, udp, cells, status, frames, acks, statuses
+    return got
 
 
 def shipped_coupling() -> np.ndarray:
@@ -68,43 +72,97 @@ def shipped_coupling() -> np.ndarray:
     return np.array(json.loads((resources.files("resources") / "coupling.json").read_text())["matrix"])
 
 
+def _check_network(cells) -> None:
+    """The ARM recomputed the network from the CAN values: axon = W d with d10 = VS10 + HSN, to one
+    mantissa step of the serial v2 groups (max |value| / 32767, shared by a record's values)."""
+    w = shipped_coupling()
+    d = np.array([c.dendrites for c in cells])
+    axon = np.array([c.axon for c in cells])
+    network_input = d[:, :N_VS].copy()
+    network_input[:, N_VS - 1] += d[:, N_VS]
+    step_d = np.abs(d).max(axis=1, keepdims=True) / 32767
+    step_a = np.abs(axon).max(axis=1, keepdims=True) / 32767
+    tolerance = step_a + np.abs(w).sum(axis=1).max() * step_d + 1e-9
+    assert np.all(np.abs(axon - network_input @ w.T) <= tolerance)
+
+
 def test_every_record_and_frame_arrives_and_matches():
-    standin, serial_link, udp, cells, status, frames, _, statuses = run_standin(700)
+    got = run_standin(700)
+    standin, cells, frames = got.standin, got.cells, got.frames
     assert len(cells) == standin.arm.records >= 700                # nothing lost on a clean pty
     seqs = [c.seq for c in cells]
     assert seqs == list(range(len(seqs)))                          # from the very first frame, in order
-    assert serial_link.stats.snapshot().counters.get("crc_errors", 0) == 0
-    assert len(status) >= 1 and all(isinstance(s, StatusRecord) for s in status)
+    assert got.serial_link.stats.snapshot().counters.get("crc_errors", 0) == 0
+    assert len(got.status) >= 1 and all(s.camera == 0 for s in got.status)
     # the ARM's estimate follows the simulated rotation (axis 30 deg)
     axes = np.array([c.axis_deg for c in cells[-300:]])
     assert np.isfinite(axes).mean() > 0.9 and abs(np.nanmedian(axes) - 30.0) < 5.0
-    # the ARM recomputed the network from the CAN values: axon = W d with d10 = VS10 + HSN, to the
-    # 1/128 of the serial field
-    w = shipped_coupling()
-    d = np.array([c.dendrites for c in cells])
-    network_input = d[:, :N_VS].copy()
-    network_input[:, N_VS - 1] += d[:, N_VS]
-    np.testing.assert_allclose(np.array([c.axon for c in cells]), network_input @ w.T, atol=1 / 256 + 1e-9)
-    assert np.all(d * 128 == np.round(d * 128))                    # the CAN values: multiples of 1/128
+    _check_network(cells)
+    # with one camera, the fused ESTIMATE of every frame is that camera's estimate
+    assert [e.seq for e in got.estimates] == seqs
+    for e, c in zip(got.estimates, cells):
+        assert e.n_cameras == 1 and e.cameras == (1 if c.axis_valid else 0) and e.flags == c.flags
+        assert (e.axis_deg == pytest.approx(c.axis_deg, abs=0.006)) if c.axis_valid else math.isnan(e.axis_deg)
+        assert (e.rate_dps == pytest.approx(c.rate_dps, abs=0.06)) if c.rate_valid else math.isnan(e.rate_dps)
     # every frame the daemon sent arrived, and its cells are the pipeline's for that seq
     assert len(frames) == standin.daemon.frames_sent > 0
-    assert statuses and all(isinstance(m, DaemonStatus) for m in statuses)     # kind 2, once a second
-    assert statuses[-1].fields["stream_fps"] == 20.0
+    assert got.statuses and all(isinstance(m, DaemonStatus) for m in got.statuses)     # kind 2, once a second
+    assert got.statuses[-1].fields["stream_fps"] == 20.0
     f = frames[-1]
     assert f.image.pixels.shape == (240, 240) and f.flow.values.shape == (2, 60, 60)
     by_seq = {c.seq: c for c in cells}
     matched = [(by_seq[f.meta.seq], f) for f in frames if f.meta.seq in by_seq]
     assert len(matched) >= len(frames) - 2                          # a frame may repeat the last seq after halt
     for record, frame in matched:
-        np.testing.assert_allclose(record.dendrites, frame.cells.dendrites, atol=1 / 256 + 1e-3, rtol=1e-6)
+        scale = np.abs(frame.cells.dendrites).max() / 32767         # the serial record's mantissa step
+        np.testing.assert_allclose(record.dendrites, frame.cells.dendrites, atol=1 / 256 + scale + 1e-3, rtol=1e-6)
     both = [(r.axis_deg, f.cells.axis_deg) for r, f in matched if math.isfinite(r.axis_deg) and math.isfinite(f.cells.axis_deg)]
     assert len(both) > 0.8 * len(matched)
     assert max(abs(a - b) for a, b in both) < 0.5                   # the ARM's estimate = the pipeline's
 
 
+def test_two_cameras_in_lock_step_each_record_and_the_fused_estimate_arrive():
+    got = run_standin(1400, cameras=2)
+    standin = got.standin
+    assert len(got.cells) == standin.arm.records >= 1400
+    per_camera = [[c for c in got.cells if c.camera == i] for i in (0, 1)]
+    for records in per_camera:                                     # each camera's records: every frame, in order
+        assert [c.seq for c in records] == list(range(len(records)))
+    assert abs(len(per_camera[0]) - len(per_camera[1])) <= 1       # the same frames (lock-step)
+    assert [e.seq for e in got.estimates] == [c.seq for c in per_camera[1]]   # one estimate a frame, both in
+    assert {s.camera for s in got.status} == {0, 1}
+    _check_network(got.cells)
+    # a rotation about 30 deg at +60 deg/s: both cameras cross near 30 deg, camera 1 with the
+    # opposite slope sign (its rate reads negative); the fused estimate is the body's
+    late = [e for e in got.estimates[-300:] if e.axis_valid]
+    assert len(late) > 270 and all(e.n_cameras == 2 for e in got.estimates)
+    assert sum(e.cameras == 0b11 for e in late) > 0.9 * len(late)
+    assert abs(np.median([e.axis_deg for e in late]) - 30.0) < 5.0
+    rates = [np.nanmedian([c.rate_dps for c in records[-300:]]) for records in per_camera]
+    assert rates[0] > 0 > rates[1]
+    assert np.nanmedian([e.rate_dps for e in late]) > 0
+    # both cameras' frames come over UDP, each with its camera in META and the seq of its serial record
+    cameras = {f.meta.camera for f in got.frames}
+    assert cameras == {0, 1} and len(got.frames) == standin.daemon.frames_sent
+    by_key = {(c.camera, c.seq): c for c in got.cells}
+    for f in got.frames:
+        record = by_key.get((f.meta.camera, f.meta.seq))
+        if record is not None:
+            scale = np.abs(f.cells.dendrites).max() / 32767
+            np.testing.assert_allclose(record.dendrites, f.cells.dendrites, atol=1 / 256 + scale + 1e-3, rtol=1e-6)
+
+
+def test_a_first_release_receiver_still_reads_the_serial_icd_version_1():
+    got = run_standin(350, serial_version=1)
+    assert len(got.cells) == got.standin.arm.records >= 350 and not got.estimates
+    d = np.array([c.dendrites for c in got.cells])
+    assert np.all(d * 128 == np.round(d * 128))                    # v1 carries the CAN values exactly
+    _check_network(got.cells)
+
+
 def test_injected_loss_is_counted():
-    standin, serial_link, udp, cells, _, frames, _, _ = run_standin(
-        700, Faults(udp_loss_percent=0.5, serial_noise_percent=0.05, seed=3))
+    got = run_standin(700, Faults(udp_loss_percent=0.5, serial_noise_percent=0.05, seed=3))
+    standin, serial_link, udp, cells, frames = got.standin, got.serial_link, got.udp, got.cells, got.frames
     snap_udp = udp.stats.snapshot()
     sent = standin.daemon.frames_sent
     # a frame that lost one of its ~52 fragments never completes; it shows as a frame_id gap
@@ -115,13 +173,17 @@ def test_injected_loss_is_counted():
     snap_serial = serial_link.stats.snapshot()
     corrupted = snap_serial.counters.get("crc_errors", 0) + snap_serial.counters.get("malformed", 0)
     assert corrupted > 0
-    # records received + lost accounts for every record the ARM wrote (a noisy last record may go uncounted)
-    assert abs(len(cells) + snap_serial.lost - standin.arm.records) <= 2
+    # CELLS received + lost (seq gaps per camera) accounts for every CELLS record the ARM wrote (a
+    # noisy last record may go uncounted); estimates have a tracker of their own
+    cells_lost = sum(t.lost for t in serial_link.decoder.trackers)
+    assert abs(len(cells) + cells_lost - standin.arm.records) <= 2
+    assert abs(len(got.estimates) + serial_link.decoder.estimate_tracker.lost - standin.arm.estimates) <= 2
+    assert snap_serial.lost == cells_lost + serial_link.decoder.estimate_tracker.lost
 
 
 def test_corrupted_and_reordered_datagrams_never_deliver_a_wrong_frame():
-    standin, serial_link, udp, cells, _, frames, _, _ = run_standin(
-        700, Faults(udp_corrupt_percent=0.5, udp_reorder_percent=3.0, seed=5))
+    got = run_standin(700, Faults(udp_corrupt_percent=0.5, udp_reorder_percent=3.0, seed=5))
+    standin, udp, cells, frames = got.standin, got.udp, got.cells, got.frames
     counters = udp.stats.snapshot().counters
     assert counters["crc_errors"] + counters["malformed"] > 0      # the flipped bits were seen ...
     assert 0 < len(frames) < standin.daemon.frames_sent            # ... and those frames dropped
@@ -134,14 +196,15 @@ def test_corrupted_and_reordered_datagrams_never_deliver_a_wrong_frame():
     assert len(matched) >= len(frames) - max(2, standin.arm.write_errors)
     for record, f in matched:                                      # every delivered frame is intact
         assert f.image.pixels.shape == (240, 240)
-        np.testing.assert_allclose(record.dendrites, f.cells.dendrites, atol=1 / 256 + 1e-3, rtol=1e-6)
+        scale = np.abs(f.cells.dendrites).max() / 32767
+        np.testing.assert_allclose(record.dendrites, f.cells.dendrites, atol=1 / 256 + scale + 1e-3, rtol=1e-6)
 
 
 def test_subscription_and_stream_settings_over_the_control_channel():
-    standin, _, udp, _, _, frames, acks, _ = run_standin(700, stream_fps=10.0, control=True)
-    assert any(isinstance(a, ControlAck) and a.ok and a.cmd == "subscribe" for a in acks)
+    got = run_standin(700, stream_fps=10.0, control=True)
+    assert any(isinstance(a, ControlAck) and a.ok and a.cmd == "subscribe" for a in got.acks)
     # the daemon streamed to the subscriber only (no fixed target), and every frame it sent arrived
-    assert len(frames) == standin.daemon.frames_sent >= 5
+    assert len(got.frames) == got.standin.daemon.frames_sent >= 5
 
 
 def test_a_serial_port_that_cannot_be_opened_is_reported_and_retried(tmp_path):

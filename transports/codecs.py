@@ -30,7 +30,8 @@ __all__ = [
     # shared
     "SequenceTracker", "cobs_encode", "cobs_decode", "SERIAL_MAX_PACKET",
     # serial
-    "CellsRecord", "StatusRecord", "SerialMessage", "encode_cells", "encode_status", "SerialDecoder",
+    "CellsRecord", "StatusRecord", "EstimateRecord", "SerialMessage", "encode_cells", "encode_status",
+    "encode_estimate", "block_float", "SerialDecoder",
     # UDP frames
     "FrameHeader", "Meta", "ImageRaw", "ImageJpeg", "Flow", "Cells", "RawSection", "Frame",
     "FrameFormatError", "encode_frame", "decode_frame", "fragment_frame", "parse_header",
@@ -47,6 +48,7 @@ _I32_MIN, _I32_MAX = -(2**31), 2**31 - 1
 _I16_MIN, _I16_MAX = -(2**15), 2**15 - 1
 _U16_MAX, _U8_MAX = 2**16 - 1, 2**8 - 1
 _FLT_MAX = float(np.finfo(np.float32).max)
+_FLT64_MAX = float(np.finfo(np.float64).max)
 _INV_CELL_SCALE = 1.0 / icd.CELL_SCALE          # a power of two: raw * it == raw / 128 exactly
 _INV_GAIN_SCALE = 1.0 / icd.GAIN_SCALE
 
@@ -194,7 +196,9 @@ def _cobs_max_len(n: int) -> int:
 
 @dataclass(frozen=True, slots=True)
 class CellsRecord:
-    """One full-rate cell record (serial type CELLS). axis_deg / rate_dps are NaN when invalid."""
+    """One full-rate cell record of one camera (serial type CELLS, version 1 or 2). axis_deg /
+    rate_dps are NaN when invalid. `extra`: the extra per-cell sums (version 2 only; none in this
+    release)."""
 
     seq: int
     t_us: int
@@ -204,6 +208,7 @@ class CellsRecord:
     axon: tuple[float, ...]         # VS1..VS10 axon terminals
     axis_deg: float
     rate_dps: float
+    extra: tuple[float, ...] = ()
 
     @property
     def axis_valid(self) -> bool:
@@ -216,7 +221,8 @@ class CellsRecord:
 
 @dataclass(frozen=True, slots=True)
 class StatusRecord:
-    """The ARM board's ~1 Hz status (serial type STATUS)."""
+    """The ARM board's 1 Hz status (serial type STATUS); version 2 sends one per camera, version 1
+    has no camera field and decodes as camera 0."""
 
     seq: int
     t_us: int
@@ -225,18 +231,55 @@ class StatusRecord:
     mean_pixel: int
     can_errors: int
     uptime_s: int
+    camera: int = 0
 
 
-SerialMessage = Union[CellsRecord, StatusRecord]
+@dataclass(frozen=True, slots=True)
+class EstimateRecord:
+    """The fused body-frame estimate of a frame (serial type ESTIMATE, version 2): axis azimuth in
+    (-90, 90] deg of body X and the signed rate about it (right-hand rule), NaN when invalid;
+    `cameras` bit i set: camera i contributed; `n_cameras`: cameras the ARM has (1 or 2)."""
+
+    seq: int
+    t_us: int
+    flags: int
+    cameras: int
+    n_cameras: int
+    axis_deg: float
+    rate_dps: float
+
+    @property
+    def axis_valid(self) -> bool:
+        return bool(self.flags & icd.FLAG_AXIS_VALID)
+
+    @property
+    def rate_valid(self) -> bool:
+        return bool(self.flags & icd.FLAG_RATE_VALID)
+
+
+SerialMessage = Union[CellsRecord, StatusRecord, EstimateRecord]
 
 _CELLS_HEAD = icd.SERIAL_HEADER.pack(icd.SERIAL_TYPE_CELLS, icd.SERIAL_VERSION_CELLS)
 _STATUS_HEAD = icd.SERIAL_HEADER.pack(icd.SERIAL_TYPE_STATUS, icd.SERIAL_VERSION_STATUS)
+_CELLS_V2_HEAD = icd.SERIAL_HEADER.pack(icd.SERIAL_TYPE_CELLS, icd.SERIAL_VERSION_CELLS_V2)
+_STATUS_V2_HEAD = icd.SERIAL_HEADER.pack(icd.SERIAL_TYPE_STATUS, icd.SERIAL_VERSION_STATUS_V2)
+_ESTIMATE_HEAD = icd.SERIAL_HEADER.pack(icd.SERIAL_TYPE_ESTIMATE, icd.SERIAL_VERSION_ESTIMATE)
 _SERIAL_OVERHEAD = icd.SERIAL_HEADER.size + icd.SERIAL_CRC.size
 _CELLS_BODY = _SERIAL_OVERHEAD + icd.SERIAL_CELLS_PAYLOAD_SIZE
 _STATUS_BODY = _SERIAL_OVERHEAD + icd.SERIAL_STATUS_PAYLOAD_SIZE
-#: longest valid serial packet without its delimiter; anything longer is dropped as oversize
-SERIAL_MAX_PACKET = _cobs_max_len(max(_CELLS_BODY, _STATUS_BODY))
+_CELLS_V2_BODY = _SERIAL_OVERHEAD + icd.SERIAL_CELLS_V2_PAYLOAD_SIZE                 # with n_extra = 0
+_CELLS_V2_MAX_BODY = _CELLS_V2_BODY + icd.SERIAL_EXTRA_SIZE * icd.SERIAL_MAX_EXTRA
+_STATUS_V2_BODY = _SERIAL_OVERHEAD + icd.SERIAL_STATUS_V2_PAYLOAD_SIZE
+_ESTIMATE_BODY = _SERIAL_OVERHEAD + icd.SERIAL_ESTIMATE_PAYLOAD_SIZE
+#: longest valid serial packet (any version) without its delimiter; anything longer is dropped as oversize
+SERIAL_MAX_PACKET = _cobs_max_len(max(_CELLS_BODY, _STATUS_BODY, _CELLS_V2_MAX_BODY, _STATUS_V2_BODY,
+                                      _ESTIMATE_BODY))
 _SERIAL_MIN_PACKET = 1 + _SERIAL_OVERHEAD      # the code byte plus an empty payload
+# The decoder compares packet lengths with body + 1: exact while no valid body reaches 254 bytes.
+assert SERIAL_MAX_PACKET == max(_CELLS_BODY, _CELLS_V2_MAX_BODY) + 1 and SERIAL_MAX_PACKET - 1 < icd.SERIAL_COBS_BLOCK
+# 2**e for every i8 exponent e, indexed by e itself (a negative e wraps to the table's end)
+_POW2 = tuple(math.ldexp(1.0, i if i <= icd.BFP_EXP_MAX else i - 256) for i in range(256))
+_EXTRA_STRUCTS = tuple(struct.Struct(f"<{n}h") for n in range(icd.SERIAL_MAX_EXTRA + 1))
 
 
 def _serial_packet(head: bytes, payload: bytes) -> bytes:
@@ -245,10 +288,61 @@ def _serial_packet(head: bytes, payload: bytes) -> bytes:
     return cobs_encode(body) + icd.SERIAL_DELIMITER
 
 
-def encode_cells(record: CellsRecord) -> bytes:
-    """One CELLS packet, COBS(body) + 0x00. Cells are quantised to raw = round(value * 128) and
-    saturated to i32; axis/rate to 0.01 deg / 0.1 deg/s saturated to i16. A NaN axis or rate goes
-    out as 0 with its valid flag cleared; seq and t_us are taken modulo 2**32."""
+def block_float(values, what: str = "values") -> tuple[int, list[int]]:
+    """(exponent, mantissas) of a group of values in ICD v2's block floating point:
+    value = mantissa * 2**exponent. The exponent is the smallest e in [-128, 127] with
+    round(max|v| / 2**e) <= 32767 (0 for a group of zeros or an empty one); mantissas are
+    round(v / 2**e), ties to even, clipped to [-32767, 32767] (which only a peak beyond
+    32767.5 * 2**127 needs). NaN or an infinity is a ValueError."""
+    values = [float(v) for v in values]
+    peak = 0.0
+    for v in values:
+        a = abs(v)
+        if not a <= _FLT64_MAX:
+            raise ValueError(f"{what} must be finite in ICD v2, got {v!r}")
+        if a > peak:
+            peak = a
+    if peak == 0.0:
+        return 0, [0] * len(values)
+    _, x = math.frexp(peak)                         # peak = m * 2**x, 0.5 <= m < 1
+    e = x - 15                                      # peak / 2**e = m * 2**15 in [16384, 32768)
+    if round(math.ldexp(peak, -e)) > icd.BFP_MANTISSA_MAX:
+        e += 1                                      # m * 2**15 rounds to 32768
+    e = min(max(e, icd.BFP_EXP_MIN), icd.BFP_EXP_MAX)
+    hi = icd.BFP_MANTISSA_MAX
+    lo = -hi
+    out = []
+    for v in values:
+        m = round(math.ldexp(v, -e))
+        out.append(hi if m > hi else lo if m < lo else m)
+    return e, out
+
+
+def _axis_rate_raw(flags: int, axis: float, rate: float) -> tuple[int, int, int]:
+    """(flags, axis_cdeg, rate_ddps): a NaN clears its valid bit; a field whose bit is clear is 0."""
+    if axis != axis:
+        flags &= ~icd.FLAG_AXIS_VALID
+    if rate != rate:
+        flags &= ~icd.FLAG_RATE_VALID
+    axis_raw = _quantise(axis, icd.AXIS_SCALE_DEG, _I16_MIN, _I16_MAX) if flags & icd.FLAG_AXIS_VALID else 0
+    rate_raw = _quantise(rate, icd.RATE_SCALE_DPS, _I16_MIN, _I16_MAX) if flags & icd.FLAG_RATE_VALID else 0
+    return flags, axis_raw, rate_raw
+
+
+def _check_version(version: int) -> None:
+    if version not in (1, 2):
+        raise ValueError(f"serial ICD version must be 1 or 2, got {version!r}")
+
+
+def encode_cells(record: CellsRecord, version: int = 2) -> bytes:
+    """One CELLS packet, COBS(body) + 0x00. Axis/rate go to 0.01 deg / 0.1 deg/s saturated to i16;
+    a NaN axis or rate goes out as 0 with its valid flag cleared; seq and t_us are taken modulo 2**32.
+
+    version 2: dendrites, axon and extra each as block floating point (`block_float`); NaN or an
+    infinity among them is a ValueError, as are more than SERIAL_MAX_EXTRA extra sums.
+    version 1: cells are quantised to raw = round(value * 128) and saturated to i32, NaN -> 0; a
+    record with extra sums is a ValueError (version 1 cannot carry them)."""
+    _check_version(version)
     if len(record.dendrites) != icd.N_DENDRITES or len(record.axon) != icd.N_AXON:
         raise ValueError(f"a CELLS record carries {icd.N_DENDRITES} dendrites and {icd.N_AXON} axon "
                          f"values, got {len(record.dendrites)} and {len(record.axon)}")
@@ -256,40 +350,87 @@ def encode_cells(record: CellsRecord) -> bytes:
         raise ValueError(f"camera must be 0..{icd.N_CAMERAS - 1}, got {record.camera!r}")
     if not 0 <= record.flags <= _U8_MAX:
         raise ValueError(f"flags must fit in a u8, got {record.flags!r}")
-    flags = record.flags
-    axis, rate = record.axis_deg, record.rate_dps
-    if axis != axis:
-        flags &= ~icd.FLAG_AXIS_VALID
-    if rate != rate:
-        flags &= ~icd.FLAG_RATE_VALID
-    axis_raw = _quantise(axis, icd.AXIS_SCALE_DEG, _I16_MIN, _I16_MAX) if flags & icd.FLAG_AXIS_VALID else 0
-    rate_raw = _quantise(rate, icd.RATE_SCALE_DPS, _I16_MIN, _I16_MAX) if flags & icd.FLAG_RATE_VALID else 0
-    cells = [_quantise(v, _INV_CELL_SCALE, _I32_MIN, _I32_MAX) for v in record.dendrites]
-    cells += [_quantise(v, _INV_CELL_SCALE, _I32_MIN, _I32_MAX) for v in record.axon]
-    payload = icd.SERIAL_CELLS_PAYLOAD.pack(record.seq & _U32, record.t_us & _U32, record.camera,
-                                            flags, *cells, axis_raw, rate_raw)
-    return _serial_packet(_CELLS_HEAD, payload)
+    extra = record.extra
+    flags, axis_raw, rate_raw = _axis_rate_raw(record.flags, record.axis_deg, record.rate_dps)
+    if version == 1:
+        if extra:
+            raise ValueError(f"a version-1 CELLS record has no extra sums, got {len(extra)}")
+        cells = [_quantise(v, _INV_CELL_SCALE, _I32_MIN, _I32_MAX) for v in record.dendrites]
+        cells += [_quantise(v, _INV_CELL_SCALE, _I32_MIN, _I32_MAX) for v in record.axon]
+        payload = icd.SERIAL_CELLS_PAYLOAD.pack(record.seq & _U32, record.t_us & _U32, record.camera,
+                                                flags, *cells, axis_raw, rate_raw)
+        return _serial_packet(_CELLS_HEAD, payload)
+    if len(extra) > icd.SERIAL_MAX_EXTRA:
+        raise ValueError(f"a CELLS record carries at most {icd.SERIAL_MAX_EXTRA} extra sums, got {len(extra)}")
+    exp_d, dendrites = block_float(record.dendrites, "dendrites")
+    exp_a, axon = block_float(record.axon, "axon values")
+    exp_x, extras = block_float(extra, "extra sums")
+    payload = icd.SERIAL_CELLS_V2_PAYLOAD.pack(
+        record.seq & _U32, record.t_us & _U32, record.camera, flags, icd.N_DENDRITES, icd.N_AXON, len(extras),
+        exp_d, exp_a, exp_x, *dendrites, *axon, axis_raw, rate_raw) + _EXTRA_STRUCTS[len(extras)].pack(*extras)
+    return _serial_packet(_CELLS_V2_HEAD, payload)
 
 
-def encode_status(record: StatusRecord) -> bytes:
-    """One STATUS packet. gain = round(gain * 256); every field saturates to its wire width."""
+def encode_status(record: StatusRecord, version: int = 2) -> bytes:
+    """One STATUS packet. gain = round(gain * 256); every field saturates to its wire width.
+    Version 2 carries the camera (0 or 1); version 1 has no camera field and refuses camera != 0."""
+    _check_version(version)
+    if not 0 <= record.camera < icd.N_CAMERAS:
+        raise ValueError(f"camera must be 0..{icd.N_CAMERAS - 1}, got {record.camera!r}")
     gain = record.gain
     gain_raw = 0 if gain != gain else _quantise(gain, _INV_GAIN_SCALE, 0, _U16_MAX)
-    payload = icd.SERIAL_STATUS_PAYLOAD.pack(
-        record.seq & _U32, record.t_us & _U32, gain_raw, _saturate_int(record.exposure_us, _U16_MAX),
-        _saturate_int(record.mean_pixel, _U8_MAX), _saturate_int(record.can_errors, _U16_MAX),
-        _saturate_int(record.uptime_s, _U32))
-    return _serial_packet(_STATUS_HEAD, payload)
+    fields = (_saturate_int(record.exposure_us, _U16_MAX), _saturate_int(record.mean_pixel, _U8_MAX),
+              _saturate_int(record.can_errors, _U16_MAX), _saturate_int(record.uptime_s, _U32))
+    if version == 1:
+        if record.camera:
+            raise ValueError("a version-1 STATUS has no camera field: it cannot describe camera "
+                             f"{record.camera}")
+        payload = icd.SERIAL_STATUS_PAYLOAD.pack(record.seq & _U32, record.t_us & _U32, gain_raw, *fields)
+        return _serial_packet(_STATUS_HEAD, payload)
+    payload = icd.SERIAL_STATUS_V2_PAYLOAD.pack(record.seq & _U32, record.t_us & _U32, record.camera,
+                                                gain_raw, *fields)
+    return _serial_packet(_STATUS_V2_HEAD, payload)
+
+
+def encode_estimate(record: EstimateRecord) -> bytes:
+    """One ESTIMATE packet (version 2). Axis and rate as in CELLS (NaN clears the valid bit); a
+    valid axis must lie in [-90, 90] deg (ValueError otherwise), and one that rounds to -90.00 deg
+    goes out as +90.00 deg with the rate negated: the same line, named from its other end.
+    `cameras` may only name cameras 0 .. n_cameras - 1; n_cameras is 1 or 2."""
+    if not 0 <= record.flags <= _U8_MAX:
+        raise ValueError(f"flags must fit in a u8, got {record.flags!r}")
+    if not 1 <= record.n_cameras <= icd.N_CAMERAS:
+        raise ValueError(f"n_cameras must be 1..{icd.N_CAMERAS}, got {record.n_cameras!r}")
+    if not 0 <= record.cameras < 1 << record.n_cameras:
+        raise ValueError(f"cameras must be a bit mask of cameras 0..{record.n_cameras - 1}, got {record.cameras!r}")
+    axis = record.axis_deg
+    if record.flags & icd.FLAG_AXIS_VALID and axis == axis and not abs(axis) <= icd.ESTIMATE_AXIS_MAX_DEG:
+        raise ValueError(f"the fused axis must be in (-90, 90] deg, got {axis!r}")
+    flags, axis_raw, rate_raw = _axis_rate_raw(record.flags, axis, record.rate_dps)
+    half_turn = round(icd.ESTIMATE_AXIS_MAX_DEG / icd.AXIS_SCALE_DEG)
+    if axis_raw == -half_turn:
+        axis_raw = half_turn
+        rate_raw = min(-rate_raw, _I16_MAX)
+    payload = icd.SERIAL_ESTIMATE_PAYLOAD.pack(record.seq & _U32, record.t_us & _U32, flags, record.cameras,
+                                               record.n_cameras, 0, axis_raw, rate_raw)
+    return _serial_packet(_ESTIMATE_HEAD, payload)
 
 
 class SerialDecoder:
     """COBS/CRC framing of the serial link: feed() any chunk of bytes, get complete records.
 
-    Every non-empty delimited packet ends up in exactly one of `messages`, `crc_errors`,
-    `malformed` (bad COBS, unknown type/version, wrong length for its type, camera out of range) and
-    `oversize` (longer than SERIAL_MAX_PACKET: dropped as it streams in, never buffered whole).
-    Empty packets (0x00 0x00) are idle fill and not counted. `lost`, `duplicates`, `reordered` come
-    from the CELLS seq per camera (u32 wrap); duplicates and late records are still delivered.
+    Decodes every known (type, version): CELLS 1 and 2, STATUS 1 and 2, ESTIMATE 2, whatever
+    mixture arrives. Every non-empty delimited packet ends up in exactly one of `messages`,
+    `crc_errors`, `malformed` (bad COBS, unknown type/version, a length its type and counts do not
+    give, CELLS v2 counts other than 13/10/at most SERIAL_MAX_EXTRA, a camera out of range, ESTIMATE
+    cameras/n_cameras out of range) and `oversize` (longer than SERIAL_MAX_PACKET: dropped as it
+    streams in, never buffered whole). Empty packets (0x00 0x00) are idle fill and not counted.
+
+    Sequence accounting: `trackers[camera]` follows the CELLS seq of each camera, `estimate_tracker`
+    the ESTIMATE seq (u32 wrap); duplicates and late records are still delivered. `lost`,
+    `duplicates`, `reordered`, `restarts` are the sums over all three: `lost` counts every
+    seq-carrying record (CELLS or ESTIMATE) that never arrived, as `messages` counts every one that
+    did. STATUS carries the newest CELLS seq, not a counter of its own, and is not tracked.
     """
 
     COUNTERS = ("messages", "bytes", "crc_errors", "malformed", "oversize", "lost", "duplicates",
@@ -304,16 +445,18 @@ class SerialDecoder:
         self._buf = b""
         self._discarding = False    # inside an oversize packet: drop up to the next delimiter
         self.trackers = tuple(SequenceTracker() for _ in range(icd.N_CAMERAS))
+        self.estimate_tracker = SequenceTracker()
+        self._all_trackers = self.trackers + (self.estimate_tracker,)
 
     @property
     def buffered(self) -> int:
         """Bytes held for an incomplete packet (at most SERIAL_MAX_PACKET)."""
         return len(self._buf)
 
-    lost = property(lambda self: sum(t.lost for t in self.trackers))
-    duplicates = property(lambda self: sum(t.duplicates for t in self.trackers))
-    reordered = property(lambda self: sum(t.reordered for t in self.trackers))
-    restarts = property(lambda self: sum(t.restarts for t in self.trackers))
+    lost = property(lambda self: sum(t.lost for t in self._all_trackers))
+    duplicates = property(lambda self: sum(t.duplicates for t in self._all_trackers))
+    reordered = property(lambda self: sum(t.reordered for t in self._all_trackers))
+    restarts = property(lambda self: sum(t.restarts for t in self._all_trackers))
 
     def counters(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in self.COUNTERS}
@@ -346,18 +489,36 @@ class SerialDecoder:
         crc_hqx = binascii.crc_hqx
         crc_init = icd.SERIAL_CRC_INIT
         unpack_cells = icd.SERIAL_CELLS_PAYLOAD.unpack_from
+        unpack_cells2 = icd.SERIAL_CELLS_V2_PAYLOAD.unpack_from
         unpack_status = icd.SERIAL_STATUS_PAYLOAD.unpack_from
-        cells_len = _cobs_max_len(_CELLS_BODY)
-        status_len = _cobs_max_len(_STATUS_BODY)
-        t_cells, v_cells = icd.SERIAL_TYPE_CELLS, icd.SERIAL_VERSION_CELLS
-        t_status, v_status = icd.SERIAL_TYPE_STATUS, icd.SERIAL_VERSION_STATUS
-        n_dend = 4 + icd.N_DENDRITES
-        n_cells = n_dend + icd.N_AXON
+        unpack_status2 = icd.SERIAL_STATUS_V2_PAYLOAD.unpack_from
+        unpack_estimate = icd.SERIAL_ESTIMATE_PAYLOAD.unpack_from
+        extra_structs = _EXTRA_STRUCTS
+        pow2 = _POW2
+        # packet lengths without the delimiter (body + 1: no valid body reaches 254 bytes)
+        cells_len = _CELLS_BODY + 1
+        cells2_len = _CELLS_V2_BODY + 1                 # n_extra = 0; + 2 per extra sum
+        status_len = _STATUS_BODY + 1
+        status2_len = _STATUS_V2_BODY + 1
+        estimate_len = _ESTIMATE_BODY + 1
+        n_extra_at = 3 + icd.SERIAL_CELLS_V2_N_EXTRA_OFFSET    # body[0] is the first code byte's slot
+        extra_at = 3 + icd.SERIAL_CELLS_V2_PAYLOAD_SIZE
+        max_extra = icd.SERIAL_MAX_EXTRA
+        t_cells, t_status, t_estimate = icd.SERIAL_TYPE_CELLS, icd.SERIAL_TYPE_STATUS, icd.SERIAL_TYPE_ESTIMATE
+        v_cells, v_status = icd.SERIAL_VERSION_CELLS, icd.SERIAL_VERSION_STATUS
+        v_cells2, v_status2 = icd.SERIAL_VERSION_CELLS_V2, icd.SERIAL_VERSION_STATUS_V2
+        v_estimate = icd.SERIAL_VERSION_ESTIMATE
+        n_dendrites, n_axon = icd.N_DENDRITES, icd.N_AXON
+        n_dend = 4 + n_dendrites                        # v1: index past the dendrites
+        n_cells = n_dend + n_axon
+        d2 = 10 + n_dendrites                           # v2: dendrites at 10 .. d2, axon d2 .. a2
+        a2 = d2 + n_axon
         n_cameras = icd.N_CAMERAS
         axis_bit, rate_bit = icd.FLAG_AXIS_VALID, icd.FLAG_RATE_VALID
         axis_scale, rate_scale = icd.AXIS_SCALE_DEG, icd.RATE_SCALE_DPS
         to_value = _INV_CELL_SCALE.__mul__
         trackers = self.trackers
+        estimate_tracker = self.estimate_tracker
         nan = math.nan
         messages = crc_errors = malformed = oversize = 0
 
@@ -386,24 +547,70 @@ class SerialDecoder:
                 crc_errors += 1
                 continue
             kind, version = body[1], body[2]
-            if kind == t_cells and version == v_cells and n == cells_len:
-                v = unpack_cells(body, 3)
-                camera = v[2]
-                if camera >= n_cameras:
+            if kind == t_cells:
+                if version == v_cells2:
+                    # the length must be what the counts say; n_extra is read only once the
+                    # packet is long enough to hold it, and bounded before anything is unpacked
+                    if n < cells2_len or body[n_extra_at] > max_extra or n != cells2_len + 2 * body[n_extra_at]:
+                        malformed += 1
+                        continue
+                    v = unpack_cells2(body, 3)
+                    camera = v[2]
+                    if camera >= n_cameras or v[4] != n_dendrites or v[5] != n_axon:
+                        malformed += 1
+                        continue
+                    flags = v[3]
+                    append(CellsRecord(
+                        v[0], v[1], camera, flags,
+                        tuple(map(pow2[v[7]].__mul__, v[10:d2])), tuple(map(pow2[v[8]].__mul__, v[d2:a2])),
+                        v[a2] * axis_scale if flags & axis_bit else nan,
+                        v[a2 + 1] * rate_scale if flags & rate_bit else nan,
+                        tuple(map(pow2[v[9]].__mul__, extra_structs[v[6]].unpack_from(body, extra_at)))
+                        if v[6] else ()))
+                    trackers[camera].update(v[0])
+                    messages += 1
+                elif version == v_cells and n == cells_len:
+                    v = unpack_cells(body, 3)
+                    camera = v[2]
+                    if camera >= n_cameras:
+                        malformed += 1
+                        continue
+                    flags = v[3]
+                    append(CellsRecord(
+                        v[0], v[1], camera, flags,
+                        tuple(map(to_value, v[4:n_dend])), tuple(map(to_value, v[n_dend:n_cells])),
+                        v[n_cells] * axis_scale if flags & axis_bit else nan,
+                        v[n_cells + 1] * rate_scale if flags & rate_bit else nan))
+                    trackers[camera].update(v[0])
+                    messages += 1
+                else:
+                    malformed += 1
+            elif kind == t_estimate and version == v_estimate and n == estimate_len:
+                v = unpack_estimate(body, 3)
+                cameras, n_cams = v[3], v[4]
+                if not 0 < n_cams <= n_cameras or cameras >> n_cams:
                     malformed += 1
                     continue
-                flags = v[3]
-                append(CellsRecord(
-                    v[0], v[1], camera, flags,
-                    tuple(map(to_value, v[4:n_dend])), tuple(map(to_value, v[n_dend:n_cells])),
-                    v[n_cells] * axis_scale if flags & axis_bit else nan,
-                    v[n_cells + 1] * rate_scale if flags & rate_bit else nan))
-                trackers[camera].update(v[0])
+                flags = v[2]
+                append(EstimateRecord(v[0], v[1], flags, cameras, n_cams,
+                                      v[6] * axis_scale if flags & axis_bit else nan,
+                                      v[7] * rate_scale if flags & rate_bit else nan))
+                estimate_tracker.update(v[0])
                 messages += 1
-            elif kind == t_status and version == v_status and n == status_len:
-                v = unpack_status(body, 3)
-                append(StatusRecord(v[0], v[1], v[2] * _INV_GAIN_SCALE, v[3], v[4], v[5], v[6]))
-                messages += 1
+            elif kind == t_status:
+                if version == v_status2 and n == status2_len:
+                    v = unpack_status2(body, 3)
+                    if v[2] >= n_cameras:
+                        malformed += 1
+                        continue
+                    append(StatusRecord(v[0], v[1], v[3] * _INV_GAIN_SCALE, v[4], v[5], v[6], v[7], v[2]))
+                    messages += 1
+                elif version == v_status and n == status_len:
+                    v = unpack_status(body, 3)
+                    append(StatusRecord(v[0], v[1], v[2] * _INV_GAIN_SCALE, v[3], v[4], v[5], v[6]))
+                    messages += 1
+                else:
+                    malformed += 1
             else:
                 malformed += 1
 

@@ -24,27 +24,79 @@ N_AXON = N_VS                       # VS1..VS10 axon terminals
 
 # --- 4.1 serial: ARM -> host ------------------------------------------------------------------
 SERIAL_BAUD = 921_600               # 8N1 default
+SERIAL_BITS_PER_BYTE = 10           # 8N1: start bit, 8 data bits, stop bit
+SERIAL_BYTES_S = SERIAL_BAUD // SERIAL_BITS_PER_BYTE     # 92,160 bytes/s: what the line carries at most
+SERIAL_BUDGET_FRACTION = 0.8        # SPEC 6: the whole v2 stream (two cameras, 350 Hz) within 80 % of it
+SERIAL_BUDGET_BYTES_S = SERIAL_BUDGET_FRACTION * SERIAL_BAUD / SERIAL_BITS_PER_BYTE   # 73,728 bytes/s
 SERIAL_DELIMITER = b"\x00"          # packet = COBS(body) + 0x00
 SERIAL_CRC_INIT = 0xFFFF            # CRC-16/CCITT-FALSE: binascii.crc_hqx(data, SERIAL_CRC_INIT)
+SERIAL_COBS_BLOCK = 0xFE            # COBS: a code byte per zero, plus one per 254 non-zero bytes in a row
 
 SERIAL_TYPE_CELLS = 0x01
 SERIAL_TYPE_STATUS = 0x02
-SERIAL_VERSION_CELLS = 1
-SERIAL_VERSION_STATUS = 1
-SERIAL_CELLS_PAYLOAD_SIZE = 106
+SERIAL_TYPE_ESTIMATE = 0x03         # ICD v2
 
 SERIAL_HEADER = struct.Struct("<BB")        # type u8 | version u8
 SERIAL_CRC = struct.Struct("<H")            # crc u16 after the payload
-SERIAL_CELLS_PAYLOAD = struct.Struct(f"<IIBB{N_DENDRITES}i{N_AXON}ihh")
-# seq u32, t_us u32, gain u16 (/256), exposure_us u16, mean_pixel u8, can_errors u16, uptime_s u32
-SERIAL_STATUS_PAYLOAD = struct.Struct("<IIHHBHI")
-SERIAL_STATUS_PAYLOAD_SIZE = SERIAL_STATUS_PAYLOAD.size   # 19: the ICD gives the fields, not the sum
+SERIAL_STATUS_PERIOD_S = 1.0        # STATUS: one a second (v2: one a second per camera)
 
 # flags: bit0 axis valid, bit1 rate valid, bit2 rate saturated, bit3 gain at limit (imported above)
 
 AXIS_SCALE_DEG = 0.01               # axis_cdeg: value = raw * 0.01 deg
 RATE_SCALE_DPS = 0.1                # rate_ddps: value = raw * 0.1 deg/s
 GAIN_SCALE = 256                    # status gain: value = raw / 256
+
+# version 1 (these names keep meaning version 1, forever)
+SERIAL_VERSION_CELLS = 1
+SERIAL_VERSION_STATUS = 1
+SERIAL_CELLS_PAYLOAD_SIZE = 106
+SERIAL_CELLS_PAYLOAD = struct.Struct(f"<IIBB{N_DENDRITES}i{N_AXON}ihh")
+# seq u32, t_us u32, gain u16 (/256), exposure_us u16, mean_pixel u8, can_errors u16, uptime_s u32
+SERIAL_STATUS_PAYLOAD = struct.Struct("<IIHHBHI")
+SERIAL_STATUS_PAYLOAD_SIZE = SERIAL_STATUS_PAYLOAD.size   # 19: the ICD gives the fields, not the sum
+
+# version 2 (docs/icd.md, "Version 2")
+SERIAL_VERSION_CELLS_V2 = 2
+SERIAL_VERSION_STATUS_V2 = 2
+SERIAL_VERSION_ESTIMATE = 2         # ESTIMATE's first version is 2: ICD v2 introduces the type
+# CELLS v2: seq u32, t_us u32, camera u8, flags u8, n_dendrites u8, n_axon u8, n_extra u8,
+# exp_dendrites i8, exp_axon i8, exp_extra i8, then n_dendrites x i16, n_axon x i16 (mantissas),
+# axis_cdeg i16, rate_ddps i16, then n_extra x i16 (mantissas of the extra sums)
+SERIAL_CELLS_V2_HEAD = struct.Struct("<IIBBBBBbbb")
+SERIAL_CELLS_V2_HEAD_SIZE = 16
+SERIAL_CELLS_V2_PAYLOAD = struct.Struct(f"<IIBBBBBbbb{N_DENDRITES}h{N_AXON}hhh")   # up to rate_ddps
+SERIAL_CELLS_V2_PAYLOAD_SIZE = 66   # with n_extra = 0; every extra sum adds SERIAL_EXTRA_SIZE
+SERIAL_CELLS_V2_N_EXTRA_OFFSET = 12  # payload offset of n_extra
+SERIAL_EXTRA_SIZE = 2               # one extra sum: an i16 mantissa
+SERIAL_N_EXTRA = 0                  # extra per-cell sums this release sends
+SERIAL_MAX_EXTRA = 11               # the most a receiver accepts: what the 80 % budget leaves with two cameras
+# block floating point: value = mantissa * 2**exponent, one exponent per group
+BFP_MANTISSA_MAX = 2**15 - 1        # mantissas in [-32767, 32767]; -32768 is never sent
+BFP_EXP_MIN, BFP_EXP_MAX = -128, 127    # the i8 exponent's whole range
+# STATUS v2: version 1's fields with camera u8 after t_us
+SERIAL_STATUS_V2_PAYLOAD = struct.Struct("<IIBHHBHI")
+SERIAL_STATUS_V2_PAYLOAD_SIZE = 20
+# ESTIMATE v2: seq u32, t_us u32, flags u8, cameras u8 (bit i: camera i contributed),
+# n_cameras u8 (1 or 2), reserved u8 (0), axis_cdeg i16 (body frame, (-90, 90] deg), rate_ddps i16
+SERIAL_ESTIMATE_PAYLOAD = struct.Struct("<IIBBBBhh")
+SERIAL_ESTIMATE_PAYLOAD_SIZE = 16
+ESTIMATE_AXIS_MAX_DEG = 90.0        # the fused axis azimuth is in (-90, 90] deg of body X
+
+
+def serial_wire_size(payload_size: int) -> int:
+    """Bytes on the line for one record: COBS(type, version, payload, crc) and the 0x00 delimiter
+    (the longest COBS can make it)."""
+    body = SERIAL_HEADER.size + payload_size + SERIAL_CRC.size
+    return body + 1 + body // SERIAL_COBS_BLOCK + len(SERIAL_DELIMITER)
+
+
+def serial_v2_bytes_per_s(cameras: int, n_extra: int = SERIAL_N_EXTRA, fps: float = SENSOR_FPS) -> float:
+    """The whole v2 serial stream: per frame a CELLS record per camera and one ESTIMATE, and one
+    STATUS per camera per second."""
+    cells = serial_wire_size(SERIAL_CELLS_V2_PAYLOAD_SIZE + SERIAL_EXTRA_SIZE * n_extra)
+    per_frame = cameras * cells + serial_wire_size(SERIAL_ESTIMATE_PAYLOAD_SIZE)
+    return fps * per_frame + cameras * serial_wire_size(SERIAL_STATUS_V2_PAYLOAD_SIZE) / SERIAL_STATUS_PERIOD_S
+
 
 # --- 4.2 UDP: camera daemon -> ground station -------------------------------------------------
 GS_PORT = 5005                      # default ground-station port
@@ -106,6 +158,15 @@ CAN_FRAMES_PER_CAMERA_FRAME = 7     # k = 0..6
 CAN_DLC = 8
 CAN_FIRST = struct.Struct("<Ii")    # k = 0: seq u32, VS1 i32
 CAN_PAIR = struct.Struct("<ii")     # k = 1..6: two cells (VS2,VS3 .. VS10,HSN .. HSE,HSS)
+# v2: the frames do not change; k = 7..15 of each camera are reserved for extra sums
+CAN_EXTRA_K = range(CAN_FRAMES_PER_CAMERA_FRAME, CAN_CAMERA_STRIDE)
+# Worst-case length of a standard (11-bit) data frame with CAN_DLC bytes, in bits: 34 + 8 n bits
+# are stuffed (SOF, identifier, RTR, IDE, r0, DLC, data, CRC), at most one stuff bit per 4 after
+# the first; 13 are not (CRC delimiter, ACK slot, ACK delimiter, 7 EOF, 3 interframe space).
+CAN_STUFFED_BITS = 34 + 8 * CAN_DLC
+CAN_FRAME_BITS_WORST = CAN_STUFFED_BITS + 13 + (CAN_STUFFED_BITS - 1) // 4     # 135
+CAN_BUS_BUDGET = 0.6                # SPEC 6: at most 60 % load per camera bus at 350 frames/s
+CAN_MAX_FRAMES_PER_CAMERA_FRAME = 12    # the most frames per camera frame within that budget
 
 
 def can_id(camera: int, k: int) -> int:
@@ -115,7 +176,22 @@ def can_id(camera: int, k: int) -> int:
 
 # The stated sizes and the layouts must agree; a typo in a format fails at import, not on the wire.
 assert SERIAL_CELLS_PAYLOAD.size == SERIAL_CELLS_PAYLOAD_SIZE
+assert SERIAL_CELLS_V2_HEAD.size == SERIAL_CELLS_V2_HEAD_SIZE
+assert SERIAL_CELLS_V2_PAYLOAD.size == SERIAL_CELLS_V2_PAYLOAD_SIZE \
+    == SERIAL_CELLS_V2_HEAD_SIZE + 2 * (N_DENDRITES + N_AXON) + 2 + 2
+assert SERIAL_CELLS_V2_N_EXTRA_OFFSET == struct.calcsize("<IIBBBB")
+assert SERIAL_STATUS_V2_PAYLOAD.size == SERIAL_STATUS_V2_PAYLOAD_SIZE == SERIAL_STATUS_PAYLOAD_SIZE + 1
+assert SERIAL_ESTIMATE_PAYLOAD.size == SERIAL_ESTIMATE_PAYLOAD_SIZE
+assert SERIAL_BYTES_S == 92_160 and SERIAL_BUDGET_BYTES_S == 73_728
+# SERIAL_MAX_EXTRA is the largest n_extra whose two-camera stream stays within the budget
+assert serial_v2_bytes_per_s(N_CAMERAS, SERIAL_MAX_EXTRA) <= SERIAL_BUDGET_BYTES_S \
+    < serial_v2_bytes_per_s(N_CAMERAS, SERIAL_MAX_EXTRA + 1)
+assert 0 <= SERIAL_N_EXTRA <= SERIAL_MAX_EXTRA <= 255
 assert UDP_HEADER.size == UDP_HEADER_SIZE
 assert CAN_FIRST.size == CAN_PAIR.size == CAN_DLC
 assert 1 + N_DENDRITES == 2 * CAN_FRAMES_PER_CAMERA_FRAME    # seq + 13 cells fill 7 frames
+assert CAN_FRAME_BITS_WORST == 135
+assert CAN_MAX_FRAMES_PER_CAMERA_FRAME * CAN_FRAME_BITS_WORST * SENSOR_FPS <= CAN_BUS_BUDGET * CAN_BITRATE \
+    < (CAN_MAX_FRAMES_PER_CAMERA_FRAME + 1) * CAN_FRAME_BITS_WORST * SENSOR_FPS
+assert CAN_FRAMES_PER_CAMERA_FRAME <= CAN_MAX_FRAMES_PER_CAMERA_FRAME <= CAN_CAMERA_STRIDE
 assert FLOW_HEADER.size == 12 and META.size == 25 and UDP_CELLS.size == 4 * (N_DENDRITES + N_AXON + 2)

@@ -1,52 +1,68 @@
-"""The ARM board stand-in: 13 dendritic values per frame from CAN -> VS network -> zero-crossing
--> CELLS records at the frame rate and STATUS at 1 Hz on the serial port.
+"""The ARM board stand-in: each camera's 13 dendritic values per frame from its CAN bus -> VS network
+-> zero-crossing -> a CELLS record per camera and frame, the fused body-frame ESTIMATE once every
+camera's set of a frame is in (ICD v2), and STATUS at 1 Hz per camera, on the serial port.
 
 It recomputes the network and the estimate from the CAN values (multiples of 1/128), as the
-board does, with the same sensor_core stages the pipeline uses.
+board does, with the same sensor_core stages the pipeline uses, and fuses the cameras with
+`sensor_core.fusion`.
 
-It has no thread of its own: the stand-in's frame loop calls `poll()` after the FPGA stage has put
-a frame's CAN frames on the bus, and the ARM takes whatever the bus holds. A thread blocked on the
-bus woke for every one of the 7 frames and took the interpreter lock from the FPGA stage each time:
-that cost the simulated camera more CPU than its own pipeline.
+It has no thread of its own: the stand-in's frame loop calls `poll()` after the FPGA stages have
+put a frame's CAN frames on their buses, and the ARM takes whatever the buses hold. A thread blocked
+on the bus woke for every one of the 7 frames and took the interpreter lock from the FPGA stage each
+time: that cost the simulated camera more CPU than its own pipeline.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 import can
 import numpy as np
 
 from sensor_core import PipelineConfig
-from sensor_core.estimator import RotationEstimator
+from sensor_core.estimator import Estimate, RotationEstimator
+from sensor_core.fusion import fuse
 from sensor_core.network import VSNetwork
 
 from .. import icd
-from ..codecs import CanDecoder, CellsRecord, StatusRecord, encode_cells, encode_status
+from ..codecs import CanDecoder, CellsRecord, EstimateRecord, StatusRecord, encode_cells, encode_estimate, encode_status
 
 STATUS_PERIOD_S = 1.0
+PENDING_FRAMES = 8                  # frames waiting for their other camera's set before fusing without it
 
 
 class ArmStage:
-    def __init__(self, bus: can.BusABC, write: Callable[[bytes], None], config: PipelineConfig,
-                 camera_state: Callable[[], dict], noise: Callable[[bytes], bytes] = lambda b: b):
-        self.bus = bus
+    """`buses`: the CAN bus of each camera (or one bus shared by all: the identifiers tell the cameras
+    apart). `camera_state()` gives each camera's gain, exposure, mean pixel and gain-at-limit.
+    `version`: the ICD version of the serial records (2: CELLS v2, ESTIMATE, STATUS per camera;
+    1: CELLS v1 and one STATUS, no ESTIMATE, for receivers of the first release)."""
+
+    def __init__(self, buses: Sequence[can.BusABC], write: Callable[[bytes], None], config: PipelineConfig,
+                 camera_state: Callable[[], Sequence[dict]], noise: Callable[[bytes], bytes] = lambda b: b,
+                 cameras: int = 1, version: int = 2):
+        if version not in (1, 2):
+            raise ValueError(f"the ARM writes serial ICD version 1 or 2, got {version!r}")
+        self.buses = list(buses)
         self.write = write
+        self.cameras = cameras
+        self.version = version
         self.network = VSNetwork(config.coupling, config.hsn_into_vs10)
         self.estimator = RotationEstimator(config.calibration)
         self.period_us = 1e6 / config.fps
-        self.decoder = CanDecoder()
+        self.decoders = [CanDecoder() for _ in self.buses]
         self.camera_state = camera_state
         self.noise = noise
-        self.records = 0
+        self.records = 0                    # CELLS records, all cameras
+        self.estimates = 0
         self.status_records = 0
         self.write_errors = 0
         self.bytes_written = 0              # what the port took: a reader that has as many has every record
-        self.can_frames = 0                 # CAN frames taken off the bus
+        self.can_frames = 0                 # CAN frames taken off the buses
         self._started = time.monotonic()
         self._next_status = self._started + STATUS_PERIOD_S
         self.last_seq = None
+        self._pending: dict[int, list] = {}    # seq -> [Estimate | None] per camera, until all are in
 
     def _send(self, packet: bytes) -> None:
         packet = self.noise(packet)
@@ -58,34 +74,62 @@ class ArmStage:
             self.bytes_written += len(packet)
 
     def poll(self) -> None:
-        """Takes every CAN frame waiting on the bus, writes a CELLS record for each complete set, and
-        STATUS when its second is due. Called from the stand-in's frame loop."""
+        """Takes every CAN frame waiting on the buses, writes a CELLS record for each complete set, the
+        ESTIMATE of each frame whose sets are all in, and STATUS when its second is due. Called from
+        the stand-in's frame loop."""
         now = time.monotonic()
-        while (msg := self.bus.recv(0)) is not None:
-            self.can_frames += 1
-            for cells in self.decoder.feed(msg.arbitration_id, bytes(msg.data), now):
-                self._send(encode_cells(self.cells_record(cells.seq, cells.camera, cells.dendrites)))
-                self.records += 1
-                self.last_seq = cells.seq
+        for bus, decoder in zip(self.buses, self.decoders):
+            while (msg := bus.recv(0)) is not None:
+                self.can_frames += 1
+                for cells in decoder.feed(msg.arbitration_id, bytes(msg.data), now):
+                    self._cells(cells.seq, cells.camera, cells.dendrites)
         if now >= self._next_status:
             self._next_status += STATUS_PERIOD_S
-            self._send(encode_status(self.status_record(now)))
-            self.status_records += 1
+            for camera in range(self.cameras if self.version == 2 else 1):
+                self._send(encode_status(self.status_record(now, camera), version=self.version))
+                self.status_records += 1
 
-    def cells_record(self, seq: int, camera: int, dendrites) -> CellsRecord:
+    def _cells(self, seq: int, camera: int, dendrites) -> None:
+        record, estimate = self.cells_record(seq, camera, dendrites)
+        self._send(encode_cells(record, version=self.version))
+        self.records += 1
+        self.last_seq = seq
+        if self.version == 1 or camera >= self.cameras:
+            return
+        views = self._pending.setdefault(seq, [None] * self.cameras)
+        views[camera] = estimate
+        if all(v is not None for v in views):
+            self._estimate(seq, self._pending.pop(seq))
+        while len(self._pending) > PENDING_FRAMES:           # a set that never came: fuse without it
+            oldest = next(iter(self._pending))               # (frames arrive in seq order)
+            self._estimate(oldest, self._pending.pop(oldest))
+
+    def _estimate(self, seq: int, views: list[Estimate | None]) -> None:
+        states = self.camera_state()
+        fused = fuse(views, [bool(s.get("gain_at_limit")) for s in states[:self.cameras]])
+        self._send(encode_estimate(EstimateRecord(seq % icd.SEQ_MODULUS, self._t_us(seq), fused.flags, fused.cameras,
+                                                  self.cameras, fused.axis_deg, fused.rate_dps)))
+        self.estimates += 1
+
+    def _t_us(self, seq: int) -> int:
+        return int(round(seq * self.period_us)) % icd.SEQ_MODULUS
+
+    def cells_record(self, seq: int, camera: int, dendrites) -> tuple[CellsRecord, Estimate]:
         d = np.asarray(dendrites, dtype=np.float64)
         axon = self.network.couple(d)
         est = self.estimator.estimate(axon)
-        state = self.camera_state()
+        states = self.camera_state()
+        state = states[camera] if camera < len(states) else {}
         flags = est.flags | (icd.FLAG_GAIN_AT_LIMIT if state.get("gain_at_limit") else 0)
-        t_us = int(round(seq * self.period_us)) % icd.SEQ_MODULUS
-        return CellsRecord(seq % icd.SEQ_MODULUS, t_us, camera, flags, tuple(float(v) for v in d),
-                           tuple(float(v) for v in axon), est.axis_deg, est.rate_dps)
+        record = CellsRecord(seq % icd.SEQ_MODULUS, self._t_us(seq), camera, flags, tuple(float(v) for v in d),
+                             tuple(float(v) for v in axon), est.axis_deg, est.rate_dps)
+        return record, est
 
-    def status_record(self, now: float) -> StatusRecord:
-        state = self.camera_state()
+    def status_record(self, now: float, camera: int = 0) -> StatusRecord:
+        state = self.camera_state()[camera]
         seq = self.last_seq or 0
-        return StatusRecord(seq=seq, t_us=int(round(seq * self.period_us)) % icd.SEQ_MODULUS,
-                            gain=float(state.get("gain", 1.0)), exposure_us=int(state.get("exposure_us", 2850)),
-                            mean_pixel=int(round(state.get("mean_pixel", 0))), can_errors=self.decoder.counters().get("malformed", 0),
-                            uptime_s=int(now - self._started))
+        can_errors = sum(d.counters().get("malformed", 0) for d in self.decoders)
+        return StatusRecord(seq=seq, t_us=self._t_us(seq), gain=float(state.get("gain", 1.0)),
+                            exposure_us=int(state.get("exposure_us", 2850)),
+                            mean_pixel=int(round(state.get("mean_pixel", 0))), can_errors=can_errors,
+                            uptime_s=int(now - self._started), camera=camera)

@@ -40,6 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--can", default=None, metavar="IF:CH", help="python-can interface:channel (default: in-process virtual)")
     ap.add_argument("--can-tap", default=None, metavar="PORT", help="'pty' or a port: copy the bus's frames there as "
                     "slcan text, for another process (groundstation --can slcan-stream:PATH)")
+    ap.add_argument("--cameras", type=int, choices=(1, 2), default=1,
+                    help="1, or 2: a second camera looking backward, its own CAN bus (default 1)")
+    ap.add_argument("--serial-icd", type=int, choices=(1, 2), default=2,
+                    help="ICD version of the serial records: 2 (default), or 1 for a receiver of the first release")
     ap.add_argument("--arithmetic", choices=("float", "fixed"), default="float")
     ap.add_argument("--udp-loss", type=float, default=0.0, help="drop this %% of datagrams")
     ap.add_argument("--udp-corrupt", type=float, default=0.0, help="flip a bit in this %% of datagrams")
@@ -77,7 +81,7 @@ def options_from_args(args, ap) -> StandInOptions:
                           control_port=args.control_port,
                           stream=StreamSettings(args.stream_fps, args.image, icd.DEFAULT_JPEG_QUALITY, args.flow_stride),
                           can_interface=can_if, can_channel=can_ch, can_tap=args.can_tap, faults=faults,
-                          arithmetic=args.arithmetic)
+                          arithmetic=args.arithmetic, cameras=args.cameras, serial_version=args.serial_icd)
 
 
 def main(argv=None) -> int:
@@ -106,7 +110,7 @@ def main(argv=None) -> int:
             if not args.quiet:
                 p = standin.pacing
                 print(f"{time.monotonic() - t0:6.0f} s  frames {p.frames}  late {p.late_frames}  "
-                      f"jitter {p.jitter_ms():.2f} ms  CELLS {standin.arm.records}  "
+                      f"jitter {p.jitter_ms():.2f} ms  CELLS {standin.arm.records}  estimates {standin.arm.estimates}  "
                       f"UDP frames {standin.daemon.frames_sent}", flush=True)
     except KeyboardInterrupt:
         pass

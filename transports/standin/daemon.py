@@ -60,7 +60,7 @@ class CameraDaemon:
             self.sock.close()
             raise ValueError(f"cannot open the control port {bind_host}:{control_port}: {exc.strerror or exc}") from None
         self.control_address = self.sock.getsockname()
-        self._latest: Snapshot | None = None
+        self._latest: dict[int, Snapshot] = {}        # the newest frame of each camera
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="standin-daemon", daemon=True)
@@ -82,9 +82,9 @@ class CameraDaemon:
         self.sock.close()
 
     def offer(self, snapshot: Snapshot) -> None:
-        """Latest-only mailbox: the FPGA loop never waits for the daemon."""
+        """Latest-only mailbox per camera: the FPGA loop never waits for the daemon."""
         with self._lock:
-            self._latest = snapshot
+            self._latest[snapshot.camera] = snapshot
 
     def destinations(self, now: float) -> list[tuple[str, int]]:
         self.subscribers = {a: t for a, t in self.subscribers.items() if now - t <= icd.SUBSCRIPTION_TIMEOUT_S}
@@ -105,7 +105,7 @@ class CameraDaemon:
                 continue
             next_send = max(next_send + 1.0 / self.settings.stream_fps, now - 0.5)
             with self._lock:
-                snapshot = self._latest
+                snapshots = [self._latest[c] for c in sorted(self._latest)]
             dests = self.destinations(now)
             if now >= next_status:
                 next_status += STATUS_PERIOD_S
@@ -118,9 +118,10 @@ class CameraDaemon:
                         self.datagrams_sent += 1
                     except OSError:
                         self.send_errors += 1
-            if snapshot is None or not dests:
+            if not dests:
                 continue
-            self._send_frame(snapshot, dests)
+            for snapshot in snapshots:                  # each camera's newest frame, as a frame of its own
+                self._send_frame(snapshot, dests)
 
     def encode(self, s: Snapshot) -> bytes:
         st = self.settings

@@ -75,7 +75,7 @@ def _recv_json(conn: Connection):
 class StandInProcess:
     """`StandIn` in a child process. ``on_truth(seq, axis_deg, rate_dps)`` is called on a reader
     thread for every simulated frame. After `halt`, ``counters`` holds the child's final figures
-    (``cells_records``, ``serial_write_errors``, ``frames``, ``late_frames``, ``frame_rate_hz``, ``can_frames_sent``,
+    (``cells_records`` of every camera, ``estimates``, ``serial_write_errors``, ``frames``, ``late_frames``, ``frame_rate_hz``, ``can_frames_sent``,
     ``can_tap_frames``, ``can_tap_dropped``, ``udp_frames_sent``, ``drained``)."""
 
     def __init__(self, options: StandInOptions, on_truth=None, start_timeout: float = START_TIMEOUT_S):
@@ -217,7 +217,8 @@ def _child(fd: int) -> int:
                     truth.clear()
                 drained = standin.drain()
                 tap = standin.can_tap
-                send("halted", {"cells_records": standin.arm.records, "serial_write_errors": standin.arm.write_errors,
+                send("halted", {"cells_records": standin.arm.records, "estimates": standin.arm.estimates,
+                                "serial_write_errors": standin.arm.write_errors,
                                 "frames": standin.pacing.frames, "late_frames": standin.pacing.late_frames,
                                 "frame_rate_hz": standin.pacing.rate_hz(),
                                 "can_frames_sent": standin.can_frames_sent,

@@ -22,7 +22,7 @@ import numpy as np
 import serial
 
 from sensor_core import PipelineConfig
-from sensor_core.simulator import MotionProfile, SimulatedSensor
+from sensor_core.simulator import MotionProfile, SimulatedRig
 
 from .. import icd
 from ..codecs import CanCellFrame
@@ -52,6 +52,8 @@ class StandInOptions:
     faults: Faults = field(default_factory=Faults)
     arithmetic: str = "float"
     realtime: bool = True
+    cameras: int = 1                            # 2: camera 1 looks backward (docs/conventions.md section 9)
+    serial_version: int = 2                     # ICD version of the ARM's serial records
 
 
 @dataclass
@@ -158,28 +160,48 @@ class StandIn:
         # whole simulated camera). The sensor's stages are threads of their own: one each.
         cv2.setNumThreads(1)
         self.options = o = options
+        if o.cameras not in (1, 2):
+            raise ValueError(f"the sensor has 1 or 2 cameras, got {o.cameras!r}")
         self.config = PipelineConfig(arithmetic=o.arithmetic)
-        self.sensor = SimulatedSensor(o.scene, o.motion or ConstantRotation(20.0, 60.0), seed=o.seed, config=self.config)
+        self.rig = SimulatedRig(o.scene, o.motion or ConstantRotation(20.0, 60.0), cameras=o.cameras, seed=o.seed,
+                                config=self.config)
         self.fps = self.config.fps
         self.faults = FaultInjector(o.faults)
-        channel = o.can_channel or f"vs-standin-{os.getpid()}-{id(self)}"
+        # each camera its own bus into the ARM (private virtual channels), or all on the one bus given
+        base = o.can_channel or f"vs-standin-{os.getpid()}-{id(self)}"
+        self.can_channels = [base] if o.can_channel else [f"{base}-cam{i}" for i in range(o.cameras)]
+        self.fpga_buses, self.arm_buses = [], []
         try:
-            self.fpga_bus = can.Bus(interface=o.can_interface, channel=channel)
-            self.arm_bus = can.Bus(interface=o.can_interface, channel=channel)
+            for channel in self.can_channels:
+                self.fpga_buses.append(can.Bus(interface=o.can_interface, channel=channel))
+                self.arm_buses.append(can.Bus(interface=o.can_interface, channel=channel))
         except (can.CanError, OSError, ValueError, ImportError) as exc:
+            self._shutdown_buses()
             raise ValueError(f"cannot open CAN interface {o.can_interface}:{channel}: {exc}") from None
-        self.can_channel = channel
         self.serial_out = SerialOut(o.serial, SERIAL_LAG_GRACE_S) if o.serial else None
         self.can_tap = SlcanTap(SerialOut(o.can_tap)) if o.can_tap else None
-        self._camera_state = {"gain": 1.0, "mean_pixel": 0.0, "exposure_us": EXPOSURE_US, "gain_at_limit": False}
-        self.arm = ArmStage(self.arm_bus, self.serial_out.write if self.serial_out else (lambda b: None),
-                            self.config, lambda: self._camera_state, self.faults.serial)
+        self._camera_state = [{"gain": 1.0, "mean_pixel": 0.0, "exposure_us": EXPOSURE_US, "gain_at_limit": False}
+                              for _ in range(o.cameras)]
+        self.arm = ArmStage(self.arm_buses, self.serial_out.write if self.serial_out else (lambda b: None),
+                            self.config, lambda: self._camera_state, self.faults.serial, cameras=o.cameras,
+                            version=o.serial_version)
         self.daemon = CameraDaemon(o.stream, o.udp_targets, o.control_port, self.faults)
         self.pacing = PacingStats()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.can_frames_sent = 0
         self.on_truth = None                    # optional callback(seq, axis_deg, rate_dps) per frame
+        self._workers = [_CameraThread(sensor) for sensor in self.rig.sensors[1:]]
+
+    @property
+    def can_channel(self) -> str:
+        """Camera 0's bus (the only one with one camera)."""
+        return self.can_channels[0]
+
+    def _shutdown_buses(self) -> None:
+        for bus in self.fpga_buses + self.arm_buses:
+            bus.shutdown()
+        self.fpga_buses, self.arm_buses = [], []
 
     @property
     def serial_path(self) -> str | None:
@@ -228,8 +250,9 @@ class StandIn:
             return
         self._stopped = True
         self.halt()
-        self.fpga_bus.shutdown()
-        self.arm_bus.shutdown()
+        self._shutdown_buses()
+        for worker in self._workers:
+            worker.stop()
         if self.serial_out:
             self.serial_out.close()
         if self.can_tap:
@@ -267,22 +290,76 @@ class StandIn:
     def _run(self) -> None:
         self.run_frames(None)
 
+    def _step_cameras(self):
+        """Every camera's frame: camera 0 on this thread, the others at the same time on their
+        own (the renderer's remap and the pipeline's kernels release the interpreter lock)."""
+        for worker in self._workers:
+            worker.go()
+        first, truth = self.rig.sensors[0].step()
+        return [first] + [worker.result() for worker in self._workers], truth
+
     def step(self) -> None:
-        result, truth = self.sensor.step()
-        seq = result.frame_index % icd.SEQ_MODULUS
+        results, truth = self._step_cameras()
+        seq = results[0].frame_index % icd.SEQ_MODULUS
         if self.on_truth is not None:
             self.on_truth(seq, truth.axis_deg, truth.rate_dps)
-        messages = [can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
-                    for arbitration_id, data in CanCellFrame(0, seq, tuple(result.dendrites.tolist())).encode()]
-        for message in messages:
-            self.fpga_bus.send(message)
-        self.can_frames_sent += len(messages)
-        if self.can_tap is not None:
-            self.can_tap.send(messages)
-        self._camera_state = {"gain": result.gain, "mean_pixel": result.mean_pixel, "exposure_us": EXPOSURE_US,
-                              "gain_at_limit": bool(result.flags & icd.FLAG_GAIN_AT_LIMIT)}
-        self.arm.poll()                             # the ARM takes the set off its bus
-        self.daemon.offer(Snapshot(seq, int(round(truth.t_s * 1e6)), result.gain, EXPOSURE_US,
-                                   self.sensor.last_frame, result.flow, tuple(result.dendrites.tolist()),
-                                   tuple(result.axon.tolist()), result.axis_deg, result.rate_dps))
+        t_us = int(round(truth.t_s * 1e6))
+        for camera, result in enumerate(results):
+            messages = [can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+                        for arbitration_id, data in CanCellFrame(camera, seq, tuple(result.dendrites.tolist())).encode()]
+            bus = self.fpga_buses[camera if len(self.fpga_buses) > 1 else 0]
+            for message in messages:
+                bus.send(message)
+            self.can_frames_sent += len(messages)
+            if self.can_tap is not None:
+                self.can_tap.send(messages)
+            self._camera_state[camera] = {"gain": result.gain, "mean_pixel": result.mean_pixel,
+                                          "exposure_us": EXPOSURE_US,
+                                          "gain_at_limit": bool(result.flags & icd.FLAG_GAIN_AT_LIMIT)}
+        self.arm.poll()                             # the ARM takes the sets off its buses
+        for camera, result in enumerate(results):
+            self.daemon.offer(Snapshot(seq, t_us, result.gain, EXPOSURE_US, self.rig.sensors[camera].last_frame,
+                                       result.flow, tuple(result.dendrites.tolist()), tuple(result.axon.tolist()),
+                                       result.axis_deg, result.rate_dps, camera))
         self.pacing.frames += 1
+
+
+class _CameraThread:
+    """Steps one more camera of the rig on a thread of its own, one frame per `go()`."""
+
+    def __init__(self, sensor):
+        self.sensor = sensor
+        self._go = threading.Event()
+        self._done = threading.Event()
+        self._stop = False
+        self._result = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name=f"standin-camera{sensor.camera_index}", daemon=True)
+        self._thread.start()
+
+    def go(self) -> None:
+        self._done.clear()
+        self._go.set()
+
+    def result(self):
+        self._done.wait()
+        if self._error is not None:
+            raise self._error
+        return self._result
+
+    def _run(self) -> None:
+        while True:
+            self._go.wait()
+            self._go.clear()
+            if self._stop:
+                return
+            try:
+                self._result = self.sensor.step()[0]
+            except BaseException as exc:            # handed to the frame loop, which reports it
+                self._error = exc
+            self._done.set()
+
+    def stop(self) -> None:
+        self._stop = True
+        self._go.set()
+        self._thread.join(2.0)
