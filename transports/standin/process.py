@@ -14,6 +14,7 @@ too, the motion profile by class name from a fixed list):
     child -> parent   ("ready", serial_path, control_address, can_tap_path)   once, after construction
                       ("error", sentence)                                      construction failed
                       ("truth", [[seq, axis_deg, rate_dps], ...])              every TRUTH_BATCH frames
+                      ("pacing", counters)                                     every second while running
                       ("halted", counters)                                     after "halt" and the drain
     parent -> child   ("start",), ("halt",), ("stop",)
 
@@ -39,6 +40,7 @@ from .runner import StandInOptions
 
 MOTIONS = {cls.__name__: cls for cls in (ConstantRotation, AxisSteps, SinusoidalRate)}
 
+PACING_PERIOD_S = 1.0          # the child reports its counters this often while it runs
 TRUTH_BATCH = 16               # frames of truth per message (46 ms): one send per frame cost the sensor's thread a syscall
 START_TIMEOUT_S = 60.0          # imports, scene synthesis and the kernels' cache load, on a slow machine
 HALT_TIMEOUT_S = 15.0
@@ -74,7 +76,8 @@ def _recv_json(conn: Connection):
 
 class StandInProcess:
     """`StandIn` in a child process. ``on_truth(seq, axis_deg, rate_dps)`` is called on a reader
-    thread for every simulated frame. After `halt`, ``counters`` holds the child's final figures
+    thread for every simulated frame. ``counters`` holds the child's figures, updated every second
+    while it runs and final after `halt`
     (``cells_records`` of every camera, ``estimates``, ``serial_write_errors``, ``frames``, ``late_frames``, ``frame_rate_hz``, ``can_frames_sent``,
     ``can_tap_frames``, ``can_tap_dropped``, ``udp_frames_sent``, ``drained``)."""
 
@@ -128,6 +131,8 @@ class StandInProcess:
                 if self.on_truth is not None:
                     for seq, axis, rate in message[1]:
                         self.on_truth(seq, axis, rate)
+            elif message[0] == "pacing":
+                self.counters = message[1]
             elif message[0] == "halted":
                 self.counters = message[1]
                 self._halted.set()
@@ -202,28 +207,38 @@ def _child(fd: int) -> int:
 
     standin.on_truth = on_truth
     send("ready", standin.serial_path, standin.daemon.control_address, standin.can_tap_path)
+    def counters() -> dict:
+        tap = standin.can_tap
+        return {"cells_records": standin.arm.records, "estimates": standin.arm.estimates,
+                "serial_write_errors": standin.arm.write_errors,
+                "frames": standin.pacing.frames, "late_frames": standin.pacing.late_frames,
+                "max_lateness_ms": standin.pacing.max_lateness_ms, "frame_rate_hz": standin.pacing.rate_hz(),
+                "can_frames_sent": standin.can_frames_sent,
+                "can_tap_frames": tap.frames if tap else 0, "can_tap_dropped": tap.dropped if tap else 0,
+                "udp_frames_sent": standin.daemon.frames_sent}
+
+    running = False
     try:
         while True:
             try:
+                if not conn.poll(PACING_PERIOD_S):
+                    if running:                     # the sensor's own figures, live, once a second
+                        send("pacing", counters())
+                    continue
                 command = _recv_json(conn)[0]
             except (EOFError, OSError, ValueError):
                 return 0                            # the parent went away
             if command == "start":
+                running = True
                 standin.start()
             elif command == "halt":
                 standin.halt()
                 if truth:                           # the sensor's thread has stopped: the rest is ours
                     send("truth", truth[:])
                     truth.clear()
+                running = False
                 drained = standin.drain()
-                tap = standin.can_tap
-                send("halted", {"cells_records": standin.arm.records, "estimates": standin.arm.estimates,
-                                "serial_write_errors": standin.arm.write_errors,
-                                "frames": standin.pacing.frames, "late_frames": standin.pacing.late_frames,
-                                "frame_rate_hz": standin.pacing.rate_hz(),
-                                "can_frames_sent": standin.can_frames_sent,
-                                "can_tap_frames": tap.frames if tap else 0, "can_tap_dropped": tap.dropped if tap else 0,
-                                "udp_frames_sent": standin.daemon.frames_sent, "drained": drained})
+                send("halted", {**counters(), "drained": drained})
             elif command == "stop":
                 return 0
     finally:
