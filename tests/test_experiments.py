@@ -16,6 +16,8 @@ from sensor_core.experiments.receptive_fields import bin_directions, rotation_te
 from sensor_core.experiments.runner import Cache, InlineExecutor, run_tasks
 from sensor_core.experiments.tasks import (DEG_PER_PX, RAPS_BAND_CPD, Task, equisolid_bin, grating,
                                            raps_contrast, rf_sweep, run_task)
+from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_SATURATED, FLAG_RATE_VALID
+from sensor_core.trials import FUSION_RULES
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -97,6 +99,50 @@ def test_tasks_with_equal_parameters_are_one_task():
         Task.make("no-such-kind")
 
 
+def test_a_one_camera_trial_is_the_task_it_always_was():
+    # cameras=1 drops out of the task, so a one-camera trial keeps its cache key from before two cameras
+    assert Task.make("trial", **TINY[0].args, cameras=1) == TINY[0]
+    assert Cache.key(TINY[0]) == "0493b21ba49ad05244a73200"
+    assert Task.make("trial", **TINY[0].args, cameras=2) != TINY[0]
+
+
+def test_a_two_camera_trial_fuses_a_roll_seen_from_both_ends():
+    single = run_task(Task.make("trial", scene="B", axis=0.0, rate=60.0))
+    rig = run_task(Task.make("trial", scene="B", axis=0.0, rate=60.0, cameras=2))
+    assert rig["cameras"][0] == single                             # camera 0 is the one-camera sensor
+    assert abs(rig["axis_deg"]) < 5.0 and rig["rate_dps"] > 0      # the fused body-frame estimate
+    assert rig["valid_fraction"] > 0.9 and rig["both_fraction"] > 0.9
+    back = rig["cameras"][1]                                       # camera 1 in its own frame: rate -60
+    assert back["rate_true_dps"] == -60.0 and back["rate_dps"] < 0 and abs(back["axis_deg"]) < 5.0
+    assert rig["rules"]["shipped"] == {k: rig[k] for k in rig["rules"]["shipped"]}
+    assert rig["rules"]["shipped"] == rig["rules"]["slope"]        # fusion.fuse weights by |slope| (docs say so)
+    assert set(rig["rules"]) == set(FUSION_RULES)
+
+
+class _Camera:
+    """What a fusion rule reads of a camera's StepResult."""
+
+    def __init__(self, axis, rate, slope, flags=FLAG_AXIS_VALID | FLAG_RATE_VALID, axon=(1.0, -1.0)):
+        self.axis_deg, self.rate_dps, self.slope, self.flags, self.axon = axis, rate, slope, flags, np.array(axon)
+
+
+def test_the_fusion_rules_weigh_the_cameras_as_they_say():
+    front, back = _Camera(10.0, 50.0, 3.0), _Camera(30.0, -70.0, -1.0)     # camera 1's rate is -body rate
+    assert FUSION_RULES["equal"]([front, back]).axis_deg == pytest.approx(20.0)
+    assert FUSION_RULES["equal"]([front, back]).rate_dps == pytest.approx(60.0)
+    assert FUSION_RULES["slope"]([front, back]) == FUSION_RULES["shipped"]([front, back])
+    assert 10.0 < FUSION_RULES["slope2"]([front, back]).axis_deg < FUSION_RULES["slope"]([front, back]).axis_deg
+    steeper = FUSION_RULES["steeper"]([front, back])
+    assert (steeper.axis_deg, steeper.rate_dps, steeper.cameras) == (10.0, 50.0, 0b01)
+    quiet = _Camera(30.0, -70.0, -1.0, axon=(0.1, -0.1))                # same slope, a tenth of the motion: steeper shape
+    assert FUSION_RULES["steepness"]([front, quiet]).axis_deg > 20.0
+    saturated = _Camera(30.0, math.nan, -1.0, flags=FLAG_AXIS_VALID | FLAG_RATE_SATURATED)
+    for rule in FUSION_RULES.values():
+        f = rule([front, saturated])
+        assert math.isfinite(f.axis_deg)
+        assert math.isnan(f.rate_dps) or f.cameras == 0b01        # only the steeper rule may leave it out
+
+
 def test_cache_round_trip_keeps_nan_and_is_keyed_by_code(tmp_path):
     task = TINY[0]
     cache = Cache(tmp_path, "fingerprint-1")
@@ -141,7 +187,8 @@ def test_the_command_line_runs_on_a_dask_scheduler_by_address(monkeypatch, capsy
         assert main(["rate", "--quick", "--scheduler", cluster.scheduler_address, "--no-cache",
                      "--json", "--no-progress"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["meta"]["computed"] == 2 and doc["meta"]["executor"].startswith("dask scheduler tcp://")
+    # two rates, each with one camera and with two
+    assert doc["meta"]["computed"] == 4 and doc["meta"]["executor"].startswith("dask scheduler tcp://")
     assert doc["results"]["rate"]["scenes"]["A"]["slope_mean"][1] > doc["results"]["rate"]["scenes"]["A"]["slope_mean"][0]
 
 
@@ -185,6 +232,13 @@ def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweep
     assert set(doc["results"]) == set(EXPERIMENTS)
     dim = doc["results"]["axis"]["illumination"]["dim x0.25"]["after"]
     assert dim["valid_fraction"] > 0.9 and dim["median_shift_deg"] < 3.0    # log + high-pass: light-proof
+    two = row["two_cameras"]
+    assert two["camera0_identical_to_one_camera"] and two["camera0"]["rmsd_deg"] == row["float"]["rmsd_deg"]
+    assert two["fused"]["shipped"]["rmsd_deg"] < 5 and set(two["fused"]) == set(FUSION_RULES)
+    assert set(two["other_seeds"]) == {"1"}
+    assert "### Two cameras" in md and "two cameras, fused" in md
+    fused_rate = doc["results"]["rate"]["two_cameras"]["fused-shipped"]
+    assert fused_rate["estimates"] == 2                                    # 30 and 60 deg/s; 300 is beyond the range
 
 
 def one_line(err: str) -> str:

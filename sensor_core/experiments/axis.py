@@ -11,6 +11,12 @@ set of scripts/make_calibration.py), sensor noise (none, 4x),
 negative rates, controls (D without its sky, E without its trunks, sensor_core.scenes.CONTROLS)
 and illumination changes during a rotation. Table 1 is repeated on two other panoramas of each
 scene (seeds 1 and 2), to show how much of a scene's RMSD belongs to one panorama.
+
+Two cameras (docs/conventions.md section 9): Table 1's sweep and Fig. 9's once more with the rig
+of sensor_core.simulator.SimulatedRig (camera 1 looking backward), float arithmetic. Each trial
+gives camera 0 alone (the one-camera trial, bit for bit), camera 1 alone and the fused body-frame
+estimate of every rule of sensor_core.trials.FUSION_RULES, fused frame by frame and then reduced
+over the window like a one-camera trial.
 """
 
 from __future__ import annotations
@@ -52,10 +58,11 @@ def sweep(quick: bool) -> dict:
             "cal_axes": list(AXIS_SWEEP_DEG), "cal_rates": list(AXIS_SWEEP_RATES_DPS)}
 
 
-def _trial(scene, axis, rate, arithmetic="float", coupling="shipped", noise=1.0, seed=0) -> Task:
-    """Every variant parameter is spelled out, so equal trials of different groups are one task."""
+def _trial(scene, axis, rate, arithmetic="float", coupling="shipped", noise=1.0, seed=0, cameras=1) -> Task:
+    """Every variant parameter is spelled out, so equal trials of different groups are one task
+    (cameras=1 drops out of the task: a one-camera trial is the trial it always was)."""
     return Task.make("trial", scene=scene, axis=axis, rate=rate, seed=seed, arithmetic=arithmetic,
-                     coupling=coupling, noise=float(noise))
+                     coupling=coupling, noise=float(noise), cameras=cameras)
 
 
 def _groups(s: dict) -> dict[str, list[Task]]:
@@ -63,6 +70,9 @@ def _groups(s: dict) -> dict[str, list[Task]]:
     for ar in ARITHMETICS:
         g[f"table-{ar}"] = [_trial(sc, a, r, arithmetic=ar) for sc in s["scenes"] for a in s["axes"] for r in s["rates"]]
     g["fig9"] = [_trial(sc, a, r) for sc in s["scenes"] for a in s["fig9_axes"] for r in s["fig9_rates"]]
+    # two cameras, on the grids of Table 1 (float) and Fig. 9 (which share most of their trials)
+    g["table-2cam"] = [_trial(sc, a, r, cameras=2) for sc in s["scenes"] for a in s["axes"] for r in s["rates"]]
+    g["fig9-2cam"] = [_trial(sc, a, r, cameras=2) for sc in s["scenes"] for a in s["fig9_axes"] for r in s["fig9_rates"]]
     effect = [(sc, a, r) for sc in s["scenes"] for a in s["effect_axes"] for r in s["effect_rates"]]
     for c in COUPLINGS:
         g[f"coupling-{c}"] = [_trial(*x, coupling=c) for x in effect]
@@ -75,6 +85,8 @@ def _groups(s: dict) -> dict[str, list[Task]]:
         g[f"noise-{n:g}"] = [_trial(*x, noise=n) for x in effect]
     for seed in s["other_seeds"]:
         g[f"seed-{seed}"] = [_trial(sc, a, r, seed=seed) for sc in s["scenes"] for a in s["axes"] for r in s["rates"]]
+        # the fusion rules on other panoramas too (coarser grid): a rule must not be chosen on seed 0 alone
+        g[f"seed-{seed}-2cam"] = [_trial(*x, seed=seed, cameras=2) for x in effect]
     g["negative-rates"] = [_trial(sc, a, -r) for sc, a, r in effect]
     g["controls"] = [_trial(c, a, r) for c in s["controls"] for a in s["effect_axes"] for r in s["effect_rates"]]
     g["illumination"] = [Task.make("illumination", scene=sc, axis=a, rate=ILLUMINATION_RATE, change=ch, seed=0)
@@ -107,6 +119,50 @@ def _scene_stats(results: dict, tasks: list[Task], scene: str) -> dict:
             "worst": {"axis": worst[1]["axis"], "rate": worst[1]["rate"], "abs_error_deg": worst[0]}}
 
 
+def _same(a: dict, b: dict) -> bool:
+    """Equal result dicts, NaN equal to NaN."""
+    return a.keys() == b.keys() and all(
+        x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
+        for x, y in ((a[k], b[k]) for k in a))
+
+
+def _two_camera_stats(results: dict, tasks: list[Task], scene: str) -> dict:
+    """Camera 0 alone, camera 1 alone and every fusion rule on one scene's two-camera trials."""
+    rs = [(t.args, results[t]) for t in tasks if t.args["scene"] == scene]
+    truth = np.array([a["axis"] for a, _ in rs])
+    cams = [np.array([r["cameras"][i]["axis_deg"] for _, r in rs]) - truth for i in (0, 1)]
+    rules = list(rs[0][1]["rules"]) if rs else []
+    fused = {rule: np.array([r["rules"][rule]["axis_deg"] for _, r in rs]) - truth for rule in rules}
+    e0, e1, ef = cams[0], cams[1], fused.get("shipped", np.array([]))
+    both = np.isfinite(e0) & np.isfinite(e1)
+    finite = np.isfinite(ef) & np.isfinite(e0)
+    worst = int(np.nanargmax(np.abs(ef))) if np.isfinite(ef).any() else None
+    slopes = [abs(r["cameras"][1]["slope"] / r["cameras"][0]["slope"]) for _, r in rs
+              if r["cameras"][0]["slope"] and math.isfinite(r["cameras"][0]["slope"] * r["cameras"][1]["slope"])]
+    def scale(e):                        # least-squares k in error = k * axis: a scale of the axis map
+        ok = np.isfinite(e) & (truth != 0)
+        return float(np.sum(e[ok] * truth[ok]) / np.sum(truth[ok] ** 2)) if ok.any() else math.nan
+
+    identical = all(_same(r["cameras"][0], results[_trial(scene, a["axis"], a["rate"], seed=a["seed"])])
+                    for a, r in rs if _trial(scene, a["axis"], a["rate"], seed=a["seed"]) in results)
+    return {"trials": len(rs),
+            "camera0": {"rmsd_deg": rmsd(e0), "mean_error_deg": float(np.nanmean(e0)) if both.any() else math.nan,
+                        "scale_error": scale(e0), "missing": int(np.sum(~np.isfinite(e0)))},
+            "camera1": {"rmsd_deg": rmsd(e1), "mean_error_deg": float(np.nanmean(e1)) if both.any() else math.nan,
+                        "scale_error": scale(e1),
+                        "raw_rmsd_deg": rmsd([r["cameras"][1]["crossing_deg"] - a["axis"] for a, r in rs]),
+                        "missing": int(np.sum(~np.isfinite(e1)))},
+            "fused": {rule: {"rmsd_deg": rmsd(e), "missing": int(np.sum(~np.isfinite(e)))} for rule, e in fused.items()},
+            "error_correlation": float(np.corrcoef(e0[both], e1[both])[0, 1]) if both.sum() > 2 else math.nan,
+            "fused_better_than_camera0": float(np.mean(np.abs(ef[finite]) < np.abs(e0[finite]))) if finite.any() else math.nan,
+            "slope_ratio_1_to_0": float(np.median(slopes)) if slopes else math.nan,
+            "both_fraction": float(np.mean([r["both_fraction"] for _, r in rs])) if rs else math.nan,
+            "valid_frames": float(np.mean([r["valid_fraction"] for _, r in rs])) if rs else math.nan,
+            "worst": ({"axis": rs[worst][0]["axis"], "rate": rs[worst][0]["rate"], "abs_error_deg": float(abs(ef[worst]))}
+                      if worst is not None else {"axis": math.nan, "rate": math.nan, "abs_error_deg": math.nan}),
+            "camera0_identical_to_one_camera": bool(identical)}
+
+
 def summarise(results: dict, quick: bool) -> dict:
     s = sweep(quick)
     g = _groups(s)
@@ -120,10 +176,16 @@ def summarise(results: dict, quick: bool) -> dict:
             row[ar] = _scene_stats(results, g[f"table-{ar}"], sc)
         row["meets_goal"] = bool(row["float"]["missing"] == 0 and row["float"]["rmsd_deg"] <= GOAL_RMSD[sc]
                                  and row["fixed"]["rmsd_deg"] <= GOAL_RMSD[sc])
+        two = _two_camera_stats(results, g["table-2cam"], sc)
+        two["meets_goal"] = bool(two["fused"]["shipped"]["missing"] == 0
+                                 and two["fused"]["shipped"]["rmsd_deg"] <= GOAL_RMSD[sc])
+        row["two_cameras"] = two
         table.append(row)
     fig9 = {}
     for sc in s["scenes"]:
         fig9[sc] = {f"{a:g}": [results[_trial(sc, a, r)]["axis_deg"] for r in s["fig9_rates"]] for a in s["fig9_axes"]}
+    fig9_fused = {sc: {f"{a:g}": [results[_trial(sc, a, r, cameras=2)]["axis_deg"] for r in s["fig9_rates"]]
+                       for a in s["fig9_axes"]} for sc in s["scenes"]}
     effects = {}
     for name in [f"coupling-{c}" for c in COUPLINGS] + [f"noise-{n:g}" for n in (1.0, *NOISE_LEVELS)] + ["negative-rates"]:
         effects[name] = {sc: _scene_stats(results, g[name], sc) for sc in s["scenes"]}
@@ -142,6 +204,8 @@ def summarise(results: dict, quick: bool) -> dict:
     for row in table:
         row["other_seeds"] = {str(seed): _scene_stats(results, g[f"seed-{seed}"], row["scene"])["rmsd_deg"]
                               for seed in s["other_seeds"]}
+        row["two_cameras"]["other_seeds"] = {str(seed): _two_camera_stats(results, g[f"seed-{seed}-2cam"], row["scene"])
+                                             for seed in s["other_seeds"]}
     controls = {c: {"base": CONTROLS[c], **_scene_stats(results, g["controls"], c)} for c in s["controls"]}
     illum = {}
     for ch in s["illuminations"]:
@@ -158,7 +222,7 @@ def summarise(results: dict, quick: bool) -> dict:
                             "median_shift_deg": float(np.nanmedian(shift)) if np.isfinite(shift).any() else math.nan,
                             "max_shift_deg": float(np.nanmax(shift)) if np.isfinite(shift).any() else math.nan,
                             "median_abs_error_deg": float(np.nanmedian(err)) if np.isfinite(err).any() else math.nan}
-    return {"sweep": s, "table": table, "fig9": fig9, "effects": effects, "illumination": illum, "controls": controls,
+    return {"sweep": s, "table": table, "fig9": fig9, "fig9_fused": fig9_fused, "effects": effects, "illumination": illum, "controls": controls,
             "recalibrated": recalibrated,
             "paper": {"rmsd_deg": PAPER_RMSD, "contrast": PAPER_CONTRAST}, "goal_deg": GOAL_RMSD}
 
@@ -170,6 +234,17 @@ def text(summary: dict) -> str:
         lines.append(f"{r['scene']:5} {r['kind']:12}  {r['C_RMS']:5.2f} {r['C_MAD']:5.2f} {r['C_RAPS']:5.3f} | "
                      f"{r['float']['raw_rmsd_deg']:5.2f}° {r['float']['rmsd_deg']:5.2f}° {r['fixed']['rmsd_deg']:5.2f}° | "
                      f"{r['paper_rmsd_deg']:5.2f}° {r['goal_deg']:4.1f}°  {'ok' if r['meets_goal'] else 'MISSED'}")
+    rules = list(summary["table"][0]["two_cameras"]["fused"]) if summary["table"] else []
+    lines.append("Two cameras (float, the Table 1 sweep): RMSD of camera 0 alone, camera 1 alone, fused by each rule; "
+                 "r = correlation of the cameras' errors")
+    lines.append("scene  camera 0  camera 1 | " + " ".join(f"{rule:>9}" for rule in rules) + " |  r     both  goal")
+    for r in summary["table"]:
+        t = r["two_cameras"]
+        lines.append(f"{r['scene']:5}  {t['camera0']['rmsd_deg']:6.2f}°  {t['camera1']['rmsd_deg']:6.2f}°  | "
+                     + " ".join(f"{t['fused'][rule]['rmsd_deg']:8.2f}°" for rule in rules)
+                     + f" | {t['error_correlation']:+5.2f} {100 * t['both_fraction']:4.0f}%  "
+                     + ("ok" if t["meets_goal"] else "MISSED")
+                     + ("" if t["camera0_identical_to_one_camera"] else "  camera 0 DIFFERS from the one-camera trial"))
     lines.append("effects (raw crossing RMSD / calibrated RMSD, coarser rate grid):")
     for name, per in summary["effects"].items():
         lines.append(f"  {name:18} " + "  ".join(f"{sc} {v['raw_rmsd_deg']:5.2f}/{v['rmsd_deg']:5.2f}" for sc, v in per.items()))

@@ -5,6 +5,9 @@ deg/s. Trials differ in the scene's panorama (generator seeds 0..3 of each scene
 uses seed 100), so the spread covers texture, like the paper's repeated trials. Per rate: the
 slope at the zero-crossing (the paper's raw rate signal, bell-shaped) and our calibrated rate,
 whose map covers the lower branch of the bell only; beyond it the estimate is flagged saturated.
+The same rolls with two cameras (sensor_core.simulator.SimulatedRig, camera 1 looking backward):
+the fused body-frame rate of each rule of sensor_core.trials.FUSION_RULES beside camera 0 alone
+(the one-camera trial) and camera 1 alone.
 """
 
 from __future__ import annotations
@@ -30,14 +33,43 @@ def sweep(quick: bool) -> dict:
             "seeds": [0, 1, 2, 3]}
 
 
-def _task(scene, rate, seed) -> Task:
+def _task(scene, rate, seed, cameras=1) -> Task:
     return Task.make("trial", scene=scene, axis=0.0, rate=rate, seed=seed, arithmetic="float",
-                     coupling="shipped", noise=1.0)
+                     coupling="shipped", noise=1.0, cameras=cameras)
 
 
 def plan(quick: bool) -> list[Task]:
     s = sweep(quick)
-    return [_task(sc, r, seed) for sc in s["scenes"] for seed in s["seeds"] for r in s["rates"]]
+    return [_task(sc, r, seed, cameras) for cameras in (1, 2)
+            for sc in s["scenes"] for seed in s["seeds"] for r in s["rates"]]
+
+
+def _rate_stats(est: np.ndarray, rates: np.ndarray) -> dict:
+    """The rate estimate against the truth: est (rates x trials), body frame, NaN where withheld."""
+    lo, hi = ERROR_RANGE_DPS
+    in_range = (rates >= lo) & (rates <= hi)
+    rel = (est[in_range] / rates[in_range, None]) - 1.0
+    finite = rel[np.isfinite(rel)]
+    fast = rates >= FAST_DPS
+    return {"median_ratio": float(np.median(finite + 1.0)) if finite.size else math.nan,
+            "median_abs_rel_error": float(np.median(np.abs(finite))) if finite.size else math.nan,
+            "rate_valid": float(np.isfinite(est[in_range]).mean()),
+            "flagged_fast": float((~np.isfinite(est[fast])).mean()) if np.any(fast) else math.nan,
+            "abs_rel_errors": np.abs(finite).tolist()}
+
+
+def _two_cameras(results: dict, s: dict, sc: str) -> dict:
+    rates = np.array(s["rates"])
+    rig = [[results[_task(sc, r, seed, 2)] for seed in s["seeds"]] for r in rates]
+    # camera 1 alone, in the body frame: its own-frame rate negated
+    per = {"camera0": np.array([[t["cameras"][0]["rate_dps"] for t in row] for row in rig]),
+           "camera1": np.array([[-t["cameras"][1]["rate_dps"] for t in row] for row in rig])}
+    for rule in rig[0][0]["rules"]:
+        per[f"fused-{rule}"] = np.array([[t["rules"][rule]["rate_dps"] for t in row] for row in rig])
+    out = {name: _rate_stats(est, rates) for name, est in per.items()}
+    m, sd = _nan_stats(per["fused-shipped"])
+    out["fused_rate_mean"], out["fused_rate_std"] = m, sd
+    return out
 
 
 def _nan_stats(a: np.ndarray) -> tuple[list, list]:
@@ -72,12 +104,25 @@ def summarise(results: dict, quick: bool) -> dict:
             "flagged_fast": float((~np.isfinite(est[rates >= FAST_DPS])).mean()) if np.any(rates >= FAST_DPS) else math.nan,
             "median_ratio": float(np.median(finite + 1.0)) if finite.size else math.nan,
             "median_abs_rel_error": float(np.median(np.abs(finite))) if finite.size else math.nan,
+            "two_cameras": _two_cameras(results, s, sc),
         }
     a = np.abs(np.array(all_rel))
+    two = {}
+    for name in per_scene[s["scenes"][0]]["two_cameras"] if s["scenes"] else ():
+        if name.startswith("fused_rate"):
+            continue
+        e = np.array([x for v in per_scene.values() for x in v["two_cameras"][name]["abs_rel_errors"]])
+        two[name] = {"median_abs_rel_error": float(np.median(e)) if e.size else math.nan,
+                     "p90_abs_rel_error": float(np.percentile(e, 90)) if e.size else math.nan, "estimates": int(e.size)}
+    for v in per_scene.values():
+        for stats in v["two_cameras"].values():
+            if isinstance(stats, dict):
+                stats.pop("abs_rel_errors", None)
     return {"sweep": s, "scenes": per_scene, "error_range_dps": list(ERROR_RANGE_DPS), "fast_dps": FAST_DPS,
             "overall": {"median_abs_rel_error": float(np.median(a)) if a.size else math.nan,
                         "p90_abs_rel_error": float(np.percentile(a, 90)) if a.size else math.nan,
                         "estimates": int(a.size)},
+            "two_cameras": two,
             "paper": {"peak_range_dps": list(PAPER["peak_range_dps"]), "trials": PAPER["trials"]}}
 
 
@@ -94,4 +139,13 @@ def text(summary: dict) -> str:
     o = summary["overall"]
     lines.append(f"all scenes: median |error| {100 * o['median_abs_rel_error']:.0f} %, "
                  f"90th percentile {100 * o['p90_abs_rel_error']:.0f} % ({o['estimates']} estimates)")
+    two = summary.get("two_cameras", {})
+    if two:
+        lines.append(f"Two cameras (body-frame rate over {lo:.0f}..{hi:.0f} °/s: median ratio / median |error| per scene; "
+                     f"withheld at >= {summary['fast_dps']:.0f} °/s)")
+        for name, o2 in two.items():
+            lines.append(f"  {name:16} " + "  ".join(
+                f"{sc} {v['two_cameras'][name]['median_ratio']:4.2f}/{100 * v['two_cameras'][name]['median_abs_rel_error']:3.0f}%"
+                f"/{100 * v['two_cameras'][name]['flagged_fast']:3.0f}%" for sc, v in summary["scenes"].items())
+                + f"   all: {100 * o2['median_abs_rel_error']:.0f} % (p90 {100 * o2['p90_abs_rel_error']:.0f} %)")
     return "\n".join(lines)

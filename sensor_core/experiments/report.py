@@ -95,9 +95,12 @@ def axis_figure(summary: dict, path: Path) -> None:
     for i, sc in enumerate(scenes):
         ax = axes[i // cols, i % cols]
         per_axis = summary["fig9"][sc]
+        fused = summary.get("fig9_fused", {}).get(sc, {})
         for j, (a, est) in enumerate(per_axis.items()):
             colour = cmap(j / max(1, len(per_axis) - 1))
             ax.plot(rates, _nan(est), "o-", ms=2.5, lw=1, color=colour, label=f"{float(a):+.0f}°")
+            if a in fused:
+                ax.plot(rates, _nan(fused[a]), "x:", ms=2.5, lw=1, color=colour)
             ax.axhline(float(a), color=colour, lw=0.6, ls="--")
         ax.set(title=f"scene {sc}", xlabel="rate (°/s)")
         ax.grid(alpha=0.3)
@@ -106,7 +109,9 @@ def axis_figure(summary: dict, path: Path) -> None:
     for k in range(len(scenes), rows * cols):
         axes[k // cols, k % cols].axis("off")
     axes[0, -1].legend(fontsize=6, title="true axis", title_fontsize=6, loc="lower right")
-    fig.suptitle("Axis estimate against rate (dashed: truth); calibrated, float arithmetic", fontsize=9)
+    fig.suptitle("Axis estimate against rate (dashed: truth); calibrated, float arithmetic; "
+                 + ("o solid: camera 0 alone, x dotted: two cameras fused" if summary.get("fig9_fused") else ""),
+                 fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -125,6 +130,10 @@ def rate_figure(summary: dict, path: Path) -> None:
         rm, rs = _nan(v["rate_mean"]), _nan(v["rate_std"])
         ax_r.plot(rates, rm, "o-", ms=2.5, color=line.get_color(), label=sc)
         ax_r.fill_between(rates, rm - rs, rm + rs, color=line.get_color(), alpha=0.2)
+        if "two_cameras" in v:
+            first = sc == next(iter(summary["scenes"]))
+            ax_r.plot(rates, _nan(v["two_cameras"]["fused_rate_mean"]), "x:", ms=3, color=line.get_color(),
+                      label="two cameras fused (x dotted)" if first else None)
     ax_r.plot(rates, rates, "k--", lw=1, label="truth")
     ax_s.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="|slope| at the crossing (axon units/°)",
              title="a  raw rate signal (mean ± sd over panoramas)")
@@ -250,6 +259,17 @@ def _verdict(summaries: dict) -> list[str]:
                        f"{_f(ours)}° (fixed {_f(r['fixed']['rmsd_deg'])}°, raw {_f(r['float']['raw_rmsd_deg'])}°) | "
                        f"≤ {r['goal_deg']:.1f}° | {'met' if r['meets_goal'] else '**missed**'}; "
                        f"{better:.1f}× smaller than the paper's |")
+        two = [r for r in a["table"] if "two_cameras" in r]
+        if two:
+            fused = "/".join(_f(r["two_cameras"]["fused"]["shipped"]["rmsd_deg"]) for r in two)
+            alone = "/".join(_f(r["two_cameras"]["camera0"]["rmsd_deg"]) for r in two)
+            missed2 = [r["scene"] for r in two if not r["two_cameras"]["meets_goal"]]
+            better = [r["scene"] for r in two
+                      if r["two_cameras"]["fused"]["shipped"]["rmsd_deg"] < r["two_cameras"]["camera0"]["rmsd_deg"]]
+            out.append(f"| axis RMSD with two cameras, fused, {'/'.join(r['scene'] for r in two)} | \"added robustness\", "
+                       f"no numbers | {fused}° (camera 0 alone {alone}°) | ≤ 2.0° / ≤ 4.0° | "
+                       + (f"**missed** on {', '.join(missed2)}" if missed2 else "met on every scene")
+                       + f"; better than one camera on {', '.join(better) or 'none'} |")
         missed = [r["scene"] for r in a["table"] if not r["meets_goal"]]
         if missed:
             quiet = a["effects"].get("noise-0", {})
@@ -282,6 +302,11 @@ def _verdict(summaries: dict) -> list[str]:
         out.append(f"| rate estimate error, {e_lo:.0f}–{e_hi:.0f} °/s | not reported | median "
                    f"{100 * o['median_abs_rel_error']:.0f} % (90th percentile {100 * o['p90_abs_rel_error']:.0f} %) "
                    f"| stated | estimate/truth {min(ratios):.2f}–{max(ratios):.2f} across scenes |")
+        f2 = r.get("two_cameras", {}).get("fused-shipped")
+        if f2:
+            out.append(f"| rate estimate error with two cameras, fused | not reported | median "
+                       f"{100 * f2['median_abs_rel_error']:.0f} % (90th percentile {100 * f2['p90_abs_rel_error']:.0f} %) "
+                       f"| stated | camera 0 alone: the row above |")
         why.append(f"- **Rate.** The slope at the crossing grows with the square of the scene's contrast, so one "
                    f"calibration reads a contrast-rich scene high and a dull one low (median estimate/truth "
                    f"{min(ratios):.2f}–{max(ratios):.2f} across the scenes). The paper calls its slope \"a crude "
@@ -324,8 +349,9 @@ def _axis_markdown(a: dict) -> list[str]:
                    + (", ".join(f"seed {k}: {_f(v)}°" for k, v in r["other_seeds"].items()) or "–") + " |")
     out += ["", "Against the paper (calibrated, float): " + "; ".join(
         f"{r['scene']} {r['paper_rmsd_deg'] / r['float']['rmsd_deg']:.1f}× smaller" for r in a["table"]
-        if math.isfinite(r["float"]["rmsd_deg"]) and r["float"]["rmsd_deg"] > 0) + ".", "",
-        "![Fig. 9](fig9_axis_vs_rate.png)", "",
+        if math.isfinite(r["float"]["rmsd_deg"]) and r["float"]["rmsd_deg"] > 0) + ".", ""]
+    out += _two_camera_axis_markdown(a)
+    out += ["![Fig. 9](fig9_axis_vs_rate.png)", "",
         "### What the calibration, the coupling and the noise change", "",
         f"Coarser grid: axes {s['effect_axes'][0]:+.0f}..{s['effect_axes'][-1]:+.0f}°, rates {s['effect_rates'][0]:.0f}..{s['effect_rates'][-1]:.0f} °/s in "
         f"{len(s['effect_rates'])} steps. Each cell: RMSD of the raw crossing / of the calibrated axis. The "
@@ -368,6 +394,125 @@ def _axis_markdown(a: dict) -> list[str]:
     return out
 
 
+RULE_NAMES = {"shipped": "fused, shipped (`fusion.fuse`)", "slope": "weights \\|slope\\|",
+              "equal": "equal weights", "slope2": "weights slope²",
+              "steepness": "weights \\|slope\\| / RMS (the profile's shape)",
+              "steeper": "the steeper camera alone"}
+
+
+def _two_camera_axis_markdown(a: dict) -> list[str]:
+    """Table 1 with two cameras: camera 0, camera 1, fused, and every fusion rule."""
+    rows = [r for r in a["table"] if "two_cameras" in r]
+    if not rows:
+        return []
+    scenes = [r["scene"] for r in rows]
+    two = {r["scene"]: r["two_cameras"] for r in rows}
+    identical = all(t["camera0_identical_to_one_camera"] for t in two.values())
+    rules = list(rows[0]["two_cameras"]["fused"])
+    out = ["### Two cameras", "",
+           "Camera 1 looks backward (docs/conventions.md section 9) and sees the other half of the same panorama; "
+           "the rig (`sensor_core.simulator.SimulatedRig`) steps both cameras in lock-step, each with its own noise. "
+           "Table 1's sweep, float arithmetic. Every frame the two cameras' estimates are fused into one body-frame "
+           "estimate (`sensor_core.fusion.fuse`: the axes averaged as lines, weighted by the \\|slope\\| at each "
+           "crossing; camera 1's rate negated), then the median over the window as for one camera. Camera 0 of the "
+           "rig is the one-camera sensor: its trials are "
+           + ("identical to Table 1's float trials, value for value." if identical
+              else "**not identical** to Table 1's float trials (a bug: they should be).") + "", "",
+           "| scene | camera 0 alone (Table 1) | camera 1 alone | fused | goal | fused better than camera 0 | "
+           "mean error, camera 0 / camera 1 | correlation of their errors | \\|slope\\| camera 1 / camera 0 (median) |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for sc in scenes:
+        t, goal = two[sc], a["goal_deg"][sc]
+        out.append(f"| {sc} | {_f(t['camera0']['rmsd_deg'])}° | {_f(t['camera1']['rmsd_deg'])}° | "
+                   f"**{_f(t['fused']['shipped']['rmsd_deg'])}°** | ≤ {goal:.1f}° {'met' if t['meets_goal'] else '**missed**'} | "
+                   f"{_f(100 * t['fused_better_than_camera0'], '{:.0f}')} % of trials | "
+                   f"{_f(t['camera0']['mean_error_deg'], '{:+.1f}')}° / {_f(t['camera1']['mean_error_deg'], '{:+.1f}')}° | "
+                   f"{_f(t['error_correlation'], '{:+.2f}')} | {_f(t['slope_ratio_1_to_0'])} |")
+    out += ["", "Fusion rules, each using only what the ARM has of each camera (its axis, rate, slope, flags and axon "
+            "values), on the same trials (RMSD; `sensor_core.trials.FUSION_RULES`):", "",
+            "| rule | " + " | ".join(scenes) + " |", "|---|" + "---|" * len(scenes)]
+    for rule in rules:
+        out.append(f"| {RULE_NAMES.get(rule, rule)} | " + " | ".join(
+            f"{_f(two[sc]['fused'][rule]['rmsd_deg'])}°" for sc in scenes) + " |")
+    others = [(sc, seed, t) for sc in scenes for seed, t in two[sc].get("other_seeds", {}).items()]
+    if others:
+        s = a["sweep"]
+        out += ["", f"The same on the other panoramas of each scene (seeds {', '.join(str(x) for x in s['other_seeds'])}; "
+                f"the coarser grid: axes {s['effect_axes'][0]:+.0f}..{s['effect_axes'][-1]:+.0f}°, rates "
+                + "/".join(f"{x:.0f}" for x in s["effect_rates"]) + " °/s), so that no rule is judged on seed 0 alone:", "",
+                "| scene, seed | camera 0 alone | camera 1 alone | " + " | ".join(RULE_NAMES.get(x, x) for x in rules) + " |",
+                "|---|---|---|" + "---|" * len(rules)]
+        for sc, seed, t in others:
+            out.append(f"| {sc}, {seed} | {_f(t['camera0']['rmsd_deg'])}° | {_f(t['camera1']['rmsd_deg'])}° | "
+                       + " | ".join(f"{_f(t['fused'][x]['rmsd_deg'])}°" for x in rules) + " |")
+    everything = [two[sc] for sc in scenes] + [t for _, _, t in others]
+    mean = {x: float(np.mean([t["fused"][x]["rmsd_deg"] for t in everything])) for x in rules}
+    if "equal" in rules and "shipped" in rules:
+        wins = sum(t["fused"]["equal"]["rmsd_deg"] < t["fused"]["shipped"]["rmsd_deg"] - 0.005 for t in everything)
+        losses = sum(t["fused"]["equal"]["rmsd_deg"] > t["fused"]["shipped"]["rmsd_deg"] + 0.005 for t in everything)
+        out += ["", f"Over these {len(everything)} panoramas the mean RMSD of each rule is "
+                + ", ".join(f"{RULE_NAMES.get(x, x)} {mean[x]:.2f}°" for x in rules)
+                + f"; equal weights beat the shipped weights on {wins} and lose on {losses} (by more than 0.005°)."]
+    out += ["", _two_camera_reading(two, scenes, everything), ""]
+    return out
+
+
+def _two_camera_reading(two: dict, scenes: list[str], everything: list[dict]) -> str:
+    """Our reading of the two-camera tables, each claim said only where the numbers above bear it out."""
+    def rm(t, who):
+        return t[who]["rmsd_deg"] if who.startswith("camera") else t["fused"][who]["rmsd_deg"]
+
+    def change(sc):
+        t = two[sc]
+        return f"{_f(rm(t, 'camera0'))}° → {_f(rm(t, 'shipped'))}°"
+
+    helped = [sc for sc in scenes if rm(two[sc], "shipped") < rm(two[sc], "camera0")]
+    hurt = [sc for sc in scenes if sc not in helped]
+    text = ["Fusing lowers the RMSD below camera 0's alone on "
+            + (", ".join(f"{sc} ({change(sc)})" for sc in helped) or "no scene")
+            + (f" and raises it on {', '.join(f'{sc} ({change(sc)})' for sc in hurt)}" if hurt else "") + ".",
+            "Our reading: the fused axis is an average of the two cameras' axes, so it gains as much as their errors "
+            "differ; and what limits one camera is the scene, not noise (the noise rows below), so the gain depends "
+            "on how the two halves of a panorama pull the crossing."]
+    t = two.get("D")
+    if t and t["camera0"]["mean_error_deg"] * t["camera1"]["mean_error_deg"] < 0:
+        text.append(f"On D the rotation tilts the horizon, and the almost textureless sky fills one side of camera 0's "
+                    f"view and the other side of camera 1's (it looks backward: its left is the body's right), so the "
+                    f"two crossings slide towards opposite sides (mean errors {_f(t['camera0']['mean_error_deg'], '{:+.1f}')}° "
+                    f"and {_f(t['camera1']['mean_error_deg'], '{:+.1f}')}°) and cancel in the average ({change('D')}).")
+    t = two.get("F")
+    if t and math.isfinite(t["slope_ratio_1_to_0"]) and t["slope_ratio_1_to_0"] < 1:
+        text.append(f"On F camera 0 sees most of the dense sector (body azimuths 0..120°) and camera 1 the calm "
+                    f"landscape and the sector's edge; their errors are unrelated (r = {_f(t['error_correlation'], '{:+.2f}')}) "
+                    f"and average down ({change('F')}), though camera 1's crossing is {_f(t['slope_ratio_1_to_0'])} times "
+                    "as steep (median) and so gets less weight than camera 0's.")
+    t = two.get("E")
+    if t:
+        text.append(f"On E both halves have trunks, and the errors they cause are partly shared "
+                    f"(r = {_f(t['error_correlation'], '{:+.2f}')}): fusing gives {change('E')} (camera 1 alone "
+                    f"{_f(rm(t, 'camera1'))}°)" + (", still over the 4° goal." if not t["meets_goal"] else "."))
+    t = two.get("C")
+    if t and t["error_correlation"] > 0.5 and t["camera0"]["scale_error"] < 0 and t["camera1"]["scale_error"] < 0:
+        text.append(f"On C both cameras read the axis too close to 0 ({_f(-100 * t['camera0']['scale_error'], '{:.1f}')} % "
+                    f"and {_f(-100 * t['camera1']['scale_error'], '{:.1f}')} % of the axis, a scale of the crossing → axis map "
+                    f"that suits C's fine texture less well), an error both carry (r = {_f(t['error_correlation'], '{:+.2f}')}) "
+                    "and that no average removes.")
+    rules = list(everything[0]["fused"]) if everything else []
+    if "equal" in rules and len(everything) > 1:
+        diff = [rm(t, "shipped") - rm(t, "equal") for t in everything]
+        mean = {x: float(np.mean([rm(t, x) for t in everything])) for x in rules}
+        consistent = all(d >= -0.005 for d in diff) or all(d <= 0.005 for d in diff)
+        text.append(f"Weighting by \\|slope\\| instead of equally changes the RMSD by {min(diff):+.2f}..{max(diff):+.2f}° "
+                    "(negative: \\|slope\\| better) "
+                    f"over the {len(everything)} panoramas (mean {mean['shipped']:.2f}° against {mean['equal']:.2f}°)"
+                    + (", with no consistent sign" if not consistent else "")
+                    + ": \\|slope\\| grows with the square of the contrast at a camera's crossing, which tells how much "
+                    "texture the camera sees there, not how far the scene has pulled its crossing."
+                    + (f" Taking the steeper camera alone ({mean['steeper']:.2f}°) throws away the averaging that does "
+                       "the good." if "steeper" in mean else ""))
+    return " ".join(text)
+
+
 def _rate_markdown(r: dict) -> list[str]:
     lo, hi = r["error_range_dps"]
     out = ["## Rotation-rate response (paper Fig. 10)", "",
@@ -385,5 +530,26 @@ def _rate_markdown(r: dict) -> list[str]:
     o = r["overall"]
     out += ["", f"Over all scenes and {lo:.0f}..{hi:.0f} °/s the rate estimate's median absolute error is "
             f"{100 * o['median_abs_rel_error']:.0f} % (90th percentile {100 * o['p90_abs_rel_error']:.0f} %, "
-            f"{o['estimates']} estimates).", "", "![Fig. 10](fig10_rate_response.png)", ""]
+            f"{o['estimates']} estimates).", ""]
+    two = r.get("two_cameras", {})
+    if two:
+        scenes = list(r["scenes"])
+        out += ["Two cameras (the same rolls on the rig; body-frame rates; camera 0 alone is the one-camera trial): "
+                f"per scene, the median estimate / truth and median absolute error over {lo:.0f}..{hi:.0f} °/s, and "
+                f"the share of trials at ≥ {r['fast_dps']:.0f} °/s whose rate is withheld as saturated; last column, "
+                "all scenes (median absolute error, 90th percentile).", "",
+                "| estimate | " + " | ".join(scenes) + " | all scenes |", "|---|" + "---|" * (len(scenes) + 1)]
+        for name, o2 in two.items():
+            label = {"camera0": "camera 0 alone", "camera1": "camera 1 alone"}.get(name) or RULE_NAMES.get(
+                name.removeprefix("fused-"), name)
+            out.append(f"| {label} | " + " | ".join(
+                f"{_f(v['median_ratio'])}, {_f(100 * v['median_abs_rel_error'], '{:.0f}')} %, "
+                f"{_f(100 * v['flagged_fast'], '{:.0f}')} %"
+                for v in (r["scenes"][sc]["two_cameras"][name] for sc in scenes))
+                + f" | {_f(100 * o2['median_abs_rel_error'], '{:.0f}')} % ({_f(100 * o2['p90_abs_rel_error'], '{:.0f}')} %) |")
+        out += ["", "Our reading: both cameras read the rate off the slope, which grows with the square of the contrast "
+                "each one sees, so the fused rate is an average of two contrast-scaled rates: it lies between the "
+                "cameras' and is no less crude. In a frame where either camera judges its profile saturated the fused "
+                "rate is withheld (`fusion.fuse`).", ""]
+    out += ["![Fig. 10](fig10_rate_response.png)", ""]
     return out

@@ -21,7 +21,7 @@ from ..network import chain_coupling
 from ..pipeline import Pipeline
 from ..scenes import DriftingGrating, SquareStimulus, contrast_metrics
 from ..simulator import ConstantRotation, SimulatedSensor, illumination_flicker, illumination_step
-from ..trials import renderer_for, run_trial
+from ..trials import renderer_for, run_rig_trial, run_trial
 
 #: VS network variants the experiments compare (chain model of sensor_core.network, SPEC 7)
 COUPLINGS = {
@@ -49,6 +49,11 @@ RAPS_BAND_CPD = (0.0649, 0.6486)
 DEG_PER_PX = geometry.HALF_FOV_DEG / geometry.CIRCLE_RADIUS_PX
 
 
+#: parameters left out of a task when they have their default value, so that adding a parameter
+#: to a kind keeps the tasks (and cache keys) it had before: a one-camera trial is the trial it was
+OMITTED_DEFAULTS = {"trial": {"cameras": 1}}
+
+
 @dataclass(frozen=True, slots=True)
 class Task:
     """One computation: `kind` names a function of this module, `params` its keyword arguments
@@ -61,7 +66,9 @@ class Task:
     def make(cls, kind: str, **params) -> "Task":
         if kind not in KINDS:
             raise ValueError(f"unknown task kind {kind!r}")
-        clean = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in params.items()}
+        omit = OMITTED_DEFAULTS.get(kind, {})
+        clean = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in params.items()
+                 if not (k in omit and v == omit[k])}
         return cls(kind, tuple(sorted(clean.items())))
 
     @property
@@ -89,11 +96,28 @@ def _config(arithmetic: str, coupling: str) -> PipelineConfig:
 
 
 def trial(scene: str, axis: float, rate: float, seed: int = 0, arithmetic: str = "float",
-          coupling: str = "shipped", noise: float = 1.0) -> dict:
-    """One 1-s constant rotation (sensor_core.trials.run_trial); noise scales the camera noise."""
-    r = run_trial(scene, axis, rate, seed=seed, config=_config(arithmetic, coupling),
-                  noise_fraction=NOISE_FRACTION * noise)
-    return {k: getattr(r, k) for k in r.__slots__ if k != "scene"}
+          coupling: str = "shipped", noise: float = 1.0, cameras: int = 1) -> dict:
+    """One 1-s constant rotation (sensor_core.trials.run_trial); noise scales the camera noise.
+
+    cameras=2: the two-camera rig (sensor_core.trials.run_rig_trial). The result's axis_deg,
+    rate_dps and valid_fraction are then the fused body-frame estimate of the shipped rule
+    (sensor_core.fusion.fuse); "cameras" holds each camera's own one-camera result (camera 1 in its
+    own frame: its rates are the negated body rates), "rules" the fused estimate of every rule of
+    sensor_core.trials.FUSION_RULES ("shipped" is fuse itself).
+    """
+    config = _config(arithmetic, coupling)
+    if cameras == 1:
+        r = run_trial(scene, axis, rate, seed=seed, config=config, noise_fraction=NOISE_FRACTION * noise)
+        return _fields(r)
+    rig = run_rig_trial(scene, axis, rate, cameras=cameras, seed=seed, config=config,
+                        noise_fraction=NOISE_FRACTION * noise)
+    rules = {name: _fields(f) for name, f in rig.fused.items()}
+    return {"seed": rig.seed, "axis_true_deg": rig.axis_true_deg, "rate_true_dps": rig.rate_true_dps,
+            **rules["shipped"], "cameras": [_fields(c) for c in rig.cameras], "rules": rules}
+
+
+def _fields(result) -> dict:
+    return {k: getattr(result, k) for k in result.__slots__ if k != "scene"}
 
 
 def grating(wavelength: float, tf: float, seed: int = 0, contrast: float = 0.3,
