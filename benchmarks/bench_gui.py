@@ -5,9 +5,12 @@ sensor is) streams 350 Hz CELLS over a pty and 30 full frames/s over loopback UD
 latency, GUI-thread CPU and dropped display frames, from the monitor's own --stats.
 
 With --simulate the monitor runs as `make run` starts it (`groundstation --simulate`: the built-in
-simulated sensor, 20 UDP frames/s, plus its CAN tap) instead of talking to a stand-in started here.
+simulated sensor, 30 UDP frames/s, plus its CAN tap) instead of talking to a stand-in started here.
+--cameras 2 runs two cameras (the second looks backward): 350 Hz CELLS of each and the fused
+ESTIMATE on the serial link, both cameras' frames over UDP, both CAN buses through the tap; the
+monitor then shows both cameras, and the figures per camera are printed too.
 
-    python benchmarks/bench_gui.py [--seconds 10] [--stream-fps 30] [--simulate]
+    python benchmarks/bench_gui.py [--seconds 10] [--stream-fps 30] [--simulate] [--cameras 2]
 """
 
 from __future__ import annotations
@@ -49,16 +52,21 @@ def report(stats: dict) -> None:
     print(f"  latency receive -> paint: median {stats['latency_ms']['median']:.1f} ms, p95 {stats['latency_ms']['p95']:.1f} ms "
           f"(goal median <= 30); UDP frames median {stats['latency_ms']['frame_median']:.1f} ms")
     print(f"  GUI thread CPU: {100 * stats['gui_thread_cpu_fraction']:.0f} % of one core (goal <= 50 %)")
+    rows = stats.get("camera_rows") or {}
+    if rows:
+        shown = stats.get("frames_shown_per_camera", [])
+        print("  per camera (last second): " + ", ".join(f"{name} {row['messages_per_s']:.0f}/s" for name, row in rows.items())
+              + f"; frames shown per camera {shown}")
 
 
-def simulated(seconds: float) -> int:
-    stats, wall = run_monitor(["--simulate", "--scene", "A"], seconds)
+def simulated(seconds: float, cameras: int) -> int:
+    stats, wall = run_monitor(["--simulate", "--scene", "A", "--cameras", str(cameras)], seconds)
     links = stats["links"]
-    print(f"monitor offscreen on its simulated sensor (groundstation --simulate, as make run), {seconds:.0f} s, "
-          f"process ran {wall:.1f} s:")
+    print(f"monitor offscreen on its simulated sensor (groundstation --simulate --cameras {cameras}, as make run), "
+          f"{seconds:.0f} s, process ran {wall:.1f} s:")
     report(stats)
     elapsed = stats["elapsed_s"]
-    print(f"  whole run: {links['serial']['messages']} serial records (CELLS + STATUS) in {elapsed:.1f} s "
+    print(f"  whole run: {links['serial']['messages']} serial records (CELLS + ESTIMATE + STATUS) in {elapsed:.1f} s "
           f"({links['serial']['messages'] / elapsed:.0f}/s), {links['can']['messages']} cell sets over the CAN tap, "
           f"{links['can']['counters'].get('malformed', 0)} malformed slcan lines")
     return 0
@@ -69,13 +77,15 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--stream-fps", type=float, default=30.0)
     ap.add_argument("--simulate", action="store_true", help="the monitor's own simulated sensor (make run)")
+    ap.add_argument("--cameras", type=int, choices=(1, 2), default=1, help="1, or 2 cameras (default 1)")
     args = ap.parse_args(argv)
     if args.simulate:
-        return simulated(args.seconds)
+        return simulated(args.seconds, args.cameras)
     port = free_udp_port()
     standin = subprocess.Popen([sys.executable, "-m", "transports.standin.cli", "--serial", "pty", "--quiet",
                                 "--control-port", "0", "--udp-target", f"127.0.0.1:{port}",
-                                "--stream-fps", str(args.stream_fps), "--profile", "steps", "--scene", "A"],
+                                "--stream-fps", str(args.stream_fps), "--profile", "steps", "--scene", "A",
+                                "--cameras", str(args.cameras)],
                                stdout=subprocess.PIPE, text=True)
     try:
         line = standin.stdout.readline().strip()
@@ -87,8 +97,8 @@ def main(argv=None) -> int:
     finally:
         standin.terminate()
         standin.wait(10)
-    print(f"monitor offscreen, 1280x800, {args.seconds:.0f} s, stand-in in another process "
-          f"(350 Hz CELLS on a pty, {args.stream_fps:.0f} UDP frames/s), process ran {wall:.1f} s:")
+    print(f"monitor offscreen, 1280x800, {args.seconds:.0f} s, stand-in in another process, {args.cameras} camera(s) "
+          f"(350 Hz CELLS each on a pty, {args.stream_fps:.0f} UDP frames/s each), process ran {wall:.1f} s:")
     report(stats)
     return 0
 

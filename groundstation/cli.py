@@ -56,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--rate", type=float, default=60.0, help="rotation rate, deg/s (default 60)")
     sim.add_argument("--steps", action="store_true", help="console: step the axis through -60..60 deg every 2 s")
     sim.add_argument("--udp-loss", type=float, default=0.0, help="simulated: drop this %% of UDP datagrams")
+    sim.add_argument("--cameras", type=int, choices=(1, 2), default=1,
+                     help="simulated: 1, or 2 cameras (the second looks backward)")
     out = ap.add_argument_group("tests and documentation")
     out.add_argument("--screenshot", metavar="FILE", help="save a PNG of the whole window before quitting")
     out.add_argument("--quit-after", type=_positive, metavar="SECONDS", help="quit after this many seconds")
@@ -96,6 +98,7 @@ def _add_source_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--axis", type=_axis, default=None)
     ap.add_argument("--rate", type=float, default=60.0)
     ap.add_argument("--udp-loss", type=float, default=0.0)
+    ap.add_argument("--cameras", type=int, choices=(1, 2), default=1)
 
 
 def file_command(command: str, argv: list[str]) -> int:
@@ -205,7 +208,8 @@ def _source_config(args, ap):
         ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
     try:
         if args.simulate:
-            cfg = SimulatedConfig(scene=args.scene, seed=args.seed, faults=Faults(udp_loss_percent=args.udp_loss))
+            cfg = SimulatedConfig(scene=args.scene, seed=args.seed, faults=Faults(udp_loss_percent=args.udp_loss),
+                                  cameras=args.cameras)
             if args.axis is not None:
                 cfg.motion = ConstantRotation(args.axis, args.rate)
             return cfg

@@ -1,8 +1,15 @@
-"""The recording format: MCAP topics, their schemas and the message encoders and decoders.
+"""The topics: every stream's name, its schema, how its messages are recorded and read back, and
+how the hub keeps it. One source of truth used by the hub, the recorder, `info`, `recover`, replay
+and export (and later the Foxglove bridge): a second camera or a new source adds topics, not code
+paths.
 
-One source of truth for topic names and schemas, used by the recorder, `info`, `recover`, replay
-and export. JSON channels carry a jsonschema; NaN (no estimate) is written as null. log_time is
-the ground station's receive time (wall clock, ns), publish_time the sensor time (t_us * 1000).
+Recorded topics (MCAP): `/serial/cells` (every camera's CELLS records, with their `camera`),
+`/serial/estimate` (the ARM's fused body-frame estimate), `/serial/status`, `/camera/<i>/image`,
+`/camera/<i>/flow`, `/camera/<i>/cells` (i = 0, 1), `/sim/truth`, `/link/stats`,
+`/recorder/events`. Recordings of the first release name the camera topics `/camera/image` ...:
+`canonical()` reads them as camera 0's. JSON channels carry a jsonschema; NaN (no estimate) is
+written as null. log_time is the ground station's receive time (wall clock, ns), publish_time the
+sensor time (t_us * 1000).
 """
 
 from __future__ import annotations
@@ -10,21 +17,88 @@ from __future__ import annotations
 import base64
 import json
 import math
+import re
 import struct
+from dataclasses import dataclass
 
-from transports import icd
 import numpy as np
 
-from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, StatusRecord
+from sensor_core.geometry import N_CELLS, N_VS
+from transports import icd
+from transports.codecs import (Cells, CellsFromCan, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Flow, Frame,
+                               ImageJpeg, ImageRaw, StatusRecord)
 
 SERIAL_CELLS = "/serial/cells"
+SERIAL_ESTIMATE = "/serial/estimate"
 SERIAL_STATUS = "/serial/status"
-CAMERA_CELLS = "/camera/cells"
-CAMERA_IMAGE = "/camera/image"
-CAMERA_FLOW = "/camera/flow"
 LINK_STATS = "/link/stats"
 SIM_TRUTH = "/sim/truth"
 RECORDER_EVENTS = "/recorder/events"         # drops and sync markers (ULog's idea)
+CAMERA_PARTS = ("image", "flow", "cells")    # a camera frame is recorded as these three topics
+# seen by the hub, not recorded
+DAEMON_STATUS = "/camera/daemon/status"
+CONTROL_ACK = "/camera/daemon/ack"
+
+_CAMERA_TOPIC = re.compile(r"^/camera/(\d+)/(image|flow|cells)$")
+#: the first release's names of camera 0's topics
+LEGACY_TOPICS = {f"/camera/{part}": f"/camera/0/{part}" for part in CAMERA_PARTS}
+
+
+def camera_topic(camera: int, part: str) -> str:
+    """`/camera/<camera>/<part>`, part one of image, flow, cells."""
+    if part not in CAMERA_PARTS:
+        raise ValueError(f"a camera topic is one of {', '.join(CAMERA_PARTS)}, got {part!r}")
+    return f"/camera/{camera}/{part}"
+
+
+def parse_camera_topic(topic: str) -> tuple[int, str] | None:
+    """(camera, part) of a camera topic (the first release's names count as camera 0), else None."""
+    m = _CAMERA_TOPIC.match(canonical(topic))
+    return (int(m.group(1)), m.group(2)) if m else None
+
+
+def can_cells_topic(camera: int) -> str:
+    return f"/can/{camera}/cells"
+
+
+def canonical(topic: str) -> str:
+    """The topic's name in this release (a first-release name becomes camera 0's)."""
+    return LEGACY_TOPICS.get(topic, topic)
+
+
+@dataclass(frozen=True, slots=True)
+class TruthSample:
+    """The simulator's truth for one frame (body frame): what `/sim/truth` records."""
+
+    seq: int
+    axis_deg: float
+    rate_dps: float
+
+
+def frame_camera(frame: Frame) -> int:
+    return frame.meta.camera if frame.meta is not None else 0
+
+
+def topic_of(message) -> str | None:
+    """The hub topic of a message a link delivers (None: not one the hub keeps)."""
+    if isinstance(message, CellsRecord):
+        return SERIAL_CELLS
+    if isinstance(message, Frame):
+        return camera_topic(frame_camera(message), "image")
+    if isinstance(message, EstimateRecord):
+        return SERIAL_ESTIMATE
+    if isinstance(message, StatusRecord):
+        return SERIAL_STATUS
+    if isinstance(message, TruthSample):
+        return SIM_TRUTH
+    if isinstance(message, CellsFromCan):
+        return can_cells_topic(message.camera)
+    if isinstance(message, DaemonStatus):
+        return DAEMON_STATUS
+    if isinstance(message, ControlAck):
+        return CONTROL_ACK
+    return None
+
 
 NUMBER_OR_NULL = {"type": ["number", "null"]}
 _ARRAY = lambda n: {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n}   # noqa: E731
@@ -34,17 +108,26 @@ SCHEMAS: dict[str, dict] = {
         "type": "object", "title": "vs.SerialCells",
         "properties": {"seq": {"type": "integer"}, "t_us": {"type": "integer"}, "camera": {"type": "integer"},
                        "flags": {"type": "integer"}, "dendrites": _ARRAY(icd.N_DENDRITES),
-                       "axon": _ARRAY(icd.N_AXON), "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL},
+                       "axon": _ARRAY(icd.N_AXON), "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL,
+                       "extra": {"type": "array", "items": {"type": "number"}}},
         "required": ["seq", "t_us", "camera", "flags", "dendrites", "axon", "axis_deg", "rate_dps"]},
+    "vs.SerialEstimate": {
+        "type": "object", "title": "vs.SerialEstimate",
+        "description": "the ARM's fused body-frame estimate: axis azimuth in (-90, 90] deg of body X, signed "
+                       "rate by the right-hand rule; cameras: bit i set if camera i contributed",
+        "properties": {"seq": {"type": "integer"}, "t_us": {"type": "integer"}, "flags": {"type": "integer"},
+                       "cameras": {"type": "integer"}, "n_cameras": {"type": "integer"},
+                       "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL},
+        "required": ["seq", "t_us", "flags", "cameras", "n_cameras", "axis_deg", "rate_dps"]},
     "vs.SerialStatus": {
         "type": "object", "title": "vs.SerialStatus",
-        "properties": {k: {"type": "number"} for k in ("seq", "t_us", "gain", "exposure_us", "mean_pixel",
+        "properties": {k: {"type": "number"} for k in ("seq", "t_us", "camera", "gain", "exposure_us", "mean_pixel",
                                                        "can_errors", "uptime_s")},
         "required": ["seq", "t_us", "gain", "exposure_us", "mean_pixel", "can_errors", "uptime_s"]},
     "vs.CameraCells": {
         "type": "object", "title": "vs.CameraCells",
         "properties": {"frame_id": {"type": "integer"}, "seq": {"type": "integer"}, "t_us": {"type": "integer"},
-                       "dendrites": _ARRAY(icd.N_DENDRITES), "axon": _ARRAY(icd.N_AXON),
+                       "camera": {"type": "integer"}, "dendrites": _ARRAY(icd.N_DENDRITES), "axon": _ARRAY(icd.N_AXON),
                        "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL},
         "required": ["frame_id", "seq", "t_us", "dendrites", "axon", "axis_deg", "rate_dps"]},
     "foxglove.RawImage": {
@@ -73,8 +156,17 @@ SCHEMAS: dict[str, dict] = {
                          "required": ["event"]},
 }
 
-TOPIC_SCHEMA = {SERIAL_CELLS: "vs.SerialCells", SERIAL_STATUS: "vs.SerialStatus", CAMERA_CELLS: "vs.CameraCells",
+#: schema of each JSON topic (camera images: foxglove.RawImage or foxglove.CompressedImage by encoding)
+TOPIC_SCHEMA = {SERIAL_CELLS: "vs.SerialCells", SERIAL_ESTIMATE: "vs.SerialEstimate", SERIAL_STATUS: "vs.SerialStatus",
                 LINK_STATS: "vs.LinkStats", SIM_TRUTH: "vs.SimTruth", RECORDER_EVENTS: "vs.RecorderEvent"}
+
+
+def topic_schema(topic: str) -> str | None:
+    """The schema name of a JSON topic with a fixed schema (camera cells included)."""
+    camera = parse_camera_topic(topic)
+    if camera is not None:
+        return "vs.CameraCells" if camera[1] == "cells" else None
+    return TOPIC_SCHEMA.get(topic)
 
 FLOW_ENCODING = "vscd.flow"                  # the FLOW section's bytes exactly as received
 FLOW_LAYOUT = ("stride u8, 3 pad bytes, scale f32, h u16, w u16, then i16[2][h][w] little-endian "
@@ -96,20 +188,38 @@ def dumps(obj: dict) -> bytes:
 
 
 def encode_serial_cells(r: CellsRecord) -> bytes:
-    return dumps({"seq": r.seq, "t_us": r.t_us, "camera": r.camera, "flags": r.flags,
-                  "dendrites": [float(v) for v in r.dendrites], "axon": [float(v) for v in r.axon],
-                  "axis_deg": _num(r.axis_deg), "rate_dps": _num(r.rate_dps)})
+    d = {"seq": r.seq, "t_us": r.t_us, "camera": r.camera, "flags": r.flags,
+         "dendrites": [float(v) for v in r.dendrites], "axon": [float(v) for v in r.axon],
+         "axis_deg": _num(r.axis_deg), "rate_dps": _num(r.rate_dps)}
+    if r.extra:
+        d["extra"] = [float(v) for v in r.extra]
+    return dumps(d)
 
 
 def decode_serial_cells(data: bytes) -> CellsRecord:
     d = json.loads(data)
     return CellsRecord(d["seq"], d["t_us"], d["camera"], d["flags"], tuple(d["dendrites"]), tuple(d["axon"]),
-                       _nan(d["axis_deg"]), _nan(d["rate_dps"]))
+                       _nan(d["axis_deg"]), _nan(d["rate_dps"]), tuple(d.get("extra", ())))
+
+
+def encode_serial_estimate(r: EstimateRecord) -> bytes:
+    return dumps({"seq": r.seq, "t_us": r.t_us, "flags": r.flags, "cameras": r.cameras, "n_cameras": r.n_cameras,
+                  "axis_deg": _num(r.axis_deg), "rate_dps": _num(r.rate_dps)})
+
+
+def decode_serial_estimate(data: bytes) -> EstimateRecord:
+    d = json.loads(data)
+    return EstimateRecord(int(d["seq"]), int(d["t_us"]), int(d["flags"]), int(d["cameras"]), int(d["n_cameras"]),
+                          _nan(d["axis_deg"]), _nan(d["rate_dps"]))
 
 
 def encode_serial_status(r: StatusRecord) -> bytes:
-    return dumps({"seq": r.seq, "t_us": r.t_us, "gain": r.gain, "exposure_us": r.exposure_us,
+    return dumps({"seq": r.seq, "t_us": r.t_us, "camera": r.camera, "gain": r.gain, "exposure_us": r.exposure_us,
                   "mean_pixel": r.mean_pixel, "can_errors": r.can_errors, "uptime_s": r.uptime_s})
+
+
+def encode_truth(t: TruthSample) -> bytes:
+    return dumps({"seq": t.seq, "axis_deg": t.axis_deg, "rate_dps": t.rate_dps})
 
 
 def encode_camera_cells(frame: Frame) -> bytes | None:
@@ -118,20 +228,27 @@ def encode_camera_cells(frame: Frame) -> bytes | None:
     c: Cells = frame.cells
     seq = frame.meta.seq if frame.meta else 0
     t_us = frame.meta.t_us if frame.meta else 0
-    return dumps({"frame_id": frame.frame_id, "seq": seq, "t_us": t_us, "dendrites": [float(v) for v in c.dendrites],
-                  "axon": [float(v) for v in c.axon], "axis_deg": _num(c.axis_deg), "rate_dps": _num(c.rate_dps)})
+    return dumps({"frame_id": frame.frame_id, "seq": seq, "t_us": t_us, "camera": frame_camera(frame),
+                  "dendrites": [float(v) for v in c.dendrites], "axon": [float(v) for v in c.axon],
+                  "axis_deg": _num(c.axis_deg), "rate_dps": _num(c.rate_dps)})
+
+
+def image_frame_id(camera: int) -> str:
+    """The coordinate frame of a camera's images (Foxglove's `frame_id`)."""
+    return f"camera{camera}"
 
 
 def encode_image(frame: Frame, publish_ns: int) -> tuple[str, bytes] | None:
     """(schema name, JSON) of the frame's image as a Foxglove well-known schema."""
     stamp = {"sec": publish_ns // 1_000_000_000, "nsec": publish_ns % 1_000_000_000}
+    frame_id = image_frame_id(frame_camera(frame))
     if isinstance(frame.image, ImageRaw):
         img = frame.image
-        return "foxglove.RawImage", dumps({"timestamp": stamp, "frame_id": "fisheye", "width": img.width,
+        return "foxglove.RawImage", dumps({"timestamp": stamp, "frame_id": frame_id, "width": img.width,
                                            "height": img.height, "encoding": "mono8", "step": img.width,
                                            "data": base64.b64encode(img.pixels.tobytes()).decode()})
     if isinstance(frame.image, ImageJpeg):
-        return "foxglove.CompressedImage", dumps({"timestamp": stamp, "frame_id": "fisheye", "format": "jpeg",
+        return "foxglove.CompressedImage", dumps({"timestamp": stamp, "frame_id": frame_id, "format": "jpeg",
                                                   "data": base64.b64encode(frame.image.data).decode()})
     return None
 
@@ -151,17 +268,17 @@ def decode_flow(data: bytes):
 def decode_serial_status(data: bytes) -> StatusRecord:
     d = json.loads(data)
     return StatusRecord(int(d["seq"]), int(d["t_us"]), float(d["gain"]), int(d["exposure_us"]),
-                        int(d["mean_pixel"]), int(d["can_errors"]), int(d["uptime_s"]))
+                        int(d["mean_pixel"]), int(d["can_errors"]), int(d["uptime_s"]), int(d.get("camera", 0)))
 
 
-def decode_truth(data: bytes) -> tuple[int, float, float]:
-    """(seq, axis_deg, rate_dps) of a /sim/truth message."""
+def decode_truth(data: bytes) -> TruthSample:
+    """A /sim/truth message."""
     d = json.loads(data)
-    return int(d.get("seq") or 0), _nan(d["axis_deg"]), _nan(d["rate_dps"])
+    return TruthSample(int(d.get("seq") or 0), _nan(d["axis_deg"]), _nan(d["rate_dps"]))
 
 
 def decode_camera_cells(data: bytes) -> tuple[int, int, int, Cells]:
-    """(frame_id, seq, t_us, Cells) of a /camera/cells message."""
+    """(frame_id, seq, t_us, Cells) of a /camera/<i>/cells message (the camera is in the topic)."""
     d = json.loads(data)
     dendrites, axon = tuple(float(v) for v in d["dendrites"]), tuple(float(v) for v in d["axon"])
     if len(dendrites) != icd.N_DENDRITES or len(axon) != icd.N_AXON:
@@ -192,3 +309,101 @@ def decode_flow_message(data: bytes) -> Flow:
     stride, scale, values = decode_flow(data)     # raises ValueError / struct.error when short
     values.setflags(write=False)
     return Flow(int(stride), float(scale), values.shape[1], values.shape[2], values)
+
+
+# ============================================================================ recording a message
+
+@dataclass(frozen=True, slots=True)
+class Recorded:
+    """One MCAP message to write: its topic, schema (None: schemaless), encoding, bytes,
+    publish_time (ns, the sensor's time; 0 where the message has none), sequence and the channel's
+    metadata."""
+
+    topic: str
+    schema: str | None
+    encoding: str
+    data: bytes
+    publish_ns: int
+    sequence: int
+    metadata: dict | None = None
+
+
+def is_recorded(topic: str) -> bool:
+    """Whether the recorder keeps a hub topic (a camera frame comes under its image topic)."""
+    if topic in (SERIAL_CELLS, SERIAL_ESTIMATE, SERIAL_STATUS, SIM_TRUTH):
+        return True
+    camera = parse_camera_topic(topic)
+    return camera is not None and camera[1] == "image"
+
+
+def to_record(message) -> list[Recorded]:
+    """What the recorder writes for a message the hub received: a camera frame is three messages
+    (image, flow, cells) of its camera's topics, sharing publish_time and sequence (frame_id)."""
+    if isinstance(message, CellsRecord):
+        return [Recorded(SERIAL_CELLS, "vs.SerialCells", "json", encode_serial_cells(message), message.t_us * 1000,
+                         message.seq)]
+    if isinstance(message, EstimateRecord):
+        return [Recorded(SERIAL_ESTIMATE, "vs.SerialEstimate", "json", encode_serial_estimate(message),
+                         message.t_us * 1000, message.seq)]
+    if isinstance(message, StatusRecord):
+        return [Recorded(SERIAL_STATUS, "vs.SerialStatus", "json", encode_serial_status(message), message.t_us * 1000,
+                         message.seq)]
+    if isinstance(message, TruthSample):
+        return [Recorded(SIM_TRUTH, "vs.SimTruth", "json", encode_truth(message), 0, message.seq)]
+    if isinstance(message, Frame):
+        camera, out = frame_camera(message), []
+        publish = message.meta.t_us * 1000 if message.meta else 0
+        image = encode_image(message, publish)
+        if image is not None:
+            out.append(Recorded(camera_topic(camera, "image"), image[0], "json", image[1], publish, message.frame_id))
+        if message.flow is not None:
+            out.append(Recorded(camera_topic(camera, "flow"), None, FLOW_ENCODING, encode_flow(message.flow), publish,
+                                message.frame_id, {"layout": FLOW_LAYOUT}))
+        cells = encode_camera_cells(message)
+        if cells is not None:
+            out.append(Recorded(camera_topic(camera, "cells"), "vs.CameraCells", "json", cells, publish,
+                                message.frame_id))
+        return out
+    return []                                   # daemon status, acks, CAN sets: shown, not recorded
+
+
+# ============================================================================ how the hub keeps a topic
+
+CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("camera", "u1"), ("flags", "u1"),
+                        ("axis", "f4"), ("rate", "f4"), ("dendrites", "f4", (N_CELLS,)), ("axon", "f4", (N_VS,))])
+ESTIMATE_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("flags", "u1"), ("cameras", "u1"),
+                           ("axis", "f4"), ("rate", "f4")])
+TRUTH_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4")])
+
+
+@dataclass(frozen=True, slots=True)
+class StreamSpec:
+    """How the hub keeps a topic: "series" (a ring of rows of `dtype`, one ring per `key` of the
+    message, e.g. per camera), "mailbox" (latest-only, a newer item replaces one not yet taken:
+    camera frames), or "latest" (only the newest message)."""
+
+    kind: str
+    dtype: np.dtype | None = None
+    row: object = None                      # (message, t_rx) -> tuple matching dtype
+    key: object = None                      # message -> key (None: one ring)
+
+
+STREAMS = {
+    SERIAL_CELLS: StreamSpec("series", CELLS_DTYPE,
+                             lambda m, t: (t, m.seq, m.t_us, m.camera, m.flags, m.axis_deg, m.rate_dps, m.dendrites,
+                                           m.axon),
+                             lambda m: m.camera),
+    SERIAL_ESTIMATE: StreamSpec("series", ESTIMATE_DTYPE,
+                                lambda m, t: (t, m.seq, m.t_us, m.flags, m.cameras, m.axis_deg, m.rate_dps)),
+    SIM_TRUTH: StreamSpec("series", TRUTH_DTYPE, lambda m, t: (t, m.seq, m.axis_deg, m.rate_dps)),
+}
+MAILBOX = StreamSpec("mailbox")
+LATEST = StreamSpec("latest")
+
+
+def stream_spec(topic: str) -> StreamSpec:
+    spec = STREAMS.get(topic)
+    if spec is not None:
+        return spec
+    camera = parse_camera_topic(topic)
+    return MAILBOX if camera is not None and camera[1] == "image" else LATEST

@@ -3,9 +3,11 @@ cut-short recording still exports what it holds, the MP4 shows the time, axis an
 the `groundstation export` command works, and bad inputs get one clear sentence.
 
 The recordings are written by the real `groundstation.recording.recorder.Recorder`, offered message objects
-with known values at known receive times, so an encode/decode pair that agreed on a mistake (NaN,
-swapped fields, times) would show. Only `write_undecodable` builds a file by hand: the recorder
-cannot write messages that do not decode, and export must skip those."""
+with known values at known receive times under their hub topics, so an encode/decode pair that
+agreed on a mistake (NaN, swapped fields, times) would show. Two-camera recordings export both
+cameras (and the fused estimates); a first-release recording's export is tested in
+tests/test_recording.py with the other commands on that file. Only `write_undecodable` builds a
+file by hand: the recorder cannot write messages that do not decode, and export must skip those."""
 
 from __future__ import annotations
 
@@ -27,14 +29,15 @@ from mcap.writer import CompressionType, Writer
 from groundstation.recording import recorder as recorder_module
 from groundstation import topics
 from groundstation.cli import main as cli_main
-from groundstation.recording.export import (CAMERA_CSV_COLUMNS, FORMATS, SERIAL_CSV_COLUMNS, TEXT_SCALE, export,
-                                  text_progress)
+from groundstation.recording.export import (CAMERA_CSV_COLUMNS, ESTIMATE_CSV_COLUMNS, FORMATS, SERIAL_CSV_COLUMNS,
+                                           TEXT_SCALE, export, fused_text, text_progress)
 from groundstation.streams.hub import DataHub
 from groundstation.recording.mcap_io import scan
 from groundstation.recording.recorder import Recorder
+from groundstation.topics import TruthSample
 from sensor_core.geometry import CELL_NAMES
 from transports import icd
-from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
+from transports.codecs import Cells, CellsRecord, EstimateRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
 
 T_RX0 = 4096.0                  # receive times, s (monotonic); all steps below are powers of two, so
 CELL_DT = 1 / 256               # t_rx * 1e9 is exact and log_time = t_rx in ns + one offset, to the ns
@@ -45,6 +48,7 @@ N_CELLS, N_RAW, N_TRUTH = 200, 10, 3
 SIZE, STRIDE = 240, 8
 SESSION = {"scene": "A", "operator": "test", "note": "ünïcode"}
 LINK_STATS_JSON = '{"links":{},"recorder_dropped":0}'      # a hub without links
+IMAGE, FLOW, CAMERA_CELLS = (topics.camera_topic(0, part) for part in ("image", "flow", "cells"))
 
 
 def _serial_record(i: int) -> CellsRecord:
@@ -67,15 +71,15 @@ def _flow(rng, stride: int) -> Flow:
 
 def record_session(path, *, n_cells=N_CELLS, n_raw=N_RAW, jpeg=True, n_truth=N_TRUTH, stride_of=lambda k: STRIDE,
                    chunk_size=None, link_stats=False):
-    """A recording made by the real Recorder: frames (raw image, flow, camera cells) among serial
-    cells every 1/256 s, one JPEG frame (cells, no flow), truth (link "truth", a (seq, axis, rate)
-    tuple) and a status record, offered in receive-time order as the link workers would.
+    """A recording made by the real Recorder: camera 0's frames (raw image, flow, camera cells) among
+    serial cells every 1/256 s, one JPEG frame (cells, no flow), truth and a status record, offered
+    in receive-time order under their hub topics as the hub hands them to its sinks.
     Returns what was offered, as an export should give it back, with the log_time of each."""
     rng = np.random.default_rng(1)
-    offers = []                                   # (t_rx, link, message)
+    offers = []                                   # (t_rx, message)
     expected = {"serial": [], "serial_log": [], "frames": [], "truth": [], "status": []}
     for i in range(n_cells):
-        offers.append((T_RX0 + i * CELL_DT, "serial", _serial_record(i)))
+        offers.append((T_RX0 + i * CELL_DT, _serial_record(i)))
     for k in range(n_raw + (1 if jpeg else 0)):
         t_us = 10_000 + k * FRAME_US
         meta = Meta(500 + k, t_us, 1.0, 2000.0, SIZE, SIZE, 0)
@@ -90,13 +94,13 @@ def record_session(path, *, n_cells=N_CELLS, n_raw=N_RAW, jpeg=True, n_truth=N_T
             frame = Frame(k, meta, ImageJpeg(buf.tobytes()), None, _camera_cells(k))
             pixels, flow = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE), None
         t_rx = T_RX0 + k * FRAME_DT + 1 / 512
-        offers.append((t_rx, "udp", frame))
+        offers.append((t_rx, frame))
         expected["frames"].append({"t_rx": t_rx, "pub": t_us * 1000, "t_us": t_us, "pixels": pixels,
                                    "flow": flow, "cells": frame.cells, "jpeg": k >= n_raw})
     for j in range(n_truth):
-        offers.append((T_RX0 + j * 0.5 + 1 / 1024, "truth", (1000 + j, 20.0 + j, 60.0)))
+        offers.append((T_RX0 + j * 0.5 + 1 / 1024, TruthSample(1000 + j, 20.0 + j, 60.0)))
     status = StatusRecord(7, 1_000_000, 1.5, 2000, 128, 3, 1)
-    offers.append((T_RX0 + 1 / 2048, "serial", status))
+    offers.append((T_RX0 + 1 / 2048, status))
     offers.sort(key=lambda o: o[0])
 
     with contextlib.ExitStack() as stack:
@@ -105,9 +109,9 @@ def record_session(path, *, n_cells=N_CELLS, n_raw=N_RAW, jpeg=True, n_truth=N_T
         wall0, mono0 = time.time_ns(), time.monotonic_ns()
         recorder = Recorder(path, DataHub() if link_stats else None, session=SESSION)
         wall1, mono1 = time.time_ns(), time.monotonic_ns()
-    for t_rx, link, message in offers:
-        recorder.offer(link, message, t_rx)
-    n = sum(len(m.sections()) - (m.meta is not None) if isinstance(m, Frame) else 1 for _, _, m in offers)
+    for t_rx, message in offers:
+        recorder.offer(topics.topic_of(message), message, t_rx)
+    n = sum(len(topics.to_record(m)) for _, m in offers)
     if link_stats:                              # the 1 Hz /link/stats message, once
         deadline = time.monotonic() + 30
         while recorder.written <= n and time.monotonic() < deadline:
@@ -123,11 +127,11 @@ def record_session(path, *, n_cells=N_CELLS, n_raw=N_RAW, jpeg=True, n_truth=N_T
     def log(t_rx):
         return int(t_rx * 1e9) + offset
 
-    for t_rx, link, message in offers:
+    for t_rx, message in offers:
         if isinstance(message, CellsRecord):
             expected["serial"].append(message)
             expected["serial_log"].append(log(t_rx))
-        elif link == "truth":
+        elif isinstance(message, TruthSample):
             expected["truth"].append((log(t_rx), message))
     for f in expected["frames"]:
         f["log"] = log(f["t_rx"])
@@ -143,7 +147,7 @@ def write_undecodable(path):
         w.start(profile="", library="test_export")
         sid = w.register_schema("vs.SerialCells", "jsonschema", json.dumps(topics.SCHEMAS["vs.SerialCells"]).encode())
         cells_ch = w.register_channel(topics.SERIAL_CELLS, "json", sid)
-        flow_ch = w.register_channel(topics.CAMERA_FLOW, topics.FLOW_ENCODING, 0, {"layout": topics.FLOW_LAYOUT})
+        flow_ch = w.register_channel(FLOW, topics.FLOW_ENCODING, 0, {"layout": topics.FLOW_LAYOUT})
         good_flow = topics.encode_flow(Flow(4, 0.5, 2, 2, np.ones((2, 2, 2), np.float32)))
         for k, data in enumerate([topics.encode_serial_cells(_serial_record(0)), b'{"seq": 1, "t_us": ',
                                   topics.encode_serial_cells(_serial_record(2))]):
@@ -201,7 +205,8 @@ def test_csv_writes_camera_cells_beside_the_main_file(recording, tmp_path):
     shutil.copy(path, copy)
     out = export(copy, "csv")                              # default name: the input's, with .csv
     assert out == tmp_path / "rec.csv" and out.is_file()
-    header, rows = _read_csv(tmp_path / "rec.camera.csv")
+    assert sorted(p.name for p in tmp_path.glob("rec.*.csv")) == ["rec.camera0.csv"]    # no estimates, one camera
+    header, rows = _read_csv(tmp_path / "rec.camera0.csv")
     assert header == list(CAMERA_CSV_COLUMNS)
     assert len(rows) == len(expected["frames"])
     for k, (row, f) in enumerate(zip(rows, expected["frames"])):
@@ -233,44 +238,44 @@ def _check_arrays(get, expected):
     np.testing.assert_array_equal(get(topics.SERIAL_CELLS, "axon"), [r.axon for r in serial])
 
     frames = expected["frames"]
-    pixels = get(topics.CAMERA_IMAGE, "pixels")
+    pixels = get(IMAGE, "pixels")
     assert pixels.dtype == np.uint8 and pixels.shape == (len(frames), SIZE, SIZE)
     for exported, f in zip(pixels, frames):
         np.testing.assert_array_equal(exported, f["pixels"])
-    assert get(topics.CAMERA_IMAGE, "jpeg").tolist() == [f["jpeg"] for f in frames]
-    assert get(topics.CAMERA_IMAGE, "publish_time").tolist() == [f["pub"] for f in frames]
-    assert get(topics.CAMERA_IMAGE, "log_time").tolist() == [f["log"] for f in frames]
-    assert get(topics.CAMERA_IMAGE, "width").tolist() == [SIZE] * len(frames)
+    assert get(IMAGE, "jpeg").tolist() == [f["jpeg"] for f in frames]
+    assert get(IMAGE, "publish_time").tolist() == [f["pub"] for f in frames]
+    assert get(IMAGE, "log_time").tolist() == [f["log"] for f in frames]
+    assert get(IMAGE, "width").tolist() == [SIZE] * len(frames)
 
     flows = [f for f in frames if f["flow"] is not None]
-    values = get(topics.CAMERA_FLOW, "values")
+    values = get(FLOW, "values")
     assert values.dtype == np.float32 and values.shape == (len(flows), 2, SIZE // STRIDE, SIZE // STRIDE)
     np.testing.assert_array_equal(values, np.stack([f["flow"].values for f in flows]))
-    assert get(topics.CAMERA_FLOW, "stride").tolist() == [STRIDE] * len(flows)
-    assert get(topics.CAMERA_FLOW, "scale").tolist() == [FLOW_SCALE] * len(flows)
-    assert get(topics.CAMERA_FLOW, "publish_time").tolist() == [f["pub"] for f in flows]
-    assert get(topics.CAMERA_FLOW, "log_time").tolist() == [f["log"] for f in flows]
+    assert get(FLOW, "stride").tolist() == [STRIDE] * len(flows)
+    assert get(FLOW, "scale").tolist() == [FLOW_SCALE] * len(flows)
+    assert get(FLOW, "publish_time").tolist() == [f["pub"] for f in flows]
+    assert get(FLOW, "log_time").tolist() == [f["log"] for f in flows]
 
     cells = [f["cells"] for f in frames]
-    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "axis_deg"), [c.axis_deg for c in cells])
-    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "rate_dps"), [c.rate_dps for c in cells])
-    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "dendrites"), [c.dendrites for c in cells])
-    np.testing.assert_array_equal(get(topics.CAMERA_CELLS, "axon"), [c.axon for c in cells])
-    assert get(topics.CAMERA_CELLS, "frame_id").tolist() == list(range(len(frames)))
-    assert get(topics.CAMERA_CELLS, "seq").tolist() == [500 + k for k in range(len(frames))]
-    assert get(topics.CAMERA_CELLS, "t_us").tolist() == [f["t_us"] for f in frames]
+    np.testing.assert_array_equal(get(CAMERA_CELLS, "axis_deg"), [c.axis_deg for c in cells])
+    np.testing.assert_array_equal(get(CAMERA_CELLS, "rate_dps"), [c.rate_dps for c in cells])
+    np.testing.assert_array_equal(get(CAMERA_CELLS, "dendrites"), [c.dendrites for c in cells])
+    np.testing.assert_array_equal(get(CAMERA_CELLS, "axon"), [c.axon for c in cells])
+    assert get(CAMERA_CELLS, "frame_id").tolist() == list(range(len(frames)))
+    assert get(CAMERA_CELLS, "seq").tolist() == [500 + k for k in range(len(frames))]
+    assert get(CAMERA_CELLS, "t_us").tolist() == [f["t_us"] for f in frames]
 
     truth = expected["truth"]
     assert get(topics.SIM_TRUTH, "log_time").tolist() == [log for log, _ in truth]
     assert get(topics.SIM_TRUTH, "publish_time").tolist() == [0] * len(truth)
-    assert get(topics.SIM_TRUTH, "seq").tolist() == [seq for _, (seq, _, _) in truth]
-    assert get(topics.SIM_TRUTH, "axis_deg").tolist() == [axis for _, (_, axis, _) in truth]
-    assert get(topics.SIM_TRUTH, "rate_dps").tolist() == [rate for _, (_, _, rate) in truth]
+    assert get(topics.SIM_TRUTH, "seq").tolist() == [t.seq for _, t in truth]
+    assert get(topics.SIM_TRUTH, "axis_deg").tolist() == [t.axis_deg for _, t in truth]
+    assert get(topics.SIM_TRUTH, "rate_dps").tolist() == [t.rate_dps for _, t in truth]
 
     (status_log, status), = expected["status"]
     assert get(topics.SERIAL_STATUS, "log_time").tolist() == [status_log]
     assert get(topics.SERIAL_STATUS, "publish_time").tolist() == [status.t_us * 1000]
-    for name in ("seq", "t_us", "gain", "exposure_us", "mean_pixel", "can_errors", "uptime_s"):
+    for name in ("seq", "t_us", "camera", "gain", "exposure_us", "mean_pixel", "can_errors", "uptime_s"):
         assert get(topics.SERIAL_STATUS, name).tolist() == [getattr(status, name)], name
 
 
@@ -303,7 +308,8 @@ def test_hdf5_has_a_group_per_topic_with_units_and_the_session_metadata(recordin
         _check_arrays(lambda topic, name: f[f"{topic}/{name}"][()], expected)
         assert f["/serial/cells/axis_deg"].attrs["units"] == "deg"
         assert f["/serial/cells/rate_dps"].attrs["units"] == "deg/s"
-        assert f["/camera/image/publish_time"].attrs["units"] == "ns"
+        assert f["/camera/0/image/publish_time"].attrs["units"] == "ns"
+        assert f["/camera/0/image"].attrs["camera"] == 0 and f["/camera/0/image"].attrs["topic"] == IMAGE
         assert f["/serial/cells"].attrs["messages"] == N_CELLS
         assert list(f["/serial/cells/dendrites"].attrs["columns"]) == list(CELL_NAMES)
         _check_session_metadata(json.loads(f.attrs["metadata"]))
@@ -317,9 +323,9 @@ def test_a_change_of_flow_stride_pads_the_coarser_flows(tmp_path):
     path = tmp_path / "stride.mcap"
     expected = record_session(path, n_cells=30, n_raw=4, jpeg=False, stride_of=lambda k: 8 if k < 2 else 4)
     with np.load(export(path, "npz")) as z:
-        values, h, w = z["camera_flow_values"], z["camera_flow_h"], z["camera_flow_w"]
+        values, h, w = z["camera_0_flow_values"], z["camera_0_flow_h"], z["camera_0_flow_w"]
         assert values.shape == (4, 2, 60, 60)
-        assert z["camera_flow_stride"].tolist() == [8, 8, 4, 4] and h.tolist() == [30, 30, 60, 60]
+        assert z["camera_0_flow_stride"].tolist() == [8, 8, 4, 4] and h.tolist() == [30, 30, 60, 60]
         for k, f in enumerate(expected["frames"]):
             np.testing.assert_array_equal(values[k, :, :h[k], :w[k]], f["flow"].values)
         assert np.isnan(values[0, :, 30:, :]).all() and np.isnan(values[0, :, :, 30:]).all()
@@ -337,7 +343,7 @@ def test_messages_that_do_not_decode_are_skipped_and_counted(tmp_path):
     write_undecodable(path)
     with np.load(export(path, "npz")) as z:
         assert z["serial_cells_seq"].tolist() == [1000, 1002]
-        assert z["camera_flow_values"].shape == (1, 2, 2, 2)
+        assert z["camera_0_flow_values"].shape == (1, 2, 2, 2)
         assert json.loads(str(z["info"]))["skipped_messages"] == 2
     _, rows = _read_csv(export(path, "csv"))
     assert [int(r[2]) for r in rows] == [1000, 1002]
@@ -402,7 +408,7 @@ def test_mp4_frames_carry_the_time_axis_and_rate_legibly(tmp_path):
         cells = None if estimate is None else Cells((0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON, *estimate)
         frame = Frame(k, Meta(k, 10_000 + k * FRAME_US, 1.0, 900.0, SIZE, SIZE, 0),
                       ImageRaw(SIZE, SIZE, np.full((SIZE, SIZE), 200, np.uint8)), None, cells)
-        recorder.offer("udp", frame, T_RX0 + k * FRAME_DT)
+        recorder.offer(IMAGE, frame, T_RX0 + k * FRAME_DT)
     assert recorder.stop() is None
     _, frames = _read_video(export(path, "mp4", tmp_path / "overlay.mp4"))
     assert len(frames) == len(OVERLAY_FRAMES)
@@ -423,6 +429,171 @@ def test_mp4_frames_carry_the_time_axis_and_rate_legibly(tmp_path):
         assert bright[0] - 3 <= dark[0] and dark[-1] <= bright[-1] + 3, (k, bright[[0, -1]], dark[[0, -1]])
     assert np.median(cv2.cvtColor(frames[0], cv2.COLOR_BGR2GRAY)[:32]) == pytest.approx(100, abs=6)   # darkened
     assert np.median(cv2.cvtColor(frames[0], cv2.COLOR_BGR2GRAY)[40:]) == pytest.approx(200, abs=6)
+    # no /serial/estimate in this file: no fused line, the bottom band is the image's
+    assert np.median(cv2.cvtColor(frames[0], cv2.COLOR_BGR2GRAY)[-32:]) == pytest.approx(200, abs=6)
+
+
+# --- two cameras ---------------------------------------------------------------------------------
+
+SIZE_1, STRIDE_1 = 120, 4                # camera 1's images are smaller, its flow finer
+N_TWO = 4                                # frames per camera
+FUSED = {0: (20.4, 60.5), 1: (-33.25, math.nan), 3: (89.5, -120.0)}   # frame k's estimate (seq 1000 + 16 k); 2: none
+CAMERA_AXIS = [(20.0, -70.5), (43.5, -8.25), (61.0, 15.5), (-37.0, 89.0)]   # frame k's cells axis, per camera
+
+
+def record_two_cameras(path):
+    """Two cameras as the v2 ARM and the daemon send them, offered to the real Recorder: per sensor
+    frame i (seq 1000 + i, every 1/256 s) camera 0's and camera 1's cells; the fused estimate of
+    each 16th frame (FUSED; frame 2's missing, an estimate of another seq just before it; the next
+    frame's estimate received before frame 3's images); each
+    camera's status; per camera frame k (seq 1000 + 16 k) camera 0's 240 px image with flow at
+    stride 8, then camera 1's 120 px image with flow at stride 4 (frame_id 2k, 2k + 1). Returns what
+    was offered, by kind."""
+    rng = np.random.default_rng(2)
+    offers, expected = [], {"serial": [], "estimates": [], "frames": {0: [], 1: []}, "status": []}
+    for i in range(16 * N_TWO):
+        for camera in (0, 1):
+            r = CellsRecord(1000 + i, 2857 * i, camera, 3, tuple(float(k + camera) for k in range(icd.N_DENDRITES)),
+                            tuple(float(-k) for k in range(icd.N_AXON)), -40.0 + i + camera, 10.0 * camera - i)
+            offers.append((T_RX0 + i * CELL_DT + camera / 8192, r))
+            expected["serial"].append(r)
+    for k in range(N_TWO):
+        t_rx = T_RX0 + 16 * k * CELL_DT + 1 / 4096
+        if k in FUSED:
+            e = EstimateRecord(1000 + 16 * k, 2857 * 16 * k, 3 if not math.isnan(FUSED[k][1]) else 1, 0b11, 2, *FUSED[k])
+        else:                                    # not this frame's seq: the video shows it as the newest before
+            e = EstimateRecord(999 + 16 * k, 2857 * (16 * k - 1), 3, 0b01, 2, 45.0, 30.0)
+        offers.append((t_rx, e))
+        expected["estimates"].append(e)
+        if k == 3:                               # the next frame's, received before frame 3's images: not shown
+            e = EstimateRecord(1001 + 16 * k, 2857 * (16 * k + 1), 3, 0b11, 2, -5.0, 5.0)
+            offers.append((t_rx + 1 / 8192, e))
+            expected["estimates"].append(e)
+        for camera, size, stride in ((0, SIZE, STRIDE), (1, SIZE_1, STRIDE_1)):
+            pixels = rng.integers(0, 256, (size, size), dtype=np.uint8)
+            raw = rng.integers(-800, 800, (2, size // stride, size // stride))
+            flow = Flow(stride, FLOW_SCALE, size // stride, size // stride, (raw * FLOW_SCALE).astype(np.float32))
+            cells = Cells(tuple([0.5 * camera] * icd.N_DENDRITES), tuple([0.25] * icd.N_AXON), CAMERA_AXIS[k][camera],
+                          -1.0)
+            frame = Frame(2 * k + camera, Meta(1000 + 16 * k, 2857 * 16 * k, 1.0, 900.0, size, size, camera),
+                          ImageRaw(size, size, pixels), flow, cells)
+            offers.append((t_rx + (1 + camera) / 2048, frame))
+            expected["frames"][camera].append(frame)
+    for camera in (0, 1):
+        status = StatusRecord(1000 + camera, 0, 1.0 + camera, 800, 120, camera, 1, camera=camera)
+        offers.append((T_RX0 + 0.1 + camera / 1024, status))
+        expected["status"].append(status)
+    offers.sort(key=lambda o: o[0])
+    recorder = Recorder(path)
+    for t_rx, message in offers:
+        recorder.offer(topics.topic_of(message), message, t_rx)
+    assert recorder.stop() is None and recorder.dropped == 0
+    expected["serial"].sort(key=lambda r: (r.seq, r.camera))        # the order received
+    return expected
+
+
+@pytest.fixture(scope="module")
+def two_cameras(tmp_path_factory):
+    path = tmp_path_factory.mktemp("two") / "two.mcap"
+    return path, record_two_cameras(path)
+
+
+def test_csv_of_two_cameras_has_both_cameras_rows_the_estimates_and_a_file_per_camera(two_cameras, tmp_path):
+    path, expected = two_cameras
+    out = export(path, "csv", tmp_path / "two.csv")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["two.camera0.csv", "two.camera1.csv", "two.csv",
+                                                          "two.estimate.csv"]
+    _, rows = _read_csv(out)
+    assert [(int(r[2]), int(r[4])) for r in rows] == [(r.seq, r.camera) for r in expected["serial"]]
+    assert [float(r[6]) for r in rows] == [r.axis_deg for r in expected["serial"]]
+    header, rows = _read_csv(tmp_path / "two.estimate.csv")
+    assert header == list(ESTIMATE_CSV_COLUMNS)
+    assert [[int(v) for v in r[2:7]] for r in rows] == [[e.seq, e.t_us, e.flags, e.cameras, e.n_cameras]
+                                                        for e in expected["estimates"]]
+    assert [(_float_or_nan(r[7]), r[8]) for r in rows[:2]] == [(20.4, "60.5"), (-33.25, "")]     # NaN: empty
+    for camera in (0, 1):
+        header, rows = _read_csv(tmp_path / f"two.camera{camera}.csv")
+        assert header == list(CAMERA_CSV_COLUMNS)
+        frames = expected["frames"][camera]
+        assert [int(r[2]) for r in rows] == [f.frame_id for f in frames]
+        assert [float(r[5]) for r in rows] == [f.cells.axis_deg for f in frames]
+        assert [float(v) for v in rows[0][7:20]] == [0.5 * camera] * icd.N_DENDRITES
+
+
+def _check_two_cameras(get, expected):
+    for camera, size, stride in ((0, SIZE, STRIDE), (1, SIZE_1, STRIDE_1)):
+        frames = expected["frames"][camera]
+        pixels = get(f"/camera/{camera}/image", "pixels")
+        assert pixels.shape == (N_TWO, size, size)               # each camera its own size: no padding
+        np.testing.assert_array_equal(pixels, [f.image.pixels for f in frames])
+        values = get(f"/camera/{camera}/flow", "values")
+        assert values.shape == (N_TWO, 2, size // stride, size // stride)
+        np.testing.assert_array_equal(values, [f.flow.values for f in frames])
+        assert get(f"/camera/{camera}/flow", "stride").tolist() == [stride] * N_TWO
+        assert get(f"/camera/{camera}/cells", "frame_id").tolist() == [f.frame_id for f in frames]
+        np.testing.assert_array_equal(get(f"/camera/{camera}/cells", "axis_deg"), [f.cells.axis_deg for f in frames])
+    assert get(topics.SERIAL_CELLS, "camera").tolist() == [r.camera for r in expected["serial"]]
+    assert get(topics.SERIAL_CELLS, "seq").tolist() == [r.seq for r in expected["serial"]]
+    estimates = expected["estimates"]
+    for name in ("seq", "t_us", "flags", "cameras", "n_cameras"):
+        assert get(topics.SERIAL_ESTIMATE, name).tolist() == [getattr(e, name) for e in estimates], name
+    np.testing.assert_array_equal(get(topics.SERIAL_ESTIMATE, "axis_deg"), [e.axis_deg for e in estimates])
+    np.testing.assert_array_equal(get(topics.SERIAL_ESTIMATE, "rate_dps"), [e.rate_dps for e in estimates])
+    assert get(topics.SERIAL_STATUS, "camera").tolist() == [0, 1]
+    assert get(topics.SERIAL_STATUS, "gain").tolist() == [1.0, 2.0]
+
+
+def test_npz_and_hdf5_of_two_cameras_hold_each_cameras_topics_apart(two_cameras, tmp_path):
+    path, expected = two_cameras
+    with np.load(export(path, "npz", tmp_path / "two.npz")) as z:
+        data = {k: z[k] for k in z.files}
+    _check_two_cameras(lambda topic, name: data[f"{topic.strip('/').replace('/', '_')}_{name}"], expected)
+    assert json.loads(str(data["units"]))["serial_estimate_axis_deg"] == "deg"
+    with h5py.File(export(path, "hdf5", tmp_path / "two.h5"), "r") as f:
+        _check_two_cameras(lambda topic, name: f[f"{topic}/{name}"][()], expected)
+        assert [f[f"/camera/{c}/{part}"].attrs["camera"] for c in (0, 1) for part in ("image", "flow", "cells")] == \
+            [0, 0, 0, 1, 1, 1]
+        assert "camera" not in f["/serial/cells"].attrs and f["/serial/estimate"].attrs["messages"] == N_TWO + 1
+
+
+def _correlation(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.corrcoef(a.astype(float).ravel(), b.astype(float).ravel())[0, 1])
+
+
+def test_mp4_of_two_cameras_shows_them_side_by_side_with_the_fused_estimate(two_cameras, tmp_path):
+    path, expected = two_cameras
+    info, frames = _read_video(export(path, "mp4", tmp_path / "two.mp4"))
+    assert (info["width"], info["height"]) == (2 * 720, 720) and info["count"] == len(frames) == N_TWO
+    cv2.imwrite(str(tmp_path / "two-0.png"), frames[0])              # to look at when this fails
+    for k, frame in enumerate(frames):
+        grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)[40:-40]
+        left = np.kron(expected["frames"][0][k].image.pixels, np.ones((3, 3)))[40:-40]
+        right = np.kron(cv2.resize(expected["frames"][1][k].image.pixels, (SIZE, SIZE), interpolation=cv2.INTER_AREA),
+                        np.ones((3, 3)))[40:-40]
+        assert _correlation(grey[:, :720], left) > 0.5 and _correlation(grey[:, 720:], right) > 0.5, k
+        assert _correlation(grey[:, 720:], np.kron(expected["frames"][1][(k + 1) % N_TWO].image.pixels
+                                                   .repeat(2, 0).repeat(2, 1), np.ones((3, 3)))[40:-40]) < 0.2
+    # the fused line: by the frame's seq; frame 2's seq has none: the newest estimate before its image
+    texts = [fused_text(FUSED.get(k, (45.0, 30.0))) for k in range(N_TWO)]
+    templates = {text: _text_template(text) for text in texts}
+    # each panel's own line: its camera, the frame's sensor time, that camera's own axis
+    tokens = {(k, c): (f"cam {c}", f"t {2857 * 16 * k / 1e6:.3f} s", f"axis {CAMERA_AXIS[k][c]:+.1f} deg")
+              for k in range(N_TWO) for c in (0, 1)}
+    candidates = {token for line in tokens.values() for token in line}
+    token_templates = {token: _text_template(token) for token in candidates}
+    for k, frame in enumerate(frames):
+        grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        bottom = grey[-32:, :720]
+        score = {text: float(cv2.matchTemplate(bottom, t, cv2.TM_CCOEFF_NORMED).max()) for text, t in templates.items()}
+        assert score[texts[k]] > 0.7 and all(score[texts[k]] > v + 0.04 for t, v in score.items() if t != texts[k]), \
+            (k, score)
+        for c in (0, 1):
+            top = grey[:32, 720 * c:720 * (c + 1)]
+            score = {token: float(cv2.matchTemplate(top, t, cv2.TM_CCOEFF_NORMED).max())
+                     for token, t in token_templates.items()}
+            for token in tokens[k, c]:
+                rivals = [r for r in candidates if r.split()[0] == token.split()[0] and r != token]
+                assert score[token] > 0.7 and all(score[token] > score[r] + 0.04 for r in rivals), (k, c, token, score)
 
 
 # --- truncated recordings -----------------------------------------------------------------------
@@ -437,22 +608,22 @@ def test_a_recording_cut_in_the_middle_exports_what_it_holds(tmp_path):
     held = {}
     for msg in s:
         held[msg.topic] = held.get(msg.topic, 0) + 1
-    assert not s.complete and 0 < held[topics.SERIAL_CELLS] < N_CELLS and 0 < held[topics.CAMERA_IMAGE] < N_RAW
+    assert not s.complete and 0 < held[topics.SERIAL_CELLS] < N_CELLS and 0 < held[IMAGE] < N_RAW
 
     _, rows = _read_csv(export(cut, "csv"))
     assert len(rows) == held[topics.SERIAL_CELLS]
     assert [int(r[2]) for r in rows] == [r.seq for r in expected["serial"][:len(rows)]]
     with np.load(export(cut, "npz")) as z:
         assert len(z["serial_cells_seq"]) == held[topics.SERIAL_CELLS]
-        np.testing.assert_array_equal(z["camera_image_pixels"],
-                                      [f["pixels"] for f in expected["frames"][:held[topics.CAMERA_IMAGE]]])
+        np.testing.assert_array_equal(z["camera_0_image_pixels"],
+                                      [f["pixels"] for f in expected["frames"][:held[IMAGE]]])
         assert json.loads(str(z["info"]))["complete"] is False
     with h5py.File(export(cut, "hdf5"), "r") as f:
-        assert f["/camera/image/pixels"].shape[0] == held[topics.CAMERA_IMAGE]
-        assert f["/camera/flow/values"].shape[0] == held[topics.CAMERA_FLOW]
+        assert f["/camera/0/image/pixels"].shape[0] == held[IMAGE]
+        assert f["/camera/0/flow/values"].shape[0] == held[FLOW]
         assert bool(f.attrs["complete"]) is False
     cap = cv2.VideoCapture(str(export(cut, "mp4")))
-    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == held[topics.CAMERA_IMAGE]
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == held[IMAGE]
     cap.release()
 
 
@@ -484,7 +655,7 @@ def test_a_recording_without_the_needed_topic_is_refused(tmp_path):
         export(frames_only, "csv")
     cells_only = tmp_path / "cells.mcap"
     record_session(cells_only, n_cells=20, n_raw=0, jpeg=False)
-    with pytest.raises(ValueError, match="no /camera/image messages"):
+    with pytest.raises(ValueError, match=r"no camera image \(/camera/<i>/image\) messages"):
         export(cells_only, "mp4")
     for fmt in ("npz", "hdf5"):
         assert export(frames_only, fmt).is_file()         # arrays export whatever topics there are

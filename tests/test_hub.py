@@ -1,7 +1,22 @@
+"""The topic hub: rings per camera that hold ten seconds at full rate, a latest-only mailbox per
+camera's frames, sinks that see every published message (and whose failures stop nothing), and
+`adopt`, which swaps another hub's streams in whole (replay's seek)."""
+
+import math
+
 import numpy as np
 
-from groundstation.streams.hub import CELLS_CAPACITY, DataHub, Mailbox, RingBuffer
-from transports.codecs import CellsRecord
+from groundstation import topics
+from groundstation.streams.hub import SERIES_CAPACITY, DataHub, Mailbox, RingBuffer
+from transports.codecs import CellsRecord, EstimateRecord, Frame, Meta, StatusRecord
+
+
+def _cells(k: int, camera: int = 0, axis: float = 12.5) -> CellsRecord:
+    return CellsRecord(k, k * 2857, camera, 3, tuple([0.0] * 13), tuple([1.0] * 10), axis, 40.0)
+
+
+def _frame(frame_id: int, camera: int) -> Frame:
+    return Frame(frame_id, Meta(frame_id, 1000 * frame_id, 1.0, 900.0, 0, 0, camera))
 
 
 def test_ring_buffer_keeps_the_newest_rows_in_order():
@@ -21,13 +36,67 @@ def test_mailbox_keeps_only_the_latest_and_counts_what_it_dropped():
     assert box.take() == 7 and box.dropped == 4
 
 
-def test_hub_history_holds_ten_seconds_at_full_rate():
+def test_hub_history_holds_ten_seconds_at_full_rate_for_each_camera():
     t = [0.0]
     hub = DataHub(clock=lambda: t[0])
     for k in range(5000):
         t[0] = k / 350
-        hub.on_serial(CellsRecord(k, k * 2857, 0, 3, tuple([0.0] * 13), tuple([1.0] * 10), 12.5, 40.0))
-    rows = hub.history()
-    assert CELLS_CAPACITY >= 3500 and 3490 <= rows.size <= 3501
-    assert np.all(np.diff(rows["seq"]) == 1) and rows["seq"][-1] == 4999
-    assert rows["axis"][-1] == np.float32(12.5)
+        for camera in (0, 1):
+            hub.publish(topics.SERIAL_CELLS, _cells(k, camera, axis=12.5 + camera))
+    assert SERIES_CAPACITY >= 3500 and hub.keys(topics.SERIAL_CELLS) == [0, 1] == hub.cameras()
+    for camera in (0, 1):
+        rows = hub.history(topics.SERIAL_CELLS, key=camera)
+        assert 3490 <= rows.size <= 3501
+        assert np.all(np.diff(rows["seq"]) == 1) and rows["seq"][-1] == 4999
+        assert np.all(rows["camera"] == camera) and rows["axis"][-1] == np.float32(12.5 + camera)
+        assert hub.newest(topics.SERIAL_CELLS, camera).camera == camera
+    assert hub.count(topics.SERIAL_CELLS) == 10_000
+    assert hub.history(topics.SERIAL_CELLS, key=2).size == 0           # a camera never seen: empty, typed
+    assert hub.history(topics.SERIAL_CELLS, key=2).dtype == topics.CELLS_DTYPE
+
+
+def test_receive_keeps_each_message_under_its_topic_and_the_sinks_see_it_with_its_receive_time():
+    t = [100.0]
+    hub = DataHub(clock=lambda: t[0])
+    seen = []
+
+    def broken_sink(topic, message, t_rx):
+        raise RuntimeError("a sink's bug")
+
+    hub.add_sink(broken_sink)                     # first: its failure must not keep the next one from its copy
+    hub.add_sink(lambda topic, message, t_rx: seen.append((topic, message, t_rx)))
+    frames = [_frame(1, 0), _frame(2, 1), _frame(3, 1)]
+    estimate = EstimateRecord(9, 9 * 2857, 3, 0b11, 2, 20.0, 60.0)
+    status = StatusRecord(9, 9 * 2857, 1.0, 900, 128, 0, 1, camera=1)
+    truth = topics.TruthSample(9, 21.0, 60.0)
+    for message in (*frames, estimate, status, truth):
+        t[0] += 0.25
+        hub.receive(message)
+    hub.publish(topics.SERIAL_CELLS, _cells(9), 7.0)          # an explicit receive time is kept
+    assert [(topic, t_rx) for topic, _, t_rx in seen] == [
+        ("/camera/0/image", 100.25), ("/camera/1/image", 100.5), ("/camera/1/image", 100.75),
+        (topics.SERIAL_ESTIMATE, 101.0), (topics.SERIAL_STATUS, 101.25), (topics.SIM_TRUTH, 101.5),
+        (topics.SERIAL_CELLS, 7.0)]
+    assert hub.take("/camera/0/image").frame is frames[0]
+    received = hub.take("/camera/1/image")                       # each camera its own mailbox
+    assert received.frame is frames[2] and received.t_rx == 100.75 and hub.take("/camera/1/image") is None
+    assert hub.dropped("/camera/1/image") == 1 and hub.dropped("/camera/0/image") == 0 and hub.dropped() == 1
+    assert hub.history(topics.SERIAL_ESTIMATE)["axis"].tolist() == [20.0]
+    assert hub.history(topics.SIM_TRUTH)["seq"].tolist() == [9]
+    assert hub.newest(topics.SERIAL_STATUS) is status and hub.cameras() == [0, 1]
+    hub.remove_sink(broken_sink)
+    hub.receive(object())                                         # not a hub topic: ignored
+    assert len(seen) == 7
+
+
+def test_adopt_swaps_the_named_streams_in_whole_and_drops_those_the_other_hub_lacks():
+    hub, scratch = DataHub(clock=lambda: 10.0), DataHub(clock=lambda: 10.0)
+    for k in range(5):
+        hub.publish(topics.SERIAL_CELLS, _cells(k), float(k))
+    hub.publish(topics.SERIAL_STATUS, StatusRecord(4, 0, 1.0, 900, 128, 0, 1), 4.0)
+    hub.publish("/camera/0/image", _frame(1, 0), 4.0)
+    scratch.publish(topics.SERIAL_CELLS, _cells(2), 2.0)
+    hub.adopt(scratch, [topics.SERIAL_CELLS, topics.SERIAL_STATUS])
+    assert hub.history(topics.SERIAL_CELLS, math.inf, key=0)["seq"].tolist() == [2] and hub.count(topics.SERIAL_CELLS) == 1
+    assert hub.newest(topics.SERIAL_STATUS) is None                       # named, and not in the other hub
+    assert hub.take("/camera/0/image").frame.frame_id == 1                # not named: kept

@@ -7,6 +7,7 @@ process that takes seconds to start on a busy machine), never a fixed sleep foll
 
 import errno
 import json
+import math
 import os
 import re
 import statistics
@@ -19,6 +20,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from groundstation import topics
 from groundstation.monitor.window import MonitorWindow
 from groundstation.streams.hub import DataHub
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
@@ -51,18 +53,101 @@ def monitor(qtbot, tmp_path):
 
 def test_window_fills_from_the_simulated_sensor_within_3_s(monitor, qtbot):
     window, _ = monitor(SimulatedConfig(scene="B"))
-    qtbot.waitUntil(lambda: window.frames_shown > 0 and window.hub.cells.count > 100, timeout=3000)
+    qtbot.waitUntil(lambda: window.frames_shown > 0 and window.hub.count(topics.SERIAL_CELLS) > 100, timeout=3000)
     qtbot.waitUntil(lambda: np.isfinite(window.profile.marker_x), timeout=3000)
     assert window.camera.arrow_count > 0
     qtbot.waitUntil(lambda: window.redraws > 10, timeout=1000)     # and it keeps redrawing (60 Hz timer)
+    # one camera: one camera view without a title, the profile against cell index, no per-camera rows
+    assert window.n_cameras == 1 and window.hub.cameras() == [0]
+    assert window.camera_views[0].isVisible() and not window.camera_views[1].isVisible()
+    assert not any(t.isVisible() for t in window.camera_titles)
+    assert window.frames_shown_per_camera[1] == 0
+    assert window.profile.cameras == 1 and not window.profile.curves[1].isVisible()
+    assert window.profile.plot.getViewBox().viewRange()[0] == pytest.approx([0.5, 10.5])
+    qtbot.waitUntil(lambda: window.links.rowCount() >= 3, timeout=3000)
+    names = [window.links.item(r, 0).text() for r in range(window.links.rowCount())]
+    assert "serial" in names and not any(" cam" in n for n in names)
+    assert window.strips.estimate_name == "estimate" and window.dial.text.startswith("axis ")
+
+
+def _wrap180(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+def test_two_cameras_fill_both_views_and_profiles_and_the_dial_shows_the_fused_axis(monitor, qtbot):
+    from sensor_core.simulator import ConstantRotation
+    axis = -30.0
+    window, _ = monitor(SimulatedConfig(scene="B", cameras=2, motion=ConstantRotation(axis, 60.0)))
+    # both camera views fill with their own camera's frames (images and flow arrows), side by side
+    qtbot.waitUntil(lambda: window.n_cameras == 2 and min(window.frames_shown_per_camera) > 3, timeout=20000)
+    for i, view in enumerate(window.camera_views):
+        assert view.isVisible() and window.camera_titles[i].isVisible(), i
+        assert view.image_item.image is not None and view.image_item.image.std() > 10, i
+        assert view.arrow_count > 0, i
+    # ... each its own camera's: a view's image matches that camera's newest frame (a frame or two
+    # later the scene has turned a little) far better than the other camera's, which looks the other way
+    def corr(a, b):
+        return float(np.corrcoef(a.ravel().astype(np.float64), b.ravel().astype(np.float64))[0, 1])
+
+    def each_view_shows_its_camera():
+        newest = [window.hub.newest(topics.camera_topic(i, "image")).image.pixels for i in (0, 1)]
+        shown = [view.image_item.image for view in window.camera_views]
+        return all(corr(shown[i], newest[i]) > corr(shown[i], newest[1 - i]) + 0.3 for i in (0, 1))
+
+    qtbot.waitUntil(each_view_shows_its_camera, timeout=5000)
+    # both profiles on one axis of body azimuth: camera 0's crossing at the axis, camera 1's at the
+    # axis + 180 deg (it looks backward), i.e. on the other half of the plot
+    profile = window.profile
+    assert profile.cameras == 2 and all(c.isVisible() for c in profile.curves)
+    x0, _ = profile.curves[0].getData()
+    x1, _ = profile.curves[1].getData()
+    assert x0.max() < 90.0 < x1.min() and x1.max() < 272.5
+
+    def crossings_near_the_axis():
+        c0, c1 = profile.crossing_body_deg(0), profile.crossing_body_deg(1)
+        return abs(_wrap180(c0 - axis)) < 10.0 and abs(_wrap180(c1 - (axis + 180.0))) < 10.0
+
+    qtbot.waitUntil(crossings_near_the_axis, timeout=10000)
+    assert all(m.isVisible() for m in profile.markers) and 90.0 < profile.marker_xs[1] < 272.5
+    # ... with the opposite slope: for a positive rate camera 0's profile rises, camera 1's falls
+    # (the same crossing azimuth in each camera's frame, so only the slope tells their data apart)
+    (x0, y0), (x1, y1) = profile.curves[0].getData(), profile.curves[1].getData()
+    assert np.corrcoef(x0, y0)[0, 1] > 0.5 and np.corrcoef(x1, y1)[0, 1] < -0.5
+    # the dial and the strips show the ARM's fused estimate: the dial's axis is one of the fused
+    # estimates to which both cameras contributed, not camera 0's own
+    def dial_on_a_fused_estimate():
+        fused = window.hub.history(topics.SERIAL_ESTIMATE, 2.0)
+        cells0 = window.hub.history(topics.SERIAL_CELLS, 2.0, key=0)
+        shown = np.float32(window.dial.axis_deg)
+        both = fused[(fused["axis"] == shown) & (fused["cameras"] == 0b11)]
+        return (window.dial.text.startswith("fused axis ") and both.size > 0
+                and not np.isin(both["seq"], cells0["seq"][cells0["axis"] == shown]).any())
+
+    qtbot.waitUntil(dial_on_a_fused_estimate, timeout=5000)
+    assert abs(window.dial.axis_deg - axis) < 5.0
+    assert [a is not None for a, _ in window.dial.camera_axes] == [True, True]     # each camera's own axis too
+    assert window.strips.estimate_name == "fused estimate" and window.strips.points > 0
+    # a link row per camera for the serial, UDP and CAN links, each with that camera's share
+    def camera_rows_ok():
+        rows = {r.name: r for r in window.link_rows()}
+        return all(window.links.row_state(f"{link} cam{i}") == "ok" and rows[f"{link} cam{i}"].messages_per_s > 10
+                   for link in ("serial", "udp", "can") for i in (0, 1))
+
+    qtbot.waitUntil(camera_rows_ok, timeout=10000)        # a second of data: the rates are over the last second
+    rows = {r.name: r for r in window.link_rows()}
+    for i in (0, 1):
+        assert math.isnan(rows[f"udp cam{i}"].loss_percent) and rows[f"serial cam{i}"].loss_percent < 1.0
+    assert rows["serial"].messages_per_s > rows["serial cam0"].messages_per_s + rows["serial cam1"].messages_per_s
+    stats = window.stats()
+    assert stats["cameras"] == 2 and set(stats["camera_rows"]) >= {"serial cam0", "serial cam1"}
 
 
 def test_zero_crossing_marker_follows_the_axis_when_it_steps(monitor, qtbot):
     window, _ = monitor(SimulatedConfig(scene="B", motion=AxisSteps((-45.0, 45.0), 1.5, 60.0)))
     centre = 5.5                                    # cell index of the forward direction
     def truth_axis():
-        t = window.hub.truth.last(1)
-        return float(t["axis"][0]) if t.size else None
+        t = window.hub.newest(topics.SIM_TRUTH)
+        return t.axis_deg if t is not None else None
     # the steps last 1.5 s of simulated time; the simulated sensor (a child process) can fall
     # behind real time on a loaded machine, so the waits allow two whole cycles at half speed
     qtbot.waitUntil(lambda: truth_axis() == -45.0 and window.profile.marker_x < centre - 1.5, timeout=12000)
@@ -117,30 +202,38 @@ def test_layout_is_saved_and_restored(qtbot, tmp_path):
 def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
     from groundstation.monitor.source_dialog import SourceDialog
     from groundstation.streams.live import LiveConfig
-    window, _ = monitor(SimulatedConfig(scene="B"))
-    qtbot.waitUntil(lambda: window.hub.cells.count > 50, timeout=3000)
+    window, _ = monitor(SimulatedConfig(scene="B", cameras=2))
+    qtbot.waitUntil(lambda: window.hub.count(topics.SERIAL_CELLS) > 50 and window.n_cameras == 2, timeout=10000)
     dialog = SourceDialog(window, ["A", "B"])
     qtbot.addWidget(dialog)
+    dialog.cameras.setCurrentText("2")
+    assert dialog.build_config().cameras == 2                                  # the simulated sensor, two cameras
     dialog.live.setChecked(True)
     dialog.udp.setText("127.0.0.1:notaport")
     with pytest.raises(ValueError, match="port"):
         dialog.build_config()
     old_hub = window.hub
     assert not window.switch_source(LiveConfig(udp=("203.0.113.1", 5005)))     # not an address of ours
-    assert window.hub is old_hub
+    assert window.hub is old_hub and window.n_cameras == 2
     old_source = window.source
-    # scene B again (another seed): building scene A's panorama takes seconds longer, which only
-    # slows this test down; what matters is that a new source feeds a new hub
+    # scene B again (another seed), one camera: building scene A's panorama takes seconds longer,
+    # which only slows this test down; what matters is that a new source feeds a new hub, and
+    # that the window goes back to one camera's layout
     assert window.switch_source(SimulatedConfig(scene="B", seed=1))
     assert window.source is not old_source and not old_source.standin.alive
-    qtbot.waitUntil(lambda: window.hub is not old_hub and window.hub.cells.count > 50, timeout=5000)
+    assert window.n_cameras == 1 and not window.camera_views[1].isVisible()
+    qtbot.waitUntil(lambda: window.hub is not old_hub and window.hub.count(topics.SERIAL_CELLS) > 50
+                    and window.frames_shown_per_camera[0] > 0, timeout=5000)
+    qtbot.waitUntil(lambda: window.links.rowCount() >= 3, timeout=3000)
+    assert window.n_cameras == 1 and window.profile.cameras == 1 and not window.camera_titles[0].isVisible()
+    assert not any(" cam" in window.links.item(r, 0).text() for r in range(window.links.rowCount()))
     window.source.stop()
 
 
 def test_record_button_records_while_the_monitor_runs(monitor, qtbot, tmp_path):
     from groundstation.recording.mcap_io import scan
     window, _ = monitor(SimulatedConfig(scene="B"))
-    qtbot.waitUntil(lambda: window.hub.cells.count > 50, timeout=3000)
+    qtbot.waitUntil(lambda: window.hub.count(topics.SERIAL_CELLS) > 50, timeout=3000)
     window.set_recording(True, tmp_path / "gui.mcap")
     window.record_button.setChecked(True)
     qtbot.waitUntil(lambda: "MB" in window.record_label.text(), timeout=3000)
@@ -242,7 +335,7 @@ def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)                                    # Ctrl+S and Ctrl+R write into the cwd
     window, _ = monitor(SimulatedConfig(scene="B"))
     hub = window.hub
-    qtbot.waitUntil(lambda: window.frames_shown > 2 and hub.cells.count > 100
+    qtbot.waitUntil(lambda: window.frames_shown > 2 and hub.count(topics.SERIAL_CELLS) > 100
                     and window.profile.curve.getData()[1] is not None, timeout=10000)
     _focus(qtbot, window)
     Ctrl = QtCore.Qt.KeyboardModifier.ControlModifier
@@ -255,8 +348,9 @@ def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
     image = window.camera.image_item.image.copy()
     profile = window.profile.curve.getData()[1].copy()
     dial = window.dial.text
-    cells, frames, redraws = hub.cells.count, hub.frames.put_count, window.redraws
-    qtbot.waitUntil(lambda: hub.cells.count > cells + 350 and hub.frames.put_count > frames + 10
+    image_topic = topics.camera_topic(0, "image")
+    cells, frames, redraws = hub.count(topics.SERIAL_CELLS), hub.count(image_topic), window.redraws
+    qtbot.waitUntil(lambda: hub.count(topics.SERIAL_CELLS) > cells + 350 and hub.count(image_topic) > frames + 10
                     and window.redraws > redraws + 30, timeout=10000)
     assert window.frames_shown == shown
     assert np.array_equal(window.camera.image_item.image, image)
@@ -310,13 +404,14 @@ def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
 # --- stream settings -----------------------------------------------------------------------------------
 def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbot):
     window, _ = monitor(SimulatedConfig(scene="B"))               # starts raw images, flow stride 4, 30 frames/s
-    seen: list = []                                                # everything the UDP links deliver, as received
+    seen: list = []                                                # the frames and acks the UDP links deliver, as received
+    udp_topics = {topics.camera_topic(0, "image"), topics.CONTROL_ACK}
 
-    def tap(link, message, t_rx):
-        if link == "udp":
+    def tap(topic, message, t_rx):
+        if topic in udp_topics:
             seen.append((t_rx, message))
 
-    window.hub.recorders.append(tap)
+    window.hub.add_sink(tap)
     qtbot.waitUntil(lambda: any(isinstance(m, Frame) for _, m in list(seen)), timeout=10000)
     first = next(m for _, m in list(seen) if isinstance(m, Frame))
     assert isinstance(first.image, ImageRaw) and first.flow.stride == 4
@@ -349,13 +444,15 @@ def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbo
     # median gap is robust to a few frames bunched by a busy machine.
     assert statistics.median(np.diff([t for t, _ in frames])) > 0.125
     # the daemon's own once-a-second status says so too, and the window shows the JPEG frames
-    qtbot.waitUntil(lambda: window.hub.daemon_status is not None
-                    and window.hub.daemon_status.fields.get("stream_fps") == 4.0
-                    and window.hub.daemon_status.fields.get("image") == "jpeg", timeout=5000)
+    def daemon_status():
+        return window.hub.newest(topics.DAEMON_STATUS)
+
+    qtbot.waitUntil(lambda: daemon_status() is not None and daemon_status().fields.get("stream_fps") == 4.0
+                    and daemon_status().fields.get("image") == "jpeg", timeout=5000)
     shown = window.frames_shown
     qtbot.waitUntil(lambda: window.frames_shown > shown + 1, timeout=5000)
     assert window.camera.image_item.image.shape == (240, 240)
-    window.hub.recorders.remove(tap)
+    window.hub.remove_sink(tap)
 
 
 # --- a recorder failing inside the GUI ----------------------------------------------------------------
@@ -429,7 +526,7 @@ def test_a_failing_recording_stops_with_a_message_and_the_monitor_runs_on(monito
         monkeypatch.setattr(recorder_module, "Recorder", DiskRecorder)
 
     window, _ = monitor(SimulatedConfig(scene="B"))
-    qtbot.waitUntil(lambda: window.frames_shown > 2 and window.hub.cells.count > 100, timeout=10000)
+    qtbot.waitUntil(lambda: window.frames_shown > 2 and window.hub.count(topics.SERIAL_CELLS) > 100, timeout=10000)
 
     # 1. the disk fills up after 1 MB (about a second of recording): one sentence in the status bar,
     # the record button pops out, the monitor keeps redrawing

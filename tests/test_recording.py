@@ -4,10 +4,14 @@ loses only what came after its last flush and `recover` completes the file, a fu
 recording cleanly, the JSON messages validate against their registered schemas, and mcap's own
 reader opens the complete files.
 
-Most files here are written by the real `Recorder` fed directly with `offer(link, message, t_rx)`
-and message objects from transports.codecs (what the link workers hand it), so the values, receive
-times and timing are the test's own. One session records the simulated sensor end to end."""
+Most files here are written by the real `Recorder` fed directly as a hub sink, `offer(topic, message,
+t_rx)`, with message objects from transports.codecs (what the links deliver, under their hub topics),
+so the values, receive times and timing are the test's own. One session records the simulated
+sensor end to end; the issue's "done when" records two simulated cameras with the command line and
+checks the file with the mcap package alone. A recording of the first release (its layout written
+literally) still opens in info, replay and export."""
 
+import base64
 import errno
 import io
 import json
@@ -17,6 +21,7 @@ import re
 import shutil
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -27,6 +32,7 @@ import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
 
 from groundstation import topics
 from groundstation.cli import main as cli_main
@@ -35,9 +41,10 @@ from groundstation.streams.hub import DataHub
 from groundstation.recording.recorder import FLUSH_PERIOD_S, Recorder
 from groundstation.recording.commands import info, recover
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
+from groundstation.topics import TruthSample
 from support import wait_for
 from transports import icd
-from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
+from transports.codecs import Cells, CellsRecord, EstimateRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
 
 ROOT = Path(__file__).resolve().parents[1]
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -54,6 +61,14 @@ def messages(path, log_time_order=False):
 
 def of_topic(path, topic):
     return [m for ch, m, _ in messages(path) if ch.topic == topic]
+
+
+def offer(recorder, message, t_rx) -> None:
+    """As the hub hands a message to its sinks: under its topic."""
+    recorder.offer(topics.topic_of(message), message, t_rx)
+
+
+IMAGE0, FLOW0, CELLS0 = (topics.camera_topic(0, part) for part in ("image", "flow", "cells"))
 
 
 def cells(seq: int, **kw) -> CellsRecord:
@@ -85,20 +100,23 @@ DENDRITES = tuple(k + 0.5 for k in range(icd.N_DENDRITES))           # 0.5 .. 12
 AXON = tuple(-(k + 1) / 4 for k in range(icd.N_AXON))                # -0.25 .. -2.5
 TINY_JPEG = b"\xff\xd8\xff\xd9"         # the recorder stores JPEG bytes as received; it never decodes them
 SESSION_OFFERS = [
-    ("truth", (1000, 20.0, 60.0)),
-    ("serial", CellsRecord(1000, 2857, 0, 3, DENDRITES, AXON, math.nan, 60.5)),
-    ("serial", StatusRecord(7, 1_000_000, 1.5, 2000, 128, 3, 1)),
-    ("udp", Frame(5, Meta(500, 10_000, 1.0, 2000.0, 4, 2, 0),
-                  ImageRaw(4, 2, np.arange(8, dtype=np.uint8).reshape(2, 4)),
-                  Flow(2, 0.25, 1, 2, np.array([[[1.0, -0.5]], [[0.25, 2.0]]], np.float32)),
-                  Cells(DENDRITES, AXON, 10.0, math.nan))),
-    ("serial", CellsRecord(1001, 5714, 1, 1, AXON + (0.0, 1.0, 2.0), DENDRITES[:10], 12.25, math.nan)),
-    ("udp", Frame(6, Meta(501, 93_333, 1.0, 2000.0, 0, 0, 0), ImageJpeg(TINY_JPEG), None,
-                  Cells(DENDRITES, AXON, -3.5, 7.0))),
-    ("serial", CellsRecord(1007, 20_000, 0, 3, DENDRITES, AXON, 45.0, -60.0)),        # 1002..1006 lost on the link
-    ("udp", Frame(8, Meta(503, 176_666, 1.0, 2000.0, 4, 2, 0),
-                  ImageRaw(4, 2, np.full((2, 4), 9, np.uint8)), None, Cells(DENDRITES, AXON, 0.0, 0.0))),
-    ("truth", (1007, 21.0, 60.0)),
+    TruthSample(1000, 20.0, 60.0),
+    CellsRecord(1000, 2857, 0, 3, DENDRITES, AXON, math.nan, 60.5),
+    StatusRecord(7, 1_000_000, 1.5, 2000, 128, 3, 1),
+    Frame(5, Meta(500, 10_000, 1.0, 2000.0, 4, 2, 0),
+          ImageRaw(4, 2, np.arange(8, dtype=np.uint8).reshape(2, 4)),
+          Flow(2, 0.25, 1, 2, np.array([[[1.0, -0.5]], [[0.25, 2.0]]], np.float32)),
+          Cells(DENDRITES, AXON, 10.0, math.nan)),
+    CellsRecord(1001, 5714, 1, 1, AXON + (0.0, 1.0, 2.0), DENDRITES[:10], 12.25, math.nan),
+    EstimateRecord(1001, 5714, 1, 0b10, 2, 20.37, math.nan),
+    Frame(6, Meta(501, 93_333, 1.0, 2000.0, 0, 0, 1), ImageJpeg(TINY_JPEG), None,              # camera 1's
+          Cells(DENDRITES, AXON, -3.5, 7.0)),
+    CellsRecord(1007, 20_000, 0, 3, DENDRITES, AXON, 45.0, -60.0),    # camera 0's 1001..1006 lost on the link
+    EstimateRecord(1007, 20_000, 3, 0b01, 2, -44.5, 60.5),            # 1002..1006 too
+    StatusRecord(8, 1_000_500, 1.25, 2100, 120, 0, 1, camera=1),
+    Frame(8, Meta(503, 176_666, 1.0, 2000.0, 4, 2, 0),
+          ImageRaw(4, 2, np.full((2, 4), 9, np.uint8)), None, Cells(DENDRITES, AXON, 0.0, 0.0)),
+    TruthSample(1007, 21.0, 60.0),
 ]
 
 
@@ -115,10 +133,10 @@ def session(tmp_path_factory):
         mp.setattr(time, "time_ns", lambda: WALL_AT_START_NS)
         mp.setattr(time, "monotonic_ns", lambda: MONO_AT_START_NS)
         recorder = Recorder(path, session={"scene": "B", "note": "ünïcode"})
-    for i, (link, message) in enumerate(SESSION_OFFERS):
-        recorder.offer(link, message, T_RX0 + DT * i)
+    for i, message in enumerate(SESSION_OFFERS):
+        offer(recorder, message, T_RX0 + DT * i)
     assert recorder.stop() is None and recorder.dropped == 0
-    assert (recorder.records, recorder.frames, recorder.written) == (3, 3, 13)
+    assert (recorder.records, recorder.frames, recorder.written) == (3, 3, 16)
     return path
 
 
@@ -126,7 +144,7 @@ def test_the_recorders_clock_offset_is_taken_from_the_clocks_as_it_starts(tmp_pa
     """Without patched clocks: log_time - t_rx lies between the clock offsets read around the start."""
     with WallOffset() as clocks:
         recorder = Recorder(tmp_path / "offset.mcap")
-    recorder.offer("serial", cells(0), T_RX0)
+    offer(recorder, cells(0), T_RX0)
     assert recorder.stop() is None
     clocks.check(messages(tmp_path / "offset.mcap")[0][1].log_time - int(T_RX0 * 1e9))
 
@@ -141,37 +159,46 @@ def test_the_file_holds_the_documented_json_bytes_and_times(session):
          ('{"seq":1000,"t_us":2857,"camera":0,"flags":3,"dendrites":%s,"axon":%s,"axis_deg":null,"rate_dps":60.5}'
           % (D, A)).encode(), 2_857_000, 1000),
         (2, "/serial/status", "vs.SerialStatus",
-         b'{"seq":7,"t_us":1000000,"gain":1.5,"exposure_us":2000,"mean_pixel":128,"can_errors":3,"uptime_s":1}',
-         1_000_000_000, 7),
-        (3, "/camera/image", "foxglove.RawImage",
-         b'{"timestamp":{"sec":0,"nsec":10000000},"frame_id":"fisheye","width":4,"height":2,"encoding":"mono8",'
+         b'{"seq":7,"t_us":1000000,"camera":0,"gain":1.5,"exposure_us":2000,"mean_pixel":128,"can_errors":3,'
+         b'"uptime_s":1}', 1_000_000_000, 7),
+        (3, "/camera/0/image", "foxglove.RawImage",
+         b'{"timestamp":{"sec":0,"nsec":10000000},"frame_id":"camera0","width":4,"height":2,"encoding":"mono8",'
          b'"step":4,"data":"AAECAwQFBgc="}', 10_000_000, 5),
         # the FLOW section as on the wire: stride 2, 3 pad bytes, scale 0.25 (f32), h 1, w 2, then i16 raw
-        (3, "/camera/flow", "", b"\x02\x00\x00\x00\x00\x00\x80\x3e\x01\x00\x02\x00\x04\x00\xfe\xff\x01\x00\x08\x00",
+        (3, "/camera/0/flow", "", b"\x02\x00\x00\x00\x00\x00\x80\x3e\x01\x00\x02\x00\x04\x00\xfe\xff\x01\x00\x08\x00",
          10_000_000, 5),
-        (3, "/camera/cells", "vs.CameraCells",
-         ('{"frame_id":5,"seq":500,"t_us":10000,"dendrites":%s,"axon":%s,"axis_deg":10.0,"rate_dps":null}'
+        (3, "/camera/0/cells", "vs.CameraCells",
+         ('{"frame_id":5,"seq":500,"t_us":10000,"camera":0,"dendrites":%s,"axon":%s,"axis_deg":10.0,"rate_dps":null}'
           % (D, A)).encode(), 10_000_000, 5),
         (4, "/serial/cells", "vs.SerialCells",
          b'{"seq":1001,"t_us":5714,"camera":1,"flags":1,"dendrites":[-0.25,-0.5,-0.75,-1.0,-1.25,-1.5,-1.75,-2.0,'
          b'-2.25,-2.5,0.0,1.0,2.0],"axon":[0.5,1.5,2.5,3.5,4.5,5.5,6.5,7.5,8.5,9.5],"axis_deg":12.25,"rate_dps":null}',
          5_714_000, 1001),
-        (5, "/camera/image", "foxglove.CompressedImage",
-         b'{"timestamp":{"sec":0,"nsec":93333000},"frame_id":"fisheye","format":"jpeg","data":"/9j/2Q=="}',
+        (5, "/serial/estimate", "vs.SerialEstimate",
+         b'{"seq":1001,"t_us":5714,"flags":1,"cameras":2,"n_cameras":2,"axis_deg":20.37,"rate_dps":null}',
+         5_714_000, 1001),
+        (6, "/camera/1/image", "foxglove.CompressedImage",
+         b'{"timestamp":{"sec":0,"nsec":93333000},"frame_id":"camera1","format":"jpeg","data":"/9j/2Q=="}',
          93_333_000, 6),
-        (5, "/camera/cells", "vs.CameraCells",
-         ('{"frame_id":6,"seq":501,"t_us":93333,"dendrites":%s,"axon":%s,"axis_deg":-3.5,"rate_dps":7.0}'
+        (6, "/camera/1/cells", "vs.CameraCells",
+         ('{"frame_id":6,"seq":501,"t_us":93333,"camera":1,"dendrites":%s,"axon":%s,"axis_deg":-3.5,"rate_dps":7.0}'
           % (D, A)).encode(), 93_333_000, 6),
-        (6, "/serial/cells", "vs.SerialCells",
+        (7, "/serial/cells", "vs.SerialCells",
          ('{"seq":1007,"t_us":20000,"camera":0,"flags":3,"dendrites":%s,"axon":%s,"axis_deg":45.0,"rate_dps":-60.0}'
           % (D, A)).encode(), 20_000_000, 1007),
-        (7, "/camera/image", "foxglove.RawImage",
-         b'{"timestamp":{"sec":0,"nsec":176666000},"frame_id":"fisheye","width":4,"height":2,"encoding":"mono8",'
+        (8, "/serial/estimate", "vs.SerialEstimate",
+         b'{"seq":1007,"t_us":20000,"flags":3,"cameras":1,"n_cameras":2,"axis_deg":-44.5,"rate_dps":60.5}',
+         20_000_000, 1007),
+        (9, "/serial/status", "vs.SerialStatus",
+         b'{"seq":8,"t_us":1000500,"camera":1,"gain":1.25,"exposure_us":2100,"mean_pixel":120,"can_errors":0,'
+         b'"uptime_s":1}', 1_000_500_000, 8),
+        (10, "/camera/0/image", "foxglove.RawImage",
+         b'{"timestamp":{"sec":0,"nsec":176666000},"frame_id":"camera0","width":4,"height":2,"encoding":"mono8",'
          b'"step":4,"data":"CQkJCQkJCQk="}', 176_666_000, 8),
-        (7, "/camera/cells", "vs.CameraCells",
-         ('{"frame_id":8,"seq":503,"t_us":176666,"dendrites":%s,"axon":%s,"axis_deg":0.0,"rate_dps":0.0}'
+        (10, "/camera/0/cells", "vs.CameraCells",
+         ('{"frame_id":8,"seq":503,"t_us":176666,"camera":0,"dendrites":%s,"axon":%s,"axis_deg":0.0,"rate_dps":0.0}'
           % (D, A)).encode(), 176_666_000, 8),
-        (8, "/sim/truth", "vs.SimTruth", b'{"seq":1007,"axis_deg":21.0,"rate_dps":60.0}', 0, 1007),
+        (11, "/sim/truth", "vs.SimTruth", b'{"seq":1007,"axis_deg":21.0,"rate_dps":60.0}', 0, 1007),
     ]
     got = [(ch.topic, schema.name if schema else "", m.data, m.publish_time, m.sequence, m.log_time)
            for ch, m, schema in messages(path)]
@@ -184,9 +211,9 @@ def test_the_file_holds_the_documented_json_bytes_and_times(session):
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     channels = {(ch.topic, summary.schemas[ch.schema_id].name if ch.schema_id else ""): ch
                 for ch in summary.channels.values()}
-    flow = channels[("/camera/flow", "")]
+    flow = channels[("/camera/0/flow", "")]
     assert flow.message_encoding == "vscd.flow" and flow.metadata == {"layout": topics.FLOW_LAYOUT}
-    assert all(ch.message_encoding == "json" for key, ch in channels.items() if key[0] != "/camera/flow")
+    assert all(ch.message_encoding == "json" for key, ch in channels.items() if key[0] != "/camera/0/flow")
     assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
     assert set(metadata) == {"session"}
     assert set(metadata["session"]) == {"start_time_utc", "host", "python", "settings", "versions"}
@@ -214,46 +241,68 @@ def validate_json_messages(path) -> set[str]:
 
 def test_json_messages_validate_against_their_registered_schemas(session):
     assert validate_json_messages(session) == {"vs.SimTruth", "vs.SerialCells", "vs.SerialStatus", "foxglove.RawImage",
-                                                  "vs.CameraCells", "foxglove.CompressedImage"}
+                                                  "vs.CameraCells", "foxglove.CompressedImage", "vs.SerialEstimate"}
     # vs.LinkStats: the simulated session below; vs.RecorderEvent: the drop test
 
 
 # --- info ---------------------------------------------------------------------------------------
 
-def test_info_reports_channels_counts_rates_duration_gaps_and_drops(session, capsys):
+def test_info_reports_channels_of_every_camera_counts_rates_duration_gaps_and_drops(session, capsys):
     path = session
     out = io.StringIO()
     assert info(str(path), True, out) == 0
     summary = json.loads(out.getvalue())
     session_meta = summary.pop("metadata")["session"]
+    # offer i is received at i * 0.25 s: a rate is (messages) / (last - first receive time)
     assert summary == {
-        "file": str(path), "complete": True, "stopped_by": "", "messages": 13, "duration_s": 2.0,
-        "channels": {"/camera/cells": {"messages": 3, "schema": "vs.CameraCells", "rate_hz": 3.0},
-                     "/camera/flow": {"messages": 1, "schema": "", "rate_hz": 0.0},
-                     "/camera/image": {"messages": 3, "schema": "foxglove.RawImage", "rate_hz": 3.0},
-                     "/serial/cells": {"messages": 3, "schema": "vs.SerialCells", "rate_hz": 2.4},
-                     "/serial/status": {"messages": 1, "schema": "vs.SerialStatus", "rate_hz": 0.0},
-                     "/sim/truth": {"messages": 2, "schema": "vs.SimTruth", "rate_hz": 1.0}},
-        "sequence_gaps": {"serial_seq": 5, "camera_frame_id": 1}, "recorder_dropped": 0}
+        "file": str(path), "complete": True, "stopped_by": "", "messages": 16, "duration_s": 2.75,
+        "cameras": [0, 1], "legacy_topics": [],
+        "channels": {"/camera/0/cells": {"messages": 2, "schema": "vs.CameraCells", "rate_hz": 2 / 1.75, "camera": 0},
+                     "/camera/0/flow": {"messages": 1, "schema": "", "rate_hz": 0.0, "camera": 0},
+                     "/camera/0/image": {"messages": 2, "schema": "foxglove.RawImage", "rate_hz": 2 / 1.75, "camera": 0},
+                     "/camera/1/cells": {"messages": 1, "schema": "vs.CameraCells", "rate_hz": 0.0, "camera": 1},
+                     "/camera/1/image": {"messages": 1, "schema": "foxglove.CompressedImage", "rate_hz": 0.0,
+                                         "camera": 1},
+                     "/serial/cells": {"messages": 3, "schema": "vs.SerialCells", "rate_hz": 2.0,
+                                       "by_camera": {"0": {"messages": 2, "rate_hz": 2 / 1.5},
+                                                     "1": {"messages": 1, "rate_hz": 0.0}}},
+                     "/serial/estimate": {"messages": 2, "schema": "vs.SerialEstimate", "rate_hz": 2 / 0.75},
+                     "/serial/status": {"messages": 2, "schema": "vs.SerialStatus", "rate_hz": 2 / 1.75,
+                                        "by_camera": {"0": {"messages": 1, "rate_hz": 0.0},
+                                                      "1": {"messages": 1, "rate_hz": 0.0}}},
+                     "/sim/truth": {"messages": 2, "schema": "vs.SimTruth", "rate_hz": 2 / 2.75}},
+        # camera 0 lost 1001..1006 (camera 1's 1001 is another camera's), the estimates 1002..1006,
+        # the frames (one frame_id counter for both cameras: 5, 6, 8) frame 7
+        "sequence_gaps": {"serial_seq": 6, "serial_seq_by_camera": {"0": 6, "1": 0}, "estimate_seq": 5,
+                          "camera_frame_id": 1},
+        "recorder_dropped": 0}
     assert json.loads(session_meta["settings"]) == {"scene": "B", "note": "ünïcode"}
 
     out = io.StringIO()
     assert info(str(path), False, out) == 0
     lines = [line.rstrip() for line in out.getvalue().splitlines()]
-    assert lines[:8] == [
+    assert lines[:-1] == [
         f"{path}: complete",
-        "  13 messages over 2.00 s; sequence gaps: serial 5, camera 1; dropped by the recorder: 0",
-        "  /camera/cells           3 messages      3.0 Hz  vs.CameraCells",
-        "  /camera/flow            1 messages      0.0 Hz",
-        "  /camera/image           3 messages      3.0 Hz  foxglove.RawImage",
-        "  /serial/cells           3 messages      2.4 Hz  vs.SerialCells",
-        "  /serial/status          1 messages      0.0 Hz  vs.SerialStatus",
-        "  /sim/truth              2 messages      1.0 Hz  vs.SimTruth"]
+        "  16 messages over 2.75 s; cameras: 0, 1",
+        "  sequence gaps: serial camera 0 6, camera 1 0, estimate 5, camera frames 1; dropped by the recorder: 0",
+        "  /camera/0/cells           2 messages      1.1 Hz  vs.CameraCells",
+        "  /camera/0/flow            1 messages      0.0 Hz",
+        "  /camera/0/image           2 messages      1.1 Hz  foxglove.RawImage",
+        "  /camera/1/cells           1 messages      0.0 Hz  vs.CameraCells",
+        "  /camera/1/image           1 messages      0.0 Hz  foxglove.CompressedImage",
+        "  /serial/cells             3 messages      2.0 Hz  vs.SerialCells",
+        "    camera 0                2 messages      1.3 Hz",
+        "    camera 1                1 messages      0.0 Hz",
+        "  /serial/estimate          2 messages      2.7 Hz  vs.SerialEstimate",
+        "  /serial/status            2 messages      1.1 Hz  vs.SerialStatus",
+        "    camera 0                1 messages      0.0 Hz",
+        "    camera 1                1 messages      0.0 Hz",
+        "  /sim/truth                2 messages      0.7 Hz  vs.SimTruth"]
     assert re.fullmatch(r"  session: started \d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ on " + re.escape(socket.gethostname()),
-                        lines[8]) and len(lines) == 9
+                        lines[-1])
 
     assert cli_main(["info", str(path), "--json"]) == 0               # the command line prints the same
-    assert json.loads(capsys.readouterr().out)["sequence_gaps"] == {"serial_seq": 5, "camera_frame_id": 1}
+    assert json.loads(capsys.readouterr().out)["sequence_gaps"]["serial_seq_by_camera"] == {"0": 6, "1": 0}
 
 
 # --- back pressure: a full queue drops, counts, and says so in the file ----------------------------
@@ -315,9 +364,8 @@ def test_a_full_queue_drops_counts_and_the_count_is_in_the_file_and_in_info(tmp_
     assert disk.hanging.wait(30)            # the recorder thread hangs in its first flush (FLUSH_PERIOD_S after start)
     offered = []
     for i in range(capacity + extra):       # the first `capacity` fill the queue, the last `extra` are dropped
-        link, message = ("serial", StatusRecord(i, i, 1.0, 900, 100, 0, i)) if i == 3 else \
-            ("udp", _frame(i)) if i == 5 else ("serial", cells(i))
-        recorder.offer(link, message, T_RX0 + DT * i)
+        message = StatusRecord(i, i, 1.0, 900, 100, 0, i) if i == 3 else _frame(i) if i == 5 else cells(i)
+        offer(recorder, message, T_RX0 + DT * i)
         offered.append(message)
     assert recorder.dropped == extra
     disk.release()
@@ -328,7 +376,7 @@ def test_a_full_queue_drops_counts_and_the_count_is_in_the_file_and_in_info(tmp_
     expected = []
     for message in offered[:capacity]:                       # what was not dropped, in the order offered
         if isinstance(message, Frame):
-            expected += [(t, message.frame_id) for t in (topics.CAMERA_IMAGE, topics.CAMERA_FLOW, topics.CAMERA_CELLS)]
+            expected += [(t, message.frame_id) for t in (IMAGE0, FLOW0, CELLS0)]
         else:
             expected.append((topics.SERIAL_STATUS if isinstance(message, StatusRecord) else topics.SERIAL_CELLS,
                              message.seq))
@@ -367,7 +415,7 @@ def test_every_message_offered_is_in_the_file_or_counted_as_dropped(tmp_path):
 
     def link(camera):
         for k in range(n):
-            recorder.offer("serial", cells(k, camera=camera), time.monotonic())
+            recorder.offer(topics.SERIAL_CELLS, cells(k, camera=camera), time.monotonic())
 
     threads = [threading.Thread(target=link, args=(camera,)) for camera in (0, 1)]
     for t in threads:
@@ -414,15 +462,15 @@ def test_recover_completes_a_file_left_by_a_writer_that_stopped_after_a_flush(tm
     path, cut, out = tmp_path / "live.mcap", tmp_path / "cut.mcap", tmp_path / "whole.mcap"
     disk = CountingFlushes()
     recorder = Recorder(path, session={"scene": "A"}, opener=disk)
-    before = [("serial", cells(k)) for k in range(40)] + [("udp", _frame(1)), ("truth", (39, 10.0, 60.0))]
-    for i, (link, message) in enumerate(before):
-        recorder.offer(link, message, T_RX0 + DT * i)
+    before = [cells(k) for k in range(40)] + [_frame(1), TruthSample(39, 10.0, 60.0)]
+    for i, message in enumerate(before):
+        offer(recorder, message, T_RX0 + DT * i)
     wait_for(lambda: recorder.written == 40 + 3 + 1, what="the recorder to take every message")
     flushes = disk.flushes
     wait_for(lambda: disk.flushes > flushes, what="a flush after the last message")
     shutil.copy(path, cut)
     for k in range(40, 60):                                   # after the "kill": never in the cut file
-        recorder.offer("serial", cells(k), T_RX0 + DT * (k + 2))
+        offer(recorder, cells(k), T_RX0 + DT * (k + 2))
     assert recorder.stop() is None
     assert cut.read_bytes()[-8:] != MCAP_MAGIC                # no footer: mcap's reader would need the summary
 
@@ -439,7 +487,7 @@ def test_recover_completes_a_file_left_by_a_writer_that_stopped_after_a_flush(tm
     got = messages(out)                                        # mcap's own reader, which needs a complete file
     assert [json.loads(m.data)["seq"] for ch, m, _ in got if ch.topic == topics.SERIAL_CELLS] == list(range(40))
     assert [(ch.topic, m.sequence) for ch, m, _ in got if ch.topic.startswith("/camera")] == \
-        [(topics.CAMERA_IMAGE, 1), (topics.CAMERA_FLOW, 1), (topics.CAMERA_CELLS, 1)]
+        [(IMAGE0, 1), (FLOW0, 1), (CELLS0, 1)]
     assert [m.data for ch, m, _ in got if ch.topic == topics.SIM_TRUTH] == \
         [b'{"seq":39,"axis_deg":10.0,"rate_dps":60.0}']
     original = {(ch.topic, m.log_time, m.publish_time, m.sequence, m.data) for ch, m, _ in messages(path)}
@@ -449,7 +497,7 @@ def test_recover_completes_a_file_left_by_a_writer_that_stopped_after_a_flush(tm
         summary = reader.get_summary()
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     assert summary.statistics.message_count == 44
-    flow = next(ch for ch in summary.channels.values() if ch.topic == topics.CAMERA_FLOW)
+    flow = next(ch for ch in summary.channels.values() if ch.topic == FLOW0)
     assert flow.message_encoding == topics.FLOW_ENCODING and flow.metadata == {"layout": topics.FLOW_LAYOUT}
     assert json.loads(metadata["session"]["settings"]) == {"scene": "A"}
     assert metadata["recovered"]["from"] == str(cut) and metadata["recovered"]["stopped_by"] != "complete"
@@ -512,7 +560,7 @@ k = 0
 while True:                        # a serial link at 350 records/s
     now = time.monotonic_ns()
     t_rx.append(now)
-    recorder.offer("serial", CellsRecord(k, k * 2857, 0, 3, (0.5,) * 13, (0.25,) * 10, 1.0, 2.0), now / 1e9)
+    recorder.offer("/serial/cells", CellsRecord(k, k * 2857, 0, 3, (0.5,) * 13, (0.25,) * 10, 1.0, 2.0), now / 1e9)
     k += 1
     time.sleep(max(0.0, t0 + k / 350 - time.monotonic()))
 """
@@ -600,7 +648,7 @@ def test_full_disk_stops_recording_cleanly_and_the_links_keep_running(tmp_path):
     recorder = Recorder(path, hub, opener=disk)
     rng = np.random.default_rng(0)
     for k in range(100):                           # the links' workers call the hub, the hub the recorder
-        hub.on_serial(cells(k))
+        hub.receive(cells(k))
     wait_for(lambda: recorder.records == 100, what="the recorder to take the first records")
     flushes = disk.flushes
     wait_for(lambda: disk.flushes > flushes, what="a flush holding the first records")
@@ -608,14 +656,14 @@ def test_full_disk_stops_recording_cleanly_and_the_links_keep_running(tmp_path):
     deadline = time.monotonic() + 30
     while recorder.running and time.monotonic() < deadline:      # noisy images fill the disk in a few flushes
         pixels = rng.integers(0, 256, (240, 240), dtype=np.uint8)
-        hub.on_udp(Frame(k, Meta(k, k, 1.0, 900.0, 240, 240, 0), ImageRaw(240, 240, pixels)))
-        hub.on_serial(cells(k))
+        hub.receive(Frame(k, Meta(k, k, 1.0, 900.0, 240, 240, 0), ImageRaw(240, 240, pixels)))
+        hub.receive(cells(k))
         k += 1
         time.sleep(0.002)
     assert not recorder.running and "No space left" in recorder.error and recorder.error.count("\n") == 0
-    count = hub.cells.count
-    hub.on_serial(cells(k))                        # offering to a stopped recorder neither raises nor blocks
-    assert hub.cells.count == count + 1
+    count = hub.count(topics.SERIAL_CELLS)
+    hub.receive(cells(k))                          # offering to a stopped recorder neither raises nor blocks
+    assert hub.count(topics.SERIAL_CELLS) == count + 1
     assert recorder.stop() == recorder.error
 
     out = tmp_path / "full-recovered.mcap"
@@ -643,7 +691,7 @@ def simulated(tmp_path_factory):
     path = tmp_path_factory.mktemp("rec") / "simulated.mcap"
     hub = DataHub()
     received = []
-    hub.recorders.append(lambda link, m, t: received.append(m.seq) if isinstance(m, CellsRecord) else None)
+    hub.add_sink(lambda topic, m, t: received.append(m.seq) if topic == topics.SERIAL_CELLS else None)
     source = SimulatedSource(hub, SimulatedConfig(scene="B"))
     recorder = Recorder(path, hub, session={"test": "simulated"})
     source.start()
@@ -677,14 +725,15 @@ def test_a_simulated_session_opens_with_the_standard_reader(simulated):
         for _, channel, _ in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     assert summary.statistics.message_count == sum(counts.values()) == recorder.written
-    assert {topics.SERIAL_CELLS, topics.SERIAL_STATUS, topics.CAMERA_CELLS, topics.CAMERA_IMAGE, topics.CAMERA_FLOW,
+    assert {topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE, topics.SERIAL_STATUS, CELLS0, IMAGE0, FLOW0,
             topics.LINK_STATS, topics.SIM_TRUTH} <= set(counts)
-    assert counts[topics.SERIAL_CELLS] == recorder.records and counts[topics.CAMERA_IMAGE] == recorder.frames
-    flow_channel = next(ch for ch in summary.channels.values() if ch.topic == topics.CAMERA_FLOW)
+    assert not any(t.startswith("/camera/1/") for t in counts)      # one camera
+    assert counts[topics.SERIAL_CELLS] == recorder.records and counts[IMAGE0] == recorder.frames
+    flow_channel = next(ch for ch in summary.channels.values() if ch.topic == FLOW0)
     assert flow_channel.message_encoding == topics.FLOW_ENCODING and "stride" in flow_channel.metadata["layout"]
     assert json.loads(metadata["session"]["settings"]) == {"test": "simulated"}
-    assert {"vs.SerialCells", "foxglove.RawImage", "vs.CameraCells", "vs.LinkStats", "vs.SimTruth"} <= \
-        validate_json_messages(path)
+    assert {"vs.SerialCells", "vs.SerialEstimate", "vs.SerialStatus", "foxglove.RawImage", "vs.CameraCells",
+            "vs.LinkStats", "vs.SimTruth"} <= validate_json_messages(path)
     stats = [json.loads(m.data) for m in of_topic(path, topics.LINK_STATS)]
     assert stats and all(s["recorder_dropped"] == 0 and {"udp", "serial"} <= set(s["links"]) for s in stats)
 
@@ -692,8 +741,294 @@ def test_a_simulated_session_opens_with_the_standard_reader(simulated):
 def test_a_message_the_recorder_cannot_encode_is_counted_as_dropped_and_the_rest_is_kept(tmp_path):
     path = tmp_path / "nan-truth.mcap"
     recorder = Recorder(path)
-    recorder.offer("truth", (1, math.nan, 60.0), 1.0)        # the JSON has no NaN: not encodable
-    recorder.offer("truth", (2, 20.0, 60.0), 1.1)
+    offer(recorder, TruthSample(1, math.nan, 60.0), 1.0)     # the JSON has no NaN: not encodable
+    offer(recorder, TruthSample(2, 20.0, 60.0), 1.1)
     assert recorder.stop() is None and recorder.dropped == 1
     kept = [json.loads(m.data) for ch, m, _ in messages(path) if ch.topic in (topics.SIM_TRUTH, topics.RECORDER_EVENTS)]
     assert kept == [{"seq": 2, "axis_deg": 20.0, "rate_dps": 60.0}, {"event": "dropped", "dropped": 1}]
+
+
+# --- a recording of the first release ---------------------------------------------------------------
+
+# The first release's schemas, as its recorder registered them (status and camera cells had no camera).
+FIRST_RELEASE_SCHEMAS = {
+    "vs.SerialCells": '{"type": "object", "title": "vs.SerialCells", "properties": {"seq": {"type": "integer"}, '
+                      '"t_us": {"type": "integer"}, "camera": {"type": "integer"}, "flags": {"type": "integer"}, '
+                      '"dendrites": {"type": "array", "items": {"type": "number"}, "minItems": 13, "maxItems": 13}, '
+                      '"axon": {"type": "array", "items": {"type": "number"}, "minItems": 10, "maxItems": 10}, '
+                      '"axis_deg": {"type": ["number", "null"]}, "rate_dps": {"type": ["number", "null"]}}, '
+                      '"required": ["seq", "t_us", "camera", "flags", "dendrites", "axon", "axis_deg", "rate_dps"]}',
+    "vs.SerialStatus": '{"type": "object", "title": "vs.SerialStatus", "properties": {"seq": {"type": "number"}, '
+                       '"t_us": {"type": "number"}, "gain": {"type": "number"}, "exposure_us": {"type": "number"}, '
+                       '"mean_pixel": {"type": "number"}, "can_errors": {"type": "number"}, "uptime_s": '
+                       '{"type": "number"}}, "required": ["seq", "t_us", "gain", "exposure_us", "mean_pixel", '
+                       '"can_errors", "uptime_s"]}',
+    "vs.CameraCells": '{"type": "object", "title": "vs.CameraCells", "properties": {"frame_id": {"type": "integer"}, '
+                      '"seq": {"type": "integer"}, "t_us": {"type": "integer"}, "dendrites": {"type": "array", '
+                      '"items": {"type": "number"}, "minItems": 13, "maxItems": 13}, "axon": {"type": "array", '
+                      '"items": {"type": "number"}, "minItems": 10, "maxItems": 10}, "axis_deg": {"type": '
+                      '["number", "null"]}, "rate_dps": {"type": ["number", "null"]}}, "required": ["frame_id", "seq", '
+                      '"t_us", "dendrites", "axon", "axis_deg", "rate_dps"]}',
+    "foxglove.RawImage": '{"type": "object", "title": "foxglove.RawImage", "properties": {"timestamp": {"type": '
+                         '"object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}, '
+                         '"frame_id": {"type": "string"}, "width": {"type": "integer"}, "height": {"type": "integer"}, '
+                         '"encoding": {"type": "string"}, "step": {"type": "integer"}, "data": {"type": "string", '
+                         '"contentEncoding": "base64"}}, "required": ["timestamp", "frame_id", "width", "height", '
+                         '"encoding", "step", "data"]}',
+    "vs.SimTruth": '{"type": "object", "title": "vs.SimTruth", "properties": {"seq": {"type": "integer"}, "axis_deg": '
+                   '{"type": "number"}, "rate_dps": {"type": "number"}}, "required": ["axis_deg", "rate_dps"]}',
+    "vs.LinkStats": '{"type": "object", "title": "vs.LinkStats", "properties": {"links": {"type": "object"}}, '
+                    '"required": ["links"]}',
+}
+FIRST_RELEASE_FLOW_LAYOUT = ("stride u8, 3 pad bytes, scale f32, h u16, w u16, then i16[2][h][w] little-endian "
+                             "(component 0 rightward, 1 downward), value = raw * scale; sample (i, j) is pixel "
+                             "(i*stride, j*stride)  (SPEC 4.2 section id 4)")
+V1_LOST = range(100, 105)                   # the serial seqs missing from the first-release file
+V1_FRAMES, V1_SIZE, V1_STRIDE = 12, 32, 4
+V1_WALL_NS = 1_700_000_000_000_000_000
+
+
+def _v1_list(values) -> str:
+    return "[" + ",".join(repr(float(v)) for v in values) + "]"
+
+
+def write_first_release(path):
+    """A recording as the first release's recorder wrote it, byte for byte: camera 0's topics named
+    /camera/image, /camera/flow and /camera/cells, status and camera cells without a camera field,
+    images with frame_id "fisheye", no /serial/estimate, the first release's schemas. 1 s of serial
+    cells at 350 Hz (seq k at k/350 s, but V1_LOST) with truth, one status at 0.5 s, 12 frames/s (frame
+    f at f/12 + 1 ms: every pixel 10 f, flow (f + 1) / 2 everywhere), one /link/stats.
+
+    This layout is written here literally, not with `groundstation.topics`, on purpose: it is the
+    one file a test writes by hand because no code of this release writes it any more, and old
+    files must keep opening. Do not rewrite it with the current encoders."""
+    dendrites, axon = _v1_list([0.5] * 13), _v1_list([-0.25] * 10)
+    events = []                             # (t, topic, data, publish_ns, sequence)
+    for k in range(350):
+        if k in V1_LOST:
+            continue
+        t = k / 350
+        t_us = round(t * 1e6)
+        events.append((t, "/serial/cells", f'{{"seq":{k},"t_us":{t_us},"camera":0,"flags":3,"dendrites":{dendrites},'
+                       f'"axon":{axon},"axis_deg":{-30.0 + 10 * t!r},"rate_dps":60.0}}'.encode(), t_us * 1000, k))
+        events.append((t, "/sim/truth", f'{{"seq":{k},"axis_deg":{-29.0 + 10 * t!r},"rate_dps":60.0}}'.encode(), 0, k))
+    events.append((0.5, "/serial/status", b'{"seq":175,"t_us":500000,"gain":1.5,"exposure_us":2000,"mean_pixel":128,'
+                                          b'"can_errors":0,"uptime_s":3}', 500_000_000, 175))
+    for f in range(V1_FRAMES):
+        t = f / 12 + 0.001
+        t_us = round(t * 1e6)
+        pixels = base64.b64encode(bytes([10 * f]) * V1_SIZE * V1_SIZE).decode()
+        n = V1_SIZE // V1_STRIDE
+        flow = struct.pack("<B3xfHH", V1_STRIDE, 0.5, n, n) + np.full((2, n, n), f + 1, "<i2").tobytes()
+        events.append((t, "/camera/image", f'{{"timestamp":{{"sec":0,"nsec":{t_us * 1000}}},"frame_id":"fisheye",'
+                       f'"width":{V1_SIZE},"height":{V1_SIZE},"encoding":"mono8","step":{V1_SIZE},'
+                       f'"data":"{pixels}"}}'.encode(), t_us * 1000, f))
+        events.append((t, "/camera/flow", flow, t_us * 1000, f))
+        events.append((t, "/camera/cells", f'{{"frame_id":{f},"seq":{round(t * 350)},"t_us":{t_us},'
+                       f'"dendrites":{dendrites},"axon":{axon},"axis_deg":{5.0 * f!r},"rate_dps":null}}'.encode(),
+                       t_us * 1000, f))
+    events.append((0.9, "/link/stats", b'{"links":{},"recorder_dropped":0}', 0, 0))
+    events.sort(key=lambda e: e[0])                                 # stable: a frame's three stay together
+    schema_of = {"/serial/cells": "vs.SerialCells", "/sim/truth": "vs.SimTruth", "/serial/status": "vs.SerialStatus",
+                 "/camera/image": "foxglove.RawImage", "/camera/cells": "vs.CameraCells", "/link/stats": "vs.LinkStats"}
+    with open(path, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(profile="", library="vs-groundstation")
+        w.add_metadata("session", {"start_time_utc": "2025-01-01T00:00:00Z", "host": "first-release", "python": "3.11",
+                                   "settings": '{"source": "simulated: scene B"}', "versions": "{}"})
+        schemas, channels = {}, {}
+        for t, topic, data, publish, sequence in events:
+            if topic not in channels:
+                name = schema_of.get(topic)
+                if name is not None and name not in schemas:
+                    schemas[name] = w.register_schema(name, "jsonschema", FIRST_RELEASE_SCHEMAS[name].encode())
+                if topic == "/camera/flow":
+                    channels[topic] = w.register_channel(topic, "vscd.flow", 0, {"layout": FIRST_RELEASE_FLOW_LAYOUT})
+                else:
+                    channels[topic] = w.register_channel(topic, "json", schemas[name])
+            w.add_message(channels[topic], log_time=V1_WALL_NS + round(t * 1e9), data=data, publish_time=publish,
+                          sequence=sequence)
+        w.finish()
+    return path
+
+
+@pytest.fixture(scope="module")
+def first_release(tmp_path_factory):
+    return write_first_release(tmp_path_factory.mktemp("v1") / "first-release.mcap")
+
+
+V1_SEQS = [k for k in range(350) if k not in V1_LOST]
+
+
+def test_info_reports_a_first_release_recordings_names_as_what_they_are(first_release, capsys):
+    out = io.StringIO()
+    assert info(str(first_release), True, out) == 0
+    summary = json.loads(out.getvalue())
+    assert summary["legacy_topics"] == ["/camera/cells", "/camera/flow", "/camera/image"] and summary["cameras"] == [0]
+    channels = summary["channels"]
+    assert set(channels) == {"/camera/cells", "/camera/flow", "/camera/image", "/serial/cells", "/serial/status",
+                             "/sim/truth", "/link/stats"}                       # the file's names
+    for part in ("image", "flow", "cells"):
+        assert channels[f"/camera/{part}"]["legacy_name_of"] == f"/camera/0/{part}"
+        assert channels[f"/camera/{part}"]["camera"] == 0 and channels[f"/camera/{part}"]["messages"] == V1_FRAMES
+    assert "legacy_name_of" not in channels["/serial/cells"]
+    assert channels["/serial/cells"]["by_camera"] == {"0": {"messages": 345, "rate_hz": 345 / (round(349e9 / 350) / 1e9)}}
+    assert channels["/serial/status"]["by_camera"] == {"0": {"messages": 1, "rate_hz": 0.0}}    # no camera field: 0
+    assert summary["sequence_gaps"] == {"serial_seq": 5, "serial_seq_by_camera": {"0": 5}, "estimate_seq": None,
+                                        "camera_frame_id": 0}
+    out = io.StringIO()
+    assert info(str(first_release), False, out) == 0
+    lines = out.getvalue().splitlines()
+    assert lines[2] == "  sequence gaps: serial camera 0 5, camera frames 0; dropped by the recorder: 0"  # no estimate
+    assert "  /camera/image            12 messages     13.1 Hz  foxglove.RawImage  (first-release name of " \
+           "/camera/0/image)" in lines
+    assert "  /camera/flow             12 messages     13.1 Hz  (first-release name of /camera/0/flow)" in lines
+
+
+def test_a_first_release_recording_replays_as_camera_0(first_release):
+    from groundstation.recording.replay import Recording, ReplaySource
+    recording = Recording.load(first_release)
+    assert recording.legacy_topics == ["/camera/cells", "/camera/flow", "/camera/image"]
+    assert recording.cameras == [0] and not recording.has_estimate
+    assert recording.counts[IMAGE0] == recording.counts[FLOW0] == recording.counts[CELLS0] == V1_FRAMES
+    assert "/camera/image" not in recording.counts                      # under this release's names
+
+    wall = [100.0]
+    hub = DataHub()
+    seen = []
+    hub.add_sink(lambda topic, message, t_rx: seen.append((topic, message)))
+    source = ReplaySource(hub, recording, wall_clock=lambda: wall[0])
+    try:
+        source.play()
+        wall[0] += 100.0
+        wait_for(lambda: source.at_end, what="the end of the first-release recording")
+        assert {topic for topic, _ in seen} == {topics.SERIAL_CELLS, topics.SERIAL_STATUS, topics.SIM_TRUTH, IMAGE0}
+        assert [m.seq for topic, m in seen if topic == topics.SERIAL_CELLS] == V1_SEQS
+        assert hub.history(topics.SERIAL_CELLS, math.inf, key=0)["seq"].tolist() == V1_SEQS
+        assert [m.seq for topic, m in seen if topic == topics.SIM_TRUTH] == V1_SEQS
+        frames = [m for topic, m in seen if topic == IMAGE0]
+        assert [f.frame_id for f in frames] == list(range(V1_FRAMES))
+        for f in frames:
+            assert f.meta.camera == 0 and np.all(f.image.pixels == 10 * f.frame_id) and f.image.width == V1_SIZE
+            assert np.all(f.flow.values == (f.frame_id + 1) / 2) and f.cells.axis_deg == 5.0 * f.frame_id
+        status = hub.newest(topics.SERIAL_STATUS)
+        assert (status.seq, status.camera, status.gain) == (175, 0, 1.5)
+        serial = hub.link_snapshots()[0]
+        assert serial.lost == 5 and serial.messages == 346
+        assert serial.bytes == 345 * 112 + 25                   # CELLS and STATUS version 1 on the wire
+        source.seek(0.5)
+        assert hub.history(topics.SERIAL_CELLS, key=0)["seq"][-1] == 175 and hub.take(IMAGE0).frame.frame_id == 6
+        assert hub.newest(topics.SERIAL_STATUS).seq == 175
+    finally:
+        source.stop()
+
+
+def test_a_first_release_recording_exports_as_camera_0(first_release, tmp_path):
+    import h5py
+    out = export(first_release, "csv", tmp_path / "v1.csv")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v1.camera0.csv", "v1.csv"]        # no estimates
+    with open(out) as fh:
+        assert [int(row.split(",")[2]) for row in fh.read().splitlines()[1:]] == V1_SEQS
+    with open(tmp_path / "v1.camera0.csv") as fh:
+        assert [int(row.split(",")[2]) for row in fh.read().splitlines()[1:]] == list(range(V1_FRAMES))
+    with np.load(export(first_release, "npz", tmp_path / "v1.npz")) as z:
+        assert z["camera_0_image_pixels"].shape == (V1_FRAMES, V1_SIZE, V1_SIZE)
+        assert z["camera_0_image_pixels"][:, 0, 0].tolist() == [10 * f for f in range(V1_FRAMES)]
+        assert z["camera_0_flow_values"][:, 0, 0, 0].tolist() == [(f + 1) / 2 for f in range(V1_FRAMES)]
+        assert z["camera_0_cells_axis_deg"].tolist() == [5.0 * f for f in range(V1_FRAMES)]
+        assert z["serial_status_camera"].tolist() == [0] and z["serial_cells_seq"].tolist() == V1_SEQS
+        assert not [k for k in z.files if k.startswith(("camera_image", "camera_flow", "camera_cells"))]
+    with h5py.File(export(first_release, "hdf5", tmp_path / "v1.h5"), "r") as f:
+        assert f["/camera/0/image/pixels"].shape == (V1_FRAMES, V1_SIZE, V1_SIZE) and "image" not in f["/camera"]
+    cap = cv2_capture(export(first_release, "mp4", tmp_path / "v1.mp4"))
+    assert int(cap.get(7)) == V1_FRAMES                     # cv2.CAP_PROP_FRAME_COUNT
+    cap.release()
+
+
+def cv2_capture(path):
+    import cv2
+    cap = cv2.VideoCapture(str(path))
+    assert cap.isOpened()
+    return cap
+
+
+def test_recover_keeps_a_first_release_recordings_names(first_release, tmp_path, capsys):
+    out = tmp_path / "v1-recovered.mcap"
+    assert recover(str(first_release), str(out)) == 0
+    assert {ch.topic for ch, _, _ in messages(out)} == {ch.topic for ch, _, _ in messages(first_release)} == \
+        {"/camera/cells", "/camera/flow", "/camera/image", "/serial/cells", "/serial/status", "/sim/truth", "/link/stats"}
+
+
+# --- the issue's "done when" ----------------------------------------------------------------------
+
+DONE_WHEN_S = 8
+MIN_RECORDS_PER_S = 330                 # of each camera, in /serial/cells
+MIN_IMAGES_PER_S = 20                   # of each camera
+MIN_ESTIMATES_PER_S = 330
+MAX_MEDIAN_AXIS_ERROR_DEG = 3.0
+SETTLE_S = 0.5                          # after each step of the simulated motion (and after the start)
+
+
+def test_done_when_two_simulated_cameras_are_recorded_and_the_file_checks_out_with_mcap_alone(tmp_path):
+    """`groundstation record --simulate --cameras 2 -o F --duration 8`, then F read with the mcap
+    package and json only, no project code (the topics by their names in the file): over the
+    recording's span (first to last log_time) at least 330 records/s of each camera in
+    /serial/cells, 20 images/s of each camera, 330 /serial/estimate/s, and the fused axis of the
+    valid estimates within a few degrees of /sim/truth of the same seq (median absolute difference;
+    the default motion steps the axis through -45, -15, 15, 45 deg every 3 s at 60 deg/s: the first
+    0.5 s after each step, as seen in the truth, and after the start are left out)."""
+    path = tmp_path / "two-cameras.mcap"
+    own_cpu = time.process_time()           # what this test process burns meanwhile (its leftover threads)
+    wall = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "record", "--simulate", "--cameras", "2",
+                           "-o", str(path), "--duration", str(DONE_WHEN_S)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=180)
+    pytest_load = round((time.process_time() - own_cpu) / (time.monotonic() - wall), 2)
+    assert proc.returncode == 0, proc.stderr
+
+    records = {}                        # camera -> count
+    images = {}                         # topic -> count
+    estimates = {}                      # seq -> axis_deg of the valid ones
+    n_estimates = 0
+    truth = {}                          # seq -> axis_deg
+    first = last = None
+    with open(path, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages():
+            first = message.log_time if first is None else min(first, message.log_time)
+            last = message.log_time if last is None else max(last, message.log_time)
+            if channel.topic == "/serial/cells":
+                camera = json.loads(message.data)["camera"]
+                records[camera] = records.get(camera, 0) + 1
+            elif channel.topic in ("/camera/0/image", "/camera/1/image"):
+                images[channel.topic] = images.get(channel.topic, 0) + 1
+            elif channel.topic == "/serial/estimate":
+                d = json.loads(message.data)
+                n_estimates += 1
+                if d["flags"] & 1 and d["axis_deg"] is not None:
+                    estimates[d["seq"]] = d["axis_deg"]
+            elif channel.topic == "/sim/truth":
+                d = json.loads(message.data)
+                truth[d["seq"]] = d["axis_deg"]
+    span_s = (last - first) / 1e9
+    rates = {"span_s": round(span_s, 3),
+             **{f"camera {c} records/s": round(records.get(c, 0) / span_s, 1) for c in (0, 1)},
+             **{f"{t} images/s": round(images.get(t, 0) / span_s, 1) for t in ("/camera/0/image", "/camera/1/image")},
+             "estimates/s": round(n_estimates / span_s, 1)}
+
+    # the truth's steps, by seq (350 frames/s of sensor time): leave out SETTLE_S after each, and after the start
+    seqs = sorted(truth)
+    settle = round(SETTLE_S * 350)
+    steps = [seqs[0]] + [b for a, b in zip(seqs, seqs[1:]) if abs(truth[b] - truth[a]) > 5.0]
+    settled = [s for s in estimates if s in truth and not any(0 <= s - step < settle for step in steps)]
+    errors = sorted(abs((estimates[s] - truth[s] + 90.0) % 180.0 - 90.0) for s in settled)   # axes are lines
+    median = errors[len(errors) // 2] if errors else math.inf
+    rates["axis: settled estimates"], rates["axis: median error deg"] = len(errors), round(median, 2)
+    rates["truth steps"] = len(steps) - 1
+    rates["pytest process CPU meanwhile"], rates["load average"] = pytest_load, os.getloadavg()
+
+    said = json.dumps(rates)                # whole in the failure message (a dict repr is cut short)
+    assert all(records.get(c, 0) / span_s >= MIN_RECORDS_PER_S for c in (0, 1)), said
+    assert all(images.get(t, 0) / span_s >= MIN_IMAGES_PER_S for t in ("/camera/0/image", "/camera/1/image")), said
+    assert n_estimates / span_s >= MIN_ESTIMATES_PER_S, said
+    assert len(steps) - 1 >= 1 and len(errors) > 1000, said      # the motion did step; enough estimates to judge
+    assert median < MAX_MEDIAN_AXIS_ERROR_DEG, said

@@ -3,8 +3,10 @@ pause, step and seek do what a user expects of a player, the hub's 10 s history 
 position, a truncated file still plays, and the timeline bar drives it all.
 
 The recordings are written by the real `groundstation.recording.recorder.Recorder`, offered message objects
-at chosen receive times (as the link workers would), so what replays is compared with what went
-in. Files are built by hand only where the recorder cannot write them (a message that does not
+at chosen receive times under their hub topics (as the hub hands them to its sinks), so what
+replays is compared with what went in. Two-camera recordings replay both cameras (each its own
+frames' topic and mailbox, its own rings of serial cells) and the fused estimates; a first-release
+recording replays as camera 0 (tests/test_recording.py, with the other commands on that file). Files are built by hand only where the recorder cannot write them (a message that does not
 decode). Timing: where a test needs the replay to be at a given position it drives the replay's
 injectable wall clock (`FakeWall`); real-time tests bound only what a slow machine cannot break."""
 
@@ -22,14 +24,16 @@ from groundstation import topics
 from groundstation.streams.hub import HISTORY_S, DataHub
 from groundstation.recording.recorder import Recorder
 from groundstation.recording.replay import SPEED_MAX, SPEED_MIN, Recording, ReplaySource
+from groundstation.topics import TruthSample
 from support import wait_for
 from transports import icd
-from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
+from transports.codecs import Cells, CellsRecord, EstimateRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
 
 RATE_HZ = 350
 FPS = 12
 IMAGE_SIZE = 48
 FLOW_SHAPE = (2, 12, 12)
+IMAGE = [topics.camera_topic(c, "image") for c in (0, 1)]
 
 
 def axis_at(t: float) -> float:
@@ -42,16 +46,17 @@ def rate_at(t: float) -> float:
 
 
 def record(path, offers, chunk_size=None, session=None, link_stats=False):
-    """Offer `offers` [(t_rx, link, message)] to the real Recorder in that order; returns the path.
-    With `link_stats`, the recorder has a hub and runs until it wrote its 1 Hz /link/stats once."""
+    """Offer `offers` [(t_rx, message)] to the real Recorder in that order, each under its hub topic
+    (as the hub's sink gets it); returns the path. With `link_stats`, the recorder has a hub and
+    runs until it wrote its 1 Hz /link/stats once."""
     with pytest.MonkeyPatch.context() as mp:
         if chunk_size is not None:          # chunks closed by size too, so a cut file holds some whole ones
             mp.setattr(recorder_module, "CHUNK_SIZE", chunk_size)
         recorder = Recorder(path, DataHub() if link_stats else None, session=session)
-    for t_rx, link, message in offers:
-        recorder.offer(link, message, t_rx)
+    for t_rx, message in offers:
+        recorder.offer(topics.topic_of(message), message, t_rx)
     if link_stats:                          # the messages offered (a frame is one per section but META) ...
-        n = sum(len(m.sections()) - (m.meta is not None) if isinstance(m, Frame) else 1 for _, _, m in offers)
+        n = sum(len(topics.to_record(m)) for _, m in offers)
         wait_for(lambda: recorder.written > n, what="the recorder's /link/stats")        # ... and one more
     assert recorder.stop() is None and recorder.dropped == 0
     return path
@@ -61,18 +66,18 @@ def write_recording(path, seconds: float = 3.0, chunk_size: int = 64 * 1024, flo
     """`seconds` of 350 Hz serial cells (seq k received at t = k/350 s, the axis a function of t), 12
     frames/s of raw image + flow + camera cells (frame f at t = f/12 + 1 ms, every pixel = f), truth
     with every record, 1 Hz status: offered to the recorder in receive-time order."""
-    events = []                                     # (t, order among equal t, link, message)
+    events = []                                     # (t, order among equal t, message)
     n = round(seconds * RATE_HZ)
     for k in range(n):
         t = k / RATE_HZ
         rec = CellsRecord(k, round(t * 1e6), 0, icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID,
                           tuple(float(np.sin(k / 50 + i)) for i in range(icd.N_DENDRITES)),
                           tuple(float(np.cos(k / 50 + i)) for i in range(icd.N_AXON)), axis_at(t), rate_at(t))
-        events.append((t, 0, "serial", rec))
-        events.append((t, 1, "truth", (k, axis_at(t) + 1.0, rate_at(t))))
+        events.append((t, 0, rec))
+        events.append((t, 1, TruthSample(k, axis_at(t) + 1.0, rate_at(t))))
     for s in range(int(seconds)):
         t = s + 0.5
-        events.append((t, 2, "serial", StatusRecord(s, round(t * 1e6), 1.5 + s, 800, 120 + s, 0, s)))
+        events.append((t, 2, StatusRecord(s, round(t * 1e6), 1.5 + s, 800, 120 + s, 0, s)))
     for f in range(int(seconds * FPS)):
         t = f / FPS + 0.001
         t_us = round(t * 1e6)
@@ -80,9 +85,9 @@ def write_recording(path, seconds: float = 3.0, chunk_size: int = 64 * 1024, flo
         flow = Flow.from_values(np.full(FLOW_SHAPE, 0.1 * (f + 1), np.float32), flow_stride)
         frame = Frame(f, Meta(f, t_us, 1.0, 900.0, IMAGE_SIZE, IMAGE_SIZE, 0), ImageRaw(IMAGE_SIZE, IMAGE_SIZE, pixels),
                       flow, Cells(tuple([0.5] * icd.N_DENDRITES), tuple([0.25] * icd.N_AXON), axis_at(t), rate_at(t)))
-        events.append((t, 3, "udp", frame))
+        events.append((t, 3, frame))
     events.sort(key=lambda e: (e[0], e[1]))
-    return record(path, [(t, link, message) for t, _, link, message in events], chunk_size, {"test": "replay"})
+    return record(path, [(t, message) for t, _, message in events], chunk_size, {"test": "replay"})
 
 
 @pytest.fixture(scope="module")
@@ -119,14 +124,23 @@ class FakeWall:
 
 
 def delivered(hub) -> list:
-    """What the hub passed on, in order, as the recorder sees it: (link, message, t_rx)."""
+    """What the hub passed on, in order, as its sinks (the recorder) see it: (topic, message, t_rx)."""
     seen = []
-    hub.recorders.append(lambda link, message, t_rx: seen.append((link, message, t_rx)))
+    hub.add_sink(lambda topic, message, t_rx: seen.append((topic, message, t_rx)))
     return seen
 
 
-def seqs(hub) -> list[int]:
-    return hub.cells.last()["seq"].tolist()
+def seqs(hub, camera: int = 0) -> list[int]:
+    """The seq of every serial record of `camera` the hub holds."""
+    return hub.history(topics.SERIAL_CELLS, math.inf, key=camera)["seq"].tolist()
+
+
+def n_cells(hub) -> int:
+    return hub.count(topics.SERIAL_CELLS)
+
+
+def cells_history(hub, seconds=HISTORY_S, camera=0):
+    return hub.history(topics.SERIAL_CELLS, seconds, key=camera)
 
 
 # --- loading --------------------------------------------------------------------------------
@@ -138,9 +152,10 @@ def test_load_reports_duration_counts_and_completeness(recording, recording_path
         log_times = [m.log_time for _, _, m in make_reader(fh).iter_messages()]
     assert recording.start_ns == min(log_times) and recording.end_ns == max(log_times)
     assert recording.counts[topics.SERIAL_CELLS] == 1050 and recording.counts[topics.SIM_TRUTH] == 1050
-    assert recording.counts[topics.CAMERA_IMAGE] == recording.counts[topics.CAMERA_FLOW] == 36
-    assert recording.counts[topics.CAMERA_CELLS] == 36 and recording.counts[topics.SERIAL_STATUS] == 3
+    assert recording.counts["/camera/0/image"] == recording.counts["/camera/0/flow"] == 36
+    assert recording.counts["/camera/0/cells"] == 36 and recording.counts[topics.SERIAL_STATUS] == 3
     assert len(recording.frames) == 36 and json.loads(recording.metadata["session"]["settings"]) == {"test": "replay"}
+    assert recording.cameras == [0] and recording.legacy_topics == [] and not recording.has_estimate
     times = [m.log_time for m in recording.messages]
     assert times == sorted(times)
 
@@ -197,16 +212,20 @@ def test_playing_at_10x_delivers_every_record_in_order_with_the_recorded_timing(
     # machine can make it slower by any amount, so no upper bound here (the exact mapping of wall
     # time to position is the FakeWall test below)
     assert elapsed >= 1049 / RATE_HZ / 10
-    cells = [m for link, m, _ in seen if isinstance(m, CellsRecord)]
-    assert [c.seq for c in cells] == list(range(1050))
+    cells = [m for topic, m, _ in seen if topic == topics.SERIAL_CELLS]
+    assert [c.seq for c in cells] == list(range(1050)) and all(isinstance(c, CellsRecord) for c in cells)
     assert [c.axis_deg for c in cells] == pytest.approx([axis_at(k / RATE_HZ) for k in range(1050)])
-    rows = hub.history()                            # "now" is the end of the recording: all within 10 s
+    rows = cells_history(hub)                       # "now" is the end of the recording: all within 10 s
     assert rows["seq"].tolist() == list(range(1050))
     assert np.diff(rows["t_rx"]) == pytest.approx(1 / RATE_HZ, abs=1e-6)   # receive times as recorded
     assert hub.clock() == pytest.approx(rows["t_rx"][-1])
-    truth = hub.truth_history()
+    truth = hub.history(topics.SIM_TRUTH)
     assert truth.size == 1050 and truth["axis"][-1] == pytest.approx(axis_at(1049 / RATE_HZ) + 1.0)
-    assert isinstance(hub.status, StatusRecord) and hub.status.seq == 2
+    assert truth["seq"].tolist() == list(range(1050))
+    assert all(isinstance(m, TruthSample) for topic, m, _ in seen if topic == topics.SIM_TRUTH)
+    status = hub.newest(topics.SERIAL_STATUS)
+    assert isinstance(status, StatusRecord) and status.seq == 2 and status.camera == 0
+    assert {topic for topic, _, _ in seen} == {topics.SERIAL_CELLS, topics.SIM_TRUTH, topics.SERIAL_STATUS, IMAGE[0]}
 
 
 def test_at_1x_half_a_second_delivers_about_175_records(replay):
@@ -219,7 +238,7 @@ def test_at_1x_half_a_second_delivers_about_175_records(replay):
     # the position followed the wall clock (at least the 0.5 s slept, at most the time that passed)
     assert 0.5 <= source.position_s <= elapsed
     # and every record up to it arrived: t = 0, 1/350, ... <= position (~175 records)
-    assert hub.cells.count == 1 + math.floor(source.position_s * RATE_HZ + 1e-9)
+    assert n_cells(hub) == 1 + math.floor(source.position_s * RATE_HZ + 1e-9)
 
 
 def test_the_replay_clock_advances_with_wall_time_times_speed(replay):
@@ -229,21 +248,21 @@ def test_the_replay_clock_advances_with_wall_time_times_speed(replay):
     assert seqs(hub) == [0]                          # paused at 0, the first instant delivered
     source.play()
     wall.t += 0.5
-    wait_for(lambda: hub.cells.count >= 176, what="the worker to play 0.5 s")     # the worker thread delivers
+    wait_for(lambda: n_cells(hub) >= 176, what="the worker to play 0.5 s")     # the worker thread delivers
     assert source.position_s == pytest.approx(0.5)
     source.pause()                                   # the position stays at 0.5 s: nothing beyond it
     assert seqs(hub) == list(range(176))             # t = 0 .. 0.5 s inclusive
     source.speed = 2.0
     source.play()
     wall.t += 0.25                                   # 0.5 s more of the recording
-    wait_for(lambda: hub.cells.count >= 351, what="the worker to play 0.5 s at 2x")
+    wait_for(lambda: n_cells(hub) >= 351, what="the worker to play 0.5 s at 2x")
     source.pause()
-    assert hub.cells.count == 351 and source.position_s == pytest.approx(1.0)
+    assert n_cells(hub) == 351 and source.position_s == pytest.approx(1.0)
     wall.t += 0.5                                    # paused: the position stays
     source.speed = 10.0
     source.play()
     wall.t += 0.125                                  # 1.25 s of recording in 0.125 s of the wall clock
-    wait_for(lambda: hub.cells.count >= 788, what="the worker to play 1.25 s at 10x")
+    wait_for(lambda: n_cells(hub) >= 788, what="the worker to play 1.25 s at 10x")
     assert source.position_s == 2.25
     source.pause()
     assert seqs(hub) == list(range(788))             # t <= 2.25 s
@@ -261,15 +280,15 @@ def test_pause_stops_delivery_and_the_clock(replay):
     source.play()
     wall.t += 0.25
     source.pause()                                   # delivers everything up to the position, at once
-    n, position, now = hub.cells.count, source.position_s, hub.clock()
+    n, position, now = n_cells(hub), source.position_s, hub.clock()
     assert not source.playing and position == 0.25 and n == 1 + 87
     assert seqs(hub) == list(range(n))               # everything up to the position
     wall.t += 5.0                                    # time passes while paused: nothing moves
     time.sleep(0.05)                                 # (and the worker, were it running, would have had a turn)
-    assert hub.cells.count == n and source.position_s == position and hub.clock() == now
+    assert n_cells(hub) == n and source.position_s == position and hub.clock() == now
     source.play()
     wall.t += 0.125
-    wait_for(lambda: hub.cells.count >= n + 44, what="the worker to resume")
+    wait_for(lambda: n_cells(hub) >= n + 44, what="the worker to resume")
     source.pause()
     assert source.position_s == 0.375 and seqs(hub) == list(range(n + 44))   # no gap, no repeat
 
@@ -296,7 +315,7 @@ def test_step_moves_exactly_one_record(replay):
     assert seqs(hub) == list(range(7))
     source.step(-1)
     assert seqs(hub) == list(range(6)) and source.position_s == pytest.approx(5 / RATE_HZ)
-    assert hub.history()["seq"].tolist() == list(range(6))
+    assert cells_history(hub)["seq"].tolist() == list(range(6))
     source.step(-100)                                 # clamped at the first record
     assert seqs(hub) == [0] and source.position_s == 0.0
     source.step(-1)
@@ -318,19 +337,22 @@ def test_seek_puts_the_newest_record_at_the_position_and_rebuilds_the_history(re
     hub, source = replay()
     source.start()
     source.seek(2.0)
-    rows = hub.history()
+    rows = cells_history(hub)
     assert rows["seq"][-1] == 700 and source.position_s == pytest.approx(2.0)
     assert rows["seq"].tolist() == list(range(701))           # everything in the 10 s before 2 s
     assert hub.clock() == pytest.approx(rows["t_rx"][-1])
-    last_second = hub.history(1.0)["seq"]
+    last_second = cells_history(hub, 1.0)["seq"]
     assert abs(last_second[0] - 350) <= 1 and last_second[-1] == 700      # [1, 2] s
-    assert hub.last_record.seq == 700 and hub.status.seq == 1              # the status of t = 1.5 s
-    assert hub.truth_history()["axis"][-1] == pytest.approx(axis_at(2.0) + 1.0)
+    assert hub.newest(topics.SERIAL_CELLS, 0).seq == 700
+    assert hub.newest(topics.SERIAL_STATUS).seq == 1                       # the status of t = 1.5 s
+    assert hub.history(topics.SIM_TRUTH)["axis"][-1] == pytest.approx(axis_at(2.0) + 1.0)
 
     source.seek(2.9)
     source.seek(1.0)                                          # back: nothing newer stays behind
-    rows = hub.history()
-    assert rows["seq"].tolist() == list(range(351)) and hub.status.seq == 0
+    rows = cells_history(hub)
+    assert rows["seq"].tolist() == list(range(351)) and hub.newest(topics.SERIAL_STATUS).seq == 0
+    source.seek(0.25)                                         # before the first status: none
+    assert hub.newest(topics.SERIAL_STATUS) is None
     assert np.diff(rows["t_rx"]) == pytest.approx(1 / RATE_HZ, abs=1e-6)
     source.seek(-5)
     assert seqs(hub) == [0] and source.position_s == 0
@@ -356,14 +378,15 @@ def test_seek_in_a_long_recording_shows_the_ten_seconds_before(tmp_path):
     source = ReplaySource(hub, r)
     try:
         source.seek(11.0)
-        rows = hub.history()
+        rows = cells_history(hub)
         now = hub.clock()
         assert rows["seq"][-1] == 11 * RATE_HZ
         assert abs(rows["seq"][0] - RATE_HZ) <= 1                 # from t = 1 s
         assert now - rows["t_rx"][0] <= HISTORY_S and rows.size == pytest.approx(HISTORY_S * RATE_HZ, abs=2)
         assert np.all(np.diff(rows["seq"]) == 1)
+        assert hub.newest(topics.SERIAL_STATUS).seq == 10        # t = 10.5 s: in the window
         source.seek(10.5)
-        rows = hub.history()
+        rows = cells_history(hub)
         assert rows["seq"][-1] == round(10.5 * RATE_HZ) and abs(rows["seq"][0] - RATE_HZ // 2) <= 1
     finally:
         source.stop()
@@ -378,7 +401,7 @@ def test_playing_after_a_seek_continues_without_gaps_or_repeats(replay):
     wait_for(lambda: source.at_end, what="the end")
     assert [m.seq for _, m, _ in seen if isinstance(m, CellsRecord)] == list(range(701, 1050))
     assert seqs(hub) == list(range(1050))
-    frame_ids = [m.frame_id for _, m, _ in seen if isinstance(m, Frame)]
+    frame_ids = [m.frame_id for topic, m, _ in seen if topic == IMAGE[0]]
     assert frame_ids == list(range(24, 36))                   # frame 24 (t = 2.001 s) shown at the seek, once
 
 
@@ -389,9 +412,9 @@ def test_play_at_the_end_starts_again(replay):
     assert source.at_end
     source.play()
     assert source.playing and source.position_s == 0.0
-    wait_for(lambda: hub.cells.count == 1, what="the first instant")
+    wait_for(lambda: n_cells(hub) == 1, what="the first instant")
     wall.t += 0.125
-    wait_for(lambda: hub.cells.count >= 44, what="the worker to play 0.125 s")
+    wait_for(lambda: n_cells(hub) >= 44, what="the worker to play 0.125 s")
     source.pause()
     assert seqs(hub) == list(range(44))               # from the start, t = 0 .. 0.125 s
 
@@ -404,7 +427,7 @@ def test_frames_arrive_as_frame_objects_with_image_flow_and_cells(replay):
     source.speed = 10.0
     source.play()
     wait_for(lambda: source.at_end, what="the end")
-    frames = [(m, t) for link, m, t in seen if link == "udp"]
+    frames = [(m, t) for topic, m, t in seen if topic == IMAGE[0]]
     assert [f.frame_id for f, _ in frames] == list(range(36))
     for f, t_rx in frames:
         assert isinstance(f, Frame) and isinstance(f.image, ImageRaw) and isinstance(f.flow, Flow)
@@ -415,25 +438,25 @@ def test_frames_arrive_as_frame_objects_with_image_flow_and_cells(replay):
         assert f.cells.axon == (0.25,) * icd.N_AXON
         t = f.frame_id / FPS + 0.001
         assert f.cells.axis_deg == pytest.approx(axis_at(t)) and f.meta.t_us == round(t * 1e6)
-        assert (f.meta.width, f.meta.height) == (IMAGE_SIZE, IMAGE_SIZE)
+        assert (f.meta.width, f.meta.height, f.meta.camera) == (IMAGE_SIZE, IMAGE_SIZE, 0)
         assert t_rx - seen[0][2] == pytest.approx(t, abs=1e-6)     # stamped at its recorded receive time
-    assert hub.frames.take().frame.frame_id == 35
+    assert hub.take(IMAGE[0]).frame.frame_id == 35
 
 
 def test_seek_and_step_show_the_frame_nearest_in_time(replay):
     hub, source = replay()
     source.seek(1.0)
-    assert hub.frames.take().frame.frame_id == 12             # 1.001 s is nearer than 0.918 s
+    assert hub.take(IMAGE[0]).frame.frame_id == 12             # 1.001 s is nearer than 0.918 s
     source.seek(1.04)
-    assert hub.frames.take().frame.frame_id == 12
+    assert hub.take(IMAGE[0]).frame.frame_id == 12
     source.seek(1.05)                                         # 1.05 - 1.001 > 1.0843 - 1.05
-    assert hub.frames.take().frame.frame_id == 13
+    assert hub.take(IMAGE[0]).frame.frame_id == 13
     source.step(-1)
-    received = hub.frames.take()
+    received = hub.take(IMAGE[0])
     assert received.frame.frame_id == 13
     for _ in range(30):                                       # stepping through 1.08 s: frame 13 is not repeated
         source.step()
-        received = hub.frames.take()
+        received = hub.take(IMAGE[0])
         assert received is None or received.frame.frame_id == 14
 
 
@@ -444,7 +467,7 @@ def test_link_panel_shows_the_recorded_rates_on_pseudo_links(replay):
     source.speed = 5.0
     source.play()
     wall.t += 0.375                                           # 1.875 s of the recording
-    wait_for(lambda: hub.cells.count >= 657, what="the worker to play 1.875 s")
+    wait_for(lambda: n_cells(hub) >= 657, what="the worker to play 1.875 s")
     source.pause()
     snaps = {s.name: s for s in hub.link_snapshots()}
     assert set(snaps) == {"serial", "udp"}
@@ -463,13 +486,13 @@ def test_link_panel_shows_the_recorded_rates_on_pseudo_links(replay):
 
 
 def test_a_gap_in_the_recording_counts_as_lost(tmp_path):
-    offers = [(k / RATE_HZ, "serial", CellsRecord(k, k * 2857, 0, 3, (0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON,
-                                                   1.0, 2.0)) for k in list(range(50)) + list(range(60, 100))]
+    offers = [(k / RATE_HZ, CellsRecord(k, k * 2857, 0, 3, (0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON, 1.0, 2.0))
+              for k in list(range(50)) + list(range(60, 100))]
     source = ReplaySource(DataHub(), Recording.load(record(tmp_path / "gap.mcap", offers)))
     try:
         source.seek(1.0)
         serial = source.hub.link_snapshots()[0]
-        assert serial.lost == 10 and serial.counters.get("malformed", 0) == 0 and source.hub.cells.count == 90
+        assert serial.lost == 10 and serial.counters.get("malformed", 0) == 0 and n_cells(source.hub) == 90
     finally:
         source.stop()
 
@@ -491,7 +514,7 @@ def test_a_message_that_does_not_decode_counts_as_malformed(tmp_path):
     try:
         source.seek(1.0)
         serial = source.hub.link_snapshots()[0]
-        assert serial.counters["malformed"] == 1 and serial.lost == 0 and source.hub.cells.count == 3
+        assert serial.counters["malformed"] == 1 and serial.lost == 0 and n_cells(source.hub) == 3
     finally:
         source.stop()
 
@@ -607,29 +630,35 @@ def _same_fields(a, b, names) -> bool:
 
 
 def test_what_the_recorder_was_offered_replays_as_it_was_offered(tmp_path):
-    """Serial cells with and without estimates (NaN), status, truth, raw and JPEG frames with and
-    without flow and cells, offered to the real recorder at known receive times: the replay hands
-    the hub the same messages, in the same order, with the same spacing in time."""
+    """Serial cells of two cameras with and without estimates (NaN), fused estimates, both cameras'
+    status, truth, raw and JPEG frames of both cameras with and without flow and cells, offered to
+    the real recorder at known receive times: the replay hands the hub the same messages under the
+    same topics, in the same order, with the same spacing in time."""
     import cv2
     rng = np.random.default_rng(7)
     offers = []
     t = time.monotonic()                 # receive times near the recorder's own clock, as its /link/stats use it
     for k in range(70):
         t += float(rng.uniform(0.001, 0.004))
-        offers.append((t, "serial", CellsRecord(
+        offers.append((t, CellsRecord(
             k, 2857 * k, k % 2, 0 if k % 5 == 0 else 3, tuple(rng.normal(size=icd.N_DENDRITES).tolist()),
             tuple(rng.normal(size=icd.N_AXON).tolist()), math.nan if k % 5 == 0 else float(rng.uniform(-90, 90)),
             math.nan if k % 7 == 0 else float(rng.uniform(-300, 300)))))
+        if k % 2 == 1:
+            t += 0.0002
+            offers.append((t, EstimateRecord(k, 2857 * k, 0 if k % 9 == 0 else 3, 0b11 if k % 3 else 0b01, 2,
+                                             math.nan if k % 9 == 0 else round(float(rng.uniform(-89, 89)), 2),
+                                             math.nan if k % 9 == 0 else round(float(rng.uniform(-300, 300)), 1))))
         if k % 10 == 4:
             t += 0.0005
-            offers.append((t, "truth", (k, float(rng.uniform(-90, 90)), 60.0)))
+            offers.append((t, TruthSample(k, float(rng.uniform(-90, 90)), 60.0)))
         if k % 25 == 1:
             t += 0.0005
-            offers.append((t, "serial", StatusRecord(k, 2857 * k, 1.25, 800 + k, 100 + k, k, k // 10)))
+            offers.append((t, StatusRecord(k, 2857 * k, 1.25, 800 + k, 100 + k, k, k // 10, camera=k % 50 // 25)))
         if k % 10 == 9:
             f = k // 10
             t += 0.0005
-            meta = Meta(100 + f, 2857 * k + 7, 1.0, 900.0, 32, 24, 0)
+            meta = Meta(100 + f, 2857 * k + 7, 1.0, 900.0, 32, 24, f % 2)
             cells = None if f == 3 else Cells(tuple(rng.normal(size=icd.N_DENDRITES).tolist()),
                                               tuple(rng.normal(size=icd.N_AXON).tolist()),
                                               math.nan if f == 1 else -12.5 * f, math.nan if f == 2 else 7.0 * f)
@@ -640,7 +669,7 @@ def test_what_the_recorder_was_offered_replays_as_it_was_offered(tmp_path):
                 image = ImageRaw(32, 24, rng.integers(0, 256, (24, 32), dtype=np.uint8))
                 flow = None if f == 5 else Flow(4, 0.125, 6, 8, (rng.integers(-500, 500, (2, 6, 8)) * 0.125)
                                                 .astype(np.float32))
-            offers.append((t, "udp", Frame(f, meta, image, flow, cells)))
+            offers.append((t, Frame(f, meta, image, flow, cells)))
     recording = Recording.load(record(tmp_path / "offered.mcap", offers, link_stats=True))
     assert recording.counts[topics.LINK_STATS] >= 1           # in the file, not played
 
@@ -655,16 +684,20 @@ def test_what_the_recorder_was_offered_replays_as_it_was_offered(tmp_path):
     finally:
         source.stop()
 
-    assert [(link, type(m)) for link, m, _ in replayed] == [(link, type(m)) for _, link, m in offers]
-    for (_, got, _), (_, _, sent) in zip(replayed, offers):
+    assert [(topic, type(m)) for topic, m, _ in replayed] == [(topics.topic_of(m), type(m)) for _, m in offers]
+    assert {topic for topic, _, _ in replayed} == {topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE, topics.SERIAL_STATUS,
+                                                   topics.SIM_TRUTH, IMAGE[0], IMAGE[1]}
+    assert {m.camera for topic, m, _ in replayed if topic == topics.SERIAL_STATUS} == {0, 1}
+    for (_, got, _), (_, sent) in zip(replayed, offers):
         if isinstance(sent, CellsRecord):
             assert _same_fields(got, sent, CellsRecord.__slots__), (got, sent)
-        elif isinstance(sent, StatusRecord):
-            assert got == sent
-        elif isinstance(sent, tuple):                          # truth: (seq, axis_deg, rate_dps)
+        elif isinstance(sent, EstimateRecord):
+            assert _same_fields(got, sent, EstimateRecord.__slots__), (got, sent)
+        elif isinstance(sent, (StatusRecord, TruthSample)):
             assert got == sent
         else:
             assert got.frame_id == sent.frame_id and got.meta.t_us == sent.meta.t_us
+            assert got.meta.camera == sent.meta.camera
             if sent.cells is None:
                 assert got.cells is None
             else:
@@ -681,5 +714,179 @@ def test_what_the_recorder_was_offered_replays_as_it_was_offered(tmp_path):
                 assert np.array_equal(got.flow.values, sent.flow.values)
     assert sum(isinstance(m, Frame) and isinstance(m.image, ImageJpeg) for _, m, _ in replayed) == 1
     t_replayed = np.array([t_rx for _, _, t_rx in replayed])
-    t_offered = np.array([t_rx for t_rx, _, _ in offers])
+    t_offered = np.array([t_rx for t_rx, _ in offers])
     assert t_replayed - t_replayed[0] == pytest.approx(t_offered - t_offered[0], abs=2e-9)     # the receive timing
+
+
+def test_the_newest_status_stays_however_old_it_is(tmp_path):
+    """A status older than the 10 s window a seek rebuilds is still the newest one the hub shows."""
+    offers = [(k / 50, CellsRecord(k, k * 20_000, 0, 3, (0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON, 1.0, 2.0))
+              for k in range(600)]                                  # 12 s at 50 Hz
+    offers.insert(26, (0.505, StatusRecord(25, 500_000, 1.5, 800, 120, 0, 0, camera=1)))
+    source = ReplaySource(DataHub(), Recording.load(record(tmp_path / "one-status.mcap", offers)))
+    try:
+        source.seek(11.0)
+        assert n_cells(source.hub) == 501                           # [1, 11] s
+        assert source.hub.newest(topics.SERIAL_STATUS) == offers[26][1]
+        source.seek(0.5)
+        assert source.hub.newest(topics.SERIAL_STATUS) is None
+    finally:
+        source.stop()
+
+
+# --- two cameras --------------------------------------------------------------------------------
+
+LOST_CAMERA_1 = range(500, 505)         # camera 1's records the ARM never sent
+LOST_ESTIMATES = range(700, 703)
+
+
+def write_two_cameras(path, seconds: float = 3.0):
+    """Two cameras as the v2 ARM and the daemon send them: per sensor frame k (t = k/350 s) camera 0's
+    cells, camera 1's 20 us later and the fused estimate 20 us after that (but LOST_CAMERA_1 and
+    LOST_ESTIMATES), truth with every frame, each camera's status once a second (camera 0 at s + 0.5,
+    camera 1 at s + 0.6), 12 frames/s of each camera (camera 0's frame f at f/12 + 1 ms with every
+    pixel f, camera 1's 1 ms later with every pixel 100 + f; frame_id one counter for both, 2f and
+    2f + 1). Returns the offers [(t_rx, message)]."""
+    events = []
+    for k in range(round(seconds * RATE_HZ)):
+        t = k / RATE_HZ
+        for camera in (0, 1):
+            if camera == 1 and k in LOST_CAMERA_1:
+                continue
+            events.append((t + 20e-6 * camera, CellsRecord(
+                k, round(t * 1e6), camera, icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID, (0.5 * camera,) * icd.N_DENDRITES,
+                (0.25,) * icd.N_AXON, axis_at(t) + 0.5 * camera, rate_at(t) * (-1) ** camera)))
+        if k not in LOST_ESTIMATES:
+            events.append((t + 40e-6, EstimateRecord(k, round(t * 1e6), 3, 0b11, 2, round(axis_at(t) + 0.25, 2),
+                                                     round(rate_at(t), 1))))
+        events.append((t + 50e-6, TruthSample(k, axis_at(t), rate_at(t))))
+    for s in range(int(seconds)):
+        for camera in (0, 1):
+            t = s + 0.5 + 0.1 * camera
+            events.append((t, StatusRecord(s, round(t * 1e6), 1.0 + camera, 800, 120 + s, 0, s, camera=camera)))
+    for f in range(int(seconds * FPS)):
+        for camera in (0, 1):
+            t = f / FPS + 0.001 * (1 + camera)
+            pixels = np.full((IMAGE_SIZE, IMAGE_SIZE), 100 * camera + f, np.uint8)
+            flow = Flow.from_values(np.full(FLOW_SHAPE, 0.1 * (f + 1) * (1 + camera), np.float32), 4)
+            events.append((t, Frame(2 * f + camera, Meta(f, round(t * 1e6), 1.0, 900.0, IMAGE_SIZE, IMAGE_SIZE, camera),
+                                    ImageRaw(IMAGE_SIZE, IMAGE_SIZE, pixels), flow,
+                                    Cells((0.5,) * icd.N_DENDRITES, (0.25,) * icd.N_AXON, axis_at(t) + camera, 1.0))))
+    events.sort(key=lambda e: e[0])
+    record(path, events, session={"test": "two cameras"})
+    return events
+
+
+@pytest.fixture(scope="module")
+def two_cameras(tmp_path_factory):
+    path = tmp_path_factory.mktemp("two") / "two.mcap"
+    offers = write_two_cameras(path)
+    return Recording.load(path), offers
+
+
+def _expected_seqs(camera: int) -> list[int]:
+    return [k for k in range(1050) if not (camera == 1 and k in LOST_CAMERA_1)]
+
+
+def test_a_two_camera_recording_loads_with_both_cameras(two_cameras):
+    recording, _ = two_cameras
+    assert recording.cameras == [0, 1] and recording.has_estimate and recording.legacy_topics == []
+    assert recording.counts[topics.SERIAL_CELLS] == 2 * 1050 - len(LOST_CAMERA_1)
+    assert recording.counts[topics.SERIAL_ESTIMATE] == 1050 - len(LOST_ESTIMATES)
+    for camera in (0, 1):
+        frames = [f for f in recording.frames if f.camera == camera]
+        assert [f.sequence for f in frames] == list(range(camera, 72, 2))
+        assert all(f.image.topic == IMAGE[camera] and f.flow is not None and f.cells is not None for f in frames)
+
+
+def test_playing_two_cameras_publishes_each_cameras_records_frames_and_status_and_the_estimates(two_cameras):
+    recording, offers = two_cameras
+    hub = DataHub()
+    seen = delivered(hub)
+    wall = FakeWall()
+    source = ReplaySource(hub, recording, wall_clock=wall)
+    try:
+        source.play()
+        wall.t += 100.0
+        wait_for(lambda: source.at_end, what="the end")
+    finally:
+        source.stop()
+    assert [(topic, m) for topic, m, _ in seen if not isinstance(m, Frame)] == \
+        [(topics.topic_of(m), m) for _, m in offers if not isinstance(m, Frame)]
+    for camera in (0, 1):
+        cells = [m for topic, m, _ in seen if topic == topics.SERIAL_CELLS and m.camera == camera]
+        assert [m.seq for m in cells] == _expected_seqs(camera) == seqs(hub, camera)
+        assert hub.newest(topics.SERIAL_CELLS, camera).axis_deg == pytest.approx(axis_at(1049 / RATE_HZ) + 0.5 * camera)
+        frames = [m for topic, m, _ in seen if topic == IMAGE[camera]]
+        assert [f.frame_id for f in frames] == list(range(camera, 72, 2))
+        assert all(f.meta.camera == camera and np.all(f.image.pixels == 100 * camera + f.meta.seq) for f in frames)
+        assert frames[3].flow.values == pytest.approx(np.full(FLOW_SHAPE, 0.4 * (1 + camera)), rel=1e-3)
+        assert hub.take(IMAGE[camera]).frame.frame_id == 70 + camera       # each camera its own mailbox
+    assert hub.keys(topics.SERIAL_CELLS) == [0, 1] == hub.cameras()
+    estimates = hub.history(topics.SERIAL_ESTIMATE)
+    assert estimates["seq"].tolist() == [k for k in range(1050) if k not in LOST_ESTIMATES]
+    assert estimates["cameras"][-1] == 0b11 and estimates["axis"][-1] == pytest.approx(axis_at(1049 / RATE_HZ) + 0.25,
+                                                                                         abs=0.01)
+    assert [m.camera for topic, m, _ in seen if topic == topics.SERIAL_STATUS] == [0, 1, 0, 1, 0, 1]
+    serial = {s.name: s for s in hub.link_snapshots()}["serial"]
+    assert serial.lost == len(LOST_CAMERA_1) + len(LOST_ESTIMATES)      # each camera's seq and the estimates'
+    # the last second of the recording on the wire: per frame two CELLS v2 (72 bytes) and an ESTIMATE (22)
+    assert serial.messages_per_s == pytest.approx(3 * RATE_HZ, abs=5)
+    assert serial.bytes_per_s == pytest.approx(RATE_HZ * (2 * 72 + 22) + 2 * 26, rel=0.01)
+    assert {s.name: s for s in hub.link_snapshots()}["udp"].lost == 0   # frame_id: one counter for both cameras
+    assert "2 cameras" in source.describe()
+
+
+def test_seek_in_two_cameras_rebuilds_each_cameras_history_and_shows_each_cameras_nearest_frame(two_cameras):
+    recording, _ = two_cameras
+    hub = DataHub()
+    seen = delivered(hub)
+    source = ReplaySource(hub, recording)
+    try:
+        source.seek(2.0)
+        for camera in (0, 1):
+            assert seqs(hub, camera) == [k for k in _expected_seqs(camera) if k <= 700 - camera]   # 1's 700: 20 us later
+            assert cells_history(hub, camera=camera)["camera"].tolist() == [camera] * len(seqs(hub, camera))
+        assert hub.history(topics.SERIAL_ESTIMATE)["seq"].tolist() == [k for k in range(700) if k not in LOST_ESTIMATES]
+        assert hub.history(topics.SIM_TRUTH)["seq"][-1] == 699      # the truth of 700 comes 50 us after 2.0 s
+        status = hub.newest(topics.SERIAL_STATUS)
+        assert (status.camera, status.seq) == (1, 1)                 # camera 1's of t = 1.6 s, the newest
+        assert hub.take(IMAGE[0]).frame.frame_id == 48 and hub.take(IMAGE[1]).frame.frame_id == 49   # t = 2.001, 2.002 s
+        assert [topic for topic, _, _ in seen] == [IMAGE[0], IMAGE[1]]        # the sinks saw no history again
+        serial = hub.link_snapshots()[0]
+        assert serial.messages_per_s == pytest.approx(3 * RATE_HZ, abs=5)
+        assert serial.lost == len(LOST_CAMERA_1)                    # camera 1's gap (1.43 s) lies in the window
+        source.seek(1.48)                                           # back: frame 18 (1.501 s) is nearer than 17
+        assert hub.take(IMAGE[0]).frame.frame_id == 36 and hub.take(IMAGE[1]).frame.frame_id == 37
+        assert hub.newest(topics.SERIAL_STATUS).camera == 1 and hub.newest(topics.SERIAL_STATUS).seq == 0
+        source.seek(1.401)                                          # before the gap
+        assert hub.link_snapshots()[0].lost == 0 and seqs(hub, 1)[-1] == 490
+    finally:
+        source.stop()
+
+
+def test_a_step_is_one_sensor_frame_of_both_cameras_and_the_estimate(two_cameras):
+    recording, _ = two_cameras
+    hub = DataHub()
+    seen = delivered(hub)
+    source = ReplaySource(hub, recording)
+    try:
+        source.start()
+        assert seqs(hub, 0) == [0] and seqs(hub, 1) == []           # the first instant: camera 0's first record
+        source.step()                                               # the rest of frame 0
+        assert seqs(hub, 0) == [0] == seqs(hub, 1) and hub.history(topics.SERIAL_ESTIMATE)["seq"].tolist() == [0]
+        source.step(2)
+        assert seqs(hub, 0) == [0, 1, 2] == seqs(hub, 1)
+        assert hub.history(topics.SERIAL_ESTIMATE)["seq"].tolist() == [0, 1, 2]
+        assert source.position_s == pytest.approx(2 / RATE_HZ + 40e-6)       # the estimate of frame 2
+        serial = [(topic, m.seq, getattr(m, "camera", None)) for topic, m, _ in seen
+                  if topic in (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE)]
+        assert serial[-3:] == [(topics.SERIAL_CELLS, 2, 0), (topics.SERIAL_CELLS, 2, 1), (topics.SERIAL_ESTIMATE, 2, None)]
+        source.step(-1)
+        assert seqs(hub, 0) == [0, 1] == seqs(hub, 1) and hub.history(topics.SERIAL_ESTIMATE)["seq"].tolist() == [0, 1]
+        source.seek(1.43)                                           # camera 1's 500..504 are missing: 5 steps
+        assert seqs(hub, 0)[-1] == 500 and seqs(hub, 1)[-1] == 499
+        source.step(5)
+        assert seqs(hub, 0)[-1] == 505 == seqs(hub, 1)[-1]
+    finally:
+        source.stop()

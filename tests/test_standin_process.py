@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from groundstation.streams.hub import DataHub
+from groundstation.topics import SERIAL_ESTIMATE, SIM_TRUTH, camera_topic, can_cells_topic
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from sensor_core.config import FPS
 from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
@@ -41,7 +42,7 @@ def _run_simulated(records: int):
     so its counters say what the child sent) and the (seq, receive time) of every record."""
     hub = DataHub()
     received = []
-    hub.recorders.append(lambda link, m, t: received.append((m.seq, t)) if isinstance(m, CellsRecord) else None)
+    hub.add_sink(lambda topic, m, t: received.append((m.seq, t)) if isinstance(m, CellsRecord) else None)
     source = SimulatedSource(hub, SimulatedConfig(scene="A")).start()
     assert source.standin.alive and source.standin._proc.pid != os.getpid()
     assert wait_until(lambda: len(received) >= records, 120)
@@ -85,8 +86,33 @@ def test_the_simulated_sensor_runs_in_its_own_process_at_full_rate():
     can_snap = hub.links["can"].stats.snapshot()                     # the CAN bus through the tap
     assert sent["can_tap_frames"] == sent["can_frames_sent"] == 7 * sent["cells_records"]
     assert can_snap.messages == sent["cells_records"] and can_snap.counters.get("malformed", 0) == 0
-    assert hub.truth.count == sent["frames"]                         # the simulator's truth, every frame
+    assert hub.count(SIM_TRUTH) == sent["frames"]                    # the simulator's truth, every frame
     assert hub.links["udp"].stats.snapshot().messages > 10
+
+
+def test_two_simulated_cameras_reach_the_station_over_pty_udp_and_the_can_tap():
+    hub = DataHub()
+    cells = {0: [], 1: []}
+    hub.add_sink(lambda topic, m, t: cells[m.camera].append(m.seq) if isinstance(m, CellsRecord) else None)
+    source = SimulatedSource(hub, SimulatedConfig(scene="B", cameras=2, motion=ConstantRotation(-30.0, 60.0))).start()
+    assert wait_until(lambda: min(len(c) for c in cells.values()) >= 2 * FPS, 120)
+    source.stop()
+    sent = source.standin.counters
+    for seqs in cells.values():                                      # each camera: every record, in order
+        assert seqs == list(range(len(seqs)))
+    assert len(cells[0]) + len(cells[1]) == sent["cells_records"]
+    assert hub.count(SERIAL_ESTIMATE) == sent["estimates"] == len(cells[1])
+    # the CAN tap carries both cameras' buses: their cell sets reach the station's CAN link
+    assert hub.count(can_cells_topic(0)) == hub.count(can_cells_topic(1)) == len(cells[0])
+    assert sent["can_tap_frames"] == sent["can_frames_sent"] == 7 * sent["cells_records"]
+    for camera in (0, 1):                                            # both cameras' frames over UDP
+        assert hub.count(camera_topic(camera, "image")) > 10
+        assert hub.newest(camera_topic(camera, "image")).meta.camera == camera
+    fused = hub.history(SERIAL_ESTIMATE, 1e9)
+    late = fused[fused["seq"] > FPS]                                 # after the first second
+    valid = late[(late["flags"] & 1) == 1]
+    assert valid.size > 0.9 * late.size and np.all(valid["cameras"][-100:] > 0)
+    assert abs(float(np.median(valid["axis"])) + 30.0) < 5.0         # the body's axis, from both ends
 
 
 def test_a_serial_port_opened_late_loses_no_record(monkeypatch):

@@ -98,3 +98,45 @@ def test_a_saturated_camera_makes_the_fused_rate_invalid_but_keeps_the_axis():
 def test_gain_at_limit_on_any_camera_is_flagged():
     assert fuse([_estimate(0.0, 10.0), _estimate(0.0, -10.0)], gain_at_limit=(False, True)).flags == \
         VALID | FLAG_GAIN_AT_LIMIT
+
+
+def test_the_stand_in_s_camera_process_is_the_rig_s_camera_1_in_lock_step():
+    """The stand-in steps camera 1 in a process of its own: frame for frame it gives what the rig's
+    camera 1 gives (dendrites bit for bit, same seq), and hands over the image only when asked."""
+    from transports.standin.camera_process import CameraProcess
+    from sensor_core import PipelineConfig
+    motion, config = ConstantRotation(-30.0, 90.0), PipelineConfig()
+    rig = SimulatedRig("D", motion, cameras=2, seed=3, config=config)
+    worker = CameraProcess("D", motion, 3, config, camera=1)
+    try:
+        for k in range(12):
+            (_, expected), _ = rig.step()
+            worker.go(images=k % 4 == 0, flow_stride=4)
+            got = worker.result()
+            assert got.frame_index == k
+            assert got.dendrites == tuple(expected.dendrites.tolist())
+            assert got.axon == tuple(expected.axon.tolist()) and got.flags == expected.flags
+            if k % 4 == 0:
+                np.testing.assert_array_equal(got.image, rig.sensors[1].last_frame)
+                np.testing.assert_array_equal(got.flow, expected.flow[:, ::4, ::4])
+            else:
+                assert got.image is None and got.flow is None
+    finally:
+        worker.stop()
+    worker.stop()                                                  # twice is harmless
+    with pytest.raises(RuntimeError, match="camera 1's process ended"):
+        worker.result()
+
+
+def test_a_camera_process_that_dies_is_one_sentence_in_the_frame_loop():
+    import os
+    import signal
+    from transports.standin.runner import StandIn, StandInOptions
+    standin = StandIn(StandInOptions(cameras=2, realtime=False, serial=None, control_port=None))
+    try:
+        standin.run_frames(3)
+        os.kill(standin._cameras[1].pid, signal.SIGKILL)
+        with pytest.raises(RuntimeError, match=r"camera 1's process ended \(exit code -9\)"):
+            standin.run_frames(1)
+    finally:
+        standin.stop()

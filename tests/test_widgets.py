@@ -217,6 +217,47 @@ def test_profile_marker_at_the_crossing_and_hidden_without_one(qtbot):
     assert _colours(prof).std() > 0
 
 
+def test_profile_of_two_cameras_on_one_axis_of_body_azimuth(qtbot):
+    prof = _make(qtbot, ProfilePlot, 500, 300)
+    assert prof.cameras == 1 and not prof.curves[1].isVisible() and not prof.seam.isVisible()
+    with pytest.raises(ValueError):
+        prof.show(np.zeros(N_VS), np.zeros(13), 0.0, 0.0, 0.0, camera=1)       # one camera shown
+    prof.cameras = 2
+    vb = prof.plot.getViewBox()
+    assert vb.viewRange()[0] == pytest.approx([-94.5, 274.5]) and vb.autoRangeEnabled() == [False, False]
+    # a rotation about the axis at -30 deg, positive rate: camera 0's profile rises through -30,
+    # camera 1's (same crossing in its own frame, opposite slope) falls through -30 + 180 = 150
+    rise = np.sin(np.radians(VS_CENTRES_DEG + 30.0)) * 100.0
+    prof.show(rise, np.r_[rise, 1.0, 2.0, 3.0], -30.0, -29.0, 60.0, camera=0)
+    prof.show(-rise, np.r_[-rise, -1.0, -2.0, -3.0], -30.0, -31.0, -58.0, camera=1)
+    x0, y0 = prof.curves[0].getData()
+    x1, y1 = prof.curves[1].getData()
+    assert np.allclose(x0, VS_CENTRES_DEG) and np.allclose(x1, VS_CENTRES_DEG + 180.0)
+    assert np.allclose(y0, rise) and np.allclose(y1, -rise)
+    assert prof.marker_xs == pytest.approx([-30.0, 150.0]) and all(m.isVisible() for m in prof.markers)
+    assert prof.crossing_body_deg(0) == pytest.approx(-30.0) and prof.crossing_body_deg(1) == pytest.approx(150.0)
+    # each text in its camera's half, in body terms: camera 1's rate -58 about its axis is +58 in the body
+    assert prof.texts[0].toPlainText() == "-29.0°  +60.0 °/s"
+    assert prof.texts[1].toPlainText() == "-31.0°  +58.0 °/s"
+    assert prof.texts[0].pos().x() < 90.0 < prof.texts[1].pos().x()
+    assert np.allclose(prof.hs_bars[0].opts["height"], [1, 2, 3]) and np.allclose(prof.hs_bars[1].opts["height"], [-1, -2, -3])
+    assert prof.hs_bars[0].opts["x"].max() < prof.hs_bars[1].opts["x"].min()   # the HS cells side by side
+    ticks = dict(prof.plot.getAxis("bottom")._tickLevels[0])
+    assert ticks[0] == "0 fwd" and ticks[180] == "180 back" and ticks[-90] == ticks[270] == "-90"
+    drawn = _colours(prof)
+    for colour in ProfilePlot.CAMERA_COLOURS + (ProfilePlot.MARKER_COLOUR,):
+        assert _colour_count(drawn, colour) > 0, colour
+    # camera 1 without a crossing: its marker goes, camera 0's stays
+    prof.show(-rise, np.r_[-rise, 0, 0, 0], math.nan, math.nan, math.nan, "no crossing", camera=1)
+    assert prof.markers[0].isVisible() and not prof.markers[1].isVisible()
+    assert prof.texts[1].toPlainText() == "no estimate" and math.isnan(prof.crossing_body_deg(1))
+    prof.cameras = 1                                                        # back to one camera's layout
+    assert vb.viewRange()[0] == pytest.approx([0.5, 10.5]) and not prof.curves[1].isVisible()
+    prof.show(rise, np.r_[rise, 1.0, 2.0, 3.0], -30.0, -29.0, 60.0)
+    assert prof.marker_x == pytest.approx(crossing_to_index(-30.0))
+    assert prof.text.toPlainText() == "axis -29.0°  rate +60.0 °/s"
+
+
 def test_profile_range_is_symmetric_fixed_and_adapts_slowly(qtbot):
     prof = _make(qtbot, ProfilePlot, 500, 260)
     axon = np.linspace(-100.0, 100.0, N_VS)
@@ -274,6 +315,9 @@ def test_strip_charts_show_nan_as_gaps_and_truth(qtbot):
     cleared = strips.truth_axis_curve.getData()[0]
     assert strips.truth_points == 0 and (cleared is None or cleared.size == 0)
     assert not _column_has(_colours(strips), column(-5.1), StripCharts.TRUTH_COLOUR)
+    assert strips.axis_plot.legend.getLabel(strips.axis_curve).text == "estimate"
+    strips.estimate_name = "fused estimate"                                 # two cameras: the ARM's fused one
+    assert strips.axis_plot.legend.getLabel(strips.axis_curve).text == "fused estimate"
     strips.rate_range = 500.0
     assert strips.rate_plot.getViewBox().viewRange()[1] == pytest.approx([-500.0, 500.0])
     strips.show(np.array([]), np.array([]), np.array([]))                  # empty history is fine
@@ -305,6 +349,21 @@ def test_axis_dial_renders_valid_invalid_and_truth(qtbot):
     dial.show(math.nan, math.nan, False)
     assert dial.text == "no estimate"
     assert _colours(dial).std() > 0
+
+
+def test_axis_dial_shows_the_fused_label_and_each_cameras_axis(qtbot):
+    dial = _make(qtbot, AxisDial, 220, 160)
+    dial.show(20.0, 150.0, True)
+    plain = _colours(dial)
+    yellow, blue = (255, 210, 0), (110, 200, 255)
+    assert _colour_count(plain, blue, tol=40) == 0
+    n = dial.repaints_requested
+    dial.show(20.0, 150.0, True, label="fused axis", camera_axes=[(-40.0, yellow), (60.0, blue)])
+    assert dial.text == "fused axis +20.0° / +150.0 °/s" and dial.repaints_requested == n + 1
+    dots = _colours(dial)
+    assert _colour_count(dots, blue, tol=40) > 20 and _colour_count(dots, yellow, tol=40) > 20
+    dial.show(20.0, 150.0, True, label="fused axis", camera_axes=[(-40.0, yellow), (math.nan, blue)])
+    assert _colour_count(_colours(dial), blue, tol=40) == 0                # no axis from camera 1: no dot
 
 
 def test_axis_dial_requests_a_repaint_only_on_change(qtbot):
@@ -423,6 +482,68 @@ def test_link_panel_amber_is_held_2_s_by_default_then_expires(qtbot):
     clock.t = 112.1
     panel.show([_snap("serial", crc=3, malformed=1), _snap("can")])
     assert _row_colours(panel) == ["green", "green"]
+
+
+def test_link_panel_shows_unknown_values_as_dashes(qtbot):
+    from groundstation.monitor.camera_links import seq_loss
+    panel = _make(qtbot, LinkPanel, 700, 160)
+    camera_row = SimpleNamespace(name="serial cam1", connected=True, messages_per_s=350.0, bytes_per_s=math.nan,
+                                 loss_percent=math.nan, last_seen_age_s=0.01,
+                                 counters={"crc_errors": None, "malformed": None}, status="camera 1")
+    panel.show([_snap("serial"), camera_row])
+    row = [panel.item(1, c).text() for c in range(panel.columnCount())]
+    assert row == ["serial cam1", "connected", "350", "—", "—", "—", "—", "10 ms"]
+    assert panel.row_state("serial cam1") == "ok" and _row_colours(panel) == ["green", "green"]
+    assert panel.item(0, 3).text() == "40.0" and panel.item(0, 5).text() == "0"     # a link's row as before
+    # the per-camera loss from sequence numbers: gaps, a late record, a restart, the u32 wrap
+    assert seq_loss(np.array([], np.uint32)) == 0 and seq_loss(np.arange(5, dtype=np.uint32)) == 0
+    assert seq_loss(np.array([1, 2, 5, 6, 9], np.uint32)) == 4
+    assert seq_loss(np.array([1, 2, 4, 3, 5], np.uint32)) == 0                # reordered: nothing lost
+    assert seq_loss(np.array([100, 101, 0, 1, 3], np.uint32)) == 1            # the sender restarted
+    assert seq_loss(np.array([2**32 - 2, 2**32 - 1, 0, 2], np.uint32)) == 1   # across the wrap
+
+
+def test_camera_link_rows_give_each_cameras_share_of_its_link(qtbot):
+    from groundstation import topics
+    from groundstation.monitor.camera_links import CameraLinkRows
+    from groundstation.streams.hub import DataHub
+    from transports.codecs import CellsFromCan, CellsRecord
+    now = [100.0]
+    hub = DataHub(clock=lambda: now[0])
+    rows = CameraLinkRows()
+    zeros13, zeros10 = (0.0,) * 13, (0.0,) * 10
+    # 2 s at 350 records/s from each camera (camera 0 loses seq 100..104), 30 frames/s from each,
+    # CAN sets from camera 0 only; then camera 1 goes quiet for 1.5 s while camera 0 goes on
+    for i in range(1225):
+        now[0] = 100.0 + i / 350.0
+        for camera in (0, 1):
+            if camera == 1 and i >= 700:
+                continue
+            if not (camera == 0 and 100 <= i < 105):
+                hub.publish(topics.SERIAL_CELLS, CellsRecord(i, 0, camera, 1, zeros13, zeros10, 0.0, 0.0))
+            if i % 12 == 0:
+                hub.publish(topics.camera_topic(camera, "image"), object())
+        if i % 12 == 0:
+            hub.publish(topics.can_cells_topic(0), CellsFromCan(0, i // 12, zeros13, now[0]))
+        rows.watch(hub, (0, 1))
+    links = [_snap(n) for n in ("udp", "serial", "can", "control")]
+    out = {r.name: r for r in rows.rows(hub, (0, 1), links)}
+    assert list(out) == ["udp", "udp cam0", "udp cam1", "serial", "serial cam0", "serial cam1", "can", "can cam0",
+                         "can cam1", "control"]
+    assert out["serial cam0"].messages_per_s == pytest.approx(350, abs=2)
+    assert out["serial cam0"].loss_percent == pytest.approx(100 * 5 / 1225, rel=1e-6)     # 5 of 1,225 seq
+    assert out["serial cam1"].messages_per_s == 0 and out["serial cam1"].loss_percent == 0.0
+    assert out["serial cam1"].last_seen_age_s == pytest.approx(1.5, abs=0.01)
+    assert out["udp cam0"].messages_per_s == pytest.approx(29, abs=2) and math.isnan(out["udp cam0"].loss_percent)
+    assert out["udp cam1"].messages_per_s == 0 and out["udp cam1"].last_seen_age_s > 1.4
+    assert out["can cam0"].messages_per_s == pytest.approx(29, abs=2) and out["can cam0"].last_seen_age_s < 0.05
+    assert out["can cam1"].last_seen_age_s == math.inf                      # never a set from camera 1
+    assert math.isnan(out["can cam0"].loss_percent)                        # no CAN link, no tracker: unknown
+    # what the panel makes of them: camera 0's serial share lossy (0.41 % is not: green), camera 1's stale
+    panel = _make(qtbot, LinkPanel, 700, 300)
+    panel.show(list(out.values()))
+    assert panel.row_state("serial cam0") == "ok" and panel.row_state("serial cam1") == "bad"
+    assert panel.row_state("udp cam1") == "bad" and panel.row_state("can cam1") == "bad"
 
 
 def test_link_panel_holds_the_warning_for_a_while(qtbot):

@@ -26,6 +26,9 @@ class SourceDialog(QtWidgets.QDialog):
         self.simulated.setChecked(True)
         self.scene = QtWidgets.QComboBox()
         self.scene.addItems(list(scene_names))
+        self.cameras = QtWidgets.QComboBox()
+        self.cameras.addItems(["1", "2"])
+        self.cameras.setToolTip("2: a second camera looking backward, its own CAN bus, the ARM's fused estimate")
         self.udp = QtWidgets.QLineEdit(f"{LIVE_BIND}:{icd.GS_PORT}")
         self.serial = QtWidgets.QComboBox()
         self.serial.setEditable(True)
@@ -40,6 +43,7 @@ class SourceDialog(QtWidgets.QDialog):
         form = QtWidgets.QFormLayout()
         form.addRow(self.simulated)
         form.addRow("scene", self.scene)
+        form.addRow("cameras", self.cameras)
         form.addRow(self.live)
         form.addRow("UDP bind", self.udp)
         form.addRow("serial", self.serial)
@@ -58,7 +62,7 @@ class SourceDialog(QtWidgets.QDialog):
     def build_config(self):
         """The chosen configuration; ValueError with a sentence for a bad entry."""
         if self.simulated.isChecked():
-            return SimulatedConfig(scene=self.scene.currentText() or "A")
+            return SimulatedConfig(scene=self.scene.currentText() or "A", cameras=int(self.cameras.currentText()))
         udp = self.udp.text().strip()
         serial = self.serial.currentText().strip()
         can = self.can.text().strip()

@@ -3,10 +3,17 @@ zero-crossing, axis and rate strip charts, the axis dial, link health, stream co
 
 Threads: the links' workers receive and decode into the DataHub; this window redraws from a
 60 Hz QTimer with the newest data and never receives one signal per record.
+
+Two cameras: the window starts with one camera's layout and switches to two as soon as the hub
+has seen camera 1 (its CELLS or its frames), for the rest of the source: both images side by
+side, both VS profiles on one axis of body azimuth, per-camera rows in the link panel; the dial
+and the strip charts show the ARM's fused estimate (`/serial/estimate`) when the sender has one.
+A one-camera source (live, simulated or a recording) looks as it did before two cameras.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -18,13 +25,17 @@ from sensor_core.estimator import FLAG_AXIS_VALID, zero_crossing
 from transports import icd
 from transports.codecs import ImageJpeg, ImageRaw
 
-from groundstation.streams.hub import DataHub, percentile
+from groundstation import topics
+from groundstation.streams.hub import HISTORY_S, DataHub, percentile
+from groundstation.monitor.camera_links import CameraLinkRows
 from groundstation.monitor.views import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts
 
 REDRAW_INTERVAL_MS = 16              # ~60 Hz
 LINK_PANEL_PERIOD_S = 0.2
 SETTINGS_ORG, SETTINGS_APP = "vs-groundstation", "monitor"
 DEFAULT_SIZE = (1280, 800)
+CAMERA_NAMES = ("camera 0 · forward", "camera 1 · backward")
+IMAGE_TOPICS = tuple(topics.camera_topic(i, "image") for i in range(icd.N_CAMERAS))
 
 
 class MonitorWindow(QtWidgets.QMainWindow):
@@ -44,8 +55,12 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.latencies_ms: list[float] = []
         self.frame_latencies_ms: list[float] = []
         self.frames_shown = 0
+        self.frames_shown_per_camera = [0] * icd.N_CAMERAS
         self._last_links = 0.0
-        self._last_seq = None
+        self.n_cameras = 1                              # the layout: 1, or 2 once camera 1 is seen
+        self._last_cells: list = [None] * icd.N_CAMERAS   # the newest CELLS record drawn, per camera
+        self._last_estimate = None                      # the newest record drawn in the strips and dial
+        self.camera_rows = CameraLinkRows()
         self._pending_rx: float | None = None          # receive time of the newest record drawn, not yet painted
         self.timeline = None
         self.timeline_dock = None
@@ -60,18 +75,22 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.timer.start(REDRAW_INTERVAL_MS)
 
     # --- layout ------------------------------------------------------------------------------
-    def _dock(self, title: str, widget: QtWidgets.QWidget, area) -> QtWidgets.QDockWidget:
+    def _dock(self, title: str, widget: QtWidgets.QWidget, area, orientation=None) -> QtWidgets.QDockWidget:
         dock = QtWidgets.QDockWidget(title, self)
         dock.setObjectName(title.replace(" ", "_"))
         dock.setWidget(widget)
-        self.addDockWidget(area, dock)
+        if orientation is None:
+            self.addDockWidget(area, dock)
+        else:
+            self.addDockWidget(area, dock, orientation)
         return dock
 
     def _build(self) -> None:
         Right, Bottom, Left = (QtCore.Qt.DockWidgetArea.RightDockWidgetArea, QtCore.Qt.DockWidgetArea.BottomDockWidgetArea,
                                QtCore.Qt.DockWidgetArea.LeftDockWidgetArea)
-        self.camera = CameraView()
-        self.setCentralWidget(self.camera)
+        self.camera_views = [CameraView() for _ in range(icd.N_CAMERAS)]
+        self.camera = self.camera_views[0]
+        self.setCentralWidget(self._build_cameras())
         self.profile = ProfilePlot()
         self.strips = StripCharts()
         self.dial = AxisDial()
@@ -92,6 +111,62 @@ class MonitorWindow(QtWidgets.QMainWindow):
         bar.addPermanentWidget(self.fps_label)
         self._build_menu()
 
+    def _build_cameras(self) -> QtWidgets.QWidget:
+        """The camera views side by side, each under a title in its camera's colour; with one
+        camera only camera 0's view, without a title (the first release's layout)."""
+        w = QtWidgets.QWidget()
+        w.setObjectName("Cameras")
+        row = QtWidgets.QHBoxLayout(w)
+        row.setContentsMargins(0, 0, 0, 0)
+        row.setSpacing(2)
+        self.camera_titles, self._camera_columns = [], []
+        for i, view in enumerate(self.camera_views):
+            column = QtWidgets.QWidget()
+            box = QtWidgets.QVBoxLayout(column)
+            box.setContentsMargins(0, 0, 0, 0)
+            box.setSpacing(0)
+            title = QtWidgets.QLabel(CAMERA_NAMES[i])
+            title.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
+            r, g, b = ProfilePlot.CAMERA_COLOURS[i]
+            title.setStyleSheet(f"QLabel {{ background: black; color: rgb({r}, {g}, {b}); font-weight: bold;"
+                                f" padding: 2px; }}")
+            title.setVisible(False)
+            box.addWidget(title)
+            box.addWidget(view, 1)
+            column.setVisible(i == 0)
+            row.addWidget(column, 1)
+            self.camera_titles.append(title)
+            self._camera_columns.append(column)
+        return w
+
+    def set_cameras(self, n: int) -> None:
+        """The layout for `n` cameras (1 or 2): camera views, profile axis, link rows, labels."""
+        n = max(1, min(int(n), icd.N_CAMERAS))
+        if n == self.n_cameras:
+            return
+        self.n_cameras = n
+        for i, column in enumerate(self._camera_columns):
+            column.setVisible(i < n)
+            self.camera_titles[i].setVisible(n > 1)
+        self.profile.cameras = n
+        self._last_cells = [None] * icd.N_CAMERAS
+        self._last_estimate = None
+        self.camera_rows.reset()
+
+    def _cameras_seen(self) -> int:
+        """How many cameras the hub has seen (1 + the highest camera index of a CELLS record or a
+        frame); a few dict lookups, no iteration over the hub's topics."""
+        hub = self.hub
+        highest = max(hub.keys(topics.SERIAL_CELLS), default=0)
+        for i in range(icd.N_CAMERAS - 1, highest, -1):
+            if hub.count(IMAGE_TOPICS[i]):
+                return i + 1
+        return highest + 1
+
+    def _set_views(self, name: str, value) -> None:
+        for view in self.camera_views:
+            setattr(view, name, value)
+
     def _build_controls(self) -> QtWidgets.QWidget:
         w = QtWidgets.QWidget()
         form = QtWidgets.QFormLayout(w)
@@ -102,14 +177,14 @@ class MonitorWindow(QtWidgets.QMainWindow):
         apply = QtWidgets.QPushButton("Send to camera")
         apply.clicked.connect(self.send_stream_settings)
         self.arrow_stride = QtWidgets.QSpinBox(minimum=1, maximum=16, value=1)
-        self.arrow_stride.valueChanged.connect(lambda v: setattr(self.camera, "arrow_stride", v))
+        self.arrow_stride.valueChanged.connect(lambda v: self._set_views("arrow_stride", v))
         self.arrow_scale = QtWidgets.QDoubleSpinBox(minimum=0.0, maximum=1e6, value=0.0, decimals=3)
         self.arrow_scale.setSpecialValueText("auto")
         self.arrow_scale.valueChanged.connect(self._set_arrow_scale)
         self.colour = QtWidgets.QCheckBox("colour by magnitude")
-        self.colour.toggled.connect(lambda on: setattr(self.camera, "colour_by_magnitude", on))
+        self.colour.toggled.connect(lambda on: self._set_views("colour_by_magnitude", on))
         self.fields = QtWidgets.QCheckBox("receptive fields")
-        self.fields.toggled.connect(lambda on: setattr(self.camera, "show_fields", on))
+        self.fields.toggled.connect(lambda on: self._set_views("show_fields", on))
         self.dendrites = QtWidgets.QCheckBox("dendrites instead of axons")
         self.dendrites.toggled.connect(lambda on: setattr(self.profile, "mode", "dendrites" if on else "axon"))
         self.pause_button = QtWidgets.QPushButton("Pause (Space)")
@@ -161,9 +236,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.addAction(action)
 
     def _set_arrow_scale(self, value: float) -> None:
-        self.camera.auto_scale = value == 0.0
-        if value:
-            self.camera.arrow_scale = value
+        for view in self.camera_views:
+            view.auto_scale = value == 0.0
+            if value:
+                view.arrow_scale = value
 
     def _restore(self) -> None:
         geometry = self.settings.value("geometry")
@@ -201,7 +277,9 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if is_replay and self.timeline is None:
             from groundstation.monitor.timeline import TimelineBar
             self.timeline = TimelineBar()
-            self.timeline_dock = self._dock("Timeline", self.timeline, QtCore.Qt.DockWidgetArea.BottomDockWidgetArea)
+            # under the strip charts and the links, the window's whole width (beside them it squeezed them)
+            self.timeline_dock = self._dock("Timeline", self.timeline, QtCore.Qt.DockWidgetArea.BottomDockWidgetArea,
+                                            QtCore.Qt.Orientation.Vertical)
         if self.timeline is not None:
             self.timeline.attach(self.source if is_replay else None)
             self.timeline_dock.setVisible(is_replay)
@@ -226,7 +304,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.source.stop()
         self.set_recording(False)
         self.hub, self.source = hub, source.start()
-        self._last_seq = None
+        self.set_cameras(1)                         # until the new source shows a second camera
+        self._last_cells = [None] * icd.N_CAMERAS
+        self._last_estimate = None
+        self.camera_rows.reset()
         self.source_label.setText(source.describe())
         self._attach_timeline()
         return True
@@ -287,54 +368,79 @@ class MonitorWindow(QtWidgets.QMainWindow):
     def redraw(self) -> None:
         t0 = time.perf_counter()
         now = self.hub.clock()
+        seen = self._cameras_seen()
+        if seen > self.n_cameras:
+            self.set_cameras(seen)
+        if self.n_cameras > 1:
+            self.camera_rows.watch(self.hub, range(self.n_cameras))
         if not self.paused:
-            self._draw_frame(now)
+            self._draw_frames()
             self._draw_cells(now)
         if self.timeline is not None and self.timeline_dock.isVisible():
             self.timeline.refresh()
         wall = time.monotonic()
         if wall - self._last_links >= LINK_PANEL_PERIOD_S:
             self._last_links = wall
-            self.links.show(self.hub.link_snapshots())
+            self.links.show(self.link_rows())
             self._update_record_label()
             if self.source is not None and self.source_label.text() != (text := self.source.describe()):
                 self.source_label.setText(text)         # e.g. the simulated sensor's process ended
             elapsed = wall - self.started           # wall time, also during a replay
             self.clock_label.setText(f"session {int(elapsed // 3600):02d}:{int(elapsed % 3600 // 60):02d}:{elapsed % 60:04.1f}")
             fps = self.redraws / max(time.monotonic() - self.started, 1e-6) if self.redraws else 0.0
-            self.fps_label.setText(f"{fps:4.0f} redraws/s  dropped frames {self.hub.frames.dropped}")
+            self.fps_label.setText(f"{fps:4.0f} redraws/s  dropped frames {self.hub.dropped()}")
         self.redraws += 1
         self.redraw_seconds += time.perf_counter() - t0
 
-    def _draw_frame(self, now: float) -> None:
-        received = self.hub.frames.take()
-        if received is None:
-            return
-        frame = received.frame
-        image = None
-        if isinstance(frame.image, ImageRaw):
-            image = frame.image.pixels
-        elif isinstance(frame.image, ImageJpeg):
-            decoded = cv2.imdecode(np.frombuffer(frame.image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
-            image = decoded if decoded is not None else None
-        flow = frame.flow.values if frame.flow is not None else None
-        self.camera.show(image, flow, frame.flow.stride if frame.flow is not None else 1)
-        self.frames_shown += 1
-        self.frame_latencies_ms.append(1000.0 * (self.hub.clock() - received.t_rx))
+    def link_rows(self) -> list:
+        """The link panel's rows: every link, and with two cameras each camera's rows after its link's."""
+        snapshots = self.hub.link_snapshots()
+        if self.n_cameras > 1:
+            snapshots = self.camera_rows.rows(self.hub, range(self.n_cameras), snapshots)
+        return snapshots
+
+    def _draw_frames(self) -> None:
+        for camera in range(self.n_cameras):
+            received = self.hub.take(IMAGE_TOPICS[camera])
+            if received is None:
+                continue
+            frame = received.frame
+            image = None
+            if isinstance(frame.image, ImageRaw):
+                image = frame.image.pixels
+            elif isinstance(frame.image, ImageJpeg):
+                decoded = cv2.imdecode(np.frombuffer(frame.image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+                image = decoded if decoded is not None else None
+            flow = frame.flow.values if frame.flow is not None else None
+            self.camera_views[camera].show(image, flow, frame.flow.stride if frame.flow is not None else 1)
+            self.frames_shown += 1
+            self.frames_shown_per_camera[camera] += 1
+            self.frame_latencies_ms.append(1000.0 * (self.hub.clock() - received.t_rx))
 
     def _draw_cells(self, now: float) -> None:
-        rows = self.hub.history()
+        hub, two = self.hub, self.n_cameras > 1
+        for camera in range(self.n_cameras):
+            record = hub.newest(topics.SERIAL_CELLS, key=camera)
+            if record is None or record is self._last_cells[camera]:
+                continue                                # nothing new from this camera since the last redraw
+            self._last_cells[camera] = record
+            axon = np.asarray(record.axon, dtype=np.float64)
+            crossing = zero_crossing(axon).azimuth_deg
+            valid = bool(record.flags & FLAG_AXIS_VALID)
+            self.profile.show(axon, record.dendrites, crossing, record.axis_deg, record.rate_dps,
+                              "" if valid else "no valid estimate", camera=camera)
+        # the strips and the dial: the ARM's fused estimate when the sender has one, else camera 0's
+        fused = hub.count(topics.SERIAL_ESTIMATE) > 0
+        topic, key = (topics.SERIAL_ESTIMATE, None) if fused else (topics.SERIAL_CELLS, 0)
+        newest = hub.newest(topic, key=key)
+        if newest is None or newest is self._last_estimate:
+            return
+        self._last_estimate = newest
+        rows = hub.history(topic, HISTORY_S, key=key)
         if not rows.size:
             return
         last = rows[-1]
-        if self._last_seq == int(last["seq"]) and rows.size > 1:
-            return                                  # nothing new since the last redraw
-        self._last_seq = int(last["seq"])
-        crossing = zero_crossing(last["axon"].astype(np.float64)).azimuth_deg
-        valid = bool(last["flags"] & FLAG_AXIS_VALID)
-        reason = "" if valid else "no valid estimate"
-        self.profile.show(last["axon"], last["dendrites"], crossing, float(last["axis"]), float(last["rate"]), reason)
-        truth = self.hub.truth_history()
+        truth = hub.history(topics.SIM_TRUTH, HISTORY_S)
         t = rows["t_rx"] - now
         if truth.size:
             self.strips.show(t, rows["axis"], rows["rate"], truth["t_rx"] - now, truth["axis"], truth["rate"])
@@ -342,7 +448,16 @@ class MonitorWindow(QtWidgets.QMainWindow):
         else:
             self.strips.show(t, rows["axis"], rows["rate"])
             truth_axis = None
-        self.dial.show(float(last["axis"]), float(last["rate"]), valid, truth_axis)
+        if two:
+            self.strips.estimate_name = "fused estimate" if fused else "camera 0's estimate"
+            label = "fused axis" if fused else "camera 0 axis"
+            camera_axes = [(r.axis_deg if r is not None and r.flags & FLAG_AXIS_VALID else math.nan,
+                            ProfilePlot.CAMERA_COLOURS[i]) for i, r in enumerate(self._last_cells[:self.n_cameras])]
+        else:
+            self.strips.estimate_name = "estimate"
+            label, camera_axes = "axis", ()
+        self.dial.show(float(last["axis"]), float(last["rate"]), bool(last["flags"] & FLAG_AXIS_VALID), truth_axis,
+                       label=label, camera_axes=camera_axes)
         self._pending_rx = float(last["t_rx"])
 
     def eventFilter(self, watched, event) -> bool:
@@ -359,11 +474,18 @@ class MonitorWindow(QtWidgets.QMainWindow):
                           "loss_percent": s.loss_percent, "last_seen_age_s": s.last_seen_age_s,
                           "counters": s.counters} for s in self.hub.link_snapshots()}
         lat = self.latencies_ms[20:] or self.latencies_ms
+        cameras = {}                                # with two cameras: each camera's share of its link
+        if self.n_cameras > 1:
+            for row in self.link_rows():
+                if " cam" in row.name:
+                    cameras[row.name] = {"messages_per_s": row.messages_per_s, "loss_percent": row.loss_percent,
+                                         "last_seen_age_s": row.last_seen_age_s}
         return {"redraw_fps": self.redraws / elapsed, "redraw_ms_mean": 1000 * self.redraw_seconds / max(self.redraws, 1),
                 "gui_busy_fraction": self.redraw_seconds / elapsed,
                 "gui_thread_cpu_fraction": (time.thread_time() - self.thread_cpu_start) / elapsed,
                 "links": snaps,
                 "latency_ms": {"median": percentile(lat, 50), "p95": percentile(lat, 95),
                                "frame_median": percentile(self.frame_latencies_ms, 50)},
-                "frames_shown": self.frames_shown, "dropped_display_frames": self.hub.frames.dropped,
-                "elapsed_s": elapsed}
+                "frames_shown": self.frames_shown, "dropped_display_frames": self.hub.dropped(),
+                "cameras": self.n_cameras, "frames_shown_per_camera": self.frames_shown_per_camera[:self.n_cameras],
+                "camera_rows": cameras, "elapsed_s": elapsed}

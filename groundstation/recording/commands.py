@@ -56,37 +56,104 @@ def record(hub: DataHub, source, out: str, duration_s: float | None, settings: d
     return 0
 
 
+def _gap(prev: int | None, value: int) -> int:
+    """The records missing between two u32 sequence numbers (0 for a repeat or one that goes back)."""
+    if prev is None:
+        return 0
+    gap = (value - prev - 1) % 2**32
+    return gap if 0 < gap < 2**31 else 0
+
+
+class _Rate:
+    """Messages and the receive times of the first and the last: a rate over its own span."""
+
+    def __init__(self):
+        self.messages, self.first, self.last = 0, 0, 0
+
+    def add(self, log_time: int) -> None:
+        if not self.messages:
+            self.first = log_time
+        self.messages += 1
+        self.last = log_time
+
+    def hz(self) -> float:
+        return self.messages / max((self.last - self.first) / 1e9, 1e-9) if self.messages > 1 else 0.0
+
+
 def summarise(path: str) -> dict:
+    """What `info` reports. Channels under the file's names; a first-release name (/camera/image ...)
+    is marked with the name it has in this release (`"legacy_name_of"`). Camera channels carry their
+    camera; /serial/cells and /serial/status also per camera (`"by_camera"`). Sequence gaps: of each
+    camera's serial cells (`serial_seq` their sum, `serial_seq_by_camera`), of the estimates (None
+    without any) and of the camera frames' frame_id (one counter for every camera, as the daemon
+    sends it)."""
     s = scan(path)
     counts: Counter = Counter()
     first: dict[str, int] = {}
     last: dict[str, int] = {}
-    seq_gaps = {topics.SERIAL_CELLS: 0, topics.CAMERA_CELLS: 0}
-    prev_seq: dict[str, int] = {}
+    by_camera: dict[str, dict[int, _Rate]] = {topics.SERIAL_CELLS: {}, topics.SERIAL_STATUS: {}}
+    serial_gaps: dict[int, int] = {}
+    prev_seq: dict = {}                       # camera or "estimate" or "frame" -> the previous sequence number
+    estimate_gaps = frame_gaps = 0
     dropped = 0
     for m in s:
         counts[m.topic] += 1
         first.setdefault(m.topic, m.log_time)
         last[m.topic] = m.log_time
-        if m.topic in seq_gaps:
-            key = "frame_id" if m.topic == topics.CAMERA_CELLS else "seq"
-            value = json.loads(m.data)[key]
-            if m.topic in prev_seq:
-                gap = (value - prev_seq[m.topic] - 1) % 2**32
-                if 0 < gap < 2**31:
-                    seq_gaps[m.topic] += gap
-            prev_seq[m.topic] = value
-        elif m.topic == topics.RECORDER_EVENTS:
-            dropped = max(dropped, int(json.loads(m.data).get("dropped", 0)))
+        topic = topics.canonical(m.topic)
+        try:
+            if topic in by_camera:
+                d = json.loads(m.data)
+                camera = int(d.get("camera", 0))          # a first-release status has none: camera 0's
+                by_camera[topic].setdefault(camera, _Rate()).add(m.log_time)
+                if topic == topics.SERIAL_CELLS:
+                    seq = int(d["seq"])
+                    serial_gaps[camera] = serial_gaps.get(camera, 0) + _gap(prev_seq.get(camera), seq)
+                    prev_seq[camera] = seq
+            elif topic == topics.SERIAL_ESTIMATE:
+                seq = int(json.loads(m.data)["seq"])
+                estimate_gaps += _gap(prev_seq.get("estimate"), seq)
+                prev_seq["estimate"] = seq
+            elif topic == topics.RECORDER_EVENTS:
+                dropped = max(dropped, int(json.loads(m.data).get("dropped", 0)))
+            else:
+                camera_part = topics.parse_camera_topic(topic)
+                if camera_part is not None and camera_part[1] == "cells":
+                    frame_id = int(json.loads(m.data)["frame_id"])
+                    frame_gaps += _gap(prev_seq.get("frame"), frame_id)
+                    prev_seq["frame"] = frame_id
+        except (ValueError, KeyError, TypeError, AttributeError):        # a message that does not decode
+            continue
     start = min(first.values()) if first else 0
     end = max(last.values()) if last else 0
+    schemas = {}
+    for c in s.channels.values():
+        sc = s.schemas.get(c.schema_id)
+        if sc and c.topic not in schemas:
+            schemas[c.topic] = sc.name
+    channels = {}
+    for t in sorted(counts):
+        channel = {"messages": counts[t], "schema": schemas.get(t, ""),
+                   "rate_hz": counts[t] / max((last[t] - first[t]) / 1e9, 1e-9) if counts[t] > 1 else 0.0}
+        canonical = topics.canonical(t)
+        camera_part = topics.parse_camera_topic(canonical)
+        if camera_part is not None:
+            channel["camera"] = camera_part[0]
+        if canonical != t:
+            channel["legacy_name_of"] = canonical
+        if by_camera.get(canonical):
+            channel["by_camera"] = {str(c): {"messages": r.messages, "rate_hz": r.hz()}
+                                    for c, r in sorted(by_camera[canonical].items())}
+        channels[t] = channel
+    cameras = sorted({c for rates in by_camera.values() for c in rates} |
+                     {ch["camera"] for ch in channels.values() if "camera" in ch})
     return {"file": str(path), "complete": s.complete, "stopped_by": "" if s.complete else s.stopped_by,
-            "messages": sum(counts.values()), "duration_s": (end - start) / 1e9,
-            "channels": {t: {"messages": counts[t], "schema": next((sc.name for c in s.channels.values() if c.topic == t
-                                                                    for sc in [s.schemas.get(c.schema_id)] if sc), ""),
-                             "rate_hz": counts[t] / max((last[t] - first[t]) / 1e9, 1e-9) if counts[t] > 1 else 0.0}
-                         for t in sorted(counts)},
-            "sequence_gaps": {"serial_seq": seq_gaps[topics.SERIAL_CELLS], "camera_frame_id": seq_gaps[topics.CAMERA_CELLS]},
+            "messages": sum(counts.values()), "duration_s": (end - start) / 1e9, "cameras": cameras,
+            "legacy_topics": s.legacy_topics, "channels": channels,
+            "sequence_gaps": {"serial_seq": sum(serial_gaps.values()),
+                              "serial_seq_by_camera": {str(c): n for c, n in sorted(serial_gaps.items())},
+                              "estimate_seq": estimate_gaps if counts[topics.SERIAL_ESTIMATE] else None,
+                              "camera_frame_id": frame_gaps},
             "recorder_dropped": dropped, "metadata": s.metadata}
 
 
@@ -103,11 +170,20 @@ def info(path: str, as_json: bool, out=None) -> int:
         return 0
     state = "complete" if summary["complete"] else f"TRUNCATED ({summary['stopped_by']}); `groundstation recover` completes it"
     print(f"{summary['file']}: {state}", file=out)
-    print(f"  {summary['messages']} messages over {summary['duration_s']:.2f} s; sequence gaps: serial "
-          f"{summary['sequence_gaps']['serial_seq']}, camera {summary['sequence_gaps']['camera_frame_id']}; "
+    gaps = summary["sequence_gaps"]
+    serial = ", ".join(f"camera {c} {n}" for c, n in gaps["serial_seq_by_camera"].items()) or "0"
+    estimate = "" if gaps["estimate_seq"] is None else f", estimate {gaps['estimate_seq']}"
+    cameras = ", ".join(map(str, summary["cameras"])) or "none"
+    print(f"  {summary['messages']} messages over {summary['duration_s']:.2f} s; cameras: {cameras}", file=out)
+    print(f"  sequence gaps: serial {serial}{estimate}, camera frames {gaps['camera_frame_id']}; "
           f"dropped by the recorder: {summary['recorder_dropped']}", file=out)
     for topic, c in summary["channels"].items():
-        print(f"  {topic:16} {c['messages']:8d} messages  {c['rate_hz']:7.1f} Hz  {c['schema']}", file=out)
+        line = f"  {topic:18} {c['messages']:8d} messages  {c['rate_hz']:7.1f} Hz  {c['schema']}".rstrip()
+        if "legacy_name_of" in c:
+            line += f"  (first-release name of {c['legacy_name_of']})"
+        print(line, file=out)
+        for camera, r in c.get("by_camera", {}).items():
+            print(f"    camera {camera:<9} {r['messages']:8d} messages  {r['rate_hz']:7.1f} Hz", file=out)
     session = summary["metadata"].get("session", {})
     if session:
         print(f"  session: started {session.get('start_time_utc', '?')} on {session.get('host', '?')}", file=out)

@@ -6,19 +6,39 @@ block of frames at a time) and never holds an image twice. Messages that do not 
 skipped and counted. The output is written under a temporary name and renamed when complete, so
 a failed export leaves no half-written file behind. No Qt here: the CLI and the GUI both call it.
 
-Array layout (npz keys `<prefix>_<name>`, HDF5 datasets `<topic>/<name>`):
-  /serial/cells  serial_cells_*   log_time, publish_time (int64 ns), seq, t_us, camera, flags,
-                                  axis_deg, rate_dps (NaN: no estimate), dendrites (n, 13), axon (n, 10)
-  /camera/cells  camera_cells_*   log_time, publish_time, frame_id, seq, t_us, axis_deg, rate_dps,
-                                  dendrites, axon
-  /serial/status serial_status_*  log_time, publish_time, seq, t_us, gain, exposure_us, mean_pixel,
-                                  can_errors, uptime_s
-  /sim/truth     sim_truth_*      log_time, publish_time, seq (-1 if absent), axis_deg, rate_dps
-  /camera/image  camera_image_*   log_time, publish_time, width, height, jpeg, pixels (n, H, W) uint8
-  /camera/flow   camera_flow_*    log_time, publish_time, stride, scale, h, w, values (n, 2, h, w) float32
+Topics come out under their names in this release (`topics.canonical`): a first-release recording's
+`/camera/image`, `/camera/flow` and `/camera/cells` are camera 0's `/camera/0/...`, its status
+records camera 0's.
+
+Array layout: a group (HDF5, datasets `<topic>/<name>`) or a prefix (npz keys `<prefix>_<name>`,
+the topic's slashes as underscores) per topic, so per camera for the camera topics:
+  /serial/cells      serial_cells_*      log_time, publish_time (int64 ns), seq, t_us, camera, flags,
+                                         axis_deg, rate_dps (NaN: no estimate), dendrites (n, 13),
+                                         axon (n, 10): every camera's records as received (select
+                                         rows by camera)
+  /serial/estimate   serial_estimate_*   log_time, publish_time, seq, t_us, flags, cameras (bit i:
+                                         camera i contributed), n_cameras, axis_deg, rate_dps (the
+                                         ARM's fused estimate, body frame)
+  /serial/status     serial_status_*     log_time, publish_time, seq, t_us, camera, gain, exposure_us,
+                                         mean_pixel, can_errors, uptime_s
+  /sim/truth         sim_truth_*         log_time, publish_time, seq (-1 if absent), axis_deg, rate_dps
+  /camera/<i>/cells  camera_<i>_cells_*  log_time, publish_time, frame_id, seq, t_us, axis_deg,
+                                         rate_dps (camera i's own frame), dendrites, axon
+  /camera/<i>/image  camera_<i>_image_*  log_time, publish_time, width, height, jpeg, pixels (n, H, W) uint8
+  /camera/<i>/flow   camera_<i>_flow_*   log_time, publish_time, stride, scale, h, w, values (n, 2, h, w) float32
   other JSON topics (/link/stats, /recorder/events, ...): log_time, publish_time, json (the text)
-Images or flows whose size changes within a recording are padded to the largest (pixels with 0,
-flow with NaN); width/height and h/w give each frame's own size.
+Images or flows whose size changes within a topic are padded to the largest (pixels with 0, flow
+with NaN); width/height and h/w give each frame's own size.
+
+CSV: `<out>` holds the serial cells of every camera (SERIAL_CSV_COLUMNS, with the camera); beside it
+`<stem>.estimate.csv` the fused estimates (ESTIMATE_CSV_COLUMNS) when the file has /serial/estimate,
+and `<stem>.camera<i>.csv` camera i's cells (CAMERA_CSV_COLUMNS) for each camera that has them.
+
+MP4: one video frame per image of the first camera (camera 0), upscaled by an integer factor
+towards 720 px, the flow drawn as arrows, the sensor time and the camera's own axis and rate on the
+top line. With two cameras camera 1's frame nearest in sensor time is drawn beside it, with its own
+flow and line. When the file has /serial/estimate, the bottom line gives the ARM's fused body-frame
+axis and rate of that sensor frame (by seq; else the newest estimate received before the image).
 """
 
 from __future__ import annotations
@@ -32,6 +52,7 @@ import re
 import struct
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
@@ -55,12 +76,15 @@ SERIAL_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "camera", "
                       *CELL_NAMES, *AXON_NAMES)
 CAMERA_CSV_COLUMNS = ("log_time_s", "publish_time_s", "frame_id", "seq", "t_us", "axis_deg", "rate_dps",
                       *CELL_NAMES, *AXON_NAMES)
+ESTIMATE_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "flags", "cameras", "n_cameras", "axis_deg",
+                        "rate_dps")
 
 VIDEO_FALLBACK_FPS = 12.0
 VIDEO_TARGET_PX = 720           # the camera image is upscaled by an integer factor (1..3) towards this
 ARROW_SPACING_PX = 20           # least distance between drawn flow arrows in the video
 TEXT_ORIGIN = (8, 22)           # baseline start of the time/axis/rate line (OpenCV Hershey simplex)
 TEXT_SCALE = 0.6
+BAND_PX = 32                    # the darkened band behind a line of text (top: the camera's, bottom: fused)
 _OUTLINE = tuple((dx, dy) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dx or dy)
 _DECODE_ERRORS = (ValueError, KeyError, TypeError, IndexError, AttributeError, struct.error)
 
@@ -169,7 +193,7 @@ def _is_jpeg_message(msg: RecordedMessage, d: dict) -> bool:
 
 
 def _image_size(msg: RecordedMessage) -> tuple[int, int] | None:
-    """(height, width) of a /camera/image message, cheaply; None if it does not decode."""
+    """(height, width) of a camera image message, cheaply; None if it does not decode."""
     try:
         d = json.loads(msg.data)
         if _is_jpeg_message(msg, d):
@@ -184,7 +208,7 @@ def _image_size(msg: RecordedMessage) -> tuple[int, int] | None:
 
 
 def _decode_image(msg: RecordedMessage) -> tuple[np.ndarray, bool]:
-    """(uint8 (height, width) pixels, was JPEG) of a /camera/image message; ValueError if it does not decode."""
+    """(uint8 (height, width) pixels, was JPEG) of a camera image message; ValueError if it does not decode."""
     import cv2
     d = json.loads(msg.data)
     data = base64.b64decode(d["data"])
@@ -226,9 +250,14 @@ def _row_camera_cells(msg: RecordedMessage) -> tuple:
             _floats(d["dendrites"], icd.N_DENDRITES), _floats(d["axon"], icd.N_AXON))
 
 
+def _row_estimate(msg: RecordedMessage) -> tuple:
+    r = topics.decode_serial_estimate(msg.data)
+    return (msg.log_time, msg.publish_time, r.seq, r.t_us, r.flags, r.cameras, r.n_cameras, r.axis_deg, r.rate_dps)
+
+
 def _row_status(msg: RecordedMessage) -> tuple:
-    d = json.loads(msg.data)
-    return (msg.log_time, msg.publish_time, int(d["seq"]), int(d["t_us"]), float(d["gain"]),
+    d = json.loads(msg.data)            # a first-release status has no camera: camera 0's
+    return (msg.log_time, msg.publish_time, int(d["seq"]), int(d["t_us"]), int(d.get("camera", 0)), float(d["gain"]),
             float(d["exposure_us"]), int(d["mean_pixel"]), int(d["can_errors"]), int(d["uptime_s"]))
 
 
@@ -252,28 +281,47 @@ _KINDS: dict[str, _TopicKind] = {
     topics.SERIAL_CELLS: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
                                      "camera": (np.int8, (), None), "flags": (np.uint8, (), None),
                                      **_ESTIMATE, **_CELL_VALUES}, _row_serial_cells),
-    topics.CAMERA_CELLS: _TopicKind({**_TIMES, "frame_id": (np.int64, (), None), "seq": (np.int64, (), None),
-                                     "t_us": (np.int64, (), "us"), **_ESTIMATE, **_CELL_VALUES}, _row_camera_cells),
+    topics.SERIAL_ESTIMATE: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
+                                        "flags": (np.uint8, (), None), "cameras": (np.uint8, (), None),
+                                        "n_cameras": (np.int8, (), None), **_ESTIMATE}, _row_estimate),
     topics.SERIAL_STATUS: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
-                                      "gain": (np.float64, (), None), "exposure_us": (np.float64, (), "us"),
-                                      "mean_pixel": (np.int64, (), None), "can_errors": (np.int64, (), None),
-                                      "uptime_s": (np.int64, (), "s")}, _row_status),
+                                      "camera": (np.int8, (), None), "gain": (np.float64, (), None),
+                                      "exposure_us": (np.float64, (), "us"), "mean_pixel": (np.int64, (), None),
+                                      "can_errors": (np.int64, (), None), "uptime_s": (np.int64, (), "s")}, _row_status),
     topics.SIM_TRUTH: _TopicKind({**_TIMES, "seq": (np.int64, (), None), **_ESTIMATE}, _row_truth),
-    topics.CAMERA_IMAGE: _TopicKind({**_TIMES, "width": (np.int32, (), "px"), "height": (np.int32, (), "px"),
-                                     "jpeg": (np.bool_, (), None)}, None, big="pixels"),
-    topics.CAMERA_FLOW: _TopicKind({**_TIMES, "stride": (np.int32, (), "px"), "scale": (np.float32, (), None),
-                                    "h": (np.int32, (), None), "w": (np.int32, (), None)}, None, big="values"),
+}
+#: the kinds of a camera's topics, by part (`/camera/<i>/<part>`)
+_CAMERA_KINDS: dict[str, _TopicKind] = {
+    "cells": _TopicKind({**_TIMES, "frame_id": (np.int64, (), None), "seq": (np.int64, (), None),
+                         "t_us": (np.int64, (), "us"), **_ESTIMATE, **_CELL_VALUES}, _row_camera_cells),
+    "image": _TopicKind({**_TIMES, "width": (np.int32, (), "px"), "height": (np.int32, (), "px"),
+                         "jpeg": (np.bool_, (), None)}, None, big="pixels"),
+    "flow": _TopicKind({**_TIMES, "stride": (np.int32, (), "px"), "scale": (np.float32, (), None),
+                        "h": (np.int32, (), None), "w": (np.int32, (), None)}, None, big="values"),
 }
 _JSON_KIND = _TopicKind({**_TIMES, "json": (object, (), None)}, _row_json)
 _BIG_UNITS = {"pixels": "8-bit grey level", "values": "EMD response, arbitrary units (component 0 rightward, "
                                                       "1 downward; sample (i, j) at pixel (i*stride, j*stride))"}
 
 
-def _kind_of(msg_topic: str, message_encoding: str) -> _TopicKind | None:
-    kind = _KINDS.get(msg_topic)
+def _camera_part(topic: str) -> tuple[int, str] | None:
+    return topics.parse_camera_topic(topic)
+
+
+def _kind_of(topic: str, message_encoding: str) -> _TopicKind | None:
+    """How a topic (a canonical name) is exported: its own kind, its camera part's, or its JSON text."""
+    kind = _KINDS.get(topic)
+    if kind is None:
+        camera = _camera_part(topic)
+        if camera is not None:
+            kind = _CAMERA_KINDS[camera[1]]
     if kind is None and message_encoding == "json":
         return _JSON_KIND
     return kind
+
+
+def _is_known(topic: str) -> bool:
+    return topic in _KINDS or _camera_part(topic) is not None
 
 
 def _prefix(topic: str) -> str:
@@ -287,33 +335,45 @@ class _Survey:
     counts: dict[str, int] = field(default_factory=dict)
     encodings: dict[str, str] = field(default_factory=dict)
     total: int = 0
-    image_hw: tuple[int, int] = (0, 0)      # the largest image
-    first_image_hw: tuple[int, int] | None = None
-    flow_hw: tuple[int, int] = (0, 0)       # the largest flow grid
-    image_times: list[tuple[int, int]] = field(default_factory=list)   # (publish, log) ns
-    flow_magnitudes: list[np.ndarray] = field(default_factory=list)    # a sample per frame (mp4)
+    image_hw: dict[str, tuple[int, int]] = field(default_factory=dict)    # image topic -> the largest image
+    first_image_hw: dict[int, tuple[int, int]] = field(default_factory=dict)     # camera -> its first image
+    flow_hw: dict[str, tuple[int, int]] = field(default_factory=dict)     # flow topic -> the largest grid
+    image_times: dict[int, list[tuple[int, int]]] = field(default_factory=dict)  # camera -> [(publish, log) ns]
+    flow_magnitudes: list[np.ndarray] = field(default_factory=list)    # a sample per frame, all cameras (mp4)
     flow_strides: list[int] = field(default_factory=list)
     metadata: dict = field(default_factory=dict)
     complete: bool = False
     stopped_by: str = ""
 
+    def cameras_with(self, part: str) -> list[int]:
+        """The cameras that have messages of this part (image, flow or cells)."""
+        return sorted(camera for camera, p in filter(None, map(_camera_part, self.counts)) if p == part)
+
 
 def _survey(path: Path, sizes: bool, magnitudes: bool = False) -> _Survey:
     s = _Survey()
-    recording = scan(path)
+    recording = scan(path, canonical=True)
+    parts: dict[str, tuple[int, str] | None] = {}
     for msg in recording:
         s.total += 1
         s.counts[msg.topic] = s.counts.get(msg.topic, 0) + 1
         s.encodings.setdefault(msg.topic, msg.message_encoding)
         if not sizes:
             continue
-        if msg.topic == topics.CAMERA_IMAGE:
+        if msg.topic not in parts:
+            parts[msg.topic] = _camera_part(msg.topic)
+        camera_part = parts[msg.topic]
+        if camera_part is None:
+            continue
+        camera, part = camera_part
+        if part == "image":
             hw = _image_size(msg)
             if hw is not None:
-                s.image_hw = (max(s.image_hw[0], hw[0]), max(s.image_hw[1], hw[1]))
-                s.first_image_hw = s.first_image_hw or hw
-                s.image_times.append((msg.publish_time, msg.log_time))
-        elif msg.topic == topics.CAMERA_FLOW:
+                old = s.image_hw.get(msg.topic, (0, 0))
+                s.image_hw[msg.topic] = (max(old[0], hw[0]), max(old[1], hw[1]))
+                s.first_image_hw.setdefault(camera, hw)
+                s.image_times.setdefault(camera, []).append((msg.publish_time, msg.log_time))
+        elif part == "flow":
             try:
                 if magnitudes:
                     stride, _, values = topics.decode_flow(msg.data)
@@ -326,7 +386,8 @@ def _survey(path: Path, sizes: bool, magnitudes: bool = False) -> _Survey:
                     stride, _, h, w = icd.FLOW_HEADER.unpack_from(msg.data)
             except _DECODE_ERRORS:
                 continue
-            s.flow_hw = (max(s.flow_hw[0], h), max(s.flow_hw[1], w))
+            old = s.flow_hw.get(msg.topic, (0, 0))
+            s.flow_hw[msg.topic] = (max(old[0], h), max(old[1], w))
     s.metadata, s.complete, s.stopped_by = recording.metadata, recording.complete, recording.stopped_by
     return s
 
@@ -382,34 +443,45 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
     s = _survey(path, sizes=False)
     if not s.counts.get(topics.SERIAL_CELLS):
         raise _nothing_to_export(path, s, topics.SERIAL_CELLS)
-    camera_out = out.with_name(out.stem + ".camera.csv")
-    with_camera = bool(s.counts.get(topics.CAMERA_CELLS))
-    targets = [(out, _partial(out))] + ([(camera_out, _partial(camera_out))] if with_camera else [])
+    # (file, topic, columns): the serial cells, the estimates when there are any, each camera's cells
+    outputs = [(out, topics.SERIAL_CELLS, SERIAL_CSV_COLUMNS)]
+    if s.counts.get(topics.SERIAL_ESTIMATE):
+        outputs.append((out.with_name(out.stem + ".estimate.csv"), topics.SERIAL_ESTIMATE, ESTIMATE_CSV_COLUMNS))
+    for camera in s.cameras_with("cells"):
+        outputs.append((out.with_name(f"{out.stem}.camera{camera}.csv"), topics.camera_topic(camera, "cells"),
+                        CAMERA_CSV_COLUMNS))
+    targets = [(final, _partial(final)) for final, _, _ in outputs]
     files = []
     try:
         try:
-            files = [open(tmp, "w", newline="", encoding="utf-8") for _, tmp in targets]
+            for _, tmp in targets:
+                files.append(open(tmp, "w", newline="", encoding="utf-8"))
         except OSError as exc:
             raise _cannot_write(targets[len(files)][0], exc) from None
-        serial = csv.writer(files[0])
-        serial.writerow(SERIAL_CSV_COLUMNS)
-        camera = csv.writer(files[1]) if with_camera else None
-        if camera:
-            camera.writerow(CAMERA_CSV_COLUMNS)
+        writers = {}
+        for fh, (_, topic, columns) in zip(files, outputs):
+            writers[topic] = csv.writer(fh)
+            writers[topic].writerow(columns)
         ticker = _Ticker(progress, s.total)
-        for msg in scan(path):
+        for msg in scan(path, canonical=True):
             ticker.tick()
+            writer = writers.get(msg.topic)
+            if writer is None:
+                continue
             try:
                 if msg.topic == topics.SERIAL_CELLS:
                     r = topics.decode_serial_cells(msg.data)
                     if len(r.dendrites) != icd.N_DENDRITES or len(r.axon) != icd.N_AXON:
                         continue
-                    serial.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), r.seq, r.t_us, r.camera,
+                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), r.seq, r.t_us, r.camera,
                                      r.flags, _cell(r.axis_deg), _cell(r.rate_dps),
                                      *map(_cell, r.dendrites), *map(_cell, r.axon)))
-                elif camera and msg.topic == topics.CAMERA_CELLS:
+                elif msg.topic == topics.SERIAL_ESTIMATE:
+                    row = _row_estimate(msg)
+                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, row[2:])))
+                else:
                     row = _row_camera_cells(msg)
-                    camera.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, row[2:7]),
+                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, row[2:7]),
                                      *map(_cell, row[7]), *map(_cell, row[8])))
             except _DECODE_ERRORS:
                 continue
@@ -524,20 +596,22 @@ def _fill_tables(path: Path, s: _Survey, make_big, progress: Progress | None) ->
             tables[topic] = _Table(topic, kind, n, make_big(topic, kind, n) if kind.big else None)
     skipped = 0
     ticker = _Ticker(progress, s.total)
-    for msg in scan(path):
+    for msg in scan(path, canonical=True):
         ticker.tick()
         table = tables.get(msg.topic)
         if table is None or table.full:         # a file still growing: keep what the survey counted
             continue
         try:
-            if msg.topic == topics.CAMERA_IMAGE:
+            if table.kind.big == "pixels":
                 pixels, jpeg = _decode_image(msg)
-                if pixels.shape[0] > s.image_hw[0] or pixels.shape[1] > s.image_hw[1]:
+                surveyed = s.image_hw.get(msg.topic, (0, 0))
+                if pixels.shape[0] > surveyed[0] or pixels.shape[1] > surveyed[1]:
                     raise ValueError("image larger than surveyed")
                 table.append((msg.log_time, msg.publish_time, pixels.shape[1], pixels.shape[0], jpeg), pixels)
-            elif msg.topic == topics.CAMERA_FLOW:
+            elif table.kind.big == "values":
                 stride, scale, values = topics.decode_flow(msg.data)
-                if values.shape[1] > s.flow_hw[0] or values.shape[2] > s.flow_hw[1]:
+                surveyed = s.flow_hw.get(msg.topic, (0, 0))
+                if values.shape[1] > surveyed[0] or values.shape[2] > surveyed[1]:
                     raise ValueError("flow larger than surveyed")
                 table.append((msg.log_time, msg.publish_time, stride, scale, values.shape[1], values.shape[2]),
                              values)
@@ -551,15 +625,15 @@ def _fill_tables(path: Path, s: _Survey, make_big, progress: Progress | None) ->
     return tables, skipped
 
 
-def _big_shape(s: _Survey, topic: str, n: int) -> tuple[tuple[int, ...], type, float]:
+def _big_shape(s: _Survey, topic: str, kind: _TopicKind, n: int) -> tuple[tuple[int, ...], type, float]:
     # at least 1 x 1, for a topic none of whose messages decoded in the survey (HDF5 chunks must not be empty)
-    if topic == topics.CAMERA_IMAGE:
-        return (n, *(max(1, d) for d in s.image_hw)), np.uint8, 0
-    return (n, 2, *(max(1, d) for d in s.flow_hw)), np.float32, np.nan
+    if kind.big == "pixels":
+        return (n, *(max(1, d) for d in s.image_hw.get(topic, (0, 0)))), np.uint8, 0
+    return (n, 2, *(max(1, d) for d in s.flow_hw.get(topic, (0, 0)))), np.float32, np.nan
 
 
 def _check_arrays_input(path: Path, s: _Survey) -> None:
-    if not any(t in _KINDS for t in s.counts):
+    if not any(_is_known(t) for t in s.counts):
         raise _nothing_to_export(path, s, "sensor (cells, status, truth, image or flow)")
 
 
@@ -572,7 +646,7 @@ def _export_npz(path: Path, out: Path, progress: Progress | None) -> Path:
     _check_arrays_input(path, s)
 
     def make_big(topic, kind, n):
-        shape, dtype, fill = _big_shape(s, topic, n)
+        shape, dtype, fill = _big_shape(s, topic, kind, n)
         return _InMemory(shape, dtype, fill)
 
     tables, skipped = _fill_tables(path, s, make_big, progress)
@@ -620,7 +694,7 @@ def _export_hdf5(path: Path, out: Path, progress: Progress | None) -> Path:
             big: dict[str, _Blocked] = {}
 
             def make_big(topic, kind, n):
-                shape, dtype, fill = _big_shape(s, topic, n)
+                shape, dtype, fill = _big_shape(s, topic, kind, n)
                 dataset = f.create_dataset(f"{topic}/{kind.big}", shape=shape, maxshape=(None, *shape[1:]),
                                            dtype=dtype, chunks=(1, *shape[1:]), fillvalue=fill, **_H5_COMPRESSION)
                 big[topic] = _Blocked(dataset, fill, rows=32)
@@ -631,6 +705,9 @@ def _export_hdf5(path: Path, out: Path, progress: Progress | None) -> Path:
                 group = f.require_group(topic)
                 group.attrs["topic"] = topic
                 group.attrs["messages"] = table.count
+                camera_part = _camera_part(topic)
+                if camera_part is not None:
+                    group.attrs["camera"] = camera_part[0]
                 for name, a in table.columns().items():
                     if a.dtype == object:
                         group.create_dataset(name, data=a.astype(str).astype(object), dtype=h5py.string_dtype())
@@ -688,29 +765,31 @@ class _Renderer:
         self.arrow_gain = arrow_gain                        # source pixels per flow unit
         self.colours = colours
 
-    def render(self, pixels: np.ndarray, flow, cells: dict | None) -> np.ndarray:
+    def render(self, pixels: np.ndarray | None, flow, cells: dict | None, label: str = "") -> np.ndarray:
+        """One camera's panel: the image upscaled (grey when None: no image yet), the flow arrows and
+        the top line, `label` (e.g. "cam 1") and the sensor time, axis and rate of its cells."""
         import cv2
-        sy, sx = self.height / pixels.shape[0], self.width / pixels.shape[1]
-        if (sy, sx) != (1.0, 1.0):      # an image of another size than the first: fit it to the video
-            pixels = cv2.resize(pixels, (self.width, self.height), interpolation=cv2.INTER_AREA)
-        frame = cv2.resize(cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR), self.size, interpolation=cv2.INTER_NEAREST)
+        if pixels is None:
+            frame = np.full((self.size[1], self.size[0], 3), 64, np.uint8)
+            flow, sx, sy = None, 1.0, 1.0
+        else:
+            sy, sx = self.height / pixels.shape[0], self.width / pixels.shape[1]
+            if (sy, sx) != (1.0, 1.0):      # an image of another size than the first: fit it to the video
+                pixels = cv2.resize(pixels, (self.width, self.height), interpolation=cv2.INTER_AREA)
+            frame = cv2.resize(cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR), self.size, interpolation=cv2.INTER_NEAREST)
         if flow is not None and self.arrow_gain > 0:
             self._arrows(frame, flow, sx, sy)
-        if cells is not None:
+        if pixels is None:
+            text = "no image yet"
+        elif cells is not None:
             t = cells.get("t_us")
             text = (f"t {_fmt(None if t is None else t / 1e6, '.3f')} s   axis {_fmt(cells['axis_deg'], '+.1f')} deg"
                     f"   rate {_fmt(cells['rate_dps'], '+.1f')} deg/s")
         else:
             text = "no camera cells for this frame"
-        band = frame[:32]
-        band //= 2                                          # darken behind the text line
-        # a dark outline: the thin text shifted by a pixel each way (OpenCV advances the glyphs of
-        # thicker text further, so a thickness-3 outline ran ahead of the white text: "deg/ss")
-        for dx, dy in _OUTLINE:
-            cv2.putText(frame, text, (TEXT_ORIGIN[0] + dx, TEXT_ORIGIN[1] + dy), cv2.FONT_HERSHEY_SIMPLEX, TEXT_SCALE,
-                        (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(frame, text, TEXT_ORIGIN, cv2.FONT_HERSHEY_SIMPLEX, TEXT_SCALE, (255, 255, 255), 1, cv2.LINE_AA)
+        _text_line(frame, f"{label}   {text}" if label else text, top=True)
         return frame
+
 
     def _arrows(self, frame: np.ndarray, flow, sx: float, sy: float) -> None:
         import cv2
@@ -744,61 +823,171 @@ class _Renderer:
             cv2.arrowedLine(frame, (xa, ya), (xb, yb), (int(b), int(g), int(r)), 1, cv2.LINE_AA, 0, 0.3)
 
 
+def _text_line(frame: np.ndarray, text: str, top: bool) -> None:
+    """`text` in white on a darkened band at the top (or the bottom) of `frame`."""
+    import cv2
+    band = frame[:BAND_PX] if top else frame[-BAND_PX:]
+    band //= 2                                          # darken behind the text line
+    origin = TEXT_ORIGIN if top else (TEXT_ORIGIN[0], frame.shape[0] - BAND_PX + TEXT_ORIGIN[1])
+    # a dark outline: the thin text shifted by a pixel each way (OpenCV advances the glyphs of
+    # thicker text further, so a thickness-3 outline ran ahead of the white text: "deg/ss")
+    for dx, dy in _OUTLINE:
+        cv2.putText(frame, text, (origin[0] + dx, origin[1] + dy), cv2.FONT_HERSHEY_SIMPLEX, TEXT_SCALE,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(frame, text, origin, cv2.FONT_HERSHEY_SIMPLEX, TEXT_SCALE, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def fused_text(estimate: tuple[float, float] | None) -> str:
+    """The MP4's bottom line: the ARM's fused body-frame estimate of the frame (None: none recorded)."""
+    if estimate is None:
+        return "fused (body)   no estimate for this frame"
+    return f"fused (body)   axis {_fmt(estimate[0], '+.1f')} deg   rate {_fmt(estimate[1], '+.1f')} deg/s"
+
+
+class _Assembler:
+    """One camera's frames from its image, flow and cells messages, which share the sensor time; with
+    equal times (no META) the newest frame still lacking a part takes it. A frame is handed on when
+    8 newer ones are pending (or at the end)."""
+
+    def __init__(self):
+        self.pending: list[dict] = []
+
+    def add(self, publish_time: int, parts: dict) -> list[dict]:
+        for entry in reversed(self.pending):
+            if entry["t"] == publish_time and not parts.keys() & entry.keys():
+                entry.update(parts)
+                return []
+        self.pending.append({"t": publish_time, **parts})
+        done = []
+        while len(self.pending) > 8:
+            done.append(self.pending.pop(0))
+        return done
+
+    def finish(self) -> list[dict]:
+        done, self.pending = self.pending, []
+        return done
+
+
+class _SideBySide:
+    """Pairs the first camera's frames with the nearest in sensor time of every other camera: a
+    frame of the first waits until each other camera has one at or after its time (at most 16
+    frames, for a camera that stopped sending), then `write(entries)` gets it with the others'."""
+
+    WAIT_FRAMES = 16
+    KEEP_FRAMES = 64
+
+    def __init__(self, cameras: list[int], write):
+        self.primary, self.others = cameras[0], cameras[1:]
+        self.queues = {c: deque() for c in cameras}
+        self.shown = {c: None for c in self.others}
+        self.write = write
+
+    def add(self, camera: int, entry: dict) -> None:
+        if "image" not in entry or camera not in self.queues:
+            return
+        self.queues[camera].append(entry)
+        if camera != self.primary and len(self.queues[camera]) > self.KEEP_FRAMES:
+            self.queues[camera].popleft()
+        self.drain(final=False)
+
+    def drain(self, final: bool) -> None:
+        primary = self.queues[self.primary]
+        while primary:
+            t = primary[0]["t"]
+            waiting = any(not self.queues[c] or self.queues[c][-1]["t"] < t for c in self.others)
+            if waiting and not final and len(primary) <= self.WAIT_FRAMES:
+                return
+            entries = [primary.popleft()]
+            for c in self.others:
+                q = self.queues[c]
+                while len(q) >= 2 and abs(q[1]["t"] - t) <= abs(q[0]["t"] - t):
+                    q.popleft()
+                if q:
+                    self.shown[c] = q[0]
+                entries.append(self.shown[c])
+            self.write(entries)
+
+
 def _export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
     import cv2
     s = _survey(path, sizes=True, magnitudes=True)
-    if not s.image_times or s.first_image_hw is None:
-        raise _nothing_to_export(path, s, topics.CAMERA_IMAGE)
-    fps = _frame_rate(s.image_times)
+    cameras = sorted(s.first_image_hw)
+    if not cameras:
+        raise _nothing_to_export(path, s, "camera image (/camera/<i>/image)")
+    fps = _frame_rate(s.image_times[cameras[0]])
     arrow_gain = 0.0
     if s.flow_magnitudes:
         sample = np.concatenate(s.flow_magnitudes)
         sample = sample[np.isfinite(sample)]
         p98 = float(np.percentile(sample, 98)) if sample.size else 0.0
-        if p98 > 0:     # the 98th-percentile magnitude is drawn two strides long
+        if p98 > 0:     # the 98th-percentile magnitude is drawn two strides long (one gain for every camera)
             arrow_gain = 2.0 * max(1.0, float(np.median(s.flow_strides))) / p98
     s.flow_magnitudes.clear()
-    renderer = _Renderer(*s.first_image_hw, arrow_gain, _colormap())
+    renderer = _Renderer(*s.first_image_hw[cameras[0]], arrow_gain, _colormap())    # every panel this size
+    with_estimate = bool(s.counts.get(topics.SERIAL_ESTIMATE))
+    size = (renderer.size[0] * len(cameras), renderer.size[1])
     tmp = _partial(out)
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, renderer.size, True)
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, size, True)
     try:
         if not writer.isOpened():
             raise ValueError(f"cannot write {out}: OpenCV could not open an mp4v video writer for it "
                              f"(does the folder exist, and does the name end in .mp4?).")
-        pending: list[dict] = []        # the frames being assembled, oldest first
+        estimates: dict[int, tuple[float, float]] = {}      # seq -> (axis, rate) of the recent estimates
+        newest_estimate: list = [None]
 
-        def emit(entry: dict) -> None:
-            if "image" in entry:
-                writer.write(renderer.render(entry["image"], entry.get("flow"), entry.get("cells")))
+        def write(entries: list[dict | None]) -> None:
+            panels = []
+            for camera, entry in zip(cameras, entries):
+                label = f"cam {camera}" if len(cameras) > 1 else ""
+                if entry is None:
+                    panels.append(renderer.render(None, None, None, label))
+                else:
+                    panels.append(renderer.render(entry["image"], entry.get("flow"), entry.get("cells"), label))
+            frame = np.hstack(panels) if len(panels) > 1 else panels[0]
+            for k in range(1, len(panels)):                  # a dark line between the panels
+                frame[:, k * renderer.size[0] - 1:k * renderer.size[0] + 1] = 0
+            if with_estimate:
+                first = entries[0]
+                seq = (first.get("cells") or {}).get("seq")
+                _text_line(frame, fused_text(estimates.get(seq, first.get("estimate"))), top=False)
+            writer.write(frame)
 
-        def add(kind: str, publish_time: int, value) -> None:
-            # one frame's image, flow and cells share the sensor time; with equal times (no META)
-            # the newest frame still lacking this kind takes it
-            for entry in reversed(pending):
-                if entry["t"] == publish_time and kind not in entry:
-                    entry[kind] = value
-                    return
-            pending.append({"t": publish_time, kind: value})
-            while len(pending) > 8:
-                emit(pending.pop(0))
-
+        mixer = _SideBySide(cameras, write)
+        assemblers = {c: _Assembler() for c in cameras}
+        parts: dict[str, tuple[int, str] | None] = {}
         ticker = _Ticker(progress, s.total)
-        for msg in scan(path):
+        for msg in scan(path, canonical=True):
             ticker.tick()
             try:
-                if msg.topic == topics.CAMERA_IMAGE:
-                    add("image", msg.publish_time, _decode_image(msg)[0])
-                elif msg.topic == topics.CAMERA_FLOW:
+                if msg.topic == topics.SERIAL_ESTIMATE:
+                    r = topics.decode_serial_estimate(msg.data)
+                    estimates[r.seq] = newest_estimate[0] = (r.axis_deg, r.rate_dps)
+                    if len(estimates) > 4096:
+                        del estimates[next(iter(estimates))]
+                    continue
+                if msg.topic not in parts:
+                    parts[msg.topic] = _camera_part(msg.topic)
+                camera_part = parts[msg.topic]
+                if camera_part is None or camera_part[0] not in assemblers:
+                    continue
+                camera, part = camera_part
+                if part == "image":
+                    new = {"image": _decode_image(msg)[0], "estimate": newest_estimate[0]}
+                elif part == "flow":
                     stride, _, values = topics.decode_flow(msg.data)
-                    add("flow", msg.publish_time, (stride, values))
-                elif msg.topic == topics.CAMERA_CELLS:
+                    new = {"flow": (stride, values)}
+                else:
                     d = json.loads(msg.data)
-                    add("cells", msg.publish_time, {"t_us": d.get("t_us"), "axis_deg": _nan(d.get("axis_deg")),
-                                                    "rate_dps": _nan(d.get("rate_dps"))})
+                    new = {"cells": {"t_us": d.get("t_us"), "seq": d.get("seq"), "axis_deg": _nan(d.get("axis_deg")),
+                                     "rate_dps": _nan(d.get("rate_dps"))}}
+                for entry in assemblers[camera].add(msg.publish_time, new):
+                    mixer.add(camera, entry)
             except _DECODE_ERRORS:
                 continue
-        for entry in pending:
-            emit(entry)
+        for camera, assembler in assemblers.items():
+            for entry in assembler.finish():
+                mixer.add(camera, entry)
+        mixer.drain(final=True)
         writer.release()
         if not tmp.is_file() or tmp.stat().st_size == 0:
             raise ValueError(f"cannot write {out}: OpenCV wrote no video.")
@@ -832,8 +1021,8 @@ def _format(to: str) -> str:
 def export(path, to: str, out: str | Path | None = None, progress: Progress | None = None) -> Path:
     """Export the recording at `path` to format `to` (one of FORMATS); returns the written path.
 
-    csv writes the serial cells to `out` and, if the recording has camera cells, those to
-    `<stem>.camera.csv` beside it. Raises ValueError (one sentence) for an unknown format, a
+    csv writes the serial cells to `out` and beside it `<stem>.estimate.csv` (if the recording has
+    fused estimates) and `<stem>.camera<i>.csv` (camera i's cells, for each camera that has them). Raises ValueError (one sentence) for an unknown format, a
     missing or unreadable input, an input without the messages the format needs, or an output
     that cannot be written. `progress(done, total)` is called as messages are processed.
     """

@@ -2,7 +2,10 @@
 
 `mcap.reader.make_reader(...).iter_messages()` on a seekable file looks for the summary and fails
 on a file whose writer was killed (no summary, no footer); `scan()` reads record by record with the
-non-seeking StreamReader and stops at the first incomplete or corrupt record.
+non-seeking StreamReader and stops at the first incomplete or corrupt record. `scan(path,
+canonical=True)` gives every message under its topic's name in this release (`topics.canonical`: a
+first-release file's `/camera/image` is camera 0's `/camera/0/image`); the channels keep the file's
+names.
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ from typing import Iterator
 from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+
+from groundstation import topics
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,6 +47,12 @@ class Scan:
     complete: bool = False
     stopped_by: str = ""
     messages: int = 0
+    canonical: bool = False
+
+    @property
+    def legacy_topics(self) -> list[str]:
+        """The first-release topic names among the channels read so far."""
+        return sorted({c.topic for c in self.channels.values() if c.topic in topics.LEGACY_TOPICS})
 
     def __iter__(self) -> Iterator[RecordedMessage]:
         try:
@@ -61,7 +72,8 @@ class Scan:
                             continue
                         schema = self.schemas.get(channel.schema_id)
                         self.messages += 1
-                        yield RecordedMessage(channel.topic, record.log_time, record.publish_time, record.sequence,
+                        topic = topics.canonical(channel.topic) if self.canonical else channel.topic
+                        yield RecordedMessage(topic, record.log_time, record.publish_time, record.sequence,
                                               bytes(record.data), schema.name if schema else "",
                                               channel.message_encoding, record.channel_id)
                     elif isinstance(record, Metadata):
@@ -79,9 +91,10 @@ class Scan:
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def scan(path: str | Path) -> Scan:
-    """A Scan of the recording at `path`; ValueError with a sentence if there is no file or it is not
-    MCAP (a file cut short inside its first bytes is still MCAP enough to say so)."""
+def scan(path: str | Path, canonical: bool = False) -> Scan:
+    """A Scan of the recording at `path` (with `canonical`, messages under this release's topic
+    names); ValueError with a sentence if there is no file or it is not MCAP (a file cut short
+    inside its first bytes is still MCAP enough to say so)."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
@@ -92,4 +105,4 @@ def scan(path: str | Path) -> Scan:
         raise ValueError(f"cannot open {path}: {exc.strerror or exc}") from None
     if not MCAP_MAGIC.startswith(head) or not head:
         raise ValueError(f"{path}: not an MCAP recording")
-    return Scan(path)
+    return Scan(path, canonical=canonical)

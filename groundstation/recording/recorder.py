@@ -25,8 +25,6 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from transports.codecs import CellsRecord, Frame, StatusRecord
-
 from groundstation import topics
 
 log = logging.getLogger(__name__)
@@ -75,14 +73,15 @@ class Recorder:
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
         if hub is not None:
-            hub.recorders.append(self.offer)
+            hub.add_sink(self.offer)
 
     # --- called on the link workers' threads ---------------------------------------------------
-    def offer(self, link: str, message, t_rx: float) -> None:
-        if self._stop.is_set():
+    def offer(self, topic: str, message, t_rx: float) -> None:
+        """A hub sink: queue what is recorded (see `topics.to_record`), drop and count when full."""
+        if self._stop.is_set() or not topics.is_recorded(topic):
             return
         try:
-            self._queue.put_nowait((link, message, t_rx))
+            self._queue.put_nowait((topic, message, t_rx))
         except queue.Full:
             self.dropped += 1
 
@@ -109,30 +108,13 @@ class Recorder:
                                  data=data, publish_time=publish_ns, sequence=seq % 2**32)
         self.written += 1
 
-    def _record(self, link: str, message, t_rx: float) -> None:
-        if isinstance(message, CellsRecord):
-            self._write(topics.SERIAL_CELLS, "vs.SerialCells", topics.encode_serial_cells(message), t_rx,
-                        message.t_us * 1000, message.seq)
+    def _record(self, topic: str, message, t_rx: float) -> None:
+        for r in topics.to_record(message):
+            self._write(r.topic, r.schema, r.data, t_rx, r.publish_ns, r.sequence, r.encoding, r.metadata)
+        if topic == topics.SERIAL_CELLS:
             self.records += 1
-        elif isinstance(message, StatusRecord):
-            self._write(topics.SERIAL_STATUS, "vs.SerialStatus", topics.encode_serial_status(message), t_rx,
-                        message.t_us * 1000, message.seq)
-        elif isinstance(message, Frame):
-            publish = message.meta.t_us * 1000 if message.meta else 0
-            image = topics.encode_image(message, publish)
-            if image is not None:
-                self._write(topics.CAMERA_IMAGE, image[0], image[1], t_rx, publish, message.frame_id)
-            if message.flow is not None:
-                self._write(topics.CAMERA_FLOW, None, topics.encode_flow(message.flow), t_rx, publish,
-                            message.frame_id, topics.FLOW_ENCODING, {"layout": topics.FLOW_LAYOUT})
-            cells = topics.encode_camera_cells(message)
-            if cells is not None:
-                self._write(topics.CAMERA_CELLS, "vs.CameraCells", cells, t_rx, publish, message.frame_id)
+        elif topics.parse_camera_topic(topic) is not None:
             self.frames += 1
-        elif link == "truth":
-            seq, axis, rate = message
-            self._write(topics.SIM_TRUTH, "vs.SimTruth", topics.dumps({"seq": seq, "axis_deg": axis, "rate_dps": rate}),
-                        t_rx, 0, seq)
 
     def _link_stats(self, now: float) -> None:
         if self.hub is None:
@@ -157,13 +139,13 @@ class Recorder:
         try:
             while not (self._stop.is_set() and self._queue.empty()):
                 try:
-                    link, message, t_rx = self._queue.get(timeout=0.05)
-                    self._record(link, message, t_rx)
+                    topic, message, t_rx = self._queue.get(timeout=0.05)
+                    self._record(topic, message, t_rx)
                 except queue.Empty:
                     pass
                 except (ValueError, TypeError, KeyError, AttributeError) as exc:   # a message that cannot be encoded
                     self.dropped += 1
-                    log.warning("recorder: dropped a %s message it cannot encode: %s", link, exc)
+                    log.warning("recorder: dropped a %s message it cannot encode: %s", topic, exc)
                 now = time.monotonic()
                 if now >= next_stats:
                     next_stats += STATS_PERIOD_S
@@ -208,8 +190,8 @@ class Recorder:
 
     def stop(self, timeout: float = 10.0) -> str | None:
         """Write what is queued, finish the file; returns the error, if recording failed."""
-        if self.hub is not None and self.offer in self.hub.recorders:
-            self.hub.recorders.remove(self.offer)
+        if self.hub is not None:
+            self.hub.remove_sink(self.offer)
         self._stop.set()
         self._thread.join(timeout)
         return self.error

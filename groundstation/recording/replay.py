@@ -1,24 +1,44 @@
 """Replay of a recording into a DataHub, so that every view behaves as it does live: no Qt here.
 
-`Recording.load(path)` reads an MCAP file once (complete or cut short, via `mcap_io.scan`) and
-keeps its messages sorted by log_time. `ReplaySource` is a Source whose worker thread advances a
-replay clock (replay time += wall dt x speed while playing) and delivers every message with
-log_time <= replay time to the hub as the live links would: CellsRecord and StatusRecord to
-`on_serial`, one `Frame` per recorded frame (image + flow + camera cells recombined) to `on_udp`,
-the simulator's truth to `on_truth`.
+`Recording.load(path)` reads an MCAP file once (complete or cut short, via `mcap_io.scan`), keeps its
+messages sorted by log_time under their topic names of this release (`topics.canonical`: the first
+release's `/camera/image`, `/camera/flow` and `/camera/cells` are camera 0's) and groups each
+camera's image, flow and cells into frames. `ReplaySource` is a Source whose worker thread advances a
+replay clock (replay time += wall dt x speed while playing) and publishes every message with
+log_time <= replay time into the hub by topic, as the live links' messages are published:
 
-Time: the hub's `clock` is replaced by the replay clock (`ReplaySource.position_mono`), so the
-GUI's "now" and the receive times the hub stamps are replay time and its 10 s windows work at any
-speed, paused or scrubbing. A delivered message is stamped with its own recorded receive time, not
-with the worker's tick, so the strip charts keep the recorded timing. `position_mono` is the
-position plus an offset that jumps forward by HISTORY_S at every seek: it never goes backwards,
-as the GUI and LinkStats expect of a clock, and what was delivered before a seek is older than
-every history window. On a seek (and a step back) the hub's ring buffers are replaced by ones
-holding the HISTORY_S before the new position.
+    /serial/cells       CellsRecord, every camera's (a first-release file's too)
+    /serial/estimate    EstimateRecord, the ARM's fused estimate (files of this release)
+    /serial/status      StatusRecord, each camera's (no camera field recorded: camera 0)
+    /sim/truth          TruthSample
+    /camera/<i>/image   one Frame per recorded frame of camera i (image + flow + camera cells
+                        recombined; META rebuilt, with the camera of the topic)
+
+each with its recorded receive time on the replay clock as t_rx (`hub.publish(topic, message,
+t_rx)`), so the strip charts keep the recorded timing and the hub's sinks (a recorder) see what they
+would live. /link/stats and /recorder/events are counted, not played.
+
+Time: the hub's `clock` is the replay clock (`ReplaySource.clock`, i.e. `position_mono`). The hub
+is made before its source (`sources.open_source(hub, config)`), so the source sets it once, when it
+is made; the scratch hubs of a seek are made with it. The GUI's "now" is then replay time, and its
+10 s windows work at any speed, paused or scrubbing. `position_mono` is the position plus an offset
+that jumps forward by HISTORY_S at every seek: it never goes backwards, as the GUI and LinkStats
+expect of a clock, and what was delivered before a seek is older than every history window.
+
+Seek (and a step back): what the HISTORY_S before the new position holds is published into a
+scratch DataHub (the same clock, no sinks), with the newest status of each camera even if it is
+older, and swapped into the hub at once with `hub.adopt`: no half-filled history on screen, and a
+recorder on the hub does not get the history a second time. Camera frames are not rebuilt: each
+camera's frame nearest in time to the new position is published instead.
+
+Step: n sensor frames forward or back. A step is one run of serial records (cells and estimate) with
+the same seq: one record in a one-camera recording of the first release, camera 0's cells, camera
+1's cells and the estimate in a two-camera one.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import struct
@@ -34,10 +54,9 @@ from transports.codecs import Frame, ImageJpeg, ImageRaw, Meta, SequenceTracker
 from transports.stats import RATE_WINDOW_S, LinkStats
 
 from groundstation import topics
-from groundstation.streams.hub import HISTORY_S, DataHub
 from groundstation.recording.mcap_io import RecordedMessage, scan
+from groundstation.streams.hub import HISTORY_S, DataHub
 from groundstation.streams.source import Source
-from groundstation.topics import decode_camera_cells, decode_flow_message, decode_image, decode_serial_status, decode_truth
 
 log = logging.getLogger(__name__)
 
@@ -47,20 +66,28 @@ SEEK_GAP_S = HISTORY_S          # the replay clock jumps this far forward at a s
 _NS = 1_000_000_000
 
 # what the timeline delivers; other topics (/link/stats, /recorder/events) are counted, not played
-CELLS, STATUS, TRUTH, FRAME = range(4)
-_CAMERA_TOPICS = (topics.CAMERA_IMAGE, topics.CAMERA_FLOW, topics.CAMERA_CELLS)
+CELLS, ESTIMATE, STATUS, TRUTH, FRAME = range(5)
+_KINDS = {topics.SERIAL_CELLS: CELLS, topics.SERIAL_ESTIMATE: ESTIMATE, topics.SERIAL_STATUS: STATUS,
+          topics.SIM_TRUTH: TRUTH}
+#: the hub's topics a seek rebuilds (camera frames: the nearest one of each camera is shown instead)
+HISTORY_TOPICS = (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE, topics.SERIAL_STATUS, topics.SIM_TRUTH)
+_SERIAL_DECODERS = {CELLS: (topics.SERIAL_CELLS, topics.decode_serial_cells),
+                    ESTIMATE: (topics.SERIAL_ESTIMATE, topics.decode_serial_estimate),
+                    STATUS: (topics.SERIAL_STATUS, topics.decode_serial_status),
+                    TRUTH: (topics.SIM_TRUTH, topics.decode_truth)}
 _DECODE_ERRORS = (ValueError, KeyError, TypeError, IndexError, AttributeError, struct.error)
 
+# bytes on the serial wire, for the link panel's kB/s: version 2 when the file has estimates
+# (a version-2 ARM sends one per frame), else version 1
+_WIRE = {1: {STATUS: icd.serial_wire_size(icd.SERIAL_STATUS_PAYLOAD_SIZE)},
+         2: {STATUS: icd.serial_wire_size(icd.SERIAL_STATUS_V2_PAYLOAD_SIZE),
+             ESTIMATE: icd.serial_wire_size(icd.SERIAL_ESTIMATE_PAYLOAD_SIZE)}}
 
 
-def _serial_wire(payload: int) -> int:
-    """Bytes on the serial wire for a payload: COBS(type, version, payload, crc) + delimiter."""
-    body = icd.SERIAL_HEADER.size + payload + icd.SERIAL_CRC.size
-    return body + 1 + body // 254 + len(icd.SERIAL_DELIMITER)
-
-
-_CELLS_WIRE = _serial_wire(icd.SERIAL_CELLS_PAYLOAD.size)       # 112 bytes, for the link panel's kB/s
-_STATUS_WIRE = _serial_wire(icd.SERIAL_STATUS_PAYLOAD.size)
+def _cells_wire(record, version: int) -> int:
+    if version == 1:
+        return icd.serial_wire_size(icd.SERIAL_CELLS_PAYLOAD_SIZE)
+    return icd.serial_wire_size(icd.SERIAL_CELLS_V2_PAYLOAD_SIZE + icd.SERIAL_EXTRA_SIZE * len(record.extra))
 
 
 # ============================================================================ the recording
@@ -81,19 +108,20 @@ class RecordedFrame:
     image: RecordedMessage | None = None
     flow: RecordedMessage | None = None
     cells: RecordedMessage | None = None
-
-
-_FRAME_PART = {topics.CAMERA_IMAGE: "image", topics.CAMERA_FLOW: "flow", topics.CAMERA_CELLS: "cells"}
+    camera: int = 0
 
 
 class Recording:
-    """A recording loaded once: `messages` sorted by log_time (file order among equal times),
-    `by_topic[topic]` the same per topic, `frames` the camera messages recombined per frame."""
+    """A recording loaded once: `messages` sorted by log_time (file order among equal times) under
+    their topic names of this release (`legacy_topics`: the first-release names the file used),
+    `by_topic[topic]` the same per topic, `frames` the camera messages recombined per frame and
+    camera, `cameras` the cameras that have frames."""
 
     def __init__(self, path: Path, messages: list[RecordedMessage], complete: bool, stopped_by: str,
-                 metadata: dict[str, dict]):
+                 metadata: dict[str, dict], legacy_topics: list[str] = ()):
         self.path = path
-        self.messages = messages
+        self.legacy_topics = sorted(legacy_topics)
+        self.messages = messages                # under canonical names (`mcap_io.scan(..., canonical=True)`)
         self.complete = complete
         self.stopped_by = stopped_by          # what ended a truncated file ('' when complete)
         self.metadata = metadata
@@ -103,7 +131,9 @@ class Recording:
         for m in messages:
             self.by_topic.setdefault(m.topic, []).append(m)
         self.counts = {topic: len(ms) for topic, ms in self.by_topic.items()}
+        self.has_estimate = bool(self.counts.get(topics.SERIAL_ESTIMATE))
         self.frames = self._group_frames()
+        self.cameras = sorted({f.camera for f in self.frames})
         self._index()
 
     @classmethod
@@ -112,89 +142,111 @@ class Recording:
         path = Path(path)
         if path.is_dir():
             raise ValueError(f"{path} is a directory, not a recording")
-        s = scan(path)                        # ValueError: no such file
+        s = scan(path, canonical=True)        # ValueError: no such file
         messages = list(s)                    # ValueError: cannot open
         if not messages:
             raise ValueError(f"{path}: no messages to replay (an empty file, or not an MCAP recording)")
         messages.sort(key=lambda m: m.log_time)
-        return cls(path, messages, s.complete, "" if s.complete else s.stopped_by, dict(s.metadata))
+        return cls(path, messages, s.complete, "" if s.complete else s.stopped_by, dict(s.metadata), s.legacy_topics)
 
     @property
     def duration_s(self) -> float:
         return (self.end_ns - self.start_ns) / _NS
 
     def _group_frames(self) -> list[RecordedFrame]:
-        """Consecutive camera messages with one publish_time form a frame; a topic seen twice
-        starts the next frame (frames without META all have publish_time 0)."""
-        frames, parts, first = [], {}, None
-        self._frame_of_first: dict[int, RecordedFrame] = {}      # id(first message) -> its frame
+        """Per camera, consecutive camera messages with one publish_time form a frame; a part seen
+        twice starts the next frame (frames without META all have publish_time 0)."""
+        frames: list[RecordedFrame] = []
+        open_frames: dict[int, tuple[RecordedMessage, dict]] = {}     # camera -> (first message, parts)
+        self._frame_of_first: dict[int, RecordedFrame] = {}           # id(first message) -> its frame
+        parsed: dict[str, tuple[int, str] | None] = {}
 
-        def close():
-            frame = RecordedFrame(first.log_time, first.publish_time, first.sequence, **parts)
+        def close(camera: int) -> None:
+            first, parts = open_frames.pop(camera)
+            frame = RecordedFrame(first.log_time, first.publish_time, first.sequence, camera=camera, **parts)
             frames.append(frame)
             self._frame_of_first[id(first)] = frame
 
         for m in self.messages:
-            part = _FRAME_PART.get(m.topic)
-            if part is None:
+            if m.topic not in parsed:
+                parsed[m.topic] = topics.parse_camera_topic(m.topic)
+            camera_part = parsed[m.topic]
+            if camera_part is None:
                 continue
-            if parts and (part in parts or m.publish_time != first.publish_time):
-                close()
-                parts = {}
-            if not parts:
-                first = m
-            parts[part] = m
-        if parts:
-            close()
+            camera, part = camera_part
+            current = open_frames.get(camera)
+            if current is not None and (part in current[1] or m.publish_time != current[0].publish_time):
+                close(camera)
+                current = None
+            if current is None:
+                current = open_frames[camera] = (m, {})
+            current[1][part] = m
+        for camera in list(open_frames):
+            close(camera)
+        frames.sort(key=lambda f: f.log_time)
         return frames
 
     def _index(self) -> None:
         """The timeline the replay walks: one event per delivered message or frame, by log_time."""
-        kinds = {topics.SERIAL_CELLS: CELLS, topics.SERIAL_STATUS: STATUS, topics.SIM_TRUTH: TRUTH}
-        ns, kind, items = [], [], []
+        ns, kind, items, cameras = [], [], [], []
         for m in self.messages:
-            k = kinds.get(m.topic)
-            if k is None and m.topic in _CAMERA_TOPICS:
+            k, camera = _KINDS.get(m.topic), -1
+            if k is None:
                 frame = self._frame_of_first.get(id(m))
                 if frame is None:
                     continue
-                k, m = FRAME, frame
-            elif k is None:
-                continue
+                k, m, camera = FRAME, frame, frame.camera
             ns.append(m.log_time)
             kind.append(k)
             items.append(m)
+            cameras.append(camera)
         self.event_ns = np.array(ns, np.int64)
         self.event_kind = np.array(kind, np.int8)
         self.event_items = items
+        self.event_camera = np.array(cameras, np.int16)
         self.cells_events = np.flatnonzero(self.event_kind == CELLS)
         self.status_events = np.flatnonzero(self.event_kind == STATUS)
         self.frame_events = np.flatnonzero(self.event_kind == FRAME)
+        self.frame_events_of = {c: np.flatnonzero((self.event_kind == FRAME) & (self.event_camera == c))
+                                for c in self.cameras}
+        # steps: the last serial record (cells or estimate) of each run with one seq (MCAP sequence)
+        serial = np.flatnonzero((self.event_kind == CELLS) | (self.event_kind == ESTIMATE))
+        seq = np.array([items[i].sequence for i in serial], np.int64)
+        self.step_events = serial[np.append(seq[1:] != seq[:-1], True)] if serial.size else serial
+        # the camera of each status (decoded once: about one a second per camera; -1: does not decode)
+        self.status_camera = np.array([_status_camera(items[i]) for i in self.status_events], np.int16)
+
+
+def _status_camera(m: RecordedMessage) -> int:
+    try:
+        return int(json.loads(m.data).get("camera", 0))
+    except (*_DECODE_ERRORS, json.JSONDecodeError):
+        return -1
 
 
 def assemble_frame(recorded: RecordedFrame, malformed=lambda: None) -> Frame:
     """The Frame the live UDP link would have delivered. META is not recorded: it is rebuilt from
-    what the other sections carry (seq, t_us, width, height); gain and exposure are NaN and camera 0.
-    A section that does not decode is left out and reported through `malformed()`."""
+    what the other sections carry (seq, t_us, width, height) and the camera of the topic; gain and
+    exposure are NaN. A section that does not decode is left out and reported through `malformed()`."""
     frame_id, seq, t_us = recorded.sequence, 0, recorded.publish_time // 1000
     image = flow = cells = None
     if recorded.cells is not None:
         try:
-            frame_id, seq, t_us, cells = decode_camera_cells(recorded.cells.data)
+            frame_id, seq, t_us, cells = topics.decode_camera_cells(recorded.cells.data)
         except _DECODE_ERRORS:
             malformed()
     if recorded.image is not None:
         try:
-            image = decode_image(recorded.image.data, recorded.image.schema)
+            image = topics.decode_image(recorded.image.data, recorded.image.schema)
         except _DECODE_ERRORS:
             malformed()
     if recorded.flow is not None:
         try:
-            flow = decode_flow_message(recorded.flow.data)
+            flow = topics.decode_flow_message(recorded.flow.data)
         except _DECODE_ERRORS:
             malformed()
     width, height = (image.width, image.height) if isinstance(image, ImageRaw) else (0, 0)
-    meta = Meta(seq, t_us, math.nan, math.nan, width, height, 0)
+    meta = Meta(seq, t_us, math.nan, math.nan, width, height, recorded.camera)
     return Frame(frame_id & 0xFFFFFFFF, meta, image, flow, cells)
 
 
@@ -238,7 +290,9 @@ def _datagrams(frame_len: int) -> list[int]:
 class ReplayLink:
     """A pseudo-link for the link panel: `stats` is a LinkStats on the replay clock, so rates,
     age and loss are those of the recording at the replay position (350 msg/s at any speed, not
-    stale while paused). Sequence gaps in the replayed stream count as lost."""
+    stale while paused). Sequence gaps in the replayed streams count as lost: each camera's serial
+    cells, the estimates and the UDP frame_id (one counter for all cameras, as the daemon sends it)
+    are followed apart."""
 
     def __init__(self, name: str, clock, lost_key: str):
         self.name = name
@@ -250,7 +304,7 @@ class ReplayLink:
 
     def reset(self) -> None:
         """Fresh statistics (after a seek: what happened before it is no longer the recent past)."""
-        self._trackers: dict[int, SequenceTracker] = {}
+        self._trackers: dict = {}
         stats = LinkStats(self.name, self._clock)
         stats.attach_codec(self)
         stats.connected, stats.status = self.connected, self.status
@@ -265,7 +319,7 @@ class ReplayLink:
         return {self._lost_key: sum(t.lost for t in ts), "duplicates": sum(t.duplicates for t in ts),
                 "reordered": sum(t.reordered for t in ts)}
 
-    def record(self, sizes, now: float, seq: int | None = None, stream: int = 0) -> None:
+    def record(self, sizes, now: float, seq: int | None = None, stream=0) -> None:
         for n in sizes:
             self.stats.record(n, now)
         if seq is not None:
@@ -308,25 +362,24 @@ class ReplaySource(Source):
         self._stop_event = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
-        self._stamp = threading.local()          # the receive time of the message being delivered
         self._state = _Transport(recording.start_ns, wall_clock(), 1.0, False, 0.0)
         self._cursor = 0                         # next event to deliver
-        self._last_frame = -1                    # event index of the frame last given to the hub
-        self._shown_ahead = -1                   # a frame shown before its time by a seek or step
+        self._last_frame: dict[int, int] = {}    # camera -> event index of the frame last given to the hub
+        self._shown_ahead: dict[int, int] = {}   # camera -> a frame shown before its time by a seek or step
         self._frame_sizes: dict[int, list[int]] = {}
         self._n = len(recording.event_items)
-        clock = lambda: self.position_mono       # noqa: E731
-        self.serial_link = ReplayLink("serial", clock, "lost")
-        self.udp_link = ReplayLink("udp", clock, "lost_frames")
+        self._wire_version = 2 if recording.has_estimate else 1
+        self.serial_link = ReplayLink("serial", self.clock, "lost")
+        self.udp_link = ReplayLink("udp", self.clock, "lost_frames")
         for link in (self.serial_link, self.udp_link):
             self.links.append(link)
             hub.links[link.name] = link
-        hub.clock = self._hub_clock
+        hub.clock = self.clock                   # the hub was made first (see the module docstring)
 
     # --- the clock ------------------------------------------------------------------------------
-    def _hub_clock(self) -> float:
-        stamp = getattr(self._stamp, "t", None)
-        return self.position_mono if stamp is None else stamp
+    def clock(self) -> float:
+        """The hub's clock: `position_mono`."""
+        return self.position_mono
 
     def _position_ns(self, s: _Transport, wall: float | None = None) -> int:
         if not s.playing:
@@ -344,7 +397,7 @@ class ReplaySource(Source):
 
     @property
     def position_mono(self) -> float:
-        """The hub's clock: the position plus an offset that only grows (see the module docstring)."""
+        """The position plus an offset that only grows (see the module docstring)."""
         s = self._state
         return self._mono(self._position_ns(s), s.offset_s)
 
@@ -401,7 +454,8 @@ class ReplaySource(Source):
 
     def describe(self) -> str:
         r = self.recording
-        return f"replay: {r.path.name} ({r.duration_s:.1f} s{'' if r.complete else ', truncated'})"
+        cameras = f", {len(r.cameras)} cameras" if len(r.cameras) > 1 else ""
+        return f"replay: {r.path.name} ({r.duration_s:.1f} s{cameras}{'' if r.complete else ', truncated'})"
 
     def play(self) -> None:
         """Play from the position (from the start when at the end); starts the worker if needed."""
@@ -428,7 +482,8 @@ class ReplaySource(Source):
     def seek(self, t_s: float) -> None:
         """Move to t_s seconds from the start (clamped to the recording); keeps playing if it was.
         Everything at or before that time counts as delivered; the hub then holds the HISTORY_S
-        before it (strip charts), the newest status and the frame nearest in time."""
+        before it (strip charts), the newest status of each camera and each camera's frame nearest
+        in time."""
         t_s = float(t_s)
         if math.isnan(t_s):
             raise ValueError("a replay position must be a number of seconds")
@@ -436,31 +491,32 @@ class ReplaySource(Source):
         position = r.start_ns + round(min(max(t_s, 0.0), r.duration_s) * _NS)
         with self._lock:
             self._jump(position, int(np.searchsorted(r.event_ns, position, "right")))
-            self._show_nearest_frame(position)
+            self._show_nearest_frames(position)
 
     def step(self, n: int = 1) -> None:
-        """Move n serial records forward (n > 0) or back (n < 0), pausing first. Forward delivers
-        what lies between as playing would; back rebuilds the hub's history as a seek does. The
-        position becomes the newest record's log_time; the frame nearest in time is shown."""
+        """Move n sensor frames forward (n > 0) or back (n < 0), pausing first: a frame is the run of
+        serial records with one seq (see the module docstring). Forward delivers what lies between as
+        playing would; back rebuilds the hub's history as a seek does. The position becomes the
+        log_time of the frame's last record; each camera's frame nearest in time is shown."""
         n = int(n)
         self.pause()
         r = self.recording
-        cells = r.cells_events
+        steps = r.step_events
         with self._lock:
-            if n == 0 or not cells.size:
+            if n == 0 or not steps.size:
                 return
-            newest = int(np.searchsorted(cells, self._cursor)) - 1      # index among the records
-            target = min(max(newest + n, 0), cells.size - 1)
+            newest = int(np.searchsorted(steps, self._cursor)) - 1      # the newest step delivered
+            target = min(max(newest + n, 0), steps.size - 1)
             if target == newest:
                 return
-            event = int(cells[target])
+            event = int(steps[target])
             position = int(r.event_ns[event])
             if target > newest:
                 self._deliver_range(self._cursor, event + 1)
                 self._state = replace(self._state, position_ns=position, wall=self._wall())
             else:
                 self._jump(position, event + 1)
-            self._show_nearest_frame(position)
+            self._show_nearest_frames(position)
 
     # --- the worker -----------------------------------------------------------------------------
     def _run(self) -> None:
@@ -502,50 +558,41 @@ class ReplaySource(Source):
             finally:
                 self._cursor = i + 1
 
-    def _call(self, link: ReplayLink, fn, *args) -> None:
+    def _publish(self, link: ReplayLink, hub: DataHub, topic: str, message, t_rx: float) -> None:
         try:
-            fn(*args)
+            hub.publish(topic, message, t_rx)
         except Exception:                     # a view's bug must not stop the replay
-            log.exception("replay: a hub subscriber failed")
+            log.exception("replay: publishing %s failed", topic)
             link.stats.count("subscriber_errors")
 
     def _deliver(self, i: int, hub: DataHub) -> None:
         r = self.recording
         kind, item = r.event_kind[i], r.event_items[i]
-        now = self._mono(int(r.event_ns[i]), self._state.offset_s)
-        self._stamp.t = now
-        try:
+        t_rx = self._mono(int(r.event_ns[i]), self._state.offset_s)
+        serial, wire = self.serial_link, _WIRE[self._wire_version]
+        if kind in _SERIAL_DECODERS:
+            topic, decode = _SERIAL_DECODERS[kind]
+            try:
+                message = decode(item.data)
+            except _DECODE_ERRORS:
+                if kind != TRUTH:                   # the truth is the simulator's, not the serial link's
+                    serial.stats.count("malformed")
+                return
             if kind == CELLS:
-                try:
-                    record = topics.decode_serial_cells(item.data)
-                except _DECODE_ERRORS:
-                    self.serial_link.stats.count("malformed")
-                    return
-                self.serial_link.record((_CELLS_WIRE,), now, record.seq, record.camera)
-                self._call(self.serial_link, hub.on_serial, record)
+                serial.record((_cells_wire(message, self._wire_version),), t_rx, message.seq, message.camera)
+            elif kind == ESTIMATE:
+                serial.record((wire[ESTIMATE],), t_rx, message.seq, "estimate")
             elif kind == STATUS:
-                try:
-                    status = decode_serial_status(item.data)
-                except _DECODE_ERRORS:
-                    self.serial_link.stats.count("malformed")
-                    return
-                self.serial_link.record((_STATUS_WIRE,), now)
-                self._call(self.serial_link, hub.on_serial, status)
-            elif kind == TRUTH:
-                try:
-                    truth = decode_truth(item.data)
-                except _DECODE_ERRORS:
-                    return
-                self._call(self.serial_link, hub.on_truth, *truth)
-            elif kind == FRAME:
-                frame = self._frame(i)
-                self.udp_link.record(self._frame_sizes[i], now, frame.frame_id)
-                shown = i == self._shown_ahead    # already on screen since a seek or step
-                self._shown_ahead, self._last_frame = -1, i
-                if not shown:
-                    self._call(self.udp_link, hub.on_udp, frame)
-        finally:
-            self._stamp.t = None
+                serial.record((wire[STATUS],), t_rx)
+            self._publish(serial, hub, topic, message, t_rx)
+        elif kind == FRAME:
+            camera = item.camera
+            frame = self._frame(i)
+            self.udp_link.record(self._frame_sizes[i], t_rx, frame.frame_id)
+            shown = self._shown_ahead.pop(camera, -1) == i      # already on screen since a seek or step
+            self._last_frame[camera] = i
+            if not shown:
+                self._publish(self.udp_link, hub, topics.camera_topic(camera, "image"), frame, t_rx)
 
     def _frame(self, i: int) -> Frame:
         frame = assemble_frame(self.recording.event_items[i], lambda: self.udp_link.stats.count("malformed"))
@@ -562,13 +609,15 @@ class ReplaySource(Source):
         offset = old_mono + SEEK_GAP_S - (position_ns - r.start_ns) / _NS
         self._state = replace(s, position_ns=position_ns, wall=wall, offset_s=offset)
         self._cursor = cursor
-        self._shown_ahead = self._last_frame = -1
+        self._shown_ahead.clear()
+        self._last_frame.clear()
         for link in self.links:
             link.reset()
         # rebuilt on a scratch hub, then swapped in whole: no half-filled history on screen, and
-        # the recorders subscribed to the hub do not see the history a second time
-        scratch = DataHub(clock=self._hub_clock)
+        # the sinks of the hub (a recorder) do not see the history a second time
+        scratch = DataHub(clock=self.clock)
         begin = int(np.searchsorted(r.event_ns, position_ns - int(HISTORY_S * _NS), "left"))
+        self._newest_status_before(begin, cursor, scratch)
         rate_window = position_ns - int(RATE_WINDOW_S * _NS)
         for i in range(begin, cursor):
             if r.event_kind[i] == FRAME:
@@ -578,40 +627,50 @@ class ReplaySource(Source):
                     self.udp_link.record(sizes, self._mono(int(r.event_ns[i]), offset), recorded.sequence)
             else:
                 self._deliver(i, scratch)
-        hub.cells, hub.truth, hub.last_record = scratch.cells, scratch.truth, scratch.last_record
-        k = int(np.searchsorted(r.status_events, cursor)) - 1
-        status = None
-        if k >= 0:
-            try:
-                status = decode_serial_status(r.event_items[int(r.status_events[k])].data)
-            except _DECODE_ERRORS:
-                pass
-        hub.status = status
+        hub.adopt(scratch, list(HISTORY_TOPICS))
         self._update_status()
 
-    def _show_nearest_frame(self, position_ns: int) -> None:
-        """Give the hub the frame nearest in time to the position (if not already given)."""
+    def _newest_status_before(self, begin: int, cursor: int, scratch: DataHub) -> None:
+        """Publish into `scratch` the newest status of each camera from before the history window
+        (events before `begin`): the views show a camera's newest status however old it is. The
+        window's own statuses, published after these, replace them."""
         r = self.recording
-        frames = r.frame_events
-        if not frames.size:
-            return
-        k = int(np.searchsorted(frames, self._cursor))       # frames[k] is the first not delivered
-        candidates = [int(frames[j]) for j in (k - 1, k) if 0 <= j < frames.size]
-        best = min(candidates, key=lambda i: abs(int(r.event_ns[i]) - position_ns))
-        if best in (self._last_frame, self._shown_ahead):
-            return
-        frame = self._frame(best)
-        ahead = best >= self._cursor
-        stamp_ns = position_ns if ahead else int(r.event_ns[best])
-        if ahead:
-            self._shown_ahead = best
-        else:
-            self._last_frame = best
-        self._stamp.t = self._mono(stamp_ns, self._state.offset_s)
-        try:
-            self._call(self.udp_link, self.hub.on_udp, frame)
-        finally:
-            self._stamp.t = None
+        end = int(np.searchsorted(r.status_events, min(begin, cursor)))
+        wanted = set(r.status_camera[:end].tolist()) - {-1}
+        newest: dict[int, int] = {}
+        for k in range(end - 1, -1, -1):
+            camera = int(r.status_camera[k])
+            if camera in wanted and camera not in newest:
+                newest[camera] = int(r.status_events[k])
+                if len(newest) == len(wanted):
+                    break
+        for i in sorted(newest.values()):
+            try:
+                status = topics.decode_serial_status(r.event_items[i].data)
+            except _DECODE_ERRORS:
+                continue
+            scratch.publish(topics.SERIAL_STATUS, status, self._mono(int(r.event_ns[i]), self._state.offset_s))
+
+    def _show_nearest_frames(self, position_ns: int) -> None:
+        """Give the hub each camera's frame nearest in time to the position (if not already given)."""
+        r = self.recording
+        for camera, frames in r.frame_events_of.items():
+            if not frames.size:
+                continue
+            k = int(np.searchsorted(frames, self._cursor))       # frames[k] is the first not delivered
+            candidates = [int(frames[j]) for j in (k - 1, k) if 0 <= j < frames.size]
+            best = min(candidates, key=lambda i: abs(int(r.event_ns[i]) - position_ns))
+            if best in (self._last_frame.get(camera), self._shown_ahead.get(camera)):
+                continue
+            frame = self._frame(best)
+            ahead = best >= self._cursor
+            stamp_ns = position_ns if ahead else int(r.event_ns[best])
+            if ahead:
+                self._shown_ahead[camera] = best
+            else:
+                self._last_frame[camera] = best
+            self._publish(self.udp_link, self.hub, topics.camera_topic(camera, "image"), frame,
+                          self._mono(stamp_ns, self._state.offset_s))
 
 
 def open_replay(hub: DataHub, path) -> ReplaySource:

@@ -1,27 +1,35 @@
-"""The data hub between the link workers and the GUI: no Qt here.
+"""The data hub between the link workers and the GUI, in topics: no Qt here.
 
-Link workers push into it from their own threads (cheap: one ring-buffer write per 350 Hz
-record, one mailbox swap per UDP frame); the GUI's redraw timer pulls the newest data at 30-60 Hz.
-There is never one Qt signal per record: PySide's queued signals are slow at such rates.
+Link workers `publish(topic, message)` from their own threads (cheap: one ring-buffer write per
+350 Hz record, one mailbox swap per camera frame); the GUI's redraw timer pulls the newest data at
+30-60 Hz. There is never one Qt signal per record: PySide's queued signals are slow at such rates.
+
+Every stream is named by its topic (`groundstation.topics`: `/serial/cells`, `/camera/1/image`,
+`/serial/estimate`, `/sim/truth`, ...) and kept as the topic's spec says: a ring of rows (one per
+camera for `/serial/cells`), a latest-only mailbox (camera frames) or the newest message. A second
+camera, a flight controller or any new source adds topics; the hub has no field per stream.
+Sinks (the recorder, later the Foxglove bridge) get every published message on the worker's thread.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
-from sensor_core.geometry import N_CELLS, N_VS
-from transports.codecs import CellsRecord, ControlAck, DaemonStatus, Frame, StatusRecord
+from groundstation import topics
+
+log = logging.getLogger(__name__)
 
 HISTORY_S = 10.0
-CELLS_CAPACITY = 4096                   # > 10 s at 350 Hz
-CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("flags", "u1"), ("axis", "f4"),
-                        ("rate", "f4"), ("dendrites", "f4", (N_CELLS,)), ("axon", "f4", (N_VS,))])
-TRUTH_DTYPE = np.dtype([("t_rx", "f8"), ("axis", "f4"), ("rate", "f4")])
+SERIES_CAPACITY = 4096                  # rows per ring: > 10 s at 350 Hz
+
+Sink = Callable[[str, object, float], None]
 
 
 class RingBuffer:
@@ -50,6 +58,15 @@ class RingBuffer:
             end = self._i + self.capacity
             return self._data[end - n:end].copy()
 
+    def since(self, t0: float) -> np.ndarray:
+        """A copy of the stored rows received at or after t0 (rows arrive in t_rx order)."""
+        with self._lock:
+            stored = min(self.count, self.capacity)
+            end = self._i + self.capacity
+            view = self._data[end - stored:end]
+            start = int(np.searchsorted(view["t_rx"], t0, "left"))
+            return view[start:].copy()
+
 
 class Mailbox:
     """Latest-only slot: a newer item replaces one the reader has not taken (counted as dropped)."""
@@ -59,12 +76,14 @@ class Mailbox:
         self._lock = threading.Lock()
         self.put_count = 0
         self.dropped = 0
+        self.newest = None
 
     def put(self, item) -> None:
         with self._lock:
             if self._item is not None:
                 self.dropped += 1
             self._item = item
+            self.newest = item
             self.put_count += 1
 
     def take(self):
@@ -75,64 +94,125 @@ class Mailbox:
 
 @dataclass(frozen=True, slots=True)
 class ReceivedFrame:
-    frame: Frame
+    frame: object                           # transports.codecs.Frame
     t_rx: float
+
+
+class _Stream:
+    """A topic's storage: rings per key, a mailbox or the newest message, and its count."""
+
+    def __init__(self, spec: topics.StreamSpec):
+        self.spec = spec
+        self.rings: dict = {}
+        self.mailbox = Mailbox() if spec.kind == "mailbox" else None
+        self.newest: dict = {}              # key -> newest message
+        self.count = 0
+
+    def put(self, message, t_rx: float) -> None:
+        spec = self.spec
+        key = spec.key(message) if spec.key is not None else None
+        if spec.kind == "series":
+            ring = self.rings.get(key)
+            if ring is None:
+                ring = self.rings[key] = RingBuffer(spec.dtype, SERIES_CAPACITY)
+            ring.push(spec.row(message, t_rx))
+        elif self.mailbox is not None:
+            self.mailbox.put(ReceivedFrame(message, t_rx))
+        self.newest[key] = message
+        self.count += 1
 
 
 class DataHub:
     def __init__(self, clock=time.monotonic):
         self.clock = clock
-        self.cells = RingBuffer(CELLS_DTYPE, CELLS_CAPACITY)
-        self.truth = RingBuffer(TRUTH_DTYPE, CELLS_CAPACITY)
-        self.frames = Mailbox()
-        self.status: StatusRecord | None = None
-        self.daemon_status: DaemonStatus | None = None
-        self.last_ack: ControlAck | None = None
+        self._streams: dict[str, _Stream] = {}
+        self._lock = threading.Lock()       # creating a stream; pushing into one takes the ring's own lock
+        self._sinks: list[Sink] = []
         self.links: dict[str, object] = {}
-        self.last_record: CellsRecord | None = None
-        self.recorders: list = []               # called with every message, on the worker thread
 
     # --- called on link worker threads -----------------------------------------------------
-    def on_serial(self, message) -> None:
-        now = self.clock()
-        if isinstance(message, CellsRecord):
-            self.cells.push((now, message.seq, message.t_us, message.flags, message.axis_deg, message.rate_dps,
-                             message.dendrites, message.axon))
-            self.last_record = message
-        elif isinstance(message, StatusRecord):
-            self.status = message
-        for r in self.recorders:
-            r("serial", message, now)
+    def publish(self, topic: str, message, t_rx: float | None = None) -> None:
+        """Keep `message` under `topic` and hand it to every sink."""
+        t_rx = self.clock() if t_rx is None else t_rx
+        stream = self._streams.get(topic)
+        if stream is None:
+            with self._lock:
+                stream = self._streams.setdefault(topic, _Stream(topics.stream_spec(topic)))
+        stream.put(message, t_rx)
+        for sink in self._sinks:
+            try:
+                sink(topic, message, t_rx)
+            except Exception:                   # a sink's bug must not stop the link
+                log.exception("hub: a sink failed on %s", topic)
 
-    def on_udp(self, message) -> None:
-        now = self.clock()
-        if isinstance(message, Frame):
-            self.frames.put(ReceivedFrame(message, now))
-        elif isinstance(message, DaemonStatus):
-            self.daemon_status = message
-        elif isinstance(message, ControlAck):
-            self.last_ack = message
-        for r in self.recorders:
-            r("udp", message, now)
+    def receive(self, message) -> None:
+        """A link's subscriber: publishes the message under its topic (others are ignored)."""
+        topic = topics.topic_of(message)
+        if topic is not None:
+            self.publish(topic, message)
 
-    def on_truth(self, seq: int, axis_deg: float, rate_dps: float) -> None:
-        now = self.clock()
-        self.truth.push((now, axis_deg, rate_dps))
-        for r in self.recorders:
-            r("truth", (seq, axis_deg, rate_dps), now)
+    def add_sink(self, sink: Sink) -> None:
+        self._sinks.append(sink)
 
-    # --- called by the GUI ---------------------------------------------------------------------
-    def history(self, seconds: float = HISTORY_S) -> np.ndarray:
-        rows = self.cells.last()
-        if rows.size:
-            rows = rows[rows["t_rx"] >= self.clock() - seconds]
-        return rows
+    def remove_sink(self, sink: Sink) -> None:
+        if sink in self._sinks:
+            self._sinks.remove(sink)
 
-    def truth_history(self, seconds: float = HISTORY_S) -> np.ndarray:
-        rows = self.truth.last()
-        if rows.size:
-            rows = rows[rows["t_rx"] >= self.clock() - seconds]
-        return rows
+    # --- called by the GUI and by replay -----------------------------------------------------
+    def topics(self) -> list[str]:
+        return sorted(self._streams)
+
+    def count(self, topic: str) -> int:
+        stream = self._streams.get(topic)
+        return stream.count if stream else 0
+
+    def keys(self, topic: str) -> list:
+        """The keys a series topic has rows for (the cameras of `/serial/cells`)."""
+        stream = self._streams.get(topic)
+        return sorted(stream.rings) if stream else []
+
+    def history(self, topic: str, seconds: float = HISTORY_S, key=None) -> np.ndarray:
+        """The rows of a series topic (for `key`) received in the last `seconds`, oldest first."""
+        stream = self._streams.get(topic)
+        ring = stream.rings.get(key) if stream else None
+        if ring is None:
+            spec = topics.stream_spec(topic)
+            return np.zeros(0, spec.dtype) if spec.dtype is not None else np.zeros(0)
+        return ring.since(self.clock() - seconds)
+
+    def newest(self, topic: str, key=None):
+        """The newest message of a topic (for `key` on a keyed series), or None."""
+        stream = self._streams.get(topic)
+        return stream.newest.get(key) if stream else None
+
+    def take(self, topic: str) -> ReceivedFrame | None:
+        """The newest item of a mailbox topic not taken yet (a camera frame and its receive time)."""
+        stream = self._streams.get(topic)
+        return stream.mailbox.take() if stream and stream.mailbox else None
+
+    def dropped(self, topic: str | None = None) -> int:
+        """Mailbox items replaced before they were taken (all mailbox topics when None)."""
+        boxes = [s.mailbox for t, s in self._streams.items() if s.mailbox and (topic is None or t == topic)]
+        return sum(b.dropped for b in boxes)
+
+    def cameras(self) -> list[int]:
+        """The cameras seen: by their CELLS records or their frames."""
+        seen = set(self.keys(topics.SERIAL_CELLS))
+        for topic in self._streams:
+            camera = topics.parse_camera_topic(topic)
+            if camera is not None:
+                seen.add(camera[0])
+        return sorted(seen)
+
+    def adopt(self, other: "DataHub", names: list[str] | None = None) -> None:
+        """Take `other`'s streams of these topics (all when None) whole, replacing ours: replay builds
+        the history of a new position on a scratch hub and swaps it in at once."""
+        with self._lock:
+            for topic in (other.topics() if names is None else names):
+                if topic in other._streams:
+                    self._streams[topic] = other._streams[topic]
+                else:
+                    self._streams.pop(topic, None)
 
     def link_snapshots(self) -> list:
         return [link.stats.snapshot() for link in self.links.values()]

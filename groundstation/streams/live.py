@@ -30,14 +30,14 @@ class LiveSource(Source):
         self.config = config
         if config.udp:
             udp = UdpReceiver(config.udp, allow=config.allow)
-            self._add(udp, hub.on_udp)
+            self._add(udp)
             if config.daemon:
                 self.control = UdpControlClient(config.daemon, subscribe_port=udp.address[1])
-                self._add(self.control, hub.on_udp)
+                self._add(self.control)
         if config.serial:
-            self._add(SerialReader(config.serial), hub.on_serial)
+            self._add(SerialReader(config.serial))
         if config.can:
-            self._add(CanReader(*config.can), lambda m: None)
+            self._add(CanReader(*config.can))
 
     def describe(self) -> str:
         parts = []

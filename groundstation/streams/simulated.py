@@ -13,6 +13,8 @@ from transports.standin.daemon import StreamSettings
 from transports.standin.faults import Faults
 from transports.standin.process import StandInProcess
 
+from groundstation.topics import SIM_TRUTH, TruthSample
+
 from .hub import DataHub
 from .source import Source
 
@@ -26,6 +28,7 @@ class SimulatedConfig:
     motion: MotionProfile = field(default_factory=lambda: AxisSteps((-45.0, -15.0, 15.0, 45.0), 3.0, 60.0))
     stream_fps: float = 30.0
     faults: Faults = field(default_factory=Faults)
+    cameras: int = 1
 
 
 class SimulatedSource(Source):
@@ -39,18 +42,19 @@ class SimulatedSource(Source):
         super().__init__(hub)
         self.config = config
         udp = UdpReceiver((SIMULATED_BIND, 0))
-        self._add(udp, hub.on_udp)
+        self._add(udp)
         self.standin = StandInProcess(StandInOptions(scene=config.scene, seed=config.seed, motion=config.motion,
                                                      serial="pty", udp_targets=[], control_port=0,
                                                      stream=StreamSettings(config.stream_fps, "raw", 80, 4),
-                                                     faults=config.faults, can_tap="pty"),
-                                      on_truth=hub.on_truth)
-        self._add(SerialReader(self.standin.serial_path), hub.on_serial)
-        self._add(CanReader(interface="slcan-stream", channel=self.standin.can_tap_path), lambda m: None)
+                                                     faults=config.faults, can_tap="pty", cameras=config.cameras),
+                                      on_truth=lambda seq, axis, rate: hub.publish(SIM_TRUTH, TruthSample(seq, axis, rate)))
+        self._add(SerialReader(self.standin.serial_path))
+        self._add(CanReader(interface="slcan-stream", channel=self.standin.can_tap_path))
         self.control = UdpControlClient(self.standin.control_address, subscribe_port=udp.address[1])
-        self._add(self.control, hub.on_udp)
+        self._add(self.control)
 
     def describe(self) -> str:
-        text = f"simulated: scene {self.config.scene}, serial {self.standin.serial_path}"
+        cameras = f", {self.config.cameras} cameras" if self.config.cameras > 1 else ""
+        text = f"simulated: scene {self.config.scene}{cameras}, serial {self.standin.serial_path}"
         failure = self.standin.failure()
         return f"{text} — stopped: {failure}; Ctrl+O starts another source" if failure else text

@@ -25,8 +25,9 @@ class Source:
         self.control: UdpControlClient | None = None
         self.standin: StandInProcess | None = None
 
-    def _add(self, link, on_message) -> None:
-        link.subscribe(on_message)
+    def _add(self, link) -> None:
+        """A link of this source: its messages go into the hub under their topics."""
+        link.subscribe(self.hub.receive)
         self.links.append(link)
         self.hub.links[link.name] = link
 

@@ -43,6 +43,7 @@ class Snapshot:
     axis_deg: float
     rate_dps: float
     camera: int = 0
+    flow_stride: int = 1            # > 1: `flow` was already taken at this stride (a camera process's)
 
 
 class CameraDaemon:
@@ -131,7 +132,10 @@ class CameraDaemon:
             image = ImageJpeg(buf.tobytes())
         else:
             image = ImageRaw(w, h, s.image)
-        flow = Flow.from_values(np.ascontiguousarray(s.flow[:, ::st.flow_stride, ::st.flow_stride]), st.flow_stride)
+        if s.flow_stride > 1:
+            flow = Flow.from_values(s.flow, s.flow_stride)
+        else:
+            flow = Flow.from_values(np.ascontiguousarray(s.flow[:, ::st.flow_stride, ::st.flow_stride]), st.flow_stride)
         return encode_frame([Meta(s.seq, s.t_us, s.gain, s.exposure_us, w, h, s.camera), image, flow,
                              Cells(s.dendrites, s.axon, s.axis_deg, s.rate_dps)])
 

@@ -22,11 +22,12 @@ import numpy as np
 import serial
 
 from sensor_core import PipelineConfig
-from sensor_core.simulator import MotionProfile, SimulatedRig
+from sensor_core.simulator import MotionProfile, SimulatedSensor, Truth
 
 from .. import icd
 from ..codecs import CanCellFrame
 from .arm import ArmStage
+from .camera_process import CameraFrame, CameraProcess, LocalCamera
 from .can_tap import SlcanTap
 from .daemon import CameraDaemon, Snapshot, StreamSettings
 from .faults import FaultInjector, Faults
@@ -163,9 +164,22 @@ class StandIn:
         if o.cameras not in (1, 2):
             raise ValueError(f"the sensor has 1 or 2 cameras, got {o.cameras!r}")
         self.config = PipelineConfig(arithmetic=o.arithmetic)
-        self.rig = SimulatedRig(o.scene, o.motion or ConstantRotation(20.0, 60.0), cameras=o.cameras, seed=o.seed,
-                                config=self.config)
+        self.motion = motion = o.motion or ConstantRotation(20.0, 60.0)
         self.fps = self.config.fps
+        self.frame_index = 0
+        # a lone camera steps in the frame loop; two cameras each in a process of its own
+        # (camera_process.py), started first so that they build their panoramas meanwhile
+        if o.cameras == 1:
+            self._cameras = [LocalCamera(SimulatedSensor(o.scene, motion, o.seed, self.config, camera=0))]
+        else:
+            self._cameras = [CameraProcess(o.scene, motion, o.seed, self.config, camera) for camera in range(o.cameras)]
+        try:
+            self._build(o)
+        except BaseException:
+            self._stop_cameras()
+            raise
+
+    def _build(self, o: StandInOptions) -> None:
         self.faults = FaultInjector(o.faults)
         # each camera its own bus into the ARM (private virtual channels), or all on the one bus given
         base = o.can_channel or f"vs-standin-{os.getpid()}-{id(self)}"
@@ -191,7 +205,17 @@ class StandIn:
         self._thread: threading.Thread | None = None
         self.can_frames_sent = 0
         self.on_truth = None                    # optional callback(seq, axis_deg, rate_dps) per frame
-        self._workers = [_CameraThread(sensor) for sensor in self.rig.sensors[1:]]
+        try:
+            for camera in self._cameras:
+                camera.wait_ready()
+        except RuntimeError as exc:
+            self._shutdown_buses()
+            self.daemon.sock.close()
+            raise ValueError(str(exc)) from None
+
+    def _stop_cameras(self) -> None:
+        for camera in self._cameras:
+            camera.stop()
 
     @property
     def can_channel(self) -> str:
@@ -251,8 +275,7 @@ class StandIn:
         self._stopped = True
         self.halt()
         self._shutdown_buses()
-        for worker in self._workers:
-            worker.stop()
+        self._stop_cameras()
         if self.serial_out:
             self.serial_out.close()
         if self.can_tap:
@@ -290,76 +313,55 @@ class StandIn:
     def _run(self) -> None:
         self.run_frames(None)
 
-    def _step_cameras(self):
-        """Every camera's frame: camera 0 on this thread, the others at the same time on their
-        own (the renderer's remap and the pipeline's kernels release the interpreter lock)."""
-        for worker in self._workers:
-            worker.go()
-        first, truth = self.rig.sensors[0].step()
-        return [first] + [worker.result() for worker in self._workers], truth
+    def _images_every(self) -> int:
+        """Every how many frames the cameras hand their image and flow over: every frame with one
+        camera (free); with camera processes, twice per daemon period, so that the daemon never
+        waits for a newer frame than the one it has, and no pipe carries 350 images a second."""
+        if isinstance(self._cameras[0], LocalCamera):
+            return 1
+        return max(1, int(self.fps // (2.0 * max(self.daemon.settings.stream_fps, 1e-3))))
+
+    def _step_cameras(self) -> tuple[list[CameraFrame], Truth, bool]:
+        """Every camera's frame. A camera process is one frame ahead: it is asked for frame k + 1
+        as soon as it has handed over frame k, so it steps while this thread sends frame k."""
+        every, stride = self._images_every(), max(1, int(self.daemon.settings.flow_stride))
+        index = self.frame_index
+        images = index % every == 0
+        for camera in self._cameras:
+            if not camera.pending:
+                camera.go(images, stride)
+        frames = [camera.result() for camera in self._cameras]
+        for camera in self._cameras:
+            camera.go((index + 1) % every == 0, stride)
+        for camera, frame in enumerate(frames):
+            if frame.frame_index != index or (frame.image is not None) != images:
+                raise RuntimeError(f"camera {camera} handed over frame {frame.frame_index}, the sensor is at {index}")
+        t = index / self.fps
+        self.frame_index += 1
+        return frames, Truth(t, *self.motion.at(t)), images
 
     def step(self) -> None:
-        results, truth = self._step_cameras()
-        seq = results[0].frame_index % icd.SEQ_MODULUS
+        frames, truth, images = self._step_cameras()
+        seq = frames[0].frame_index % icd.SEQ_MODULUS
         if self.on_truth is not None:
             self.on_truth(seq, truth.axis_deg, truth.rate_dps)
         t_us = int(round(truth.t_s * 1e6))
-        for camera, result in enumerate(results):
+        for camera, frame in enumerate(frames):
             messages = [can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
-                        for arbitration_id, data in CanCellFrame(camera, seq, tuple(result.dendrites.tolist())).encode()]
+                        for arbitration_id, data in CanCellFrame(camera, seq, frame.dendrites).encode()]
             bus = self.fpga_buses[camera if len(self.fpga_buses) > 1 else 0]
             for message in messages:
                 bus.send(message)
             self.can_frames_sent += len(messages)
             if self.can_tap is not None:
                 self.can_tap.send(messages)
-            self._camera_state[camera] = {"gain": result.gain, "mean_pixel": result.mean_pixel,
+            self._camera_state[camera] = {"gain": frame.gain, "mean_pixel": frame.mean_pixel,
                                           "exposure_us": EXPOSURE_US,
-                                          "gain_at_limit": bool(result.flags & icd.FLAG_GAIN_AT_LIMIT)}
+                                          "gain_at_limit": bool(frame.flags & icd.FLAG_GAIN_AT_LIMIT)}
         self.arm.poll()                             # the ARM takes the sets off its buses
-        for camera, result in enumerate(results):
-            self.daemon.offer(Snapshot(seq, t_us, result.gain, EXPOSURE_US, self.rig.sensors[camera].last_frame,
-                                       result.flow, tuple(result.dendrites.tolist()), tuple(result.axon.tolist()),
-                                       result.axis_deg, result.rate_dps, camera))
+        if images:                                  # every camera's snapshot of the same seq
+            for camera, frame in enumerate(frames):
+                self.daemon.offer(Snapshot(seq, t_us, frame.gain, EXPOSURE_US, frame.image, frame.flow,
+                                           frame.dendrites, frame.axon, frame.axis_deg, frame.rate_dps, camera,
+                                           frame.flow_stride))
         self.pacing.frames += 1
-
-
-class _CameraThread:
-    """Steps one more camera of the rig on a thread of its own, one frame per `go()`."""
-
-    def __init__(self, sensor):
-        self.sensor = sensor
-        self._go = threading.Event()
-        self._done = threading.Event()
-        self._stop = False
-        self._result = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name=f"standin-camera{sensor.camera_index}", daemon=True)
-        self._thread.start()
-
-    def go(self) -> None:
-        self._done.clear()
-        self._go.set()
-
-    def result(self):
-        self._done.wait()
-        if self._error is not None:
-            raise self._error
-        return self._result
-
-    def _run(self) -> None:
-        while True:
-            self._go.wait()
-            self._go.clear()
-            if self._stop:
-                return
-            try:
-                self._result = self.sensor.step()[0]
-            except BaseException as exc:            # handed to the frame loop, which reports it
-                self._error = exc
-            self._done.set()
-
-    def stop(self) -> None:
-        self._stop = True
-        self._go.set()
-        self._thread.join(2.0)

@@ -15,8 +15,10 @@ class AxisDial(QtWidgets.QWidget):
     The estimated axis is a needle whose length and width grow with |rate| (full at
     `rate_full_scale` °/s) and whose colour gives the sign (orange positive, blue negative); the
     simulator's truth is a thin dashed green needle. Invalid estimates are grey. The text under the
-    pivot reads "axis +12.3° / +45.6 °/s". `show()` repaints only when the shown values change
-    (at 0.1° and 0.1 °/s resolution).
+    pivot reads "axis +12.3° / +45.6 °/s" (`label` replaces "axis": "fused axis" for the estimate
+    of two cameras). `camera_axes`, (axis_deg, colour) pairs, puts each camera's own axis as a dot
+    in its colour on the rim (NaN: none), so that a disagreement of the cameras shows. `show()`
+    repaints only when the shown values change (at 0.1° and 0.1 °/s resolution).
     """
 
     BACKGROUND = QtGui.QColor(25, 25, 28)
@@ -51,24 +53,31 @@ class AxisDial(QtWidgets.QWidget):
         self.valid = False
         self.truth_axis_deg: float | None = None
         self.text = "no estimate"
+        self.label = "axis"
+        self.camera_axes: tuple = ()
+        self._dot_brush = QtGui.QBrush(self.DIAL)
+        self._dot_pen = QtGui.QPen(self.BACKGROUND, 1.0)
         self.repaints_requested = 0            # show() calls that changed something (for tests)
 
     def sizeHint(self) -> QtCore.QSize:
         return QtCore.QSize(220, 160)
 
     def show(self, axis_deg: float = QT_SHOW, rate_dps: float = math.nan, valid: bool = False,
-             truth_axis_deg: float | None = None) -> None:
+             truth_axis_deg: float | None = None, *, label: str = "axis", camera_axes=()) -> None:
         if axis_deg is QT_SHOW:
             return super().show()
-        key = (finite_or_none(axis_deg), finite_or_none(rate_dps), bool(valid), finite_or_none(truth_axis_deg))
+        camera_axes = tuple((finite_or_none(a), tuple(c)) for a, c in camera_axes)
+        key = (finite_or_none(axis_deg), finite_or_none(rate_dps), bool(valid), finite_or_none(truth_axis_deg),
+               label, camera_axes)
         if key == self._key:
             return
         self._key = key
         self.axis_deg, self.rate_dps, self.valid = float(axis_deg), float(rate_dps), bool(valid)
         self.truth_axis_deg = None if truth_axis_deg is None else float(truth_axis_deg)
+        self.label, self.camera_axes = label, camera_axes
         if math.isfinite(self.axis_deg):
             rate = f"{self.rate_dps:+.1f} °/s" if math.isfinite(self.rate_dps) else "--- °/s"
-            self.text = f"axis {self.axis_deg:+.1f}° / {rate}"
+            self.text = f"{label} {self.axis_deg:+.1f}° / {rate}"
         else:
             self.text = "no estimate"
         self.repaints_requested += 1
@@ -135,6 +144,12 @@ class AxisDial(QtWidgets.QWidget):
                 self._needle_pen.setWidthF(2.0 + 4.0 * frac)
                 p.setPen(self._needle_pen)
                 p.drawLine(centre, self._needle_end(self.axis_deg, self._r * (0.3 + 0.7 * frac)))
+            p.setPen(self._dot_pen)
+            for axis, colour in self.camera_axes:
+                if axis is not None:
+                    self._dot_brush.setColor(QtGui.QColor(*colour))
+                    p.setBrush(self._dot_brush)
+                    p.drawEllipse(self._needle_end(axis, self._r * 0.93), 4.5, 4.5)
             p.setPen(QtCore.Qt.PenStyle.NoPen)
             p.setBrush(self._hub_brush)
             p.drawEllipse(centre, 3.0, 3.0)

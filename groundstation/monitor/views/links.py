@@ -10,8 +10,18 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from .common import QT_SHOW
 
 
+DASH = "—"
+
+
+def _number(value: float, digits: int) -> str:
+    return f"{value:.{digits}f}" if math.isfinite(value) else DASH
+
+
 class LinkPanel(QtWidgets.QTableWidget):
     """One row per link: name, state, messages/s, kB/s, loss %, CRC errors, malformed, age.
+
+    A value the row cannot know (NaN kB/s or loss, a CRC or malformed counter given as None: the
+    per-camera rows of `camera_links`) shows as a dash and never turns the row red or amber.
 
     Row colour: red ("bad") when the link is stale (last seen more than `stale_s` ago, or never),
     lossy (loss above `loss_limit_percent`) or disconnected; amber ("warn") when its CRC or
@@ -61,6 +71,11 @@ class LinkPanel(QtWidgets.QTableWidget):
 
     def _rebuild(self, names: tuple[str, ...]) -> None:
         self._names = names
+        # a long name (the per-camera rows, "serial cam1") widens the name column to fit it; the
+        # links' short names keep every column the same width
+        long_names = any(len(n) > 8 for n in names)
+        self.horizontalHeader().setSectionResizeMode(0, QtWidgets.QHeaderView.ResizeMode.ResizeToContents if long_names
+                                                     else QtWidgets.QHeaderView.ResizeMode.Stretch)
         self.setRowCount(len(names))
         self._items, self._texts = [], []
         align_right = QtCore.Qt.AlignmentFlag.AlignRight | QtCore.Qt.AlignmentFlag.AlignVCenter
@@ -93,7 +108,8 @@ class LinkPanel(QtWidgets.QTableWidget):
         now = self._clock()
         for r, s in enumerate(snapshots):
             counters = s.counters or {}
-            crc, malformed = int(counters.get("crc_errors", 0)), int(counters.get("malformed", 0))
+            crc_value, malformed_value = counters.get("crc_errors", 0), counters.get("malformed", 0)
+            crc, malformed = int(crc_value or 0), int(malformed_value or 0)
             errors = crc + malformed
             previous = self._errors.get(s.name)
             self._errors[s.name] = errors
@@ -107,7 +123,8 @@ class LinkPanel(QtWidgets.QTableWidget):
             lossy = float(s.loss_percent) > self.loss_limit_percent
             state = "bad" if (stale or lossy or not s.connected) else ("warn" if grew else "ok")
             texts = (s.name, "connected" if s.connected else "disconnected", f"{s.messages_per_s:.0f}",
-                     f"{s.bytes_per_s / 1000.0:.1f}", f"{s.loss_percent:.2f}", str(crc), str(malformed),
+                     _number(s.bytes_per_s / 1000.0, 1), _number(s.loss_percent, 2),
+                     DASH if crc_value is None else str(crc), DASH if malformed_value is None else str(malformed),
                      self._age_text(age))
             items, cached = self._items[r], self._texts[r]
             for c, text in enumerate(texts):

@@ -18,7 +18,8 @@ class StripCharts(pg.GraphicsLayoutWidget):
     relative to now (<= 0). NaN means "no estimate" and shows as a gap: the estimate curves use
     connect='finite' with the finite check on (pyqtgraph 0.14 masks non-finite points for
     'finite' in both its path and segment builders; the check only decides whether it may skip
-    that work). Ground truth (dashed) is drawn when given and removed when not.
+    that work). Ground truth (dashed) is drawn when given and removed when not. `estimate_name` is
+    the estimate's name in the legend ("estimate"; the monitor says "fused estimate" for two cameras).
     """
 
     AXIS_COLOUR = (255, 210, 0)
@@ -69,9 +70,22 @@ class StripCharts(pg.GraphicsLayoutWidget):
         self._truth_shown = False
         self.points = 0                               # estimate points last shown (for tests)
         self.truth_points = 0
+        self._estimate_name = "estimate"
 
     def sizeHint(self) -> QtCore.QSize:
         return QtCore.QSize(700, 300)
+
+    @property
+    def estimate_name(self) -> str:
+        return self._estimate_name
+
+    @estimate_name.setter
+    def estimate_name(self, name: str) -> None:
+        if name != self._estimate_name:
+            self._estimate_name = name
+            label = self.axis_plot.legend.getLabel(self.axis_curve)
+            if label is not None:
+                label.setText(name)
 
     @property
     def rate_range(self) -> float:

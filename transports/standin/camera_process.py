@@ -1,0 +1,211 @@
+"""The stand-in's camera modules (render, expose, FPGA pipeline): a lone camera steps in the frame
+loop's thread (`LocalCamera`); with two cameras each steps in a process of its own
+(`CameraProcess`), in lock-step on the frame index, one frame per request, one frame ahead of the
+frame loop, which meanwhile sends the previous frame's CAN sets, estimate and snapshots.
+
+Why processes and not threads: measured on this 2-core machine, two cameras stepping on two
+threads took 2.4-2.7 ms a frame (3.2-3.6 ms of CPU), no faster than one after the other
+(2 x 1.14 ms): most of a camera's step is short numpy calls that hold the interpreter lock, so
+the threads serialise on it and pay for the hand-over. Camera modules are separate boards on
+the real sensor too; each process talks to the frame loop over a pipe:
+
+    request  (images: bool, flow_stride: int)    one frame, with or without its image and flow
+    reply    CameraFrame                         that frame's cells, estimate and camera state
+    request  None                                stop
+
+Only the frames the camera daemon may send carry the image (57.6 KB) and the flow, taken at the
+daemon's stride, so the pipe carries a few MB/s instead of 180 MB/s of full flow fields.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+
+import numpy as np
+
+STARTUP_TIMEOUT_S = 120.0          # the child imports numpy, numba and OpenCV and builds the panorama
+
+
+@dataclass(frozen=True, slots=True)
+class CameraFrame:
+    """One camera's frame as the frame loop uses it (the in-process camera's too)."""
+
+    frame_index: int
+    dendrites: tuple
+    axon: tuple
+    axis_deg: float
+    rate_dps: float
+    flags: int
+    gain: float
+    mean_pixel: float
+    image: np.ndarray | None          # uint8 (240, 240), when asked for
+    flow: np.ndarray | None           # float32 (2, H/s, W/s) at flow_stride s, when asked for
+    flow_stride: int
+
+
+def camera_frame(result, image, images: bool, flow_stride: int) -> CameraFrame:
+    """A CameraFrame of a pipeline StepResult and the exposed image."""
+    flow = np.ascontiguousarray(result.flow[:, ::flow_stride, ::flow_stride]) if images else None
+    return CameraFrame(result.frame_index, tuple(result.dendrites.tolist()), tuple(result.axon.tolist()),
+                       result.axis_deg, result.rate_dps, result.flags, result.gain, result.mean_pixel,
+                       image if images else None, flow, flow_stride)
+
+
+def _serve(conn: Connection) -> None:
+    """The child: builds the camera its first message names and steps it for every request."""
+    import cv2
+    from sensor_core.simulator import SimulatedSensor
+    cv2.setNumThreads(1)
+    try:
+        scene, motion, seed, config, camera = conn.recv()
+    except (EOFError, OSError):
+        return
+    try:
+        sensor = SimulatedSensor(scene, motion, seed, config, camera=camera)
+    except BaseException as exc:                    # told to the parent, which says it in a sentence
+        conn.send(RuntimeError(f"camera {camera} could not start: {exc}"))
+        return
+    conn.send("ready")
+    while True:
+        try:
+            request = conn.recv()
+        except (EOFError, OSError, KeyboardInterrupt):   # the parent is gone or is stopping
+            return
+        if request is None:
+            return
+        images, flow_stride = request
+        try:
+            result, _ = sensor.step()
+            reply = camera_frame(result, sensor.last_frame, images, flow_stride)
+        except BaseException as exc:
+            reply = RuntimeError(f"camera {camera} failed: {exc!r}")
+        try:
+            conn.send(reply)
+        except (BrokenPipeError, OSError):
+            return
+
+
+class LocalCamera:
+    """A camera stepped in the calling thread, with CameraProcess's interface: `result()` steps it."""
+
+    def __init__(self, sensor):
+        self.sensor = sensor
+        self.camera_index = sensor.camera_index
+        self.pending = False
+        self._request = (True, 1)
+
+    def wait_ready(self, timeout: float = 0.0) -> None:
+        pass
+
+    def go(self, images: bool, flow_stride: int) -> None:
+        self._request, self.pending = (images, flow_stride), True
+
+    def result(self) -> CameraFrame:
+        self.pending = False
+        images, flow_stride = self._request
+        result, _ = self.sensor.step()
+        return camera_frame(result, self.sensor.last_frame, images, flow_stride)
+
+    def stop(self) -> None:
+        pass
+
+
+class CameraProcess:
+    """Camera `camera` of a rig (same scene, seed, motion and configuration as camera 0) in a
+    child process; `go()` starts a frame, `result()` waits for it."""
+
+    def __init__(self, scene: str, motion, seed: int, config, camera: int):
+        self.camera_index = camera
+        # a fresh interpreter (not multiprocessing's spawn, which re-imports the caller's main
+        # script, nor a fork of a process with threads), its end of a socket pair as fd 3
+        ours, theirs = socket.socketpair()
+        try:
+            self._process = subprocess.Popen(
+                [sys.executable, "-c", f"from {__name__} import serve_fd; serve_fd({theirs.fileno()})"], pass_fds=(theirs.fileno(),),
+                stdin=subprocess.DEVNULL, start_new_session=False)
+        finally:
+            theirs.close()
+        self._conn = Connection(os.dup(ours.fileno()))
+        ours.close()
+        self._conn.send((scene, motion, seed, config, camera))
+        self._ready = False
+        self.pending = False                # a frame asked for and not yet taken
+
+    def wait_ready(self, timeout: float = STARTUP_TIMEOUT_S) -> None:
+        if self._ready:
+            return
+        if not self._conn.poll(timeout):
+            self.stop()
+            raise RuntimeError(f"camera {self.camera_index}'s process did not start within {timeout:.0f} s")
+        reply = self._receive()
+        if reply != "ready":
+            self.stop()
+            raise RuntimeError(f"camera {self.camera_index}'s process sent {reply!r} instead of ready")
+        self._ready = True
+
+    def go(self, images: bool, flow_stride: int) -> None:
+        """Asks for the next frame (one at a time: its result must be taken before the next go)."""
+        if self.pending:
+            raise RuntimeError(f"camera {self.camera_index}: a frame is already asked for")
+        self.wait_ready()
+        try:
+            self._conn.send((images, flow_stride))
+        except (BrokenPipeError, OSError):
+            raise RuntimeError(self._ended()) from None
+        self.pending = True
+
+    def result(self) -> CameraFrame:
+        self.pending = False
+        reply = self._receive()
+        if not isinstance(reply, CameraFrame):
+            raise RuntimeError(f"camera {self.camera_index}'s process sent {reply!r}")
+        return reply
+
+    def _receive(self):
+        try:
+            reply = self._conn.recv()
+        except (EOFError, OSError):
+            raise RuntimeError(self._ended()) from None
+        if isinstance(reply, BaseException):
+            raise reply
+        return reply
+
+    def _ended(self) -> str:
+        try:
+            code = self._process.wait(1.0)
+        except subprocess.TimeoutExpired:
+            code = None
+        return f"camera {self.camera_index}'s process ended (exit code {code})"
+
+    @property
+    def pid(self) -> int:
+        return self._process.pid
+
+    def stop(self) -> None:
+        """Ends the child (asks, then terminates it after 2 s); calling it again does nothing."""
+        if self._conn.closed:
+            return
+        try:
+            self._conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self._conn.close()
+        try:
+            self._process.wait(2.0)
+        except subprocess.TimeoutExpired:
+            self._process.terminate()
+            try:
+                self._process.wait(2.0)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                self._process.wait()
+
+
+def serve_fd(fd: int) -> None:
+    """The child's entry point: serve the parent on the connection at file descriptor `fd`."""
+    _serve(Connection(fd))
