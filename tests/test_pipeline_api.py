@@ -62,6 +62,36 @@ def test_camera_quantises_saturates_and_adds_the_papers_noise():
     assert np.all(g[inside] == round(0.3 * 255))                                  # 8-bit rounding
 
 
+def _expose_in_numpy(radiance, gain, illumination, sigma, rng):
+    """The camera model's formula as whole-array numpy (what CameraModel.expose computed before
+    its compiled kernel): float32 signal, table noise, rint, clip, uint8, dark outside."""
+    from sensor_core.camera import gaussian_table
+    signal = np.empty((240, 240), np.float32)
+    np.multiply(radiance, np.float32(255.0 * gain * illumination), out=signal)
+    if sigma > 0:
+        words = np.frombuffer(rng.bytes(2 * signal.size), np.uint16)
+        signal += np.take(gaussian_table() * np.float32(sigma), words).reshape(signal.shape)
+    np.rint(signal, out=signal)
+    np.clip(signal, 0.0, 255.0, out=signal)
+    frame = signal.astype(np.uint8)
+    frame[~circle_mask()] = 0
+    return frame
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("noise", [NOISE_FRACTION, 0.0, 0.1])
+def test_the_compiled_exposure_is_the_numpy_formula_bit_for_bit(dtype, noise):
+    rng = np.random.default_rng(5)
+    radiance = rng.uniform(-0.05, 1.1, (240, 240)).astype(dtype)       # below 0 and above 1 clip
+    radiance[::7, ::5] = 0.5 / 255.0                                    # ties of the rounding
+    for gain, illumination in ((1.0, 1.0), (2.7, 0.61), (0.35, 1.9), (7.99, 1.0)):
+        cam = CameraModel(seed=9, noise_fraction=noise, gain=gain)
+        reference = np.random.default_rng(9 if noise else 0)
+        for _ in range(2):                                              # the noise stream goes on
+            np.testing.assert_array_equal(cam.expose(radiance, illumination),
+                                          _expose_in_numpy(radiance, gain, illumination, noise * 255.0, reference))
+
+
 def test_automatic_gain_brings_a_dark_scene_to_mid_range_without_overshoot():
     cam = CameraModel(seed=2)
     agc = AutoGain(TAU_GAIN, FPS, 128, 0.25, 0.25, 8.0)

@@ -101,18 +101,18 @@ def test_gain_at_limit_on_any_camera_is_flagged():
 
 
 def test_the_stand_in_s_camera_process_is_the_rig_s_camera_1_in_lock_step():
-    """The stand-in steps camera 1 in a process of its own: frame for frame it gives what the rig's
-    camera 1 gives (dendrites bit for bit, same seq), and hands over the image only when asked."""
-    from transports.standin.camera_process import CameraProcess
+    """The stand-in runs camera 1 in a process of its own, ahead on credit: frame for frame it
+    gives what the rig's camera 1 gives (dendrites bit for bit, in order), and the image and the
+    flow (at the stride asked for) only on every images_every-th frame."""
+    from transports.standin.camera_process import LEAD_FRAMES, CameraProcess
     from sensor_core import PipelineConfig
     motion, config = ConstantRotation(-30.0, 90.0), PipelineConfig()
     rig = SimulatedRig("D", motion, cameras=2, seed=3, config=config)
     worker = CameraProcess("D", motion, 3, config, camera=1)
     try:
-        for k in range(12):
+        for k in range(LEAD_FRAMES + 12):
             (_, expected), _ = rig.step()
-            worker.go(images=k % 4 == 0, flow_stride=4)
-            got = worker.result()
+            got = worker.take(images_every=4, flow_stride=4)
             assert got.frame_index == k
             assert got.dendrites == tuple(expected.dendrites.tolist())
             assert got.axon == tuple(expected.axon.tolist()) and got.flags == expected.flags
@@ -125,18 +125,19 @@ def test_the_stand_in_s_camera_process_is_the_rig_s_camera_1_in_lock_step():
         worker.stop()
     worker.stop()                                                  # twice is harmless
     with pytest.raises(RuntimeError, match="camera 1's process ended"):
-        worker.result()
+        worker.take(4, 4)
 
 
 def test_a_camera_process_that_dies_is_one_sentence_in_the_frame_loop():
     import os
     import signal
+    from transports.standin.camera_process import LEAD_FRAMES
     from transports.standin.runner import StandIn, StandInOptions
     standin = StandIn(StandInOptions(cameras=2, realtime=False, serial=None, control_port=None))
     try:
         standin.run_frames(3)
         os.kill(standin._cameras[1].pid, signal.SIGKILL)
         with pytest.raises(RuntimeError, match=r"camera 1's process ended \(exit code -9\)"):
-            standin.run_frames(1)
+            standin.run_frames(LEAD_FRAMES + 1)         # what it made before it died is still in the pipe
     finally:
         standin.stop()

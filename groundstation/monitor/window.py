@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from pathlib import Path
 
 import cv2
@@ -34,6 +35,7 @@ REDRAW_INTERVAL_MS = 16              # ~60 Hz
 LINK_PANEL_PERIOD_S = 0.2
 SETTINGS_ORG, SETTINGS_APP = "vs-groundstation", "monitor"
 DEFAULT_SIZE = (1280, 800)
+LATENCY_SAMPLES = 3_600              # the last minute of redraws
 CAMERA_NAMES = ("camera 0 · forward", "camera 1 · backward")
 IMAGE_TOPICS = tuple(topics.camera_topic(i, "image") for i in range(icd.N_CAMERAS))
 
@@ -52,8 +54,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.thread_cpu_start = time.thread_time()     # CPU time of the GUI thread alone
         self.redraws = 0
         self.redraw_seconds = 0.0
-        self.latencies_ms: list[float] = []
-        self.frame_latencies_ms: list[float] = []
+        # the newest latencies for --stats: bounded, so a monitor left running for hours does not
+        # grow (unbounded lists grew the station by 5.4-5.6 KB/s in 10-minute soaks)
+        self.latencies_ms: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+        self.frame_latencies_ms: deque[float] = deque(maxlen=LATENCY_SAMPLES)
         self.frames_shown = 0
         self.frames_shown_per_camera = [0] * icd.N_CAMERAS
         self._last_links = 0.0
@@ -473,7 +477,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
         snaps = {s.name: {"messages": s.messages, "messages_per_s": s.messages_per_s, "bytes_per_s": s.bytes_per_s,
                           "loss_percent": s.loss_percent, "last_seen_age_s": s.last_seen_age_s,
                           "counters": s.counters} for s in self.hub.link_snapshots()}
-        lat = self.latencies_ms[20:] or self.latencies_ms
+        lat = list(self.latencies_ms)
+        lat = lat[20:] if len(lat) > 20 and len(lat) < LATENCY_SAMPLES else lat     # not the start-up's
         cameras = {}                                # with two cameras: each camera's share of its link
         if self.n_cameras > 1:
             for row in self.link_rows():

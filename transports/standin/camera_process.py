@@ -1,20 +1,26 @@
 """The stand-in's camera modules (render, expose, FPGA pipeline): a lone camera steps in the frame
-loop's thread (`LocalCamera`); with two cameras each steps in a process of its own
-(`CameraProcess`), in lock-step on the frame index, one frame per request, one frame ahead of the
-frame loop, which meanwhile sends the previous frame's CAN sets, estimate and snapshots.
+loop's thread (`LocalCamera`); with two cameras each runs in a process of its own
+(`CameraProcess`) and the frame loop takes their frames in lock-step on the frame index.
 
 Why processes and not threads: measured on this 2-core machine, two cameras stepping on two
 threads took 2.4-2.7 ms a frame (3.2-3.6 ms of CPU), no faster than one after the other
 (2 x 1.14 ms): most of a camera's step is short numpy calls that hold the interpreter lock, so
 the threads serialise on it and pay for the hand-over. Camera modules are separate boards on
-the real sensor too; each process talks to the frame loop over a pipe:
+the real sensor too.
 
-    request  (images: bool, flow_stride: int)    one frame, with or without its image and flow
-    reply    CameraFrame                         that frame's cells, estimate and camera state
-    request  None                                stop
+A camera process runs ahead of the frame loop by up to LEAD_FRAMES frames, on credit: the frame
+loop grants LEAD_FRAMES at the start and one more for every frame it takes, so the cameras never
+wait for each other or for the frame loop, and a camera descheduled for a few milliseconds on a
+busy machine does not stall the frame (stepping each camera on request, one frame ahead, made
+41 % of the frames late beside the monitor). The sensor is simulated, so running ahead changes
+no frame. Over the pipe:
 
-Only the frames the camera daemon may send carry the image (57.6 KB) and the flow, taken at the
-daemon's stride, so the pipe carries a few MB/s instead of 180 MB/s of full flow fields.
+    to the camera     (credits: int, images_every: int, flow_stride: int), or None to stop
+    from the camera   CameraFrame, frame after frame (or the exception that stopped it)
+
+Only every `images_every`-th frame carries its image (57.6 KB) and its flow at the daemon's
+stride, the frames the camera daemon may send, so the pipe carries a few MB/s instead of
+180 MB/s of full flow fields.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
+LEAD_FRAMES = 8                    # how far a camera process may run ahead of the frame loop (23 ms)
 STARTUP_TIMEOUT_S = 120.0          # the child imports numpy, numba and OpenCV and builds the panorama
 
 
@@ -71,15 +78,19 @@ def _serve(conn: Connection) -> None:
         conn.send(RuntimeError(f"camera {camera} could not start: {exc}"))
         return
     conn.send("ready")
+    credits, every, flow_stride = 0, 1, 1
     while True:
         try:
-            request = conn.recv()
+            while credits == 0 or conn.poll():      # wait for credit; take every message waiting
+                message = conn.recv()
+                if message is None:
+                    return
+                granted, every, flow_stride = message
+                credits += granted
         except (EOFError, OSError, KeyboardInterrupt):   # the parent is gone or is stopping
             return
-        if request is None:
-            return
-        images, flow_stride = request
         try:
+            images = sensor.frame_index % every == 0
             result, _ = sensor.step()
             reply = camera_frame(result, sensor.last_frame, images, flow_stride)
         except BaseException as exc:
@@ -88,26 +99,24 @@ def _serve(conn: Connection) -> None:
             conn.send(reply)
         except (BrokenPipeError, OSError):
             return
+        if isinstance(reply, BaseException):
+            return
+        credits -= 1
 
 
 class LocalCamera:
-    """A camera stepped in the calling thread, with CameraProcess's interface: `result()` steps it."""
+    """A camera stepped in the calling thread, with CameraProcess's interface."""
 
     def __init__(self, sensor):
         self.sensor = sensor
         self.camera_index = sensor.camera_index
-        self.pending = False
-        self._request = (True, 1)
 
     def wait_ready(self, timeout: float = 0.0) -> None:
         pass
 
-    def go(self, images: bool, flow_stride: int) -> None:
-        self._request, self.pending = (images, flow_stride), True
-
-    def result(self) -> CameraFrame:
-        self.pending = False
-        images, flow_stride = self._request
+    def take(self, images_every: int, flow_stride: int) -> CameraFrame:
+        """The camera's next frame, with its image and flow if its index is a multiple of images_every."""
+        images = self.sensor.frame_index % images_every == 0
         result, _ = self.sensor.step()
         return camera_frame(result, self.sensor.last_frame, images, flow_stride)
 
@@ -117,7 +126,7 @@ class LocalCamera:
 
 class CameraProcess:
     """Camera `camera` of a rig (same scene, seed, motion and configuration as camera 0) in a
-    child process; `go()` starts a frame, `result()` waits for it."""
+    child process that runs ahead on credit; `take()` gives its frames in order."""
 
     def __init__(self, scene: str, motion, seed: int, config, camera: int):
         self.camera_index = camera
@@ -134,7 +143,7 @@ class CameraProcess:
         ours.close()
         self._conn.send((scene, motion, seed, config, camera))
         self._ready = False
-        self.pending = False                # a frame asked for and not yet taken
+        self._running = False               # credit granted
 
     def wait_ready(self, timeout: float = STARTUP_TIMEOUT_S) -> None:
         if self._ready:
@@ -148,23 +157,24 @@ class CameraProcess:
             raise RuntimeError(f"camera {self.camera_index}'s process sent {reply!r} instead of ready")
         self._ready = True
 
-    def go(self, images: bool, flow_stride: int) -> None:
-        """Asks for the next frame (one at a time: its result must be taken before the next go)."""
-        if self.pending:
-            raise RuntimeError(f"camera {self.camera_index}: a frame is already asked for")
+    def take(self, images_every: int, flow_stride: int) -> CameraFrame:
+        """The camera's next frame (waits for it); grants the credit for one more, which it will
+        make with these settings (the first call grants LEAD_FRAMES)."""
         self.wait_ready()
-        try:
-            self._conn.send((images, flow_stride))
-        except (BrokenPipeError, OSError):
-            raise RuntimeError(self._ended()) from None
-        self.pending = True
-
-    def result(self) -> CameraFrame:
-        self.pending = False
+        if not self._running:
+            self._grant(LEAD_FRAMES, images_every, flow_stride)
+            self._running = True
         reply = self._receive()
         if not isinstance(reply, CameraFrame):
             raise RuntimeError(f"camera {self.camera_index}'s process sent {reply!r}")
+        self._grant(1, images_every, flow_stride)
         return reply
+
+    def _grant(self, credits: int, images_every: int, flow_stride: int) -> None:
+        try:
+            self._conn.send((credits, images_every, flow_stride))
+        except (BrokenPipeError, OSError):
+            raise RuntimeError(self._ended()) from None
 
     def _receive(self):
         try:

@@ -322,23 +322,16 @@ class StandIn:
         return max(1, int(self.fps // (2.0 * max(self.daemon.settings.stream_fps, 1e-3))))
 
     def _step_cameras(self) -> tuple[list[CameraFrame], Truth, bool]:
-        """Every camera's frame. A camera process is one frame ahead: it is asked for frame k + 1
-        as soon as it has handed over frame k, so it steps while this thread sends frame k."""
+        """Every camera's frame of this index, and whether all of them carry their image."""
         every, stride = self._images_every(), max(1, int(self.daemon.settings.flow_stride))
         index = self.frame_index
-        images = index % every == 0
-        for camera in self._cameras:
-            if not camera.pending:
-                camera.go(images, stride)
-        frames = [camera.result() for camera in self._cameras]
-        for camera in self._cameras:
-            camera.go((index + 1) % every == 0, stride)
+        frames = [camera.take(every, stride) for camera in self._cameras]
         for camera, frame in enumerate(frames):
-            if frame.frame_index != index or (frame.image is not None) != images:
+            if frame.frame_index != index:
                 raise RuntimeError(f"camera {camera} handed over frame {frame.frame_index}, the sensor is at {index}")
         t = index / self.fps
         self.frame_index += 1
-        return frames, Truth(t, *self.motion.at(t)), images
+        return frames, Truth(t, *self.motion.at(t)), all(f.image is not None for f in frames)
 
     def step(self) -> None:
         frames, truth, images = self._step_cameras()
