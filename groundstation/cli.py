@@ -160,7 +160,11 @@ def file_command(command: str, argv: list[str]) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in FILE_COMMANDS:
-        return file_command(argv[0], argv[1:])
+        try:
+            return file_command(argv[0], argv[1:])
+        except BrokenPipeError:                 # `groundstation info F | head`: the reader has had enough
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # no second error at exit
+            return 0
     ap = build_parser()
     args = ap.parse_args(argv)
     from sensor_core.scenes import SCENE_NAMES

@@ -160,3 +160,16 @@ def test_monitor_quit_after_writes_the_documented_stats_and_a_screenshot(tmp_pat
     image = cv2.imread(str(shot))
     assert image is not None and image.shape[:2] == (800, 1280)
     assert image.std() > 10 and len(np.unique(image.reshape(-1, 3)[::97], axis=0)) > 20
+
+
+def test_info_into_a_pager_that_stops_reading_ends_quietly(tmp_path):
+    """`groundstation info F | head -1`: a pipe closed by its reader ends the command with status 0,
+    no traceback (here it is closed before the first line, so the first write already fails)."""
+    from test_recording import write_first_release
+    path = write_first_release(tmp_path / "r.mcap")
+    proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "info", str(path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 0, err
+    assert err == ""
