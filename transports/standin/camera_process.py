@@ -64,7 +64,7 @@ def camera_frame(result, image, images: bool, flow_stride: int) -> CameraFrame:
 
 
 def _serve(conn: Connection) -> None:
-    """The child: builds the camera its first message names and steps it for every request."""
+    """The child: builds the camera its first message names, then steps it while it has credit."""
     import cv2
     from sensor_core.simulator import SimulatedSensor
     cv2.setNumThreads(1)
@@ -115,10 +115,12 @@ class LocalCamera:
         pass
 
     def take(self, images_every: int, flow_stride: int) -> CameraFrame:
-        """The camera's next frame, with its image and flow if its index is a multiple of images_every."""
+        """The camera's next frame, with its image and flow if its index is a multiple of images_every.
+        The flow is handed over whole (a view, no copy: this runs every frame); the daemon takes
+        its stride from the frames it sends."""
         images = self.sensor.frame_index % images_every == 0
         result, _ = self.sensor.step()
-        return camera_frame(result, self.sensor.last_frame, images, flow_stride)
+        return camera_frame(result, self.sensor.last_frame, images, 1)
 
     def stop(self) -> None:
         pass

@@ -158,7 +158,8 @@ class StandIn:
         from sensor_core.simulator import ConstantRotation
         # OpenCV splits each remap of the renderer over a pool of worker threads that spin while
         # they wait: on 2 cores that cost 0.65 ms of CPU a frame (1.56 ms instead of 0.91 ms for the
-        # whole simulated camera). The sensor's stages are threads of their own: one each.
+        # whole simulated camera). The sensor's stages have threads or processes of their own
+        # (a camera process sets the same, camera_process.py).
         cv2.setNumThreads(1)
         self.options = o = options
         if o.cameras not in (1, 2):
