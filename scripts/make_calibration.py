@@ -16,8 +16,16 @@ the dedicated calibration generators only; README quotes the accuracy of both.
    which does not depend on contrast, at twice the optimum is the saturation threshold;
 4. min_motion: the RMS axon response of a static camera looking at each calibration scene, times
    a safety factor, so that sensor noise alone never gives an estimate.
+5. gradient (the default estimator, sensor_core.egomotion), on the dedicated calibration
+   generators cal-dots, cal-pink, cal-mix (seeds 0 and 1) only, whatever --strict says:
+   - rate_gain: 1 / the median estimate/true over rolls and 45-degree turns at 10..200 deg/s;
+   - min_snr: NOISE_SAFETY x the largest signal-to-noise ratio a static camera shows in 1.5 s;
+   - max_residual: halfway between the largest unexplained share rho of the rotations the model
+     follows (200..800 deg/s) and the smallest of those it cannot (1300..2000 deg/s), checked from
+     GRADIENT_CHECK_DPS on (below, rho is camera noise).
 
     python scripts/make_calibration.py [--jobs 2] [--strict] [-o resources/calibration.json]
+    python scripts/make_calibration.py --gradient-only     # refit section 5, keep the rest of the file
 """
 
 from __future__ import annotations
@@ -32,8 +40,13 @@ from pathlib import Path
 
 import numpy as np
 
+import dataclasses
+
 from sensor_core import Calibration, PipelineConfig
-from sensor_core.calibration import AXIS_SWEEP_DEG, AXIS_SWEEP_RATES_DPS, crossing_table, monotone_table
+from sensor_core.calibration import (AXIS_SWEEP_DEG, AXIS_SWEEP_RATES_DPS, GradientCalibration, crossing_table,
+                                     monotone_table)
+from sensor_core.simulator import ConstantRotation, SimulatedSensor
+from sensor_core.trials import renderer_for
 from sensor_core.scenes import ARTIFICIAL, CALIBRATION, NATURALISTIC
 from sensor_core.trials import run_trial
 
@@ -44,6 +57,51 @@ GAIN_RATE = 60.0
 CURVE_RATES = np.round(np.geomspace(10.0, 1000.0, 25), 1)
 NOISE_SAFETY = 3.0
 SATURATION_FACTOR = 2.0     # flag "beyond the optimum" once the shape says twice the optimum rate
+GRADIENT_RATES = (10.0, 20.0, 50.0, 100.0, 200.0, 400.0, 600.0, 800.0, 1300.0, 1600.0, 2000.0)
+GRADIENT_AXES = (0.0, 45.0)
+GRADIENT_FOLLOWED_DPS = (200.0, 800.0)     # the model follows these rotations (within 15 %)
+GRADIENT_LOST_DPS = 1300.0                 # and aliases from here on
+GRADIENT_CHECK_DPS = 150.0
+GRADIENT_SETTLE_FRAMES = 70
+GRADIENT_FRAMES = 175
+
+
+def _gradient_trial(args):
+    """Per-frame (snr, rho, rate) of the uncalibrated gradient estimate after the settling frames."""
+    scene, axis, rate, seed = args
+    base = Calibration.load()
+    cfg = PipelineConfig(calibration=dataclasses.replace(base, gradient=GradientCalibration()))
+    sensor = SimulatedSensor(scene, ConstantRotation(axis, rate), seed, config=cfg, renderer=renderer_for(scene, seed))
+    out = []
+    for k in range(GRADIENT_SETTLE_FRAMES + (2 * GRADIENT_FRAMES if rate == 0 else GRADIENT_FRAMES)):
+        g = sensor.step()[0].gradient
+        if k >= GRADIENT_SETTLE_FRAMES:
+            out.append((g.snr, g.residual, g.rate_dps))
+    return np.array(out)
+
+
+def fit_gradient(jobs: int) -> tuple[GradientCalibration, dict]:
+    scenes = [(s, seed) for s in CALIBRATION for seed in (0, 1)]
+    static_jobs = [(s, 0.0, 0.0, seed) for s, seed in scenes]
+    moving_jobs = [(s, a, r, seed) for s, seed in scenes for a in GRADIENT_AXES for r in GRADIENT_RATES]
+    with ProcessPoolExecutor(jobs) as pool:
+        static = list(pool.map(_gradient_trial, static_jobs))
+        moving = list(pool.map(_gradient_trial, moving_jobs, chunksize=2))
+    static_snr = max(float(np.nanmax(o[:, 0])) for o in static)
+    ratios = [float(np.nanmedian(o[:, 2])) / r for (_, _, r, _), o in zip(moving_jobs, moving) if r <= 200.0]
+    rate_gain = 1.0 / float(np.median(ratios))
+    lo, hi = GRADIENT_FOLLOWED_DPS
+    followed = [float(np.nanmax(o[:, 1])) for (_, _, r, _), o in zip(moving_jobs, moving) if lo <= r <= hi]
+    lost = [float(np.nanmin(o[:, 1])) for (_, _, r, _), o in zip(moving_jobs, moving) if r >= GRADIENT_LOST_DPS]
+    if max(followed) >= min(lost):
+        raise SystemExit(f"make_calibration: the residual does not separate followed ({max(followed):.3f}) from "
+                         f"aliased ({min(lost):.3f}) rotations; cannot calibrate the range flag")
+    cal = GradientCalibration(rate_gain=rate_gain, min_snr=NOISE_SAFETY * static_snr,
+                              max_residual=(max(followed) + min(lost)) / 2, residual_check_dps=GRADIENT_CHECK_DPS)
+    diag = {"scenes": [f"{s}:{seed}" for s, seed in scenes], "static_snr_max": round(static_snr, 3),
+            "ratio_median_10_200": round(1.0 / rate_gain, 5), "residual_followed_max": round(max(followed), 4),
+            "residual_aliased_min": round(min(lost), 4), "rates_dps": list(GRADIENT_RATES)}
+    return cal, diag
 
 
 def _raw_trial(args):
@@ -64,14 +122,28 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--strict", action="store_true", help="dedicated calibration generators only")
     ap.add_argument("-o", "--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--gradient-only", action="store_true",
+                    help="refit only the gradient estimator's constants in an existing file")
     args = ap.parse_args(argv)
     if args.jobs < 1:
         print("make_calibration: --jobs must be >= 1", file=sys.stderr)
         return 2
+    t0 = time.perf_counter()
+    gradient, gradient_diag = fit_gradient(args.jobs)
+    if args.gradient_only:
+        try:
+            doc = json.loads(args.out.read_text())
+        except (OSError, ValueError) as exc:
+            print(f"make_calibration: cannot read {args.out}: {exc}", file=sys.stderr)
+            return 1
+        doc["gradient"] = gradient.to_dict()
+        doc.setdefault("diagnostics", {})["gradient"] = gradient_diag
+        args.out.write_text(json.dumps(doc, indent=1) + "\n")
+        print(f"wrote the gradient section of {args.out} in {time.perf_counter() - t0:.0f} s: {gradient}")
+        return 0
     scenes = [(s, seed) for s in CALIBRATION for seed in (0, 1)]
     if not args.strict:
         scenes += [(s, 100) for s in ARTIFICIAL + NATURALISTIC]
-    t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs) as pool:
         axis_jobs = [(s, a, r, seed) for s, seed in scenes for a in AXES for r in AXIS_RATES]
         gain_jobs = [(s, a, GAIN_RATE, seed) for s, seed in scenes for a in AXES]
@@ -106,7 +178,7 @@ def main(argv=None) -> int:
 
     cal = Calibration(crossing_deg=cross_x, axis_deg=axis_y, gain_axis_deg=AXES, gain=gain,
                       slope=slope_x, rate_dps=rate_y, min_motion=min_motion,
-                      saturation_steepness=saturation_steepness, source="make_calibration")
+                      saturation_steepness=saturation_steepness, gradient=gradient, source="make_calibration")
     doc = {"description": "Sensor calibration generated by scripts/make_calibration.py from the simulator "
                           "on the calibration scenes only",
            "scenes": [f"{s}:{seed}" for s, seed in scenes], "strict": args.strict,
@@ -116,7 +188,8 @@ def main(argv=None) -> int:
                            "curve_rates_dps": CURVE_RATES.tolist(), "curve_slope": curve.round(6).tolist(),
                            "peak_rate_dps": float(CURVE_RATES[peak]),
                            "curve_steepness": steep.round(6).tolist(), "static_motion": [round(m, 4) for m in static],
-                           "noise_safety": NOISE_SAFETY, "seconds": round(time.perf_counter() - t0, 1)}}
+                           "noise_safety": NOISE_SAFETY, "gradient": gradient_diag,
+                           "seconds": round(time.perf_counter() - t0, 1)}}
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
     print(f"wrote {args.out} in {time.perf_counter() - t0:.0f} s: velocity optimum {CURVE_RATES[peak]:.0f} deg/s, "
           f"motion floor {min_motion:.3g}, crossing bias at +-60 deg: "

@@ -65,6 +65,48 @@ def crossing_table(axes_deg, crossings_deg) -> tuple[np.ndarray, np.ndarray]:
     return monotone_table(mean, axes_deg)
 
 
+@dataclass(frozen=True)
+class GradientCalibration:
+    """The gradient estimator's constants (sensor_core.egomotion), fitted by
+    scripts/make_calibration.py on the calibration generators only.
+
+    rate_gain: deg/s per deg/s of the raw least-squares rotation (the small overshoot of the
+        derivative on fine texture); min_snr: the equatorial rate must be this many standard errors
+        to be valid; max_residual, residual_check_dps: a reading at or above residual_check_dps whose
+        fit leaves at least max_residual of the temporal energy unexplained is beyond range."""
+
+    rate_gain: float = 1.0
+    min_snr: float = 0.0
+    max_residual: float = math.inf
+    residual_check_dps: float = math.inf
+
+    def __post_init__(self):
+        for name in ("rate_gain", "min_snr", "max_residual", "residual_check_dps"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or math.isnan(value) or value < 0 or (
+                    name == "rate_gain" and not (math.isfinite(value) and value > 0)):
+                raise ValueError(f"gradient calibration: {name} must be a number >= 0 "
+                                 f"(rate_gain finite and > 0), got {value!r}")
+
+    @classmethod
+    def from_dict(cls, doc, source: str) -> "GradientCalibration":
+        if doc is None:
+            return cls()
+        if not isinstance(doc, dict):
+            raise ValueError(f"calibration {source}: 'gradient' must be an object")
+        unknown = set(doc) - {"rate_gain", "min_snr", "max_residual", "residual_check_dps"}
+        if unknown:
+            raise ValueError(f"calibration {source}: unknown gradient entries {sorted(unknown)}")
+        try:
+            return cls(**{k: float(v) for k, v in doc.items()})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"calibration {source}: {exc}") from None
+
+    def to_dict(self) -> dict:
+        return {"rate_gain": self.rate_gain, "min_snr": self.min_snr, "max_residual": self.max_residual,
+                "residual_check_dps": self.residual_check_dps}
+
+
 @dataclass(frozen=True, eq=False)
 class Calibration:
     """Monotone maps from the raw estimator outputs to calibrated axis (deg) and rate (deg/s).
@@ -90,6 +132,7 @@ class Calibration:
     rate_dps: np.ndarray
     min_motion: float
     saturation_steepness: float = math.inf
+    gradient: GradientCalibration = GradientCalibration()
     source: str = "identity"
 
     def __post_init__(self):
@@ -128,7 +171,8 @@ class Calibration:
                        gain_axis_deg=doc["gain"]["axis_deg"], gain=doc["gain"]["gain"],
                        slope=doc["rate"]["slope"], rate_dps=doc["rate"]["rate_dps"],
                        saturation_steepness=doc["rate"].get("saturation_steepness", math.inf),
-                       min_motion=doc["min_motion"], source=source)
+                       min_motion=doc["min_motion"], gradient=GradientCalibration.from_dict(doc.get("gradient"), source),
+                       source=source)
         except (KeyError, TypeError) as exc:
             raise ValueError(f"calibration {source}: missing entry {exc}") from None
 
@@ -137,7 +181,7 @@ class Calibration:
                 "gain": {"axis_deg": self.gain_axis_deg.tolist(), "gain": self.gain.tolist()},
                 "rate": {"slope": self.slope.tolist(), "rate_dps": self.rate_dps.tolist(),
                          "saturation_steepness": self.saturation_steepness},
-                "min_motion": self.min_motion}
+                "min_motion": self.min_motion, "gradient": self.gradient.to_dict()}
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Calibration":

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .calibration import Calibration
+from .egomotion import TAU_SUMS
 from .network import load_coupling, validate_coupling
 
 FPS = 350.0                 # sensor frame rate, frames/s (paper)
@@ -23,6 +24,9 @@ NOISE_FRACTION = 0.022      # camera temporal noise, fraction of the 8-bit range
 GAIN_TARGET = 128.0         # mean pixel value the automatic gain aims for (mid-range)
 LOG_SCALE = 16.0            # log LUT: value = LOG_SCALE * ln(1 + pixel); keeps EMD products in Q10.7
 ARITHMETICS = ("float", "fixed")
+#: the rotation estimators of the ARM: "gradient", this project's, from the gradient sums
+#: (sensor_core.egomotion), and "paper", the VS profile's zero-crossing and slope (sensor_core.estimator)
+ESTIMATORS = ("gradient", "paper")
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,16 +50,20 @@ class PipelineConfig:
     coupling: np.ndarray | str | Path | None = None
     calibration: Calibration | str | Path | None = None
     hsn_into_vs10: bool = True      # the paper feeds VS10 + HSN into the network (Fig. 2)
+    estimator: str = "gradient"     # which estimate fills axis, rate and flags: ESTIMATORS
+    tau_sums: float = TAU_SUMS      # low-pass of the gradient sums on the ARM, s
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        for name in ("fps", "tau_lp", "tau_hp", "tau_gain", "log_scale", "gain_target", "gain_rate"):
+        for name in ("fps", "tau_lp", "tau_hp", "tau_gain", "log_scale", "gain_target", "gain_rate", "tau_sums"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ValueError(f"PipelineConfig.{name} must be a finite number > 0, got {value!r}")
         if not 0 < self.gain_min <= self.gain_max:
             raise ValueError(f"PipelineConfig gain limits must satisfy 0 < gain_min <= gain_max, "
                              f"got {self.gain_min!r}, {self.gain_max!r}")
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"PipelineConfig.estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         if self.arithmetic not in ARITHMETICS:
             raise ValueError(f"PipelineConfig.arithmetic must be one of {ARITHMETICS}, got {self.arithmetic!r}")
         if self.coupling is None or isinstance(self.coupling, (str, Path)):

@@ -6,7 +6,13 @@
       -> MotionDetector     low-pass + correlation with the left and upper neighbours      (FPGA)
       -> WideFieldIntegrator  13 dendritic cell values                                     (FPGA)
       -> VSNetwork          axon = W d, d10 = VS10 + HSN                                   (ARM)
-      -> RotationEstimator  zero-crossing, slope, calibration, flags                       (ARM)
+      -> RotationEstimator  zero-crossing, slope, calibration, flags: the paper's estimate (ARM)
+    log image (the LUT's output)
+      -> GradientSums       blur, frame pair, derivatives, rotation templates: 10 sums     (FPGA)
+      -> GradientEstimator  low-pass, least squares, flags: this project's estimate        (ARM)
+
+Both estimates are made every frame; `PipelineConfig.estimator` says which one fills axis_deg,
+rate_dps, flags and reason ("gradient" by default, "paper" for the paper's exactly).
 
 `PipelineConfig(arithmetic="fixed")` runs the FPGA stages in the Q10.7 arithmetic of
 `fixedpoint`; the ARM stages compute in floating point in both modes, on dendrites that are
@@ -22,7 +28,9 @@ import numpy as np
 from .agc import AutoGain
 from .config import PipelineConfig
 from .emd import MotionDetector
-from .estimator import FLAG_GAIN_AT_LIMIT, RotationEstimator
+from .egomotion import GradientEstimate, GradientEstimator
+from .estimator import FLAG_GAIN_AT_LIMIT, Estimate, RotationEstimator
+from .gradient import GradientSums
 from .geometry import IMAGE_SIZE
 from .integration import WideFieldIntegrator
 from .network import VSNetwork
@@ -47,6 +55,9 @@ class StepResult:
     reason: str               # why the estimate is (in)valid, for people
     gain: float               # camera gain commanded for the next exposure
     mean_pixel: float         # mean pixel value of this frame inside the image circle
+    sums: np.ndarray          # float64 (10,): the gradient sums (gradient.SUM_NAMES) the FPGA sends
+    paper: Estimate           # the paper's estimate (VS zero-crossing), whichever estimator is chosen
+    gradient: GradientEstimate  # this project's estimate from the gradient sums
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
@@ -66,6 +77,9 @@ class Pipeline:
         self.integrator = WideFieldIntegrator(config.arithmetic)
         self.network = VSNetwork(config.coupling, config.hsn_into_vs10)
         self.estimator = RotationEstimator(config.calibration)
+        self.gradient_sums = GradientSums(config.arithmetic, float(np.max(np.abs(self.preprocessor.lut))))
+        self.egomotion = GradientEstimator(config.calibration.gradient, config.fps, config.tau_sums)
+        self._use_gradient = config.estimator == "gradient"
         self.frame_index = 0
 
     def step(self, frame: np.ndarray) -> StepResult:
@@ -75,12 +89,15 @@ class Pipeline:
         frame = np.ascontiguousarray(frame)
         gain = self.agc.update(frame)
         flow = self.detector.step(self.preprocessor.step(frame))
+        sums = self.gradient_sums.step(self.preprocessor.log)
         dendrites = self.integrator.integrate(flow)
         axon = self.network.couple(dendrites)
-        est = self.estimator.estimate(axon)
-        flags = est.flags | (FLAG_GAIN_AT_LIMIT if self.agc.at_limit else 0)
+        paper = self.estimator.estimate(axon)
+        grad = self.egomotion.estimate(sums)
+        chosen = grad if self._use_gradient else paper
+        flags = chosen.flags | (FLAG_GAIN_AT_LIMIT if self.agc.at_limit else 0)
         result = StepResult(self.frame_index, _read_only(flow), _read_only(dendrites), _read_only(axon),
-                            est.crossing_deg, est.slope, est.axis_deg, est.rate_dps, flags, est.reason,
-                            gain, self.agc.mean_pixel)
+                            paper.crossing_deg, paper.slope, chosen.axis_deg, chosen.rate_dps, flags, chosen.reason,
+                            gain, self.agc.mean_pixel, _read_only(sums), paper, grad)
         self.frame_index += 1
         return result

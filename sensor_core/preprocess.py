@@ -70,6 +70,7 @@ class Preprocessor:
             self._mean = np.zeros(shape, np.float32)
             self._out = np.zeros(shape, np.float32)
         self._primed = False
+        self.log: np.ndarray | None = None
 
     def reset(self) -> None:
         self._primed = False
@@ -81,6 +82,7 @@ class Preprocessor:
             self._mean[...] = (start.astype(np.int64) << fx.STATE_GUARD_BITS) if self.arithmetic == "fixed" else start
             self._primed = True
         x = cv2.LUT(frame, self.lut)    # a vectorised table look-up, ~3x faster than a gather in the loop
+        self.log = x                    # the log image, which the gradient stage takes too
         if self.arithmetic == "fixed":
             _highpass_fixed(x, self._mean, np.int64(self.alpha_q), np.int64(fx.STATE_GUARD_BITS),
                             np.int64(fx.Q_MIN), np.int64(fx.Q_MAX), self._out)

@@ -164,7 +164,7 @@ class StandIn:
         self.options = o = options
         if o.cameras not in (1, 2):
             raise ValueError(f"the sensor has 1 or 2 cameras, got {o.cameras!r}")
-        self.config = PipelineConfig(arithmetic=o.arithmetic)
+        self.config = PipelineConfig(arithmetic=o.arithmetic, estimator="paper")   # until the ICD carries the gradient sums
         self.motion = motion = o.motion or ConstantRotation(20.0, 60.0)
         self.fps = self.config.fps
         self.frame_index = 0

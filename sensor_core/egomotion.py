@@ -1,0 +1,198 @@
+"""The rotation from the gradient sums (ARM): this project's estimator, beside the paper's.
+
+The FPGA sends, per camera and frame, the ten sums of `gradient.SUM_NAMES`: the normal matrix
+M = sum G G^T (3x3, symmetric), b = sum G L_t and e = sum L_t^2. The ARM low-passes them (time
+constant `tau_sums`: a least-squares fit over the last few frames, as the EMD's low-pass integrates
+over 45 ms) and solves
+
+    w = -M^-1 b                          deg/frame about the camera's X, Y, Z axes,
+
+then w x fps x rate_gain is the rotation in deg/s. Contrast scales M and b alike and cancels.
+
+Axis and rate: the rotation's equatorial part (X, Y) names the axis azimuth atan2(w_y, w_x), folded
+into (-90, 90] deg with the rate's sign (right-hand rule about the axis), as the paper's estimator
+reports them; w_z, the yaw the VS cells cannot see, is estimated too (`omega_dps`).
+
+Validity:
+- too little motion or texture: the equatorial rate is below `min_snr` times its own standard
+  error. The error comes from the fit's residual r = e + b.w (the energy of L_t the rotation does
+  not explain, per sampled pixel r / n), as s^2 M^-1 for a least-squares fit, reduced by the
+  low-pass. A static camera, a textureless scene or a dark one fail it.
+- beyond range: the linear model holds while a frame moves the image by less than the blur's
+  width; faster, the estimate first overshoots, then falls (temporal aliasing). The share of L_t
+  the fit leaves unexplained, rho = r / e, says so: it is small for a fast rotation the model
+  follows, large once it no longer does. With the reading at or above `residual_check_dps` and
+  rho at or above `max_residual` the rate is flagged as beyond range (NaN); below that reading
+  rho is dominated by camera noise and says nothing about the range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .calibration import GradientCalibration
+from .estimator import (FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID,
+                        REASON_OK, REASON_RATE_SATURATED)
+from .gradient import N_SUMS, sampled_pixels
+
+REASON_NO_SIGNAL = "too little motion or texture"
+REASON_NO_SUMS = "no gradient sums"
+REASON_BEYOND_RANGE = "rate beyond the linear range"
+#: the time constant over which the ARM low-passes the sums (PipelineConfig.tau_sums)
+TAU_SUMS = 0.02
+
+
+@dataclass(frozen=True, slots=True)
+class GradientEstimate:
+    """One rotation estimate from gradient sums: camera (or body) frame.
+
+    omega_dps: (x, y, z) deg/s, NaN when the fit has no signal; axis_deg, rate_dps: the equatorial
+    rotation as the ICD reports it (NaN when not valid); flags as the ICD's; snr: equatorial rate /
+    its standard error; residual: rho, the share of the temporal energy the fit leaves unexplained."""
+
+    omega_dps: tuple[float, float, float]
+    axis_deg: float
+    rate_dps: float
+    flags: int
+    reason: str
+    snr: float
+    residual: float
+
+
+NO_ESTIMATE = GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO_SUMS, 0.0, math.nan)
+
+
+def normal_equations(sums) -> tuple[np.ndarray, np.ndarray, float]:
+    """(M 3x3, b 3, e) from the ten sums in SUM_NAMES order."""
+    s = np.asarray(sums, dtype=np.float64)
+    m = np.array([[s[0], s[3], s[4]], [s[3], s[1], s[5]], [s[4], s[5], s[2]]])
+    return m, s[6:9].copy(), float(s[9])
+
+
+def pack_sums(m: np.ndarray, b: np.ndarray, e: float) -> np.ndarray:
+    """The ten sums of (M, b, e), the inverse of normal_equations."""
+    return np.array([m[0, 0], m[1, 1], m[2, 2], m[0, 1], m[0, 2], m[1, 2], b[0], b[1], b[2], e])
+
+
+def rotate_sums(sums, rotation: np.ndarray) -> np.ndarray:
+    """The sums of a camera whose frame is turned by `rotation` (camera to body) into the body frame:
+    the camera's w is R^T w_body, so M_body = R M R^T and b_body = R b."""
+    m, b, e = normal_equations(sums)
+    return pack_sums(rotation @ m @ rotation.T, rotation @ b, e)
+
+
+def equatorial(omega_x: float, omega_y: float) -> tuple[float, float]:
+    """(axis azimuth in (-90, 90] deg, signed rate) of the equatorial rotation (omega_x, omega_y)."""
+    axis = math.degrees(math.atan2(omega_y, omega_x))
+    rate = math.hypot(omega_x, omega_y)
+    if axis > 90.0:
+        axis, rate = axis - 180.0, -rate
+    elif axis <= -90.0:
+        axis, rate = axis + 180.0, -rate
+    return axis, rate
+
+
+def solve(sums, calibration: GradientCalibration, fps: float, noise_scale: float = 1.0,
+          pixels: int | None = None) -> GradientEstimate:
+    """The estimate of one set of (low-passed) sums. noise_scale: how much the low-pass reduces the
+    single-frame standard error; pixels: the number of sampled pixels the sums run over (default
+    one camera's, `sampled_pixels()`; fused sums of two cameras run over twice as many)."""
+    m, b, e = normal_equations(sums)
+    if not (np.all(np.isfinite(m)) and np.all(np.isfinite(b)) and math.isfinite(e)) or e <= 0.0:
+        return GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO_SIGNAL, 0.0, math.nan)
+    try:
+        m_inv = np.linalg.inv(m)
+    except np.linalg.LinAlgError:
+        return GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO_SIGNAL, 0.0, math.nan)
+    w = -(m_inv @ b)                                      # deg/frame
+    residual = max(e + float(b @ w), 0.0)
+    rho = residual / e
+    n = pixels if pixels is not None else sampled_pixels()
+    var = residual / n * (m_inv[0, 0] + m_inv[1, 1]) * noise_scale ** 2
+    omega = tuple(float(v) * fps * calibration.rate_gain for v in w)
+    axis, rate = equatorial(omega[0], omega[1])
+    se = math.sqrt(var) * fps * calibration.rate_gain if var > 0 else 0.0
+    snr = abs(rate) / se if se > 0 else math.inf
+    if not math.isfinite(axis) or snr < calibration.min_snr:
+        return GradientEstimate(omega, math.nan, math.nan, 0, REASON_NO_SIGNAL, snr, rho)
+    if abs(rate) >= calibration.residual_check_dps and rho >= calibration.max_residual:
+        return GradientEstimate(omega, axis, math.nan, FLAG_AXIS_VALID | FLAG_RATE_SATURATED, REASON_BEYOND_RANGE,
+                                snr, rho)
+    return GradientEstimate(omega, axis, rate, FLAG_AXIS_VALID | FLAG_RATE_VALID, REASON_OK, snr, rho)
+
+
+def smoothing_alpha(fps: float, tau_s: float) -> float:
+    return -math.expm1(-1.0 / (fps * tau_s))
+
+
+class GradientEstimator:
+    """The ARM's gradient stage of one camera: low-passes the sums, solves, flags.
+
+    `estimate(sums)` takes one frame's sums and returns its GradientEstimate; `smoothed` holds the
+    low-passed sums (what fusion combines). The first frame's sums (all zero: no frame pair yet)
+    leave the state unset."""
+
+    def __init__(self, calibration: GradientCalibration, fps: float, tau_s: float = TAU_SUMS):
+        if fps <= 0 or tau_s <= 0:
+            raise ValueError(f"GradientEstimator needs fps > 0 and tau_s > 0, got {fps!r}, {tau_s!r}")
+        self.calibration = calibration
+        self.fps = fps
+        self.alpha = smoothing_alpha(fps, tau_s)
+        self.smoothed: np.ndarray | None = None
+        self._variance = 1.0
+
+    @property
+    def noise_scale(self) -> float:
+        """The low-passed estimate's standard error relative to one frame's: the exponential
+        average's variance, from 1 at its first frame down to alpha / (2 - alpha)."""
+        return math.sqrt(self._variance)
+
+    def reset(self) -> None:
+        self.smoothed = None
+        self._variance = 1.0
+
+    def update(self, sums) -> np.ndarray | None:
+        s = np.asarray(sums, dtype=np.float64)
+        if s.shape != (N_SUMS,):
+            raise ValueError(f"expected {N_SUMS} gradient sums, got shape {s.shape}")
+        if not np.any(s):
+            return self.smoothed                    # no frame pair yet
+        if self.smoothed is None:
+            self.smoothed = s.copy()
+            self._variance = 1.0
+        else:
+            self.smoothed += self.alpha * (s - self.smoothed)
+            self._variance = (1.0 - self.alpha) ** 2 * self._variance + self.alpha ** 2
+        return self.smoothed
+
+    def estimate(self, sums) -> GradientEstimate:
+        smoothed = self.update(sums)
+        if smoothed is None:
+            return NO_ESTIMATE
+        return solve(smoothed, self.calibration, self.fps, self.noise_scale)
+
+
+def fuse_sums(smoothed: Sequence[np.ndarray | None], mounts: Sequence[np.ndarray], calibration: GradientCalibration,
+              fps: float, noise_scale: float, gain_at_limit: Sequence[bool] = ()) -> tuple[GradientEstimate, int]:
+    """The body-frame estimate of several cameras' low-passed sums (None: no sums from that camera):
+    each camera's normal equations turned into the body frame (`rotate_sums`) and added, one
+    least-squares fit over every camera's pixels. Returns (estimate, bit mask of the cameras used)."""
+    total, used, count = np.zeros(N_SUMS), 0, 0
+    for camera, (s, mount) in enumerate(zip(smoothed, mounts)):
+        if s is None:
+            continue
+        total += rotate_sums(s, mount)
+        used |= 1 << camera
+        count += 1
+    if not used:
+        est = NO_ESTIMATE
+    else:
+        est = solve(total, calibration, fps, noise_scale, pixels=count * sampled_pixels())
+    if any(gain_at_limit):
+        est = GradientEstimate(est.omega_dps, est.axis_deg, est.rate_dps, est.flags | FLAG_GAIN_AT_LIMIT,
+                               est.reason, est.snr, est.residual)
+    return est, used if est.flags & FLAG_AXIS_VALID else 0
