@@ -4,9 +4,10 @@ of the same stages run in the same process on the same frames.
 
     python benchmarks/bench_pipeline.py [--frames 3000] [--repeats 3]
 
-Prints frames/s for float and fixed-point arithmetic, the numpy baselines, the speed-up, the
-largest difference between the two implementations' dendrites (they compute the same thing), and
-the memory one pipeline holds.
+Prints frames/s for float and fixed-point arithmetic, the numpy baselines (every stage, the gradient
+sums included: sensor_core.gradient.reference_sums), the speed-up, the largest difference between
+the two implementations' dendrites and gradient sums (they compute the same thing), what the
+gradient stage alone costs, and the memory one pipeline holds.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from sensor_core import Pipeline, PipelineConfig
 from sensor_core import fixedpoint as fx
 from sensor_core.camera import CameraModel
+from sensor_core.gradient import GradientSums, reference_sums
 from sensor_core.geometry import VS_CENTRES_DEG, VS_SPACING_DEG, circle_mask, rotation_matrix, axis_vector
 from sensor_core.preprocess import log_lut
 from sensor_core.render import FisheyeRenderer
@@ -44,6 +46,7 @@ class NumpyPipeline:
         self.mask = circle_mask()
         self.mean = self.lp = None
         self.gain_lp = None
+        self.log_prev = None
         if self.fixed:
             self.lut = fx.quantise(self.lut).astype(np.int64)
             self.a_hp, self.a_lp = fx.quantise_alpha(self.a_hp), fx.quantise_alpha(self.a_lp)
@@ -52,6 +55,8 @@ class NumpyPipeline:
         m = frame[self.mask].mean()                                   # automatic gain
         self.gain_lp = m if self.gain_lp is None else self.gain_lp + (m - self.gain_lp) / self.c.fps
         x = self.lut[frame]
+        sums = reference_sums(self.log_prev, x, self.c.arithmetic) if self.log_prev is not None else np.zeros(10)
+        self.log_prev = x
         if self.fixed:
             g = fx.STATE_GUARD_BITS
             if self.mean is None:
@@ -90,9 +95,9 @@ class NumpyPipeline:
         s = np.signbit(axon)
         k = np.nonzero(s[:-1] != s[1:])[0]
         if k.size != 1:                      # no crossing, or several: no estimate
-            return d, math.nan
+            return d, math.nan, sums
         crossing = VS_CENTRES_DEG[k[0]] + VS_SPACING_DEG * axon[k[0]] / (axon[k[0]] - axon[k[0] + 1])
-        return d, crossing
+        return d, crossing, sums
 
 
 def frames_for(n_unique: int) -> list[np.ndarray]:
@@ -145,18 +150,24 @@ def main(argv=None) -> int:
         r_ours = rate(ours.step, frames, args.frames, args.repeats)
         r_base = rate(base.step, frames, max(args.frames // 10, 10), args.repeats)
         a, b = Pipeline(cfg), NumpyPipeline(cfg)
-        diffs, scale, diff_x = [], 0.0, 0.0
+        diffs, scale, diff_x, diff_s = [], 0.0, 0.0, 0.0
         for f in frames:
-            ra, (db, xb) = a.step(f), b.step(f)
+            ra, (db, xb, sb) = a.step(f), b.step(f)
             diffs.append(float(np.max(np.abs(ra.dendrites - db))))
             scale = max(scale, float(np.max(np.abs(db))))
-            if math.isfinite(xb) and math.isfinite(ra.axis_deg):
+            if np.any(sb):
+                diff_s = max(diff_s, float(np.max(np.abs(ra.sums - sb)) / np.max(np.abs(sb))))
+            if math.isfinite(xb) and math.isfinite(ra.paper.axis_deg):
                 diff_x = max(diff_x, abs(ra.crossing_deg - xb))
         diff = max(diffs) / scale
+        stage = GradientSums(arithmetic, float(np.max(np.abs(ours.preprocessor.lut))))
+        logs = [ours.preprocessor.lut[f] for f in frames]
+        r_stage = rate(stage.step, logs, args.frames, args.repeats)
         print(f"{arithmetic:5}: {r_ours:7.0f} frames/s ({1e6 / r_ours:5.1f} us/frame, goal >= {goal}: "
               f"{'met' if r_ours >= goal else 'MISSED'}); numpy baseline {r_base:6.0f} frames/s; "
               f"speed-up {r_ours / r_base:4.1f}x; largest dendrite difference / largest dendrite {diff:.1e}, "
-              f"crossing difference {diff_x:.1e} deg")
+              f"gradient sums {diff_s:.1e}, crossing difference {diff_x:.1e} deg")
+        print(f"       the gradient stage alone: {1e6 / r_stage:5.1f} us/frame")
         print(f"       memory held by one pipeline: {pipeline_bytes(cfg) / 2**20:.2f} MiB "
               f"(plus {2 * 240 * 240 * 4 / 2**20:.2f} MiB for each StepResult's flow)")
     return 0

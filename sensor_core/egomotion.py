@@ -96,28 +96,42 @@ def equatorial(omega_x: float, omega_y: float) -> tuple[float, float]:
     return axis, rate
 
 
+def _inverse(sums) -> tuple | None:
+    """The inverse of the symmetric M of the sums as (i_xx, i_yy, i_zz, i_xy, i_xz, i_yz), by
+    cofactors in Python floats (a numpy 3x3 inverse costs ten times as much); None if singular."""
+    a, d, f, b, c, e = sums[0], sums[1], sums[2], sums[3], sums[4], sums[5]
+    c00, c11, c22 = d * f - e * e, a * f - c * c, a * d - b * b
+    c01, c02, c12 = c * e - b * f, b * e - c * d, b * c - a * e
+    det = a * c00 + b * c01 + c * c02
+    if not (det > 0.0 and math.isfinite(det)):
+        return None
+    return c00 / det, c11 / det, c22 / det, c01 / det, c02 / det, c12 / det
+
+
 def solve(sums, calibration: GradientCalibration, fps: float, noise_scale: float = 1.0,
           pixels: int | None = None) -> GradientEstimate:
     """The estimate of one set of (low-passed) sums. noise_scale: how much the low-pass reduces the
     single-frame standard error; pixels: the number of sampled pixels the sums run over (default
     one camera's, `sampled_pixels()`; fused sums of two cameras run over twice as many)."""
-    m, b, e = normal_equations(sums)
-    if not (np.all(np.isfinite(m)) and np.all(np.isfinite(b)) and math.isfinite(e)) or e <= 0.0:
+    s = [float(v) for v in sums]
+    e = s[9]
+    inv = _inverse(s) if e > 0.0 and all(map(math.isfinite, s)) else None
+    if inv is None:                      # M is positive definite for any textured image
         return GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO_SIGNAL, 0.0, math.nan)
-    try:
-        m_inv = np.linalg.inv(m)
-    except np.linalg.LinAlgError:
-        return GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO_SIGNAL, 0.0, math.nan)
-    w = -(m_inv @ b)                                      # deg/frame
-    residual = max(e + float(b @ w), 0.0)
+    i_xx, i_yy, i_zz, i_xy, i_xz, i_yz = inv
+    bx, by, bz = s[6], s[7], s[8]
+    w = (-(i_xx * bx + i_xy * by + i_xz * bz), -(i_xy * bx + i_yy * by + i_yz * bz),
+         -(i_xz * bx + i_yz * by + i_zz * bz))                                  # deg/frame
+    residual = max(e + bx * w[0] + by * w[1] + bz * w[2], 0.0)
     rho = residual / e
     n = pixels if pixels is not None else sampled_pixels()
-    var = residual / n * (m_inv[0, 0] + m_inv[1, 1]) * noise_scale ** 2
-    omega = tuple(float(v) * fps * calibration.rate_gain for v in w)
+    var = residual / n * (i_xx + i_yy) * noise_scale ** 2
+    k = fps * calibration.rate_gain
+    omega = (w[0] * k, w[1] * k, w[2] * k)
     axis, rate = equatorial(omega[0], omega[1])
-    se = math.sqrt(var) * fps * calibration.rate_gain if var > 0 else 0.0
+    se = math.sqrt(var) * k if var > 0 else 0.0
     snr = abs(rate) / se if se > 0 else math.inf
-    if not math.isfinite(axis) or snr < calibration.min_snr:
+    if snr < calibration.min_snr:
         return GradientEstimate(omega, math.nan, math.nan, 0, REASON_NO_SIGNAL, snr, rho)
     if abs(rate) >= calibration.residual_check_dps and rho >= calibration.max_residual:
         return GradientEstimate(omega, axis, math.nan, FLAG_AXIS_VALID | FLAG_RATE_SATURATED, REASON_BEYOND_RANGE,
@@ -159,8 +173,8 @@ class GradientEstimator:
         s = np.asarray(sums, dtype=np.float64)
         if s.shape != (N_SUMS,):
             raise ValueError(f"expected {N_SUMS} gradient sums, got shape {s.shape}")
-        if not np.any(s):
-            return self.smoothed                    # no frame pair yet
+        if s[9] == 0.0 and s[0] == 0.0:
+            return self.smoothed                    # no frame pair yet (or a black frame): nothing to add
         if self.smoothed is None:
             self.smoothed = s.copy()
             self._variance = 1.0

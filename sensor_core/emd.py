@@ -39,42 +39,38 @@ def _emd_float(x, lp, alpha, flow):
                 flow[1, v, u] = 0.0
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _sat(v, q_min, q_max):
-    return min(max(v, q_min), q_max)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _correlate_fixed(lp_a, a, lp_b, b, q_min, q_max):
-    """sat(sat(round(LP(a) b)) - sat(round(a LP(b)))) on Q10.7 operands, rounded half-up."""
-    p1 = _sat((lp_a * b + 64) >> 7, q_min, q_max)
-    p2 = _sat((a * lp_b + 64) >> 7, q_min, q_max)
-    return _sat(p1 - p2, q_min, q_max)
-
-
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def _emd_fixed(x, lp_state, lp, alpha_q, guard, q_min, q_max, flow):
-    """Q10.7 EMD on int64 lanes; writes flow as float32 values raw / 128 (exact: 18 < 24 bits)."""
+    """The Q10.7 EMD on integers held in float64 (every value below 2^35: exact; `>> n` is
+    floor(v / 2^n), which vectorises where int64 products do not). Each correlation is
+    sat(sat(round(LP(a) b)) - sat(round(a LP(b)))), rounded half-up; flow = raw / 128 in float32
+    (exact: 18 < 24 bits)."""
     rows, cols = x.shape
-    half_guard = np.int64(1) << (guard - 1)
+    scale = np.float64(1 << guard)
+    inv_scale, half_guard, inv_128 = 1.0 / scale, scale / 2, 1.0 / 128.0
     inv_one = np.float32(1.0 / fx.ONE)
+    one, n = np.uint64(1), np.uint64(cols)
     for v in range(rows):
         xr, sr, lr = x[v], lp_state[v], lp[v]
-        for u in range(cols):
-            s = sr[u] + ((alpha_q * ((xr[u] << guard) - sr[u]) + 64) >> 7)
+        for u in range(n):
+            s = sr[u] + np.floor((alpha_q * (xr[u] * scale - sr[u]) + 64.0) * inv_128)
             sr[u] = s
-            lr[u] = _sat((s + half_guard) >> guard, q_min, q_max)
+            lr[u] = min(max(np.floor((s + half_guard) * inv_scale), q_min), q_max)
         f0 = flow[0, v]
         f0[0] = 0.0
-        for u in range(1, cols):
-            f0[u] = np.float32(_correlate_fixed(lr[u - 1], xr[u - 1], lr[u], xr[u], q_min, q_max)) * inv_one
+        for u in range(one, n):
+            p1 = min(max(np.floor((lr[u - one] * xr[u] + 64.0) * inv_128), q_min), q_max)
+            p2 = min(max(np.floor((xr[u - one] * lr[u] + 64.0) * inv_128), q_min), q_max)
+            f0[u] = np.float32(min(max(p1 - p2, q_min), q_max)) * inv_one
         f1 = flow[1, v]
         if v > 0:
             xu, lu = x[v - 1], lp[v - 1]
-            for u in range(cols):
-                f1[u] = np.float32(_correlate_fixed(lu[u], xu[u], lr[u], xr[u], q_min, q_max)) * inv_one
+            for u in range(n):
+                p1 = min(max(np.floor((lu[u] * xr[u] + 64.0) * inv_128), q_min), q_max)
+                p2 = min(max(np.floor((xu[u] * lr[u] + 64.0) * inv_128), q_min), q_max)
+                f1[u] = np.float32(min(max(p1 - p2, q_min), q_max)) * inv_one
         else:
-            for u in range(cols):
+            for u in range(n):
                 f1[u] = 0.0
 
 
@@ -90,19 +86,21 @@ class MotionDetector:
         if arithmetic == "fixed":
             self.alpha_q = fx.quantise_alpha(self.alpha)
             self.tau_effective = fx.alpha_time_constant(self.alpha_q, fps)
-            self._state = np.zeros(shape, np.int64)
-            self._lp = np.zeros(shape, np.int64)
+            self._state = np.zeros(shape, np.float64)     # Q10.15 integers, exact in float64
+            self._lp = np.zeros(shape, np.float64)
         else:
             self.tau_effective = tau_lp
             self._lp = np.zeros(shape, np.float32)
 
     def step(self, x: np.ndarray) -> np.ndarray:
-        """Local motion (2, 240, 240) float32 from the pre-processed image x (float32, or int64 Q10.7
-        raw in fixed mode, where every flow value is an exact multiple of 1/128)."""
+        """Local motion (2, 240, 240) float32 from the pre-processed image x (float32, or Q10.7 raw
+        integers, float64 or int64, in fixed mode, where every flow value is an exact multiple of 1/128)."""
         flow = np.empty((2,) + x.shape, np.float32)
         if self.arithmetic == "fixed":
-            _emd_fixed(x, self._state, self._lp, np.int64(self.alpha_q), np.int64(fx.STATE_GUARD_BITS),
-                       np.int64(fx.Q_MIN), np.int64(fx.Q_MAX), flow)
+            if x.dtype != np.float64:
+                x = x.astype(np.float64)                 # Q10.7 raw integers, exact in float64
+            _emd_fixed(x, self._state, self._lp, float(self.alpha_q), fx.STATE_GUARD_BITS,
+                       float(fx.Q_MIN), float(fx.Q_MAX), flow)
         else:
             _emd_float(x, self._lp, np.float32(self.alpha), flow)
         return flow

@@ -33,7 +33,8 @@ one frame of B (57,600 x 18 bits) and eight line buffers; a template ROM of 6 co
 pixel (or 2, for one quadrant, by the lens's symmetries: roll is the pixel's own coordinates
 turned 90 deg, yaw is pitch transposed).
 
-Float arithmetic runs the same steps in float32 without the roundings, with float64 sums.
+Float arithmetic runs the same steps in float32 without the roundings (with the same Q0.17
+template coefficients), with float64 row totals.
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ def gradient_mask() -> np.ndarray:
     return mask
 
 
+@lru_cache(maxsize=1)
 def sampled_pixels() -> int:
     """How many pixels the sums run over: the mask's pixels on the sampled rows."""
     return int(gradient_mask()[FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2].sum())
@@ -103,11 +105,6 @@ def _row_spans(mask: np.ndarray) -> np.ndarray:
     return spans
 
 
-def template_float() -> np.ndarray:
-    """T = F / 24 as float32 (3, 2, 240, 240): the derivative's gain folded into the template."""
-    return (rotation_flow() / DERIVATIVE_GAIN).astype(np.float32)
-
-
 def template_q() -> np.ndarray:
     """T = F / 24 in Q0.17 (18-bit signed), int64 (3, 2, 240, 240)."""
     t = np.round(rotation_flow() / DERIVATIVE_GAIN * (1 << TEMPLATE_FRAC_BITS))
@@ -117,60 +114,66 @@ def template_q() -> np.ndarray:
 
 # --- float ------------------------------------------------------------------------------------------
 
-@njit(cache=True, nogil=True, fastmath=True)
-def _blur(x, h, prev, now, pair, fixed):
-    """now = [1 4 6 4 1] across, then down, of x, / 256 (fixed: rounded half up, on exact integers),
-    zero outside; pair = now + prev. h: (rows + 4, cols) scratch whose first and last two rows stay 0.
-    float32 holds the fixed sums exactly: 256 x |x| < 2^24 (GradientSums checks the table).
-    Unsigned indices and one output per loop let every loop vectorise."""
-    rows, cols = x.shape
+@njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _hrow(xr, hr, cols):
+    """One row of the horizontal [1 4 6 4 1] pass (zero beyond the ends), float32."""
     one, two, three, four = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
-    c4, c6, inv, half = np.float32(4), np.float32(6), np.float32(1 / 256), np.float32(128)
-    inner = np.uint64(cols - 4)
-    for v in range(rows):
-        xr, hr = x[v], h[v + 2]
-        for u in range(inner):
-            hr[u + two] = ((np.float32(xr[u]) + np.float32(xr[u + four]))
-                           + c4 * (np.float32(xr[u + one]) + np.float32(xr[u + three])) + c6 * np.float32(xr[u + two]))
-        x0, x1, x2, x3 = np.float32(xr[0]), np.float32(xr[1]), np.float32(xr[2]), np.float32(xr[3])
-        hr[0] = c6 * x0 + c4 * x1 + x2
-        hr[1] = c4 * x0 + c6 * x1 + c4 * x2 + x3
-        y0, y1, y2, y3 = (np.float32(xr[cols - 1]), np.float32(xr[cols - 2]), np.float32(xr[cols - 3]),
-                          np.float32(xr[cols - 4]))
-        hr[cols - 1] = c6 * y0 + c4 * y1 + y2
-        hr[cols - 2] = c4 * y0 + c6 * y1 + c4 * y2 + y3
-    n = np.uint64(cols)
-    for v in range(rows):
-        h0, h1, h2, h3, h4, o = h[v], h[v + 1], h[v + 2], h[v + 3], h[v + 4], now[v]
-        if fixed:
-            for u in range(n):
-                o[u] = np.floor((((h0[u] + h4[u]) + c4 * (h1[u] + h3[u]) + c6 * h2[u]) + half) * inv)
-        else:
-            for u in range(n):
-                o[u] = ((h0[u] + h4[u]) + c4 * (h1[u] + h3[u]) + c6 * h2[u]) * inv
-    for v in range(rows):
-        o, p, q = now[v], prev[v], pair[v]
-        for u in range(n):
-            q[u] = o[u] + p[u]
+    c4, c6 = np.float32(4), np.float32(6)
+    for u in range(np.uint64(cols - 4)):
+        hr[u + two] = ((np.float32(xr[u]) + np.float32(xr[u + four]))
+                       + c4 * (np.float32(xr[u + one]) + np.float32(xr[u + three])) + c6 * np.float32(xr[u + two]))
+    x0, x1, x2, x3 = np.float32(xr[0]), np.float32(xr[1]), np.float32(xr[2]), np.float32(xr[3])
+    hr[0] = c6 * x0 + c4 * x1 + x2
+    hr[1] = c4 * x0 + c6 * x1 + c4 * x2 + x3
+    y0, y1, y2, y3 = np.float32(xr[cols - 1]), np.float32(xr[cols - 2]), np.float32(xr[cols - 3]), np.float32(xr[cols - 4])
+    hr[cols - 1] = c6 * y0 + c4 * y1 + y2
+    hr[cols - 2] = c4 * y0 + c6 * y1 + c4 * y2 + y3
 
 
 @njit(cache=True, nogil=True, fastmath=True)
-def _sums(now, prev, pair, tmpl, spans, fixed, q_min, q_max, out):
-    """The ten sums over the sampled rows (SAMPLED_ROWS) inside the mask. Float: float32 products,
-    float64 row totals. Fixed: D in float32 (exact, < 2^24), G and its products in float64 (exact:
-    G < 2^17, products < 2^34, sums < 2^51), G = D . T rounded half up to Q10.7 and saturated."""
-    rows = now.shape[0]
+def _frame(x, prev, now, hring, pring, tmpl, spans, fixed, do_sums, q_min, q_max, out):
+    """Blur, frame pair and sums in one pass down the image, a few rows in cache at a time:
+    iteration v makes the horizontal pass of row v, the vertical pass (now) and the pair
+    (now + prev) of row v - 2, and the products of row v - 4 when it is a sampled row.
+
+    float32 holds the fixed-point blur and pair exactly (256 |x| < 2^24: GradientSums checks the
+    table) and D (< 2^24); G and its products are float64 (G < 2^17, products < 2^34, sums < 2^51),
+    so every fixed-point step is exact integer arithmetic and `>> n` is floor(v / 2^n)."""
+    rows, cols = x.shape
     one, two = np.uint64(1), np.uint64(2)
-    eight = np.float32(8)
+    c4, c6, inv256, half256, eight = np.float32(4), np.float32(6), np.float32(1 / 256), np.float32(128), np.float32(8)
     half_t = np.float64(1 << (TEMPLATE_FRAC_BITS - 1))
     inv_t = np.float64(1.0 / (1 << TEMPLATE_FRAC_BITS))
     lo32, hi32 = np.float32(q_min), np.float32(q_max)
-    for k in range(N_SUMS):
+    n = np.uint64(cols)
+    hring[:] = 0.0
+    for k in range(10):
         out[k] = 0.0
-    for v in range(FIRST_SAMPLED_ROW, rows - 2, 2):
-        u0, u1 = np.uint64(spans[v, 0]), np.uint64(spans[v, 1])   # unsigned: no wraparound test, so it vectorises
-        a, up2, up1, dn1, dn2, nw, pv = pair[v], pair[v - 2], pair[v - 1], pair[v + 1], pair[v + 2], now[v], prev[v]
-        tux, tvx, tuy, tvy, tuz, tvz = tmpl[0, 0, v], tmpl[0, 1, v], tmpl[1, 0, v], tmpl[1, 1, v], tmpl[2, 0, v], tmpl[2, 1, v]
+    for v in range(rows + 4):
+        if v < rows:
+            _hrow(x[v], hring[v % 5], cols)
+        else:
+            hring[v % 5] = 0.0
+        r = v - 2
+        if 0 <= r < rows:
+            h0, h1, h2, h3, h4 = hring[(r + 3) % 5], hring[(r + 4) % 5], hring[r % 5], hring[(r + 1) % 5], hring[(r + 2) % 5]
+            o, p, q = now[r], prev[r], pring[r % 5]
+            if fixed:
+                for u in range(n):
+                    o[u] = np.floor((((h0[u] + h4[u]) + c4 * (h1[u] + h3[u]) + c6 * h2[u]) + half256) * inv256)
+            else:
+                for u in range(n):
+                    o[u] = ((h0[u] + h4[u]) + c4 * (h1[u] + h3[u]) + c6 * h2[u]) * inv256
+            for u in range(n):
+                q[u] = o[u] + p[u]
+        s = v - 4
+        if not do_sums or s < FIRST_SAMPLED_ROW or s >= rows - 2 or (s - FIRST_SAMPLED_ROW) % 2:
+            continue
+        u0, u1 = np.uint64(spans[s, 0]), np.uint64(spans[s, 1])   # unsigned: no wraparound test, so it vectorises
+        a, up2, up1, dn1, dn2 = pring[s % 5], pring[(s + 3) % 5], pring[(s + 4) % 5], pring[(s + 1) % 5], pring[(s + 2) % 5]
+        nw, pv = now[s], prev[s]
+        j = (s - FIRST_SAMPLED_ROW) // 2
+        tux, tvx, tuy, tvy, tuz, tvz = tmpl[0, j], tmpl[1, j], tmpl[2, j], tmpl[3, j], tmpl[4, j], tmpl[5, j]
         if fixed:
             r0 = r1 = r2 = r3 = r4 = r5 = r6 = r7 = r8 = r9 = np.float64(0)
             for u in range(u0, u1):
@@ -178,9 +181,9 @@ def _sums(now, prev, pair, tmpl, spans, fixed, q_min, q_max, out):
                 dv = min(max((up2[u] - dn2[u]) + eight * (dn1[u] - up1[u]), lo32), hi32)
                 lt = np.float64(nw[u] - pv[u])
                 du64, dv64 = np.float64(du), np.float64(dv)
-                gx = min(max(np.floor((du64 * tux[u] + dv64 * tvx[u] + half_t) * inv_t), q_min), q_max)
-                gy = min(max(np.floor((du64 * tuy[u] + dv64 * tvy[u] + half_t) * inv_t), q_min), q_max)
-                gz = min(max(np.floor((du64 * tuz[u] + dv64 * tvz[u] + half_t) * inv_t), q_min), q_max)
+                gx = min(max(np.floor((du64 * np.float64(tux[u]) + dv64 * np.float64(tvx[u]) + half_t) * inv_t), q_min), q_max)
+                gy = min(max(np.floor((du64 * np.float64(tuy[u]) + dv64 * np.float64(tvy[u]) + half_t) * inv_t), q_min), q_max)
+                gz = min(max(np.floor((du64 * np.float64(tuz[u]) + dv64 * np.float64(tvz[u]) + half_t) * inv_t), q_min), q_max)
                 r0 += gx * gx
                 r1 += gy * gy
                 r2 += gz * gz
@@ -197,9 +200,9 @@ def _sums(now, prev, pair, tmpl, spans, fixed, q_min, q_max, out):
                 du = (a[u - two] - a[u + two]) + eight * (a[u + one] - a[u - one])
                 dv = (up2[u] - dn2[u]) + eight * (dn1[u] - up1[u])
                 lt = nw[u] - pv[u]
-                gx = du * tux[u] + dv * tvx[u]
-                gy = du * tuy[u] + dv * tvy[u]
-                gz = du * tuz[u] + dv * tvz[u]
+                gx = du * np.float32(tux[u]) + dv * np.float32(tvx[u])        # x 2^17, scaled at the end
+                gy = du * np.float32(tuy[u]) + dv * np.float32(tvy[u])
+                gz = du * np.float32(tuz[u]) + dv * np.float32(tvz[u])
                 s0 += gx * gx
                 s1 += gy * gy
                 s2 += gz * gz
@@ -237,14 +240,22 @@ class GradientSums:
             raise ValueError(f"the fixed-point gradient stage needs log values below {2 ** 16} raw "
                              f"(a log_scale below 92), got a table peak of {log_peak:.0f} raw")
         self._spans = _row_spans(gradient_mask())
-        self._tmpl = template_q().astype(np.float64) if fixed else template_float()
+        # only the sampled rows' coefficients, (6, rows, 240): u and v of X, Y, Z, as the Q0.17
+        # integers of the ROM (|T| < 2^14: int16, a third of the cache float32 would take); float
+        # arithmetic uses them too and scales its sums by 2^-17 per G at the end
+        self._tmpl = np.ascontiguousarray(
+            template_q().reshape(6, IMAGE_SIZE, IMAGE_SIZE)[:, FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2].astype(np.int16))
         shape = (IMAGE_SIZE, IMAGE_SIZE)
-        self._h = np.zeros((IMAGE_SIZE + 4, IMAGE_SIZE), np.float32)
         self._now = np.zeros(shape, np.float32)
         self._prev = np.zeros(shape, np.float32)
-        self._pair = np.zeros(shape, np.float32)
+        self._hring = np.zeros((5, IMAGE_SIZE), np.float32)
+        self._pring = np.zeros((5, IMAGE_SIZE), np.float32)
         self._acc = np.zeros(N_SUMS, np.float64)
-        self._scale = 1.0 / (1 << (2 * fx.FRAC_BITS)) if fixed else 1.0
+        if fixed:
+            self._scale = np.full(N_SUMS, 1.0 / (1 << (2 * fx.FRAC_BITS)))
+        else:        # G = D T 2^-17: M carries two of the factors, b one, e none
+            g = 2.0 ** -TEMPLATE_FRAC_BITS
+            self._scale = np.array([g * g] * 6 + [g] * 3 + [1.0])
         self._primed = False
 
     def reset(self) -> None:
@@ -252,10 +263,45 @@ class GradientSums:
 
     def step(self, log_image: np.ndarray) -> np.ndarray:
         self._now, self._prev = self._prev, self._now
-        _blur(log_image, self._h, self._prev, self._now, self._pair, self.fixed)
-        if not self._primed:
-            self._primed = True
-            return np.zeros(N_SUMS)
-        _sums(self._now, self._prev, self._pair, self._tmpl, self._spans, self.fixed,
-              float(fx.Q_MIN), float(fx.Q_MAX), self._acc)
-        return self._acc * self._scale
+        primed = self._primed
+        _frame(log_image, self._prev, self._now, self._hring, self._pring, self._tmpl, self._spans, self.fixed,
+               primed, float(fx.Q_MIN), float(fx.Q_MAX), self._acc)
+        self._primed = True
+        return self._acc * self._scale if primed else np.zeros(N_SUMS)
+
+
+def reference_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = "float") -> np.ndarray:
+    """The ten sums of one frame pair written the obvious way with whole-array numpy: the
+    specification the kernels above are checked against (bit for bit in fixed point, where every
+    step is int64 integer arithmetic with `>>` for the roundings) and the benchmark's baseline."""
+    fixed = arithmetic == "fixed"
+
+    def blur(x):
+        k = np.array([1, 4, 6, 4, 1], np.int64 if fixed else np.float64)
+        p = np.pad(x.astype(np.int64 if fixed else np.float64), 2)
+        h = sum(k[i] * p[:, i:i + IMAGE_SIZE] for i in range(5))
+        s = sum(k[i] * h[i:i + IMAGE_SIZE, :] for i in range(5))
+        return (s + (1 << (_BLUR_SHIFT - 1))) >> _BLUR_SHIFT if fixed else s / (1 << _BLUR_SHIFT)
+
+    now, prev = blur(log_now), blur(log_prev)
+    a = np.pad(now + prev, 2)
+    c = slice(2, 2 + IMAGE_SIZE)
+    du = (a[c, 0:IMAGE_SIZE] - a[c, 4:4 + IMAGE_SIZE]) + 8 * (a[c, 3:3 + IMAGE_SIZE] - a[c, 1:1 + IMAGE_SIZE])
+    dv = (a[0:IMAGE_SIZE, c] - a[4:4 + IMAGE_SIZE, c]) + 8 * (a[3:3 + IMAGE_SIZE, c] - a[1:1 + IMAGE_SIZE, c])
+    lt = now - prev
+    if fixed:
+        du, dv = np.clip(du, fx.Q_MIN, fx.Q_MAX), np.clip(dv, fx.Q_MIN, fx.Q_MAX)
+        t = template_q()
+        g = np.clip((du * t[:, 0] + dv * t[:, 1] + (1 << (TEMPLATE_FRAC_BITS - 1))) >> TEMPLATE_FRAC_BITS,
+                    fx.Q_MIN, fx.Q_MAX)
+    else:
+        t = template_q() * 2.0 ** -TEMPLATE_FRAC_BITS          # both arithmetics use the ROM's coefficients
+        g = du * t[:, 0] + dv * t[:, 1]
+    rows = np.zeros(IMAGE_SIZE, bool)
+    rows[FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2] = True
+    take = gradient_mask() & rows[:, None]
+    gx, gy, gz, lt = g[0][take], g[1][take], g[2][take], lt[take]
+    pairs = (gx * gx, gy * gy, gz * gz, gx * gy, gx * gz, gy * gz, gx * lt, gy * lt, gz * lt, lt * lt)
+    if fixed:
+        return np.array([int(p.sum()) for p in pairs], np.float64) / (1 << (2 * fx.FRAC_BITS))
+    return np.array([float(p.sum()) for p in pairs])

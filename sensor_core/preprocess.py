@@ -36,16 +36,22 @@ def _highpass_float(x, mean, alpha, out):
             yr[u] = xr[u] - m
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def _highpass_fixed(x, mean, alpha_q, guard, q_min, q_max, out):
-    half_guard = np.int64(1) << (guard - 1)
+    """The Q10.7 high-pass on integers held in float64: every value is an integer below 2^34, so
+    each step is exact, `>> n` is floor(v / 2^n) and the loop vectorises (int64 products do not)."""
+    scale = np.float64(1 << guard)
+    inv_scale = 1.0 / scale
+    half_guard = scale / 2
+    inv_128 = 1.0 / 128.0
+    n = np.uint64(x.shape[1])
     for v in range(x.shape[0]):
         xr, mr, yr = x[v], mean[v], out[v]
-        for u in range(x.shape[1]):
-            xv = np.int64(xr[u])
-            m = mr[u] + ((alpha_q * ((xv << guard) - mr[u]) + 64) >> 7)
+        for u in range(n):
+            xv = np.float64(xr[u])
+            m = mr[u] + np.floor((alpha_q * (xv * scale - mr[u]) + 64.0) * inv_128)
             mr[u] = m
-            yr[u] = min(max(xv - ((m + half_guard) >> guard), q_min), q_max)
+            yr[u] = min(max(xv - np.floor((m + half_guard) * inv_scale), q_min), q_max)
 
 
 class Preprocessor:
@@ -62,8 +68,8 @@ class Preprocessor:
             self.alpha_q = fx.quantise_alpha(self.alpha)
             self.tau_effective = fx.alpha_time_constant(self.alpha_q, fps)
             self.lut = fx.quantise(lut)
-            self._mean = np.zeros(shape, np.int64)
-            self._out = np.zeros(shape, np.int64)     # 64-bit lanes vectorise the filter and the EMD
+            self._mean = np.zeros(shape, np.float64)  # Q10.15 integers, exact in float64
+            self._out = np.zeros(shape, np.float64)   # Q10.7 raw integers, exact in float64
         else:
             self.tau_effective = tau_hp
             self.lut = lut
@@ -76,16 +82,17 @@ class Preprocessor:
         self._primed = False
 
     def step(self, frame: np.ndarray) -> np.ndarray:
-        """High-passed log image (float32 values, or int64 Q10.7 raw in fixed mode), reused buffer."""
+        """High-passed log image (float32 values, or Q10.7 raw integers held in float64 in fixed mode),
+        reused buffer."""
         if not self._primed:
             start = self.lut[frame]
-            self._mean[...] = (start.astype(np.int64) << fx.STATE_GUARD_BITS) if self.arithmetic == "fixed" else start
+            self._mean[...] = start * float(1 << fx.STATE_GUARD_BITS) if self.arithmetic == "fixed" else start
             self._primed = True
         x = cv2.LUT(frame, self.lut)    # a vectorised table look-up, ~3x faster than a gather in the loop
         self.log = x                    # the log image, which the gradient stage takes too
         if self.arithmetic == "fixed":
-            _highpass_fixed(x, self._mean, np.int64(self.alpha_q), np.int64(fx.STATE_GUARD_BITS),
-                            np.int64(fx.Q_MIN), np.int64(fx.Q_MAX), self._out)
+            _highpass_fixed(x, self._mean, float(self.alpha_q), fx.STATE_GUARD_BITS,
+                            float(fx.Q_MIN), float(fx.Q_MAX), self._out)
         else:
             _highpass_float(x, self._mean, np.float32(self.alpha), self._out)
         return self._out
