@@ -26,12 +26,13 @@ already makes (the same 256-entry table):
   4. G_j = (D_u T_uj + D_v T_vj) rounded to Q10.7 and saturated, with the template T = F / 24 held
      in 18-bit Q0.17 (`template_q`).
   5. Over the pixels at r <= GRADIENT_RADIUS (clear of the dark rim, whose static edge would
-     dominate): the ten products G_i G_j, G_i L_t, L_t^2, each exact (Q20.14), summed exactly in
-     wide accumulators (at most 2^50: 51-bit registers).
-Cost per pixel: 34 adders, 16 multipliers (6 for G, 10 for the products), no new table look-up;
-one frame of B (57,600 x 18 bits) and eight line buffers; a template ROM of 6 coefficients per
-pixel (or 2, for one quadrant, by the lens's symmetries: roll is the pixel's own coordinates
-turned 90 deg, yaw is pitch transposed).
+     dominate) on every second row: the ten products G_i G_j, G_i L_t, L_t^2, each exact
+     (Q20.14), summed exactly in wide accumulators (at most 2^50: 51-bit registers).
+Cost: 34 adders per pixel and, on the sampled rows, 16 multipliers (6 for G, 10 for the
+products; 8 per pixel on average), no new table look-up; one frame of B (57,600 x 18 bits) and
+eight line buffers; a template ROM of 6 coefficients per sampled pixel (or 2 by the lens's
+symmetries: roll is the pixel's own coordinates turned 90 deg, yaw is pitch transposed).
+docs/conventions.md section 13 has the whole estimator.
 
 Float arithmetic runs the same steps in float32 without the roundings (with the same Q0.17
 template coefficients), with float64 row totals.
