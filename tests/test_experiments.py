@@ -8,7 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from sensor_core import geometry
+from sensor_core import PipelineConfig, geometry
 from sensor_core.experiments import EXPERIMENTS, axis, rate, receptive_fields, velocity
 from sensor_core.experiments.cli import main
 from sensor_core.experiments.report import FIGURES
@@ -17,7 +17,8 @@ from sensor_core.experiments.runner import Cache, InlineExecutor, run_tasks
 from sensor_core.experiments.tasks import (DEG_PER_PX, RAPS_BAND_CPD, Task, equisolid_bin, grating,
                                            raps_contrast, rf_sweep, run_task)
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_SATURATED, FLAG_RATE_VALID
-from sensor_core.trials import FUSION_RULES
+from sensor_core.simulator import ConstantRotation, SimulatedSensor
+from sensor_core.trials import FUSION_RULES, renderer_for
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -117,6 +118,28 @@ def test_a_two_camera_trial_fuses_a_roll_seen_from_both_ends():
     assert rig["rules"]["shipped"] == {k: rig[k] for k in rig["rules"]["shipped"]}
     assert rig["rules"]["shipped"] == rig["rules"]["slope"]        # fusion.fuse weights by |slope| (docs say so)
     assert set(rig["rules"]) == set(FUSION_RULES)
+    g = rig["gradient"]                                            # one fit of both cameras' sums, body frame
+    assert abs(g["axis_deg"]) < 1.0 and g["rate_dps"] == pytest.approx(60.0, rel=0.1)
+    assert g["valid_fraction"] > 0.9 and g["both_fraction"] > 0.9
+    assert back["gradient"]["rate_dps"] == pytest.approx(-60.0, rel=0.1)   # camera 1's own frame: -body rate
+
+
+def test_a_trial_reduces_the_papers_estimate_and_the_gradients_from_the_same_frames():
+    """The trial's named fields are the paper's estimate even though the pipeline's default is the
+    gradient (StepResult.axis_deg is then the gradient's); "gradient" is the gradient's. Each is checked
+    against a sensor whose pipeline chooses that estimator, reduced by hand over the last 0.5 s."""
+    res = run_task(Task.make("trial", scene="D", axis=30.0, rate=100.0))
+    for estimator, got in (("paper", res), ("gradient", res["gradient"])):
+        sensor = SimulatedSensor("D", ConstantRotation(30.0, 100.0), seed=0, renderer=renderer_for("D", 0),
+                                 config=PipelineConfig(estimator=estimator))
+        window = [sensor.step()[0] for _ in range(350)][175:]
+        axes = [r.axis_deg for r in window if math.isfinite(r.axis_deg)]
+        rates = [r.rate_dps for r in window if math.isfinite(r.rate_dps)]
+        assert got["axis_deg"] == float(np.median(axes)) and got["rate_dps"] == float(np.median(rates)), estimator
+        assert got["valid_fraction"] == len(axes) / len(window)
+    # the two differ on D (its sky pulls the paper's crossing), so the test tells them apart
+    assert abs(res["axis_deg"] - res["gradient"]["axis_deg"]) > 0.5
+    assert abs(res["gradient"]["axis_deg"] - 30.0) < 1.0 and res["gradient"]["rate_dps"] == pytest.approx(100.0, rel=0.1)
 
 
 class _Camera:

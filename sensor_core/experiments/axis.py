@@ -120,9 +120,10 @@ def _scene_stats(results: dict, tasks: list[Task], scene: str) -> dict:
 
 
 def _same(a: dict, b: dict) -> bool:
-    """Equal result dicts, NaN equal to NaN."""
+    """Equal result dicts (nested ones too), NaN equal to NaN."""
     return a.keys() == b.keys() and all(
-        x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
+        (_same(x, y) if isinstance(x, dict) and isinstance(y, dict) else
+         x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y)))
         for x, y in ((a[k], b[k]) for k in a))
 
 

@@ -10,7 +10,7 @@ unchanged. Nothing here does I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, is_dataclass
 
 import numpy as np
 
@@ -99,10 +99,15 @@ def trial(scene: str, axis: float, rate: float, seed: int = 0, arithmetic: str =
           coupling: str = "shipped", noise: float = 1.0, cameras: int = 1) -> dict:
     """One 1-s constant rotation (sensor_core.trials.run_trial); noise scales the camera noise.
 
+    Both estimators from the same frames: the named fields are the paper's estimate (VS
+    zero-crossing and slope, sensor_core.trials.TrialResult), "gradient" holds this project's
+    (sensor_core.trials.GradientTrialResult), whichever estimator the pipeline config chooses.
+
     cameras=2: the two-camera rig (sensor_core.trials.run_rig_trial). The result's axis_deg,
-    rate_dps and valid_fraction are then the fused body-frame estimate of the shipped rule
-    (sensor_core.fusion.fuse); "cameras" holds each camera's own one-camera result (camera 1 in its
-    own frame: its rates are the negated body rates), "rules" the fused estimate of every rule of
+    rate_dps and valid_fraction are then the paper's fused body-frame estimate of the shipped rule
+    (sensor_core.fusion.fuse) and "gradient" the gradient's fused estimate (egomotion.fuse_sums);
+    "cameras" holds each camera's own one-camera result (camera 1 in its own frame: its rates are
+    the negated body rates), "rules" the paper's fused estimate of every rule of
     sensor_core.trials.FUSION_RULES ("shipped" is fuse itself).
     """
     config = _config(arithmetic, coupling)
@@ -113,11 +118,14 @@ def trial(scene: str, axis: float, rate: float, seed: int = 0, arithmetic: str =
                         noise_fraction=NOISE_FRACTION * noise)
     rules = {name: _fields(f) for name, f in rig.fused.items()}
     return {"seed": rig.seed, "axis_true_deg": rig.axis_true_deg, "rate_true_dps": rig.rate_true_dps,
-            **rules["shipped"], "cameras": [_fields(c) for c in rig.cameras], "rules": rules}
+            **rules["shipped"], "gradient": _fields(rig.fused_gradient), "cameras": [_fields(c) for c in rig.cameras],
+            "rules": rules}
 
 
 def _fields(result) -> dict:
-    return {k: getattr(result, k) for k in result.__slots__ if k != "scene"}
+    """A result dataclass as a JSON dict (nested results as dicts), without the scene's name."""
+    return {k: (_fields(v) if is_dataclass(v) else v)
+            for k, v in ((k, getattr(result, k)) for k in result.__slots__) if k != "scene"}
 
 
 def grating(wavelength: float, tf: float, seed: int = 0, contrast: float = 0.3,
@@ -237,7 +245,8 @@ def illumination(scene: str, axis: float, rate: float, change: str, seed: int = 
                  duration: float = 4.0) -> dict:
     """A rotation during which the light changes at ILLUMINATION_T_S: median axis estimate and
     valid share before the change, during the 0.25 s after it, and over the last 0.5 s (2.5..3 s
-    after it)."""
+    after it). The paper's estimate in the windows' own fields, the gradient's in
+    out["gradient"][window] (the same frames)."""
     spec = ILLUMINATIONS[change]
     light = (illumination_step(ILLUMINATION_T_S, spec[1]) if spec[0] == "step"
              else _flicker_after(ILLUMINATION_T_S, spec[1], spec[2]))
@@ -246,21 +255,26 @@ def illumination(scene: str, axis: float, rate: float, change: str, seed: int = 
     n = int(round(duration * sensor.fps))
     t = np.arange(n) / sensor.fps
     axes = np.full(n, np.nan)
+    grad_axes = np.full(n, np.nan)
     gains = np.zeros(n)
     for k in range(n):
         r, _ = sensor.step()
-        axes[k] = r.axis_deg
+        axes[k] = r.paper.axis_deg          # the paper's, whichever estimator the pipeline chose
+        grad_axes[k] = r.gradient.axis_deg
         gains[k] = r.gain
     windows = {"before": (ILLUMINATION_T_S - 0.5, ILLUMINATION_T_S),
                "transient": (ILLUMINATION_T_S, ILLUMINATION_T_S + 0.25),
                "after": (duration - 0.5, duration)}
+
+    def window(values: np.ndarray, sel: np.ndarray) -> dict:
+        est = values[sel]
+        ok = np.isfinite(est)
+        return {"valid_fraction": float(ok.mean()), "axis_deg": float(np.median(est[ok])) if ok.any() else math.nan}
+
     out = {}
     for name, (a, b) in windows.items():
-        sel = (t >= a) & (t < b)
-        est = axes[sel]
-        ok = np.isfinite(est)
-        out[name] = {"valid_fraction": float(ok.mean()),
-                     "axis_deg": float(np.median(est[ok])) if ok.any() else math.nan}
+        out[name] = window(axes, (t >= a) & (t < b))
+    out["gradient"] = {name: window(grad_axes, (t >= a) & (t < b)) for name, (a, b) in windows.items()}
     out["gain_before"] = float(gains[int(ILLUMINATION_T_S * sensor.fps) - 1])
     out["gain_end"] = float(gains[-1])
     return out
