@@ -3,11 +3,13 @@
 Run:  python benchmarks/bench_codecs.py [--records 200000] [--chunk 4096] [--frames 500] [--can 50000]
 
 Prints plain lines, e.g. ``serial decode: 180000 records/s``:
-- serial decode: a long byte stream of CELLS records fed to SerialDecoder in chunks of --chunk bytes
-  (the sensor sends 350 records/s per camera);
+- serial decode: a long byte stream of CELLS v2 records with the ten gradient sums (what the ARM
+  sends, 92 bytes each) fed to SerialDecoder in chunks of --chunk bytes (the sensor sends 350
+  records/s per camera);
 - udp reassembly: full frames (240x240 raw image, full-resolution 240x240 flow at stride 1, cells;
   about 290 kB and 206 fragments each) fed datagram by datagram to FrameAssembler, decode included;
-- can: 7-frame camera frames, encode plus CanDecoder reassembly.
+- can: camera frames of 10 CAN frames (ICD v2: the sums, then the cells) and of 7 (version 1, cells
+  only), encode plus CanDecoder reassembly.
 """
 
 from __future__ import annotations
@@ -39,7 +41,8 @@ def bench_serial(n_records: int, chunk: int) -> None:
     distinct = [encode_cells(CellsRecord(
         seq, int(seq * 1e6 / SENSOR_FPS), 0, flags,
         tuple(rng.gauss(0, 200) for _ in range(icd.N_DENDRITES)),
-        tuple(rng.gauss(0, 200) for _ in range(icd.N_AXON)), rng.uniform(-60, 60), rng.uniform(-300, 300)))
+        tuple(rng.gauss(0, 200) for _ in range(icd.N_AXON)), rng.uniform(-60, 60), rng.uniform(-300, 300),
+        tuple(rng.gauss(0, 1e5) for _ in range(icd.SERIAL_N_EXTRA))))
         for seq in range(min(n_records, 5000))]
     stream = b"".join(distinct[i % len(distinct)] for i in range(n_records))
     decoder = SerialDecoder()
@@ -50,11 +53,12 @@ def bench_serial(n_records: int, chunk: int) -> None:
     elapsed = time.perf_counter() - t0
     assert decoded == n_records, (decoded, decoder.counters())
     print(f"serial decode: {decoded / elapsed:.0f} records/s "
-          f"({len(stream) / elapsed / 1e6:.1f} MB/s, {elapsed / decoded * 1e6:.2f} us/record, "
+          f"({len(stream) / elapsed / 1e6:.1f} MB/s, {elapsed / decoded * 1e6:.2f} us/record of {len(distinct[0])} bytes, "
           f"chunks of {chunk} bytes, {decoder.crc_errors + decoder.malformed} errors)")
     t0 = time.perf_counter()
     for _ in range(2000):
-        encode_cells(CellsRecord(1, 2, 0, flags, (1.5,) * icd.N_DENDRITES, (2.5,) * icd.N_AXON, 10.0, 20.0))
+        encode_cells(CellsRecord(1, 2, 0, flags, (1.5,) * icd.N_DENDRITES, (2.5,) * icd.N_AXON, 10.0, 20.0,
+                                 (3.5,) * icd.SERIAL_N_EXTRA))
     print(f"serial encode: {2000 / (time.perf_counter() - t0):.0f} records/s")
 
 
@@ -92,17 +96,20 @@ def bench_udp(n_frames: int) -> None:
 def bench_can(n_frames: int) -> None:
     rng = random.Random(0)
     values = [tuple(rng.gauss(0, 300) for _ in range(icd.N_DENDRITES)) for _ in range(64)]
-    decoder = CanDecoder()
-    delivered = 0
-    t0 = time.perf_counter()
-    for seq in range(n_frames):
-        for arbitration_id, data in CanCellFrame(seq & 1, seq, values[seq % 64]).encode():
-            delivered += len(decoder.feed(arbitration_id, data, 0.0))
-    elapsed = time.perf_counter() - t0
-    assert delivered == n_frames, decoder.counters()
-    can_frames = n_frames * icd.CAN_FRAMES_PER_CAMERA_FRAME
-    print(f"can encode+decode: {can_frames / elapsed:.0f} CAN frames/s "
-          f"({n_frames / elapsed:.0f} camera frames/s)")
+    sums = [tuple(rng.gauss(0, 1e5) for _ in range(icd.N_SUMS)) for _ in range(64)]
+    for label, per_set, with_sums in (("v2, cells and sums", icd.CAN_FRAMES_PER_CAMERA_FRAME_V2, True),
+                                      ("v1, cells only", icd.CAN_FRAMES_PER_CAMERA_FRAME, False)):
+        decoder = CanDecoder()
+        delivered = 0
+        t0 = time.perf_counter()
+        for seq in range(n_frames):
+            frame = CanCellFrame(seq & 1, seq, values[seq % 64], sums[seq % 64] if with_sums else None)
+            for arbitration_id, data in frame.encode():
+                delivered += len(decoder.feed(arbitration_id, data, 0.0))
+        elapsed = time.perf_counter() - t0
+        assert delivered == n_frames and decoder.sums_lost == 0, decoder.counters()
+        print(f"can encode+decode ({label}): {n_frames * per_set / elapsed:.0f} CAN frames/s "
+              f"({n_frames / elapsed:.0f} camera frames/s, {per_set} CAN frames each)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -517,19 +517,98 @@ def test_can_frames_decode_with_the_dbc():
     db = cantools.database.load_file(str(DBC_PATH))
     names = [f"VS{i}" for i in range(1, icd.N_VS + 1)] + ["HSN", "HSE", "HSS"]
     assert sorted(m.frame_id for m in db.messages) == sorted(
-        icd.can_id(c, k) for c in range(icd.N_CAMERAS) for k in range(icd.CAN_FRAMES_PER_CAMERA_FRAME))
+        icd.can_id(c, k) for c in range(icd.N_CAMERAS) for k in range(icd.CAN_FRAMES_PER_CAMERA_FRAME_V2))
     for camera in range(icd.N_CAMERAS):
-        frame = CanCellFrame(camera, U32 - 3, (1e12, -1e12) + can_frame(camera).dendrites[2:])
+        sums = tuple(rng_sums(camera))
+        frame = CanCellFrame(camera, U32 - 3, (1e12, -1e12) + can_frame(camera).dendrites[2:], sums)
         decoder = CanDecoder()
         decoded = {}
         for arbitration_id, data in frame.encode():
             decoded.update(db.decode_message(arbitration_id, data))
             got = decoder.feed(arbitration_id, data, 0.0)
-        assert decoded["SEQ"] == got[0].seq == U32 - 3
-        assert [decoded[n] for n in names] == list(got[0].dendrites)
-        assert all(not s.is_float and s.length == 32 and s.byte_order == "little_endian"
-                   for m in db.messages for s in m.signals)
-        assert {s.scale for m in db.messages for s in m.signals if s.name != "SEQ"} == {CELL_LSB}
+        assert decoded.pop("SEQ") == got[0].seq == U32 - 3
+        assert [decoded.pop(n) for n in names] == list(got[0].dendrites)
+        # the sums: mantissas of one exponent (a factor the DBC cannot hold), seq's low byte
+        exp, seq8 = decoded.pop("SUMS_EXP"), decoded.pop("SUMS_SEQ8")
+        assert seq8 == (U32 - 3) & 0xFF
+        assert [decoded.pop(n.upper()) * 2.0**exp for n in icd.SUM_NAMES] == list(got[0].sums)
+        assert decoded == {}
+    cells = [m for m in db.messages if m.frame_id % icd.CAN_CAMERA_STRIDE < icd.CAN_FRAMES_PER_CAMERA_FRAME]
+    assert all(not s.is_float and s.length == 32 and s.byte_order == "little_endian" for m in cells for s in m.signals)
+    assert {s.scale for m in cells for s in m.signals if s.name != "SEQ"} == {CELL_LSB}
+    sums_frames = [m for m in db.messages if m not in cells]
+    assert all(s.byte_order == "little_endian" and s.scale == 1 and s.is_signed == (s.name != "SUMS_SEQ8")
+               for m in sums_frames for s in m.signals)
+
+
+def rng_sums(seed, scale=1e6):
+    rng = random.Random(seed)
+    return [rng.uniform(-scale, scale) for _ in range(icd.N_SUMS)]
+
+
+def test_can_sums_frames_follow_the_icd_and_go_before_the_cells():
+    # worked by hand: peak 40,000.5 -> / 2 = 20,000.25 fits, / 1 = 40,000 does not: exponent 1
+    sums = (40000.5, -3.0, 2.0, 1.25, -1.5, 0.0, 17.0, -1000.0, 5.0, 12345.75)
+    frames = CanCellFrame(1, 0x1234_56AB, tuple([0.0] * 13), sums).encode()
+    assert [i for i, _ in frames] == [0x117, 0x118, 0x119] + [0x110 + k for k in range(7)]
+    assert frames[0][1] == bytes([0x01, 0xAB]) + (20000).to_bytes(2, "little", signed=True) + \
+        (-2).to_bytes(2, "little", signed=True) + (1).to_bytes(2, "little", signed=True)
+    assert frames[1][1] == b"".join(v.to_bytes(2, "little", signed=True) for v in (1, -1, 0, 8))   # ties to even
+    assert frames[2][1] == b"".join(v.to_bytes(2, "little", signed=True) for v in (-500, 2, 6173, 0))
+    decoder = CanDecoder()
+    (got,) = [m for i, d in frames for m in decoder.feed(i, d, 0.0)]
+    assert got.sums == (40000.0, -4.0, 2.0, 2.0, -2.0, 0.0, 16.0, -1000.0, 4.0, 12346.0)
+    assert decoder.sums_lost == 0 and decoder.accepted_frames == 10
+    with pytest.raises(ValueError, match="finite"):
+        CanCellFrame(0, 1, tuple([0.0] * 13), (math.nan,) + sums[1:]).encode()
+    with pytest.raises(ValueError, match="gradient sums"):
+        CanCellFrame(0, 1, tuple([0.0] * 13), sums[:-1]).encode()
+
+
+def test_can_version_1_sender_decodes_without_sums_and_no_loss_is_counted():
+    decoder = CanDecoder()
+    got = [m for seq in range(3) for i, d in can_frame(seq).encode() for m in decoder.feed(i, d, 0.0)]
+    assert [m.sums for m in got] == [None] * 3 and decoder.sums_lost == 0 and decoder.ignored == 0
+
+
+def test_can_a_lost_sums_frame_loses_only_that_sets_sums():
+    sets = [CanCellFrame(0, seq, can_frame(seq).dendrites, tuple(rng_sums(seq))) for seq in range(250, 262)]
+    wire = [f.encode() for f in sets]
+    wire[1] = wire[1][1:]                            # k = 7 lost: k = 8, 9 are orphans
+    wire[2] = wire[2][:1] + wire[2][2:]              # k = 8 lost: the group is incomplete
+    wire[3] = wire[3][:2] + wire[3][3:]              # k = 9 lost
+    wire[4] = wire[4][3:]                            # all three lost
+    wire[5] = wire[5][:3] + wire[5][4:]              # k = 0 lost: cells and sums of 255 gone ...
+    wire[6] = wire[6][3:]                            # ... and 256's sums too: 255's never reach 256 (seq & 0xFF)
+    wire[7] = wire[7][:9]                            # k = 6 lost: 257 abandoned by 258's k = 7
+    wire[8] = wire[8][:1] + wire[8][1:2] * 2 + wire[8][2:]   # k = 8 repeated: a duplicate, harmless
+    decoder = CanDecoder()
+    got = [m for frames in wire for i, d in frames for m in decoder.feed(i, d, 0.0)]
+    assert [m.seq for m in got] == [250, 251, 252, 253, 254, 256, 258, 259, 260, 261]
+    with_sums = {m.seq for m in got if m.sums is not None}
+    assert with_sums == {250, 258, 259, 260, 261}
+    for m in got:
+        sent = sets[m.seq - 250]
+        assert CanCellFrame(0, m.seq, m.dendrites, m.sums).encode() == \
+            CanCellFrame(0, m.seq, sent.dendrites, sent.sums if m.sums is not None else None).encode()
+    assert decoder.sums_lost == 5                    # 251, 252, 253, 254, 256
+    assert (decoder.orphans, decoder.duplicate_frames, decoder.abandoned) == (2 + 6, 1, 1)
+    assert decoder.lost == 2
+    assert decoder.frames == (decoder.accepted_frames + decoder.ignored + decoder.malformed + decoder.orphans
+                              + decoder.duplicate_frames)
+
+
+def test_can_sums_of_an_older_frame_are_never_taken():
+    decoder = CanDecoder()
+    old, new = (CanCellFrame(0, seq, can_frame(seq).dendrites, tuple(rng_sums(seq))).encode() for seq in (3, 4))
+    # 3's sums arrive, its k = 0..6 and 4's sums are lost: 4's k = 0 finds a group naming seq 3
+    got = [m for i, d in old[:3] + new[3:] for m in decoder.feed(i, d, 0.0)]
+    assert [(m.seq, m.sums) for m in got] == [(4, None)] and decoder.sums_lost == 1
+    # the same group followed by a k = 1..6 (its own k = 0 lost): dropped, even if the seq would match
+    decoder = CanDecoder()
+    same = CanCellFrame(0, 3 + 256, can_frame(3).dendrites, tuple(rng_sums(3))).encode()
+    got = [m for i, d in old[:3] + old[4:] + same[3:] for m in decoder.feed(i, d, 0.0)]
+    assert [(m.seq, m.sums) for m in got] == [(3 + 256, None)]
 
 
 def test_can_abandoned_orphan_duplicate_and_foreign_frames():

@@ -424,53 +424,87 @@ def test_can_random_frames(frames_in):
     assert decoder.accepted_frames >= icd.CAN_FRAMES_PER_CAMERA_FRAME * decoder.messages
 
 
+sums_values = st.one_of(st.none(), st.tuples(*[finite_values] * icd.N_SUMS))
 can_sets = st.lists(st.tuples(st.integers(0, icd.N_CAMERAS - 1), st.integers(0, U32 - 1),
-                             st.tuples(*[cell_values] * icd.N_DENDRITES)), min_size=1, max_size=8)
+                             st.tuples(*[cell_values] * icd.N_DENDRITES), sums_values), min_size=1, max_size=8,
+                    unique_by=lambda t: (t[0], t[1]))
 
 
 def mangle(wire, drops, dups):
     return [f for i, f in enumerate(wire) if i not in drops for f in ([f, f] if i in dups else [f])]
 
 
+def decoded_alone(sent: CanCellFrame):
+    decoder = CanDecoder()
+    (m,) = [c for i, d in sent.encode() for c in decoder.feed(i, d, 1.0)]
+    return m
+
+
+def same_set(m, sent: CanCellFrame) -> bool:
+    """A delivered set is, value for value, the one sent, with its own sums or with none."""
+    alone = decoded_alone(sent)
+    return m.dendrites == alone.dendrites and m.sums in (None, alone.sums)
+
+
 @FUZZ
 @given(can_sets, st.data())
 def test_can_round_trip_with_drops_and_duplicates(sets, data):
-    frames_out = [CanCellFrame(c, s, d) for c, s, d in sets]
-    wire = [f for frame in frames_out for f in frame.encode()]
+    """Version-1 sets (no sums) and version-2 sets (sums first) of both cameras, mixed."""
+    frames_out = [CanCellFrame(*t) for t in sets]
+    encoded = [f.encode() for f in frames_out]
+    wire = [f for frames in encoded for f in frames]
     decoder = CanDecoder()
     got = [m for i, d in wire for m in decoder.feed(i, d, 1.0)]
+    # a set without sums after one with sums from the same camera counts as sums lost
+    with_sums_before = [any(f.sums is not None and f.camera == sent.camera for f in frames_out[:i])
+                        for i, sent in enumerate(frames_out)]
     assert len(got) == len(frames_out)
+    assert decoder.sums_lost == sum(f.sums is None and b for f, b in zip(frames_out, with_sums_before))
     for m, sent in zip(got, frames_out):
-        assert CanCellFrame(m.camera, m.seq, m.dendrites).encode() == sent.encode()
-    drops = data.draw(st.sets(st.integers(0, len(wire) - 1), max_size=5))
-    dups = data.draw(st.sets(st.integers(0, len(wire) - 1), max_size=5))
+        assert (m.sums is None) == (sent.sums is None) and same_set(m, sent)
+        if sent.sums is not None:
+            check_block_float(m.sums, sent.sums)
+    drops = data.draw(st.sets(st.integers(0, len(wire) - 1), max_size=6))
+    dups = data.draw(st.sets(st.integers(0, len(wire) - 1), max_size=6))
     lossy = CanDecoder()
     got = [m for i, d in mangle(wire, drops, dups) for m in lossy.feed(i, d, 1.0)]
     assert len(got) <= len(frames_out)
     originals = {(f.camera, f.seq) for f in frames_out}
     for m in got:
         assert (m.camera, m.seq) in originals
-    # a set none of whose 7 frames was dropped is always delivered (duplicates are only repeats)
-    untouched = {k for k in range(len(frames_out)) if not set(range(7 * k, 7 * k + 7)) & drops}
-    assert len(got) >= len(untouched)
+    # a set none of whose 7 cell frames was dropped is always delivered, with its sums if none of its
+    # sums frames was dropped either (duplicates are only repeats)
+    starts = np.cumsum([0] + [len(e) for e in encoded])
+    spans = [set(range(a, b)) for a, b in zip(starts, starts[1:])]
+    cells_kept = [not set(sorted(span)[-icd.CAN_FRAMES_PER_CAMERA_FRAME:]) & drops for span in spans]
+    delivered = {(m.camera, m.seq): m for m in got}
+    for sent, kept, span in zip(frames_out, cells_kept, spans):
+        if kept:
+            m = delivered[(sent.camera, sent.seq)]
+            assert (m.sums is not None) == (sent.sums is not None and not span & drops)
+    assert lossy.frames == (lossy.accepted_frames + lossy.ignored + lossy.malformed + lossy.orphans
+                            + lossy.duplicate_frames)
 
 
 @FUZZ
-@example(sets=[(0, 1, tuple(float(v) for v in range(13))), (0, 2, tuple(100.0 + v for v in range(13)))],
+@example(sets=[(0, 1, tuple(float(v) for v in range(13)), None), (0, 2, tuple(100.0 + v for v in range(13)), None)],
          drops={6, 7}, dups=set())
+@example(sets=[(0, 1, tuple(float(v) for v in range(13)), tuple(float(v) for v in range(10))),
+               (0, 257, tuple(100.0 + v for v in range(13)), None)],
+         drops={3, 4, 5, 6}, dups=set())
 @given(st.lists(st.tuples(st.integers(0, icd.N_CAMERAS - 1), st.integers(0, U32 - 1),
-                          st.tuples(*[cell_values] * icd.N_DENDRITES)), min_size=1, max_size=8,
+                          st.tuples(*[cell_values] * icd.N_DENDRITES), sums_values), min_size=1, max_size=8,
                 unique_by=lambda t: (t[0], t[1])),      # a frame's k=0 is the only one with its seq:
-       st.sets(st.integers(0, 55), max_size=5),         # two frames of one camera under one seq are
-       st.sets(st.integers(0, 55), max_size=5))         # not told apart by any receiver
+       st.sets(st.integers(0, 79), max_size=6),         # two frames of one camera under one seq are
+       st.sets(st.integers(0, 79), max_size=6))         # not told apart by any receiver
 def test_can_drops_and_duplicates_never_mix_two_camera_frames(sets, drops, dups):
-    frames_out = [CanCellFrame(c, s, d) for c, s, d in sets]
+    frames_out = [CanCellFrame(*t) for t in sets]
     wire = [f for frame in frames_out for f in frame.encode()]
     decoder = CanDecoder()
     got = [m for i, d in mangle(wire, drops, dups) for m in decoder.feed(i, d, 1.0)]
-    sent = {(f.camera, f.seq): f.encode() for f in frames_out}
-    for m in got:       # every delivered set is, value for value, the one sent under its (camera, seq)
-        assert CanCellFrame(m.camera, m.seq, m.dendrites).encode() == sent[(m.camera, m.seq)], m
+    sent = {(f.camera, f.seq): f for f in frames_out}
+    for m in got:       # every delivered set is, value for value, the one sent under its (camera, seq),
+        assert same_set(m, sent[(m.camera, m.seq)]), m      # and its sums are its own or absent
 
 
 # ============================================================================ sequence tracker

@@ -366,18 +366,27 @@ def test_v1_receiver_view_unchanged_v2_packets_are_never_longer_than_v1():
 
 def test_bandwidth_budget_numbers():
     # bytes on the wire: body (2 + payload + 2) + 1 COBS code byte (bodies below 254 bytes) + 0x00
-    wire = {"cells_v1": 106 + 6, "status_v1": 19 + 6, "cells_v2": 66 + 6, "status_v2": 20 + 6, "estimate": 16 + 6}
-    assert wire == {"cells_v1": 112, "status_v1": 25, "cells_v2": 72, "status_v2": 26, "estimate": 22}
+    wire = {"cells_v1": 106 + 6, "status_v1": 19 + 6, "cells_v2": 66 + 6, "status_v2": 20 + 6, "estimate": 16 + 6,
+            "cells_v2_sums": 66 + 2 * 10 + 6}
+    assert wire == {"cells_v1": 112, "status_v1": 25, "cells_v2": 72, "status_v2": 26, "estimate": 22,
+                    "cells_v2_sums": 92}
     samples = {"cells_v1": encode_cells(cells([1.0] * 13), version=1),
                "status_v1": encode_status(StatusRecord(1, 1, 1.0, 1, 1, 1, 1), version=1),
                "cells_v2": encode_cells(cells([1.0] * 13)), "status_v2": encode_status(StatusRecord(1, 1, 1.0, 1, 1, 1, 1)),
-               "estimate": encode_estimate(EstimateRecord(1, 1, VALID, 1, 1, 1.0, 1.0))}
+               "estimate": encode_estimate(EstimateRecord(1, 1, VALID, 1, 1, 1.0, 1.0)),
+               "cells_v2_sums": encode_cells(cells([1.0] * 13, extra=[3.0] * 10))}
     assert {k: len(v) for k, v in samples.items()} == wire
     assert icd.SERIAL_BUDGET_BYTES_S == 73728                      # 0.8 * 921600 / 10
     two = 350 * (2 * 72 + 22) + 2 * 26
     one = 350 * (72 + 22) + 26
     assert (two, one) == (58152, 32926)
-    assert icd.serial_v2_bytes_per_s(2) == two and icd.serial_v2_bytes_per_s(1) == one
+    assert icd.serial_v2_bytes_per_s(2, n_extra=0) == two and icd.serial_v2_bytes_per_s(1, n_extra=0) == one
+    # this release: the ten gradient sums as extra values, 72,152 bytes/s = 78.3 % with two cameras
+    assert icd.SERIAL_N_EXTRA == 10
+    two_sums, one_sums = 350 * (2 * 92 + 22) + 2 * 26, 350 * (92 + 22) + 26
+    assert (two_sums, one_sums) == (72152, 39926) and two_sums <= 73728
+    assert icd.serial_v2_bytes_per_s(2) == two_sums and icd.serial_v2_bytes_per_s(1) == one_sums
+    assert (round(100 * two_sums / 92160, 1), round(100 * one_sums / 92160, 1)) == (78.3, 43.3)
     fits = [n for n in range(100) if 350 * (2 * (72 + 2 * n) + 22) + 2 * 26 <= 73728]
     assert max(fits) == icd.SERIAL_MAX_EXTRA == 11
     # two cameras with the v1 records would not have fitted: 2 x 112 bytes at 350 Hz
@@ -388,9 +397,11 @@ def test_can_bus_load_numbers():
     # standard frame, 8 data bytes: 111 bits without stuffing, at most 24 stuff bits
     assert icd.CAN_FRAME_BITS_WORST == 135
     bits = icd.CAN_FRAME_BITS_WORST * 350
-    assert (7 * bits, 12 * bits, 13 * bits) == (330750, 567000, 614250)       # 60 % of 1 Mbit/s: 600,000
+    assert (7 * bits, 10 * bits, 12 * bits, 13 * bits) == (330750, 472500, 567000, 614250)   # 60 %: 600,000
+    assert 100 * 10 * bits / 1e6 == 47.25                                    # the page rounds it to 47.3 %
     assert icd.CAN_MAX_FRAMES_PER_CAMERA_FRAME == 12
-    assert list(icd.CAN_EXTRA_K) == list(range(7, 16))
+    assert icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 == 10 and list(icd.CAN_SUMS_K) == [7, 8, 9]
+    assert icd.CAN_SUMS_SPLIT == (3, 4, 3) and list(icd.CAN_RESERVED_K) == list(range(10, 16))
 
 
 # ============================================================================ the page's examples
@@ -419,7 +430,7 @@ def test_the_pages_worked_examples_decode_and_re_encode():
     v1 = decode_one(packet)
     assert (v1.seq, v1.t_us, v1.dendrites[0], v1.axis_deg, v1.rate_dps) == (174, 497143, -25109.0234375, 21.64, 207.5)
     assert encode_cells(v1, version=1) == packet
-    cells_body, cells_packet, est_body, est_packet = doc_blocks("### 7.7 Worked example")
+    cells_body, cells_packet, est_body, est_packet, sums_body, sums_packet = doc_blocks("### 7.7 Worked example")
     assert cobs_encode(cells_body) + b"\x00" == cells_packet and cobs_encode(est_body) + b"\x00" == est_packet
     v2 = decode_one(cells_packet)
     assert (v2.seq, v2.camera, v2.axis_deg, v2.rate_dps) == (174, 0, 21.64, 207.5)
@@ -429,3 +440,83 @@ def test_the_pages_worked_examples_decode_and_re_encode():
     estimate = decode_one(est_packet)
     assert isinstance(estimate, EstimateRecord) and estimate.seq == 174
     assert encode_estimate(estimate) == est_packet
+    # the record with the ten gradient sums: the same cells, the gradient estimate, the CAN sums
+    assert len(sums_body) == 90 and len(sums_packet) == 92 and cobs_encode(sums_body) + b"\x00" == sums_packet
+    with_sums = decode_one(sums_packet)
+    assert (with_sums.dendrites, with_sums.axon) == (v2.dendrites, v2.axon)
+    assert (with_sums.flags, with_sums.axis_deg) == (VALID, 19.98) and with_sums.rate_dps == pytest.approx(59.9)
+    assert with_sums.extra == SUMS_SENT
+    k7, k8, k9 = CAN_SUMS_FRAMES                 # exp_extra and the mantissas are those of the CAN frames
+    assert sums_body[2 + 15] == k7[0] == 4 and sums_body[2 + 66:-2] == k7[2:] + k8 + k9[:6]
+    assert encode_cells(with_sums) == sums_packet
+
+
+# the sums of sections 9.4 and 7.9, written out: as the FPGA computed them, and as they travel (e = 4)
+SUMS_FPGA = (353678.8930053711, 289911.9227294922, 275267.77978515625, 10110.695007324219, -9373.97021484375,
+             -1451.294189453125, -58769.06036376953, -19516.50958251953, 1323.5520629882812, 23880.06524658203)
+SUMS_SENT = (353680.0, 289904.0, 275264.0, 10112.0, -9376.0, -1456.0, -58768.0, -19520.0, 1328.0, 23888.0)
+CAN_SUMS_FRAMES = [bytes.fromhex("04 AE 59 56 C7 46 34 43"), bytes.fromhex("78 02 B6 FD A5 FF A7 F1"),
+                   bytes.fromhex("3C FB 53 00 D5 05 00 00")]
+
+
+def doc_can_frames(heading: str) -> list[tuple[int, bytes]]:
+    """The CAN frames ("0x107  04 AE ...  contents") of the code blocks under a heading of docs/icd.md."""
+    text = ICD_MD.read_text(encoding="utf-8")
+    start = text.index(heading)
+    section = text[start:text.find("\n### ", start + len(heading))]
+    return [(int(m.group(1), 16), bytes.fromhex(m.group(2)))
+            for m in re.finditer(r"^(0x1[0-9A-F]{2})  ((?:[0-9A-F]{2} ){7}[0-9A-F]{2})", section, re.M)]
+
+
+def test_the_pages_can_example_with_sums_is_what_the_encoder_sends():
+    from transports.codecs import CanCellFrame, CanDecoder
+    frames = doc_can_frames("### 9.4 Worked example")
+    assert [i for i, _ in frames] == [0x107, 0x108, 0x109] + list(range(0x100, 0x107))
+    assert [d for _, d in frames[:3]] == CAN_SUMS_FRAMES
+    assert frames[3:] == doc_can_frames("### 5.5 Worked example")         # the cells of version 1, unchanged
+    # worked by hand: peak 353,678.89: / 8 = 44,209.9 does not fit, / 16 = 22,104.93 does: exponent 4
+    decoder = CanDecoder()
+    (got,) = [m for i, d in frames for m in decoder.feed(i, d, 0.0)]
+    assert got.seq == 174 and got.sums == SUMS_SENT
+    assert [round(s / 16) for s in SUMS_FPGA] == [22105, 18119, 17204, 632, -586, -91, -3673, -1220, 83, 1493]
+    assert all(abs(a - b) <= 8 for a, b in zip(SUMS_FPGA, SUMS_SENT))
+    assert all((v * 2**14).is_integer() for v in SUMS_FPGA)                 # fixed point: multiples of 2**-14
+    assert CanCellFrame(0, 174, got.dendrites, SUMS_FPGA).encode() == frames
+
+
+def test_the_pages_rotation_example_is_what_the_estimator_computes():
+    from sensor_core import PipelineConfig
+    from sensor_core.egomotion import GradientEstimator, smoothing_alpha, solve
+    from sensor_core.gradient import SUM_NAMES, sampled_pixels
+    config = PipelineConfig()
+    cal = config.calibration.gradient
+    assert SUM_NAMES == ("m_xx", "m_yy", "m_zz", "m_xy", "m_xz", "m_yz", "b_x", "b_y", "b_z", "e_tt")
+    assert sampled_pixels() == 20430
+    assert round(smoothing_alpha(config.fps, config.tau_sums), 7) == 0.1331221
+    assert (cal.rate_gain, cal.min_snr, cal.max_residual, cal.residual_check_dps) == (
+        0.9878635267737014, 10.98430815449165, 0.5042357504897517, 150.0)
+    # the page's numbers, by its recipe, in plain Python
+    mxx, myy, mzz, mxy, mxz, myz, bx, by, bz, e = SUMS_SENT
+    det = mxx * (myy * mzz - myz**2) - mxy * (mxy * mzz - myz * mxz) + mxz * (mxy * myz - myy * mxz)
+    i_xx, i_yy = (myy * mzz - myz**2) / det, (mxx * mzz - mxz**2) / det
+    i_xy, i_xz, i_yz = (mxz * myz - mxy * mzz) / det, (mxy * myz - mxz * myy) / det, (mxy * mxz - mxx * myz) / det
+    i_zz = (mxx * myy - mxy**2) / det
+    w = [-(i_xx * bx + i_xy * by + i_xz * bz), -(i_xy * bx + i_yy * by + i_yz * bz), -(i_xz * bx + i_yz * by + i_zz * bz)]
+    r = e + bx * w[0] + by * w[1] + bz * w[2]
+    var = r / 20430 * (i_xx + i_yy)
+    k = 350 * cal.rate_gain
+    axis, rate = math.degrees(math.atan2(w[1], w[0])), math.hypot(w[0], w[1]) * k
+    snr = rate / (math.sqrt(var) * k)
+    assert f"{det:.6e}" == "2.816961e+16" and (f"{i_xx:.6e}", f"{i_yy:.6e}") == ("2.832770e-06", "3.452922e-06")
+    assert [round(x, 7) for x in w] == [0.1644294, 0.0616028, 0.0011022]
+    assert (round(r, 2), round(r / e, 6), f"{var:.6e}") == (13023.79, 0.545202, "4.007025e-06")
+    assert (round(axis, 5), round(rate, 5), round(snr, 3)) == (20.53825, 60.71073, 87.718)
+    est = solve(SUMS_SENT, cal, config.fps, 1.0)
+    assert est.flags == VALID and est.axis_deg == pytest.approx(axis, abs=1e-9) and est.rate_dps == pytest.approx(rate)
+    assert est.snr == pytest.approx(snr) and est.residual == pytest.approx(r / e)
+    # a receiver's first set is taken as it is, with noise factor 1
+    stage = GradientEstimator(cal, config.fps, config.tau_sums)
+    assert stage.estimate(SUMS_SENT) == est and stage.noise_scale == 1.0
+    for _ in range(500):
+        stage.update(SUMS_SENT)
+    assert round(stage.noise_scale, 4) == 0.2670

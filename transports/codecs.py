@@ -40,7 +40,7 @@ __all__ = [
     "ControlError", "Subscribe", "SetStream", "StatusRequest", "ControlCommand",
     "encode_command", "decode_command", "validate_command",
     # CAN
-    "CanCellFrame", "CellsFromCan", "CanDecoder",
+    "CanCellFrame", "CellsFromCan", "CanDecoder", "encode_can_sums",
 ]
 
 _U32 = icd.SEQ_MODULUS - 1
@@ -197,8 +197,9 @@ def _cobs_max_len(n: int) -> int:
 @dataclass(frozen=True, slots=True)
 class CellsRecord:
     """One full-rate cell record of one camera (serial type CELLS, version 1 or 2). axis_deg /
-    rate_dps are NaN when invalid. `extra`: the extra per-cell sums (version 2 only; none in this
-    release)."""
+    rate_dps are NaN when invalid. `extra`: the extra values (version 2 only): the frame's ten
+    gradient sums in gradient.SUM_NAMES order when the ARM had them (docs/icd.md section 7.9), else
+    none."""
 
     seq: int
     t_us: int
@@ -1272,23 +1273,48 @@ def encode_command(command: ControlCommand) -> bytes:
 
 # ============================================================================ 4.4 CAN
 
+_CAN_SUMS_STRUCTS = tuple(struct.Struct(f"<{n}h") for n in icd.CAN_SUMS_SPLIT)
+# (k, offset of the first mantissa in the frame, struct, index of its first sum) of each sums frame
+_CAN_SUMS_LAYOUT = tuple((icd.CAN_SUMS_FIRST_K + i, icd.CAN_SUMS_HEAD.size if i == 0 else 0, _CAN_SUMS_STRUCTS[i],
+                          sum(icd.CAN_SUMS_SPLIT[:i])) for i in range(icd.CAN_SUMS_FRAMES))
+
+
+def encode_can_sums(camera: int, seq: int, sums) -> list[tuple[int, bytes]]:
+    """The sums frames k = 7..9 of one camera frame (ICD v2, docs/icd.md section 9): the N_SUMS
+    gradient sums in block floating point (`block_float`: one i8 exponent, i16 mantissas), the
+    exponent and seq's low byte first; unused bytes of the last frame are 0. Sums must be finite."""
+    if len(sums) != icd.N_SUMS:
+        raise ValueError(f"a camera frame carries {icd.N_SUMS} gradient sums, got {len(sums)}")
+    exp, mantissas = block_float(sums, "gradient sums")
+    frames = []
+    for k, offset, layout, first in _CAN_SUMS_LAYOUT:
+        head = icd.CAN_SUMS_HEAD.pack(exp, seq & icd.CAN_SUMS_SEQ_MASK) if offset else b""
+        data = head + layout.pack(*mantissas[first:first + layout.size // 2])
+        frames.append((icd.can_id(camera, k), data + bytes(icd.CAN_DLC - len(data))))
+    return frames
+
+
 @dataclass(frozen=True, slots=True)
 class CanCellFrame:
-    """The 13 dendritic cell values of one camera frame as the FPGA sends them on CAN."""
+    """The 13 dendritic cell values of one camera frame as the FPGA sends them on CAN, and (ICD v2)
+    the frame's gradient sums (None: a version-1 FPGA, which sends none)."""
 
     camera: int
     seq: int
     dendrites: tuple[float, ...]    # VS1..VS10, HSN, HSE, HSS
+    sums: tuple[float, ...] | None = None   # gradient.SUM_NAMES order
 
     def encode(self) -> list[tuple[int, bytes]]:
-        """The 7 (arbitration_id, 8-byte data) frames; raw = round(value * 128) saturated to i32,
-        NaN -> 0, seq modulo 2**32."""
+        """The (arbitration_id, 8-byte data) frames in the order they go on the bus: the 3 sums frames
+        k = 7..9 if there are sums (`encode_can_sums`), then the 7 cell frames k = 0..6, raw =
+        round(value * 128) saturated to i32, NaN -> 0, seq modulo 2**32."""
         if not 0 <= self.camera < icd.N_CAMERAS:
             raise ValueError(f"camera must be 0..{icd.N_CAMERAS - 1}, got {self.camera!r}")
         if len(self.dendrites) != icd.N_DENDRITES:
             raise ValueError(f"a CAN cell frame carries {icd.N_DENDRITES} values, got {len(self.dendrites)}")
+        frames = [] if self.sums is None else encode_can_sums(self.camera, self.seq, self.sums)
         raw = [_quantise(v, _INV_CELL_SCALE, _I32_MIN, _I32_MAX) for v in self.dendrites]
-        frames = [(icd.can_id(self.camera, 0), icd.CAN_FIRST.pack(self.seq & _U32, raw[0]))]
+        frames.append((icd.can_id(self.camera, 0), icd.CAN_FIRST.pack(self.seq & _U32, raw[0])))
         pack = icd.CAN_PAIR.pack
         for k in range(1, icd.CAN_FRAMES_PER_CAMERA_FRAME):
             frames.append((icd.can_id(self.camera, k), pack(raw[2 * k - 1], raw[2 * k])))
@@ -1297,16 +1323,20 @@ class CanCellFrame:
 
 @dataclass(frozen=True, slots=True)
 class CellsFromCan:
-    """A camera frame reassembled from its 7 CAN frames; received_at is `now` of the last one."""
+    """A camera frame reassembled from its CAN frames; received_at is `now` of the last one. `sums`:
+    the N_SUMS gradient sums that came with it (ICD v2), None if the sender sends none or they were
+    lost."""
 
     camera: int
     seq: int
     dendrites: tuple[float, ...]
     received_at: float
+    sums: tuple[float, ...] | None = None
 
 
 class _CanSet:
-    __slots__ = ("seq", "mask", "raw", "last_k", "last_data")
+    __slots__ = ("seq", "mask", "raw", "last_k", "last_data", "sums", "sums_mask", "sums_raw", "sums_exp",
+                 "sums_seq", "sums_last_k", "sums_last_data", "sums_touched", "expects_sums", "had_sums")
 
     def __init__(self) -> None:
         self.seq: int | None = None     # None: no set open
@@ -1314,30 +1344,53 @@ class _CanSet:
         self.raw = [0] * icd.N_DENDRITES
         self.last_k = 0                 # the FPGA sends k = 0..6 in order, and CAN keeps the order
         self.last_data = b""
+        self.sums: tuple[float, ...] | None = None   # the open set's sums, taken at its k = 0
+        # the sums group that came since the last k = 0 (k = 7..9 go before their k = 0)
+        self.sums_mask = 0              # 0: no group
+        self.sums_raw = [0] * icd.N_SUMS
+        self.sums_exp = 0
+        self.sums_seq = 0               # seq & 0xFF the group names
+        self.sums_last_k = 0
+        self.sums_last_data = b""
+        self.sums_touched = False       # a sums frame arrived since the last k = 0
+        self.expects_sums = False       # the open set should have had sums
+        self.had_sums = False           # a set with sums was delivered: this camera's FPGA sends them
 
 
 class CanDecoder:
-    """Reassembles the 7 CAN frames of a camera frame, per camera.
+    """Reassembles the CAN frames of a camera frame, per camera (docs/icd.md sections 5.4 and 9.3).
 
     k = 0 (seq, VS1) opens a set; k = 1..6 fill it; the set is delivered when all 7 are in. Another
     k = 0 while a set is open abandons it (`abandoned`) and opens a new one; a repeat of the set's newest frame
     (same k, same bytes) is a `duplicate_frames`; k > 0 with no open set is an `orphans`. The frames of
     a set arrive in k order, so a k at or below the newest one that is not such a repeat belongs to the
     next camera frame, whose k = 0 was lost: the open set is abandoned and that frame is an orphan,
-    never mixed into the set (only a loss of 7 or more frames in a row can still go unseen). Accounting:
-    frames = accepted_frames + ignored (not our identifiers) + malformed (DLC != 8) + orphans +
-    duplicate_frames. lost / duplicates / reordered come from the seq of delivered sets per camera.
+    never mixed into the set (only a loss of 7 or more frames in a row can still go unseen).
+
+    ICD v2: the gradient sums of a camera frame come in k = 7..9 just before its k = 0. A sums frame
+    abandons an open set (its next camera frame has begun). k = 7 (exponent, seq & 0xFF) starts a
+    group, k = 8, 9 fill it in order (out of order or without k = 7: `orphans`; a repeat:
+    `duplicate_frames`). The next k = 0 takes the group if it is complete and names that k = 0's
+    seq & 0xFF; anything else drops it, as does a k = 1..6 (its k = 0 was lost). So a set carries its
+    own sums or none (`sums` None), never another frame's. A set delivered without sums from a camera
+    that sends them (it delivered sums before, or a sums frame came for this set) counts `sums_lost`.
+    A version-1 sender (k = 0..6 only) decodes as before, with sums None and no count.
+
+    Accounting: frames = accepted_frames + ignored (not our identifiers) + malformed (DLC != 8) +
+    orphans + duplicate_frames. lost / duplicates / reordered come from the seq of delivered sets per camera.
     """
 
     COUNTERS = ("frames", "bytes", "messages", "accepted_frames", "ignored", "malformed", "orphans",
-                "duplicate_frames", "abandoned", "lost", "duplicates", "reordered", "restarts")
+                "duplicate_frames", "abandoned", "sums_lost", "lost", "duplicates", "reordered", "restarts")
 
     def __init__(self) -> None:
         self.frames = self.bytes = self.messages = self.accepted_frames = 0
         self.ignored = self.malformed = self.orphans = self.duplicate_frames = self.abandoned = 0
+        self.sums_lost = 0
         self._sets = tuple(_CanSet() for _ in range(icd.N_CAMERAS))
         self.trackers = tuple(SequenceTracker() for _ in range(icd.N_CAMERAS))
         self._full = (1 << icd.CAN_FRAMES_PER_CAMERA_FRAME) - 1
+        self._sums_full = (1 << icd.CAN_SUMS_FRAMES) - 1
 
     lost = property(lambda self: sum(t.lost for t in self.trackers))
     duplicates = property(lambda self: sum(t.duplicates for t in self.trackers))
@@ -1355,13 +1408,16 @@ class CanDecoder:
         self.frames += 1
         self.bytes += len(data)
         camera, k = divmod(arbitration_id - icd.CAN_BASE_ID, icd.CAN_CAMERA_STRIDE)
-        if not (0 <= camera < icd.N_CAMERAS and k < icd.CAN_FRAMES_PER_CAMERA_FRAME):
+        if not (0 <= camera < icd.N_CAMERAS and k < icd.CAN_FRAMES_PER_CAMERA_FRAME_V2):
             self.ignored += 1
             return []
         if len(data) != icd.CAN_DLC:
             self.malformed += 1
             return []
         s = self._sets[camera]
+        if k >= icd.CAN_SUMS_FIRST_K:
+            self._sums_frame(s, k, data)
+            return []
         if k == 0:
             seq, first = icd.CAN_FIRST.unpack(data)
             if s.seq is not None:
@@ -1371,7 +1427,14 @@ class CanDecoder:
                 self.abandoned += 1
             s.seq, s.mask = seq, 1
             s.raw[0] = first
+            # this camera frame's sums came just before its k = 0, or not at all
+            s.sums = None
+            if s.sums_mask == self._sums_full and s.sums_seq == seq & icd.CAN_SUMS_SEQ_MASK:
+                s.sums = tuple(map(_POW2[s.sums_exp].__mul__, s.sums_raw))
+            s.expects_sums = s.had_sums or s.sums_touched
+            s.sums_mask, s.sums_touched = 0, False
         else:
+            s.sums_mask = 0                         # sums before this frame: their k = 0 was lost
             if s.seq is None:
                 self.orphans += 1
                 return []
@@ -1392,4 +1455,30 @@ class CanDecoder:
         seq, s.seq = s.seq, None
         self.messages += 1
         self.trackers[camera].update(seq)
-        return [CellsFromCan(camera, seq, tuple(map(_INV_CELL_SCALE.__mul__, s.raw)), now)]
+        if s.sums is not None:
+            s.had_sums = True
+        elif s.expects_sums:
+            self.sums_lost += 1
+        return [CellsFromCan(camera, seq, tuple(map(_INV_CELL_SCALE.__mul__, s.raw)), now, s.sums)]
+
+    def _sums_frame(self, s: _CanSet, k: int, data: bytes) -> None:
+        s.sums_touched = True
+        if s.seq is not None:                       # the open set's last frames were lost: the next began
+            s.seq = None
+            self.abandoned += 1
+        _, offset, layout, first = _CAN_SUMS_LAYOUT[k - icd.CAN_SUMS_FIRST_K]
+        if s.sums_mask and k == s.sums_last_k and data == s.sums_last_data:
+            self.duplicate_frames += 1
+            return
+        if offset:                                  # k = 7 starts a group (a group still open is dropped)
+            s.sums_exp, s.sums_seq = icd.CAN_SUMS_HEAD.unpack_from(data)
+            s.sums_mask = 1
+        elif not s.sums_mask or k <= s.sums_last_k:     # no k = 7 before it, or out of order
+            s.sums_mask = 0
+            self.orphans += 1
+            return
+        else:
+            s.sums_mask |= 1 << (k - icd.CAN_SUMS_FIRST_K)
+        s.sums_raw[first:first + layout.size // 2] = layout.unpack_from(data, offset)
+        s.sums_last_k, s.sums_last_data = k, data
+        self.accepted_frames += 1

@@ -14,6 +14,7 @@ from sensor_core.config import FPS as SENSOR_FPS
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID  # noqa: F401
 from sensor_core.fixedpoint import ONE as CELL_SCALE  # noqa: F401  (cell value = raw / 128, serial and CAN)
 from sensor_core.geometry import N_HS, N_VS
+from sensor_core.gradient import N_SUMS, SUM_NAMES  # noqa: F401  (the gradient sums: CAN k = 7..9, serial extras)
 
 # --- shared -----------------------------------------------------------------------------------
 BYTE_ORDER = "little"               # every multi-byte field on every link
@@ -68,7 +69,7 @@ SERIAL_CELLS_V2_PAYLOAD = struct.Struct(f"<IIBBBBBbbb{N_DENDRITES}h{N_AXON}hhh")
 SERIAL_CELLS_V2_PAYLOAD_SIZE = 66   # with n_extra = 0; every extra sum adds SERIAL_EXTRA_SIZE
 SERIAL_CELLS_V2_N_EXTRA_OFFSET = 12  # payload offset of n_extra
 SERIAL_EXTRA_SIZE = 2               # one extra sum: an i16 mantissa
-SERIAL_N_EXTRA = 0                  # extra per-cell sums this release sends
+SERIAL_N_EXTRA = N_SUMS             # extra values a CELLS v2 record carries: the gradient sums (0 without them)
 SERIAL_MAX_EXTRA = 11               # the most a receiver accepts: what the 80 % budget leaves with two cameras
 # block floating point: value = mantissa * 2**exponent, one exponent per group
 BFP_MANTISSA_MAX = 2**15 - 1        # mantissas in [-32767, 32767]; -32768 is never sent
@@ -158,8 +159,29 @@ CAN_FRAMES_PER_CAMERA_FRAME = 7     # k = 0..6
 CAN_DLC = 8
 CAN_FIRST = struct.Struct("<Ii")    # k = 0: seq u32, VS1 i32
 CAN_PAIR = struct.Struct("<ii")     # k = 1..6: two cells (VS2,VS3 .. VS10,HSN .. HSE,HSS)
-# v2: the frames do not change; k = 7..15 of each camera are reserved for extra sums
-CAN_EXTRA_K = range(CAN_FRAMES_PER_CAMERA_FRAME, CAN_CAMERA_STRIDE)
+# v2: k = 0..6 do not change; k = 7.. carry the N_SUMS gradient sums of the same camera frame in block
+# floating point (one i8 exponent, N_SUMS i16 mantissas), sent *before* that frame's k = 0:
+#   first sums frame   exponent i8 | seq & 0xFF u8 | mantissas       (CAN_SUMS_HEAD, then 3 x i16)
+#   then               mantissas, 4 x i16 a frame; the last frame's unused bytes are reserved (0)
+CAN_SUMS_FIRST_K = CAN_FRAMES_PER_CAMERA_FRAME          # 7
+CAN_SUMS_HEAD = struct.Struct("<bB")                    # exponent i8, seq low byte u8
+CAN_SUMS_SEQ_MASK = 0xFF                                # the seq low byte ties the sums to their k = 0
+CAN_MANTISSA = struct.Struct("<h")
+
+
+def _sums_split(n: int) -> tuple[int, ...]:
+    """Mantissas per sums frame: what fits after the head in the first, CAN_DLC / 2 in each next one."""
+    split = [min(n, (CAN_DLC - CAN_SUMS_HEAD.size) // CAN_MANTISSA.size)]
+    while sum(split) < n:
+        split.append(min(n - sum(split), CAN_DLC // CAN_MANTISSA.size))
+    return tuple(split)
+
+
+CAN_SUMS_SPLIT = _sums_split(N_SUMS)                    # (3, 4, 3)
+CAN_SUMS_FRAMES = len(CAN_SUMS_SPLIT)                   # 3: k = 7, 8, 9
+CAN_SUMS_K = range(CAN_SUMS_FIRST_K, CAN_SUMS_FIRST_K + CAN_SUMS_FRAMES)
+CAN_FRAMES_PER_CAMERA_FRAME_V2 = CAN_FRAMES_PER_CAMERA_FRAME + CAN_SUMS_FRAMES   # 10
+CAN_RESERVED_K = range(CAN_FRAMES_PER_CAMERA_FRAME_V2, CAN_CAMERA_STRIDE)     # k = 10..15: reserved
 # Worst-case length of a standard (11-bit) data frame with CAN_DLC bytes, in bits: 34 + 8 n bits
 # are stuffed (SOF, identifier, RTR, IDE, r0, DLC, data, CRC), at most one stuff bit per 4 after
 # the first; 13 are not (CRC delimiter, ACK slot, ACK delimiter, 7 EOF, 3 interframe space).
@@ -194,4 +216,7 @@ assert CAN_FRAME_BITS_WORST == 135
 assert CAN_MAX_FRAMES_PER_CAMERA_FRAME * CAN_FRAME_BITS_WORST * SENSOR_FPS <= CAN_BUS_BUDGET * CAN_BITRATE \
     < (CAN_MAX_FRAMES_PER_CAMERA_FRAME + 1) * CAN_FRAME_BITS_WORST * SENSOR_FPS
 assert CAN_FRAMES_PER_CAMERA_FRAME <= CAN_MAX_FRAMES_PER_CAMERA_FRAME <= CAN_CAMERA_STRIDE
+assert sum(CAN_SUMS_SPLIT) == N_SUMS and CAN_SUMS_SPLIT[0] * CAN_MANTISSA.size + CAN_SUMS_HEAD.size <= CAN_DLC
+assert CAN_FRAMES_PER_CAMERA_FRAME_V2 <= CAN_MAX_FRAMES_PER_CAMERA_FRAME     # the sums fit the 60 % bus budget
+assert N_SUMS <= SERIAL_MAX_EXTRA                       # ... and the 80 % serial budget with two cameras
 assert FLOW_HEADER.size == 12 and META.size == 25 and UDP_CELLS.size == 4 * (N_DENDRITES + N_AXON + 2)
