@@ -6,8 +6,10 @@ paths.
 Recorded topics (MCAP): `/serial/cells` (every camera's CELLS records, with their `camera`),
 `/serial/estimate` (the ARM's fused body-frame estimate), `/serial/status`, `/camera/<i>/image`,
 `/camera/<i>/flow`, `/camera/<i>/cells` (i = 0, 1), `/sim/truth`, `/link/stats`,
-`/recorder/events`. Recordings of the first release name the camera topics `/camera/image` ...:
-`canonical()` reads them as camera 0's. JSON channels carry a jsonschema; NaN (no estimate) is
+`/recorder/events`. The station's own recomputation of the ARM stage from those records,
+`/station/cells` (each camera's, both estimators) and `/station/estimate` (the two cameras fused),
+is kept by the hub and never recorded (`groundstation.streams.arm`). Recordings of the first
+release name the camera topics `/camera/image` ...: `canonical()` reads them as camera 0's. JSON channels carry a jsonschema; NaN (no estimate) is
 written as null. log_time is the ground station's receive time (wall clock, ns), publish_time the
 sensor time (t_us * 1000).
 """
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sensor_core.config import ESTIMATORS
 from sensor_core.geometry import N_CELLS, N_VS
 from transports import icd
 from transports.codecs import (Cells, CellsFromCan, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Flow, Frame,
@@ -38,6 +41,9 @@ CAMERA_PARTS = ("image", "flow", "cells")    # a camera frame is recorded as the
 # seen by the hub, not recorded
 DAEMON_STATUS = "/camera/daemon/status"
 CONTROL_ACK = "/camera/daemon/ack"
+STATION_CELLS = "/station/cells"            # the station's ARM stage on each camera's CELLS record
+STATION_ESTIMATE = "/station/estimate"      # ... on the ARM's ESTIMATE: both estimators of the cameras fused
+STATION_TOPICS = (STATION_CELLS, STATION_ESTIMATE)
 
 _CAMERA_TOPIC = re.compile(r"^/camera/(\d+)/(image|flow|cells)$")
 #: the first release's names of camera 0's topics
@@ -73,6 +79,35 @@ class TruthSample:
     seq: int
     axis_deg: float
     rate_dps: float
+
+
+@dataclass(frozen=True, slots=True)
+class StationEstimates:
+    """Both rotation estimators recomputed by the station from one serial record (`record`): a
+    camera's CELLS record (`/station/cells`, `camera` its camera) or the ARM's fused ESTIMATE
+    (`/station/estimate`, `camera` -1). `paper`: the VS zero-crossing estimate (an `Estimate`, or a
+    `FusedEstimate` for the fused), `gradient`: the estimate of the gradient sums (a
+    `GradientEstimate`, `egomotion.NO_ESTIMATE` without sums); both have axis_deg, rate_dps and
+    flags. `primary`: the estimator whose estimate the record carries ("paper" or "gradient", see
+    `groundstation.streams.arm`); `sums`: whether the record (for the fused: any camera's) had the
+    ten gradient sums."""
+
+    seq: int
+    camera: int
+    primary: str
+    paper: object
+    gradient: object
+    sums: bool
+    record: object
+
+    def estimate(self, name: str):
+        """The estimate of the estimator `name` ("paper" or "gradient")."""
+        return self.gradient if name == "gradient" else self.paper
+
+    @property
+    def other(self) -> str:
+        """The estimator the record does not carry."""
+        return "paper" if self.primary == "gradient" else "gradient"
 
 
 def frame_camera(frame: Frame) -> int:
@@ -374,6 +409,15 @@ CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("camera"
 ESTIMATE_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("flags", "u1"), ("cameras", "u1"),
                            ("axis", "f4"), ("rate", "f4")])
 TRUTH_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4")])
+#: both estimators of a station row: `primary` indexes sensor_core.config.ESTIMATORS
+STATION_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("primary", "u1"),
+                          ("paper_flags", "u1"), ("paper_axis", "f4"), ("paper_rate", "f4"),
+                          ("gradient_flags", "u1"), ("gradient_axis", "f4"), ("gradient_rate", "f4")])
+
+
+def _station_row(m: StationEstimates, t: float) -> tuple:
+    p, g = m.paper, m.gradient
+    return (t, m.seq, ESTIMATORS.index(m.primary), p.flags, p.axis_deg, p.rate_dps, g.flags, g.axis_deg, g.rate_dps)
 
 
 @dataclass(frozen=True, slots=True)
@@ -396,6 +440,8 @@ STREAMS = {
     SERIAL_ESTIMATE: StreamSpec("series", ESTIMATE_DTYPE,
                                 lambda m, t: (t, m.seq, m.t_us, m.flags, m.cameras, m.axis_deg, m.rate_dps)),
     SIM_TRUTH: StreamSpec("series", TRUTH_DTYPE, lambda m, t: (t, m.seq, m.axis_deg, m.rate_dps)),
+    STATION_CELLS: StreamSpec("series", STATION_DTYPE, _station_row, lambda m: m.camera),
+    STATION_ESTIMATE: StreamSpec("series", STATION_DTYPE, _station_row),
 }
 MAILBOX = StreamSpec("mailbox")
 LATEST = StreamSpec("latest")

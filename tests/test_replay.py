@@ -1,6 +1,7 @@
 """Replay: a recording plays into a DataHub with the live message types and timing, at any speed;
 pause, step and seek do what a user expects of a player, the hub's 10 s history follows the
-position, a truncated file still plays, and the timeline bar drives it all.
+position, a truncated file still plays, and the timeline bar drives it all. The hub's station stage
+recomputes both rotation estimators beside every replayed record, and a seek recomputes them afresh.
 
 The recordings are written by the real `groundstation.recording.recorder.Recorder`, offered message objects
 at chosen receive times under their hub topics (as the hub hands them to its sinks), so what
@@ -888,5 +889,104 @@ def test_a_step_is_one_sensor_frame_of_both_cameras_and_the_estimate(two_cameras
         assert seqs(hub, 0)[-1] == 500 and seqs(hub, 1)[-1] == 499
         source.step(5)
         assert seqs(hub, 0)[-1] == 505 == seqs(hub, 1)[-1]
+    finally:
+        source.stop()
+
+
+# --- the station's estimates --------------------------------------------------------------------------
+def rotation_sums(axis_deg: float, rate_dps: float, rate_gain: float) -> tuple[float, ...]:
+    """The ten gradient sums (gradient.SUM_NAMES order) of a camera turning at `rate_dps` about the
+    equatorial axis at `axis_deg`, built by hand: a normal matrix M (a well-textured image), b = -M w
+    for the rotation w in deg/frame (the estimator multiplies by fps and the rate gain), and a
+    temporal energy 2 % above what the rotation explains."""
+    w = np.array([math.cos(math.radians(axis_deg)), math.sin(math.radians(axis_deg)), 0.0]) * rate_dps / RATE_HZ / rate_gain
+    m = np.array([[4e9, 1e8, 2e7], [1e8, 5e9, -3e7], [2e7, -3e7, 3e9]])
+    b = -m @ w
+    e = 1.02 * float(w @ m @ w)
+    return (m[0, 0], m[1, 1], m[2, 2], m[0, 1], m[0, 2], m[1, 2], *b, e)
+
+
+def station_recording(path, seconds: float):
+    """`seconds` of 350 Hz CELLS of camera 0 carrying the gradient estimate of a known rotation
+    (axis 30 deg, the rate ramping from 40 deg/s by 20 deg/s each second) and its ten sums; the
+    dendrites a ramp across the cells whose one zero-crossing wanders (the paper's estimate)."""
+    from sensor_core import PipelineConfig
+    gain = PipelineConfig().calibration.gradient.rate_gain
+    offers = []
+    for k in range(round(seconds * RATE_HZ)):
+        t = k / RATE_HZ
+        rate = 40.0 + 20.0 * t
+        offers.append((t, CellsRecord(k, round(t * 1e6), 0, icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID,
+                                      tuple(1e4 * (i - 4.5 + float(np.sin(k / 50))) for i in range(icd.N_DENDRITES)),
+                                      tuple([0.0] * icd.N_AXON), 30.0, rate, rotation_sums(30.0, rate, gain))))
+    return record(path, offers)
+
+
+def station_rows(hub) -> np.ndarray:
+    return hub.history(topics.STATION_CELLS, math.inf, key=0)
+
+
+def test_the_station_recomputes_both_estimators_of_every_replayed_record(tmp_path):
+    from sensor_core import PipelineConfig
+    from sensor_core.estimator import RotationEstimator
+    from sensor_core.network import VSNetwork
+    r = Recording.load(station_recording(tmp_path / "station.mcap", 1.0))
+    hub = DataHub()
+    source = ReplaySource(hub, r)
+    try:
+        source.seek(r.duration_s)
+        rows, cells = station_rows(hub), cells_history(hub)
+        assert rows["seq"].tolist() == cells["seq"].tolist() == list(range(350))
+        assert np.array_equal(rows["t_rx"], cells["t_rx"])            # beside each record, at its receive time
+        # the gradient estimate: the rotation the sums were built from (the low-pass of a slow ramp lags
+        # by its time constant, 20 ms: 0.4 deg/s here)
+        expected = 40.0 + 20.0 * rows["seq"] / RATE_HZ
+        assert np.all(np.abs(rows["gradient_rate"] - expected) < 0.5) and np.allclose(rows["gradient_axis"], 30.0)
+        assert np.all(rows["gradient_flags"] & icd.FLAG_RATE_VALID)
+        # the paper's: the network and zero-crossing of each record's own dendrites
+        config = PipelineConfig()
+        network, estimator = VSNetwork(config.coupling, config.hsn_into_vs10), RotationEstimator(config.calibration)
+        newest = hub.newest(topics.STATION_CELLS, key=0)
+        assert newest.paper == estimator.estimate(network.couple(np.asarray(newest.record.dendrites)))
+        assert newest.primary == "gradient" and newest.sums and newest.record.seq == 349
+    finally:
+        source.stop()
+
+
+def test_a_seek_recomputes_the_history_afresh_every_fourth_frame_but_in_the_last_second(tmp_path):
+    from groundstation.recording.replay import SEEK_FULL_RATE_S, SEEK_THIN
+    r = Recording.load(station_recording(tmp_path / "station.mcap", 3.0))
+    straight = DataHub()                                    # every record delivered in order, as playing does
+    source = ReplaySource(straight, r)
+    source.start()
+    source.step(len(r.step_events))
+    source.stop()
+    assert station_rows(straight)["seq"].tolist() == list(range(1050))
+    hub = DataHub()
+    source = ReplaySource(hub, r)
+    try:
+        source.start()
+        arm = hub.arm
+        source.seek(2.5)
+        assert hub.arm is not arm and hub.arm.thin == 1                 # the history's own, then every frame
+        rows, all_rows = station_rows(hub), station_rows(straight)
+        newest = round(2.5 * RATE_HZ)
+        full_from = newest - SEEK_FULL_RATE_S * RATE_HZ
+        old, recent = rows[rows["seq"] < full_from], rows[rows["seq"] >= full_from]
+        assert old.size > 100 and np.all(old["seq"] % SEEK_THIN == 0)
+        assert recent["seq"].tolist() == list(range(int(full_from), newest + 1))
+        assert np.all(all_rows["paper_flags"] & icd.FLAG_AXIS_VALID) and np.all(all_rows["gradient_flags"])
+
+        # the low-pass saw every frame of the history: each row is the one of a replay played straight
+        def same_as_played_straight(rows):
+            played = all_rows[np.searchsorted(all_rows["seq"], rows["seq"])]
+            for name in topics.STATION_DTYPE.names[1:]:           # all but the receive time (the clock jumped)
+                np.testing.assert_array_equal(rows[name], played[name], err_msg=name)
+
+        same_as_played_straight(rows)
+        source.step(3)                                                  # and on from there, every frame
+        rows = station_rows(hub)
+        assert rows["seq"].tolist()[-4:] == list(range(newest, newest + 4))
+        same_as_played_straight(rows[-4:])
     finally:
         source.stop()

@@ -28,8 +28,11 @@ expect of a clock, and what was delivered before a seek is older than every hist
 Seek (and a step back): what the HISTORY_S before the new position holds is published into a
 scratch DataHub (the same clock, no sinks), with the newest status of each camera even if it is
 older, and swapped into the hub at once with `hub.adopt`: no half-filled history on screen, and a
-recorder on the hub does not get the history a second time. Camera frames are not rebuilt: each
-camera's frame nearest in time to the new position is published instead.
+recorder on the hub does not get the history a second time. The scratch hub's own ARM stage
+recomputes both estimators from that history (`streams.arm`; every SEEK_THIN-th frame's but in
+the last SEEK_FULL_RATE_S) and comes with it: the gradient estimators' low-pass starts again at
+the history's first record. Camera frames are not rebuilt: each camera's frame nearest in time to
+the new position is published instead.
 
 Step: n sensor frames forward or back. A step is one run of serial records (cells and estimate) with
 the same seq: one record in a one-camera recording of the first release, camera 0's cells, camera
@@ -63,14 +66,20 @@ log = logging.getLogger(__name__)
 SPEED_MIN, SPEED_MAX = 0.1, 10.0
 TICK_S = 0.005                  # worker period while playing: 200 deliveries/s
 SEEK_GAP_S = HISTORY_S          # the replay clock jumps this far forward at a seek
+# a seek's history: the station's estimates of every SEEK_THIN-th frame, but of every frame in the
+# last SEEK_FULL_RATE_S (87 a second are more than the strip charts' pixels; all of them tripled a seek)
+SEEK_THIN = 4
+SEEK_FULL_RATE_S = 1.0
 _NS = 1_000_000_000
 
 # what the timeline delivers; other topics (/link/stats, /recorder/events) are counted, not played
 CELLS, ESTIMATE, STATUS, TRUTH, FRAME = range(5)
 _KINDS = {topics.SERIAL_CELLS: CELLS, topics.SERIAL_ESTIMATE: ESTIMATE, topics.SERIAL_STATUS: STATUS,
           topics.SIM_TRUTH: TRUTH}
-#: the hub's topics a seek rebuilds (camera frames: the nearest one of each camera is shown instead)
-HISTORY_TOPICS = (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE, topics.SERIAL_STATUS, topics.SIM_TRUTH)
+#: the hub's topics a seek rebuilds (camera frames: the nearest one of each camera is shown instead),
+#: with the station's estimates the scratch hub recomputed from the serial records of that history
+HISTORY_TOPICS = (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE, topics.SERIAL_STATUS, topics.SIM_TRUTH,
+                  *topics.STATION_TOPICS)
 _SERIAL_DECODERS = {CELLS: (topics.SERIAL_CELLS, topics.decode_serial_cells),
                     ESTIMATE: (topics.SERIAL_ESTIMATE, topics.decode_serial_estimate),
                     STATUS: (topics.SERIAL_STATUS, topics.decode_serial_status),
@@ -619,7 +628,11 @@ class ReplaySource(Source):
         begin = int(np.searchsorted(r.event_ns, position_ns - int(HISTORY_S * _NS), "left"))
         self._newest_status_before(begin, cursor, scratch)
         rate_window = position_ns - int(RATE_WINDOW_S * _NS)
+        full_rate = int(np.searchsorted(r.event_ns, position_ns - int(SEEK_FULL_RATE_S * _NS), "left"))
+        scratch.arm.thin = SEEK_THIN
         for i in range(begin, cursor):
+            if i == full_rate:
+                scratch.arm.thin = 1
             if r.event_kind[i] == FRAME:
                 if r.event_ns[i] >= rate_window:      # only for the link panel's rates: not decoded
                     recorded = r.event_items[i]
@@ -627,6 +640,7 @@ class ReplaySource(Source):
                     self.udp_link.record(sizes, self._mono(int(r.event_ns[i]), offset), recorded.sequence)
             else:
                 self._deliver(i, scratch)
+        scratch.arm.thin = 1
         hub.adopt(scratch, list(HISTORY_TOPICS))
         self._update_status()
 

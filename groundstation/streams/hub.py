@@ -9,6 +9,10 @@ Every stream is named by its topic (`groundstation.topics`: `/serial/cells`, `/c
 camera for `/serial/cells`), a latest-only mailbox (camera frames) or the newest message. A second
 camera, a flight controller or any new source adds topics; the hub has no field per stream.
 Sinks (the recorder, later the Foxglove bridge) get every published message on the worker's thread.
+
+The hub also runs the station's ARM stage (`arm.StationArm`): every CELLS and ESTIMATE record
+published is recomputed, on the publishing thread, into `/station/cells` and `/station/estimate`
+(both rotation estimators), kept beside the record and not handed to the sinks (nothing records them).
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ from typing import Callable
 import numpy as np
 
 from groundstation import topics
+
+from .arm import StationArm
 
 log = logging.getLogger(__name__)
 
@@ -129,21 +135,40 @@ class DataHub:
         self._lock = threading.Lock()       # creating a stream; pushing into one takes the ring's own lock
         self._sinks: list[Sink] = []
         self.links: dict[str, object] = {}
+        self.arm = StationArm()
 
     # --- called on link worker threads -----------------------------------------------------
     def publish(self, topic: str, message, t_rx: float | None = None) -> None:
         """Keep `message` under `topic` and hand it to every sink."""
         t_rx = self.clock() if t_rx is None else t_rx
-        stream = self._streams.get(topic)
-        if stream is None:
-            with self._lock:
-                stream = self._streams.setdefault(topic, _Stream(topics.stream_spec(topic)))
-        stream.put(message, t_rx)
+        self._stream(topic).put(message, t_rx)
+        if topic in StationArm.INPUTS:
+            self._derive(topic, message, t_rx)
         for sink in self._sinks:
             try:
                 sink(topic, message, t_rx)
             except Exception:                   # a sink's bug must not stop the link
                 log.exception("hub: a sink failed on %s", topic)
+
+    def _stream(self, topic: str) -> _Stream:
+        stream = self._streams.get(topic)
+        if stream is None:
+            with self._lock:
+                stream = self._streams.setdefault(topic, _Stream(topics.stream_spec(topic)))
+        return stream
+
+    def _derive(self, topic: str, message, t_rx: float) -> None:
+        """The station's estimates of a serial record, kept under their topic after the record's."""
+        arm = self.arm
+        try:
+            derived = arm.feed(topic, message)
+        except Exception:                       # a bug of the recomputation must not stop the link
+            arm.errors += 1
+            if arm.errors == 1:
+                log.exception("hub: the station's ARM stage failed on %s", topic)
+            return
+        if derived is not None:
+            self._stream(derived[0]).put(derived[1], t_rx)
 
     def receive(self, message) -> None:
         """A link's subscriber: publishes the message under its topic (others are ignored)."""
@@ -206,13 +231,17 @@ class DataHub:
 
     def adopt(self, other: "DataHub", names: list[str] | None = None) -> None:
         """Take `other`'s streams of these topics (all when None) whole, replacing ours: replay builds
-        the history of a new position on a scratch hub and swaps it in at once."""
+        the history of a new position on a scratch hub and swaps it in at once. With the station's
+        topics comes `other`'s ARM stage, whose low-pass state is that history's."""
+        names = other.topics() if names is None else names
         with self._lock:
-            for topic in (other.topics() if names is None else names):
+            for topic in names:
                 if topic in other._streams:
                     self._streams[topic] = other._streams[topic]
                 else:
                     self._streams.pop(topic, None)
+            if any(topic in names for topic in topics.STATION_TOPICS):
+                self.arm = other.arm
 
     def link_snapshots(self) -> list:
         return [link.stats.snapshot() for link in self.links.values()]
