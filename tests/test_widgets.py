@@ -324,6 +324,39 @@ def test_strip_charts_show_nan_as_gaps_and_truth(qtbot):
     assert strips.points == 0
 
 
+def test_strip_charts_draw_the_other_estimate_in_violet_with_its_name_in_both_legends(qtbot):
+    strips = _make(qtbot, StripCharts, 900, 360)
+    t = np.linspace(-10.0, 0.0, 3500)
+    axis, rate = np.full(3500, 30.0, np.float32), np.full(3500, 60.0, np.float32)
+    strips.show(t, axis, rate)
+    assert strips.other_points == 0 and _colour_count(_colours(strips), StripCharts.OTHER_COLOUR, tol=40) == 0
+    assert strips.legend_text(strips.other_axis_curve) is None                # no other estimate: not in a legend
+    strips.estimate_name, strips.other_name = "gradient (sensor)", "paper (recomputed)"
+    # the other estimator reads the same axis and 2.5 times the rate (the paper's on a textured scene)
+    other_t = t[::4]
+    strips.show(t, axis, rate, other=(other_t, np.full(other_t.size, 26.0), np.full(other_t.size, 150.0)))
+    assert strips.other_points == other_t.size
+    assert np.allclose(strips.other_rate_curve.getData()[1], 150.0) and np.allclose(strips.other_axis_curve.getData()[1], 26.0)
+    for curve in (strips.axis_curve, strips.rate_curve):
+        assert strips.legend_text(curve) == "gradient (sensor)"
+    for curve in (strips.other_axis_curve, strips.other_rate_curve):
+        assert strips.legend_text(curve) == "paper (recomputed)"
+    pixels = _colours(strips)
+    rate_vb = strips.rate_plot.getViewBox()
+    y_other = int(round(strips.mapFromScene(rate_vb.mapViewToScene(QtCore.QPointF(-3.0, 150.0))).y()))
+    y_own = int(round(strips.mapFromScene(rate_vb.mapViewToScene(QtCore.QPointF(-3.0, 60.0))).y()))
+    row = lambda y: pixels[y - 1:y + 2, 100:-20].reshape(-1, 3)          # noqa: E731  (a band of rows, inside the plot)
+    assert _colour_count(row(y_other)[None], StripCharts.OTHER_COLOUR, tol=40) > 200     # violet at 150 deg/s ...
+    assert _colour_count(row(y_own)[None], StripCharts.RATE_COLOUR, tol=40) > 200        # ... the sensor's at 60
+    strips.other_name = "gradient (recomputed): no sums"                   # renamed while shown: both legends
+    assert strips.legend_text(strips.other_rate_curve) == "gradient (recomputed): no sums"
+    strips.show(t, axis, rate)                                             # none any more: cleared, out of the legends
+    cleared = strips.other_rate_curve.getData()[0]
+    assert strips.other_points == 0 and (cleared is None or cleared.size == 0)
+    assert strips.legend_text(strips.other_axis_curve) is None
+    assert _colour_count(_colours(strips), StripCharts.OTHER_COLOUR, tol=40) == 0
+
+
 # --- AxisDial --------------------------------------------------------------------------------------
 def _has_colour(pixels, colour: QtGui.QColor, tol=30) -> bool:
     ref = np.array([colour.red(), colour.green(), colour.blue()])
@@ -364,6 +397,40 @@ def test_axis_dial_shows_the_fused_label_and_each_cameras_axis(qtbot):
     assert _colour_count(dots, blue, tol=40) > 20 and _colour_count(dots, yellow, tol=40) > 20
     dial.show(20.0, 150.0, True, label="fused axis", camera_axes=[(-40.0, yellow), (math.nan, blue)])
     assert _colour_count(_colours(dial), blue, tol=40) == 0                # no axis from camera 1: no dot
+
+
+def test_axis_dial_shows_the_other_estimate_as_a_violet_needle_and_line(qtbot):
+    dial = _make(qtbot, AxisDial, 420, 160)
+    dial.show(30.0, 60.0, True, label="gradient (sensor)  axis")
+    assert dial.text == "gradient (sensor)  axis +30.0° / +60.0 °/s" and dial.other_text == ""
+    assert not _has_colour(_colours(dial), AxisDial.OTHER, tol=40)
+    n = dial.repaints_requested
+    dial.show(30.0, 60.0, True, label="gradient (sensor)  axis",
+              other=("paper (recomputed)", 27.2, 137.2, True, "ok"))
+    assert dial.repaints_requested == n + 1
+    assert dial.text == "gradient (sensor)  axis +30.0° / +60.0 °/s"
+    assert dial.other_text == "paper (recomputed) +27.2° / +137.2 °/s"
+    pixels = _colours(dial)
+    violet = _colour_count(pixels, (190, 140, 255), tol=60)
+    assert violet > 40 and _has_colour(pixels, AxisDial.POSITIVE)        # both needles, the text in violet
+    # the other needle is where its axis is: violet pixels along the ray at 27 deg from the pivot,
+    # beyond the main needle's tip (its rate, 137 of 300 deg/s, makes it the longer one)
+    cx, cy, r = dial._cx, dial._cy, dial._r
+    along = [(cx + k * r * math.sin(math.radians(27.2)), cy - k * r * math.cos(math.radians(27.2)))
+             for k in np.linspace(0.5, 0.6, 6)]
+    assert any(_colour_count(pixels[int(y) - 1:int(y) + 2, int(x) - 1:int(x) + 2], (190, 140, 255), tol=90) > 0
+               for x, y in along)
+    # no sums: the line says so, no needle
+    dial.show(30.0, 137.2, True, label="paper (sensor)  axis",
+              other=("gradient (recomputed)", math.nan, math.nan, False, "no sums"))
+    assert dial.other_text == "gradient (recomputed): no sums"
+    dial.show(30.0, 137.2, True, label="paper (sensor)  axis",
+              other=("gradient (recomputed)", math.nan, math.nan, False, ""))
+    assert dial.other_text == "gradient (recomputed): no estimate"
+    n = dial.repaints_requested
+    dial.show(30.0, 137.2, True, label="paper (sensor)  axis",
+              other=("gradient (recomputed)", math.nan, math.nan, False, ""))
+    assert dial.repaints_requested == n                                     # unchanged: no repaint
 
 
 def test_axis_dial_requests_a_repaint_only_on_change(qtbot):

@@ -16,9 +16,16 @@ class AxisDial(QtWidgets.QWidget):
     `rate_full_scale` °/s) and whose colour gives the sign (orange positive, blue negative); the
     simulator's truth is a thin dashed green needle. Invalid estimates are grey. The text under the
     pivot reads "axis +12.3° / +45.6 °/s" (`label` replaces "axis": "fused axis" for the estimate
-    of two cameras). `camera_axes`, (axis_deg, colour) pairs, puts each camera's own axis as a dot
-    in its colour on the rim (NaN: none), so that a disagreement of the cameras shows. `show()`
-    repaints only when the shown values change (at 0.1° and 0.1 °/s resolution).
+    of two cameras; the monitor names the estimator in it, "gradient axis"). `camera_axes`,
+    (axis_deg, colour) pairs, puts each camera's own axis as a dot in its colour on the rim (NaN:
+    none), so that a disagreement of the cameras shows.
+
+    `other`, (label, axis_deg, rate_dps, valid, note), is a second estimate of the same rotation
+    (the monitor: the estimator the sensor did not send, recomputed): a thin violet needle (its
+    length by its rate, as the main one's) with a ring at its tip, and a smaller violet line under
+    the text, "paper, recomputed +27.2° / +137.2 °/s", or "label: note" without an axis ("gradient,
+    recomputed: no sums"); `other_text` holds it. `show()` repaints only when the shown values
+    change (at 0.1° and 0.1 °/s resolution).
     """
 
     BACKGROUND = QtGui.QColor(25, 25, 28)
@@ -28,6 +35,7 @@ class AxisDial(QtWidgets.QWidget):
     NEUTRAL = QtGui.QColor(235, 235, 235)
     INVALID = QtGui.QColor(120, 120, 120)
     TRUTH = QtGui.QColor(90, 230, 120)
+    OTHER = QtGui.QColor(190, 140, 255)
 
     def __init__(self, parent=None, *, rate_full_scale: float = 300.0):
         super().__init__(parent)
@@ -46,6 +54,11 @@ class AxisDial(QtWidgets.QWidget):
         self._font.setPointSize(10)
         self._small_font = QtGui.QFont()
         self._small_font.setPointSize(7)
+        self._other_font = QtGui.QFont()
+        self._other_font.setPointSize(9)
+        self._other_pen = QtGui.QPen(self.OTHER, 1.5)
+        self._other_pen.setCapStyle(QtCore.Qt.PenCapStyle.RoundCap)
+        self._other_dim_pen = QtGui.QPen(self.OTHER.darker(170), 1.5)
         self._geometry_size = None
         self._key = None
         self.axis_deg = math.nan
@@ -55,6 +68,8 @@ class AxisDial(QtWidgets.QWidget):
         self.text = "no estimate"
         self.label = "axis"
         self.camera_axes: tuple = ()
+        self.other: tuple | None = None        # (label, axis_deg, rate_dps, valid, note)
+        self.other_text = ""
         self._dot_brush = QtGui.QBrush(self.DIAL)
         self._dot_pen = QtGui.QPen(self.BACKGROUND, 1.0)
         self.repaints_requested = 0            # show() calls that changed something (for tests)
@@ -63,34 +78,46 @@ class AxisDial(QtWidgets.QWidget):
         return QtCore.QSize(220, 160)
 
     def show(self, axis_deg: float = QT_SHOW, rate_dps: float = math.nan, valid: bool = False,
-             truth_axis_deg: float | None = None, *, label: str = "axis", camera_axes=()) -> None:
+             truth_axis_deg: float | None = None, *, label: str = "axis", camera_axes=(), other=None) -> None:
         if axis_deg is QT_SHOW:
             return super().show()
         camera_axes = tuple((finite_or_none(a), tuple(c)) for a, c in camera_axes)
+        if other is not None:
+            name, o_axis, o_rate, o_valid, note = other
+            other = (str(name), float(o_axis), float(o_rate), bool(o_valid), str(note or ""))
+            other_key = (other[0], finite_or_none(o_axis), finite_or_none(o_rate), other[3], other[4])
+        else:
+            other_key = None
         key = (finite_or_none(axis_deg), finite_or_none(rate_dps), bool(valid), finite_or_none(truth_axis_deg),
-               label, camera_axes)
+               label, camera_axes, other_key)
         if key == self._key:
             return
         self._key = key
         self.axis_deg, self.rate_dps, self.valid = float(axis_deg), float(rate_dps), bool(valid)
         self.truth_axis_deg = None if truth_axis_deg is None else float(truth_axis_deg)
         self.label, self.camera_axes = label, camera_axes
-        if math.isfinite(self.axis_deg):
-            rate = f"{self.rate_dps:+.1f} °/s" if math.isfinite(self.rate_dps) else "--- °/s"
-            self.text = f"{label} {self.axis_deg:+.1f}° / {rate}"
+        self.text = f"{label} {_reading(self.axis_deg, self.rate_dps)}" if math.isfinite(self.axis_deg) else "no estimate"
+        self.other = other
+        if other is None:
+            self.other_text = ""
+        elif math.isfinite(other[1]):
+            self.other_text = f"{other[0]} {_reading(other[1], other[2])}"
         else:
-            self.text = "no estimate"
+            self.other_text = f"{other[0]}: {other[4] or 'no estimate'}"
         self.repaints_requested += 1
         self.update()
 
     # geometry depends only on the size: computed once per resize
     def _layout(self) -> None:
         w, h = self.width(), self.height()
-        if self._geometry_size == (w, h):
+        two_lines = self.other is not None
+        if self._geometry_size == (w, h, two_lines):
             return
-        self._geometry_size = (w, h)
+        self._geometry_size = (w, h, two_lines)
         fm = QtGui.QFontMetricsF(self._font)
-        text_h = fm.height() * 1.4
+        line_h = fm.height() * 1.15
+        other_h = QtGui.QFontMetricsF(self._other_font).height() * 1.15 if two_lines else 0.0
+        text_h = line_h + other_h + fm.height() * 0.25
         label = QtGui.QFontMetricsF(self._small_font).height() + 2.0
         margin = 4.0
         r = max(min((w - 2 * margin) / 2.0 - 2.0 * label, h - 2 * margin - label - text_h), 10.0)
@@ -106,7 +133,8 @@ class AxisDial(QtWidgets.QWidget):
             if deg % 30 == 0:
                 lr = r + label * 0.9
                 self._tick_labels.append((QtCore.QPointF(cx + lr * s, cy - lr * c), f"{deg:+d}" if deg else "0"))
-        self._text_rect = QtCore.QRectF(0.0, cy + 2.0, w, text_h)
+        self._text_rect = QtCore.QRectF(0.0, cy + 2.0, w, line_h)
+        self._other_rect = QtCore.QRectF(0.0, cy + 2.0 + line_h, w, max(other_h, 1.0))
 
     def _needle_end(self, deg: float, length: float) -> QtCore.QPointF:
         a = math.radians(max(-90.0, min(90.0, deg)))
@@ -132,6 +160,14 @@ class AxisDial(QtWidgets.QWidget):
             if self.truth_axis_deg is not None and math.isfinite(self.truth_axis_deg):
                 p.setPen(self._truth_pen)
                 p.drawLine(centre, self._needle_end(self.truth_axis_deg, self._r))
+            other = self.other
+            if other is not None and math.isfinite(other[1]):        # under the main needle
+                frac = min(abs(other[2]) / self.rate_full_scale, 1.0) if math.isfinite(other[2]) else 0.0
+                end = self._needle_end(other[1], self._r * (0.3 + 0.7 * frac))
+                p.setPen(self._other_pen if other[3] else self._other_dim_pen)
+                p.setBrush(QtCore.Qt.BrushStyle.NoBrush)
+                p.drawLine(centre, end)
+                p.drawEllipse(end, 4.0, 4.0)
             if math.isfinite(self.axis_deg):
                 frac = min(abs(self.rate_dps) / self.rate_full_scale, 1.0) if math.isfinite(self.rate_dps) else 0.0
                 if not self.valid:
@@ -155,7 +191,16 @@ class AxisDial(QtWidgets.QWidget):
             p.drawEllipse(centre, 3.0, 3.0)
             p.setFont(self._font)
             p.setPen(self._text_pen if self.valid else self._invalid_text_pen)
-            p.drawText(self._text_rect, int(QtCore.Qt.AlignmentFlag.AlignHCenter | QtCore.Qt.AlignmentFlag.AlignTop),
-                       self.text)
+            top_centre = int(QtCore.Qt.AlignmentFlag.AlignHCenter | QtCore.Qt.AlignmentFlag.AlignTop)
+            p.drawText(self._text_rect, top_centre, self.text)
+            if other is not None:
+                p.setFont(self._other_font)
+                p.setPen(self._other_pen if other[3] else self._other_dim_pen)
+                p.drawText(self._other_rect, top_centre, self.other_text)
         finally:
             p.end()
+
+
+def _reading(axis_deg: float, rate_dps: float) -> str:
+    rate = f"{rate_dps:+.1f} °/s" if math.isfinite(rate_dps) else "--- °/s"
+    return f"{axis_deg:+.1f}° / {rate}"

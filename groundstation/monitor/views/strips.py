@@ -19,12 +19,19 @@ class StripCharts(pg.GraphicsLayoutWidget):
     connect='finite' with the finite check on (pyqtgraph 0.14 masks non-finite points for
     'finite' in both its path and segment builders; the check only decides whether it may skip
     that work). Ground truth (dashed) is drawn when given and removed when not. `estimate_name` is
-    the estimate's name in the legend ("estimate"; the monitor says "fused estimate" for two cameras).
+    the estimate's name in the legend ("estimate"; the monitor says "fused estimate" for two cameras,
+    and names the estimator).
+
+    `other=(t_s, axis, rate)` is a second estimate of the same rotation, drawn in violet on both
+    plots (the monitor: the estimator the sensor did not send, recomputed), named `other_name` in
+    the legends; None removes it. Each plot has a legend in one row: the axis plot's names the
+    truth and both axis curves, the rate plot's both rate curves (their colours differ).
     """
 
     AXIS_COLOUR = (255, 210, 0)
     RATE_COLOUR = (0, 220, 220)
     TRUTH_COLOUR = (255, 110, 200)
+    OTHER_COLOUR = (190, 140, 255)
 
     def __init__(self, parent=None, *, rate_range: float = 300.0, window_s: float = 10.0):
         super().__init__(parent)
@@ -47,7 +54,9 @@ class StripCharts(pg.GraphicsLayoutWidget):
             p.setClipToView(True)
             p.setDownsampling(auto=True, mode="peak")
             p.addItem(pg.InfiniteLine(pos=0.0, angle=0, pen=pg.mkPen((110, 110, 110), width=1)))
-        self.axis_plot.addLegend(offset=(5, 5), labelTextSize="8pt")
+        for p in (self.axis_plot, self.rate_plot):
+            p.addLegend(offset=(5, 2), labelTextSize="8pt", colCount=3, verSpacing=-6, horSpacing=12,
+                        brush=pg.mkBrush(0, 0, 0, 170))         # readable over the curves it covers
 
         truth_pen = pg.mkPen(self.TRUTH_COLOUR, width=1, style=QtCore.Qt.PenStyle.DashLine)
 
@@ -64,13 +73,23 @@ class StripCharts(pg.GraphicsLayoutWidget):
         self.truth_axis_curve = curve(self.axis_plot, truth_pen, "truth", False)
         self.truth_rate_curve = curve(self.rate_plot, truth_pen, None, False)
         self.axis_curve = curve(self.axis_plot, pg.mkPen(self.AXIS_COLOUR, width=1), "estimate", True)
-        self.rate_curve = curve(self.rate_plot, pg.mkPen(self.RATE_COLOUR, width=1), None, True)
+        self.rate_curve = curve(self.rate_plot, pg.mkPen(self.RATE_COLOUR, width=1), "estimate", True)
+        other_pen = pg.mkPen(self.OTHER_COLOUR, width=1)
+        self.other_axis_curve = curve(self.axis_plot, other_pen, "other", True)
+        self.other_rate_curve = curve(self.rate_plot, other_pen, "other", True)
+        for c in (self.other_axis_curve, self.other_rate_curve):
+            c.setZValue(-1)                           # under the sensor's estimate
         self._buf = np.empty((3, 0))                  # t, axis, rate (float64, contiguous)
         self._tbuf = np.empty((3, 0))                 # truth t, axis, rate
+        self._obuf = np.empty((3, 0))                 # the other estimate's t, axis, rate
         self._truth_shown = False
+        self._other_shown = False
         self.points = 0                               # estimate points last shown (for tests)
         self.truth_points = 0
+        self.other_points = 0
         self._estimate_name = "estimate"
+        self._other_name = "other"
+        self._other_in_legend(False)
 
     def sizeHint(self) -> QtCore.QSize:
         return QtCore.QSize(700, 300)
@@ -83,9 +102,39 @@ class StripCharts(pg.GraphicsLayoutWidget):
     def estimate_name(self, name: str) -> None:
         if name != self._estimate_name:
             self._estimate_name = name
-            label = self.axis_plot.legend.getLabel(self.axis_curve)
+            self._rename(self.axis_curve, self.rate_curve, name)
+
+    @property
+    def other_name(self) -> str:
+        return self._other_name
+
+    @other_name.setter
+    def other_name(self, name: str) -> None:
+        if name != self._other_name:
+            self._other_name = name
+            self._rename(self.other_axis_curve, self.other_rate_curve, name)
+
+    def legend_text(self, curve) -> str | None:
+        """The legend's name of a curve (None: not in a legend)."""
+        for plot in (self.axis_plot, self.rate_plot):
+            label = plot.legend.getLabel(curve)
+            if label is not None:
+                return label.text
+        return None
+
+    def _rename(self, axis_curve, rate_curve, name: str) -> None:
+        for plot, curve in ((self.axis_plot, axis_curve), (self.rate_plot, rate_curve)):
+            label = plot.legend.getLabel(curve)
             if label is not None:
                 label.setText(name)
+
+    def _other_in_legend(self, on: bool) -> None:
+        """The other estimate's entries in the legends while it is shown, not before."""
+        for plot, curve in ((self.axis_plot, self.other_axis_curve), (self.rate_plot, self.other_rate_curve)):
+            if on:
+                plot.legend.addItem(curve, self._other_name)
+            else:
+                plot.legend.removeItem(curve)
 
     @property
     def rate_range(self) -> float:
@@ -124,7 +173,7 @@ class StripCharts(pg.GraphicsLayoutWidget):
         return buf, n
 
     def show(self, t_s: np.ndarray = QT_SHOW, axis: np.ndarray | None = None, rate: np.ndarray | None = None,
-             truth_t=None, truth_axis=None, truth_rate=None) -> None:
+             truth_t=None, truth_axis=None, truth_rate=None, other=None) -> None:
         if t_s is QT_SHOW:
             return super().show()
         if axis is None or rate is None:
@@ -134,6 +183,22 @@ class StripCharts(pg.GraphicsLayoutWidget):
         self.axis_curve.setData(b[0, :n], b[1, :n])
         self.rate_curve.setData(b[0, :n], b[2, :n])
         self.points = n
+        if other is not None:
+            self._obuf, m = self._fill(self._obuf, *other)
+            ob = self._obuf
+            self.other_axis_curve.setData(ob[0, :m], ob[1, :m])
+            self.other_rate_curve.setData(ob[0, :m], ob[2, :m])
+            if not self._other_shown:
+                self._other_shown = True
+                self._other_in_legend(True)
+            self.other_points = m
+        elif self._other_shown:
+            empty = self._obuf[0, :0]
+            self.other_axis_curve.setData(empty, empty)
+            self.other_rate_curve.setData(empty, empty)
+            self._other_shown = False
+            self._other_in_legend(False)
+            self.other_points = 0
         if truth_t is not None and truth_axis is not None and truth_rate is not None:
             self._tbuf, m = self._fill(self._tbuf, truth_t, truth_axis, truth_rate)
             tb = self._tbuf
