@@ -1,10 +1,12 @@
 """The monitor window on the simulated sensor, offscreen: it starts, fills its views from the real
 receive path, follows the axis, shows link loss, staleness and errors (amber), takes a non-blank
 screenshot, obeys its keyboard shortcuts, sends stream settings the camera daemon applies, and
-survives a recording that fails. pytest-qt fails any test in which an exception reaches the event
-loop. Every wait is a qtbot.waitUntil with a generous deadline (the simulated sensor is a child
+survives a recording that fails; fed with records of the real pipeline (live or replayed), it shows
+the estimate the sensor sent and the other estimator, recomputed, side by side. pytest-qt fails any
+test in which an exception reaches the event loop. Every wait is a qtbot.waitUntil with a generous deadline (the simulated sensor is a child
 process that takes seconds to start on a busy machine), never a fixed sleep followed by a count."""
 
+import dataclasses
 import errno
 import json
 import math
@@ -27,7 +29,7 @@ from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from sensor_core.simulator import AxisSteps
 from support import colour_name
 from transports import icd
-from transports.codecs import ControlAck, Frame, ImageJpeg, ImageRaw
+from transports.codecs import CellsRecord, ControlAck, EstimateRecord, Frame, ImageJpeg, ImageRaw
 from transports.standin.faults import Faults
 
 
@@ -67,7 +69,11 @@ def test_window_fills_from_the_simulated_sensor_within_3_s(monitor, qtbot):
     qtbot.waitUntil(lambda: window.links.rowCount() >= 3, timeout=3000)
     names = [window.links.item(r, 0).text() for r in range(window.links.rowCount())]
     assert "serial" in names and not any(" cam" in n for n in names)
-    assert window.strips.estimate_name == "estimate" and window.dial.text.startswith("axis ")
+    # the dial and the strips name the estimator the sensor sent, and show the other one recomputed
+    qtbot.waitUntil(lambda: re.match(r"(paper|gradient) \(sensor\)  axis ", window.dial.text) is not None, timeout=3000)
+    sent = window.dial.text.split(" ")[0]
+    other = "gradient" if sent == "paper" else "paper"
+    assert window.strips.estimate_name == f"{sent} (sensor)" and window.dial.other_text.startswith(f"{other} (recomputed)")
 
 
 def _wrap180(deg: float) -> float:
@@ -120,13 +126,14 @@ def test_two_cameras_fill_both_views_and_profiles_and_the_dial_shows_the_fused_a
         cells0 = window.hub.history(topics.SERIAL_CELLS, 2.0, key=0)
         shown = np.float32(window.dial.axis_deg)
         both = fused[(fused["axis"] == shown) & (fused["cameras"] == 0b11)]
-        return (window.dial.text.startswith("fused axis ") and both.size > 0
+        return (re.match(r"fused (paper|gradient) \(sensor\)  axis ", window.dial.text) is not None and both.size > 0
                 and not np.isin(both["seq"], cells0["seq"][cells0["axis"] == shown]).any())
 
     qtbot.waitUntil(dial_on_a_fused_estimate, timeout=5000)
     assert abs(window.dial.axis_deg - axis) < 5.0
     assert [a is not None for a, _ in window.dial.camera_axes] == [True, True]     # each camera's own axis too
-    assert window.strips.estimate_name == "fused estimate" and window.strips.points > 0
+    assert window.strips.estimate_name == window.dial.text.split("  axis")[0] and window.strips.points > 0
+    assert window.dial.other_text.startswith("fused ") and window.strips.other_points > 0
     # a link row per camera for the serial, UDP and CAN links, each with that camera's share
     def camera_rows_ok():
         rows = {r.name: r for r in window.link_rows()}
@@ -273,6 +280,186 @@ def test_replay_in_the_monitor_plays_a_recording_with_the_timeline(qtbot, tmp_pa
     qtbot.waitUntil(lambda: abs(window.source.position_s - 0.5) < 0.05, timeout=2000)
     window.close()
     window.source.stop()
+
+
+# --- both estimators, from records of the real pipeline ---------------------------------------------
+AXIS, RATE = 30.0, 60.0                 # the rotation of the body: about the axis at +30 deg, 60 deg/s
+FRAMES = 150
+
+
+@pytest.fixture(scope="module")
+def pipeline_run():
+    """150 frames of the real pipeline on two cameras (scene A, the body turning at 60 deg/s about
+    the axis at 30 deg): each frame's StepResult of each camera, and the rig (its pipelines' state)."""
+    from sensor_core.simulator import ConstantRotation, SimulatedRig
+    rig = SimulatedRig("A", ConstantRotation(AXIS, RATE), cameras=2)
+    return rig, [rig.step()[0] for _ in range(FRAMES)]
+
+
+def _cells(k: int, camera: int, result, carries: str = "gradient", sums: bool = True) -> CellsRecord:
+    """The CELLS record the ARM sends for a pipeline step: the estimate of `carries`, the ten sums."""
+    e = result.gradient if carries == "gradient" else result.paper
+    return CellsRecord(k, round(k * 1e6 / 350), camera, e.flags, tuple(float(v) for v in result.dendrites),
+                       tuple(float(v) for v in result.axon), e.axis_deg, e.rate_dps,
+                       tuple(float(v) for v in result.sums) if sums else ())
+
+
+def _paper_of(record):
+    """The paper's estimate of a record, as the ARM computes it: network, then zero-crossing."""
+    from sensor_core import PipelineConfig
+    from sensor_core.estimator import RotationEstimator
+    from sensor_core.network import VSNetwork
+    config = PipelineConfig()
+    axon = VSNetwork(config.coupling, config.hsn_into_vs10).couple(np.asarray(record.dendrites, dtype=np.float64))
+    return RotationEstimator(config.calibration).estimate(axon)
+
+
+def _reading(axis: float, rate: float) -> str:
+    return f"{axis:+.1f}° / {rate:+.1f} °/s"
+
+
+def _fed_window(qtbot, tmp_path, messages):
+    """A monitor on a hub into which `messages` [(t_rx, message)] were published, redrawn once."""
+    now = [0.0]
+    hub = DataHub(clock=lambda: now[0])
+    settings = QtCore.QSettings(str(tmp_path / "fed.ini"), QtCore.QSettings.Format.IniFormat)
+    window = MonitorWindow(hub, None, settings, restore_layout=False)
+    qtbot.addWidget(window)
+    window.show()
+    for t_rx, message in messages:
+        now[0] = t_rx
+        hub.publish(topics.topic_of(message), message, t_rx)
+    window.redraw()
+    return window
+
+
+def _violet_pixels(widget) -> int:
+    image = widget.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
+    w, h, bpl = image.width(), image.height(), image.bytesPerLine()
+    pixels = np.frombuffer(image.constBits(), np.uint8, count=h * bpl).reshape(h, bpl)[:, :3 * w].reshape(h, w, 3)
+    return int((np.abs(pixels.astype(int) - np.array([190, 140, 255])).sum(axis=2) < 60).sum())
+
+
+@pytest.mark.parametrize("carries", ["gradient", "paper"])
+def test_the_dial_and_the_strips_show_the_sensors_estimate_and_the_other_one_recomputed(qtbot, tmp_path,
+                                                                                      pipeline_run, carries):
+    _, steps = pipeline_run
+    records = [_cells(k, 0, results[0], carries) for k, results in enumerate(steps)]
+    window = _fed_window(qtbot, tmp_path, [(k / 350, r) for k, r in enumerate(records)])
+    last, result = records[-1], steps[-1][0]
+    paper = _paper_of(last)
+    assert paper == result.paper                       # the record's dendrites give the pipeline's own estimate
+    gradient = result.gradient                          # the station's low-pass saw every frame the pipeline did
+    other = "paper" if carries == "gradient" else "gradient"
+    shown = {"gradient": gradient, "paper": paper}
+    # the big line: the estimate the record carries, named; under it the other, recomputed
+    assert window.dial.text == f"{carries} (sensor)  axis {_reading(last.axis_deg, last.rate_dps)}"
+    assert window.dial.other_text == f"{other} (recomputed) {_reading(shown[other].axis_deg, shown[other].rate_dps)}"
+    # the gradient estimate is right within 10 % (rate) and a few degrees (axis); the paper's reads
+    # differently (2-3 times too fast on this artificial scene): the two are not mixed up
+    assert abs(gradient.rate_dps - RATE) < 0.1 * RATE and abs(gradient.axis_deg - AXIS) < 3.0
+    assert abs(paper.rate_dps - RATE) > 0.5 * RATE
+    station = window.hub.newest(topics.STATION_CELLS, key=0)
+    assert station.primary == carries and station.paper == paper and station.gradient == gradient
+    # the strips: the sensor's curves and the other estimator's, each named in the legends
+    strips = window.strips
+    assert strips.estimate_name == f"{carries} (sensor)" and strips.other_name == f"{other} (recomputed)"
+    assert strips.legend_text(strips.other_rate_curve) == f"{other} (recomputed)"
+    assert strips.points == strips.other_points == FRAMES
+    assert strips.other_rate_curve.getData()[1][-1] == np.float32(shown[other].rate_dps)
+    assert strips.rate_curve.getData()[1][-1] == np.float32(last.rate_dps)
+    assert _violet_pixels(window.dial) > 40 and _violet_pixels(window.strips) > 40
+    assert window.hub.arm.errors == 0
+
+
+def test_records_without_the_sums_say_no_sums_for_the_gradient(qtbot, tmp_path, pipeline_run):
+    _, steps = pipeline_run
+    records = [_cells(k, 0, results[0], "paper", sums=False) for k, results in enumerate(steps)]
+    window = _fed_window(qtbot, tmp_path, [(k / 350, r) for k, r in enumerate(records)])
+    paper = _paper_of(records[-1])
+    assert window.dial.text == f"paper (sensor)  axis {_reading(paper.axis_deg, paper.rate_dps)}"
+    assert window.dial.other_text == "gradient (recomputed): no sums"
+    assert window.strips.other_name == "gradient (recomputed): no sums"
+    assert np.isnan(window.strips.other_rate_curve.getData()[1]).all()
+    # sums of another count, or not finite, are no sums either; and nothing raised
+    hub, t = window.hub, FRAMES / 350
+    for k, extra in enumerate([(1.0, 2.0, 3.0), (math.nan,) * 10, (math.inf,) + (1.0,) * 9, tuple(range(11))]):
+        record = _cells(FRAMES + k, 0, steps[-1][0], "paper", sums=False)
+        hub.publish(topics.SERIAL_CELLS, dataclasses.replace(record, extra=extra), t + k / 350)
+        window.redraw()
+        assert window.dial.other_text == "gradient (recomputed): no sums", extra
+    assert hub.arm.errors == 0 and window.hub.newest(topics.STATION_CELLS, key=0).sums is False
+
+
+def test_two_cameras_show_the_arms_fused_estimate_and_the_fused_gradient_of_both_cameras_sums(qtbot, tmp_path,
+                                                                                            pipeline_run):
+    from sensor_core.egomotion import fuse_sums
+    from sensor_core.fusion import fuse
+    from sensor_core.geometry import CAMERA_MOUNTS
+    rig, steps = pipeline_run
+    messages = []
+    for k, results in enumerate(steps):                    # the ARM of today: the paper's, fused
+        messages += [(k / 350, _cells(k, camera, r, "paper")) for camera, r in enumerate(results)]
+        fused = fuse([r.paper for r in results])
+        messages.append((k / 350, EstimateRecord(k, round(k * 1e6 / 350), fused.flags, fused.cameras, 2,
+                                                 fused.axis_deg, fused.rate_dps)))
+    window = _fed_window(qtbot, tmp_path, messages)
+    assert window.n_cameras == 2
+    sent = messages[-1][1]
+    pipelines = [sensor.pipeline.egomotion for sensor in rig.sensors]
+    expected, used = fuse_sums([p.smoothed for p in pipelines], CAMERA_MOUNTS[:2], rig.sensors[0].pipeline.config.calibration.gradient,
+                               350.0, max(p.noise_scale for p in pipelines))
+    assert used == 0b11 and abs(expected.rate_dps - RATE) < 0.1 * RATE and abs(expected.axis_deg - AXIS) < 3.0
+    assert window.dial.text == f"fused paper (sensor)  axis {_reading(sent.axis_deg, sent.rate_dps)}"
+    assert window.dial.other_text == f"fused gradient (recomputed) {_reading(expected.axis_deg, expected.rate_dps)}"
+    station = window.hub.newest(topics.STATION_ESTIMATE)
+    assert station.gradient.rate_dps == pytest.approx(expected.rate_dps, rel=1e-9)
+    assert station.paper.axis_deg == sent.axis_deg and station.paper.rate_dps == sent.rate_dps   # the ARM's own, recomputed
+    assert window.strips.estimate_name == "fused paper (sensor)" and window.strips.other_name == "fused gradient (recomputed)"
+    assert window.strips.other_points == FRAMES
+
+
+def test_a_replay_of_such_records_shows_both_and_a_seek_starts_the_gradient_low_pass_afresh(qtbot, tmp_path,
+                                                                                          pipeline_run):
+    from groundstation.recording.recorder import Recorder
+    from groundstation.recording.replay import ReplayConfig
+    _, steps = pipeline_run
+    records = [_cells(k, 0, results[0], "gradient") for k, results in enumerate(steps)]
+    recorder = Recorder(tmp_path / "both.mcap", None)
+    for k, r in enumerate(records):
+        recorder.offer(topics.SERIAL_CELLS, r, 100.0 + k / 350)
+        recorder.offer(topics.SIM_TRUTH, topics.TruthSample(k, AXIS, RATE), 100.0 + k / 350)
+    assert recorder.stop() is None
+    settings = QtCore.QSettings(str(tmp_path / "replay.ini"), QtCore.QSettings.Format.IniFormat)
+    window = MonitorWindow(DataHub(), None, settings, restore_layout=False)
+    qtbot.addWidget(window)
+    window.show()
+    old_arm = window.hub.arm
+    assert window.switch_source(ReplayConfig(str(tmp_path / "both.mcap")))
+    assert window.hub.arm is not old_arm                                         # a new source: new estimators
+    source = window.source
+    source.seek(source.recording.duration_s)                                     # the end: every record delivered
+    window.redraw()
+    paper, gradient = _paper_of(records[-1]), steps[-1][0].gradient
+    assert window.dial.text == f"gradient (sensor)  axis {_reading(gradient.axis_deg, gradient.rate_dps)}"
+    assert window.dial.other_text == f"paper (recomputed) {_reading(paper.axis_deg, paper.rate_dps)}"
+    assert abs(window.dial.rate_dps - RATE) < 0.1 * RATE
+    assert window.strips.other_points == FRAMES
+    # a seek back: the history is rebuilt with new estimators, which saw the frames from the first on,
+    # so the gradient estimate at the position is the pipeline's at that frame, and a step goes on from it
+    arm = window.hub.arm
+    source.seek(100.5 / 350)                                                     # between frames 100 and 101
+    assert window.hub.arm is not arm
+    station = window.hub.newest(topics.STATION_CELLS, key=0)
+    assert station.seq == 100 and station.gradient == steps[100][0].gradient and station.paper == steps[100][0].paper
+    source.step(1)
+    station = window.hub.newest(topics.STATION_CELLS, key=0)
+    assert station.seq == 101 and station.gradient == steps[101][0].gradient
+    window.redraw()
+    g = steps[101][0].gradient
+    assert window.dial.text == f"gradient (sensor)  axis {_reading(g.axis_deg, g.rate_dps)}"
+    source.stop()
+    window.close()
 
 
 # --- helpers for the tests below -------------------------------------------------------------------

@@ -1,13 +1,20 @@
 """The desktop monitor: live camera image with the flow overlaid, VS responses with the
 zero-crossing, axis and rate strip charts, the axis dial, link health, stream controls.
 
+Two estimators: the dial and the strip charts show the estimate the sensor sent (named: "gradient
+(sensor)" or "paper (sensor)", whichever its records carry) and, in violet beside it, the other
+estimator as the station recomputed it from the same records ("paper (recomputed)"; "no sums" when
+the records carry no gradient sums). The recomputation is the hub's (`streams.arm`), on the links'
+threads; a redraw only reads its newest rows.
+
 Threads: the links' workers receive and decode into the DataHub; this window redraws from a
 60 Hz QTimer with the newest data and never receives one signal per record.
 
 Two cameras: the window starts with one camera's layout and switches to two as soon as the hub
 has seen camera 1 (its CELLS or its frames), for the rest of the source: both images side by
 side, both VS profiles on one axis of body azimuth, per-camera rows in the link panel; the dial
-and the strip charts show the ARM's fused estimate (`/serial/estimate`) when the sender has one.
+and the strip charts show the ARM's fused estimate (`/serial/estimate`) when the sender has one, and
+the other estimator fused by the station (the gradient's: both cameras' low-passed sums in one fit).
 A one-camera source (live, simulated or a recording) looks as it did before two cameras.
 """
 
@@ -433,36 +440,46 @@ class MonitorWindow(QtWidgets.QMainWindow):
             valid = bool(record.flags & FLAG_AXIS_VALID)
             self.profile.show(axon, record.dendrites, crossing, record.axis_deg, record.rate_dps,
                               "" if valid else "no valid estimate", camera=camera)
-        # the strips and the dial: the ARM's fused estimate when the sender has one, else camera 0's
+        # the strips and the dial: the ARM's fused estimate when the sender has one, else camera 0's,
+        # and beside it the other estimator, recomputed by the station from the same records
         fused = hub.count(topics.SERIAL_ESTIMATE) > 0
-        topic, key = (topics.SERIAL_ESTIMATE, None) if fused else (topics.SERIAL_CELLS, 0)
-        newest = hub.newest(topic, key=key)
-        if newest is None or newest is self._last_estimate:
+        topic, station_topic, key = ((topics.SERIAL_ESTIMATE, topics.STATION_ESTIMATE, None) if fused
+                                     else (topics.SERIAL_CELLS, topics.STATION_CELLS, 0))
+        station = hub.newest(station_topic, key=key)
+        if station is None or station is self._last_estimate:
             return
-        self._last_estimate = newest
+        self._last_estimate = station
         rows = hub.history(topic, HISTORY_S, key=key)
         if not rows.size:
             return
-        last = rows[-1]
+        other = station.other
+        derived = hub.history(station_topic, HISTORY_S, key=key)
+        other_curve = (derived["t_rx"] - now, derived[f"{other}_axis"], derived[f"{other}_rate"])
         truth = hub.history(topics.SIM_TRUTH, HISTORY_S)
         t = rows["t_rx"] - now
         if truth.size:
-            self.strips.show(t, rows["axis"], rows["rate"], truth["t_rx"] - now, truth["axis"], truth["rate"])
+            self.strips.show(t, rows["axis"], rows["rate"], truth["t_rx"] - now, truth["axis"], truth["rate"],
+                             other=other_curve)
             truth_axis = float(truth["axis"][-1])
         else:
-            self.strips.show(t, rows["axis"], rows["rate"])
+            self.strips.show(t, rows["axis"], rows["rate"], other=other_curve)
             truth_axis = None
+        names = estimate_names(station, "fused " if fused and two else "camera 0 " if two else "")
+        no_sums = other == "gradient" and not station.sums
+        self.strips.estimate_name = names[0]
+        self.strips.other_name = f"{names[1]}: no sums" if no_sums else names[1]
         if two:
-            self.strips.estimate_name = "fused estimate" if fused else "camera 0's estimate"
-            label = "fused axis" if fused else "camera 0 axis"
             camera_axes = [(r.axis_deg if r is not None and r.flags & FLAG_AXIS_VALID else math.nan,
                             ProfilePlot.CAMERA_COLOURS[i]) for i, r in enumerate(self._last_cells[:self.n_cameras])]
         else:
-            self.strips.estimate_name = "estimate"
-            label, camera_axes = "axis", ()
-        self.dial.show(float(last["axis"]), float(last["rate"]), bool(last["flags"] & FLAG_AXIS_VALID), truth_axis,
-                       label=label, camera_axes=camera_axes)
-        self._pending_rx = float(last["t_rx"])
+            camera_axes = ()
+        record, estimate = station.record, station.estimate(other)
+        note = "no sums" if no_sums else getattr(estimate, "reason", "")
+        self.dial.show(record.axis_deg, record.rate_dps, bool(record.flags & FLAG_AXIS_VALID), truth_axis,
+                       label=f"{names[0]}  axis", camera_axes=camera_axes,
+                       other=(names[1], estimate.axis_deg, estimate.rate_dps, bool(estimate.flags & FLAG_AXIS_VALID),
+                              note))
+        self._pending_rx = float(rows["t_rx"][-1])
 
     def eventFilter(self, watched, event) -> bool:
         # receive -> paint: measured when Qt paints the strip chart that shows the newest record
@@ -494,3 +511,9 @@ class MonitorWindow(QtWidgets.QMainWindow):
                 "frames_shown": self.frames_shown, "dropped_display_frames": self.hub.dropped(),
                 "cameras": self.n_cameras, "frames_shown_per_camera": self.frames_shown_per_camera[:self.n_cameras],
                 "camera_rows": cameras, "elapsed_s": elapsed}
+
+
+def estimate_names(station: topics.StationEstimates, prefix: str = "") -> tuple[str, str]:
+    """The names of the estimate the sensor sent and of the other one, as the dial and the legends
+    give them: ("gradient (sensor)", "paper (recomputed)"), with `prefix` ("fused ") before both."""
+    return f"{prefix}{station.primary} (sensor)", f"{prefix}{station.other} (recomputed)"
