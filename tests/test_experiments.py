@@ -1,6 +1,8 @@
 """The experiment harness on tiny sweeps: the science of each task, the cache, the executors
 (inline, process pool, a dask LocalCluster), the command line and the report it writes."""
 
+import contextlib
+import io
 import json
 import math
 from concurrent.futures import ProcessPoolExecutor
@@ -262,6 +264,68 @@ def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweep
     assert "### Two cameras" in md and "two cameras, fused" in md
     fused_rate = doc["results"]["rate"]["two_cameras"]["fused-shipped"]
     assert fused_rate["estimates"] == 2                                    # 30 and 60 deg/s; 300 is beyond the range
+    # the comparison: both estimators' rows in the summaries and in results.md
+    comp = doc["results"]["axis"]["comparison"]["scenes"]["A"]
+    assert set(comp) >= {"paper", "gradient"} and comp["paper"]["float_deg"] == row["float"]["rmsd_deg"]
+    assert comp["gradient"]["float_deg"] == row["gradient"]["float"]["rmsd_deg"] < 5
+    assert set(doc["results"]["rate"]["comparison"]) == {"paper-1", "gradient-1", "paper-2", "gradient-2"}
+    assert "## The paper's estimator and the gradient estimator" in md and "gradient, two cameras" in md
+    assert "the gradient estimator |" in md                                # the goals' rows in the summary
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """`python -m sensor_core.experiments {axis,rate} --quick`, as the README tells people to run it."""
+    cache = tmp_path_factory.mktemp("quick-cache")
+    docs = {}
+    for name in ("axis", "rate"):
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            assert main([name, "--quick", "--jobs", "2", "--cache", str(cache), "--json", "--no-progress"]) == 0
+        docs[name] = json.loads(out.getvalue())["results"][name]
+        with contextlib.redirect_stdout(io.StringIO()) as text:
+            assert main([name, "--quick", "--jobs", "1", "--cache", str(cache), "--no-progress"]) == 0
+        docs[name + "-text"] = text.getvalue()
+    return docs
+
+
+def test_the_quick_run_has_both_estimators_rows(quick_run):
+    axis_doc, rate_doc = quick_run["axis"], quick_run["rate"]
+    for row in axis_doc["table"]:
+        for ar in ("float", "fixed"):
+            assert math.isfinite(row["gradient"][ar]["rmsd_deg"]) and row["gradient"][ar]["trials"] == row[ar]["trials"]
+        assert math.isfinite(row["gradient"]["two_cameras"]["fused"]["rmsd_deg"])
+    assert set(axis_doc["comparison"]["met"]) == {"paper", "gradient"}
+    for key in ("paper-1", "gradient-1", "paper-2", "gradient-2"):
+        assert set(rate_doc["comparison"][key]["scenes"]) == {"A", "D"}
+    assert "Paper vs gradient estimator" in quick_run["axis-text"] and "gradient:" in quick_run["axis-text"]
+    assert "gradient 2 cameras" in quick_run["rate-text"] and "paper    1 camera" in quick_run["rate-text"]
+
+
+def test_the_quick_run_shows_a_contrast_free_rate_and_its_range_flag(quick_run):
+    """The physics of the comparison on the quick run's own numbers. The paper's rate is the slope at
+    the crossing, which grows with the square of the contrast: A (C_RAPS 0.21) reads high, D (0.05)
+    low, more than 2x apart. The gradient's least squares divides contrast out: A and D within 20 %
+    of each other and of the truth. Beyond the blur's width per frame it aliases (its raw fit falls
+    again) and the residual flags it: every panorama withheld at 2000 deg/s, none below 500."""
+    rate_doc = quick_run["rate"]
+    a, d = rate_doc["scenes"]["A"], rate_doc["scenes"]["D"]
+    assert a["median_ratio"] / d["median_ratio"] > 2.0                       # the paper's: contrast-bound
+    ga, gd = a["gradient"], d["gradient"]
+    assert ga["median_ratio"] / gd["median_ratio"] == pytest.approx(1.0, abs=0.2)
+    for g in (ga, gd):
+        assert g["median_ratio"] == pytest.approx(1.0, abs=0.2) and g["rate_valid"] == 1.0
+        assert g["monotone_to_dps"] >= 500.0 and g["unflagged_beyond"] == 0
+        assert g["withheld"][-1] == 1.0 and math.isfinite(g["flagged_from_dps"])   # 2000 deg/s: all withheld
+        raw = g["raw_rate_mean"]
+        assert raw[-1] < 0.8 * max(raw)                                      # the raw fit falls again: aliasing
+    two = rate_doc["two_cameras_gradient"]["fused"]
+    assert two["median_abs_rel_error"] < 0.2
+    # the axis: the gradient does not see D's sky as the VS profile does; fixed point follows float
+    comp = quick_run["axis"]["comparison"]["scenes"]
+    assert comp["D"]["gradient"]["float_deg"] < comp["D"]["paper"]["float_deg"] / 3
+    for sc in ("A", "D"):
+        assert abs(comp[sc]["gradient"]["fixed_minus_float_deg"]) <= 0.2
 
 
 def one_line(err: str) -> str:

@@ -17,6 +17,14 @@ of sensor_core.simulator.SimulatedRig (camera 1 looking backward), float arithme
 gives camera 0 alone (the one-camera trial, bit for bit), camera 1 alone and the fused body-frame
 estimate of every rule of sensor_core.trials.FUSION_RULES, fused frame by frame and then reduced
 over the window like a one-camera trial.
+
+Paper vs gradient estimator: every trial gives both estimators from the same frames (the paper's
+VS zero-crossing and this project's gradient least squares, sensor_core.egomotion), so each table
+has the gradient's rows beside the paper's at no extra cost; with two cameras the gradient's fused
+estimate is one fit of both cameras' sums (egomotion.fuse_sums). `summary["comparison"]` judges
+both against COMPARISON_GOAL_RMSD (one camera, float and fixed; two cameras fused) and
+FIXED_FLOAT_TOLERANCE_DEG. The coupling rows are the paper's alone: the gradient sums do not pass
+through the VS network.
 """
 
 from __future__ import annotations
@@ -39,6 +47,10 @@ FIG9_AXES = (-60.0, -30.0, -15.0, 0.0, 15.0, 30.0, 60.0)      # the paper's real
 NOISE_LEVELS = (0.0, 4.0)                                     # x the paper's camera noise
 ILLUMINATION_RATE = 60.0
 ARITHMETICS = ("float", "fixed")
+ESTIMATORS = ("paper", "gradient")
+#: the goals of the comparison of the two estimators (the paper's issue-6 goals are GOAL_RMSD)
+COMPARISON_GOAL_RMSD = {**{s: 1.5 for s in ARTIFICIAL}, **{s: 3.0 for s in NATURALISTIC}}
+FIXED_FLOAT_TOLERANCE_DEG = 0.2           # |RMSD fixed - RMSD float| per scene
 
 
 def sweep(quick: bool) -> dict:
@@ -107,16 +119,24 @@ def rmsd(errors) -> float:
     return float(np.sqrt(np.mean(e ** 2))) if e.size else math.nan
 
 
-def _scene_stats(results: dict, tasks: list[Task], scene: str) -> dict:
-    rs = [(t.args, results[t]) for t in tasks if t.args["scene"] == scene]
+def _scene_stats(results: dict, tasks: list[Task], scene: str, estimator: str = "paper") -> dict:
+    """RMSD and the worst trial of one scene's trials; the paper's estimate (with its raw crossing)
+    or the gradient's (a trial result's "gradient")."""
+    rs = [(t.args, results[t] if estimator == "paper" else results[t]["gradient"]) for t in tasks
+          if t.args["scene"] == scene]
     cal = [r["axis_deg"] - a["axis"] for a, r in rs]
-    raw = [r["crossing_deg"] - a["axis"] for a, r in rs]
     finite = [(abs(e), a) for e, (a, _) in zip(cal, rs) if math.isfinite(e)]
     worst = max(finite, key=lambda x: x[0]) if finite else (math.nan, {"axis": math.nan, "rate": math.nan})
-    return {"rmsd_deg": rmsd(cal), "raw_rmsd_deg": rmsd(raw), "trials": len(rs),
-            "missing": int(sum(not math.isfinite(e) for e in cal)),
-            "valid_frames": float(np.mean([r["valid_fraction"] for _, r in rs])) if rs else math.nan,
-            "worst": {"axis": worst[1]["axis"], "rate": worst[1]["rate"], "abs_error_deg": worst[0]}}
+    out = {"rmsd_deg": rmsd(cal), "trials": len(rs),
+           "missing": int(sum(not math.isfinite(e) for e in cal)),
+           "valid_frames": float(np.mean([r["valid_fraction"] for _, r in rs])) if rs else math.nan,
+           "worst": {"axis": worst[1]["axis"], "rate": worst[1]["rate"], "abs_error_deg": worst[0]}}
+    if estimator == "paper":
+        out["raw_rmsd_deg"] = rmsd([r["crossing_deg"] - a["axis"] for a, r in rs])
+    else:
+        out["mean_error_deg"] = float(np.mean([e for e in cal if math.isfinite(e)])) if finite else math.nan
+        out["abs_yaw_median_dps"] = float(np.nanmedian([abs(r["yaw_dps"]) for _, r in rs])) if rs else math.nan
+    return out
 
 
 def _same(a: dict, b: dict) -> bool:
@@ -125,6 +145,26 @@ def _same(a: dict, b: dict) -> bool:
         (_same(x, y) if isinstance(x, dict) and isinstance(y, dict) else
          x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y)))
         for x, y in ((a[k], b[k]) for k in a))
+
+
+def _two_camera_gradient_stats(results: dict, tasks: list[Task], scene: str) -> dict:
+    """The gradient estimator on one scene's two-camera trials: camera 0, camera 1, the fused fit."""
+    rs = [(t.args, results[t]) for t in tasks if t.args["scene"] == scene]
+    truth = np.array([a["axis"] for a, _ in rs])
+    e0 = np.array([r["cameras"][0]["gradient"]["axis_deg"] for _, r in rs]) - truth
+    e1 = np.array([r["cameras"][1]["gradient"]["axis_deg"] for _, r in rs]) - truth
+    ef = np.array([r["gradient"]["axis_deg"] for _, r in rs]) - truth
+    both, finite = np.isfinite(e0) & np.isfinite(e1), np.isfinite(ef) & np.isfinite(e0)
+
+    def cam(e):
+        return {"rmsd_deg": rmsd(e), "mean_error_deg": float(np.nanmean(e)) if np.isfinite(e).any() else math.nan,
+                "missing": int(np.sum(~np.isfinite(e)))}
+
+    return {"trials": len(rs), "camera0": cam(e0), "camera1": cam(e1), "fused": cam(ef),
+            "error_correlation": float(np.corrcoef(e0[both], e1[both])[0, 1]) if both.sum() > 2 else math.nan,
+            "fused_better_than_camera0": float(np.mean(np.abs(ef[finite]) < np.abs(e0[finite]))) if finite.any() else math.nan,
+            "both_fraction": float(np.mean([r["gradient"]["both_fraction"] for _, r in rs])) if rs else math.nan,
+            "valid_frames": float(np.mean([r["gradient"]["valid_fraction"] for _, r in rs])) if rs else math.nan}
 
 
 def _two_camera_stats(results: dict, tasks: list[Task], scene: str) -> dict:
@@ -181,15 +221,24 @@ def summarise(results: dict, quick: bool) -> dict:
         two["meets_goal"] = bool(two["fused"]["shipped"]["missing"] == 0
                                  and two["fused"]["shipped"]["rmsd_deg"] <= GOAL_RMSD[sc])
         row["two_cameras"] = two
+        row["gradient"] = {ar: _scene_stats(results, g[f"table-{ar}"], sc, "gradient") for ar in ARITHMETICS}
+        row["gradient"]["two_cameras"] = _two_camera_gradient_stats(results, g["table-2cam"], sc)
         table.append(row)
-    fig9 = {}
-    for sc in s["scenes"]:
-        fig9[sc] = {f"{a:g}": [results[_trial(sc, a, r)]["axis_deg"] for r in s["fig9_rates"]] for a in s["fig9_axes"]}
-    fig9_fused = {sc: {f"{a:g}": [results[_trial(sc, a, r, cameras=2)]["axis_deg"] for r in s["fig9_rates"]]
-                       for a in s["fig9_axes"]} for sc in s["scenes"]}
+
+    def fig9_of(cameras: int, estimator: str) -> dict:
+        def axis_of(res):
+            return res["axis_deg"] if estimator == "paper" else res["gradient"]["axis_deg"]
+        return {sc: {f"{a:g}": [axis_of(results[_trial(sc, a, r, cameras=cameras)]) for r in s["fig9_rates"]]
+                     for a in s["fig9_axes"]} for sc in s["scenes"]}
+
+    fig9, fig9_fused = fig9_of(1, "paper"), fig9_of(2, "paper")
+    fig9_gradient, fig9_gradient_fused = fig9_of(1, "gradient"), fig9_of(2, "gradient")
     effects = {}
     for name in [f"coupling-{c}" for c in COUPLINGS] + [f"noise-{n:g}" for n in (1.0, *NOISE_LEVELS)] + ["negative-rates"]:
         effects[name] = {sc: _scene_stats(results, g[name], sc) for sc in s["scenes"]}
+    # the gradient sums do not pass through the VS network: of the effects, noise and the rate's sign
+    gradient_effects = {name: {sc: _scene_stats(results, g[name], sc, "gradient") for sc in s["scenes"]}
+                        for name in [f"noise-{n:g}" for n in (1.0, *NOISE_LEVELS)] + ["negative-rates"]}
     recalibrated = {}
     for c in COUPLINGS:
         trials = [(t.args, results[t]) for t in g[f"calibrate-{c}"]]
@@ -207,7 +256,12 @@ def summarise(results: dict, quick: bool) -> dict:
                               for seed in s["other_seeds"]}
         row["two_cameras"]["other_seeds"] = {str(seed): _two_camera_stats(results, g[f"seed-{seed}-2cam"], row["scene"])
                                              for seed in s["other_seeds"]}
-    controls = {c: {"base": CONTROLS[c], **_scene_stats(results, g["controls"], c)} for c in s["controls"]}
+        row["gradient"]["other_seeds"] = {
+            str(seed): {"rmsd_deg": _scene_stats(results, g[f"seed-{seed}"], row["scene"], "gradient")["rmsd_deg"],
+                        "two_cameras": _two_camera_gradient_stats(results, g[f"seed-{seed}-2cam"], row["scene"])}
+            for seed in s["other_seeds"]}
+    controls = {c: {"base": CONTROLS[c], **_scene_stats(results, g["controls"], c),
+                    "gradient": _scene_stats(results, g["controls"], c, "gradient")} for c in s["controls"]}
     illum = {}
     for ch in s["illuminations"]:
         if ch == "constant":
@@ -215,17 +269,60 @@ def summarise(results: dict, quick: bool) -> dict:
         pairs = [(t.args, results[t], results[Task.make("illumination", **{**t.args, "change": "constant"})])
                  for t in g["illumination"] if t.args["change"] == ch]
         illum[ch] = {"trials": len(pairs)}
-        for w in ("before", "transient", "after"):
-            shift = [abs(r[w]["axis_deg"] - c[w]["axis_deg"]) for _, r, c in pairs]
-            err = [abs(r[w]["axis_deg"] - a["axis"]) for a, r, _ in pairs]
-            illum[ch][w] = {"valid_fraction": float(np.mean([r[w]["valid_fraction"] for _, r, _ in pairs])),
-                            "constant_valid_fraction": float(np.mean([c[w]["valid_fraction"] for _, _, c in pairs])),
-                            "median_shift_deg": float(np.nanmedian(shift)) if np.isfinite(shift).any() else math.nan,
-                            "max_shift_deg": float(np.nanmax(shift)) if np.isfinite(shift).any() else math.nan,
-                            "median_abs_error_deg": float(np.nanmedian(err)) if np.isfinite(err).any() else math.nan}
-    return {"sweep": s, "table": table, "fig9": fig9, "fig9_fused": fig9_fused, "effects": effects, "illumination": illum, "controls": controls,
-            "recalibrated": recalibrated,
+        illum[ch].update(_illumination_windows(pairs, lambda r: r))
+        illum[ch]["gradient"] = _illumination_windows(pairs, lambda r: r["gradient"])
+    return {"sweep": s, "table": table, "fig9": fig9, "fig9_fused": fig9_fused,
+            "fig9_gradient": fig9_gradient, "fig9_gradient_fused": fig9_gradient_fused,
+            "effects": effects, "gradient_effects": gradient_effects, "illumination": illum, "controls": controls,
+            "recalibrated": recalibrated, "comparison": _comparison(table),
             "paper": {"rmsd_deg": PAPER_RMSD, "contrast": PAPER_CONTRAST}, "goal_deg": GOAL_RMSD}
+
+
+def _illumination_windows(pairs, estimate) -> dict:
+    """Per window, the axis shift against constant light and the valid shares; `estimate` picks the
+    estimator's windows of an illumination result (the paper's: the result itself)."""
+    out = {}
+    for w in ("before", "transient", "after"):
+        shift = [abs(estimate(r)[w]["axis_deg"] - estimate(c)[w]["axis_deg"]) for _, r, c in pairs]
+        err = [abs(estimate(r)[w]["axis_deg"] - a["axis"]) for a, r, _ in pairs]
+        out[w] = {"valid_fraction": float(np.mean([estimate(r)[w]["valid_fraction"] for _, r, _ in pairs])),
+                  "constant_valid_fraction": float(np.mean([estimate(c)[w]["valid_fraction"] for _, _, c in pairs])),
+                  "median_shift_deg": float(np.nanmedian(shift)) if np.isfinite(shift).any() else math.nan,
+                  "max_shift_deg": float(np.nanmax(shift)) if np.isfinite(shift).any() else math.nan,
+                  "median_abs_error_deg": float(np.nanmedian(err)) if np.isfinite(err).any() else math.nan}
+    return out
+
+
+def _comparison(table: list[dict]) -> dict:
+    """Paper vs gradient on Table 1's sweep against COMPARISON_GOAL_RMSD and FIXED_FLOAT_TOLERANCE_DEG:
+    per scene and estimator the RMSD (float, fixed, two cameras fused), whether each goal is met, and,
+    over all scenes, which goals each estimator meets and the measured figure where it misses."""
+    scenes, met = {}, {}
+    for estimator in ESTIMATORS:
+        for r in table:
+            sc, goal = r["scene"], COMPARISON_GOAL_RMSD[r["scene"]]
+            st = r if estimator == "paper" else r["gradient"]
+            two = (r["two_cameras"]["fused"]["shipped"] if estimator == "paper" else r["gradient"]["two_cameras"]["fused"])
+            fl, fx = st["float"], st["fixed"]
+            diff = fx["rmsd_deg"] - fl["rmsd_deg"]
+            scenes.setdefault(sc, {"goal_deg": goal})[estimator] = {
+                "float_deg": fl["rmsd_deg"], "fixed_deg": fx["rmsd_deg"], "two_cameras_deg": two["rmsd_deg"],
+                "missing": {"float": fl["missing"], "fixed": fx["missing"], "two_cameras": two["missing"]},
+                "fixed_minus_float_deg": diff,
+                "meets_goal": bool(fl["missing"] == 0 and fx["missing"] == 0 and fl["rmsd_deg"] <= goal
+                                   and fx["rmsd_deg"] <= goal),
+                "meets_goal_two_cameras": bool(two["missing"] == 0 and two["rmsd_deg"] <= goal),
+                "meets_fixed_float": bool(math.isfinite(diff) and abs(diff) <= FIXED_FLOAT_TOLERANCE_DEG)}
+        mine = {sc: v[estimator] for sc, v in scenes.items()}
+        met[estimator] = {
+            "one_camera": all(v["meets_goal"] for v in mine.values()),
+            "two_cameras": all(v["meets_goal_two_cameras"] for v in mine.values()),
+            "fixed_float": all(v["meets_fixed_float"] for v in mine.values()),
+            "missed_one_camera": {sc: max(v["float_deg"], v["fixed_deg"]) for sc, v in mine.items() if not v["meets_goal"]},
+            "missed_two_cameras": {sc: v["two_cameras_deg"] for sc, v in mine.items() if not v["meets_goal_two_cameras"]},
+            "missed_fixed_float": {sc: v["fixed_minus_float_deg"] for sc, v in mine.items() if not v["meets_fixed_float"]}}
+    return {"goal_deg": dict(COMPARISON_GOAL_RMSD), "fixed_float_tolerance_deg": FIXED_FLOAT_TOLERANCE_DEG,
+            "scenes": scenes, "met": met}
 
 
 def text(summary: dict) -> str:
@@ -246,23 +343,60 @@ def text(summary: dict) -> str:
                      + f" | {t['error_correlation']:+5.2f} {100 * t['both_fraction']:4.0f}%  "
                      + ("ok" if t["meets_goal"] else "MISSED")
                      + ("" if t["camera0_identical_to_one_camera"] else "  camera 0 DIFFERS from the one-camera trial"))
+    lines.append("Two cameras, gradient estimator: RMSD of camera 0 alone, camera 1 alone, one fit of both cameras' sums")
+    for r in summary["table"]:
+        t = r["gradient"]["two_cameras"]
+        lines.append(f"{r['scene']:5}  {t['camera0']['rmsd_deg']:6.2f}°  {t['camera1']['rmsd_deg']:6.2f}°  | "
+                     f"fused {t['fused']['rmsd_deg']:6.2f}° | r {t['error_correlation']:+5.2f}  both "
+                     f"{100 * t['both_fraction']:4.0f}%  fused better than camera 0 in "
+                     f"{100 * t['fused_better_than_camera0']:3.0f}% of trials")
+    comp = summary.get("comparison")
+    if comp:
+        lines.append(f"Paper vs gradient estimator (RMSD over the Table 1 sweep; goals A-C <= "
+                     f"{COMPARISON_GOAL_RMSD['A']:.1f}°, D-F <= {COMPARISON_GOAL_RMSD['D']:.1f}°, "
+                     f"|fixed - float| <= {comp['fixed_float_tolerance_deg']:.1f}°)")
+        lines.append("scene  goal  | paper: float  fixed  2 cams  | gradient: float  fixed  2 cams  |fixed-float| paper/gradient")
+        for sc, v in comp["scenes"].items():
+            p, q = v["paper"], v["gradient"]
+
+            def mark(ok):
+                return " " if ok else "!"
+            lines.append(f"{sc:5} {v['goal_deg']:4.1f}° |  {p['float_deg']:6.2f}°{mark(p['meets_goal'])}"
+                         f"{p['fixed_deg']:6.2f}° {p['two_cameras_deg']:6.2f}°{mark(p['meets_goal_two_cameras'])} |"
+                         f"   {q['float_deg']:6.2f}°{mark(q['meets_goal'])}{q['fixed_deg']:6.2f}° "
+                         f"{q['two_cameras_deg']:6.2f}°{mark(q['meets_goal_two_cameras'])} |"
+                         f"  {abs(p['fixed_minus_float_deg']):4.2f}°{mark(p['meets_fixed_float'])} "
+                         f"{abs(q['fixed_minus_float_deg']):4.2f}°{mark(q['meets_fixed_float'])}")
+        for est, m in comp["met"].items():
+            lines.append(f"  {est:8}: one camera {'met' if m['one_camera'] else 'MISSED'}, two cameras "
+                         f"{'met' if m['two_cameras'] else 'MISSED'}, fixed vs float {'met' if m['fixed_float'] else 'MISSED'}"
+                         "  (! marks a miss)")
     lines.append("effects (raw crossing RMSD / calibrated RMSD, coarser rate grid):")
     for name, per in summary["effects"].items():
         lines.append(f"  {name:18} " + "  ".join(f"{sc} {v['raw_rmsd_deg']:5.2f}/{v['rmsd_deg']:5.2f}" for sc, v in per.items()))
     for c, per in summary["recalibrated"].items():
         lines.append(f"  coupling-{c:9} recalibrated on the calibration generators: "
                      + "  ".join(f"{sc} {v:5.2f}" for sc, v in per.items()))
+    for name, per in summary.get("gradient_effects", {}).items():
+        lines.append(f"  gradient {name:9} " + "  ".join(f"{sc} {v['rmsd_deg']:5.2f}" for sc, v in per.items()))
     for c, v in summary["controls"].items():
         base = summary["effects"]["coupling-shipped"].get(v["base"], {}).get("rmsd_deg", math.nan)
-        lines.append(f"  control {c:12} {v['rmsd_deg']:5.2f}° (with the feature: {base:5.2f}°)")
+        gbase = summary.get("gradient_effects", {}).get("noise-1", {}).get(v["base"], {}).get("rmsd_deg", math.nan)
+        lines.append(f"  control {c:12} {v['rmsd_deg']:5.2f}° (with the feature: {base:5.2f}°); gradient "
+                     f"{v['gradient']['rmsd_deg']:5.2f}° (with the feature: {gbase:5.2f}°)")
     for r in summary["table"]:
         if r["other_seeds"]:
             lines.append(f"  scene {r['scene']} on other panoramas: " + ", ".join(
-                f"seed {k} {v:5.2f}°" for k, v in r["other_seeds"].items()))
+                f"seed {k} {v:5.2f}°" for k, v in r["other_seeds"].items()) + "; gradient " + ", ".join(
+                f"seed {k} {v['rmsd_deg']:5.2f}° (2 cams {v['two_cameras']['fused']['rmsd_deg']:5.2f}°)"
+                for k, v in r["gradient"]["other_seeds"].items()))
     lines.append("illumination changes (axis shift against constant light, median/max, and valid share: "
                  "before / 0.25 s after / 2.5-3 s after):")
     for ch, v in summary["illumination"].items():
-        lines.append(f"  {ch:18} " + "  ".join(
-            f"{w} {v[w]['median_shift_deg']:4.1f}/{v[w]['max_shift_deg']:4.1f}° {100 * v[w]['valid_fraction']:3.0f}%"
-            for w in ("before", "transient", "after")))
+        for label, windows in (("paper", v), ("gradient", v.get("gradient"))):
+            if windows is None:
+                continue
+            lines.append(f"  {ch:18} {label:8} " + "  ".join(
+                f"{w} {windows[w]['median_shift_deg']:4.1f}/{windows[w]['max_shift_deg']:4.1f}° "
+                f"{100 * windows[w]['valid_fraction']:3.0f}%" for w in ("before", "transient", "after")))
     return "\n".join(lines)

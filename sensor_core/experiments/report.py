@@ -13,10 +13,12 @@ import numpy as np
 
 from .. import geometry
 
+#: the figure files of each experiment, in the order of DRAW's functions (the paper's estimator
+#: first, then the gradient estimator's)
 FIGURES = {"velocity-tuning": ["fig5_velocity_tuning.png"],
            "receptive-fields": ["fig6_7_receptive_fields.png"],
-           "axis": ["fig9_axis_vs_rate.png"],
-           "rate": ["fig10_rate_response.png"]}
+           "axis": ["fig9_axis_vs_rate.png", "fig9_axis_vs_rate_gradient.png"],
+           "rate": ["fig10_rate_response.png", "fig10_rate_response_gradient.png"]}
 
 
 def _pyplot():
@@ -84,9 +86,11 @@ def receptive_field_figure(summary: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def axis_figure(summary: dict, path: Path) -> None:
+def _fig9(summary: dict, path: Path, key: str, error: bool, title: str) -> None:
+    """Fig. 9's grid of scenes from summary[key] (one camera) and summary[key + "_fused"] (two
+    cameras): per true axis the estimate against the rate, or with `error` the estimate minus the truth."""
     plt = _pyplot()
-    scenes = list(summary["fig9"])
+    scenes = list(summary[key])
     rates = summary["sweep"]["fig9_rates"]
     cols = min(3, len(scenes))
     rows = math.ceil(len(scenes) / cols)
@@ -94,27 +98,42 @@ def axis_figure(summary: dict, path: Path) -> None:
     cmap = plt.get_cmap("coolwarm")
     for i, sc in enumerate(scenes):
         ax = axes[i // cols, i % cols]
-        per_axis = summary["fig9"][sc]
-        fused = summary.get("fig9_fused", {}).get(sc, {})
+        per_axis = summary[key][sc]
+        fused = summary.get(f"{key}_fused", {}).get(sc, {})
         for j, (a, est) in enumerate(per_axis.items()):
             colour = cmap(j / max(1, len(per_axis) - 1))
-            ax.plot(rates, _nan(est), "o-", ms=2.5, lw=1, color=colour, label=f"{float(a):+.0f}°")
+            offset = float(a) if error else 0.0
+            ax.plot(rates, _nan(est) - offset, "o-", ms=2.5, lw=1, color=colour, label=f"{float(a):+.0f}°")
             if a in fused:
-                ax.plot(rates, _nan(fused[a]), "x:", ms=2.5, lw=1, color=colour)
-            ax.axhline(float(a), color=colour, lw=0.6, ls="--")
+                ax.plot(rates, _nan(fused[a]) - offset, "x:", ms=2.5, lw=1, color=colour)
+            if not error:
+                ax.axhline(float(a), color=colour, lw=0.6, ls="--")
+        if error:
+            ax.axhline(0, color="k", lw=0.6, ls="--")
         ax.set(title=f"scene {sc}", xlabel="rate (°/s)")
         ax.grid(alpha=0.3)
         if i % cols == 0:
-            ax.set_ylabel("axis estimate (°)")
+            ax.set_ylabel("axis error, estimate − truth (°)" if error else "axis estimate (°)")
     for k in range(len(scenes), rows * cols):
         axes[k // cols, k % cols].axis("off")
     axes[0, -1].legend(fontsize=6, title="true axis", title_fontsize=6, loc="lower right")
-    fig.suptitle("Axis estimate against rate (dashed: truth); calibrated, float arithmetic; "
-                 + ("o solid: camera 0 alone, x dotted: two cameras fused" if summary.get("fig9_fused") else ""),
+    fig.suptitle(title + ("\no solid: camera 0 alone, x dotted: two cameras fused" if summary.get(f"{key}_fused") else ""),
                  fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def axis_figure(summary: dict, path: Path) -> None:
+    _fig9(summary, path, "fig9", False,
+          "The paper's estimator: axis estimate against rate (dashed: truth), calibrated, float arithmetic")
+
+
+def gradient_axis_figure(summary: dict, path: Path) -> None:
+    """Fig. 9 for the gradient estimator, as its error (estimate - truth): its estimates lie within a
+    fraction of a degree of the truth, invisible on the scale of the axes themselves."""
+    _fig9(summary, path, "fig9_gradient", True,
+          "The gradient estimator: axis error against rate, float arithmetic (the paper's estimator: Fig. 9)")
 
 
 def rate_figure(summary: dict, path: Path) -> None:
@@ -136,9 +155,9 @@ def rate_figure(summary: dict, path: Path) -> None:
                       label="two cameras fused (x dotted)" if first else None)
     ax_r.plot(rates, rates, "k--", lw=1, label="truth")
     ax_s.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="|slope| at the crossing (axon units/°)",
-             title="a  raw rate signal (mean ± sd over panoramas)")
+             title="a  the paper's raw rate signal (mean ± sd over panoramas)")
     ax_r.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="calibrated rate (°/s)",
-             title="b  calibrated estimate (flagged frames left out)")
+             title="b  the paper's calibrated estimate (flagged frames left out)")
     for ax in (ax_s, ax_r):
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
@@ -147,14 +166,62 @@ def rate_figure(summary: dict, path: Path) -> None:
     plt.close(fig)
 
 
-DRAW = {"velocity-tuning": velocity_figure, "receptive-fields": receptive_field_figure,
-        "axis": axis_figure, "rate": rate_figure}
+def gradient_rate_figure(summary: dict, path: Path) -> None:
+    """Fig. 10 for the gradient estimator: its raw fit, what it reports, and both estimators' ratios."""
+    plt = _pyplot()
+    rates = np.array(summary["sweep"]["rates"])
+    fig, (ax_a, ax_b, ax_c) = plt.subplots(1, 3, figsize=(16, 4.4))
+    first = next(iter(summary["scenes"]), None)
+    for sc, v in summary["scenes"].items():
+        g = v["gradient"]
+        m, s = _nan(g["raw_rate_mean"]), _nan(g["raw_rate_std"])
+        line, = ax_a.plot(rates, m, "o-", ms=2.5, label=sc)
+        colour = line.get_color()
+        ax_a.fill_between(rates, m - s, m + s, color=colour, alpha=0.2)
+        withheld = np.array(g["withheld"]) >= 0.5
+        ax_a.plot(rates[withheld], m[withheld], "x", ms=7, mew=1.5, color="k",
+                  label="rate withheld (beyond range) on ≥ half the panoramas" if sc == first else None)
+        rm, rs = _nan(g["rate_mean"]), _nan(g["rate_std"])
+        ax_b.plot(rates, rm, "o-", ms=2.5, color=colour, label=sc)
+        ax_b.fill_between(rates, rm - rs, rm + rs, color=colour, alpha=0.2)
+        fused = v.get("two_cameras_gradient", {}).get("fused_rate_mean")
+        if fused is not None:
+            ax_b.plot(rates, _nan(fused), "x:", ms=3, color=colour, label="two cameras fused (x dotted)" if sc == first else None)
+        ax_c.plot(rates, rm / rates, "o-", ms=2.5, color=colour, label=f"{sc} gradient" if sc == first else sc)
+        ax_c.plot(rates, _nan(v["rate_mean"]) / rates, "s--", ms=2, lw=0.8, color=colour, alpha=0.6,
+                  label="paper's estimator (dashed)" if sc == first else None)
+    for ax in (ax_a, ax_b):
+        ax.plot(rates, rates, "k--", lw=1, label="truth")
+    goal = summary.get("goals", {})
+    if goal:
+        e = goal["median_abs_rel_error"]
+        ax_c.axhspan(1 - e, 1 + e, color="grey", alpha=0.15, label=f"±{100 * e:.0f} % (goal, median)")
+        for ax in (ax_a, ax_b):
+            ax.axvline(goal["monotone_to_dps"], color="grey", ls=":", lw=1)
+    ax_a.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="least-squares rate (°/s)",
+             title="a  raw fit, flagged frames included (mean ± sd over panoramas)")
+    ax_b.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="reported rate (°/s)",
+             title="b  gradient estimate (flagged frames left out)")
+    ax_c.set(xscale="log", yscale="log", xlabel="roll rate (°/s)", ylabel="reported / true rate",
+             title="c  both estimators, one camera")
+    for ax in (ax_a, ax_b, ax_c):
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+#: the drawing functions of each experiment, one per file of FIGURES[name]
+DRAW = {"velocity-tuning": [velocity_figure], "receptive-fields": [receptive_field_figure],
+        "axis": [axis_figure, gradient_axis_figure], "rate": [rate_figure, gradient_rate_figure]}
 
 
 def draw(name: str, summary: dict, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / f for f in FIGURES[name]]
-    DRAW[name](summary, paths[0])
+    for fn, path in zip(DRAW[name], paths, strict=True):
+        fn(summary, path)
     return paths
 
 
@@ -212,6 +279,7 @@ def markdown(summaries: dict, meta: dict) -> str:
         out += _axis_markdown(summaries["axis"])
     if "rate" in summaries:
         out += _rate_markdown(summaries["rate"])
+    out += _comparison_markdown(summaries)
     return "\n".join(out) + "\n"
 
 
@@ -299,7 +367,7 @@ def _verdict(summaries: dict) -> list[str]:
         ratios = [v["median_ratio"] for v in r["scenes"].values() if math.isfinite(v["median_ratio"])]
         e_lo, e_hi = r["error_range_dps"]
         o = r["overall"]
-        out.append(f"| rate estimate error, {e_lo:.0f}–{e_hi:.0f} °/s | not reported | median "
+        out.append(f"| rate estimate error, {e_lo:.0f}–{e_hi:.0f} °/s (the paper's estimator) | not reported | median "
                    f"{100 * o['median_abs_rel_error']:.0f} % (90th percentile {100 * o['p90_abs_rel_error']:.0f} %) "
                    f"| stated | estimate/truth {min(ratios):.2f}–{max(ratios):.2f} across scenes |")
         f2 = r.get("two_cameras", {}).get("fused-shipped")
@@ -311,9 +379,9 @@ def _verdict(summaries: dict) -> list[str]:
                    f"calibration reads a contrast-rich scene high and a dull one low (median estimate/truth "
                    f"{min(ratios):.2f}–{max(ratios):.2f} across the scenes). The paper calls its slope \"a crude "
                    "estimate of the rate\", notes the EMD's quadratic dependence on contrast, and shows the rate "
-                   "only as a bell-shaped response, without an error. Nothing the ARM receives measures the "
-                   "contrast; a contrast-free rate needs either a second, differently tuned detector or the image "
-                   "contrast on the CAN bus.")
+                   "only as a bell-shaped response, without an error. Nothing the ARM receives of the VS "
+                   "profile measures the contrast; the gradient estimator (below) reads the rate from ten image "
+                   "sums in which the contrast cancels.")
         flagged = {sc: v["flagged_fast"] for sc, v in r["scenes"].items() if math.isfinite(v.get("flagged_fast", math.nan))}
         if flagged and min(flagged.values()) < 0.9:
             why.append(f"- **Saturation flag.** At ≥ {r['fast_dps']:.0f} °/s, beyond every scene's optimum, the "
@@ -322,9 +390,221 @@ def _verdict(summaries: dict) -> list[str]:
                        + " of the trials. It judges the profile's shape (|slope| / RMS) against a threshold taken "
                        "from the calibration scenes; where it does not fire, a fast rotation reads as a slow one "
                        "with nothing to warn the user.")
+    rows, misses = _comparison_verdict(summaries)
+    out += rows
+    why += misses
     out.append("")
     if why:
         out += ["Where we miss, and why:", "", *why, ""]
+    return out
+
+
+ESTIMATOR_NAMES = {"paper": "the paper's estimator", "gradient": "the gradient estimator"}
+
+
+def _listing(missed: dict, fmt) -> str:
+    return ", ".join(f"{sc} {fmt(v)}" for sc, v in missed.items())
+
+
+def _comparison_goals(summaries: dict) -> list[tuple[str, dict]]:
+    """The comparison's goals, each with its verdict per (estimator, cameras): (met, measured figure
+    where missed); None where the goal does not apply."""
+    goals = []
+    if "axis" in summaries and "comparison" in summaries["axis"]:
+        c = summaries["axis"]["comparison"]
+        g = c["goal_deg"]
+        by_goal: dict[float, list[str]] = {}
+        for sc in c["scenes"]:
+            by_goal.setdefault(g[sc], []).append(sc)
+        name = " and ".join(f"{'/'.join(scs)} ≤ {goal:.1f}°" for goal, scs in by_goal.items())
+        verdict = {}
+        for est, m in c["met"].items():
+            verdict[(est, 1)] = (m["one_camera"], _listing(m["missed_one_camera"], lambda v: f"{_f(v)}°"))
+            verdict[(est, 2)] = (m["two_cameras"], _listing(m["missed_two_cameras"], lambda v: f"{_f(v)}°"))
+        goals.append((f"axis RMSD over Table 1's sweep, {name} (one camera: float and fixed)", verdict))
+        verdict = {}
+        for est, m in c["met"].items():
+            verdict[(est, 1)] = (m["fixed_float"], _listing(m["missed_fixed_float"], lambda v: f"{_f(v, '{:+.2f}')}°"))
+            verdict[(est, 2)] = None
+        goals.append((f"fixed point within {c['fixed_float_tolerance_deg']:.1f}° of float (axis RMSD, every scene)", verdict))
+    if "rate" in summaries and "comparison" in summaries["rate"]:
+        r = summaries["rate"]
+        lo, hi = r["error_range_dps"]
+        gl = r["goals"]
+        verdict_e, verdict_m = {}, {}
+        for c in r["comparison"].values():
+            key = (c["estimator"], c["cameras"])
+            verdict_e[key] = (c["meets_error"], _listing(c["missed_error"], lambda v: f"{_f(100 * v, '{:.0f}')} %"))
+            verdict_m[key] = (c["meets_monotone"], _listing(
+                c["missed_monotone"], lambda v: f"monotone to {v['monotone_to_dps']:.0f} °/s"
+                + (f", {v['unflagged_beyond']} unflagged beyond" if v["unflagged_beyond"] else "")))
+        goals.append((f"rate: median relative error over {lo:.0f}–{hi:.0f} °/s ≤ {100 * gl['median_abs_rel_error']:.0f} % "
+                      "on every scene", verdict_e))
+        goals.append((f"rate response monotone to ≥ {gl['monotone_to_dps']:.0f} °/s, flagged invalid beyond "
+                      "(every panorama)", verdict_m))
+    return goals
+
+
+def _comparison_verdict(summaries: dict) -> tuple[list[str], list[str]]:
+    """Summary-table rows for the comparison's goals (the gradient estimator, one and two cameras),
+    and, for every goal the gradient estimator misses, the measured figure."""
+    rows, misses = [], []
+    for goal, verdict in _comparison_goals(summaries):
+        cells = []
+        for cameras in (1, 2):
+            v = verdict.get(("gradient", cameras))
+            if v is not None:
+                cells.append(f"{'one camera' if cameras == 1 else 'two cameras'} "
+                             + ("met" if v[0] else f"**missed** ({v[1]})"))
+        paper = verdict.get(("paper", 1))
+        rows.append(f"| {goal}, the gradient estimator | – | {'; '.join(cells)} | the comparison's | "
+                    f"paper's estimator, one camera: {'met' if paper and paper[0] else 'missed' if paper else '–'} |")
+        for cameras in (1, 2):
+            v = verdict.get(("gradient", cameras))
+            if v is not None and not v[0]:
+                misses.append(f"- **Gradient estimator, {'one camera' if cameras == 1 else 'two cameras'}: {goal}.** "
+                              f"Measured: {v[1]}.")
+    return rows, misses
+
+
+def _comparison_markdown(summaries: dict) -> list[str]:
+    """The paper's estimator against the gradient estimator: the goals, Table 1, the rate, the variants."""
+    a, r = summaries.get("axis"), summaries.get("rate")
+    if not ((a and "comparison" in a) or (r and "comparison" in r)):
+        return []
+    out = ["## The paper's estimator and the gradient estimator", "",
+           "Every trial above gives both estimates from the same frames: the paper's (the VS profile's zero-crossing "
+           "and slope, `sensor_core.estimator`) and this project's (ten image-gradient sums on the FPGA, "
+           "`sensor_core.gradient`, and their least-squares rotation on the ARM, `sensor_core.egomotion`; the "
+           "pipeline's default). With two cameras the paper's fused estimate is `fusion.fuse` of the cameras' "
+           "estimates and the gradient's is one least-squares fit of both cameras' low-passed sums in the body frame "
+           "(`egomotion.fuse_sums`). The paper's columns are the tables above.", "",
+           "| goal | paper's estimator, one camera | paper's, two cameras | gradient estimator, one camera | gradient, two cameras |",
+           "|---|---|---|---|---|"]
+    for goal, verdict in _comparison_goals(summaries):
+        cells = []
+        for key in (("paper", 1), ("paper", 2), ("gradient", 1), ("gradient", 2)):
+            v = verdict.get(key)
+            cells.append("–" if v is None else "met" if v[0] else f"**missed**: {v[1]}")
+        out.append(f"| {goal} | " + " | ".join(cells) + " |")
+    out.append("")
+    if a and "comparison" in a:
+        c = a["comparison"]
+        out += ["### Axis (Table 1's sweep)", "",
+                "RMSD over Table 1's trials, both estimators from the same trials; two cameras: fused (float). "
+                "Bold: within the comparison's goal.", "",
+                "| scene | goal | paper, float | paper, fixed | paper, two cameras | gradient, float | gradient, fixed | "
+                "gradient, two cameras | gradient: camera 1 alone | gradient: mean error, worst trial (float) | "
+                "\\|fixed − float\\|, paper / gradient |",
+                "|---|---|---|---|---|---|---|---|---|---|---|"]
+        rows = {row["scene"]: row for row in a["table"]}
+
+        def cell(v, ok):
+            return f"**{_f(v)}°**" if ok else f"{_f(v)}°"
+        for sc, v in c["scenes"].items():
+            p, q, goal = v["paper"], v["gradient"], v["goal_deg"]
+            g = rows[sc]["gradient"]
+            w = g["float"]["worst"]
+            out.append(f"| {sc} | ≤ {goal:.1f}° | {cell(p['float_deg'], p['float_deg'] <= goal)} | "
+                       f"{cell(p['fixed_deg'], p['fixed_deg'] <= goal)} | "
+                       f"{cell(p['two_cameras_deg'], p['meets_goal_two_cameras'])} | "
+                       f"{cell(q['float_deg'], q['float_deg'] <= goal)} | {cell(q['fixed_deg'], q['fixed_deg'] <= goal)} | "
+                       f"{cell(q['two_cameras_deg'], q['meets_goal_two_cameras'])} | "
+                       f"{_f(g['two_cameras']['camera1']['rmsd_deg'])}° | {_f(g['float']['mean_error_deg'], '{:+.2f}')}°, "
+                       f"{w['axis']:+.0f}° at {w['rate']:.0f} °/s: {_f(w['abs_error_deg'], '{:.1f}°')} | "
+                       f"{_f(abs(p['fixed_minus_float_deg']))}° / {_f(abs(q['fixed_minus_float_deg']))}° |")
+        missing = {sc: v["gradient"]["missing"] for sc, v in c["scenes"].items() if any(v["gradient"]["missing"].values())}
+        if missing:
+            out += ["", "Trials without any valid gradient axis in their window: " + "; ".join(
+                f"{sc}: " + ", ".join(f"{k} {n}" for k, n in m.items() if n) for sc, m in missing.items()) + "."]
+        out += ["", "![Fig. 9, the gradient estimator](fig9_axis_vs_rate_gradient.png)", ""]
+        out += _gradient_variants_markdown(a)
+    if r and "comparison" in r:
+        out += _rate_comparison_markdown(r)
+    return out
+
+
+def _gradient_variants_markdown(a: dict) -> list[str]:
+    """The gradient estimator on the variants of the axis experiment (its coupling rows do not apply)."""
+    s = a["sweep"]
+    scenes = s["scenes"]
+    names = {"noise-1": "camera noise ×1 (paper's 2.2 %)", "noise-0": "no camera noise", "noise-4": "camera noise ×4",
+             "negative-rates": "negative rates (−30..−100 °/s)"}
+    out = ["The gradient estimator on the variants (the coarser grid of the effects above; RMSD, paper's estimator in "
+           "brackets; the coupling does not enter the gradient sums):", "",
+           "| variant | " + " | ".join(scenes) + " |", "|---|" + "---|" * len(scenes)]
+    for key, per in a.get("gradient_effects", {}).items():
+        paper = a["effects"].get(key, {})
+        out.append(f"| {names.get(key, key)} | " + " | ".join(
+            f"{_f(per[sc]['rmsd_deg'])}° ({_f(paper.get(sc, {}).get('rmsd_deg'))}°)" for sc in scenes) + " |")
+    rows = {row["scene"]: row for row in a["table"]}
+    for seed in s["other_seeds"]:
+        out.append(f"| panorama seed {seed} (Table 1's grid; two cameras: the coarser grid) | " + " | ".join(
+            f"{_f(rows[sc]['gradient']['other_seeds'][str(seed)]['rmsd_deg'])}°, two cameras "
+            f"{_f(rows[sc]['gradient']['other_seeds'][str(seed)]['two_cameras']['fused']['rmsd_deg'])}° "
+            f"({_f(rows[sc]['other_seeds'][str(seed)])}°)" for sc in scenes) + " |")
+    if a.get("controls"):
+        out += ["", "| control | gradient | paper's | the scene itself, gradient / paper's |", "|---|---|---|---|"]
+        base = a.get("gradient_effects", {}).get("noise-1", {})
+        for name, v in a["controls"].items():
+            b, pb = base.get(v["base"]), a["effects"]["coupling-shipped"].get(v["base"])
+            out.append(f"| {name} | {_f(v['gradient']['rmsd_deg'])}° | {_f(v['rmsd_deg'])}° | "
+                       + (f"{_f(b['rmsd_deg'])}° / {_f(pb['rmsd_deg'])}°" if b and pb else "–") + " |")
+    if any("gradient" in v for v in a["illumination"].values()):
+        out += ["", "Illumination changes (as above), the gradient estimator: axis shift against constant light "
+                "(median / largest) and valid share (constant light in brackets).", "",
+                "| change | 0.5 s before | 0.25 s after | 2.5–3 s after |", "|---|---|---|---|"]
+        for ch, v in a["illumination"].items():
+            g = v.get("gradient")
+            if g is not None:
+                out.append(_illumination_row(ch, g))
+    out.append("")
+    return out
+
+
+def _rate_comparison_markdown(r: dict) -> list[str]:
+    lo, hi = r["error_range_dps"]
+    s = r["sweep"]
+    out = ["### Rate (Fig. 10's rolls)", "",
+           f"Roll at {len(s['rates'])} rates from {s['rates'][0]:.0f} to {s['rates'][-1]:.0f} °/s, "
+           f"{len(s['seeds'])} panoramas per scene. Per scene and estimate: the median estimate / truth and the median "
+           f"absolute relative error over {lo:.0f}–{hi:.0f} °/s, the share of those trials with a valid rate, the share "
+           f"of trials at ≥ {r['fast_dps']:.0f} °/s whose rate is withheld; *monotone to*: the rate up to which the "
+           "reported rate rises with the truth, each reading above every reading at a lower rate (the worst panorama; a "
+           "withheld reading does not break it); *unflagged beyond*: readings past that point that are not withheld "
+           "(a slower rotation could give them); *withheld from*: the rate from which on every panorama's rate is "
+           "withheld.", "",
+           "| scene | estimate | estimate / truth | median abs. error | rate valid | withheld at ≥ "
+           f"{r['fast_dps']:.0f} °/s | monotone to | unflagged beyond | withheld from |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    labels = {"paper-1": "paper's, one camera", "paper-2": "paper's, two cameras", "gradient-1": "gradient, one camera",
+              "gradient-2": "gradient, two cameras"}
+    comp = r["comparison"]
+    for sc in r["scenes"]:
+        for key, c in comp.items():
+            v = c["scenes"][sc]
+            err = f"{_f(100 * v['median_abs_rel_error'], '{:.0f}')} %"
+            mono = f"{v['monotone_to_dps']:.0f} °/s"
+            out.append(f"| {sc} | {labels.get(key, key)} | {_f(v['median_ratio'])} | "
+                       f"{err if v['meets_error'] else err + ' (missed)'} | {_f(100 * v['rate_valid'], '{:.0f}')} % | "
+                       f"{_f(100 * v['flagged_fast'], '{:.0f}')} % | {mono if v['meets_monotone'] else mono + ' (missed)'} | "
+                       f"{v['unflagged_beyond']} | {_f(v['flagged_from_dps'], '{:.0f} °/s')} |")
+    og = r.get("gradient_overall")
+    if og:
+        o = r["overall"]
+        out += ["", f"Over all scenes and {lo:.0f}–{hi:.0f} °/s, one camera: the gradient estimator's median absolute "
+                f"error {_f(100 * og['median_abs_rel_error'], '{:.0f}')} % (90th percentile "
+                f"{_f(100 * og['p90_abs_rel_error'], '{:.0f}')} %, {og['estimates']} estimates), the paper's "
+                f"{_f(100 * o['median_abs_rel_error'], '{:.0f}')} % ({_f(100 * o['p90_abs_rel_error'], '{:.0f}')} %)."]
+        two = r.get("two_cameras_gradient", {}).get("fused")
+        if two:
+            out[-1] += (f" Two cameras, fused: {_f(100 * two['median_abs_rel_error'], '{:.0f}')} % "
+                        f"({_f(100 * two['p90_abs_rel_error'], '{:.0f}')} %).")
+    yaw = [v["gradient"]["abs_yaw_max_dps"] for v in r["scenes"].values()]
+    if yaw:
+        out += ["", f"The gradient fit also estimates the yaw (about the optical axis), which a roll leaves at 0: at most "
+                f"{_f(max(yaw), '{:.1f}')} °/s in any trial's window median over {lo:.0f}–{hi:.0f} °/s."]
+    out += ["", "![Fig. 10, the gradient estimator](fig10_rate_response_gradient.png)", ""]
     return out
 
 
@@ -386,12 +666,17 @@ def _axis_markdown(a: dict) -> list[str]:
             "in brackets).", "",
             "| change | 0.5 s before | 0.25 s after | 2.5–3 s after |", "|---|---|---|---|"]
     for ch, v in a["illumination"].items():
-        out.append(f"| {ch} | " + " | ".join(
-            f"{_f(v[w]['median_shift_deg'], '{:.1f}°')} / {_f(v[w]['max_shift_deg'], '{:.1f}°')}, "
-            f"{100 * v[w]['valid_fraction']:.0f} % valid ({100 * v[w]['constant_valid_fraction']:.0f} %)"
-            for w in ("before", "transient", "after")) + " |")
+        out.append(_illumination_row(ch, v))
     out.append("")
     return out
+
+
+def _illumination_row(change: str, windows: dict) -> str:
+    """One illumination change's row: per window the axis shift (median / largest) and the valid share."""
+    return f"| {change} | " + " | ".join(
+        f"{_f(windows[w]['median_shift_deg'], '{:.1f}°')} / {_f(windows[w]['max_shift_deg'], '{:.1f}°')}, "
+        f"{100 * windows[w]['valid_fraction']:.0f} % valid ({100 * windows[w]['constant_valid_fraction']:.0f} %)"
+        for w in ("before", "transient", "after")) + " |"
 
 
 RULE_NAMES = {"shipped": "fused, shipped (`fusion.fuse`)", "slope": "weights \\|slope\\|",
