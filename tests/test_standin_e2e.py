@@ -18,8 +18,11 @@ import cantools
 import numpy as np
 import pytest
 
-from sensor_core.geometry import CELL_NAMES, N_VS
-from sensor_core.simulator import ConstantRotation
+from sensor_core import PipelineConfig
+from sensor_core.egomotion import GradientEstimator, fuse_sums
+from sensor_core.geometry import CAMERA_MOUNTS, CELL_NAMES, N_VS
+from sensor_core.gradient import N_SUMS, SUM_NAMES
+from sensor_core.simulator import ConstantRotation, SimulatedRig
 from support import DEADLINE_S, wait_until
 from transports import icd
 from transports.codecs import (Cells, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Frame, StatusRecord,
@@ -119,6 +122,28 @@ def test_every_record_and_frame_arrives_and_matches():
     both = [(r.axis_deg, f.cells.axis_deg) for r, f in matched if math.isfinite(r.axis_deg) and math.isfinite(f.cells.axis_deg)]
     assert len(both) > 0.8 * len(matched)
     assert max(abs(a - b) for a, b in both) < 0.5                   # the ARM's estimate = the pipeline's
+    _check_against_the_pipeline(cells, camera=0)
+
+
+def _check_against_the_pipeline(cells, camera: int, cameras: int = 1) -> None:
+    """Every record against the pipeline of the same camera run here, frame by frame: its extra
+    values are the FPGA's gradient sums to within their block-floating-point step (the largest sum
+    / 32767.5, docs/icd.md section 7.3), and the ARM's estimate from them is the pipeline's."""
+    records = [c for c in cells if c.camera == camera]
+    rig = SimulatedRig("B", ConstantRotation(30.0, 60.0), cameras=cameras)
+    results = [rig.step()[0][camera] for _ in range(len(records))]
+    axis_diff, rate_diff, flags_differ = [], [], 0
+    for record, result in zip(records, results):
+        assert len(record.extra) == N_SUMS
+        step = np.abs(result.sums).max() / 32767.5
+        assert np.all(np.abs(np.array(record.extra) - result.sums) <= step + 1e-12), record.seq
+        flags_differ += record.flags != result.flags
+        if record.axis_valid and math.isfinite(result.axis_deg):
+            axis_diff.append(abs(record.axis_deg - result.axis_deg))
+        if record.rate_valid and math.isfinite(result.rate_dps):
+            rate_diff.append(abs(record.rate_dps - result.rate_dps))
+    # measured: 0.009 deg and 0.05 deg/s at most, mostly the wire's own 0.01 deg / 0.1 deg/s steps
+    assert flags_differ == 0 and max(axis_diff) < 0.05 and max(rate_diff) < 0.2
 
 
 def test_two_cameras_in_lock_step_each_record_and_the_fused_estimate_arrive():
@@ -141,6 +166,24 @@ def test_two_cameras_in_lock_step_each_record_and_the_fused_estimate_arrive():
     rates = [np.nanmedian([c.rate_dps for c in records[-300:]]) for records in per_camera]
     assert rates[0] > 0 > rates[1]
     assert np.nanmedian([e.rate_dps for e in late]) > 0
+    # the ESTIMATE is the two cameras' gradient sums fused in the body frame: recomputed here from the
+    # extra values of the CELLS records (what the ARM received over CAN, docs/icd.md section 7.9)
+    config = PipelineConfig()
+    stages = [GradientEstimator(config.calibration.gradient, config.fps, config.tau_sums) for _ in (0, 1)]
+    by_frame = {(c.camera, c.seq): c for c in got.cells}
+    for e in got.estimates:
+        smoothed = []
+        for camera, stage in enumerate(stages):
+            stage.update(by_frame[(camera, e.seq)].extra)
+            smoothed.append(None if stage.smoothed is None else stage.smoothed.copy())
+        limits = [bool(by_frame[(camera, e.seq)].flags & icd.FLAG_GAIN_AT_LIMIT) for camera in (0, 1)]
+        fused, cameras = fuse_sums(smoothed, CAMERA_MOUNTS, config.calibration.gradient, config.fps,
+                                   max(stage.noise_scale for stage in stages), limits)
+        assert (e.flags, e.cameras) == (fused.flags, cameras), e
+        assert (e.axis_deg == pytest.approx(fused.axis_deg, abs=0.006)) if e.axis_valid else math.isnan(fused.axis_deg)
+        assert (e.rate_dps == pytest.approx(fused.rate_dps, abs=0.06)) if e.rate_valid else math.isnan(fused.rate_dps)
+    for camera in (0, 1):
+        _check_against_the_pipeline(got.cells, camera, cameras=2)
     # both cameras' frames come over UDP, each with its camera in META and the seq of its serial record
     cameras = {f.meta.camera for f in got.frames}
     assert cameras == {0, 1} and len(got.frames) == standin.daemon.frames_sent
@@ -155,6 +198,7 @@ def test_two_cameras_in_lock_step_each_record_and_the_fused_estimate_arrive():
 def test_a_first_release_receiver_still_reads_the_serial_icd_version_1():
     got = run_standin(350, serial_version=1)
     assert len(got.cells) == got.standin.arm.records >= 350 and not got.estimates
+    assert all(c.extra == () for c in got.cells)                   # v1 has no room for the sums
     d = np.array([c.dendrites for c in got.cells])
     assert np.all(d * 128 == np.round(d * 128))                    # v1 carries the CAN values exactly
     _check_network(got.cells)
@@ -251,20 +295,27 @@ def test_can_traffic_of_the_standin_decodes_with_the_dbc_and_the_can_link():
         frames.append(msg)
     sniffer.shutdown()
     reader.stop()
-    # every frame the FPGA stage sent is on the bus: 7 per camera frame, identifiers 0x100..0x106
-    assert len(frames) == sent == icd.CAN_FRAMES_PER_CAMERA_FRAME * len(cells)
-    assert [m.arbitration_id for m in frames] == [icd.CAN_BASE_ID + k for k in range(7)] * len(cells)
+    # every frame the FPGA stage sent is on the bus: 10 per camera frame, the sums (0x107..0x109)
+    # before the cells (0x100..0x106)
+    n = icd.CAN_FRAMES_PER_CAMERA_FRAME_V2
+    assert len(frames) == sent == n * len(cells)
+    assert [m.arbitration_id for m in frames[:n]] == [0x107, 0x108, 0x109] + [icd.CAN_BASE_ID + k for k in range(7)]
+    assert [m.arbitration_id for m in frames] == [m.arbitration_id for m in frames[:n]] * len(cells)
     by_seq = {c.seq: c for c in cells}
-    for start in (0, 7 * (len(cells) // 2), len(frames) - 7):     # first, middle and last cell set
+    for start in (0, n * (len(cells) // 2), len(frames) - n):     # first, middle and last cell set
         decoded = {}
-        for m in frames[start:start + 7]:
+        for m in frames[start:start + n]:
             decoded.update(db.decode_message(m.arbitration_id, m.data))
         c = by_seq[decoded.pop("SEQ")]
+        assert decoded.pop("SUMS_SEQ8") == c.seq & 0xFF
+        exp = decoded.pop("SUMS_EXP")
+        assert [decoded.pop(name.upper()) * 2.0**exp for name in SUM_NAMES] == list(c.sums)
         assert sorted(decoded) == sorted(CELL_NAMES)
         for cell, name in enumerate(CELL_NAMES):
             assert decoded[name] == pytest.approx(c.dendrites[cell], abs=1 / 256)
     snap = reader.stats.snapshot()
     assert snap.messages == len(cells) and snap.counters.get("malformed", 0) == 0
+    assert all(c.sums is not None for c in cells) and reader.decoder.sums_lost == 0
 
 
 def test_stream_settings_are_obeyed_and_acknowledged():

@@ -19,6 +19,7 @@ from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from sensor_core.config import FPS
 from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
 from support import wait_until
+from transports import icd
 from transports.codecs import CanCellFrame, CellsRecord
 from transports.links import CanReader, SerialReader
 from transports.links.slcan_stream import parse_slcan_line, slcan_line
@@ -33,7 +34,7 @@ from transports.standin.process import StandInProcess, options_from_json, option
 def test_options_cross_to_the_child_as_json(motion):
     options = StandInOptions(scene="D", seed=3, motion=motion, udp_targets=[("127.0.0.1", 5005)], control_port=0,
                              stream=StreamSettings(30.0, "jpeg", 70, 2), faults=Faults(1.0, 0.5, 0.25, 0.1, 7),
-                             arithmetic="fixed", can_tap="pty")
+                             arithmetic="fixed", can_tap="pty", estimator="paper")
     assert options_from_json(options_to_json(options)) == options
 
 
@@ -84,8 +85,9 @@ def test_the_simulated_sensor_runs_in_its_own_process_at_full_rate():
     received_hz = (steady.size - 1) / (steady[-1] - steady[0])
     assert 0.9 < received_hz / produced < 1.1, f"{received_hz:.0f} records/s received, {produced:.0f} produced"
     can_snap = hub.links["can"].stats.snapshot()                     # the CAN bus through the tap
-    assert sent["can_tap_frames"] == sent["can_frames_sent"] == 7 * sent["cells_records"]
+    assert sent["can_tap_frames"] == sent["can_frames_sent"] == icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 * sent["cells_records"]
     assert can_snap.messages == sent["cells_records"] and can_snap.counters.get("malformed", 0) == 0
+    assert hub.newest(can_cells_topic(0)).sums is not None and can_snap.counters.get("sums_lost", 0) == 0
     assert hub.count(SIM_TRUTH) == sent["frames"]                    # the simulator's truth, every frame
     assert hub.links["udp"].stats.snapshot().messages > 10
 
@@ -104,7 +106,7 @@ def test_two_simulated_cameras_reach_the_station_over_pty_udp_and_the_can_tap():
     assert hub.count(SERIAL_ESTIMATE) == sent["estimates"] == len(cells[1])
     # the CAN tap carries both cameras' buses: their cell sets reach the station's CAN link
     assert hub.count(can_cells_topic(0)) == hub.count(can_cells_topic(1)) == len(cells[0])
-    assert sent["can_tap_frames"] == sent["can_frames_sent"] == 7 * sent["cells_records"]
+    assert sent["can_tap_frames"] == sent["can_frames_sent"] == icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 * sent["cells_records"]
     for camera in (0, 1):                                            # both cameras' frames over UDP
         assert hub.count(camera_topic(camera, "image")) > 10
         assert hub.newest(camera_topic(camera, "image")).meta.camera == camera

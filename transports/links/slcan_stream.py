@@ -3,8 +3,9 @@ tap on a pty (transports.standin.can_tap), and the text format both use (slcan_l
 parse_slcan_line).
 
 python-can's own ``slcan`` interface talks to adapters (it sends open/close and bitrate commands)
-and reads one byte per call: at the stand-in's 2,450 frames/s that alone took 27 % of a core of
-the ground station's process. This bus reads whatever is waiting, splits it on the ``\\r`` line
+and reads one byte per call: at the stand-in's 2,450 frames/s of the time (one camera, before ICD
+v2's sums frames; now 3,500 frames/s per camera) that alone took 27 % of a core of the ground
+station's process. This bus reads whatever is waiting, splits it on the ``\\r`` line
 ends and parses whole lines; it sends nothing. For a real adapter use ``slcan:PORT``; for a tap,
 ``slcan-stream:PORT`` (any pyserial URL).
 

@@ -45,6 +45,7 @@ class CameraFrame:
     frame_index: int
     dendrites: tuple
     axon: tuple
+    sums: tuple                       # the gradient sums the FPGA sends (gradient.SUM_NAMES): ICD v2 CAN k = 7..9
     axis_deg: float
     rate_dps: float
     flags: int
@@ -59,7 +60,7 @@ def camera_frame(result, image, images: bool, flow_stride: int) -> CameraFrame:
     """A CameraFrame of a pipeline StepResult and the exposed image."""
     flow = np.ascontiguousarray(result.flow[:, ::flow_stride, ::flow_stride]) if images else None
     return CameraFrame(result.frame_index, tuple(result.dendrites.tolist()), tuple(result.axon.tolist()),
-                       result.axis_deg, result.rate_dps, result.flags, result.gain, result.mean_pixel,
+                       tuple(result.sums.tolist()), result.axis_deg, result.rate_dps, result.flags, result.gain, result.mean_pixel,
                        image if images else None, flow, flow_stride)
 
 

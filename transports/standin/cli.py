@@ -7,6 +7,7 @@ import signal
 import sys
 import time
 
+from sensor_core.config import ESTIMATORS
 from sensor_core.scenes import SCENE_NAMES
 from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
 
@@ -45,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--serial-icd", type=int, choices=(1, 2), default=2,
                     help="ICD version of the serial records: 2 (default), or 1 for a receiver of the first release")
     ap.add_argument("--arithmetic", choices=("float", "fixed"), default="float")
+    ap.add_argument("--estimator", choices=ESTIMATORS, default="gradient",
+                    help="the ARM's estimate in CELLS and ESTIMATE: gradient (this project's, from the gradient "
+                    "sums; default) or paper (the VS profile's zero-crossing)")
     ap.add_argument("--udp-loss", type=float, default=0.0, help="drop this %% of datagrams")
     ap.add_argument("--udp-corrupt", type=float, default=0.0, help="flip a bit in this %% of datagrams")
     ap.add_argument("--udp-reorder", type=float, default=0.0, help="swap this %% of datagrams with the next")
@@ -81,7 +85,8 @@ def options_from_args(args, ap) -> StandInOptions:
                           control_port=args.control_port,
                           stream=StreamSettings(args.stream_fps, args.image, icd.DEFAULT_JPEG_QUALITY, args.flow_stride),
                           can_interface=can_if, can_channel=can_ch, can_tap=args.can_tap, faults=faults,
-                          arithmetic=args.arithmetic, cameras=args.cameras, serial_version=args.serial_icd)
+                          arithmetic=args.arithmetic, cameras=args.cameras, serial_version=args.serial_icd,
+                          estimator=args.estimator)
 
 
 def main(argv=None) -> int:

@@ -55,6 +55,7 @@ class StandInOptions:
     realtime: bool = True
     cameras: int = 1                            # 2: camera 1 looks backward (docs/conventions.md section 9)
     serial_version: int = 2                     # ICD version of the ARM's serial records
+    estimator: str = "gradient"                 # the ARM's estimate in CELLS and ESTIMATE: sensor_core.config.ESTIMATORS
 
 
 @dataclass
@@ -164,7 +165,7 @@ class StandIn:
         self.options = o = options
         if o.cameras not in (1, 2):
             raise ValueError(f"the sensor has 1 or 2 cameras, got {o.cameras!r}")
-        self.config = PipelineConfig(arithmetic=o.arithmetic, estimator="paper")   # until the ICD carries the gradient sums
+        self.config = PipelineConfig(arithmetic=o.arithmetic, estimator=o.estimator)
         self.motion = motion = o.motion or ConstantRotation(20.0, 60.0)
         self.fps = self.config.fps
         self.frame_index = 0
@@ -341,8 +342,9 @@ class StandIn:
             self.on_truth(seq, truth.axis_deg, truth.rate_dps)
         t_us = int(round(truth.t_s * 1e6))
         for camera, frame in enumerate(frames):
+            # the FPGA's frames of this camera frame: its gradient sums (k = 7..9), then its cells (k = 0..6)
             messages = [can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
-                        for arbitration_id, data in CanCellFrame(camera, seq, frame.dendrites).encode()]
+                        for arbitration_id, data in CanCellFrame(camera, seq, frame.dendrites, frame.sums).encode()]
             bus = self.fpga_buses[camera if len(self.fpga_buses) > 1 else 0]
             for message in messages:
                 bus.send(message)
