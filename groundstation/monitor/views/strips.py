@@ -55,8 +55,8 @@ class StripCharts(pg.GraphicsLayoutWidget):
             p.setDownsampling(auto=True, mode="peak")
             p.addItem(pg.InfiniteLine(pos=0.0, angle=0, pen=pg.mkPen((110, 110, 110), width=1)))
         for p in (self.axis_plot, self.rate_plot):
-            p.addLegend(offset=(5, 2), labelTextSize="8pt", colCount=3, verSpacing=-6, horSpacing=12,
-                        brush=pg.mkBrush(0, 0, 0, 170))         # readable over the curves it covers
+            # no fill: a dark box over the oldest seconds hid the curves under it
+            p.addLegend(offset=(5, 2), labelTextSize="8pt", colCount=3, verSpacing=-6, horSpacing=12)
 
         truth_pen = pg.mkPen(self.TRUTH_COLOUR, width=1, style=QtCore.Qt.PenStyle.DashLine)
 
