@@ -2,7 +2,9 @@
 """The monitor under load, as an operator runs it: the stand-in in its own process (as the real
 sensor is) streams 350 Hz CELLS over a pty and 30 full frames/s over loopback UDP; the monitor
 (offscreen) ingests both and redraws from its 60 Hz timer. Prints redraws/s, receive-to-paint
-latency, GUI-thread CPU and dropped display frames, from the monitor's own --stats.
+latency, GUI-thread CPU and dropped display frames, from the monitor's own --stats, and which
+estimator the records carry (the station recomputes the other one beside it, on the serial link's
+thread).
 
 With --simulate the monitor runs as `make run` starts it (`groundstation --simulate`: the built-in
 simulated sensor, 30 UDP frames/s, plus its CAN tap) instead of talking to a stand-in started here.
@@ -52,6 +54,12 @@ def report(stats: dict) -> None:
     print(f"  latency receive -> paint: median {stats['latency_ms']['median']:.1f} ms, p95 {stats['latency_ms']['p95']:.1f} ms "
           f"(goal median <= 30); UDP frames median {stats['latency_ms']['frame_median']:.1f} ms")
     print(f"  GUI thread CPU: {100 * stats['gui_thread_cpu_fraction']:.0f} % of one core (goal <= 50 %)")
+    estimators = stats.get("estimators") or {}
+    if estimators.get("sent"):
+        other = "paper" if estimators["sent"] == "gradient" else "gradient"
+        print(f"  estimators: the records carry the {estimators['sent']} estimate (gradient sums in them: "
+              f"{'yes' if estimators['sums'] else 'no'}), the station recomputed the {other} one beside it "
+              f"({estimators['station_errors']} records it could not)")
     rows = stats.get("camera_rows") or {}
     if rows:
         shown = stats.get("frames_shown_per_camera", [])

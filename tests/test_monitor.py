@@ -74,6 +74,8 @@ def test_window_fills_from_the_simulated_sensor_within_3_s(monitor, qtbot):
     sent = window.dial.text.split(" ")[0]
     other = "gradient" if sent == "paper" else "paper"
     assert window.strips.estimate_name == f"{sent} (sensor)" and window.dial.other_text.startswith(f"{other} (recomputed)")
+    # the stand-in's ARM sends the gradient estimate and the ten sums (ICD v2), all recomputed here
+    assert window.stats()["estimators"] == {"sent": "gradient", "sums": True, "station_errors": 0}
 
 
 def _wrap180(deg: float) -> float:

@@ -510,7 +510,14 @@ class MonitorWindow(QtWidgets.QMainWindow):
                                "frame_median": percentile(self.frame_latencies_ms, 50)},
                 "frames_shown": self.frames_shown, "dropped_display_frames": self.hub.dropped(),
                 "cameras": self.n_cameras, "frames_shown_per_camera": self.frames_shown_per_camera[:self.n_cameras],
-                "camera_rows": cameras, "elapsed_s": elapsed}
+                "camera_rows": cameras, "elapsed_s": elapsed, "estimators": self._estimators()}
+
+    def _estimators(self) -> dict:
+        """Which estimator the sensor's records carry, whether they had the gradient sums, and how many
+        records the station could not recompute (for --stats)."""
+        station = self.hub.newest(topics.STATION_CELLS, key=0)
+        return {"sent": station.primary if station is not None else None,
+                "sums": bool(station.sums) if station is not None else None, "station_errors": self.hub.arm.errors}
 
 
 def estimate_names(station: topics.StationEstimates, prefix: str = "") -> tuple[str, str]:
