@@ -107,13 +107,14 @@ class AxisDial(QtWidgets.QWidget):
         self.repaints_requested += 1
         self.update()
 
-    # geometry depends only on the size: computed once per resize
+    # geometry (and the static picture) depends only on the size: made once per resize
     def _layout(self) -> None:
         w, h = self.width(), self.height()
-        two_lines = self.other is not None
-        if self._geometry_size == (w, h, two_lines):
+        key = (w, h, self.other is not None, self.devicePixelRatioF())
+        if self._geometry_size == key:
             return
-        self._geometry_size = (w, h, two_lines)
+        self._geometry_size = key
+        two_lines = key[2]
         fm = QtGui.QFontMetricsF(self._font)
         line_h = fm.height() * 1.15
         other_h = QtGui.QFontMetricsF(self._other_font).height() * 1.15 if two_lines else 0.0
@@ -135,18 +136,18 @@ class AxisDial(QtWidgets.QWidget):
                 self._tick_labels.append((QtCore.QPointF(cx + lr * s, cy - lr * c), f"{deg:+d}" if deg else "0"))
         self._text_rect = QtCore.QRectF(0.0, cy + 2.0, w, line_h)
         self._other_rect = QtCore.QRectF(0.0, cy + 2.0 + line_h, w, max(other_h, 1.0))
+        self._static = self._paint_static(w, h)
 
-    def _needle_end(self, deg: float, length: float) -> QtCore.QPointF:
-        a = math.radians(max(-90.0, min(90.0, deg)))
-        return QtCore.QPointF(self._cx + length * math.sin(a), self._cy - length * math.cos(a))
-
-    def paintEvent(self, event) -> None:
-        self._layout()
-        p = QtGui.QPainter(self)
+    def _paint_static(self, w: int, h: int) -> QtGui.QPixmap:
+        """What does not change with the estimate (the ground, the arc, the ticks and their labels),
+        painted once per size: a repaint copies it and draws the needles and the text."""
+        ratio = self.devicePixelRatioF()
+        pixmap = QtGui.QPixmap(max(1, round(w * ratio)), max(1, round(h * ratio)))
+        pixmap.setDevicePixelRatio(ratio)
+        pixmap.fill(self.BACKGROUND)
+        p = QtGui.QPainter(pixmap)
         try:
             p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing, True)
-            p.fillRect(self.rect(), self.BACKGROUND)
-            centre = QtCore.QPointF(self._cx, self._cy)
             p.setPen(self._dial_pen)
             p.drawArc(self._arc_rect, 0, 180 * 16)
             p.drawLine(QtCore.QLineF(self._cx - self._r, self._cy, self._cx + self._r, self._cy))
@@ -157,6 +158,21 @@ class AxisDial(QtWidgets.QWidget):
             for pt, label in self._tick_labels:
                 tw = fm.horizontalAdvance(label)
                 p.drawText(QtCore.QPointF(pt.x() - tw / 2.0, pt.y() + fm.ascent() / 2.0 - 1.0), label)
+        finally:
+            p.end()
+        return pixmap
+
+    def _needle_end(self, deg: float, length: float) -> QtCore.QPointF:
+        a = math.radians(max(-90.0, min(90.0, deg)))
+        return QtCore.QPointF(self._cx + length * math.sin(a), self._cy - length * math.cos(a))
+
+    def paintEvent(self, event) -> None:
+        self._layout()
+        p = QtGui.QPainter(self)
+        try:
+            p.drawPixmap(0, 0, self._static)
+            p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing, True)
+            centre = QtCore.QPointF(self._cx, self._cy)
             if self.truth_axis_deg is not None and math.isfinite(self.truth_axis_deg):
                 p.setPen(self._truth_pen)
                 p.drawLine(centre, self._needle_end(self.truth_axis_deg, self._r))

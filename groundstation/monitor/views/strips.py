@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6 import QtCore
+from PySide6 import QtCore, QtWidgets
 
 from .common import QT_SHOW, fixed_plot, full_viewport_updates
 
@@ -75,10 +75,19 @@ class StripCharts(pg.GraphicsLayoutWidget):
         self.axis_curve = curve(self.axis_plot, pg.mkPen(self.AXIS_COLOUR, width=1), "estimate", True)
         self.rate_curve = curve(self.rate_plot, pg.mkPen(self.RATE_COLOUR, width=1), "estimate", True)
         other_pen = pg.mkPen(self.OTHER_COLOUR, width=1)
-        self.other_axis_curve = curve(self.axis_plot, other_pen, "other", True)
-        self.other_rate_curve = curve(self.rate_plot, other_pen, "other", True)
-        for c in (self.other_axis_curve, self.other_rate_curve):
+
+        def bare_curve(plot, name):
+            # the other estimate: a PlotCurveItem without PlotDataItem's display pipeline (clipping
+            # and downsampling find nothing to do on 10 s of 350 Hz in a ~600 px plot; they cost
+            # about a third of a curve's update)
+            c = pg.PlotCurveItem(pen=other_pen, connect="finite", skipFiniteCheck=False, name=name)
+            c.setSegmentedLineMode("on")
             c.setZValue(-1)                           # under the sensor's estimate
+            plot.addItem(c)
+            return c
+
+        self.other_axis_curve = bare_curve(self.axis_plot, "other")
+        self.other_rate_curve = bare_curve(self.rate_plot, "other")
         self._buf = np.empty((3, 0))                  # t, axis, rate (float64, contiguous)
         self._tbuf = np.empty((3, 0))                 # truth t, axis, rate
         self._obuf = np.empty((3, 0))                 # the other estimate's t, axis, rate
@@ -135,6 +144,16 @@ class StripCharts(pg.GraphicsLayoutWidget):
                 plot.legend.addItem(curve, self._other_name)
             else:
                 plot.legend.removeItem(curve)
+        self._cache_legends()
+
+    def _cache_legends(self) -> None:
+        """Legend entries painted once into a cache, not on every redraw (a label's text document
+        cost more to paint than a curve of 3500 points); a rename repaints them."""
+        cache = QtWidgets.QGraphicsItem.CacheMode.DeviceCoordinateCache
+        for plot in (self.axis_plot, self.rate_plot):
+            for sample, label in plot.legend.items:
+                sample.setCacheMode(cache)
+                label.item.setCacheMode(cache)
 
     @property
     def rate_range(self) -> float:
@@ -186,8 +205,9 @@ class StripCharts(pg.GraphicsLayoutWidget):
         if other is not None:
             self._obuf, m = self._fill(self._obuf, *other)
             ob = self._obuf
-            self.other_axis_curve.setData(ob[0, :m], ob[1, :m])
-            self.other_rate_curve.setData(ob[0, :m], ob[2, :m])
+            t, a, r = _peaks(ob[:, :m], int(self.rate_plot.getViewBox().width()))
+            self.other_axis_curve.setData(t, a)
+            self.other_rate_curve.setData(t, r)
             if not self._other_shown:
                 self._other_shown = True
                 self._other_in_legend(True)
@@ -212,3 +232,24 @@ class StripCharts(pg.GraphicsLayoutWidget):
             self.truth_rate_curve.setData(empty, empty)
             self._truth_shown = False
             self.truth_points = 0
+
+
+def _peaks(rows: np.ndarray, columns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, axis, rate) with at most two points per pixel column: each column's lowest and highest
+    value (a column with a NaN is a gap), the picture of all points for a fraction of the segments
+    to draw (10 s of 350 Hz noisy values in a 600 px plot painted each column six times over)."""
+    n = rows.shape[1]
+    size = n // max(columns, 1)
+    if size < 3:
+        return rows[0], rows[1], rows[2]
+    m = n // size * size
+    start = n - m                                  # whole bins ending at the newest point
+    t = rows[0, start:].reshape(-1, size)
+    out_t = np.repeat(t[:, 0], 2)
+    out = []
+    for values in (rows[1, start:], rows[2, start:]):
+        v = values.reshape(-1, size)
+        pair = np.empty((v.shape[0], 2))
+        pair[:, 0], pair[:, 1] = v.min(axis=1), v.max(axis=1)
+        out.append(pair.reshape(-1))
+    return out_t, out[0], out[1]
