@@ -393,15 +393,18 @@ def test_records_without_the_sums_say_no_sums_for_the_gradient(qtbot, tmp_path, 
     assert hub.arm.errors == 0 and window.hub.newest(topics.STATION_CELLS, key=0).sums is False
 
 
+@pytest.mark.parametrize("cells_carry", ["paper", "gradient"])
 def test_two_cameras_show_the_arms_fused_estimate_and_the_fused_gradient_of_both_cameras_sums(qtbot, tmp_path,
-                                                                                            pipeline_run):
+                                                                                            pipeline_run, cells_carry):
     from sensor_core.egomotion import fuse_sums
     from sensor_core.fusion import fuse
     from sensor_core.geometry import CAMERA_MOUNTS
     rig, steps = pipeline_run
     messages = []
-    for k, results in enumerate(steps):                    # the ARM of today: the paper's, fused
-        messages += [(k / 350, _cells(k, camera, r, "paper")) for camera, r in enumerate(results)]
+    # the ESTIMATE records carry the paper's estimates fused; the CELLS records the paper's too, or
+    # the gradient's: the fused readout is named by what the ESTIMATE records carry
+    for k, results in enumerate(steps):
+        messages += [(k / 350, _cells(k, camera, r, cells_carry)) for camera, r in enumerate(results)]
         fused = fuse([r.paper for r in results])
         messages.append((k / 350, EstimateRecord(k, round(k * 1e6 / 350), fused.flags, fused.cameras, 2,
                                                  fused.axis_deg, fused.rate_dps)))
@@ -419,6 +422,7 @@ def test_two_cameras_show_the_arms_fused_estimate_and_the_fused_gradient_of_both
     assert station.paper.axis_deg == sent.axis_deg and station.paper.rate_dps == sent.rate_dps   # the ARM's own, recomputed
     assert window.strips.estimate_name == "fused paper (sensor)" and window.strips.other_name == "fused gradient (recomputed)"
     assert window.strips.other_points == FRAMES
+    assert window.hub.newest(topics.STATION_CELLS, key=1).primary == cells_carry
 
 
 def test_a_replay_of_such_records_shows_both_and_a_seek_starts_the_gradient_low_pass_afresh(qtbot, tmp_path,

@@ -20,8 +20,9 @@ Which estimator the record carries, `primary`, is read from the record: its axis
 compared with both recomputed estimates. A record that matches one (axis within AXIS_MATCH_DEG, rate
 within RATE_MATCH) and not the other is a vote for it; VOTES_TO_SWITCH votes in a row change the
 primary (the first one decides). Until a vote, a record with sums is taken to carry the gradient
-estimate (the pipeline's default), one without to carry the paper's. The ARM runs one estimator for
-all cameras, so there is one primary.
+estimate (the pipeline's default), one without to carry the paper's. The cameras' CELLS records
+vote together (the ARM runs one estimator for all cameras); the ESTIMATE records vote apart (until
+their first vote they are taken to carry the CELLS records' estimator).
 
 Cost: about 15 us a record (network 2, zero-crossing 6, the 3x3 solve 7), spent in
 `DataHub.publish` on the link's worker thread, never on the GUI thread: 700 records/s with two
@@ -97,6 +98,32 @@ def _matches(axis_deg: float, rate_dps: float, estimate) -> bool:
     return abs(rate - rate_dps) <= RATE_MATCH[0] * abs(rate_dps) + RATE_MATCH[1]
 
 
+class _Primary:
+    """Which estimator a stream of records carries, from the votes of its records."""
+
+    def __init__(self):
+        self.name: str | None = None            # None until the first guess
+        self._decided = False
+        self._candidate: str | None = None
+        self._streak = 0
+
+    def vote(self, record, paper, gradient) -> None:
+        if not math.isfinite(record.axis_deg):
+            return                               # an invalid record tells the estimators apart too rarely
+        is_paper = _matches(record.axis_deg, record.rate_dps, paper)
+        is_gradient = _matches(record.axis_deg, record.rate_dps, gradient)
+        if is_paper == is_gradient:
+            return
+        vote = "paper" if is_paper else "gradient"
+        if vote == self.name:
+            self._decided, self._streak = True, 0
+            return
+        self._streak = self._streak + 1 if vote == self._candidate else 1
+        self._candidate = vote
+        if not self._decided or self._streak >= VOTES_TO_SWITCH:
+            self.name, self._decided, self._streak = vote, True, 0
+
+
 class StationArm:
     """The station's ARM stage of one hub. `feed(topic, message)` takes a serial record and returns
     the (topic, StationEstimates) to keep beside it, or None for other topics. Thread-safe (a lock:
@@ -112,10 +139,8 @@ class StationArm:
         self.gradient: dict[int, GradientEstimator] = {}
         self._frames: dict[int, deque[_Frame]] = {}
         self._last_seq: dict[int, int] = {}
-        self.primary: str | None = None         # None until the first record
-        self._decided = False
-        self._candidate: str | None = None
-        self._streak = 0
+        self._cells_primary = _Primary()
+        self._fused_primary = _Primary()
         self.errors = 0                         # records that could not be recomputed (should stay 0)
         self.thin = 1                           # > 1: estimates of every thin-th frame only (a seek's history)
         self._lock = threading.Lock()
@@ -162,30 +187,15 @@ class StationArm:
             self.errors += 1
             paper = _invalid(f"cannot recompute: {exc}")
         gradient = estimator.estimate(sums) if sums is not None else NO_ESTIMATE
-        if self.primary is None:
-            self.primary = "gradient" if sums is not None else "paper"
-        self._vote(record, paper, gradient)
+        primary = self._cells_primary
+        if primary.name is None:
+            primary.name = "gradient" if sums is not None else "paper"
+        primary.vote(record, paper, gradient)
         frames = self._frames.setdefault(camera, deque(maxlen=FRAMES_KEPT))
         smoothed = estimator.smoothed
         frames.append(_Frame(record.seq, paper, None if smoothed is None else smoothed.copy(), estimator.noise_scale,
                              bool(record.flags & FLAG_GAIN_AT_LIMIT), sums is not None))
-        return topics.StationEstimates(record.seq, camera, self.primary, paper, gradient, sums is not None, record)
-
-    def _vote(self, record, paper, gradient) -> None:
-        if not math.isfinite(record.axis_deg):
-            return                               # an invalid record tells the estimators apart too rarely
-        is_paper = _matches(record.axis_deg, record.rate_dps, paper)
-        is_gradient = _matches(record.axis_deg, record.rate_dps, gradient)
-        if is_paper == is_gradient:
-            return
-        vote = "paper" if is_paper else "gradient"
-        if vote == self.primary:
-            self._decided, self._streak = True, 0
-            return
-        self._streak = self._streak + 1 if vote == self._candidate else 1
-        self._candidate = vote
-        if not self._decided or self._streak >= VOTES_TO_SWITCH:
-            self.primary, self._decided, self._streak = vote, True, 0
+        return topics.StationEstimates(record.seq, camera, primary.name, paper, gradient, sums is not None, record)
 
     # --- the ARM's fused estimate -----------------------------------------------------------------------
     def _fused(self, record) -> topics.StationEstimates | None:
@@ -200,8 +210,16 @@ class StationArm:
         cal = self.config.calibration.gradient
         gradient, _ = fuse_sums(smoothed, CAMERA_MOUNTS[:n], cal, self.config.fps, max(scales, default=1.0), gains)
         sums = any(f is not None and f.sums for f in frames)
-        primary = self.primary if self.primary is not None else "paper"
-        return topics.StationEstimates(record.seq, -1, primary, paper, gradient, sums, record)
+        primary = self._fused_primary
+        if primary.name is None:
+            primary.name = self._cells_primary.name or "paper"
+        primary.vote(record, paper, gradient)
+        return topics.StationEstimates(record.seq, -1, primary.name, paper, gradient, sums, record)
+
+    @property
+    def primary(self) -> str | None:
+        """The estimator the CELLS records carry (None before the first)."""
+        return self._cells_primary.name
 
     def _frame(self, camera: int, seq: int) -> _Frame | None:
         for frame in reversed(self._frames.get(camera, ())):
