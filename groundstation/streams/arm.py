@@ -216,11 +216,6 @@ class StationArm:
         primary.vote(record, paper, gradient)
         return topics.StationEstimates(record.seq, -1, primary.name, paper, gradient, sums, record)
 
-    @property
-    def primary(self) -> str | None:
-        """The estimator the CELLS records carry (None before the first)."""
-        return self._cells_primary.name
-
     def _frame(self, camera: int, seq: int) -> _Frame | None:
         for frame in reversed(self._frames.get(camera, ())):
             if frame.seq == seq:
