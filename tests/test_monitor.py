@@ -24,6 +24,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from groundstation import topics
 from groundstation.monitor.window import MonitorWindow
+from groundstation.streams.arm import NOT_RECOMPUTED, VERIFY_EVERY
 from groundstation.streams.hub import DataHub
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from sensor_core.simulator import AxisSteps
@@ -362,7 +363,15 @@ def test_the_dial_and_the_strips_show_the_sensors_estimate_and_the_other_one_rec
     assert abs(gradient.rate_dps - RATE) < 0.1 * RATE and abs(gradient.axis_deg - AXIS) < 3.0
     assert abs(paper.rate_dps - RATE) > 0.5 * RATE
     station = window.hub.newest(topics.STATION_CELLS, key=0)
-    assert station.primary == carries and station.paper == paper and station.gradient == gradient
+    assert station.primary == carries and station.estimate(other) == shown[other]
+    # the record's own estimator is recomputed on every 16th frame (to tell which it is) and then it
+    # is the pipeline's own too; in between it is not recomputed
+    assert station.seq % VERIFY_EVERY and station.estimate(carries) is NOT_RECOMPUTED
+    rows = window.hub.history(topics.STATION_CELLS, math.inf, key=0)
+    verified = rows["seq"] % VERIFY_EVERY == 0
+    own = np.array([getattr(steps[k][0], carries).rate_dps for k in rows["seq"][verified]], np.float32)
+    assert verified.sum() == 10 and np.array_equal(rows[f"{carries}_rate"][verified], own, equal_nan=True)
+    assert np.isnan(rows[f"{carries}_rate"][~verified][5:]).all()          # (the first frames, until the vote)
     # the strips: the sensor's curves and the other estimator's, each named in the legends
     strips = window.strips
     assert strips.estimate_name == f"{carries} (sensor)" and strips.other_name == f"{other} (recomputed)"
@@ -419,7 +428,13 @@ def test_two_cameras_show_the_arms_fused_estimate_and_the_fused_gradient_of_both
     assert window.dial.other_text == f"fused gradient (recomputed) {_reading(expected.axis_deg, expected.rate_dps)}"
     station = window.hub.newest(topics.STATION_ESTIMATE)
     assert station.gradient.rate_dps == pytest.approx(expected.rate_dps, rel=1e-9)
-    assert station.paper.axis_deg == sent.axis_deg and station.paper.rate_dps == sent.rate_dps   # the ARM's own, recomputed
+    # the ARM's own fused estimate, recomputed on the frames that verify it, is the one it sent
+    rows = window.hub.history(topics.STATION_ESTIMATE, math.inf)
+    verified = rows[rows["seq"] % VERIFY_EVERY == 0]
+    sent_rates = {m.seq: m.rate_dps for _, m in messages if isinstance(m, EstimateRecord)}
+    assert verified.size == 10 and np.array_equal(verified["paper_rate"],
+                                                  np.array([sent_rates[k] for k in verified["seq"]], np.float32),
+                                                  equal_nan=True)
     assert window.strips.estimate_name == "fused paper (sensor)" and window.strips.other_name == "fused gradient (recomputed)"
     assert window.strips.other_points == FRAMES
     assert window.hub.newest(topics.STATION_CELLS, key=1).primary == cells_carry
@@ -454,15 +469,15 @@ def test_a_replay_of_such_records_shows_both_and_a_seek_starts_the_gradient_low_
     # a seek back: the history is rebuilt with new estimators, which saw the frames from the first on,
     # so the gradient estimate at the position is the pipeline's at that frame, and a step goes on from it
     arm = window.hub.arm
-    source.seek(100.5 / 350)                                                     # between frames 100 and 101
+    source.seek(96.5 / 350)                     # between frames 96 and 97 (96: a frame that verifies the gradient)
     assert window.hub.arm is not arm
     station = window.hub.newest(topics.STATION_CELLS, key=0)
-    assert station.seq == 100 and station.gradient == steps[100][0].gradient and station.paper == steps[100][0].paper
-    source.step(1)
+    assert station.seq == 96 and station.gradient == steps[96][0].gradient and station.paper == steps[96][0].paper
+    source.step(16)
     station = window.hub.newest(topics.STATION_CELLS, key=0)
-    assert station.seq == 101 and station.gradient == steps[101][0].gradient
+    assert station.seq == 112 and station.gradient == steps[112][0].gradient and station.paper == steps[112][0].paper
     window.redraw()
-    g = steps[101][0].gradient
+    g = steps[112][0].gradient
     assert window.dial.text == f"gradient (sensor)  axis {_reading(g.axis_deg, g.rate_dps)}"
     source.stop()
     window.close()

@@ -25,6 +25,7 @@ from groundstation import topics
 from groundstation.streams.hub import HISTORY_S, DataHub
 from groundstation.recording.recorder import Recorder
 from groundstation.recording.replay import SPEED_MAX, SPEED_MIN, Recording, ReplaySource
+from groundstation.streams.arm import NOT_RECOMPUTED, VERIFY_EVERY
 from groundstation.topics import TruthSample
 from support import wait_for
 from transports import icd
@@ -926,7 +927,7 @@ def station_rows(hub) -> np.ndarray:
     return hub.history(topics.STATION_CELLS, math.inf, key=0)
 
 
-def test_the_station_recomputes_both_estimators_of_every_replayed_record(tmp_path):
+def test_the_station_recomputes_the_other_estimator_of_every_replayed_record_and_verifies_its_own(tmp_path):
     from sensor_core import PipelineConfig
     from sensor_core.estimator import RotationEstimator
     from sensor_core.network import VSNetwork
@@ -938,16 +939,21 @@ def test_the_station_recomputes_both_estimators_of_every_replayed_record(tmp_pat
         rows, cells = station_rows(hub), cells_history(hub)
         assert rows["seq"].tolist() == cells["seq"].tolist() == list(range(350))
         assert np.array_equal(rows["t_rx"], cells["t_rx"])            # beside each record, at its receive time
-        # the gradient estimate: the rotation the sums were built from (the low-pass of a slow ramp lags
-        # by its time constant, 20 ms: 0.4 deg/s here)
-        expected = 40.0 + 20.0 * rows["seq"] / RATE_HZ
-        assert np.all(np.abs(rows["gradient_rate"] - expected) < 0.5) and np.allclose(rows["gradient_axis"], 30.0)
-        assert np.all(rows["gradient_flags"] & icd.FLAG_RATE_VALID)
+        # the gradient estimate, which the records carry: recomputed on every 16th frame (and on the
+        # first, until the records have shown which estimator they carry), it is the rotation the sums
+        # were built from (the low-pass of a slow ramp lags by its time constant, 20 ms: 0.4 deg/s here)
+        verified = rows[rows["seq"] % VERIFY_EVERY == 0]
+        expected = 40.0 + 20.0 * verified["seq"] / RATE_HZ
+        assert verified.size == 22 and np.all(np.abs(verified["gradient_rate"] - expected) < 0.5)
+        assert np.allclose(verified["gradient_axis"], 30.0) and np.all(verified["gradient_flags"] & icd.FLAG_RATE_VALID)
+        assert np.isnan(rows["gradient_rate"][rows["seq"] % VERIFY_EVERY != 0][1:]).all()
+        assert np.all(rows["paper_flags"] & icd.FLAG_AXIS_VALID)             # the other one: every record
         # the paper's: the network and zero-crossing of each record's own dendrites
         config = PipelineConfig()
         network, estimator = VSNetwork(config.coupling, config.hsn_into_vs10), RotationEstimator(config.calibration)
         newest = hub.newest(topics.STATION_CELLS, key=0)
         assert newest.paper == estimator.estimate(network.couple(np.asarray(newest.record.dendrites)))
+        assert newest.gradient is NOT_RECOMPUTED                           # frame 349: not one that verifies
         assert newest.primary == "gradient" and newest.sums and newest.record.seq == 349
     finally:
         source.stop()
@@ -975,7 +981,8 @@ def test_a_seek_recomputes_the_history_afresh_every_fourth_frame_but_in_the_last
         old, recent = rows[rows["seq"] < full_from], rows[rows["seq"] >= full_from]
         assert old.size > 100 and np.all(old["seq"] % SEEK_THIN == 0)
         assert recent["seq"].tolist() == list(range(int(full_from), newest + 1))
-        assert np.all(all_rows["paper_flags"] & icd.FLAG_AXIS_VALID) and np.all(all_rows["gradient_flags"])
+        verified = all_rows["seq"] % VERIFY_EVERY == 0
+        assert np.all(all_rows["paper_flags"] & icd.FLAG_AXIS_VALID) and np.all(all_rows["gradient_flags"][verified])
 
         # the low-pass saw every frame of the history: each row is the one of a replay played straight
         def same_as_played_straight(rows):

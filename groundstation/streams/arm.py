@@ -24,9 +24,16 @@ estimate (the pipeline's default), one without to carry the paper's. The cameras
 vote together (the ARM runs one estimator for all cameras); the ESTIMATE records vote apart (until
 their first vote they are taken to carry the CELLS records' estimator).
 
-Cost: about 15 us a record (network 2, zero-crossing 6, the 3x3 solve 7), spent in
-`DataHub.publish` on the link's worker thread, never on the GUI thread: 700 records/s with two
-cameras take about 1 % of a core. No Qt here.
+What the record carries is shown as it came, so once the primary is decided the station recomputes
+the other estimator on every record and the record's own only on every VERIFY_EVERY-th frame (seq)
+and until the primary is decided, to vote with (the gradient low-pass sees every frame's sums all
+the same); in between the record's own estimator is `NOT_RECOMPUTED` (NaN, flags 0).
+
+Cost, two cameras (each frame two CELLS and an ESTIMATE), in `DataHub.publish` on the serial link's
+worker thread, never on the GUI thread: recomputing everything took about 60 us a frame on an idle
+core (a camera's paper estimate 5, its 3x3 solve 7, the fused sums' solve 19, the rest bookkeeping),
+120 us on a loaded machine, 4 % of a core at 350 frames/s, and under a saturated machine it cost the
+monitor about a tenth of its redraws through the interpreter lock. No Qt here.
 """
 
 from __future__ import annotations
@@ -57,12 +64,17 @@ FRAMES_KEPT = 9                     # each camera's newest frames kept for the f
                                     # fuses a frame whose other camera is late up to 8 frames later)
 RESTART_BACK = 64                   # a step back of seq by more than this is a sender restart ...
 RESTART_GAP = 350                   # ... and a gap of a second leaves the low-pass stale: both reset it
+VERIFY_EVERY = 16                   # the record's own estimator recomputed on every 16th frame (22 a second)
 
 
 @lru_cache(maxsize=1)
 def shipped_config() -> PipelineConfig:
     """The shipped calibration and coupling (read once: every seek of a replay makes a new stage)."""
     return PipelineConfig()
+
+
+#: the estimate of the record's own estimator between two frames that verify it: not recomputed
+NOT_RECOMPUTED = Estimate(math.nan, math.nan, math.nan, math.nan, 0, "not recomputed: the record's own", math.nan)
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,7 +115,7 @@ class _Primary:
 
     def __init__(self):
         self.name: str | None = None            # None until the first guess
-        self._decided = False
+        self.decided = False
         self._candidate: str | None = None
         self._streak = 0
 
@@ -116,12 +128,17 @@ class _Primary:
             return
         vote = "paper" if is_paper else "gradient"
         if vote == self.name:
-            self._decided, self._streak = True, 0
+            self.decided, self._streak = True, 0
             return
         self._streak = self._streak + 1 if vote == self._candidate else 1
         self._candidate = vote
-        if not self._decided or self._streak >= VOTES_TO_SWITCH:
-            self.name, self._decided, self._streak = vote, True, 0
+        if not self.decided or self._streak >= VOTES_TO_SWITCH:
+            self.name, self.decided, self._streak = vote, True, 0
+
+    def skips(self, name: str, seq: int) -> bool:
+        """Whether estimator `name` need not be recomputed for frame `seq`: it is this stream's
+        decided primary and the frame is not one that verifies it."""
+        return self.decided and name == self.name and seq % VERIFY_EVERY != 0
 
 
 class StationArm:
@@ -181,16 +198,29 @@ class StationArm:
             if sums is not None:
                 estimator.update(sums)              # the low-pass sees every frame
             return None
-        try:
-            paper = self.paper.estimate(self.network.couple(np.asarray(record.dendrites, dtype=np.float64)))
-        except (ValueError, IndexError, TypeError) as exc:       # dendrites of the wrong length: no estimate
-            self.errors += 1
-            paper = _invalid(f"cannot recompute: {exc}")
-        gradient = estimator.estimate(sums) if sums is not None else NO_ESTIMATE
-        primary = self._cells_primary
+        primary, seq = self._cells_primary, record.seq
         if primary.name is None:
             primary.name = "gradient" if sums is not None else "paper"
-        primary.vote(record, paper, gradient)
+        # the fused paper estimate (once there are ESTIMATE records) needs the cameras' paper
+        # estimates whenever it is recomputed
+        fused = self._fused_primary
+        if primary.skips("paper", seq) and (fused.name is None or fused.skips("paper", seq)):
+            paper = NOT_RECOMPUTED
+        else:
+            try:
+                paper = self.paper.estimate(self.network.couple(np.asarray(record.dendrites, dtype=np.float64)))
+            except (ValueError, IndexError, TypeError) as exc:   # dendrites of the wrong length: no estimate
+                self.errors += 1
+                paper = _invalid(f"cannot recompute: {exc}")
+        if sums is None:
+            gradient = NO_ESTIMATE
+        elif primary.skips("gradient", seq):
+            estimator.update(sums)
+            gradient = NOT_RECOMPUTED
+        else:
+            gradient = estimator.estimate(sums)
+        if paper is not NOT_RECOMPUTED and gradient is not NOT_RECOMPUTED:
+            primary.vote(record, paper, gradient)
         frames = self._frames.setdefault(camera, deque(maxlen=FRAMES_KEPT))
         smoothed = estimator.smoothed
         frames.append(_Frame(record.seq, paper, None if smoothed is None else smoothed.copy(), estimator.noise_scale,
@@ -204,16 +234,23 @@ class StationArm:
         n = min(max(int(record.n_cameras), 1), len(CAMERA_MOUNTS))
         frames = [self._frame(camera, record.seq) for camera in range(n)]
         gains = [f is not None and f.gain_at_limit for f in frames]
-        paper = fuse([f.paper if f is not None else None for f in frames], gains)
-        smoothed = [f.smoothed if f is not None else None for f in frames]
-        scales = [f.noise_scale for f in frames if f is not None and f.smoothed is not None]
-        cal = self.config.calibration.gradient
-        gradient, _ = fuse_sums(smoothed, CAMERA_MOUNTS[:n], cal, self.config.fps, max(scales, default=1.0), gains)
-        sums = any(f is not None and f.sums for f in frames)
-        primary = self._fused_primary
+        primary, seq = self._fused_primary, record.seq
         if primary.name is None:
             primary.name = self._cells_primary.name or "paper"
-        primary.vote(record, paper, gradient)
+        if primary.skips("paper", seq):
+            paper = NOT_RECOMPUTED
+        else:
+            paper = fuse([f.paper if f is not None else None for f in frames], gains)
+        if primary.skips("gradient", seq):
+            gradient = NOT_RECOMPUTED
+        else:
+            smoothed = [f.smoothed if f is not None else None for f in frames]
+            scales = [f.noise_scale for f in frames if f is not None and f.smoothed is not None]
+            cal = self.config.calibration.gradient
+            gradient, _ = fuse_sums(smoothed, CAMERA_MOUNTS[:n], cal, self.config.fps, max(scales, default=1.0), gains)
+        sums = any(f is not None and f.sums for f in frames)
+        if paper is not NOT_RECOMPUTED and gradient is not NOT_RECOMPUTED:
+            primary.vote(record, paper, gradient)
         return topics.StationEstimates(record.seq, -1, primary.name, paper, gradient, sums, record)
 
     def _frame(self, camera: int, seq: int) -> _Frame | None:
