@@ -462,9 +462,25 @@ def _comparison_verdict(summaries: dict) -> tuple[list[str], list[str]]:
         for cameras in (1, 2):
             v = verdict.get(("gradient", cameras))
             if v is not None and not v[0]:
+                cause = next((text for key, text in GRADIENT_MISS_CAUSES.items() if key in goal), "")
                 misses.append(f"- **Gradient estimator, {'one camera' if cameras == 1 else 'two cameras'}: {goal}.** "
-                              f"Measured: {v[1]}.")
+                              f"Measured: {v[1]}." + (f" {cause}" if cause and cameras == 1 else ""))
     return rows, misses
+
+
+#: why the gradient estimator misses a goal, as measured (the lead's reading of the run and of a
+#: follow-up measurement), keyed by a word of the goal
+GRADIENT_MISS_CAUSES = {
+    "monotone": (
+        "Cause, measured on C's panoramas 0 and 1 (1.5 s rolls, medians of the last 0.5 s): the fit follows the "
+        "rotation while a frame moves the image by less than the blur's width, and C's fine dots leave that range "
+        "first; at 794-1260 °/s its reading falls (623-775, 362-520, 157-198 °/s) and is withheld once the "
+        "unexplained share rho reaches 0.504 (0.49-0.98 measured), but at 1587 °/s it has folded down to 34-51 °/s, below the 150 °/s "
+        "from which rho is judged (below it rho is mostly camera noise), so it passes with rho 0.997-0.999. "
+        "A's rolls at 1587 °/s still read 355-397 °/s and are withheld. A fix needs a test that holds at low "
+        "readings: the camera's known noise through the log table as the expected residual, or a second fit at "
+        "half the resolution, whose range is twice as wide; neither is built."),
+}
 
 
 def _comparison_markdown(summaries: dict) -> list[str]:
