@@ -1,7 +1,7 @@
 """python -m sensor_core.experiments: run the paper's experiments, print, plot, write results.md.
 
     python -m sensor_core.experiments all                 # full sweeps -> docs/results.md + PNGs
-    python -m sensor_core.experiments axis --quick        # reduced sweep, under a minute
+    python -m sensor_core.experiments axis --quick        # reduced sweep, a minute or two
     python -m sensor_core.experiments rate --jobs 2 --json > rate.json
     python -m sensor_core.experiments all --scheduler tcp://10.0.0.5:8786   # a dask cluster
 """
@@ -28,7 +28,7 @@ def _parser() -> argparse.ArgumentParser:
                                  description="Reproduce the paper's section 4 in simulation.",
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
-    ap.add_argument("--quick", action="store_true", help="a reduced sweep that runs in under a minute")
+    ap.add_argument("--quick", action="store_true", help="a reduced sweep (about 1-2 min for all on 2 cores)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
     ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
