@@ -26,10 +26,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from transports import icd  # noqa: E402
-from transports.codecs import (  # noqa: E402
-    CanCellFrame, CanDecoder, Cells, CellsRecord, Flow, FrameAssembler, ImageRaw, Meta, SerialDecoder,
-    encode_cells, encode_frame, fragment_frame,
-)
+from transports.codecs import (CanCellFrame, CanDecoder, Cells, CellsRecord, Flow, ImageRaw, Meta,  # noqa: E402
+    SerialDecoder, encode_cells, encode_frame)
+from transports.udp_frames import FrameAssembler, fragment_frame  # noqa: E402
 
 SENSOR_SIZE = 240       # image and flow side, pixels (SPEC 2)
 SENSOR_FPS = 350.0

@@ -22,7 +22,8 @@ import time
 
 import numpy as np
 
-from transports.codecs import (Cells, CellsRecord, Flow, ImageRaw, Meta, encode_cells, encode_frame, fragment_frame)
+from transports.codecs import Cells, CellsRecord, Flow, ImageRaw, Meta, encode_cells, encode_frame
+from transports.udp_frames import fragment_frame
 from transports.links import SerialReader, UdpReceiver
 
 

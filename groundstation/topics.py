@@ -373,7 +373,8 @@ def is_recorded(topic: str) -> bool:
 
 def to_record(message) -> list[Recorded]:
     """What the recorder writes for a message the hub received: a camera frame is three messages
-    (image, flow, cells) of its camera's topics, sharing publish_time and sequence (frame_id)."""
+    (image, flow, cells) of its camera's topics, sharing publish_time and sequence (frame_id). Of a
+    frame that arrived incomplete (UDP v2) it writes what is whole: the cells, the flow if it came."""
     if isinstance(message, CellsRecord):
         return [Recorded(SERIAL_CELLS, "vs.SerialCells", "json", encode_serial_cells(message), message.t_us * 1000,
                          message.seq)]
@@ -388,7 +389,9 @@ def to_record(message) -> list[Recorded]:
     if isinstance(message, Frame):
         camera, out = frame_camera(message), []
         publish = message.meta.t_us * 1000 if message.meta else 0
-        image = encode_image(message, publish)
+        # an image that arrived incomplete (UDP v2) is shown, never recorded: a recording's images are whole
+        partial = isinstance(message.image, ImageRaw) and message.image.missing_rows is not None
+        image = None if partial else encode_image(message, publish)
         if image is not None:
             out.append(Recorded(camera_topic(camera, "image"), image[0], "json", image[1], publish, message.frame_id))
         if message.flow is not None:

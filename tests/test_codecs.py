@@ -14,14 +14,12 @@ import pytest
 
 import resources
 from transports import icd
-from transports.codecs import (
-    SERIAL_MAX_PACKET, CanCellFrame, CanDecoder, Cells, CellsRecord, ControlAck, ControlError,
-    DaemonStatus, Flow, FrameAssembler, FrameFormatError, FrameHeader, ImageJpeg, ImageRaw, Meta,
-    RawSection, SequenceTracker, SerialDecoder, SetStream, StatusRecord, StatusRequest, Subscribe,
-    cobs_decode, cobs_encode, decode_command, decode_frame, encode_cells, encode_command,
-    encode_control_ack, encode_daemon_status, encode_frame, encode_status, fragment_frame,
-    validate_command,
-)
+from transports.codecs import (SERIAL_MAX_PACKET, CanCellFrame, CanDecoder, Cells, CellsRecord, ControlAck,
+    ControlError, DaemonStatus, Flow, FrameFormatError, ImageJpeg, ImageRaw, Meta, RawSection,
+    SequenceTracker, SerialDecoder, SetStream, StatusRecord, StatusRequest, Subscribe, cobs_decode,
+    cobs_encode, decode_command, decode_frame, encode_cells, encode_command, encode_frame, encode_status,
+    validate_command)
+from transports.udp_frames import FrameAssembler, FrameHeader, encode_control_ack, encode_daemon_status, fragment_frame
 
 U32 = icd.SEQ_MODULUS
 CELL_LSB = 1 / icd.CELL_SCALE
@@ -399,7 +397,7 @@ def test_inconsistent_and_corrupt_fragments():
 
     bad = [variant(frag_count=count + 1), variant(frame_len=len(frame_bytes) - 1), variant(index=count),
            variant(size=100), variant(crc=1), b"VSCX" + datagrams[1][4:], datagrams[1][:10],
-           datagrams[1] + b"\x00" * icd.UDP_MAX_PAYLOAD, datagrams[1][:4] + b"\x02" + datagrams[1][5:],
+           datagrams[1] + b"\x00" * icd.UDP_MAX_PAYLOAD, datagrams[1][:4] + b"\x03" + datagrams[1][5:],
            FrameHeader(9, 0, 1, 0, 0, 0).pack()]
     for d in bad:
         assert assembler.feed(d, 0.0) == []

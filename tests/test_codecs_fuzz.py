@@ -11,12 +11,11 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from transports import icd
-from transports.codecs import (
-    SERIAL_MAX_PACKET, CanCellFrame, CanDecoder, Cells, CellsRecord, ControlError, EstimateRecord, FrameAssembler,
-    FrameFormatError, FrameHeader, ImageRaw, Meta, RawSection, SequenceTracker, SerialDecoder, SetStream,
+from transports.codecs import (SERIAL_MAX_PACKET, CanCellFrame, CanDecoder, Cells, CellsRecord, ControlError,
+    EstimateRecord, FrameFormatError, ImageRaw, Meta, RawSection, SequenceTracker, SerialDecoder, SetStream,
     StatusRecord, StatusRequest, Subscribe, cobs_encode, decode_command, decode_frame, encode_cells,
-    encode_command, encode_estimate, encode_frame, encode_status, fragment_frame,
-)
+    encode_command, encode_estimate, encode_frame, encode_status)
+from transports.udp_frames import FrameAssembler, FrameHeader, fragment_frame, frame_datagrams
 
 FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 U32 = icd.SEQ_MODULUS
@@ -213,9 +212,11 @@ header_fields = st.tuples(st.sampled_from([icd.UDP_MAGIC, b"VSCX"]), st.sampled_
 
 
 def assembler_invariants(a: FrameAssembler) -> None:
-    assert a.datagrams == (a.fragments + a.messages + a.malformed + a.duplicate_fragments + a.stale_fragments)
+    assert a.datagrams == (a.fragments + a.heads + a.messages + a.malformed + a.datagram_crc_errors
+                           + a.duplicate_fragments + a.stale_fragments + a.redundant)
     assert a.in_flight <= icd.REASSEMBLY_MAX_IN_FLIGHT
-    assert a.buffered_bytes <= min(a.bytes, icd.REASSEMBLY_MAX_IN_FLIGHT * icd.MAX_FRAME_LEN)
+    # v2 frames hold their parity too: at most as many parity bytes as data bytes
+    assert a.buffered_bytes <= min(a.bytes, 2 * icd.REASSEMBLY_MAX_IN_FLIGHT * icd.MAX_FRAME_LEN)
     assert len(a._finished) <= a.FINISHED_MEMORY + 2
 
 
@@ -260,21 +261,30 @@ def frames():
     return frames_with_sections().map(lambda pair: pair[1])
 
 
+def mangle_datagrams(data, datagrams, ops: str):
+    """Up to 8 random operations on the datagrams: d duplicates one (appended), x loses one (it becomes
+    empty: the caller skips it), f flips one bit. Returns (the operations, the datagrams as bytearrays)."""
+    operations = data.draw(st.lists(st.tuples(st.integers(0, len(datagrams) - 1), st.sampled_from(ops),
+                                              st.integers(0, 8 * 1430)), max_size=8))
+    datagrams = [bytearray(d) for d in datagrams]
+    for index, op, bit in operations:
+        target = datagrams[index]
+        if op == "d":
+            datagrams.append(bytearray(target))
+        elif op == "x":
+            target.clear()
+        elif target:
+            target[(bit // 8) % len(target)] ^= 1 << (bit % 8)
+    return operations, datagrams
+
+
 @FUZZ
 @given(st.lists(frames(), min_size=1, max_size=4), st.data())
 def test_udp_shuffled_dropped_duplicated_and_flipped_fragments(frame_list, data):
     originals = {fid: fb for fid, fb in enumerate(frame_list)}
     datagrams = [d for fid, fb in originals.items() for d in fragment_frame(fid, fb)]
     datagrams = data.draw(st.permutations(datagrams))
-    operations = data.draw(st.lists(st.tuples(st.integers(0, len(datagrams) - 1), st.sampled_from("ddf"),
-                                              st.integers(0, 8 * 1424)), max_size=8))
-    datagrams = [bytearray(d) for d in datagrams]
-    for index, op, bit in operations:
-        if op == "d":
-            datagrams.append(bytearray(datagrams[index]))
-        elif op == "f":
-            target = datagrams[index]
-            target[(bit // 8) % len(target)] ^= 1 << (bit % 8)
+    operations, datagrams = mangle_datagrams(data, datagrams, "ddf")
     assembler = FrameAssembler()
     delivered = []
     for i, d in enumerate(datagrams):
@@ -525,3 +535,112 @@ def test_sequence_tracker_lost_is_what_never_arrived(start, keep, rnd):
     first_kept, last_kept = keep.index(True), len(keep) - 1 - keep[::-1].index(True)
     assert tracker.lost == (last_kept - first_kept + 1) - len(received)
     assert tracker.duplicates == 0 and tracker.restarts == 0
+
+
+# ---------------------------------------------------------------------------- UDP version 2
+
+def v2_datagram(kind, shard, n_data, frame_id, frame_len, crc, n_parity, blocks, payload, reserved=0):
+    """A version-2 datagram with a correct datagram CRC: only the header's counts can lie."""
+    return FrameHeader(kind, shard, n_data, frame_id, frame_len, crc, icd.UDP_VERSION_V2, reserved,
+                       n_parity, blocks).pack(payload)
+
+
+v2_header_fields = st.tuples(
+    st.sampled_from([icd.UDP_KIND_FRAGMENT, icd.UDP_KIND_HEAD, icd.UDP_KIND_STATUS, icd.UDP_KIND_ACK, 0, 5, 255]),
+    st.integers(0, 2**16 - 1), st.integers(0, 2**16 - 1), st.integers(0, U32 - 1),
+    st.one_of(st.integers(0, U32 - 1), st.sampled_from([0, 1400, 1401, icd.MAX_FRAME_LEN, icd.MAX_FRAME_LEN + 1])),
+    st.integers(0, U32 - 1), st.integers(0, 2**16 - 1), st.integers(0, 255))
+
+
+@FUZZ
+@given(st.lists(st.one_of(st.tuples(v2_header_fields, st.binary(max_size=1500)).map(
+                              lambda t: v2_datagram(*t[0], t[1])),
+                          st.binary(max_size=1500).map(lambda b: icd.UDP_MAGIC + bytes([icd.UDP_VERSION_V2]) + b)),
+                max_size=40))
+def test_udp_v2_random_and_hostile_datagrams(datagrams):
+    assembler = FrameAssembler()
+    now = 0.0
+    for d in datagrams:
+        for message in assembler.feed(d, now):
+            assert not isinstance(message, bytes)
+        now += 0.05
+        assembler_invariants(assembler)
+
+
+@FUZZ
+@given(st.integers(0, U32 - 1), st.integers(0, 2**16 - 1), st.integers(0, 2**16 - 1), st.integers(0, 255),
+       st.binary(max_size=64))
+def test_udp_v2_lying_layouts_allocate_nothing(frame_id, n_data, n_parity, blocks, payload):
+    assembler = FrameAssembler()
+    for frame_len in (U32 - 1, icd.MAX_FRAME_LEN + 1):
+        assembler.feed(v2_datagram(icd.UDP_KIND_FRAGMENT, 0, n_data, frame_id, frame_len, 0, n_parity, blocks,
+                                   payload), 0.0)
+    # more parity than data, or blocks the Cauchy code cannot hold (> 128 data or parity shards)
+    for n_par, blk in ((2, 1), (1, 2), (0, 0)):
+        assembler.feed(v2_datagram(icd.UDP_KIND_FRAGMENT, 0, 1, frame_id, 100, 0, n_par, blk, payload), 0.0)
+    assembler.feed(v2_datagram(icd.UDP_KIND_FRAGMENT, 0, 129, frame_id, 129 * 1400, 0, 0, 1, payload), 0.0)
+    assert assembler.in_flight == 0 and assembler.malformed == 6 and assembler.buffered_bytes == 0
+
+
+def v2_frames_datagrams(frame_list, fec_percent):
+    heads = {fid: encode_frame([s for s in decode_frame(fb).sections() if isinstance(s, (Meta, Cells))])
+             for fid, fb in enumerate(frame_list)}
+    return {fid: frame_datagrams(fid, fb, heads[fid], fec_percent) for fid, fb in enumerate(frame_list)}
+
+
+@FUZZ
+@given(st.lists(frames(), min_size=1, max_size=4), st.sampled_from([0, 20, 50, 100]), st.data())
+def test_udp_v2_shuffled_dropped_duplicated_and_flipped_datagrams(frame_list, fec_percent, data):
+    per_frame = v2_frames_datagrams(frame_list, fec_percent)
+    datagrams = data.draw(st.permutations([d for ds in per_frame.values() for d in ds]))
+    operations, datagrams = mangle_datagrams(data, datagrams, "dxf")
+    assembler = FrameAssembler()
+    delivered = []
+    for i, d in enumerate(datagrams):
+        if d:
+            delivered += assembler.feed(bytes(d), now=i * 1e-3)
+            assembler_invariants(assembler)
+    delivered += assembler.expire(10.0)
+    assembler_invariants(assembler)
+    ids = [f.frame_id for f in delivered]
+    assert len(ids) == len(set(ids))                             # each frame at most once, complete or not
+    # the datagram CRC covers the header too: a flipped bit never relabels or changes a frame
+    for frame in delivered:
+        original = decode_frame(frame_list[frame.frame_id], frame.frame_id)
+        if frame.complete:
+            assert encode_frame(frame.sections()) == encode_frame(original.sections())
+        else:
+            assert frame.meta in (None, original.meta)
+            assert frame.cells is None or encode_frame([frame.cells]) == encode_frame([original.cells])
+            if frame.image is not None:
+                keep = ~frame.image.missing_rows
+                assert np.array_equal(frame.image.pixels[keep], original.image.pixels[keep])
+    if not any(op in "xf" for _, op, _ in operations):
+        # nothing lost: every frame arrives; complete unless shuffled behind a newer frame that
+        # completed first (the receiver then gives it up: a sender sends frames one after the other)
+        assert sorted(ids) == sorted(per_frame)
+        assert all(f.complete for f in delivered) or assembler.superseded > 0
+    assert assembler.frames == sum(f.complete for f in delivered)
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.integers(0, U32 - 1), st.integers(1401, icd.MAX_FRAME_LEN)), min_size=20, max_size=60),
+       st.integers(0, 2**32 - 1))
+def test_udp_v2_a_flood_of_one_datagram_frames_never_evicts_a_real_frame(fakes, seed):
+    rng = np.random.default_rng(seed)
+    frame_bytes = encode_frame([Meta(7, 8, 1.0, 2.0, 240, 240, 0),
+                                ImageRaw(240, 240, rng.integers(0, 256, (240, 240), dtype=np.uint8)),
+                                Cells((1.0,) * icd.N_DENDRITES, (2.0,) * icd.N_AXON, 3.0, 4.0)])
+    real = frame_datagrams(5, frame_bytes, None, 20)
+    flood = [v2_datagram(icd.UDP_KIND_FRAGMENT, 0, -(-n // 1400), (fid + i) % U32, n, 0, 0, -(-n // 1400 // 128), bytes(1400))
+             for i, (fid, n) in enumerate(fakes)]    # frames of many fragments: they stay in flight
+    assembler = FrameAssembler()
+    delivered = []
+    for i, d in enumerate(real):                               # each real datagram among a crowd of fakes
+        for fake in flood[i::len(real)]:
+            delivered += assembler.feed(fake, 0.0, sender=("10.0.0.9", 1))
+        delivered += assembler.feed(d, 0.0, sender=("10.0.0.2", 5005))
+        assembler_invariants(assembler)
+    complete = [f for f in delivered if f.complete and f.frame_id == 5]
+    assert len(complete) == 1 and encode_frame(complete[0].sections()) == frame_bytes
+    assert assembler.evicted > 0                               # the fakes evicted each other

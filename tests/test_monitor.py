@@ -164,10 +164,19 @@ def test_zero_crossing_marker_follows_the_axis_when_it_steps(monitor, qtbot):
     qtbot.waitUntil(lambda: truth_axis() == 45.0 and window.profile.marker_x > centre + 1.5, timeout=12000)
 
 
-def test_link_panel_shows_loss_and_staleness(monitor, qtbot):
+def _udp_row(window) -> dict:
+    panel = window.links
+    row = next(r for r in range(panel.rowCount()) if panel.item(r, 0).text() == "udp")
+    return {panel.COLUMNS[c]: panel.item(row, c).text() for c in range(panel.columnCount())}
+
+
+def test_link_panel_shows_repaired_loss_and_staleness(monitor, qtbot):
     window, source = monitor(SimulatedConfig(scene="B", faults=Faults(udp_loss_percent=2.0, seed=1)))
-    qtbot.waitUntil(lambda: window.links.row_state("udp") == "bad" and window.links.row_state("serial") == "ok",
+    # 2 % of the datagrams lost: the error correction rebuilds them, the row turns amber, no frame is lost
+    qtbot.waitUntil(lambda: window.links.row_state("udp") == "warn" and window.links.row_state("serial") == "ok",
                     timeout=4000)
+    row = _udp_row(window)
+    assert int(row["rebuilt"]) > 0 and 15 <= float(row["FEC %"]) <= 25 and row["loss %"] == "0.00"
     source.stop()                                   # the sensor goes quiet
     qtbot.waitUntil(lambda: window.links.row_state("serial") == "bad", timeout=3000)
 

@@ -25,8 +25,9 @@ from sensor_core.gradient import N_SUMS, SUM_NAMES
 from sensor_core.simulator import ConstantRotation, SimulatedRig
 from support import DEADLINE_S, wait_until
 from transports import icd
-from transports.codecs import (Cells, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Frame, StatusRecord,
-                               encode_cells, encode_frame, fragment_frame)
+from transports.codecs import (Cells, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Frame,
+    StatusRecord, encode_cells, encode_frame)
+from transports.udp_frames import fragment_frame
 from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
 from transports.standin import StandIn, StandInOptions
 from transports.standin.daemon import StreamSettings
@@ -34,14 +35,14 @@ from transports.standin.faults import Faults
 
 
 
-def run_standin(records, faults=Faults(), stream_fps=20.0, control=False, cameras=1, serial_version=2):
+def run_standin(records, faults=Faults(), stream_fps=20.0, control=False, cameras=1, serial_version=2, udp_version=2):
     """Runs the stand-in until its ARM stage has written `records` CELLS records, then stops it and
     waits until the links have taken everything it sent. Returns what each link received."""
     udp = UdpReceiver(("127.0.0.1", 0))
     target = [] if control else [udp.address]
     options = StandInOptions(scene="B", motion=ConstantRotation(30.0, 60.0), serial="pty", udp_targets=target,
                              control_port=0, stream=StreamSettings(stream_fps, "raw", 80, 4), faults=faults,
-                             cameras=cameras, serial_version=serial_version)
+                             cameras=cameras, serial_version=serial_version, udp_version=udp_version)
     standin = StandIn(options)
     serial_link = SerialReader(standin.serial_path)
     got = SimpleNamespace(standin=standin, serial_link=serial_link, udp=udp, cells=[], status=[], estimates=[],
@@ -204,16 +205,18 @@ def test_a_first_release_receiver_still_reads_the_serial_icd_version_1():
     _check_network(got.cells)
 
 
-def test_injected_loss_is_counted():
-    got = run_standin(700, Faults(udp_loss_percent=0.5, serial_noise_percent=0.05, seed=3))
+def test_injected_loss_is_counted_and_version_1_loses_the_frames():
+    got = run_standin(700, Faults(udp_loss_percent=0.5, serial_noise_percent=0.05, seed=3), udp_version=1)
     standin, serial_link, udp, cells, frames = got.standin, got.serial_link, got.udp, got.cells, got.frames
     snap_udp = udp.stats.snapshot()
     sent = standin.daemon.frames_sent
-    # a frame that lost one of its ~52 fragments never completes; it shows as a frame_id gap
+    # version 1: a frame that lost one of its ~52 fragments never completes; it shows as a frame_id gap
+    assert standin.faults.dropped > 0
     assert 0 < len(frames) < sent
     ids = [f.frame_id for f in frames]
     assert len(frames) + snap_udp.lost == ids[-1] - ids[0] + 1
     assert snap_udp.lost > 0 and snap_udp.loss_percent > 0
+    assert snap_udp.counters["recovered_fragments"] == 0
     snap_serial = serial_link.stats.snapshot()
     corrupted = snap_serial.counters.get("crc_errors", 0) + snap_serial.counters.get("malformed", 0)
     assert corrupted > 0
@@ -225,12 +228,32 @@ def test_injected_loss_is_counted():
     assert snap_serial.lost == cells_lost + serial_link.decoder.estimate_tracker.lost
 
 
-def test_corrupted_and_reordered_datagrams_never_deliver_a_wrong_frame():
-    got = run_standin(700, Faults(udp_corrupt_percent=0.5, udp_reorder_percent=3.0, seed=5))
+def test_version_2_rebuilds_the_lost_fragments_of_every_frame():
+    got = run_standin(700, Faults(udp_loss_percent=1.0, seed=3))
+    standin, udp, frames = got.standin, got.udp, got.frames
+    counters = udp.stats.snapshot().counters
+    assert standin.faults.dropped > 20                              # about 1 in 100 of ~2,400 datagrams
+    assert counters["recovered_fragments"] > 0 and counters["frames_recovered"] > 0
+    complete = [f for f in frames if f.complete]
+    assert len(complete) == standin.daemon.frames_sent              # none lost: 1 % is well within 20 % parity
+    assert [f.frame_id for f in complete] == list(range(len(complete)))
+    assert all(f.image.pixels.shape == (240, 240) and f.image.missing_rows is None for f in complete)
+    assert counters["lost_frames"] == 0
+    assert 15 < udp.assembler.overhead_percent < 25                 # 20 % parity and the heads, as received
+
+
+@pytest.mark.parametrize("udp_version", [1, 2])
+def test_corrupted_and_reordered_datagrams_never_deliver_a_wrong_frame(udp_version):
+    got = run_standin(700, Faults(udp_corrupt_percent=0.5, udp_reorder_percent=3.0, seed=5), udp_version=udp_version)
     standin, udp, cells, frames = got.standin, got.udp, got.cells, got.frames
     counters = udp.stats.snapshot().counters
-    assert counters["crc_errors"] + counters["malformed"] > 0      # the flipped bits were seen ...
-    assert 0 < len(frames) < standin.daemon.frames_sent            # ... and those frames dropped
+    if udp_version == 1:
+        assert counters["crc_errors"] + counters["malformed"] > 0      # the flipped bits were seen ...
+        assert 0 < len(frames) < standin.daemon.frames_sent            # ... and those frames dropped
+    else:
+        assert counters["datagram_crc_errors"] > 0                     # each flipped datagram was caught ...
+        assert len(frames) == standin.daemon.frames_sent               # ... and rebuilt from the parity
+        assert counters["recovered_fragments"] > 0 and all(f.complete for f in frames)
     ids = [f.frame_id for f in frames]
     assert ids == sorted(set(ids))                                 # once each, in order
     by_seq = {c.seq: c for c in cells}

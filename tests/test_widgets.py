@@ -161,6 +161,28 @@ def test_camera_image_reaches_the_image_item_on_the_fast_path(qtbot):
     assert cam.image_item.image is None
 
 
+def test_camera_fills_the_missing_rows_of_an_incomplete_frame_from_the_previous_one_and_marks_them(qtbot):
+    cam = _make(qtbot, CameraView, 400, 420)
+    previous = np.full((IMAGE_SIZE, IMAGE_SIZE), 200, np.uint8)
+    cam.show(previous, None, 4)
+    partial = np.zeros((IMAGE_SIZE, IMAGE_SIZE), np.uint8)
+    partial[:] = 30
+    missing = np.zeros(IMAGE_SIZE, bool)
+    missing[60:67] = True
+    partial[missing] = 0                                                    # what the receiver leaves there
+    cam.show(partial, None, 4, missing)
+    shown = cam.image_item.image
+    assert (shown[60:67] == 200).all() and (shown[~missing] == 30).all()   # previous rows kept, the rest new
+    assert cam.missing_rows == 7
+    xs, ys = cam._missing_bar.getData()
+    assert len(ys) == 14 and ys.min() == 60 and ys.max() == 67 and (xs < 0).all()   # a bar left of the image
+    cam.show(partial, None, 4)                                              # a whole frame: no more marks
+    assert cam.missing_rows == 0 and len(cam._missing_bar.getData()[0]) == 0
+    fresh = _make(qtbot, CameraView, 400, 420)
+    fresh.show(partial, None, 4, missing)                                   # no previous frame: mid grey
+    assert (fresh.image_item.image[60:67] == 128).all() and fresh.missing_rows == 7
+
+
 def test_camera_fields_overlay_toggles(qtbot):
     cam = _make(qtbot, CameraView, 400, 420)
     assert not cam.show_fields and not cam._field_lines.isVisible()
@@ -494,8 +516,8 @@ def test_link_panel_colours_rows_by_health(qtbot):
     assert [panel.row_state(n) for n in ("serial", "udp", "can", "never")] == ["ok", "bad", "bad", "bad"]
     assert _row_colours(panel) == ["green", "red", "red", "red"]            # fine, stale, lossy, never seen
     assert panel.item(0, 0).toolTip() == "open /dev/ttyACM0"
-    assert panel.item(0, 3).text() == "40.0" and panel.item(3, 7).text() == "never"
-    assert panel.item(1, 7).text() == "2.5 s" and panel.item(2, 4).text() == "3.00"
+    assert panel.item(0, 3).text() == "40.0" and panel.item(3, panel.COLUMNS.index("age")).text() == "never"
+    assert panel.item(1, panel.COLUMNS.index("age")).text() == "2.5 s" and panel.item(2, 4).text() == "3.00"
     panel.show([_snap("serial", crc=2), _snap("udp"), _snap("can"), _snap("never", age=0.2)])
     assert panel.row_state("serial") == "warn"                              # errors grew
     assert _row_colours(panel) == ["amber", "green", "green", "green"]      # ... and the others recovered
@@ -510,6 +532,30 @@ def test_link_panel_colours_rows_by_health(qtbot):
     assert _row_colours(panel) == ["red"]
 
 
+def test_link_panel_shows_the_error_correction_and_turns_amber_while_it_repairs(qtbot):
+    panel = _make(qtbot, LinkPanel, 700, 120, warn_hold_s=0.0)
+    rebuilt, overhead = panel.COLUMNS.index("rebuilt"), panel.COLUMNS.index("FEC %")
+
+    def udp(recovered, lost=0.0):
+        s = _snap("udp", loss=lost)
+        s.lost = 0
+        s.counters.update(recovered_fragments=recovered, fec_overhead_percent=21.4, data_bytes=10_000,
+                          frames_recovered=recovered, frames_partial=0)
+        return s
+
+    panel.show([_snap("serial"), udp(0)])
+    assert panel.item(1, rebuilt).text() == "0" and panel.item(1, overhead).text() == "21"
+    assert panel.item(0, rebuilt).text() == "—" and panel.item(0, overhead).text() == "—"   # serial has none
+    panel.show([_snap("serial"), udp(4)])
+    assert panel.row_state("udp") == "warn" and panel.item(1, rebuilt).text() == "4"       # repairing
+    assert "4 fragments rebuilt" in panel.item(1, 0).toolTip()
+    panel.show([_snap("serial"), udp(4)])
+    assert panel.row_state("udp") == "ok"                                                  # repaired, quiet
+    panel.show([_snap("serial"), udp(9, lost=3.0)])
+    assert panel.row_state("udp") == "bad"                                                 # frames lost after FEC
+    assert panel.horizontalHeaderItem(rebuilt).toolTip().startswith("UDP v2")
+
+
 def test_link_panel_boundaries_match_the_readme(qtbot):
     # README: "red when the link is stale (> 1 s) or lossy (> 1 %)": exactly 1 s and exactly 1 %
     # are still green, anything above is red
@@ -519,8 +565,8 @@ def test_link_panel_boundaries_match_the_readme(qtbot):
     assert _row_colours(panel) == ["green", "red", "green", "red", "green"]
     assert [panel.row_state(s) for s in ("loss 1.000", "loss 1.001", "age 1.000", "age 1.001")] == \
         ["ok", "bad", "ok", "bad"]
-    assert panel.item(0, 4).text() == "1.00" and panel.item(2, 7).text() == "1.0 s"
-    assert panel.item(4, 7).text() == "999 ms"
+    assert panel.item(0, 4).text() == "1.00" and panel.item(2, panel.COLUMNS.index("age")).text() == "1.0 s"
+    assert panel.item(4, panel.COLUMNS.index("age")).text() == "999 ms"
 
 
 def test_link_panel_amber_is_held_2_s_by_default_then_expires(qtbot):
@@ -559,7 +605,7 @@ def test_link_panel_shows_unknown_values_as_dashes(qtbot):
                                  counters={"crc_errors": None, "malformed": None}, status="camera 1")
     panel.show([_snap("serial"), camera_row])
     row = [panel.item(1, c).text() for c in range(panel.columnCount())]
-    assert row == ["serial cam1", "connected", "350", "—", "—", "—", "—", "10 ms"]
+    assert row == ["serial cam1", "connected", "350", "—", "—", "—", "—", "—", "—", "10 ms"]
     assert panel.row_state("serial cam1") == "ok" and _row_colours(panel) == ["green", "green"]
     assert panel.item(0, 3).text() == "40.0" and panel.item(0, 5).text() == "0"     # a link's row as before
     # the per-camera loss from sequence numbers: gaps, a late record, a restart, the u32 wrap

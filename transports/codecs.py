@@ -6,7 +6,8 @@ fed and keeps its memory bounded: every length field is checked before anything 
 Encoders are plain functions (or methods of the CAN message) for the sender side, used by the
 hardware stand-ins and the tests; they raise ValueError on values the wire cannot carry.
 
-Sections: shared helpers, serial (4.1), UDP frames (4.2), UDP control (4.3), CAN (4.4).
+Sections: shared helpers, serial (4.1), UDP frame sections (4.2), UDP control (4.3), CAN (4.4).
+The UDP datagrams that carry frames (fragments, error correction, reassembly) are in `udp_frames`.
 All numbers come from `transports.icd`.
 """
 
@@ -16,8 +17,6 @@ import binascii
 import json
 import math
 import struct
-import zlib
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Mapping, Union
@@ -33,9 +32,8 @@ __all__ = [
     "CellsRecord", "StatusRecord", "EstimateRecord", "SerialMessage", "encode_cells", "encode_status",
     "encode_estimate", "block_float", "SerialDecoder",
     # UDP frames
-    "FrameHeader", "Meta", "ImageRaw", "ImageJpeg", "Flow", "Cells", "RawSection", "Frame",
-    "FrameFormatError", "encode_frame", "decode_frame", "fragment_frame", "parse_header",
-    "DaemonStatus", "ControlAck", "encode_daemon_status", "encode_control_ack", "FrameAssembler",
+    "Meta", "ImageRaw", "ImageJpeg", "Flow", "Cells", "RawSection", "Frame",
+    "FrameFormatError", "encode_frame", "decode_frame", "DaemonStatus", "ControlAck",
     # UDP control
     "ControlError", "Subscribe", "SetStream", "StatusRequest", "ControlCommand",
     "encode_command", "decode_command", "validate_command",
@@ -629,36 +627,6 @@ class FrameFormatError(ValueError):
 
 
 @dataclass(frozen=True, slots=True)
-class FrameHeader:
-    """The 24-byte header of every datagram from the camera daemon."""
-
-    kind: int
-    frag_index: int
-    frag_count: int
-    frame_id: int
-    frame_len: int
-    frame_crc32: int
-    version: int = icd.UDP_VERSION
-    reserved: int = 0
-
-    def pack(self) -> bytes:
-        return icd.UDP_HEADER.pack(icd.UDP_MAGIC, self.version, self.kind, self.frag_index,
-                                   self.frag_count, self.frame_id, self.frame_len, self.frame_crc32,
-                                   self.reserved)
-
-
-def parse_header(datagram: bytes) -> FrameHeader | None:
-    """The header of a datagram, or None if it is too short, too long or not ours (magic)."""
-    if not icd.UDP_HEADER_SIZE <= len(datagram) <= icd.UDP_HEADER_SIZE + icd.UDP_MAX_PAYLOAD:
-        return None
-    magic, version, kind, index, count, frame_id, frame_len, crc, reserved = \
-        icd.UDP_HEADER.unpack_from(datagram)
-    if magic != icd.UDP_MAGIC:
-        return None
-    return FrameHeader(kind, index, count, frame_id, frame_len, crc, version, reserved)
-
-
-@dataclass(frozen=True, slots=True)
 class Meta:
     seq: int
     t_us: int
@@ -671,11 +639,15 @@ class Meta:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class ImageRaw:
-    """8-bit image, row-major; `pixels` is a read-only uint8 array of shape (height, width)."""
+    """8-bit image, row-major; `pixels` is a read-only uint8 array of shape (height, width).
+    `missing_rows`: None for a whole image; for the image of a frame that arrived incomplete (UDP
+    version 2, `udp_frames`), a read-only bool array of one value per row, True where the row's bytes
+    did not arrive (those pixels are 0)."""
 
     width: int
     height: int
     pixels: np.ndarray
+    missing_rows: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -739,7 +711,10 @@ Section = Union[Meta, ImageRaw, ImageJpeg, Flow, Cells, RawSection]
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Frame:
-    """One reassembled camera-daemon frame; a section absent from the frame is None."""
+    """One reassembled camera-daemon frame; a section absent from the frame is None.
+    `complete` is False for what a UDP version-2 receiver delivers of a frame whose fragments did not
+    all arrive, even after error correction: its META and CELLS (from the frame's head datagrams),
+    and an ImageRaw with `missing_rows` when part of the image came (docs/icd.md section 8.6)."""
 
     frame_id: int
     meta: Meta | None = None
@@ -748,6 +723,7 @@ class Frame:
     cells: Cells | None = None
     unknown_sections: int = 0
     sender: Any = None
+    complete: bool = True
 
     def sections(self) -> list[Section]:
         """The known sections present, in canonical order, ready for encode_frame."""
@@ -916,227 +892,6 @@ def decode_frame(frame_bytes: bytes, frame_id: int = 0, sender: Any = None) -> F
     return Frame(frame_id, meta, image, flow, cells, unknown, sender)
 
 
-def _frag_count(frame_len: int) -> int:
-    return max(1, -(-frame_len // icd.UDP_MAX_PAYLOAD))
-
-
-def fragment_frame(frame_id: int, frame_bytes: bytes) -> list[bytes]:
-    """The kind-1 datagrams of one frame: header + at most UDP_MAX_PAYLOAD bytes each."""
-    frame_bytes = bytes(frame_bytes)
-    n = len(frame_bytes)
-    if n > icd.MAX_FRAME_LEN:
-        raise ValueError(f"frame of {n} bytes exceeds {icd.MAX_FRAME_LEN}")
-    count = _frag_count(n)
-    crc = zlib.crc32(frame_bytes)
-    frame_id &= _U32
-    pack, step = icd.UDP_HEADER.pack, icd.UDP_MAX_PAYLOAD
-    return [pack(icd.UDP_MAGIC, icd.UDP_VERSION, icd.UDP_KIND_FRAGMENT, i, count, frame_id, n, crc, 0)
-            + frame_bytes[i * step:(i + 1) * step] for i in range(count)]
-
-
-def _json_datagram(kind: int, obj: Mapping[str, Any]) -> bytes:
-    payload = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode("utf-8")
-    if len(payload) > icd.UDP_MAX_PAYLOAD:
-        raise ValueError(f"JSON payload of {len(payload)} bytes exceeds {icd.UDP_MAX_PAYLOAD}")
-    return FrameHeader(kind, 0, 1, 0, len(payload), zlib.crc32(payload)).pack() + payload
-
-
-def encode_daemon_status(status: DaemonStatus) -> bytes:
-    """A kind-2 datagram carrying the status fields as JSON."""
-    return _json_datagram(icd.UDP_KIND_STATUS, dict(status.fields))
-
-
-def encode_control_ack(ack: ControlAck) -> bytes:
-    """A kind-3 datagram answering a control command."""
-    return _json_datagram(icd.UDP_KIND_ACK, {"cmd": ack.cmd, "ok": bool(ack.ok), "error": ack.error,
-                                             "settings": dict(ack.settings)})
-
-
-class _Assembly:
-    __slots__ = ("frame_len", "frag_count", "crc", "started", "parts", "received")
-
-    def __init__(self, frame_len: int, frag_count: int, crc: int, started: float) -> None:
-        self.frame_len, self.frag_count, self.crc, self.started = frame_len, frag_count, crc, started
-        self.parts: list = [None] * frag_count
-        self.received = 0
-
-
-_DELIVERED, _ABANDONED = True, False
-
-
-class FrameAssembler:
-    """Reassembles camera-daemon datagrams into Frames; decodes status (kind 2) and acks (kind 3).
-
-    feed(datagram, now, sender) with `now` a monotonic time in seconds and `sender` any hashable
-    (e.g. the (host, port) of the datagram): frames are keyed by (sender, frame_id). Kind 2/3
-    datagrams are decoded from their JSON payload alone (their other header fields are ignored).
-    Accounting:
-    datagrams = fragments + messages + malformed + duplicate_fragments + stale_fragments, where
-    stale fragments belong to a frame that timed out, was evicted or failed its CRC. Each frame
-    started ends as one of frames, crc_errors, malformed_frames, timeouts, evicted, or is in flight.
-    lost_frames / reordered_frames come from the frame_id of delivered frames (u32 wrap), per sender.
-    Memory: at most REASSEMBLY_MAX_IN_FLIGHT frames of at most MAX_FRAME_LEN, stored as the
-    fragments received; finished frame ids are remembered for a bounded time and number.
-    """
-
-    COUNTERS = ("datagrams", "bytes", "fragments", "messages", "frames", "crc_errors", "malformed",
-                "malformed_frames", "timeouts", "evicted", "duplicate_fragments", "stale_fragments",
-                "unknown_sections", "lost_frames", "reordered_frames")
-    FINISHED_MEMORY = 64            # frame ids remembered to drop late fragments of finished frames
-    FINISHED_MEMORY_S = 4 * icd.REASSEMBLY_TIMEOUT_S
-    MAX_SENDERS = 16                # frame_id trackers kept (one per sender)
-
-    def __init__(self, max_in_flight: int = icd.REASSEMBLY_MAX_IN_FLIGHT,
-                 timeout_s: float = icd.REASSEMBLY_TIMEOUT_S) -> None:
-        self.max_in_flight = max_in_flight
-        self.timeout_s = timeout_s
-        self.datagrams = self.bytes = self.fragments = self.messages = self.frames = 0
-        self.crc_errors = self.malformed = self.malformed_frames = self.timeouts = self.evicted = 0
-        self.duplicate_fragments = self.stale_fragments = self.unknown_sections = 0
-        self._assemblies: OrderedDict[tuple, _Assembly] = OrderedDict()   # oldest first
-        self._finished: OrderedDict[tuple, tuple[float, bool]] = OrderedDict()
-        self._trackers: OrderedDict[Any, SequenceTracker] = OrderedDict()
-
-    @property
-    def in_flight(self) -> int:
-        return len(self._assemblies)
-
-    @property
-    def buffered_bytes(self) -> int:
-        """Payload bytes held by incomplete frames."""
-        return sum(len(p) for a in self._assemblies.values() for p in a.parts if p is not None)
-
-    lost_frames = property(lambda self: sum(t.lost for t in self._trackers.values()))
-    reordered_frames = property(lambda self: sum(t.reordered for t in self._trackers.values()))
-
-    def counters(self) -> dict[str, int]:
-        return {name: getattr(self, name) for name in self.COUNTERS}
-
-    def expire(self, now: float) -> None:
-        """Drop frames whose first fragment is older than the timeout (feed calls this too)."""
-        assemblies = self._assemblies
-        while assemblies:
-            key, a = next(iter(assemblies.items()))
-            if now - a.started < self.timeout_s:
-                break
-            del assemblies[key]
-            self.timeouts += 1
-            self._finish(key, now, _ABANDONED)
-        finished = self._finished
-        while finished:
-            key, (when, _) = next(iter(finished.items()))
-            if now - when < self.FINISHED_MEMORY_S and len(finished) <= self.FINISHED_MEMORY:
-                break
-            del finished[key]
-
-    def _finish(self, key: tuple, now: float, state: bool) -> None:
-        self._finished[key] = (now, state)
-        self._finished.move_to_end(key)
-
-    def feed(self, datagram: bytes, now: float, sender: Any = None) -> list:
-        self.datagrams += 1
-        n = len(datagram)
-        self.bytes += n
-        if self._assemblies or self._finished:
-            self.expire(now)
-        if not icd.UDP_HEADER_SIZE <= n <= icd.UDP_HEADER_SIZE + icd.UDP_MAX_PAYLOAD:
-            self.malformed += 1
-            return []
-        magic, version, kind, index, count, frame_id, frame_len, crc, _ = \
-            icd.UDP_HEADER.unpack_from(datagram)
-        if magic != icd.UDP_MAGIC or version != icd.UDP_VERSION:
-            self.malformed += 1
-            return []
-        if kind == icd.UDP_KIND_FRAGMENT:
-            return self._fragment(datagram, n, index, count, frame_id, frame_len, crc, now, sender)
-        if kind == icd.UDP_KIND_STATUS or kind == icd.UDP_KIND_ACK:
-            message = self._json_message(kind, datagram[icd.UDP_HEADER_SIZE:], sender)
-            if message is None:
-                self.malformed += 1
-                return []
-            self.messages += 1
-            return [message]
-        self.malformed += 1
-        return []
-
-    def _json_message(self, kind: int, payload: bytes, sender: Any):
-        try:
-            obj = _loads_object(payload)
-        except ControlError:
-            return None
-        if kind == icd.UDP_KIND_STATUS:
-            return DaemonStatus(MappingProxyType(obj), sender)
-        cmd, ok, error = obj.get("cmd"), obj.get("ok"), obj.get("error")
-        settings = obj.get("settings", {})
-        if not (isinstance(cmd, str) and isinstance(ok, bool) and (error is None or isinstance(error, str))
-                and isinstance(settings, dict)):
-            return None
-        return ControlAck(cmd, ok, error, MappingProxyType(settings), sender)
-
-    def _fragment(self, datagram, n, index, count, frame_id, frame_len, crc, now, sender) -> list:
-        step = icd.UDP_MAX_PAYLOAD
-        if frame_len > icd.MAX_FRAME_LEN or count != _frag_count(frame_len) or index >= count:
-            self.malformed += 1
-            return []
-        size = n - icd.UDP_HEADER_SIZE
-        if size != (step if index < count - 1 else frame_len - step * (count - 1)):
-            self.malformed += 1
-            return []
-        key = (sender, frame_id)
-        assemblies = self._assemblies
-        a = assemblies.get(key)
-        if a is None:
-            done = self._finished.get(key)
-            if done is not None:
-                if done[1] is _DELIVERED:
-                    self.duplicate_fragments += 1
-                else:
-                    self.stale_fragments += 1
-                return []
-            if len(assemblies) >= self.max_in_flight:
-                old_key, _ = assemblies.popitem(last=False)
-                self.evicted += 1
-                self._finish(old_key, now, _ABANDONED)
-            a = assemblies[key] = _Assembly(frame_len, count, crc, now)
-        elif a.frame_len != frame_len or a.frag_count != count or a.crc != crc:
-            self.malformed += 1
-            return []
-        parts = a.parts
-        if parts[index] is not None:
-            self.duplicate_fragments += 1
-            return []
-        parts[index] = datagram[icd.UDP_HEADER_SIZE:]
-        self.fragments += 1
-        a.received += 1
-        if a.received < count:
-            return []
-
-        del assemblies[key]
-        frame_bytes = b"".join(parts)
-        if zlib.crc32(frame_bytes) != crc:
-            self.crc_errors += 1
-            self._finish(key, now, _ABANDONED)
-            return []
-        self._finish(key, now, _DELIVERED)
-        try:
-            frame = decode_frame(frame_bytes, frame_id, sender)
-        except FrameFormatError:
-            self.malformed_frames += 1
-            return []
-        self.frames += 1
-        self.unknown_sections += frame.unknown_sections
-        self._tracker(sender).update(frame_id)
-        return [frame]
-
-    def _tracker(self, sender: Any) -> SequenceTracker:
-        tracker = self._trackers.get(sender)
-        if tracker is None:
-            if len(self._trackers) >= self.MAX_SENDERS:
-                self._trackers.popitem(last=False)
-            tracker = self._trackers[sender] = SequenceTracker()
-        return tracker
-
-
 # ============================================================================ 4.3 UDP control
 
 class ControlError(ValueError):
@@ -1158,6 +913,7 @@ class SetStream:
     image: str | None = None
     jpeg_quality: int | None = None
     flow_stride: int | None = None
+    fec: int | None = None                  # ICD v2: parity shards per 100 data shards (docs/icd.md 8.7)
 
 
 @dataclass(frozen=True, slots=True)
@@ -1213,7 +969,7 @@ def validate_command(obj: Mapping[str, Any]) -> ControlCommand:
     if not isinstance(cmd, str):
         raise ControlError('a control command needs "cmd" as a string')
     allowed = {icd.CMD_SUBSCRIBE: {"port"},
-               icd.CMD_SET: {"stream_fps", "image", "jpeg_quality", "flow_stride"},
+               icd.CMD_SET: set(icd.SET_STREAM_KEYS),
                icd.CMD_STATUS: set()}.get(cmd)
     if allowed is None:
         raise ControlError(f'unknown command "{cmd}"')
@@ -1240,9 +996,10 @@ def validate_command(obj: Mapping[str, Any]) -> ControlCommand:
         raise ControlError(f'"image" must be one of {", ".join(icd.IMAGE_ENCODINGS)}, got {image!r}')
     quality = _check_int(obj, "jpeg_quality", icd.JPEG_QUALITY_RANGE) if "jpeg_quality" in obj else None
     stride = _check_int(obj, "flow_stride", icd.FLOW_STRIDE_RANGE) if "flow_stride" in obj else None
+    fec = _check_int(obj, "fec", icd.FEC_PERCENT_RANGE) if "fec" in obj else None
     if ("stream_fps" in obj and fps is None) or ("image" in obj and image is None):
         raise ControlError("a setting must not be null")
-    return SetStream(fps, image, quality, stride)
+    return SetStream(fps, image, quality, stride, fec)
 
 
 def decode_command(payload: bytes) -> ControlCommand:
@@ -1256,7 +1013,7 @@ def encode_command(command: ControlCommand) -> bytes:
         obj: dict[str, Any] = {"cmd": icd.CMD_SUBSCRIBE, "port": command.port}
     elif isinstance(command, SetStream):
         obj = {"cmd": icd.CMD_SET}
-        for key in ("stream_fps", "image", "jpeg_quality", "flow_stride"):
+        for key in icd.SET_STREAM_KEYS:
             value = getattr(command, key)
             if value is not None:
                 obj[key] = value

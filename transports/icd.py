@@ -116,6 +116,19 @@ MAX_FRAME_LEN = 4 * 1024 * 1024     # 4 MiB
 # frame_crc32 u32 (zlib.crc32 of the whole frame), reserved u16 (0)
 UDP_HEADER = struct.Struct("<4sBBHHIIIH")
 
+# version 2 (docs/icd.md section 8): forward error correction, a head datagram per frame, a CRC per datagram
+UDP_VERSION_V2 = 2
+UDP_KIND_HEAD = 4                   # v2: the frame's META and CELLS on their own, sent UDP_HEAD_COPIES times
+# magic 4s, version u8, kind u8, shard u16, n_data u16, frame_id u32, frame_len u32, frame_crc32 u32,
+# n_parity u16, blocks u8, reserved u8 (0); then datagram_crc32 u32 over these 26 bytes and the payload
+UDP_V2_HEADER = struct.Struct("<4sBBHHIIIHBB")
+UDP_V2_CRC = struct.Struct("<I")
+UDP_V2_HEADER_SIZE = 30
+UDP_HEAD_COPIES = 2                 # the head before the frame's fragments and again after its parity
+FEC_PERCENT_RANGE = (0, 100)        # parity shards = ceil(data shards * fec / 100): at most one per data shard
+DEFAULT_FEC_PERCENT = 20            # chosen from benchmarks/bench_links.py (README, "Links")
+FEC_BLOCK_DATA = 64                 # sender policy: blocks = ceil(data shards / 64) (receivers read it from the header)
+
 SECTION_HEADER = struct.Struct("<BBI")      # id u8 | reserved u8 | len u32, then data[len]
 SECTION_META = 1
 SECTION_IMAGE_RAW = 2
@@ -129,6 +142,12 @@ FLOW_SAMPLE_DTYPE = "<i2"                   # then i16[2][h][w]: component 0 rig
 FLOW_RAW_MAX = 2**15 - 1                    # the encoder maps max |value| to at most this
 UDP_CELLS = struct.Struct(f"<{N_DENDRITES}f{N_AXON}fff")   # dendrites, axon, axis_deg, rate_dps
 
+# --- UDP version 2 (docs/icd.md section 8): forward error correction over a frame's fragments -----
+FEC_GF_POLY = 0x11D                 # GF(2^8) = GF(2)[x] / (x^8 + x^4 + x^3 + x^2 + 1)
+FEC_X0 = 128                        # Cauchy matrix C[j, i] = 1 / ((FEC_X0 + j) XOR i): parity row j, data shard i
+FEC_MAX_BLOCK_DATA = 128            # data shards per block (y_i = i < FEC_X0)
+FEC_MAX_BLOCK_PARITY = 128          # parity shards per block (x_j = FEC_X0 + j < 256)
+
 # Receiver policy for reassembly (design decisions of this project, not wire fields).
 REASSEMBLY_MAX_IN_FLIGHT = 8        # frames being assembled at once; the oldest is evicted
 REASSEMBLY_TIMEOUT_S = 0.5          # an incomplete frame is dropped this long after its first fragment
@@ -140,6 +159,8 @@ SUBSCRIPTION_TIMEOUT_S = 5.0        # the daemon stops streaming this long after
 CMD_SUBSCRIBE = "subscribe"
 CMD_SET = "set"
 CMD_STATUS = "status"
+# the settings of "set", in the order the ground station writes them; "fec" is ICD v2 (docs/icd.md 8.7)
+SET_STREAM_KEYS = ("stream_fps", "image", "jpeg_quality", "flow_stride", "fec")
 IMAGE_ENCODINGS = ("raw", "jpeg")
 DEFAULT_STREAM_FPS = 12.0
 DEFAULT_IMAGE_ENCODING = "raw"
@@ -210,6 +231,8 @@ assert serial_v2_bytes_per_s(N_CAMERAS, SERIAL_MAX_EXTRA) <= SERIAL_BUDGET_BYTES
     < serial_v2_bytes_per_s(N_CAMERAS, SERIAL_MAX_EXTRA + 1)
 assert 0 <= SERIAL_N_EXTRA <= SERIAL_MAX_EXTRA <= 255
 assert UDP_HEADER.size == UDP_HEADER_SIZE
+assert UDP_V2_HEADER.size + UDP_V2_CRC.size == UDP_V2_HEADER_SIZE
+assert FEC_BLOCK_DATA <= FEC_MAX_BLOCK_DATA and FEC_BLOCK_DATA * FEC_PERCENT_RANGE[1] // 100 <= FEC_MAX_BLOCK_PARITY
 assert CAN_FIRST.size == CAN_PAIR.size == CAN_DLC
 assert 1 + N_DENDRITES == 2 * CAN_FRAMES_PER_CAMERA_FRAME    # seq + 13 cells fill 7 frames
 assert CAN_FRAME_BITS_WORST == 135

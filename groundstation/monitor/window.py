@@ -416,14 +416,16 @@ class MonitorWindow(QtWidgets.QMainWindow):
             if received is None:
                 continue
             frame = received.frame
-            image = None
+            image = missing = None
             if isinstance(frame.image, ImageRaw):
-                image = frame.image.pixels
+                image, missing = frame.image.pixels, frame.image.missing_rows
             elif isinstance(frame.image, ImageJpeg):
                 decoded = cv2.imdecode(np.frombuffer(frame.image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
                 image = decoded if decoded is not None else None
             flow = frame.flow.values if frame.flow is not None else None
-            self.camera_views[camera].show(image, flow, frame.flow.stride if frame.flow is not None else 1)
+            if image is None and not frame.complete:
+                continue                                # its image did not arrive: keep the previous picture
+            self.camera_views[camera].show(image, flow, frame.flow.stride if frame.flow is not None else 1, missing)
             self.frames_shown += 1
             self.frames_shown_per_camera[camera] += 1
             self.frame_latencies_ms.append(1000.0 * (self.hub.clock() - received.t_rx))

@@ -6,7 +6,8 @@ import socket
 import time
 
 from .. import icd
-from ..codecs import ControlAck, ControlCommand, FrameAssembler, SetStream, StatusRequest, Subscribe, encode_command
+from ..codecs import ControlAck, ControlCommand, SetStream, StatusRequest, Subscribe, encode_command
+from ..udp_frames import FrameAssembler
 from .base import Link
 
 RCVBUF_BYTES = 8 * 1024 * 1024      # room for ~30 full frames while the worker is descheduled
@@ -69,7 +70,8 @@ class UdpReceiver(Link):
             try:
                 n, sender = self.sock.recvfrom_into(buf)
             except socket.timeout:
-                self.assembler.expire(time.monotonic())
+                for message in self.assembler.expire(time.monotonic()):     # incomplete v2 frames given up
+                    self._deliver(message)
                 continue
             except OSError:
                 if self._stop.is_set():

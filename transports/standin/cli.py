@@ -45,6 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="1, or 2: a second camera looking backward, its own CAN bus (default 1)")
     ap.add_argument("--serial-icd", type=int, choices=(1, 2), default=2,
                     help="ICD version of the serial records: 2 (default), or 1 for a receiver of the first release")
+    ap.add_argument("--udp-icd", type=int, choices=(1, 2), default=2,
+                    help="ICD version of the camera daemon's datagrams: 2 (default: error correction, a head "
+                    "datagram per frame), or 1 for a receiver of the first release")
+    ap.add_argument("--fec", type=int, default=icd.DEFAULT_FEC_PERCENT, metavar="PERCENT",
+                    help=f"UDP v2 parity: this many parity fragments per 100 data fragments, "
+                    f"{icd.FEC_PERCENT_RANGE[0]}..{icd.FEC_PERCENT_RANGE[1]} (default {icd.DEFAULT_FEC_PERCENT}; "
+                    "the ground station can change it)")
     ap.add_argument("--arithmetic", choices=("float", "fixed"), default="float")
     ap.add_argument("--estimator", choices=ESTIMATORS, default="gradient",
                     help="the ARM's estimate in CELLS and ESTIMATE: gradient (this project's, from the gradient "
@@ -66,6 +73,9 @@ def options_from_args(args, ap) -> StandInOptions:
         ap.error(f"--stream-fps must be 0.1..{icd.STREAM_FPS_MAX:g}, got {args.stream_fps}")
     if not 1 <= args.flow_stride <= 240:
         ap.error(f"--flow-stride must be 1..240, got {args.flow_stride}")
+    lo, hi = icd.FEC_PERCENT_RANGE
+    if not lo <= args.fec <= hi:
+        ap.error(f"--fec must be {lo}..{hi} (parity fragments per 100 data fragments), got {args.fec}")
     if args.duration is not None and args.duration <= 0:
         ap.error("--duration must be > 0")
     try:
@@ -83,9 +93,11 @@ def options_from_args(args, ap) -> StandInOptions:
     return StandInOptions(scene=args.scene, seed=args.seed, motion=motion,
                           serial=None if args.serial == "none" else args.serial, udp_targets=targets,
                           control_port=args.control_port,
-                          stream=StreamSettings(args.stream_fps, args.image, icd.DEFAULT_JPEG_QUALITY, args.flow_stride),
+                          stream=StreamSettings(args.stream_fps, args.image, icd.DEFAULT_JPEG_QUALITY, args.flow_stride,
+                                                args.fec),
                           can_interface=can_if, can_channel=can_ch, can_tap=args.can_tap, faults=faults,
                           arithmetic=args.arithmetic, cameras=args.cameras, serial_version=args.serial_icd,
+                          udp_version=args.udp_icd,
                           estimator=args.estimator)
 
 

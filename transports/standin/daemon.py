@@ -13,9 +13,9 @@ import cv2
 import numpy as np
 
 from .. import icd
-from ..codecs import (Cells, ControlAck, ControlError, DaemonStatus, Flow, ImageJpeg, ImageRaw, Meta, SetStream,
-                      StatusRequest, Subscribe, decode_command, encode_control_ack, encode_daemon_status, encode_frame,
-                      fragment_frame)
+from ..codecs import (Cells, ControlAck, ControlError, DaemonStatus, Flow, ImageJpeg, ImageRaw, Meta,
+    SetStream, StatusRequest, Subscribe, decode_command, encode_frame)
+from ..udp_frames import encode_control_ack, encode_daemon_status, fragment_frame, frame_datagrams
 from .faults import FaultInjector
 
 STATUS_PERIOD_S = 1.0               # a kind-2 status datagram to every destination once a second
@@ -27,6 +27,7 @@ class StreamSettings:
     image: str = "raw"
     jpeg_quality: int = icd.DEFAULT_JPEG_QUALITY
     flow_stride: int = icd.DEFAULT_FLOW_STRIDE
+    fec: int = icd.DEFAULT_FEC_PERCENT      # ICD v2: parity shards per 100 data shards (0: none)
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,8 +49,11 @@ class Snapshot:
 
 class CameraDaemon:
     def __init__(self, settings: StreamSettings, targets: list[tuple[str, int]], control_port: int | None,
-                 faults: FaultInjector, bind_host: str = "127.0.0.1"):
+                 faults: FaultInjector, bind_host: str = "127.0.0.1", udp_version: int = icd.UDP_VERSION_V2):
+        if udp_version not in (icd.UDP_VERSION, icd.UDP_VERSION_V2):
+            raise ValueError(f"the UDP ICD version is 1 or 2, got {udp_version!r}")
         self.settings = settings
+        self.udp_version = udp_version
         self.targets = list(targets)
         self.faults = faults
         self.subscribers: dict[tuple[str, int], float] = {}
@@ -112,7 +116,7 @@ class CameraDaemon:
                 next_status += STATUS_PERIOD_S
                 status = encode_daemon_status(DaemonStatus({**self._settings_dict(), "frames_sent": self.frames_sent,
                                                             "subscribers": len(self.subscribers),
-                                                            "uptime_s": round(now - started, 1)}))
+                                                            "uptime_s": round(now - started, 1)}), self.udp_version)
                 for dest in dests:
                     try:
                         self.sock.sendto(status, dest)
@@ -124,7 +128,8 @@ class CameraDaemon:
             for snapshot in snapshots:                  # each camera's newest frame, as a frame of its own
                 self._send_frame(snapshot, dests)
 
-    def encode(self, s: Snapshot) -> bytes:
+    def encode(self, s: Snapshot) -> tuple[bytes, bytes]:
+        """The frame's bytes (META, image, FLOW, CELLS) and its head (META, CELLS: version 2's head datagram)."""
         st = self.settings
         h, w = s.image.shape
         if st.image == "jpeg":
@@ -136,11 +141,19 @@ class CameraDaemon:
             flow = Flow.from_values(s.flow, s.flow_stride)
         else:
             flow = Flow.from_values(np.ascontiguousarray(s.flow[:, ::st.flow_stride, ::st.flow_stride]), st.flow_stride)
-        return encode_frame([Meta(s.seq, s.t_us, s.gain, s.exposure_us, w, h, s.camera), image, flow,
-                             Cells(s.dendrites, s.axon, s.axis_deg, s.rate_dps)])
+        meta = Meta(s.seq, s.t_us, s.gain, s.exposure_us, w, h, s.camera)
+        cells = Cells(s.dendrites, s.axon, s.axis_deg, s.rate_dps)
+        return encode_frame([meta, image, flow, cells]), encode_frame([meta, cells])
+
+    def datagrams(self, snapshot: Snapshot) -> list[bytes]:
+        """One frame's datagrams in the daemon's UDP version (before any fault injection)."""
+        frame, head = self.encode(snapshot)
+        if self.udp_version == icd.UDP_VERSION:
+            return fragment_frame(self.frame_id, frame)
+        return frame_datagrams(self.frame_id, frame, head, self.settings.fec)
 
     def _send_frame(self, snapshot: Snapshot, dests) -> None:
-        datagrams = self.faults.datagrams(fragment_frame(self.frame_id, self.encode(snapshot)))
+        datagrams = self.faults.datagrams(self.datagrams(snapshot))
         self.frame_id = (self.frame_id + 1) % icd.SEQ_MODULUS
         for dest in dests:
             for d in datagrams:
@@ -167,8 +180,7 @@ class CameraDaemon:
             self.subscribers[(sender[0], command.port)] = time.monotonic()
             self._ack(sender, ControlAck(icd.CMD_SUBSCRIBE, True, None, self._settings_dict()))
         elif isinstance(command, SetStream):
-            changes = {k: getattr(command, k) for k in ("stream_fps", "image", "jpeg_quality", "flow_stride")
-                       if getattr(command, k) is not None}
+            changes = {k: getattr(command, k) for k in icd.SET_STREAM_KEYS if getattr(command, k) is not None}
             self.settings = replace(self.settings, **changes)
             self._ack(sender, ControlAck(icd.CMD_SET, True, None, self._settings_dict()))
         elif isinstance(command, StatusRequest):
@@ -177,10 +189,10 @@ class CameraDaemon:
 
     def _settings_dict(self) -> dict:
         s = self.settings
-        return {"stream_fps": s.stream_fps, "image": s.image, "jpeg_quality": s.jpeg_quality, "flow_stride": s.flow_stride}
+        return {key: getattr(s, key) for key in icd.SET_STREAM_KEYS}
 
     def _ack(self, dest, ack: ControlAck) -> None:
         try:
-            self.sock.sendto(encode_control_ack(ack), dest)
+            self.sock.sendto(encode_control_ack(ack, self.udp_version), dest)
         except OSError:
             self.send_errors += 1

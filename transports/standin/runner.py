@@ -55,6 +55,7 @@ class StandInOptions:
     realtime: bool = True
     cameras: int = 1                            # 2: camera 1 looks backward (docs/conventions.md section 9)
     serial_version: int = 2                     # ICD version of the ARM's serial records
+    udp_version: int = icd.UDP_VERSION_V2       # ICD version of the camera daemon's datagrams
     estimator: str = "gradient"                 # the ARM's estimate in CELLS and ESTIMATE: sensor_core.config.ESTIMATORS
 
 
@@ -201,7 +202,7 @@ class StandIn:
         self.arm = ArmStage(self.arm_buses, self.serial_out.write if self.serial_out else (lambda b: None),
                             self.config, lambda: self._camera_state, self.faults.serial, cameras=o.cameras,
                             version=o.serial_version)
-        self.daemon = CameraDaemon(o.stream, o.udp_targets, o.control_port, self.faults)
+        self.daemon = CameraDaemon(o.stream, o.udp_targets, o.control_port, self.faults, udp_version=o.udp_version)
         self.pacing = PacingStats()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None

@@ -16,9 +16,11 @@ from .common import QT_SHOW, PIXEL_CENTRE, VIEW_CENTRE, full_viewport_updates
 class CameraView(pg.GraphicsLayoutWidget):
     """The camera image, the local motion as arrows and (optionally) the receptive fields.
 
-    `show(image, flow, stride)`: image (240, 240) uint8 (other shapes work too; None hides the
-    image), flow (2, h, w) with component 0 rightward and 1 downward (OpenCV-like (h, w, 2) is also
-    accepted; None removes the arrows), sample (i, j) being pixel (row i*stride, col j*stride).
+    `show(image, flow, stride, missing_rows)`: image (240, 240) uint8 (other shapes work too; None
+    hides the image), flow (2, h, w) with component 0 rightward and 1 downward (OpenCV-like (h, w, 2)
+    is also accepted; None removes the arrows), sample (i, j) being pixel (row i*stride, col j*stride).
+    `missing_rows` (bool per row, a frame that arrived incomplete): those rows keep the previous
+    frame's pixels (mid grey if there is none of that shape) and a red bar marks them on the left.
 
     Arrows: every `arrow_stride`-th flow sample in both directions, drawn only inside the image
     circle and only when finite and at least `MIN_ARROW_PX` long on the image. The length is
@@ -33,6 +35,7 @@ class CameraView(pg.GraphicsLayoutWidget):
     BIN_EDGES_GRID = (0.5, 1.0, 1.5)        # bin edges of the arrow length, in display grid steps
     BIN_COLOURS = ((70, 140, 255), (0, 220, 220), (255, 225, 0), (255, 60, 40))
     ARROW_COLOUR = (255, 210, 0)
+    MISSING_COLOUR = (255, 40, 40)
     FIELD_COLOUR = (120, 255, 120, 150)
     HEAD_FRACTION = 0.3                      # head length / arrow length ...
     HEAD_MAX_GRID = 0.6                      # ... at most this many grid steps
@@ -80,6 +83,13 @@ class CameraView(pg.GraphicsLayoutWidget):
         self._last_stride = 1
         self.arrow_count = 0                   # segments drawn (3 per arrow)
         self.effective_scale = math.nan        # image pixels per flow unit used for the last frame
+
+        # the rows of an incomplete frame that are the previous frame's: a red bar left of the image
+        self._missing_bar = pg.PlotCurveItem(connect="pairs", skipFiniteCheck=True,
+                                             pen=pg.mkPen(self.MISSING_COLOUR, width=3))
+        self._missing_bar.setZValue(12)
+        self.view.addItem(self._missing_bar)
+        self.missing_rows = 0                  # rows of the shown image that are the previous frame's
 
         self._build_fields()
 
@@ -183,29 +193,57 @@ class CameraView(pg.GraphicsLayoutWidget):
             item.setVisible(self._show_fields)
 
     # --- data ------------------------------------------------------------------------------------------
-    def show(self, image: np.ndarray | None = QT_SHOW, flow: np.ndarray | None = None, stride: int = 1) -> None:
+    def show(self, image: np.ndarray | None = QT_SHOW, flow: np.ndarray | None = None, stride: int = 1,
+             missing_rows: np.ndarray | None = None) -> None:
         if image is QT_SHOW:
             return super().show()
-        self._show_image(image)
+        self._show_image(image, missing_rows)
         self._last_flow = None if flow is None else flow
         self._last_stride = max(1, int(stride))
         self._redraw_arrows()
 
-    def _show_image(self, image) -> None:
+    def _show_image(self, image, missing_rows=None) -> None:
         if image is None:
             if self._has_image:
                 self.image_item.clear()
                 self._has_image = False
+            self._mark_missing(None)
             return
         img = np.asarray(image)
         if img.dtype != np.uint8:
             img = np.clip(img, 0, 255).astype(np.uint8)
+        missing = None
+        if missing_rows is not None:
+            missing = np.asarray(missing_rows, bool)
+            if missing.shape != img.shape[:1] or not missing.any():
+                missing = None
+        keep_previous = missing is not None and self._has_image and img.shape == self._frame.shape
         if img.shape != self._frame.shape:
             self._frame = np.empty(img.shape, np.uint8)
         # our own C-contiguous copy: the caller may reuse its buffer while Qt still paints ours
-        np.copyto(self._frame, img)
+        if missing is None:
+            np.copyto(self._frame, img)
+        else:
+            np.copyto(self._frame, img, where=~missing[:, None])
+            if not keep_previous:
+                self._frame[missing] = 128
         self.image_item.setImage(self._frame, autoLevels=False)
         self._has_image = True
+        self._mark_missing(missing)
+
+    def _mark_missing(self, missing) -> None:
+        count = 0 if missing is None else int(missing.sum())
+        if count == 0 and self.missing_rows == 0:
+            return
+        self.missing_rows = count
+        if count == 0:
+            self._missing_bar.setData([], [])
+            return
+        rows = np.flatnonzero(missing).astype(float)
+        xs = np.full(2 * count, -1.5)
+        ys = np.empty(2 * count)
+        ys[0::2], ys[1::2] = rows, rows + 1.0
+        self._missing_bar.setData(xs, ys)
 
     def _set_curve(self, curve: pg.PlotCurveItem, x: np.ndarray, y: np.ndarray) -> None:
         n = len(x)

@@ -18,21 +18,30 @@ def _number(value: float, digits: int) -> str:
 
 
 class LinkPanel(QtWidgets.QTableWidget):
-    """One row per link: name, state, messages/s, kB/s, loss %, CRC errors, malformed, age.
+    """One row per link: name, state, messages/s, kB/s, loss %, CRC errors, malformed, fragments rebuilt by
+    the UDP error correction, its overhead %, age.
 
     A value the row cannot know (NaN kB/s or loss, a CRC or malformed counter given as None: the
     per-camera rows of `camera_links`) shows as a dash and never turns the row red or amber.
 
     Row colour: red ("bad") when the link is stale (last seen more than `stale_s` ago, or never),
-    lossy (loss above `loss_limit_percent`) or disconnected; amber ("warn") when its CRC or
-    malformed counters grew since the previous call (held for `warn_hold_s` so a one-call
+    lossy (loss above `loss_limit_percent`) or disconnected; amber ("warn") when its CRC,
+    malformed or rebuilt-fragment counters grew since the previous call (held for `warn_hold_s` so a one-call
     increase stays visible; 0 for exactly "since the last call"); green ("ok") otherwise. The
     link's `status` string is the row's tooltip. Rows are made when the set of link names changes;
     otherwise only cells whose text changed are touched. `clock` (seconds, monotonic) times the
     amber hold; tests pass a fake one.
     """
 
-    COLUMNS = ("link", "state", "msg/s", "kB/s", "loss %", "CRC err", "malformed", "age")
+    COLUMNS = ("link", "state", "msg/s", "kB/s", "loss %", "CRC err", "malformed", "rebuilt", "FEC %", "age")
+    HEADER_TIPS = ("the link, or one camera's part of it", "whether the link's port or socket is open",
+                   "messages a second (records, frames, CAN sets)", "kilobytes a second on the wire",
+                   "messages lost since the start, from sequence gaps (UDP: frames not delivered complete, "
+                   "after error correction)",
+                   "records, frames or datagrams that failed their CRC", "malformed input, counted and dropped",
+                   "UDP v2: fragments rebuilt from parity (a lossy link the error correction is repairing)",
+                   "UDP v2: bytes of parity and head datagrams per 100 bytes of frame data",
+                   "time since the last message")
     BRUSHES = {"ok": QtGui.QColor(190, 235, 190), "warn": QtGui.QColor(255, 215, 120),
                "bad": QtGui.QColor(245, 150, 150)}
 
@@ -43,7 +52,10 @@ class LinkPanel(QtWidgets.QTableWidget):
         self.stale_s = float(stale_s)
         self.loss_limit_percent = float(loss_limit_percent)
         self.warn_hold_s = float(warn_hold_s)
-        self.setHorizontalHeaderLabels(self.COLUMNS)
+        for c, (label, tip) in enumerate(zip(self.COLUMNS, self.HEADER_TIPS)):
+            item = QtWidgets.QTableWidgetItem(label)
+            item.setToolTip(tip)
+            self.setHorizontalHeaderItem(c, item)
         self.verticalHeader().hide()
         self.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
         self.setSelectionMode(QtWidgets.QAbstractItemView.SelectionMode.NoSelection)
@@ -109,8 +121,13 @@ class LinkPanel(QtWidgets.QTableWidget):
         for r, s in enumerate(snapshots):
             counters = s.counters or {}
             crc_value, malformed_value = counters.get("crc_errors", 0), counters.get("malformed", 0)
-            crc, malformed = int(crc_value or 0), int(malformed_value or 0)
-            errors = crc + malformed
+            crc = int(crc_value or 0) + int(counters.get("datagram_crc_errors") or 0)
+            malformed = int(malformed_value or 0)
+            rebuilt = counters.get("recovered_fragments")
+            overhead = counters.get("fec_overhead_percent")
+            # amber also while the error correction is rebuilding fragments: the radio is losing
+            # datagrams, and the frames still arrive
+            errors = crc + malformed + int(rebuilt or 0)
             previous = self._errors.get(s.name)
             self._errors[s.name] = errors
             if previous is not None and errors > previous:
@@ -125,7 +142,8 @@ class LinkPanel(QtWidgets.QTableWidget):
             texts = (s.name, "connected" if s.connected else "disconnected", f"{s.messages_per_s:.0f}",
                      _number(s.bytes_per_s / 1000.0, 1), _number(s.loss_percent, 2),
                      DASH if crc_value is None else str(crc), DASH if malformed_value is None else str(malformed),
-                     self._age_text(age))
+                     DASH if rebuilt is None else str(int(rebuilt)),
+                     DASH if overhead is None else _number(float(overhead), 0), self._age_text(age))
             items, cached = self._items[r], self._texts[r]
             for c, text in enumerate(texts):
                 if cached[c] != text:
@@ -137,6 +155,11 @@ class LinkPanel(QtWidgets.QTableWidget):
                 for item in items:
                     item.setBackground(brush)
             status = str(getattr(s, "status", "") or "")
+            if rebuilt is not None and counters.get("data_bytes"):
+                status += (f"\nerror correction (UDP v2): {int(rebuilt)} fragments rebuilt in "
+                           f"{int(counters.get('frames_recovered', 0))} frames; {s.lost} frames lost after it, "
+                           f"{int(counters.get('frames_partial', 0))} of them shown incomplete; "
+                           f"overhead {_number(float(overhead), 1)} %")
             if self._tooltips.get(s.name) != status:
                 self._tooltips[s.name] = status
                 for item in items:
