@@ -11,13 +11,15 @@ import re
 import struct
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from transports import icd
+from transports import fec, icd
 from transports.codecs import (
     SERIAL_MAX_PACKET, CellsRecord, EstimateRecord, SerialDecoder, StatusRecord, cobs_decode, cobs_encode,
-    encode_cells, encode_estimate, encode_status,
+    decode_frame, encode_cells, encode_estimate, encode_frame, encode_status,
 )
+from transports.udp_frames import FrameAssembler, frame_datagrams, frame_layout
 
 ICD_MD = Path(__file__).resolve().parents[1] / "docs" / "icd.md"
 VALID = icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID
@@ -520,3 +522,36 @@ def test_the_pages_rotation_example_is_what_the_estimator_computes():
     for _ in range(500):
         stage.update(SUMS_SENT)
     assert round(stage.noise_scale, 4) == 0.2670
+
+
+def test_the_udp_v2_worked_examples_are_what_the_code_sends():
+    v1_datagram = doc_blocks("### 3.8 Worked example")[0]
+    frame = v1_datagram[icd.UDP_HEADER_SIZE:]
+    decoded = decode_frame(frame)
+    head = encode_frame([decoded.meta, decoded.cells])
+    head0, data0, parity0 = doc_blocks("### 8.7 Worked example")
+    sent = frame_datagrams(41, frame, head, 20)
+    assert sent[:3] == [head0, data0, parity0] and len(sent) == 4
+    # copy 1 differs from copy 0 in the shard number and the datagram CRC, as the page says
+    assert sent[3][6:8] == b"\x01\x00" and sent[3][26:30] == bytes.fromhex("36 F7 E2 29")
+    assert sent[3][:6] + sent[3][8:26] + sent[3][30:] == head0[:6] + head0[8:26] + head0[30:]
+    assert parity0[30:] == bytes(fec.MUL[0x1B][np.frombuffer(frame, np.uint8)])
+    # either shard alone rebuilds the frame
+    for shard in (data0, parity0):
+        (f,) = FrameAssembler().feed(shard, 0.0)
+        assert f.complete and encode_frame(f.sections()) == frame
+
+
+def test_the_udp_v2_code_example_of_the_page():
+    data = np.array([[0x01, 0x02, 0x03, 0x04], [0x10, 0x20, 0x30, 0x40], [0xFF, 0x00, 0x80, 0x7F]], np.uint8)
+    assert fec.cauchy(2, 3).tolist() == [[0x1B, 0x54, 0xA1], [0x54, 0x1B, 0x1D]]
+    parity = fec.encode(data, 2)
+    assert parity.tolist() == [[0x39, 0x64, 0x08, 0x9D], [0x3D, 0xEF, 0x30, 0x21]]
+    assert fec.invert(np.array([[0x1B, 0xA1], [0x54, 0x1D]])).tolist() == [[0xA0, 0x67], [0xAE, 0x6A]]
+    assert fec.mul(0x02, 0x80) == 0x1D and fec.mul(0x80, 0x1B) == 0x01
+    assert np.array_equal(fec.recover(3, 2, {1: data[1], 3: parity[0], 4: parity[1]}), data)
+    # and the bandwidth of section 8.4: 73,409 bytes a frame in version 1, 89,785 in version 2
+    n_data, n_parity, blocks = frame_layout(72_161, 20)
+    assert (n_data, n_parity, blocks) == (52, 11, 1)
+    assert 72_161 + 52 * 24 == 73_409 and 72_161 + 11 * 1400 + 2 * 137 + 65 * 30 == 89_785
+    assert frame_layout(288_161, 20) == (206, 42, 4)

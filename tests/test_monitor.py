@@ -636,11 +636,13 @@ def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbo
     window.stream_fps.setValue(4.0)
     window.image_mode.setCurrentText("jpeg")
     window.flow_stride.setValue(8)
+    window.fec.setValue(35)
     send = [b for b in window.controls.findChildren(QtWidgets.QPushButton) if b.text() == "Send to camera"]
     assert len(send) == 1
+    qtbot.waitUntil(lambda: window.source.control.last_ack is not None, timeout=5000)   # a v2 daemon: "fec" known
     start = len(seen)
     qtbot.mouseClick(send[0], QtCore.Qt.MouseButton.LeftButton)
-    wanted = {"stream_fps": 4.0, "image": "jpeg", "flow_stride": 8}
+    wanted = {"stream_fps": 4.0, "image": "jpeg", "flow_stride": 8, "fec": 35}
 
     def acked():                                                   # the daemon's answer to the set command
         return any(isinstance(m, ControlAck) and m.cmd == icd.CMD_SET and m.ok

@@ -236,3 +236,18 @@ def test_parity_that_lies_about_the_frame_is_malformed_and_the_frame_goes_on():
     a = FrameAssembler()
     out = feed_all(a, datagrams[1:] + [forged])                 # after the real frame: a late lie
     assert len(out) == 1 and out[0].complete and a.malformed + a.stale_fragments + a.redundant >= 1
+
+
+def test_the_recorder_writes_the_cells_of_an_incomplete_frame_and_never_its_partial_image():
+    from groundstation import topics
+    frame, head, _ = sample_frame()
+    datagrams = frame_datagrams(3, frame, head, 0)
+    a = FrameAssembler()
+    feed_all(a, [d for d in datagrams if not (parse_header(d).kind == icd.UDP_KIND_FRAGMENT
+                                               and parse_header(d).frag_index == 20)])
+    (partial,) = a.expire(1.0)
+    assert partial.image.missing_rows.any()
+    written = {r.topic for r in topics.to_record(partial)}
+    assert written == {topics.camera_topic(0, "flow"), topics.camera_topic(0, "cells")}
+    (whole,) = feed_all(FrameAssembler(), datagrams)
+    assert {r.topic for r in topics.to_record(whole)} == written | {topics.camera_topic(0, "image")}

@@ -175,7 +175,8 @@ def test_camera_fills_the_missing_rows_of_an_incomplete_frame_from_the_previous_
     assert (shown[60:67] == 200).all() and (shown[~missing] == 30).all()   # previous rows kept, the rest new
     assert cam.missing_rows == 7
     xs, ys = cam._missing_bar.getData()
-    assert len(ys) == 14 and ys.min() == 60 and ys.max() == 67 and (xs < 0).all()   # a bar left of the image
+    assert len(ys) == 28 and ys.min() == 60.5 and ys.max() == 66.5                  # a tick per row, both edges
+    assert xs.min() == 0 and xs.max() == IMAGE_SIZE
     cam.show(partial, None, 4)                                              # a whole frame: no more marks
     assert cam.missing_rows == 0 and len(cam._missing_bar.getData()[0]) == 0
     fresh = _make(qtbot, CameraView, 400, 420)

@@ -714,7 +714,7 @@ class Frame:
     """One reassembled camera-daemon frame; a section absent from the frame is None.
     `complete` is False for what a UDP version-2 receiver delivers of a frame whose fragments did not
     all arrive, even after error correction: its META and CELLS (from the frame's head datagrams),
-    and an ImageRaw with `missing_rows` when part of the image came (docs/icd.md section 8.6)."""
+    and an ImageRaw with `missing_rows` when part of the image came (docs/icd.md section 8.5)."""
 
     frame_id: int
     meta: Meta | None = None
@@ -913,7 +913,7 @@ class SetStream:
     image: str | None = None
     jpeg_quality: int | None = None
     flow_stride: int | None = None
-    fec: int | None = None                  # ICD v2: parity shards per 100 data shards (docs/icd.md 8.7)
+    fec: int | None = None                  # ICD v2: parity shards per 100 data shards (docs/icd.md 8.6)
 
 
 @dataclass(frozen=True, slots=True)

@@ -159,7 +159,7 @@ SUBSCRIPTION_TIMEOUT_S = 5.0        # the daemon stops streaming this long after
 CMD_SUBSCRIBE = "subscribe"
 CMD_SET = "set"
 CMD_STATUS = "status"
-# the settings of "set", in the order the ground station writes them; "fec" is ICD v2 (docs/icd.md 8.7)
+# the settings of "set", in the order the ground station writes them; "fec" is ICD v2 (docs/icd.md 8.6)
 SET_STREAM_KEYS = ("stream_fps", "image", "jpeg_quality", "flow_stride", "fec")
 IMAGE_ENCODINGS = ("raw", "jpeg")
 DEFAULT_STREAM_FPS = 12.0

@@ -185,6 +185,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.image_mode = QtWidgets.QComboBox()
         self.image_mode.addItems(["raw", "jpeg"])
         self.flow_stride = QtWidgets.QSpinBox(minimum=1, maximum=32, value=4)
+        self.fec = QtWidgets.QSpinBox(minimum=icd.FEC_PERCENT_RANGE[0], maximum=icd.FEC_PERCENT_RANGE[1],
+                                      value=icd.DEFAULT_FEC_PERCENT, suffix=" %")
+        self.fec.setToolTip("UDP v2 error correction: parity fragments per 100 data fragments (0: none). "
+                            "Sent only to a daemon that reports the setting.")
         apply = QtWidgets.QPushButton("Send to camera")
         apply.clicked.connect(self.send_stream_settings)
         self.arrow_stride = QtWidgets.QSpinBox(minimum=1, maximum=16, value=1)
@@ -212,6 +216,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         form.addRow("frames/s", self.stream_fps)
         form.addRow("image", self.image_mode)
         form.addRow("flow stride", self.flow_stride)
+        form.addRow("parity", self.fec)
         form.addRow(apply)
         form.addRow(QtWidgets.QLabel("<b>Display</b>"))
         form.addRow("arrow stride", self.arrow_stride)
@@ -361,8 +366,12 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.statusBar().showMessage("no camera daemon to send settings to", 3000)
             return
         try:
+            # a daemon of the first release rejects a command with "fec" whole: send it only to one
+            # whose acks carry the setting
+            ack = control.last_ack
+            fec = int(self.fec.value()) if ack is not None and "fec" in ack.settings else None
             control.set_stream(stream_fps=float(self.stream_fps.value()), image=self.image_mode.currentText(),
-                               flow_stride=int(self.flow_stride.value()))
+                               flow_stride=int(self.flow_stride.value()), fec=fec)
             self.statusBar().showMessage("stream settings sent", 2000)
         except (ValueError, OSError) as exc:
             self.statusBar().showMessage(f"stream settings not sent: {exc}", 5000)

@@ -20,7 +20,7 @@ class CameraView(pg.GraphicsLayoutWidget):
     hides the image), flow (2, h, w) with component 0 rightward and 1 downward (OpenCV-like (h, w, 2)
     is also accepted; None removes the arrows), sample (i, j) being pixel (row i*stride, col j*stride).
     `missing_rows` (bool per row, a frame that arrived incomplete): those rows keep the previous
-    frame's pixels (mid grey if there is none of that shape) and a red bar marks them on the left.
+    frame's pixels (mid grey if there is none of that shape) and red ticks mark them at both edges.
 
     Arrows: every `arrow_stride`-th flow sample in both directions, drawn only inside the image
     circle and only when finite and at least `MIN_ARROW_PX` long on the image. The length is
@@ -36,6 +36,7 @@ class CameraView(pg.GraphicsLayoutWidget):
     BIN_COLOURS = ((70, 140, 255), (0, 220, 220), (255, 225, 0), (255, 60, 40))
     ARROW_COLOUR = (255, 210, 0)
     MISSING_COLOUR = (255, 40, 40)
+    MISSING_TICK_PX = 10.0                  # the marks of rows that are the previous frame's, at both edges
     FIELD_COLOUR = (120, 255, 120, 150)
     HEAD_FRACTION = 0.3                      # head length / arrow length ...
     HEAD_MAX_GRID = 0.6                      # ... at most this many grid steps
@@ -84,9 +85,9 @@ class CameraView(pg.GraphicsLayoutWidget):
         self.arrow_count = 0                   # segments drawn (3 per arrow)
         self.effective_scale = math.nan        # image pixels per flow unit used for the last frame
 
-        # the rows of an incomplete frame that are the previous frame's: a red bar left of the image
+        # the rows of an incomplete frame that are the previous frame's: red ticks at the image's edges
         self._missing_bar = pg.PlotCurveItem(connect="pairs", skipFiniteCheck=True,
-                                             pen=pg.mkPen(self.MISSING_COLOUR, width=3))
+                                             pen=pg.mkPen(self.MISSING_COLOUR, width=1))
         self._missing_bar.setZValue(12)
         self.view.addItem(self._missing_bar)
         self.missing_rows = 0                  # rows of the shown image that are the previous frame's
@@ -239,10 +240,11 @@ class CameraView(pg.GraphicsLayoutWidget):
         if count == 0:
             self._missing_bar.setData([], [])
             return
-        rows = np.flatnonzero(missing).astype(float)
-        xs = np.full(2 * count, -1.5)
-        ys = np.empty(2 * count)
-        ys[0::2], ys[1::2] = rows, rows + 1.0
+        # one horizontal tick per missing row at each edge of the image, MISSING_TICK_PX long
+        rows = np.flatnonzero(missing).astype(float) + 0.5
+        width = float(missing.shape[0] if self._frame.ndim < 2 else self._frame.shape[1])
+        xs = np.tile([0.0, self.MISSING_TICK_PX, width - self.MISSING_TICK_PX, width], count)
+        ys = np.repeat(rows, 4)
         self._missing_bar.setData(xs, ys)
 
     def _set_curve(self, curve: pg.PlotCurveItem, x: np.ndarray, y: np.ndarray) -> None:

@@ -65,6 +65,9 @@ class LinkPanel(QtWidgets.QTableWidget):
         header = self.horizontalHeader()
         # Stretch: widths follow the widget's size only, never the cell contents (no re-layout per call)
         header.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Stretch)
+        # the words that must not be cut ("disconnected", "malformed") size their columns; they rarely change
+        for c in (self.COLUMNS.index("state"), self.COLUMNS.index("malformed")):
+            header.setSectionResizeMode(c, QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
         header.setMinimumSectionSize(36)
         fm = self.fontMetrics()
         self.verticalHeader().setDefaultSectionSize(fm.height() + 6)
@@ -123,7 +126,7 @@ class LinkPanel(QtWidgets.QTableWidget):
             crc_value, malformed_value = counters.get("crc_errors", 0), counters.get("malformed", 0)
             crc = int(crc_value or 0) + int(counters.get("datagram_crc_errors") or 0)
             malformed = int(malformed_value or 0)
-            rebuilt = counters.get("recovered_fragments")
+            rebuilt = counters.get("recovered_fragments") if counters.get("data_bytes") else None   # UDP v2 frames
             overhead = counters.get("fec_overhead_percent")
             # amber also while the error correction is rebuilding fragments: the radio is losing
             # datagrams, and the frames still arrive
@@ -155,7 +158,7 @@ class LinkPanel(QtWidgets.QTableWidget):
                 for item in items:
                     item.setBackground(brush)
             status = str(getattr(s, "status", "") or "")
-            if rebuilt is not None and counters.get("data_bytes"):
+            if rebuilt is not None:
                 status += (f"\nerror correction (UDP v2): {int(rebuilt)} fragments rebuilt in "
                            f"{int(counters.get('frames_recovered', 0))} frames; {s.lost} frames lost after it, "
                            f"{int(counters.get('frames_partial', 0))} of them shown incomplete; "
