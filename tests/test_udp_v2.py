@@ -251,3 +251,31 @@ def test_the_recorder_writes_the_cells_of_an_incomplete_frame_and_never_its_part
     assert written == {topics.camera_topic(0, "flow"), topics.camera_topic(0, "cells")}
     (whole,) = feed_all(FrameAssembler(), datagrams)
     assert {r.topic for r in topics.to_record(whole)} == written | {topics.camera_topic(0, "image")}
+
+
+def test_giving_up_a_forged_four_mebibyte_frame_allocates_only_what_it_delivers():
+    import tracemalloc
+    from transports.udp_frames import FrameHeader
+    n = icd.MAX_FRAME_LEN
+    n_data = -(-n // 1400)
+    blocks = -(-n_data // icd.FEC_MAX_BLOCK_DATA)
+
+    def give_up(payload):
+        forged = [FrameHeader(icd.UDP_KIND_FRAGMENT, s, n_data, 77, n, 0, 2, 0, 0, blocks).pack(payload)
+                  for s in (0, 1)]                                             # two shards of 2,996 came
+        a = FrameAssembler()
+        tracemalloc.start()
+        feed_all(a, forged)
+        out = a.expire(1.0)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        return out, peak
+
+    # a META and nothing else it can read: a few kilobytes, not a 4 MiB frame buffer
+    (f,), peak = give_up(encode_frame([Meta(1, 2, 1.0, 2.0, 2000, 2000, 0)]).ljust(1400, b"\xff"))
+    assert not f.complete and f.meta.width == 2000 and f.image is None and peak < 200_000
+    # ... and a forged image section of 4 MB: the image it delivers (one row came) and no more
+    meta = encode_frame([Meta(1, 2, 1.0, 2.0, 2000, 2000, 0)])
+    payload = (meta + bytes([icd.SECTION_IMAGE_RAW, 0]) + (2000 * 2000).to_bytes(4, "little")).ljust(1400, b"\x01")
+    (f,), peak = give_up(payload)
+    assert f.image.missing_rows.sum() == 1999 and peak < 3 * 2000 * 2000

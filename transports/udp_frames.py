@@ -23,8 +23,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from . import fec, icd
-from .codecs import (ControlAck, ControlError, DaemonStatus, Frame, FrameFormatError, ImageRaw, SequenceTracker,
-                     _loads_object, decode_frame)
+from .codecs import (MAX_SECTIONS_PER_FRAME, ControlAck, ControlError, DaemonStatus, Frame, FrameFormatError, ImageRaw,
+                     SequenceTracker, _loads_object, decode_frame)
 
 __all__ = ["FrameHeader", "parse_header", "fragment_frame", "frame_datagrams", "frame_layout", "shard_block",
            "encode_daemon_status", "encode_control_ack", "FrameAssembler"]
@@ -570,28 +570,40 @@ class FrameAssembler:
     def _partial(self, a: _AssemblyV2) -> Frame | None:
         """What a given-up version-2 frame still shows: META and CELLS (the head's, or the frame's own
         sections where their bytes came), FLOW if all its bytes came, and the rows of a raw image whose
-        bytes came (the others marked missing). None when nothing of it is usable."""
-        if a.data_received < a.frag_count:
-            self._recover(a)                     # blocks with enough shards are whole again
+        bytes came (the others marked missing). None when nothing of it is usable. Reads only the bytes
+        it parses: a forged frame of 4 MiB costs no 4 MiB here."""
+        head = a.head
         parts, n_data = a.parts, a.frag_count
-        buf = bytearray(a.frame_len)
-        present = np.zeros(n_data, bool)
-        for i in range(n_data):
-            if parts[i] is not None:
-                buf[i * _STEP:i * _STEP + len(parts[i])] = parts[i]
-                present[i] = True
+        if head is None and parts[0] is None and a.have[0] < _block_size(n_data, 0, a.blocks):
+            return None                          # no head, and no way to read the first section header
+        if a.data_received < n_data:
+            self._recover(a)                     # blocks with enough shards are whole again
+        present = np.array([p is not None for p in parts[:n_data]])
+        whole = np.concatenate(([0], np.cumsum(present)))      # whole[j] - whole[i]: shards i..j-1 present
 
         def have(start: int, stop: int) -> bool:
-            return stop <= a.frame_len and bool(present[start // _STEP:(stop - 1) // _STEP + 1].all()) \
-                if stop > start else True
+            if stop <= start:
+                return True
+            first, last = start // _STEP, (stop - 1) // _STEP
+            return stop <= a.frame_len and whole[last + 1] - whole[first] == last - first + 1
 
-        head = a.head
+        def read(start: int, stop: int) -> bytes:
+            """Frame bytes [start, stop); zeros where a shard is missing."""
+            out = bytearray(stop - start)
+            for i in range(start // _STEP, (stop - 1) // _STEP + 1 if stop > start else 0):
+                if parts[i] is not None:
+                    lo, hi = max(start, i * _STEP), min(stop, i * _STEP + len(parts[i]))
+                    out[lo - start:hi - start] = parts[i][lo - i * _STEP:hi - i * _STEP]
+            return bytes(out)
+
         meta, cells = (head.meta, head.cells) if head is not None else (None, None)
         flow = image = None
         image_at = None
         pos, header = 0, icd.SECTION_HEADER
-        while pos + header.size <= a.frame_len and have(pos, pos + header.size):
-            section_id, _, length = header.unpack_from(buf, pos)
+        sections = 0
+        while pos + header.size <= a.frame_len and have(pos, pos + header.size) and sections < MAX_SECTIONS_PER_FRAME:
+            sections += 1
+            section_id, _, length = header.unpack_from(read(pos, pos + header.size))
             start, stop = pos + header.size, pos + header.size + length
             if stop > a.frame_len:
                 break
@@ -599,7 +611,7 @@ class FrameAssembler:
                 image_at = (start, length)
             elif section_id in (icd.SECTION_META, icd.SECTION_FLOW, icd.SECTION_CELLS) and have(start, stop):
                 try:
-                    one = decode_frame(bytes(buf[pos:stop]), a.frame_id, a.sender)
+                    one = decode_frame(read(pos, stop), a.frame_id, a.sender)
                 except FrameFormatError:
                     break
                 meta, flow, cells = meta or one.meta, flow or one.flow, cells or one.cells
@@ -609,14 +621,12 @@ class FrameAssembler:
             rows = np.arange(meta.height)
             first = (start + rows * meta.width) // _STEP
             last = (start + (rows + 1) * meta.width - 1) // _STEP
-            ok = np.array([present[f:l + 1].all() for f, l in zip(first, last)])
+            ok = whole[last + 1] - whole[first] == last - first + 1
             if ok.any():
-                pixels = np.frombuffer(bytes(buf[start:start + length]), np.uint8).reshape(meta.height, meta.width)
-                pixels = pixels.copy()
-                pixels[~ok] = 0
-                pixels.flags.writeable = False
+                pixels = np.frombuffer(read(start, start + length), np.uint8).reshape(meta.height, meta.width).copy()
                 missing = ~ok
-                missing.flags.writeable = False
+                pixels[missing] = 0                 # also the part of a missing row that did come
+                pixels.flags.writeable = missing.flags.writeable = False
                 image = ImageRaw(meta.width, meta.height, pixels, missing)
         if meta is None and cells is None and image is None:
             return None
