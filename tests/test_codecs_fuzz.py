@@ -618,8 +618,8 @@ def test_udp_v2_shuffled_dropped_duplicated_and_flipped_datagrams(frame_list, fe
     if not any(op in "xf" for _, op, _ in operations):
         # nothing lost: every frame arrives; complete unless shuffled behind a newer frame that
         # completed first (the receiver then gives it up: a sender sends frames one after the other)
-        assert sorted(ids) == sorted(per_frame)
-        assert all(f.complete for f in delivered) or assembler.superseded > 0
+        # (a frame given up before its head or first shard came has nothing to show and stays away)
+        assert (sorted(ids) == sorted(per_frame) and all(f.complete for f in delivered)) or assembler.superseded > 0
     assert assembler.frames == sum(f.complete for f in delivered)
 
 

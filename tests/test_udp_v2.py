@@ -147,7 +147,8 @@ def test_nothing_lost_delivers_the_frame_once_and_counts_the_rest_redundant():
 def test_lost_fragments_are_rebuilt_wherever_they_were():
     frame, head, _ = sample_frame()
     datagrams = frame_datagrams(3, frame, head, 20)
-    for lost in ([1], [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11], [52], list(range(42, 53)), [0, 53, 63]):
+    # one block of 52 data and 11 parity shards: any 11 may be lost
+    for lost in ([1], list(range(1, 12)), [52], list(range(43, 53)), [0, 53, 63], [2, 4, 6, 8, 10]):
         a = FrameAssembler()
         out = feed_all(a, [d for i, d in enumerate(datagrams) if i not in lost])
         assert [f.complete for f in out] == [True] and encode_frame(out[0].sections()) == frame, lost

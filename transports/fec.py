@@ -61,23 +61,24 @@ def cauchy(m: int, k: int) -> np.ndarray:
 
 @njit(cache=True, nogil=True)
 def _combine(coefs, sources, out, table):
+    # four sources per pass over the output row: the row is loaded and stored once per four products
     rows, n = coefs.shape
     size = out.shape[1]
     for r in range(rows):
         acc = out[r]
         acc[:] = 0
-        for c in range(n):
-            coef = coefs[r, c]
-            if coef == 0:
-                continue
-            src = sources[c]
-            if coef == 1:
-                for t in range(size):
-                    acc[t] ^= src[t]
-            else:
-                row = table[coef]
-                for t in range(size):
-                    acc[t] ^= row[src[t]]
+        c = 0
+        while c + 4 <= n:
+            t0, t1, t2, t3 = table[coefs[r, c]], table[coefs[r, c + 1]], table[coefs[r, c + 2]], table[coefs[r, c + 3]]
+            s0, s1, s2, s3 = sources[c], sources[c + 1], sources[c + 2], sources[c + 3]
+            for t in range(size):
+                acc[t] ^= t0[s0[t]] ^ t1[s1[t]] ^ t2[s2[t]] ^ t3[s3[t]]
+            c += 4
+        while c < n:
+            t0, s0 = table[coefs[r, c]], sources[c]
+            for t in range(size):
+                acc[t] ^= t0[s0[t]]
+            c += 1
 
 
 def combine(coefs: np.ndarray, sources: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

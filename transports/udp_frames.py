@@ -14,6 +14,8 @@ so a corrupted datagram is an erasure, which the parity repairs, and never poiso
 from __future__ import annotations
 
 import json
+import math
+import struct
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -139,11 +141,15 @@ def frame_datagrams(frame_id: int, frame_bytes: bytes, head: bytes | None = None
     n_data, n_parity, blocks = frame_layout(n, fec_percent)
     crc = zlib.crc32(frame_bytes)
     frame_id &= _U32
+    pack, crc32, pack_crc, join = icd.UDP_V2_HEADER.pack, zlib.crc32, icd.UDP_V2_CRC.pack, b"".join
 
-    def datagram(kind: int, shard: int, payload: bytes) -> bytes:
-        return FrameHeader(kind, shard, n_data, frame_id, n, crc, icd.UDP_VERSION_V2, 0, n_parity, blocks).pack(payload)
+    def datagram(kind: int, shard: int, payload) -> bytes:
+        header = pack(icd.UDP_MAGIC, icd.UDP_VERSION_V2, kind, shard, n_data, frame_id, n, crc, n_parity, blocks, 0)
+        return join((header, pack_crc(crc32(payload, crc32(header))), payload))
 
-    out = [datagram(icd.UDP_KIND_FRAGMENT, i, frame_bytes[i * _STEP:(i + 1) * _STEP]) for i in range(n_data)]
+    view = memoryview(frame_bytes)
+    kind = icd.UDP_KIND_FRAGMENT
+    out = [datagram(kind, i, view[i * _STEP:(i + 1) * _STEP]) for i in range(n_data)]
     if n_parity:
         size = min(n, _STEP)
         shards = np.zeros((n_data, size), np.uint8)
@@ -153,7 +159,8 @@ def frame_datagrams(frame_id: int, frame_bytes: bytes, head: bytes | None = None
             m = _block_size(n_parity, b, blocks)
             if m:
                 parity[b::blocks] = fec.encode(shards[b::blocks], m)
-        out += [datagram(icd.UDP_KIND_FRAGMENT, n_data + j, parity[j].tobytes()) for j in range(n_parity)]
+        flat = memoryview(parity.reshape(-1))
+        out += [datagram(kind, n_data + j, flat[j * size:(j + 1) * size]) for j in range(n_parity)]
     if head is not None:
         heads = [datagram(icd.UDP_KIND_HEAD, c, head) for c in range(icd.UDP_HEAD_COPIES)]
         out = heads[:1] + out + heads[1:]
@@ -194,24 +201,27 @@ class _Assembly:
 class _AssemblyV2:
     """A version-2 frame in reassembly: its shards, each block's count, and its head."""
 
-    __slots__ = ("frame_len", "frag_count", "n_parity", "blocks", "crc", "started", "parts", "received",
-                 "data_received", "have", "ready", "head", "sender", "frame_id")
+    __slots__ = ("frame_len", "frag_count", "n_parity", "blocks", "crc", "layout", "started", "parts", "received",
+                 "data_received", "have", "k", "ready", "head", "sender", "frame_id")
 
     def __init__(self, layout: tuple, started: float, sender: Any, frame_id: int) -> None:
+        self.layout = layout                    # (frame_len, n_data, n_parity, blocks, frame_crc32)
         self.frame_len, self.frag_count, self.n_parity, self.blocks, self.crc = layout
         self.started, self.sender, self.frame_id = started, sender, frame_id
         self.parts: list = [None] * (self.frag_count + self.n_parity)
         self.received = self.data_received = self.ready = 0
         self.have = [0] * self.blocks           # shards received per block
+        self.k = [_block_size(self.frag_count, b, self.blocks) for b in range(self.blocks)]   # data shards per block
         self.head: Frame | None = None
-
-    @property
-    def layout(self) -> tuple:
-        return self.frame_len, self.frag_count, self.n_parity, self.blocks, self.crc
 
 
 _DELIVERED, _ABANDONED = True, False
-_SUPERSEDE_WINDOW = 1024            # a delivered frame supersedes older ones at most this many frame ids back
+_V2_CRC_AT = icd.UDP_V2_HEADER.size     # the datagram CRC follows the 26 header bytes it covers
+_V2_SIZE = icd.UDP_V2_HEADER_SIZE
+_V2_UNPACK = struct.Struct(icd.UDP_V2_HEADER.format + icd.UDP_V2_CRC.format.lstrip("<")).unpack_from
+_crc32 = zlib.crc32
+_SUPERSEDE_WINDOW = 1024
+EXPIRE_EVERY_S = 0.01               # feed() checks the timeouts at most this often            # a delivered frame supersedes older ones at most this many frame ids back
 
 
 class FrameAssembler:
@@ -259,6 +269,7 @@ class FrameAssembler:
         self._assemblies: OrderedDict[tuple, _Assembly | _AssemblyV2] = OrderedDict()   # oldest first
         self._finished: OrderedDict[tuple, tuple[float, bool]] = OrderedDict()
         self._trackers: OrderedDict[Any, SequenceTracker] = OrderedDict()
+        self._next_expire = -math.inf
 
     @property
     def in_flight(self) -> int:
@@ -299,14 +310,18 @@ class FrameAssembler:
         finished = self._finished
         while finished:
             key, (when, _) = next(iter(finished.items()))
-            if now - when < self.FINISHED_MEMORY_S and len(finished) <= self.FINISHED_MEMORY:
+            if now - when < self.FINISHED_MEMORY_S:
                 break
             del finished[key]
+        self._next_expire = now + EXPIRE_EVERY_S
         return out
 
     def _finish(self, key: tuple, now: float, state: bool) -> None:
-        self._finished[key] = (now, state)
-        self._finished.move_to_end(key)
+        finished = self._finished
+        finished[key] = (now, state)
+        finished.move_to_end(key)
+        if len(finished) > self.FINISHED_MEMORY:
+            finished.popitem(last=False)
 
     def _give_up(self, key: tuple, now: float, out: list) -> None:
         a = self._assemblies.pop(key)
@@ -327,7 +342,7 @@ class FrameAssembler:
         self.datagrams += 1
         n = len(datagram)
         self.bytes += n
-        out = self.expire(now) if (self._assemblies or self._finished) else []
+        out = self.expire(now) if now >= self._next_expire and (self._assemblies or self._finished) else []
         if n < icd.UDP_HEADER_SIZE or datagram[:4] != icd.UDP_MAGIC:
             self.malformed += 1
             return out
@@ -443,22 +458,25 @@ class FrameAssembler:
 
     # --- version 2 ---------------------------------------------------------------------------------
     def _feed_v2(self, datagram: bytes, n: int, now: float, sender: Any) -> list:
-        if not icd.UDP_V2_HEADER_SIZE <= n <= icd.UDP_V2_HEADER_SIZE + _STEP:
+        if not _V2_SIZE <= n <= _V2_SIZE + _STEP:
             self.malformed += 1
             return []
-        _, _, kind, shard, n_data, frame_id, frame_len, crc, n_parity, blocks, _ = icd.UDP_V2_HEADER.unpack_from(datagram)
-        head_size = icd.UDP_V2_HEADER.size
-        (stated,) = icd.UDP_V2_CRC.unpack_from(datagram, head_size)
-        payload = datagram[icd.UDP_V2_HEADER_SIZE:]
-        if zlib.crc32(payload, zlib.crc32(datagram[:head_size])) != stated:
+        _, _, kind, shard, n_data, frame_id, frame_len, crc, n_parity, blocks, _, stated = _V2_UNPACK(datagram)
+        view = memoryview(datagram)
+        payload = view[_V2_SIZE:]                       # kept as a view: the datagram is not copied again
+        if _crc32(payload, _crc32(view[:_V2_CRC_AT])) != stated:
             self.datagram_crc_errors += 1
             return []
         if kind != icd.UDP_KIND_FRAGMENT and kind != icd.UDP_KIND_HEAD:
-            return self._json(kind, payload, sender)
-        if not self._valid_layout(frame_len, n_data, n_parity, blocks):
+            return self._json(kind, bytes(payload), sender)
+        key = (sender, frame_id)
+        layout = (frame_len, n_data, n_parity, blocks, crc)
+        a = self._assemblies.get(key)
+        known = a is not None and type(a) is _AssemblyV2 and a.layout == layout
+        if not known and not self._valid_layout(frame_len, n_data, n_parity, blocks):
             self.malformed += 1
             return []
-        size = n - icd.UDP_V2_HEADER_SIZE
+        size = n - _V2_SIZE
         if kind == icd.UDP_KIND_FRAGMENT:
             if shard >= n_data + n_parity or size != (_STEP if shard < n_data - 1 else
                                                       frame_len - _STEP * (n_data - 1) if shard == n_data - 1
@@ -472,10 +490,7 @@ class FrameAssembler:
             self.data_bytes += n
         else:
             self.fec_bytes += n
-        key = (sender, frame_id)
-        layout = (frame_len, n_data, n_parity, blocks, crc)
         out: list = []
-        a = self._assemblies.get(key)
         if a is None:
             done = self._start(key, now, out)
             if done is not None:
@@ -487,7 +502,7 @@ class FrameAssembler:
                     self.stale_fragments += 1
                 return out
             a = self._assemblies[key] = _AssemblyV2(layout, now, sender, frame_id)
-        elif not isinstance(a, _AssemblyV2) or a.layout != layout:
+        elif not known:
             self.malformed += 1
             return out
         if kind == icd.UDP_KIND_HEAD:
@@ -495,24 +510,28 @@ class FrameAssembler:
                 self.redundant += 1
                 return out
             try:
-                a.head = decode_frame(payload, frame_id, sender)
+                a.head = decode_frame(bytes(payload), frame_id, sender)
             except FrameFormatError:
                 self.malformed += 1
                 return out
             self.heads += 1
             a.received += 1
             return out
-        if a.parts[shard] is not None:
+        parts = a.parts
+        if parts[shard] is not None:
             self.duplicate_fragments += 1
             return out
-        a.parts[shard] = payload
+        parts[shard] = payload
         self.fragments += 1
         a.received += 1
         if shard < n_data:
             a.data_received += 1
-        b, _ = shard_block(shard, n_data, blocks)
-        a.have[b] += 1
-        if a.have[b] == _block_size(n_data, b, blocks):
+            b = shard % blocks
+        else:
+            b = (shard - n_data) % blocks
+        have = a.have
+        have[b] += 1
+        if have[b] == a.k[b]:
             a.ready += 1
         if a.data_received == n_data or a.ready == blocks:
             self._deliver_v2(key, a, now, out)
@@ -557,7 +576,7 @@ class FrameAssembler:
             shards = {}
             for pos, i in enumerate(data):
                 if parts[i] is not None:
-                    shards[pos] = parts[i] if len(parts[i]) == size else parts[i] + bytes(size - len(parts[i]))
+                    shards[pos] = parts[i] if len(parts[i]) == size else bytes(parts[i]) + bytes(size - len(parts[i]))
             for r, j in enumerate(range(b, a.n_parity, blocks)):
                 if parts[n_data + j] is not None:
                     shards[k + r] = parts[n_data + j]

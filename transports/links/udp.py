@@ -35,6 +35,22 @@ def parse_host_port(text: str, default_host: str = "127.0.0.1", default_port: in
     return host, number
 
 
+def bound_udp_socket(bind: tuple[str, int], rcvbuf: int = RCVBUF_BYTES, sndbuf: int | None = None) -> socket.socket:
+    """A UDP socket bound to `bind` with a receive buffer of `rcvbuf` bytes (and a send buffer of
+    `sndbuf`), polling every POLL_S; ValueError with a sentence if the address cannot be had."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+    if sndbuf is not None:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, sndbuf)
+    try:
+        sock.bind(bind)
+    except OSError as exc:
+        sock.close()
+        raise ValueError(f"cannot listen for UDP on {bind[0]}:{bind[1]}: {exc.strerror or exc}") from None
+    sock.settimeout(POLL_S)
+    return sock
+
+
 class UdpReceiver(Link):
     """Receives frame fragments, status and acks; delivers complete frames once each.
 
@@ -50,14 +66,7 @@ class UdpReceiver(Link):
         self.allow = set(allow) if allow else None
         self.assembler = FrameAssembler()
         self.stats.attach_codec(self.assembler)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
-        try:
-            self.sock.bind(bind)
-        except OSError as exc:
-            self.sock.close()
-            raise ValueError(f"cannot listen for UDP on {bind[0]}:{bind[1]}: {exc.strerror or exc}") from None
-        self.sock.settimeout(POLL_S)
+        self.sock = bound_udp_socket(bind, rcvbuf)
         self.address = self.sock.getsockname()
         self.rcvbuf = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
