@@ -42,11 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="groundstation", description="Ground station of the VS ego-rotation sensor.")
     ap.add_argument("command", nargs="?", default="monitor", choices=("monitor", "console"),
                     help="monitor: the desktop window (default); console: the terminal monitor")
-    src = ap.add_argument_group("source (monitor: --simulate, or any of --udp/--serial/--can)")
+    src = ap.add_argument_group("source (monitor: --simulate, or any of --udp/--serial/--can/--mavlink)")
     src.add_argument("--simulate", action="store_true", help="run the built-in simulated sensor on loopback links")
     src.add_argument("--udp", metavar="HOST:PORT", help="receive camera frames (live: 0.0.0.0:5005)")
     src.add_argument("--serial", metavar="PORT", help="read CELLS from a serial port or pyserial URL")
     src.add_argument("--can", metavar="IF:CH", help="listen to the FPGA's CAN frames (python-can interface:channel)")
+    src.add_argument("--mavlink", metavar="CONNECTION", help="the flight controller over MAVLink 2: a pymavlink "
+                     "connection (udpin:0.0.0.0:14550, tcp:HOST:PORT) or a serial port PORT,BAUD")
     src.add_argument("--daemon", metavar="HOST:PORT", help="camera daemon control port to subscribe to (e.g. 192.168.1.10:5006)")
     src.add_argument("--allow", metavar="IP[,IP]", help="accept UDP only from these senders")
     sim = ap.add_argument_group("simulated sensor")
@@ -91,6 +93,7 @@ def _add_source_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--udp", metavar="HOST:PORT")
     ap.add_argument("--serial", metavar="PORT")
     ap.add_argument("--can", metavar="IF:CH")
+    ap.add_argument("--mavlink", metavar="CONNECTION")
     ap.add_argument("--daemon", metavar="HOST:PORT")
     ap.add_argument("--allow", metavar="IP[,IP]")
     ap.add_argument("--scene", default="A")
@@ -194,6 +197,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _mavlink(text: str) -> str:
+    from transports.links.mavlink_link import parse_connection
+    parse_connection(text)                             # ValueError with a sentence
+    return text
+
+
 def _source_config(args, ap):
     """The source the options name; ends the command (exit 2, one sentence) if they name none or a bad one."""
     from sensor_core.simulator import ConstantRotation
@@ -204,10 +213,11 @@ def _source_config(args, ap):
     from groundstation.streams.live import LIVE_BIND, LiveConfig
     from groundstation.streams.simulated import SimulatedConfig
     from sensor_core.scenes import SCENE_NAMES
-    if not (args.simulate or args.udp or args.serial or args.can):
-        ap.error("choose a source: --simulate, or --udp HOST:PORT / --serial PORT / --can IF:CH for the live sensor")
-    if args.simulate and (args.udp or args.serial or args.can):
-        ap.error("--simulate runs its own links; do not combine it with --udp, --serial or --can")
+    if not (args.simulate or args.udp or args.serial or args.can or args.mavlink):
+        ap.error("choose a source: --simulate, or --udp HOST:PORT / --serial PORT / --can IF:CH / --mavlink CONNECTION "
+                 "for the live sensor")
+    if args.simulate and (args.udp or args.serial or args.can or args.mavlink):
+        ap.error("--simulate runs its own links; do not combine it with --udp, --serial, --can or --mavlink")
     if args.simulate and args.scene not in SCENE_NAMES:
         ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
     try:
@@ -219,6 +229,7 @@ def _source_config(args, ap):
             return cfg
         return LiveConfig(udp=parse_host_port(args.udp, default_host=LIVE_BIND) if args.udp else None,
                           serial=args.serial, can=parse_can(args.can) if args.can else None,
+                          mavlink=_mavlink(args.mavlink) if args.mavlink else None,
                           daemon=parse_host_port(args.daemon) if args.daemon else None,
                           allow=set(a.strip() for a in args.allow.split(",")) if args.allow else None)
     except ValueError as exc:

@@ -6,7 +6,8 @@ paths.
 Recorded topics (MCAP): `/serial/cells` (every camera's CELLS records, with their `camera`),
 `/serial/estimate` (the ARM's fused body-frame estimate), `/serial/status`, `/camera/<i>/image`,
 `/camera/<i>/flow`, `/camera/<i>/cells` (i = 0, 1), `/sim/truth`, `/link/stats`,
-`/recorder/events`. The station's own recomputation of the ARM stage from those records,
+`/recorder/events`, `/mavlink/<MESSAGE_NAME>` (the flight controller's messages, their pymavlink
+fields; publish_time is the message's own time_usec or time_boot_ms). The station's own recomputation of the ARM stage from those records,
 `/station/cells` (each camera's, both estimators) and `/station/estimate` (the two cameras fused),
 is kept by the hub and never recorded (`groundstation.streams.arm`). Recordings of the first
 release name the camera topics `/camera/image` ...: `canonical()` reads them as camera 0's. JSON channels carry a jsonschema; NaN (no estimate) is
@@ -30,6 +31,7 @@ from sensor_core.geometry import N_CELLS, N_VS
 from transports import icd
 from transports.codecs import (Cells, CellsFromCan, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Flow, Frame,
                                ImageJpeg, ImageRaw, StatusRecord)
+from transports.links.mavlink_link import MavlinkMessage, mavlink_schema
 
 SERIAL_CELLS = "/serial/cells"
 SERIAL_ESTIMATE = "/serial/estimate"
@@ -37,6 +39,7 @@ SERIAL_STATUS = "/serial/status"
 LINK_STATS = "/link/stats"
 SIM_TRUTH = "/sim/truth"
 RECORDER_EVENTS = "/recorder/events"         # drops and sync markers (ULog's idea)
+MAVLINK_PREFIX = "/mavlink/"                 # the flight controller: /mavlink/<MESSAGE_NAME>, every message received
 CAMERA_PARTS = ("image", "flow", "cells")    # a camera frame is recorded as these three topics
 # seen by the hub, not recorded
 DAEMON_STATUS = "/camera/daemon/status"
@@ -61,6 +64,11 @@ def parse_camera_topic(topic: str) -> tuple[int, str] | None:
     """(camera, part) of a camera topic (the first release's names count as camera 0), else None."""
     m = _CAMERA_TOPIC.match(canonical(topic))
     return (int(m.group(1)), m.group(2)) if m else None
+
+
+def mavlink_topic(name: str) -> str:
+    """`/mavlink/<MESSAGE_NAME>` (e.g. /mavlink/HIGHRES_IMU)."""
+    return MAVLINK_PREFIX + name
 
 
 def can_cells_topic(camera: int) -> str:
@@ -132,6 +140,8 @@ def topic_of(message) -> str | None:
         return DAEMON_STATUS
     if isinstance(message, ControlAck):
         return CONTROL_ACK
+    if isinstance(message, MavlinkMessage):
+        return mavlink_topic(message.name)
     return None
 
 
@@ -197,11 +207,35 @@ TOPIC_SCHEMA = {SERIAL_CELLS: "vs.SerialCells", SERIAL_ESTIMATE: "vs.SerialEstim
 
 
 def topic_schema(topic: str) -> str | None:
-    """The schema name of a JSON topic with a fixed schema (camera cells included)."""
+    """The schema name of a JSON topic with a fixed schema (camera cells and MAVLink messages included)."""
     camera = parse_camera_topic(topic)
     if camera is not None:
         return "vs.CameraCells" if camera[1] == "cells" else None
+    if topic.startswith(MAVLINK_PREFIX):
+        return "mavlink." + topic[len(MAVLINK_PREFIX):]
     return TOPIC_SCHEMA.get(topic)
+
+
+def schema(name: str) -> dict:
+    """The JSON schema of a schema name: the project's, or a MAVLink message's from the dialect."""
+    if name.startswith("mavlink."):
+        return mavlink_schema(name[len("mavlink."):])
+    return SCHEMAS[name]
+
+
+def _json_value(value):
+    """A MAVLink field as JSON: non-finite floats as null, byte strings as lists of numbers."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, (bytes, bytearray)):
+        return list(value)
+    if isinstance(value, (list, tuple)):
+        return [_json_value(v) for v in value]
+    return value
+
+
+def encode_mavlink(message: MavlinkMessage) -> bytes:
+    return dumps({k: _json_value(v) for k, v in message.fields.items()})
 
 FLOW_ENCODING = "vscd.flow"                  # the FLOW section's bytes exactly as received
 FLOW_LAYOUT = ("stride u8, 3 pad bytes, scale f32, h u16, w u16, then i16[2][h][w] little-endian "
@@ -365,7 +399,7 @@ class Recorded:
 
 def is_recorded(topic: str) -> bool:
     """Whether the recorder keeps a hub topic (a camera frame comes under its image topic)."""
-    if topic in (SERIAL_CELLS, SERIAL_ESTIMATE, SERIAL_STATUS, SIM_TRUTH):
+    if topic in (SERIAL_CELLS, SERIAL_ESTIMATE, SERIAL_STATUS, SIM_TRUTH) or topic.startswith(MAVLINK_PREFIX):
         return True
     camera = parse_camera_topic(topic)
     return camera is not None and camera[1] == "image"
@@ -402,6 +436,9 @@ def to_record(message) -> list[Recorded]:
             out.append(Recorded(camera_topic(camera, "cells"), "vs.CameraCells", "json", cells, publish,
                                 message.frame_id))
         return out
+    if isinstance(message, MavlinkMessage):
+        return [Recorded(mavlink_topic(message.name), f"mavlink.{message.name}", "json", encode_mavlink(message),
+                         message.time_ns, message.seq)]
     return []                                   # daemon status, acks, CAN sets: shown, not recorded
 
 

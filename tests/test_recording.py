@@ -231,7 +231,7 @@ def validate_json_messages(path) -> set[str]:
             continue
         assert schema is not None and schema.encoding == "jsonschema"
         if schema.name not in validators:
-            assert json.loads(schema.data) == topics.SCHEMAS[schema.name]
+            assert json.loads(schema.data) == topics.schema(schema.name)
             validators[schema.name] = jsonschema.Draft202012Validator(json.loads(schema.data))
         validators[schema.name].validate(json.loads(message.data))
         n += 1

@@ -95,7 +95,7 @@ class Recorder:
                 sid = self._schemas.get(schema_name)
                 if sid is None:
                     sid = self._writer.register_schema(schema_name, "jsonschema",
-                                                       json.dumps(topics.SCHEMAS[schema_name]).encode())
+                                                       json.dumps(topics.schema(schema_name)).encode())
                     self._schemas[schema_name] = sid
             cid = self._writer.register_channel(topic, encoding, sid, metadata or {})
             self._channels[key] = cid

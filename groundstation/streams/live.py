@@ -18,6 +18,7 @@ class LiveConfig:
     udp: tuple[str, int] | None = (LIVE_BIND, icd.GS_PORT)
     serial: str | None = None
     can: tuple[str, str] | None = None
+    mavlink: str | None = None                  # the flight controller: a pymavlink connection string
     daemon: tuple[str, int] | None = None        # control port of the camera daemon, to subscribe
     allow: set[str] | None = None
 
@@ -38,6 +39,9 @@ class LiveSource(Source):
             self._add(SerialReader(config.serial))
         if config.can:
             self._add(CanReader(*config.can))
+        if config.mavlink:
+            from transports.links.mavlink_link import MavlinkLink
+            self._add(MavlinkLink(config.mavlink))
 
     def describe(self) -> str:
         parts = []
@@ -47,4 +51,6 @@ class LiveSource(Source):
             parts.append(f"serial {self.config.serial}")
         if self.config.can:
             parts.append(f"CAN {self.config.can[0]}:{self.config.can[1]}")
+        if self.config.mavlink:
+            parts.append(f"MAVLink {self.config.mavlink}")
         return "live: " + ", ".join(parts)

@@ -1,6 +1,7 @@
 """The simulated sensor: `transports.standin` in its own process (as the sensor is its own computer)
-on loopback UDP, a pty for CELLS and a pty carrying the CAN bus as slcan text, so the monitor's
-receive path is the very one it uses with the real sensor."""
+on loopback UDP, a pty for CELLS, a pty carrying the CAN bus as slcan text and the simulated flight
+controller's MAVLink on loopback UDP, so the monitor's receive path is the very one it uses with the
+real sensor."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ from dataclasses import dataclass, field
 
 from sensor_core.simulator import AxisSteps, MotionProfile
 from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
+from transports.links.mavlink_link import MavlinkLink
+from transports.links.udp import free_udp_port
 from transports.standin import StandInOptions
 from transports.standin.daemon import StreamSettings
 from transports.standin.faults import Faults
@@ -29,6 +32,7 @@ class SimulatedConfig:
     stream_fps: float = 30.0
     faults: Faults = field(default_factory=Faults)
     cameras: int = 1
+    flight_controller: bool = True      # the simulated autopilot's MAVLink stream (gyros, attitude)
 
 
 class SimulatedSource(Source):
@@ -43,10 +47,16 @@ class SimulatedSource(Source):
         self.config = config
         udp = UdpReceiver((SIMULATED_BIND, 0))
         self._add(udp)
+        mavlink = None
+        if config.flight_controller:
+            port = free_udp_port(SIMULATED_BIND)
+            self._add(MavlinkLink(f"udpin:{SIMULATED_BIND}:{port}"))
+            mavlink = f"udpout:{SIMULATED_BIND}:{port}"
         self.standin = StandInProcess(StandInOptions(scene=config.scene, seed=config.seed, motion=config.motion,
                                                      serial="pty", udp_targets=[], control_port=0,
                                                      stream=StreamSettings(config.stream_fps, "raw", 80, 4),
-                                                     faults=config.faults, can_tap="pty", cameras=config.cameras),
+                                                     faults=config.faults, can_tap="pty", cameras=config.cameras,
+                                                     mavlink=mavlink),
                                       on_truth=lambda seq, axis, rate: hub.publish(SIM_TRUTH, TruthSample(seq, axis, rate)))
         self._add(SerialReader(self.standin.serial_path))
         self._add(CanReader(interface="slcan-stream", channel=self.standin.can_tap_path))

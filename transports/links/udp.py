@@ -35,6 +35,13 @@ def parse_host_port(text: str, default_host: str = "127.0.0.1", default_port: in
     return host, number
 
 
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port nobody has bound on `host` just now (for a peer that must be told it before it binds)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind((host, 0))
+        return probe.getsockname()[1]
+
+
 def bound_udp_socket(bind: tuple[str, int], rcvbuf: int = RCVBUF_BYTES, sndbuf: int | None = None) -> socket.socket:
     """A UDP socket bound to `bind` with a receive buffer of `rcvbuf` bytes (and a send buffer of
     `sndbuf`), polling every POLL_S; ValueError with a sentence if the address cannot be had."""

@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--udp-corrupt", type=float, default=0.0, help="flip a bit in this %% of datagrams")
     ap.add_argument("--udp-reorder", type=float, default=0.0, help="swap this %% of datagrams with the next")
     ap.add_argument("--serial-noise", type=float, default=0.0, help="replace this %% of serial bytes")
+    ap.add_argument("--mavlink", default=None, metavar="CONNECTION",
+                    help="simulated flight controller: MAVLink 2 to this pymavlink connection, e.g. "
+                    "udpout:127.0.0.1:14550 (HEARTBEAT 1 Hz, HIGHRES_IMU 250 Hz, ATTITUDE 50 Hz)")
     ap.add_argument("--quiet", action="store_true", help="no status line")
     return ap
 
@@ -98,7 +101,7 @@ def options_from_args(args, ap) -> StandInOptions:
                           can_interface=can_if, can_channel=can_ch, can_tap=args.can_tap, faults=faults,
                           arithmetic=args.arithmetic, cameras=args.cameras, serial_version=args.serial_icd,
                           udp_version=args.udp_icd,
-                          estimator=args.estimator)
+                          estimator=args.estimator, mavlink=args.mavlink)
 
 
 def main(argv=None) -> int:
@@ -117,6 +120,8 @@ def main(argv=None) -> int:
     print(f"control: {standin.daemon.control_address[0]}:{standin.daemon.control_address[1]}"
           f"{'; streaming to ' + ', '.join(f'{h}:{p}' for h, p in options.udp_targets) if options.udp_targets else ''}",
           flush=True)
+    if options.mavlink:
+        print(f"mavlink: {options.mavlink}", flush=True)
     stopping = []
     signal.signal(signal.SIGTERM, lambda *a: stopping.append(1))
     standin.start()

@@ -57,6 +57,7 @@ class StandInOptions:
     serial_version: int = 2                     # ICD version of the ARM's serial records
     udp_version: int = icd.UDP_VERSION_V2       # ICD version of the camera daemon's datagrams
     estimator: str = "gradient"                 # the ARM's estimate in CELLS and ESTIMATE: sensor_core.config.ESTIMATORS
+    mavlink: str | None = None                  # a pymavlink connection string: a simulated flight controller (autopilot.py)
 
 
 @dataclass
@@ -176,13 +177,26 @@ class StandIn:
             self._cameras = [LocalCamera(SimulatedSensor(o.scene, motion, o.seed, self.config, camera=0))]
         else:
             self._cameras = [CameraProcess(o.scene, motion, o.seed, self.config, camera) for camera in range(o.cameras)]
+        self.autopilot = None
         try:
             self._build(o)
         except BaseException:
             self._stop_cameras()
+            if self.autopilot is not None:
+                self.autopilot.stop()
             raise
 
     def _build(self, o: StandInOptions) -> None:
+        if o.mavlink:
+            try:
+                from .autopilot import SimulatedAutopilot  # pymavlink only when asked for
+            except ImportError as exc:
+                raise ValueError(f"a simulated flight controller needs pymavlink: {exc}") from None
+            # the same motion and seed as the cameras; t = 0 is the frame loop's (run_frames: the first
+            # frame is due one period before it is done)
+            self.autopilot = SimulatedAutopilot(
+                o.mavlink, self.motion, o.seed, frame_rate_hz=self.fps,
+                time_origin=lambda: None if self.pacing.first_frame_s is None else self.pacing.first_frame_s - 1.0 / self.fps)
         self.faults = FaultInjector(o.faults)
         # each camera its own bus into the ARM (private virtual channels), or all on the one bus given
         base = o.can_channel or f"vs-standin-{os.getpid()}-{id(self)}"
@@ -240,6 +254,8 @@ class StandIn:
 
     def start(self) -> "StandIn":
         self.daemon.start()
+        if self.autopilot is not None:
+            self.autopilot.start()
         self._thread = threading.Thread(target=self._run, name="standin-fpga", daemon=True)
         self._thread.start()
         return self
@@ -254,6 +270,8 @@ class StandIn:
         if self._thread is not None:
             self._thread.join(5.0)
         self.daemon.stop()
+        if self.autopilot is not None:
+            self.autopilot.stop()
         deadline = time.monotonic() + 1.0           # the ARM takes the frames still on the bus
         self.arm.poll()
         while self.arm.can_frames < self.can_frames_sent and time.monotonic() < deadline:

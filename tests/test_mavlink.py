@@ -1,0 +1,232 @@
+"""The flight controller's MAVLink link: an independent pymavlink sender into a real recording, what the
+link sends (and never sends), TIMESYNC on loopback, and garbage, silence and a vanishing port."""
+
+import json
+import os
+import socket
+import struct
+import subprocess
+import sys
+import time
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from groundstation.recording.mcap_io import scan  # noqa: E402
+from support import wait_until  # noqa: E402
+from transports.links.mavlink_link import (SENT_COMMANDS, SENT_MESSAGE_IDS, MavlinkLink, MavlinkMessage,  # noqa: E402
+                                           parse_connection)
+
+F32 = struct.Struct("<f")
+
+
+def f32(x: float) -> float:
+    return F32.unpack(F32.pack(x))[0]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Vehicle:
+    """A fake autopilot on a UDP socket, with pymavlink's own encoder and parser (no project code)."""
+
+    def __init__(self, system=1, component=1):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.mav = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
+        self.parser = mavlink2.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.received = []                     # every message the station sent
+        self.raw = bytearray()                 # ... and every byte
+
+    def send(self, message, to) -> None:
+        self.sock.sendto(message.pack(self.mav), to)
+
+    def poll(self, seconds: float, answer=None):
+        """Receive for `seconds`; answer(message, sender) is called at once for each message."""
+        deadline = time.monotonic() + seconds
+        sender = None
+        while time.monotonic() < deadline:
+            try:
+                data, sender = self.sock.recvfrom(4096)
+            except socket.timeout:
+                continue
+            self.raw += data
+            for m in self.parser.parse_buffer(data) or []:
+                if m.get_type() != "BAD_DATA":
+                    self.received.append(m)
+                    if answer is not None:
+                        answer(m, sender)
+        return sender
+
+
+def test_connection_strings():
+    assert parse_connection("udpin:0.0.0.0:14550") == ("udpin:0.0.0.0:14550", {})
+    assert parse_connection("/dev/ttyACM1,921600") == ("/dev/ttyACM1", {"baud": 921600})
+    for bad in ("", "/dev/ttyACM1,fast", "/dev/ttyACM1,0"):
+        with pytest.raises(ValueError):
+            parse_connection(bad)
+
+
+def test_an_independent_sender_is_recorded_exactly(tmp_path):
+    """pymavlink's own encoder streams HIGHRES_IMU at 200 Hz and HEARTBEAT at 1 Hz into `groundstation
+    record --mavlink`: at least 99 % of the messages are in /mavlink/HIGHRES_IMU, the values exact."""
+    port = free_udp_port()
+    out = tmp_path / "fc.mcap"
+    recorder = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "record", "--mavlink",
+                                 f"udpin:127.0.0.1:{port}", "-o", str(out), "--duration", "30"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sent = []
+
+        def listening() -> bool:                 # the recorder has bound the port
+            probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                probe.bind(("127.0.0.1", port))
+                return False
+            except OSError:
+                return True
+            finally:
+                probe.close()
+
+        assert wait_until(listening, 30) and recorder.poll() is None
+        time.sleep(0.5)                          # the worker opens its connection after the bind
+        t0 = time.perf_counter()
+        for i in range(600):                     # 3 s at 200 Hz
+            if i % 200 == 0:
+                sock.sendto(mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0,
+                                                 mavlink2.MAV_STATE_ACTIVE).pack(mav), ("127.0.0.1", port))
+            fields = (1_000_000 + 5000 * i, 0.1 * i, -0.2, -9.81, 0.001 * i, -0.002 * i, 0.5, 0.2, 0.0, 0.4,
+                      1013.25, 0.0, 100.0, 25.0, 0x3F)
+            sock.sendto(mav.highres_imu_encode(*fields).pack(mav), ("127.0.0.1", port))
+            sent.append(fields)
+            pause = t0 + (i + 1) / 200 - time.perf_counter()
+            if pause > 0:
+                time.sleep(pause)
+        time.sleep(1.0)
+    finally:
+        recorder.terminate()
+        _, err = recorder.communicate(timeout=30)
+    assert recorder.returncode == 0, err
+    messages = [m for m in scan(out) if m.topic.startswith("/mavlink/")]
+    imu = [json.loads(m.data) for m in messages if m.topic == "/mavlink/HIGHRES_IMU"]
+    assert len(imu) >= 0.99 * len(sent)
+    by_time = {d["time_usec"]: d for d in imu}
+    names = ("time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro")
+    for fields in sent:
+        got = by_time.get(fields[0])
+        if got is not None:
+            assert [got[n] for n in names[1:]] == [f32(v) for v in fields[1:7]]
+    beats = [json.loads(m.data) for m in messages if m.topic == "/mavlink/HEARTBEAT"]
+    assert len(beats) >= 2 and all(b["autopilot"] == mavlink2.MAV_AUTOPILOT_PX4 for b in beats)
+    assert any(m.schema == "mavlink.HIGHRES_IMU" for m in messages)
+
+
+def started_link(connection: str) -> tuple[MavlinkLink, list]:
+    """A running MavlinkLink and the list its messages are appended to."""
+    link = MavlinkLink(connection)
+    got: list = []
+    link.subscribe(got.append)
+    link.start()
+    return link, got
+
+
+def test_the_link_asks_for_rates_keeps_time_and_sends_nothing_else():
+    vehicle = Vehicle()
+    link, got = started_link(f"udpout:127.0.0.1:{vehicle.port}")
+    try:
+        station = vehicle.poll(1.5)              # its heartbeat reaches the vehicle
+        assert station is not None
+        offset_ns = 5_000_000_000                # the vehicle's clock is 5 s ahead
+        deadline = time.monotonic() + 8
+        def answer(m, sender):                   # a TIMESYNC request is answered at once, as an autopilot does
+            if m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                vehicle.send(mavlink2.MAVLink_timesync_message(time.monotonic_ns() + offset_ns, m.ts1), sender)
+
+        while time.monotonic() < deadline and link.clock.exchanges < 3:
+            vehicle.send(mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
+                                                            0, 0, mavlink2.MAV_STATE_ACTIVE, 3), station)
+            vehicle.poll(0.3, answer)
+        assert link.clock.exchanges >= 3
+        assert abs(link.clock.offset_ns - offset_ns) < 1e6           # within 1 ms on loopback
+    finally:
+        link.stop()
+    assert vehicle.raw[0] == mavlink2.PROTOCOL_MARKER_V2                  # MAVLink 2 framing
+    ids = {m.get_msgId() for m in vehicle.received}
+    assert ids <= SENT_MESSAGE_IDS and mavlink2.MAVLINK_MSG_ID_HEARTBEAT in ids
+    commands = [m for m in vehicle.received if m.get_type() == "COMMAND_LONG"]
+    assert commands and {c.command for c in commands} <= SENT_COMMANDS
+    asked = {int(c.param1): c.param2 for c in commands}
+    assert asked == {mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU: 4000.0, mavlink2.MAVLINK_MSG_ID_ATTITUDE: 20000.0}
+    assert all(c.target_system == 1 and c.target_component == 1 for c in commands)
+    # every byte the station sent parses as one of those messages: nothing else went out
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    parsed = parser.parse_buffer(bytes(vehicle.raw)) or []
+    assert all(m.get_type() != "BAD_DATA" and m.get_msgId() in SENT_MESSAGE_IDS for m in parsed)
+    assert sum(len(m.get_msgbuf()) for m in parsed) == len(vehicle.raw)
+    assert any(isinstance(m, MavlinkMessage) and m.name == "HEARTBEAT" for m in got)
+
+
+def test_an_autopilot_that_never_answers_is_reported_not_fatal():
+    port = free_udp_port()                       # nobody there
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    link.start()
+    try:
+        time.sleep(1.5)
+        snap = link.stats.snapshot()
+        assert link.running and snap.messages == 0 and snap.stale() and link.vehicle is None
+        assert snap.counters.get("sent_COMMAND_LONG", 0) == 0     # no vehicle heard: nothing asked of it
+    finally:
+        link.stop()
+
+
+def test_a_port_that_cannot_be_opened_is_retried():
+    link = MavlinkLink("/dev/no-such-autopilot,57600")
+    link.start()
+    try:
+        assert wait_until(lambda: link.events["open_failures"] >= 2, 5)
+        assert link.running and "cannot open" in link.stats.status and not link.stats.connected
+    finally:
+        link.stop()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.function_scoped_fixture])
+@given(st.lists(st.binary(min_size=1, max_size=300), min_size=1, max_size=8), st.integers(0, 40))
+def test_garbage_and_truncated_frames_are_counted_and_the_link_goes_on(link_and_port, junk, cut):
+    link, port, got = link_and_port
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 4).pack(mav)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for blob in junk:
+        sock.sendto(blob, ("127.0.0.1", port))
+        sock.sendto(b"\xfd" + blob[:cut], ("127.0.0.1", port))          # a MAVLink 2 start, then truncated
+    before = len(got)
+    sock.sendto(good, ("127.0.0.1", port))
+    assert wait_until(lambda: len(got) > before, 5)                     # still alive, still parsing
+    assert link.running
+    assert all(isinstance(m, MavlinkMessage) for m in got)
+
+
+@pytest.fixture(scope="module")
+def link_and_port():
+    port = free_udp_port()
+    link, got = started_link(f"udpin:127.0.0.1:{port}")
+    assert link.wait_ready(5)
+    time.sleep(0.3)
+    yield link, port, got
+    counters = link.stats.snapshot().counters
+    link.stop()
+    assert counters.get("bad_data", 0) + counters.get("crc_errors", 0) > 0     # the garbage was seen

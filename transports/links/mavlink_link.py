@@ -1,0 +1,289 @@
+"""The flight controller's MAVLink 2 stream (SPEC section 7): a receive link that asks for the IMU
+and attitude messages and keeps the clocks aligned, and sends nothing else to the vehicle, ever.
+
+What it sends, and only this (a test records every byte): HEARTBEAT once a second (as a ground
+station, MAV_TYPE_GCS), COMMAND_LONG with MAV_CMD_SET_MESSAGE_INTERVAL for the messages in
+`rates` (repeated every REQUEST_RETRY_S until the message arrives, at most REQUEST_TRIES times), and
+TIMESYNC requests once a second. No other command, no parameters, no mode changes: this is a
+sensor's station, not a flight controller's.
+
+Every message received is delivered as a `MavlinkMessage` (its pymavlink field names and values);
+garbage is counted (`bad_data`, `crc_errors`), never fatal; loss comes from the MAVLink sequence
+numbers per (system, component).
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Mapping
+
+from ..mavlink_io import is_datagram, read_messages, reset_parser     # first: it makes pymavlink speak MAVLink 2
+from .base import Link
+
+from pymavlink import mavutil  # noqa: E402,I001
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+GCS_SYSTEM_ID = 255                 # the usual ground-station system id
+GCS_COMPONENT_ID = mavlink2.MAV_COMP_ID_MISSIONPLANNER      # 190: a ground station's component
+HEARTBEAT_PERIOD_S = 1.0
+TIMESYNC_PERIOD_S = 1.0
+REQUEST_RETRY_S = 2.0
+REQUEST_TRIES = 5
+POLL_S = 0.05
+#: messages asked for and at what rate (Hz): the gyros as HIGHRES_IMU (SCALED_IMU / RAW_IMU are taken
+#: when that is what the autopilot sends), the attitude estimate
+DEFAULT_RATES = MappingProxyType({"HIGHRES_IMU": 250.0, "ATTITUDE": 50.0})
+#: what this link may ever send
+SENT_MESSAGE_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_COMMAND_LONG,
+                              mavlink2.MAVLINK_MSG_ID_TIMESYNC})
+SENT_COMMANDS = frozenset({mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL})
+TIMESYNC_FILTER = 0.2               # exponential filter of the clock offset (weight of a new exchange)
+TIMESYNC_MAX_RTT_S = 0.5            # replies slower than this are not used
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkMessage:
+    """One MAVLink message as pymavlink decodes it: `name` (e.g. "HIGHRES_IMU"), `fields` (pymavlink's
+    field names and values, read-only), the sender's system and component ids, its sequence number."""
+
+    name: str
+    msg_id: int
+    fields: Mapping[str, Any]
+    system: int
+    component: int
+    seq: int
+
+    @property
+    def time_ns(self) -> int:
+        """The message's own time in ns (time_usec or time_boot_ms), 0 when it has none."""
+        f = self.fields
+        if "time_usec" in f:
+            return int(f["time_usec"]) * 1000
+        if "time_boot_ms" in f:
+            return int(f["time_boot_ms"]) * 1_000_000
+        return 0
+
+
+def parse_connection(text: str) -> tuple[str, dict]:
+    """A pymavlink connection string, plus 'DEVICE,BAUD' for a serial port -> (device, keyword args);
+    ValueError with a sentence for what cannot be one."""
+    text = text.strip()
+    if not text:
+        raise ValueError("a MAVLink connection is e.g. udpin:0.0.0.0:14550, tcp:HOST:PORT or /dev/ttyACM1,921600")
+    device, sep, baud = text.rpartition(",")
+    if sep and not text.startswith(("udp", "tcp")):
+        if not baud.isdigit() or int(baud) <= 0:
+            raise ValueError(f"the baud rate of {text!r} must be a positive number")
+        return device, {"baud": int(baud)}
+    return text, {}
+
+
+def mavlink_schema(name: str) -> dict:
+    """A JSON schema of a message as recorded (its pymavlink fields), from the dialect's definition."""
+    cls = next((c for c in mavlink2.mavlink_map.values() if c.msgname == name), None)
+    properties: dict[str, dict] = {}
+    if cls is not None:
+        for fname, ftype, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths):
+            scalar = {"type": "string"} if ftype == "char" else \
+                {"type": ["number", "null"]} if ftype in ("float", "double") else {"type": "integer"}
+            properties[fname] = scalar if not length or ftype == "char" else {"type": "array", "items": scalar}
+    return {"type": "object", "title": f"mavlink.{name}", "properties": properties,
+            "description": f"MAVLink 2 {name} (common dialect), field names as pymavlink decodes them"}
+
+
+@dataclass
+class _Request:
+    msg_id: int
+    interval_us: int
+    tries: int = 0
+    next_s: float = 0.0
+
+
+@dataclass
+class ClockOffset:
+    """The vehicle's clock against ours from TIMESYNC: offset_ns = vehicle − local (filtered), the
+    newest round trip."""
+
+    offset_ns: float = math.nan
+    rtt_ms: float = math.nan
+    exchanges: int = 0
+    pending: dict = field(default_factory=dict)        # ts1 sent -> local send time ns
+
+    def reply(self, tc1: int, ts1: int, now_ns: int) -> bool:
+        sent = self.pending.pop(ts1, None)
+        if sent is None or tc1 == 0:
+            return False
+        rtt = now_ns - sent
+        if rtt > TIMESYNC_MAX_RTT_S * 1e9:
+            return False
+        offset = tc1 - (sent + now_ns) / 2.0                 # the vehicle's time at the midpoint of the exchange
+        self.offset_ns = offset if math.isnan(self.offset_ns) else \
+            (1 - TIMESYNC_FILTER) * self.offset_ns + TIMESYNC_FILTER * offset
+        self.rtt_ms = rtt / 1e6
+        self.exchanges += 1
+        if len(self.pending) > 16:
+            self.pending.clear()
+        return True
+
+
+class MavlinkLink(Link):
+    """A flight controller over any pymavlink connection (`udpin:0.0.0.0:14550`, `udpout:HOST:PORT`,
+    `tcp:HOST:PORT`, a serial port `/dev/ttyACM1,921600`). Counters: per message type `msg_<NAME>`,
+    `bad_data` (bytes pymavlink could not parse), `crc_errors`, `lost` from the sequence numbers of
+    each (system, component), `sent_<NAME>` for what it sent; `clock` the TIMESYNC offset."""
+
+    name = "mavlink"
+    opens_in_worker = True
+
+    def __init__(self, connection: str, rates: Mapping[str, float] = DEFAULT_RATES, name: str | None = None):
+        super().__init__(name)
+        self.connection_text = connection
+        self.device, self.options = parse_connection(connection)
+        for message, hz in rates.items():
+            if not hasattr(mavlink2, f"MAVLINK_MSG_ID_{message}") or not hz > 0:
+                raise ValueError(f"cannot ask for {message} at {hz} Hz: not a MAVLink message or not a rate")
+        self._requests = {name_: _Request(getattr(mavlink2, f"MAVLINK_MSG_ID_{name_}"), int(round(1e6 / hz)))
+                          for name_, hz in rates.items()}
+        self.conn = None
+        self.clock = ClockOffset()
+        self.counts: Counter = Counter()              # messages received, by name
+        self.events: Counter = Counter()              # bad_data, open_failures, timesync_replies
+        self.sent: Counter = Counter()
+        self._last_seq: dict[tuple[int, int], int] = {}
+        self.lost = 0
+        self.vehicle: tuple[int, int] | None = None       # (system, component) of the first autopilot heard
+        self.stats.attach_codec(self)
+
+    # --- counters the LinkStats merges into its snapshot -----------------------------------------
+    def counters(self) -> dict[str, float]:
+        out: dict[str, float] = {f"msg_{k}": v for k, v in self.counts.items()}
+        out.update({f"sent_{k}": v for k, v in self.sent.items()})
+        out.update(self.events)
+        mav = getattr(self.conn, "mav", None)
+        out["crc_errors"] = int(getattr(mav, "total_receive_errors", 0) or 0)
+        out["lost"] = self.lost
+        if not math.isnan(self.clock.offset_ns):
+            out["timesync_rtt_ms"] = round(self.clock.rtt_ms, 3)
+        return out
+
+    # --- the worker ------------------------------------------------------------------------------
+    def _open(self) -> bool:
+        try:
+            self.conn = mavutil.mavlink_connection(self.device, source_system=GCS_SYSTEM_ID,
+                                                   source_component=GCS_COMPONENT_ID, autoreconnect=True,
+                                                   **self.options)
+        except Exception as exc:                           # pymavlink raises what the OS raised
+            self.stats.status = f"cannot open {self.connection_text}: {exc}; retrying every second"
+            self.events["open_failures"] += 1
+            return False
+        self.stats.connected = True
+        self.stats.status = f"MAVLink on {self.connection_text}"
+        return True
+
+    def _run(self) -> None:
+        next_heartbeat = next_timesync = 0.0
+        while not self._stop.is_set():
+            if self.conn is None:
+                if not self._open():
+                    self._stop.wait(1.0)
+                    continue
+                self._set_ready()
+            now = time.monotonic()
+            try:
+                if now >= next_heartbeat:
+                    self._send("HEARTBEAT", self.conn.mav.heartbeat_encode(
+                        mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE))
+                    next_heartbeat = now + HEARTBEAT_PERIOD_S
+                if self.vehicle is not None:
+                    self._ask_rates(now)
+                    if now >= next_timesync:
+                        ts1 = time.monotonic_ns()
+                        self.clock.pending[ts1] = ts1
+                        self._send("TIMESYNC", self.conn.mav.timesync_encode(0, ts1))
+                        next_timesync = now + TIMESYNC_PERIOD_S
+                messages = self._read()
+            except OSError as exc:                          # a serial port that vanished, a socket error
+                self.stats.status = f"{self.connection_text}: {exc}; reopening"
+                self.stats.connected = False
+                self._close()
+                self._stop.wait(1.0)
+                continue
+            except Exception:                              # pymavlink's own errors on a broken stream
+                self.events["bad_data"] += 1
+                reset_parser(self.conn.mav)
+                continue
+            for message in messages or ():
+                self._receive(message)
+
+    def _read(self) -> list | None:
+        """What arrived within POLL_S: the next datagram's messages, or a byte stream's next message."""
+        port = getattr(self.conn, "port", None)
+        if is_datagram(self.conn) and port is not None:
+            if not select.select([port], [], [], POLL_S)[0]:
+                return None
+        elif not is_datagram(self.conn):
+            message = self.conn.recv_match(blocking=True, timeout=POLL_S)
+            return None if message is None else [message]
+        messages, leftover = read_messages(self.conn)
+        if leftover:
+            self.events["bad_data"] += 1
+        return messages
+
+    def _send(self, name: str, message) -> None:
+        if message.get_msgId() not in SENT_MESSAGE_IDS:               # never: a guard for later edits
+            raise RuntimeError(f"the MAVLink link must not send {name}")
+        self.conn.mav.send(message)
+        self.sent[name] += 1
+
+    def _ask_rates(self, now: float) -> None:
+        system, component = self.vehicle
+        for name, request in self._requests.items():
+            if self.counts.get(name, 0) or request.tries >= REQUEST_TRIES or now < request.next_s:
+                continue
+            request.tries += 1
+            request.next_s = now + REQUEST_RETRY_S
+            self._send("COMMAND_LONG", self.conn.mav.command_long_encode(
+                system, component, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, request.msg_id, request.interval_us,
+                0, 0, 0, 0, 0))
+
+    def _receive(self, message) -> None:
+        name = message.get_type()
+        if name == "BAD_DATA":
+            self.events["bad_data"] += 1
+            return
+        system, component = message.get_srcSystem(), message.get_srcComponent()
+        if system == GCS_SYSTEM_ID and component == GCS_COMPONENT_ID:
+            return                                         # our own, looped back
+        key = (system, component)
+        seq = message.get_seq()
+        last = self._last_seq.get(key)
+        if last is not None:
+            gap = (seq - last - 1) % 256
+            if gap < 128:                                  # a large "gap" is a reordering or a restart
+                self.lost += gap
+        self._last_seq[key] = seq
+        if name == "HEARTBEAT" and self.vehicle is None and message.type != mavlink2.MAV_TYPE_GCS:
+            self.vehicle = key
+        if name == "TIMESYNC":
+            if message.tc1 != 0 and self.clock.reply(message.tc1, message.ts1, time.monotonic_ns()):
+                self.events["timesync_replies"] += 1
+                return
+        self.counts[name] += 1
+        fields = message.to_dict()
+        fields.pop("mavpackettype", None)
+        self.stats.record(len(message.get_msgbuf()))
+        self._deliver(MavlinkMessage(name, message.get_msgId(), MappingProxyType(fields), system, component, seq))
+
+    def _close(self) -> None:
+        conn, self.conn = self.conn, None
+        if conn is not None:
+            try:
+                conn.close()
+            except Exception:
+                pass
+
