@@ -46,7 +46,9 @@ DAEMON_STATUS = "/camera/daemon/status"
 CONTROL_ACK = "/camera/daemon/ack"
 STATION_CELLS = "/station/cells"            # the station's ARM stage on each camera's CELLS record
 STATION_ESTIMATE = "/station/estimate"      # ... on the ARM's ESTIMATE: both estimators of the cameras fused
-STATION_TOPICS = (STATION_CELLS, STATION_ESTIMATE)
+STATION_GYRO = "/station/gyro"              # the flight controller's gyro in the sensor's axes (streams.inertial)
+STATION_TOPICS = (STATION_CELLS, STATION_ESTIMATE, STATION_GYRO)
+FUSION_ESTIMATE = "/fusion/estimate"        # recorded: the visual axis, the rate calibrated against the gyro
 
 _CAMERA_TOPIC = re.compile(r"^/camera/(\d+)/(image|flow|cells)$")
 #: the first release's names of camera 0's topics
@@ -196,6 +198,16 @@ SCHEMAS: dict[str, dict] = {
                     "properties": {"seq": {"type": "integer"}, "axis_deg": {"type": "number"},
                                    "rate_dps": {"type": "number"}},
                     "required": ["axis_deg", "rate_dps"]},
+    "vs.FusionEstimate": {
+        "type": "object", "title": "vs.FusionEstimate",
+        "description": "the visual axis (deg, camera 0 or body) with the visual rate times a gain calibrated online "
+                       "against the flight controller's gyro; the gyro's rate on that axis and its own axis; the delay "
+                       "of the visual estimate behind the gyro (ms)",
+        "properties": {"seq": {"type": "integer"}, "t_us": {"type": "integer"}, "axis_deg": NUMBER_OR_NULL,
+                       "rate_dps": NUMBER_OR_NULL, "visual_rate_dps": NUMBER_OR_NULL, "gain": {"type": "number"},
+                       "gyro_rate_on_axis_dps": NUMBER_OR_NULL, "gyro_axis_deg": NUMBER_OR_NULL,
+                       "delay_ms": NUMBER_OR_NULL, "updates": {"type": "integer"}},
+        "required": ["seq", "t_us", "axis_deg", "rate_dps", "gain"]},
     "vs.RecorderEvent": {"type": "object", "title": "vs.RecorderEvent",
                          "properties": {"event": {"type": "string"}, "dropped": {"type": "integer"}},
                          "required": ["event"]},
@@ -203,7 +215,8 @@ SCHEMAS: dict[str, dict] = {
 
 #: schema of each JSON topic (camera images: foxglove.RawImage or foxglove.CompressedImage by encoding)
 TOPIC_SCHEMA = {SERIAL_CELLS: "vs.SerialCells", SERIAL_ESTIMATE: "vs.SerialEstimate", SERIAL_STATUS: "vs.SerialStatus",
-                LINK_STATS: "vs.LinkStats", SIM_TRUTH: "vs.SimTruth", RECORDER_EVENTS: "vs.RecorderEvent"}
+                LINK_STATS: "vs.LinkStats", SIM_TRUTH: "vs.SimTruth", RECORDER_EVENTS: "vs.RecorderEvent",
+                FUSION_ESTIMATE: "vs.FusionEstimate"}
 
 
 def topic_schema(topic: str) -> str | None:
@@ -399,7 +412,8 @@ class Recorded:
 
 def is_recorded(topic: str) -> bool:
     """Whether the recorder keeps a hub topic (a camera frame comes under its image topic)."""
-    if topic in (SERIAL_CELLS, SERIAL_ESTIMATE, SERIAL_STATUS, SIM_TRUTH) or topic.startswith(MAVLINK_PREFIX):
+    if topic in (SERIAL_CELLS, SERIAL_ESTIMATE, SERIAL_STATUS, SIM_TRUTH, FUSION_ESTIMATE) or \
+            topic.startswith(MAVLINK_PREFIX):
         return True
     camera = parse_camera_topic(topic)
     return camera is not None and camera[1] == "image"
@@ -439,6 +453,13 @@ def to_record(message) -> list[Recorded]:
     if isinstance(message, MavlinkMessage):
         return [Recorded(mavlink_topic(message.name), f"mavlink.{message.name}", "json", encode_mavlink(message),
                          message.time_ns, message.seq)]
+    if type(message).__name__ == "FusionEstimate":      # groundstation.streams.inertial (a layer above)
+        m = message
+        return [Recorded(FUSION_ESTIMATE, "vs.FusionEstimate", "json", dumps(
+            {"seq": m.seq, "t_us": m.t_us, "axis_deg": _num(m.axis_deg), "rate_dps": _num(m.rate_dps),
+             "visual_rate_dps": _num(m.visual_rate_dps), "gain": float(m.gain),
+             "gyro_rate_on_axis_dps": _num(m.gyro_rate_on_axis_dps), "gyro_axis_deg": _num(m.gyro_axis_deg),
+             "delay_ms": _num(m.delay_ms), "updates": int(m.updates)}), m.t_us * 1000, m.seq)]
     return []                                   # daemon status, acks, CAN sets: shown, not recorded
 
 
@@ -449,6 +470,9 @@ CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("camera"
 ESTIMATE_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("flags", "u1"), ("cameras", "u1"),
                            ("axis", "f4"), ("rate", "f4")])
 TRUTH_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4")])
+GYRO_DTYPE = np.dtype([("t_rx", "f8"), ("x", "f4"), ("y", "f4"), ("z", "f4"), ("axis", "f4"), ("rate", "f4")])
+FUSION_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4"), ("gain", "f4"),
+                         ("gyro_rate", "f4"), ("gyro_axis", "f4"), ("delay_ms", "f4")])
 #: both estimators of a station row: `primary` indexes sensor_core.config.ESTIMATORS
 STATION_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("primary", "u1"),
                           ("paper_flags", "u1"), ("paper_axis", "f4"), ("paper_rate", "f4"),
@@ -482,6 +506,10 @@ STREAMS = {
     SIM_TRUTH: StreamSpec("series", TRUTH_DTYPE, lambda m, t: (t, m.seq, m.axis_deg, m.rate_dps)),
     STATION_CELLS: StreamSpec("series", STATION_DTYPE, _station_row, lambda m: m.camera),
     STATION_ESTIMATE: StreamSpec("series", STATION_DTYPE, _station_row),
+    STATION_GYRO: StreamSpec("series", GYRO_DTYPE, lambda m, t: (t, *m.vector, m.axis_deg, m.rate_dps)),
+    FUSION_ESTIMATE: StreamSpec("series", FUSION_DTYPE, lambda m, t: (t, m.seq, m.axis_deg, m.rate_dps, m.gain,
+                                                                      m.gyro_rate_on_axis_dps, m.gyro_axis_deg,
+                                                                      m.delay_ms)),
 }
 MAILBOX = StreamSpec("mailbox")
 LATEST = StreamSpec("latest")

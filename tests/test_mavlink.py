@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -230,3 +231,40 @@ def link_and_port():
     counters = link.stats.snapshot().counters
     link.stop()
     assert counters.get("bad_data", 0) + counters.get("crc_errors", 0) > 0     # the garbage was seen
+
+
+def test_the_simulated_autopilot_through_the_real_link():
+    """The stand-in's flight controller into the station's link on loopback: its gyro arrives in the
+    sensor's axes with the rotation's axis and rate, its clock is found by TIMESYNC, and the rates the
+    link asks for are what it sends."""
+    import math
+
+    from groundstation import topics
+    from groundstation.streams.hub import DataHub
+    from sensor_core.simulator import ConstantRotation
+    from transports.standin.autopilot import SimulatedAutopilot
+
+    port = free_udp_port()
+    link = MavlinkLink(f"udpin:127.0.0.1:{port}", rates={"HIGHRES_IMU": 100.0, "ATTITUDE": 50.0})
+    hub = DataHub()
+    link.subscribe(hub.receive)
+    link.start()
+    assert link.wait_ready(5)
+    autopilot = SimulatedAutopilot(f"udpout:127.0.0.1:{port}", ConstantRotation(30.0, 60.0), seed=1,
+                                   time_origin=time.perf_counter())
+    autopilot.start()
+    try:
+        assert wait_until(lambda: link.clock.exchanges >= 2, 10)
+        time.sleep(1.0)
+        first = hub.count(topics.mavlink_topic("HIGHRES_IMU"))
+        time.sleep(2.0)
+        imu_rate = (hub.count(topics.mavlink_topic("HIGHRES_IMU")) - first) / 2.0
+    finally:
+        autopilot.stop()
+        link.stop()
+    assert 60 <= imu_rate <= 130                            # asked for 100 Hz instead of its default 250
+    gyro = hub.history(topics.STATION_GYRO, 2.0)
+    assert gyro.size > 50
+    assert abs(float(np.median(gyro["axis"])) - 30.0) < 1.0 and abs(float(np.median(gyro["rate"])) - 60.0) < 1.0
+    # the autopilot's clock counts from its boot; the offset to ours is found, and is stable
+    assert math.isfinite(link.clock.offset_ns) and link.clock.rtt_ms < 50

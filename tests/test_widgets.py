@@ -347,6 +347,30 @@ def test_strip_charts_show_nan_as_gaps_and_truth(qtbot):
     assert strips.points == 0
 
 
+def test_strip_charts_draw_the_gyro_beside_the_estimates_and_the_dial_its_axis(qtbot):
+    strips = _make(qtbot, StripCharts, 900, 360)
+    t = np.linspace(-10.0, 0.0, 3500)
+    axis, rate = np.full(3500, 30.0, np.float32), np.full(3500, 60.0, np.float32)
+    strips.show(t, axis, rate)
+    assert strips.gyro_points == 0 and strips.legend_text(strips.gyro_rate_curve) is None
+    strips.show(t, axis, rate, gyro=(t, np.full(3500, 28.0), np.full(3500, 120.0)))
+    assert strips.gyro_points == 3500 and strips.legend_text(strips.gyro_rate_curve) == StripCharts.GYRO_NAME
+    assert np.allclose(strips.gyro_rate_curve.getData()[1], 120.0) and np.allclose(strips.gyro_axis_curve.getData()[1], 28.0)
+    rate_vb = strips.rate_plot.getViewBox()
+    y = int(round(strips.mapFromScene(rate_vb.mapViewToScene(QtCore.QPointF(-3.0, 120.0))).y()))
+    x = int(round(strips.mapFromScene(rate_vb.mapViewToScene(QtCore.QPointF(-3.0, 120.0))).x()))
+    pixels = _colours(strips)
+    assert _colour_count(pixels[max(0, y - 2):y + 3, x - 20:x + 20], StripCharts.GYRO_COLOUR, tol=40) > 10
+    strips.show(t, axis, rate)                                                     # the gyro went away
+    assert strips.gyro_points == 0 and strips.legend_text(strips.gyro_rate_curve) is None
+    dial = _make(qtbot, AxisDial, 220, 160)
+    dial.show(20.0, 150.0, True)
+    n = dial.repaints_requested
+    dial.show(20.0, 150.0, True, gyro_axis_deg=-40.0)
+    assert dial.gyro_axis_deg == -40.0 and dial.repaints_requested == n + 1
+    assert _colour_count(_colours(dial), (245, 245, 245), tol=20) > 20             # the white needle
+
+
 def test_strip_charts_draw_the_other_estimate_in_violet_with_its_name_in_both_legends(qtbot):
     strips = _make(qtbot, StripCharts, 900, 360)
     t = np.linspace(-10.0, 0.0, 3500)

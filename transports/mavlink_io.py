@@ -10,6 +10,7 @@ dropped and counted.
 from __future__ import annotations
 
 import os
+import socket
 
 # pymavlink chooses MAVLink 1 or 2 framing once per process, when mavutil is imported: MAVLink 2 here
 os.environ.setdefault("MAVLINK20", "1")
@@ -44,3 +45,31 @@ def read_messages(conn) -> tuple[list | None, bool]:
     if leftover:
         reset_parser(conn.mav)
     return messages, leftover
+
+
+def open_connection(device: str, system: int, component: int, **options):
+    """A pymavlink connection as (system, component) that speaks MAVLink 2 (common dialect) from the
+    first byte; ValueError, one sentence, when it cannot be opened. `options` go to
+    `mavutil.mavlink_connection` (baud, autoreconnect...)."""
+    try:
+        conn = mavutil.mavlink_connection(device, source_system=system, source_component=component, **options)
+    except (ValueError, OSError, OverflowError, TypeError) as exc:
+        raise ValueError(f"cannot open the MAVLink connection {device!r}: {exc}") from None
+    if isinstance(conn, mavutil.mavudp) and not conn.udp_server:
+        # pymavlink resolves the host at the first send and then swallows the error on every send
+        host, port = conn.destination_addr
+        try:
+            if not 0 < port < 65536:
+                raise ValueError(f"port {port} is not 1..65535")
+            socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
+        except (ValueError, OSError) as exc:
+            conn.close()
+            raise ValueError(f"cannot open the MAVLink connection {device!r}: {exc}") from None
+    # mavutil picks MAVLink 1 unless MAVLINK20 was in the environment when it was first imported (a
+    # process-wide switch, which it also sets by itself once it hears a MAVLink 2 byte): give this
+    # connection its own MAVLink 2 codec
+    conn.mav = mavlink2.MAVLink(conn, srcSystem=system, srcComponent=component)
+    conn.mav.robust_parsing = True
+    conn.WIRE_PROTOCOL_VERSION = mavlink2.WIRE_PROTOCOL_VERSION
+    conn.first_byte = False
+    return conn

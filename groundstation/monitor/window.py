@@ -30,6 +30,7 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from sensor_core.estimator import FLAG_AXIS_VALID, zero_crossing
+from sensor_core.inertial import axis_difference_deg
 from transports import icd
 from transports.codecs import ImageJpeg, ImageRaw
 
@@ -116,9 +117,15 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.clock_label = QtWidgets.QLabel()
         self.source_label = QtWidgets.QLabel(self.source.describe() if self.source else "no source")
         self.fps_label = QtWidgets.QLabel()
+        self.inertial_label = QtWidgets.QLabel()       # the visual estimate against the flight controller's gyro
+        self.inertial_label.setToolTip("the visual estimate against the flight controller's gyro over the last "
+                                       "10 s: axis RMS difference, rate RMS difference of the gyro-calibrated rate, "
+                                       "the rate gain calibrated online, the delay of the visual estimate behind "
+                                       "the gyro (cross-correlation)")
         bar = self.statusBar()
         bar.addWidget(self.clock_label)
         bar.addWidget(self.source_label, 1)
+        bar.addPermanentWidget(self.inertial_label)
         bar.addPermanentWidget(self.fps_label)
         self._build_menu()
 
@@ -468,12 +475,16 @@ class MonitorWindow(QtWidgets.QMainWindow):
         other_curve = (derived["t_rx"] - now, derived[f"{other}_axis"], derived[f"{other}_rate"])
         truth = hub.history(topics.SIM_TRUTH, HISTORY_S)
         t = rows["t_rx"] - now
+        fusion = hub.history(topics.FUSION_ESTIMATE, HISTORY_S)
+        gyro_curve = (fusion["t_rx"] - now, fusion["gyro_axis"], fusion["gyro_rate"]) if fusion.size else None
+        gyro_axis = float(fusion["gyro_axis"][-1]) if fusion.size else None
+        self._show_inertial(fusion)
         if truth.size:
             self.strips.show(t, rows["axis"], rows["rate"], truth["t_rx"] - now, truth["axis"], truth["rate"],
-                             other=other_curve)
+                             other=other_curve, gyro=gyro_curve)
             truth_axis = float(truth["axis"][-1])
         else:
-            self.strips.show(t, rows["axis"], rows["rate"], other=other_curve)
+            self.strips.show(t, rows["axis"], rows["rate"], other=other_curve, gyro=gyro_curve)
             truth_axis = None
         names = estimate_names(station, "fused " if fused and two else "camera 0 " if two else "")
         no_sums = other == "gradient" and not station.sums
@@ -489,8 +500,26 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.dial.show(record.axis_deg, record.rate_dps, bool(record.flags & FLAG_AXIS_VALID), truth_axis,
                        label=f"{names[0]}  axis", camera_axes=camera_axes,
                        other=(names[1], estimate.axis_deg, estimate.rate_dps, bool(estimate.flags & FLAG_AXIS_VALID),
-                              note))
+                              note), gyro_axis_deg=gyro_axis)
         self._pending_rx = float(rows["t_rx"][-1])
+
+    def _show_inertial(self, fusion: np.ndarray) -> None:
+        """The status bar's line on the visual estimate against the gyro (empty without a gyro)."""
+        if not fusion.size or not np.isfinite(fusion["gyro_axis"]).any():
+            if self.inertial_label.text():
+                self.inertial_label.setText("")
+            return
+        ok = np.isfinite(fusion["axis"]) & np.isfinite(fusion["gyro_axis"]) & np.isfinite(fusion["gyro_rate"])
+        axis_rms = rate_rms = math.nan
+        if ok.any():
+            axis_rms = float(np.sqrt(np.mean(axis_difference_deg(fusion["axis"][ok], fusion["gyro_axis"][ok]) ** 2)))
+            rate_rms = float(np.sqrt(np.mean((fusion["rate"][ok] - fusion["gyro_rate"][ok]) ** 2)))
+        last = fusion[-1]
+        delay = f"{last['delay_ms']:.0f} ms" if math.isfinite(last["delay_ms"]) else "—"
+        text = (f"vs gyro: axis {axis_rms:.1f}° rms, rate {rate_rms:.1f} °/s rms, gain {last['gain']:.3f}, "
+                f"delay {delay}")
+        if self.inertial_label.text() != text:
+            self.inertial_label.setText(text)
 
     def eventFilter(self, watched, event) -> bool:
         # receive -> paint: measured when Qt paints the strip chart that shows the newest record

@@ -29,6 +29,7 @@ import numpy as np
 from groundstation import topics
 
 from .arm import StationArm
+from .inertial import StationInertial
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +137,8 @@ class DataHub:
         self._sinks: list[Sink] = []
         self.links: dict[str, object] = {}
         self.arm = StationArm()
+        self.inertial = StationInertial()
+        self.inertial_errors = 0
 
     # --- called on link worker threads -----------------------------------------------------
     def publish(self, topic: str, message, t_rx: float | None = None) -> None:
@@ -144,6 +147,8 @@ class DataHub:
         self._stream(topic).put(message, t_rx)
         if topic in StationArm.INPUTS:
             self._derive(topic, message, t_rx)
+        if self.inertial.inputs(topic):
+            self._derive_inertial(topic, message, t_rx)
         for sink in self._sinks:
             try:
                 sink(topic, message, t_rx)
@@ -168,6 +173,22 @@ class DataHub:
                 log.exception("hub: the station's ARM stage failed on %s", topic)
             return
         if derived is not None:
+            self._stream(derived[0]).put(derived[1], t_rx)
+
+    def _derive_inertial(self, topic: str, message, t_rx: float) -> None:
+        """The gyro in the sensor's axes (kept) and the fused estimate (kept and handed to the sinks)."""
+        try:
+            derived = self.inertial.feed(topic, message, t_rx)
+        except Exception:                       # a bug of the fusion must not stop the link
+            self.inertial_errors += 1
+            if self.inertial_errors == 1:
+                log.exception("hub: the visual-inertial stage failed on %s", topic)
+            return
+        if derived is None:
+            return
+        if derived[0] == topics.FUSION_ESTIMATE:
+            self.publish(*derived, t_rx)
+        else:
             self._stream(derived[0]).put(derived[1], t_rx)
 
     def receive(self, message) -> None:

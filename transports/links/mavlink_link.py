@@ -22,11 +22,10 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Mapping
 
-from ..mavlink_io import is_datagram, read_messages, reset_parser     # first: it makes pymavlink speak MAVLink 2
+from ..mavlink_io import is_datagram, open_connection, read_messages, reset_parser
 from .base import Link
 
-from pymavlink import mavutil  # noqa: E402,I001
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2
 
 GCS_SYSTEM_ID = 255                 # the usual ground-station system id
 GCS_COMPONENT_ID = mavlink2.MAV_COMP_ID_MISSIONPLANNER      # 190: a ground station's component
@@ -174,11 +173,10 @@ class MavlinkLink(Link):
     # --- the worker ------------------------------------------------------------------------------
     def _open(self) -> bool:
         try:
-            self.conn = mavutil.mavlink_connection(self.device, source_system=GCS_SYSTEM_ID,
-                                                   source_component=GCS_COMPONENT_ID, autoreconnect=True,
-                                                   **self.options)
-        except Exception as exc:                           # pymavlink raises what the OS raised
-            self.stats.status = f"cannot open {self.connection_text}: {exc}; retrying every second"
+            self.conn = open_connection(self.device, GCS_SYSTEM_ID, GCS_COMPONENT_ID, autoreconnect=True,
+                                        **self.options)
+        except Exception as exc:                           # ValueError, or what pymavlink let through
+            self.stats.status = f"{exc}; retrying every second"
             self.events["open_failures"] += 1
             return False
         self.stats.connected = True

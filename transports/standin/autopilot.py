@@ -37,7 +37,6 @@ time origin taken from the frame loop needs no conversion. Boot is `start()`.
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from collections import Counter
@@ -49,8 +48,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sensor_core.config import FPS
+from sensor_core.inertial import frd_angular_velocity
 from sensor_core.simulator import MotionProfile
 
+from .. import mavlink_io
 from ..mavlink_io import is_datagram, read_messages, reset_parser
 
 SYSTEM_ID = 1
@@ -98,15 +99,11 @@ MAX_RECEIVED_PER_TICK = 200     # messages taken off the link between two rounds
 
 def frd_rates(axis_deg: float, rate_dps: float) -> tuple[float, float, float]:
     """The gyro's (p, q, r) in rad/s, FRD body axes, for the project's rotation (axis azimuth
-    axis_deg, signed rate rate_dps).
-
-    docs/conventions.md section 1, "Comparing with a gyroscope", and section 4: the project's
-    rotation vector is ω (cos θ, sin θ, 0) in camera-0 components, and an FRD angular velocity
-    (p, q, r) is the project rotation vector (−p, −q, r). So p = −ω cos θ, q = −ω sin θ, r = 0.
-    """
-    w = math.radians(rate_dps)
+    axis_deg, signed rate rate_dps): p = −ω cos θ, q = −ω sin θ, r = 0 (`sensor_core.inertial`,
+    docs/conventions.md sections 1 and 4)."""
     theta = math.radians(axis_deg)
-    return -w * math.cos(theta), -w * math.sin(theta), 0.0
+    p, q, r = frd_angular_velocity((rate_dps * math.cos(theta), rate_dps * math.sin(theta), 0.0))
+    return float(p), float(q), float(r)
 
 
 class TrueMotion:
@@ -214,29 +211,9 @@ class _Stream:
 
 
 def open_connection(connection: str) -> mavutil.mavfile:
-    """Opens a pymavlink connection as system 1, component 1 and makes it speak MAVLink 2 (common
-    dialect) from the first byte; ValueError, one sentence, when it cannot be opened."""
-    try:
-        conn = mavutil.mavlink_connection(connection, source_system=SYSTEM_ID, source_component=COMPONENT_ID)
-    except (ValueError, OSError, OverflowError, TypeError) as exc:
-        raise ValueError(f"cannot open the MAVLink connection {connection!r}: {exc}") from None
-    if isinstance(conn, mavutil.mavudp) and not conn.udp_server:
-        # pymavlink resolves the host at the first send and then swallows the error on every send
-        host, port = conn.destination_addr
-        try:
-            if not 0 < port < 65536:
-                raise ValueError(f"port {port} is not 1..65535")
-            socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
-        except (ValueError, OSError) as exc:
-            conn.close()
-            raise ValueError(f"cannot open the MAVLink connection {connection!r}: {exc}") from None
-    # mavutil picks MAVLink 1 unless MAVLINK20 is in the environment (a process-wide switch, which it
-    # also sets by itself once it hears a MAVLink 2 byte): give this connection its own MAVLink 2 codec
-    conn.mav = mavlink2.MAVLink(conn, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-    conn.mav.robust_parsing = True
-    conn.WIRE_PROTOCOL_VERSION = mavlink2.WIRE_PROTOCOL_VERSION
-    conn.first_byte = False
-    return conn
+    """Opens a pymavlink connection as system 1, component 1, speaking MAVLink 2 from the first byte;
+    ValueError, one sentence, when it cannot be opened."""
+    return mavlink_io.open_connection(connection, SYSTEM_ID, COMPONENT_ID)
 
 
 class SimulatedAutopilot:

@@ -25,7 +25,9 @@ class AxisDial(QtWidgets.QWidget):
     length by its rate, as the main one's) with a ring at its tip, and a smaller violet line under
     the text, "paper, recomputed +27.2° / +137.2 °/s", or "label: note" without an axis ("gradient,
     recomputed: no sums"); `other_text` holds it. `show()` repaints only when the shown values
-    change (at 0.1° and 0.1 °/s resolution).
+    change (at 0.1° and 0.1 °/s resolution). `gyro_axis_deg` (None or NaN: none) is the flight
+    controller's gyro: its rotation vector's azimuth in the equatorial plane, a thin white needle
+    to the rim with a square at its tip.
     """
 
     BACKGROUND = QtGui.QColor(25, 25, 28)
@@ -33,6 +35,7 @@ class AxisDial(QtWidgets.QWidget):
     POSITIVE = QtGui.QColor(255, 150, 40)
     NEGATIVE = QtGui.QColor(60, 150, 255)
     NEUTRAL = QtGui.QColor(235, 235, 235)
+    GYRO = QtGui.QColor(245, 245, 245)
     INVALID = QtGui.QColor(120, 120, 120)
     TRUTH = QtGui.QColor(90, 230, 120)
     OTHER = QtGui.QColor(190, 140, 255)
@@ -47,6 +50,8 @@ class AxisDial(QtWidgets.QWidget):
         self._needle_pen = QtGui.QPen(self.POSITIVE, 3.0)
         self._needle_pen.setCapStyle(QtCore.Qt.PenCapStyle.RoundCap)
         self._truth_pen = QtGui.QPen(self.TRUTH, 1.5, QtCore.Qt.PenStyle.DashLine)
+        self._gyro_pen = QtGui.QPen(self.GYRO, 1.5)
+        self.gyro_axis_deg: float | None = None
         self._text_pen = QtGui.QPen(self.NEUTRAL)
         self._invalid_text_pen = QtGui.QPen(self.INVALID)
         self._hub_brush = QtGui.QBrush(self.DIAL)
@@ -78,7 +83,8 @@ class AxisDial(QtWidgets.QWidget):
         return QtCore.QSize(220, 160)
 
     def show(self, axis_deg: float = QT_SHOW, rate_dps: float = math.nan, valid: bool = False,
-             truth_axis_deg: float | None = None, *, label: str = "axis", camera_axes=(), other=None) -> None:
+             truth_axis_deg: float | None = None, *, label: str = "axis", camera_axes=(), other=None,
+             gyro_axis_deg: float | None = None) -> None:
         if axis_deg is QT_SHOW:
             return super().show()
         camera_axes = tuple((finite_or_none(a), tuple(c)) for a, c in camera_axes)
@@ -88,13 +94,15 @@ class AxisDial(QtWidgets.QWidget):
             other_key = (other[0], finite_or_none(o_axis), finite_or_none(o_rate), other[3], other[4])
         else:
             other_key = None
+        gyro = finite_or_none(gyro_axis_deg) if gyro_axis_deg is not None else None
         key = (finite_or_none(axis_deg), finite_or_none(rate_dps), bool(valid), finite_or_none(truth_axis_deg),
-               label, camera_axes, other_key)
+               label, camera_axes, other_key, gyro)
         if key == self._key:
             return
         self._key = key
         self.axis_deg, self.rate_dps, self.valid = float(axis_deg), float(rate_dps), bool(valid)
         self.truth_axis_deg = None if truth_axis_deg is None else float(truth_axis_deg)
+        self.gyro_axis_deg = None if gyro_axis_deg is None else float(gyro_axis_deg)
         self.label, self.camera_axes = label, camera_axes
         self.text = f"{label} {_reading(self.axis_deg, self.rate_dps)}" if math.isfinite(self.axis_deg) else "no estimate"
         self.other = other
@@ -176,6 +184,12 @@ class AxisDial(QtWidgets.QWidget):
             if self.truth_axis_deg is not None and math.isfinite(self.truth_axis_deg):
                 p.setPen(self._truth_pen)
                 p.drawLine(centre, self._needle_end(self.truth_axis_deg, self._r))
+            if self.gyro_axis_deg is not None and math.isfinite(self.gyro_axis_deg):
+                end = self._needle_end(self.gyro_axis_deg, self._r)
+                p.setPen(self._gyro_pen)
+                p.setBrush(QtCore.Qt.BrushStyle.NoBrush)
+                p.drawLine(centre, end)
+                p.drawRect(QtCore.QRectF(end.x() - 3.5, end.y() - 3.5, 7.0, 7.0))
             other = self.other
             if other is not None and math.isfinite(other[1]):        # under the main needle
                 frac = min(abs(other[2]) / self.rate_full_scale, 1.0) if math.isfinite(other[2]) else 0.0

@@ -24,14 +24,17 @@ class StripCharts(pg.GraphicsLayoutWidget):
 
     `other=(t_s, axis, rate)` is a second estimate of the same rotation, drawn in violet on both
     plots (the monitor: the estimator the sensor did not send, recomputed), named `other_name` in
-    the legends; None removes it. Each plot has a legend in one row: the axis plot's names the
-    truth and both axis curves, the rate plot's both rate curves (their colours differ).
+    the legends; None removes it. `gyro=(t_s, axis, rate)` likewise draws the flight controller's
+    gyro (its axis, and its rate on the estimate's axis) in white. Each plot has a legend in one row:
+    the axis plot's names the truth and the axis curves, the rate plot's the rate curves.
     """
 
     AXIS_COLOUR = (255, 210, 0)
     RATE_COLOUR = (0, 220, 220)
     TRUTH_COLOUR = (255, 110, 200)
     OTHER_COLOUR = (190, 140, 255)
+    GYRO_COLOUR = (235, 235, 235)
+    GYRO_NAME = "gyro (flight controller)"
 
     def __init__(self, parent=None, *, rate_range: float = 300.0, window_s: float = 10.0):
         super().__init__(parent)
@@ -74,31 +77,17 @@ class StripCharts(pg.GraphicsLayoutWidget):
         self.truth_rate_curve = curve(self.rate_plot, truth_pen, None, False)
         self.axis_curve = curve(self.axis_plot, pg.mkPen(self.AXIS_COLOUR, width=1), "estimate", True)
         self.rate_curve = curve(self.rate_plot, pg.mkPen(self.RATE_COLOUR, width=1), "estimate", True)
-        other_pen = pg.mkPen(self.OTHER_COLOUR, width=1)
-
-        def bare_curve(plot, name):
-            # the other estimate: a PlotCurveItem without PlotDataItem's display pipeline (clipping
-            # and downsampling find nothing to do on 10 s of 350 Hz in a ~600 px plot; they cost
-            # about a third of a curve's update)
-            c = pg.PlotCurveItem(pen=other_pen, connect="finite", skipFiniteCheck=False, name=name)
-            c.setSegmentedLineMode("on")
-            c.setZValue(-1)                           # under the sensor's estimate
-            plot.addItem(c)
-            return c
-
-        self.other_axis_curve = bare_curve(self.axis_plot, "other")
-        self.other_rate_curve = bare_curve(self.rate_plot, "other")
+        self._other = _Overlay(self, self.OTHER_COLOUR, "other")
+        self._gyro = _Overlay(self, self.GYRO_COLOUR, self.GYRO_NAME)
+        self.other_axis_curve, self.other_rate_curve = self._other.axis_curve, self._other.rate_curve
+        self.gyro_axis_curve, self.gyro_rate_curve = self._gyro.axis_curve, self._gyro.rate_curve
         self._buf = np.empty((3, 0))                  # t, axis, rate (float64, contiguous)
         self._tbuf = np.empty((3, 0))                 # truth t, axis, rate
-        self._obuf = np.empty((3, 0))                 # the other estimate's t, axis, rate
         self._truth_shown = False
-        self._other_shown = False
         self.points = 0                               # estimate points last shown (for tests)
         self.truth_points = 0
-        self.other_points = 0
         self._estimate_name = "estimate"
-        self._other_name = "other"
-        self._other_in_legend(False)
+        self._cache_legends()
 
     def sizeHint(self) -> QtCore.QSize:
         return QtCore.QSize(700, 300)
@@ -115,13 +104,21 @@ class StripCharts(pg.GraphicsLayoutWidget):
 
     @property
     def other_name(self) -> str:
-        return self._other_name
+        return self._other.name
 
     @other_name.setter
     def other_name(self, name: str) -> None:
-        if name != self._other_name:
-            self._other_name = name
+        if name != self._other.name:
+            self._other.name = name
             self._rename(self.other_axis_curve, self.other_rate_curve, name)
+
+    @property
+    def other_points(self) -> int:
+        return self._other.points
+
+    @property
+    def gyro_points(self) -> int:
+        return self._gyro.points
 
     def legend_text(self, curve) -> str | None:
         """The legend's name of a curve (None: not in a legend)."""
@@ -136,15 +133,6 @@ class StripCharts(pg.GraphicsLayoutWidget):
             label = plot.legend.getLabel(curve)
             if label is not None:
                 label.setText(name)
-
-    def _other_in_legend(self, on: bool) -> None:
-        """The other estimate's entries in the legends while it is shown, not before."""
-        for plot, curve in ((self.axis_plot, self.other_axis_curve), (self.rate_plot, self.other_rate_curve)):
-            if on:
-                plot.legend.addItem(curve, self._other_name)
-            else:
-                plot.legend.removeItem(curve)
-        self._cache_legends()
 
     def _cache_legends(self) -> None:
         """Legend entries painted once into a cache, not on every redraw (a label's text document
@@ -192,7 +180,7 @@ class StripCharts(pg.GraphicsLayoutWidget):
         return buf, n
 
     def show(self, t_s: np.ndarray = QT_SHOW, axis: np.ndarray | None = None, rate: np.ndarray | None = None,
-             truth_t=None, truth_axis=None, truth_rate=None, other=None) -> None:
+             truth_t=None, truth_axis=None, truth_rate=None, other=None, gyro=None) -> None:
         if t_s is QT_SHOW:
             return super().show()
         if axis is None or rate is None:
@@ -202,23 +190,8 @@ class StripCharts(pg.GraphicsLayoutWidget):
         self.axis_curve.setData(b[0, :n], b[1, :n])
         self.rate_curve.setData(b[0, :n], b[2, :n])
         self.points = n
-        if other is not None:
-            self._obuf, m = self._fill(self._obuf, *other)
-            ob = self._obuf
-            t, a, r = _peaks(ob[:, :m], int(self.rate_plot.getViewBox().width()))
-            self.other_axis_curve.setData(t, a)
-            self.other_rate_curve.setData(t, r)
-            if not self._other_shown:
-                self._other_shown = True
-                self._other_in_legend(True)
-            self.other_points = m
-        elif self._other_shown:
-            empty = self._obuf[0, :0]
-            self.other_axis_curve.setData(empty, empty)
-            self.other_rate_curve.setData(empty, empty)
-            self._other_shown = False
-            self._other_in_legend(False)
-            self.other_points = 0
+        self._other.show(other)
+        self._gyro.show(gyro)
         if truth_t is not None and truth_axis is not None and truth_rate is not None:
             self._tbuf, m = self._fill(self._tbuf, truth_t, truth_axis, truth_rate)
             tb = self._tbuf
@@ -253,3 +226,54 @@ def _peaks(rows: np.ndarray, columns: int) -> tuple[np.ndarray, np.ndarray, np.n
         pair[:, 0], pair[:, 1] = v.min(axis=1), v.max(axis=1)
         out.append(pair.reshape(-1))
     return out_t, out[0], out[1]
+
+
+class _Overlay:
+    """A second pair of curves (axis, rate) drawn thin under the estimate, in both legends while
+    shown: PlotCurveItems without PlotDataItem's display pipeline (clipping and downsampling find
+    nothing to do on 10 s of 350 Hz in a ~600 px plot; they cost about a third of a curve's update),
+    thinned to two points per pixel column."""
+
+    def __init__(self, charts: StripCharts, colour, name: str):
+        self.charts, self.name = charts, name
+        pen = pg.mkPen(colour, width=1)
+
+        def bare_curve(plot):
+            c = pg.PlotCurveItem(pen=pen, connect="finite", skipFiniteCheck=False, name=name)
+            c.setSegmentedLineMode("on")
+            c.setZValue(-1)                           # under the sensor's estimate
+            plot.addItem(c)
+            return c
+
+        self.axis_curve, self.rate_curve = bare_curve(charts.axis_plot), bare_curve(charts.rate_plot)
+        self._buf = np.empty((3, 0))
+        self.shown = False
+        self.points = 0
+        self._in_legend(False)
+
+    def _in_legend(self, on: bool) -> None:
+        charts = self.charts
+        for plot, curve in ((charts.axis_plot, self.axis_curve), (charts.rate_plot, self.rate_curve)):
+            if on:
+                plot.legend.addItem(curve, self.name)
+            else:
+                plot.legend.removeItem(curve)
+        charts._cache_legends()
+
+    def show(self, data) -> None:
+        if data is not None:
+            self._buf, m = StripCharts._fill(self._buf, *data)
+            t, a, r = _peaks(self._buf[:, :m], int(self.charts.rate_plot.getViewBox().width()))
+            self.axis_curve.setData(t, a)
+            self.rate_curve.setData(t, r)
+            if not self.shown:
+                self.shown = True
+                self._in_legend(True)
+            self.points = m
+        elif self.shown:
+            empty = self._buf[0, :0]
+            self.axis_curve.setData(empty, empty)
+            self.rate_curve.setData(empty, empty)
+            self.shown = False
+            self._in_legend(False)
+            self.points = 0

@@ -1,0 +1,167 @@
+"""The visual estimate beside the flight controller's gyros, on the station (issue 13's fusion).
+
+Fed by the hub with every gyro message (`/mavlink/HIGHRES_IMU`, or SCALED_IMU / RAW_IMU when that is
+what the autopilot sends, both in mrad/s) and every visual estimate (the ARM's fused ESTIMATE when
+the sender has one, else camera 0's CELLS records). It keeps:
+
+- `/station/gyro`: each gyro sample as the project's rotation vector in camera-0 axes (°/s,
+  `sensor_core.inertial.gyro_rotation_vector`), its axis and rate as the sensor would report them;
+- `/fusion/estimate` (recorded), once a gyro has been heard: per visual estimate, the visual axis, the visual rate times a gain
+  calibrated online against the gyro (`RateGainCalibrator`: recursive least squares, 10 s memory,
+  frozen while the visual estimate is invalid or the motion too slow), the gyro's rate on the
+  visual axis, the gyro's axis, and the delay of the visual estimate behind the gyro, measured every
+  DELAY_EVERY_S by cross-correlation over the last DELAY_WINDOW_S (`estimate_delay`).
+
+Times are the station's receive times of both streams, so the delay is the visual pipeline's
+(the EMD low-pass, the estimator's low-pass) plus the serial link's latency less the MAVLink
+link's. No Qt here.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from sensor_core.config import FPS
+from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_VALID
+from sensor_core.inertial import (RateGainCalibrator, estimate_delay, gyro_axis_rate, gyro_rotation_vector,
+                                  rate_on_axis)
+
+from groundstation import topics
+
+GYRO_MESSAGES = {"HIGHRES_IMU": 1.0, "SCALED_IMU": 1e-3, "RAW_IMU": 1e-3}     # name -> rad/s per unit
+GYRO_HISTORY_S = 12.0
+DELAY_WINDOW_S = 10.0
+DELAY_EVERY_S = 2.0
+DELAY_MAX_LAG_S = 0.2
+DELAY_STEP_S = 0.001
+MIN_DELAY_CORRELATION = 0.5         # a weaker peak is not a delay measurement (no motion, no gyro)
+VALID = FLAG_AXIS_VALID | FLAG_RATE_VALID
+
+
+@dataclass(frozen=True, slots=True)
+class GyroSample:
+    t_rx: float
+    vector: tuple[float, float, float]  # project rotation vector, camera-0 axes, °/s
+    axis_deg: float
+    rate_dps: float
+
+
+@dataclass(frozen=True, slots=True)
+class FusionEstimate:
+    """The visual axis with the gyro-calibrated rate; NaN where there is no estimate."""
+
+    seq: int
+    t_us: int
+    axis_deg: float
+    rate_dps: float                     # gain × the visual rate
+    visual_rate_dps: float
+    gain: float
+    gyro_rate_on_axis_dps: float
+    gyro_axis_deg: float
+    delay_ms: float                     # of the visual estimate behind the gyro (nan before a measurement)
+    updates: int                        # samples the gain has learnt from
+
+
+class StationInertial:
+    """Gyro samples and the fused estimate (see the module)."""
+
+    GYRO_TOPICS = tuple(topics.mavlink_topic(name) for name in GYRO_MESSAGES)
+
+    def __init__(self) -> None:
+        self.calibrator = RateGainCalibrator(FPS)
+        self.gyro: deque = deque()
+        self.visual: deque = deque()                 # (t_rx, rate) of valid visual estimates, for the delay
+        self.delay_s = math.nan
+        self.delay_correlation = math.nan
+        self._next_delay = 0.0
+        self._fused_source: str | None = None        # SERIAL_ESTIMATE once one came, else SERIAL_CELLS
+        self._lock = threading.Lock()                # the gyro and the visual estimates come on two links' threads
+
+    def inputs(self, topic: str) -> bool:
+        return topic in self.GYRO_TOPICS or topic in (topics.SERIAL_ESTIMATE, topics.SERIAL_CELLS)
+
+    def feed(self, topic: str, message, t_rx: float):
+        """(topic, derived message) or None."""
+        with self._lock:
+            return self._feed(topic, message, t_rx)
+
+    def _feed(self, topic: str, message, t_rx: float):
+        if topic in self.GYRO_TOPICS:
+            return self._gyro(message, t_rx)
+        if topic == topics.SERIAL_ESTIMATE:
+            self._fused_source = topic
+        elif topic != topics.SERIAL_CELLS or self._fused_source is not None or message.camera != 0:
+            return None
+        if not self.gyro:
+            return None                          # no flight controller (yet): nothing to fuse with
+        return self._visual(message, t_rx)
+
+    def _gyro(self, message, t_rx: float):
+        scale = GYRO_MESSAGES[message.name]
+        f = message.fields
+        try:
+            p, q, r = (float(f["xgyro"]) * scale, float(f["ygyro"]) * scale, float(f["zgyro"]) * scale)
+        except (KeyError, TypeError, ValueError):
+            return None
+        vector = gyro_rotation_vector(p, q, r)
+        if not np.all(np.isfinite(vector)):
+            return None
+        axis, rate = gyro_axis_rate(vector)
+        sample = GyroSample(t_rx, tuple(float(v) for v in vector), float(axis), float(rate))
+        self.gyro.append(sample)
+        while self.gyro and self.gyro[0].t_rx < t_rx - GYRO_HISTORY_S:
+            self.gyro.popleft()
+        return topics.STATION_GYRO, sample
+
+    def _gyro_at(self, t: float) -> np.ndarray | None:
+        """The gyro vector at station time t (linear between samples), None outside the history."""
+        g = self.gyro
+        if len(g) < 2 or not g[0].t_rx <= t <= g[-1].t_rx:
+            return None
+        # the newest samples are the ones wanted: walk back from the end
+        i = len(g) - 1
+        while i > 0 and g[i - 1].t_rx > t:
+            i -= 1
+        a, b = g[i - 1], g[i]
+        w = 0.0 if b.t_rx == a.t_rx else (t - a.t_rx) / (b.t_rx - a.t_rx)
+        return (1 - w) * np.asarray(a.vector) + w * np.asarray(b.vector)
+
+    def _visual(self, record, t_rx: float):
+        valid = (record.flags & VALID) == VALID and math.isfinite(record.axis_deg) and math.isfinite(record.rate_dps)
+        if valid:
+            self.visual.append((t_rx, record.rate_dps, record.axis_deg))
+            while self.visual and self.visual[0][0] < t_rx - DELAY_WINDOW_S:
+                self.visual.popleft()
+        if t_rx >= self._next_delay:
+            self._next_delay = t_rx + DELAY_EVERY_S
+            self._measure_delay()
+        delay = self.delay_s if math.isfinite(self.delay_s) else 0.0
+        vector = self._gyro_at(t_rx - delay)
+        gyro_on_axis = gyro_axis = math.nan
+        if vector is not None:
+            gyro_axis = float(gyro_axis_rate(vector)[0])
+            if valid:
+                gyro_on_axis = float(rate_on_axis(vector, record.axis_deg))
+        cal = self.calibrator
+        cal.update(record.rate_dps, gyro_on_axis, valid and vector is not None)
+        rate = float(cal.fused_rate(record.rate_dps)) if valid else math.nan
+        return topics.FUSION_ESTIMATE, FusionEstimate(
+            record.seq, record.t_us, record.axis_deg if valid else math.nan, rate, record.rate_dps if valid else math.nan,
+            float(cal.gain), gyro_on_axis, gyro_axis, 1000.0 * self.delay_s, cal.updates)
+
+    def _measure_delay(self) -> None:
+        if len(self.visual) < 64 or len(self.gyro) < 64:
+            return
+        t_g = np.array([s.t_rx for s in self.gyro])
+        vectors = np.array([s.vector for s in self.gyro])
+        t_v, rate_v, axis_v = (np.array(c) for c in zip(*self.visual))
+        # the gyro's rate on the newest visual axis: a line through the data the visual rate follows
+        on_axis = rate_on_axis(vectors, float(np.median(axis_v[-64:])))
+        delay, peak = estimate_delay(t_g, on_axis, t_v, rate_v, DELAY_MAX_LAG_S, DELAY_STEP_S)
+        if math.isfinite(delay) and peak >= MIN_DELAY_CORRELATION:
+            self.delay_s, self.delay_correlation = float(delay), float(peak)
