@@ -23,6 +23,7 @@ import math
 import re
 import struct
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from sensor_core.geometry import N_CELLS, N_VS
 from transports import icd
 from transports.codecs import (Cells, CellsFromCan, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Flow, Frame,
                                ImageJpeg, ImageRaw, StatusRecord)
-from transports.links.mavlink_link import MavlinkMessage, mavlink_schema
+from transports.links.mavlink_link import MavlinkMessage, mavlink_message_id, mavlink_schema
 
 SERIAL_CELLS = "/serial/cells"
 SERIAL_ESTIMATE = "/serial/estimate"
@@ -249,6 +250,18 @@ def _json_value(value):
 
 def encode_mavlink(message: MavlinkMessage) -> bytes:
     return dumps({k: _json_value(v) for k, v in message.fields.items()})
+
+
+def decode_mavlink(topic: str, data: bytes, sequence: int = 0) -> MavlinkMessage:
+    """A recorded /mavlink/<NAME> message back as the link delivered it (its sender's ids are not
+    recorded: 0). ValueError for a topic or payload that is not one."""
+    if not topic.startswith(MAVLINK_PREFIX):
+        raise ValueError(f"not a MAVLink topic: {topic!r}")
+    name = topic[len(MAVLINK_PREFIX):]
+    fields = json.loads(data)
+    if not isinstance(fields, dict):
+        raise ValueError(f"{topic}: not a JSON object")
+    return MavlinkMessage(name, mavlink_message_id(name), MappingProxyType(fields), 0, 0, sequence % 256)
 
 FLOW_ENCODING = "vscd.flow"                  # the FLOW section's bytes exactly as received
 FLOW_LAYOUT = ("stride u8, 3 pad bytes, scale f32, h u16, w u16, then i16[2][h][w] little-endian "

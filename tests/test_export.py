@@ -754,3 +754,33 @@ def test_the_export_command_refuses_a_missing_file_or_format_with_status_2(small
     code, _, stderr = run_cli(["export", str(path)], capsys)
     assert code == 2 and "--to" in stderr.splitlines()[-1]
     assert not list(tmp_path.glob("*.csv")) and not list(tmp_path.glob(".*partial*"))
+
+
+def test_the_flight_controllers_messages_export_with_their_units(tmp_path):
+    import math as _math
+    from types import MappingProxyType
+
+    from groundstation.recording.export import export as export_file
+    from transports.links.mavlink_link import MavlinkMessage
+    recorder = Recorder(tmp_path / "fc.mcap", None)
+    for k in range(20):
+        t = 1.0 + k / 350
+        recorder.offer(topics.SERIAL_CELLS, CellsRecord(k, k, 0, 3, (0.0,) * 13, (0.0,) * 10, 10.0, 20.0), t)
+        fields = {"time_usec": 5000 * k, "xgyro": 0.01 * k, "ygyro": -0.02, "zgyro": float("nan"), "xacc": 0.0,
+                  "yacc": 0.0, "zacc": -9.8, "fields_updated": 63}
+        m = MavlinkMessage("HIGHRES_IMU", 105, MappingProxyType(fields), 1, 1, k)
+        recorder.offer(topics.topic_of(m), m, t + 0.001)
+    assert recorder.stop() is None
+    out = export_file(tmp_path / "fc.mcap", "csv", tmp_path / "fc.csv")
+    with open(out.with_name("fc.mavlink.HIGHRES_IMU.csv"), newline="") as fh:
+        rows = list(csv.reader(fh))
+    header = rows[0]
+    assert "xgyro [rad/s]" in header and "time_usec [us]" in header and "zacc [m/s/s]" in header
+    body = [dict(zip(header, r)) for r in rows[1:]]
+    assert len(body) == 20 and float(body[7]["xgyro [rad/s]"]) == pytest.approx(0.07, rel=1e-6)
+    assert body[0]["zgyro [rad/s]"] == ""                                   # NaN (recorded as null): empty
+    h5 = export_file(tmp_path / "fc.mcap", "hdf5", tmp_path / "fc.h5")
+    with h5py.File(h5) as f:
+        group = f["mavlink/HIGHRES_IMU"]
+        assert group["xgyro"].attrs["units"] == "rad/s" and group["xgyro"].shape == (20,)
+        assert group["xgyro"][3] == pytest.approx(0.03) and _math.isnan(group["zgyro"][0])

@@ -997,3 +997,41 @@ def test_a_seek_recomputes_the_history_afresh_every_fourth_frame_but_in_the_last
         same_as_played_straight(rows[-4:])
     finally:
         source.stop()
+
+
+def test_a_recording_with_the_flight_controller_replays_its_mavlink_topics_and_the_fusion(tmp_path):
+    """Gyro messages recorded beside the cells: the replay delivers /mavlink/HIGHRES_IMU as the link
+    did, the station recomputes the gyro in the sensor's axes and the fused estimate from them."""
+    import math
+    from types import MappingProxyType
+
+    from transports.links.mavlink_link import MavlinkMessage
+    events = []
+    for k in range(round(2.0 * RATE_HZ)):
+        t = k / RATE_HZ
+        events.append((t, CellsRecord(k, round(t * 1e6), 0, icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID,
+                                      (0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON, 30.0, 60.0)))
+    for j in range(500):                                          # 250 Hz: a rotation of 60 deg/s about 30 deg
+        t = j / 250 + 0.0005
+        w = math.radians(60.0)
+        fields = {"time_usec": 1000 + 4000 * j, "xgyro": -w * math.cos(math.radians(30.0)),
+                  "ygyro": -w * math.sin(math.radians(30.0)), "zgyro": 0.0, "xacc": 0.0, "yacc": 0.0, "zacc": -9.8}
+        events.append((t, MavlinkMessage("HIGHRES_IMU", 105, MappingProxyType(fields), 1, 1, j % 256)))
+    events.sort(key=lambda e: e[0])
+    path = record(tmp_path / "fc.mcap", events)
+    hub = DataHub()
+    source = ReplaySource(hub, Recording.load(path))
+    try:
+        seen = delivered(hub)
+        source.speed = 10.0
+        source.play()
+        wait_for(lambda: source.at_end, what="the end")
+    finally:
+        source.stop()
+    imu = [m for topic, m, _ in seen if topic == "/mavlink/HIGHRES_IMU"]
+    assert len(imu) == 500 and imu[7].fields["time_usec"] == 1000 + 4000 * 7 and isinstance(imu[0], MavlinkMessage)
+    gyro = hub.history(topics.STATION_GYRO, 10.0)
+    assert gyro.size == 500 and np.allclose(gyro["axis"], 30.0, atol=1e-3) and np.allclose(gyro["rate"], 60.0, atol=1e-3)
+    fused = hub.newest(topics.FUSION_ESTIMATE)
+    assert fused is not None and fused.gyro_axis_deg == pytest.approx(30.0, abs=1e-3)
+    assert "mavlink" in hub.links

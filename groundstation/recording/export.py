@@ -26,13 +26,18 @@ the topic's slashes as underscores) per topic, so per camera for the camera topi
                                          rate_dps (camera i's own frame), dendrites, axon
   /camera/<i>/image  camera_<i>_image_*  log_time, publish_time, width, height, jpeg, pixels (n, H, W) uint8
   /camera/<i>/flow   camera_<i>_flow_*   log_time, publish_time, stride, scale, h, w, values (n, 2, h, w) float32
+  /mavlink/<NAME>    mavlink_<NAME>_*    log_time, publish_time, and every numeric field of the message
+                                         as pymavlink names it (float64; arrays (n, length)), with the
+                                         dialect's units (xgyro rad/s, time_usec us, ...)
   other JSON topics (/link/stats, /recorder/events, ...): log_time, publish_time, json (the text)
 Images or flows whose size changes within a topic are padded to the largest (pixels with 0, flow
 with NaN); width/height and h/w give each frame's own size.
 
 CSV: `<out>` holds the serial cells of every camera (SERIAL_CSV_COLUMNS, with the camera); beside it
 `<stem>.estimate.csv` the fused estimates (ESTIMATE_CSV_COLUMNS) when the file has /serial/estimate,
-and `<stem>.camera<i>.csv` camera i's cells (CAMERA_CSV_COLUMNS) for each camera that has them.
+and `<stem>.camera<i>.csv` camera i's cells (CAMERA_CSV_COLUMNS) for each camera that has them, and
+`<stem>.mavlink.<NAME>.csv` each MAVLink message's numeric fields, the units in the header
+("xgyro [rad/s]").
 
 MP4: one video frame per image of the first camera (camera 0), upscaled by an integer factor
 towards 720 px, the flow drawn as arrows, the sensor time and the camera's own axis and rate on the
@@ -45,6 +50,7 @@ from __future__ import annotations
 
 import base64
 import csv
+import functools
 import json
 import math
 import os
@@ -61,6 +67,7 @@ import numpy as np
 
 from sensor_core.geometry import CELL_NAMES
 from transports import icd
+from transports.links.mavlink_link import mavlink_message_class
 
 from groundstation import topics
 from groundstation.recording.mcap_io import RecordedMessage, scan
@@ -308,8 +315,35 @@ def _camera_part(topic: str) -> tuple[int, str] | None:
     return topics.parse_camera_topic(topic)
 
 
+@functools.lru_cache(maxsize=None)
+def _mavlink_fields(name: str) -> tuple[tuple[str, str, int, str | None], ...]:
+    """(field, pymavlink type, array length (0: scalar), units) of a MAVLink message's numeric fields."""
+    cls = mavlink_message_class(name)
+    if cls is None:
+        return ()
+    units = getattr(cls, "fieldunits_by_name", {}) or {}
+    return tuple((f, t, n, units.get(f) or None) for f, t, n in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths)
+                 if t != "char")
+
+
+def _mavlink_kind(name: str) -> _TopicKind:
+    """A MAVLink message's table: its numeric fields (float64, arrays as columns of their length), with
+    the dialect's units."""
+    fields = _mavlink_fields(name)
+    columns = {**_TIMES, **{f: (np.float64, (n,) if n else (), unit) for f, _, n, unit in fields}}
+
+    def row(msg: RecordedMessage) -> tuple:
+        d = json.loads(msg.data)
+        return (msg.log_time, msg.publish_time,
+                *(_floats(d.get(f) or [], n) if n else _nan(d.get(f)) for f, _, n, _ in fields))
+    return _TopicKind(columns, row)
+
+
 def _kind_of(topic: str, message_encoding: str) -> _TopicKind | None:
-    """How a topic (a canonical name) is exported: its own kind, its camera part's, or its JSON text."""
+    """How a topic (a canonical name) is exported: its own kind, its camera part's, a MAVLink message's
+    fields, or its JSON text."""
+    if topic.startswith(topics.MAVLINK_PREFIX) and _mavlink_fields(topic[len(topics.MAVLINK_PREFIX):]):
+        return _mavlink_kind(topic[len(topics.MAVLINK_PREFIX):])
     kind = _KINDS.get(topic)
     if kind is None:
         camera = _camera_part(topic)
@@ -450,6 +484,17 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
     for camera in s.cameras_with("cells"):
         outputs.append((out.with_name(f"{out.stem}.camera{camera}.csv"), topics.camera_topic(camera, "cells"),
                         CAMERA_CSV_COLUMNS))
+    mavlink = {}                                  # topic -> the message's numeric fields
+    for topic in sorted(t for t in s.counts if t.startswith(topics.MAVLINK_PREFIX)):
+        name = topic[len(topics.MAVLINK_PREFIX):]
+        fields = _mavlink_fields(name)
+        if fields:
+            mavlink[topic] = fields
+            header = ["log_time_s", "publish_time_s"]
+            for f, _, n, unit in fields:
+                label = f"{f} [{unit}]" if unit else f
+                header += [f"{label}[{i}]" for i in range(n)] if n else [label]
+            outputs.append((out.with_name(f"{out.stem}.mavlink.{name}.csv"), topic, tuple(header)))
     targets = [(final, _partial(final)) for final, _, _ in outputs]
     files = []
     try:
@@ -476,6 +521,12 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
                     writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), r.seq, r.t_us, r.camera,
                                      r.flags, _cell(r.axis_deg), _cell(r.rate_dps),
                                      *map(_cell, r.dendrites), *map(_cell, r.axon)))
+                elif msg.topic in mavlink:
+                    d = json.loads(msg.data)
+                    values = []
+                    for f, _, n, _ in mavlink[msg.topic]:
+                        values += [_cell(v) for v in _floats(d.get(f) or [], n)] if n else [_cell(d.get(f))]
+                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *values))
                 elif msg.topic == topics.SERIAL_ESTIMATE:
                     row = _row_estimate(msg)
                     writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, row[2:])))

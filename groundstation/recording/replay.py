@@ -73,13 +73,13 @@ SEEK_FULL_RATE_S = 1.0
 _NS = 1_000_000_000
 
 # what the timeline delivers; other topics (/link/stats, /recorder/events) are counted, not played
-CELLS, ESTIMATE, STATUS, TRUTH, FRAME = range(5)
+CELLS, ESTIMATE, STATUS, TRUTH, FRAME, MAVLINK = range(6)
 _KINDS = {topics.SERIAL_CELLS: CELLS, topics.SERIAL_ESTIMATE: ESTIMATE, topics.SERIAL_STATUS: STATUS,
           topics.SIM_TRUTH: TRUTH}
 #: the hub's topics a seek rebuilds (camera frames: the nearest one of each camera is shown instead),
 #: with the station's estimates the scratch hub recomputed from the serial records of that history
 HISTORY_TOPICS = (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE, topics.SERIAL_STATUS, topics.SIM_TRUTH,
-                  *topics.STATION_TOPICS)
+                  *topics.STATION_TOPICS, topics.FUSION_ESTIMATE)
 _SERIAL_DECODERS = {CELLS: (topics.SERIAL_CELLS, topics.decode_serial_cells),
                     ESTIMATE: (topics.SERIAL_ESTIMATE, topics.decode_serial_estimate),
                     STATUS: (topics.SERIAL_STATUS, topics.decode_serial_status),
@@ -200,6 +200,8 @@ class Recording:
         ns, kind, items, cameras = [], [], [], []
         for m in self.messages:
             k, camera = _KINDS.get(m.topic), -1
+            if k is None and m.topic.startswith(topics.MAVLINK_PREFIX):
+                k = MAVLINK
             if k is None:
                 frame = self._frame_of_first.get(id(m))
                 if frame is None:
@@ -380,7 +382,13 @@ class ReplaySource(Source):
         self._wire_version = 2 if recording.has_estimate else 1
         self.serial_link = ReplayLink("serial", self.clock, "lost")
         self.udp_link = ReplayLink("udp", self.clock, "lost_frames")
-        for link in (self.serial_link, self.udp_link):
+        # the flight controller's messages, when the file has them: played into the hub as the link
+        # delivered them, so the station recomputes the gyro and the fused estimate
+        self.mavlink_link = ReplayLink("mavlink", self.clock, "lost") \
+            if (recording.event_kind == MAVLINK).any() else None
+        for link in (self.serial_link, self.udp_link, self.mavlink_link):
+            if link is None:
+                continue
             self.links.append(link)
             hub.links[link.name] = link
         hub.clock = self.clock                   # the hub was made first (see the module docstring)
@@ -594,6 +602,14 @@ class ReplaySource(Source):
             elif kind == STATUS:
                 serial.record((wire[STATUS],), t_rx)
             self._publish(serial, hub, topic, message, t_rx)
+        elif kind == MAVLINK:
+            try:
+                message = topics.decode_mavlink(item.topic, item.data, item.sequence)
+            except (*_DECODE_ERRORS, json.JSONDecodeError):
+                self.mavlink_link.stats.count("malformed")
+                return
+            self.mavlink_link.record((len(item.data),), t_rx)
+            self._publish(self.mavlink_link, hub, item.topic, message, t_rx)
         elif kind == FRAME:
             camera = item.camera
             frame = self._frame(i)

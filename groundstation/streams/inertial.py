@@ -35,6 +35,7 @@ from groundstation import topics
 
 GYRO_MESSAGES = {"HIGHRES_IMU": 1.0, "SCALED_IMU": 1e-3, "RAW_IMU": 1e-3}     # name -> rad/s per unit
 GYRO_HISTORY_S = 12.0
+GYRO_HOLD_S = 0.05                  # a visual estimate newer than the newest gyro sample takes that sample
 DELAY_WINDOW_S = 10.0
 DELAY_EVERY_S = 2.0
 DELAY_MAX_LAG_S = 0.2
@@ -121,6 +122,8 @@ class StationInertial:
     def _gyro_at(self, t: float) -> np.ndarray | None:
         """The gyro vector at station time t (linear between samples), None outside the history."""
         g = self.gyro
+        if g and g[-1].t_rx < t <= g[-1].t_rx + GYRO_HOLD_S:
+            return np.asarray(g[-1].vector)             # newer than the newest sample: hold it
         if len(g) < 2 or not g[0].t_rx <= t <= g[-1].t_rx:
             return None
         # the newest samples are the ones wanted: walk back from the end

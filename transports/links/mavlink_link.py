@@ -82,9 +82,19 @@ def parse_connection(text: str) -> tuple[str, dict]:
     return text, {}
 
 
+def mavlink_message_id(name: str) -> int:
+    """The id of a message of the common dialect by its name (-1 if it has none)."""
+    return int(getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", -1))
+
+
+def mavlink_message_class(name: str):
+    """pymavlink's class of a message of the common dialect by its name (None if there is none)."""
+    return mavlink2.mavlink_map.get(mavlink_message_id(name))
+
+
 def mavlink_schema(name: str) -> dict:
     """A JSON schema of a message as recorded (its pymavlink fields), from the dialect's definition."""
-    cls = next((c for c in mavlink2.mavlink_map.values() if c.msgname == name), None)
+    cls = mavlink_message_class(name)
     properties: dict[str, dict] = {}
     if cls is not None:
         for fname, ftype, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths):
