@@ -268,3 +268,45 @@ def test_the_simulated_autopilot_through_the_real_link():
     assert abs(float(np.median(gyro["axis"])) - 30.0) < 1.0 and abs(float(np.median(gyro["rate"])) - 60.0) < 1.0
     # the autopilot's clock counts from its boot; the offset to ours is found, and is stable
     assert math.isfinite(link.clock.offset_ns) and link.clock.rtt_ms < 50
+
+
+def test_a_serial_port_that_vanishes_is_reported_and_reopened():
+    import tty
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    link, got = started_link(f"{os.ttyname(slave)},57600")
+    try:
+        assert link.wait_ready(5)
+        time.sleep(0.3)
+        mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        os.write(master, mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 4).pack(mav))
+        assert wait_until(lambda: len(got) == 1, 5)
+        os.close(master)                                 # the autopilot's USB cable is pulled
+        os.close(slave)
+        assert wait_until(lambda: link.events["open_failures"] >= 1, 10)
+        assert link.running and "retrying" in link.stats.status and not link.stats.connected
+    finally:
+        link.stop()
+
+
+def test_an_autopilot_without_highres_imu_is_asked_for_scaled_imu():
+    vehicle = Vehicle()
+    link = MavlinkLink(f"udpout:127.0.0.1:{vehicle.port}", request_retry_s=0.2, request_tries=2)
+    link.start()
+    try:
+        station = vehicle.poll(1.5)
+        assert station is not None
+        deadline = time.monotonic() + 6
+        while time.monotonic() < deadline:
+            vehicle.send(mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                            0, 0, mavlink2.MAV_STATE_ACTIVE, 3), station)
+            vehicle.poll(0.2)
+            asked = [int(m.param1) for m in vehicle.received if m.get_type() == "COMMAND_LONG"]
+            if mavlink2.MAVLINK_MSG_ID_SCALED_IMU in asked:
+                break
+    finally:
+        link.stop()
+    asked = [int(m.param1) for m in vehicle.received if m.get_type() == "COMMAND_LONG"]
+    assert asked.count(mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU) == 2            # tried twice, never came ...
+    assert mavlink2.MAVLINK_MSG_ID_SCALED_IMU in asked                       # ... so SCALED_IMU instead

@@ -781,3 +781,17 @@ def test_a_failing_recording_stops_with_a_message_and_the_monitor_runs_on(monito
     slow.clear()                                                   # the disk catches up: a clean stop
     window.record_button.setChecked(False)
     assert window.recorder is None and window.record_label.text() == "saved slow.mcap"
+
+
+def test_the_simulated_flight_controllers_gyro_is_shown_beside_the_visual_estimate(monitor, qtbot):
+    window, source = monitor(SimulatedConfig(scene="B"))
+    qtbot.waitUntil(lambda: window.strips.gyro_points > 100 and "vs gyro" in window.inertial_label.text(),
+                    timeout=15000)
+    assert window.links.row_state("mavlink") == "ok"
+    assert window.dial.gyro_axis_deg is not None and math.isfinite(window.dial.gyro_axis_deg)
+    gyro = window.hub.history(topics.STATION_GYRO, 0.2)
+    # the gyro's axis is one of the simulator's steps (SimulatedConfig: -45, -15, 15, 45 deg at 60 deg/s)
+    axis = float(np.median(gyro["axis"][-10:]))
+    assert min(abs(axis - a) for a in source.config.motion.axes_deg) < 2.0
+    assert abs(abs(float(np.median(gyro["rate"][-10:]))) - 60.0) < 2.0
+    assert window.hub.count(topics.FUSION_ESTIMATE) > 0

@@ -516,8 +516,9 @@ class MonitorWindow(QtWidgets.QMainWindow):
             rate_rms = float(np.sqrt(np.mean((fusion["rate"][ok] - fusion["gyro_rate"][ok]) ** 2)))
         last = fusion[-1]
         delay = f"{last['delay_ms']:.0f} ms" if math.isfinite(last["delay_ms"]) else "—"
-        text = (f"vs gyro: axis {axis_rms:.1f}° rms, rate {rate_rms:.1f} °/s rms, gain {last['gain']:.3f}, "
-                f"delay {delay}")
+        fused = f"{last['rate']:+.1f} °/s" if math.isfinite(last["rate"]) else "—"
+        text = (f"fused rate {fused} · vs gyro: axis {axis_rms:.1f}° rms, rate {rate_rms:.1f} °/s rms, "
+                f"gain {last['gain']:.3f}, delay {delay}")
         if self.inertial_label.text() != text:
             self.inertial_label.setText(text)
 

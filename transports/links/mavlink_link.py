@@ -37,6 +37,9 @@ POLL_S = 0.05
 #: messages asked for and at what rate (Hz): the gyros as HIGHRES_IMU (SCALED_IMU / RAW_IMU are taken
 #: when that is what the autopilot sends), the attitude estimate
 DEFAULT_RATES = MappingProxyType({"HIGHRES_IMU": 250.0, "ATTITUDE": 50.0})
+#: asked for when a message of DEFAULT_RATES never comes; the gyro messages the station reads
+FALLBACK = MappingProxyType({"HIGHRES_IMU": "SCALED_IMU"})
+IMU_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
 #: what this link may ever send
 SENT_MESSAGE_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_COMMAND_LONG,
                               mavlink2.MAVLINK_MSG_ID_TIMESYNC})
@@ -149,8 +152,10 @@ class MavlinkLink(Link):
     name = "mavlink"
     opens_in_worker = True
 
-    def __init__(self, connection: str, rates: Mapping[str, float] = DEFAULT_RATES, name: str | None = None):
+    def __init__(self, connection: str, rates: Mapping[str, float] = DEFAULT_RATES, name: str | None = None,
+                 request_retry_s: float = REQUEST_RETRY_S, request_tries: int = REQUEST_TRIES):
         super().__init__(name)
+        self.request_retry_s, self.request_tries = request_retry_s, request_tries
         self.connection_text = connection
         self.device, self.options = parse_connection(connection)
         for message, hz in rates.items():
@@ -250,11 +255,19 @@ class MavlinkLink(Link):
 
     def _ask_rates(self, now: float) -> None:
         system, component = self.vehicle
-        for name, request in self._requests.items():
-            if self.counts.get(name, 0) or request.tries >= REQUEST_TRIES or now < request.next_s:
+        for name, request in list(self._requests.items()):
+            if self.counts.get(name, 0) or now < request.next_s:
+                continue
+            if request.tries >= self.request_tries:
+                # an autopilot without HIGHRES_IMU (ArduPilot): ask for SCALED_IMU instead, unless an
+                # IMU message of its own already comes
+                fallback = FALLBACK.get(name)
+                if fallback and fallback not in self._requests and not any(self.counts.get(m) for m in IMU_MESSAGES):
+                    self._requests[fallback] = _Request(getattr(mavlink2, f"MAVLINK_MSG_ID_{fallback}"),
+                                                        request.interval_us)
                 continue
             request.tries += 1
-            request.next_s = now + REQUEST_RETRY_S
+            request.next_s = now + self.request_retry_s
             self._send("COMMAND_LONG", self.conn.mav.command_long_encode(
                 system, component, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, request.msg_id, request.interval_us,
                 0, 0, 0, 0, 0))
