@@ -32,7 +32,14 @@ class SimulatedConfig:
     stream_fps: float = 30.0
     faults: Faults = field(default_factory=Faults)
     cameras: int = 1
-    flight_controller: bool = True      # the simulated autopilot's MAVLink stream (gyros, attitude)
+    # the simulated autopilot's MAVLink stream (gyros, attitude); None: with one camera only, since the
+    # two-camera sensor already takes both cores of the reference machine (with the autopilot as well,
+    # `record --simulate --cameras 2` fell to 258-317 records/s per camera)
+    flight_controller: bool | None = None
+
+    @property
+    def with_flight_controller(self) -> bool:
+        return self.cameras == 1 if self.flight_controller is None else bool(self.flight_controller)
 
 
 class SimulatedSource(Source):
@@ -48,7 +55,7 @@ class SimulatedSource(Source):
         udp = UdpReceiver((SIMULATED_BIND, 0))
         self._add(udp)
         mavlink = None
-        if config.flight_controller:
+        if config.with_flight_controller:
             port = free_udp_port(SIMULATED_BIND)
             self._add(MavlinkLink(f"udpin:{SIMULATED_BIND}:{port}"))
             mavlink = f"udpout:{SIMULATED_BIND}:{port}"
