@@ -259,10 +259,12 @@ def test_the_simulated_autopilot_through_the_real_link():
         first = hub.count(topics.mavlink_topic("HIGHRES_IMU"))
         time.sleep(2.0)
         imu_rate = (hub.count(topics.mavlink_topic("HIGHRES_IMU")) - first) / 2.0
+        per_type = link.stats.snapshot().counters
     finally:
         autopilot.stop()
         link.stop()
     assert 60 <= imu_rate <= 130                            # asked for 100 Hz instead of its default 250
+    assert 60 <= per_type["hz_HIGHRES_IMU"] <= 130 and 20 <= per_type["hz_ATTITUDE"] <= 70
     gyro = hub.history(topics.STATION_GYRO, 2.0)
     assert gyro.size > 50
     assert abs(float(np.median(gyro["axis"])) - 30.0) < 1.0 and abs(float(np.median(gyro["rate"])) - 60.0) < 1.0

@@ -145,7 +145,8 @@ class ClockOffset:
 
 class MavlinkLink(Link):
     """A flight controller over any pymavlink connection (`udpin:0.0.0.0:14550`, `udpout:HOST:PORT`,
-    `tcp:HOST:PORT`, a serial port `/dev/ttyACM1,921600`). Counters: per message type `msg_<NAME>`,
+    `tcp:HOST:PORT`, a serial port `/dev/ttyACM1,921600`). Counters: per message type `msg_<NAME>`
+    (received) and `hz_<NAME>` (per second over the last second),
     `bad_data` (bytes pymavlink could not parse), `crc_errors`, `lost` from the sequence numbers of
     each (system, component), `sent_<NAME>` for what it sent; `clock` the TIMESYNC offset."""
 
@@ -166,6 +167,8 @@ class MavlinkLink(Link):
         self.conn = None
         self.clock = ClockOffset()
         self.counts: Counter = Counter()              # messages received, by name
+        self.rates_hz: dict[str, float] = {}          # ... and a second ago, by name: messages per second
+        self._rate_base: tuple[float, Counter] = (time.monotonic(), Counter())
         self.events: Counter = Counter()              # bad_data, open_failures, timesync_replies
         self.sent: Counter = Counter()
         self._last_seq: dict[tuple[int, int], int] = {}
@@ -176,6 +179,7 @@ class MavlinkLink(Link):
     # --- counters the LinkStats merges into its snapshot -----------------------------------------
     def counters(self) -> dict[str, float]:
         out: dict[str, float] = {f"msg_{k}": v for k, v in self.counts.items()}
+        out.update({f"hz_{k}": v for k, v in self.rates_hz.items()})
         out.update({f"sent_{k}": v for k, v in self.sent.items()})
         out.update(self.events)
         mav = getattr(self.conn, "mav", None)
@@ -207,6 +211,10 @@ class MavlinkLink(Link):
                     continue
                 self._set_ready()
             now = time.monotonic()
+            since, base = self._rate_base
+            if now - since >= 1.0:                       # each message type's rate over the last second
+                self.rates_hz = {k: round((v - base.get(k, 0)) / (now - since), 1) for k, v in self.counts.items()}
+                self._rate_base = (now, Counter(self.counts))
             try:
                 if now >= next_heartbeat:
                     self._send("HEARTBEAT", self.conn.mav.heartbeat_encode(
