@@ -121,6 +121,33 @@ class StationEstimates:
         return "paper" if self.primary == "gradient" else "gradient"
 
 
+@dataclass(frozen=True, slots=True)
+class GyroSample:
+    """A flight controller's gyro sample in the sensor's axes (`streams.inertial`, /station/gyro)."""
+
+    t_rx: float
+    vector: tuple[float, float, float]  # project rotation vector, camera-0 axes, °/s
+    axis_deg: float
+    rate_dps: float
+
+
+@dataclass(frozen=True, slots=True)
+class FusionEstimate:
+    """The visual axis with the gyro-calibrated rate (`streams.inertial`, /fusion/estimate); NaN where
+    there is no estimate."""
+
+    seq: int
+    t_us: int
+    axis_deg: float
+    rate_dps: float                     # gain × the visual rate
+    visual_rate_dps: float
+    gain: float
+    gyro_rate_on_axis_dps: float
+    gyro_axis_deg: float
+    delay_ms: float                     # of the visual estimate behind the gyro (nan before a measurement)
+    updates: int                        # samples the gain has learnt from
+
+
 def frame_camera(frame: Frame) -> int:
     return frame.meta.camera if frame.meta is not None else 0
 
@@ -466,7 +493,7 @@ def to_record(message) -> list[Recorded]:
     if isinstance(message, MavlinkMessage):
         return [Recorded(mavlink_topic(message.name), f"mavlink.{message.name}", "json", encode_mavlink(message),
                          message.time_ns, message.seq)]
-    if type(message).__name__ == "FusionEstimate":      # groundstation.streams.inertial (a layer above)
+    if isinstance(message, FusionEstimate):
         m = message
         return [Recorded(FUSION_ESTIMATE, "vs.FusionEstimate", "json", dumps(
             {"seq": m.seq, "t_us": m.t_us, "axis_deg": _num(m.axis_deg), "rate_dps": _num(m.rate_dps),

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from groundstation.recording.mcap_io import scan  # noqa: E402
 from support import wait_until  # noqa: E402
+from transports.links.udp import free_udp_port  # noqa: E402
 from transports.links.mavlink_link import (SENT_COMMANDS, SENT_MESSAGE_IDS, MavlinkLink, MavlinkMessage,  # noqa: E402
                                            parse_connection)
 
@@ -27,12 +28,6 @@ F32 = struct.Struct("<f")
 
 def f32(x: float) -> float:
     return F32.unpack(F32.pack(x))[0]
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Vehicle:

@@ -120,7 +120,7 @@ def encode(data: np.ndarray, m: int) -> np.ndarray:
     return combine(cauchy(m, data.shape[0]), data)
 
 
-def recover(k: int, m: int, shards: dict[int, np.ndarray]) -> np.ndarray:
+def recover(k: int, m: int, shards: dict) -> np.ndarray:
     """A block's k data shards (k, S) from any k of its shards: `shards` maps a shard's position
     (0..k-1 data, k..k+m-1 parity j = position - k) to its S bytes. ValueError if fewer than k."""
     missing = [i for i in range(k) if i not in shards]
@@ -128,7 +128,7 @@ def recover(k: int, m: int, shards: dict[int, np.ndarray]) -> np.ndarray:
     data = np.zeros((k, size), np.uint8)
     for i in range(k):
         if i in shards:
-            data[i] = np.frombuffer(shards[i], np.uint8) if not isinstance(shards[i], np.ndarray) else shards[i]
+            data[i] = np.frombuffer(shards[i], np.uint8)        # bytes, a memoryview or a uint8 row
     if not missing:
         return data
     parity_rows = [p - k for p in sorted(shards) if p >= k][:len(missing)]
@@ -138,8 +138,7 @@ def recover(k: int, m: int, shards: dict[int, np.ndarray]) -> np.ndarray:
     present = [i for i in range(k) if i not in missing]
     # syndrome: what the missing shards contribute to each chosen parity row
     syndrome = np.empty((len(parity_rows), size), np.uint8)
-    parity = np.stack([np.frombuffer(shards[k + j], np.uint8) if not isinstance(shards[k + j], np.ndarray)
-                       else shards[k + j] for j in parity_rows])
+    parity = np.stack([np.frombuffer(shards[k + j], np.uint8) for j in parity_rows])
     if present:
         combine(c[np.ix_(parity_rows, present)], data[present], syndrome)
         syndrome ^= parity

@@ -567,7 +567,7 @@ class FrameAssembler:
         last = a.frame_len - _STEP * (n_data - 1)
         rebuilt = 0
         for b in range(blocks):
-            k = _block_size(n_data, b, blocks)
+            k = a.k[b]
             m = _block_size(a.n_parity, b, blocks)
             data = list(range(b, n_data, blocks))
             missing = [i for i in data if parts[i] is None]
@@ -593,7 +593,7 @@ class FrameAssembler:
         it parses: a forged frame of 4 MiB costs no 4 MiB here."""
         head = a.head
         parts, n_data = a.parts, a.frag_count
-        if head is None and parts[0] is None and a.have[0] < _block_size(n_data, 0, a.blocks):
+        if head is None and parts[0] is None and a.have[0] < a.k[0]:
             return None                          # no head, and no way to read the first section header
         if a.data_received < n_data:
             self._recover(a)                     # blocks with enough shards are whole again

@@ -326,6 +326,7 @@ def _mavlink_fields(name: str) -> tuple[tuple[str, str, int, str | None], ...]:
                  if t != "char")
 
 
+@functools.lru_cache(maxsize=None)
 def _mavlink_kind(name: str) -> _TopicKind:
     """A MAVLink message's table: its numeric fields (float64, arrays as columns of their length), with
     the dialect's units."""

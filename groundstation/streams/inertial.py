@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,6 +31,7 @@ from sensor_core.inertial import (RateGainCalibrator, estimate_delay, gyro_axis_
                                   rate_on_axis)
 
 from groundstation import topics
+from groundstation.topics import FusionEstimate, GyroSample
 
 GYRO_MESSAGES = {"HIGHRES_IMU": 1.0, "SCALED_IMU": 1e-3, "RAW_IMU": 1e-3}     # name -> rad/s per unit
 GYRO_HISTORY_S = 12.0
@@ -42,30 +42,6 @@ DELAY_MAX_LAG_S = 0.2
 DELAY_STEP_S = 0.001
 MIN_DELAY_CORRELATION = 0.5         # a weaker peak is not a delay measurement (no motion, no gyro)
 VALID = FLAG_AXIS_VALID | FLAG_RATE_VALID
-
-
-@dataclass(frozen=True, slots=True)
-class GyroSample:
-    t_rx: float
-    vector: tuple[float, float, float]  # project rotation vector, camera-0 axes, °/s
-    axis_deg: float
-    rate_dps: float
-
-
-@dataclass(frozen=True, slots=True)
-class FusionEstimate:
-    """The visual axis with the gyro-calibrated rate; NaN where there is no estimate."""
-
-    seq: int
-    t_us: int
-    axis_deg: float
-    rate_dps: float                     # gain × the visual rate
-    visual_rate_dps: float
-    gain: float
-    gyro_rate_on_axis_dps: float
-    gyro_axis_deg: float
-    delay_ms: float                     # of the visual estimate behind the gyro (nan before a measurement)
-    updates: int                        # samples the gain has learnt from
 
 
 class StationInertial:

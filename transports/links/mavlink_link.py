@@ -178,10 +178,11 @@ class MavlinkLink(Link):
 
     # --- counters the LinkStats merges into its snapshot -----------------------------------------
     def counters(self) -> dict[str, float]:
-        out: dict[str, float] = {f"msg_{k}": v for k, v in self.counts.items()}
+        # copies first: the worker adds a message type's key while another thread takes a snapshot
+        out: dict[str, float] = {f"msg_{k}": v for k, v in self.counts.copy().items()}
         out.update({f"hz_{k}": v for k, v in self.rates_hz.items()})
-        out.update({f"sent_{k}": v for k, v in self.sent.items()})
-        out.update(self.events)
+        out.update({f"sent_{k}": v for k, v in self.sent.copy().items()})
+        out.update(self.events.copy())
         mav = getattr(self.conn, "mav", None)
         out["crc_errors"] = int(getattr(mav, "total_receive_errors", 0) or 0)
         out["lost"] = self.lost
