@@ -15,11 +15,12 @@ wraps at the seam, goes to the row mean at the poles). That attenuates the senso
 frequency (0.65 cycles/deg) to 0.36 and anything that would alias to low frequencies (> 1.3
 cycles/deg) below 0.02.
 
-Speed: per frame the rotation is one (3, 3) @ (3, N) float32 matmul over the ~45k inside-circle
-rays (a single BLAS call, faster than both an (N, 3) @ (3, 3) matmul and nine scalar
-multiply-adds in numpy), longitude/latitude come from float32 arctan2/arcsin (SIMD), the map is
-written into preallocated arrays and resampled by cv2.remap; nothing is allocated per frame but
-the output image.
+Speed: per frame one numba loop over the ~45k inside-circle rays rotates each ray and writes its
+panorama column and row (longitude = atan2(y, x), latitude = atan2(z, hypot(x, y))) into
+preallocated maps, then cv2.remap resamples. The angles come from a polynomial atan2 (`_atan2`,
+within 6e-7 rad, 2e-4 of a panorama pixel) rather than numpy's arctan2/arcsin: those are fast
+only where numpy has SIMD versions of them (AVX-512 machines); on an AVX2 machine they took 1.8 ms
+a frame against 0.1 ms for the loop. Nothing is allocated per frame but the output image.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import copy
 
 import cv2
 import numpy as np
+from numba import njit
 
 from . import geometry
 from .scenes import Scene
@@ -35,6 +37,50 @@ from .scenes import Scene
 PREFILTER_SIGMA_DEG = 0.35   # Gaussian prefilter of the panorama, degrees on the sphere
 _POLE_PAD = 1                # rows added above the north and below the south pole for remap
 _MAX_MAP_COLS = 32000        # cv2.remap needs map sides < SHRT_MAX
+
+
+# atan(t) ~ t * P(t^2) on [0, 1], P of degree 6: a near-minimax least-squares fit (iteratively
+# reweighted, Chebyshev nodes); largest error 2.7e-7 rad, with float32 rounding 6e-7 (tests/test_render.py)
+_ATAN_COEFFS = (0.9999966127717971, -0.3331826604308564, 0.19813002438920618, -0.13246958317527646,
+                0.07980348478875277, -0.033720696673741876, 0.006841223186655157)
+_A0, _A1, _A2, _A3, _A4, _A5, _A6 = (np.float32(c) for c in _ATAN_COEFFS)
+_HALF_PI = np.float32(np.pi / 2)
+_PI = np.float32(np.pi)
+
+
+@njit(inline="always", fastmath=True)
+def _atan2(y, x):
+    """atan2 in float32 to 2.7e-7 rad: octant reduction to t in [0, 1], then the polynomial."""
+    ax, ay = abs(x), abs(y)
+    big, small = max(ax, ay), min(ax, ay)
+    t = small / big if big > 0 else np.float32(0.0)
+    s = t * t
+    r = t * (_A0 + s * (_A1 + s * (_A2 + s * (_A3 + s * (_A4 + s * (_A5 + s * _A6))))))
+    r = _HALF_PI - r if ay > ax else r
+    r = _PI - r if x < 0 else r
+    return -r if y < 0 else r
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def atan2_f32(y, x, out):
+    """`_atan2` over arrays (for its test)."""
+    for k in range(y.size):
+        out[k] = _atan2(y[k], x[k])
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def _panorama_maps(m, rays, col_scale, col_offset, row_scale, row_offset, map_x, map_y):
+    """map_x/map_y (flat) = the panorama column and row of each ray (3, N) rotated by m (3, 3)."""
+    m00, m01, m02 = m[0, 0], m[0, 1], m[0, 2]
+    m10, m11, m12 = m[1, 0], m[1, 1], m[1, 2]
+    m20, m21, m22 = m[2, 0], m[2, 1], m[2, 2]
+    for k in range(rays.shape[1]):
+        rx, ry, rz = rays[0, k], rays[1, k], rays[2, k]
+        x = m00 * rx + m01 * ry + m02 * rz
+        y = m10 * rx + m11 * ry + m12 * rz
+        z = m20 * rx + m21 * ry + m22 * rz
+        map_x[k] = _atan2(y, x) * col_scale + col_offset                      # longitude
+        map_y[k] = _atan2(z, np.sqrt(x * x + y * y)) * row_scale + row_offset   # latitude
 
 
 def _pole_extension(pano: np.ndarray, rows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -117,7 +163,6 @@ class FisheyeRenderer:
         padded[0] = 1.0                                 # padding entries look straight ahead
         padded[:, :n] = rays.T
         self._rays = padded                             # (3, N) camera-frame rays, C order
-        self._rotated = np.empty_like(padded)           # (3, N) rays in the panorama frame
         self._m32 = np.empty((3, 3), np.float32)
         self._map_x = np.empty((n_rows, n_cols), np.float32)
         self._map_y = np.empty((n_rows, n_cols), np.float32)
@@ -129,7 +174,6 @@ class FisheyeRenderer:
         other = copy.copy(self)
         other._m64 = np.empty_like(self._m64)
         other._m32 = np.empty_like(self._m32)
-        other._rotated = np.empty_like(self._rotated)
         other._map_x = np.empty_like(self._map_x)
         other._map_y = np.empty_like(self._map_y)
         other._values = np.empty_like(self._values)
@@ -137,21 +181,11 @@ class FisheyeRenderer:
 
     def render(self, orientation: np.ndarray) -> np.ndarray:
         """Image (240, 240) float32 for ``orientation``, the camera-to-world rotation (3x3)."""
-        # pano_dir = frame @ orientation @ ray for all rays at once: a (3,3) @ (3,N) float32 GEMM
-        # (one BLAS call, ~20 us for 45k rays; the (N,3) @ (3,3) form is several times slower).
+        # pano_dir = frame @ orientation @ ray, and its panorama column and row, in one loop
         np.matmul(self._frame, orientation, out=self._m64)
         self._m32[...] = self._m64
-        np.matmul(self._m32, self._rays, out=self._rotated)
-        px, py, pz = self._rotated
-        map_x = self._map_x.reshape(-1)
-        map_y = self._map_y.reshape(-1)
-        np.arctan2(py, px, out=map_x)                   # longitude
-        np.multiply(map_x, self._col_scale, out=map_x)
-        np.add(map_x, self._col_offset, out=map_x)
-        np.clip(pz, -1.0, 1.0, out=pz)
-        np.arcsin(pz, out=map_y)                        # latitude
-        np.multiply(map_y, self._row_scale, out=map_y)
-        np.add(map_y, self._row_offset, out=map_y)
+        _panorama_maps(self._m32, self._rays, self._col_scale, self._col_offset, self._row_scale, self._row_offset,
+                       self._map_x.reshape(-1), self._map_y.reshape(-1))
         cv2.remap(self._pano, self._map_x, self._map_y, cv2.INTER_LINEAR, dst=self._values,
                   borderMode=cv2.BORDER_WRAP)
         image = np.zeros(geometry.IMAGE_SIZE * geometry.IMAGE_SIZE, dtype=np.float32)

@@ -290,3 +290,22 @@ def test_rows_beyond_the_poles_continue_the_sphere():
                       np.broadcast_to(np.sin(lat)[:, None], (rows, lon.size))], axis=-1)
         expected = 0.5 + 0.4 * d @ (a / np.linalg.norm(a))
         assert np.allclose(block, expected, atol=1e-5)
+
+
+def test_the_renderers_atan2_is_within_its_stated_error_in_every_quadrant():
+    """The polynomial atan2 the renderer uses instead of numpy's (slow without AVX-512): within
+    2.7e-7 rad plus float32 rounding (6e-7 in all), on the axes, the diagonals and everywhere between."""
+    from sensor_core.render import atan2_f32
+    angles = np.concatenate([np.linspace(-np.pi, np.pi, 200_001), np.arange(-4, 5) * np.pi / 4])
+    for radius in (1e-3, 1.0, 250.0):
+        y = (radius * np.sin(angles)).astype(np.float32)
+        x = (radius * np.cos(angles)).astype(np.float32)
+        out = np.empty_like(x)
+        atan2_f32(y, x, out)
+        exact = np.arctan2(y.astype(np.float64), x.astype(np.float64))
+        diff = np.abs(out - exact)
+        diff = np.minimum(diff, 2 * np.pi - diff)              # +-pi are the same direction
+        assert diff.max() < 6e-7, (radius, float(diff.max()))
+    out = np.empty(1, np.float32)
+    atan2_f32(np.zeros(1, np.float32), np.zeros(1, np.float32), out)
+    assert out[0] == 0.0                                       # the origin: no NaN
