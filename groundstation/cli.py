@@ -2,9 +2,13 @@
 
     groundstation [monitor] --simulate | --udp HOST:PORT | --serial PORT | --can IF:CH  [options]
     groundstation console [--scene A] [--axis 20] [--rate 60]     # terminal monitor, no Qt
-    groundstation record [--simulate | --udp .. | --serial .. | --can ..] -o FILE [--duration S]
-    groundstation info FILE [--json]
-    groundstation recover FILE -o OUT
+    groundstation record [--simulate | --udp .. | --serial .. | --can .. | --mavlink ..] -o FILE
+                         [--duration S] [--split SIZE|DURATION]
+    groundstation bridge [same sources] [--foxglove [HOST:]PORT] [-o FILE [--split ..]] [--duration S]
+    groundstation info FILE|FOLDER|PARTS... [--json]
+    groundstation recover FILE|FOLDER|PARTS... -o OUT
+    groundstation export FILE --to csv|hdf5|npz|mp4
+    groundstation replay FILE|FOLDER|PARTS...
 """
 
 from __future__ import annotations
@@ -39,7 +43,16 @@ def _axis(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     from sensor_core.scenes import SCENE_NAMES
-    ap = argparse.ArgumentParser(prog="groundstation", description="Ground station of the VS ego-rotation sensor.")
+    ap = argparse.ArgumentParser(
+        prog="groundstation", description="Ground station of the VS ego-rotation sensor.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="other commands (each with its own --help):\n"
+               "  groundstation record   [source] -o FILE [--duration S] [--split SIZE|DURATION]\n"
+               "  groundstation bridge   [source] [--foxglove [HOST:]PORT] [-o FILE]   serve Foxglove live\n"
+               "  groundstation info     FILE|FOLDER [--json]\n"
+               "  groundstation recover  FILE|FOLDER -o OUT\n"
+               "  groundstation export   FILE --to csv|hdf5|npz|mp4\n"
+               "  groundstation replay   FILE|FOLDER")
     ap.add_argument("command", nargs="?", default="monitor", choices=("monitor", "console"),
                     help="monitor: the desktop window (default); console: the terminal monitor")
     src = ap.add_argument_group("source (monitor: --simulate, or any of --udp/--serial/--can/--mavlink)")
@@ -60,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--udp-loss", type=float, default=0.0, help="simulated: drop this %% of UDP datagrams")
     sim.add_argument("--cameras", type=int, choices=(1, 2), default=1,
                      help="simulated: 1, or 2 cameras (the second looks backward)")
+    ap.add_argument("--foxglove", metavar="[HOST:]PORT", type=_foxglove, default=None,
+                    help="also serve the live topics to Foxglove over its WebSocket protocol (e.g. 8765)")
     out = ap.add_argument_group("tests and documentation")
     out.add_argument("--screenshot", metavar="FILE", help="save a PNG of the whole window before quitting")
     out.add_argument("--quit-after", type=_positive, metavar="SECONDS", help="quit after this many seconds")
@@ -85,7 +100,7 @@ def _json_safe(obj):
     return obj
 
 
-FILE_COMMANDS = ("record", "info", "recover", "export", "replay")
+FILE_COMMANDS = ("record", "bridge", "info", "recover", "export", "replay")
 
 
 def _add_source_options(ap: argparse.ArgumentParser) -> None:
@@ -107,33 +122,50 @@ def _add_source_options(ap: argparse.ArgumentParser) -> None:
 def file_command(command: str, argv: list[str]) -> int:
     from groundstation.recording import commands
     ap = argparse.ArgumentParser(prog=f"groundstation {command}")
-    if command == "record":
+    if command in ("record", "bridge"):
+        from groundstation.bridge import DEFAULT_HOST, DEFAULT_PORT
         _add_source_options(ap)
-        ap.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write")
+        ap.add_argument("-o", "--output", required=command == "record", metavar="FILE",
+                        help="the MCAP file to write" + (" as well" if command == "bridge" else ""))
+        ap.add_argument("--split", metavar="SIZE|DURATION", type=_split,
+                        help="rotate the recording into parts of this size or length (500MB, 10min): the parts "
+                             "go into the folder FILE without .mcap; info and replay take the folder")
         ap.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds")
+        if command == "bridge":
+            ap.add_argument("--foxglove", metavar="[HOST:]PORT", type=_foxglove, default=(DEFAULT_HOST, DEFAULT_PORT),
+                            help=f"serve Foxglove's WebSocket protocol here (default {DEFAULT_HOST}:{DEFAULT_PORT}; "
+                                 "a host other than loopback lets the network watch)")
         args = ap.parse_args(argv)
         config = _source_config(args, ap)
-        folder = Path(args.output).resolve().parent
-        if not folder.is_dir():
-            ap.error(f"cannot record to {args.output}: the folder {folder} does not exist")
+        if args.split and not args.output:
+            ap.error("--split splits a recording: name it with -o FILE")
+        if args.output:
+            folder = Path(args.output).resolve().parent
+            if not folder.is_dir():
+                ap.error(f"cannot record to {args.output}: the folder {folder} does not exist")
         from groundstation.sources import open_source
         from groundstation.streams.hub import DataHub
         hub = DataHub()
         try:
             source = open_source(hub, config)
         except ValueError as exc:
-            print(f"groundstation record: {exc}", file=sys.stderr)
+            print(f"groundstation {command}: {exc}", file=sys.stderr)
             return 2
-        return commands.record(hub, source, args.output, args.duration, settings={"config": repr(config)})
-    ap.add_argument("file", help="an MCAP recording")
+        return commands.record(hub, source, args.output, args.duration, settings={"config": repr(config)},
+                               split=args.split, foxglove=args.foxglove if command == "bridge" else None,
+                               command=command)
+    if command == "export":
+        ap.add_argument("file", help="an MCAP recording (a split one: join its parts with recover first)")
+    else:
+        ap.add_argument("file", nargs="+", help="an MCAP recording, or a split recording: its folder or its parts")
     if command == "info":
         ap.add_argument("--json", action="store_true", help="machine-readable output")
         args = ap.parse_args(argv)
-        return commands.info(args.file, args.json)
+        return commands.info(_session(args.file), args.json)
     if command == "recover":
         ap.add_argument("-o", "--output", required=True, metavar="OUT")
         args = ap.parse_args(argv)
-        return commands.recover(args.file, args.output)
+        return commands.recover(_session(args.file), args.output)
     if command == "export":
         from groundstation.recording.export import FORMATS, export, text_progress
         ap.add_argument("--to", required=True, choices=FORMATS)
@@ -148,15 +180,16 @@ def file_command(command: str, argv: list[str]) -> int:
         return 0
     if command == "replay":
         args = ap.parse_args(argv)
-        if not Path(args.file).is_file():
-            print(f"groundstation replay: {args.file}: no such file", file=sys.stderr)
+        missing = [f for f in args.file if not Path(f).exists()]
+        if missing:
+            print(f"groundstation replay: {missing[0]}: no such file or folder", file=sys.stderr)
             return 2
         if _no_display():
             print("groundstation: no display here; replay under a virtual screen (xvfb-run -a groundstation replay FILE) "
                   "or inspect the file with groundstation info / export.", file=sys.stderr)
             return 1
         from groundstation.monitor.run import run_replay
-        return run_replay(args.file)
+        return run_replay(_session(args.file))
     raise AssertionError(command)
 
 
@@ -184,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
               "(groundstation console).", file=sys.stderr)
         return 1
     from groundstation.monitor.run import run_monitor
-    stats = run_monitor(source_args, screenshot=args.screenshot, quit_after=args.quit_after)
+    stats = run_monitor(source_args, screenshot=args.screenshot, quit_after=args.quit_after, foxglove=args.foxglove)
     if stats is None:
         return 2                                    # the source could not be opened: said on stderr
     if args.stats:
@@ -195,6 +228,27 @@ def main(argv: list[str] | None = None) -> int:
             print(f"groundstation: cannot write --stats {args.stats}: {exc.strerror or exc}", file=sys.stderr)
             return 1
     return 0
+
+
+def _session(files: list[str]):
+    """One path, or the list of a split recording's parts."""
+    return files[0] if len(files) == 1 else files
+
+
+def _split(text: str):
+    from groundstation.recording.recorder import parse_split
+    try:
+        return parse_split(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _foxglove(text: str) -> tuple[str, int]:
+    from groundstation.bridge import parse_address
+    try:
+        return parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _mavlink(text: str) -> str:

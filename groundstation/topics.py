@@ -18,11 +18,13 @@ sensor time (t_us * 1000).
 from __future__ import annotations
 
 import base64
+import functools
 import json
 import math
 import re
 import struct
 from dataclasses import dataclass
+from importlib import resources
 from types import MappingProxyType
 
 import numpy as np
@@ -33,6 +35,8 @@ from transports import icd
 from transports.codecs import (Cells, CellsFromCan, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Flow, Frame,
                                ImageJpeg, ImageRaw, StatusRecord)
 from transports.links.mavlink_link import MavlinkMessage, mavlink_message_id, mavlink_schema
+
+from .annotations import SCHEMA_NAME as ANNOTATIONS_SCHEMA, flow_annotations
 
 SERIAL_CELLS = "/serial/cells"
 SERIAL_ESTIMATE = "/serial/estimate"
@@ -52,6 +56,7 @@ STATION_TOPICS = (STATION_CELLS, STATION_ESTIMATE, STATION_GYRO)
 FUSION_ESTIMATE = "/fusion/estimate"        # recorded: the visual axis, the rate calibrated against the gyro
 
 _CAMERA_TOPIC = re.compile(r"^/camera/(\d+)/(image|flow|cells)$")
+_ANNOTATIONS_TOPIC = re.compile(r"^/camera/(\d+)/annotations$")
 #: the first release's names of camera 0's topics
 LEGACY_TOPICS = {f"/camera/{part}": f"/camera/0/{part}" for part in CAMERA_PARTS}
 
@@ -67,6 +72,17 @@ def parse_camera_topic(topic: str) -> tuple[int, str] | None:
     """(camera, part) of a camera topic (the first release's names count as camera 0), else None."""
     m = _CAMERA_TOPIC.match(canonical(topic))
     return (int(m.group(1)), m.group(2)) if m else None
+
+
+def annotations_topic(camera: int) -> str:
+    """`/camera/<camera>/annotations`: the flow of its frames as foxglove.ImageAnnotations (recorded
+    and bridged, derived from the frame's flow; not a part of the frame the hub keeps)."""
+    return f"/camera/{camera}/annotations"
+
+
+def parse_annotations_topic(topic: str) -> int | None:
+    m = _ANNOTATIONS_TOPIC.match(topic)
+    return int(m.group(1)) if m else None
 
 
 def mavlink_topic(name: str) -> str:
@@ -205,21 +221,6 @@ SCHEMAS: dict[str, dict] = {
                        "camera": {"type": "integer"}, "dendrites": _ARRAY(icd.N_DENDRITES), "axon": _ARRAY(icd.N_AXON),
                        "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL},
         "required": ["frame_id", "seq", "t_us", "dendrites", "axon", "axis_deg", "rate_dps"]},
-    "foxglove.RawImage": {
-        "type": "object", "title": "foxglove.RawImage",
-        "properties": {"timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
-                                                                     "nsec": {"type": "integer"}}},
-                       "frame_id": {"type": "string"}, "width": {"type": "integer"}, "height": {"type": "integer"},
-                       "encoding": {"type": "string"}, "step": {"type": "integer"},
-                       "data": {"type": "string", "contentEncoding": "base64"}},
-        "required": ["timestamp", "frame_id", "width", "height", "encoding", "step", "data"]},
-    "foxglove.CompressedImage": {
-        "type": "object", "title": "foxglove.CompressedImage",
-        "properties": {"timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
-                                                                     "nsec": {"type": "integer"}}},
-                       "frame_id": {"type": "string"}, "format": {"type": "string"},
-                       "data": {"type": "string", "contentEncoding": "base64"}},
-        "required": ["timestamp", "frame_id", "format", "data"]},
     "vs.LinkStats": {"type": "object", "title": "vs.LinkStats", "properties": {"links": {"type": "object"}},
                      "required": ["links"]},
     "vs.SimTruth": {"type": "object", "title": "vs.SimTruth",
@@ -240,6 +241,12 @@ SCHEMAS: dict[str, dict] = {
                          "properties": {"event": {"type": "string"}, "dropped": {"type": "integer"}},
                          "required": ["event"]},
 }
+
+#: Foxglove's well-known schemas, as published (resources/foxglove/README.md)
+FOXGLOVE_SCHEMAS = ("foxglove.RawImage", "foxglove.CompressedImage", "foxglove.ImageAnnotations")
+for _name in FOXGLOVE_SCHEMAS:
+    SCHEMAS[_name] = json.loads(resources.files("resources").joinpath(
+        f"foxglove/{_name.split('.', 1)[1]}.json").read_text())
 
 #: schema of each JSON topic (camera images: foxglove.RawImage or foxglove.CompressedImage by encoding)
 TOPIC_SCHEMA = {SERIAL_CELLS: "vs.SerialCells", SERIAL_ESTIMATE: "vs.SerialEstimate", SERIAL_STATUS: "vs.SerialStatus",
@@ -262,6 +269,20 @@ def schema(name: str) -> dict:
     if name.startswith("mavlink."):
         return mavlink_schema(name[len("mavlink."):])
     return SCHEMAS[name]
+
+
+@functools.lru_cache(maxsize=None)
+def schema_bytes(name: str) -> bytes:
+    """The schema's JSON as written into a recording and advertised to Foxglove clients."""
+    return json.dumps(schema(name)).encode()
+
+
+def channel_encoding(topic: str, schema_name: str | None) -> tuple[str, dict | None]:
+    """(message encoding, channel metadata) of a recorded channel: JSON for a schema, the FLOW
+    bytes (with their layout) for a camera's schemaless flow."""
+    if schema_name is None and parse_camera_topic(topic) is not None:
+        return FLOW_ENCODING, {"layout": FLOW_LAYOUT}
+    return "json", None
 
 
 def _json_value(value):
@@ -358,6 +379,15 @@ def encode_camera_cells(frame: Frame) -> bytes | None:
 def image_frame_id(camera: int) -> str:
     """The coordinate frame of a camera's images (Foxglove's `frame_id`)."""
     return f"camera{camera}"
+
+
+def image_schema_of(image) -> str | None:
+    """The Foxglove schema a camera image is recorded with (None: a frame without an image)."""
+    if isinstance(image, ImageRaw):
+        return "foxglove.RawImage"
+    if isinstance(image, ImageJpeg):
+        return "foxglove.CompressedImage"
+    return None
 
 
 def encode_image(frame: Frame, publish_ns: int) -> tuple[str, bytes] | None:
@@ -459,48 +489,79 @@ def is_recorded(topic: str) -> bool:
     return camera is not None and camera[1] == "image"
 
 
-def to_record(message) -> list[Recorded]:
-    """What the recorder writes for a message the hub received: a camera frame is three messages
-    (image, flow, cells) of its camera's topics, sharing publish_time and sequence (frame_id). Of a
-    frame that arrived incomplete (UDP v2) it writes what is whole: the cells, the flow if it came."""
-    if isinstance(message, CellsRecord):
-        return [Recorded(SERIAL_CELLS, "vs.SerialCells", "json", encode_serial_cells(message), message.t_us * 1000,
-                         message.seq)]
-    if isinstance(message, EstimateRecord):
-        return [Recorded(SERIAL_ESTIMATE, "vs.SerialEstimate", "json", encode_serial_estimate(message),
-                         message.t_us * 1000, message.seq)]
-    if isinstance(message, StatusRecord):
-        return [Recorded(SERIAL_STATUS, "vs.SerialStatus", "json", encode_serial_status(message), message.t_us * 1000,
-                         message.seq)]
-    if isinstance(message, TruthSample):
-        return [Recorded(SIM_TRUTH, "vs.SimTruth", "json", encode_truth(message), 0, message.seq)]
+Wanted = "Callable[[str, str | None], bool]"
+
+
+def to_record(message, wanted=None) -> list[Recorded]:
+    """What the recorder writes for a message the hub received: a camera frame is four messages of
+    its camera's topics (image, flow, cells and the flow's annotations), sharing publish_time and
+    sequence (frame_id). Of a frame that arrived incomplete (UDP v2) it writes what is whole: the
+    cells, the flow if it came (no annotations: they draw on an image). `wanted(topic, schema)`, if
+    given, is asked before a message is encoded (the Foxglove bridge encodes only what a client
+    subscribed to)."""
+    def want(topic: str, schema: str | None) -> bool:
+        return wanted is None or wanted(topic, schema)
+
     if isinstance(message, Frame):
-        camera, out = frame_camera(message), []
-        publish = message.meta.t_us * 1000 if message.meta else 0
-        # an image that arrived incomplete (UDP v2) is shown, never recorded: a recording's images are whole
-        partial = isinstance(message.image, ImageRaw) and message.image.missing_rows is not None
-        image = None if partial else encode_image(message, publish)
-        if image is not None:
-            out.append(Recorded(camera_topic(camera, "image"), image[0], "json", image[1], publish, message.frame_id))
-        if message.flow is not None:
-            out.append(Recorded(camera_topic(camera, "flow"), None, FLOW_ENCODING, encode_flow(message.flow), publish,
-                                message.frame_id, {"layout": FLOW_LAYOUT}))
-        cells = encode_camera_cells(message)
-        if cells is not None:
-            out.append(Recorded(camera_topic(camera, "cells"), "vs.CameraCells", "json", cells, publish,
+        return _frame_records(message, want)
+    record = _RECORDS.get(type(message))
+    if record is None:
+        return []                               # daemon status, acks, CAN sets: shown, not recorded
+    topic, schema, encode, publish_ns, seq = record(message)
+    return [Recorded(topic, schema, "json", encode(message), publish_ns, seq)] if want(topic, schema) else []
+
+
+def _frame_records(message: Frame, want) -> list[Recorded]:
+    camera, out = frame_camera(message), []
+    publish = message.meta.t_us * 1000 if message.meta else 0
+    # an image that arrived incomplete (UDP v2) is shown, never recorded: a recording's images are whole
+    partial = isinstance(message.image, ImageRaw) and message.image.missing_rows is not None
+    image_schema = None if partial else image_schema_of(message.image)
+    topic = camera_topic(camera, "image")
+    if image_schema is not None and want(topic, image_schema):
+        out.append(Recorded(topic, image_schema, "json", encode_image(message, publish)[1], publish, message.frame_id))
+    if message.flow is not None:
+        topic = camera_topic(camera, "flow")
+        if want(topic, None):
+            out.append(Recorded(topic, None, FLOW_ENCODING, encode_flow(message.flow), publish, message.frame_id,
+                                {"layout": FLOW_LAYOUT}))
+        topic = annotations_topic(camera)
+        if image_schema is not None and want(topic, ANNOTATIONS_SCHEMA):
+            out.append(Recorded(topic, ANNOTATIONS_SCHEMA, "json",
+                                flow_annotations(message.flow.values, message.flow.stride, publish), publish,
                                 message.frame_id))
-        return out
-    if isinstance(message, MavlinkMessage):
-        return [Recorded(mavlink_topic(message.name), f"mavlink.{message.name}", "json", encode_mavlink(message),
-                         message.time_ns, message.seq)]
-    if isinstance(message, FusionEstimate):
-        m = message
-        return [Recorded(FUSION_ESTIMATE, "vs.FusionEstimate", "json", dumps(
-            {"seq": m.seq, "t_us": m.t_us, "axis_deg": _num(m.axis_deg), "rate_dps": _num(m.rate_dps),
-             "visual_rate_dps": _num(m.visual_rate_dps), "gain": float(m.gain),
-             "gyro_rate_on_axis_dps": _num(m.gyro_rate_on_axis_dps), "gyro_axis_deg": _num(m.gyro_axis_deg),
-             "delay_ms": _num(m.delay_ms), "updates": int(m.updates)}), m.t_us * 1000, m.seq)]
-    return []                                   # daemon status, acks, CAN sets: shown, not recorded
+    topic = camera_topic(camera, "cells")
+    if message.cells is not None and want(topic, "vs.CameraCells"):
+        out.append(Recorded(topic, "vs.CameraCells", "json", encode_camera_cells(message), publish, message.frame_id))
+    return out
+
+
+def _encode_fusion(m: FusionEstimate) -> bytes:
+    return dumps({"seq": m.seq, "t_us": m.t_us, "axis_deg": _num(m.axis_deg), "rate_dps": _num(m.rate_dps),
+                  "visual_rate_dps": _num(m.visual_rate_dps), "gain": float(m.gain),
+                  "gyro_rate_on_axis_dps": _num(m.gyro_rate_on_axis_dps), "gyro_axis_deg": _num(m.gyro_axis_deg),
+                  "delay_ms": _num(m.delay_ms), "updates": int(m.updates)})
+
+
+#: type -> (message -> (topic, schema, encoder, publish_time ns, sequence)) of the single-message types
+_RECORDS = {
+    CellsRecord: lambda m: (SERIAL_CELLS, "vs.SerialCells", encode_serial_cells, m.t_us * 1000, m.seq),
+    EstimateRecord: lambda m: (SERIAL_ESTIMATE, "vs.SerialEstimate", encode_serial_estimate, m.t_us * 1000, m.seq),
+    StatusRecord: lambda m: (SERIAL_STATUS, "vs.SerialStatus", encode_serial_status, m.t_us * 1000, m.seq),
+    TruthSample: lambda m: (SIM_TRUTH, "vs.SimTruth", encode_truth, 0, m.seq),
+    MavlinkMessage: lambda m: (mavlink_topic(m.name), f"mavlink.{m.name}", encode_mavlink, m.time_ns, m.seq),
+    FusionEstimate: lambda m: (FUSION_ESTIMATE, "vs.FusionEstimate", _encode_fusion, m.t_us * 1000, m.seq),
+}
+
+
+def link_stats(snapshots, counts: dict) -> bytes:
+    """The /link/stats message (vs.LinkStats) of the links' `LinkStats.snapshot()`s, with the
+    writer's own counts (the recorder's `recorder_dropped`, the bridge's `bridge_dropped`)."""
+    links = {s.name: {"messages_per_s": s.messages_per_s, "bytes_per_s": s.bytes_per_s, "lost": s.lost,
+                      "loss_percent": s.loss_percent, "last_seen_age_s": _num(s.last_seen_age_s),
+                      "jitter_ms": _num(s.jitter_ms), "counters": s.counters}
+             for s in snapshots}
+    return dumps({"links": links, **counts})
 
 
 # ============================================================================ how the hub keeps a topic

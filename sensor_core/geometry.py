@@ -17,6 +17,9 @@ FOV_DEG = 185.0                       # full field of view of the fisheye (paper
 HALF_FOV_DEG = FOV_DEG / 2.0          # 92.5 deg at the rim of the image circle
 CIRCLE_RADIUS_PX = IMAGE_SIZE / 2.0   # image circle diameter is the full 240 px
 CENTRE_PX = (IMAGE_SIZE - 1) / 2.0    # 119.5: the optical axis falls between four pixels
+#: a pixel's centre from its top-left corner: pixel (row r, col c) is drawn at (c + 0.5, r + 0.5) with the
+#: origin at the top-left corner of the top-left pixel (pyqtgraph's image item, Foxglove's annotations)
+PIXEL_CENTRE = 0.5
 
 N_VS = 10
 N_HS = 3

@@ -251,7 +251,8 @@ def test_the_recorder_writes_the_cells_of_an_incomplete_frame_and_never_its_part
     written = {r.topic for r in topics.to_record(partial)}
     assert written == {topics.camera_topic(0, "flow"), topics.camera_topic(0, "cells")}
     (whole,) = feed_all(FrameAssembler(), datagrams)
-    assert {r.topic for r in topics.to_record(whole)} == written | {topics.camera_topic(0, "image")}
+    assert {r.topic for r in topics.to_record(whole)} == written | {topics.camera_topic(0, "image"),
+                                                                    topics.annotations_topic(0)}
 
 
 def test_giving_up_a_forged_four_mebibyte_frame_allocates_only_what_it_delivers():

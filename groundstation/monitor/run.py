@@ -6,6 +6,7 @@ import sys
 
 from PySide6 import QtCore, QtWidgets
 
+from groundstation.bridge import FoxgloveBridge, is_loopback
 from groundstation.monitor.window import MonitorWindow
 from groundstation.streams.hub import DataHub
 from groundstation.streams.live import LiveConfig
@@ -14,17 +15,27 @@ from groundstation.sources import open_source
 
 
 def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = None,
-                quit_after: float | None = None) -> dict | None:
+                quit_after: float | None = None, foxglove: tuple[str, int] | None = None) -> dict | None:
+    """The monitor on a live or simulated source; with `foxglove` (host, port) it also serves the
+    live topics to Foxglove. None (said on stderr) if the source or the server cannot be opened."""
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     hub = DataHub()
+    bridge = None
     try:
+        if foxglove is not None:
+            bridge = FoxgloveBridge(hub, *foxglove)
         source = open_source(hub, config)
     except ValueError as exc:
+        if bridge is not None:
+            bridge.stop()
         print(f"groundstation: {exc}", file=sys.stderr)
         return None
+    if bridge is not None:
+        print(f"serving Foxglove on {bridge.url}" + ("" if is_loopback(bridge.host) else
+              f" (not loopback: anyone who can reach this machine can watch the stream)"), file=sys.stderr)
     source.start()
     # a screenshot for documentation uses the default 1280x800 layout, not the operator's saved one
-    window = MonitorWindow(hub, source, restore_layout=screenshot is None)
+    window = MonitorWindow(hub, source, restore_layout=screenshot is None, foxglove=bridge)
     window.show()
     result: dict = {}
 
@@ -47,8 +58,9 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
     return result
 
 
-def run_replay(path: str) -> int:
-    """The monitor on a recording, with the timeline; 2 with one sentence if the file is unusable."""
+def run_replay(path) -> int:
+    """The monitor on a recording (a file, or a split recording's folder or parts), with the
+    timeline; 2 with one sentence if the file is unusable."""
     from groundstation.recording.replay import ReplayConfig
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     hub = DataHub()

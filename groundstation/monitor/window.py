@@ -50,9 +50,11 @@ IMAGE_TOPICS = tuple(topics.camera_topic(i, "image") for i in range(icd.N_CAMERA
 
 class MonitorWindow(QtWidgets.QMainWindow):
     def __init__(self, hub: DataHub, source=None, settings: QtCore.QSettings | None = None,
-                 restore_layout: bool = True):
+                 restore_layout: bool = True, foxglove=None):
+        """`foxglove`: a `bridge.FoxgloveBridge` serving the window's hub (it follows a new source)."""
         super().__init__()
         self.hub = hub
+        self.foxglove = foxglove
         self.source = source
         self.settings = settings if settings is not None else QtCore.QSettings(SETTINGS_ORG, SETTINGS_APP)
         self.setWindowTitle("VS ego-rotation ground station")
@@ -126,6 +128,11 @@ class MonitorWindow(QtWidgets.QMainWindow):
         bar.addWidget(self.clock_label)
         bar.addWidget(self.source_label, 1)
         bar.addPermanentWidget(self.inertial_label)
+        self.foxglove_label = QtWidgets.QLabel()
+        self.foxglove_label.setToolTip("the live topics served to Foxglove (Open connection, Foxglove WebSocket, "
+                                       "this address); clients: those subscribed to a topic")
+        self.foxglove_label.setVisible(self.foxglove is not None)
+        bar.addPermanentWidget(self.foxglove_label)
         bar.addPermanentWidget(self.fps_label)
         self._build_menu()
 
@@ -275,6 +282,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
     def closeEvent(self, event) -> None:
         self.timer.stop()
         self.set_recording(False)
+        if self.foxglove is not None:
+            self.foxglove.stop()
         self.settings.setValue("geometry", self.saveGeometry())
         self.settings.setValue("state", self.saveState())
         super().closeEvent(event)
@@ -327,6 +336,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.source.stop()
         self.set_recording(False)
         self.hub, self.source = hub, source.start()
+        if self.foxglove is not None:
+            self.foxglove.attach(hub)
         self.set_cameras(1)                         # until the new source shows a second camera
         self._last_cells = [None] * icd.N_CAMERAS
         self._last_estimate = None
@@ -416,6 +427,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.clock_label.setText(f"session {int(elapsed // 3600):02d}:{int(elapsed % 3600 // 60):02d}:{elapsed % 60:04.1f}")
             fps = self.redraws / max(time.monotonic() - self.started, 1e-6) if self.redraws else 0.0
             self.fps_label.setText(f"{fps:4.0f} redraws/s  dropped frames {self.hub.dropped()}")
+            if self.foxglove is not None:
+                self.foxglove_label.setText(self.foxglove.describe())
         self.redraws += 1
         self.redraw_seconds += time.perf_counter() - t0
 

@@ -1,4 +1,4 @@
-"""Headless commands on recordings, without Qt: record, info, recover."""
+"""Headless commands, without Qt: record (and bridge: serving Foxglove, recording or not), info, recover."""
 
 from __future__ import annotations
 
@@ -13,46 +13,77 @@ from mcap.writer import CompressionType, Writer
 
 from groundstation import topics
 from groundstation.streams.hub import DataHub
-from groundstation.recording.mcap_io import scan
-from groundstation.recording.recorder import Recorder
+from groundstation.recording.mcap_io import SessionScan, scan
+from groundstation.recording.recorder import Recorder, Split
+from groundstation.bridge import FoxgloveBridge, is_loopback
 
 
-def record(hub: DataHub, source, out: str, duration_s: float | None, settings: dict | None = None,
-           status=None) -> int:
-    """Records what `source` (opened on `hub`, not started) delivers into `out` until the duration
-    passes or SIGTERM/Ctrl-C; stops the source. `settings` go into the file's session metadata."""
+def record(hub: DataHub, source, out: str | None, duration_s: float | None, settings: dict | None = None,
+           status=None, split: Split | None = None, foxglove: tuple[str, int] | None = None,
+           command: str = "record") -> int:
+    """Records what `source` (opened on `hub`, not started) delivers into `out` (with `split`, into
+    the parts of a folder) and/or serves it to Foxglove clients on `foxglove` (host, port), until
+    the duration passes or SIGTERM/Ctrl-C; stops the source. `settings` go into the file's session
+    metadata. Returns the exit status (2: the file or the server could not be opened)."""
     status = status or sys.stderr
+    recorder = bridge = None
     try:
-        recorder = Recorder(out, hub, session={"source": source.describe(), **(settings or {})})
+        if foxglove is not None:
+            bridge = FoxgloveBridge(hub, *foxglove)
+        if out is not None:
+            recorder = Recorder(out, hub, session={"source": source.describe(), **(settings or {})}, split=split)
     except ValueError as exc:
+        if bridge is not None:
+            bridge.stop()
         source.stop()
-        print(f"groundstation record: {exc}", file=sys.stderr)
+        print(f"groundstation {command}: {exc}", file=sys.stderr)
         return 2
+    if bridge is not None:
+        print(f"serving Foxglove on {bridge.url} (in Foxglove: Open connection, Foxglove WebSocket, {bridge.url})",
+              file=status)
+        if not is_loopback(bridge.host):
+            print(f"the Foxglove server listens on {bridge.host}:{bridge.port}, not on loopback: anyone who can reach "
+                  f"this machine can watch the stream", file=status)
+    if recorder is not None and recorder.folder is not None:
+        print(f"recording into the parts of {recorder.folder}/", file=status)
     stop = []
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
     source.start()
     t0 = time.monotonic()
-    last = (t0, 0, 0)
+    last = (t0, 0, 0, 0)
     try:
-        while not stop and (duration_s is None or time.monotonic() - t0 < duration_s) and recorder.running:
+        while not stop and (duration_s is None or time.monotonic() - t0 < duration_s) and \
+                (recorder is None or recorder.running):
             time.sleep(0.5)
             now = time.monotonic()
             dt = max(now - last[0], 1e-6)
-            print(f"\rrecording {out}: {now - t0:6.1f} s  {(recorder.records - last[1]) / dt:5.0f} records/s  "
-                  f"{(recorder.frames - last[2]) / dt:5.1f} frames/s  {recorder.bytes_written / 1e6:7.2f} MB  "
-                  f"drops {recorder.dropped}", end="", file=status, flush=True)
-            last = (now, recorder.records, recorder.frames)
+            line = f"\r{now - t0:6.1f} s"
+            if recorder is not None:
+                line += (f"  recording {recorder.path.name}: {(recorder.records - last[1]) / dt:5.0f} records/s  "
+                         f"{(recorder.frames - last[2]) / dt:5.1f} frames/s  {recorder.bytes_written / 1e6:7.2f} MB  "
+                         f"drops {recorder.dropped}")
+            if bridge is not None:
+                line += (f"  foxglove: {bridge.clients} client{'s' if bridge.clients != 1 else ''}, "
+                         f"{(bridge.sent - last[3]) / dt:5.0f} messages/s, drops {bridge.dropped}")
+            print(line, end="", file=status, flush=True)
+            last = (now, recorder.records if recorder else 0, recorder.frames if recorder else 0, bridge.sent if bridge else 0)
     except KeyboardInterrupt:
         pass
     finally:
         source.stop()
-        error = recorder.stop()
+        error = recorder.stop() if recorder is not None else None
+        if bridge is not None:
+            bridge.stop()
     print(file=status)
     if error:
-        print(f"groundstation record: {error}", file=sys.stderr)
+        print(f"groundstation {command}: {error}", file=sys.stderr)
         return 1
-    print(f"wrote {out}: {recorder.records} records, {recorder.frames} frames, {recorder.bytes_written / 1e6:.2f} MB, "
-          f"{recorder.dropped} dropped", file=status)
+    if bridge is not None:
+        print(f"served {bridge.sent} messages to Foxglove, {bridge.dropped} dropped", file=status)
+    if recorder is not None:
+        parts = f" in {len(recorder.parts)} parts" if recorder.folder is not None else ""
+        print(f"wrote {recorder.output}{parts}: {recorder.records} records, {recorder.frames} frames, "
+              f"{recorder.bytes_written / 1e6:.2f} MB, {recorder.dropped} dropped", file=status)
     return 0
 
 
@@ -80,7 +111,7 @@ class _Rate:
         return self.messages / max((self.last - self.first) / 1e9, 1e-9) if self.messages > 1 else 0.0
 
 
-def summarise(path: str) -> dict:
+def summarise(path) -> dict:
     """What `info` reports. Channels under the file's names; a first-release name (/camera/image ...)
     is marked with the name it has in this release (`"legacy_name_of"`). Camera channels carry their
     camera; /serial/cells and /serial/status also per camera (`"by_camera"`). Sequence gaps: of each
@@ -137,8 +168,9 @@ def summarise(path: str) -> dict:
                    "rate_hz": counts[t] / max((last[t] - first[t]) / 1e9, 1e-9) if counts[t] > 1 else 0.0}
         canonical = topics.canonical(t)
         camera_part = topics.parse_camera_topic(canonical)
-        if camera_part is not None:
-            channel["camera"] = camera_part[0]
+        annotated = topics.parse_annotations_topic(canonical)
+        if camera_part is not None or annotated is not None:
+            channel["camera"] = camera_part[0] if camera_part is not None else annotated
         if canonical != t:
             channel["legacy_name_of"] = canonical
         if by_camera.get(canonical):
@@ -147,7 +179,8 @@ def summarise(path: str) -> dict:
         channels[t] = channel
     cameras = sorted({c for rates in by_camera.values() for c in rates} |
                      {ch["camera"] for ch in channels.values() if "camera" in ch})
-    return {"file": str(path), "complete": s.complete, "stopped_by": "" if s.complete else s.stopped_by,
+    parts = [str(p.path) for p in s.parts] if isinstance(s, SessionScan) else [str(s.path)]
+    return {"file": str(s.path), "parts": parts, "complete": s.complete, "stopped_by": "" if s.complete else s.stopped_by,
             "messages": sum(counts.values()), "duration_s": (end - start) / 1e9, "cameras": cameras,
             "legacy_topics": s.legacy_topics, "channels": channels,
             "sequence_gaps": {"serial_seq": sum(serial_gaps.values()),
@@ -157,7 +190,8 @@ def summarise(path: str) -> dict:
             "recorder_dropped": dropped, "metadata": s.metadata}
 
 
-def info(path: str, as_json: bool, out=None) -> int:
+def info(path, as_json: bool, out=None) -> int:
+    """`groundstation info`: a recording, or the parts of a split one (a folder or a list of files)."""
     out = out or sys.stdout
     try:
         summary = summarise(path)
@@ -170,6 +204,10 @@ def info(path: str, as_json: bool, out=None) -> int:
         return 0
     state = "complete" if summary["complete"] else f"TRUNCATED ({summary['stopped_by']}); `groundstation recover` completes it"
     print(f"{summary['file']}: {state}", file=out)
+    if len(summary["parts"]) > 1:
+        names = [Path(p).name for p in summary["parts"]]
+        shown = ", ".join(names if len(names) <= 6 else [*names[:3], "...", *names[-2:]])
+        print(f"  one session in {len(names)} parts: {shown}", file=out)
     gaps = summary["sequence_gaps"]
     serial = ", ".join(f"camera {c} {n}" for c, n in gaps["serial_seq_by_camera"].items()) or "0"
     estimate = "" if gaps["estimate_seq"] is None else f", estimate {gaps['estimate_seq']}"
@@ -178,21 +216,22 @@ def info(path: str, as_json: bool, out=None) -> int:
     print(f"  sequence gaps: serial {serial}{estimate}, camera frames {gaps['camera_frame_id']}; "
           f"dropped by the recorder: {summary['recorder_dropped']}", file=out)
     for topic, c in summary["channels"].items():
-        line = f"  {topic:18} {c['messages']:8d} messages  {c['rate_hz']:7.1f} Hz  {c['schema']}".rstrip()
+        line = f"  {topic:22} {c['messages']:8d} messages  {c['rate_hz']:7.1f} Hz  {c['schema']}".rstrip()
         if "legacy_name_of" in c:
             line += f"  (first-release name of {c['legacy_name_of']})"
         print(line, file=out)
         for camera, r in c.get("by_camera", {}).items():
-            print(f"    camera {camera:<9} {r['messages']:8d} messages  {r['rate_hz']:7.1f} Hz", file=out)
+            print(f"    camera {camera:<13} {r['messages']:8d} messages  {r['rate_hz']:7.1f} Hz", file=out)
     session = summary["metadata"].get("session", {})
     if session:
         print(f"  session: started {session.get('start_time_utc', '?')} on {session.get('host', '?')}", file=out)
     return 0
 
 
-def recover(path: str, out: str) -> int:
-    """Copy every readable message of a (truncated) recording into a new, complete file."""
-    if Path(out).resolve() == Path(path).resolve():
+def recover(path, out: str) -> int:
+    """Copy every readable message of a (truncated) recording, or of every part of a split one, into
+    a new, complete file."""
+    if any(Path(out).resolve() == Path(p).resolve() for p in ([path] if isinstance(path, (str, Path)) else path)):
         print("groundstation recover: the output must be another file than the input", file=sys.stderr)
         return 2
     try:
@@ -221,7 +260,7 @@ def recover(path: str, out: str) -> int:
             n += 1
         for name, data in s.metadata.items():
             writer.add_metadata(name, data)
-        writer.add_metadata("recovered", {"from": str(path), "stopped_by": s.stopped_by or "complete"})
+        writer.add_metadata("recovered", {"from": str(s.path), "stopped_by": s.stopped_by or "complete"})
         writer.finish()
-    print(f"recovered {n} messages from {path} into {out}" + ("" if s.complete else f" (input ended: {s.stopped_by})"))
+    print(f"recovered {n} messages from {s.path} into {out}" + ("" if s.complete else f" (input ended: {s.stopped_by})"))
     return 0

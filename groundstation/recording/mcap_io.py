@@ -91,11 +91,96 @@ class Scan:
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def scan(path: str | Path, canonical: bool = False) -> Scan:
+PART_ID_STRIDE = 1 << 16               # MCAP ids are u16: part i's channel and schema ids + i * this
+
+
+class SessionScan:
+    """The parts of a split recording read as one: their messages in part order, the channels and
+    schemas of every part under ids made unique (part i's id + i * PART_ID_STRIDE), `metadata` the
+    first part's (every part carries the session's; not its own `part`) with `parts` naming them all, `complete` when
+    every part is, `stopped_by` naming the first part that is not."""
+
+    def __init__(self, scans: list[Scan]):
+        self.parts = scans
+        self.path = scans[0].path.parent if len({p.path.parent for p in scans}) == 1 else scans[0].path
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.canonical = scans[0].canonical
+
+    @property
+    def complete(self) -> bool:
+        return all(p.complete for p in self.parts)
+
+    @property
+    def stopped_by(self) -> str:
+        return next((f"{p.path.name}: {p.stopped_by}" for p in self.parts if not p.complete), "")
+
+    @property
+    def messages(self) -> int:
+        return sum(p.messages for p in self.parts)
+
+    @property
+    def metadata(self) -> dict[str, dict]:
+        first = {k: v for k, v in self.parts[0].metadata.items() if k != "part"}   # each part's own index
+        first["parts"] = {str(i): p.path.name for i, p in enumerate(self.parts)}
+        return first
+
+    @property
+    def legacy_topics(self) -> list[str]:
+        return sorted({t for p in self.parts for t in p.legacy_topics})
+
+    def __iter__(self) -> Iterator[RecordedMessage]:
+        for i, part in enumerate(self.parts):
+            offset = i * PART_ID_STRIDE
+            for m in part:
+                if m.channel_id + offset not in self.channels:
+                    self._adopt(part, offset)
+                yield m if not offset else RecordedMessage(m.topic, m.log_time, m.publish_time, m.sequence, m.data,
+                                                           m.schema, m.message_encoding, m.channel_id + offset)
+            self._adopt(part, offset)
+
+    def _adopt(self, part: Scan, offset: int) -> None:
+        for sid, sc in part.schemas.items():
+            self.schemas[sid + offset] = Schema(id=sid + offset, name=sc.name, encoding=sc.encoding, data=sc.data)
+        for cid, ch in part.channels.items():
+            self.channels[cid + offset] = Channel(id=cid + offset, topic=ch.topic, message_encoding=ch.message_encoding,
+                                                  schema_id=ch.schema_id + offset if ch.schema_id else 0,
+                                                  metadata=ch.metadata)
+
+
+def session_parts(paths) -> list[Path]:
+    """The files of a recording named by a path or a list of paths: a file is itself, a folder its
+    `*.mcap` files by name (the parts of a split recording). ValueError with a sentence for a
+    missing path or a folder without recordings."""
+    out: list[Path] = []
+    for path in [paths] if isinstance(paths, (str, Path)) else paths:
+        path = Path(path)
+        if path.is_dir():
+            parts = sorted(p for p in path.iterdir() if p.suffix == ".mcap" and p.is_file())
+            if not parts:
+                raise ValueError(f"{path}: a folder without MCAP recordings")
+            out.extend(parts)
+        elif path.is_file():
+            out.append(path)
+        else:
+            raise ValueError(f"{path}: no such file or folder")
+    if not out:
+        raise ValueError("no recording named")
+    return out
+
+
+def scan(path, canonical: bool = False) -> Scan | SessionScan:
     """A Scan of the recording at `path` (with `canonical`, messages under this release's topic
-    names); ValueError with a sentence if there is no file or it is not MCAP (a file cut short
-    inside its first bytes is still MCAP enough to say so)."""
-    path = Path(path)
+    names), or a SessionScan of a split recording's parts (a folder or a list of files: see
+    `session_parts`); ValueError with a sentence if there is no file or one is not MCAP (a file
+    cut short inside its first bytes is still MCAP enough to say so)."""
+    parts = session_parts(path)
+    if len(parts) == 1 and not (isinstance(path, (str, Path)) and Path(path).is_dir()):
+        return _scan_file(parts[0], canonical)
+    return SessionScan([_scan_file(p, canonical) for p in parts])
+
+
+def _scan_file(path: Path, canonical: bool) -> Scan:
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
     try:

@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import platform
 import queue
+import re
 import socket
 import threading
 import time
+import uuid
+from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
@@ -35,10 +37,65 @@ QUEUE_CAPACITY = 20_000             # ~57 s of 350 Hz records, or ~1.5 GB of fra
 CHUNK_SIZE = 4 * 1024 * 1024        # the flush timer, not the size, closes chunks at the stream rates
 
 
+@dataclass(frozen=True)
+class Split:
+    """When a recording rotates to its next part: after `max_bytes` written or `max_s` seconds
+    (either may be None). The parts are `<folder>/<stem>-NNNN.mcap` (`part_path`), each a complete
+    MCAP file with the session's metadata and its own `part` metadata (index, session id)."""
+
+    max_bytes: int | None = None
+    max_s: float | None = None
+
+    def __post_init__(self):
+        if self.max_bytes is None and self.max_s is None:
+            raise ValueError("a split needs a size or a duration")
+        if self.max_bytes is not None and self.max_bytes < MIN_SPLIT_BYTES:
+            raise ValueError(f"a split size is at least {MIN_SPLIT_BYTES // 10**6} MB")
+        if self.max_s is not None and self.max_s < MIN_SPLIT_S:
+            raise ValueError(f"a split duration is at least {MIN_SPLIT_S:g} s")
+
+    def due(self, part_bytes: int, part_s: float) -> bool:
+        return ((self.max_bytes is not None and part_bytes >= self.max_bytes)
+                or (self.max_s is not None and part_s >= self.max_s))
+
+
+MIN_SPLIT_BYTES = 10**6
+MIN_SPLIT_S = 1.0
+_SIZE_UNITS = {"b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "kib": 2**10, "mib": 2**20, "gib": 2**30}
+_TIME_UNITS = {"s": 1.0, "min": 60.0, "m": 60.0, "h": 3600.0}
+
+
+def parse_split(text: str) -> Split:
+    """`--split SIZE|DURATION`: 500MB, 2GiB, 1.5GB; 30s, 10min, 1h (ValueError with a sentence)."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([a-zA-Z]+)\s*", text)
+    unit = m.group(2).lower() if m else ""
+    if m and unit in _SIZE_UNITS:
+        return Split(max_bytes=int(float(m.group(1)) * _SIZE_UNITS[unit]))
+    if m and unit in _TIME_UNITS:
+        return Split(max_s=float(m.group(1)) * _TIME_UNITS[unit])
+    raise ValueError(f"--split takes a size (500MB, 2GB) or a duration (30s, 10min, 1h), got {text!r}")
+
+
+def split_folder(path: str | Path) -> Path:
+    """The folder of a split recording named `path` (`flight.mcap` -> `flight/`)."""
+    path = Path(path)
+    return path.with_suffix("") if path.suffix == ".mcap" else path
+
+
+def part_path(folder: Path, index: int) -> Path:
+    return folder / f"{folder.name}-{index:04d}.mcap"
+
+
 class Recorder:
+    """Records the hub's recorded topics into `path`, or with `split` into the parts of the folder
+    `split_folder(path)` (which must not exist or be empty)."""
+
     def __init__(self, path: str | Path, hub=None, session: dict | None = None,
-                 compression: CompressionType = CompressionType.ZSTD, opener=open, queue_capacity: int | None = None):
-        self.path = Path(path)
+                 compression: CompressionType = CompressionType.ZSTD, opener=open, queue_capacity: int | None = None,
+                 split: Split | None = None):
+        self.split = split
+        self.folder = split_folder(path) if split else None
+        self.parts: list[Path] = []
         self.hub = hub
         self.error: str | None = None
         self.dropped = 0
@@ -48,32 +105,69 @@ class Recorder:
         self._queue: queue.Queue = queue.Queue(QUEUE_CAPACITY if queue_capacity is None else queue_capacity)
         self._stop = threading.Event()
         self._dropped_reported = 0
+        self._compression, self._opener = compression, opener
+        self._session = {"start_time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                         "host": socket.gethostname(), "python": platform.python_version(),
+                         "settings": json.dumps(session or {}, default=str), "versions": json.dumps(_versions())}
+        self._session_id = uuid.uuid4().hex
+        self._closed_bytes = 0                      # of the parts before the one being written
         # receive times are monotonic; log_time is wall clock: one offset fixed at the start
         self._wall_offset_ns = time.time_ns() - time.monotonic_ns()
+        if self.folder is not None:
+            if self.folder.exists() and (not self.folder.is_dir() or any(self.folder.iterdir())):
+                raise ValueError(f"cannot record the parts into {self.folder}: it exists and is not an empty folder")
+            try:
+                self.folder.mkdir(exist_ok=True)
+            except OSError as exc:
+                raise ValueError(f"cannot record to {self.folder}: {exc.strerror or exc}") from None
+        self.started = time.monotonic()
+        self._open_part(part_path(self.folder, 0) if self.folder is not None else Path(path))
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+        if hub is not None:
+            hub.add_sink(self.offer)
+
+    def _open_part(self, path: Path) -> None:
+        """Open `path` and write the MCAP header and the session's metadata (ValueError with a sentence)."""
+        self.path = path
         try:
-            self._fh = opener(self.path, "wb")
+            self._fh = self._opener(path, "wb")
         except OSError as exc:
-            raise ValueError(f"cannot record to {self.path}: {exc.strerror or exc}") from None
+            raise ValueError(f"cannot record to {path}: {exc.strerror or exc}") from None
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
-        self.started = time.monotonic()
+        self._part_started = time.monotonic()
         try:                                        # the header is the first write: a full disk shows here
-            self._writer = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=compression)
+            self._writer = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=self._compression)
             self._writer.start(profile="", library="vs-groundstation")
-            self._writer.add_metadata("session", {
-                "start_time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "host": socket.gethostname(),
-                "python": platform.python_version(), "settings": json.dumps(session or {}, default=str),
-                "versions": json.dumps(_versions())})
+            self._writer.add_metadata("session", self._session)
+            if self.split is not None:
+                self._writer.add_metadata("part", {"index": str(len(self.parts)), "session_id": self._session_id,
+                                                   "previous": self.parts[-1].name if self.parts else ""})
         except OSError as exc:
             try:
                 self._fh.close()
             except OSError:
                 pass
-            raise ValueError(f"cannot record to {self.path}: {exc.strerror or exc}") from None
-        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
-        self._thread.start()
-        if hub is not None:
-            hub.add_sink(self.offer)
+            raise ValueError(f"cannot record to {path}: {exc.strerror or exc}") from None
+        self.parts.append(path)
+
+    def _finish_part(self) -> int:
+        """Write the summary and footer, close the file; returns its size."""
+        self._writer.finish()
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        size = self._fh.tell()
+        self._fh.close()
+        return size
+
+    def _rotate(self) -> None:
+        """Finish this part and start the next (on the recorder thread, between two messages' records)."""
+        self._closed_bytes += self._finish_part()
+        try:
+            self._open_part(part_path(self.folder, len(self.parts)))
+        except ValueError as exc:
+            raise OSError(str(exc)) from None
 
     # --- called on the link workers' threads ---------------------------------------------------
     def offer(self, topic: str, message, t_rx: float) -> None:
@@ -94,8 +188,7 @@ class Recorder:
             if schema_name is not None:
                 sid = self._schemas.get(schema_name)
                 if sid is None:
-                    sid = self._writer.register_schema(schema_name, "jsonschema",
-                                                       json.dumps(topics.schema(schema_name)).encode())
+                    sid = self._writer.register_schema(schema_name, "jsonschema", topics.schema_bytes(schema_name))
                     self._schemas[schema_name] = sid
             cid = self._writer.register_channel(topic, encoding, sid, metadata or {})
             self._channels[key] = cid
@@ -119,12 +212,7 @@ class Recorder:
     def _link_stats(self, now: float) -> None:
         if self.hub is None:
             return
-        links = {s.name: {"messages_per_s": s.messages_per_s, "bytes_per_s": s.bytes_per_s, "lost": s.lost,
-                          "loss_percent": s.loss_percent, "last_seen_age_s": _finite(s.last_seen_age_s),
-                          "jitter_ms": _finite(s.jitter_ms), "counters": s.counters}
-                 for s in self.hub.link_snapshots()}
-        self._write(topics.LINK_STATS, "vs.LinkStats", topics.dumps({"links": links, "recorder_dropped": self.dropped}),
-                    now, 0)
+        self._write(topics.LINK_STATS, "vs.LinkStats", topics.link_stats(self.hub.link_snapshots(), {"recorder_dropped": self.dropped}), now, 0)
 
     def _report_drops(self, now: float) -> None:
         if self.dropped != self._dropped_reported:
@@ -155,10 +243,10 @@ class Recorder:
                     next_flush = now + FLUSH_PERIOD_S
                     self._writer.flush()
                     os.fsync(self._fh.fileno())
+                    if self.split is not None and self.split.due(self._fh.tell(), now - self._part_started):
+                        self._rotate()
             self._report_drops(time.monotonic())     # drops since the last 1 s tick go into the file too
-            self._writer.finish()
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
+            self._finish_part()
         except OSError as exc:
             self.error = f"recording stopped: cannot write {self.path}: {exc.strerror or exc}"
             self._stop.set()
@@ -183,10 +271,16 @@ class Recorder:
 
     @property
     def bytes_written(self) -> int:
+        """Of every part so far."""
         try:
-            return self.path.stat().st_size
+            return self._closed_bytes + self.path.stat().st_size
         except OSError:
-            return 0
+            return self._closed_bytes
+
+    @property
+    def output(self) -> Path:
+        """What was named: the file, or the folder of the parts."""
+        return self.folder if self.folder is not None else self.path
 
     def stop(self, timeout: float = 10.0) -> str | None:
         """Write what is queued, finish the file; returns the error, if recording failed."""
@@ -195,10 +289,6 @@ class Recorder:
         self._stop.set()
         self._thread.join(timeout)
         return self.error
-
-
-def _finite(x):
-    return x if isinstance(x, (int, float)) and math.isfinite(x) else None
 
 
 def _versions() -> dict:

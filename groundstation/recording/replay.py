@@ -147,16 +147,14 @@ class Recording:
 
     @classmethod
     def load(cls, path) -> "Recording":
-        """Read the file; ValueError with one sentence for a missing, unreadable or empty file."""
-        path = Path(path)
-        if path.is_dir():
-            raise ValueError(f"{path} is a directory, not a recording")
+        """Read the file, or the parts of a split recording as one (a folder or a list of files:
+        `mcap_io.session_parts`); ValueError with one sentence for a missing, unreadable or empty file."""
         s = scan(path, canonical=True)        # ValueError: no such file
         messages = list(s)                    # ValueError: cannot open
         if not messages:
-            raise ValueError(f"{path}: no messages to replay (an empty file, or not an MCAP recording)")
+            raise ValueError(f"{s.path}: no messages to replay (an empty file, or not an MCAP recording)")
         messages.sort(key=lambda m: m.log_time)
-        return cls(path, messages, s.complete, "" if s.complete else s.stopped_by, dict(s.metadata), s.legacy_topics)
+        return cls(Path(s.path), messages, s.complete, "" if s.complete else s.stopped_by, dict(s.metadata), s.legacy_topics)
 
     @property
     def duration_s(self) -> float:

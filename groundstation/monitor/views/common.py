@@ -7,14 +7,13 @@ import math
 import pyqtgraph as pg
 from PySide6 import QtWidgets
 
-from sensor_core.geometry import (CENTRE_PX, VS_CENTRES_DEG)
+from sensor_core.geometry import CENTRE_PX, PIXEL_CENTRE, VS_CENTRES_DEG
 
 pg.setConfigOptions(imageAxisOrder="row-major", antialias=False)
 
 #: `show()` without arguments is QWidget.show(); with arguments it is the widget's data update
 QT_SHOW = object()
 
-PIXEL_CENTRE = 0.5                      # view offset of a pixel's centre from its index
 VIEW_CENTRE = CENTRE_PX + PIXEL_CENTRE  # 120.0: the image circle's centre in view coordinates
 VS_STEP_DEG = float(VS_CENTRES_DEG[1] - VS_CENTRES_DEG[0])
 

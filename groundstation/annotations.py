@@ -1,0 +1,60 @@
+"""The flow as Foxglove image annotations (`foxglove.ImageAnnotations`, JSON), drawn over the image.
+
+One message per camera frame, on `/camera/<i>/annotations`: a single LINE_LIST `PointsAnnotation`
+holding every arrow of the block-mean flow field (`sensor_core.flowfield`), its shaft and two head
+strokes, one colour per segment by the arrow's length; pixel coordinates with Foxglove's origin
+(the top-left corner of the top-left pixel); the `timestamp` is its image's to the nanosecond, so
+the Image panel's "Sync annotations" pairs them. The message's `metadata` says how to read the
+arrows: `pixels_per_flow_unit` (an arrow's end = its origin + that x the block's mean flow),
+`block_px`, `arrows`, and `flow` (what was averaged). The raw detectors stay in `/camera/<i>/flow`.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import numpy as np
+
+from sensor_core.flowfield import DEFAULT_BLOCK_PX, arrow_scale, arrow_segments, block_mean_field
+
+SCHEMA_NAME = "foxglove.ImageAnnotations"
+LINE_LIST = 4                               # foxglove.PointsAnnotationType
+THICKNESS_PX = 1.5
+#: colour of an arrow by its length in blocks (the longest arrows span about one block)
+LENGTH_BIN_EDGES = (0.5, 1.0, 1.5)
+LENGTH_BIN_COLOURS = ((70, 140, 255), (0, 220, 220), (255, 225, 0), (255, 60, 40))
+_COLOURS = ['{"r":%.4g,"g":%.4g,"b":%.4g,"a":1}' % tuple(c / 255 for c in rgb) for rgb in LENGTH_BIN_COLOURS]
+_NO_FILL = '{"r":0,"g":0,"b":0,"a":0}'
+
+
+@functools.lru_cache(maxsize=64)
+def _points_template(n: int) -> str:
+    """The JSON of n points, to be filled with their x, y (1/100 pixel) by one % operation."""
+    return ",".join(['{"x":%.2f,"y":%.2f}'] * n)
+
+
+def _stamp(publish_ns: int) -> str:
+    return '{"sec":%d,"nsec":%d}' % divmod(int(publish_ns), 1_000_000_000)
+
+
+def flow_annotations(values: np.ndarray, stride: int, publish_ns: int, block_px: int = DEFAULT_BLOCK_PX) -> bytes:
+    """The ImageAnnotations JSON of one frame's flow (2, h, w) at `stride`, stamped `publish_ns`
+    (its image's timestamp). A frame without motion gives an empty LINE_LIST."""
+    field = block_mean_field(values, stride, block_px)
+    scale = arrow_scale(field)
+    if np.isfinite(scale):
+        seg = arrow_segments(field, scale)
+        blocks = np.hypot(seg[:, 0, 1, 0] - seg[:, 0, 0, 0], seg[:, 0, 1, 1] - seg[:, 0, 0, 1]) / field.block_px
+        colour = np.searchsorted(LENGTH_BIN_EDGES, blocks, side="right")
+    else:
+        seg, colour, scale = np.zeros((0, 3, 2, 2)), np.zeros(0, np.intp), 0.0
+    points = _points_template(len(seg) * 6) % tuple(seg.ravel().tolist())
+    colours = ",".join(_COLOURS[c] for c in np.repeat(colour, 3))
+    stamp = _stamp(publish_ns)
+    meta = [("pixels_per_flow_unit", repr(float(scale))), ("block_px", str(field.block_px)),
+            ("arrows", str(len(seg))), ("flow", "block mean of the local motion detectors inside the image circle")]
+    metadata = ",".join('{"key":%s,"value":%s}' % (json.dumps(k), json.dumps(v)) for k, v in meta)
+    return ('{"timestamp":%s,"circles":[],"points":[{"timestamp":%s,"type":%d,"points":[%s],"outline_color":%s,'
+            '"outline_colors":[%s],"fill_color":%s,"thickness":%r}],"texts":[],"metadata":[%s]}'
+            % (stamp, stamp, LINE_LIST, points, _COLOURS[1], colours, _NO_FILL, THICKNESS_PX, metadata)).encode()

@@ -1,0 +1,203 @@
+"""Foxglove live: the station's topics served over Foxglove's WebSocket protocol, without Qt.
+
+`FoxgloveBridge(hub, host, port)` starts a `foxglove-sdk` WebSocket server (subprotocol
+`foxglove.sdk.v1`; in the Foxglove app: Open connection -> Foxglove WebSocket -> ws://HOST:PORT)
+and is a sink of the hub, like the recorder: it serves what the recorder records, under the same
+topic names, with the same JSON schemas and bytes (`topics.to_record`): /serial/cells,
+/serial/estimate, /serial/status, /sim/truth, /fusion/estimate, /mavlink/<NAME>, and per camera
+/camera/<i>/image (foxglove.RawImage or CompressedImage), /camera/<i>/annotations (the flow as
+foxglove.ImageAnnotations, stamped like its image), /camera/<i>/cells and /camera/<i>/flow (the raw
+`vscd.flow` bytes, for tools that know them), plus /link/stats once a second.
+
+Cost: the link workers only queue (a bounded queue; a message that finds it full is dropped and
+counted, `dropped`); the bridge's thread encodes a message only if a client subscribed to its
+channel (`Channel.has_sinks()`), so with nobody watching the images are never base64-encoded and
+the annotations never computed. A channel is advertised when its topic first carries a message.
+The server's own threads are native (the SDK's); subscription callbacks arrive on them and only
+update counters here.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import queue
+import threading
+import time
+
+import foxglove
+from foxglove.websocket import ServerListener
+
+from transports.links.udp import parse_host_port
+
+from groundstation import topics
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+QUEUE_CAPACITY = 4096               # > 10 s of 350 Hz records; frames are fewer than 1 in 10
+STATS_PERIOD_S = 1.0
+SERVER_NAME = "vs-groundstation"
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """`--foxglove [HOST:]PORT` -> (host, port); the host defaults to loopback (ValueError with a sentence)."""
+    try:
+        return parse_host_port(text, default_host=DEFAULT_HOST)
+    except ValueError as exc:
+        raise ValueError(f"--foxglove takes [HOST:]PORT, e.g. 8765 or 0.0.0.0:8765: {exc}") from None
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class _Subscriptions(ServerListener):
+    """Counts the clients' subscriptions (called on the SDK's threads)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.active: set[tuple[int, int]] = set()
+        self.total = 0
+
+    def on_subscribe(self, client, channel) -> None:
+        with self._lock:
+            self.active.add((client.id, channel.id))
+            self.total += 1
+
+    def on_unsubscribe(self, client, channel) -> None:
+        with self._lock:
+            self.active.discard((client.id, channel.id))
+
+    def clients(self) -> int:
+        with self._lock:
+            return len({c for c, _ in self.active})
+
+
+class FoxgloveBridge:
+    """Serves the hub's recorded topics to Foxglove clients (see the module's docstring). Raises
+    ValueError with a sentence if the server cannot listen on (host, port)."""
+
+    def __init__(self, hub, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, queue_capacity: int = QUEUE_CAPACITY):
+        self.hub = hub
+        self.host = host
+        self.dropped = 0
+        self.sent = 0                   # messages logged to subscribed channels
+        self.skipped = 0                # messages nobody had subscribed to (not encoded)
+        self._context = foxglove.Context()
+        self._subscriptions = _Subscriptions()
+        try:
+            self.server = foxglove.start_server(name=SERVER_NAME, host=host, port=port, context=self._context,
+                                                server_listener=self._subscriptions)
+        except Exception as exc:            # the SDK raises its own error types (address in use, bad host)
+            raise ValueError(f"cannot serve Foxglove on {host}:{port}: {exc}") from None
+        self.port = self.server.port
+        self._channels: dict[tuple[str, str | None], foxglove.Channel] = {}
+        self._queue: queue.Queue = queue.Queue(queue_capacity)
+        self._stop = threading.Event()
+        # receive times are monotonic; log_time is wall clock, as in a recording
+        self._wall_offset_ns = time.time_ns() - time.monotonic_ns()
+        self._thread = threading.Thread(target=self._run, name="foxglove-bridge", daemon=True)
+        self._thread.start()
+        hub.add_sink(self.offer)
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    @property
+    def clients(self) -> int:
+        """Clients subscribed to at least one channel."""
+        return self._subscriptions.clients()
+
+    @property
+    def channels(self) -> list[str]:
+        return sorted({topic for topic, _ in list(self._channels)})
+
+    # --- called on the link workers' threads ---------------------------------------------------
+    def offer(self, topic: str, message, t_rx: float) -> None:
+        if self._stop.is_set() or not topics.is_recorded(topic):
+            return
+        try:
+            self._queue.put_nowait((message, t_rx))
+        except queue.Full:
+            self.dropped += 1
+
+    # --- the bridge's thread ----------------------------------------------------------------------
+    def _channel(self, topic: str, schema: str | None) -> foxglove.Channel:
+        key = (topic, schema)
+        channel = self._channels.get(key)
+        if channel is None:
+            encoding, metadata = topics.channel_encoding(topic, schema)
+            fg_schema = (foxglove.Schema(name="", encoding="", data=b"") if schema is None else   # schemaless
+                         foxglove.Schema(name=schema, encoding="jsonschema", data=topics.schema_bytes(schema)))
+            channel = self._channels[key] = foxglove.Channel(topic, schema=fg_schema, message_encoding=encoding,
+                                                             context=self._context, metadata=metadata)
+        return channel
+
+    def _wanted(self, topic: str, schema: str | None) -> bool:
+        if self._channel(topic, schema).has_sinks():
+            return True
+        self.skipped += 1
+        return False
+
+    def _log(self, message, t_rx: float) -> None:
+        log_ns = int(t_rx * 1e9) + self._wall_offset_ns
+        for r in topics.to_record(message, self._wanted):
+            self._channels[(r.topic, r.schema)].log(r.data, log_time=log_ns)
+            self.sent += 1
+
+    def _link_stats(self) -> None:
+        channel = self._channel(topics.LINK_STATS, "vs.LinkStats")
+        if channel.has_sinks():
+            channel.log(topics.link_stats(self.hub.link_snapshots(), {"bridge_dropped": self.dropped}),
+                        log_time=time.time_ns())
+            self.sent += 1
+
+    def _run(self) -> None:
+        next_stats = time.monotonic() + STATS_PERIOD_S
+        while not self._stop.is_set():
+            try:
+                message, t_rx = self._queue.get(timeout=0.05)
+                self._log(message, t_rx)
+            except queue.Empty:
+                pass
+            except (ValueError, TypeError, KeyError, AttributeError) as exc:   # a message that cannot be encoded
+                self.dropped += 1
+                log.warning("foxglove bridge: dropped a message it cannot encode: %s", exc)
+            except Exception:                     # the SDK's own errors must not end the bridge
+                self.dropped += 1
+                log.exception("foxglove bridge: a message failed")
+            now = time.monotonic()
+            if now >= next_stats:
+                next_stats += STATS_PERIOD_S
+                try:
+                    self._link_stats()
+                except Exception:
+                    log.exception("foxglove bridge: /link/stats failed")
+
+    # --- control ----------------------------------------------------------------------------------
+    def attach(self, hub) -> None:
+        """Serve another hub's topics (the monitor's new source); the clients stay connected."""
+        self.hub.remove_sink(self.offer)
+        self.hub = hub
+        hub.add_sink(self.offer)
+
+    def describe(self) -> str:
+        clients = self.clients
+        return f"Foxglove {self.url}: {clients} client{'' if clients == 1 else 's'}"
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop serving: leave the hub, end the thread, close the channels and the server."""
+        self.hub.remove_sink(self.offer)
+        self._stop.set()
+        self._thread.join(timeout)
+        for channel in self._channels.values():
+            channel.close()
+        self.server.stop()
