@@ -5,7 +5,8 @@ paths.
 
 Recorded topics (MCAP): `/serial/cells` (every camera's CELLS records, with their `camera`),
 `/serial/estimate` (the ARM's fused body-frame estimate), `/serial/status`, `/camera/<i>/image`,
-`/camera/<i>/flow`, `/camera/<i>/cells` (i = 0, 1), `/sim/truth`, `/link/stats`,
+`/camera/<i>/flow`, `/camera/<i>/cells`, `/camera/<i>/annotations` (the flow as Foxglove image
+annotations, `groundstation.annotations`) (i = 0, 1), `/sim/truth`, `/link/stats`,
 `/recorder/events`, `/mavlink/<MESSAGE_NAME>` (the flight controller's messages, their pymavlink
 fields; publish_time is the message's own time_usec or time_boot_ms). The station's own recomputation of the ARM stage from those records,
 `/station/cells` (each camera's, both estimators) and `/station/estimate` (the two cameras fused),
@@ -26,6 +27,7 @@ import struct
 from dataclasses import dataclass
 from importlib import resources
 from types import MappingProxyType
+from typing import Callable
 
 import numpy as np
 
@@ -489,10 +491,7 @@ def is_recorded(topic: str) -> bool:
     return camera is not None and camera[1] == "image"
 
 
-Wanted = "Callable[[str, str | None], bool]"
-
-
-def to_record(message, wanted=None) -> list[Recorded]:
+def to_record(message, wanted: Callable[[str, str | None], bool] | None = None) -> list[Recorded]:
     """What the recorder writes for a message the hub received: a camera frame is four messages of
     its camera's topics (image, flow, cells and the flow's annotations), sharing publish_time and
     sequence (frame_id). Of a frame that arrived incomplete (UDP v2) it writes what is whole: the

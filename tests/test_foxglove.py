@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -311,7 +312,8 @@ def test_done_when_a_client_of_the_bridge_on_the_simulated_sensor_gets_every_str
     figures are benchmarks/bench_bridge.py's."""
     port = free_tcp_port()
     proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "bridge", "--simulate", "--foxglove",
-                             f"127.0.0.1:{port}", "--duration", "60"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+                             f"127.0.0.1:{port}", "--duration", "60"], cwd=ROOT, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))   # as from a terminal
     try:
         deadline = time.monotonic() + 60
         client = None
@@ -338,10 +340,10 @@ def test_done_when_a_client_of_the_bridge_on_the_simulated_sensor_gets_every_str
             for payload in got[topic].payloads:
                 validator.validate(json.loads(payload))
     finally:
-        proc.terminate()
+        proc.send_signal(signal.SIGINT)                     # Ctrl-C ends it cleanly
         _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
-    assert f"serving Foxglove on ws://127.0.0.1:{port}" in err
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    assert f"serving Foxglove on ws://127.0.0.1:{port}" in err and "served " in err
 
 
 def test_the_bridge_says_when_it_listens_beyond_loopback_and_refuses_a_split_without_a_file():

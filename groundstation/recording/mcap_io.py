@@ -5,7 +5,8 @@ on a file whose writer was killed (no summary, no footer); `scan()` reads record
 non-seeking StreamReader and stops at the first incomplete or corrupt record. `scan(path,
 canonical=True)` gives every message under its topic's name in this release (`topics.canonical`: a
 first-release file's `/camera/image` is camera 0's `/camera/0/image`); the channels keep the file's
-names.
+names. A split recording (a folder of parts, or a list of them) is scanned as one session
+(`SessionScan`): its parts in order, their channel and schema ids made unique.
 """
 
 from __future__ import annotations

@@ -8,6 +8,11 @@ written into the file as a /recorder/events message, so a gap in a recording is 
 A write error (disk full, unwritable path) stops the recording cleanly: what was flushed stays
 readable (`groundstation recover` completes it), the error is kept for the GUI, nothing raises
 into the caller.
+
+Long sessions (`Split`, `record --split`): at a flush, when the part being written has reached its
+size or length, the recorder finishes it (summary, footer, fsync) and starts the next, between two
+messages' records, so a camera frame's messages never straddle two parts and nothing is lost or
+written twice; every part carries the session's metadata and its own `part` record.
 """
 
 from __future__ import annotations
