@@ -21,6 +21,18 @@ preallocated maps, then cv2.remap resamples. The angles come from a polynomial a
 within 6e-7 rad, 2e-4 of a panorama pixel) rather than numpy's arctan2/arcsin: those are fast
 only where numpy has SIMD versions of them (AVX-512 machines); on an AVX2 machine they took 1.8 ms
 a frame against 0.1 ms for the loop. Nothing is allocated per frame but the output image.
+
+The rays are kept in panorama tile order rather than in pixel order: `_tile_order` sorts them by
+the tile of TILE_ROWS x TILE_COLS panorama pixels their lookup falls in, again every REORDER_FRAMES
+renders as the camera turns, and `_scatter` puts each value at its pixel. The prefiltered panorama
+is 8 MB and a frame's lookups touch about 2 MB of it; in pixel order they jump between panorama
+rows 8 KB apart, and once the pipeline's stages had evicted the panorama from the caches remap took
+0.8-1.1 ms a frame in the stand-in (0.18 ms with the panorama cached); in tile order 0.35-0.45 ms.
+The last FIXED_TAIL rays keep their places: `_panorama_maps` is vectorised (fastmath), and a ray
+computed in the loop's remainder can come out one float32 step away from the same ray computed in
+the vector body, whose lanes all compute alike. With those rays where they were, every ray's map
+entry is the one of pixel order, remap's value at a position depends on that position's entries
+only, and the images are the same bit for bit (tests/test_standin_speed_equivalence.py).
 """
 
 from __future__ import annotations
@@ -37,6 +49,9 @@ from .scenes import Scene
 PREFILTER_SIGMA_DEG = 0.35   # Gaussian prefilter of the panorama, degrees on the sphere
 _POLE_PAD = 1                # rows added above the north and below the south pole for remap
 _MAX_MAP_COLS = 32000        # cv2.remap needs map sides < SHRT_MAX
+TILE_ROWS, TILE_COLS = 8, 16  # the rays' lookup order: panorama tiles of 8 rows of 64 bytes (16 float32)
+REORDER_FRAMES = 32          # renders between re-sorts of the rays (the camera turns < 6 deg in 32 frames)
+FIXED_TAIL = 256             # rays at the end that keep their places: more than any remainder of a vector loop
 
 
 # atan(t) ~ t * P(t^2) on [0, 1], P of degree 6: a near-minimax least-squares fit (iteratively
@@ -81,6 +96,36 @@ def _panorama_maps(m, rays, col_scale, col_offset, row_scale, row_offset, map_x,
         z = m20 * rx + m21 * ry + m22 * rz
         map_x[k] = _atan2(y, x) * col_scale + col_offset                      # longitude
         map_y[k] = _atan2(z, np.sqrt(x * x + y * y)) * row_scale + row_offset   # latitude
+
+
+@njit(cache=True, nogil=True)
+def _tile_order(map_x, map_y, n, tile_rows, tile_cols, tiles_x, n_tiles):
+    """The permutation that sorts the first n rays by the panorama tile their lookup falls in
+    (map_x/map_y: their column and row), stable within a tile: a counting sort, O(n + tiles).
+    Columns outside the panorama (remap wraps them) go to the nearest edge tile."""
+    key = np.empty(n, np.int64)
+    counts = np.zeros(n_tiles + 1, np.int64)
+    for k in range(n):
+        tx = min(max(int(map_x[k]) // tile_cols, 0), tiles_x - 1)
+        ty = min(max(int(map_y[k]) // tile_rows, 0), n_tiles // tiles_x - 1)
+        key[k] = ty * tiles_x + tx
+        counts[key[k] + 1] += 1
+    for t in range(n_tiles):
+        counts[t + 1] += counts[t]
+    order = np.empty(n, np.int64)
+    for k in range(n):
+        order[counts[key[k]]] = k
+        counts[key[k]] += 1
+    return order
+
+
+@njit(cache=True, nogil=True)
+def _scatter(values, index, out):
+    """out (flat) = 0, then out[index[k]] = values[k] for the inside rays: the image of the rays'
+    values in one pass (numpy's zeros and fancy assignment took 0.12 ms a frame)."""
+    out[:] = 0.0
+    for k in range(index.size):
+        out[index[k]] = values[k]
 
 
 def _pole_extension(pano: np.ndarray, rows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -167,6 +212,20 @@ class FisheyeRenderer:
         self._map_x = np.empty((n_rows, n_cols), np.float32)
         self._map_y = np.empty((n_rows, n_cols), np.float32)
         self._values = np.empty((n_rows, n_cols), np.float32)
+        self._tiles_x = -(-width // TILE_COLS)
+        self._n_tiles = self._tiles_x * -(-self._pano.shape[0] // TILE_ROWS)
+        self._renders = 0                               # renders since construction: when to re-sort
+
+    def _reorder(self) -> None:
+        """Sorts the rays but the last FIXED_TAIL by the panorama tile of this frame's lookups (module
+        docstring). New arrays, not in place: a sibling shares the old ones."""
+        n = max(0, self.n_inside - FIXED_TAIL)
+        order = _tile_order(self._map_x.reshape(-1), self._map_y.reshape(-1), n, TILE_ROWS, TILE_COLS,
+                            self._tiles_x, self._n_tiles)
+        rays, index = self._rays.copy(), self._index.copy()
+        rays[:, :n] = np.take(self._rays, order, axis=1)   # 7x faster than rays[:, order]
+        index[:n] = self._index[order]
+        self._rays, self._index = rays, index
 
     def sibling(self) -> "FisheyeRenderer":
         """A renderer of the same prefiltered panorama with buffers of its own (cheap: the
@@ -188,8 +247,11 @@ class FisheyeRenderer:
                        self._map_x.reshape(-1), self._map_y.reshape(-1))
         cv2.remap(self._pano, self._map_x, self._map_y, cv2.INTER_LINEAR, dst=self._values,
                   borderMode=cv2.BORDER_WRAP)
-        image = np.zeros(geometry.IMAGE_SIZE * geometry.IMAGE_SIZE, dtype=np.float32)
-        image[self._index] = self._values.reshape(-1)[:self.n_inside]
+        image = np.empty(geometry.IMAGE_SIZE * geometry.IMAGE_SIZE, dtype=np.float32)
+        _scatter(self._values.reshape(-1), self._index, image)
+        if self._renders % REORDER_FRAMES == 0:         # for the next frames: this one's image is made
+            self._reorder()
+        self._renders += 1
         return image.reshape(geometry.IMAGE_SIZE, geometry.IMAGE_SIZE)
 
     def render_sequence(self, orientations) -> np.ndarray:

@@ -38,6 +38,19 @@ PTY_WAIT_S = 0.02              # how long a write waits for a lagging pty reader
 EXPOSURE_US = 2850.0            # paper 3.4: 2.85 ms per frame indoors
 
 
+def _can_message(arbitration_id: int, data: bytes) -> can.Message:
+    """A standard-id data frame whose payload stays the immutable ``bytes`` the codec made.
+
+    The virtual bus deep-copies every frame it delivers (one copy per listening node), and
+    ``deepcopy`` of the bytearray that ``can.Message`` makes of its data goes through the copy
+    module's generic reduce-and-rebuild path: 10 us a frame, 0.1 ms of the frame loop per sensor frame. ``bytes`` is copied
+    by reference; each receiver still gets a Message of its own with a fresh bytearray (the copy's
+    constructor makes one), so what the ARM and any other node see is unchanged."""
+    message = can.Message(arbitration_id=arbitration_id, is_extended_id=False, dlc=len(data))
+    message.data = data
+    return message
+
+
 @dataclass
 class StandInOptions:
     scene: str = "A"
@@ -362,7 +375,7 @@ class StandIn:
         t_us = int(round(truth.t_s * 1e6))
         for camera, frame in enumerate(frames):
             # the FPGA's frames of this camera frame: its gradient sums (k = 7..9), then its cells (k = 0..6)
-            messages = [can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+            messages = [_can_message(arbitration_id, data)
                         for arbitration_id, data in CanCellFrame(camera, seq, frame.dendrites, frame.sums).encode()]
             bus = self.fpga_buses[camera if len(self.fpga_buses) > 1 else 0]
             for message in messages:
