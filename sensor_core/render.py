@@ -18,9 +18,9 @@ cycles/deg) below 0.02.
 Speed: per frame one numba loop over the ~45k inside-circle rays rotates each ray and writes its
 panorama column and row (longitude = atan2(y, x), latitude = atan2(z, hypot(x, y))) into
 preallocated maps, then cv2.remap resamples. The angles come from a polynomial atan2 (`_atan2`,
-within 6e-7 rad, 2e-4 of a panorama pixel) rather than numpy's arctan2/arcsin: those are fast
-only where numpy has SIMD versions of them (AVX-512 machines); on an AVX2 machine they took 1.8 ms
-a frame against 0.1 ms for the loop. Nothing is allocated per frame but the output image.
+within 6e-7 rad, 2e-4 of a panorama pixel) rather than numpy's arctan2/arcsin: on an AVX2 machine
+without AVX-512 those took 1.8 ms a frame (28 and 10 ns an element) against 0.1 ms for the loop.
+Nothing is allocated per frame but the output image.
 
 The rays are kept in panorama tile order rather than in pixel order: `_tile_order` sorts them by
 the tile of TILE_ROWS x TILE_COLS panorama pixels their lookup falls in, again every REORDER_FRAMES
