@@ -34,8 +34,13 @@ def _points_template(n: int) -> str:
     return ",".join(['{"x":%.2f,"y":%.2f}'] * n)
 
 
+def foxglove_time(ns: int) -> tuple[int, int]:
+    """(sec, nsec) of a Foxglove `time` from nanoseconds: the images' and the annotations' stamps."""
+    return divmod(int(ns), 1_000_000_000)
+
+
 def _stamp(publish_ns: int) -> str:
-    return '{"sec":%d,"nsec":%d}' % divmod(int(publish_ns), 1_000_000_000)
+    return '{"sec":%d,"nsec":%d}' % foxglove_time(publish_ns)
 
 
 def flow_annotations(values: np.ndarray, stride: int, publish_ns: int, block_px: int = DEFAULT_BLOCK_PX) -> bytes:

@@ -189,6 +189,14 @@ class FoxgloveBridge:
         self.hub = hub
         hub.add_sink(self.offer)
 
+    def announcement(self) -> str:
+        """What a command says as the server starts: where, and that the network can watch if so."""
+        text = f"serving Foxglove on {self.url} (in Foxglove: Open connection, Foxglove WebSocket, {self.url})"
+        if not is_loopback(self.host):
+            text += (f"\nthe Foxglove server listens on {self.host}:{self.port}, not on loopback: anyone who can "
+                     f"reach this machine can watch the stream")
+        return text
+
     def describe(self) -> str:
         clients = self.clients
         return f"Foxglove {self.url}: {clients} client{'' if clients == 1 else 's'}"

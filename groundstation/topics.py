@@ -38,7 +38,7 @@ from transports.codecs import (Cells, CellsFromCan, CellsRecord, ControlAck, Dae
                                ImageJpeg, ImageRaw, StatusRecord)
 from transports.links.mavlink_link import MavlinkMessage, mavlink_message_id, mavlink_schema
 
-from .annotations import SCHEMA_NAME as ANNOTATIONS_SCHEMA, flow_annotations
+from .annotations import SCHEMA_NAME as ANNOTATIONS_SCHEMA, flow_annotations, foxglove_time
 
 SERIAL_CELLS = "/serial/cells"
 SERIAL_ESTIMATE = "/serial/estimate"
@@ -394,7 +394,8 @@ def image_schema_of(image) -> str | None:
 
 def encode_image(frame: Frame, publish_ns: int) -> tuple[str, bytes] | None:
     """(schema name, JSON) of the frame's image as a Foxglove well-known schema."""
-    stamp = {"sec": publish_ns // 1_000_000_000, "nsec": publish_ns % 1_000_000_000}
+    sec, nsec = foxglove_time(publish_ns)
+    stamp = {"sec": sec, "nsec": nsec}
     frame_id = image_frame_id(frame_camera(frame))
     if isinstance(frame.image, ImageRaw):
         img = frame.image

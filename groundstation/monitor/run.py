@@ -6,7 +6,7 @@ import sys
 
 from PySide6 import QtCore, QtWidgets
 
-from groundstation.bridge import FoxgloveBridge, is_loopback
+from groundstation.bridge import FoxgloveBridge
 from groundstation.monitor.window import MonitorWindow
 from groundstation.streams.hub import DataHub
 from groundstation.streams.live import LiveConfig
@@ -31,8 +31,7 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
         print(f"groundstation: {exc}", file=sys.stderr)
         return None
     if bridge is not None:
-        print(f"serving Foxglove on {bridge.url}" + ("" if is_loopback(bridge.host) else
-              f" (not loopback: anyone who can reach this machine can watch the stream)"), file=sys.stderr)
+        print(bridge.announcement(), file=sys.stderr)
     source.start()
     # a screenshot for documentation uses the default 1280x800 layout, not the operator's saved one
     window = MonitorWindow(hub, source, restore_layout=screenshot is None, foxglove=bridge)

@@ -15,7 +15,7 @@ from groundstation import topics
 from groundstation.streams.hub import DataHub
 from groundstation.recording.mcap_io import SessionScan, scan
 from groundstation.recording.recorder import Recorder, Split
-from groundstation.bridge import FoxgloveBridge, is_loopback
+from groundstation.bridge import FoxgloveBridge
 
 
 def record(hub: DataHub, source, out: str | None, duration_s: float | None, settings: dict | None = None,
@@ -39,11 +39,7 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
         print(f"groundstation {command}: {exc}", file=sys.stderr)
         return 2
     if bridge is not None:
-        print(f"serving Foxglove on {bridge.url} (in Foxglove: Open connection, Foxglove WebSocket, {bridge.url})",
-              file=status)
-        if not is_loopback(bridge.host):
-            print(f"the Foxglove server listens on {bridge.host}:{bridge.port}, not on loopback: anyone who can reach "
-                  f"this machine can watch the stream", file=status)
+        print(bridge.announcement(), file=status)
     if recorder is not None and recorder.folder is not None:
         print(f"recording into the parts of {recorder.folder}/", file=status)
     stop = []

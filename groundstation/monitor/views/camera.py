@@ -10,6 +10,10 @@ from PySide6 import QtCore, QtGui
 
 from sensor_core.geometry import (CELL_NAMES, CENTRE_PX, CIRCLE_RADIUS_PX, HS_BAND_PX, IMAGE_SIZE, N_HS,
                                   N_VS, VS_BAND_PX)
+from sensor_core import flowfield
+
+from groundstation.annotations import LENGTH_BIN_COLOURS
+
 from .common import QT_SHOW, PIXEL_CENTRE, VIEW_CENTRE, full_viewport_updates
 
 
@@ -33,14 +37,14 @@ class CameraView(pg.GraphicsLayoutWidget):
 
     N_BINS = 4
     BIN_EDGES_GRID = (0.5, 1.0, 1.5)        # bin edges of the arrow length, in display grid steps
-    BIN_COLOURS = ((70, 140, 255), (0, 220, 220), (255, 225, 0), (255, 60, 40))
+    BIN_COLOURS = LENGTH_BIN_COLOURS        # as in the Foxglove annotations and the mp4
     ARROW_COLOUR = (255, 210, 0)
     MISSING_COLOUR = (255, 40, 40)
     MISSING_TICK_PX = 10.0                  # the marks of rows that are the previous frame's, at both edges
     FIELD_COLOUR = (120, 255, 120, 150)
-    HEAD_FRACTION = 0.3                      # head length / arrow length ...
+    HEAD_FRACTION = flowfield.HEAD_FRACTION  # head length / arrow length ...
     HEAD_MAX_GRID = 0.6                      # ... at most this many grid steps
-    HEAD_ANGLE_DEG = 25.0
+    HEAD_ANGLE_DEG = flowfield.HEAD_ANGLE_DEG
     MIN_ARROW_PX = 0.5
     AUTO_SCALE_PERCENTILE = 98.0
     AUTO_SCALE_GRID = 2.0                    # the 98th-percentile arrow spans two grid steps
