@@ -12,7 +12,13 @@ simulated sensor, 30 UDP frames/s, plus its CAN tap) instead of talking to a sta
 ESTIMATE on the serial link, both cameras' frames over UDP, both CAN buses through the tap; the
 monitor then shows both cameras, and the figures per camera are printed too.
 
-    python benchmarks/bench_gui.py [--seconds 10] [--stream-fps 30] [--simulate] [--cameras 2]
+With --history the monitor runs in this process, twice in the same run: as it starts, and with the
+strip charts' hub holding 10 minutes of full-rate history (filled before the window opens: camera 0's
+CELLS at 350 Hz, with the station's estimates recomputed) and four extra fields plotted (two axon
+terminals, an HS dendrite and the recomputed paper rate); it prints both and the memory the history
+took (resident set before and after filling it).
+
+    python benchmarks/bench_gui.py [--seconds 10] [--stream-fps 30] [--simulate] [--cameras 2] [--history]
 """
 
 from __future__ import annotations
@@ -80,27 +86,128 @@ def simulated(seconds: float, cameras: int) -> int:
     return 0
 
 
+def start_standin(port: int, stream_fps: float, cameras: int):
+    """The stand-in in its own process streaming to `port`: (the process, its pty), (None, None)
+    with a message if it did not start."""
+    standin = subprocess.Popen([sys.executable, "-m", "transports.standin.cli", "--serial", "pty", "--quiet",
+                                "--control-port", "0", "--udp-target", f"127.0.0.1:{port}",
+                                "--stream-fps", str(stream_fps), "--profile", "steps", "--scene", "A",
+                                "--cameras", str(cameras)],
+                               stdout=subprocess.PIPE, text=True)
+    line = standin.stdout.readline().strip()
+    if not line.startswith("serial: "):
+        print(f"bench_gui: the stand-in did not start ({line!r})", file=sys.stderr)
+        standin.terminate()
+        return None, None
+    return standin, line.split(": ", 1)[1]
+
+
+HISTORY_FIELDS = ("/serial/cells|0|axon|0", "/serial/cells|0|axon|9", "/serial/cells|0|dendrites|10",
+                  "/station/cells|0|paper_rate|")
+
+
+def _resident_mb() -> float:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _fill_history(hub, seconds: float) -> None:
+    """`seconds` of camera-0 CELLS records at 350 Hz ending now, through hub.publish (so the station
+    recomputes its estimates as for live records): a roll whose profile is a sine over the cells."""
+    import math
+    import time as _time
+
+    from groundstation import topics
+    from transports import icd
+    from transports.codecs import CellsRecord
+    n = int(seconds * 350)
+    start = _time.monotonic() - seconds
+    azimuths = [(-83.25 + 18.5 * i) for i in range(icd.N_AXON)]
+    for k in range(n):
+        amplitude = 60000.0 * (1.0 + 0.2 * math.sin(k / 700.0))
+        axon = tuple(amplitude * math.sin(math.radians(a)) for a in azimuths)
+        dendrites = axon + (20000.0, 0.0, -20000.0)
+        hub.publish(topics.SERIAL_CELLS, CellsRecord(k, (k * 1_000_000 // 350) & 0xFFFFFFFF, 0,
+                                                     icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID, dendrites, axon,
+                                                     0.0, 100.0), start + k / 350.0)
+
+
+def in_process(seconds: float, udp_port: int, pty: str, history_s: float, fields) -> tuple[dict, float, float]:
+    """The monitor in this process on the stand-in's links, after filling `history_s` of history and
+    choosing `fields`; (its stats, resident MB before filling, after)."""
+    os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+    from PySide6 import QtCore, QtWidgets
+
+    from groundstation.monitor.window import MonitorWindow
+    from groundstation.sources import open_source
+    from groundstation.streams.hub import DataHub
+    from groundstation.streams.live import LiveConfig
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
+    hub = DataHub()
+    before = _resident_mb()
+    if history_s:
+        _fill_history(hub, history_s)
+    after = _resident_mb()
+    source = open_source(hub, LiveConfig(udp=("127.0.0.1", udp_port), serial=pty)).start()
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = QtCore.QSettings(os.path.join(tmp, "bench.ini"), QtCore.QSettings.Format.IniFormat)
+        window = MonitorWindow(hub, source, settings, restore_layout=False)
+        window.show()
+        window.field_chooser.refresh(window.field_catalogue())
+        window.field_chooser.choose(list(fields))
+        QtCore.QTimer.singleShot(int(seconds * 1000), app.quit)
+        app.exec()
+        stats = window.stats()
+        stats["fields_plotted"] = len(window.strips.field_labels)
+        window.close()
+    source.stop()
+    return stats, before, after
+
+
+def history(seconds: float, stream_fps: float) -> int:
+    port = free_udp_port()
+    standin, pty = start_standin(port, stream_fps, 1)
+    if standin is None:
+        return 1
+    try:
+        plain, _, _ = in_process(seconds, port, pty, 0.0, ())
+        t0 = time.perf_counter()
+        held, before, after = in_process(seconds, port, pty, 600.0, HISTORY_FIELDS)
+        fill_s = time.perf_counter() - t0 - held["elapsed_s"]
+    finally:
+        standin.terminate()
+        standin.wait(10)
+    print(f"monitor in this process, offscreen 1280x800, {seconds:.0f} s each, stand-in in another process "
+          f"(350 Hz CELLS on a pty, {stream_fps:.0f} UDP frames/s):")
+    print("as it starts (no history, no extra fields):")
+    report(plain)
+    print(f"with 10 minutes of history held (filled in {fill_s:.0f} s; resident {before:.0f} MB before, "
+          f"{after:.0f} MB after: {after - before:.0f} MB) and {held['fields_plotted']} extra fields plotted:")
+    report(held)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--stream-fps", type=float, default=30.0)
     ap.add_argument("--simulate", action="store_true", help="the monitor's own simulated sensor (make run)")
     ap.add_argument("--cameras", type=int, choices=(1, 2), default=1, help="1, or 2 cameras (default 1)")
+    ap.add_argument("--history", action="store_true",
+                    help="in this process: as it starts, then with 10 minutes of history and 4 extra fields")
     args = ap.parse_args(argv)
+    if args.history:
+        return history(args.seconds, args.stream_fps)
     if args.simulate:
         return simulated(args.seconds, args.cameras)
     port = free_udp_port()
-    standin = subprocess.Popen([sys.executable, "-m", "transports.standin.cli", "--serial", "pty", "--quiet",
-                                "--control-port", "0", "--udp-target", f"127.0.0.1:{port}",
-                                "--stream-fps", str(args.stream_fps), "--profile", "steps", "--scene", "A",
-                                "--cameras", str(args.cameras)],
-                               stdout=subprocess.PIPE, text=True)
+    standin, pty = start_standin(port, args.stream_fps, args.cameras)
+    if standin is None:
+        return 1
     try:
-        line = standin.stdout.readline().strip()
-        if not line.startswith("serial: "):
-            print(f"bench_gui: the stand-in did not start ({line!r})", file=sys.stderr)
-            return 1
-        pty = line.split(": ", 1)[1]
         stats, wall = run_monitor(["--udp", f"127.0.0.1:{port}", "--serial", pty], args.seconds)
     finally:
         standin.terminate()

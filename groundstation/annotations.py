@@ -34,6 +34,14 @@ def _points_template(n: int) -> str:
     return ",".join(['{"x":%.2f,"y":%.2f}'] * n)
 
 
+def length_bins(segments: np.ndarray, block_px: int) -> np.ndarray:
+    """The colour bin (0..3, LENGTH_BIN_EDGES) of each arrow of `flowfield.arrow_segments`, by the
+    length of its shaft in blocks: the annotations, the monitor and the mp4 colour alike."""
+    shaft = segments[:, 0]
+    blocks = np.hypot(shaft[:, 1, 0] - shaft[:, 0, 0], shaft[:, 1, 1] - shaft[:, 0, 1]) / block_px
+    return np.searchsorted(LENGTH_BIN_EDGES, blocks, side="right")
+
+
 def foxglove_time(ns: int) -> tuple[int, int]:
     """(sec, nsec) of a Foxglove `time` from nanoseconds: the images' and the annotations' stamps."""
     return divmod(int(ns), 1_000_000_000)
@@ -50,8 +58,7 @@ def flow_annotations(values: np.ndarray, stride: int, publish_ns: int, block_px:
     scale = arrow_scale(field)
     if np.isfinite(scale):
         seg = arrow_segments(field, scale)
-        blocks = np.hypot(seg[:, 0, 1, 0] - seg[:, 0, 0, 0], seg[:, 0, 1, 1] - seg[:, 0, 0, 1]) / field.block_px
-        colour = np.searchsorted(LENGTH_BIN_EDGES, blocks, side="right")
+        colour = length_bins(seg, field.block_px)
     else:
         seg, colour, scale = np.zeros((0, 3, 2, 2)), np.zeros(0, np.intp), 0.0
     points = _points_template(len(seg) * 6) % tuple(seg.ravel().tolist())

@@ -8,7 +8,8 @@
     groundstation info FILE|FOLDER|PARTS... [--json]
     groundstation recover FILE|FOLDER|PARTS... -o OUT
     groundstation export FILE --to csv|hdf5|npz|mp4
-    groundstation replay FILE|FOLDER|PARTS...
+    groundstation replay FILE|FOLDER|PARTS... [--start S] [--speed X] [--play]
+                         [--quit-after S] [--screenshot FILE] [--stats FILE]
 """
 
 from __future__ import annotations
@@ -21,23 +22,39 @@ import sys
 from pathlib import Path
 
 
-def _positive(text: str) -> float:
+def _number(text: str, what: str = "a number") -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+
+
+def _positive(text: str) -> float:
+    value = _number(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
     return value
 
 
 def _axis(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of degrees, got {text!r}") from None
+    value = _number(text, "a number of degrees")
     if not -90 < value < 90:
         raise argparse.ArgumentTypeError(f"the axis lies in (-90, 90) deg, got {text}")
+    return value
+
+
+def _replay_start(text: str) -> float:
+    value = _number(text, "a number of seconds")
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 s from the recording's start, got {text}")
+    return value
+
+
+def _replay_speed(text: str) -> float:
+    from groundstation.recording.replay import SPEED_MAX, SPEED_MIN
+    value = _number(text)
+    if not SPEED_MIN <= value <= SPEED_MAX:
+        raise argparse.ArgumentTypeError(f"the replay speed lies in {SPEED_MIN:g}..{SPEED_MAX:g}, got {text}")
     return value
 
 
@@ -52,7 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
                "  groundstation info     FILE|FOLDER [--json]\n"
                "  groundstation recover  FILE|FOLDER -o OUT\n"
                "  groundstation export   FILE --to csv|hdf5|npz|mp4\n"
-               "  groundstation replay   FILE|FOLDER")
+               "  groundstation replay   FILE|FOLDER [--start S] [--speed X] [--play] [--quit-after S]\n"
+               "                         [--screenshot FILE] [--stats FILE]")
     ap.add_argument("command", nargs="?", default="monitor", choices=("monitor", "console"),
                     help="monitor: the desktop window (default); console: the terminal monitor")
     src = ap.add_argument_group("source (monitor: --simulate, or any of --udp/--serial/--can/--mavlink)")
@@ -75,12 +93,31 @@ def build_parser() -> argparse.ArgumentParser:
                      help="simulated: 1, or 2 cameras (the second looks backward)")
     ap.add_argument("--foxglove", metavar="[HOST:]PORT", type=_foxglove, default=None,
                     help="also serve the live topics to Foxglove over its WebSocket protocol (e.g. 8765)")
-    out = ap.add_argument_group("tests and documentation")
-    out.add_argument("--screenshot", metavar="FILE", help="save a PNG of the whole window before quitting")
-    out.add_argument("--quit-after", type=_positive, metavar="SECONDS", help="quit after this many seconds")
-    out.add_argument("--stats", metavar="FILE", help="write redraw, link and latency figures as JSON on exit")
+    out = _add_window_options(ap)
     out.add_argument("--duration", type=_positive, default=None, help="console: stop after this many seconds")
     return ap
+
+
+def _add_window_options(ap: argparse.ArgumentParser):
+    """The monitor's and the replay's --screenshot, --quit-after and --stats; their argument group."""
+    out = ap.add_argument_group("tests and documentation")
+    out.add_argument("--screenshot", metavar="FILE", help="save a PNG of the whole window before quitting "
+                     "(in the default 1280x800 layout)")
+    out.add_argument("--quit-after", type=_positive, metavar="SECONDS", help="quit after this many seconds")
+    out.add_argument("--stats", metavar="FILE", help="write redraw, link and latency figures as JSON on exit")
+    return out
+
+
+def _write_stats(path: str | None, stats: dict, prog: str = "groundstation") -> int:
+    """--stats: the figures as JSON in `path` (none: nothing); 0, or 1 with a sentence if it cannot be written."""
+    if path:
+        try:
+            with open(path, "w") as fh:
+                json.dump(_json_safe(stats), fh, indent=1)
+        except OSError as exc:
+            print(f"{prog}: cannot write --stats {path}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
+    return 0
 
 
 def _no_display() -> bool:
@@ -179,6 +216,16 @@ def file_command(command: str, argv: list[str]) -> int:
         print(f"wrote {path}")
         return 0
     if command == "replay":
+        from groundstation.recording.replay import SPEED_MAX, SPEED_MIN
+        ap.description = ("Replay a recording in the monitor, with the timeline (play/pause, speed, steps, "
+                          "scrubbing). It opens paused at --start (default: its beginning); --stats adds a "
+                          '"replay" object: position_s, duration_s, speed, playing, at_end.')
+        ap.add_argument("--start", type=_replay_start, default=None, metavar="SECONDS",
+                        help="open at this many seconds from the recording's start (at most its duration)")
+        ap.add_argument("--speed", type=_replay_speed, default=None, metavar="X",
+                        help=f"the replay speed ({SPEED_MIN:g}..{SPEED_MAX:g}, default 1)")
+        ap.add_argument("--play", action="store_true", help="start playing at once (default: open paused)")
+        _add_window_options(ap)
         args = ap.parse_args(argv)
         missing = [f for f in args.file if not Path(f).exists()]
         if missing:
@@ -189,7 +236,11 @@ def file_command(command: str, argv: list[str]) -> int:
                   "or inspect the file with groundstation info / export.", file=sys.stderr)
             return 1
         from groundstation.monitor.run import run_replay
-        return run_replay(_session(args.file))
+        stats = run_replay(_session(args.file), screenshot=args.screenshot, quit_after=args.quit_after,
+                           speed=args.speed, start=args.start, play=args.play)
+        if stats is None:
+            return 2                                # unusable, or --start beyond its end: said on stderr
+        return _write_stats(args.stats, stats, "groundstation replay")
     raise AssertionError(command)
 
 
@@ -220,14 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     stats = run_monitor(source_args, screenshot=args.screenshot, quit_after=args.quit_after, foxglove=args.foxglove)
     if stats is None:
         return 2                                    # the source could not be opened: said on stderr
-    if args.stats:
-        try:
-            with open(args.stats, "w") as fh:
-                json.dump(_json_safe(stats), fh, indent=1)
-        except OSError as exc:
-            print(f"groundstation: cannot write --stats {args.stats}: {exc.strerror or exc}", file=sys.stderr)
-            return 1
-    return 0
+    return _write_stats(args.stats, stats)
 
 
 def _session(files: list[str]):

@@ -194,6 +194,15 @@ class Calibration:
         """The velocity optimum: the highest rate the slope can tell apart."""
         return float(self.rate_dps[-1])
 
+    @property
+    def full_scale_response(self) -> float:
+        """A VS response a person can judge others by, in the cells' raw units: the amplitude of a
+        sine profile over azimuth whose slope at its crossing is the largest this calibration
+        tells apart (at the velocity optimum, `peak_rate_dps`, on the calibration scenes), i.e.
+        about the response of a cell 90 deg from the axis there. The monitor's profile reads in
+        fractions of it."""
+        return float(self.slope[-1]) * 180.0 / math.pi
+
     def axis(self, crossing_deg: float) -> float:
         """Calibrated axis azimuth (deg) for a raw crossing; linear extrapolation at the ends."""
         x, y = self.crossing_deg, self.axis_deg

@@ -29,12 +29,15 @@ from mcap.writer import CompressionType, Writer
 from groundstation.recording import recorder as recorder_module
 from groundstation import topics
 from groundstation.cli import main as cli_main
-from groundstation.recording.export import (CAMERA_CSV_COLUMNS, ESTIMATE_CSV_COLUMNS, FORMATS, SERIAL_CSV_COLUMNS,
-                                           TEXT_SCALE, export, fused_text, text_progress)
+from groundstation.annotations import LENGTH_BIN_COLOURS, LENGTH_BIN_EDGES
+from groundstation.recording.export import (BAND_PX, CAMERA_CSV_COLUMNS, ESTIMATE_CSV_COLUMNS, FORMATS,
+                                           SERIAL_CSV_COLUMNS, TEXT_SCALE, TRUTH_MAX_SEQ_GAP, _arrow_lines, _fit_text,
+                                           _flow_field, _nearest_truth, camera_text, export, fused_text, text_progress)
 from groundstation.streams.hub import DataHub
 from groundstation.recording.mcap_io import scan
 from groundstation.recording.recorder import Recorder
 from groundstation.topics import TruthSample
+from sensor_core.flowfield import DEFAULT_BLOCK_PX, block_mean_field
 from sensor_core.geometry import CELL_NAMES
 from transports import icd
 from transports.codecs import Cells, CellsRecord, EstimateRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
@@ -393,10 +396,10 @@ OVERLAY_TEXT = [                   # what each frame must say (t is the sensor t
     ("no camera cells for this frame",)]
 
 
-def _text_template(text: str) -> np.ndarray:
+def _text_template(text: str, scale: float = TEXT_SCALE) -> np.ndarray:
     """`text` as white-on-black pixels in the video's font, cropped to the ink plus a pixel."""
-    canvas = np.zeros((40, 720), np.uint8)
-    cv2.putText(canvas, text, (4, 26), cv2.FONT_HERSHEY_SIMPLEX, TEXT_SCALE, 255, 1, cv2.LINE_AA)
+    canvas = np.zeros((40, 1440), np.uint8)
+    cv2.putText(canvas, text, (4, 26), cv2.FONT_HERSHEY_SIMPLEX, scale, 255, 1, cv2.LINE_AA)
     rows, cols = np.flatnonzero(canvas.any(1)), np.flatnonzero(canvas.any(0))
     return canvas[rows[0] - 1:rows[-1] + 2, cols[0] - 1:cols[-1] + 2].astype(np.float32)
 
@@ -594,6 +597,280 @@ def test_mp4_of_two_cameras_shows_them_side_by_side_with_the_fused_estimate(two_
             for token in tokens[k, c]:
                 rivals = [r for r in candidates if r.split()[0] == token.split()[0] and r != token]
                 assert score[token] > 0.7 and all(score[token] > score[r] + 0.04 for r in rivals), (k, c, token, score)
+
+
+# --- MP4: the flow field, the lines of text, the truth ---------------------------------------------
+
+UP = 3                                   # a 240 px image is upscaled 3x: a block is 72 video pixels
+BLOCK_VIDEO_PX = DEFAULT_BLOCK_PX * UP
+GREY = 128
+
+
+def _record_frames(path, flows, *, size=SIZE, cells=None, extra=()):
+    """Camera 0's frames with a uniform grey image (so colour in the video is an arrow's) and the given
+    flows (None: no flow), offered to the real Recorder with `extra` (t_rx, message) pairs; frame k has
+    seq and time from `cells[k]` = (seq, axis, rate) when given (its camera cells), else seq k."""
+    offers = list(extra)
+    for k, flow in enumerate(flows):
+        seq, axis, rate = cells[k] if cells is not None else (k, None, None)
+        c = None if cells is None else Cells((0.0,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON, axis, rate)
+        frame = Frame(k, Meta(seq, 2857 * seq, 1.0, 900.0, size, size, 0),
+                      ImageRaw(size, size, np.full((size, size), GREY, np.uint8)), flow, c)
+        offers.append((T_RX0 + k * FRAME_DT + 1 / 64, frame))
+    offers.sort(key=lambda o: o[0])
+    recorder = Recorder(path)
+    for t_rx, message in offers:
+        recorder.offer(topics.topic_of(message), message, t_rx)
+    assert recorder.stop() is None and recorder.dropped == 0
+
+
+def _coloured(frame: np.ndarray) -> np.ndarray:
+    hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
+    return (hsv[..., 1] > 80) & (hsv[..., 2] > 80)
+
+
+ONE_BLOCK = (2, 6)                       # the one block that moves (block row, column: samples 6-8, 18-20)
+ARROW_FLOWS = [(1.0, 0.0), (2.0, 72.0), (3.5, 144.0), (5.0, 216.0), (6.0, 288.0)]   # frame k: magnitude, direction deg
+
+
+def test_mp4_arrows_are_the_block_mean_at_one_scale_for_the_whole_video(tmp_path):
+    """One moving block per frame, its flow growing from frame to frame: each frame shows one arrow,
+    from that block's centre (the image pixel's centre in the upscaled frame) the flow's way, as long
+    as its flow (one scale for the video: the 95th percentile spans a block, not each frame's own
+    longest) and coloured by its length in blocks as the Foxglove annotations are."""
+    n = SIZE // STRIDE
+    flows, vectors = [], []
+    for magnitude, direction in ARROW_FLOWS:
+        u, v = (round(magnitude * f(math.radians(direction)) / FLOW_SCALE) * FLOW_SCALE for f in (math.cos, math.sin))
+        values = np.zeros((2, n, n), np.float32)
+        values[:, 3 * ONE_BLOCK[0]:3 * ONE_BLOCK[0] + 3, 3 * ONE_BLOCK[1]:3 * ONE_BLOCK[1] + 3] = \
+            np.array([u, v], np.float32)[:, None, None]
+        flows.append(Flow(STRIDE, FLOW_SCALE, n, n, values))
+        vectors.append((u, v))
+    path = tmp_path / "arrows.mcap"
+    _record_frames(path, flows)
+    _, frames = _read_video(export(path, "mp4", tmp_path / "arrows.mp4"))
+    assert len(frames) == len(ARROW_FLOWS)
+    cv2.imwrite(str(tmp_path / "arrows-4.png"), frames[4])           # to look at when this fails
+    # the block's centre: its samples' pixels 144, 152, 160 (x), 48, 56, 64 (y), the centre of pixel
+    # 152 (56) in the image, the centre video pixel of its 3 x 3 (OpenCV's coordinates)
+    x0, y0 = 152 * UP + 1, 56 * UP + 1
+    magnitudes = np.hypot(*np.array(vectors).T)
+    span = np.percentile(magnitudes, 95)              # the flow that spans one block, over the whole video
+    bgr = np.array([c[::-1] for c in LENGTH_BIN_COLOURS], float)
+    for k, (frame, (u, v)) in enumerate(zip(frames, vectors)):
+        ys, xs = np.nonzero(_coloured(frame))
+        assert xs.size, k
+        dist = np.hypot(xs - x0, ys - y0)
+        expected_px = magnitudes[k] / span * BLOCK_VIDEO_PX
+        assert dist.min() <= 2, (k, dist.min())                   # it starts at the block's centre ...
+        tip = np.argmax(dist)
+        assert dist[tip] == pytest.approx(expected_px + 1, abs=3), (k, dist[tip], expected_px)   # ... is as long
+        angle = math.degrees(math.atan2(ys[tip] - y0, xs[tip] - x0) - math.atan2(v, u))
+        within = math.degrees(math.atan2(3, dist[tip]))          # the stroke's width seen from the origin
+        assert abs((angle + 180) % 360 - 180) < within, (k, angle)    # ... and points the flow's way (y down)
+        blocks = magnitudes[k] / span
+        core = _coloured(frame) & (cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)[..., 1] > 150)
+        colour = frame[core].astype(float).mean(0)
+        assert np.argmin(np.linalg.norm(bgr - colour, axis=1)) == np.searchsorted(LENGTH_BIN_EDGES, blocks,
+                                                                                  side="right"), (k, blocks, colour)
+    # so the longest arrow spans about a block, and the others their share of it (not a block each)
+    assert magnitudes[-1] / span == pytest.approx(1.0, abs=0.1) and magnitudes[0] / span < 0.2
+
+
+def test_mp4_of_a_recording_without_motion_has_no_arrows(tmp_path):
+    n = SIZE // STRIDE
+    path = tmp_path / "still.mcap"
+    _record_frames(path, [Flow(STRIDE, FLOW_SCALE, n, n, np.zeros((2, n, n), np.float32))] * 3)
+    _, frames = _read_video(export(path, "mp4", tmp_path / "still.mp4"))
+    assert len(frames) == 3 and not any(_coloured(f).any() for f in frames)
+
+
+def _rotation_flow(rng, stride=4, noise=1.5):
+    """A rotation about the optical axis as the detectors see it: unit speed along the circles round
+    the image centre (counter-clockwise on screen: x right, y down), each sample with noise."""
+    n = SIZE // stride
+    y, x = np.mgrid[0:n, 0:n] * stride + 0.5 - SIZE / 2
+    r = np.hypot(x, y) + 1e-9
+    tangent = np.stack([y / r, -x / r])
+    return tangent + rng.normal(0, noise, tangent.shape), tangent
+
+
+def test_mp4_arrows_show_a_rotation_the_single_detectors_hide():
+    """The video draws the block means (flowfield, as the annotations): on a noisy rotation each
+    arrow lies along its circle, where most single detectors point elsewhere; the arrows' ends are
+    the block means at the video's scale, their origins the blocks' centres in the upscaled frame."""
+    values, tangent = _rotation_flow(np.random.default_rng(5))
+    off = np.degrees(np.arccos(np.clip((values * tangent).sum(0) / np.hypot(*values), -1, 1)))
+    assert np.median(off) > 40                        # a single detector: no better than a guess
+    field = _flow_field(values, 4)
+    reference = block_mean_field(values, 4)           # the annotations' field: the same blocks, circle and means
+    assert len(field) == len(reference) >= 60
+    seg, colour = _arrow_lines(field, 10.0, (UP, UP))
+    np.testing.assert_allclose(seg[:, 0, 0], np.stack([reference.x, reference.y], 1) * UP - 0.5)
+    np.testing.assert_allclose(seg[:, 0, 1] - seg[:, 0, 0], np.stack([reference.u, reference.v], 1) * 10.0 * UP)
+    assert colour.min() >= 0 and colour.max() < len(LENGTH_BIN_COLOURS)
+    x, y = reference.x - SIZE / 2, reference.y - SIZE / 2
+    shaft = seg[:, 0, 1] - seg[:, 0, 0]
+    along = (shaft[:, 0] * y - shaft[:, 1] * x) / (np.hypot(*shaft.T) * np.hypot(x, y))
+    assert np.median(np.degrees(np.arccos(along))) < 15 and (along > math.cos(math.radians(40))).mean() > 0.9
+
+
+def test_mp4_arrow_origins_are_the_image_pixels_centres_in_the_video():
+    """One sample at image pixel (row 64, column 136): its arrow starts at the centre of that
+    pixel's 3 x 3 video pixels (OpenCV: integer coordinates are pixel centres), and scaling the
+    image by 2 in x only puts it at the centre of its 2 x 1."""
+    values = np.full((2, 30, 30), np.nan, np.float32)
+    values[:, 8, 17] = (1.0, -2.0)
+    field = _flow_field(values, STRIDE)
+    assert (field.x.tolist(), field.y.tolist()) == ([136.5], [64.5])
+    seg, _ = _arrow_lines(field, 4.0, (UP, UP))
+    assert seg[0, 0, 0].tolist() == [136 * UP + 1, 64 * UP + 1]
+    assert seg[0, 0, 1].tolist() == [136 * UP + 1 + 1.0 * 4 * UP, 64 * UP + 1 - 2.0 * 4 * UP]
+    seg, _ = _arrow_lines(field, 4.0, (2, 1))
+    assert seg[0, 0, 0].tolist() == [136 * 2 + 0.5, 64]
+
+
+# the truth session: frame k's sensor frame seq (one every 2857 us: 87.5 frames/s of sensor time)
+TRUTH_FRAMES = [2000, 2004, 2008, 2040]
+TRUTH_ABSENT = {2007, 2008}              # frame 2's truth is missing, its nearest is 2009's
+ESTIMATE_SEQS = [2000, 2002, 2008, 2040]     # frame 1's own estimate is missing: 2002's is the newest before it
+SHOWN_TRUTH = [2000, 2002, 2009, None]   # the truth beside each frame's fused estimate (None: none within the gap)
+
+
+def _truth_of(seq: int) -> tuple[float, float]:
+    return -60.0 + 7.5 * (seq - 2000), 30.0 + 11.0 * (seq - 2000)
+
+
+def _estimate_of(seq: int) -> tuple[float, float]:
+    return -45.0 + 0.5 * (seq - 2000), 61.0 - 0.25 * (seq - 2000)
+
+
+def record_truth_session(path, *, estimates=True, truth=True, size=SIZE):
+    """Camera 0's frames at the seqs TRUTH_FRAMES, with camera cells, the fused estimates of
+    ESTIMATE_SEQS (each received before the frame of that seq or the next) and the simulator's truth
+    of every seq from 1990 to 2030 but TRUTH_ABSENT, each at its sensor frame's time."""
+    t0 = T_RX0 - 1
+    extra = []
+    if truth:
+        extra += [(t0 + (seq - 1990) / 350, TruthSample(seq, *_truth_of(seq)))
+                  for seq in range(1990, 2031) if seq not in TRUTH_ABSENT]
+    if estimates:
+        for k, seq in enumerate(ESTIMATE_SEQS):
+            e = _estimate_of(seq)
+            extra.append((T_RX0 + k * FRAME_DT, EstimateRecord(seq, 2857 * seq, 3, 1, 1, *e)))
+    cells = [(seq, -44.0 - k, 59.0 + k) for k, seq in enumerate(TRUTH_FRAMES)]
+    n = size // STRIDE
+    flows = [Flow(STRIDE, FLOW_SCALE, n, n, np.zeros((2, n, n), np.float32))] * len(TRUTH_FRAMES)
+    _record_frames(path, flows, size=size, cells=cells, extra=extra)
+    return cells
+
+
+def _truth_scores(band: np.ndarray, line: str, rival_truths, width: int) -> tuple[float, list[float]]:
+    """How well the truth part of `line` matches the band, drawn as the video fits the whole line into
+    `width`, and how well that part with each of `rival_truths` instead does."""
+    fitted, scale = _fit_text((line,), width)
+
+    def token(text):
+        return text[text.index("truth"):]
+
+    def score(text):
+        return float(cv2.matchTemplate(band, _text_template(text, scale), cv2.TM_CCOEFF_NORMED).max())
+    rivals = {token(fused_text(None, t)) for t in rival_truths} - {token(fitted)}
+    return score(token(fitted)), [score(r) for r in sorted(rivals)]
+
+
+def test_truth_text_beside_an_estimate_only_when_there_is_truth():
+    e, t = (-45.4, 59.8), (-45.0, 60.0)
+    assert fused_text(e, t) == \
+        "fused (body)   axis -45.4 deg   rate +59.8 deg/s   truth axis -45.0 deg   rate +60.0 deg/s"
+    assert fused_text(e) == "fused (body)   axis -45.4 deg   rate +59.8 deg/s" and "truth" not in fused_text(None)
+    assert fused_text(e, (math.nan, math.nan)).endswith("truth axis -- deg   rate -- deg/s")
+    assert fused_text(e, t, short=True) == "fused -45.4 deg +59.8 deg/s  truth -45.0 deg +60.0 deg/s"
+    cells = {"t_us": 574_000, "seq": 7, "axis_deg": -45.4, "rate_dps": 59.8}
+    assert camera_text(cells) == "t 0.574 s   axis -45.4 deg   rate +59.8 deg/s"
+    assert camera_text(cells, t, "cam 0") == \
+        "cam 0   t 0.574 s   axis -45.4 deg   rate +59.8 deg/s   truth axis -45.0 deg   rate +60.0 deg/s"
+    assert "truth" not in camera_text(cells, label="cam 0", short=True) and "truth" not in camera_text(None)
+    truths = {10: (1.0, 2.0), 13: (3.0, 4.0)}
+    assert _nearest_truth(truths, 10) == (1.0, 2.0) and _nearest_truth(truths, 12) == (3.0, 4.0)
+    assert _nearest_truth(truths, 13 + TRUTH_MAX_SEQ_GAP) == (3.0, 4.0)
+    assert all(math.isnan(x) for x in _nearest_truth(truths, 14 + TRUTH_MAX_SEQ_GAP) + _nearest_truth(truths, None))
+
+
+def test_mp4_shows_the_truth_beside_the_fused_estimate_nearest_its_seq(tmp_path):
+    path = tmp_path / "truth.mcap"
+    record_truth_session(path)
+    info, frames = _read_video(export(path, "mp4", tmp_path / "truth.mp4"))
+    assert info["fps"] == pytest.approx(87.5, rel=0.01) and len(frames) == len(TRUTH_FRAMES)   # 87.5: opened
+    cv2.imwrite(str(tmp_path / "truth-0.png"), frames[0])            # to look at when this fails
+    candidates = sorted({s for s in range(1990, 2031) if s not in TRUTH_ABSENT} - set(SHOWN_TRUTH))
+    for k, (frame, seq) in enumerate(zip(frames, SHOWN_TRUTH)):
+        bottom = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)[-BAND_PX:].astype(np.float32)
+        estimate = _estimate_of(ESTIMATE_SEQS[k])
+        text = fused_text(estimate, (math.nan, math.nan) if seq is None else _truth_of(seq))
+        rivals = [_truth_of(s) for s in candidates if abs(s - TRUTH_FRAMES[k]) <= 12] + [(math.nan, math.nan)]
+        score, rival_scores = _truth_scores(bottom, text, rivals, frame.shape[1])
+        assert score > 0.7 and all(score > r + 0.04 for r in rival_scores), (k, text, score, rival_scores)
+        top = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)[:BAND_PX]
+        assert not (top[:, 440:] > 170).any(), k          # the camera's line: no truth on it (it ends by 440 px)
+
+
+def test_mp4_without_fused_estimates_shows_the_truth_on_the_cameras_line(tmp_path):
+    path = tmp_path / "camera-truth.mcap"
+    cells = record_truth_session(path, estimates=False)
+    _, frames = _read_video(export(path, "mp4", tmp_path / "camera-truth.mp4"))
+    nearest = [2000, 2004, 2009, None]                  # by the cells' seq
+    for k, (frame, seq) in enumerate(zip(frames, nearest)):
+        top = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)[:BAND_PX].astype(np.float32)
+        c = {"t_us": 2857 * cells[k][0], "seq": cells[k][0], "axis_deg": cells[k][1], "rate_dps": cells[k][2]}
+        text = camera_text(c, (math.nan, math.nan) if seq is None else _truth_of(seq))
+        rivals = [_truth_of(s) for s in (2002, 2003, 2005, 2010)] + [(math.nan, math.nan)]
+        score, rival_scores = _truth_scores(top, text, rivals, frame.shape[1])
+        assert score > 0.7 and all(score > r + 0.04 for r in rival_scores), (k, text, score, rival_scores)
+        assert np.median(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)[-BAND_PX:]) == pytest.approx(GREY, abs=6)  # no line
+
+
+def test_mp4_without_truth_has_no_truth_text(tmp_path):
+    path = tmp_path / "no-truth.mcap"
+    record_truth_session(path, truth=False)
+    _, frames = _read_video(export(path, "mp4", tmp_path / "no-truth.mp4"))
+    for k, frame in enumerate(frames):
+        text, scale = _fit_text((fused_text(_estimate_of(ESTIMATE_SEQS[k])),), frame.shape[1])
+        assert "truth" not in text
+        ink = np.flatnonzero((cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)[-BAND_PX:] > 170).any(0))
+        width = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0][0]
+        assert ink[-1] <= 8 + width + 2, (k, ink[-1], width)      # the line ends where the estimate does
+
+
+def test_mp4_lines_fit_a_narrow_frame_and_do_not_overlap(tmp_path):
+    """120 px images: a 360 px video, too narrow for the fused line with the truth at full size. Every
+    line is drawn whole (shorter, smaller) inside the frame, each in its own band, and legible."""
+    size = 120
+    path = tmp_path / "narrow.mcap"
+    cells = record_truth_session(path, size=size)
+    info, frames = _read_video(export(path, "mp4", tmp_path / "narrow.mp4"))
+    assert (info["width"], info["height"]) == (size * UP, size * UP)
+    cv2.imwrite(str(tmp_path / "narrow-0.png"), frames[0])           # to look at when this fails
+    for k, frame in enumerate(frames):
+        grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        rows, cols = np.nonzero(grey > 170)
+        assert rows.size and np.all((rows < BAND_PX) | (rows >= grey.shape[0] - BAND_PX)), k   # in the bands
+        assert cols.min() >= 4 and cols.max() <= grey.shape[1] - 5, (k, cols.min(), cols.max())  # not cut off
+        assert (rows < BAND_PX).any() and (rows >= grey.shape[0] - BAND_PX).any(), k              # both lines
+        c = {"t_us": 2857 * cells[k][0], "seq": cells[k][0], "axis_deg": cells[k][1], "rate_dps": cells[k][2]}
+        seq = SHOWN_TRUTH[k]
+        truth = (math.nan, math.nan) if seq is None else _truth_of(seq)
+        estimate = _estimate_of(ESTIMATE_SEQS[k])
+        for band, lines in ((grey[:BAND_PX], [camera_text(c, short=s) for s in (False, True)]),
+                            (grey[-BAND_PX:], [fused_text(estimate, truth, short=s) for s in (False, True)])):
+            text, scale = _fit_text(tuple(lines), grey.shape[1])
+            assert cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0][0] <= grey.shape[1] - 16, (k, text)
+            score = cv2.matchTemplate(band.astype(np.float32), _text_template(text, scale), cv2.TM_CCOEFF_NORMED)
+            assert score.max() > 0.7, (k, text, scale, score.max())
+    # the long form where it fits: a 720 px frame keeps the words
+    long = fused_text((-45.4, 59.8), (-45.0, 60.0))
+    assert _fit_text((long, fused_text((-45.4, 59.8), (-45.0, 60.0), short=True)), 720)[0] == long
 
 
 # --- truncated recordings -----------------------------------------------------------------------

@@ -100,3 +100,19 @@ def test_adopt_swaps_the_named_streams_in_whole_and_drops_those_the_other_hub_la
     assert hub.history(topics.SERIAL_CELLS, math.inf, key=0)["seq"].tolist() == [2] and hub.count(topics.SERIAL_CELLS) == 1
     assert hub.newest(topics.SERIAL_STATUS) is None                       # named, and not in the other hub
     assert hub.take("/camera/0/image").frame.frame_id == 1                # not named: kept
+
+
+def test_since_finds_the_rows_of_the_last_seconds_in_a_full_ring_of_minutes():
+    """The strip charts' live window out of the 10 minutes a ring keeps: the rows at or after t0,
+    whether t0 falls in the newest rows, deep in the history, before it or after it."""
+    from groundstation.streams.hub import SEARCH_STEP
+    ring = RingBuffer(np.dtype([("t_rx", "f8"), ("v", "f4")]), 5 * SEARCH_STEP)
+    n = 7 * SEARCH_STEP                                  # wrapped: the oldest 2 * SEARCH_STEP are gone
+    for k in range(n):
+        ring.push((k / 350.0, float(k)))
+    kept = np.arange(n - 5 * SEARCH_STEP, n)
+    for t0 in (kept[-1] / 350.0, (n - 3500) / 350.0, (n - 3 * SEARCH_STEP + 0.5) / 350.0, kept[0] / 350.0,
+               0.0, 1e9):
+        rows = ring.since(t0)
+        expected = kept[kept / 350.0 >= t0]
+        assert rows["v"].tolist() == expected.astype(np.float32).tolist(), t0

@@ -589,18 +589,20 @@ def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
     assert (png.width(), png.height()) == (window.width(), window.height())
     assert window.statusBar().currentMessage() == f"saved {Path.cwd() / shots[0].name}"
 
-    # F, C, D toggle the fields overlay, colour by magnitude and dendrites, and back
-    qtbot.keyClick(window, K.Key_F)
-    qtbot.keyClick(window, K.Key_C)
-    qtbot.keyClick(window, K.Key_D)
+    # F, C, D, R toggle the fields overlay, colour by magnitude (on from the start), dendrites and the
+    # raw detectors, and back
+    assert window.colour.isChecked() and window.camera.colour_by_magnitude and window.camera.mode == "field"
+    for key in (K.Key_F, K.Key_C, K.Key_D, K.Key_R):
+        qtbot.keyClick(window, key)
     assert window.fields.isChecked() and window.camera.show_fields and window.camera._field_lines.isVisible()
-    assert window.colour.isChecked() and window.camera.colour_by_magnitude
+    assert not window.colour.isChecked() and not window.camera.colour_by_magnitude
     assert window.dendrites.isChecked() and window.profile.mode == "dendrites"
-    assert window.profile.plot.getAxis("left").labelText == "VS dendrites"
-    for key in (K.Key_F, K.Key_C, K.Key_D):
+    assert window.profile.plot.getAxis("left").labelText == "VS dendrites (full scale)"
+    assert window.raw_detectors.isChecked() and window.camera.mode == "detectors" and window.arrow_stride.isEnabled()
+    for key in (K.Key_F, K.Key_C, K.Key_D, K.Key_R):
         qtbot.keyClick(window, key)
     assert not window.camera.show_fields and not window.camera._field_lines.isVisible()
-    assert not window.camera.colour_by_magnitude and window.profile.mode == "axon"
+    assert window.camera.colour_by_magnitude and window.profile.mode == "axon" and window.camera.mode == "field"
 
     # Ctrl+R starts a recording in the current directory, Ctrl+R again stops it
     qtbot.keyClick(window, K.Key_R, Ctrl)

@@ -108,6 +108,7 @@ def replay(recording):
 
     def make(**kwargs):
         hub = DataHub()
+        kwargs.setdefault("open_on_first_frame", False)      # the clock's tests count from the start
         source = ReplaySource(hub, recording, **kwargs)
         sources.append(source)
         return hub, source
@@ -871,7 +872,7 @@ def test_a_step_is_one_sensor_frame_of_both_cameras_and_the_estimate(two_cameras
     recording, _ = two_cameras
     hub = DataHub()
     seen = delivered(hub)
-    source = ReplaySource(hub, recording)
+    source = ReplaySource(hub, recording, open_on_first_frame=False)     # steps from the start
     try:
         source.start()
         assert seqs(hub, 0) == [0] and seqs(hub, 1) == []           # the first instant: camera 0's first record

@@ -64,7 +64,7 @@ def _arrow_points(cam: CameraView):
 # --- CameraView ------------------------------------------------------------------------------------
 @pytest.mark.parametrize("arrow_stride", [1, 2, 3])
 def test_camera_draws_three_segments_per_sample_inside_the_circle(qtbot, arrow_stride):
-    cam = _make(qtbot, CameraView, 400, 420, arrow_stride=arrow_stride)
+    cam = _make(qtbot, CameraView, 400, 420, mode="detectors", arrow_stride=arrow_stride)
     cam.show(None, _uniform_flow(), 4)
     expected = SAMPLES_60_STRIDE4[arrow_stride]
     assert cam.arrow_count == 3 * expected
@@ -75,7 +75,7 @@ def test_camera_draws_three_segments_per_sample_inside_the_circle(qtbot, arrow_s
 
 
 def test_camera_arrows_point_along_the_flow(qtbot):
-    cam = _make(qtbot, CameraView, 400, 420, arrow_stride=2)
+    cam = _make(qtbot, CameraView, 400, 420, mode="detectors", arrow_stride=2)
     cam.show(None, _uniform_flow(right=1.0), 4)
     x, y = _arrow_points(cam)
     assert np.all(x[:, 1] > x[:, 0]) and np.allclose(y[:, 1], y[:, 0])     # shaft to the right
@@ -88,7 +88,7 @@ def test_camera_arrows_point_along_the_flow(qtbot):
 
 
 def test_camera_arrow_positions_and_scales(qtbot):
-    cam = _make(qtbot, CameraView, 400, 420, arrow_stride=2, auto_scale=False, arrow_scale=5.0)
+    cam = _make(qtbot, CameraView, 400, 420, mode="detectors", arrow_stride=2, auto_scale=False, arrow_scale=5.0)
     cam.show(None, _uniform_flow(right=1.5), 4)
     x, y = _arrow_points(cam)
     assert np.allclose(x[:, 1] - x[:, 0], 7.5)                            # 5 px per flow unit
@@ -117,7 +117,7 @@ def test_camera_arrow_positions_and_scales(qtbot):
 
 
 def test_camera_accepts_opencv_layout_and_other_strides(qtbot):
-    cam = _make(qtbot, CameraView, 300, 320, arrow_stride=1)
+    cam = _make(qtbot, CameraView, 300, 320, mode="detectors", arrow_stride=1)
     flow = np.zeros((30, 30, 2), np.float32)
     flow[..., 1] = -1.0                                                    # upward
     cam.show(None, flow, 8)
@@ -127,7 +127,7 @@ def test_camera_accepts_opencv_layout_and_other_strides(qtbot):
 
 
 def test_camera_colour_by_magnitude_uses_a_fixed_set_of_items(qtbot):
-    cam = _make(qtbot, CameraView, 400, 420, arrow_stride=2, auto_scale=False, arrow_scale=1.0)
+    cam = _make(qtbot, CameraView, 400, 420, mode="detectors", arrow_stride=2, auto_scale=False, arrow_scale=1.0)
     n_items = len(cam.view.addedItems)
     flow = _uniform_flow(right=1.0)
     flow[0, :, 30:] = 12.0                                                 # long arrows on the right half
@@ -143,6 +143,60 @@ def test_camera_colour_by_magnitude_uses_a_fixed_set_of_items(qtbot):
     for _ in range(3):
         cam.show(None, flow, 4)
     assert len(cam.view.addedItems) == n_items
+
+
+def _shafts(cam: CameraView) -> np.ndarray:
+    """The arrows' shafts drawn, (n, 2, 2): every third segment is a shaft (then its two head strokes)."""
+    return cam.arrow_segments()[0::3]
+
+
+def test_camera_field_mode_draws_one_arrow_per_block_from_its_samples_centre(qtbot):
+    cam = _make(qtbot, CameraView, 400, 420)                                # the default: the block-mean field
+    assert cam.mode == "field" and cam.block_px == 24
+    flow = _uniform_flow(right=0.0, down=1.0)
+    flow[:, 30:, :] = np.nan                                               # lower half: no detector output
+    cam.show(None, flow, 4)
+    shafts = _shafts(cam)
+    # 10 x 10 blocks of 6 x 6 samples; the upper five block rows have samples inside the circle
+    rows_with_samples = {int(y // 24) for y in shafts[:, 0, 1]}
+    assert rows_with_samples == {0, 1, 2, 3, 4} and cam.field_arrows == len(shafts)
+    assert np.allclose(shafts[:, 1, 0], shafts[:, 0, 0]) and np.all(shafts[:, 1, 1] > shafts[:, 0, 1])
+    assert np.allclose(shafts[:, 1, 1] - shafts[:, 0, 1], 24.0)            # uniform: every arrow one block
+    # a block wholly inside the circle averages its 36 samples: origin at their mean pixel centre,
+    # pixel (r, c) centred on (c + 0.5, r + 0.5): block (2, 4) holds rows and cols 48..68 step 4
+    centre = (np.arange(48, 72, 4) + 0.5).mean()
+    block = shafts[(np.abs(shafts[:, 0, 0] - (np.arange(96, 120, 4) + 0.5).mean()) < 1e-9)
+                   & (np.abs(shafts[:, 0, 1] - centre) < 1e-9)]
+    assert len(block) == 1
+    cam.block_px = 48                                                      # bigger blocks: fewer, longer arrows
+    assert 0 < cam.field_arrows < len(shafts) and np.allclose(np.diff(_shafts(cam)[0, :, 1]), 48.0)
+    cam.auto_scale = False
+    cam.arrow_scale = 5.0
+    assert np.allclose(np.diff(_shafts(cam)[:, :, 1], axis=1), 5.0)        # 5 px per flow unit
+    cam.mode = "detectors"                                                 # the raw detectors, one click away
+    r, c = np.meshgrid(np.arange(30) * 4, np.arange(60) * 4, indexing="ij")   # the upper half's samples
+    inside = int(((2 * r - 239) ** 2 + (2 * c - 239) ** 2 <= 57600).sum())    # the rule counted above
+    assert cam.field_arrows == 0 and cam.arrow_count == 3 * inside
+    cam.show(None, np.zeros((2, 60, 60)), 4)
+    assert cam.arrow_count == 0
+
+
+def test_a_roll_to_the_right_shows_downward_arrows_on_the_right_half(qtbot):
+    """The simulated sensor's own flow under a positive roll (axis 0°: the right side moves down in
+    the image, docs/conventions.md) drawn as the block-mean field: the arrows on the right half
+    point down, on the left half up, i.e. the coherent rotation a user should see."""
+    from sensor_core.simulator import ConstantRotation, SimulatedSensor
+    sensor = SimulatedSensor("B", ConstantRotation(0.0, 150.0), seed=0)
+    results = [sensor.step()[0] for _ in range(12)]
+    flow = np.mean([r.flow[:, ::4, ::4] for r in results[4:]], axis=0)       # what the daemon sends at stride 4
+    cam = _make(qtbot, CameraView, 400, 420)
+    cam.show(None, flow, 4)
+    shafts = _shafts(cam)
+    x0, dy = shafts[:, 0, 0], shafts[:, 1, 1] - shafts[:, 0, 1]
+    right, left = dy[x0 > 150], dy[x0 < 90]
+    assert len(right) >= 10 and len(left) >= 10
+    assert (right > 0).mean() > 0.8 and (left < 0).mean() > 0.8, (right, left)
+    assert right.mean() > 0 > left.mean()
 
 
 def test_camera_image_reaches_the_image_item_on_the_fast_path(qtbot):

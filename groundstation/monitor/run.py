@@ -35,44 +35,80 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
     source.start()
     # a screenshot for documentation uses the default 1280x800 layout, not the operator's saved one
     window = MonitorWindow(hub, source, restore_layout=screenshot is None, foxglove=bridge)
+    return _run_window(app, window, screenshot, quit_after)
+
+
+def _run_window(app: QtWidgets.QApplication, window: MonitorWindow, screenshot: str | None,
+                quit_after: float | None, before=None, extra_stats=None) -> dict:
+    """Shows the window and runs the event loop until it is closed or, with `quit_after`, for that
+    many seconds (then saves `screenshot` first); `before()` runs once the window is shown. Returns
+    window.stats() with `extra_stats()`'s entries, as they were before the window closed, and stops
+    the window's source (the one it shows at the end: Ctrl+O may have switched it)."""
     window.show()
+    if before is not None:
+        before()
     result: dict = {}
+
+    def collect():
+        if not result:
+            result.update(window.stats())
+            if extra_stats is not None:
+                result.update(extra_stats())
 
     def finish():
         if screenshot:
             if window.snapshot(screenshot) is None:
                 print(f"groundstation: could not write the screenshot {screenshot}", file=sys.stderr)
-        result.update(window.stats())
+        collect()
         window.close()
         app.quit()
 
     if quit_after:
         QtCore.QTimer.singleShot(int(quit_after * 1000), finish)
-    app.aboutToQuit.connect(lambda: result or result.update(window.stats()))
+    app.aboutToQuit.connect(collect)
     try:
         app.exec()
     finally:
-        source.stop()
+        if window.source is not None:
+            window.source.stop()
     window.deleteLater()
     return result
 
 
-def run_replay(path) -> int:
+def run_replay(path, screenshot: str | None = None, quit_after: float | None = None, speed: float | None = None,
+               start: float | None = None, play: bool = False) -> dict | None:
     """The monitor on a recording (a file, or a split recording's folder or parts), with the
-    timeline; 2 with one sentence if the file is unusable."""
+    timeline: paused at `start` seconds from the recording's start (default: its start), at
+    `speed`, playing at once with `play`. Returns the window's stats with a "replay" entry
+    (position_s, duration_s, speed, playing, at_end as it quit); None, with one sentence on stderr,
+    if the file is unusable or `start` lies beyond its end."""
     from groundstation.recording.replay import ReplayConfig
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     hub = DataHub()
     try:
         source = open_source(hub, ReplayConfig(path))
+        if speed is not None:
+            source.speed = speed                    # ValueError with a sentence outside SPEED_MIN..SPEED_MAX
     except ValueError as exc:
         print(f"groundstation replay: {exc}", file=sys.stderr)
-        return 2
+        return None
+    duration = source.recording.duration_s
+    if start is not None and start > duration:
+        print(f"groundstation replay: --start {start:g} s lies beyond the end of {source.recording.path.name}, "
+              f"which lasts {duration:.2f} s", file=sys.stderr)
+        return None
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     source.start()
-    window = MonitorWindow(hub, source)
-    window.show()
-    try:
-        app.exec()
-    finally:
-        source.stop()
-    return 0
+    if start is not None:
+        source.seek(start)
+    # as the monitor's: a screenshot shows the default 1280x800 layout
+    window = MonitorWindow(hub, source, restore_layout=screenshot is None)
+
+    def state() -> dict:
+        current = window.source                     # Ctrl+O may have opened another source
+        if getattr(current, "kind", "") != "replay":
+            return {}
+        return {"replay": {"position_s": current.position_s, "duration_s": current.recording.duration_s,
+                           "speed": current.speed, "playing": current.playing, "at_end": current.at_end}}
+
+    return _run_window(app, window, screenshot, quit_after, before=source.play if play else None,
+                       extra_stats=state)

@@ -29,20 +29,28 @@ import cv2
 import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from sensor_core import flowfield
 from sensor_core.estimator import FLAG_AXIS_VALID, zero_crossing
 from sensor_core.inertial import axis_difference_deg
 from transports import icd
 from transports.codecs import ImageJpeg, ImageRaw
 
 from groundstation import topics
+from groundstation.streams.arm import shipped_config
 from groundstation.streams.hub import HISTORY_S, DataHub, percentile
 from groundstation.monitor.camera_links import CameraLinkRows
 from groundstation.monitor.views import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts
+from groundstation.monitor.views.fields import LINK_DTYPE, LINK_PREFIX, FieldChooser, FieldRef, numeric_fields
+from groundstation.streams.hub import KEPT_S, SERIES_CAPACITY, RingBuffer
 
 REDRAW_INTERVAL_MS = 16              # ~60 Hz
 LINK_PANEL_PERIOD_S = 0.2
 SETTINGS_ORG, SETTINGS_APP = "vs-groundstation", "monitor"
 DEFAULT_SIZE = (1280, 800)
+LAYOUT_VERSION = 2                   # 2: links beside the charts, the timeline a toolbar, the fields dock
+FIELDS_PERIOD_S = 1.0                # the field list looks for new topics this often
+TIME_AXES = ("received", "sensor")   # the strip charts' x axis: seconds before now, or the sensor's clock
+STRIPS_HEIGHT = 290                  # the axis and rate charts at 1280x800: two plots of ~120 px
 LATENCY_SAMPLES = 3_600              # the last minute of redraws
 CAMERA_NAMES = ("camera 0 · forward", "camera 1 · backward")
 IMAGE_TOPICS = tuple(topics.camera_topic(i, "image") for i in range(icd.N_CAMERAS))
@@ -76,6 +84,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self._last_estimate = None                      # the newest record drawn in the strips and dial
         self.camera_rows = CameraLinkRows()
         self._pending_rx: float | None = None          # receive time of the newest record drawn, not yet painted
+        self._time_reference = None                     # the newest serial rows: seq and t_rx to sensor time
         self.timeline = None
         self.timeline_dock = None
         self._build()
@@ -105,17 +114,33 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.camera_views = [CameraView() for _ in range(icd.N_CAMERAS)]
         self.camera = self.camera_views[0]
         self.setCentralWidget(self._build_cameras())
-        self.profile = ProfilePlot()
+        self.profile = ProfilePlot(full_scale=shipped_config().calibration.full_scale_response)
         self.strips = StripCharts()
         self.dial = AxisDial()
         self.links = LinkPanel()
         self.controls = self._build_controls()
+        # the controls take the left edge from top to bottom; the strip charts and the links share
+        # the bottom row under the cameras and the profile, with the height of readable charts
+        self.setCorner(QtCore.Qt.Corner.TopLeftCorner, Left)
+        self.setCorner(QtCore.Qt.Corner.BottomLeftCorner, Left)
         self.profile_dock = self._dock("VS responses", self.profile, Right)
         self.dial_dock = self._dock("Axis dial", self.dial, Right)
         self.strips_dock = self._dock("Axis and rate", self.strips, Bottom)
         self.links_dock = self._dock("Links", self.links, Bottom)
-        self.controls_dock = self._dock("Controls", self.controls, Left)
+        self.splitDockWidget(self.strips_dock, self.links_dock, QtCore.Qt.Orientation.Horizontal)
+        self.controls_dock = self._dock("Controls", self._scrolling(self.controls), Left)
+        self.field_chooser = FieldChooser()
+        self.field_chooser.changed.connect(self._fields_changed)
+        self.fields_dock = self._dock("Plot fields", self.field_chooser, Left)
+        self.tabifyDockWidget(self.controls_dock, self.fields_dock)
+        self.controls_dock.raise_()
+        self.link_history: dict[str, RingBuffer] = {}   # the link panel's figures, sampled, as plottable fields
+        self._last_fields = 0.0
+        self._fields: list[FieldRef] = []
         self.resize(*DEFAULT_SIZE)
+        self.resizeDocks([self.strips_dock], [STRIPS_HEIGHT], QtCore.Qt.Orientation.Vertical)
+        self.resizeDocks([self.strips_dock, self.links_dock], [DEFAULT_SIZE[0] - 560, 420],
+                         QtCore.Qt.Orientation.Horizontal)
         self.clock_label = QtWidgets.QLabel()
         self.source_label = QtWidgets.QLabel(self.source.describe() if self.source else "no source")
         self.fps_label = QtWidgets.QLabel()
@@ -135,6 +160,17 @@ class MonitorWindow(QtWidgets.QMainWindow):
         bar.addPermanentWidget(self.foxglove_label)
         bar.addPermanentWidget(self.fps_label)
         self._build_menu()
+
+    @staticmethod
+    def _scrolling(widget: QtWidgets.QWidget) -> QtWidgets.QScrollArea:
+        """`widget` in a scroll area without a frame: a dock shorter than it scrolls, never squeezes it."""
+        area = QtWidgets.QScrollArea()
+        area.setWidget(widget)
+        area.setWidgetResizable(True)
+        area.setFrameShape(QtWidgets.QFrame.Shape.NoFrame)
+        area.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        area.setMinimumWidth(widget.sizeHint().width() + area.verticalScrollBar().sizeHint().width())
+        return area
 
     def _build_cameras(self) -> QtWidgets.QWidget:
         """The camera views side by side, each under a title in its camera's colour; with one
@@ -205,17 +241,43 @@ class MonitorWindow(QtWidgets.QMainWindow):
                             "Sent only to a daemon that reports the setting.")
         apply = QtWidgets.QPushButton("Send to camera")
         apply.clicked.connect(self.send_stream_settings)
+        self.send_button = apply
+        self.live_controls = (self.stream_fps, self.image_mode, self.flow_stride, self.fec, apply)
+        self.raw_detectors = QtWidgets.QCheckBox("raw detectors (every EMD)")
+        self.raw_detectors.setToolTip("arrows of every detector's local motion (noisy by nature) instead of the "
+                                      "block mean of the flow, in which the rotation shows (R)")
+        self.raw_detectors.toggled.connect(self._set_arrow_mode)
+        self.block_px = QtWidgets.QSpinBox(minimum=8, maximum=120, value=flowfield.DEFAULT_BLOCK_PX, singleStep=4,
+                                           suffix=" px")
+        self.block_px.setToolTip("the size of the blocks whose mean flow each arrow shows")
+        self.block_px.valueChanged.connect(lambda v: self._set_views("block_px", v))
         self.arrow_stride = QtWidgets.QSpinBox(minimum=1, maximum=16, value=1)
+        self.arrow_stride.setToolTip("raw detectors: every n-th flow sample in both directions")
+        self.arrow_stride.setEnabled(False)
         self.arrow_stride.valueChanged.connect(lambda v: self._set_views("arrow_stride", v))
         self.arrow_scale = QtWidgets.QDoubleSpinBox(minimum=0.0, maximum=1e6, value=0.0, decimals=3)
         self.arrow_scale.setSpecialValueText("auto")
+        self.arrow_scale.setToolTip("image pixels per flow unit; auto: the longest arrows (95th percentile) span "
+                                    "one block (raw detectors: two sample spacings)")
         self.arrow_scale.valueChanged.connect(self._set_arrow_scale)
         self.colour = QtWidgets.QCheckBox("colour by magnitude")
+        self.colour.setToolTip("arrows coloured by length: blue < 1/2, cyan < 1, yellow < 1.5 blocks, red longer (C)")
         self.colour.toggled.connect(lambda on: self._set_views("colour_by_magnitude", on))
+        self.colour.setChecked(True)
         self.fields = QtWidgets.QCheckBox("receptive fields")
         self.fields.toggled.connect(lambda on: self._set_views("show_fields", on))
         self.dendrites = QtWidgets.QCheckBox("dendrites instead of axons")
         self.dendrites.toggled.connect(lambda on: setattr(self.profile, "mode", "dendrites" if on else "axon"))
+        self.chart_window = QtWidgets.QDoubleSpinBox(minimum=1.0, maximum=KEPT_S, value=HISTORY_S, decimals=0,
+                                                     suffix=" s")
+        self.chart_window.setToolTip(f"the seconds the strip charts show live; paused, drag and wheel over the "
+                                     f"last {KEPT_S / 60:.0f} minutes")
+        self.chart_window.valueChanged.connect(lambda v: setattr(self.strips, "window_s", v))
+        self.time_axis = QtWidgets.QComboBox()
+        self.time_axis.addItems(["received", "sensor time"])
+        self.time_axis.setToolTip("the strip charts' time axis: when the station received each record, or "
+                                  "the sensor's own clock (t_us of its records)")
+        self.time_axis.currentIndexChanged.connect(self._time_axis_changed)
         self.pause_button = QtWidgets.QPushButton("Pause (Space)")
         self.pause_button.setCheckable(True)
         self.pause_button.toggled.connect(self.set_paused)
@@ -233,11 +295,15 @@ class MonitorWindow(QtWidgets.QMainWindow):
         form.addRow("parity", self.fec)
         form.addRow(apply)
         form.addRow(QtWidgets.QLabel("<b>Display</b>"))
-        form.addRow("arrow stride", self.arrow_stride)
+        form.addRow("block", self.block_px)
         form.addRow("arrow scale", self.arrow_scale)
+        form.addRow(self.raw_detectors)
+        form.addRow("detector stride", self.arrow_stride)
         form.addRow(self.colour)
         form.addRow(self.fields)
         form.addRow(self.dendrites)
+        form.addRow("chart window", self.chart_window)
+        form.addRow("time axis", self.time_axis)
         form.addRow(self.pause_button)
         form.addRow(snap)
         form.addRow(QtWidgets.QLabel("<b>Recording</b>"))
@@ -253,17 +319,31 @@ class MonitorWindow(QtWidgets.QMainWindow):
         open_recording = source_menu.addAction("Open recording...")
         open_recording.triggered.connect(self.open_recording)
         menu = self.menuBar().addMenu("&View")
-        for dock in (self.profile_dock, self.dial_dock, self.strips_dock, self.links_dock, self.controls_dock):
+        for dock in (self.profile_dock, self.dial_dock, self.strips_dock, self.links_dock, self.controls_dock,
+                     self.fields_dock):
             menu.addAction(dock.toggleViewAction())
         shortcuts = [("Space", lambda: self.pause_button.toggle()), ("Ctrl+S", lambda: self.snapshot()),
                      ("Ctrl+R", lambda: self.record_button.toggle()),
                      ("F", lambda: self.fields.toggle()), ("C", lambda: self.colour.toggle()),
+                     ("R", lambda: self.raw_detectors.toggle()),
                      ("D", lambda: self.dendrites.toggle()), ("Ctrl+Q", self.close)]
         for key, slot in shortcuts:
             action = QtGui.QAction(self)
             action.setShortcut(QtGui.QKeySequence(key))
             action.triggered.connect(slot)
             self.addAction(action)
+
+    def _set_arrow_mode(self, raw: bool) -> None:
+        self._set_views("mode", "detectors" if raw else "field")
+        self.arrow_stride.setEnabled(raw)
+        self.block_px.setEnabled(not raw)
+
+    def _set_live_controls(self) -> None:
+        """The camera stream's controls only where there is a camera daemon to send them to."""
+        live = getattr(self.source, "kind", "") != "replay"
+        for w in self.live_controls:
+            w.setEnabled(live)
+        self.send_button.setToolTip("" if live else "a replay has no camera to send settings to")
 
     def _set_arrow_scale(self, value: float) -> None:
         for view in self.camera_views:
@@ -277,7 +357,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if geometry is not None:
             self.restoreGeometry(geometry)
         if state is not None:
-            self.restoreState(state)
+            self.restoreState(state, LAYOUT_VERSION)        # an older release's layout: the default one
+        fields = self.settings.value("fields")
+        if fields:
+            self.field_chooser.choose([fields] if isinstance(fields, str) else list(fields))
 
     def closeEvent(self, event) -> None:
         self.timer.stop()
@@ -285,7 +368,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if self.foxglove is not None:
             self.foxglove.stop()
         self.settings.setValue("geometry", self.saveGeometry())
-        self.settings.setValue("state", self.saveState())
+        self.settings.setValue("state", self.saveState(LAYOUT_VERSION))
+        self.settings.setValue("fields", self.field_chooser.chosen())
         super().closeEvent(event)
 
     # --- actions -------------------------------------------------------------------------------
@@ -309,12 +393,18 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if is_replay and self.timeline is None:
             from groundstation.monitor.timeline import TimelineBar
             self.timeline = TimelineBar()
-            # under the strip charts and the links, the window's whole width (beside them it squeezed them)
-            self.timeline_dock = self._dock("Timeline", self.timeline, QtCore.Qt.DockWidgetArea.BottomDockWidgetArea,
-                                            QtCore.Qt.Orientation.Vertical)
+            # its own thin row over the status bar, the window's whole width: as a dock beside or under
+            # the strip charts it took their height
+            bar = QtWidgets.QToolBar("Timeline", self)
+            bar.setObjectName("Timeline")
+            bar.setMovable(False)
+            bar.addWidget(self.timeline)
+            self.addToolBar(QtCore.Qt.ToolBarArea.BottomToolBarArea, bar)
+            self.timeline_dock = bar
         if self.timeline is not None:
             self.timeline.attach(self.source if is_replay else None)
             self.timeline_dock.setVisible(is_replay)
+        self._set_live_controls()
 
     def switch_source(self, config) -> bool:
         """Stop the current source and start another on a fresh hub; False (and a message) if it
@@ -376,7 +466,92 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.record_label.setText(f"● {r.elapsed_s:6.1f} s  {r.bytes_written / 1e6:6.1f} MB  drops {r.dropped}")
 
     def set_paused(self, paused: bool) -> None:
+        """Paused, the strip charts hold the whole kept history (KEPT_S) and the mouse pans and zooms
+        it; resumed, they follow the live window again."""
         self.paused = paused
+        self.strips.browse(paused)                      # first: browsing, the charts take every point
+        if paused:
+            self._last_estimate = None
+            self._draw_cells(self.hub.clock(), KEPT_S)
+            self._draw_fields(self.hub.clock(), KEPT_S)
+
+    def _time_axis_changed(self, index: int) -> None:
+        self.strips.set_time_label("time (sensor)" if TIME_AXES[index] == "sensor" else "time")
+        self._last_estimate = None                      # redraw at once in the new axis
+        if self.paused:
+            self.set_paused(True)
+        elif TIME_AXES[index] == "received":
+            self.strips.x_end = 0.0
+
+    # --- any numeric field, on the strip charts' third plot ------------------------------------------
+    def _fields_changed(self, ids: list[str]) -> None:
+        self._fields = [FieldRef.parse(i) for i in ids]
+        self._draw_fields(self.hub.clock(), KEPT_S if self.paused else self.strips.window_s)
+
+    def field_catalogue(self) -> list:
+        """Every series topic the hub has (per camera where keyed) with its numeric fields, and the links'."""
+        out = []
+        for topic in self.hub.topics():
+            spec = topics.stream_spec(topic)
+            if spec.kind != "series":
+                continue
+            names = numeric_fields(spec.dtype)
+            for key in self.hub.keys(topic):
+                out.append((topic, key, [FieldRef(topic, key, c, i) for c, i in names]))
+        for name in self.link_history:
+            topic = LINK_PREFIX + name
+            out.append((topic, None, [FieldRef(topic, None, c, i) for c, i in numeric_fields(LINK_DTYPE)]))
+        return out
+
+    def _sample_links(self, snapshots) -> None:
+        now = self.hub.clock()
+        for s in snapshots:
+            ring = self.link_history.get(s.name)
+            if ring is None:
+                ring = self.link_history[s.name] = RingBuffer(LINK_DTYPE, int(KEPT_S / LINK_PANEL_PERIOD_S) + 64)
+            age = s.last_seen_age_s if math.isfinite(s.last_seen_age_s) else math.nan
+            ring.push((now, s.messages_per_s, s.bytes_per_s / 1000.0, s.loss_percent, age))
+
+    def _field_rows(self, ref: FieldRef, seconds: float) -> np.ndarray:
+        if ref.topic.startswith(LINK_PREFIX):
+            ring = self.link_history.get(ref.topic[len(LINK_PREFIX):])
+            return ring.since(self.hub.clock() - seconds) if ring is not None else np.zeros(0, LINK_DTYPE)
+        return self.hub.history(ref.topic, seconds, key=ref.key)
+
+    def _draw_fields(self, now: float, seconds: float) -> None:
+        series, rows_of = [], {}
+        for ref in self._fields:
+            where = (ref.topic, ref.key)
+            if where not in rows_of:                    # one copy per topic and camera, however many fields
+                rows_of[where] = self._field_rows(ref, seconds)
+            rows = rows_of[where]
+            try:
+                y = ref.values(rows) if rows.size else np.zeros(0)
+            except (ValueError, IndexError):            # a layout's field this topic does not have
+                continue
+            t = self._x_of(rows, now) if rows.size else np.zeros(0)
+            series.append((ref.label, t, y))
+        self.strips.show_fields(series)
+
+    def _sensor_axis(self) -> bool:
+        return TIME_AXES[self.time_axis.currentIndex()] == "sensor"
+
+    def _x_of(self, rows: np.ndarray, now: float) -> np.ndarray:
+        """The strip charts' x of these rows: receive time before now, or the sensor's clock (t_us of
+        the row, or of the serial record with its seq; the receive time mapped through the newest
+        records for rows with neither, e.g. the links')."""
+        if not self._sensor_axis():
+            return rows["t_rx"] - now
+        names = rows.dtype.names
+        if "t_us" in names:
+            return rows["t_us"] / 1e6
+        ref = self._time_reference
+        if ref is None or not ref.size:
+            return np.full(rows.size, np.nan)
+        if "seq" in names:
+            return np.interp(rows["seq"].astype(np.float64), ref["seq"].astype(np.float64), ref["t_us"] / 1e6,
+                             left=np.nan, right=np.nan)
+        return np.interp(rows["t_rx"], ref["t_rx"], ref["t_us"] / 1e6, left=np.nan, right=np.nan)
 
     def send_stream_settings(self) -> None:
         control = getattr(self.source, "control", None)
@@ -413,13 +588,20 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.camera_rows.watch(self.hub, range(self.n_cameras))
         if not self.paused:
             self._draw_frames()
-            self._draw_cells(now)
+            self._draw_cells(now, self.strips.window_s)
+            if self._fields:
+                self._draw_fields(now, self.strips.window_s)
         if self.timeline is not None and self.timeline_dock.isVisible():
             self.timeline.refresh()
         wall = time.monotonic()
         if wall - self._last_links >= LINK_PANEL_PERIOD_S:
             self._last_links = wall
-            self.links.show(self.link_rows())
+            rows = self.link_rows()
+            self.links.show(rows)
+            self._sample_links(rows)
+            if wall - self._last_fields >= FIELDS_PERIOD_S:
+                self._last_fields = wall
+                self.field_chooser.refresh(self.field_catalogue())
             self._update_record_label()
             if self.source is not None and self.source_label.text() != (text := self.source.describe()):
                 self.source_label.setText(text)         # e.g. the simulated sensor's process ended
@@ -433,8 +615,11 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.redraw_seconds += time.perf_counter() - t0
 
     def link_rows(self) -> list:
-        """The link panel's rows: every link, and with two cameras each camera's rows after its link's."""
-        snapshots = self.hub.link_snapshots()
+        """The link panel's rows: every link, and with two cameras each camera's rows after its link's.
+        A replay shows the link rows the recording wrote at its position (the health the operator
+        saw then; a file without them: the rates of what the replay delivers)."""
+        recorded = getattr(self.source, "recorded_links", None)
+        snapshots = (recorded() if recorded is not None else None) or self.hub.link_snapshots()
         if self.n_cameras > 1:
             snapshots = self.camera_rows.rows(self.hub, range(self.n_cameras), snapshots)
         return snapshots
@@ -459,7 +644,9 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.frames_shown_per_camera[camera] += 1
             self.frame_latencies_ms.append(1000.0 * (self.hub.clock() - received.t_rx))
 
-    def _draw_cells(self, now: float) -> None:
+    def _draw_cells(self, now: float, seconds: float = HISTORY_S) -> None:
+        """The profile, the dial and the strip charts from the newest records; the charts over the
+        last `seconds` (the live window, or the whole kept history when paused)."""
         hub, two = self.hub, self.n_cameras > 1
         for camera in range(self.n_cameras):
             record = hub.newest(topics.SERIAL_CELLS, key=camera)
@@ -480,20 +667,24 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if station is None or station is self._last_estimate:
             return
         self._last_estimate = station
-        rows = hub.history(topic, HISTORY_S, key=key)
+        rows = hub.history(topic, seconds, key=key)
         if not rows.size:
             return
+        self._time_reference = rows
+        x = self._x_of
         other = station.other
-        derived = hub.history(station_topic, HISTORY_S, key=key)
-        other_curve = (derived["t_rx"] - now, derived[f"{other}_axis"], derived[f"{other}_rate"])
-        truth = hub.history(topics.SIM_TRUTH, HISTORY_S)
-        t = rows["t_rx"] - now
-        fusion = hub.history(topics.FUSION_ESTIMATE, HISTORY_S)
-        gyro_curve = (fusion["t_rx"] - now, fusion["gyro_axis"], fusion["gyro_rate"]) if fusion.size else None
+        derived = hub.history(station_topic, seconds, key=key)
+        other_curve = (x(derived, now), derived[f"{other}_axis"], derived[f"{other}_rate"])
+        truth = hub.history(topics.SIM_TRUTH, seconds)
+        t = x(rows, now)
+        fusion = hub.history(topics.FUSION_ESTIMATE, seconds)
+        gyro_curve = (x(fusion, now), fusion["gyro_axis"], fusion["gyro_rate"]) if fusion.size else None
         gyro_axis = float(fusion["gyro_axis"][-1]) if fusion.size else None
-        self._show_inertial(fusion)
+        self._show_inertial(fusion[fusion["t_rx"] >= now - HISTORY_S] if seconds > HISTORY_S else fusion)
+        if self._sensor_axis():
+            self.strips.x_end = float(t[-1])
         if truth.size:
-            self.strips.show(t, rows["axis"], rows["rate"], truth["t_rx"] - now, truth["axis"], truth["rate"],
+            self.strips.show(t, rows["axis"], rows["rate"], x(truth, now), truth["axis"], truth["rate"],
                              other=other_curve, gyro=gyro_curve)
             truth_axis = float(truth["axis"][-1])
         else:

@@ -16,7 +16,12 @@ log_time <= replay time into the hub by topic, as the live links' messages are p
 
 each with its recorded receive time on the replay clock as t_rx (`hub.publish(topic, message,
 t_rx)`), so the strip charts keep the recorded timing and the hub's sinks (a recorder) see what they
-would live. /link/stats and /recorder/events are counted, not played.
+would live. /link/stats and /recorder/events are not played: `recorded_links()` gives the link rows
+the recording wrote at the replay position (the health the operator saw then), for the link panel.
+
+Opening: `start()` delivers everything up to the recording's first camera frame with motion in
+its flow (camera 0's when it has one), so a replay opens on a picture with the profile, dial and charts drawn, not on an
+empty window waiting for Play.
 
 Time: the hub's `clock` is the replay clock (`ReplaySource.clock`, i.e. `position_mono`). The hub
 is made before its source (`sources.open_source(hub, config)`), so the source sets it once, when it
@@ -41,6 +46,7 @@ the same seq: one record in a one-camera recording of the first release, camera 
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -54,7 +60,7 @@ import numpy as np
 
 from transports import icd
 from transports.codecs import Frame, ImageJpeg, ImageRaw, Meta, SequenceTracker
-from transports.stats import RATE_WINDOW_S, LinkStats
+from transports.stats import RATE_WINDOW_S, LinkSnapshot, LinkStats
 
 from groundstation import topics
 from groundstation.recording.mcap_io import RecordedMessage, scan
@@ -70,6 +76,7 @@ SEEK_GAP_S = HISTORY_S          # the replay clock jumps this far forward at a s
 # last SEEK_FULL_RATE_S (87 a second are more than the strip charts' pixels; all of them tripled a seek)
 SEEK_THIN = 4
 SEEK_FULL_RATE_S = 1.0
+OPENING_FRAMES = 30             # a replay opens on the first of these frames with motion in its flow
 _NS = 1_000_000_000
 
 # what the timeline delivers; other topics (/link/stats, /recorder/events) are counted, not played
@@ -143,6 +150,8 @@ class Recording:
         self.has_estimate = bool(self.counts.get(topics.SERIAL_ESTIMATE))
         self.frames = self._group_frames()
         self.cameras = sorted({f.camera for f in self.frames})
+        self.link_stats = self.by_topic.get(topics.LINK_STATS, [])
+        self.link_stats_ns = np.array([m.log_time for m in self.link_stats], np.int64)
         self._index()
 
     @classmethod
@@ -159,6 +168,26 @@ class Recording:
     @property
     def duration_s(self) -> float:
         return (self.end_ns - self.start_ns) / _NS
+
+    @functools.cached_property
+    def first_frame_ns(self) -> int:
+        """The log_time of the first camera frame worth opening on (camera 0's if it has frames): the
+        first with motion in its flow (a sensor's first frames have none: its detectors need a
+        previous frame) among the first OPENING_FRAMES, else the first frame; the start without frames."""
+        if not self.frames:
+            return self.start_ns
+        camera = 0 if any(f.camera == 0 for f in self.frames) else self.frames[0].camera
+        frames = [f for f in self.frames if f.camera == camera]
+        for f in frames[:OPENING_FRAMES]:
+            if f.flow is None:
+                continue
+            try:
+                values = topics.decode_flow_message(f.flow.data).values
+            except _DECODE_ERRORS:
+                continue
+            if np.any(np.isfinite(values) & (values != 0)):
+                return f.log_time
+        return frames[0].log_time
 
     def _group_frames(self) -> list[RecordedFrame]:
         """Per camera, consecutive camera messages with one publish_time form a frame; a part seen
@@ -224,6 +253,11 @@ class Recording:
         self.step_events = serial[np.append(seq[1:] != seq[:-1], True)] if serial.size else serial
         # the camera of each status (decoded once: about one a second per camera; -1: does not decode)
         self.status_camera = np.array([_status_camera(items[i]) for i in self.status_events], np.int16)
+
+
+def _age(value, missing: float = math.inf) -> float:
+    """A recorded age or jitter: a number, or null for "never" (`missing`)."""
+    return float(value) if isinstance(value, (int, float)) else missing
 
 
 def _status_camera(m: RecordedMessage) -> int:
@@ -362,8 +396,12 @@ class ReplaySource(Source):
 
     kind = "replay"
 
-    def __init__(self, hub: DataHub, recording: Recording, *, tick_s: float = TICK_S, wall_clock=time.monotonic):
+    def __init__(self, hub: DataHub, recording: Recording, *, tick_s: float = TICK_S, wall_clock=time.monotonic,
+                 open_on_first_frame: bool = True):
+        """`open_on_first_frame`: start() moves to the first camera frame (False: stays at the start,
+        with only its first instant delivered)."""
         super().__init__(hub)
+        self._open_on_first_frame = open_on_first_frame
         self.recording = recording
         self._tick_s = tick_s
         self._wall = wall_clock
@@ -376,6 +414,7 @@ class ReplaySource(Source):
         self._last_frame: dict[int, int] = {}    # camera -> event index of the frame last given to the hub
         self._shown_ahead: dict[int, int] = {}   # camera -> a frame shown before its time by a seek or step
         self._frame_sizes: dict[int, list[int]] = {}
+        self._links_cache: tuple[int, list] = (-1, [])
         self._n = len(recording.event_items)
         self._wire_version = 2 if recording.has_estimate else 1
         self.serial_link = ReplayLink("serial", self.clock, "lost")
@@ -445,9 +484,14 @@ class ReplaySource(Source):
 
     # --- control --------------------------------------------------------------------------------
     def start(self) -> "ReplaySource":
+        """Start the worker, paused; the first time, on the recording's first frame (see the module
+        docstring): everything up to it is delivered, as playing to there would."""
         with self._lock:
             if self._thread is not None:
                 return self
+            if self._open_on_first_frame and self._cursor == 0 and not self._state.playing:
+                self._state = replace(self._state, position_ns=max(self._state.position_ns,
+                                                                    self.recording.first_frame_ns))
             self._deliver_until(self._position_ns(self._state))
             self._stop_event.clear()
             self._thread = threading.Thread(target=self._run, name="replay", daemon=True)
@@ -532,6 +576,31 @@ class ReplaySource(Source):
             else:
                 self._jump(position, event + 1)
             self._show_nearest_frames(position)
+
+    def recorded_links(self) -> list[LinkSnapshot]:
+        """The link rows of the newest /link/stats the recording holds at or before the position,
+        as the links' snapshots (their age grown by the time since that message; the message counts
+        are not recorded: 0); [] when the file has none there."""
+        r = self.recording
+        position = self._position_ns(self._state)
+        i = int(np.searchsorted(r.link_stats_ns, position, "right")) - 1
+        if i < 0:
+            return []
+        if self._links_cache[0] != i:
+            try:
+                doc = json.loads(r.link_stats[i].data)
+                links = doc["links"]
+                rows = [(name, float(v["messages_per_s"]), float(v["bytes_per_s"]), int(v.get("lost", 0)),
+                         float(v.get("loss_percent", math.nan)), _age(v.get("last_seen_age_s")),
+                         _age(v.get("jitter_ms"), math.nan), dict(v.get("counters") or {})) for name, v in links.items()]
+            except (*_DECODE_ERRORS, json.JSONDecodeError):
+                rows = []
+            self._links_cache = (i, rows)
+        since = (position - int(r.link_stats_ns[i])) / _NS
+        at = (int(r.link_stats_ns[i]) - r.start_ns) / _NS
+        return [LinkSnapshot(name, True, 0, 0, rate, bps, age + since, jitter, lost, loss, counters,
+                             f"recorded at {at:.1f} s of the replay")
+                for name, rate, bps, lost, loss, age, jitter, counters in self._links_cache[1]]
 
     # --- the worker -----------------------------------------------------------------------------
     def _run(self) -> None:

@@ -33,8 +33,13 @@ from .inertial import StationInertial
 
 log = logging.getLogger(__name__)
 
-HISTORY_S = 10.0
-SERIES_CAPACITY = 4096                  # rows per ring: > 10 s at 350 Hz
+HISTORY_S = 10.0                        # what the strip charts show live, by default
+KEPT_S = 600.0                          # what a series keeps: 10 minutes at full rate, to scroll back over
+#: rows per ring: 2**18 = 12.5 minutes at 350 Hz. A ring holds each row twice (contiguous reads) in
+#: memory that is only touched as it fills: full, a camera's /serial/cells ring is 62 MB, a
+#: station estimate ring 16 MB, /sim/truth 10 MB (docs in the README, "Monitor")
+SERIES_CAPACITY = 2 ** 18
+SEARCH_STEP = 4096                      # RingBuffer.since looks back this many rows first, then 4x more
 
 Sink = Callable[[str, object, float], None]
 
@@ -66,12 +71,20 @@ class RingBuffer:
             return self._data[end - n:end].copy()
 
     def since(self, t0: float) -> np.ndarray:
-        """A copy of the stored rows received at or after t0 (rows arrive in t_rx order)."""
+        """A copy of the stored rows received at or after t0 (rows arrive in t_rx order). The search
+        looks back from the newest row in growing steps: a strip chart's seconds out of minutes of
+        history cost their own rows, not a copy of the whole ring's times (searchsorted on the
+        strided t_rx column of a full ring copies all of it: 14 ms a redraw with four fields)."""
         with self._lock:
             stored = min(self.count, self.capacity)
             end = self._i + self.capacity
             view = self._data[end - stored:end]
-            start = int(np.searchsorted(view["t_rx"], t0, "left"))
+            times = view["t_rx"]
+            span = SEARCH_STEP
+            while span < stored and times[stored - span] >= t0:
+                span *= 4
+            span = min(span, stored)
+            start = stored - span + int(np.searchsorted(times[stored - span:], t0, "left"))
             return view[start:].copy()
 
 

@@ -12,7 +12,7 @@ from sensor_core.geometry import (CELL_NAMES, CENTRE_PX, CIRCLE_RADIUS_PX, HS_BA
                                   N_VS, VS_BAND_PX)
 from sensor_core import flowfield
 
-from groundstation.annotations import LENGTH_BIN_COLOURS
+from groundstation.annotations import LENGTH_BIN_COLOURS, length_bins
 
 from .common import QT_SHOW, PIXEL_CENTRE, VIEW_CENTRE, full_viewport_updates
 
@@ -26,13 +26,21 @@ class CameraView(pg.GraphicsLayoutWidget):
     `missing_rows` (bool per row, a frame that arrived incomplete): those rows keep the previous
     frame's pixels (mid grey if there is none of that shape) and red ticks mark them at both edges.
 
-    Arrows: every `arrow_stride`-th flow sample in both directions, drawn only inside the image
-    circle and only when finite and at least `MIN_ARROW_PX` long on the image. The length is
-    `arrow_scale` image pixels per flow unit, or, with `auto_scale`, normalised per frame so that the
-    98th-percentile magnitude is 2 display grid steps (grid step = stride * arrow_stride pixels).
-    Each arrow is a shaft and two head segments, all drawn by one `PlotCurveItem(connect='pairs')`
-    in segmented-line mode; `colour_by_magnitude` switches to four such curves, one per length bin
-    (below 0.5, 1, 1.5 and from 1.5 grid steps), so the number of items never changes.
+    Arrows, `mode`:
+      - "field" (the default): one arrow per `block_px` block, the mean of the detectors' local
+        motion inside the image circle (`sensor_core.flowfield`, as in the Foxglove annotations and
+        the mp4), from the mean pixel centre of the samples averaged; with `auto_scale` the
+        95th-percentile arrow spans one block. The EMD's local output is noisy by nature; the
+        rotation shows in the field.
+      - "detectors": every `arrow_stride`-th flow sample in both directions, inside the image circle,
+        finite and at least `MIN_ARROW_PX` long; with `auto_scale` the 98th-percentile magnitude
+        spans 2 display grid steps (grid step = stride * arrow_stride pixels).
+    Without `auto_scale` the length is `arrow_scale` image pixels per flow unit (`effective_scale`
+    is the scale of the last frame drawn). Each arrow is a shaft and two head segments, all drawn by
+    one `PlotCurveItem(connect='pairs')` in segmented-line mode; `colour_by_magnitude` switches to
+    four such curves, one per length bin (a field's bins: 0.5, 1, 1.5 blocks, the annotations'
+    `LENGTH_BIN_EDGES`; the detectors': grid steps), so the number of items never changes.
+    View coordinates are Foxglove's pixel convention: pixel (r, c) is centred on (c + 0.5, r + 0.5).
     """
 
     N_BINS = 4
@@ -48,9 +56,11 @@ class CameraView(pg.GraphicsLayoutWidget):
     MIN_ARROW_PX = 0.5
     AUTO_SCALE_PERCENTILE = 98.0
     AUTO_SCALE_GRID = 2.0                    # the 98th-percentile arrow spans two grid steps
+    MODES = ("field", "detectors")
 
-    def __init__(self, parent=None, *, arrow_stride: int = 1, arrow_scale: float = 1.0,
-                 auto_scale: bool = True, colour_by_magnitude: bool = False, show_fields: bool = False):
+    def __init__(self, parent=None, *, mode: str = "field", block_px: int = flowfield.DEFAULT_BLOCK_PX,
+                 arrow_stride: int = 1, arrow_scale: float = 1.0, auto_scale: bool = True,
+                 colour_by_magnitude: bool = False, show_fields: bool = False):
         super().__init__(parent)
         full_viewport_updates(self)
         self.ci.layout.setContentsMargins(0, 0, 0, 0)
@@ -98,6 +108,11 @@ class CameraView(pg.GraphicsLayoutWidget):
 
         self._build_fields()
 
+        if mode not in self.MODES:
+            raise ValueError(f"arrow mode must be one of {self.MODES}, got {mode!r}")
+        self._mode = mode
+        self._block_px = max(1, int(block_px))
+        self.field_arrows = 0                  # arrows of the last block-mean field drawn
         self._arrow_stride = max(1, int(arrow_stride))
         self._arrow_scale = float(arrow_scale)
         self._auto_scale = bool(auto_scale)
@@ -144,6 +159,29 @@ class CameraView(pg.GraphicsLayoutWidget):
             self.view.addItem(item)
 
     # --- settings ------------------------------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    @mode.setter
+    def mode(self, mode: str) -> None:
+        if mode not in self.MODES:
+            raise ValueError(f"arrow mode must be one of {self.MODES}, got {mode!r}")
+        if mode != self._mode:
+            self._mode = mode
+            self._redraw_arrows()
+
+    @property
+    def block_px(self) -> int:
+        return self._block_px
+
+    @block_px.setter
+    def block_px(self, n: int) -> None:
+        n = max(1, int(n))
+        if n != self._block_px:
+            self._block_px = n
+            self._redraw_arrows()
+
     @property
     def arrow_stride(self) -> int:
         return self._arrow_stride
@@ -297,6 +335,10 @@ class CameraView(pg.GraphicsLayoutWidget):
             f0, f1 = flow[..., 0], flow[..., 1]
         else:
             raise ValueError(f"flow must have shape (2, h, w) or (h, w, 2), got {flow.shape}")
+        if self._mode == "field":
+            self._draw_field(flow if flow.shape[0] == 2 else np.stack([f0, f1]))
+            return
+        self.field_arrows = 0
         h, w = f0.shape
         stride, n = self._last_stride, self._arrow_stride
         idx, x0, y0 = self._grid(h, w, stride, n)
@@ -361,6 +403,39 @@ class CameraView(pg.GraphicsLayoutWidget):
                 self._set_curve(curve, X[:0].ravel(), Y[:0].ravel())
             self._set_curve(self._single_curve, X.ravel(), Y.ravel())
         self.arrow_count = 3 * m
+
+    def _draw_field(self, flow: np.ndarray) -> None:
+        """The block-mean field's arrows (see the class docstring)."""
+        field = flowfield.block_mean_field(flow, self._last_stride, self._block_px)
+        scale = flowfield.arrow_scale(field) if self._auto_scale else self._arrow_scale
+        self.effective_scale = scale
+        if not (math.isfinite(scale) and scale > 0.0) or not len(field):
+            self.field_arrows = 0
+            self._clear_arrows()
+            return
+        seg = flowfield.arrow_segments(field, scale)            # (n, 3, 2, 2): arrow, stroke, end, x/y
+        self.field_arrows = len(seg)
+        empty = self._xbuf[:0].ravel()
+        if self._colour_by_magnitude:
+            bins = length_bins(seg, field.block_px)
+            self._set_curve(self._single_curve, empty, empty)
+            for k, curve in enumerate(self._bin_curves):
+                chosen = seg[bins == k]
+                self._set_curve(curve, chosen[..., 0].ravel(), chosen[..., 1].ravel())
+        else:
+            for curve in self._bin_curves:
+                self._set_curve(curve, empty, empty)
+            self._set_curve(self._single_curve, seg[..., 0].ravel(), seg[..., 1].ravel())
+        self.arrow_count = 3 * len(seg)
+
+    def arrow_segments(self) -> np.ndarray:
+        """The segments drawn, (n, 2, 2): (start, end) of (x, y) in image pixels, all curves."""
+        parts = []
+        for curve in self.arrow_curves():
+            x, y = curve.getData()
+            if x is not None and len(x):
+                parts.append(np.stack([x, y], 1).reshape(-1, 2, 2))
+        return np.concatenate(parts) if parts else np.zeros((0, 2, 2))
 
     def arrow_curves(self) -> list[pg.PlotCurveItem]:
         """The arrow items: [single-colour curve, bin 0..3 curves] (for tests and exporters)."""

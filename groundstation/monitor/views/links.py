@@ -86,9 +86,9 @@ class LinkPanel(QtWidgets.QTableWidget):
 
     def _rebuild(self, names: tuple[str, ...]) -> None:
         self._names = names
-        # a long name (the per-camera rows, "serial cam1") widens the name column to fit it; the
-        # links' short names keep every column the same width
-        long_names = any(len(n) > 8 for n in names)
+        # a long name ("mavlink", the per-camera rows "serial cam1") widens the name column to fit
+        # it; the links' short names keep every column the same width
+        long_names = any(len(n) > 6 for n in names)
         self.horizontalHeader().setSectionResizeMode(0, QtWidgets.QHeaderView.ResizeMode.ResizeToContents if long_names
                                                      else QtWidgets.QHeaderView.ResizeMode.Stretch)
         self.setRowCount(len(names))

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6 import QtCore, QtGui
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from sensor_core.geometry import CAMERA_RATE_SIGN, CAMERA_YAW_DEG, CELL_NAMES, HALF_FOV_DEG, N_HS, N_VS, VS_CENTRES_DEG
 from .common import QT_SHOW, crossing_to_index, fixed_plot, full_viewport_updates
@@ -36,6 +36,11 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
     dashed grey when there is a crossing but no valid estimate (axis NaN). The y range of each plot
     is symmetric, shared by the cameras, and follows the peak |value| with a decay of `decay` per
     call.
+
+    Units: every value is divided by `full_scale` (raw units) before it is drawn; the monitor passes
+    the calibration's `full_scale_response`, so 1.0 reads "as strong as the strongest response the
+    calibration tells apart" and the axis says "full scale". The raw values of the cells are in the
+    widget's tooltip (`raw_text()`). `full_scale=1.0` plots raw units.
     """
 
     MODES = ("axon", "dendrites")
@@ -50,10 +55,15 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
     SPLIT_DEG = 90.0                            # where camera 0's half of the plot ends and camera 1's begins
     ONE_RANGE = (0.5, N_VS + 0.5)
 
-    def __init__(self, parent=None, *, mode: str = "axon", decay: float = 0.98, cameras: int = 1):
+    def __init__(self, parent=None, *, mode: str = "axon", decay: float = 0.98, cameras: int = 1,
+                 full_scale: float = 1.0):
         super().__init__(parent)
         full_viewport_updates(self)
         self.decay = float(decay)
+        if not (math.isfinite(full_scale) and full_scale > 0):
+            raise ValueError(f"full_scale must be a positive number, got {full_scale!r}")
+        self.full_scale = float(full_scale)
+        self._unit = " (full scale)" if self.full_scale != 1.0 else " (raw)"
         self.plot: pg.PlotItem = self.addPlot(row=0, col=0)
         self.hs_plot: pg.PlotItem = self.addPlot(row=0, col=1)
         self.ci.layout.setColumnStretchFactor(0, 4)
@@ -221,7 +231,7 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
             raise ValueError(f"mode must be one of {self.MODES}, got {mode!r}")
         if mode != self._mode:
             self._mode = mode
-            self.plot.setLabel("left", "VS axon terminals" if mode == "axon" else "VS dendrites")
+            self.plot.setLabel("left", ("VS axon terminals" if mode == "axon" else "VS dendrites") + self._unit)
             for c in range(self._cameras):
                 self._draw_profile(c)
 
@@ -239,6 +249,23 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
         self._draw_profile(camera)
         self._draw_hs(camera)
         self._draw_marker(camera, float(crossing_deg), float(axis_deg), float(rate_dps), reason)
+
+    def raw_text(self) -> str:
+        """The newest values in raw units, per camera shown: what the tooltip says."""
+        lines = [f"1.0 = {self.full_scale:,.0f} raw units (the calibration's full-scale response)"
+                 if self.full_scale != 1.0 else "raw units"]
+        for c in range(self._cameras):
+            head = f"camera {c}: " if self._cameras > 1 else ""
+            axon = " ".join(f"{v:,.0f}" for v in self._axon[c])
+            dendrites = " ".join(f"{v:,.0f}" for v in self._dendrites[c])
+            lines += [f"{head}axon VS1..VS10: {axon}", f"{head}dendrites VS1..VS10, HSN, HSE, HSS: {dendrites}"]
+        return "\n".join(lines)
+
+    def event(self, event) -> bool:
+        if event.type() == QtCore.QEvent.Type.ToolTip:          # built when asked, not on every record
+            QtWidgets.QToolTip.showText(event.globalPos(), self.raw_text(), self)
+            return True
+        return super().event(event)
 
     @staticmethod
     def _follow(peak: float, values: np.ndarray, decay: float) -> float:
@@ -260,6 +287,7 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
     def _draw_profile(self, camera: int) -> None:
         y = self._y[camera]
         y[:] = self._axon[camera] if self._mode == "axon" else self._dendrites[camera, :N_VS]
+        y /= self.full_scale
         self._peak = self._follow(self._peak, self._y[:self._cameras], self.decay)
         half = self._range(self._y_half, self._peak)
         if half is not None:
@@ -282,7 +310,7 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
             self.dots[camera].setData(x[:0], y[:0])
 
     def _draw_hs(self, camera: int) -> None:
-        self._hs[camera] = self._dendrites[camera, N_VS:]
+        self._hs[camera] = self._dendrites[camera, N_VS:] / self.full_scale
         self._hs_peak = self._follow(self._hs_peak, self._hs[:self._cameras], self.decay)
         half = self._range(self._hs_half, self._hs_peak)
         if half is not None:

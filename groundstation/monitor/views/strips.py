@@ -1,4 +1,4 @@
-"""Axis and rate strip charts of the last seconds."""
+"""Axis and rate strip charts of the last seconds, a third plot of any fields, and a history to browse."""
 
 from __future__ import annotations
 
@@ -27,6 +27,15 @@ class StripCharts(pg.GraphicsLayoutWidget):
     the legends; None removes it. `gyro=(t_s, axis, rate)` likewise draws the flight controller's
     gyro (its axis, and its rate on the estimate's axis) in white. Each plot has a legend in one row:
     the axis plot's names the truth and the axis curves, the rate plot's the rate curves.
+
+    `show_fields([(label, t, y), ...])`: the chosen fields (`views.fields`), each a curve in its own
+    colour on a third plot under the rate (auto-ranged in y; hidden while nothing is chosen).
+
+    Time: `x_end` is where the live view ends (0 for times relative to now; the newest sensor time
+    when the x axis is sensor time, `time_label`); the view shows [x_end - window_s, x_end].
+    `browse(True)` (the monitor, paused) lets the mouse pan and zoom the time axis over whatever the
+    curves hold (the whole kept history: the monitor gives it on pausing); `browse(False)` returns
+    to the live window.
     """
 
     AXIS_COLOUR = (255, 210, 0)
@@ -35,6 +44,8 @@ class StripCharts(pg.GraphicsLayoutWidget):
     OTHER_COLOUR = (190, 140, 255)
     GYRO_COLOUR = (235, 235, 235)
     GYRO_NAME = "gyro (flight controller)"
+    FIELD_COLOURS = ((255, 150, 60), (120, 230, 120), (255, 120, 160), (140, 180, 255), (230, 230, 120),
+                     (200, 140, 255), (120, 230, 230), (250, 250, 250))
 
     def __init__(self, parent=None, *, rate_range: float = 300.0, window_s: float = 10.0):
         super().__init__(parent)
@@ -46,10 +57,22 @@ class StripCharts(pg.GraphicsLayoutWidget):
         self.rate_plot.setXLink(self.axis_plot)
         fixed_plot(self.axis_plot, (-self._window_s, 0.0), (-90.0, 90.0))
         fixed_plot(self.rate_plot, (-self._window_s, 0.0), (-self._rate_range, self._rate_range))
+        self.fields_plot: pg.PlotItem = self.addPlot(row=2, col=0)
+        self.fields_plot.setXLink(self.axis_plot)
+        fixed_plot(self.fields_plot, (-self._window_s, 0.0), (-1.0, 1.0))
+        self.fields_plot.setLabel("left", "fields")
+        self.fields_plot.getAxis("left").setWidth(55)
+        self.fields_plot.showGrid(x=True, y=True, alpha=0.2)
+        self.fields_plot.addLegend(offset=(5, 2), labelTextSize="8pt", colCount=2, verSpacing=-6, horSpacing=12)
+        self._field_curves: dict[str, pg.PlotCurveItem] = {}
+        self._fields_shown = True
+        self._show_fields_plot(False)
         self.axis_plot.setLabel("left", "axis", units="°")
         self.rate_plot.setLabel("left", "rate", units="°/s")
         self.rate_plot.setLabel("bottom", "time", units="s")
         self.axis_plot.getAxis("bottom").setStyle(showValues=False)
+        self._x_end = 0.0
+        self.browsing = False
         for p in (self.axis_plot, self.rate_plot):
             p.getAxis("left").enableAutoSIPrefix(False)
             p.getAxis("left").setWidth(55)
@@ -138,7 +161,9 @@ class StripCharts(pg.GraphicsLayoutWidget):
         """Legend entries painted once into a cache, not on every redraw (a label's text document
         cost more to paint than a curve of 3500 points); a rename repaints them."""
         cache = QtWidgets.QGraphicsItem.CacheMode.DeviceCoordinateCache
-        for plot in (self.axis_plot, self.rate_plot):
+        for plot in (self.axis_plot, self.rate_plot, self.fields_plot):
+            if plot.legend is None:
+                continue
             for sample, label in plot.legend.items:
                 sample.setCacheMode(cache)
                 label.item.setCacheMode(cache)
@@ -165,7 +190,120 @@ class StripCharts(pg.GraphicsLayoutWidget):
         if not (math.isfinite(value) and value > 0.0):
             raise ValueError(f"window_s must be positive, got {value!r}")
         self._window_s = value
-        self.axis_plot.setXRange(-value, 0.0, padding=0.0)
+        if not self.browsing:
+            self.axis_plot.setXRange(self._x_end - value, self._x_end, padding=0.0)
+
+    @property
+    def x_end(self) -> float:
+        return self._x_end
+
+    @x_end.setter
+    def x_end(self, value: float) -> None:
+        """The live view's right edge (a change moves the view unless browsing)."""
+        value = float(value)
+        if value != self._x_end and math.isfinite(value):
+            self._x_end = value
+            if not self.browsing:
+                self.axis_plot.setXRange(value - self._window_s, value, padding=0.0)
+
+    def set_time_label(self, text: str) -> None:
+        self.rate_plot.setLabel("bottom", text, units="s")
+
+    def x_range(self) -> tuple[float, float]:
+        """The time range on screen."""
+        lo, hi = self.axis_plot.getViewBox().viewRange()[0]
+        return float(lo), float(hi)
+
+    def browse(self, on: bool) -> None:
+        """Pan and zoom in time with the mouse (on), or follow the live window (off)."""
+        on = bool(on)
+        if on == self.browsing:
+            return
+        self.browsing = on
+        for p in (self.axis_plot, self.rate_plot, self.fields_plot):
+            p.setMouseEnabled(x=on, y=False)
+        if not on:
+            self.axis_plot.setXRange(self._x_end - self._window_s, self._x_end, padding=0.0)
+
+    def pan(self, seconds: float) -> None:
+        """Move the view by `seconds` (negative: back in time), as a drag does."""
+        lo, hi = self.x_range()
+        self.axis_plot.setXRange(lo + seconds, hi + seconds, padding=0.0)
+
+    def zoom(self, factor: float) -> None:
+        """Zoom the time axis about the view's centre (factor > 1 shows more time), as the wheel does."""
+        lo, hi = self.x_range()
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * float(factor)
+        self.axis_plot.setXRange(mid - half, mid + half, padding=0.0)
+
+    # --- the fields plot ------------------------------------------------------------------------
+    def _show_fields_plot(self, on: bool) -> None:
+        if on == self._fields_shown:
+            return
+        self._fields_shown = on
+        self.fields_plot.setVisible(on)
+        self.ci.layout.setRowStretchFactor(2, 1 if on else 0)
+        self.fields_plot.setMaximumHeight(1e6 if on else 0)
+        self.rate_plot.getAxis("bottom").setStyle(showValues=not on)
+        self.rate_plot.showLabel("bottom", not on)
+        self.fields_plot.showAxis("bottom", on)
+
+    @property
+    def field_labels(self) -> list[str]:
+        """The fields plotted, in the order chosen."""
+        return list(self._field_curves)
+
+    def field_points(self, label: str) -> int:
+        x, _ = self._field_curves[label].getData()
+        return 0 if x is None else len(x)
+
+    def show_fields(self, series) -> None:
+        """Plot these fields [(label, t, y)], in this order; fields not given are removed. Live, each
+        is thinned to two points a pixel column (as the overlays); browsing, every point. The y range
+        follows the data with some slack, re-laid out only when the data leave it or fill less than
+        a third of it (an axis re-layout per redraw cost more than the curves)."""
+        labels = [label for label, _, _ in series]
+        added = False
+        for label in list(self._field_curves):
+            if label not in labels:
+                curve = self._field_curves.pop(label)
+                self.fields_plot.removeItem(curve)
+                self.fields_plot.legend.removeItem(curve)
+        columns = int(self.fields_plot.getViewBox().width())
+        lo, hi = math.inf, -math.inf
+        for label, t, y in series:
+            curve = self._field_curves.get(label)
+            if curve is None:
+                colour = self.FIELD_COLOURS[len(self._field_curves) % len(self.FIELD_COLOURS)]
+                curve = pg.PlotCurveItem(pen=pg.mkPen(colour, width=1), connect="finite", skipFiniteCheck=False)
+                curve.setSegmentedLineMode("on")
+                self.fields_plot.addItem(curve)
+                self.fields_plot.legend.addItem(curve, label)
+                self._field_curves[label] = curve
+                added = True
+            t, y = np.asarray(t, np.float64), np.asarray(y, np.float64)
+            if not self.browsing and len(t):
+                rows = np.stack([t, y, y])
+                t, y, _ = _peaks(rows, columns)
+            curve.setData(t, y)
+            finite = y[np.isfinite(y)]
+            if finite.size:
+                lo, hi = min(lo, float(finite.min())), max(hi, float(finite.max()))
+        self._show_fields_plot(bool(series))
+        if added:
+            self._cache_legends()
+        if math.isfinite(lo):
+            self._fields_y_range(lo, hi)
+
+    def _fields_y_range(self, lo: float, hi: float) -> None:
+        shown_lo, shown_hi = self.fields_plot.getViewBox().viewRange()[1]
+        span = max(hi - lo, 1e-9 * max(abs(lo), abs(hi), 1.0))
+        inside = shown_lo <= lo and hi <= shown_hi
+        if inside and span * 3.0 >= shown_hi - shown_lo:
+            return
+        margin = 0.15 * span if span > 0 else 1.0
+        self.fields_plot.setYRange(lo - margin, hi + margin, padding=0.0)
+
 
     @staticmethod
     def _fill(buf: np.ndarray, t, a, r) -> tuple[np.ndarray, int]:
@@ -263,7 +401,10 @@ class _Overlay:
     def show(self, data) -> None:
         if data is not None:
             self._buf, m = StripCharts._fill(self._buf, *data)
-            t, a, r = _peaks(self._buf[:, :m], int(self.charts.rate_plot.getViewBox().width()))
+            if self.charts.browsing:                  # zoomable: every point (pyqtgraph clips to the view)
+                t, a, r = self._buf[0, :m], self._buf[1, :m], self._buf[2, :m]
+            else:
+                t, a, r = _peaks(self._buf[:, :m], int(self.charts.rate_plot.getViewBox().width()))
             self.axis_curve.setData(t, a)
             self.rate_curve.setData(t, r)
             if not self.shown:
