@@ -23,6 +23,7 @@ from .geometry import CENTRE_PX, CIRCLE_RADIUS_PX, PIXEL_CENTRE
 
 DEFAULT_BLOCK_PX = 24               # 10 x 10 blocks over the 240-pixel image
 SCALE_PERCENTILE = 95.0             # the "longest arrows" that span one block
+MIN_SAMPLES_FRACTION = 0.25         # a block's arrow needs a quarter of a whole block's samples
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,10 +52,12 @@ def _inside_circle(rows_px: np.ndarray, cols_px: np.ndarray) -> np.ndarray:
 
 
 def block_mean_field(values: np.ndarray, stride: int, block_px: int = DEFAULT_BLOCK_PX,
-                     circle: bool = True) -> ArrowField:
+                     circle: bool = True, min_fraction: float = MIN_SAMPLES_FRACTION) -> ArrowField:
     """The block means of a flow (2, h, w) sampled every `stride` pixels: blocks of `block_px`
     pixels (at least one sample), over the samples inside the image circle (`circle`) that are
-    finite in both components; blocks without such a sample have no arrow."""
+    finite in both components; a block with fewer such samples than `min_fraction` of a whole
+    block's has no arrow (a sliver at the circle's rim averages a few noisy detectors into one
+    long wild arrow)."""
     values = np.asarray(values)
     if values.ndim != 3 or values.shape[0] != 2:
         raise ValueError(f"flow must have shape (2, h, w), got {values.shape}")
@@ -77,7 +80,8 @@ def block_mean_field(values: np.ndarray, stride: int, block_px: int = DEFAULT_BL
             for a in (values[0][keep].astype(np.float64), values[1][keep].astype(np.float64),
                       np.broadcast_to(cols_px[None, :] + PIXEL_CENTRE, (h, w))[keep].astype(np.float64),
                       np.broadcast_to(rows_px[:, None] + PIXEL_CENTRE, (h, w))[keep].astype(np.float64))]
-    has = count > 0
+    per_block = (-(-block // stride)) ** 2             # samples of a whole block
+    has = (count > 0) & (count >= min_fraction * per_block)
     n = count[has]
     u, v, x, y = (s[has] / n for s in sums)
     return ArrowField(x, y, u, v, n.astype(np.int64), block)

@@ -722,8 +722,9 @@ def test_mp4_arrow_origins_are_the_image_pixels_centres_in_the_video():
     image by 2 in x only puts it at the centre of its 2 x 1."""
     values = np.full((2, 30, 30), np.nan, np.float32)
     values[:, 8, 17] = (1.0, -2.0)
-    field = _flow_field(values, STRIDE)
+    field = block_mean_field(values, STRIDE, min_fraction=0.0)        # one sample may make an arrow here
     assert (field.x.tolist(), field.y.tolist()) == ([136.5], [64.5])
+    assert not len(_flow_field(values, STRIDE))                       # (the video wants a quarter block)
     seg, _ = _arrow_lines(field, 4.0, (UP, UP))
     assert seg[0, 0, 0].tolist() == [136 * UP + 1, 64 * UP + 1]
     assert seg[0, 0, 1].tolist() == [136 * UP + 1 + 1.0 * 4 * UP, 64 * UP + 1 - 2.0 * 4 * UP]

@@ -254,3 +254,19 @@ def test_the_profile_reads_in_the_calibrations_full_scale_and_gives_raw_values_i
     text = window.profile.raw_text()
     assert f"{full:,.0f} raw units" in text and f"{newest.axon[-1]:,.0f}" in text
     window.close()
+
+
+def test_ctrl_o_opens_the_source_dialog_on_the_running_source(replay_window, qtbot, monkeypatch, roll_recording):
+    from PySide6 import QtWidgets
+
+    from groundstation.monitor.source_dialog import SourceDialog
+    window, source = replay_window()
+    shown = []
+
+    def look(dialog):
+        shown.append((dialog.recording.isChecked(), dialog.path.text()))
+        return QtWidgets.QDialog.DialogCode.Rejected
+
+    monkeypatch.setattr(SourceDialog, "exec", look)
+    window.choose_source()
+    assert shown == [(True, str(roll_recording))] and window.source is source    # nothing switched

@@ -181,6 +181,27 @@ def test_camera_field_mode_draws_one_arrow_per_block_from_its_samples_centre(qtb
     assert cam.arrow_count == 0
 
 
+def test_a_block_with_a_few_detectors_only_has_no_arrow(qtbot):
+    """A sliver of a block (at the image circle's rim, or rows that did not arrive) would average a
+    few noisy detectors into one wild arrow: a block needs a quarter of a whole block's samples."""
+    cam = _make(qtbot, CameraView, 400, 420)
+    flow = np.full((2, 60, 60), np.nan, np.float32)
+    for (rows, cols), value in (((slice(30, 36), slice(30, 36)), (1.0, 0.5)),   # block (5, 5): all 36 samples
+                                ((slice(6, 8), slice(6, 8)), (3.0, 0.0)),       # block (1, 1): 4 of 36
+                                ((slice(12, 15), slice(42, 45)), (0.0, 2.0))):  # block (2, 7): 9, a quarter: kept
+        flow[0, rows, cols], flow[1, rows, cols] = value
+    cam.show(None, flow, 4)
+    origins = sorted((int(x // 24), int(y // 24)) for x, y in _shafts(cam)[:, 0])
+    assert origins == [(5, 5), (7, 2)]
+    # an arrow far longer than the others (a block on a strong edge) is drawn 1.5 blocks long, in red
+    cam.auto_scale = False
+    cam.arrow_scale = 30.0                                # block (2, 7): 2 x 30 = 60 px = 2.5 blocks
+    cam.colour_by_magnitude = True
+    red = cam.arrow_curves()[4].getData()
+    shaft = np.stack(red, 1).reshape(-1, 3, 2, 2)[:, 0]
+    assert len(shaft) == 1 and np.hypot(*(shaft[0, 1] - shaft[0, 0])) == pytest.approx(1.5 * 24)
+
+
 def test_a_roll_to_the_right_shows_downward_arrows_on_the_right_half(qtbot):
     """The simulated sensor's own flow under a positive roll (axis 0°: the right side moves down in
     the image, docs/conventions.md) drawn as the block-mean field: the arrows on the right half

@@ -377,7 +377,12 @@ class MonitorWindow(QtWidgets.QMainWindow):
         from sensor_core.scenes import SCENE_NAMES
 
         from groundstation.monitor.source_dialog import SourceDialog
-        dialog = SourceDialog(self, SCENE_NAMES)
+        # the dialog opens on the running source (its scene, its ports, its file)
+        current = getattr(self.source, "config", None)
+        if getattr(self.source, "kind", "") == "replay":
+            from groundstation.recording.replay import ReplayConfig
+            current = ReplayConfig(str(self.source.recording.path))
+        dialog = SourceDialog(self, SCENE_NAMES, current=current)
         if dialog.exec() == QtWidgets.QDialog.DialogCode.Accepted and dialog.config is not None:
             self.switch_source(dialog.config)
 

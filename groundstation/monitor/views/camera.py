@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -31,7 +32,8 @@ class CameraView(pg.GraphicsLayoutWidget):
         motion inside the image circle (`sensor_core.flowfield`, as in the Foxglove annotations and
         the mp4), from the mean pixel centre of the samples averaged; with `auto_scale` the
         95th-percentile arrow spans one block. The EMD's local output is noisy by nature; the
-        rotation shows in the field.
+        rotation shows in the field. An arrow longer than MAX_FIELD_BLOCKS is drawn that long (its
+        colour still says its length: red, beyond 1.5 blocks).
       - "detectors": every `arrow_stride`-th flow sample in both directions, inside the image circle,
         finite and at least `MIN_ARROW_PX` long; with `auto_scale` the 98th-percentile magnitude
         spans 2 display grid steps (grid step = stride * arrow_stride pixels).
@@ -57,6 +59,7 @@ class CameraView(pg.GraphicsLayoutWidget):
     AUTO_SCALE_PERCENTILE = 98.0
     AUTO_SCALE_GRID = 2.0                    # the 98th-percentile arrow spans two grid steps
     MODES = ("field", "detectors")
+    MAX_FIELD_BLOCKS = 1.5                   # a field's arrow is drawn at most this many blocks long
 
     def __init__(self, parent=None, *, mode: str = "field", block_px: int = flowfield.DEFAULT_BLOCK_PX,
                  arrow_stride: int = 1, arrow_scale: float = 1.0, auto_scale: bool = True,
@@ -413,11 +416,17 @@ class CameraView(pg.GraphicsLayoutWidget):
             self.field_arrows = 0
             self._clear_arrows()
             return
-        seg = flowfield.arrow_segments(field, scale)            # (n, 3, 2, 2): arrow, stroke, end, x/y
+        # drawn at most MAX_FIELD_BLOCKS long: the EMD's magnitude follows the local contrast, and a
+        # block on a strong edge would cross half the image; its colour (by its true length) says it
+        cap = self.MAX_FIELD_BLOCKS * field.block_px / scale
+        magnitude = field.magnitude
+        shrink = np.minimum(1.0, cap / np.maximum(magnitude, 1e-300))
+        drawn = dataclasses.replace(field, u=field.u * shrink, v=field.v * shrink)
+        seg = flowfield.arrow_segments(drawn, scale)            # (n, 3, 2, 2): arrow, stroke, end, x/y
         self.field_arrows = len(seg)
         empty = self._xbuf[:0].ravel()
         if self._colour_by_magnitude:
-            bins = length_bins(seg, field.block_px)
+            bins = length_bins(flowfield.arrow_segments(field, scale), field.block_px)
             self._set_curve(self._single_curve, empty, empty)
             for k, curve in enumerate(self._bin_curves):
                 chosen = seg[bins == k]
