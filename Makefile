@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_links.py
 	$(PY) benchmarks/bench_gui.py
 	$(PY) benchmarks/bench_record.py
+	$(PY) benchmarks/bench_standin.py
 
 calibration: $(STAMP)
 	$(PY) scripts/make_calibration.py
