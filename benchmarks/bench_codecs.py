@@ -30,7 +30,7 @@ from transports.codecs import (CanCellFrame, CanDecoder, Cells, CellsRecord, Flo
     SerialDecoder, encode_cells, encode_frame)
 from transports.udp_frames import FrameAssembler, fragment_frame  # noqa: E402
 
-SENSOR_SIZE = 240       # image and flow side, pixels (SPEC 2)
+SENSOR_SIZE = 240       # image and flow side, pixels (docs/conventions.md section 3)
 SENSOR_FPS = 350.0
 
 

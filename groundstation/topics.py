@@ -316,7 +316,7 @@ def decode_mavlink(topic: str, data: bytes, sequence: int = 0) -> MavlinkMessage
 FLOW_ENCODING = "vscd.flow"                  # the FLOW section's bytes exactly as received
 FLOW_LAYOUT = ("stride u8, 3 pad bytes, scale f32, h u16, w u16, then i16[2][h][w] little-endian "
                "(component 0 rightward, 1 downward), value = raw * scale; sample (i, j) is pixel "
-               "(i*stride, j*stride)  (SPEC 4.2 section id 4)")
+               "(i*stride, j*stride)  (docs/icd.md, FLOW section, id 4)")
 _FLOW_HEAD = struct.Struct("<B3xfHH")
 
 

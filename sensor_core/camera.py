@@ -1,4 +1,4 @@
-"""Camera model of the stand-in (SPEC 3.1): radiance -> 8-bit pixels.
+"""Camera model of the stand-in: radiance -> 8-bit pixels.
 
 pixel = clip(round(255 * gain * illumination * radiance + noise), 0, 255) inside the image circle,
 with temporal noise N(0, sigma), sigma = 2.2 % of the 8-bit range (paper 3.4), drawn afresh every

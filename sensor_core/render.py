@@ -170,7 +170,7 @@ def prefilter_panorama(panorama: np.ndarray, sigma_deg: float = PREFILTER_SIGMA_
 
 
 class FisheyeRenderer:
-    """Renders a Scene through the sensor's fisheye lens (SPEC 2) for a camera orientation.
+    """Renders a Scene through the sensor's fisheye lens (docs/conventions.md section 3) for a camera orientation.
 
     Construction prefilters the panorama (``prefilter_sigma_deg``, 0 disables it) and precomputes
     the rays; render() reuses internal buffers, so use one renderer per thread.

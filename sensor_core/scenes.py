@@ -700,7 +700,7 @@ def scene_contrast(scene: Scene) -> dict[str, float]:
 
 def _lens_rays(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Camera-frame rays at (possibly fractional) pixel positions (col u, row v), the lens of
-    geometry (equidistant, SPEC 2); equals geometry.pixel_rays() at integer positions."""
+    geometry (equidistant, docs/conventions.md section 3); equals geometry.pixel_rays() at integer positions."""
     du, dv = u - geometry.CENTRE_PX, v - geometry.CENTRE_PX
     theta = np.deg2rad(np.hypot(du, dv) / geometry.CIRCLE_RADIUS_PX * geometry.HALF_FOV_DEG)
     psi = np.arctan2(dv, du)

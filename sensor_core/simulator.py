@@ -1,6 +1,6 @@
 """The simulated sensor: a scene, a motion profile, the camera model and the pipeline in a loop.
 
-The camera rotates about an axis in the equatorial plane of its own frame (SPEC 2): the body-frame
+The camera rotates about an axis in the equatorial plane of its own frame (docs/conventions.md section 4): the body-frame
 update R_{n+1} = R_n Rot(a, omega dt) keeps the axis fixed to the camera when it changes, and for
 a constant axis gives R_n = Rot(a, omega n dt) exactly. The automatic gain closes the loop: the
 gain the pipeline commands for frame n is applied to the exposure of frame n + 1.

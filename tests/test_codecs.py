@@ -1,4 +1,4 @@
-"""Wire codecs (SPEC 4): round trips exact up to the quantisation the ICD defines, framing edge
+"""Wire codecs (docs/icd.md): round trips exact up to the quantisation the ICD defines, framing edge
 cases, resynchronisation, sequence accounting, UDP reassembly and the CAN DBC."""
 
 import binascii

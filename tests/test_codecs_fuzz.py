@@ -359,7 +359,7 @@ json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats
                            max_leaves=10)
 
 
-# SPEC 4.3 and the ICD's ranges, as numbers: a UDP port, at most the sensor's 350 frames/s, raw or
+# docs/icd.md's control commands and ranges, as numbers: a UDP port, at most the sensor's 350 frames/s, raw or
 # JPEG, a JPEG quality in percent, a stride that travels as u8
 PORTS, MAX_STREAM_FPS, IMAGES, QUALITIES, STRIDES = (1, 65535), 350.0, ("raw", "jpeg"), (1, 100), (1, 255)
 

@@ -356,7 +356,7 @@ def test_bad_options_end_with_one_sentence(tmp_path, capsys):
         "(choose from 'velocity-tuning', 'receptive-fields', 'axis', 'rate', 'all')")
 
 
-# the smallest parameters that still exercise each kind of task (SPEC/README: what each measures)
+# the smallest parameters that still exercise each kind of task (README: what each measures)
 SMALLEST = {
     # 1 s of rotation at 60 deg/s about the equatorial axis at azimuth 30 deg
     "trial": dict(scene="A", axis=30.0, rate=60.0, seed=0),

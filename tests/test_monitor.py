@@ -634,6 +634,13 @@ def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbo
     qtbot.waitUntil(lambda: any(isinstance(m, Frame) for _, m in list(seen)), timeout=10000)
     first = next(m for _, m in list(seen) if isinstance(m, Frame))
     assert isinstance(first.image, ImageRaw) and first.flow.stride == 4
+    # the controls show what the daemon reports it streams (its answers to the subscription)
+    window.stream_fps.blockSignals(True)
+    window.stream_fps.setValue(12.0)                               # as if the window had guessed wrong
+    window.stream_fps.blockSignals(False)
+    qtbot.waitUntil(lambda: window.camera_settings.text().startswith("camera streams 30 frames/s raw, stride 4"),
+                    timeout=5000)
+    qtbot.waitUntil(lambda: window.stream_fps.value() == 30.0, timeout=3000)
 
     window.stream_fps.setValue(4.0)
     window.image_mode.setCurrentText("jpeg")

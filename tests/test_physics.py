@@ -37,7 +37,7 @@ def mean_flow_about(axis, rate_dps=60.0, frames=60):
 
 
 def test_flow_signs_follow_the_image_convention():
-    # The SPEC frame (X forward, Y right, Z up) is left-handed: Rot(+Z) takes X to Y, so the camera
+    # The project's camera frame (docs/conventions.md section 1; X forward, Y right, Z up) is left-handed: Rot(+Z) takes X to Y, so the camera
     # turns right and the world moves left in the image.
     yaw = mean_flow_about([0, 0, 1])
     assert yaw[0, 60:180, 60:180].mean() < 0

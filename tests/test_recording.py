@@ -796,7 +796,7 @@ FIRST_RELEASE_SCHEMAS = {
 }
 FIRST_RELEASE_FLOW_LAYOUT = ("stride u8, 3 pad bytes, scale f32, h u16, w u16, then i16[2][h][w] little-endian "
                              "(component 0 rightward, 1 downward), value = raw * scale; sample (i, j) is pixel "
-                             "(i*stride, j*stride)  (SPEC 4.2 section id 4)")
+                             "(i*stride, j*stride)  (docs/icd.md, FLOW section, id 4)")
 V1_LOST = range(100, 105)                   # the serial seqs missing from the first-release file
 V1_FRAMES, V1_SIZE, V1_STRIDE = 12, 32, 4
 V1_WALL_NS = 1_700_000_000_000_000_000

@@ -169,7 +169,7 @@ def test_fast_path_matches_reference_including_scene_frame():
         assert np.percentile(diff[MASK], 99.9) < 5e-3
 
 
-# An independent reference for a handful of pixels: the lens of SPEC 2 and the panorama layout of
+# An independent reference for a handful of pixels: the lens of docs/conventions.md section 3 and the panorama layout of
 # the scenes module's docstring written out here, and a bilinear look-up by hand (no pixel_rays, no
 # cv2.remap, no prefiltered copy). The panorama is a sum of spherical harmonics, Re((d.e1 + i d.e2)^l)
 # for orthonormal e1, e2 (harmonic polynomials, so each term is a pure degree-l harmonic); a Gaussian
@@ -194,7 +194,7 @@ def harmonic_texture(d: np.ndarray, blur_sigma_rad: float = 0.0) -> np.ndarray:
 
 
 def spec_lens_ray(u: int, v: int) -> np.ndarray:
-    """SPEC 2: r = hypot(u - c, v - c) / 120, theta = r 92.5 deg, psi = atan2(v - c, u - c), c = 119.5."""
+    """docs/conventions.md section 3: r = hypot(u - c, v - c) / 120, theta = r 92.5 deg, psi = atan2(v - c, u - c), c = 119.5."""
     r = np.hypot(u - 119.5, v - 119.5) / 120
     theta, psi = np.deg2rad(r * 92.5), np.arctan2(v - 119.5, u - 119.5)
     return np.array([np.cos(theta), np.sin(theta) * np.cos(psi), -np.sin(theta) * np.sin(psi)])

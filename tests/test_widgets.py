@@ -765,3 +765,35 @@ def test_link_panel_holds_the_warning_for_a_while(qtbot):
     panel.show([_snap("serial", crc=1)])
     panel.show([_snap("serial", crc=1)])
     assert panel.row_state("serial") == "warn"
+
+
+def test_the_control_link_is_stale_after_its_own_period_not_after_a_second(qtbot):
+    """The control link answers once a second: an age of 1.0-2.4 s is on time (it flashed red at
+    every 1.0 s before); 2.5 periods without an answer is stale. Other links keep the 1 s rule."""
+    panel = _make(qtbot, LinkPanel, 640, 160)
+    panel.show([_snap("control", age=1.0), _snap("serial", age=1.2)])
+    assert [panel.row_state(n) for n in ("control", "serial")] == ["ok", "bad"]
+    panel.show([_snap("control", age=2.4), _snap("serial", age=0.1)])
+    assert [panel.row_state(n) for n in ("control", "serial")] == ["ok", "ok"]
+    panel.show([_snap("control", age=2.6), _snap("serial", age=0.1)])
+    assert panel.row_state("control") == "bad" and panel.stale_after("control") == pytest.approx(2.5)
+
+
+def test_the_vs_tick_labels_do_not_run_together(qtbot):
+    profile = _make(qtbot, ProfilePlot, 420, 240)
+    ticks = profile.plot.getAxis("bottom")._tickLevels[0]
+    assert [label for _, label in ticks] == ["VS1", "2", "3", "4", "5", "6", "7", "8", "9", "10"]
+
+
+def test_the_legend_says_truth_only_while_there_is_one(qtbot):
+    strips = _make(qtbot, StripCharts, 700, 300)
+    t = np.linspace(-9.9, 0.0, 100)
+    strips.show(t, np.zeros(100), np.zeros(100))
+    labels = lambda: [label.text for _, label in strips.axis_plot.legend.items]   # noqa: E731
+    assert "truth" not in labels()
+    strips.show(t, np.zeros(100), np.zeros(100), t, np.ones(100), np.ones(100))
+    assert labels().count("truth") == 1
+    strips.show(t, np.zeros(100), np.zeros(100), t, np.ones(100), np.ones(100))
+    assert labels().count("truth") == 1
+    strips.show(t, np.zeros(100), np.zeros(100))
+    assert "truth" not in labels()

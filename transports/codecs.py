@@ -1,4 +1,4 @@
-"""Pure wire codecs of SPEC section 4: feed bytes, get messages; no sockets, threads or Qt.
+"""Pure wire codecs of docs/icd.md: feed bytes, get messages; no sockets, threads or Qt.
 
 Every decoder here is an object you feed what arrived (serial bytes, UDP datagrams, CAN frames);
 it returns the complete messages and counts everything else. A decoder never raises on what it is
@@ -895,7 +895,7 @@ def decode_frame(frame_bytes: bytes, frame_id: int = 0, sender: Any = None) -> F
 # ============================================================================ 4.3 UDP control
 
 class ControlError(ValueError):
-    """A control command or JSON payload that breaks SPEC 4.3; the message says why, in one sentence."""
+    """A control command or JSON payload that breaks docs/icd.md's control rules; the message says why, in one sentence."""
 
 
 @dataclass(frozen=True, slots=True)

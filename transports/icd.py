@@ -1,4 +1,4 @@
-"""The interface control document (SPEC section 4) as constants: every wire number exactly once.
+"""The interface control document (docs/icd.md) as constants: every wire number exactly once.
 
 Codecs, links, stand-ins and tests import these names; nobody retypes a number of the ICD. Struct
 layouts are precompiled `struct.Struct` objects built from the counts below, and their sizes are
@@ -27,7 +27,7 @@ N_AXON = N_VS                       # VS1..VS10 axon terminals
 SERIAL_BAUD = 921_600               # 8N1 default
 SERIAL_BITS_PER_BYTE = 10           # 8N1: start bit, 8 data bits, stop bit
 SERIAL_BYTES_S = SERIAL_BAUD // SERIAL_BITS_PER_BYTE     # 92,160 bytes/s: what the line carries at most
-SERIAL_BUDGET_FRACTION = 0.8        # SPEC 6: the whole v2 stream (two cameras, 350 Hz) within 80 % of it
+SERIAL_BUDGET_FRACTION = 0.8        # the whole v2 stream (two cameras, 350 Hz) within 80 % of it
 SERIAL_BUDGET_BYTES_S = SERIAL_BUDGET_FRACTION * SERIAL_BAUD / SERIAL_BITS_PER_BYTE   # 73,728 bytes/s
 SERIAL_DELIMITER = b"\x00"          # packet = COBS(body) + 0x00
 SERIAL_CRC_INIT = 0xFFFF            # CRC-16/CCITT-FALSE: binascii.crc_hqx(data, SERIAL_CRC_INIT)
@@ -208,7 +208,7 @@ CAN_RESERVED_K = range(CAN_FRAMES_PER_CAMERA_FRAME_V2, CAN_CAMERA_STRIDE)     # 
 # the first; 13 are not (CRC delimiter, ACK slot, ACK delimiter, 7 EOF, 3 interframe space).
 CAN_STUFFED_BITS = 34 + 8 * CAN_DLC
 CAN_FRAME_BITS_WORST = CAN_STUFFED_BITS + 13 + (CAN_STUFFED_BITS - 1) // 4     # 135
-CAN_BUS_BUDGET = 0.6                # SPEC 6: at most 60 % load per camera bus at 350 frames/s
+CAN_BUS_BUDGET = 0.6                # at most 60 % load per camera bus at 350 frames/s
 CAN_MAX_FRAMES_PER_CAMERA_FRAME = 12    # the most frames per camera frame within that budget
 
 

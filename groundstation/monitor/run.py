@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 
 from PySide6 import QtCore, QtWidgets
@@ -13,6 +14,47 @@ from groundstation.streams.live import LiveConfig
 from groundstation.streams.simulated import SimulatedConfig
 from groundstation.sources import open_source
 
+SIGNAL_POLL_MS = 100                    # how soon a Ctrl-C is seen while the window's loop runs
+
+
+class _Interrupts:
+    """SIGINT (Ctrl-C at the terminal) and SIGTERM over a window's whole life. While a source starts
+    (the simulated sensor's child takes seconds) they raise KeyboardInterrupt, which ends the
+    command at once (exit 130, the child killed with it); once the window is being built they are
+    remembered and close it as Ctrl+Q does, once (a second signal while the source stops is
+    ignored). Python runs a handler only when the interpreter gets control, so a timer gives it
+    control while Qt's loop waits."""
+
+    def __init__(self):
+        self.raising = True
+        self.seen: list[int] = []
+        self.on_first = None
+        self._previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, signum, _frame) -> None:
+        if self.raising:
+            raise KeyboardInterrupt
+        if not self.seen:
+            self.seen.append(signum)
+            if self.on_first is not None:
+                self.on_first()
+
+    def restore(self) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+
+def _open(hub: DataHub, config, interrupts: _Interrupts, prog: str = "groundstation"):
+    """The source of `config`, with Ctrl-C while it starts ending the command (exit 130)."""
+    try:
+        return open_source(hub, config)
+    except KeyboardInterrupt:
+        interrupts.restore()
+        print(f"{prog}: stopped while the source was starting", file=sys.stderr)
+        raise SystemExit(130) from None
+    finally:
+        interrupts.raising = False
+
 
 def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = None,
                 quit_after: float | None = None, foxglove: tuple[str, int] | None = None) -> dict | None:
@@ -20,14 +62,18 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
     live topics to Foxglove. None (said on stderr) if the source or the server cannot be opened."""
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     hub = DataHub()
+    interrupts = _Interrupts()
     bridge = None
     try:
         if foxglove is not None:
             bridge = FoxgloveBridge(hub, *foxglove)
-        source = open_source(hub, config)
-    except ValueError as exc:
+        source = _open(hub, config, interrupts)
+    except (ValueError, SystemExit) as exc:
         if bridge is not None:
             bridge.stop()
+        interrupts.restore()
+        if isinstance(exc, SystemExit):
+            raise
         print(f"groundstation: {exc}", file=sys.stderr)
         return None
     if bridge is not None:
@@ -35,15 +81,16 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
     source.start()
     # a screenshot for documentation uses the default 1280x800 layout, not the operator's saved one
     window = MonitorWindow(hub, source, restore_layout=screenshot is None, foxglove=bridge)
-    return _run_window(app, window, screenshot, quit_after)
+    return _run_window(app, window, screenshot, quit_after, interrupts)
 
 
 def _run_window(app: QtWidgets.QApplication, window: MonitorWindow, screenshot: str | None,
-                quit_after: float | None, before=None, extra_stats=None) -> dict:
-    """Shows the window and runs the event loop until it is closed or, with `quit_after`, for that
-    many seconds (then saves `screenshot` first); `before()` runs once the window is shown. Returns
-    window.stats() with `extra_stats()`'s entries, as they were before the window closed, and stops
-    the window's source (the one it shows at the end: Ctrl+O may have switched it)."""
+                quit_after: float | None, interrupts: _Interrupts, before=None, extra_stats=None) -> dict:
+    """Shows the window and runs the event loop until it is closed, a signal comes (`interrupts`)
+    or, with `quit_after`, for that many seconds (then saves `screenshot` first); `before()` runs
+    once the window is shown. Returns window.stats() with `extra_stats()`'s entries, as they were
+    before the window closed, and stops the window's source (the one it shows at the end: Ctrl+O
+    may have switched it)."""
     window.show()
     if before is not None:
         before()
@@ -59,6 +106,9 @@ def _run_window(app: QtWidgets.QApplication, window: MonitorWindow, screenshot: 
         if screenshot:
             if window.snapshot(screenshot) is None:
                 print(f"groundstation: could not write the screenshot {screenshot}", file=sys.stderr)
+        close()
+
+    def close():
         collect()
         window.close()
         app.quit()
@@ -66,11 +116,21 @@ def _run_window(app: QtWidgets.QApplication, window: MonitorWindow, screenshot: 
     if quit_after:
         QtCore.QTimer.singleShot(int(quit_after * 1000), finish)
     app.aboutToQuit.connect(collect)
+    interrupts.on_first = lambda: QtCore.QTimer.singleShot(0, close)
+    if interrupts.seen:                             # a signal while the window was being built
+        QtCore.QTimer.singleShot(0, close)
+    poll = QtCore.QTimer()
+    poll.timeout.connect(lambda: None)
+    poll.start(SIGNAL_POLL_MS)
     try:
         app.exec()
     finally:
-        if window.source is not None:
-            window.source.stop()
+        poll.stop()
+        try:
+            if window.source is not None:
+                window.source.stop()
+        finally:
+            interrupts.restore()
     window.deleteLater()
     return result
 
@@ -84,15 +144,18 @@ def run_replay(path, screenshot: str | None = None, quit_after: float | None = N
     if the file is unusable or `start` lies beyond its end."""
     from groundstation.recording.replay import ReplayConfig
     hub = DataHub()
+    interrupts = _Interrupts()                      # loading a long recording takes seconds
     try:
-        source = open_source(hub, ReplayConfig(path))
+        source = _open(hub, ReplayConfig(path), interrupts, "groundstation replay")
         if speed is not None:
             source.speed = speed                    # ValueError with a sentence outside SPEED_MIN..SPEED_MAX
     except ValueError as exc:
+        interrupts.restore()
         print(f"groundstation replay: {exc}", file=sys.stderr)
         return None
     duration = source.recording.duration_s
     if start is not None and start > duration:
+        interrupts.restore()
         print(f"groundstation replay: --start {start:g} s lies beyond the end of {source.recording.path.name}, "
               f"which lasts {duration:.2f} s", file=sys.stderr)
         return None
@@ -110,5 +173,5 @@ def run_replay(path, screenshot: str | None = None, quit_after: float | None = N
         return {"replay": {"position_s": current.position_s, "duration_s": current.recording.duration_s,
                            "speed": current.speed, "playing": current.playing, "at_end": current.at_end}}
 
-    return _run_window(app, window, screenshot, quit_after, before=source.play if play else None,
+    return _run_window(app, window, screenshot, quit_after, interrupts, before=source.play if play else None,
                        extra_stats=state)

@@ -21,6 +21,7 @@ A one-camera source (live, simulated or a recording) looks as it did before two 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections import deque
 from pathlib import Path
@@ -152,6 +153,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
         bar = self.statusBar()
         bar.addWidget(self.clock_label)
         bar.addWidget(self.source_label, 1)
+        self.problems_label = QtWidgets.QLabel()       # links that cannot open, senders refused by --allow
+        self.problems_label.setStyleSheet("QLabel { color: #c0392b; font-weight: bold; }")
+        bar.addWidget(self.problems_label, 2)
+        self._reported: dict[str, str] = {}             # what stderr was told of each link
         bar.addPermanentWidget(self.inertial_label)
         self.foxglove_label = QtWidgets.QLabel()
         self.foxglove_label.setToolTip("the live topics served to Foxglove (Open connection, Foxglove WebSocket, "
@@ -288,7 +293,17 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.recorder = None
         snap = QtWidgets.QPushButton("Snapshot PNG (Ctrl+S)")
         snap.clicked.connect(lambda: self.snapshot())
+        self.camera_settings = QtWidgets.QLabel("camera: no settings reported yet")
+        self.camera_settings.setWordWrap(True)
+        self.camera_settings.setToolTip("what the camera daemon last reported it streams (its answer to the "
+                                        "station's subscription, once a second)")
+        self._shown_ack = None
+        self._stream_edited = False                     # the operator changed a stream control, not sent yet
+        for signal_ in (self.stream_fps.valueChanged, self.image_mode.currentTextChanged, self.flow_stride.valueChanged,
+                        self.fec.valueChanged):
+            signal_.connect(lambda *_: setattr(self, "_stream_edited", True))
         form.addRow(QtWidgets.QLabel("<b>Camera stream</b>"))
+        form.addRow(self.camera_settings)
         form.addRow("frames/s", self.stream_fps)
         form.addRow("image", self.image_mode)
         form.addRow("flow stride", self.flow_stride)
@@ -344,6 +359,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
         for w in self.live_controls:
             w.setEnabled(live)
         self.send_button.setToolTip("" if live else "a replay has no camera to send settings to")
+        self._shown_ack = None
+        self.camera_settings.setText("camera: no settings reported yet" if live else "a replay: no camera")
 
     def _set_arrow_scale(self, value: float) -> None:
         for view in self.camera_views:
@@ -570,6 +587,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
             fec = int(self.fec.value()) if ack is not None and "fec" in ack.settings else None
             control.set_stream(stream_fps=float(self.stream_fps.value()), image=self.image_mode.currentText(),
                                flow_stride=int(self.flow_stride.value()), fec=fec)
+            self._stream_edited = False                 # from now on the controls follow the daemon's answers
             self.statusBar().showMessage("stream settings sent", 2000)
         except (ValueError, OSError) as exc:
             self.statusBar().showMessage(f"stream settings not sent: {exc}", 5000)
@@ -603,6 +621,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self._last_links = wall
             rows = self.link_rows()
             self.links.show(rows)
+            self._show_problems()
+            self._show_camera_settings()
             self._sample_links(rows)
             if wall - self._last_fields >= FIELDS_PERIOD_S:
                 self._last_fields = wall
@@ -618,6 +638,58 @@ class MonitorWindow(QtWidgets.QMainWindow):
                 self.foxglove_label.setText(self.foxglove.describe())
         self.redraws += 1
         self.redraw_seconds += time.perf_counter() - t0
+
+    def link_problems(self) -> list[str]:
+        """One sentence per link that cannot do its job now: not open (with its own reason and that
+        it retries), or refusing senders not in --allow. A replay's links have none."""
+        out = []
+        for name, link in self.hub.links.items():
+            stats = getattr(link, "stats", None)
+            if stats is None or getattr(self.source, "kind", "") == "replay":
+                continue
+            status = stats.status or ""
+            if not stats.connected and ("cannot open" in status or "vanished" in status):
+                out.append(f"{name}: {status}")
+            refused = getattr(link, "refused_from", None)
+            if refused is not None:
+                n = stats.snapshot().counters.get("not_allowed", 0)
+                out.append(f"{name}: {n:,} datagrams refused from {refused} (not in --allow)")
+        return out
+
+    def _show_problems(self) -> None:
+        """The links' problems on screen at once and, when one is new or changes, on stderr."""
+        problems = self.link_problems()
+        text = " · ".join(problems)
+        if self.problems_label.text() != text:
+            self.problems_label.setText(text)
+            self.problems_label.setToolTip(text.replace(" · ", "\n"))
+        for line in problems:
+            name, what = line.split(": ", 1)
+            kind = what.split(" (")[0] if "refused" not in what else "refused"
+            if self._reported.get(name) != kind:
+                self._reported[name] = kind
+                print(f"groundstation: {line}", file=sys.stderr, flush=True)
+
+    def _show_camera_settings(self) -> None:
+        """What the camera daemon reports it streams (its newest ack), in the stream controls and
+        their label, until the operator changes a control: the controls then show what was asked."""
+        control = getattr(self.source, "control", None)
+        ack = getattr(control, "last_ack", None)
+        if ack is None or ack is self._shown_ack or not ack.settings:
+            return
+        self._shown_ack = ack
+        st = ack.settings
+        for widget, key, setter in ((self.stream_fps, "stream_fps", lambda w, v: w.setValue(float(v))),
+                                    (self.image_mode, "image", lambda w, v: w.setCurrentText(str(v))),
+                                    (self.flow_stride, "flow_stride", lambda w, v: w.setValue(int(v))),
+                                    (self.fec, "fec", lambda w, v: w.setValue(int(v)))):
+            if key in st and not self._stream_edited:
+                widget.blockSignals(True)
+                setter(widget, st[key])
+                widget.blockSignals(False)
+        parity = f", parity {st['fec']} %" if "fec" in st else ""
+        self.camera_settings.setText(f"camera streams {float(st.get('stream_fps', math.nan)):g} frames/s "
+                                     f"{st.get('image', '?')}, stride {st.get('flow_stride', '?')}{parity}")
 
     def link_rows(self) -> list:
         """The link panel's rows: every link, and with two cameras each camera's rows after its link's.

@@ -23,7 +23,7 @@ from ..scenes import DriftingGrating, SquareStimulus, contrast_metrics
 from ..simulator import ConstantRotation, SimulatedSensor, illumination_flicker, illumination_step
 from ..trials import renderer_for, run_rig_trial, run_trial
 
-#: VS network variants the experiments compare (chain model of sensor_core.network, SPEC 7)
+#: VS network variants the experiments compare (chain model of sensor_core.network, docs/conventions.md section 7)
 COUPLINGS = {
     "shipped": None,                               # resources/coupling.json (g_gap 0.5, g_inh 0.25)
     "uncoupled": (0.0, 0.0),                       # W = identity: the raw dendritic profile

@@ -1,4 +1,4 @@
-"""The flight controller's MAVLink 2 stream (SPEC section 7): a receive link that asks for the IMU
+"""The flight controller's MAVLink 2 stream (docs/icd.md, MAVLink): a receive link that asks for the IMU
 and attitude messages and keeps the clocks aligned, and sends nothing else to the vehicle, ever.
 
 What it sends, and only this (a test records every byte): HEARTBEAT once a second (as a ground

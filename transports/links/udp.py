@@ -71,6 +71,7 @@ class UdpReceiver(Link):
                  rcvbuf: int = RCVBUF_BYTES, name: str | None = None):
         super().__init__(name)
         self.allow = set(allow) if allow else None
+        self.refused_from: str | None = None
         self.assembler = FrameAssembler()
         self.stats.attach_codec(self.assembler)
         self.sock = bound_udp_socket(bind, rcvbuf)
@@ -95,6 +96,7 @@ class UdpReceiver(Link):
                 raise
             if self.allow is not None and sender[0] not in self.allow:
                 self.stats.count("not_allowed")
+                self.refused_from = sender[0]          # the newest refused sender, for the operator
                 continue
             now = time.monotonic()
             for message in self.assembler.feed(bytes(view[:n]), now, sender):

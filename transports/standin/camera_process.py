@@ -139,7 +139,7 @@ class CameraProcess:
         try:
             self._process = subprocess.Popen(
                 [sys.executable, "-c", f"from {__name__} import serve_fd; serve_fd({theirs.fileno()})"], pass_fds=(theirs.fileno(),),
-                stdin=subprocess.DEVNULL, start_new_session=False)
+                stdin=subprocess.DEVNULL, process_group=0)     # Ctrl-C reaches its parent only, which stops it
         finally:
             theirs.close()
         self._conn = Connection(os.dup(ours.fileno()))

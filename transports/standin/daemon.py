@@ -1,5 +1,5 @@
 """The camera daemon stand-in: streams image + flow + cells frames over UDP at the stream rate to
-a fixed target and/or to subscribers, and obeys the control commands of SPEC 4.3."""
+a fixed target and/or to subscribers, and obeys the control commands of docs/icd.md."""
 
 from __future__ import annotations
 

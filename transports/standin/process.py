@@ -93,11 +93,20 @@ class StandInProcess:
         self._lock = threading.Lock()
         ours, theirs = socket.socketpair()
         self._conn = Connection(ours.detach())
+        # its own process group: Ctrl-C at a terminal signals the foreground group, i.e. the ground
+        # station only, which then stops the child in order (before, the child died first of the
+        # SIGINT, and the station's links raised on the dead pty and socket); it ends when our end
+        # of the socket pair closes, so it never outlives us
         self._proc = subprocess.Popen([sys.executable, "-m", "transports.standin.process", str(theirs.fileno())],
-                                      pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL)
+                                      pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, process_group=0)
         theirs.close()
-        self._conn.send_bytes(payload)
-        if not self._conn.poll(start_timeout):
+        try:
+            self._conn.send_bytes(payload)
+            started = self._conn.poll(start_timeout)
+        except BaseException:                       # Ctrl-C while it starts: it goes with us, at once
+            self._kill()
+            raise
+        if not started:
             self._kill()
             raise ValueError(f"the simulated sensor did not start within {start_timeout:.0f} s")
         try:

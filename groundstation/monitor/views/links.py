@@ -7,6 +7,8 @@ import time
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from transports import icd
+
 from .common import QT_SHOW
 
 
@@ -24,7 +26,8 @@ class LinkPanel(QtWidgets.QTableWidget):
     A value the row cannot know (NaN kB/s or loss, a CRC or malformed counter given as None: the
     per-camera rows of `camera_links`) shows as a dash and never turns the row red or amber.
 
-    Row colour: red ("bad") when the link is stale (last seen more than `stale_s` ago, or never),
+    Row colour: red ("bad") when the link is stale (last seen more than `stale_s` ago, or never; a
+    link with its own period, the control link, after STALE_PERIODS of it: `stale_after`),
     lossy (loss above `loss_limit_percent`) or disconnected; amber ("warn") when its CRC,
     malformed or rebuilt-fragment counters grew since the previous call (held for `warn_hold_s` so a one-call
     increase stays visible; 0 for exactly "since the last call"); green ("ok") otherwise. The
@@ -42,6 +45,9 @@ class LinkPanel(QtWidgets.QTableWidget):
                    "UDP v2: fragments rebuilt from parity (a lossy link the error correction is repairing)",
                    "UDP v2: bytes of parity and head datagrams per 100 bytes of frame data",
                    "time since the last message")
+    #: links with a period of their own (seconds between messages), stale after STALE_PERIODS of it
+    PERIODS_S = {"control": icd.SUBSCRIBE_INTERVAL_S}
+    STALE_PERIODS = 2.5
     BRUSHES = {"ok": QtGui.QColor(190, 235, 190), "warn": QtGui.QColor(255, 215, 120),
                "bad": QtGui.QColor(245, 150, 150)}
 
@@ -83,6 +89,13 @@ class LinkPanel(QtWidgets.QTableWidget):
 
     def sizeHint(self) -> QtCore.QSize:
         return QtCore.QSize(620, 120)
+
+    def stale_after(self, name: str) -> float:
+        """The age at which a link's row turns red: `stale_s`, or STALE_PERIODS of its own period for
+        a link that speaks only now and then (the control link answers once a second: at 1.0 s of
+        age it is on time, not stale)."""
+        period = self.PERIODS_S.get(name)
+        return self.stale_s if period is None else max(self.stale_s, self.STALE_PERIODS * period)
 
     def _rebuild(self, names: tuple[str, ...]) -> None:
         self._names = names
@@ -139,7 +152,7 @@ class LinkPanel(QtWidgets.QTableWidget):
             else:
                 grew = now < self._warn_until.get(s.name, -math.inf)
             age = float(s.last_seen_age_s)
-            stale = not (age <= self.stale_s)                 # inf (never) and NaN are stale
+            stale = not (age <= self.stale_after(s.name))     # inf (never) and NaN are stale
             lossy = float(s.loss_percent) > self.loss_limit_percent
             state = "bad" if (stale or lossy or not s.connected) else ("warn" if grew else "ok")
             texts = (s.name, "connected" if s.connected else "disconnected", f"{s.messages_per_s:.0f}",

@@ -177,7 +177,8 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
                 [[(k + (N_HS + 0.5) * c, CELL_NAMES[N_VS + k]) for c in range(2) for k in range(N_HS)]])
         else:
             self.plot.setXRange(*self.ONE_RANGE, padding=0.0)
-            axis.setTicks([[(k, CELL_NAMES[k - 1]) for k in range(1, N_VS + 1)]])
+            # "VS1 2 3 ... 10": ten names of four letters ran together at the dock's width
+            axis.setTicks([[(k, CELL_NAMES[k - 1] if k == 1 else str(k)) for k in range(1, N_VS + 1)]])
             axis.showLabel(False)
             self.hs_plot.setXRange(-0.6, N_HS - 0.4, padding=0.0)
             self.hs_plot.getAxis("bottom").setTicks([[(k, CELL_NAMES[N_VS + k]) for k in range(N_HS)]])

@@ -96,7 +96,7 @@ class StripCharts(pg.GraphicsLayoutWidget):
             c.curve.setSegmentedLineMode("on" if segmented else "off")
             return c
 
-        self.truth_axis_curve = curve(self.axis_plot, truth_pen, "truth", False)
+        self.truth_axis_curve = curve(self.axis_plot, truth_pen, None, False)   # in the legend while shown
         self.truth_rate_curve = curve(self.rate_plot, truth_pen, None, False)
         self.axis_curve = curve(self.axis_plot, pg.mkPen(self.AXIS_COLOUR, width=1), "estimate", True)
         self.rate_curve = curve(self.rate_plot, pg.mkPen(self.RATE_COLOUR, width=1), "estimate", True)
@@ -335,12 +335,16 @@ class StripCharts(pg.GraphicsLayoutWidget):
             tb = self._tbuf
             self.truth_axis_curve.setData(tb[0, :m], tb[1, :m])
             self.truth_rate_curve.setData(tb[0, :m], tb[2, :m])
+            if not self._truth_shown:
+                self.axis_plot.legend.addItem(self.truth_axis_curve, "truth")
+                self._cache_legends()
             self._truth_shown = True
             self.truth_points = m
         elif self._truth_shown:
             empty = self._tbuf[0, :0]
             self.truth_axis_curve.setData(empty, empty)
             self.truth_rate_curve.setData(empty, empty)
+            self.axis_plot.legend.removeItem(self.truth_axis_curve)
             self._truth_shown = False
             self.truth_points = 0
 
