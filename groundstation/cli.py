@@ -1,10 +1,11 @@
 """Command line of the ground station (entry point `groundstation`).
 
     groundstation [monitor] --simulate | --udp HOST:PORT | --serial PORT | --can IF:CH  [options]
-    groundstation console [--scene A] [--axis 20] [--rate 60]     # terminal monitor, no Qt
+    groundstation console [--serial PORT] | [--scene A] [--axis 20] [--rate 60]   # terminal monitor, no Qt
     groundstation record [--simulate | --udp .. | --serial .. | --can .. | --mavlink ..] -o FILE
-                         [--duration S] [--split SIZE|DURATION]
+                         [--duration S] [--split SIZE|DURATION] [--require-data]
     groundstation bridge [same sources] [--foxglove [HOST:]PORT] [-o FILE [--split ..]] [--duration S]
+                         [--require-data]
     groundstation info FILE|FOLDER|PARTS... [--json]
     groundstation recover FILE|FOLDER|PARTS... -o OUT
     groundstation export FILE --to csv|hdf5|npz|mp4
@@ -58,44 +59,38 @@ def _replay_speed(text: str) -> float:
     return value
 
 
+#: every command in one line (`groundstation --help` lists them; a file command's --help starts with it)
+COMMANDS = {
+    "monitor": "the desktop monitor of a source (the default command; the options above)",
+    "console": "the terminal monitor: the estimates read on --serial PORT, or the built-in simulator's",
+    "record": "record a source into an MCAP file (-o FILE), or into parts of one (--split)",
+    "bridge": "serve a source to Foxglove live (--foxglove [HOST:]PORT), recording it too with -o FILE",
+    "info": "what a recording holds: its topics, rates, sequence gaps and whether it is complete",
+    "recover": "copy what a cut-short recording holds into a complete file",
+    "export": "convert a recording to csv, hdf5, npz or mp4",
+    "replay": "replay a recording in the monitor, with a timeline",
+}
+FILE_COMMANDS = ("record", "bridge", "info", "recover", "export", "replay")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from sensor_core.scenes import SCENE_NAMES
     ap = argparse.ArgumentParser(
         prog="groundstation", description="Ground station of the VS ego-rotation sensor.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="other commands (each with its own --help):\n"
-               "  groundstation record   [source] -o FILE [--duration S] [--split SIZE|DURATION]\n"
-               "  groundstation bridge   [source] [--foxglove [HOST:]PORT] [-o FILE]   serve Foxglove live\n"
-               "  groundstation info     FILE|FOLDER [--json]\n"
-               "  groundstation recover  FILE|FOLDER -o OUT\n"
-               "  groundstation export   FILE --to csv|hdf5|npz|mp4\n"
-               "  groundstation replay   FILE|FOLDER [--start S] [--speed X] [--play] [--quit-after S]\n"
-               "                         [--screenshot FILE] [--stats FILE]")
+        epilog="commands:\n" + "".join(f"  groundstation {name:8} {what}\n" for name, what in COMMANDS.items()) +
+               f"{', '.join(FILE_COMMANDS)} have their own --help (groundstation record --help).")
     ap.add_argument("command", nargs="?", default="monitor", choices=("monitor", "console"),
                     help="monitor: the desktop window (default); console: the terminal monitor")
-    src = ap.add_argument_group("source (monitor: --simulate, or any of --udp/--serial/--can/--mavlink)")
-    src.add_argument("--simulate", action="store_true", help="run the built-in simulated sensor on loopback links")
-    src.add_argument("--udp", metavar="HOST:PORT", help="receive camera frames (live: 0.0.0.0:5005)")
-    src.add_argument("--serial", metavar="PORT", help="read CELLS from a serial port or pyserial URL")
-    src.add_argument("--can", metavar="IF:CH", help="listen to the FPGA's CAN frames (python-can interface:channel)")
-    src.add_argument("--mavlink", metavar="CONNECTION", help="the flight controller over MAVLink 2: a pymavlink "
-                     "connection (udpin:0.0.0.0:14550, tcp:HOST:PORT) or a serial port PORT,BAUD")
-    src.add_argument("--daemon", metavar="HOST:PORT", help="camera daemon control port to subscribe to (e.g. 192.168.1.10:5006)")
-    src.add_argument("--allow", metavar="IP[,IP]", help="accept UDP only from these senders")
-    sim = ap.add_argument_group("simulated sensor")
-    sim.add_argument("--scene", default="A", help=f"one of {', '.join(SCENE_NAMES)} (default A)")
-    sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument("--axis", type=_axis, default=None, help="constant rotation axis, deg (default: steps -45..45)")
-    sim.add_argument("--rate", type=float, default=60.0, help="rotation rate, deg/s (default 60)")
+    _, sim = _add_source_options(ap, console=True)
     sim.add_argument("--steps", action="store_true", help="console: step the axis through -60..60 deg every 2 s")
-    sim.add_argument("--udp-loss", type=float, default=0.0, help="simulated: drop this %% of UDP datagrams")
-    sim.add_argument("--cameras", type=int, choices=(1, 2), default=1,
-                     help="simulated: 1, or 2 cameras (the second looks backward)")
     ap.add_argument("--foxglove", metavar="[HOST:]PORT", type=_foxglove, default=None,
                     help="also serve the live topics to Foxglove over its WebSocket protocol (e.g. 8765)")
     out = _add_window_options(ap)
     out.add_argument("--duration", type=_positive, default=None, help="console: stop after this many seconds")
     return ap
+
+
+CONSOLE_AXIS = 20.0                 # deg: the simulated console's rotation axis without --axis
 
 
 def _add_window_options(ap: argparse.ArgumentParser):
@@ -137,28 +132,39 @@ def _json_safe(obj):
     return obj
 
 
-FILE_COMMANDS = ("record", "bridge", "info", "recover", "export", "replay")
-
-
-def _add_source_options(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--simulate", action="store_true", help="the built-in simulated sensor")
-    ap.add_argument("--udp", metavar="HOST:PORT")
-    ap.add_argument("--serial", metavar="PORT")
-    ap.add_argument("--can", metavar="IF:CH")
-    ap.add_argument("--mavlink", metavar="CONNECTION")
-    ap.add_argument("--daemon", metavar="HOST:PORT")
-    ap.add_argument("--allow", metavar="IP[,IP]")
-    ap.add_argument("--scene", default="A")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--axis", type=_axis, default=None)
-    ap.add_argument("--rate", type=float, default=60.0)
-    ap.add_argument("--udp-loss", type=float, default=0.0)
-    ap.add_argument("--cameras", type=int, choices=(1, 2), default=1)
+def _add_source_options(ap: argparse.ArgumentParser, console: bool = False):
+    """The source options of the monitor (and console), record and bridge, in two argument groups
+    (the live sensor's links, the simulated sensor); the groups."""
+    from sensor_core.scenes import SCENE_NAMES
+    src = ap.add_argument_group("source: --simulate, or the live sensor on any of --udp/--serial/--can/--mavlink")
+    src.add_argument("--simulate", action="store_true", help="run the built-in simulated sensor on loopback links")
+    src.add_argument("--udp", metavar="HOST:PORT", help="receive camera frames (live: 0.0.0.0:5005)")
+    src.add_argument("--serial", metavar="PORT", help="read CELLS from a serial port or pyserial URL" +
+                     ("; console: show the estimates read there" if console else ""))
+    src.add_argument("--can", metavar="IF:CH", help="listen to the FPGA's CAN frames (python-can interface:channel)")
+    src.add_argument("--mavlink", metavar="CONNECTION", help="the flight controller over MAVLink 2: a pymavlink "
+                     "connection (udpin:0.0.0.0:14550, tcp:HOST:PORT) or a serial port PORT,BAUD")
+    src.add_argument("--daemon", metavar="HOST:PORT",
+                     help="camera daemon control port to subscribe to (e.g. 192.168.1.10:5006)")
+    src.add_argument("--allow", metavar="IP[,IP]", help="accept UDP only from these senders (the others are counted)")
+    sim = ap.add_argument_group("simulated sensor")
+    sim.add_argument("--scene", default="A", help=f"one of {', '.join(SCENE_NAMES)} (default A)")
+    sim.add_argument("--seed", type=int, default=0, help="random seed of the simulation (default 0)")
+    sim.add_argument("--axis", type=_axis, default=None, metavar="DEG",
+                     help="a constant rotation axis, deg in (-90, 90) (default: steps through -45..45 deg every 3 s"
+                          + (f"; console: a constant {CONSOLE_AXIS:g})" if console else ")"))
+    sim.add_argument("--rate", type=float, default=60.0, metavar="DEG/S", help="rotation rate, deg/s (default 60)")
+    sim.add_argument("--udp-loss", type=float, default=0.0, metavar="PERCENT",
+                     help="drop this %% of the UDP datagrams (default 0)")
+    sim.add_argument("--cameras", type=int, choices=(1, 2), default=1,
+                     help="1, or 2 cameras (the second looks backward)")
+    return src, sim
 
 
 def file_command(command: str, argv: list[str]) -> int:
     from groundstation.recording import commands
-    ap = argparse.ArgumentParser(prog=f"groundstation {command}")
+    what = COMMANDS[command]
+    ap = argparse.ArgumentParser(prog=f"groundstation {command}", description=what[0].upper() + what[1:] + ".")
     if command in ("record", "bridge"):
         from groundstation.bridge import DEFAULT_HOST, DEFAULT_PORT
         _add_source_options(ap)
@@ -168,6 +174,9 @@ def file_command(command: str, argv: list[str]) -> int:
                         help="rotate the recording into parts of this size or length (500MB, 10min): the parts "
                              "go into the folder FILE without .mcap; info and replay take the folder")
         ap.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds")
+        ap.add_argument("--require-data", action="store_true",
+                        help=f"stop with exit status {commands.EXIT_NO_DATA} if nothing is received in the first "
+                             f"{commands.NO_DATA_S:g} s (default: say so and go on)")
         if command == "bridge":
             ap.add_argument("--foxglove", metavar="[HOST:]PORT", type=_foxglove, default=(DEFAULT_HOST, DEFAULT_PORT),
                             help=f"serve Foxglove's WebSocket protocol here (default {DEFAULT_HOST}:{DEFAULT_PORT}; "
@@ -190,7 +199,7 @@ def file_command(command: str, argv: list[str]) -> int:
             return 2
         return commands.record(hub, source, args.output, args.duration, settings={"config": repr(config)},
                                split=args.split, foxglove=args.foxglove if command == "bridge" else None,
-                               command=command)
+                               command=command, require_data=args.require_data)
     if command == "export":
         ap.add_argument("file", help="an MCAP recording (a split one: join its parts with recover first)")
     else:
@@ -200,13 +209,14 @@ def file_command(command: str, argv: list[str]) -> int:
         args = ap.parse_args(argv)
         return commands.info(_session(args.file), args.json)
     if command == "recover":
-        ap.add_argument("-o", "--output", required=True, metavar="OUT")
+        ap.add_argument("-o", "--output", required=True, metavar="OUT", help="the complete MCAP file to write")
         args = ap.parse_args(argv)
         return commands.recover(_session(args.file), args.output)
     if command == "export":
         from groundstation.recording.export import FORMATS, export, text_progress
-        ap.add_argument("--to", required=True, choices=FORMATS)
-        ap.add_argument("--out", default=None, metavar="PATH")
+        ap.add_argument("--to", required=True, choices=FORMATS, help="the format to write")
+        ap.add_argument("--out", default=None, metavar="PATH",
+                        help="where to write (default: beside FILE, its name with the format's suffix)")
         args = ap.parse_args(argv)
         try:
             path = export(args.file, args.to, args.out, progress=text_progress())
@@ -232,8 +242,8 @@ def file_command(command: str, argv: list[str]) -> int:
             print(f"groundstation replay: {missing[0]}: no such file or folder", file=sys.stderr)
             return 2
         if _no_display():
-            print("groundstation: no display here; replay under a virtual screen (xvfb-run -a groundstation replay FILE) "
-                  "or inspect the file with groundstation info / export.", file=sys.stderr)
+            print("groundstation: no display here; replay under a virtual screen (xvfb-run -a .venv/bin/groundstation "
+                  "replay FILE) or inspect the file with .venv/bin/groundstation info / export.", file=sys.stderr)
             return 1
         from groundstation.monitor.run import run_replay
         stats = run_replay(_session(args.file), screenshot=args.screenshot, quit_after=args.quit_after,
@@ -245,6 +255,16 @@ def file_command(command: str, argv: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Every command; Ctrl-C where a command has no stop of its own (while it imports, opens a
+    file or starts its source) ends it with one line and exit 130, never a traceback."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("groundstation: stopped", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in FILE_COMMANDS:
         try:
@@ -258,14 +278,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.scene not in SCENE_NAMES:
         ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
     if args.command == "console":
-        from groundstation.console import run_console
-        return run_console(args.scene, args.seed, 20.0 if args.axis is None else args.axis, args.rate, args.steps,
-                           args.duration)
+        from groundstation.console import run_console, run_live_console
+        if args.udp or args.can or args.mavlink:
+            ap.error("console shows the estimates the serial link carries: --udp, --can and --mavlink carry none "
+                     "(the desktop monitor shows them); use --serial PORT")
+        if args.serial:
+            return run_live_console(_source_config(args, ap), args.duration)
+        return run_console(args.scene, args.seed, CONSOLE_AXIS if args.axis is None else args.axis, args.rate,
+                           args.steps, args.duration)
     source_args = _source_config(args, ap)          # a bad option is named before anything else is said
     if _no_display():
-        print("groundstation: no display here; run it under a virtual screen (xvfb-run -a groundstation --simulate), "
-              "or offscreen with QT_QPA_PLATFORM=offscreen and --screenshot, or use the terminal monitor "
-              "(groundstation console).", file=sys.stderr)
+        print("groundstation: no display here; run it under a virtual screen (xvfb-run -a .venv/bin/groundstation "
+              "--simulate), or offscreen with QT_QPA_PLATFORM=offscreen and --screenshot, or use the terminal "
+              "monitor (.venv/bin/groundstation console) or the headless recorder (.venv/bin/groundstation record "
+              "--simulate -o F.mcap).", file=sys.stderr)
         return 1
     from groundstation.monitor.run import run_monitor
     stats = run_monitor(source_args, screenshot=args.screenshot, quit_after=args.quit_after, foxglove=args.foxglove)

@@ -58,8 +58,9 @@ def test_without_a_display_the_monitor_says_so_and_names_the_alternatives(no_dis
     status, err = run(cli.main, ["--simulate"], capsys)
     assert status == 1
     assert err.count("\n") == 1 and "no display here" in err
-    assert "xvfb-run -a groundstation --simulate" in err and "QT_QPA_PLATFORM=offscreen" in err
-    assert "groundstation console" in err
+    # the commands as a user can paste them in the clone (a newcomer's "command not found")
+    assert "xvfb-run -a .venv/bin/groundstation --simulate" in err and "QT_QPA_PLATFORM=offscreen" in err
+    assert ".venv/bin/groundstation console" in err and ".venv/bin/groundstation record --simulate" in err
 
 
 def test_replay_without_a_display_says_so(no_display, capsys, tmp_path):

@@ -40,6 +40,7 @@ from groundstation import topics
 from groundstation.streams.arm import shipped_config
 from groundstation.streams.hub import HISTORY_S, DataHub, percentile
 from groundstation.monitor.camera_links import CameraLinkRows
+from groundstation.recording.commands import link_label, link_trouble
 from groundstation.monitor.views import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts
 from groundstation.monitor.views.fields import LINK_DTYPE, LINK_PREFIX, FieldChooser, FieldRef, numeric_fields
 from groundstation.streams.hub import KEPT_S, SERIES_CAPACITY, RingBuffer
@@ -649,11 +650,11 @@ class MonitorWindow(QtWidgets.QMainWindow):
                 continue
             status = stats.status or ""
             if not stats.connected and ("cannot open" in status or "vanished" in status):
-                out.append(f"{name}: {status}")
+                out.append(f"{link_label(link)}: {link_trouble(link, status, 'vanished' in status)}")
             refused = getattr(link, "refused_from", None)
             if refused is not None:
                 n = stats.snapshot().counters.get("not_allowed", 0)
-                out.append(f"{name}: {n:,} datagrams refused from {refused} (not in --allow)")
+                out.append(f"{link_label(link)}: {n:,} datagrams refused from {refused} (not in --allow)")
         return out
 
     def _show_problems(self) -> None:
@@ -666,7 +667,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         for line in problems:
             name, what = line.split(": ", 1)
             kind = what.split(" (")[0] if "refused" not in what else "refused"
-            if self._reported.get(name) != kind:
+            if self._reported.get(name) != kind:           # each link's trouble once (as record says it)
                 self._reported[name] = kind
                 print(f"groundstation: {line}", file=sys.stderr, flush=True)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import sys
 import time
@@ -18,14 +19,116 @@ from groundstation.recording.recorder import Recorder, Split
 from groundstation.bridge import FoxgloveBridge
 
 
+NO_DATA_S = 5.0                 # a session that has received nothing this long after its start says so
+WATCH_PERIOD_S = 0.1            # how often the links' state is looked at (the progress line: every 0.5 s)
+PROGRESS_PERIOD_S = 0.5
+EXIT_NO_DATA = 3                # --require-data, and nothing came in the first NO_DATA_S seconds
+
+#: what the OS said, in the texts of pyserial and pymavlink: "[Errno 2] No such file or directory",
+#: pyserial's "(25, 'Inappropriate ioctl for device')"
+_OS_WORDS = re.compile(r"\[Errno \d+\] ([^:;()\[\]']+)|\(\d+, '([^']+)'\)")
+
+
+def link_label(link) -> str:
+    """A link as the user named it: its kind and where it reads ("serial /dev/ttyUSB0", "udp 0.0.0.0:5005")."""
+    for attr in ("url", "connection_text", "address", "daemon"):       # serial, MAVLink, UDP, control
+        where = getattr(link, attr, None)
+        if where:
+            return f"{link.name} {where if isinstance(where, str) else f'{where[0]}:{where[1]}'}"
+    return link.name
+
+
+def link_trouble(link, status: str, opened_before: bool) -> str:
+    """A link's status when it is not open, in words: "cannot open (No such file or directory);
+    retrying every 1 s" (or "lost (...)" once it had been open), the OS's own words instead of the
+    library's exception text; a status without them as it is."""
+    where = link_label(link).partition(" ")[2]
+    text = status.removeprefix(f"{where}: ") if where else status
+    body, sep, then = text.rpartition("; ")
+    if not sep:
+        body, then = text, ""
+    words = [a or b for a, b in _OS_WORDS.findall(body)]
+    if words:
+        body = f"{'lost' if opened_before else 'cannot open'} ({words[-1].strip()})"
+    return f"{body}; {then}" if then else body
+
+
+class LinkWatch:
+    """What a terminal command says about its source's links while it runs (`check()` gives the
+    lines, each once): a link that cannot open, at once (again if its trouble changes, and when it
+    opens after all); nothing received from any link in the first NO_DATA_S seconds (`silent` is
+    then True; `then` ends that sentence: what the command does about it); the first UDP datagrams
+    refused by --allow (`refused()` counts them all)."""
+
+    def __init__(self, links: dict, prog: str, then: str = "still waiting", clock=time.monotonic):
+        self.links = links
+        self.prog = prog
+        self.then = then
+        self.clock = clock
+        self.t0 = clock()
+        self.silent = False
+        self._said: dict[str, str] = {}         # link name -> the trouble said last ("" once open again)
+        self._opened: set[str] = set()
+        self._said_silence = self._said_refused = False
+
+    def start(self) -> None:
+        """The session starts now (NO_DATA_S counts from here)."""
+        self.t0 = self.clock()
+
+    def refused(self) -> int:
+        """UDP datagrams refused by --allow so far."""
+        return sum(link.stats.snapshot().counters.get("not_allowed", 0) for link in self.links.values())
+
+    def allows(self) -> bool:
+        """Whether a link filters its senders (--allow)."""
+        return any(getattr(link, "allow", None) for link in self.links.values())
+
+    def check(self) -> list[str]:
+        lines = []
+        snapshots = {name: link.stats.snapshot() for name, link in self.links.items()}
+        for name, snap in snapshots.items():
+            link = self.links[name]
+            if snap.connected:
+                if self._said.get(name):
+                    lines.append(f"{self.prog}: {link_label(link)}: open now")
+                    self._said[name] = ""
+                self._opened.add(name)
+            elif snap.status:
+                trouble = link_trouble(link, snap.status, name in self._opened)
+                if self._said.get(name) != trouble:
+                    lines.append(f"{self.prog}: {link_label(link)}: {trouble}")
+                    self._said[name] = trouble
+        if not self._said_silence and self.clock() - self.t0 >= NO_DATA_S:
+            self._said_silence = True
+            if not any(snap.messages for snap in snapshots.values()):
+                self.silent = True
+                lines.append(f"{self.prog}: nothing received in the first {NO_DATA_S:g} s from "
+                             f"{', '.join(map(link_label, self.links.values())) or 'any link'}; {self.then}")
+        if not self._said_refused:
+            for name, snap in snapshots.items():
+                n = snap.counters.get("not_allowed", 0)
+                if n:
+                    self._said_refused = True
+                    link = self.links[name]
+                    sender = getattr(link, "refused_from", None)
+                    lines.append(f"{self.prog}: {link_label(link)}: refusing datagrams from "
+                                 f"{sender if sender else 'a sender'} (not in --allow "
+                                 f"{','.join(sorted(link.allow))}; {n} so far, counted in the summary)")
+        return lines
+
+
 def record(hub: DataHub, source, out: str | None, duration_s: float | None, settings: dict | None = None,
            status=None, split: Split | None = None, foxglove: tuple[str, int] | None = None,
-           command: str = "record") -> int:
+           command: str = "record", require_data: bool = False) -> int:
     """Records what `source` (opened on `hub`, not started) delivers into `out` (with `split`, into
     the parts of a folder) and/or serves it to Foxglove clients on `foxglove` (host, port), until
-    the duration passes or SIGTERM/Ctrl-C; stops the source. `settings` go into the file's session
-    metadata. Returns the exit status (2: the file or the server could not be opened)."""
+    the duration passes or SIGTERM/Ctrl-C; stops the source. Says what is wrong with its links on
+    `status` as it happens (`LinkWatch`); with `require_data`, a session that received nothing in
+    its first NO_DATA_S seconds stops there. `settings` go into the file's session metadata.
+    Returns the exit status (2: the file or the server could not be opened; EXIT_NO_DATA: nothing
+    came, with `require_data`)."""
     status = status or sys.stderr
+    prog = f"groundstation {command}"
     recorder = bridge = None
     try:
         if foxglove is not None:
@@ -36,23 +139,35 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
         if bridge is not None:
             bridge.stop()
         source.stop()
-        print(f"groundstation {command}: {exc}", file=sys.stderr)
+        print(f"{prog}: {exc}", file=sys.stderr)
         return 2
     if bridge is not None:
         print(bridge.announcement(), file=status)
     if recorder is not None and recorder.folder is not None:
         print(f"recording into the parts of {recorder.folder}/", file=status)
+    watch = LinkWatch(hub.links, prog, then="stopping (--require-data)" if require_data else "still waiting")
+    progress = False                        # a progress line is on the terminal, not ended
     stop = []
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
     source.start()
+    watch.start()
     t0 = time.monotonic()
     last = (t0, 0, 0, 0)
+    next_progress = t0 + PROGRESS_PERIOD_S
     try:
         while not stop and (duration_s is None or time.monotonic() - t0 < duration_s) and \
                 (recorder is None or recorder.running):
-            time.sleep(0.5)
+            time.sleep(WATCH_PERIOD_S)
+            for line in watch.check():
+                print(("\n" if progress else "") + line, file=status, flush=True)
+                progress = False
+            if watch.silent and require_data:
+                break
             now = time.monotonic()
-            dt = max(now - last[0], 1e-6)
+            if now < next_progress:
+                continue
+            next_progress += PROGRESS_PERIOD_S
+            dt = now - last[0]
             line = f"\r{now - t0:6.1f} s"
             if recorder is not None:
                 line += (f"  recording {recorder.path.name}: {(recorder.records - last[1]) / dt:5.0f} records/s  "
@@ -62,7 +177,9 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
                 line += (f"  foxglove: {bridge.clients} client{'s' if bridge.clients != 1 else ''}, "
                          f"{(bridge.sent - last[3]) / dt:5.0f} messages/s, drops {bridge.dropped}")
             print(line, end="", file=status, flush=True)
-            last = (now, recorder.records if recorder else 0, recorder.frames if recorder else 0, bridge.sent if bridge else 0)
+            progress = True
+            last = (now, recorder.records if recorder else 0, recorder.frames if recorder else 0,
+                    bridge.sent if bridge else 0)
     except KeyboardInterrupt:
         pass
     finally:
@@ -70,17 +187,20 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
         error = recorder.stop() if recorder is not None else None
         if bridge is not None:
             bridge.stop()
-    print(file=status)
+    if progress:
+        print(file=status)
     if error:
-        print(f"groundstation {command}: {error}", file=sys.stderr)
+        print(f"{prog}: {error}", file=sys.stderr)
         return 1
+    refused = f", {watch.refused()} UDP datagrams refused by --allow" if watch.allows() else ""
     if bridge is not None:
-        print(f"served {bridge.sent} messages to Foxglove, {bridge.dropped} dropped", file=status)
+        print(f"served {bridge.sent} messages to Foxglove, {bridge.dropped} dropped" + ("" if recorder else refused),
+              file=status)
     if recorder is not None:
         parts = f" in {len(recorder.parts)} parts" if recorder.folder is not None else ""
         print(f"wrote {recorder.output}{parts}: {recorder.records} records, {recorder.frames} frames, "
-              f"{recorder.bytes_written / 1e6:.2f} MB, {recorder.dropped} dropped", file=status)
-    return 0
+              f"{recorder.bytes_written / 1e6:.2f} MB, {recorder.dropped} dropped{refused}", file=status)
+    return EXIT_NO_DATA if watch.silent and require_data else 0
 
 
 def _gap(prev: int | None, value: int) -> int:

@@ -11,15 +11,15 @@ names. A split recording (a folder of parts, or a list of them) is scanned as on
 
 from __future__ import annotations
 
+import os
 import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded, UnsupportedCompressionError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader
 
 from groundstation import topics
 
@@ -34,6 +34,9 @@ class RecordedMessage:
     schema: str             # schema name ('' for schemaless channels)
     message_encoding: str
     channel_id: int = 0
+
+
+RECORD_SIZE_LIMIT = 64 * 2**20          # a record that claims more is corrupt data, not read
 
 
 @dataclass
@@ -62,7 +65,7 @@ class Scan:
             raise ValueError(f"cannot open {self.path}: {exc.strerror or exc}") from None
         with fh:
             try:
-                for record in StreamReader(fh, record_size_limit=64 * 2**20).records:
+                for record in StreamReader(fh, record_size_limit=RECORD_SIZE_LIMIT).records:
                     if isinstance(record, Schema):
                         self.schemas[record.id] = record
                     elif isinstance(record, Channel):
@@ -81,12 +84,33 @@ class Scan:
                         self.metadata[record.name] = dict(record.metadata)
                     elif isinstance(record, Footer):
                         self.complete = True
-            except (McapError, EOFError, struct.error, zlib.error, ValueError, KeyError, IndexError) as exc:
-                self.stopped_by = f"{type(exc).__name__}: {exc}"[:200]
-            except Exception as exc:            # a decompressor's own error type on a torn chunk
-                self.stopped_by = f"{type(exc).__name__}: {exc}"[:200]
+            except Exception as exc:            # McapError, EOFError, struct, zlib or a decompressor's own error
+                self.stopped_by = _cut_in_words(exc, fh.tell(), os.fstat(fh.fileno()).st_size)
         if not self.complete and not self.stopped_by:
-            self.stopped_by = "end of file before the footer"
+            self.stopped_by = "the file ends before its footer: the writer stopped before finishing it"
+
+
+def _cut_in_words(exc: Exception, at: int, size: int) -> str:
+    """What ended a file early, in words (mcap's and struct's own texts carry byte reprs): where the
+    file ends or which data is corrupt, and near which byte."""
+    if isinstance(exc, CRCValidationError):
+        what = "a record whose checksum does not match"
+    elif isinstance(exc, RecordLengthLimitExceeded):
+        what = f"a record that claims more than {RECORD_SIZE_LIMIT >> 20} MiB"
+    elif isinstance(exc, UnsupportedCompressionError):
+        what = "a chunk in a compression this installation cannot read"
+    elif isinstance(exc, InvalidMagic):
+        what = "bytes that are not the MCAP magic where it belongs"
+    elif at < size and not isinstance(exc, (EndOfFile, EOFError, struct.error)):
+        what = "a record that does not decode"
+    elif size < len(MCAP_MAGIC):
+        return f"the file ends after {size} of the {len(MCAP_MAGIC)} MCAP magic bytes, before any record"
+    elif size == len(MCAP_MAGIC):
+        return "the file ends just after the MCAP magic bytes, before any record"
+    else:
+        return (f"the file ends at byte {size:,}, inside a record or before its summary and footer: the writer "
+                "stopped before finishing it")
+    return f"corrupt data near byte {at:,} of {size:,}: {what}; the rest of the file is not read"
 
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -189,6 +213,8 @@ def _scan_file(path: Path, canonical: bool) -> Scan:
             head = fh.read(len(MCAP_MAGIC))
     except OSError as exc:
         raise ValueError(f"cannot open {path}: {exc.strerror or exc}") from None
-    if not MCAP_MAGIC.startswith(head) or not head:
-        raise ValueError(f"{path}: not an MCAP recording")
+    if not head:
+        raise ValueError(f"{path}: not an MCAP recording (it is empty)")
+    if not MCAP_MAGIC.startswith(head):
+        raise ValueError(f"{path}: not an MCAP recording (it does not start with the MCAP magic bytes)")
     return Scan(path, canonical=canonical)

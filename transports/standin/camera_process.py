@@ -151,7 +151,14 @@ class CameraProcess:
     def wait_ready(self, timeout: float = STARTUP_TIMEOUT_S) -> None:
         if self._ready:
             return
-        if not self._conn.poll(timeout):
+        try:
+            started = self._conn.poll(timeout)
+        except BaseException:                       # Ctrl-C while it starts: it goes with its parent, at once
+            self._process.kill()
+            self._process.wait()
+            self._conn.close()
+            raise
+        if not started:
             self.stop()
             raise RuntimeError(f"camera {self.camera_index}'s process did not start within {timeout:.0f} s")
         reply = self._receive()

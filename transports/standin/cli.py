@@ -105,6 +105,16 @@ def options_from_args(args, ap) -> StandInOptions:
 
 
 def main(argv=None) -> int:
+    """The stand-in; Ctrl-C while it starts (a second camera's process, the scene) ends it with one
+    line and exit 130, as it ends a running one with exit 0."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("sensor-standin: stopped", file=sys.stderr)
+        return 130
+
+
+def _main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     options = options_from_args(args, ap)
