@@ -121,7 +121,7 @@ def test_replay_options_are_in_its_help_and_the_top_level_epilog():
     for option in ("--start", "--speed", "--play", "--quit-after", "--screenshot", "--stats"):
         assert option in replay_help
     epilog = cli.build_parser().epilog
-    assert "groundstation replay" in epilog and "--start S" in epilog and "--play" in epilog
+    assert "groundstation replay" in epilog and "replay have their own --help" in epilog     # one line a command
 
 
 # ------------------------------------------------------------------------------ the Source dialog
