@@ -257,11 +257,15 @@ def file_command(command: str, argv: list[str]) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Every command; Ctrl-C where a command has no stop of its own (while it imports, opens a
     file or starts its source) ends it with one line and exit 130, never a traceback."""
+    from groundstation.interrupts import install
+    interrupts = install()                      # before the imports: a Ctrl-C they swallow is kept
     try:
         return _main(argv)
     except KeyboardInterrupt:
         print("groundstation: stopped", file=sys.stderr)
         return 130
+    finally:
+        interrupts.restore()
 
 
 def _main(argv: list[str] | None = None) -> int:

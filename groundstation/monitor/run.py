@@ -8,6 +8,8 @@ import sys
 from PySide6 import QtCore, QtWidgets
 
 from groundstation.bridge import FoxgloveBridge
+from groundstation.interrupts import Interrupts
+from groundstation.interrupts import install as install_interrupts
 from groundstation.monitor.window import MonitorWindow
 from groundstation.streams.hub import DataHub
 from groundstation.streams.live import LiveConfig
@@ -17,36 +19,12 @@ from groundstation.sources import open_source
 SIGNAL_POLL_MS = 100                    # how soon a Ctrl-C is seen while the window's loop runs
 
 
-class _Interrupts:
-    """SIGINT (Ctrl-C at the terminal) and SIGTERM over a window's whole life. While a source starts
-    (the simulated sensor's child takes seconds) they raise KeyboardInterrupt, which ends the
-    command at once (exit 130, the child killed with it); once the window is being built they are
-    remembered and close it as Ctrl+Q does, once (a second signal while the source stops is
-    ignored). Python runs a handler only when the interpreter gets control, so a timer gives it
-    control while Qt's loop waits."""
-
-    def __init__(self):
-        self.raising = True
-        self.seen: list[int] = []
-        self.on_first = None
-        self._previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    def _handle(self, signum, _frame) -> None:
-        if self.raising:
-            raise KeyboardInterrupt
-        if not self.seen:
-            self.seen.append(signum)
-            if self.on_first is not None:
-                self.on_first()
-
-    def restore(self) -> None:
-        for s, handler in self._previous.items():
-            signal.signal(s, handler)
-
-
-def _open(hub: DataHub, config, interrupts: _Interrupts, prog: str = "groundstation"):
-    """The source of `config`, with Ctrl-C while it starts ending the command (exit 130)."""
+def _open(hub: DataHub, config, interrupts: Interrupts, prog: str = "groundstation"):
+    """The source of `config`, with Ctrl-C while it starts (or before: a signal an import
+    swallowed) ending the command (exit 130)."""
     try:
+        if interrupts.seen:
+            raise KeyboardInterrupt
         return open_source(hub, config)
     except KeyboardInterrupt:
         interrupts.restore()
@@ -62,7 +40,7 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
     live topics to Foxglove. None (said on stderr) if the source or the server cannot be opened."""
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     hub = DataHub()
-    interrupts = _Interrupts()
+    interrupts = install_interrupts()
     bridge = None
     try:
         if foxglove is not None:
@@ -85,7 +63,7 @@ def run_monitor(config: LiveConfig | SimulatedConfig, screenshot: str | None = N
 
 
 def _run_window(app: QtWidgets.QApplication, window: MonitorWindow, screenshot: str | None,
-                quit_after: float | None, interrupts: _Interrupts, before=None, extra_stats=None) -> dict:
+                quit_after: float | None, interrupts: Interrupts, before=None, extra_stats=None) -> dict:
     """Shows the window and runs the event loop until it is closed, a signal comes (`interrupts`)
     or, with `quit_after`, for that many seconds (then saves `screenshot` first); `before()` runs
     once the window is shown. Returns window.stats() with `extra_stats()`'s entries, as they were
@@ -144,7 +122,7 @@ def run_replay(path, screenshot: str | None = None, quit_after: float | None = N
     if the file is unusable or `start` lies beyond its end."""
     from groundstation.recording.replay import ReplayConfig
     hub = DataHub()
-    interrupts = _Interrupts()                      # loading a long recording takes seconds
+    interrupts = install_interrupts()                      # loading a long recording takes seconds
     try:
         source = _open(hub, ReplayConfig(path), interrupts, "groundstation replay")
         if speed is not None:

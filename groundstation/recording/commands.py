@@ -17,6 +17,7 @@ from groundstation.streams.hub import DataHub
 from groundstation.recording.mcap_io import SessionScan, scan
 from groundstation.recording.recorder import Recorder, Split
 from groundstation.bridge import FoxgloveBridge
+from groundstation.interrupts import install as install_interrupts
 
 
 NO_DATA_S = 5.0                 # a session that has received nothing this long after its start says so
@@ -149,13 +150,14 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
     progress = False                        # a progress line is on the terminal, not ended
     stop = []
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+    interrupts = install_interrupts()           # a Ctrl-C an import swallowed still ends the session
     source.start()
     watch.start()
     t0 = time.monotonic()
     last = (t0, 0, 0, 0)
     next_progress = t0 + PROGRESS_PERIOD_S
     try:
-        while not stop and (duration_s is None or time.monotonic() - t0 < duration_s) and \
+        while not stop and not interrupts.seen and (duration_s is None or time.monotonic() - t0 < duration_s) and \
                 (recorder is None or recorder.running):
             time.sleep(WATCH_PERIOD_S)
             for line in watch.check():
