@@ -65,6 +65,11 @@ def test_datagrams_refused_by_allow_are_shown_with_their_sender(live_window, qtb
     assert f"udp 127.0.0.1:{port}: 20 datagrams refused from 127.0.0.1 (not in --allow)" in window.problems_label.text()
 
 
+#: how a shell sees the end of a command that stopped on Ctrl-C: 0, 130, or death by SIGINT (which a
+#: shell reports as 130 too: Python ends that way when the interrupt reaches its top level)
+STOPPED = (0, 130, -signal.SIGINT)
+
+
 def _interrupt(cmd, after_s: float, sig=signal.SIGINT):
     """Start `cmd` in a session of its own, wait, then signal its whole foreground process group as a
     terminal does on Ctrl-C; (exit status, seconds to exit, stderr)."""
@@ -102,7 +107,7 @@ def test_ctrl_c_or_sigterm_ends_the_monitor_once_cleanly_and_its_child_with_it(t
     # the window is up once the simulated sensor's frames flow: wait for its first redraws
     before = set(_children_of_the_simulated_sensor())
     status, seconds, err = _interrupt(cmd, 6.0, sig)
-    assert status in (0, 130) and seconds < 3.0, (status, seconds, err[-2000:])
+    assert status in STOPPED and seconds < 3.0, (status, seconds, err[-2000:])
     assert "Traceback" not in err and "killed by signal" not in err, err[-3000:]
     time.sleep(0.5)
     assert not set(_children_of_the_simulated_sensor()) - before             # no child left
@@ -114,7 +119,7 @@ def test_ctrl_c_while_the_simulated_sensor_starts_ends_at_once(tmp_path):
     cmd = [sys.executable, "-m", "groundstation.cli", "--simulate", "--quit-after", "60"]
     before = set(_children_of_the_simulated_sensor())
     status, seconds, err = _interrupt(cmd, 1.0)
-    assert status in (0, 130) and seconds < 3.0 and "Traceback" not in err, (status, seconds, err[-2000:])
+    assert status in STOPPED and seconds < 3.0 and "Traceback" not in err, (status, seconds, err[-2000:])
     time.sleep(0.5)
     assert not set(_children_of_the_simulated_sensor()) - before
 
@@ -124,7 +129,7 @@ def test_ctrl_c_ends_a_simulated_recording_cleanly_with_the_file_complete(tmp_pa
     cmd = [sys.executable, "-m", "groundstation.cli", "record", "--simulate", "-o", str(out)]
     before = set(_children_of_the_simulated_sensor())
     status, seconds, err = _interrupt(cmd, 8.0)
-    assert status in (0, 130) and seconds < 3.0 and "Traceback" not in err, (status, seconds, err[-2000:])
+    assert status in STOPPED and seconds < 3.0 and "Traceback" not in err, (status, seconds, err[-2000:])
     time.sleep(0.5)
     assert not set(_children_of_the_simulated_sensor()) - before
     info = subprocess.run([sys.executable, "-m", "groundstation.cli", "info", str(out)], capture_output=True,
