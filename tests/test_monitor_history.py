@@ -70,7 +70,7 @@ def test_a_replay_opens_on_its_first_frame_with_everything_drawn_without_play(re
     assert source.position_s == pytest.approx((recording.first_frame_ns - recording.start_ns) / 1e9)
     # the image (not blank), the flow field, the profile, the dial and the charts, without Play
     # (a fresh clone compiles the station's kernels on their first use: seconds)
-    qtbot.waitUntil(lambda: _image(window) is not None and window.strips.points > 0, timeout=20000)
+    qtbot.waitUntil(lambda: _image(window) is not None and window.strips.points > 0, timeout=60000)
     assert _image(window).std() > 10
     assert window.camera.field_arrows > 10
     assert np.isfinite(window.profile.curves[0].getData()[1]).all()

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from PySide6 import QtGui, QtWidgets
 
-from groundstation import cli
+from groundstation import cli, topics
 from groundstation.monitor.source_dialog import SourceDialog
 from groundstation.recording.replay import SPEED_MAX, SPEED_MIN, Recording, ReplayConfig
 from groundstation.streams.live import LiveConfig
@@ -53,10 +53,12 @@ def test_replay_opens_paused_at_the_start_and_writes_a_screenshot_and_the_stats(
     r = s["replay"]
     assert set(r) == {"position_s", "duration_s", "speed", "playing", "at_end"}
     assert r["playing"] is False and r["at_end"] is False and r["speed"] == 1.0
-    # paused at its start: the first instant, or (ReplaySource.start()) its first camera frame
+    # paused where it opens (ReplaySource.start()): a camera frame at or after the first serial record
     rec = Recording.load(recording)
-    first_frame_s = (min(f.log_time for f in rec.frames if f.camera == 0) - rec.start_ns) / 1e9
-    assert -0.001 <= r["position_s"] <= first_frame_s + 0.001
+    first_cells_ns = rec.by_topic[topics.SERIAL_CELLS][0].log_time
+    opened_ns = rec.start_ns + round(r["position_s"] * 1e9)
+    assert r["position_s"] == pytest.approx((rec.first_frame_ns - rec.start_ns) / 1e9, abs=0.001)
+    assert opened_ns >= first_cells_ns - 1_000_000 and any(f.log_time == rec.first_frame_ns for f in rec.frames)
     assert r["duration_s"] == pytest.approx(rec.duration_s)
     # the monitor's --stats figures are there as well
     assert {"redraw_fps", "links", "latency_ms", "frames_shown", "elapsed_s"} <= set(s)

@@ -20,8 +20,9 @@ would live. /link/stats and /recorder/events are not played: `recorded_links()` 
 the recording wrote at the replay position (the health the operator saw then), for the link panel.
 
 Opening: `start()` delivers everything up to the recording's first camera frame with motion in
-its flow (camera 0's when it has one), so a replay opens on a picture with the profile, dial and charts drawn, not on an
-empty window waiting for Play.
+its flow at or after the first serial records (camera 0's when it has one; `Recording.first_frame_ns`),
+so a replay opens on a picture with the profile, dial and charts drawn, not on an empty window
+waiting for Play.
 
 Time: the hub's `clock` is the replay clock (`ReplaySource.clock`, i.e. `position_mono`). The hub
 is made before its source (`sources.open_source(hub, config)`), so the source sets it once, when it
@@ -173,11 +174,17 @@ class Recording:
     def first_frame_ns(self) -> int:
         """The log_time of the first camera frame worth opening on (camera 0's if it has frames): the
         first with motion in its flow (a sensor's first frames have none: its detectors need a
-        previous frame) among the first OPENING_FRAMES, else the first frame; the start without frames."""
+        previous frame) among the first OPENING_FRAMES at or after the first serial cells and estimate
+        records (the serial link may start after the camera: a frame before them would open on empty
+        charts and no estimate), else the first of those frames; the start without frames."""
         if not self.frames:
             return self.start_ns
         camera = 0 if any(f.camera == 0 for f in self.frames) else self.frames[0].camera
         frames = [f for f in self.frames if f.camera == camera]
+        serial = [self.by_topic[t][0].log_time for t in (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE)
+                  if self.by_topic.get(t)]
+        if serial:
+            frames = [f for f in frames if f.log_time >= max(serial)] or frames[-1:]
         for f in frames[:OPENING_FRAMES]:
             if f.flow is None:
                 continue
