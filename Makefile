@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_gui.py
 	$(PY) benchmarks/bench_record.py
 	$(PY) benchmarks/bench_standin.py
+	$(PY) benchmarks/bench_can_tap.py
 
 calibration: $(STAMP)
 	$(PY) scripts/make_calibration.py

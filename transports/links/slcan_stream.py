@@ -2,12 +2,14 @@
 tap on a pty (transports.standin.can_tap), and the text format both use (slcan_line /
 parse_slcan_line).
 
-python-can's own ``slcan`` interface talks to adapters (it sends open/close and bitrate commands)
-and reads one byte per call: at the stand-in's 2,450 frames/s of the time (one camera, before ICD
-v2's sums frames; now 3,500 frames/s per camera) that alone took 27 % of a core of the ground
-station's process. This bus reads whatever is waiting, splits it on the ``\\r`` line
-ends and parses whole lines; it sends nothing. For a real adapter use ``slcan:PORT``; for a tap,
-``slcan-stream:PORT`` (any pyserial URL).
+python-can's own ``slcan`` interface reads one byte per call: at the stand-in's 2,450 frames/s of
+the time (one camera, before ICD v2's sums frames; now 3,500 frames/s per camera) that alone took
+27 % of a core of the ground station's process. This bus reads whatever is waiting, splits it on
+the ``\\r`` line ends and parses whole lines. Of the adapter's commands it sends only open (``O``)
+when it opens the port and close (``C``) at shutdown: an adapter, and the tap, send frames only
+while open; the bitrate stays the adapter's (the tap's is the bus's). The replies (``\\r``, or
+BELL for a refusal) are empty lines to it and skipped. For a real adapter whose bitrate must be set,
+use ``slcan:PORT``; for a tap, ``slcan-stream:PORT`` (any pyserial URL).
 
 A line that is not a well-formed data frame raises ValueError from ``recv`` once, so the reader
 counts it; the lines after it are unaffected.
@@ -22,6 +24,9 @@ import can
 import serial
 
 _EXTENDED, _STANDARD = ord("T"), ord("t")
+TIMESTAMP_DIGITS = 4                # hex digits of an adapter's timestamp after the data (Z1)
+OPEN, CLOSE = b"O\r", b"C\r"        # the adapter's commands this bus sends
+WRITE_TIMEOUT_S = 0.5               # a command the port does not take by then is given up
 
 
 def slcan_line(msg: can.Message) -> bytes:
@@ -35,15 +40,21 @@ def slcan_line(msg: can.Message) -> bytes:
 
 
 def parse_slcan_line(line: bytes) -> can.Message:
-    """``t1238DEADBEEF00112233`` (or ``T`` + 8 hex id digits) -> a data frame; ValueError if malformed."""
+    """``t1238DEADBEEF00112233`` (or ``T`` + 8 hex id digits) -> a data frame; ValueError if malformed.
+    The 4 hex digits of an adapter's timestamp (Z1: milliseconds in the minute) may follow the data;
+    they are checked and dropped (the message is stamped on receipt, as python-can's slcan does)."""
     try:
         kind = line[0]
         id_digits = 8 if kind == _EXTENDED else 3 if kind == _STANDARD else 0
         if not id_digits:
             raise ValueError
         dlc = int(line[1 + id_digits:2 + id_digits])
-        data = bytes.fromhex(line[2 + id_digits:].decode("ascii"))
-        if not 0 <= dlc <= 8 or len(data) != dlc:
+        digits = line[2 + id_digits:]
+        # the decoded lengths catch what fromhex would skip (spaces) inside a line of the right length
+        data = bytes.fromhex(digits[:2 * dlc].decode("ascii"))
+        if not 0 <= dlc <= 8 or len(data) != dlc or len(digits) not in (2 * dlc, 2 * dlc + TIMESTAMP_DIGITS):
+            raise ValueError
+        if len(digits) > 2 * dlc and len(bytes.fromhex(digits[2 * dlc:].decode("ascii"))) != TIMESTAMP_DIGITS // 2:
             raise ValueError
         return can.Message(timestamp=time.time(), arbitration_id=int(line[1:1 + id_digits], 16),
                            is_extended_id=kind == _EXTENDED, dlc=dlc, data=data)
@@ -52,17 +63,27 @@ def parse_slcan_line(line: bytes) -> can.Message:
 
 
 class SlcanStreamBus(can.BusABC):
-    """Frames parsed from an slcan text stream on ``channel`` (a port path or pyserial URL)."""
+    """Frames parsed from an slcan text stream on ``channel`` (a port path or pyserial URL); opens the
+    adapter (or the tap) when it opens the port and closes it at shutdown."""
 
     def __init__(self, channel: str, **kwargs):
         try:
-            self._port = serial.serial_for_url(channel, timeout=0.05)
+            self._port = serial.serial_for_url(channel, timeout=0.05, write_timeout=WRITE_TIMEOUT_S)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise ValueError(f"cannot open {channel}: {exc}") from None
         self.channel_info = f"slcan stream on {channel}"
         self._buffer = bytearray()
         self._lines: deque = deque()
+        self._command(OPEN)
         super().__init__(channel=channel, **kwargs)
+
+    def _command(self, command: bytes) -> None:
+        """Sends an adapter command; a stream that takes none (a read-only URL, a port that went away)
+        is read all the same."""
+        try:
+            self._port.write(command)
+        except (serial.SerialException, OSError):
+            pass
 
     def _recv_internal(self, timeout: float | None):
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -73,6 +94,7 @@ class SlcanStreamBus(can.BusABC):
             if not data:
                 return None, False
             self._buffer += data
+            # replies to O and C (ACK "\r", BELL "\a") make empty lines, which are skipped
             *lines, rest = self._buffer.replace(b"\a", b"\r").split(b"\r")
             self._buffer = bytearray(rest)
             self._lines.extend(line for line in lines if line)
@@ -83,4 +105,6 @@ class SlcanStreamBus(can.BusABC):
 
     def shutdown(self) -> None:
         super().shutdown()
+        if self._port.is_open:
+            self._command(CLOSE)
         self._port.close()

@@ -39,8 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--period", type=float, default=4.0, help="period of the rate for --profile sine, s")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     ap.add_argument("--can", default=None, metavar="IF:CH", help="python-can interface:channel (default: in-process virtual)")
-    ap.add_argument("--can-tap", default=None, metavar="PORT", help="'pty' or a port: copy the bus's frames there as "
-                    "slcan text, for another process (groundstation --can slcan-stream:PATH)")
+    ap.add_argument("--can-tap", default=None, metavar="PORT", help="'pty' or a port: an slcan (Lawicel) adapter on "
+                    "the bus there, for another process (groundstation --can slcan-stream:PATH, or python-can's "
+                    "slcan): it answers the adapter's commands and sends the bus's frames as slcan text after "
+                    "the host's O (open)")
     ap.add_argument("--cameras", type=int, choices=(1, 2), default=1,
                     help="1, or 2: a second camera looking backward, its own CAN bus (default 1)")
     ap.add_argument("--serial-icd", type=int, choices=(1, 2), default=2,
@@ -104,6 +106,12 @@ def options_from_args(args, ap) -> StandInOptions:
                           estimator=args.estimator, mavlink=args.mavlink)
 
 
+def tap_status(standin: StandIn, separator: str = "  ") -> str:
+    """The CAN tap's figures for a status line ("" without a tap): frames lost to a slow reader
+    would otherwise go unseen."""
+    return f"{separator}{standin.can_tap.status()}" if standin.can_tap else ""
+
+
 def main(argv=None) -> int:
     """The stand-in; Ctrl-C while it starts (a second camera's process, the scene) ends it with one
     line and exit 130, as it ends a running one with exit 0."""
@@ -143,14 +151,14 @@ def _main(argv=None) -> int:
                 p = standin.pacing
                 print(f"{time.monotonic() - t0:6.0f} s  frames {p.frames}  late {p.late_frames}  "
                       f"jitter {p.jitter_ms():.2f} ms  CELLS {standin.arm.records}  estimates {standin.arm.estimates}  "
-                      f"UDP frames {standin.daemon.frames_sent}", flush=True)
+                      f"UDP frames {standin.daemon.frames_sent}{tap_status(standin)}", flush=True)
     except KeyboardInterrupt:
         pass
     finally:
         standin.stop()
     p = standin.pacing
     print(f"stopped: {p.frames} frames, {p.late_frames} late (max {p.max_lateness_ms:.1f} ms), "
-          f"{standin.arm.records} CELLS, {standin.daemon.frames_sent} UDP frames", flush=True)
+          f"{standin.arm.records} CELLS, {standin.daemon.frames_sent} UDP frames{tap_status(standin, ', ')}", flush=True)
     return 0
 
 

@@ -149,6 +149,38 @@ class SerialOut:
             except serial.SerialTimeoutException:
                 raise OSError("serial port full") from None
 
+    def write_some(self, data) -> int:
+        """Writes as much of ``data`` as the port takes now, without waiting; how much (0 when full).
+        For a caller that keeps the rest itself (the CAN tap, which must not cut its lines). A real
+        port is asked first whether it has room: pyserial's write with write_timeout=0 returns the
+        count it wrote, but spins while the port takes nothing."""
+        if self.master is not None:
+            try:
+                return os.write(self.master, data)
+            except BlockingIOError:
+                return 0
+        try:
+            fd = self.port.fileno()
+        except OSError:                             # a URL handler without a descriptor (socket://, loop://)
+            fd = None
+        if fd is not None and not select.select([], [fd], [], 0)[1]:
+            return 0
+        try:
+            written = self.port.write(data)
+        except serial.SerialTimeoutException:
+            return 0
+        return len(data) if written is None else written
+
+    def read_available(self) -> bytes:
+        """What the other end wrote to us (an slcan host's commands), without waiting; b"" if nothing."""
+        if self.master is not None:
+            try:
+                return os.read(self.master, 4096)
+            except BlockingIOError:
+                return b""
+        waiting = self.port.in_waiting
+        return self.port.read(waiting) if waiting else b""
+
     def unread(self) -> int:
         """Bytes written to the pty that its reader has not read yet (0 for a real port, whose
         driver owns its buffer)."""
