@@ -8,7 +8,9 @@ Recorded topics (MCAP): `/serial/cells` (every camera's CELLS records, with thei
 `/camera/<i>/flow`, `/camera/<i>/cells`, `/camera/<i>/annotations` (the flow as Foxglove image
 annotations, `groundstation.annotations`) (i = 0, 1), `/sim/truth`, `/link/stats`,
 `/recorder/events`, `/mavlink/<MESSAGE_NAME>` (the flight controller's messages, their pymavlink
-fields; publish_time is the message's own time_usec or time_boot_ms). The station's own recomputation of the ARM stage from those records,
+fields; publish_time is the message's own time_usec or time_boot_ms), `/can/<i>/cells` (each cell
+set of camera i's FPGA as it crossed the CAN bus: seq, the 13 dendrites, the gradient sums; the bus
+carries no time, so publish_time is 0 as for the station's own topics). The station's own recomputation of the ARM stage from those records,
 `/station/cells` (each camera's, both estimators) and `/station/estimate` (the two cameras fused),
 is kept by the hub and never recorded (`groundstation.streams.arm`). Recordings of the first
 release name the camera topics `/camera/image` ...: `canonical()` reads them as camera 0's. JSON channels carry a jsonschema; NaN (no estimate) is
@@ -59,6 +61,7 @@ FUSION_ESTIMATE = "/fusion/estimate"        # recorded: the visual axis, the rat
 
 _CAMERA_TOPIC = re.compile(r"^/camera/(\d+)/(image|flow|cells)$")
 _ANNOTATIONS_TOPIC = re.compile(r"^/camera/(\d+)/annotations$")
+_CAN_CELLS_TOPIC = re.compile(r"^/can/(\d+)/cells$")
 #: the first release's names of camera 0's topics
 LEGACY_TOPICS = {f"/camera/{part}": f"/camera/0/{part}" for part in CAMERA_PARTS}
 
@@ -93,7 +96,13 @@ def mavlink_topic(name: str) -> str:
 
 
 def can_cells_topic(camera: int) -> str:
+    """`/can/<camera>/cells`: the cell sets of a camera's FPGA as they crossed its CAN bus."""
     return f"/can/{camera}/cells"
+
+
+def parse_can_cells_topic(topic: str) -> int | None:
+    m = _CAN_CELLS_TOPIC.match(topic)
+    return int(m.group(1)) if m else None
 
 
 def canonical(topic: str) -> str:
@@ -223,6 +232,16 @@ SCHEMAS: dict[str, dict] = {
                        "camera": {"type": "integer"}, "dendrites": _ARRAY(icd.N_DENDRITES), "axon": _ARRAY(icd.N_AXON),
                        "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL},
         "required": ["frame_id", "seq", "t_us", "dendrites", "axon", "axis_deg", "rate_dps"]},
+    "vs.CanCells": {
+        "type": "object", "title": "vs.CanCells",
+        "description": "one cell set of a camera's FPGA as it crossed the CAN bus (docs/icd.md sections 5 and 9): the "
+                       "frame's seq, the 13 dendrites in cell units (Q10.7 raw / 128, exact), and the ten "
+                       "gradient sums of ICD v2 (null when the set came without them)",
+        "properties": {"seq": {"type": "integer"}, "camera": {"type": "integer"},
+                       "dendrites": _ARRAY(icd.N_DENDRITES),
+                       "sums": {"type": ["array", "null"], "items": {"type": "number"}, "minItems": icd.N_SUMS,
+                                "maxItems": icd.N_SUMS}},
+        "required": ["seq", "camera", "dendrites", "sums"]},
     "vs.LinkStats": {"type": "object", "title": "vs.LinkStats", "properties": {"links": {"type": "object"}},
                      "required": ["links"]},
     "vs.SimTruth": {"type": "object", "title": "vs.SimTruth",
@@ -263,6 +282,8 @@ def topic_schema(topic: str) -> str | None:
         return "vs.CameraCells" if camera[1] == "cells" else None
     if topic.startswith(MAVLINK_PREFIX):
         return "mavlink." + topic[len(MAVLINK_PREFIX):]
+    if parse_can_cells_topic(topic) is not None:
+        return "vs.CanCells"
     return TOPIC_SCHEMA.get(topic)
 
 
@@ -378,6 +399,22 @@ def encode_camera_cells(frame: Frame) -> bytes | None:
                   "axis_deg": _num(c.axis_deg), "rate_dps": _num(c.rate_dps)})
 
 
+def encode_can_cells(m: CellsFromCan) -> bytes:
+    return dumps({"seq": m.seq, "camera": m.camera, "dendrites": [float(v) for v in m.dendrites],
+                  "sums": None if m.sums is None else [float(v) for v in m.sums]})
+
+
+def decode_can_cells(data: bytes, t_rx: float = math.nan) -> CellsFromCan:
+    """A /can/<i>/cells message (`received_at` = t_rx: the recording's receive time on the caller's clock)."""
+    d = json.loads(data)
+    dendrites = tuple(float(v) for v in d["dendrites"])
+    sums = d.get("sums")
+    if len(dendrites) != icd.N_DENDRITES or (sums is not None and len(sums) != icd.N_SUMS):
+        raise ValueError("CAN cells of the wrong length")
+    return CellsFromCan(int(d["camera"]), int(d["seq"]), dendrites, t_rx,
+                        None if sums is None else tuple(float(v) for v in sums))
+
+
 def image_frame_id(camera: int) -> str:
     """The coordinate frame of a camera's images (Foxglove's `frame_id`)."""
     return f"camera{camera}"
@@ -486,7 +523,7 @@ class Recorded:
 def is_recorded(topic: str) -> bool:
     """Whether the recorder keeps a hub topic (a camera frame comes under its image topic)."""
     if topic in (SERIAL_CELLS, SERIAL_ESTIMATE, SERIAL_STATUS, SIM_TRUTH, FUSION_ESTIMATE) or \
-            topic.startswith(MAVLINK_PREFIX):
+            topic.startswith(MAVLINK_PREFIX) or parse_can_cells_topic(topic) is not None:
         return True
     camera = parse_camera_topic(topic)
     return camera is not None and camera[1] == "image"
@@ -506,7 +543,7 @@ def to_record(message, wanted: Callable[[str, str | None], bool] | None = None) 
         return _frame_records(message, want)
     record = _RECORDS.get(type(message))
     if record is None:
-        return []                               # daemon status, acks, CAN sets: shown, not recorded
+        return []                               # daemon status, acks: shown, not recorded
     topic, schema, encode, publish_ns, seq = record(message)
     return [Recorded(topic, schema, "json", encode(message), publish_ns, seq)] if want(topic, schema) else []
 
@@ -551,6 +588,7 @@ _RECORDS = {
     TruthSample: lambda m: (SIM_TRUTH, "vs.SimTruth", encode_truth, 0, m.seq),
     MavlinkMessage: lambda m: (mavlink_topic(m.name), f"mavlink.{m.name}", encode_mavlink, m.time_ns, m.seq),
     FusionEstimate: lambda m: (FUSION_ESTIMATE, "vs.FusionEstimate", _encode_fusion, m.t_us * 1000, m.seq),
+    CellsFromCan: lambda m: (can_cells_topic(m.camera), "vs.CanCells", encode_can_cells, 0, m.seq),
 }
 
 
@@ -572,6 +610,7 @@ ESTIMATE_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("flag
                            ("axis", "f4"), ("rate", "f4")])
 TRUTH_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4")])
 GYRO_DTYPE = np.dtype([("t_rx", "f8"), ("x", "f4"), ("y", "f4"), ("z", "f4"), ("axis", "f4"), ("rate", "f4")])
+CAN_CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("dendrites", "f4", (N_CELLS,))])
 FUSION_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4"), ("gain", "f4"),
                          ("gyro_rate", "f4"), ("gyro_axis", "f4"), ("delay_ms", "f4")])
 #: both estimators of a station row: `primary` indexes sensor_core.config.ESTIMATORS
@@ -614,11 +653,14 @@ STREAMS = {
 }
 MAILBOX = StreamSpec("mailbox")
 LATEST = StreamSpec("latest")
+CAN_CELLS = StreamSpec("series", CAN_CELLS_DTYPE, lambda m, t: (t, m.seq, m.dendrites))
 
 
 def stream_spec(topic: str) -> StreamSpec:
     spec = STREAMS.get(topic)
     if spec is not None:
         return spec
+    if parse_can_cells_topic(topic) is not None:
+        return CAN_CELLS
     camera = parse_camera_topic(topic)
     return MAILBOX if camera is not None and camera[1] == "image" else LATEST

@@ -37,6 +37,7 @@ from mcap.writer import CompressionType, Writer
 from groundstation import topics
 from groundstation.cli import main as cli_main
 from groundstation.recording.export import export
+from groundstation.streams.buscheck import tolerance
 from groundstation.streams.hub import DataHub
 from groundstation.recording.recorder import FLUSH_PERIOD_S, Recorder
 from groundstation.recording.commands import info, recover
@@ -747,9 +748,24 @@ def test_a_simulated_session_opens_with_the_standard_reader(simulated):
     assert flow_channel.message_encoding == topics.FLOW_ENCODING and "stride" in flow_channel.metadata["layout"]
     assert json.loads(metadata["session"]["settings"]) == {"test": "simulated"}
     assert {"vs.SerialCells", "vs.SerialEstimate", "vs.SerialStatus", "foxglove.RawImage", "vs.CameraCells",
-            "vs.LinkStats", "vs.SimTruth"} <= validate_json_messages(path)
+            "vs.LinkStats", "vs.SimTruth", "vs.CanCells"} <= validate_json_messages(path)
     stats = [json.loads(m.data) for m in of_topic(path, topics.LINK_STATS)]
     assert stats and all(s["recorder_dropped"] == 0 and {"udp", "serial"} <= set(s["links"]) for s in stats)
+
+
+def test_a_simulated_session_holds_the_can_bus_and_it_agrees_with_the_serial_link(simulated):
+    """The FPGA's cell sets reach the station over the stand-in's CAN tap (an slcan adapter the
+    station opens) and the ARM's CELLS over its serial pty: the file holds the bus's sets, and the
+    hub found the two links' dendrites of the same frames in agreement."""
+    path, _, source, recorder, _ = simulated
+    can = [json.loads(m.data) for m in of_topic(path, topics.can_cells_topic(0))]
+    assert len(can) >= 0.9 * recorder.records
+    seqs = [d["seq"] for d in can]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    agreement = source.hub.bus_check.summary(0, source.hub.clock())
+    assert agreement.compared_total >= 0.9 * len(can) and agreement.disagreed_total == 0, agreement
+    tap = source.standin.counters
+    assert tap["can_tap_frames"] >= 0.9 * icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 * len(can)
 
 
 def test_a_message_the_recorder_cannot_encode_is_counted_as_dropped_and_the_rest_is_kept(tmp_path):
@@ -1028,6 +1044,7 @@ def test_done_when_two_simulated_cameras_are_recorded_and_the_file_checks_out_wi
     estimates = {}                      # seq -> axis_deg of the valid ones
     n_estimates = 0
     truth = {}                          # seq -> axis_deg
+    serial_dendrites, can_dendrites = {}, {}        # (camera, seq) -> the dendrites of each link
     first = last = None
     with open(path, "rb") as fh:
         for _, channel, message in make_reader(fh).iter_messages():
@@ -1037,6 +1054,11 @@ def test_done_when_two_simulated_cameras_are_recorded_and_the_file_checks_out_wi
                 d = json.loads(message.data)
                 records[d["camera"]] = records.get(d["camera"], 0) + 1
                 cell_seqs.setdefault(d["camera"], []).append(d["seq"])
+                serial_dendrites[d["camera"], d["seq"]] = d["dendrites"]
+            elif channel.topic in ("/can/0/cells", "/can/1/cells"):
+                d = json.loads(message.data)
+                assert channel.topic == f"/can/{d['camera']}/cells"
+                can_dendrites[d["camera"], d["seq"]] = d["dendrites"]
             elif channel.topic in ("/camera/0/image", "/camera/1/image"):
                 images[channel.topic] = images.get(channel.topic, 0) + 1
             elif channel.topic == "/serial/estimate":
@@ -1078,3 +1100,14 @@ def test_done_when_two_simulated_cameras_are_recorded_and_the_file_checks_out_wi
     assert len(steps) - 1 >= 1 or len(truth) < 3.5 * 350, said
     assert len(errors) > 1000 * scale, said                    # enough estimates to judge
     assert median < MAX_MEDIAN_AXIS_ERROR_DEG, said
+    # each camera's CAN bus, recorded beside its serial records (issue 18): its cell sets at the
+    # rate of the serial records (the tap drops whole frames only when the station's reader lags
+    # more than its queue holds), and the same dendrites as the ARM sent, to the serial record's step
+    for camera in (0, 1):
+        on_bus = [key for key in can_dendrites if key[0] == camera]
+        assert len(on_bus) >= 0.9 * records[camera], (camera, len(on_bus), said)
+        both = [key for key in on_bus if key in serial_dendrites]
+        assert len(both) >= 0.9 * len(on_bus)
+        worst = max(max(abs(a - b) for a, b in zip(can_dendrites[k], serial_dendrites[k])) - tolerance(can_dendrites[k])
+                    for k in both)
+        assert worst <= 0, (camera, worst)

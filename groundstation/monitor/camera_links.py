@@ -13,7 +13,10 @@ live, simulated and in a replay) and from the links' own decoders:
   of its newest frame. No loss: the camera daemon numbers the frames of both cameras in one
   frame_id sequence, so a gap cannot be blamed on a camera (the udp row has the link's loss).
 - `can camN` (when the CAN link is there): cell sets/s, age of the newest set, loss over the last
-  10 s from the CAN decoder's `trackers[N]` against the sets the hub received.
+  10 s from the CAN decoder's `trackers[N]` against the sets the hub received; the tooltip says
+  whether the bus's dendrites agree with the ARM's serial ones of the same frames (the hub's
+  `bus_check`), and the row turns amber when a pair disagrees. With one camera there are no
+  per-camera rows: `with_bus_check` puts that on the `can` row itself.
 
 kB/s, CRC and malformed are per link, not per camera: None here, shown as a dash. Rows are
 `LinkSnapshot`s, so the panel colours them by the same rules (stale, lossy, disconnected).
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import replace
 from itertools import pairwise
 
 import numpy as np
@@ -142,10 +146,23 @@ class CameraLinkRows:
         return out
 
     @staticmethod
+    def with_bus_check(hub, snapshots) -> list:
+        """One camera: the `can` link's own row says whether the bus agrees with the serial link
+        (as the `can camN` rows do with two cameras), and turns amber while it does not."""
+        out = []
+        for snap in snapshots:
+            if snap.name == "can":
+                agreement = hub.bus_check.summary(0, hub.clock())
+                snap = replace(snap, status=f"{snap.status}\n{agreement.describe()}".strip(),
+                               counters={**(snap.counters or {}), "mismatched": agreement.disagreed_total})
+            out.append(snap)
+        return out
+
+    @staticmethod
     def _row(snap, camera: int, messages: int, rate: float, age: float, loss: float, status: str,
-             lost: int = 0) -> LinkSnapshot:
+             lost: int = 0, counters: dict | None = None) -> LinkSnapshot:
         return LinkSnapshot(f"{snap.name} cam{camera}", snap.connected, messages, 0, rate, math.nan, age, math.nan,
-                            lost, loss, dict(_NOT_PER_CAMERA), status)
+                            lost, loss, {**_NOT_PER_CAMERA, **(counters or {})}, status)
 
     def _serial(self, hub, link, snap, camera: int, now: float) -> LinkSnapshot:
         rows = hub.history(topics.SERIAL_CELLS, LOSS_WINDOW_S, key=camera)
@@ -178,8 +195,12 @@ class CameraLinkRows:
         age = max(0.0, now - float(newest.received_at)) if newest is not None else math.inf
         loss = counter.loss_percent() if tracker is not None else math.nan
         status = f"camera {camera}'s cell sets on its CAN bus; loss over the last {LOSS_WINDOW_S:.0f} s from their seq"
+        # the bus's dendrites against the ARM's serial ones of the same frames (streams.buscheck):
+        # a disagreement since the last update turns the row amber ("mismatched" grew)
+        agreement = hub.bus_check.summary(camera, now)
+        status += "\n" + agreement.describe()
         return self._row(snap, camera, count, counter.rate(), age, loss, status,
-                         tracker.lost if tracker is not None else 0)
+                         tracker.lost if tracker is not None else 0, {"mismatched": agreement.disagreed_total})
 
 
 def _tracker(link, camera: int):

@@ -700,6 +700,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
         snapshots = (recorded() if recorded is not None else None) or self.hub.link_snapshots()
         if self.n_cameras > 1:
             snapshots = self.camera_rows.rows(self.hub, range(self.n_cameras), snapshots)
+        else:
+            snapshots = self.camera_rows.with_bus_check(self.hub, snapshots)
         return snapshots
 
     def _draw_frames(self) -> None:
@@ -833,7 +835,17 @@ class MonitorWindow(QtWidgets.QMainWindow):
                                "frame_median": percentile(self.frame_latencies_ms, 50)},
                 "frames_shown": self.frames_shown, "dropped_display_frames": self.hub.dropped(),
                 "cameras": self.n_cameras, "frames_shown_per_camera": self.frames_shown_per_camera[:self.n_cameras],
-                "camera_rows": cameras, "elapsed_s": elapsed, "estimators": self._estimators()}
+                "camera_rows": cameras, "elapsed_s": elapsed, "estimators": self._estimators(),
+                "bus_check": self._bus_check()}
+
+    def _bus_check(self) -> dict:
+        """Per camera heard on both links: the CAN bus's dendrites against the serial ones (for --stats)."""
+        now, out = self.hub.clock(), {}
+        for camera in self.hub.bus_check.cameras():
+            a = self.hub.bus_check.summary(camera, now)
+            out[str(camera)] = {"compared": a.compared_total, "disagreed": a.disagreed_total,
+                                "compared_last_10_s": a.compared, "worst": a.worst, "allowed": a.worst_tolerance}
+        return out
 
     def _estimators(self) -> dict:
         """Which estimator the sensor's records carry, whether they had the gradient sums, and how many

@@ -26,6 +26,9 @@ the topic's slashes as underscores) per topic, so per camera for the camera topi
                                          rate_dps (camera i's own frame), dendrites, axon
   /camera/<i>/image  camera_<i>_image_*  log_time, publish_time, width, height, jpeg, pixels (n, H, W) uint8
   /camera/<i>/flow   camera_<i>_flow_*   log_time, publish_time, stride, scale, h, w, values (n, 2, h, w) float32
+  /can/<i>/cells     can_<i>_cells_*     log_time, publish_time (0: the bus carries no time), seq,
+                                         dendrites (as they crossed camera i's CAN bus), sums (n, 10:
+                                         the gradient sums, NaN for a set without them)
   /mavlink/<NAME>    mavlink_<NAME>_*    log_time, publish_time, and every numeric field of the message
                                          as pymavlink names it (float64; arrays (n, length)), with the
                                          dialect's units (xgyro rad/s, time_usec us, ...)
@@ -35,7 +38,8 @@ with NaN); width/height and h/w give each frame's own size.
 
 CSV: `<out>` holds the serial cells of every camera (SERIAL_CSV_COLUMNS, with the camera); beside it
 `<stem>.estimate.csv` the fused estimates (ESTIMATE_CSV_COLUMNS) when the file has /serial/estimate,
-and `<stem>.camera<i>.csv` camera i's cells (CAMERA_CSV_COLUMNS) for each camera that has them, and
+and `<stem>.camera<i>.csv` camera i's cells (CAMERA_CSV_COLUMNS) for each camera that has them,
+`<stem>.can<i>.csv` the cell sets of camera i's CAN bus (CAN_CSV_COLUMNS) when the file has them, and
 `<stem>.mavlink.<NAME>.csv` each MAVLink message's numeric fields, the units in the header
 ("xgyro [rad/s]").
 
@@ -75,6 +79,7 @@ import numpy as np
 
 from sensor_core.flowfield import ArrowField, arrow_scale, arrow_segments, block_mean_field
 from sensor_core.geometry import CELL_NAMES, IMAGE_SIZE
+from sensor_core.gradient import SUM_NAMES
 from transports import icd
 from transports.links.mavlink_link import mavlink_message_class
 
@@ -93,6 +98,7 @@ SERIAL_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "camera", "
                       *CELL_NAMES, *AXON_NAMES)
 CAMERA_CSV_COLUMNS = ("log_time_s", "publish_time_s", "frame_id", "seq", "t_us", "axis_deg", "rate_dps",
                       *CELL_NAMES, *AXON_NAMES)
+CAN_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", *CELL_NAMES, *(f"sum_{n}" for n in SUM_NAMES))
 ESTIMATE_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "flags", "cameras", "n_cameras", "axis_deg",
                         "rate_dps")
 
@@ -290,6 +296,12 @@ def _row_truth(msg: RecordedMessage) -> tuple:
     return (msg.log_time, msg.publish_time, int(d.get("seq", -1)), _nan(d["axis_deg"]), _nan(d["rate_dps"]))
 
 
+def _row_can_cells(msg: RecordedMessage) -> tuple:
+    m = topics.decode_can_cells(msg.data)
+    return (msg.log_time, msg.publish_time, m.seq, _floats(m.dendrites, icd.N_DENDRITES),
+            [math.nan] * icd.N_SUMS if m.sums is None else _floats(m.sums, icd.N_SUMS))
+
+
 def _row_json(msg: RecordedMessage) -> tuple:
     return msg.log_time, msg.publish_time, msg.data.decode("utf-8", "replace")
 
@@ -323,6 +335,8 @@ _CAMERA_KINDS: dict[str, _TopicKind] = {
     "flow": _TopicKind({**_TIMES, "stride": (np.int32, (), "px"), "scale": (np.float32, (), None),
                         "h": (np.int32, (), None), "w": (np.int32, (), None)}, None, big="values"),
 }
+_CAN_KIND = _TopicKind({**_TIMES, "seq": (np.int64, (), None), "dendrites": (np.float64, (icd.N_DENDRITES,), None),
+                        "sums": (np.float64, (icd.N_SUMS,), None)}, _row_can_cells)
 _JSON_KIND = _TopicKind({**_TIMES, "json": (object, (), None)}, _row_json)
 _BIG_UNITS = {"pixels": "8-bit grey level", "values": "EMD response, arbitrary units (component 0 rightward, "
                                                       "1 downward; sample (i, j) at pixel (i*stride, j*stride))"}
@@ -367,6 +381,8 @@ def _kind_of(topic: str, message_encoding: str) -> _TopicKind | None:
         camera = _camera_part(topic)
         if camera is not None:
             kind = _CAMERA_KINDS[camera[1]]
+        elif topics.parse_can_cells_topic(topic) is not None:
+            kind = _CAN_KIND
     if kind is None and message_encoding == "json":
         return _JSON_KIND
     return kind
@@ -501,6 +517,10 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
     for camera in s.cameras_with("cells"):
         outputs.append((out.with_name(f"{out.stem}.camera{camera}.csv"), topics.camera_topic(camera, "cells"),
                         CAMERA_CSV_COLUMNS))
+    can = sorted((c, t) for t in s.counts if (c := topics.parse_can_cells_topic(t)) is not None)
+    for camera, topic in can:
+        outputs.append((out.with_name(f"{out.stem}.can{camera}.csv"), topic, CAN_CSV_COLUMNS))
+    can_topics = {topic for _, topic in can}
     mavlink = {}                                  # topic -> the message's numeric fields
     for topic in sorted(t for t in s.counts if t.startswith(topics.MAVLINK_PREFIX)):
         name = topic[len(topics.MAVLINK_PREFIX):]
@@ -547,6 +567,10 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
                 elif msg.topic == topics.SERIAL_ESTIMATE:
                     row = _row_estimate(msg)
                     writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, row[2:])))
+                elif msg.topic in can_topics:
+                    row = _row_can_cells(msg)
+                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), row[2],
+                                     *map(_cell, row[3]), *map(_cell, row[4])))
                 else:
                     row = _row_camera_cells(msg)
                     writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, row[2:7]),
@@ -1168,7 +1192,8 @@ def export(path, to: str, out: str | Path | None = None, progress: Progress | No
     """Export the recording at `path` to format `to` (one of FORMATS); returns the written path.
 
     csv writes the serial cells to `out` and beside it `<stem>.estimate.csv` (if the recording has
-    fused estimates) and `<stem>.camera<i>.csv` (camera i's cells, for each camera that has them). Raises ValueError (one sentence) for an unknown format, a
+    fused estimates), `<stem>.camera<i>.csv` (camera i's cells, for each camera that has them),
+    `<stem>.can<i>.csv` (camera i's CAN bus) and `<stem>.mavlink.<NAME>.csv`. Raises ValueError (one sentence) for an unknown format, a
     missing or unreadable input, an input without the messages the format needs, or an output
     that cannot be written. `progress(done, total)` is called as messages are processed.
     """

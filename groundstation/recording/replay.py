@@ -11,6 +11,7 @@ log_time <= replay time into the hub by topic, as the live links' messages are p
     /serial/estimate    EstimateRecord, the ARM's fused estimate (files of this release)
     /serial/status      StatusRecord, each camera's (no camera field recorded: camera 0)
     /sim/truth          TruthSample
+    /can/<i>/cells      CellsFromCan, camera i's cell sets as they crossed its CAN bus
     /camera/<i>/image   one Frame per recorded frame of camera i (image + flow + camera cells
                         recombined; META rebuilt, with the camera of the topic)
 
@@ -61,6 +62,7 @@ import numpy as np
 
 from transports import icd
 from transports.codecs import Frame, ImageJpeg, ImageRaw, Meta, SequenceTracker
+from transports.links.can_link import can_set_bytes
 from transports.stats import RATE_WINDOW_S, LinkSnapshot, LinkStats
 
 from groundstation import topics
@@ -81,7 +83,7 @@ OPENING_FRAMES = 30             # a replay opens on the first of these frames wi
 _NS = 1_000_000_000
 
 # what the timeline delivers; other topics (/link/stats, /recorder/events) are counted, not played
-CELLS, ESTIMATE, STATUS, TRUTH, FRAME, MAVLINK = range(6)
+CELLS, ESTIMATE, STATUS, TRUTH, FRAME, MAVLINK, CAN = range(7)
 _KINDS = {topics.SERIAL_CELLS: CELLS, topics.SERIAL_ESTIMATE: ESTIMATE, topics.SERIAL_STATUS: STATUS,
           topics.SIM_TRUTH: TRUTH}
 #: the hub's topics a seek rebuilds (camera frames: the nearest one of each camera is shown instead),
@@ -236,6 +238,8 @@ class Recording:
             k, camera = _KINDS.get(m.topic), -1
             if k is None and m.topic.startswith(topics.MAVLINK_PREFIX):
                 k = MAVLINK
+            if k is None and (can_camera := topics.parse_can_cells_topic(m.topic)) is not None:
+                k, camera = CAN, can_camera
             if k is None:
                 frame = self._frame_of_first.get(id(m))
                 if frame is None:
@@ -254,6 +258,7 @@ class Recording:
         self.frame_events = np.flatnonzero(self.event_kind == FRAME)
         self.frame_events_of = {c: np.flatnonzero((self.event_kind == FRAME) & (self.event_camera == c))
                                 for c in self.cameras}
+        self.can_cameras = sorted(set(self.event_camera[self.event_kind == CAN].tolist()))
         # steps: the last serial record (cells or estimate) of each run with one seq (MCAP sequence)
         serial = np.flatnonzero((self.event_kind == CELLS) | (self.event_kind == ESTIMATE))
         seq = np.array([items[i].sequence for i in serial], np.int64)
@@ -430,7 +435,10 @@ class ReplaySource(Source):
         # delivered them, so the station recomputes the gyro and the fused estimate
         self.mavlink_link = ReplayLink("mavlink", self.clock, "lost") \
             if (recording.event_kind == MAVLINK).any() else None
-        for link in (self.serial_link, self.udp_link, self.mavlink_link):
+        # the CAN bus's cell sets, when the file has them (/can/<i>/cells): played as the CAN link
+        # delivered them, so the link panel checks them against the serial dendrites again
+        self.can_link = ReplayLink("can", self.clock, "lost") if recording.can_cameras else None
+        for link in (self.serial_link, self.udp_link, self.mavlink_link, self.can_link):
             if link is None:
                 continue
             self.links.append(link)
@@ -684,6 +692,14 @@ class ReplaySource(Source):
                 return
             self.mavlink_link.record((len(item.data),), t_rx)
             self._publish(self.mavlink_link, hub, item.topic, message, t_rx)
+        elif kind == CAN:
+            try:
+                message = topics.decode_can_cells(item.data, t_rx)
+            except (*_DECODE_ERRORS, json.JSONDecodeError):
+                self.can_link.stats.count("malformed")
+                return
+            self.can_link.record((can_set_bytes(message.sums is not None),), t_rx, message.seq, message.camera)
+            self._publish(self.can_link, hub, item.topic, message, t_rx)
         elif kind == FRAME:
             camera = item.camera
             frame = self._frame(i)
@@ -731,7 +747,7 @@ class ReplaySource(Source):
             else:
                 self._deliver(i, scratch)
         scratch.arm.thin = 1
-        hub.adopt(scratch, list(HISTORY_TOPICS))
+        hub.adopt(scratch, [*HISTORY_TOPICS, *map(topics.can_cells_topic, r.can_cameras)])
         self._update_status()
 
     def _newest_status_before(self, begin: int, cursor: int, scratch: DataHub) -> None:

@@ -13,6 +13,8 @@ Sinks (the recorder, later the Foxglove bridge) get every published message on t
 The hub also runs the station's ARM stage (`arm.StationArm`): every CELLS and ESTIMATE record
 published is recomputed, on the publishing thread, into `/station/cells` and `/station/estimate`
 (both rotation estimators), kept beside the record and not handed to the sinks (nothing records them).
+It also pairs each camera's cell sets from the CAN bus with the same frames' serial CELLS records
+and checks that their dendrites agree (`buscheck.BusCheck`: a miswired or corrupting bus shows).
 """
 
 from __future__ import annotations
@@ -28,7 +30,10 @@ import numpy as np
 
 from groundstation import topics
 
+from transports.codecs import CellsFromCan
+
 from .arm import StationArm
+from .buscheck import BusCheck
 from .inertial import StationInertial
 
 log = logging.getLogger(__name__)
@@ -152,6 +157,8 @@ class DataHub:
         self.arm = StationArm()
         self.inertial = StationInertial()
         self.inertial_errors = 0
+        self.bus_check = BusCheck()
+        self.bus_check_errors = 0
 
     # --- called on link worker threads -----------------------------------------------------
     def publish(self, topic: str, message, t_rx: float | None = None) -> None:
@@ -162,6 +169,8 @@ class DataHub:
             self._derive(topic, message, t_rx)
         if self.inertial.inputs(topic):
             self._derive_inertial(topic, message, t_rx)
+        if topic == topics.SERIAL_CELLS or type(message) is CellsFromCan:
+            self._check_bus(topic, message, t_rx)
         for sink in self._sinks:
             try:
                 sink(topic, message, t_rx)
@@ -187,6 +196,15 @@ class DataHub:
             return
         if derived is not None:
             self._stream(derived[0]).put(derived[1], t_rx)
+
+    def _check_bus(self, topic: str, message, t_rx: float) -> None:
+        try:
+            check = self.bus_check.serial if topic == topics.SERIAL_CELLS else self.bus_check.can
+            check(message.camera, message.seq, message.dendrites, t_rx)
+        except Exception:                       # a bug of the check must not stop the link
+            self.bus_check_errors += 1
+            if self.bus_check_errors == 1:
+                log.exception("hub: the bus check failed on %s", topic)
 
     def _derive_inertial(self, topic: str, message, t_rx: float) -> None:
         """The gyro in the sensor's axes (kept) and the fused estimate (kept and handed to the sinks)."""
@@ -276,6 +294,8 @@ class DataHub:
                     self._streams.pop(topic, None)
             if any(topic in names for topic in topics.STATION_TOPICS):
                 self.arm = other.arm
+            if any(topics.parse_can_cells_topic(topic) is not None for topic in names):
+                self.bus_check = other.bus_check
 
     def link_snapshots(self) -> list:
         return [link.stats.snapshot() for link in self.links.values()]

@@ -13,8 +13,11 @@ from .base import Link
 from .slcan_stream import SlcanStreamBus
 
 RECV_TIMEOUT_S = 0.1
-#: data bytes of a delivered set: its 7 cell frames, and its 3 sums frames if it has sums (ICD v2)
-_SET_BYTES = (icd.CAN_DLC * icd.CAN_FRAMES_PER_CAMERA_FRAME, icd.CAN_DLC * icd.CAN_FRAMES_PER_CAMERA_FRAME_V2)
+
+
+def can_set_bytes(has_sums: bool) -> int:
+    """Data bytes of a delivered set: its 7 cell frames, and its 3 sums frames if it has sums (ICD v2)."""
+    return icd.CAN_DLC * (icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 if has_sums else icd.CAN_FRAMES_PER_CAMERA_FRAME)
 
 
 def parse_can(text: str) -> tuple[str, str]:
@@ -62,7 +65,7 @@ class CanReader(Link):
                 continue
             now = time.monotonic()                 # the decoder counts the frames (merged into stats)
             for cells in self.decoder.feed(msg.arbitration_id, bytes(msg.data), now):
-                self.stats.record(_SET_BYTES[cells.sums is not None], now)
+                self.stats.record(can_set_bytes(cells.sums is not None), now)
                 self._deliver(cells)
 
     def _close(self) -> None:

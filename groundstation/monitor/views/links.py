@@ -29,7 +29,7 @@ class LinkPanel(QtWidgets.QTableWidget):
     Row colour: red ("bad") when the link is stale (last seen more than `stale_s` ago, or never; a
     link with its own period, the control link, after STALE_PERIODS of it: `stale_after`),
     lossy (loss above `loss_limit_percent`) or disconnected; amber ("warn") when its CRC,
-    malformed or rebuilt-fragment counters grew since the previous call (held for `warn_hold_s` so a one-call
+    malformed, rebuilt-fragment or mismatched (bus against serial) counters grew since the previous call (held for `warn_hold_s` so a one-call
     increase stays visible; 0 for exactly "since the last call"); green ("ok") otherwise. The
     link's `status` string is the row's tooltip. Rows are made when the set of link names changes;
     otherwise only cells whose text changed are touched. `clock` (seconds, monotonic) times the
@@ -143,7 +143,8 @@ class LinkPanel(QtWidgets.QTableWidget):
             overhead = counters.get("fec_overhead_percent")
             # amber also while the error correction is rebuilding fragments: the radio is losing
             # datagrams, and the frames still arrive
-            errors = crc + malformed + int(rebuilt or 0)
+            # and while a camera's bus and serial dendrites disagree (camera_links: "mismatched")
+            errors = crc + malformed + int(rebuilt or 0) + int(counters.get("mismatched") or 0)
             previous = self._errors.get(s.name)
             self._errors[s.name] = errors
             if previous is not None and errors > previous:
