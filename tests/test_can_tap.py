@@ -309,8 +309,8 @@ def test_python_cans_slcan_client_reads_the_tap():
     bus = None
     try:
         bus = can.Bus(interface="slcan", channel=standin.can_tap_path, sleep_after_open=0, bitrate=icd.CAN_BITRATE)
-        assert bus.get_version(1) == (int(ADAPTER_VERSION[:2]), int(ADAPTER_VERSION[2:]))
-        assert bus.get_serial_number(1) == ADAPTER_SERIAL
+        assert bus.get_version(5) == (int(ADAPTER_VERSION[:2]), int(ADAPTER_VERSION[2:]))
+        assert bus.get_serial_number(5) == ADAPTER_SERIAL
         got, undecoded = 0, 0
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:

@@ -19,6 +19,7 @@ the text (python-can's ``slcan`` used to die on a cut line after ~860 frames).
 from __future__ import annotations
 
 import logging
+import select
 import threading
 import time
 from collections import deque
@@ -39,6 +40,8 @@ TAP_QUEUE_FRAMES = 512
 # The longest command kept while it waits for its "\r": an extended transmit command with 8 data
 # bytes (T + 8 id digits + dlc + 16 digits = 26) fits; more is garbage, answered once with BELL.
 COMMAND_MAX = 32
+COMMAND_POLL_S = 0.005          # how soon the tap answers a command on its own, on a port it cannot wait on
+COMMAND_IDLE_S = 0.05           # how often the tap's command thread looks up while the host is silent
 # bytes offered to the port per write: joining the whole queue for every record while the reader lags
 # would copy up to 11 KB 350 times a second for a write that takes nothing
 WRITE_CHUNK = 4096
@@ -152,7 +155,10 @@ class SlcanTap:
     rest of a line the port took in part stays at the head of the queue, so the port only ever
     carries whole lines. A frame that finds TAP_QUEUE_FRAMES frames waiting is dropped whole
     (``dropped``); replies are never dropped. ``frames`` counts the frames written whole. The host's
-    commands are read when the stand-in sends a record (350 Hz per camera) and in `unread`."""
+    commands are answered by a thread of the tap's own (within COMMAND_POLL_S), as an adapter answers
+    whatever its bus does: the stand-in's first frames can take seconds (its kernels compile on a
+    fresh machine), and python-can's slcan asks for the version within a second. They are also read
+    when the stand-in sends a record and in `unread`."""
 
     def __init__(self, out, queue_frames: int = TAP_QUEUE_FRAMES, clock: Callable[[], float] = time.monotonic):
         self.out = out
@@ -165,6 +171,9 @@ class SlcanTap:
         self._queued_bytes = 0
         self._queued_frames = 0
         self._lock = threading.Lock()           # the sensor's thread sends; drain's may call unread
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="can-tap-commands", daemon=True)
+        self._thread.start()
 
     @property
     def path(self) -> str:
@@ -205,8 +214,37 @@ class SlcanTap:
         return f"CAN tap {self.frames} frames, {self.dropped} dropped (reader slow), {state}"
 
     def close(self) -> None:
+        self._closed.set()
+        self._thread.join(1.0)
         with self._lock:
             self.out.close()
+
+    def _serve(self) -> None:
+        """Answers the host's commands (and moves the queue) between the sensor's records: woken by
+        the host's bytes where the port has a descriptor, else every COMMAND_POLL_S."""
+        fd = self._descriptor()
+        while not self._closed.is_set():
+            if fd is None:
+                self._closed.wait(COMMAND_POLL_S)
+            else:
+                try:
+                    select.select([fd], [], [], COMMAND_IDLE_S)
+                except (OSError, ValueError):           # closed under us
+                    return
+            with self._lock:
+                if self._closed.is_set():
+                    return
+                self._poll()
+                self._flush()
+
+    def _descriptor(self) -> int | None:
+        master = getattr(self.out, "master", None)
+        if master is not None:
+            return master
+        try:
+            return self.out.port.fileno()
+        except (AttributeError, OSError, ValueError):    # a URL handler without one, or a test's port
+            return None
 
     def _queue(self, line: bytes) -> None:
         self._lines.append(line)
