@@ -9,7 +9,10 @@ Prints plain lines, e.g. ``serial decode: 180000 records/s``:
 - udp reassembly: full frames (240x240 raw image, full-resolution 240x240 flow at stride 1, cells;
   about 290 kB and 206 fragments each) fed datagram by datagram to FrameAssembler, decode included;
 - can: camera frames of 10 CAN frames (ICD v2: the sums, then the cells) and of 7 (version 1, cells
-  only), encode plus CanDecoder reassembly.
+  only), encode plus CanDecoder reassembly;
+- station stages per record: the hub's sensor-time stamp of a serial record (transports.sensor_time,
+  u32 t_us unwrapped) and its check of a CAN set against the serial record of the same frame
+  (groundstation.streams.buscheck), with the share of a core they take at the sensor's rates.
 """
 
 from __future__ import annotations
@@ -111,6 +114,32 @@ def bench_can(n_frames: int) -> None:
               f"({n_frames / elapsed:.0f} camera frames/s, {per_set} CAN frames each)")
 
 
+def bench_station_stages(n: int) -> None:
+    from groundstation.streams.buscheck import BusCheck
+    from transports.sensor_time import SensorClocks
+    rng = random.Random(0)
+    dendrites = [tuple(rng.gauss(0, 4e4) for _ in range(icd.N_DENDRITES)) for _ in range(64)]
+    records = [CellsRecord(k, (icd.SEQ_MODULUS - 1_000_000 + k * 2857) % icd.SEQ_MODULUS, 0, 3, dendrites[k % 64],
+                           (0.0,) * icd.N_AXON, 1.0, 2.0) for k in range(n)]     # across a wrap of t_us
+    clocks = SensorClocks()
+    t0 = time.perf_counter()
+    for k, r in enumerate(records):
+        clocks.stamp(r, k / SENSOR_FPS)
+    stamp_us = (time.perf_counter() - t0) / n * 1e6
+    check = BusCheck()
+    t0 = time.perf_counter()
+    for k in range(n):
+        check.can(0, k, dendrites[k % 64], k / SENSOR_FPS)
+        check.serial(0, k, dendrites[k % 64], k / SENSOR_FPS)
+    pair_us = (time.perf_counter() - t0) / n * 1e6
+    assert check.summary(0, n / SENSOR_FPS).disagreed_total == 0
+    # per camera at 350 Hz: CELLS, and ESTIMATE (stamped too); one CAN set and one CELLS per frame
+    print(f"sensor-time stamp: {stamp_us:.1f} us a record ({2 * SENSOR_FPS * stamp_us / 1e4:.2f} % of a core "
+          f"at 350 CELLS + 350 ESTIMATE/s)")
+    print(f"bus check: {pair_us:.1f} us a frame (CAN set + CELLS; {SENSOR_FPS * pair_us / 1e4:.2f} % of a core "
+          f"per camera at 350 frames/s)")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--records", type=int, default=200_000, help="serial CELLS records to decode")
@@ -123,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     bench_serial(args.records, args.chunk)
     bench_udp(args.frames)
     bench_can(args.can)
+    bench_station_stages(min(args.records, 50_000))
     return 0
 
 

@@ -158,6 +158,8 @@ def _add_source_options(ap: argparse.ArgumentParser, console: bool = False):
                      help="drop this %% of the UDP datagrams (default 0)")
     sim.add_argument("--cameras", type=int, choices=(1, 2), default=1,
                      help="1, or 2 cameras (the second looks backward)")
+    from transports.sensor_time import add_clock_options
+    add_clock_options(sim)
     return src, sim
 
 
@@ -351,7 +353,7 @@ def _source_config(args, ap):
     try:
         if args.simulate:
             cfg = SimulatedConfig(scene=args.scene, seed=args.seed, faults=Faults(udp_loss_percent=args.udp_loss),
-                                  cameras=args.cameras)
+                                  cameras=args.cameras, start_t_us=args.start_t_us, reboot_after_s=args.reboot_after)
             if args.axis is not None:
                 cfg.motion = ConstantRotation(args.axis, args.rate)
             return cfg

@@ -15,7 +15,9 @@ carries no time, so publish_time is 0 as for the station's own topics). The stat
 is kept by the hub and never recorded (`groundstation.streams.arm`). Recordings of the first
 release name the camera topics `/camera/image` ...: `canonical()` reads them as camera 0's. JSON channels carry a jsonschema; NaN (no estimate) is
 written as null. log_time is the ground station's receive time (wall clock, ns), publish_time the
-sensor time (t_us * 1000).
+sensor time (t_us * 1000). The serial records' u32 t_us wraps every 71.6 minutes: their
+publish_time is their unwrapped time (`transports.sensor_time`), which their JSON carries as
+`t_us_unwrapped` beside the wire's `t_us`, with the sensor's boot (`epoch`).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from transports import icd
 from transports.codecs import (Cells, CellsFromCan, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Flow, Frame,
                                ImageJpeg, ImageRaw, StatusRecord)
 from transports.links.mavlink_link import MavlinkMessage, mavlink_message_id, mavlink_schema
+from transports.sensor_time import SensorTime, sensor_t_us
 
 from .annotations import SCHEMA_NAME as ANNOTATIONS_SCHEMA, flow_annotations, foxglove_time
 
@@ -58,6 +61,14 @@ STATION_ESTIMATE = "/station/estimate"      # ... on the ARM's ESTIMATE: both es
 STATION_GYRO = "/station/gyro"              # the flight controller's gyro in the sensor's axes (streams.inertial)
 STATION_TOPICS = (STATION_CELLS, STATION_ESTIMATE, STATION_GYRO)
 FUSION_ESTIMATE = "/fusion/estimate"        # recorded: the visual axis, the rate calibrated against the gyro
+#: the serial records whose u32 t_us is unwrapped onto the session's time line (transports.sensor_time)
+SENSOR_TIME_TOPICS = frozenset((SERIAL_CELLS, SERIAL_STATUS, SERIAL_ESTIMATE))
+
+
+def has_sensor_time(topic: str, message) -> bool:
+    """Whether a hub message is stamped with its sensor time on the session's time line: the serial
+    records, and the camera frames by their META (a u64 that never wraps, but the sensor may reboot)."""
+    return topic in SENSOR_TIME_TOPICS or type(message) is Frame
 
 _CAMERA_TOPIC = re.compile(r"^/camera/(\d+)/(image|flow|cells)$")
 _ANNOTATIONS_TOPIC = re.compile(r"^/camera/(\d+)/annotations$")
@@ -164,7 +175,7 @@ class FusionEstimate:
     there is no estimate."""
 
     seq: int
-    t_us: int
+    t_us: int                           # the visual estimate's sensor time on the session's time line
     axis_deg: float
     rate_dps: float                     # gain × the visual rate
     visual_rate_dps: float
@@ -203,6 +214,12 @@ def topic_of(message) -> str | None:
 
 
 NUMBER_OR_NULL = {"type": ["number", "null"]}
+#: the sensor time on the session's time line, beside the wire's u32 t_us (transports.sensor_time)
+_UNWRAPPED = {"t_us_unwrapped": {"type": "integer", "description": "t_us unwrapped: the sensor's time in us on the "
+                                 "session's time line, monotone across the u32 wrap (every 71.6 min) and across "
+                                 "reboots of the sensor; publish_time is this x 1000"},
+              "epoch": {"type": "integer", "description": "the sensor's boot this record belongs to: 0 for the first "
+                        "boot the station heard, one more after each reboot (a jump of t_us backwards)"}}
 _ARRAY = lambda n: {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n}   # noqa: E731
 
 SCHEMAS: dict[str, dict] = {
@@ -211,7 +228,7 @@ SCHEMAS: dict[str, dict] = {
         "properties": {"seq": {"type": "integer"}, "t_us": {"type": "integer"}, "camera": {"type": "integer"},
                        "flags": {"type": "integer"}, "dendrites": _ARRAY(icd.N_DENDRITES),
                        "axon": _ARRAY(icd.N_AXON), "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL,
-                       "extra": {"type": "array", "items": {"type": "number"}}},
+                       "extra": {"type": "array", "items": {"type": "number"}}, **_UNWRAPPED},
         "required": ["seq", "t_us", "camera", "flags", "dendrites", "axon", "axis_deg", "rate_dps"]},
     "vs.SerialEstimate": {
         "type": "object", "title": "vs.SerialEstimate",
@@ -219,18 +236,18 @@ SCHEMAS: dict[str, dict] = {
                        "rate by the right-hand rule; cameras: bit i set if camera i contributed",
         "properties": {"seq": {"type": "integer"}, "t_us": {"type": "integer"}, "flags": {"type": "integer"},
                        "cameras": {"type": "integer"}, "n_cameras": {"type": "integer"},
-                       "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL},
+                       "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL, **_UNWRAPPED},
         "required": ["seq", "t_us", "flags", "cameras", "n_cameras", "axis_deg", "rate_dps"]},
     "vs.SerialStatus": {
         "type": "object", "title": "vs.SerialStatus",
-        "properties": {k: {"type": "number"} for k in ("seq", "t_us", "camera", "gain", "exposure_us", "mean_pixel",
-                                                       "can_errors", "uptime_s")},
+        "properties": {**{k: {"type": "number"} for k in ("seq", "t_us", "camera", "gain", "exposure_us", "mean_pixel",
+                                                          "can_errors", "uptime_s")}, **_UNWRAPPED},
         "required": ["seq", "t_us", "gain", "exposure_us", "mean_pixel", "can_errors", "uptime_s"]},
     "vs.CameraCells": {
         "type": "object", "title": "vs.CameraCells",
         "properties": {"frame_id": {"type": "integer"}, "seq": {"type": "integer"}, "t_us": {"type": "integer"},
                        "camera": {"type": "integer"}, "dendrites": _ARRAY(icd.N_DENDRITES), "axon": _ARRAY(icd.N_AXON),
-                       "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL},
+                       "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL, **_UNWRAPPED},
         "required": ["frame_id", "seq", "t_us", "dendrites", "axon", "axis_deg", "rate_dps"]},
     "vs.CanCells": {
         "type": "object", "title": "vs.CanCells",
@@ -259,7 +276,14 @@ SCHEMAS: dict[str, dict] = {
                        "delay_ms": NUMBER_OR_NULL, "updates": {"type": "integer"}},
         "required": ["seq", "t_us", "axis_deg", "rate_dps", "gain"]},
     "vs.RecorderEvent": {"type": "object", "title": "vs.RecorderEvent",
-                         "properties": {"event": {"type": "string"}, "dropped": {"type": "integer"}},
+                         "description": "dropped: the recorder's drops so far; sensor_clock_wrap / sensor_reboot: "
+                                        "the first record after the sensor's u32 t_us wrapped or after the sensor "
+                                        "rebooted, of which clock (a camera, 'estimate', or 'frames <camera>': its UDP frames), its boot (epoch), its "
+                                        "wire and unwrapped t_us and seq",
+                         "properties": {"event": {"type": "string"}, "dropped": {"type": "integer"},
+                                        "clock": {"type": "string"}, "epoch": {"type": "integer"},
+                                        "t_us": {"type": "integer"}, "t_us_unwrapped": {"type": "integer"},
+                                        "seq": {"type": "integer"}},
                          "required": ["event"]},
 }
 
@@ -353,35 +377,52 @@ def dumps(obj: dict) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
+def _with_time(d: dict, r) -> dict:
+    """A serial record's JSON with its place on the session's time line, when it has one."""
+    st = r.sensor_time
+    if st is not None:
+        d["t_us_unwrapped"], d["epoch"] = int(st.t_us), int(st.epoch)
+    return d
+
+
+def _time_of(d: dict) -> SensorTime | None:
+    """The stamp a recorded serial record carries (None: a file of an earlier release; the reader
+    stamps it, `transports.sensor_time`). The recording keeps no unwrapped seq: seq is the wire's."""
+    if "t_us_unwrapped" not in d:
+        return None
+    return SensorTime(int(d["t_us_unwrapped"]), int(d["seq"]), int(d.get("epoch", 0)))
+
+
 def encode_serial_cells(r: CellsRecord) -> bytes:
     d = {"seq": r.seq, "t_us": r.t_us, "camera": r.camera, "flags": r.flags,
          "dendrites": [float(v) for v in r.dendrites], "axon": [float(v) for v in r.axon],
          "axis_deg": _num(r.axis_deg), "rate_dps": _num(r.rate_dps)}
     if r.extra:
         d["extra"] = [float(v) for v in r.extra]
-    return dumps(d)
+    return dumps(_with_time(d, r))
 
 
 def decode_serial_cells(data: bytes) -> CellsRecord:
     d = json.loads(data)
     return CellsRecord(d["seq"], d["t_us"], d["camera"], d["flags"], tuple(d["dendrites"]), tuple(d["axon"]),
-                       _nan(d["axis_deg"]), _nan(d["rate_dps"]), tuple(d.get("extra", ())))
+                       _nan(d["axis_deg"]), _nan(d["rate_dps"]), tuple(d.get("extra", ())), _time_of(d))
 
 
 def encode_serial_estimate(r: EstimateRecord) -> bytes:
-    return dumps({"seq": r.seq, "t_us": r.t_us, "flags": r.flags, "cameras": r.cameras, "n_cameras": r.n_cameras,
-                  "axis_deg": _num(r.axis_deg), "rate_dps": _num(r.rate_dps)})
+    return dumps(_with_time({"seq": r.seq, "t_us": r.t_us, "flags": r.flags, "cameras": r.cameras,
+                             "n_cameras": r.n_cameras, "axis_deg": _num(r.axis_deg), "rate_dps": _num(r.rate_dps)}, r))
 
 
 def decode_serial_estimate(data: bytes) -> EstimateRecord:
     d = json.loads(data)
     return EstimateRecord(int(d["seq"]), int(d["t_us"]), int(d["flags"]), int(d["cameras"]), int(d["n_cameras"]),
-                          _nan(d["axis_deg"]), _nan(d["rate_dps"]))
+                          _nan(d["axis_deg"]), _nan(d["rate_dps"]), _time_of(d))
 
 
 def encode_serial_status(r: StatusRecord) -> bytes:
-    return dumps({"seq": r.seq, "t_us": r.t_us, "camera": r.camera, "gain": r.gain, "exposure_us": r.exposure_us,
-                  "mean_pixel": r.mean_pixel, "can_errors": r.can_errors, "uptime_s": r.uptime_s})
+    return dumps(_with_time({"seq": r.seq, "t_us": r.t_us, "camera": r.camera, "gain": r.gain,
+                             "exposure_us": r.exposure_us, "mean_pixel": r.mean_pixel, "can_errors": r.can_errors,
+                             "uptime_s": r.uptime_s}, r))
 
 
 def encode_truth(t: TruthSample) -> bytes:
@@ -394,9 +435,9 @@ def encode_camera_cells(frame: Frame) -> bytes | None:
     c: Cells = frame.cells
     seq = frame.meta.seq if frame.meta else 0
     t_us = frame.meta.t_us if frame.meta else 0
-    return dumps({"frame_id": frame.frame_id, "seq": seq, "t_us": t_us, "camera": frame_camera(frame),
-                  "dendrites": [float(v) for v in c.dendrites], "axon": [float(v) for v in c.axon],
-                  "axis_deg": _num(c.axis_deg), "rate_dps": _num(c.rate_dps)})
+    return dumps(_with_time({"frame_id": frame.frame_id, "seq": seq, "t_us": t_us, "camera": frame_camera(frame),
+                             "dendrites": [float(v) for v in c.dendrites], "axon": [float(v) for v in c.axon],
+                             "axis_deg": _num(c.axis_deg), "rate_dps": _num(c.rate_dps)}, frame))
 
 
 def encode_can_cells(m: CellsFromCan) -> bytes:
@@ -460,7 +501,8 @@ def decode_flow(data: bytes):
 def decode_serial_status(data: bytes) -> StatusRecord:
     d = json.loads(data)
     return StatusRecord(int(d["seq"]), int(d["t_us"]), float(d["gain"]), int(d["exposure_us"]),
-                        int(d["mean_pixel"]), int(d["can_errors"]), int(d["uptime_s"]), int(d.get("camera", 0)))
+                        int(d["mean_pixel"]), int(d["can_errors"]), int(d["uptime_s"]), int(d.get("camera", 0)),
+                        _time_of(d))
 
 
 def decode_truth(data: bytes) -> TruthSample:
@@ -469,14 +511,15 @@ def decode_truth(data: bytes) -> TruthSample:
     return TruthSample(int(d.get("seq") or 0), _nan(d["axis_deg"]), _nan(d["rate_dps"]))
 
 
-def decode_camera_cells(data: bytes) -> tuple[int, int, int, Cells]:
-    """(frame_id, seq, t_us, Cells) of a /camera/<i>/cells message (the camera is in the topic)."""
+def decode_camera_cells(data: bytes) -> tuple[int, int, int, Cells, SensorTime | None]:
+    """(frame_id, seq, t_us, Cells, the frame's stamp or None) of a /camera/<i>/cells message (the
+    camera is in the topic)."""
     d = json.loads(data)
     dendrites, axon = tuple(float(v) for v in d["dendrites"]), tuple(float(v) for v in d["axon"])
     if len(dendrites) != icd.N_DENDRITES or len(axon) != icd.N_AXON:
         raise ValueError("camera cells of the wrong length")
     return (int(d["frame_id"]), int(d["seq"]), int(d["t_us"]),
-            Cells(dendrites, axon, _nan(d["axis_deg"]), _nan(d["rate_dps"])))
+            Cells(dendrites, axon, _nan(d["axis_deg"]), _nan(d["rate_dps"])), _time_of(d))
 
 
 def decode_image(data: bytes, schema: str = "") -> ImageRaw | ImageJpeg:
@@ -550,7 +593,7 @@ def to_record(message, wanted: Callable[[str, str | None], bool] | None = None) 
 
 def _frame_records(message: Frame, want) -> list[Recorded]:
     camera, out = frame_camera(message), []
-    publish = message.meta.t_us * 1000 if message.meta else 0
+    publish = sensor_t_us(message) * 1000           # META's time on the session's line (0 without META)
     # an image that arrived incomplete (UDP v2) is shown, never recorded: a recording's images are whole
     partial = isinstance(message.image, ImageRaw) and message.image.missing_rows is not None
     image_schema = None if partial else image_schema_of(message.image)
@@ -582,9 +625,11 @@ def _encode_fusion(m: FusionEstimate) -> bytes:
 
 #: type -> (message -> (topic, schema, encoder, publish_time ns, sequence)) of the single-message types
 _RECORDS = {
-    CellsRecord: lambda m: (SERIAL_CELLS, "vs.SerialCells", encode_serial_cells, m.t_us * 1000, m.seq),
-    EstimateRecord: lambda m: (SERIAL_ESTIMATE, "vs.SerialEstimate", encode_serial_estimate, m.t_us * 1000, m.seq),
-    StatusRecord: lambda m: (SERIAL_STATUS, "vs.SerialStatus", encode_serial_status, m.t_us * 1000, m.seq),
+    # the serial records' publish_time: their sensor time on the session's time line (unwrapped)
+    CellsRecord: lambda m: (SERIAL_CELLS, "vs.SerialCells", encode_serial_cells, sensor_t_us(m) * 1000, m.seq),
+    EstimateRecord: lambda m: (SERIAL_ESTIMATE, "vs.SerialEstimate", encode_serial_estimate, sensor_t_us(m) * 1000,
+                               m.seq),
+    StatusRecord: lambda m: (SERIAL_STATUS, "vs.SerialStatus", encode_serial_status, sensor_t_us(m) * 1000, m.seq),
     TruthSample: lambda m: (SIM_TRUTH, "vs.SimTruth", encode_truth, 0, m.seq),
     MavlinkMessage: lambda m: (mavlink_topic(m.name), f"mavlink.{m.name}", encode_mavlink, m.time_ns, m.seq),
     FusionEstimate: lambda m: (FUSION_ESTIMATE, "vs.FusionEstimate", _encode_fusion, m.t_us * 1000, m.seq),
@@ -604,9 +649,10 @@ def link_stats(snapshots, counts: dict) -> bytes:
 
 # ============================================================================ how the hub keeps a topic
 
-CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("camera", "u1"), ("flags", "u1"),
+#: t_us in the hub's rows is the sensor time on the session's time line (unwrapped: u8)
+CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u8"), ("camera", "u1"), ("flags", "u1"),
                         ("axis", "f4"), ("rate", "f4"), ("dendrites", "f4", (N_CELLS,)), ("axon", "f4", (N_VS,))])
-ESTIMATE_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u4"), ("flags", "u1"), ("cameras", "u1"),
+ESTIMATE_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u8"), ("flags", "u1"), ("cameras", "u1"),
                            ("axis", "f4"), ("rate", "f4")])
 TRUTH_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4")])
 GYRO_DTYPE = np.dtype([("t_rx", "f8"), ("x", "f4"), ("y", "f4"), ("z", "f4"), ("axis", "f4"), ("rate", "f4")])
@@ -638,11 +684,11 @@ class StreamSpec:
 
 STREAMS = {
     SERIAL_CELLS: StreamSpec("series", CELLS_DTYPE,
-                             lambda m, t: (t, m.seq, m.t_us, m.camera, m.flags, m.axis_deg, m.rate_dps, m.dendrites,
-                                           m.axon),
+                             lambda m, t: (t, m.seq, sensor_t_us(m), m.camera, m.flags, m.axis_deg, m.rate_dps,
+                                           m.dendrites, m.axon),
                              lambda m: m.camera),
     SERIAL_ESTIMATE: StreamSpec("series", ESTIMATE_DTYPE,
-                                lambda m, t: (t, m.seq, m.t_us, m.flags, m.cameras, m.axis_deg, m.rate_dps)),
+                                lambda m, t: (t, m.seq, sensor_t_us(m), m.flags, m.cameras, m.axis_deg, m.rate_dps)),
     SIM_TRUTH: StreamSpec("series", TRUTH_DTYPE, lambda m, t: (t, m.seq, m.axis_deg, m.rate_dps)),
     STATION_CELLS: StreamSpec("series", STATION_DTYPE, _station_row, lambda m: m.camera),
     STATION_ESTIMATE: StreamSpec("series", STATION_DTYPE, _station_row),

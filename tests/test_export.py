@@ -188,18 +188,19 @@ def test_csv_has_one_row_per_serial_cells_message_with_the_values_offered(record
     assert out == tmp_path / "cells.csv"
     header, rows = _read_csv(out)
     assert header == list(SERIAL_CSV_COLUMNS)
-    assert header[8:21] == list(CELL_NAMES) and header[21:] == [f"axon_VS{k}" for k in range(1, 11)]
+    assert header[10:23] == list(CELL_NAMES) and header[23:] == [f"axon_VS{k}" for k in range(1, 11)]
     assert len(rows) == N_CELLS
     for row, r, log in zip(rows, expected["serial"], expected["serial_log"]):
         assert row[0] == f"{log // 10**9}.{log % 10**9:09d}"                       # receive time, wall clock
         assert row[1] == f"{r.t_us // 10**6}.{r.t_us % 10**6:06d}000"              # sensor time
-        assert [int(v) for v in row[2:6]] == [r.seq, r.t_us, r.camera, r.flags]
-        assert (row[6] == "") == math.isnan(r.axis_deg) and (row[7] == "") == math.isnan(r.rate_dps)
-        assert _same(_float_or_nan(row[6]), r.axis_deg) and _same(_float_or_nan(row[7]), r.rate_dps)
-        assert [float(v) for v in row[8:21]] == list(r.dendrites)
-        assert [float(v) for v in row[21:31]] == list(r.axon)
-    assert sum(row[6] == "" for row in rows) == sum(math.isnan(r.axis_deg) for r in expected["serial"]) > 0
-    assert sum(row[7] == "" for row in rows) == sum(math.isnan(r.rate_dps) for r in expected["serial"]) > 0
+        # the wire's t_us, the same time unwrapped (no wrap here) and the sensor's first boot
+        assert [int(v) for v in row[2:8]] == [r.seq, r.t_us, r.t_us, 0, r.camera, r.flags]
+        assert (row[8] == "") == math.isnan(r.axis_deg) and (row[9] == "") == math.isnan(r.rate_dps)
+        assert _same(_float_or_nan(row[8]), r.axis_deg) and _same(_float_or_nan(row[9]), r.rate_dps)
+        assert [float(v) for v in row[10:23]] == list(r.dendrites)
+        assert [float(v) for v in row[23:33]] == list(r.axon)
+    assert sum(row[8] == "" for row in rows) == sum(math.isnan(r.axis_deg) for r in expected["serial"]) > 0
+    assert sum(row[9] == "" for row in rows) == sum(math.isnan(r.rate_dps) for r in expected["serial"]) > 0
 
 
 def test_csv_writes_camera_cells_beside_the_main_file(recording, tmp_path):
@@ -507,13 +508,13 @@ def test_csv_of_two_cameras_has_both_cameras_rows_the_estimates_and_a_file_per_c
     assert sorted(p.name for p in tmp_path.iterdir()) == ["two.camera0.csv", "two.camera1.csv", "two.csv",
                                                           "two.estimate.csv"]
     _, rows = _read_csv(out)
-    assert [(int(r[2]), int(r[4])) for r in rows] == [(r.seq, r.camera) for r in expected["serial"]]
-    assert [float(r[6]) for r in rows] == [r.axis_deg for r in expected["serial"]]
+    assert [(int(r[2]), int(r[6])) for r in rows] == [(r.seq, r.camera) for r in expected["serial"]]
+    assert [float(r[8]) for r in rows] == [r.axis_deg for r in expected["serial"]]
     header, rows = _read_csv(tmp_path / "two.estimate.csv")
     assert header == list(ESTIMATE_CSV_COLUMNS)
-    assert [[int(v) for v in r[2:7]] for r in rows] == [[e.seq, e.t_us, e.flags, e.cameras, e.n_cameras]
+    assert [[int(v) for v in r[2:9]] for r in rows] == [[e.seq, e.t_us, e.t_us, 0, e.flags, e.cameras, e.n_cameras]
                                                         for e in expected["estimates"]]
-    assert [(_float_or_nan(r[7]), r[8]) for r in rows[:2]] == [(20.4, "60.5"), (-33.25, "")]     # NaN: empty
+    assert [(_float_or_nan(r[9]), r[10]) for r in rows[:2]] == [(20.4, "60.5"), (-33.25, "")]     # NaN: empty
     for camera in (0, 1):
         header, rows = _read_csv(tmp_path / f"two.camera{camera}.csv")
         assert header == list(CAMERA_CSV_COLUMNS)

@@ -236,9 +236,11 @@ def test_a_protocol_client_gets_the_recorders_topics_schemas_and_bytes(bridge):
                  what="the messages")
         assert not client.errors
         got = client.data
-        # the same bytes the recorder writes
-        assert got["/serial/cells"].payloads[-1] == topics.to_record(cells(200))[0].data
-        by_topic = {r.topic: r.data for r in topics.to_record(frame(frame_id=8, t_us=200_000_000))}
+        # the same bytes the recorder writes of what the hub holds (stamped with its sensor time)
+        newest = hub.newest(topics.SERIAL_CELLS, key=0)
+        assert newest == cells(200) and newest.sensor_time is not None
+        assert got["/serial/cells"].payloads[-1] == topics.to_record(newest)[0].data
+        by_topic = {r.topic: r.data for r in topics.to_record(hub.newest(topics.camera_topic(0, "image")))}
         for topic in ("/camera/0/image", "/camera/0/annotations", "/camera/0/cells", "/camera/0/flow"):
             assert got[topic].payloads[-1] == by_topic[topic], topic
         # every JSON message valid against the schema advertised for its channel

@@ -77,13 +77,16 @@ def test_receive_keeps_each_message_under_its_topic_and_the_sinks_see_it_with_it
         ("/camera/0/image", 100.25), ("/camera/1/image", 100.5), ("/camera/1/image", 100.75),
         (topics.SERIAL_ESTIMATE, 101.0), (topics.SERIAL_STATUS, 101.25), (topics.SIM_TRUTH, 101.5),
         (topics.SERIAL_CELLS, 7.0)]
-    assert hub.take("/camera/0/image").frame is frames[0]
+    # the frames as received, stamped with their place on the session's time line (their META's t_us)
+    taken = hub.take("/camera/0/image").frame
+    assert taken.meta is frames[0].meta and taken.frame_id == frames[0].frame_id
+    assert taken.sensor_time.t_us == frames[0].meta.t_us
     received = hub.take("/camera/1/image")                       # each camera its own mailbox
-    assert received.frame is frames[2] and received.t_rx == 100.75 and hub.take("/camera/1/image") is None
+    assert received.frame.meta is frames[2].meta and received.t_rx == 100.75 and hub.take("/camera/1/image") is None
     assert hub.dropped("/camera/1/image") == 1 and hub.dropped("/camera/0/image") == 0 and hub.dropped() == 1
     assert hub.history(topics.SERIAL_ESTIMATE)["axis"].tolist() == [20.0]
     assert hub.history(topics.SIM_TRUTH)["seq"].tolist() == [9]
-    assert hub.newest(topics.SERIAL_STATUS) is status and hub.cameras() == [0, 1]
+    assert hub.newest(topics.SERIAL_STATUS) == status and hub.cameras() == [0, 1]
     hub.remove_sink(broken_sink)
     hub.receive(object())                                         # not a hub topic: ignored
     assert len(seen) == 7

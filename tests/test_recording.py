@@ -211,6 +211,11 @@ def test_the_file_holds_the_documented_json_bytes_and_times(session):
           % (D, A)).encode(), 176_666_000, 8),
         (11, "/sim/truth", "vs.SimTruth", b'{"seq":1007,"axis_deg":21.0,"rate_dps":60.0}', 0, 1007),
     ]
+    # the serial records and the camera cells carry their sensor time on the session's time line
+    # beside the wire's t_us (here, before any wrap, the same value) and the sensor's boot
+    stamped = {"/serial/cells", "/serial/estimate", "/serial/status", "/camera/0/cells", "/camera/1/cells"}
+    expected = [(i, topic, schema, data[:-1] + b',"t_us_unwrapped":%d,"epoch":0}' % (publish // 1000)
+                 if topic in stamped else data, publish, seq) for i, topic, schema, data, publish, seq in expected]
     got = [(ch.topic, schema.name if schema else "", m.data, m.publish_time, m.sequence, m.log_time)
            for ch, m, schema in messages(path)]
     # log_time: the receive time on the wall clock, 1_700_000_096 s for t_rx = 4096 s, a message every 0.25 s
@@ -289,7 +294,9 @@ def test_info_reports_channels_of_every_camera_counts_rates_duration_gaps_and_dr
         # the frames (one frame_id counter for both cameras: 5, 6, 8) frame 7
         "sequence_gaps": {"serial_seq": 6, "serial_seq_by_camera": {"0": 6, "1": 0}, "estimate_seq": 5,
                           "camera_frame_id": 1},
-        "recorder_dropped": 0}
+        "recorder_dropped": 0,
+        # each sensor clock (camera 0's and 1's CELLS, each camera's STATUS, the estimates): no wrap in 2.75 s
+        "sensor_clock": {k: {"wraps": 0, "reboots": 0} for k in ("0", "1", "estimate", "status 0", "status 1")}}
     assert json.loads(session_meta["settings"]) == {"scene": "B", "note": "ünïcode"}
 
     out = io.StringIO()
@@ -299,6 +306,7 @@ def test_info_reports_channels_of_every_camera_counts_rates_duration_gaps_and_dr
         f"{path}: complete",
         "  17 messages over 2.75 s; cameras: 0, 1",
         "  sequence gaps: serial camera 0 6, camera 1 0, estimate 5, camera frames 1; dropped by the recorder: 0",
+        "  sensor clock (u32 t_us, a turn in 71.6 min): no wrap, no reboot",
         "  /camera/0/annotations         1 messages      0.0 Hz  foxglove.ImageAnnotations",
         "  /camera/0/cells               2 messages      1.1 Hz  vs.CameraCells",
         "  /camera/0/flow                1 messages      0.0 Hz",
@@ -443,7 +451,9 @@ def test_every_message_offered_is_in_the_file_or_counted_as_dropped(tmp_path):
     for camera in (0, 1):
         seqs = [r["seq"] for r in records if r["camera"] == camera]
         assert seqs == sorted(set(seqs))
-    dropped_events = [json.loads(m.data)["dropped"] for m in of_topic(path, topics.RECORDER_EVENTS)]
+    events = [json.loads(m.data) for m in of_topic(path, topics.RECORDER_EVENTS)]
+    dropped_events = [e["dropped"] for e in events if e["event"] == "dropped"]
+    assert all(e["event"] == "dropped" for e in events)         # the drops make no clock event
     assert dropped_events[-1] == recorder.dropped and dropped_events == sorted(dropped_events)
 
 

@@ -659,7 +659,8 @@ def _same(a, b) -> bool:
 
 
 def _same_fields(a, b, names) -> bool:
-    return all(_same(getattr(a, n), getattr(b, n)) for n in names)
+    """Equal in these fields (the station's sensor-time stamp is not a field the sender sent)."""
+    return all(_same(getattr(a, n), getattr(b, n)) for n in names if n != "sensor_time")
 
 
 def test_what_the_recorder_was_offered_replays_as_it_was_offered(tmp_path):

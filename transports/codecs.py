@@ -208,6 +208,9 @@ class CellsRecord:
     axis_deg: float
     rate_dps: float
     extra: tuple[float, ...] = ()
+    # the record's place on the session's time line (transports.sensor_time; not on the wire: the
+    # station stamps it, equality ignores it)
+    sensor_time: Any = field(default=None, compare=False)
 
     @property
     def axis_valid(self) -> bool:
@@ -231,6 +234,7 @@ class StatusRecord:
     can_errors: int
     uptime_s: int
     camera: int = 0
+    sensor_time: Any = field(default=None, compare=False)     # see CellsRecord
 
 
 @dataclass(frozen=True, slots=True)
@@ -246,6 +250,7 @@ class EstimateRecord:
     n_cameras: int
     axis_deg: float
     rate_dps: float
+    sensor_time: Any = field(default=None, compare=False)     # see CellsRecord
 
     @property
     def axis_valid(self) -> bool:
@@ -724,6 +729,7 @@ class Frame:
     unknown_sections: int = 0
     sender: Any = None
     complete: bool = True
+    sensor_time: Any = field(default=None, compare=False)     # META's time on the session's line (CellsRecord)
 
     def sections(self) -> list[Section]:
         """The known sections present, in canonical order, ready for encode_frame."""

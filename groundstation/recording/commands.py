@@ -12,6 +12,8 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
+from transports.sensor_time import SensorClock
+
 from groundstation import topics
 from groundstation.streams.hub import DataHub
 from groundstation.recording.mcap_io import SessionScan, scan
@@ -235,7 +237,8 @@ def summarise(path) -> dict:
     camera; /serial/cells and /serial/status also per camera (`"by_camera"`). Sequence gaps: of each
     camera's serial cells (`serial_seq` their sum, `serial_seq_by_camera`), of the estimates (None
     without any) and of the camera frames' frame_id (one counter for every camera, as the daemon
-    sends it)."""
+    sends it). `sensor_clock`: per sensor clock (a camera's CELLS, "status <camera>", "estimate"), its
+    wraps and reboots."""
     s = scan(path)
     counts: Counter = Counter()
     first: dict[str, int] = {}
@@ -245,6 +248,7 @@ def summarise(path) -> dict:
     prev_seq: dict = {}                       # camera or "estimate" or "frame" -> the previous sequence number
     estimate_gaps = frame_gaps = 0
     dropped = 0
+    clocks: dict = {}                         # sensor clock key -> SensorClock: the wraps and reboots
     for m in s:
         counts[m.topic] += 1
         first.setdefault(m.topic, m.log_time)
@@ -255,12 +259,16 @@ def summarise(path) -> dict:
                 d = json.loads(m.data)
                 camera = int(d.get("camera", 0))          # a first-release status has none: camera 0's
                 by_camera[topic].setdefault(camera, _Rate()).add(m.log_time)
+                key = camera if topic == topics.SERIAL_CELLS else f"status {camera}"     # sensor_time.clock_key
+                clocks.setdefault(key, SensorClock()).stamp(int(d["t_us"]), int(d["seq"]), m.log_time / 1e9)
                 if topic == topics.SERIAL_CELLS:
                     seq = int(d["seq"])
                     serial_gaps[camera] = serial_gaps.get(camera, 0) + _gap(prev_seq.get(camera), seq)
                     prev_seq[camera] = seq
             elif topic == topics.SERIAL_ESTIMATE:
-                seq = int(json.loads(m.data)["seq"])
+                d = json.loads(m.data)
+                seq = int(d["seq"])
+                clocks.setdefault("estimate", SensorClock()).stamp(int(d["t_us"]), seq, m.log_time / 1e9)
                 estimate_gaps += _gap(prev_seq.get("estimate"), seq)
                 prev_seq["estimate"] = seq
             elif topic == topics.RECORDER_EVENTS:
@@ -305,7 +313,10 @@ def summarise(path) -> dict:
                               "serial_seq_by_camera": {str(c): n for c, n in sorted(serial_gaps.items())},
                               "estimate_seq": estimate_gaps if counts[topics.SERIAL_ESTIMATE] else None,
                               "camera_frame_id": frame_gaps},
-            "recorder_dropped": dropped, "metadata": s.metadata}
+            "recorder_dropped": dropped, "metadata": s.metadata,
+            # the sensor clock of each camera (and of the estimates): u32 t_us wraps and reboots, as
+            # the station unwraps them (transports.sensor_time) from the records and their receive times
+            "sensor_clock": {str(k): {"wraps": c.wraps, "reboots": c.reboots} for k, c in sorted(clocks.items(), key=str)}}
 
 
 def info(path, as_json: bool, out=None) -> int:
@@ -333,6 +344,11 @@ def info(path, as_json: bool, out=None) -> int:
     print(f"  {summary['messages']} messages over {summary['duration_s']:.2f} s; cameras: {cameras}", file=out)
     print(f"  sequence gaps: serial {serial}{estimate}, camera frames {gaps['camera_frame_id']}; "
           f"dropped by the recorder: {summary['recorder_dropped']}", file=out)
+    clock = {k: c for k, c in summary["sensor_clock"].items() if c["wraps"] or c["reboots"]}
+    if summary["sensor_clock"]:
+        each = "; ".join(f"{'camera ' + k if k.isdigit() else k} {c['wraps']} wraps, {c['reboots']} reboots"
+                         for k, c in clock.items()) or "no wrap, no reboot"
+        print(f"  sensor clock (u32 t_us, a turn in 71.6 min): {each}", file=out)
     for topic, c in summary["channels"].items():
         line = f"  {topic:22} {c['messages']:8d} messages  {c['rate_hz']:7.1f} Hz  {c['schema']}".rstrip()
         if "legacy_name_of" in c:

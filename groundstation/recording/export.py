@@ -10,16 +10,25 @@ Topics come out under their names in this release (`topics.canonical`): a first-
 `/camera/image`, `/camera/flow` and `/camera/cells` are camera 0's `/camera/0/...`, its status
 records camera 0's.
 
+Time: the serial records' u32 t_us wraps every 71.6 minutes. Their publish_time column is their
+sensor time on the session's time line in ns (monotone across wraps and reboots), and `t_us_unwrapped`
+and `epoch` (the sensor's boot) stand beside the wire's `t_us`: from the file's own stamps, or, for a
+file of an earlier release, unwrapped here from the receive times the way the station does
+(`transports.sensor_time`).
+
 Array layout: a group (HDF5, datasets `<topic>/<name>`) or a prefix (npz keys `<prefix>_<name>`,
 the topic's slashes as underscores) per topic, so per camera for the camera topics:
-  /serial/cells      serial_cells_*      log_time, publish_time (int64 ns), seq, t_us, camera, flags,
+  /serial/cells      serial_cells_*      log_time, publish_time (int64 ns), seq, t_us, t_us_unwrapped,
+                                         epoch, camera, flags,
                                          axis_deg, rate_dps (NaN: no estimate), dendrites (n, 13),
                                          axon (n, 10): every camera's records as received (select
                                          rows by camera)
-  /serial/estimate   serial_estimate_*   log_time, publish_time, seq, t_us, flags, cameras (bit i:
+  /serial/estimate   serial_estimate_*   log_time, publish_time, seq, t_us, t_us_unwrapped, epoch,
+                                         flags, cameras (bit i:
                                          camera i contributed), n_cameras, axis_deg, rate_dps (the
                                          ARM's fused estimate, body frame)
-  /serial/status     serial_status_*     log_time, publish_time, seq, t_us, camera, gain, exposure_us,
+  /serial/status     serial_status_*     log_time, publish_time, seq, t_us, t_us_unwrapped, epoch,
+                                         camera, gain, exposure_us,
                                          mean_pixel, can_errors, uptime_s
   /sim/truth         sim_truth_*         log_time, publish_time, seq (-1 if absent), axis_deg, rate_dps
   /camera/<i>/cells  camera_<i>_cells_*  log_time, publish_time, frame_id, seq, t_us, axis_deg,
@@ -82,6 +91,7 @@ from sensor_core.geometry import CELL_NAMES, IMAGE_SIZE
 from sensor_core.gradient import SUM_NAMES
 from transports import icd
 from transports.links.mavlink_link import mavlink_message_class
+from transports.sensor_time import SensorClocks
 
 from groundstation import topics
 from groundstation.annotations import LENGTH_BIN_COLOURS, length_bins
@@ -94,13 +104,13 @@ _ALIASES = {"h5": "hdf5"}
 Progress = Callable[[int, int], None]
 
 AXON_NAMES = tuple(f"axon_{name}" for name in CELL_NAMES[:icd.N_AXON])
-SERIAL_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "camera", "flags", "axis_deg", "rate_dps",
-                      *CELL_NAMES, *AXON_NAMES)
+SERIAL_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "t_us_unwrapped", "epoch", "camera", "flags",
+                      "axis_deg", "rate_dps", *CELL_NAMES, *AXON_NAMES)
 CAMERA_CSV_COLUMNS = ("log_time_s", "publish_time_s", "frame_id", "seq", "t_us", "axis_deg", "rate_dps",
                       *CELL_NAMES, *AXON_NAMES)
 CAN_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", *CELL_NAMES, *(f"sum_{n}" for n in SUM_NAMES))
-ESTIMATE_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "flags", "cameras", "n_cameras", "axis_deg",
-                        "rate_dps")
+ESTIMATE_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "t_us_unwrapped", "epoch", "flags", "cameras",
+                        "n_cameras", "axis_deg", "rate_dps")
 
 VIDEO_FALLBACK_FPS = 12.0
 VIDEO_FPS_DECIMALS = 2          # the frame rate handed to OpenCV, rounded (see _frame_rate)
@@ -267,9 +277,16 @@ _CELL_VALUES = {"dendrites": (np.float64, (icd.N_DENDRITES,), None), "axon": (np
 _ESTIMATE = {"axis_deg": (np.float64, (), "deg"), "rate_dps": (np.float64, (), "deg/s")}
 
 
-def _row_serial_cells(msg: RecordedMessage) -> tuple:
-    r = topics.decode_serial_cells(msg.data)
-    return (msg.log_time, msg.publish_time, r.seq, r.t_us, r.camera, r.flags, r.axis_deg, r.rate_dps,
+def _stamped(record, msg: RecordedMessage, clocks: SensorClocks):
+    """(record, its SensorTime, publish_time ns on the session's time line): the stamp the file holds,
+    or (a file of an earlier release) the one the hub would have given it from its receive time."""
+    record = clocks.stamp(record, msg.log_time / 1e9)
+    return record, record.sensor_time, record.sensor_time.t_us * 1000
+
+
+def _row_serial_cells(msg: RecordedMessage, clocks: SensorClocks) -> tuple:
+    r, st, publish = _stamped(topics.decode_serial_cells(msg.data), msg, clocks)
+    return (msg.log_time, publish, r.seq, r.t_us, st.t_us, st.epoch, r.camera, r.flags, r.axis_deg, r.rate_dps,
             _floats(r.dendrites, icd.N_DENDRITES), _floats(r.axon, icd.N_AXON))
 
 
@@ -280,15 +297,17 @@ def _row_camera_cells(msg: RecordedMessage) -> tuple:
             _floats(d["dendrites"], icd.N_DENDRITES), _floats(d["axon"], icd.N_AXON))
 
 
-def _row_estimate(msg: RecordedMessage) -> tuple:
-    r = topics.decode_serial_estimate(msg.data)
-    return (msg.log_time, msg.publish_time, r.seq, r.t_us, r.flags, r.cameras, r.n_cameras, r.axis_deg, r.rate_dps)
+def _row_estimate(msg: RecordedMessage, clocks: SensorClocks) -> tuple:
+    r, st, publish = _stamped(topics.decode_serial_estimate(msg.data), msg, clocks)
+    return (msg.log_time, publish, r.seq, r.t_us, st.t_us, st.epoch, r.flags, r.cameras, r.n_cameras, r.axis_deg,
+            r.rate_dps)
 
 
-def _row_status(msg: RecordedMessage) -> tuple:
-    d = json.loads(msg.data)            # a first-release status has no camera: camera 0's
-    return (msg.log_time, msg.publish_time, int(d["seq"]), int(d["t_us"]), int(d.get("camera", 0)), float(d["gain"]),
-            float(d["exposure_us"]), int(d["mean_pixel"]), int(d["can_errors"]), int(d["uptime_s"]))
+def _row_status(msg: RecordedMessage, clocks: SensorClocks) -> tuple:
+    # a first-release status has no camera: camera 0's
+    r, st, publish = _stamped(topics.decode_serial_status(msg.data), msg, clocks)
+    return (msg.log_time, publish, r.seq, r.t_us, st.t_us, st.epoch, r.camera, r.gain, float(r.exposure_us),
+            r.mean_pixel, r.can_errors, r.uptime_s)
 
 
 def _row_truth(msg: RecordedMessage) -> tuple:
@@ -311,19 +330,24 @@ class _TopicKind:
     columns: dict           # small columns, in row order
     row: Callable | None    # message -> row tuple (None: images and flows, decoded by the big-array path)
     big: str = ""           # name of the per-frame array column, if any
+    stamped: bool = False   # a serial record: row(message, clocks), unwrapped onto the session's time line
 
+
+#: the unwrapped sensor time beside the wire's u32 t_us (transports.sensor_time), and the boot
+_UNWRAPPED = {"t_us_unwrapped": (np.int64, (), "us"), "epoch": (np.int32, (), None)}
 
 _KINDS: dict[str, _TopicKind] = {
     topics.SERIAL_CELLS: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
-                                     "camera": (np.int8, (), None), "flags": (np.uint8, (), None),
-                                     **_ESTIMATE, **_CELL_VALUES}, _row_serial_cells),
+                                     **_UNWRAPPED, "camera": (np.int8, (), None), "flags": (np.uint8, (), None),
+                                     **_ESTIMATE, **_CELL_VALUES}, _row_serial_cells, stamped=True),
     topics.SERIAL_ESTIMATE: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
-                                        "flags": (np.uint8, (), None), "cameras": (np.uint8, (), None),
-                                        "n_cameras": (np.int8, (), None), **_ESTIMATE}, _row_estimate),
+                                        **_UNWRAPPED, "flags": (np.uint8, (), None), "cameras": (np.uint8, (), None),
+                                        "n_cameras": (np.int8, (), None), **_ESTIMATE}, _row_estimate, stamped=True),
     topics.SERIAL_STATUS: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
-                                      "camera": (np.int8, (), None), "gain": (np.float64, (), None),
+                                      **_UNWRAPPED, "camera": (np.int8, (), None), "gain": (np.float64, (), None),
                                       "exposure_us": (np.float64, (), "us"), "mean_pixel": (np.int64, (), None),
-                                      "can_errors": (np.int64, (), None), "uptime_s": (np.int64, (), "s")}, _row_status),
+                                      "can_errors": (np.int64, (), None), "uptime_s": (np.int64, (), "s")}, _row_status,
+                                     stamped=True),
     topics.SIM_TRUTH: _TopicKind({**_TIMES, "seq": (np.int64, (), None), **_ESTIMATE}, _row_truth),
 }
 #: the kinds of a camera's topics, by part (`/camera/<i>/<part>`)
@@ -545,6 +569,7 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
             writers[topic] = csv.writer(fh)
             writers[topic].writerow(columns)
         ticker = _Ticker(progress, s.total)
+        clocks = SensorClocks()                   # the serial records' sensor time, unwrapped
         for msg in scan(path, canonical=True):
             ticker.tick()
             writer = writers.get(msg.topic)
@@ -552,12 +577,9 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
                 continue
             try:
                 if msg.topic == topics.SERIAL_CELLS:
-                    r = topics.decode_serial_cells(msg.data)
-                    if len(r.dendrites) != icd.N_DENDRITES or len(r.axon) != icd.N_AXON:
-                        continue
-                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), r.seq, r.t_us, r.camera,
-                                     r.flags, _cell(r.axis_deg), _cell(r.rate_dps),
-                                     *map(_cell, r.dendrites), *map(_cell, r.axon)))
+                    row = _row_serial_cells(msg, clocks)
+                    writer.writerow((_seconds(msg.log_time), _seconds(row[1]), *map(_cell, row[2:10]),
+                                     *map(_cell, row[10]), *map(_cell, row[11])))
                 elif msg.topic in mavlink:
                     d = json.loads(msg.data)
                     values = []
@@ -565,8 +587,8 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
                         values += [_cell(v) for v in _floats(d.get(f) or [], n)] if n else [_cell(d.get(f))]
                     writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *values))
                 elif msg.topic == topics.SERIAL_ESTIMATE:
-                    row = _row_estimate(msg)
-                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, row[2:])))
+                    row = _row_estimate(msg, clocks)
+                    writer.writerow((_seconds(msg.log_time), _seconds(row[1]), *map(_cell, row[2:])))
                 elif msg.topic in can_topics:
                     row = _row_can_cells(msg)
                     writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), row[2],
@@ -687,6 +709,7 @@ def _fill_tables(path: Path, s: _Survey, make_big, progress: Progress | None) ->
         if kind is not None:
             tables[topic] = _Table(topic, kind, n, make_big(topic, kind, n) if kind.big else None)
     skipped = 0
+    clocks = SensorClocks()
     ticker = _Ticker(progress, s.total)
     for msg in scan(path, canonical=True):
         ticker.tick()
@@ -708,7 +731,7 @@ def _fill_tables(path: Path, s: _Survey, make_big, progress: Progress | None) ->
                 table.append((msg.log_time, msg.publish_time, stride, scale, values.shape[1], values.shape[2]),
                              values)
             else:
-                table.append(table.kind.row(msg))
+                table.append(table.kind.row(msg, clocks) if table.kind.stamped else table.kind.row(msg))
         except _DECODE_ERRORS:
             skipped += 1
     for table in tables.values():

@@ -32,6 +32,9 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
+from transports.codecs import Frame
+from transports.sensor_time import SensorClocks, clock_key
+
 from groundstation import topics
 
 log = logging.getLogger(__name__)
@@ -110,6 +113,8 @@ class Recorder:
         self._queue: queue.Queue = queue.Queue(QUEUE_CAPACITY if queue_capacity is None else queue_capacity)
         self._stop = threading.Event()
         self._dropped_reported = 0
+        # serial records offered without a stamp (not through a hub) get one here, the hub's way
+        self._clocks = SensorClocks()
         self._compression, self._opener = compression, opener
         self._session = {"start_time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                          "host": socket.gethostname(), "python": platform.python_version(),
@@ -179,6 +184,9 @@ class Recorder:
         """A hub sink: queue what is recorded (see `topics.to_record`), drop and count when full."""
         if self._stop.is_set() or not topics.is_recorded(topic):
             return
+        if topics.has_sensor_time(topic, message):
+            # stamped as it is offered, not after the queue's drops (a hub has stamped it already)
+            message = self._clocks.stamp(message, t_rx)
         try:
             self._queue.put_nowait((topic, message, t_rx))
         except queue.Full:
@@ -207,12 +215,24 @@ class Recorder:
         self.written += 1
 
     def _record(self, topic: str, message, t_rx: float) -> None:
+        st = getattr(message, "sensor_time", None)
+        if st is not None and st.event:
+            self._clock_event(message, t_rx)
         for r in topics.to_record(message):
             self._write(r.topic, r.schema, r.data, t_rx, r.publish_ns, r.sequence, r.encoding, r.metadata)
         if topic == topics.SERIAL_CELLS:
             self.records += 1
         elif topics.parse_camera_topic(topic) is not None:
             self.frames += 1
+
+    def _clock_event(self, message, t_rx: float) -> None:
+        """A wrap of the sensor's u32 clock or a reboot of the sensor, as /recorder/events: which clock
+        (a camera's or "estimate"), the boot, the wire and the unwrapped time of the first record after it."""
+        st = message.sensor_time
+        wire = message.meta if isinstance(message, Frame) else message      # a frame's clock is its META's
+        event = {"event": "sensor_clock_wrap" if st.event == "wrap" else "sensor_reboot", "clock": str(clock_key(message)),
+                 "epoch": st.epoch, "t_us": wire.t_us, "t_us_unwrapped": st.t_us, "seq": wire.seq}
+        self._write(topics.RECORDER_EVENTS, "vs.RecorderEvent", topics.dumps(event), t_rx, 0)   # a station topic
 
     def _link_stats(self, now: float) -> None:
         if self.hub is None:

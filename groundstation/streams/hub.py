@@ -13,8 +13,11 @@ Sinks (the recorder, later the Foxglove bridge) get every published message on t
 The hub also runs the station's ARM stage (`arm.StationArm`): every CELLS and ESTIMATE record
 published is recomputed, on the publishing thread, into `/station/cells` and `/station/estimate`
 (both rotation estimators), kept beside the record and not handed to the sinks (nothing records them).
-It also pairs each camera's cell sets from the CAN bus with the same frames' serial CELLS records
-and checks that their dendrites agree (`buscheck.BusCheck`: a miswired or corrupting bus shows).
+Every serial record and camera frame is stamped with its sensor time on the session's time line
+before it is kept or handed on (`transports.sensor_time`: the u32 t_us unwrapped per clock, a reboot
+a new epoch), so the views, the recorder and the bridge read one monotone time. It also pairs each
+camera's cell sets from the CAN bus with the same frames' serial CELLS records and checks that
+their dendrites agree (`buscheck.BusCheck`: a miswired or corrupting bus shows).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import numpy as np
 from groundstation import topics
 
 from transports.codecs import CellsFromCan
+from transports.sensor_time import SensorClocks
 
 from .arm import StationArm
 from .buscheck import BusCheck
@@ -41,12 +45,13 @@ log = logging.getLogger(__name__)
 HISTORY_S = 10.0                        # what the strip charts show live, by default
 KEPT_S = 600.0                          # what a series keeps: 10 minutes at full rate, to scroll back over
 #: rows per ring: 2**18 = 12.5 minutes at 350 Hz. A ring holds each row twice (contiguous reads) in
-#: memory that is only touched as it fills: full, a camera's /serial/cells ring is 62 MB, a
+#: memory that is only touched as it fills: full, a camera's /serial/cells ring is 64 MB, a
 #: station estimate ring 16 MB, /sim/truth 10 MB (docs in the README, "Monitor")
 SERIES_CAPACITY = 2 ** 18
 SEARCH_STEP = 4096                      # RingBuffer.since looks back this many rows first, then 4x more
 
 Sink = Callable[[str, object, float], None]
+STAMPED_TOPICS = topics.SENSOR_TIME_TOPICS     # stamped with their sensor time on the session's time line
 
 
 class RingBuffer:
@@ -159,11 +164,14 @@ class DataHub:
         self.inertial_errors = 0
         self.bus_check = BusCheck()
         self.bus_check_errors = 0
+        self.sensor_clocks = SensorClocks()
 
     # --- called on link worker threads -----------------------------------------------------
     def publish(self, topic: str, message, t_rx: float | None = None) -> None:
         """Keep `message` under `topic` and hand it to every sink."""
         t_rx = self.clock() if t_rx is None else t_rx
+        if topics.has_sensor_time(topic, message):     # t_us unwrapped, once, for every view and sink
+            message = self.sensor_clocks.stamp(message, t_rx)
         self._stream(topic).put(message, t_rx)
         if topic in StationArm.INPUTS:
             self._derive(topic, message, t_rx)
@@ -294,6 +302,8 @@ class DataHub:
                     self._streams.pop(topic, None)
             if any(topic in names for topic in topics.STATION_TOPICS):
                 self.arm = other.arm
+            if any(topic in names for topic in STAMPED_TOPICS):
+                self.sensor_clocks = other.sensor_clocks
             if any(topics.parse_can_cells_topic(topic) is not None for topic in names):
                 self.bus_check = other.bus_check
 

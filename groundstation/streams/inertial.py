@@ -30,6 +30,8 @@ from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_VALID
 from sensor_core.inertial import (RateGainCalibrator, estimate_delay, gyro_axis_rate, gyro_rotation_vector,
                                   rate_on_axis)
 
+from transports.sensor_time import sensor_t_us
+
 from groundstation import topics
 from groundstation.topics import FusionEstimate, GyroSample
 
@@ -130,7 +132,7 @@ class StationInertial:
         cal.update(record.rate_dps, gyro_on_axis, valid and vector is not None)
         rate = float(cal.fused_rate(record.rate_dps)) if valid else math.nan
         return topics.FUSION_ESTIMATE, FusionEstimate(
-            record.seq, record.t_us, record.axis_deg if valid else math.nan, rate, record.rate_dps if valid else math.nan,
+            record.seq, sensor_t_us(record), record.axis_deg if valid else math.nan, rate, record.rate_dps if valid else math.nan,
             float(cal.gain), gyro_on_axis, gyro_axis, 1000.0 * self.delay_s, cal.updates)
 
     def _measure_delay(self) -> None:

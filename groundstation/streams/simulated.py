@@ -36,6 +36,8 @@ class SimulatedConfig:
     # two-camera sensor already takes both cores of the reference machine (with the autopilot as well,
     # `record --simulate --cameras 2` fell to 258-317 records/s per camera)
     flight_controller: bool | None = None
+    start_t_us: int = 0                     # the sensor clock at its first frame (StandInOptions.start_t_us)
+    reboot_after_s: float | None = None     # a simulated reboot of the sensor after this many seconds
 
     @property
     def with_flight_controller(self) -> bool:
@@ -63,7 +65,8 @@ class SimulatedSource(Source):
                                                      serial="pty", udp_targets=[], control_port=0,
                                                      stream=StreamSettings(config.stream_fps, "raw", 80, 4),
                                                      faults=config.faults, can_tap="pty", cameras=config.cameras,
-                                                     mavlink=mavlink),
+                                                     mavlink=mavlink, start_t_us=config.start_t_us,
+                                                     reboot_after_s=config.reboot_after_s),
                                       on_truth=lambda seq, axis, rate: hub.publish(SIM_TRUTH, TruthSample(seq, axis, rate)))
         self._add(SerialReader(self.standin.serial_path))
         self._add(CanReader(interface="slcan-stream", channel=self.standin.can_tap_path))

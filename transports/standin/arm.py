@@ -74,6 +74,7 @@ class ArmStage:
         self.estimator = RotationEstimator(config.calibration)
         self.gradient_calibration = config.calibration.gradient
         self.fps = config.fps
+        self._tau_sums = config.tau_sums
         self.gradient = [GradientEstimator(self.gradient_calibration, config.fps, config.tau_sums)
                          for _ in range(icd.N_CAMERAS)]
         self.period_us = 1e6 / config.fps
@@ -90,6 +91,17 @@ class ArmStage:
         self._next_status = self._started + STATUS_PERIOD_S
         self.last_seq = None
         self._pending: dict[int, list] = {}    # seq -> [CameraView | None] per camera, until all are in
+        self.start_t_us = 0                    # the clock at seq 0 (StandInOptions.start_t_us; 0 after a reboot)
+
+    def reboot(self) -> None:
+        """A restart of the ARM board with the sensor: its clock from 0, no frame waiting, the
+        estimators' low-pass state and the uptime afresh."""
+        self.start_t_us = 0
+        self._pending.clear()
+        self.last_seq = None
+        self.gradient = [GradientEstimator(self.gradient_calibration, self.fps, self._tau_sums)
+                         for _ in range(icd.N_CAMERAS)]
+        self._started = time.monotonic()
 
     def _send(self, packet: bytes) -> None:
         packet = self.noise(packet)
@@ -148,7 +160,7 @@ class ArmStage:
         self.estimates += 1
 
     def _t_us(self, seq: int) -> int:
-        return int(round(seq * self.period_us)) % icd.SEQ_MODULUS
+        return (self.start_t_us + int(round(seq * self.period_us))) % icd.SEQ_MODULUS
 
     def _gradient(self, camera: int, sums) -> GradientEstimate:
         """The gradient estimate of a camera's frame: its sums through the low-pass, or (no sums) the

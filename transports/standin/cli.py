@@ -13,6 +13,7 @@ from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
 
 from .. import icd
 from ..links.can_link import parse_can
+from ..sensor_time import add_clock_options
 from ..links.udp import parse_host_port
 from .daemon import StreamSettings
 from .faults import Faults
@@ -65,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mavlink", default=None, metavar="CONNECTION",
                     help="simulated flight controller: MAVLink 2 to this pymavlink connection, e.g. "
                     "udpout:127.0.0.1:14550 (HEARTBEAT 1 Hz, HIGHRES_IMU 250 Hz, ATTITUDE 50 Hz)")
+    add_clock_options(ap)
     ap.add_argument("--quiet", action="store_true", help="no status line")
     return ap
 
@@ -103,7 +105,8 @@ def options_from_args(args, ap) -> StandInOptions:
                           can_interface=can_if, can_channel=can_ch, can_tap=args.can_tap, faults=faults,
                           arithmetic=args.arithmetic, cameras=args.cameras, serial_version=args.serial_icd,
                           udp_version=args.udp_icd,
-                          estimator=args.estimator, mavlink=args.mavlink)
+                          estimator=args.estimator, mavlink=args.mavlink, start_t_us=args.start_t_us,
+                          reboot_after_s=args.reboot_after)
 
 
 def tap_status(standin: StandIn, separator: str = "  ") -> str:
@@ -151,7 +154,8 @@ def _main(argv=None) -> int:
                 p = standin.pacing
                 print(f"{time.monotonic() - t0:6.0f} s  frames {p.frames}  late {p.late_frames}  "
                       f"jitter {p.jitter_ms():.2f} ms  CELLS {standin.arm.records}  estimates {standin.arm.estimates}  "
-                      f"UDP frames {standin.daemon.frames_sent}{tap_status(standin)}", flush=True)
+                      f"UDP frames {standin.daemon.frames_sent}{tap_status(standin)}"
+                      f"{f'  reboots {standin.reboots}' if standin.reboots else ''}", flush=True)
     except KeyboardInterrupt:
         pass
     finally:

@@ -26,6 +26,7 @@ from sensor_core.simulator import MotionProfile, SimulatedSensor, Truth
 
 from .. import icd
 from ..codecs import CanCellFrame
+from ..sensor_time import MIN_REBOOT_AFTER_S
 from .arm import ArmStage
 from .camera_process import CameraFrame, CameraProcess, LocalCamera
 from .can_tap import SlcanTap
@@ -71,6 +72,8 @@ class StandInOptions:
     udp_version: int = icd.UDP_VERSION_V2       # ICD version of the camera daemon's datagrams
     estimator: str = "gradient"                 # the ARM's estimate in CELLS and ESTIMATE: sensor_core.config.ESTIMATORS
     mavlink: str | None = None                  # a pymavlink connection string: a simulated flight controller (autopilot.py)
+    start_t_us: int = 0                         # the sensor clock at its first frame (a wrap of the u32 t_us in seconds)
+    reboot_after_s: float | None = None         # the sensor reboots after this many seconds: seq and t_us from 0
 
 
 @dataclass
@@ -212,10 +215,21 @@ class StandIn:
         self.options = o = options
         if o.cameras not in (1, 2):
             raise ValueError(f"the sensor has 1 or 2 cameras, got {o.cameras!r}")
+        if not 0 <= o.start_t_us < icd.SEQ_MODULUS:
+            raise ValueError(f"the sensor clock starts within its u32: 0..{icd.SEQ_MODULUS - 1} us, got {o.start_t_us!r}")
+        if o.reboot_after_s is not None and not o.reboot_after_s >= MIN_REBOOT_AFTER_S:
+            raise ValueError(f"a simulated reboot comes at least {MIN_REBOOT_AFTER_S:g} s after the start, "
+                             f"got {o.reboot_after_s!r}")
         self.config = PipelineConfig(arithmetic=o.arithmetic, estimator=o.estimator)
         self.motion = motion = o.motion or ConstantRotation(20.0, 60.0)
         self.fps = self.config.fps
         self.frame_index = 0
+        # the sensor's own clock: its frames since its boot (seq) and t_us from start_t_us; a simulated
+        # reboot starts both again from 0 (the world, the cameras and the truth's time go on)
+        self._boot_index = 0
+        self._start_t_us = o.start_t_us
+        self._reboot_index = None if o.reboot_after_s is None else max(1, round(o.reboot_after_s * self.fps))
+        self.reboots = 0
         # a lone camera steps in the frame loop; two cameras each in a process of its own
         # (camera_process.py), started first so that they build their panoramas meanwhile
         if o.cameras == 1:
@@ -261,6 +275,7 @@ class StandIn:
         self.arm = ArmStage(self.arm_buses, self.serial_out.write if self.serial_out else (lambda b: None),
                             self.config, lambda: self._camera_state, self.faults.serial, cameras=o.cameras,
                             version=o.serial_version)
+        self.arm.start_t_us = o.start_t_us
         self.daemon = CameraDaemon(o.stream, o.udp_targets, o.control_port, self.faults, udp_version=o.udp_version)
         self.pacing = PacingStats()
         self._stop = threading.Event()
@@ -399,12 +414,22 @@ class StandIn:
         self.frame_index += 1
         return frames, Truth(t, *self.motion.at(t)), all(f.image is not None for f in frames)
 
+    def _reboot(self) -> None:
+        """The sensor restarts: seq and t_us from 0, the ARM's state afresh."""
+        self._boot_index = self.frame_index
+        self._start_t_us = 0
+        self.arm.reboot()
+        self.reboots += 1
+
     def step(self) -> None:
+        if self.frame_index == self._reboot_index:
+            self._reboot()
         frames, truth, images = self._step_cameras()
-        seq = frames[0].frame_index % icd.SEQ_MODULUS
+        booted = frames[0].frame_index - self._boot_index          # frames since the sensor's boot
+        seq = booted % icd.SEQ_MODULUS
         if self.on_truth is not None:
             self.on_truth(seq, truth.axis_deg, truth.rate_dps)
-        t_us = int(round(truth.t_s * 1e6))
+        t_us = self._start_t_us + int(round(booted * 1e6 / self.fps))     # META's u64: it does not wrap
         for camera, frame in enumerate(frames):
             # the FPGA's frames of this camera frame: its gradient sums (k = 7..9), then its cells (k = 0..6)
             messages = [_can_message(arbitration_id, data)
