@@ -148,7 +148,8 @@ class SensorClocks:
 
     def counts(self) -> dict:
         """key -> {"wraps": n, "reboots": n}."""
-        return {key: {"wraps": c.wraps, "reboots": c.reboots} for key, c in sorted(self.clocks.items(), key=str)}
+        return {key: {"wraps": c.wraps, "reboots": c.reboots}
+                for key, c in sorted(self.clocks.items(), key=lambda kc: str(kc[0]))}
 
 
 # --- the simulated sensor's clock options (sensor-standin, groundstation --simulate) --------------

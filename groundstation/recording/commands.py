@@ -316,7 +316,8 @@ def summarise(path) -> dict:
             "recorder_dropped": dropped, "metadata": s.metadata,
             # the sensor clock of each camera (and of the estimates): u32 t_us wraps and reboots, as
             # the station unwraps them (transports.sensor_time) from the records and their receive times
-            "sensor_clock": {str(k): {"wraps": c.wraps, "reboots": c.reboots} for k, c in sorted(clocks.items(), key=str)}}
+            "sensor_clock": {str(k): {"wraps": c.wraps, "reboots": c.reboots}
+                             for k, c in sorted(clocks.items(), key=lambda kc: str(kc[0]))}}
 
 
 def info(path, as_json: bool, out=None) -> int:
