@@ -425,9 +425,10 @@ def test_play_at_the_end_starts_again(replay):
 # --- frames and links -------------------------------------------------------------------------
 
 def test_a_replay_whose_camera_started_before_its_serial_link_opens_where_both_are(tmp_path):
-    """On a busy machine the recorder may get camera frames before the serial link's first records:
-    the replay opens on the first frame with motion at or after the first serial cells and estimate,
-    so the charts and the estimate are drawn with the picture, not an empty chart beside it."""
+    """On a busy machine the recorder may get camera frames before the serial link's first records,
+    and the sensor's first records have no estimate yet: the replay opens on the first frame with
+    motion at or after the first serial cells, estimate and valid axis, so the charts, the profile
+    and the estimate are drawn with the picture, not an empty chart beside it."""
     offers = []
     for f in range(12):                                   # frames from 0 s, all with motion
         t = f / FPS
@@ -435,21 +436,21 @@ def test_a_replay_whose_camera_started_before_its_serial_link_opens_where_both_a
         flow = Flow.from_values(np.full(FLOW_SHAPE, 0.5, np.float32), 4)
         offers.append((t, Frame(f, Meta(f, round(t * 1e6), 1.0, 900.0, IMAGE_SIZE, IMAGE_SIZE, 0),
                                 ImageRaw(IMAGE_SIZE, IMAGE_SIZE, pixels), flow, None)))
-    for k in range(140, 350):                              # the serial link from 0.4 s, its estimates from 0.45 s
+    for k in range(140, 350):          # the serial link from 0.4 s, its estimates from 0.45 s, valid from 0.6 s
         t = k / RATE_HZ
-        offers.append((t, CellsRecord(k, round(t * 1e6), 0, 3, (0.1,) * icd.N_DENDRITES, (0.2,) * icd.N_AXON,
-                                      axis_at(t), rate_at(t))))
+        offers.append((t, CellsRecord(k, round(t * 1e6), 0, 3 if t >= 0.6 else 0, (0.1,) * icd.N_DENDRITES,
+                                      (0.2,) * icd.N_AXON, axis_at(t), rate_at(t))))
         if t >= 0.45:
             offers.append((t + 1e-4, EstimateRecord(k, round(t * 1e6), 3, 0b11, 2, 10.0, 20.0)))
     offers.sort(key=lambda o: o[0])
     recording = Recording.load(record(tmp_path / "camera-first.mcap", offers))
     opened = (recording.first_frame_ns - recording.start_ns) / 1e9
-    assert opened == pytest.approx(6 / FPS, abs=1e-6)      # the first frame at or after 0.45 s
+    assert opened == pytest.approx(8 / FPS, abs=1e-6)      # the first frame at or after 0.6 s
     hub = DataHub()
     source = ReplaySource(hub, recording).start()
     try:
         assert hub.count(topics.SERIAL_CELLS) > 0 and hub.count(topics.SERIAL_ESTIMATE) > 0
-        assert hub.newest(IMAGE[0]).frame_id == 6
+        assert hub.newest(IMAGE[0]).frame_id == 8 and hub.newest(topics.SERIAL_CELLS, key=0).axis_valid
     finally:
         source.stop()
 

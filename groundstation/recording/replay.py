@@ -21,7 +21,8 @@ would live. /link/stats and /recorder/events are not played: `recorded_links()` 
 the recording wrote at the replay position (the health the operator saw then), for the link panel.
 
 Opening: `start()` delivers everything up to the recording's first camera frame with motion in
-its flow at or after the first serial records (camera 0's when it has one; `Recording.first_frame_ns`),
+its flow at or after the first serial records with an estimate (camera 0's when it has one;
+`Recording.first_frame_ns`),
 so a replay opens on a picture with the profile, dial and charts drawn, not on an empty window
 waiting for Play.
 
@@ -79,7 +80,8 @@ SEEK_GAP_S = HISTORY_S          # the replay clock jumps this far forward at a s
 # last SEEK_FULL_RATE_S (87 a second are more than the strip charts' pixels; all of them tripled a seek)
 SEEK_THIN = 4
 SEEK_FULL_RATE_S = 1.0
-OPENING_FRAMES = 30             # a replay opens on the first of these frames with motion in its flow
+OPENING_FRAMES = 30             # a replay opens on the first of these frames with motion in its flow ...
+OPENING_RECORDS = 3500          # ... at or after the first of these CELLS records with a valid estimate (10 s)
 _NS = 1_000_000_000
 
 # what the timeline delivers; other topics (/link/stats, /recorder/events) are counted, not played
@@ -177,14 +179,19 @@ class Recording:
         """The log_time of the first camera frame worth opening on (camera 0's if it has frames): the
         first with motion in its flow (a sensor's first frames have none: its detectors need a
         previous frame) among the first OPENING_FRAMES at or after the first serial cells and estimate
-        records (the serial link may start after the camera: a frame before them would open on empty
-        charts and no estimate), else the first of those frames; the start without frames."""
+        records and the first CELLS with a valid axis (the serial link may start after the camera,
+        and the sensor's first records have no estimate: a frame before them would open on empty
+        charts, a flat profile and no estimate), else the first of those frames; the start without
+        frames."""
         if not self.frames:
             return self.start_ns
         camera = 0 if any(f.camera == 0 for f in self.frames) else self.frames[0].camera
         frames = [f for f in self.frames if f.camera == camera]
         serial = [self.by_topic[t][0].log_time for t in (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE)
                   if self.by_topic.get(t)]
+        valid = self._first_valid_cells_ns()
+        if valid is not None:
+            serial.append(valid)
         if serial:
             frames = [f for f in frames if f.log_time >= max(serial)] or frames[-1:]
         for f in frames[:OPENING_FRAMES]:
@@ -197,6 +204,17 @@ class Recording:
             if np.any(np.isfinite(values) & (values != 0)):
                 return f.log_time
         return frames[0].log_time
+
+    def _first_valid_cells_ns(self) -> int | None:
+        """The log_time of the first CELLS record with a valid axis among the first OPENING_RECORDS
+        (a sensor's first records have no estimate yet: its detectors and low-pass need frames)."""
+        for m in self.by_topic.get(topics.SERIAL_CELLS, [])[:OPENING_RECORDS]:
+            try:
+                if int(json.loads(m.data)["flags"]) & icd.FLAG_AXIS_VALID:
+                    return m.log_time
+            except (*_DECODE_ERRORS, json.JSONDecodeError):
+                continue
+        return None
 
     def _group_frames(self) -> list[RecordedFrame]:
         """Per camera, consecutive camera messages with one publish_time form a frame; a part seen
