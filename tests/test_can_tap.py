@@ -355,3 +355,43 @@ def test_the_station_can_reader_receives_cell_sets_from_the_tap():
     assert tap.frames + tap.dropped == standin.can_frames_sent and tap.frames >= 100 * icd.CAN_FRAMES_PER_CAMERA_FRAME_V2
     assert snap.counters.get("malformed", 0) == 0 and all(c.sums is not None for c in cells)
     assert all(a.seq < b.seq for a, b in zip(cells, cells[1:]))
+
+
+def test_the_arms_records_on_a_real_port_are_never_cut_when_it_fills():
+    """The ARM's serial output to a real port (pyserial, as for /dev/ttyUSB0) that its reader leaves
+    full: each write goes out whole or not at all (pyserial's own non-blocking write spun while the
+    port was full, then returned a partial count: a cut record)."""
+    import tty
+    from transports.codecs import CellsRecord, SerialDecoder, encode_cells
+    host, device = os.openpty()
+    tty.setraw(host)
+    tty.setraw(device)
+    out = SerialOut(os.ttyname(device), lag_grace_s=0.02)
+    records = [encode_cells(CellsRecord(k, k * 2857, 0, 3, (k / 128,) * icd.N_DENDRITES, (0.0,) * icd.N_AXON,
+                                        1.0, 2.0)) for k in range(3000)]       # ~200 KB: more than the port holds
+    written = failed = 0
+    try:
+        for packet in records:
+            try:
+                out.write(packet)
+                written += 1
+            except OSError:
+                failed += 1
+        os.set_blocking(host, False)
+        data = bytearray()
+        while True:
+            try:
+                chunk = os.read(host, 65536)
+            except BlockingIOError:
+                break
+            if not chunk:
+                break
+            data += chunk
+    finally:
+        out.close()
+        os.close(host)
+        os.close(device)
+    decoder = SerialDecoder()
+    got = decoder.feed(bytes(data))
+    assert failed > 0 and written > 0                             # the port did fill
+    assert len(got) == written and decoder.crc_errors == 0 and decoder.malformed == 0

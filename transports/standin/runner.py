@@ -103,11 +103,16 @@ class SerialOut:
     USB CDC link waits for the host (USB flow control), so its records are not lost while the ground
     station is briefly descheduled; a CAN adapter does not wait (0: the tap drops whole frames at
     once). After a write that waited in vain, later writes fail at once until the reader takes data
-    again, so a port that nobody reads costs the sender one wait, not one per record."""
+    again, so a port that nobody reads costs the sender one wait, not one per record.
+
+    A real port is written through its own (non-blocking) descriptor as the pty is: pyserial's
+    write with write_timeout=0 spins while the port is full and then returns a partial count, which
+    would cut a record on the wire. A URL handler without a descriptor is written by pyserial."""
 
     def __init__(self, spec: str, lag_grace_s: float = 0.0):
         self.master = None
         self.port = None
+        self._fd = None                            # the descriptor written without blocking
         self.lag_grace_s = lag_grace_s
         self._stalled = False
         if spec == "pty":
@@ -117,35 +122,41 @@ class SerialOut:
             self._slave = slave                    # kept open so writes do not fail before a reader opens it
             self.path = os.ttyname(slave)
             os.set_blocking(self.master, False)
+            self._fd = self.master
         else:
             try:
                 self.port = serial.serial_for_url(spec, baudrate=icd.SERIAL_BAUD, write_timeout=0)
             except (serial.SerialException, ValueError, OSError) as exc:
                 raise ValueError(f"cannot open serial port {spec}: {exc}") from None
             self.path = spec
+            try:
+                self._fd = self.port.fileno()
+                os.set_blocking(self._fd, False)
+            except (AttributeError, OSError, ValueError):     # socket://, loop://: pyserial writes
+                self._fd = None
 
     def write(self, data: bytes) -> None:
-        """Writes all of ``data`` or none of it (OSError) when the pty stays full for `lag_grace_s`.
-        A write the pty took in part waits at least PTY_WAIT_S for room for the rest, so that records
-        are not cut while a reader merely lags (if it still fails, the reader's decoder counts the cut
-        record as malformed)."""
-        if self.master is not None:
+        """Writes all of ``data`` or none of it (OSError) when the pty or port stays full for
+        `lag_grace_s`. A write it took in part waits at least PTY_WAIT_S for room for the rest, so
+        that records are not cut while a reader merely lags (if it still fails, the reader's decoder
+        counts the cut record as malformed)."""
+        if self._fd is not None:
             view = memoryview(data)
             deadline = None
             while view:
                 try:
-                    view = view[os.write(self.master, view):]
+                    view = view[os.write(self._fd, view):]
                     self._stalled = False
                 except BlockingIOError:
                     whole = len(view) == len(data)
                     if whole and (self._stalled or not self.lag_grace_s):
-                        raise OSError("pty full: nobody is reading") from None
+                        raise OSError("port full: nobody is reading") from None
                     if deadline is None:
                         deadline = time.monotonic() + (self.lag_grace_s if whole else max(PTY_WAIT_S, self.lag_grace_s))
                     remaining = deadline - time.monotonic()
-                    if remaining <= 0 or not select.select([], [self.master], [], remaining)[1]:
+                    if remaining <= 0 or not select.select([], [self._fd], [], remaining)[1]:
                         self._stalled = self._stalled or whole
-                        raise OSError("pty full: the reader lags") from None
+                        raise OSError("port full: the reader lags") from None
         else:
             try:
                 self.port.write(data)
@@ -155,19 +166,12 @@ class SerialOut:
     def write_some(self, data) -> int:
         """Writes as much of ``data`` as the port takes now, without waiting; how much (0 when full).
         For a caller that keeps the rest itself (the CAN tap, which must not cut its lines). A real
-        port is asked first whether it has room: pyserial's write with write_timeout=0 returns the
-        count it wrote, but spins while the port takes nothing."""
-        if self.master is not None:
+        port is written through its descriptor, as a pty (see the class)."""
+        if self._fd is not None:
             try:
-                return os.write(self.master, data)
+                return os.write(self._fd, data)
             except BlockingIOError:
                 return 0
-        try:
-            fd = self.port.fileno()
-        except OSError:                             # a URL handler without a descriptor (socket://, loop://)
-            fd = None
-        if fd is not None and not select.select([], [fd], [], 0)[1]:
-            return 0
         try:
             written = self.port.write(data)
         except serial.SerialTimeoutException:
@@ -202,6 +206,7 @@ class SerialOut:
         if self.port is not None:
             self.port.close()
             self.port = None
+        self._fd = None
 
 
 class StandIn:
