@@ -278,8 +278,8 @@ SCHEMAS: dict[str, dict] = {
     "vs.RecorderEvent": {"type": "object", "title": "vs.RecorderEvent",
                          "description": "dropped: the recorder's drops so far; sensor_clock_wrap / sensor_reboot: "
                                         "the first record after the sensor's u32 t_us wrapped or after the sensor "
-                                        "rebooted, of which clock (a camera, 'estimate', or 'frames <camera>': its UDP frames), its boot (epoch), its "
-                                        "wire and unwrapped t_us and seq",
+                                        "rebooted, of which clock (a camera's CELLS, 'status <camera>', 'estimate', "
+                                        "'frames <camera>'), its boot (epoch), its wire and unwrapped t_us and seq",
                          "properties": {"event": {"type": "string"}, "dropped": {"type": "integer"},
                                         "clock": {"type": "string"}, "epoch": {"type": "integer"},
                                         "t_us": {"type": "integer"}, "t_us_unwrapped": {"type": "integer"},

@@ -111,11 +111,18 @@ def clock_key(record) -> int | str:
     u64 t_us). Each stream is followed apart: one odd record of a 1 Hz stream (a STATUS stamped with
     another camera's newer frame) must not make a camera's CELLS look rebooted."""
     if isinstance(record, Frame):
-        return f"frames {record.meta.camera if record.meta is not None else 0}"
+        return stream_key("frames", record.meta.camera if record.meta is not None else 0)
     if isinstance(record, StatusRecord):
-        return f"status {record.camera}"
+        return stream_key("status", record.camera)
     camera = getattr(record, "camera", None)
-    return "estimate" if camera is None else int(camera)
+    return stream_key("estimate") if camera is None else stream_key("cells", camera)
+
+
+def stream_key(stream: str, camera: int = 0) -> int | str:
+    """The clock key of a stream ("cells", "status", "estimate", "frames") of a camera (`clock_key`)."""
+    if stream == "cells":
+        return int(camera)
+    return "estimate" if stream == "estimate" else f"{stream} {int(camera)}"
 
 
 class SensorClocks:
@@ -154,18 +161,30 @@ class SensorClocks:
 
 # --- the simulated sensor's clock options (sensor-standin, groundstation --simulate) --------------
 
+def check_clock_options(start_t_us: int = 0, reboot_after_s: float | None = None) -> None:
+    """ValueError with one sentence for a simulated clock that cannot be (the stand-in's options)."""
+    if not 0 <= start_t_us < MODULUS:
+        raise ValueError(f"the sensor clock is a u32: 0..{MODULUS - 1} us, got {start_t_us!r}")
+    if reboot_after_s is not None and not reboot_after_s >= MIN_REBOOT_AFTER_S:
+        raise ValueError(f"a simulated reboot comes at least {MIN_REBOOT_AFTER_S:g} s after the start, "
+                         f"got {reboot_after_s!r}")
+
+
 def _start_t_us(text: str) -> int:
     value = int(text)                                  # ValueError: argparse says "invalid value"
-    if not 0 <= value < MODULUS:
-        raise argparse.ArgumentTypeError(f"the sensor clock is a u32: 0..{MODULUS - 1} us, got {value}")
+    try:
+        check_clock_options(start_t_us=value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return value
 
 
 def _reboot_after(text: str) -> float:
     value = float(text)
-    if not value >= MIN_REBOOT_AFTER_S:
-        raise argparse.ArgumentTypeError(f"a simulated reboot comes at least {MIN_REBOOT_AFTER_S:g} s after the start, "
-                                         f"got {text}")
+    try:
+        check_clock_options(reboot_after_s=value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return value
 
 

@@ -152,9 +152,9 @@ class CameraLinkRows:
         out = []
         for snap in snapshots:
             if snap.name == "can":
-                agreement = hub.bus_check.summary(0, hub.clock())
-                snap = replace(snap, status=f"{snap.status}\n{agreement.describe()}".strip(),
-                               counters={**(snap.counters or {}), "mismatched": agreement.disagreed_total})
+                text, counters = _bus_check(hub, 0, hub.clock())
+                snap = replace(snap, status=f"{snap.status}\n{text}".strip(),
+                               counters={**(snap.counters or {}), **counters})
             out.append(snap)
         return out
 
@@ -195,12 +195,16 @@ class CameraLinkRows:
         age = max(0.0, now - float(newest.received_at)) if newest is not None else math.inf
         loss = counter.loss_percent() if tracker is not None else math.nan
         status = f"camera {camera}'s cell sets on its CAN bus; loss over the last {LOSS_WINDOW_S:.0f} s from their seq"
-        # the bus's dendrites against the ARM's serial ones of the same frames (streams.buscheck):
-        # a disagreement since the last update turns the row amber ("mismatched" grew)
-        agreement = hub.bus_check.summary(camera, now)
-        status += "\n" + agreement.describe()
-        return self._row(snap, camera, count, counter.rate(), age, loss, status,
-                         tracker.lost if tracker is not None else 0, {"mismatched": agreement.disagreed_total})
+        text, counters = _bus_check(hub, camera, now)
+        return self._row(snap, camera, count, counter.rate(), age, loss, f"{status}\n{text}",
+                         tracker.lost if tracker is not None else 0, counters)
+
+
+def _bus_check(hub, camera: int, now: float) -> tuple[str, dict]:
+    """The bus's dendrites against the ARM's serial ones of the same frames (streams.buscheck): the
+    tooltip's line and the counter that turns the row amber when it grows ("mismatched")."""
+    agreement = hub.bus_check.summary(camera, now)
+    return agreement.describe(), {"mismatched": agreement.disagreed_total}
 
 
 def _tracker(link, camera: int):

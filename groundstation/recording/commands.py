@@ -12,7 +12,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from transports.sensor_time import SensorClock
+from transports.sensor_time import SensorClock, stream_key
 
 from groundstation import topics
 from groundstation.streams.hub import DataHub
@@ -259,7 +259,7 @@ def summarise(path) -> dict:
                 d = json.loads(m.data)
                 camera = int(d.get("camera", 0))          # a first-release status has none: camera 0's
                 by_camera[topic].setdefault(camera, _Rate()).add(m.log_time)
-                key = camera if topic == topics.SERIAL_CELLS else f"status {camera}"     # sensor_time.clock_key
+                key = stream_key("cells" if topic == topics.SERIAL_CELLS else "status", camera)
                 clocks.setdefault(key, SensorClock()).stamp(int(d["t_us"]), int(d["seq"]), m.log_time / 1e9)
                 if topic == topics.SERIAL_CELLS:
                     seq = int(d["seq"])
@@ -268,7 +268,7 @@ def summarise(path) -> dict:
             elif topic == topics.SERIAL_ESTIMATE:
                 d = json.loads(m.data)
                 seq = int(d["seq"])
-                clocks.setdefault("estimate", SensorClock()).stamp(int(d["t_us"]), seq, m.log_time / 1e9)
+                clocks.setdefault(stream_key("estimate"), SensorClock()).stamp(int(d["t_us"]), seq, m.log_time / 1e9)
                 estimate_gaps += _gap(prev_seq.get("estimate"), seq)
                 prev_seq["estimate"] = seq
             elif topic == topics.RECORDER_EVENTS:

@@ -227,7 +227,8 @@ class Recorder:
 
     def _clock_event(self, message, t_rx: float) -> None:
         """A wrap of the sensor's u32 clock or a reboot of the sensor, as /recorder/events: which clock
-        (a camera's or "estimate"), the boot, the wire and the unwrapped time of the first record after it."""
+        (`sensor_time.clock_key`: a camera's CELLS, its STATUS, "estimate", its frames), the boot, the
+        wire and the unwrapped time of the first record after it."""
         st = message.sensor_time
         wire = message.meta if isinstance(message, Frame) else message      # a frame's clock is its META's
         event = {"event": "sensor_clock_wrap" if st.event == "wrap" else "sensor_reboot", "clock": str(clock_key(message)),

@@ -22,9 +22,8 @@ the recording wrote at the replay position (the health the operator saw then), f
 
 Opening: `start()` delivers everything up to the recording's first camera frame with motion in
 its flow at or after the first serial records with an estimate (camera 0's when it has one;
-`Recording.first_frame_ns`),
-so a replay opens on a picture with the profile, dial and charts drawn, not on an empty window
-waiting for Play.
+`Recording.first_frame_ns`), so a replay opens on a picture with the profile, dial and charts
+drawn, not on an empty window waiting for Play.
 
 Time: the hub's `clock` is the replay clock (`ReplaySource.clock`, i.e. `position_mono`). The hub
 is made before its source (`sources.open_source(hub, config)`), so the source sets it once, when it

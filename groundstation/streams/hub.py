@@ -51,7 +51,6 @@ SERIES_CAPACITY = 2 ** 18
 SEARCH_STEP = 4096                      # RingBuffer.since looks back this many rows first, then 4x more
 
 Sink = Callable[[str, object, float], None]
-STAMPED_TOPICS = topics.SENSOR_TIME_TOPICS     # stamped with their sensor time on the session's time line
 
 
 class RingBuffer:
@@ -302,7 +301,7 @@ class DataHub:
                     self._streams.pop(topic, None)
             if any(topic in names for topic in topics.STATION_TOPICS):
                 self.arm = other.arm
-            if any(topic in names for topic in STAMPED_TOPICS):
+            if any(topic in names for topic in topics.SENSOR_TIME_TOPICS):
                 self.sensor_clocks = other.sensor_clocks
             if any(topics.parse_can_cells_topic(topic) is not None for topic in names):
                 self.bus_check = other.bus_check

@@ -26,7 +26,7 @@ from sensor_core.simulator import MotionProfile, SimulatedSensor, Truth
 
 from .. import icd
 from ..codecs import CanCellFrame
-from ..sensor_time import MIN_REBOOT_AFTER_S
+from ..sensor_time import check_clock_options
 from .arm import ArmStage
 from .camera_process import CameraFrame, CameraProcess, LocalCamera
 from .can_tap import SlcanTap
@@ -220,11 +220,7 @@ class StandIn:
         self.options = o = options
         if o.cameras not in (1, 2):
             raise ValueError(f"the sensor has 1 or 2 cameras, got {o.cameras!r}")
-        if not 0 <= o.start_t_us < icd.SEQ_MODULUS:
-            raise ValueError(f"the sensor clock starts within its u32: 0..{icd.SEQ_MODULUS - 1} us, got {o.start_t_us!r}")
-        if o.reboot_after_s is not None and not o.reboot_after_s >= MIN_REBOOT_AFTER_S:
-            raise ValueError(f"a simulated reboot comes at least {MIN_REBOOT_AFTER_S:g} s after the start, "
-                             f"got {o.reboot_after_s!r}")
+        check_clock_options(o.start_t_us, o.reboot_after_s)
         self.config = PipelineConfig(arithmetic=o.arithmetic, estimator=o.estimator)
         self.motion = motion = o.motion or ConstantRotation(20.0, 60.0)
         self.fps = self.config.fps
