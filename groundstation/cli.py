@@ -160,6 +160,8 @@ def _add_source_options(ap: argparse.ArgumentParser, console: bool = False):
                      help="1, or 2 cameras (the second looks backward)")
     from transports.sensor_time import add_clock_options
     add_clock_options(sim)
+    from transports.standin.flight import add_flight_options
+    add_flight_options(sim)
     return src, sim
 
 
@@ -335,7 +337,7 @@ def _mavlink(text: str) -> str:
 
 def _source_config(args, ap):
     """The source the options name; ends the command (exit 2, one sentence) if they name none or a bad one."""
-    from sensor_core.simulator import ConstantRotation
+    from sensor_core.trajectory import ConstantRotation
     from transports.links.can_link import parse_can
     from transports.links.udp import parse_host_port
     from transports.standin.faults import Faults
@@ -352,9 +354,16 @@ def _source_config(args, ap):
         ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
     try:
         if args.simulate:
+            from transports.standin.flight import flight_from_args
+            flight = flight_from_args(args)
             cfg = SimulatedConfig(scene=args.scene, seed=args.seed, faults=Faults(udp_loss_percent=args.udp_loss),
-                                  cameras=args.cameras, start_t_us=args.start_t_us, reboot_after_s=args.reboot_after)
-            if args.axis is not None:
+                                  cameras=args.cameras, start_t_us=args.start_t_us, reboot_after_s=args.reboot_after,
+                                  world=flight["world"], trajectory=flight["trajectory"], speed=flight["speed"],
+                                  axis_deg=CONSOLE_AXIS if args.axis is None else args.axis, rate_dps=args.rate,
+                                  camera=flight["camera"])
+            if flight["motion"] is not None:
+                cfg.motion = flight["motion"]                   # a trajectory file
+            elif args.axis is not None:
                 cfg.motion = ConstantRotation(args.axis, args.rate)
             return cfg
         return LiveConfig(udp=parse_host_port(args.udp, default_host=LIVE_BIND) if args.udp else None,

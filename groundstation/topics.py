@@ -31,7 +31,7 @@ import struct
 from dataclasses import dataclass
 from importlib import resources
 from types import MappingProxyType
-from typing import Callable
+from typing import Callable, ClassVar
 
 import numpy as np
 
@@ -50,6 +50,7 @@ SERIAL_ESTIMATE = "/serial/estimate"
 SERIAL_STATUS = "/serial/status"
 LINK_STATS = "/link/stats"
 SIM_TRUTH = "/sim/truth"
+SIM_TF = "/sim/tf"                           # the vehicle's pose as foxglove.FrameTransforms, from the truth
 RECORDER_EVENTS = "/recorder/events"         # drops and sync markers (ULog's idea)
 MAVLINK_PREFIX = "/mavlink/"                 # the flight controller: /mavlink/<MESSAGE_NAME>, every message received
 CAMERA_PARTS = ("image", "flow", "cells")    # a camera frame is recorded as these three topics
@@ -67,8 +68,10 @@ SENSOR_TIME_TOPICS = frozenset((SERIAL_CELLS, SERIAL_STATUS, SERIAL_ESTIMATE))
 
 def has_sensor_time(topic: str, message) -> bool:
     """Whether a hub message is stamped with its sensor time on the session's time line: the serial
-    records, and the camera frames by their META (a u64 that never wraps, but the sensor may reboot)."""
-    return topic in SENSOR_TIME_TOPICS or type(message) is Frame
+    records, the camera frames by their META (a u64 that never wraps, but the sensor may reboot), and
+    the simulator's truth of this release by the same time (an earlier release's truth has none)."""
+    return topic in SENSOR_TIME_TOPICS or type(message) is Frame or \
+        (type(message) is TruthSample and message.has_state)
 
 _CAMERA_TOPIC = re.compile(r"^/camera/(\d+)/(image|flow|cells)$")
 _ANNOTATIONS_TOPIC = re.compile(r"^/camera/(\d+)/annotations$")
@@ -121,13 +124,72 @@ def canonical(topic: str) -> str:
     return LEGACY_TOPICS.get(topic, topic)
 
 
+_NAN3 = (math.nan,) * 3
+
+
 @dataclass(frozen=True, slots=True)
 class TruthSample:
-    """The simulator's truth for one frame (body frame): what `/sim/truth` records."""
+    """The simulator's truth for one frame: what `/sim/truth` records. axis_deg and rate_dps are camera
+    0's (the body's) equatorial rotation; the rest is the vehicle's state (docs/conventions.md
+    section 14): position and velocity in NED (m, m/s), the attitude as a quaternion (w, x, y, z,
+    body FRD -> NED), the body rates (p, q, r) in rad/s, and the median depth each camera saw (m, inf
+    at infinity). t_us: the frame's sensor time (0 where unknown). Recordings of earlier releases
+    carry only seq, axis and rate: the rest is NaN."""
 
     seq: int
     axis_deg: float
     rate_dps: float
+    t_us: int = 0
+    position_ned: tuple[float, float, float] = _NAN3
+    velocity_ned: tuple[float, float, float] = _NAN3
+    quaternion: tuple[float, float, float, float] = (math.nan,) * 4
+    body_rates_frd: tuple[float, float, float] = _NAN3
+    median_depth_m: tuple[float, ...] = ()
+    sensor_time: SensorTime | None = None
+    #: the truth's frame time is the sensor's META time (a u64 that the sensor's reboot resets), on a
+    #: clock of its own (transports.sensor_time): its place on the session's line is the frames'
+    sensor_clock: ClassVar[str] = "truth"
+    t_modulus: ClassVar[int] = 2 ** 64
+
+    @property
+    def has_state(self) -> bool:
+        """A truth with the vehicle's state (this release's), not only the axis and rate."""
+        return all(math.isfinite(v) for v in (*self.position_ned, *self.quaternion))
+
+    @property
+    def speed_mps(self) -> float:
+        return math.hypot(*self.velocity_ned)
+
+    @property
+    def v_over_d(self) -> float:
+        """Camera 0's translation speed over its median depth, rad/s (0 at infinity, NaN unknown)."""
+        if not self.median_depth_m:
+            return math.nan
+        depth = self.median_depth_m[0]
+        return 0.0 if depth == math.inf else self.speed_mps / depth if depth > 0 else math.nan
+
+    def velocity_body(self) -> tuple[float, float, float]:
+        """The velocity in body (FRD) components, m/s (NaN unknown)."""
+        w, x, y, z = self.quaternion
+        if not all(math.isfinite(c) for c in (w, x, y, z)):
+            return _NAN3
+        c = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        return tuple(float(v) for v in c.T @ np.asarray(self.velocity_ned))
+
+    def translation_text(self) -> str:
+        """The translation for people: speed, its body components (forward, right, up) and camera 0's
+        v/D; "" for a truth without a state (an earlier release's recording)."""
+        if not all(math.isfinite(v) for v in (*self.velocity_ned, *self.quaternion)):
+            return ""
+        speed = self.speed_mps
+        if speed < 1e-6:
+            return "truth: no translation"
+        forward, right, down = self.velocity_body()
+        v_d = self.v_over_d
+        ratio = f"  v/D {v_d:.2f} rad/s" if math.isfinite(v_d) and v_d > 0 else ""
+        return f"truth: {speed:.2f} m/s  fwd {forward:+.2f} right {right:+.2f} up {-down:+.2f}{ratio}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -262,8 +324,16 @@ SCHEMAS: dict[str, dict] = {
     "vs.LinkStats": {"type": "object", "title": "vs.LinkStats", "properties": {"links": {"type": "object"}},
                      "required": ["links"]},
     "vs.SimTruth": {"type": "object", "title": "vs.SimTruth",
-                    "properties": {"seq": {"type": "integer"}, "axis_deg": {"type": "number"},
-                                   "rate_dps": {"type": "number"}},
+                    "description": "the simulator's truth of one frame: camera 0's equatorial rotation (axis "
+                                   "azimuth deg, signed rate deg/s) and the vehicle's state: position (m) and "
+                                   "velocity (m/s) in NED, attitude quaternion [w, x, y, z] body FRD -> NED, body "
+                                   "rates [p, q, r] rad/s FRD, each camera's median depth (m, null at infinity), "
+                                   "the frame's sensor time t_us",
+                    "properties": {"seq": {"type": "integer"}, "axis_deg": NUMBER_OR_NULL,
+                                   "rate_dps": {"type": "number"}, "t_us": {"type": "integer"},
+                                   "position_ned": _ARRAY(3), "velocity_ned": _ARRAY(3), "quaternion": _ARRAY(4),
+                                   "body_rates_frd": _ARRAY(3),
+                                   "median_depth_m": {"type": "array", "items": NUMBER_OR_NULL}},
                     "required": ["axis_deg", "rate_dps"]},
     "vs.FusionEstimate": {
         "type": "object", "title": "vs.FusionEstimate",
@@ -287,16 +357,17 @@ SCHEMAS: dict[str, dict] = {
                          "required": ["event"]},
 }
 
-#: Foxglove's well-known schemas, as published (resources/foxglove/README.md)
-FOXGLOVE_SCHEMAS = ("foxglove.RawImage", "foxglove.CompressedImage", "foxglove.ImageAnnotations")
+#: Foxglove's well-known schemas (resources/foxglove/README.md)
+FOXGLOVE_SCHEMAS = ("foxglove.RawImage", "foxglove.CompressedImage", "foxglove.ImageAnnotations",
+                    "foxglove.FrameTransforms")
 for _name in FOXGLOVE_SCHEMAS:
     SCHEMAS[_name] = json.loads(resources.files("resources").joinpath(
         f"foxglove/{_name.split('.', 1)[1]}.json").read_text())
 
 #: schema of each JSON topic (camera images: foxglove.RawImage or foxglove.CompressedImage by encoding)
 TOPIC_SCHEMA = {SERIAL_CELLS: "vs.SerialCells", SERIAL_ESTIMATE: "vs.SerialEstimate", SERIAL_STATUS: "vs.SerialStatus",
-                LINK_STATS: "vs.LinkStats", SIM_TRUTH: "vs.SimTruth", RECORDER_EVENTS: "vs.RecorderEvent",
-                FUSION_ESTIMATE: "vs.FusionEstimate"}
+                LINK_STATS: "vs.LinkStats", SIM_TRUTH: "vs.SimTruth", SIM_TF: "foxglove.FrameTransforms",
+                RECORDER_EVENTS: "vs.RecorderEvent", FUSION_ESTIMATE: "vs.FusionEstimate"}
 
 
 def topic_schema(topic: str) -> str | None:
@@ -425,8 +496,45 @@ def encode_serial_status(r: StatusRecord) -> bytes:
                              "uptime_s": r.uptime_s}, r))
 
 
+def _numbers(values) -> list:
+    return [_num(v) for v in values]
+
+
 def encode_truth(t: TruthSample) -> bytes:
-    return dumps({"seq": t.seq, "axis_deg": t.axis_deg, "rate_dps": t.rate_dps})
+    d = {"seq": t.seq, "axis_deg": _num(t.axis_deg), "rate_dps": t.rate_dps}
+    if t.has_state:
+        d.update({"t_us": int(t.t_us), "position_ned": _numbers(t.position_ned), "velocity_ned": _numbers(t.velocity_ned),
+                  "quaternion": _numbers(t.quaternion), "body_rates_frd": _numbers(t.body_rates_frd),
+                  "median_depth_m": _numbers(t.median_depth_m)})
+    return dumps(d)
+
+
+#: Foxglove's 3-D panel draws with z up: "map" is (north, west, up), and the NED frame sits in it
+#: turned 180 deg about north (x), so a vehicle flying north at 1.5 m height is drawn 1.5 m above the
+#: grid. Each camera's frame is the optical frame Foxglove's images use (x right, y down, z along the
+#: optical axis): camera 0 looks forward, camera 1 backward (docs/conventions.md section 9).
+TF_MAP, TF_WORLD, TF_BODY = "map", "ned", "body"
+_MAP_FROM_NED = {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
+_BODY_FROM_CAMERA = ({"x": 0.5, "y": 0.5, "z": 0.5, "w": 0.5}, {"x": -0.5, "y": 0.5, "z": -0.5, "w": 0.5})
+#: the pose is sent every TF_EVERY frames (50 Hz at 350 frames/s): Foxglove interpolates between
+TF_EVERY = 7
+
+
+def encode_tf(t: TruthSample, publish_ns: int, cameras: int) -> bytes:
+    """The vehicle's pose of a truth sample as foxglove.FrameTransforms: map -> ned, ned -> body (the
+    position and attitude), body -> camera<i>."""
+    sec, nsec = foxglove_time(publish_ns)
+    stamp = {"sec": sec, "nsec": nsec}
+    w, x, y, z = t.quaternion
+    zero = {"x": 0.0, "y": 0.0, "z": 0.0}
+    px, py, pz = t.position_ned
+    transforms = [{"timestamp": stamp, "parent_frame_id": TF_MAP, "child_frame_id": TF_WORLD, "translation": zero,
+                   "rotation": _MAP_FROM_NED},
+                  {"timestamp": stamp, "parent_frame_id": TF_WORLD, "child_frame_id": TF_BODY,
+                   "translation": {"x": px, "y": py, "z": pz}, "rotation": {"x": x, "y": y, "z": z, "w": w}}]
+    transforms += [{"timestamp": stamp, "parent_frame_id": TF_BODY, "child_frame_id": image_frame_id(i),
+                    "translation": zero, "rotation": _BODY_FROM_CAMERA[i]} for i in range(cameras)]
+    return dumps({"transforms": transforms})
 
 
 def encode_camera_cells(frame: Frame) -> bytes | None:
@@ -506,9 +614,21 @@ def decode_serial_status(data: bytes) -> StatusRecord:
 
 
 def decode_truth(data: bytes) -> TruthSample:
-    """A /sim/truth message."""
+    """A /sim/truth message (of any release: the state is NaN where the file has none)."""
     d = json.loads(data)
-    return TruthSample(int(d.get("seq") or 0), _nan(d["axis_deg"]), _nan(d["rate_dps"]))
+    sample = TruthSample(int(d.get("seq") or 0), _nan(d["axis_deg"]), _nan(d["rate_dps"]))
+    if "position_ned" not in d:
+        return sample
+
+    def vector(key: str, n: int) -> tuple:
+        values = tuple(_nan(v) for v in d.get(key) or ())
+        if len(values) != n:
+            raise ValueError(f"/sim/truth: {key} has {len(values)} values, not {n}")
+        return values
+
+    return TruthSample(sample.seq, sample.axis_deg, sample.rate_dps, int(d.get("t_us") or 0), vector("position_ned", 3),
+                       vector("velocity_ned", 3), vector("quaternion", 4), vector("body_rates_frd", 3),
+                       tuple(math.inf if v is None else float(v) for v in d.get("median_depth_m") or ()))
 
 
 def decode_camera_cells(data: bytes) -> tuple[int, int, int, Cells, SensorTime | None]:
@@ -584,6 +704,8 @@ def to_record(message, wanted: Callable[[str, str | None], bool] | None = None) 
 
     if isinstance(message, Frame):
         return _frame_records(message, want)
+    if isinstance(message, TruthSample):
+        return _truth_records(message, want)
     record = _RECORDS.get(type(message))
     if record is None:
         return []                               # daemon status, acks: shown, not recorded
@@ -616,6 +738,19 @@ def _frame_records(message: Frame, want) -> list[Recorded]:
     return out
 
 
+def _truth_records(t: TruthSample, want) -> list[Recorded]:
+    """/sim/truth, and with the vehicle's state every TF_EVERY frames its pose on /sim/tf. Both are
+    stamped with the frame's sensor time on the session's time line, as its image (0 for a truth
+    without one: an earlier release's)."""
+    publish = sensor_t_us(t) * 1000 if t.has_state else 0
+    out = [Recorded(SIM_TRUTH, "vs.SimTruth", "json", encode_truth(t), publish, t.seq)] \
+        if want(SIM_TRUTH, "vs.SimTruth") else []
+    if t.seq % TF_EVERY == 0 and t.has_state and want(SIM_TF, "foxglove.FrameTransforms"):
+        out.append(Recorded(SIM_TF, "foxglove.FrameTransforms", "json",
+                            encode_tf(t, publish, max(1, len(t.median_depth_m))), publish, t.seq))
+    return out
+
+
 def _encode_fusion(m: FusionEstimate) -> bytes:
     return dumps({"seq": m.seq, "t_us": m.t_us, "axis_deg": _num(m.axis_deg), "rate_dps": _num(m.rate_dps),
                   "visual_rate_dps": _num(m.visual_rate_dps), "gain": float(m.gain),
@@ -630,7 +765,6 @@ _RECORDS = {
     EstimateRecord: lambda m: (SERIAL_ESTIMATE, "vs.SerialEstimate", encode_serial_estimate, sensor_t_us(m) * 1000,
                                m.seq),
     StatusRecord: lambda m: (SERIAL_STATUS, "vs.SerialStatus", encode_serial_status, sensor_t_us(m) * 1000, m.seq),
-    TruthSample: lambda m: (SIM_TRUTH, "vs.SimTruth", encode_truth, 0, m.seq),
     MavlinkMessage: lambda m: (mavlink_topic(m.name), f"mavlink.{m.name}", encode_mavlink, m.time_ns, m.seq),
     FusionEstimate: lambda m: (FUSION_ESTIMATE, "vs.FusionEstimate", _encode_fusion, m.t_us * 1000, m.seq),
     CellsFromCan: lambda m: (can_cells_topic(m.camera), "vs.CanCells", encode_can_cells, 0, m.seq),
@@ -654,7 +788,8 @@ CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u8"), ("camera"
                         ("axis", "f4"), ("rate", "f4"), ("dendrites", "f4", (N_CELLS,)), ("axon", "f4", (N_VS,))])
 ESTIMATE_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("t_us", "u8"), ("flags", "u1"), ("cameras", "u1"),
                            ("axis", "f4"), ("rate", "f4")])
-TRUTH_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4")])
+TRUTH_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4"), ("position", "f4", (3,)),
+                        ("velocity", "f4", (3,)), ("v_over_d", "f4")])
 GYRO_DTYPE = np.dtype([("t_rx", "f8"), ("x", "f4"), ("y", "f4"), ("z", "f4"), ("axis", "f4"), ("rate", "f4")])
 CAN_CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("dendrites", "f4", (N_CELLS,))])
 FUSION_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4"), ("gain", "f4"),
@@ -689,7 +824,8 @@ STREAMS = {
                              lambda m: m.camera),
     SERIAL_ESTIMATE: StreamSpec("series", ESTIMATE_DTYPE,
                                 lambda m, t: (t, m.seq, sensor_t_us(m), m.flags, m.cameras, m.axis_deg, m.rate_dps)),
-    SIM_TRUTH: StreamSpec("series", TRUTH_DTYPE, lambda m, t: (t, m.seq, m.axis_deg, m.rate_dps)),
+    SIM_TRUTH: StreamSpec("series", TRUTH_DTYPE, lambda m, t: (t, m.seq, m.axis_deg, m.rate_dps, m.position_ned,
+                                                               m.velocity_ned, m.v_over_d)),
     STATION_CELLS: StreamSpec("series", STATION_DTYPE, _station_row, lambda m: m.camera),
     STATION_ESTIMATE: StreamSpec("series", STATION_DTYPE, _station_row),
     STATION_GYRO: StreamSpec("series", GYRO_DTYPE, lambda m, t: (t, *m.vector, m.axis_deg, m.rate_dps)),

@@ -21,6 +21,7 @@ TAU_LP = 0.045              # EMD low-pass time constant, s (paper)
 TAU_HP = 0.033              # input high-pass time constant, s (paper)
 TAU_GAIN = 1.0              # low-pass of the mean pixel value for the automatic gain, s (paper)
 NOISE_FRACTION = 0.022      # camera temporal noise, fraction of the 8-bit range (paper)
+EXPOSURE_S = 2.85e-3        # exposure time per frame, s (paper 3.4, dim indoor light)
 GAIN_TARGET = 128.0         # mean pixel value the automatic gain aims for (mid-range)
 LOG_SCALE = 16.0            # log LUT: value = LOG_SCALE * ln(1 + pixel); keeps EMD products in Q10.7
 ARITHMETICS = ("float", "fixed")

@@ -33,18 +33,27 @@ computed in the loop's remainder can come out one float32 step away from the sam
 the vector body, whose lanes all compute alike. With those rays where they were, every ray's map
 entry is the one of pixel order, remap's value at a position depends on that position's entries
 only, and the images are the same bit for bit (tests/test_standin_speed_equivalence.py).
+
+Lens and pose: the renderer takes the true lens (sensor_core.optics.Lens; the nominal one keeps
+geometry's rays and circle, the code path and the frames of the first releases) and draws 0 where
+that lens lights nothing. `render_pose(camera_to_ned, position)` and `median_depth()` are the
+interface it shares with the renderers of worlds with depth (sensor_core.world): the panorama is at
+infinity, so the position is ignored and the depth is infinite.
 """
 
 from __future__ import annotations
 
 import copy
+import math
 
 import cv2
 import numpy as np
 from numba import njit
 
 from . import geometry
+from .optics import NOMINAL_LENS, Lens
 from .scenes import Scene
+from .trajectory import FRD_TO_CAMERA0
 
 PREFILTER_SIGMA_DEG = 0.35   # Gaussian prefilter of the panorama, degrees on the sphere
 _POLE_PAD = 1                # rows added above the north and below the south pole for remap
@@ -174,10 +183,17 @@ class FisheyeRenderer:
 
     Construction prefilters the panorama (``prefilter_sigma_deg``, 0 disables it) and precomputes
     the rays; render() reuses internal buffers, so use one renderer per thread.
+
+    ``lens`` is the true lens (sensor_core.optics; None or the nominal lens: geometry's, the frames
+    of the first releases bit for bit): the rays are its pixel rays, and the pixels it does not
+    light (``lens.lit_mask()``) are 0.
     """
 
-    def __init__(self, scene: Scene, prefilter_sigma_deg: float = PREFILTER_SIGMA_DEG):
+    def __init__(self, scene: Scene, prefilter_sigma_deg: float = PREFILTER_SIGMA_DEG, lens: Lens | None = None):
         self.scene = scene
+        self.lens = NOMINAL_LENS if lens is None else lens
+        if not isinstance(self.lens, Lens):
+            raise ValueError(f"the lens must be a sensor_core.optics.Lens, got {type(lens).__name__}")
         self.prefilter_sigma_deg = float(prefilter_sigma_deg)
         filtered = prefilter_panorama(scene.panorama, self.prefilter_sigma_deg)
         height, width = filtered.shape
@@ -196,14 +212,15 @@ class FisheyeRenderer:
         self._row_scale = np.float32(-height / np.pi)
         self._row_offset = np.float32(height / 2.0 - 0.5 + _POLE_PAD)
 
-        inside = geometry.circle_mask().ravel()
+        nominal = self.lens.is_nominal
+        inside = (geometry.circle_mask() if nominal else self.lens.lit_mask()).ravel()
         self._index = np.flatnonzero(inside)
         n = self._index.size
         self.n_inside = n
         n_rows = -(-n // _MAX_MAP_COLS)
         n_cols = -(-n // n_rows)
         self._n_padded = n_rows * n_cols
-        rays = geometry.pixel_rays().reshape(-1, 3)[self._index]
+        rays = (geometry.pixel_rays() if nominal else self.lens.pixel_rays()).reshape(-1, 3)[self._index]
         padded = np.zeros((3, self._n_padded), dtype=np.float32)
         padded[0] = 1.0                                 # padding entries look straight ahead
         padded[:, :n] = rays.T
@@ -253,6 +270,20 @@ class FisheyeRenderer:
             self._reorder()
         self._renders += 1
         return image.reshape(geometry.IMAGE_SIZE, geometry.IMAGE_SIZE)
+
+    def render_pose(self, camera_to_ned: np.ndarray, position_ned: np.ndarray) -> np.ndarray:
+        """Image (240, 240) float32 of a camera with rotation ``camera_to_ned`` (camera components to
+        NED, trajectory.VehicleState.camera_to_ned) at ``position_ned``. The panorama is at infinity,
+        so the position changes nothing; the orientation in the renderer's world (north, east, up in
+        the project's components) is FRD_TO_CAMERA0 @ camera_to_ned, which for a rotation-only
+        trajectory is the orientation R of docs/conventions.md section 1 exactly (sensor_core.trajectory),
+        so these frames are render(R)'s bit for bit. The shared interface of the world renderers
+        (sensor_core.world)."""
+        return self.render(FRD_TO_CAMERA0 @ camera_to_ned)
+
+    def median_depth(self) -> float:
+        """The median distance of what the last render saw: a panorama is at infinity."""
+        return math.inf
 
     def render_sequence(self, orientations) -> np.ndarray:
         """Images (T, 240, 240) float32 for a sequence of orientations."""

@@ -27,7 +27,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .config import NOISE_FRACTION, PipelineConfig
+from .config import FPS, NOISE_FRACTION, PipelineConfig
 from .egomotion import GradientEstimate, GradientEstimator, equatorial, fuse_sums
 from .estimator import (
     FLAG_AXIS_VALID,
@@ -40,7 +40,7 @@ from .geometry import CAMERA_MOUNTS, CAMERA_RATE_SIGN
 from .pipeline import StepResult
 from .render import FisheyeRenderer
 from .scenes import make_scene
-from .simulator import ConstantRotation, SimulatedRig, SimulatedSensor
+from .simulator import CameraOptions, ConstantRotation, SimulatedRig, SimulatedSensor, Truth
 
 
 @dataclass(frozen=True, slots=True)
@@ -244,6 +244,46 @@ class RigTrialResult:
     fused_gradient: GradientTrialResult
 
 
+def _run_rig(rig: SimulatedRig, n: int, first: int, rules: Sequence[str], fuse: bool = True):
+    """Steps a rig n frames; from frame `first` on, each camera's window, the paper's estimates fused
+    by each rule and the gradient's fused fit (if `fuse`), and the truths."""
+    cameras = len(rig.sensors)
+    cfg = rig.sensors[0].pipeline.config         # the resolved config: the loaded calibration
+    # the ARM's gradient stage of each camera, fed the sums the FPGA sends: their low-passed sums are
+    # what fusion combines (the same filter as the pipeline's own, so camera i alone is its pipeline's)
+    estimators = [GradientEstimator(cfg.calibration.gradient, cfg.fps, cfg.tau_sums) for _ in range(cameras)]
+    windows = [_Window() for _ in range(cameras)]
+    fused: dict[str, list[FusedEstimate]] = {name: [] for name in rules}
+    fused_gradient = _GradientWindow()
+    truths: list[Truth] = []
+    both = (1 << cameras) - 1
+    for k in range(n):
+        results, truth = rig.step()
+        if fuse:
+            for est, r in zip(estimators, results):
+                est.update(r.sums)
+        if k < first:
+            continue
+        truths.append(truth)
+        for w, r in zip(windows, results):
+            w.add(r)
+        if not fuse:
+            continue
+        views = [PaperView.of(r) for r in results]
+        for name in rules:
+            fused[name].append(FUSION_RULES[name](views))
+        g, used = fuse_sums([est.smoothed for est in estimators], CAMERA_MOUNTS[:cameras], cfg.calibration.gradient,
+                            cfg.fps, estimators[0].noise_scale, [bool(r.flags & FLAG_GAIN_AT_LIMIT) for r in results])
+        fused_gradient.add(g, used == both)
+    return windows, fused, fused_gradient, truths
+
+
+def _fused_result(fs: list[FusedEstimate], both: int) -> FusedTrialResult:
+    return FusedTrialResult(_median([f.axis_deg for f in fs]), _median([f.rate_dps for f in fs]),
+                            float(np.mean([math.isfinite(f.axis_deg) for f in fs])),
+                            float(np.mean([f.cameras == both for f in fs])))
+
+
 def run_rig_trial(scene: str, axis_deg: float, rate_dps: float, cameras: int = 2, seed: int = 0,
                   duration_s: float = 1.0, window_s: float = 0.5, config: PipelineConfig | None = None,
                   noise_fraction: float = NOISE_FRACTION, noise_seed: int | None = None,
@@ -253,35 +293,121 @@ def run_rig_trial(scene: str, axis_deg: float, rate_dps: float, cameras: int = 2
     rig = SimulatedRig(scene, ConstantRotation(axis_deg, rate_dps), cameras=cameras,
                        seed=seed if noise_seed is None else noise_seed, config=config,
                        noise_fraction=noise_fraction, renderer=renderer_for(scene, seed))
-    cfg = rig.sensors[0].pipeline.config         # the resolved config: the loaded calibration
-    # the ARM's gradient stage of each camera, fed the sums the FPGA sends: their low-passed sums are
-    # what fusion combines (the same filter as the pipeline's own, so camera i alone is its pipeline's)
-    estimators = [GradientEstimator(cfg.calibration.gradient, cfg.fps, cfg.tau_sums) for _ in range(cameras)]
     n = int(round(duration_s * rig.fps))
-    first = n - int(round(window_s * rig.fps))
-    windows = [_Window() for _ in range(cameras)]
-    fused: dict[str, list[FusedEstimate]] = {name: [] for name in rules}
-    fused_gradient = _GradientWindow()
+    windows, fused, fused_gradient, _ = _run_rig(rig, n, n - int(round(window_s * rig.fps)), rules)
     both = (1 << cameras) - 1
-    for k in range(n):
-        results, _ = rig.step()
-        for est, r in zip(estimators, results):
-            est.update(r.sums)
-        if k < first:
-            continue
-        for w, r in zip(windows, results):
-            w.add(r)
-        views = [PaperView.of(r) for r in results]
-        for name in rules:
-            fused[name].append(FUSION_RULES[name](views))
-        g, used = fuse_sums([est.smoothed for est in estimators], CAMERA_MOUNTS[:cameras], cfg.calibration.gradient,
-                            cfg.fps, estimators[0].noise_scale, [bool(r.flags & FLAG_GAIN_AT_LIMIT) for r in results])
-        fused_gradient.add(g, used == both)
     return RigTrialResult(
         scene, seed, float(axis_deg), float(rate_dps),
         tuple(w.result(scene, seed, axis_deg, CAMERA_RATE_SIGN[i] * rate_dps) for i, w in enumerate(windows)),
-        {name: FusedTrialResult(_median([f.axis_deg for f in fs]), _median([f.rate_dps for f in fs]),
-                                float(np.mean([math.isfinite(f.axis_deg) for f in fs])),
-                                float(np.mean([f.cameras == both for f in fs])))
-         for name, fs in fused.items()},
+        {name: _fused_result(fs, both) for name, fs in fused.items()},
         fused_gradient.result())
+
+
+# --------------------------------------------------------------------------------------------
+# flight: a world with depth, translation, a real camera
+
+
+#: body (FRD) directions of the translation experiment's flights: forward, to the right, up
+FLIGHT_DIRECTIONS = {"forward": (1.0, 0.0, 0.0), "sideways": (0.0, 1.0, 0.0), "vertical": (0.0, 0.0, -1.0)}
+#: a flight trial is shorter than a gimbal trial: at v/D = 1 rad/s the camera crosses its median
+#: depth in a second, so a room's walls are near after 0.6 s. The filters settle in the first 0.3 s
+#: (the EMD's low-pass 45 ms, the sums' 20 ms, the high-pass 33 ms); the window is the last 0.3 s,
+#: and the camera passes the world's flight-volume centre in the middle of it.
+FLIGHT_DURATION_S = 0.6
+FLIGHT_WINDOW_S = 0.3
+
+
+@lru_cache(maxsize=8)
+def world_renderer_for(world: str, scene: str, seed: int, lens=None):
+    """A world and its renderer (for the true lens), kept per worker like `renderer_for`."""
+    from .optics import NOMINAL_LENS
+    from .world import make_world
+    w = make_world(world, scene, seed)
+    return w, w.renderer(NOMINAL_LENS if lens is None else lens)
+
+
+@dataclass(frozen=True, slots=True)
+class FlightTrialResult:
+    """A flight trial's window: the truth (camera 0's equatorial rotation, the translation), each
+    camera alone (`cameras`, TrialResult: the paper's estimate and the gradient's, camera i in its own
+    frame), and with two cameras the paper's fused estimate (`fusion.fuse`) and the gradient's fused
+    fit. `reasons`: the share of the window's frames per reason the gradient estimate of camera 0 gave
+    (and `fused_reasons` the fused fit's)."""
+
+    world: str
+    scene: str
+    seed: int
+    axis_true_deg: float
+    rate_true_dps: float
+    direction: str
+    v_over_d_nominal: float
+    v_over_d: float              # median over the window of camera 0's |v| / median depth, rad/s
+    speed_mps: float
+    median_depth_m: float        # camera 0's at the pass pose
+    cameras: tuple[TrialResult, ...]
+    fused: FusedTrialResult | None
+    fused_gradient: GradientTrialResult | None
+    reasons: dict
+    fused_reasons: dict
+
+
+def _shares(values) -> dict:
+    values = list(values)
+    return {k: values.count(k) / len(values) for k in sorted(set(values))} if values else {}
+
+
+def run_flight_trial(world: str, scene: str, axis_deg: float, rate_dps: float, direction: str = "forward",
+                     v_over_d: float = 0.0, seed: int = 0, cameras: int = 1, config: PipelineConfig | None = None,
+                     options: CameraOptions | None = None, noise_fraction: float = NOISE_FRACTION,
+                     duration_s: float = FLIGHT_DURATION_S, window_s: float = FLIGHT_WINDOW_S,
+                     settled_gain: bool = False) -> FlightTrialResult:
+    """A constant rotation (axis, rate) while flying at a constant body velocity in `direction`
+    (FLIGHT_DIRECTIONS), its speed v_over_d times the median depth camera 0 sees where it passes the
+    world's flight-volume centre, in the middle of the window. `settled_gain`: the automatic gain
+    starts where it would settle (the scene's mean at the target) instead of at 1, as after a long
+    time in that light."""
+    from .trajectory import BodyFrameMotion
+    options = options if options is not None else CameraOptions()
+    if direction not in FLIGHT_DIRECTIONS:
+        raise ValueError(f"unknown direction {direction!r}; choose one of {', '.join(FLIGHT_DIRECTIONS)}")
+    w, renderer = world_renderer_for(world, scene, seed, options.lens)
+    fps = config.fps if config is not None else FPS
+    n = int(round(duration_s * fps))
+    first = n - int(round(window_s * fps))
+    pass_t = (first + (n - first) / 2.0) / fps
+    centre = tuple(float(c) for c in w.flight_volume.centre)
+    probe = BodyFrameMotion(axis_deg, rate_dps, (0.0, 0.0, 0.0), pass_t, centre)
+    renderer.render_pose(probe.state(pass_t).camera_to_ned(0), np.asarray(centre))
+    depth = renderer.median_depth()
+    speed = float(v_over_d * depth) if v_over_d and math.isfinite(depth) else 0.0
+    velocity = tuple(speed * c for c in FLIGHT_DIRECTIONS[direction])
+    motion = BodyFrameMotion(axis_deg, rate_dps, velocity, pass_t, centre)
+    rig = SimulatedRig(w, motion, cameras=cameras, seed=seed, config=config, noise_fraction=noise_fraction,
+                       renderer=renderer, options=options)
+    if settled_gain:
+        _settle_gain(rig, options.light)
+    windows, fused, fused_gradient, truths = _run_rig(rig, n, first, ("shipped",) if cameras > 1 else (),
+                                                      fuse=cameras > 1)
+    both = (1 << cameras) - 1
+    grad0 = windows[0].gradient.estimates
+    return FlightTrialResult(
+        world, scene, seed, float(axis_deg), float(rate_dps), direction, float(v_over_d),
+        _median([t.v_over_d for t in truths]), speed, float(depth),
+        tuple(wi.result(scene, seed, axis_deg, CAMERA_RATE_SIGN[i] * rate_dps) for i, wi in enumerate(windows)),
+        _fused_result(fused["shipped"], both) if cameras > 1 else None,
+        fused_gradient.result() if cameras > 1 else None,
+        _shares(g.reason for g in grad0), _shares(g.reason for g in fused_gradient.estimates))
+
+
+def _settle_gain(rig: SimulatedRig, light: float) -> None:
+    """Starts every camera's automatic gain where it would settle: target / (the first image's
+    mean radiance x full scale x light), within the gain's limits."""
+    for sensor in rig.sensors:
+        state = sensor.motion.state(0.0)
+        radiance = sensor._render(state)
+        inside = sensor.camera._inside
+        mean = float(radiance[inside].mean()) * 255.0 * light
+        cfg = sensor.pipeline.config
+        gain = min(max(cfg.gain_target / mean, cfg.gain_min), cfg.gain_max) if mean > 0 else cfg.gain_max
+        sensor.camera.gain = gain
+        sensor.pipeline.agc.gain = gain

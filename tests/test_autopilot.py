@@ -15,7 +15,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sensor_core.geometry import axis_vector, rotation_matrix
-from sensor_core.simulator import AxisSteps, ConstantRotation
+from sensor_core.trajectory import AxisSteps, ConstantRotation, FlightVolume, make_trajectory
 from transports.standin import cli as standin_cli
 from transports.standin.autopilot import (GYRO_BIAS_WALK_DPS_RTS, GYRO_NOISE_DENSITY_DPS_RTHZ, GYRO_TURN_ON_BIAS_DPS,
                                           HIGHRES_IMU_FIELDS, MAX_BACKLOG_S, SimulatedAutopilot, TrueMotion, frd_rates)
@@ -96,27 +96,40 @@ def test_frd_rates_follow_the_conventions_on_exact_values():
     assert np.allclose([-p, -q, r], math.radians(60.0) * axis_vector(30.0))
 
 
-def test_the_integrated_attitude_is_camera_0s_orientation_at_every_frame():
+def test_the_attitude_is_camera_0s_orientation_at_every_frame():
     """The simulator's recurrence R_{n+1} = R_n Rot(a(t_n), ω(t_n)/fps), in NED / FRD components."""
     fps = 350.0
     motion = AxisSteps((-60.0, 0.0, 45.0), dwell_s=0.2, rate_dps=-120.0)
-    truth = TrueMotion(motion, fps)
+    truth = TrueMotion(motion)
     orientation = np.eye(3)
     for n in range(1, 260):
         axis, rate = motion.at((n - 1) / fps)
+        part = orientation @ rotation_matrix(axis_vector(axis), math.radians(rate) * 0.6 / fps)
+        assert np.allclose(truth.state(n / fps - 0.4 / fps).attitude, FLIP_Z @ part @ FLIP_Z, atol=1e-9), n
         orientation = orientation @ rotation_matrix(axis_vector(axis), math.radians(rate) / fps)
-        truth.advance(n / fps - 0.4 / fps)          # part-way through the frame first: pieces add up
-        truth.advance(n / fps)
-        assert np.allclose(truth.dcm(), FLIP_Z @ orientation @ FLIP_Z, atol=1e-9), n
-    roll, pitch, yaw = truth.euler()
-    assert np.allclose(euler_dcm(roll, pitch, yaw), truth.dcm(), atol=1e-9)
+        assert np.allclose(truth.state(n / fps).attitude, FLIP_Z @ orientation @ FLIP_Z, atol=1e-9), n
+    state = truth.state(259 / fps)
+    assert np.allclose(euler_dcm(*state.euler()), state.attitude, atol=1e-9)
 
 
 def test_a_roll_to_the_right_gives_a_positive_roll_angle():
     truth = TrueMotion(ConstantRotation(0.0, -20.0))
-    truth.advance(1.0)
-    assert truth.euler() == pytest.approx((math.radians(20.0), 0.0, 0.0), abs=1e-9)
+    assert truth.state(1.0).euler() == pytest.approx((math.radians(20.0), 0.0, 0.0), abs=1e-9)
     assert truth.rates(None) == (0.0, 0.0, 0.0) and truth.rates(-1.0) == (0.0, 0.0, 0.0)    # before the origin: at rest
+
+
+def test_the_accelerometer_feels_gravity_turn_with_the_vehicle_and_a_banked_turn():
+    """The specific force C^T (a - g): level at rest (0, 0, -g); rolled 90 deg right wing down, gravity
+    along body +y; in a steady circle along body -z, of size sqrt(g^2 + (v^2/r)^2)."""
+    assert np.allclose(TrueMotion(ConstantRotation(0.0, 0.0)).state(1.0).specific_force_frd(), [0, 0, -9.80665])
+    rolled = TrueMotion(ConstantRotation(0.0, -90.0)).state(1.0)           # p = +90 deg/s for 1 s: right wing down
+    assert rolled.euler()[0] == pytest.approx(math.pi / 2, abs=1e-9)
+    assert np.allclose(rolled.specific_force_frd(), [0.0, -9.80665, 0.0], atol=1e-9)
+    circle = make_trajectory("circle", FlightVolume((0.0, 0.0, -1.5), (3.0, 3.0, 0.5)), speed=2.0)
+    f = TrueMotion(circle).state(40.0).specific_force_frd()
+    centripetal = 2.0 ** 2 / circle.radius_m
+    assert abs(f[0]) < 1e-6 and abs(f[1]) < 1e-6
+    assert -f[2] == pytest.approx(math.hypot(9.80665, centripetal), rel=1e-6)
 
 
 def test_a_bad_connection_string_is_one_sentence():
@@ -172,8 +185,13 @@ def test_rates_gyro_and_attitude_over_a_constant_rotation(link):
     bound = GYRO_TURN_ON_BIAS_DPS + 4 * GYRO_BIAS_WALK_DPS_RTS * math.sqrt(3.0) + 5 * sigma / math.sqrt(len(imu))
     assert np.all(np.abs(gyro.mean(axis=0) - expected) < bound), (gyro.mean(axis=0), expected)
     assert np.all((0.5 * sigma < gyro.std(axis=0)) & (gyro.std(axis=0) < 2 * sigma)), gyro.std(axis=0)
+    # the accelerometer: gravity turning with the vehicle (the time origin is the boot)
     acc = np.array([[m.xacc, m.yacc, m.zacc] for m in imu])
-    assert np.allclose(acc.mean(axis=0), [0.0, 0.0, -9.80665], atol=0.05)
+    motion = ConstantRotation(axis, rate)
+    expected_acc = np.array([motion.state(m.time_usec * 1e-6).specific_force_frd() for m in imu])
+    assert np.abs((acc - expected_acc).mean(axis=0)).max() < 0.05
+    assert np.abs(acc - expected_acc).max() < 0.2              # white noise only
+    assert np.ptp(expected_acc[:, 2]) > 1.0                    # it did turn: the check is not of a constant
 
     # ATTITUDE: the true rates without noise, the attitude camera 0's (the time origin is the boot)
     for m in attitude:
@@ -202,7 +220,7 @@ def test_set_message_interval_and_command_ack(link):
     scaled = rx.recv_match(type="SCALED_IMU", blocking=True, timeout=5.0)
     assert scaled is not None
     assert np.allclose([scaled.xgyro, scaled.ygyro, scaled.zgyro], np.array(frd_rates(30.0, 60.0)) * 1e3, atol=10)
-    assert scaled.zacc == pytest.approx(-1000, abs=30)
+    assert math.sqrt(scaled.xacc ** 2 + scaled.yacc ** 2 + scaled.zacc ** 2) == pytest.approx(1000, abs=30)   # 1 g in mG
 
     ack = command(rx, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, -1)
     assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
@@ -219,6 +237,26 @@ def test_set_message_interval_and_command_ack(link):
     too_fast = command(rx, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 10)
     assert too_fast.result == mavlink2.MAV_RESULT_DENIED
     assert ap.commands_received == 7
+
+
+def test_a_flight_sends_its_position_and_the_specific_force(link):
+    """LOCAL_POSITION_NED follows the trajectory; the accelerometer reads its specific force."""
+    rx, start = link
+    volume = FlightVolume((1.0, -2.0, -1.5), (2.0, 1.5, 0.4))
+    flight = make_trajectory("figure8", volume)
+    start(flight, seed=5)
+    messages = collect(rx, 2.5, ["LOCAL_POSITION_NED", "HIGHRES_IMU"])
+    positions = [m for m in messages if m.get_type() == "LOCAL_POSITION_NED"]
+    assert 60 <= len(positions) <= 150, len(positions)                      # 50 Hz
+    for m in positions:
+        s = flight.state(m.time_boot_ms * 1e-3)
+        assert np.allclose([m.x, m.y, m.z], s.position_ned, atol=1e-3 + 3e-3)      # 1 ms stamps, at <= 3 m/s
+        assert np.allclose([m.vx, m.vy, m.vz], s.velocity_ned, atol=1e-2)
+    assert np.ptp([m.x for m in positions]) > 0.2 or np.ptp([m.y for m in positions]) > 0.2     # it moves
+    imu = [m for m in messages if m.get_type() == "HIGHRES_IMU"]
+    acc = np.array([[m.xacc, m.yacc, m.zacc] for m in imu])
+    expected = np.array([flight.state(m.time_usec * 1e-6).specific_force_frd() for m in imu])
+    assert np.abs((acc - expected).mean(axis=0)).max() < 0.05
 
 
 def test_timesync_mirrors_the_requesters_ts1(link):

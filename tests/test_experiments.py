@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from sensor_core import PipelineConfig, geometry
-from sensor_core.experiments import EXPERIMENTS, axis, rate, receptive_fields, velocity
+from sensor_core.experiments import EXPERIMENTS, axis, flight, rate, receptive_fields, velocity
+from sensor_core.inertial import axis_difference_deg
 from sensor_core.experiments.cli import main
 from sensor_core.experiments.report import FIGURES
 from sensor_core.experiments.receptive_fields import bin_directions, rotation_template
@@ -232,6 +233,13 @@ def tiny_sweeps(monkeypatch):
         "illuminations": ["constant", "dim x0.25"], "other_seeds": [1], "controls": ["D-no-sky"],
         "cal_scenes": ["cal-pink"], "cal_seeds": [0], "cal_axes": [-40.0, 0.0, 40.0], "cal_rates": [60.0]})
     monkeypatch.setattr(rate, "sweep", lambda quick: {"scenes": ["A"], "rates": [30.0, 60.0, 300.0], "seeds": [0]})
+    monkeypatch.setattr(flight.TRANSLATION, "_sweep", lambda quick: {
+        "worlds": ["room"], "scenes": ["B"], "directions": ["vertical"], "v_over_d": [0.5],
+        "rotations": [(45.0, 100.0), (0.0, 0.0)]})
+    for experiment, extra in ((flight.FLICKER, {"flickers": [(100.0, 0.5)]}), (flight.NOISE, {"lights": [0.25]}),
+                              (flight.LENS, {"lenses": ["nominal", "focal x1.02"]}), (flight.BLUR, {})):
+        monkeypatch.setattr(experiment, "_sweep", lambda quick, extra=extra: {
+            "worlds": ["panorama"], "scenes": ["E"], "rotations": [(45.0, 100.0)], **extra})
 
 
 def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweeps, tmp_path, capsys):
@@ -241,7 +249,8 @@ def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweep
     printed = capsys.readouterr().out
     assert "computed" in printed and "Axis accuracy" in printed
     md = (out / "results.md").read_text()
-    for heading in ("Fig. 5", "Figs. 6 and 7", "Table 1", "Fig. 10", "Illumination"):
+    for heading in ("Fig. 5", "Figs. 6 and 7", "Table 1", "Fig. 10", "Illumination", "Flight: translation",
+                    "Pure translation", "Mains flicker", "The lens", "Motion blur"):
         assert heading in md
     assert "3.00°" in md                                   # the paper's RMSD for A beside ours
     for names in FIGURES.values():
@@ -353,7 +362,8 @@ def test_bad_options_end_with_one_sentence(tmp_path, capsys):
     # argparse prints its usage block first; the sentence is the last line
     assert captured.err.splitlines()[-1] == (
         "python -m sensor_core.experiments: error: argument experiment: invalid choice: 'no-such-experiment' "
-        "(choose from 'velocity-tuning', 'receptive-fields', 'axis', 'rate', 'all')")
+        "(choose from 'velocity-tuning', 'receptive-fields', 'axis', 'rate', 'translation', 'flicker', 'noise', "
+        "'lens', 'blur', 'all')")
 
 
 # the smallest parameters that still exercise each kind of task (README: what each measures)
@@ -367,12 +377,14 @@ SMALLEST = {
     "scene_contrast": dict(scene="A", seed=0),
     # 1.5 s: the light drops to a quarter at 1 s; "after" is then the last 0.5 s
     "illumination": dict(scene="A", axis=-20.0, rate=60.0, change="dim x0.25", duration=1.5),
+    # 0.6 s of a 100 deg/s rotation about 45 deg while climbing at v/D 0.5 rad/s in the room, two cameras
+    "flight_trial": dict(world="room", scene="B", axis=45.0, rate=100.0, direction="vertical", v_over_d=0.5),
 }
 
 
 def test_every_task_kind_a_plan_uses_runs(tiny_sweeps):
     kinds = {t.kind for m in EXPERIMENTS.values() for t in m.plan(True)}
-    assert kinds == {"trial", "grating", "rf_sweep", "scene_contrast", "illumination"} == set(SMALLEST)
+    assert kinds == {"trial", "grating", "rf_sweep", "scene_contrast", "illumination", "flight_trial"} == set(SMALLEST)
     results = {kind: run_task(Task.make(kind, **params)) for kind, params in SMALLEST.items()}
 
     trial = results["trial"]
@@ -401,3 +413,15 @@ def test_every_task_kind_a_plan_uses_runs(tiny_sweeps):
     # 0.75 (1 - exp(-t)) of the target, and the gain grows by 0.25/s times that relative error:
     # 0.25 * 0.75 * (0.5 - (1 - exp(-0.5))) = +2.0 % in 0.5 s
     assert light["gain_end"] / light["gain_before"] == pytest.approx(1.020, abs=0.008)
+
+    # climbing beside walls: camera 0 alone reads part of the translation as rotation (the rate reads
+    # low, the axis turns); the backward camera sees the translation's flow the same way round and
+    # the rotation's reversed, so the two cameras' fused fit cancels much of it
+    climb = results["flight_trial"]
+    assert climb["v_over_d"] == pytest.approx(0.5, rel=0.25) and 0.5 < climb["speed_mps"] < 2.0
+    one = climb["cameras"][0]["gradient"]
+    fused = climb["fused_gradient"]
+    one_error = abs(float(axis_difference_deg(one["axis_deg"], 45.0)))
+    fused_error = abs(float(axis_difference_deg(fused["axis_deg"], 45.0)))
+    assert one_error > 3.0 and one["rate_dps"] < 95.0
+    assert fused_error < one_error / 2 and abs(fused["rate_dps"] - 100.0) < 100.0 - one["rate_dps"]

@@ -317,6 +317,7 @@ def test_done_when_a_client_of_the_bridge_on_the_simulated_sensor_gets_every_str
     proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "bridge", "--simulate", "--foxglove",
                              f"127.0.0.1:{port}", "--duration", "150"], cwd=ROOT, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))   # as from a terminal
+    failure = None
     try:
         deadline = time.monotonic() + 60
         client = None
@@ -350,9 +351,13 @@ def test_done_when_a_client_of_the_bridge_on_the_simulated_sensor_gets_every_str
             validator = advertised_validator(got[topic].channel)
             for payload in got[topic].payloads:
                 validator.validate(json.loads(payload))
+    except AssertionError as exc:
+        failure = exc
     finally:
         proc.send_signal(signal.SIGINT)                     # Ctrl-C ends it cleanly
         _, err = proc.communicate(timeout=30)
+    if failure is not None:                                 # with what the bridge said
+        raise AssertionError(f"{failure}\nthe bridge's stderr, last lines:\n{err[-3000:]}") from failure
     assert proc.returncode == 0 and "Traceback" not in err, err
     assert f"serving Foxglove on ws://127.0.0.1:{port}" in err and "served " in err
 

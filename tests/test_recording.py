@@ -781,7 +781,7 @@ def test_a_simulated_session_holds_the_can_bus_and_it_agrees_with_the_serial_lin
 def test_a_message_the_recorder_cannot_encode_is_counted_as_dropped_and_the_rest_is_kept(tmp_path):
     path = tmp_path / "nan-truth.mcap"
     recorder = Recorder(path)
-    offer(recorder, TruthSample(1, math.nan, 60.0), 1.0)     # the JSON has no NaN: not encodable
+    offer(recorder, TruthSample(1, 20.0, math.nan), 1.0)     # a truth always has a rate, and JSON no NaN: not encodable
     offer(recorder, TruthSample(2, 20.0, 60.0), 1.1)
     assert recorder.stop() is None and recorder.dropped == 1
     kept = [json.loads(m.data) for ch, m, _ in messages(path) if ch.topic in (topics.SIM_TRUTH, topics.RECORDER_EVENTS)]

@@ -108,7 +108,7 @@ def test_the_stand_in_s_camera_process_is_the_rig_s_camera_1_in_lock_step():
     from sensor_core import PipelineConfig
     motion, config = ConstantRotation(-30.0, 90.0), PipelineConfig()
     rig = SimulatedRig("D", motion, cameras=2, seed=3, config=config)
-    worker = CameraProcess("D", motion, 3, config, camera=1)
+    worker = CameraProcess(("panorama", "D", 3), motion, 3, config, camera=1)
     try:
         for k in range(LEAD_FRAMES + 12):
             (_, expected), _ = rig.step()

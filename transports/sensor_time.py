@@ -146,8 +146,9 @@ class SensorClocks:
                 return record
             t_us, seq, modulus = record.meta.t_us, record.meta.seq, FRAME_T_MODULUS
         else:
-            t_us, seq, modulus = record.t_us, record.seq, MODULUS
-        key = clock_key(record)
+            # a record of a clock of its own names it (the simulator's truth: "truth", META's u64 time)
+            t_us, seq, modulus = record.t_us, record.seq, getattr(record, "t_modulus", MODULUS)
+        key = getattr(record, "sensor_clock", None) or clock_key(record)
         clock = self.clocks.get(key)
         if clock is None:
             clock = self.clocks[key] = SensorClock(modulus)

@@ -126,7 +126,18 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.setCorner(QtCore.Qt.Corner.TopLeftCorner, Left)
         self.setCorner(QtCore.Qt.Corner.BottomLeftCorner, Left)
         self.profile_dock = self._dock("VS responses", self.profile, Right)
-        self.dial_dock = self._dock("Axis dial", self.dial, Right)
+        # under the dial, the simulator's translation: what a sensor that senses rotation must not read
+        self.truth_label = QtWidgets.QLabel()
+        self.truth_label.setToolTip("the simulator's truth: the vehicle's speed, its velocity in body axes "
+                                    "(forward, right, up) and camera 0's v/D, the speed over the median depth it sees")
+        self.truth_label.setVisible(False)
+        dial_box = QtWidgets.QWidget()
+        dial_layout = QtWidgets.QVBoxLayout(dial_box)
+        dial_layout.setContentsMargins(0, 0, 0, 0)
+        dial_layout.setSpacing(0)
+        dial_layout.addWidget(self.dial, 1)
+        dial_layout.addWidget(self.truth_label)
+        self.dial_dock = self._dock("Axis dial", dial_box, Right)
         self.strips_dock = self._dock("Axis and rate", self.strips, Bottom)
         self.links_dock = self._dock("Links", self.links, Bottom)
         self.splitDockWidget(self.strips_dock, self.links_dock, QtCore.Qt.Orientation.Horizontal)
@@ -767,6 +778,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.strips.show(t, rows["axis"], rows["rate"], x(truth, now), truth["axis"], truth["rate"],
                              other=other_curve, gyro=gyro_curve)
             truth_axis = float(truth["axis"][-1])
+            self._show_truth(hub.newest(topics.SIM_TRUTH))
         else:
             self.strips.show(t, rows["axis"], rows["rate"], other=other_curve, gyro=gyro_curve)
             truth_axis = None
@@ -786,6 +798,12 @@ class MonitorWindow(QtWidgets.QMainWindow):
                        other=(names[1], estimate.axis_deg, estimate.rate_dps, bool(estimate.flags & FLAG_AXIS_VALID),
                               note), gyro_axis_deg=gyro_axis)
         self._pending_rx = float(rows["t_rx"][-1])
+
+    def _show_truth(self, truth) -> None:
+        text = truth.translation_text() if truth is not None else ""
+        if text != self.truth_label.text():
+            self.truth_label.setText(text)
+            self.truth_label.setVisible(bool(text))
 
     def _show_inertial(self, fusion: np.ndarray) -> None:
         """The status bar's line on the visual estimate against the gyro (empty without a gyro)."""

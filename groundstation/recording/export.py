@@ -31,6 +31,11 @@ the topic's slashes as underscores) per topic, so per camera for the camera topi
                                          camera, gain, exposure_us,
                                          mean_pixel, can_errors, uptime_s
   /sim/truth         sim_truth_*         log_time, publish_time, seq (-1 if absent), axis_deg, rate_dps
+                                         (camera 0's equatorial rotation), position_ned (n, 3, m),
+                                         velocity_ned (n, 3, m/s), quaternion (n, 4: w, x, y, z, body
+                                         FRD -> NED), body_rates_frd (n, 3, rad/s), median_depth
+                                         (n, 2: cameras 0 and 1, m, inf at infinity), v_over_d
+                                         (rad/s); NaN in a recording of an earlier release
   /camera/<i>/cells  camera_<i>_cells_*  log_time, publish_time, frame_id, seq, t_us, axis_deg,
                                          rate_dps (camera i's own frame), dendrites, axon
   /camera/<i>/image  camera_<i>_image_*  log_time, publish_time, width, height, jpeg, pixels (n, H, W) uint8
@@ -311,8 +316,11 @@ def _row_status(msg: RecordedMessage, clocks: SensorClocks) -> tuple:
 
 
 def _row_truth(msg: RecordedMessage) -> tuple:
+    t = topics.decode_truth(msg.data)
     d = json.loads(msg.data)
-    return (msg.log_time, msg.publish_time, int(d.get("seq", -1)), _nan(d["axis_deg"]), _nan(d["rate_dps"]))
+    depths = list(t.median_depth_m[:2]) + [math.nan] * (2 - len(t.median_depth_m[:2]))
+    return (msg.log_time, msg.publish_time, int(d.get("seq", -1)), t.axis_deg, t.rate_dps, list(t.position_ned),
+            list(t.velocity_ned), list(t.quaternion), list(t.body_rates_frd), depths, t.v_over_d)
 
 
 def _row_can_cells(msg: RecordedMessage) -> tuple:
@@ -348,7 +356,11 @@ _KINDS: dict[str, _TopicKind] = {
                                       "exposure_us": (np.float64, (), "us"), "mean_pixel": (np.int64, (), None),
                                       "can_errors": (np.int64, (), None), "uptime_s": (np.int64, (), "s")}, _row_status,
                                      stamped=True),
-    topics.SIM_TRUTH: _TopicKind({**_TIMES, "seq": (np.int64, (), None), **_ESTIMATE}, _row_truth),
+    topics.SIM_TRUTH: _TopicKind({**_TIMES, "seq": (np.int64, (), None), **_ESTIMATE,
+                                  "position_ned": (np.float64, (3,), "m"), "velocity_ned": (np.float64, (3,), "m/s"),
+                                  "quaternion": (np.float64, (4,), None), "body_rates_frd": (np.float64, (3,), "rad/s"),
+                                  "median_depth": (np.float64, (2,), "m"), "v_over_d": (np.float64, (), "rad/s")},
+                                 _row_truth),
 }
 #: the kinds of a camera's topics, by part (`/camera/<i>/<part>`)
 _CAMERA_KINDS: dict[str, _TopicKind] = {

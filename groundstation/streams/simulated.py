@@ -7,14 +7,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from sensor_core.simulator import AxisSteps, MotionProfile
+from sensor_core.simulator import CameraOptions
+from sensor_core.trajectory import AxisSteps, Trajectory
 from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
 from transports.links.mavlink_link import MavlinkLink
 from transports.links.udp import free_udp_port
 from transports.standin import StandInOptions
 from transports.standin.daemon import StreamSettings
 from transports.standin.faults import Faults
-from transports.standin.process import StandInProcess
+from transports.standin.process import StandInProcess, TruthRow
 
 from groundstation.topics import SIM_TRUTH, TruthSample
 
@@ -28,7 +29,13 @@ SIMULATED_BIND = "127.0.0.1"
 class SimulatedConfig:
     scene: str = "A"
     seed: int = 0
-    motion: MotionProfile = field(default_factory=lambda: AxisSteps((-45.0, -15.0, 15.0, 45.0), 3.0, 60.0))
+    motion: Trajectory | None = field(default_factory=lambda: AxisSteps((-45.0, -15.0, 15.0, 45.0), 3.0, 60.0))
+    world: str = "panorama"                 # sensor_core.world.WORLD_NAMES
+    trajectory: str | None = None           # a trajectory by name, flown in the world (replaces `motion`)
+    speed: float | None = None
+    axis_deg: float = 20.0                  # a named gimbal trajectory's axis and rate
+    rate_dps: float = 60.0
+    camera: CameraOptions = field(default_factory=CameraOptions)
     stream_fps: float = 30.0
     faults: Faults = field(default_factory=Faults)
     cameras: int = 1
@@ -42,6 +49,12 @@ class SimulatedConfig:
     @property
     def with_flight_controller(self) -> bool:
         return self.cameras == 1 if self.flight_controller is None else bool(self.flight_controller)
+
+
+def truth_sample(row: TruthRow) -> TruthSample:
+    """The hub's /sim/truth message of the stand-in's truth row of a frame."""
+    return TruthSample(row.seq, row.axis_deg, row.rate_dps, row.t_us, row.position_ned, row.velocity_ned,
+                       row.quaternion, row.body_rates_frd, row.median_depth_m)
 
 
 class SimulatedSource(Source):
@@ -61,20 +74,27 @@ class SimulatedSource(Source):
             port = free_udp_port(SIMULATED_BIND)
             self._add(MavlinkLink(f"udpin:{SIMULATED_BIND}:{port}"))
             mavlink = f"udpout:{SIMULATED_BIND}:{port}"
-        self.standin = StandInProcess(StandInOptions(scene=config.scene, seed=config.seed, motion=config.motion,
+        self.standin = StandInProcess(StandInOptions(scene=config.scene, seed=config.seed,
+                                                     motion=None if config.trajectory else config.motion,
+                                                     world=config.world, trajectory=config.trajectory,
+                                                     speed=config.speed, axis_deg=config.axis_deg,
+                                                     rate_dps=config.rate_dps, camera=config.camera,
                                                      serial="pty", udp_targets=[], control_port=0,
                                                      stream=StreamSettings(config.stream_fps, "raw", 80, 4),
                                                      faults=config.faults, can_tap="pty", cameras=config.cameras,
                                                      mavlink=mavlink, start_t_us=config.start_t_us,
                                                      reboot_after_s=config.reboot_after_s),
-                                      on_truth=lambda seq, axis, rate: hub.publish(SIM_TRUTH, TruthSample(seq, axis, rate)))
+                                      on_truth=lambda row: hub.publish(SIM_TRUTH, truth_sample(row)))
         self._add(SerialReader(self.standin.serial_path))
         self._add(CanReader(interface="slcan-stream", channel=self.standin.can_tap_path))
         self.control = UdpControlClient(self.standin.control_address, subscribe_port=udp.address[1])
         self._add(self.control)
 
     def describe(self) -> str:
-        cameras = f", {self.config.cameras} cameras" if self.config.cameras > 1 else ""
-        text = f"simulated: scene {self.config.scene}{cameras}, serial {self.standin.serial_path}"
+        c = self.config
+        cameras = f", {c.cameras} cameras" if c.cameras > 1 else ""
+        world = f"{c.world} world, " if c.world != "panorama" else ""
+        flight = f", {c.trajectory}" if c.trajectory else ""
+        text = f"simulated: {world}scene {c.scene}{flight}{cameras}, serial {self.standin.serial_path}"
         failure = self.standin.failure()
         return f"{text} — stopped: {failure}; Ctrl+O starts another source" if failure else text

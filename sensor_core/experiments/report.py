@@ -280,6 +280,7 @@ def markdown(summaries: dict, meta: dict) -> str:
     if "rate" in summaries:
         out += _rate_markdown(summaries["rate"])
     out += _comparison_markdown(summaries)
+    out += _flight_markdown(summaries)
     return "\n".join(out) + "\n"
 
 
@@ -853,4 +854,168 @@ def _rate_markdown(r: dict) -> list[str]:
                 "cameras' and is no less crude. In a frame where either camera judges its profile saturated the fused "
                 "rate is withheld (`fusion.fuse`).", ""]
     out += ["![Fig. 10](fig10_rate_response.png)", ""]
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# flight: translation, flicker, noise, lens, blur (sensor_core.experiments.flight)
+
+FLIGHT_NAMES = ("translation", "flicker", "noise", "lens", "blur")
+_EST_LABEL = {("gradient", "one"): "gradient, camera 0", ("gradient", "fused"): "gradient, two cameras fused",
+              ("paper", "one"): "paper's, camera 0", ("paper", "fused"): "paper's, two cameras fused"}
+_EST_STYLE = {("gradient", "one"): ("C0", "-"), ("gradient", "fused"): ("C0", "--"),
+              ("paper", "one"): ("C3", "-"), ("paper", "fused"): ("C3", "--")}
+
+
+def _split_key(key: str) -> tuple[str, str, str]:
+    label, world, scene = key.split("|")
+    return label, world, scene
+
+
+def translation_figure(summary: dict, path: Path) -> None:
+    """Axis RMSD and the rate's median error against v/D, per world and direction, both estimators."""
+    plt = _pyplot()
+    s = summary["sweep"]
+    worlds, scenes, directions = s["worlds"], s["scenes"], s["directions"]
+    v_d = [0.0] + list(s["v_over_d"])
+    fig, axes = plt.subplots(2, len(worlds), figsize=(5.5 * len(worlds), 7.5), squeeze=False)
+    markers = {"forward": "o", "sideways": "s", "vertical": "^"}
+    for col, world in enumerate(worlds):
+        for d in directions:
+            for (est, cams), (colour, ls) in _EST_STYLE.items():
+                rmsd, err = [], []
+                for v in v_d:
+                    label = "none 0" if v == 0 else f"{d} {v:g}"
+                    rows = [summary["table"][f"{label}|{world}|{sc}"][est][cams] for sc in scenes]
+                    rmsd.append(float(np.sqrt(np.nanmean([r["axis_rmsd_deg"] ** 2 for r in rows]))))
+                    err.append(100 * float(np.nanmedian([r["rate_median_error"] for r in rows])))
+                kw = dict(color=colour, ls=ls, marker=markers[d], ms=4,
+                          label=f"{_EST_LABEL[(est, cams)]}, {d}" if col == 0 else None)
+                axes[0][col].plot(v_d, rmsd, **kw)
+                axes[1][col].plot(v_d, err, **kw)
+        axes[0][col].set(title=f"{world} (scenes {', '.join(scenes)})", ylabel="axis RMSD (°)", yscale="log")
+        axes[1][col].set(xlabel="v/D (rad/s)", ylabel="rate: median |error| (%)", yscale="log")
+        for ax in axes[:, col]:
+            ax.grid(alpha=0.3, which="both")
+    axes[0][0].legend(fontsize=6, ncol=2)
+    fig.suptitle("Rotation under translation: Table 1's rotations while flying (solid: camera 0, dashed: fused)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def conditions_figure(summary: dict, path: Path) -> None:
+    """Per condition of a camera experiment: axis RMSD, the rate's median error and the flagged share."""
+    plt = _pyplot()
+    conditions = summary["conditions"]
+    scenes = summary["sweep"]["scenes"]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    width = 0.8 / len(_EST_STYLE)
+    x = np.arange(len(conditions))
+    for k, ((est, cams), (colour, ls)) in enumerate(_EST_STYLE.items()):
+        for ax, metric, scale in ((axes[0], "axis_rmsd_deg", 1.0), (axes[1], "rate_median_error", 100.0),
+                                  (axes[2], "flagged_fraction", 100.0)):
+            values = []
+            for c in conditions:
+                rows = [summary["table"][f"{c}|panorama|{sc}"][est][cams][metric] for sc in scenes]
+                values.append(scale * float(np.nanmean(rows)))
+            ax.bar(x + (k - 1.5) * width, values, width, color=colour, alpha=1.0 if cams == "one" else 0.5,
+                   hatch="" if cams == "one" else "//", label=_EST_LABEL[(est, cams)])
+    for ax, label in zip(axes, ("axis RMSD (°)", "rate: median |error| (%)", "frames flagged (%)")):
+        ax.set_xticks(x, conditions, rotation=30, ha="right", fontsize=7)
+        ax.set(ylabel=label)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].legend(fontsize=6)
+    fig.suptitle(f"{summary.get('title', '')} (scenes {', '.join(scenes)}, panorama world)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _condition_figure(title: str):
+    def draw_one(summary: dict, path: Path) -> None:
+        conditions_figure({**summary, "title": title}, path)
+    return draw_one
+
+
+FIGURES.update({"translation": ["fig_translation.png"], "flicker": ["fig_flicker.png"], "noise": ["fig_noise.png"],
+                "lens": ["fig_lens.png"], "blur": ["fig_blur.png"]})
+DRAW.update({"translation": [translation_figure], "flicker": [_condition_figure("Mains flicker")],
+             "noise": [_condition_figure("Light level, the sensor's noise")],
+             "lens": [_condition_figure("The true lens against the nominal templates")],
+             "blur": [_condition_figure("Motion blur over the 2.85 ms exposure")]})
+
+
+def _cell(x: dict) -> str:
+    return f"{_f(x['axis_rmsd_deg'])}° / {_f(100 * x['rate_median_error'], '{:.1f}')} % / " \
+           f"{_f(100 * x['flagged_fraction'], '{:.0f}')} %"
+
+
+def _flight_rows(summary: dict, label_name: str) -> list[str]:
+    out = [f"| {label_name} | world | scene | " + " | ".join(_EST_LABEL[k] for k in _EST_STYLE) + " |",
+           "|---|---|---|" + "---|" * len(_EST_STYLE)]
+    for key, t in summary["table"].items():
+        label, world, scene = _split_key(key)
+        if not t["gradient"]["one"]["trials"]:
+            continue
+        out.append(f"| {label} | {world} | {scene} | " + " | ".join(_cell(t[e][c]) for e, c in _EST_STYLE) + " |")
+    return out
+
+
+def _phantom_rows(summary: dict) -> list[str]:
+    out = ["| flight | world | scene | v/D measured | " + " | ".join(_EST_LABEL[k] for k in _EST_STYLE) + " |",
+           "|---|---|---|---|" + "---|" * len(_EST_STYLE)]
+    for key, t in summary["table"].items():
+        label, world, scene = _split_key(key)
+        g = t["gradient"]["one"]
+        if not g["phantom_trials"]:
+            continue
+        cells = []
+        for e, c in _EST_STYLE:
+            x = t[e][c]
+            cells.append(f"{_f(x['phantom_dps'], '{:.1f}')} °/s, {_f(100 * x['phantom_unflagged_fraction'], '{:.0f}')} % "
+                         "unflagged")
+        out.append(f"| {label} | {world} | {scene} | {_f(t['v_over_d'])} rad/s | " + " | ".join(cells) + " |")
+    return out
+
+
+def _flight_markdown(summaries: dict) -> list[str]:
+    if not any(n in summaries for n in FLIGHT_NAMES):
+        return []
+    out = ["## Flight: translation, light, the lens and blur", "",
+           "Off the gimbal (`sensor_core.experiments.flight`): every trial is a 0.6-s constant rotation while the "
+           "vehicle flies at a constant body velocity through a world with depth (docs/conventions.md section 14), "
+           "with two cameras; camera 0 alone is the one-camera sensor, bit for bit. The camera passes the world's "
+           "flight-volume centre in the middle of the window (the last 0.3 s). v/D is the speed over the median "
+           "depth of the surfaces camera 0 sees there. Each cell: axis RMSD / the rate's median |relative error| / "
+           "the share of the window's frames flagged (axis not valid), over the rotating trials (Table 1's axes "
+           "−60..60° in 30° steps at 30, 60 and 100 °/s for translation; −45, 0, 45° at 30 and 100 °/s for the "
+           "camera's conditions). These are the first results of the sensor outside pure rotation with ideal optics: "
+           "neither estimator models translation, flicker, the noise's bias or a lens off its nominal yet.", ""]
+    if "translation" in summaries:
+        t = summaries["translation"]
+        out += ["### Translation", "",
+                "Forward (body x), sideways (body y) and vertical (climbing, body −z) flight at v/D "
+                f"{', '.join(f'{v:g}' for v in t['sweep']['v_over_d'])} rad/s, and none (the worlds' rotation-only "
+                "baseline).", ""]
+        out += _flight_rows(t, "flight, v/D (rad/s)")
+        out += ["", "Pure translation (no rotation): the rotation each estimator reports where there is none "
+                "(median |rate| of the unflagged readings) and the share of frames that report one.", ""]
+        out += _phantom_rows(t)
+        out += ["", "![Translation](fig_translation.png)", ""]
+    for name, title, what in (
+            ("flicker", "Mains flicker", "Light flickering at 100 or 120 Hz (lights on 50 or 60 Hz mains) with the "
+             "depth given, averaged over the 2.85 ms exposure, in the panorama world."),
+            ("noise", "Light level and the sensor's noise", "The sensor noise model (shot and read noise through the "
+             "gain, docs/conventions.md section 14.5) at light ×1 to ×0.1, the automatic gain started where it "
+             "settles; beside the fixed 2.2 % model at ×1. At ×0.1 the gain reaches its limit (8)."),
+            ("lens", "The lens", "The true lens's angle per pixel ×0.98 and ×1.02, its centre 1 px off in u and v; "
+             "the pipeline's templates and the calibration keep the nominal lens."),
+            ("blur", "Motion blur", "Each frame rendered as the mean of the poses across its exposure (2.85 ms), "
+             "rotations at 100, 300 and 800 °/s about axes 0 and 45°.")):
+        if name not in summaries:
+            continue
+        out += [f"### {title}", "", what, ""]
+        out += _flight_rows(summaries[name], "condition")
+        out += ["", f"![{title}](fig_{name}.png)", ""]
     return out

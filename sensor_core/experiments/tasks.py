@@ -21,7 +21,9 @@ from ..network import chain_coupling
 from ..pipeline import Pipeline
 from ..scenes import DriftingGrating, SquareStimulus, contrast_metrics
 from ..simulator import ConstantRotation, SimulatedSensor, illumination_flicker, illumination_step
-from ..trials import renderer_for, run_rig_trial, run_trial
+from ..optics import Lens
+from ..simulator import CameraOptions
+from ..trials import renderer_for, run_flight_trial, run_rig_trial, run_trial
 
 #: VS network variants the experiments compare (chain model of sensor_core.network, docs/conventions.md section 7)
 COUPLINGS = {
@@ -51,7 +53,10 @@ DEG_PER_PX = geometry.HALF_FOV_DEG / geometry.CIRCLE_RADIUS_PX
 
 #: parameters left out of a task when they have their default value, so that adding a parameter
 #: to a kind keeps the tasks (and cache keys) it had before: a one-camera trial is the trial it was
-OMITTED_DEFAULTS = {"trial": {"cameras": 1}}
+OMITTED_DEFAULTS = {"trial": {"cameras": 1},
+                    "flight_trial": {"seed": 0, "cameras": 2, "arithmetic": "float", "noise_model": "fixed", "noise": 1.0,
+                                     "light": 1.0, "flicker_hz": 100.0, "flicker_depth": 0.0, "blur": False,
+                                     "focal_scale": 1.0, "centre_du": 0.0, "centre_dv": 0.0, "settled": False}}
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,8 +290,27 @@ def _flicker_after(t0: float, depth: float, freq: float):
     return lambda t: 1.0 if t < t0 else flicker(t)
 
 
+def flight_trial(world: str, scene: str, axis: float, rate: float, direction: str, v_over_d: float, seed: int = 0,
+                 cameras: int = 2, arithmetic: str = "float", noise_model: str = "fixed", noise: float = 1.0,
+                 light: float = 1.0, flicker_hz: float = 100.0, flicker_depth: float = 0.0, blur: bool = False,
+                 focal_scale: float = 1.0, centre_du: float = 0.0, centre_dv: float = 0.0,
+                 settled: bool = False) -> dict:
+    """A flight trial (sensor_core.trials.run_flight_trial): a rotation while flying in a world, with
+    the camera's options (simulator.CameraOptions); camera 0 alone and both cameras fused, both
+    estimators."""
+    options = CameraOptions(noise=noise_model, light=light, flicker_hz=flicker_hz, flicker_depth=flicker_depth,
+                            blur=blur, lens=Lens(focal_scale, (centre_du, centre_dv)))
+    r = run_flight_trial(world, scene, axis, rate, direction, v_over_d, seed=seed, cameras=cameras,
+                         config=PipelineConfig(arithmetic=arithmetic), options=options,
+                         noise_fraction=NOISE_FRACTION * noise, settled_gain=settled)
+    out = _fields(r)
+    out["cameras"] = [_fields(c) for c in r.cameras]
+    return out
+
+
 KINDS = {
     "trial": trial,
+    "flight_trial": flight_trial,
     "grating": grating,
     "rf_sweep": rf_sweep,
     "scene_contrast": scene_contrast,

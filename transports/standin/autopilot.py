@@ -5,26 +5,30 @@ report it, for comparing the sensor with a gyroscope.
 (``udpout:127.0.0.1:14550``, ``udpin:0.0.0.0:14550``, a serial port, ...) as system 1, component 1:
 
     HEARTBEAT      1 Hz     quadrotor, generic autopilot, active
-    HIGHRES_IMU  250 Hz     gyro = true rate + bias + noise (rad/s, FRD); acc = gravity + noise;
+    HIGHRES_IMU  250 Hz     gyro = true rate + bias + noise (rad/s, FRD); acc = specific force + noise;
                             magnetometer, pressure and temperature constant
-    ATTITUDE      50 Hz     roll, pitch, yaw integrated from the true rate (NED), the true rates
+    ATTITUDE      50 Hz     roll, pitch, yaw of the true attitude (body FRD -> NED), the true rates
+    LOCAL_POSITION_NED 50 Hz  the true position and velocity (NED)
     SCALED_IMU      off     the same IMU in integer units (mG, mrad/s, mgauss)
 
-and answers COMMAND_LONG (MAV_CMD_SET_MESSAGE_INTERVAL for the four messages above; any other
+and answers COMMAND_LONG (MAV_CMD_SET_MESSAGE_INTERVAL for the five messages above; any other
 command gets MAV_RESULT_UNSUPPORTED) and TIMESYNC requests.
 
-**The true motion.** The motion profile gives (axis azimuth θ, signed rate ω) in the project's
-convention (docs/conventions.md sections 1 and 4); `frd_rates` turns that into the gyro's
-(p, q, r). Like the simulator, the rate is held for each sensor frame period (1/350 s) at its value
-at the frame's start, so at every frame instant the integrated attitude is camera 0's orientation
-(in NED / FRD components: diag(1, 1, −1) · R · diag(1, 1, −1)). Time t is seconds since the time
-origin, the frame loop's t = 0; before the origin is known (or for t < 0) the vehicle is at rest
-and level, heading north, as camera 0 is at frame 0.
+**The true motion** is the simulator's trajectory (`sensor_core.trajectory`): the same object the
+cameras fly, so the gyro, the attitude and the position are the cameras' truth. Body rates are its
+(p, q, r) in FRD; the attitude its rotation body -> NED (for the gimbal trajectories, at every frame
+instant camera 0's orientation in NED / FRD components, diag(1, 1, -1) R diag(1, 1, -1), the rate
+held over each frame period as the simulator holds it). Time t is seconds since the time origin,
+the frame loop's t = 0; before the origin is known (or for t < 0) the vehicle rests where the
+trajectory starts, level or as its first pose is.
 
-**The accelerometer model is only gravity + noise**: the vehicle turns in place about the IMU, so
-there is no centripetal or linear acceleration, and the specific force is that of a level vehicle,
-(0, 0, −g) in FRD, whatever the attitude (the attitude is not fed back into the accelerometer or
-the magnetometer).
+**The accelerometer** reads the specific force at the IMU, gravity included:
+C^T (a - g) in FRD (`VehicleState.specific_force_frd`), so a vehicle at rest and level reads
+(0, 0, -g) and a banked turn reads the thrust direction; the IMU sits at the body's origin (no
+lever arm).
+
+**LOCAL_POSITION_NED** carries the trajectory's position and velocity (NED, m and m/s) in the
+local frame whose origin is the world's.
 
 **The gyro's errors** are a consumer-grade MEMS gyro's (the constants below): white rate noise, a
 constant turn-on bias per axis drawn once, and a bias random walk. A message carries the IMU's
@@ -47,9 +51,8 @@ import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sensor_core.config import FPS
 from sensor_core.inertial import frd_angular_velocity
-from sensor_core.simulator import MotionProfile
+from sensor_core.trajectory import GRAVITY_MPS2, Trajectory, VehicleState
 
 from .. import mavlink_io
 from ..mavlink_io import is_datagram, read_messages, reset_parser
@@ -68,8 +71,6 @@ GYRO_TURN_ON_BIAS_DPS = 0.2
 GYRO_BIAS_WALK_DPS_RTS = 0.002
 ACCEL_NOISE_DENSITY_UG_RTHZ = 400.0
 
-GRAVITY_MPS2 = 9.80665
-ACCEL_FRD_MPS2 = (0.0, 0.0, -GRAVITY_MPS2)       # specific force of a level vehicle at rest, FRD
 MAG_FRD_GAUSS = (0.21, 0.0, 0.43)               # mid-latitude Earth field, level, heading north
 ABS_PRESSURE_HPA = 1013.25                      # standard atmosphere at sea level
 PRESSURE_ALT_M = 0.0
@@ -80,6 +81,7 @@ SEED_SALT = 0x4D41564C                          # "MAVL": the autopilot's noise 
 HEARTBEAT_INTERVAL_S = 1.0
 HIGHRES_IMU_INTERVAL_S = 1.0 / 250.0
 ATTITUDE_INTERVAL_S = 1.0 / 50.0
+LOCAL_POSITION_INTERVAL_S = 1.0 / 50.0
 MIN_INTERVAL_US = 1000.0                        # SET_MESSAGE_INTERVAL faster than 1 kHz is denied
 HEARTBEAT_BASE_MODE = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
 HEARTBEAT_CUSTOM_MODE = 0
@@ -107,69 +109,24 @@ def frd_rates(axis_deg: float, rate_dps: float) -> tuple[float, float, float]:
 
 
 class TrueMotion:
-    """The vehicle's true rotation: body rates from the motion profile and the attitude quaternion
-    (body FRD to NED, scalar first) integrated from them, exactly per piece of constant rate.
+    """The vehicle's true motion for the flight controller: the trajectory's state at motion time t,
+    and at rest where it starts for a time before the origin (None or t < 0)."""
 
-    The rate of the sensor frame period [n/fps, (n + 1)/fps) is the profile's at n/fps (the
-    simulator's rule), so the attitude at each frame instant is camera 0's orientation."""
+    def __init__(self, trajectory: Trajectory):
+        self.trajectory = trajectory
+        start = trajectory.state(0.0)
+        zero = np.zeros(3)
+        self._rest = VehicleState(0.0, start.position_ned, zero, zero, start.attitude, zero, start.axis_deg, 0.0)
 
-    def __init__(self, motion: MotionProfile, frame_rate_hz: float = FPS):
-        self.motion = motion
-        self.fps = frame_rate_hz
-        self.t_s = 0.0
-        self.q = (1.0, 0.0, 0.0, 0.0)
-
-    def _frame(self, t_s: float) -> int:
-        return math.floor(t_s * self.fps + 1e-9)
+    def state(self, t_s: float | None) -> VehicleState:
+        if t_s is None or t_s < 0:
+            return self._rest
+        return self.trajectory.state(t_s)
 
     def rates(self, t_s: float | None) -> tuple[float, float, float]:
         """True (p, q, r), rad/s, at motion time t_s (None or negative: at rest)."""
-        if t_s is None or t_s < 0:
-            return 0.0, 0.0, 0.0
-        return frd_rates(*self.motion.at(self._frame(t_s) / self.fps))
-
-    def advance(self, t_s: float | None) -> None:
-        """Integrates the attitude up to motion time t_s (earlier times: nothing to do)."""
-        if t_s is None:
-            return
-        while self.t_s < t_s:
-            t_end = min(t_s, (self._frame(self.t_s) + 1) / self.fps)
-            self.q = _rotate(self.q, self.rates(self.t_s), t_end - self.t_s)
-            self.t_s = t_end
-
-    def euler(self) -> tuple[float, float, float]:
-        """(roll, pitch, yaw) in rad, ZYX (intrinsic) as in MAVLink's ATTITUDE."""
-        w, x, y, z = self.q
-        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        return roll, pitch, yaw
-
-    def dcm(self) -> np.ndarray:
-        """The attitude as the 3x3 matrix from body (FRD) to NED components."""
-        w, x, y, z = self.q
-        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
-def _rotate(q: tuple[float, float, float, float], rates: tuple[float, float, float],
-            dt: float) -> tuple[float, float, float, float]:
-    """q ⊗ exp(½ ω dt): the body turns at the constant body rates ω for dt seconds."""
-    p, qr, r = rates
-    norm = math.sqrt(p * p + qr * qr + r * r)
-    if norm == 0.0 or dt <= 0.0:
-        return q
-    half = 0.5 * norm * dt
-    s = math.sin(half) / norm
-    bw, bx, by, bz = math.cos(half), p * s, qr * s, r * s
-    aw, ax, ay, az = q
-    out = (aw * bw - ax * bx - ay * by - az * bz,
-           aw * bx + ax * bw + ay * bz - az * by,
-           aw * by - ax * bz + ay * bw + az * bx,
-           aw * bz + ax * by - ay * bx + az * bw)
-    n = math.sqrt(sum(c * c for c in out))
-    return tuple(c / n for c in out)
+        p, q, r = self.state(t_s).body_rates_frd
+        return float(p), float(q), float(r)
 
 
 class ImuModel:
@@ -190,10 +147,10 @@ class ImuModel:
         sigma = math.radians(GYRO_NOISE_DENSITY_DPS_RTHZ) * math.sqrt(rate_hz / 2.0)
         return np.asarray(true_rates) + self.bias + self.rng.normal(0.0, sigma, 3)
 
-    def accel(self, rate_hz: float) -> np.ndarray:
-        """An accelerometer reading (m/s², FRD): gravity for a level vehicle plus white noise."""
+    def accel(self, specific_force_frd: np.ndarray, rate_hz: float) -> np.ndarray:
+        """An accelerometer reading (m/s², FRD): the true specific force plus white noise."""
         sigma = ACCEL_NOISE_DENSITY_UG_RTHZ * 1e-6 * GRAVITY_MPS2 * math.sqrt(rate_hz / 2.0)
-        return np.asarray(ACCEL_FRD_MPS2) + self.rng.normal(0.0, sigma, 3)
+        return np.asarray(specific_force_frd, dtype=np.float64) + self.rng.normal(0.0, sigma, 3)
 
 
 @dataclass
@@ -221,25 +178,30 @@ class SimulatedAutopilot:
 
     `time_origin` is the clock time (`time.perf_counter`) of the motion profile's t = 0, or a callable
     that returns it once known (None before: the vehicle is at rest), or None for the autopilot's own
-    boot. Counters: `sent` (per message type), `commands_received`, `commands_ignored` (addressed to
+    boot. `motion_clock`, if given, replaces it: clock time -> the trajectory's time (None: not yet),
+    the cameras' own time (the stand-in's frame loop), so that a simulation slower than real time
+    flies the gyro, the attitude and the position with its frames, not ahead of them. Counters: `sent` (per message type), `commands_received`, `commands_ignored` (addressed to
     another system), `timesyncs_answered`, `send_errors`, `bad_input` (undecodable bytes: BAD_DATA
     messages and parser exceptions), `skipped` (samples dropped after a stall, per message type) and
     `no_peer` (messages not sent on a udpin link that has not heard from anybody yet: pymavlink
     would drop them silently)."""
 
-    def __init__(self, connection: str, motion: MotionProfile, seed: int = 0,
+    def __init__(self, connection: str, motion: Trajectory, seed: int = 0,
                  time_origin: float | Callable[[], float | None] | None = None,
-                 frame_rate_hz: float = FPS):
+                 motion_clock: Callable[[float], float | None] | None = None):
         self.connection = connection
         self.conn = open_connection(connection)
         self._datagrams = is_datagram(self.conn)
-        self.truth = TrueMotion(motion, frame_rate_hz)
+        self.truth = TrueMotion(motion)
         self.imu = ImuModel(np.random.default_rng((seed, SEED_SALT)))
         self._time_origin = time_origin
         self._origin: float | None = time_origin if isinstance(time_origin, (int, float)) else None
+        self._motion_clock = motion_clock
         self.streams = {mavlink2.MAVLINK_MSG_ID_HEARTBEAT: _Stream("HEARTBEAT", HEARTBEAT_INTERVAL_S),
                         mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU: _Stream("HIGHRES_IMU", HIGHRES_IMU_INTERVAL_S),
                         mavlink2.MAVLINK_MSG_ID_ATTITUDE: _Stream("ATTITUDE", ATTITUDE_INTERVAL_S),
+                        mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _Stream("LOCAL_POSITION_NED",
+                                                                            LOCAL_POSITION_INTERVAL_S),
                         mavlink2.MAVLINK_MSG_ID_SCALED_IMU: _Stream("SCALED_IMU", None)}
         for stream in self.streams.values():
             stream.interval_s = stream.default_interval_s
@@ -283,6 +245,11 @@ class SimulatedAutopilot:
 
     # -- clocks --------------------------------------------------------------------------------------
     def _motion_time(self, t_s: float) -> float | None:
+        if self._motion_clock is not None:
+            return self._motion_clock(t_s)
+        return self._since_origin(t_s)
+
+    def _since_origin(self, t_s: float) -> float | None:
         """Seconds since the time origin at clock time t_s (None while the origin is unknown)."""
         if self._origin is None:
             if callable(self._time_origin):
@@ -333,15 +300,18 @@ class SimulatedAutopilot:
             self._send(mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_GENERIC,
                                             HEARTBEAT_BASE_MODE, HEARTBEAT_CUSTOM_MODE, mavlink2.MAV_STATE_ACTIVE))
             return
-        t_motion = self._motion_time(t_s)
-        self.truth.advance(t_motion)
-        rates = self.truth.rates(t_motion)
+        state = self.truth.state(self._motion_time(t_s))
+        rates = tuple(float(v) for v in state.body_rates_frd)
         if stream.name == "ATTITUDE":
-            roll, pitch, yaw = self.truth.euler()
+            roll, pitch, yaw = state.euler()
             self._send(mav.attitude_encode(self._boot_ms(t_s), roll, pitch, yaw, *rates))
             return
+        if stream.name == "LOCAL_POSITION_NED":
+            self._send(mav.local_position_ned_encode(self._boot_ms(t_s), *map(float, state.position_ned),
+                                                     *map(float, state.velocity_ned)))
+            return
         gyro = self.imu.gyro(rates, t_s, stream.rate_hz)
-        acc = self.imu.accel(stream.rate_hz)
+        acc = self.imu.accel(state.specific_force_frd(), stream.rate_hz)
         if stream.name == "HIGHRES_IMU":
             self._send(mav.highres_imu_encode(self._boot_us(t_s), *map(float, acc), *map(float, gyro), *MAG_FRD_GAUSS,
                                               ABS_PRESSURE_HPA, 0.0, PRESSURE_ALT_M, IMU_TEMPERATURE_C,

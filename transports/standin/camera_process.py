@@ -54,27 +54,34 @@ class CameraFrame:
     image: np.ndarray | None          # uint8 (240, 240), when asked for
     flow: np.ndarray | None           # float32 (2, H/s, W/s) at flow_stride s, when asked for
     flow_stride: int
+    median_depth_m: float = float("inf")   # what the camera saw (sensor_core.world): the truth's v/D
 
 
-def camera_frame(result, image, images: bool, flow_stride: int) -> CameraFrame:
+def camera_frame(result, image, images: bool, flow_stride: int, median_depth_m: float) -> CameraFrame:
     """A CameraFrame of a pipeline StepResult and the exposed image."""
     flow = np.ascontiguousarray(result.flow[:, ::flow_stride, ::flow_stride]) if images else None
     return CameraFrame(result.frame_index, tuple(result.dendrites.tolist()), tuple(result.axon.tolist()),
                        tuple(result.sums.tolist()), result.axis_deg, result.rate_dps, result.flags, result.gain, result.mean_pixel,
-                       image if images else None, flow, flow_stride)
+                       image if images else None, flow, flow_stride, median_depth_m)
+
+
+def build_sensor(world: tuple, motion, seed: int, config, camera: int, options):
+    """A camera's simulated sensor: world = (name, scene, seed) of sensor_core.world.make_world."""
+    from sensor_core.simulator import SimulatedSensor
+    from sensor_core.world import make_world
+    return SimulatedSensor(make_world(*world), motion, seed, config, camera=camera, options=options)
 
 
 def _serve(conn: Connection) -> None:
     """The child: builds the camera its first message names, then steps it while it has credit."""
     import cv2
-    from sensor_core.simulator import SimulatedSensor
     cv2.setNumThreads(1)
     try:
-        scene, motion, seed, config, camera = conn.recv()
+        world, motion, seed, config, camera, options = conn.recv()
     except (EOFError, OSError):
         return
     try:
-        sensor = SimulatedSensor(scene, motion, seed, config, camera=camera)
+        sensor = build_sensor(world, motion, seed, config, camera, options)
     except BaseException as exc:                    # told to the parent, which says it in a sentence
         conn.send(RuntimeError(f"camera {camera} could not start: {exc}"))
         return
@@ -92,8 +99,8 @@ def _serve(conn: Connection) -> None:
             return
         try:
             images = sensor.frame_index % every == 0
-            result, _ = sensor.step()
-            reply = camera_frame(result, sensor.last_frame, images, flow_stride)
+            result, truth = sensor.step()
+            reply = camera_frame(result, sensor.last_frame, images, flow_stride, truth.median_depth_m)
         except BaseException as exc:
             reply = RuntimeError(f"camera {camera} failed: {exc!r}")
         try:
@@ -120,18 +127,19 @@ class LocalCamera:
         The flow is handed over whole (a view, no copy: this runs every frame); the daemon takes
         its stride from the frames it sends."""
         images = self.sensor.frame_index % images_every == 0
-        result, _ = self.sensor.step()
-        return camera_frame(result, self.sensor.last_frame, images, 1)
+        result, truth = self.sensor.step()
+        return camera_frame(result, self.sensor.last_frame, images, 1, truth.median_depth_m)
 
     def stop(self) -> None:
         pass
 
 
 class CameraProcess:
-    """Camera `camera` of a rig (same scene, seed, motion and configuration as camera 0) in a
-    child process that runs ahead on credit; `take()` gives its frames in order."""
+    """Camera `camera` of a rig (same world, seed, motion, configuration and camera options as camera
+    0) in a child process that runs ahead on credit; `take()` gives its frames in order. world:
+    (name, scene, seed) of sensor_core.world.make_world."""
 
-    def __init__(self, scene: str, motion, seed: int, config, camera: int):
+    def __init__(self, world: tuple, motion, seed: int, config, camera: int, options=None):
         self.camera_index = camera
         # a fresh interpreter (not multiprocessing's spawn, which re-imports the caller's main
         # script, nor a fork of a process with threads), its end of a socket pair as fd 3
@@ -144,7 +152,7 @@ class CameraProcess:
             theirs.close()
         self._conn = Connection(os.dup(ours.fileno()))
         ours.close()
-        self._conn.send((scene, motion, seed, config, camera))
+        self._conn.send((world, motion, seed, config, camera, options))
         self._ready = False
         self._running = False               # credit granted
 

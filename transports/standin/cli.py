@@ -9,7 +9,7 @@ import time
 
 from sensor_core.config import ESTIMATORS
 from sensor_core.scenes import SCENE_NAMES
-from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
+from sensor_core.trajectory import STEP_AXES_DEG, AxisSteps, ConstantRotation, SinusoidalRate
 
 from .. import icd
 from ..links.can_link import parse_can
@@ -17,6 +17,7 @@ from ..sensor_time import add_clock_options
 from ..links.udp import parse_host_port
 from .daemon import StreamSettings
 from .faults import Faults
+from .flight import add_flight_options, flight_from_args
 from .runner import StandIn, StandInOptions
 
 
@@ -35,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--axis", type=float, default=20.0, help="rotation axis azimuth, deg, in (-90, 90)")
     ap.add_argument("--rate", type=float, default=60.0, help="rotation rate, deg/s (signed)")
     ap.add_argument("--profile", choices=("constant", "steps", "sine"), default="constant",
-                    help="constant rotation; steps through -60..60 deg every --dwell s; sinusoidal rate")
+                    help="constant rotation; steps through -60..60 deg every --dwell s; sinusoidal rate "
+                    "(the gimbal; --trajectory names these and the flights)")
     ap.add_argument("--dwell", type=float, default=2.0, help="seconds per axis for --profile steps")
     ap.add_argument("--period", type=float, default=4.0, help="period of the rate for --profile sine, s")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
@@ -67,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="simulated flight controller: MAVLink 2 to this pymavlink connection, e.g. "
                     "udpout:127.0.0.1:14550 (HEARTBEAT 1 Hz, HIGHRES_IMU 250 Hz, ATTITUDE 50 Hz)")
     add_clock_options(ap)
+    add_flight_options(ap.add_argument_group("the simulated flight (world, trajectory, camera)"))
     ap.add_argument("--quiet", action="store_true", help="no status line")
     return ap
 
@@ -90,14 +93,20 @@ def options_from_args(args, ap) -> StandInOptions:
         can_if, can_ch = parse_can(args.can) if args.can else ("virtual", None)
         faults = Faults(args.udp_loss, args.udp_corrupt, args.udp_reorder, args.serial_noise, args.seed)
         if args.profile == "steps":
-            motion = AxisSteps((-60.0, -30.0, 0.0, 30.0, 60.0), args.dwell, args.rate)
+            motion = AxisSteps(STEP_AXES_DEG, args.dwell, args.rate)
         elif args.profile == "sine":
             motion = SinusoidalRate(args.axis, args.rate, args.period)
         else:
             motion = ConstantRotation(args.axis, args.rate)
+        flight = flight_from_args(args)
     except ValueError as exc:
         ap.error(str(exc))
-    return StandInOptions(scene=args.scene, seed=args.seed, motion=motion,
+    if flight["trajectory"] is not None or flight["motion"] is not None:
+        motion = flight.pop("motion")           # --trajectory NAME|FILE in place of --profile
+    else:
+        flight.pop("motion")
+    return StandInOptions(scene=args.scene, seed=args.seed, motion=motion, **flight,
+                          axis_deg=args.axis, rate_dps=args.rate, dwell_s=args.dwell, period_s=args.period,
                           serial=None if args.serial == "none" else args.serial, udp_targets=targets,
                           control_port=args.control_port,
                           stream=StreamSettings(args.stream_fps, args.image, icd.DEFAULT_JPEG_QUALITY, args.flow_stride,

@@ -9,11 +9,12 @@ exactly as the ground station meets the hardware.
 
 Control and the simulator's truth travel over a socket pair as JSON arrays, one per
 length-prefixed message (multiprocessing.connection's framing, bytes only; the options go as JSON
-too, the motion profile by class name from a fixed list):
+too, the trajectory as its description, `Trajectory.describe`, the camera options as theirs):
 
     child -> parent   ("ready", serial_path, control_address, can_tap_path)   once, after construction
                       ("error", sentence)                                      construction failed
-                      ("truth", [[seq, axis_deg, rate_dps], ...])              every TRUTH_BATCH frames
+                      ("truth", [row, ...])                                    every TRUTH_BATCH frames,
+                                                                               a row of TRUTH_FIELDS per frame
                       ("pacing", counters)                                     every second while running
                       ("halted", counters)                                     after "halt" and the drain
     parent -> child   ("start",), ("halt",), ("stop",)
@@ -26,19 +27,68 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import socket
 import subprocess
 import sys
 import threading
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
-from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
+from sensor_core.simulator import CameraOptions, Truth
+from sensor_core.trajectory import trajectory_from_description
 
 from .daemon import StreamSettings
 from .faults import Faults
 from .runner import StandInOptions
 
-MOTIONS = {cls.__name__: cls for cls in (ConstantRotation, AxisSteps, SinusoidalRate)}
+#: one frame's truth on the wire from the child: seq, the sensor's t_us, the simulation's time,
+#: camera 0's equatorial rotation, the vehicle's state, and each camera's median depth (inf: at infinity)
+TRUTH_FIELDS = ("seq", "t_us", "t_s", "axis_deg", "rate_dps", "position_ned", "velocity_ned", "quaternion",
+                "body_rates_frd", "median_depth_m")
+
+
+@dataclass(frozen=True, slots=True)
+class TruthRow:
+    """The simulator's truth of one frame as the parent receives it (TRUTH_FIELDS)."""
+
+    seq: int
+    t_us: int
+    t_s: float
+    axis_deg: float
+    rate_dps: float
+    position_ned: tuple[float, float, float]
+    velocity_ned: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]       # w, x, y, z: body FRD -> NED
+    body_rates_frd: tuple[float, float, float]          # rad/s
+    median_depth_m: tuple[float, ...]                   # per camera
+
+    @classmethod
+    def of(cls, seq: int, t_us: int, truth: Truth, depths) -> "TruthRow":
+        s = truth.state
+        return cls(int(seq), int(t_us), float(truth.t_s), float(truth.axis_deg), float(truth.rate_dps),
+                   tuple(map(float, s.position_ned)), tuple(map(float, s.velocity_ned)), s.quaternion(),
+                   tuple(map(float, s.body_rates_frd)), tuple(map(float, depths)))
+
+    def to_list(self) -> list:
+        return [self.seq, self.t_us, self.t_s, _json_number(self.axis_deg), self.rate_dps, list(self.position_ned),
+                list(self.velocity_ned), list(self.quaternion), list(self.body_rates_frd),
+                [_json_number(d) for d in self.median_depth_m]]
+
+    @classmethod
+    def from_list(cls, row: list) -> "TruthRow":
+        seq, t_us, t_s, axis, rate, p, v, q, w, depths = row
+        return cls(int(seq), int(t_us), float(t_s), _number(axis), float(rate), tuple(p), tuple(v), tuple(q), tuple(w),
+                   tuple(_number(d, math.inf) for d in depths))
+
+
+def _json_number(x: float):
+    """NaN and inf as null: the stream is JSON."""
+    return x if math.isfinite(x) else None
+
+
+def _number(x, none: float = math.nan) -> float:
+    return none if x is None else float(x)
 
 PACING_PERIOD_S = 1.0          # the child reports its counters this often while it runs
 TRUTH_BATCH = 16               # frames of truth per message (46 ms): one send per frame cost the sensor's thread a syscall
@@ -47,12 +97,9 @@ HALT_TIMEOUT_S = 15.0
 
 
 def options_to_json(options: StandInOptions) -> str:
-    fields = dataclasses.asdict(dataclasses.replace(options, motion=None))
-    motion = options.motion
-    if motion is not None:
-        if type(motion).__name__ not in MOTIONS:
-            raise ValueError(f"a stand-in process runs only these motion profiles: {', '.join(MOTIONS)}")
-        fields["motion"] = {"kind": type(motion).__name__, **dataclasses.asdict(motion)}
+    fields = dataclasses.asdict(dataclasses.replace(options, motion=None, camera=CameraOptions()))
+    fields["motion"] = None if options.motion is None else options.motion.describe()
+    fields["camera"] = options.camera.describe()
     return json.dumps(fields)
 
 
@@ -60,10 +107,10 @@ def options_from_json(text: str) -> StandInOptions:
     fields = json.loads(text)
     motion = fields.pop("motion")
     if motion is not None:
-        kind = MOTIONS[motion.pop("kind")]
-        motion = kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in motion.items()})
+        motion = trajectory_from_description(motion)
     return StandInOptions(**{**fields, "motion": motion, "udp_targets": [tuple(t) for t in fields["udp_targets"]],
-                             "stream": StreamSettings(**fields["stream"]), "faults": Faults(**fields["faults"])})
+                             "stream": StreamSettings(**fields["stream"]), "faults": Faults(**fields["faults"]),
+                             "camera": CameraOptions.from_description(fields["camera"])})
 
 
 def _send_json(conn: Connection, message) -> None:
@@ -75,8 +122,8 @@ def _recv_json(conn: Connection):
 
 
 class StandInProcess:
-    """`StandIn` in a child process. ``on_truth(seq, axis_deg, rate_dps)`` is called on a reader
-    thread for every simulated frame. ``counters`` holds the child's figures, updated every second
+    """`StandIn` in a child process. ``on_truth(TruthRow)`` is called on a reader thread for every
+    simulated frame. ``counters`` holds the child's figures, updated every second
     while it runs and final after `halt`
     (``cells_records`` of every camera, ``estimates``, ``serial_write_errors``, ``frames``, ``late_frames``, ``frame_rate_hz``, ``can_frames_sent``,
     ``can_tap_frames``, ``can_tap_dropped``, ``udp_frames_sent``, ``drained``)."""
@@ -138,8 +185,8 @@ class StandInProcess:
                 return
             if message[0] == "truth":
                 if self.on_truth is not None:
-                    for seq, axis, rate in message[1]:
-                        self.on_truth(seq, axis, rate)
+                    for row in message[1]:
+                        self.on_truth(TruthRow.from_list(row))
             elif message[0] == "pacing":
                 self.counters = message[1]
             elif message[0] == "halted":
@@ -208,8 +255,8 @@ def _child(fd: int) -> int:
         return 2
     truth: list = []
 
-    def on_truth(seq, axis, rate) -> None:          # on the sensor's thread
-        truth.append((seq, axis, rate))
+    def on_truth(seq, t_us, frame_truth, depths) -> None:          # on the sensor's thread
+        truth.append(TruthRow.of(seq, t_us, frame_truth, depths).to_list())
         if len(truth) >= TRUTH_BATCH:
             send("truth", truth[:])
             truth.clear()

@@ -22,7 +22,10 @@ import numpy as np
 import serial
 
 from sensor_core import PipelineConfig
-from sensor_core.simulator import MotionProfile, SimulatedSensor, Truth
+from sensor_core.config import EXPOSURE_S
+from sensor_core.simulator import CameraOptions, SimulatedSensor, Truth
+from sensor_core.trajectory import ConstantRotation, Trajectory, make_trajectory, placed
+from sensor_core.world import flight_volume, make_world
 
 from .. import icd
 from ..codecs import CanCellFrame
@@ -36,7 +39,8 @@ from .faults import FaultInjector, Faults
 JITTER_FRAMES = 2000            # inter-frame intervals kept for the pacing jitter
 SERIAL_LAG_GRACE_S = 0.5       # how long the ARM's USB serial waits for a lagging host (pty: ~4 KB, 100 ms of records)
 PTY_WAIT_S = 0.02              # how long a write waits for a lagging pty reader before giving up
-EXPOSURE_US = 2850.0            # paper 3.4: 2.85 ms per frame indoors
+EXPOSURE_US = EXPOSURE_S * 1e6  # paper 3.4: 2.85 ms per frame indoors
+DEFAULT_MOTION = ConstantRotation(20.0, 60.0)
 
 
 def _can_message(arbitration_id: int, data: bytes) -> can.Message:
@@ -54,9 +58,17 @@ def _can_message(arbitration_id: int, data: bytes) -> can.Message:
 
 @dataclass
 class StandInOptions:
-    scene: str = "A"
+    scene: str = "A"                            # the panorama, or the texture of a world's surfaces
     seed: int = 0
-    motion: MotionProfile | None = None
+    motion: Trajectory | None = None            # the body's trajectory; None: `trajectory` by name
+    world: str = "panorama"                     # sensor_core.world.WORLD_NAMES
+    trajectory: str | None = None               # a trajectory's name (TRAJECTORY_NAMES) flown in the world's volume
+    speed: float | None = None                  # the named flight's speed, m/s (None: its default)
+    axis_deg: float = 20.0                      # the named gimbal trajectories' axis, rate, dwell and period
+    rate_dps: float = 60.0
+    dwell_s: float = 2.0
+    period_s: float = 4.0
+    camera: CameraOptions = field(default_factory=CameraOptions)   # the camera's departures from the ideal one
     serial: str | None = "pty"                  # "pty", a port path/URL, or None
     udp_targets: list = field(default_factory=list)
     control_port: int | None = icd.DAEMON_PORT
@@ -209,9 +221,20 @@ class SerialOut:
         self._fd = None
 
 
+def resolve_motion(o: StandInOptions) -> Trajectory:
+    """The trajectory the options name, in their world: `motion` if given, else `trajectory` by name in
+    the world's flight volume, else a constant rotation; a gimbal turns at the volume's centre."""
+    volume = flight_volume(o.world)
+    if o.motion is not None:
+        return placed(o.motion, volume)
+    if o.trajectory is not None:
+        return make_trajectory(o.trajectory, volume, speed=o.speed, seed=o.seed, axis_deg=o.axis_deg,
+                               rate_dps=o.rate_dps, dwell_s=o.dwell_s, period_s=o.period_s)
+    return placed(DEFAULT_MOTION, volume)
+
+
 class StandIn:
     def __init__(self, options: StandInOptions):
-        from sensor_core.simulator import ConstantRotation
         # OpenCV splits each remap of the renderer over a pool of worker threads that spin while
         # they wait: on 2 cores that cost 0.65 ms of CPU a frame (1.56 ms instead of 0.91 ms for the
         # whole simulated camera). The sensor's stages have threads or processes of their own
@@ -222,7 +245,7 @@ class StandIn:
             raise ValueError(f"the sensor has 1 or 2 cameras, got {o.cameras!r}")
         check_clock_options(o.start_t_us, o.reboot_after_s)
         self.config = PipelineConfig(arithmetic=o.arithmetic, estimator=o.estimator)
-        self.motion = motion = o.motion or ConstantRotation(20.0, 60.0)
+        self.motion = motion = resolve_motion(o)
         self.fps = self.config.fps
         self.frame_index = 0
         # the sensor's own clock: its frames since its boot (seq) and t_us from start_t_us; a simulated
@@ -234,9 +257,11 @@ class StandIn:
         # a lone camera steps in the frame loop; two cameras each in a process of its own
         # (camera_process.py), started first so that they build their panoramas meanwhile
         if o.cameras == 1:
-            self._cameras = [LocalCamera(SimulatedSensor(o.scene, motion, o.seed, self.config, camera=0))]
+            self._cameras = [LocalCamera(SimulatedSensor(make_world(o.world, o.scene, o.seed), motion, o.seed,
+                                                         self.config, camera=0, options=o.camera))]
         else:
-            self._cameras = [CameraProcess(o.scene, motion, o.seed, self.config, camera) for camera in range(o.cameras)]
+            self._cameras = [CameraProcess((o.world, o.scene, o.seed), motion, o.seed, self.config, camera, o.camera)
+                             for camera in range(o.cameras)]
         self.autopilot = None
         try:
             self._build(o)
@@ -252,11 +277,8 @@ class StandIn:
                 from .autopilot import SimulatedAutopilot  # pymavlink only when asked for
             except ImportError as exc:
                 raise ValueError(f"a simulated flight controller needs pymavlink: {exc}") from None
-            # the same motion and seed as the cameras; t = 0 is the frame loop's (run_frames: the first
-            # frame is due one period before it is done)
-            self.autopilot = SimulatedAutopilot(
-                o.mavlink, self.motion, o.seed, frame_rate_hz=self.fps,
-                time_origin=lambda: None if self.pacing.first_frame_s is None else self.pacing.first_frame_s - 1.0 / self.fps)
+            # the same motion and seed as the cameras, on the cameras' time (`motion_time`)
+            self.autopilot = SimulatedAutopilot(o.mavlink, self.motion, o.seed, motion_clock=self.motion_time)
         self.faults = FaultInjector(o.faults)
         # each camera its own bus into the ARM (private virtual channels), or all on the one bus given
         base = o.can_channel or f"vs-standin-{os.getpid()}-{id(self)}"
@@ -282,7 +304,7 @@ class StandIn:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.can_frames_sent = 0
-        self.on_truth = None                    # optional callback(seq, axis_deg, rate_dps) per frame
+        self.on_truth = None                    # optional callback(seq, t_us, Truth) per frame
         try:
             for camera in self._cameras:
                 camera.wait_ready()
@@ -294,6 +316,18 @@ class StandIn:
     def _stop_cameras(self) -> None:
         for camera in self._cameras:
             camera.stop()
+
+    def motion_time(self, clock_s: float) -> float | None:
+        """The trajectory's time at perf_counter time clock_s, on the cameras' clock: the newest
+        frame's time plus the clock time since it was done, at most one frame period (None before
+        the first frame). When the frame loop keeps up it is the clock since the loop's start; when
+        it falls behind (a world slower to render than real time) the flight controller's gyro and
+        position stay with the frames instead of running ahead of them."""
+        last = self.pacing.last_frame_s
+        if last is None:
+            return None
+        frames = self.pacing.frames                       # done; the newest is frame frames - 1 (before a reboot too)
+        return (frames - 1) / self.fps + min(clock_s - last, 1.0 / self.fps)
 
     @property
     def can_channel(self) -> str:
@@ -413,7 +447,9 @@ class StandIn:
                 raise RuntimeError(f"camera {camera} handed over frame {frame.frame_index}, the sensor is at {index}")
         t = index / self.fps
         self.frame_index += 1
-        return frames, Truth(t, *self.motion.at(t)), all(f.image is not None for f in frames)
+        state = self.motion.state(t)
+        truth = Truth(t, state.axis_deg, state.rate_dps, state, frames[0].median_depth_m)
+        return frames, truth, all(f.image is not None for f in frames)
 
     def _reboot(self) -> None:
         """The sensor restarts: seq and t_us from 0, the ARM's state afresh."""
@@ -428,9 +464,9 @@ class StandIn:
         frames, truth, images = self._step_cameras()
         booted = frames[0].frame_index - self._boot_index          # frames since the sensor's boot
         seq = booted % icd.SEQ_MODULUS
-        if self.on_truth is not None:
-            self.on_truth(seq, truth.axis_deg, truth.rate_dps)
         t_us = self._start_t_us + int(round(booted * 1e6 / self.fps))     # META's u64: it does not wrap
+        if self.on_truth is not None:
+            self.on_truth(seq, t_us, truth, [f.median_depth_m for f in frames])
         for camera, frame in enumerate(frames):
             # the FPGA's frames of this camera frame: its gradient sums (k = 7..9), then its cells (k = 0..6)
             messages = [_can_message(arbitration_id, data)
