@@ -189,7 +189,9 @@ class TruthSample:
         forward, right, down = self.velocity_body()
         v_d = self.v_over_d
         ratio = f"  v/D {v_d:.2f} rad/s" if math.isfinite(v_d) and v_d > 0 else ""
-        return f"truth: {speed:.2f} m/s  fwd {forward:+.2f} right {right:+.2f} up {-down:+.2f}{ratio}"
+        def signed(v: float) -> str:
+            return f"{v:+.2f}".replace("-0.00", "+0.00")
+        return f"truth: {speed:.2f} m/s  fwd {signed(forward)} right {signed(right)} up {signed(-down)}{ratio}"
 
 
 @dataclass(frozen=True, slots=True)

@@ -1042,6 +1042,7 @@ class _Gerono:
         d1u, d1w = a_u * np.cos(th), 2.0 * a_w * np.cos(2.0 * th)
         d2u, d2w = -a_u * np.sin(th), -4.0 * a_w * np.sin(2.0 * th)
         self.max_curvature = float(np.max(np.abs(d1u * d2w - d1w * d2u) / self._speeds(th) ** 3))
+        self._last: tuple[int, float] | None = None     # (panel, theta) of the last call
 
     def _speeds(self, th: np.ndarray) -> np.ndarray:
         return np.hypot(self.a_u * np.cos(th), 2.0 * self.a_w * np.cos(2.0 * th))
@@ -1060,12 +1061,16 @@ class _Gerono:
         r = s - k * self.half_length
         i = min(max(bisect.bisect_right(self.arc, r) - 1, 0), FIGURE8_PANELS - 1)
         lo, s_lo = self.nodes[i], self.arc[i]
-        th = lo + (r - s_lo) / self._speed(lo)
+        # Newton from the last call's root when it lies in the same panel (consecutive frames and IMU
+        # samples: one or two steps instead of four or five), else from the panel's start
+        last = self._last
+        th = last[1] if last is not None and last[0] == i else lo + (r - s_lo) / self._speed(lo)
         for _ in range(8):
             step = (s_lo + self._arc_from(lo, th) - r) / self._speed(th)
             th -= step
             if abs(step) < 1e-15:
                 break
+        self._last = (i, th)
         return k * math.pi + th
 
     def frame(self, s: float) -> tuple[tuple[float, float], ...]:
