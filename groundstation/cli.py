@@ -268,6 +268,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("groundstation: stopped", file=sys.stderr)
         return 130
+    except ImportError:
+        if not interrupts.seen:
+            raise
+        # the interrupt reached an extension module's import (PySide6's shiboken), which reports it
+        # as its own ImportError: it is the same Ctrl-C
+        print("groundstation: stopped", file=sys.stderr)
+        return 130
     finally:
         interrupts.restore()
 

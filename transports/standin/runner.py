@@ -304,7 +304,7 @@ class StandIn:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.can_frames_sent = 0
-        self.on_truth = None                    # optional callback(seq, t_us, Truth) per frame
+        self.on_truth = None                    # optional callback(seq, t_us, Truth, [median depth per camera]) per frame
         try:
             for camera in self._cameras:
                 camera.wait_ready()
