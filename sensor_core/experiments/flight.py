@@ -101,6 +101,18 @@ def condition_stats(rows: list[tuple[dict, dict]], estimator: str, cameras: str)
             "phantom_trials": len(phantom_unflagged)}
 
 
+def signed_errors(args: dict, result: dict, estimator: str, cameras: str) -> dict:
+    """One trial's signed window errors: axis (deg, estimate - truth), rate (relative), the share
+    of frames valid; under pure translation the rotation reported (deg/s)."""
+    e = estimate_of(result, estimator, cameras)
+    out = {"valid_fraction": e["valid_fraction"], "rate_dps": e["rate_dps"],
+           "rate_valid_fraction": e.get("rate_valid_fraction", e["valid_fraction"])}
+    if args["rate"] != 0.0:
+        out["axis_error_deg"] = float(axis_difference_deg(e["axis_deg"], args["axis"]))
+        out["rate_error"] = (e["rate_dps"] - args["rate"]) / args["rate"]
+    return out
+
+
 def _table(rows: list[tuple[dict, dict]]) -> dict:
     return {est: {cams: condition_stats(rows, est, cams) for cams in CAMERA_SETS} for est in ESTIMATORS}
 
@@ -130,17 +142,23 @@ class FlightExperiment:
     def sweep(self, quick: bool) -> dict:
         return self._sweep(quick)
 
-    def _tasks(self, s: dict) -> list[tuple[str, Task]]:
+    def _tasks(self, s: dict, rotations: list | None = None) -> list[tuple[str, Task]]:
         out = []
         for label, opts in self._conditions(s):
             for world in s["worlds"]:
                 for scene in s["scenes"]:
-                    for axis, rate in s["rotations"]:
+                    for axis, rate in (s["rotations"] if rotations is None else rotations):
                         out.append((label, flight_task(world, scene, axis, rate, **opts)))
         return out
 
+    def _reference_tasks(self, s: dict) -> list[tuple[str, Task]]:
+        """The single trials reported one by one beside earlier measurements: the sweep's
+        "reference" rotations (axis, rate), planned outside the tables' grid where they are not in it."""
+        return self._tasks(s, [tuple(r) for r in s.get("reference", ())])
+
     def plan(self, quick: bool) -> list[Task]:
-        return list(dict.fromkeys(t for _, t in self._tasks(self.sweep(quick))))
+        s = self.sweep(quick)
+        return list(dict.fromkeys(t for _, t in self._tasks(s) + self._reference_tasks(s)))
 
     def summarise(self, results: dict, quick: bool) -> dict:
         s = self.sweep(quick)
@@ -149,12 +167,17 @@ class FlightExperiment:
         for label, task in labelled:
             a = task.args
             groups.setdefault((label, a["world"], a["scene"]), []).append((a, results[task]))
+        trials = [{"condition": label, **{k: task.args[k] for k in ("world", "scene", "axis", "rate")},
+                   **{f"{est}|{cams}": signed_errors(task.args, results[task], est, cams)
+                      for est in ESTIMATORS for cams in CAMERA_SETS}}
+                  for label, task in self._reference_tasks(s)]
         table = {f"{label}|{world}|{scene}": {**_table(rows), "reasons": _reasons(rows),
                                               "fused_reasons": _reasons(rows, "fused_reasons"),
                                               "v_over_d": float(np.nanmedian([r["v_over_d"] for _, r in rows])),
                                               "speed_mps": float(np.nanmedian([r["speed_mps"] for _, r in rows]))}
                  for (label, world, scene), rows in groups.items()}
-        return {"sweep": s, "conditions": [label for label, _ in self._conditions(s)], "table": table}
+        return {"sweep": s, "conditions": [label for label, _ in self._conditions(s)], "table": table,
+                "trials": trials}
 
     def text(self, summary: dict) -> str:
         lines = [f"{self.NAME}: axis RMSD / rate median error / flagged, gradient one camera | fused; "
@@ -181,9 +204,10 @@ def _rotations(axes, rates, pure: bool) -> list[tuple[float, float]]:
 def _translation_sweep(quick: bool) -> dict:
     if quick:
         return {"worlds": ["room"], "scenes": ["B"], "directions": ["vertical"], "v_over_d": [0.5],
-                "rotations": _rotations((0.0, 45.0), (100.0,), True)}
+                "rotations": _rotations((0.0, 45.0), (100.0,), True), "reference": [(45.0, 100.0), (0.0, 0.0)]}
     return {"worlds": ["room", "field"], "scenes": list(SCENES), "directions": list(FLIGHT_DIRECTIONS),
-            "v_over_d": list(V_OVER_D), "rotations": _rotations(ROTATION_AXES, ROTATION_RATES, True)}
+            "v_over_d": list(V_OVER_D), "rotations": _rotations(ROTATION_AXES, ROTATION_RATES, True),
+            "reference": [(45.0, 100.0), (0.0, 0.0)]}
 
 
 def _translation_conditions(s: dict) -> list[tuple[str, dict]]:
@@ -193,9 +217,11 @@ def _translation_conditions(s: dict) -> list[tuple[str, dict]]:
 
 def _conditions_sweep(quick: bool, **extra) -> dict:
     if quick:
-        return {"worlds": ["panorama"], "scenes": ["E"], "rotations": _rotations((45.0,), (30.0,), False), **extra}
+        return {"worlds": ["panorama"], "scenes": ["E"], "rotations": _rotations((45.0,), (30.0,), False),
+                "reference": [(45.0, 30.0)], **extra}
     return {"worlds": ["panorama"], "scenes": list(SCENES),
-            "rotations": _rotations(CONDITION_AXES, CONDITION_RATES, False), **extra}
+            "rotations": _rotations(CONDITION_AXES, CONDITION_RATES, False),
+            "reference": [(45.0, 100.0), (45.0, 30.0)], **extra}
 
 
 def _flicker_conditions(s: dict) -> list[tuple[str, dict]]:
@@ -204,7 +230,7 @@ def _flicker_conditions(s: dict) -> list[tuple[str, dict]]:
 
 
 def _noise_conditions(s: dict) -> list[tuple[str, dict]]:
-    return [("fixed x1", {"settled": True})] + [(f"sensor x{light:g}", {"noise_model": "sensor", "light": light,
+    return [("fixed x1", {"settled": True}), ("fixed x4", {"settled": True, "noise": 4.0})] + [(f"sensor x{light:g}", {"noise_model": "sensor", "light": light,
                                                                         "settled": True})
                                                 for light in s["lights"]]
 
@@ -234,7 +260,7 @@ LENS = FlightExperiment(
     __doc__)
 BLUR = FlightExperiment(
     "blur", lambda q: {**_conditions_sweep(q), "rotations": _rotations((0.0, 45.0), BLUR_RATES[:1] if q else BLUR_RATES,
-                                                                        False)},
+                                                                        False), "reference": []},
     _blur_conditions, __doc__)
 
 EXPERIMENTS = (TRANSLATION, FLICKER, NOISE, LENS, BLUR)

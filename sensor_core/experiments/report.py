@@ -979,6 +979,100 @@ def _phantom_rows(summary: dict) -> list[str]:
     return out
 
 
+#: measured before this release with an offline renderer that painted the scene's panorama on a
+#: sphere of radius R around a moving camera (translation, v/R) or perturbed the lens, seed 1234;
+#: (experiment, condition, world, scene, axis, rate, estimator|cameras): what it printed
+EARLIER = (
+    ("translation", "vertical 0.25", "room", "B", 45.0, 100.0, "gradient|one", "−5.01° / −7.4 %"),
+    ("translation", "vertical 0.25", "room", "E", 45.0, 100.0, "gradient|one", "−5.68° / −8.6 %"),
+    ("translation", "vertical 0.5", "room", "B", 45.0, 100.0, "gradient|one", "−11.52° / −15.4 %"),
+    ("translation", "vertical 0.5", "room", "E", 45.0, 100.0, "gradient|one", "−12.98° / −15.9 %"),
+    ("translation", "vertical 1", "room", "B", 45.0, 100.0, "gradient|one", "−33.58° / −32.2 %"),
+    ("translation", "vertical 1", "room", "E", 45.0, 100.0, "gradient|one", "−35.79° / −24.9 %"),
+    ("translation", "forward 1", "room", "B", 45.0, 100.0, "gradient|one", "−2.02° / −2.1 %"),
+    ("translation", "forward 1", "room", "E", 45.0, 100.0, "gradient|one", "−2.34° / −6.0 %"),
+    ("translation", "sideways 1", "room", "B", 45.0, 100.0, "gradient|one", "+0.88° / −4.2 %"),
+    ("translation", "sideways 1", "room", "E", 45.0, 100.0, "gradient|one", "+6.05° / −0.8 %"),
+    ("translation", "vertical 0.5", "room", "B", 0.0, 0.0, "gradient|one", "21.8 °/s, 100 % valid"),
+    ("translation", "vertical 0.5", "room", "E", 0.0, 0.0, "gradient|one", "13.8 °/s, 100 % valid"),
+    ("translation", "vertical 0.5", "room", "B", 45.0, 100.0, "gradient|fused", "+0.18° / +1.7 %"),
+    ("translation", "vertical 0.5", "room", "E", 45.0, 100.0, "gradient|fused", "−4.05° / −0.2 %"),
+    ("translation", "vertical 1", "room", "B", 45.0, 100.0, "gradient|fused", "+0.44° / +1.5 %"),
+    ("translation", "vertical 1", "room", "E", 45.0, 100.0, "gradient|fused", "−10.18° / +1.1 %"),
+    ("flicker", "100 Hz 20 %", "panorama", "E", 45.0, 30.0, "gradient|one", "+9.56° / +21 %, 29 % valid"),
+    ("flicker", "100 Hz 20 %", "panorama", "B", 45.0, 100.0, "gradient|one", "within 0.5 % of steady light"),
+    ("noise", "fixed x4", "panorama", "B", 45.0, 100.0, "gradient|one", "rate −5.9 %"),
+    ("noise", "fixed x4", "panorama", "E", 45.0, 100.0, "gradient|one", "rate −32.0 %"),
+    ("lens", "focal x1.02", "panorama", "B", 45.0, 100.0, "gradient|one", "−0.63° / −1.1 %"),
+    ("lens", "focal x1.02", "panorama", "E", 45.0, 100.0, "gradient|one", "−0.70° / −2.5 %"),
+    ("lens", "focal x0.98", "panorama", "B", 45.0, 100.0, "gradient|one", "+0.86° / +1.3 %"),
+    ("lens", "focal x0.98", "panorama", "E", 45.0, 100.0, "gradient|one", "+0.89° / −0.8 %"),
+    ("lens", "centre u+1 px", "panorama", "B", 45.0, 100.0, "gradient|one", "+0.78°"),
+    ("lens", "centre u+1 px", "panorama", "E", 45.0, 100.0, "gradient|one", "+0.76°"),
+)
+
+EARLIER_DIFFERENCES = (
+    "- **Climbing.** The sign and the order of the bias are reproduced; ours is 60–90 % of the earlier one. The "
+    "earlier renderer put every surface at one depth R and gave v/R; our room is a 5 × 4 × 2.8 m box whose floor, "
+    "ceiling and walls lie at different depths, and v/D uses the median depth camera 0 sees, so one v/D is not one "
+    "flow field in both. Scene E's phantom rotation is larger here (24 against 13.8 °/s), not explained: the room's "
+    "surfaces carry tiles of E's equatorial band (foliage and trunks) where the sphere carried the whole panorama, "
+    "so the texture's weight over the view differs; we did not trace it further.",
+    "- **Forward and sideways at 1 rad/s.** These differ, sideways even in sign (B +0.9° earlier, −2.7° here; E "
+    "+6.1° and −10.9°). Under a climb the flow's bias follows the mean inverse depth; forward and sideways it "
+    "follows how the depth varies across the view, which a sphere does not do at all and a box does, wall by wall. "
+    "Our reading, not measured further.",
+    "- **Two cameras under a climb.** The fused fit cancels most of the bias in both. Earlier, E kept −4° and −10° "
+    "where its two hemispheres differ in texture; in our room the two cameras see walls textured alike, and E keeps "
+    "1–3°, B 1–2°.",
+    "- **Flicker.** Ours is about three quarters of the earlier error, with the same share of valid frames: the "
+    "flicker is averaged over the 2.85 ms exposure here (its depth ×0.87 at 100 Hz), the earlier one was "
+    "instantaneous, and the error grows faster than the depth (earlier: 20 % gave −1.4° on the unflagged frames, "
+    "50 % gave −7.7°).",
+    "- **Noise ×4.** B agrees; E reads −24 % here against −32 %. The earlier trial started the automatic gain at 1, "
+    "ours starts it where it settles in that light: 0.99 for B but 1.22 for E, whose mean pixel is 105 DN. The fixed "
+    "model adds its noise after the gain, so E's images carry 1/1.22 of the relative noise, and the bias, which "
+    "grows with the noise's variance, about 0.67 of it (−32 % × 0.67 = −21 %).",
+    "- **The lens.** Same signs, ours 80–90 % of the earlier errors. A 1 px shift in v leaves the axis where it was "
+    "in both (earlier it moved the yaw by 1.0–1.5 °/s; these tables do not report the yaw).",
+)
+
+
+def _earlier_value(trial: dict | None, key: str) -> str:
+    if trial is None:
+        return "–"
+    e = trial[key]
+    if trial["rate"] == 0.0:
+        text = f"{_f(e['rate_dps'], '{:+.1f}')} °/s, {100 * e['rate_valid_fraction']:.0f} % valid"
+    else:
+        text = (f"{_f(e['axis_error_deg'], '{:+.2f}')}° / {_f(100 * e['rate_error'], '{:+.1f}')} %, "
+                f"{100 * e['valid_fraction']:.0f} % valid")
+    return text.replace("-", "−")
+
+
+def _earlier_markdown(summaries: dict) -> list[str]:
+    """The single trials measured before this release, beside the same trials of ours."""
+    rows = [r for r in EARLIER if r[0] in summaries]
+    if not rows:
+        return []
+    index = {(name, t["condition"], t["world"], t["scene"], t["axis"], t["rate"]): t
+             for name in {r[0] for r in rows} for t in summaries[name].get("trials", [])}
+    out = ["### Against the measurements made before this release", "",
+           "Before the simulator could fly, these errors were measured with an offline renderer that painted the "
+           "scene's panorama on a sphere of radius R around a moving camera (v/R for v/D), or that perturbed the "
+           "lens, on panoramas of seed 1234; ours are the same conditions in the experiments above (seed 0). "
+           "Signed: axis error (estimate − truth) / the rate's relative error; without rotation, the rotation "
+           "reported.", "",
+           "| experiment | condition | world | scene | rotation | estimate | earlier | ours |", "|---|---|---|---|---|---|---|---|"]
+    for name, cond, world, scene, axis, rate, key, earlier in rows:
+        trial = index.get((name, cond, world, scene, axis, rate))
+        rotation = "none" if rate == 0.0 else f"{axis:+g}°, {rate:g} °/s"
+        est, cams = key.split("|")
+        out.append(f"| {name} | {cond} | {world} | {scene} | {rotation} | {est}, "
+                   f"{'camera 0' if cams == 'one' else 'fused'} | {earlier} | {_earlier_value(trial, key)} |")
+    return out + ["", "Where they differ:", "", *EARLIER_DIFFERENCES, ""]
+
+
 def _flight_markdown(summaries: dict) -> list[str]:
     if not any(n in summaries for n in FLIGHT_NAMES):
         return []
@@ -1018,4 +1112,4 @@ def _flight_markdown(summaries: dict) -> list[str]:
         out += [f"### {title}", "", what, ""]
         out += _flight_rows(summaries[name], "condition")
         out += ["", f"![{title}](fig_{name}.png)", ""]
-    return out
+    return out + _earlier_markdown(summaries)

@@ -1,6 +1,5 @@
-"""The stand-in's camera modules (render, expose, FPGA pipeline): a lone camera steps in the frame
-loop's thread (`LocalCamera`); with two cameras each runs in a process of its own
-(`CameraProcess`) and the frame loop takes their frames in lock-step on the frame index.
+"""The stand-in's camera modules (render, expose, FPGA pipeline): each camera runs in a process of
+its own (`CameraProcess`) and the frame loop takes their frames in lock-step on the frame index.
 
 Why processes and not threads: measured on this 2-core machine, two cameras stepping on two
 threads took 2.4-2.7 ms a frame (3.2-3.6 ms of CPU), no faster than one after the other
@@ -110,28 +109,6 @@ def _serve(conn: Connection) -> None:
         if isinstance(reply, BaseException):
             return
         credits -= 1
-
-
-class LocalCamera:
-    """A camera stepped in the calling thread, with CameraProcess's interface."""
-
-    def __init__(self, sensor):
-        self.sensor = sensor
-        self.camera_index = sensor.camera_index
-
-    def wait_ready(self, timeout: float = 0.0) -> None:
-        pass
-
-    def take(self, images_every: int, flow_stride: int) -> CameraFrame:
-        """The camera's next frame, with its image and flow if its index is a multiple of images_every.
-        The flow is handed over whole (a view, no copy: this runs every frame); the daemon takes
-        its stride from the frames it sends."""
-        images = self.sensor.frame_index % images_every == 0
-        result, truth = self.sensor.step()
-        return camera_frame(result, self.sensor.last_frame, images, 1, truth.median_depth_m)
-
-    def stop(self) -> None:
-        pass
 
 
 class CameraProcess:

@@ -23,15 +23,15 @@ import serial
 
 from sensor_core import PipelineConfig
 from sensor_core.config import EXPOSURE_S
-from sensor_core.simulator import CameraOptions, SimulatedSensor, Truth
+from sensor_core.simulator import CameraOptions, Truth
 from sensor_core.trajectory import ConstantRotation, Trajectory, make_trajectory, placed
-from sensor_core.world import flight_volume, make_world
+from sensor_core.world import flight_volume
 
 from .. import icd
 from ..codecs import CanCellFrame
 from ..sensor_time import check_clock_options
 from .arm import ArmStage
-from .camera_process import CameraFrame, CameraProcess, LocalCamera
+from .camera_process import CameraFrame, CameraProcess
 from .can_tap import SlcanTap
 from .daemon import CameraDaemon, Snapshot, StreamSettings
 from .faults import FaultInjector, Faults
@@ -254,14 +254,11 @@ class StandIn:
         self._start_t_us = o.start_t_us
         self._reboot_index = None if o.reboot_after_s is None else max(1, round(o.reboot_after_s * self.fps))
         self.reboots = 0
-        # a lone camera steps in the frame loop; two cameras each in a process of its own
-        # (camera_process.py), started first so that they build their panoramas meanwhile
-        if o.cameras == 1:
-            self._cameras = [LocalCamera(SimulatedSensor(make_world(o.world, o.scene, o.seed), motion, o.seed,
-                                                         self.config, camera=0, options=o.camera))]
-        else:
-            self._cameras = [CameraProcess((o.world, o.scene, o.seed), motion, o.seed, self.config, camera, o.camera)
-                             for camera in range(o.cameras)]
+        # every camera steps in a process of its own (camera_process.py), started first so that they
+        # build their worlds meanwhile: measured with one camera, 12-s recordings, the panorama 349.5
+        # records/s against 329.0 in the frame loop's thread, the room 339.5 against 266.6
+        self._cameras = [CameraProcess((o.world, o.scene, o.seed), motion, o.seed, self.config, camera, o.camera)
+                         for camera in range(o.cameras)]
         self.autopilot = None
         try:
             self._build(o)
@@ -430,11 +427,9 @@ class StandIn:
         self.run_frames(None)
 
     def _images_every(self) -> int:
-        """Every how many frames the cameras hand their image and flow over: every frame with one
-        camera (free); with camera processes, twice per daemon period, so that the daemon never
-        waits for a newer frame than the one it has, and no pipe carries 350 images a second."""
-        if isinstance(self._cameras[0], LocalCamera):
-            return 1
+        """Every how many frames the cameras hand their image and flow over: twice per daemon
+        period, so that the daemon never waits for a newer frame than the one it has, and no pipe
+        carries 350 images a second."""
         return max(1, int(self.fps // (2.0 * max(self.daemon.settings.stream_fps, 1e-3))))
 
     def _step_cameras(self) -> tuple[list[CameraFrame], Truth, bool]:
