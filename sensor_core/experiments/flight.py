@@ -79,13 +79,13 @@ def condition_stats(rows: list[tuple[dict, dict]], estimator: str, cameras: str)
     axis_err, rate_err, flagged, phantom, phantom_unflagged = [], [], [], [], []
     for args, result in rows:
         e = estimate_of(result, estimator, cameras)
-        flagged.append(1.0 - e["valid_fraction"])
         if args["rate"] == 0.0:
             rate = e["rate_dps"]
             phantom_unflagged.append(e.get("rate_valid_fraction", e["valid_fraction"]))
             if math.isfinite(rate):
                 phantom.append(abs(rate))
             continue
+        flagged.append(1.0 - e["valid_fraction"])
         axis_err.append(float(axis_difference_deg(e["axis_deg"], args["axis"])))
         rate_err.append(abs(e["rate_dps"] - args["rate"]) / abs(args["rate"]))
     a = np.asarray(axis_err, dtype=np.float64)
