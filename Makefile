@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench calibration accuracy experiments clean
+.PHONY: run test test-fast lint bench calibration accuracy experiments clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,11 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	QT_QPA_PLATFORM=offscreen $(PY) -m pytest -q
+
+# the developer's loop: no test that starts a process, opens a window or computes for seconds
+# (tests/conftest.py)
+test-fast: $(STAMP) lint
+	QT_QPA_PLATFORM=offscreen GS_TEST_TIER=fast $(PY) -m pytest -q -n 2 -m "not process and not window and not slow"
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_pipeline.py

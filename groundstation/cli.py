@@ -177,7 +177,9 @@ def file_command(command: str, argv: list[str]) -> int:
         ap.add_argument("--split", metavar="SIZE|DURATION", type=_split,
                         help="rotate the recording into parts of this size or length (500MB, 10min): the parts "
                              "go into the folder FILE without .mcap; info and replay take the folder")
-        ap.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds")
+        ap.add_argument("--duration", type=_positive, default=None,
+                        help="stop after this many seconds (with --simulate, of the simulated sensor's time: "
+                             "a busy machine takes longer to make them, and the file holds them all)")
         ap.add_argument("--require-data", action="store_true",
                         help=f"stop with exit status {commands.EXIT_NO_DATA} if nothing is received in the first "
                              f"{commands.NO_DATA_S:g} s (default: say so and go on)")

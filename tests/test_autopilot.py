@@ -139,6 +139,7 @@ def test_a_bad_connection_string_is_one_sentence():
             SimulatedAutopilot(bad, ConstantRotation(0.0, 0.0))
 
 
+@pytest.mark.process
 def test_sensor_standin_ends_with_exit_2_on_a_bad_connection(capsys):
     status = standin_cli.main(["--mavlink", "udpout:127.0.0.1:abc", "--serial", "none", "--control-port", "0", "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
@@ -154,6 +155,7 @@ def test_the_option_travels_to_a_stand_in_process():
 
 # -- on the link -----------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_rates_gyro_and_attitude_over_a_constant_rotation(link):
     rx, start = link
     axis, rate = 30.0, 60.0
@@ -202,6 +204,7 @@ def test_rates_gyro_and_attitude_over_a_constant_rotation(link):
     assert ap.sent["HIGHRES_IMU"] >= len(imu) and ap.send_errors == 0
 
 
+@pytest.mark.slow
 def test_set_message_interval_and_command_ack(link):
     rx, start = link
     ap = start()
@@ -239,6 +242,7 @@ def test_set_message_interval_and_command_ack(link):
     assert ap.commands_received == 7
 
 
+@pytest.mark.slow
 def test_a_flight_sends_its_position_and_the_specific_force(link):
     """LOCAL_POSITION_NED follows the trajectory; the accelerometer reads its specific force."""
     rx, start = link

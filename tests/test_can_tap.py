@@ -213,6 +213,7 @@ def read_all(fd: int, chunks: list, tap: SlcanTap) -> bool:
 
 # --- over a real pty --------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_a_slow_reader_gets_only_whole_lines_and_the_tap_counts_the_drops():
     tap = SlcanTap(SerialOut("pty"))
     fd = os.open(tap.path, os.O_RDWR | os.O_NOCTTY)
@@ -303,6 +304,7 @@ def _standin_with_tap() -> StandIn:
     return StandIn(StandInOptions(can_tap="pty", serial=None, control_port=None, realtime=True))
 
 
+@pytest.mark.process
 def test_python_cans_slcan_client_reads_the_tap():
     db = cantools.database.load_file(str(resources.files("resources") / "vs_sensor.dbc"))
     standin = _standin_with_tap().start()
@@ -332,6 +334,7 @@ def test_python_cans_slcan_client_reads_the_tap():
     assert got >= 1000 and undecoded == 0
 
 
+@pytest.mark.process
 def test_the_station_can_reader_receives_cell_sets_from_the_tap():
     standin = _standin_with_tap()
     reader = CanReader(interface="slcan-stream", channel=standin.can_tap_path)   # opens it before the start

@@ -28,6 +28,8 @@ from support import wait_until
 from test_export import run_cli    # (exit status, stdout, stderr) of a command run in this process
 from transports.links.udp import free_udp_port
 
+pytestmark = pytest.mark.process       # every test here runs the command line in a process
+
 ROOT = Path(__file__).resolve().parents[1]
 GS = [sys.executable, "-m", "groundstation.cli"]
 #: what Python, not a sentence, looks like in a message: an exception's name, a bytes or tuple repr

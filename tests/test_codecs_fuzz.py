@@ -7,6 +7,7 @@ import math
 import struct
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
@@ -96,6 +97,7 @@ def check_block_float(got, sent) -> None:
         assert abs(g - s) <= max(peak / 32767.5, 2.0**-129)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.lists(wire_messages, min_size=1, max_size=20), st.data())
 def test_serial_round_trip_truncation_and_bit_flips(pairs, data):
@@ -456,6 +458,7 @@ def same_set(m, sent: CanCellFrame) -> bool:
     return m.dendrites == alone.dendrites and m.sums in (None, alone.sums)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(can_sets, st.data())
 def test_can_round_trip_with_drops_and_duplicates(sets, data):
@@ -507,6 +510,7 @@ def test_can_round_trip_with_drops_and_duplicates(sets, data):
                 unique_by=lambda t: (t[0], t[1])),      # a frame's k=0 is the only one with its seq:
        st.sets(st.integers(0, 79), max_size=6),         # two frames of one camera under one seq are
        st.sets(st.integers(0, 79), max_size=6))         # not told apart by any receiver
+@pytest.mark.slow
 def test_can_drops_and_duplicates_never_mix_two_camera_frames(sets, drops, dups):
     frames_out = [CanCellFrame(*t) for t in sets]
     wire = [f for frame in frames_out for f in frame.encode()]
@@ -588,6 +592,7 @@ def v2_frames_datagrams(frame_list, fec_percent):
     return {fid: frame_datagrams(fid, fb, heads[fid], fec_percent) for fid, fb in enumerate(frame_list)}
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.lists(frames(), min_size=1, max_size=4), st.sampled_from([0, 20, 50, 100]), st.data())
 def test_udp_v2_shuffled_dropped_duplicated_and_flipped_datagrams(frame_list, fec_percent, data):
@@ -626,6 +631,7 @@ def test_udp_v2_shuffled_dropped_duplicated_and_flipped_datagrams(frame_list, fe
 @FUZZ
 @given(st.lists(st.tuples(st.integers(0, U32 - 1), st.integers(1401, icd.MAX_FRAME_LEN)), min_size=20, max_size=60),
        st.integers(0, 2**32 - 1))
+@pytest.mark.slow
 def test_udp_v2_a_flood_of_one_datagram_frames_never_evicts_a_real_frame(fakes, seed):
     rng = np.random.default_rng(seed)
     frame_bytes = encode_frame([Meta(7, 8, 1.0, 2.0, 240, 240, 0),

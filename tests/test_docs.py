@@ -5,6 +5,8 @@ import re
 import subprocess
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 
@@ -41,6 +43,7 @@ def test_the_readmes_commands_run_from_the_virtual_environment_as_written():
         assert program == "make" or program.startswith(".venv/bin/") or program in ("cd", "git"), line
 
 
+@pytest.mark.process
 def test_the_readmes_python_snippets_import_from_modules_that_exist():
     """`from sensor_core import make_scene` failed for a newcomer: the snippets say where each name
     comes from, and those imports work."""

@@ -30,6 +30,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 # tasks: the science
 
 
+@pytest.mark.slow
 def test_grating_response_is_direction_selective_and_tuned():
     down = grating(24.0, 7.3, duration=0.6)["vs7"]
     up = grating(24.0, -7.3, duration=0.6)["vs7"]
@@ -110,6 +111,7 @@ def test_a_one_camera_trial_is_the_task_it_always_was():
     assert Task.make("trial", **TINY[0].args, cameras=2) != TINY[0]
 
 
+@pytest.mark.slow
 def test_a_two_camera_trial_fuses_a_roll_seen_from_both_ends():
     single = run_task(Task.make("trial", scene="B", axis=0.0, rate=60.0))
     rig = run_task(Task.make("trial", scene="B", axis=0.0, rate=60.0, cameras=2))
@@ -127,6 +129,7 @@ def test_a_two_camera_trial_fuses_a_roll_seen_from_both_ends():
     assert back["gradient"]["rate_dps"] == pytest.approx(-60.0, rel=0.1)   # camera 1's own frame: -body rate
 
 
+@pytest.mark.slow
 def test_a_trial_reduces_the_papers_estimate_and_the_gradients_from_the_same_frames():
     """The trial's named fields are the paper's estimate even though the pipeline's default is the
     gradient (StepResult.axis_deg is then the gradient's); "gradient" is the gradient's. Each is checked
@@ -182,6 +185,7 @@ def test_cache_round_trip_keeps_nan_and_is_keyed_by_code(tmp_path):
     assert cache.get(task) is None
 
 
+@pytest.mark.process
 def test_results_are_the_same_inline_in_a_process_pool_and_from_the_cache(tmp_path):
     cache = Cache(tmp_path, "f")
     inline, stats = run_tasks(TINY, InlineExecutor(), Cache(None), progress=False)
@@ -195,6 +199,7 @@ def test_results_are_the_same_inline_in_a_process_pool_and_from_the_cache(tmp_pa
         assert abs(inline[t]["axis_deg"] - t.args["axis"]) < 5      # and they are estimates of the axis
 
 
+@pytest.mark.process
 def test_a_dask_local_cluster_runs_the_same_tasks():
     import distributed          # the test extra installs it: a missing one fails here, loudly
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
@@ -205,6 +210,7 @@ def test_a_dask_local_cluster_runs_the_same_tasks():
     assert remote == local
 
 
+@pytest.mark.process
 def test_the_command_line_runs_on_a_dask_scheduler_by_address(monkeypatch, capsys):
     import distributed          # the test extra installs it: a missing one fails here, loudly
     monkeypatch.setattr(rate, "sweep", lambda quick: {"scenes": ["A"], "rates": [30.0, 300.0], "seeds": [0]})
@@ -242,6 +248,7 @@ def tiny_sweeps(monkeypatch):
             "worlds": ["panorama"], "scenes": ["E"], "rotations": [(45.0, 100.0)], **extra})
 
 
+@pytest.mark.slow
 def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweeps, tmp_path, capsys):
     out, cache = tmp_path / "docs", tmp_path / "cache"
     args = ["all", "--quick", "--jobs", "1", "--out", str(out), "--cache", str(cache), "--no-progress"]
@@ -298,6 +305,7 @@ def quick_run(tmp_path_factory):
     return docs
 
 
+@pytest.mark.process
 def test_the_quick_run_has_both_estimators_rows(quick_run):
     axis_doc, rate_doc = quick_run["axis"], quick_run["rate"]
     for row in axis_doc["table"]:
@@ -311,6 +319,7 @@ def test_the_quick_run_has_both_estimators_rows(quick_run):
     assert "gradient 2 cameras" in quick_run["rate-text"] and "paper    1 camera" in quick_run["rate-text"]
 
 
+@pytest.mark.process
 def test_the_quick_run_shows_a_contrast_free_rate_and_its_range_flag(quick_run):
     """The physics of the comparison on the quick run's own numbers. The paper's rate is the slope at
     the crossing, which grows with the square of the contrast: A (C_RAPS 0.21) reads high, D (0.05)
@@ -343,6 +352,7 @@ def one_line(err: str) -> str:
     return err.rstrip("\n")
 
 
+@pytest.mark.slow
 def test_bad_options_end_with_one_sentence(tmp_path, capsys):
     assert main(["rate", "--quick", "--jobs", "0"]) == 2
     assert one_line(capsys.readouterr().err) == "experiments: --jobs must be at least 1"
@@ -382,6 +392,7 @@ SMALLEST = {
 }
 
 
+@pytest.mark.slow
 def test_every_task_kind_a_plan_uses_runs(tiny_sweeps):
     kinds = {t.kind for m in EXPERIMENTS.values() for t in m.plan(True)}
     assert kinds == {"trial", "grating", "rf_sweep", "scene_contrast", "illumination", "flight_trial"} == set(SMALLEST)

@@ -182,6 +182,7 @@ def _read_csv(path):
 
 # --- CSV --------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_csv_has_one_row_per_serial_cells_message_with_the_values_offered(recording, tmp_path):
     path, expected = recording
     out = export(path, "csv", tmp_path / "cells.csv")

@@ -51,6 +51,7 @@ def _truth(recorded) -> tuple[np.ndarray, list]:
     return np.array([t for t, _ in samples]), [s for _, s in samples]
 
 
+@pytest.mark.process
 def test_the_truth_flies_and_the_pose_is_a_valid_frame_transform(flight):
     t, truth = _truth(flight)
     assert len(truth) > 100
@@ -80,6 +81,7 @@ def test_the_truth_flies_and_the_pose_is_a_valid_frame_transform(flight):
         assert message.publish_time == next(m.publish_time for m, _ in flight["/sim/truth"] if m.sequence == s.seq)
 
 
+@pytest.mark.process
 def test_the_flight_controller_flies_the_same_path(flight):
     """LOCAL_POSITION_NED and HIGHRES_IMU agree with the truth at the same receive time."""
     t, truth = _truth(flight)
@@ -105,6 +107,7 @@ def test_the_flight_controller_flies_the_same_path(flight):
     assert np.linalg.norm(acc, axis=1).mean() - 9.80665 > 0.02
 
 
+@pytest.mark.process
 def test_a_trajectory_from_a_csv_file_is_flown(tmp_path):
     path = tmp_path / "path.csv"
     volume = flight_volume("corridor")
@@ -135,6 +138,7 @@ def test_a_trajectory_from_a_csv_file_is_flown(tmp_path):
     (["--lens-centre", "1"], "--lens-centre takes 2 numbers"),
     (["--trajectory", "circle", "--speed", "-1"], "--speed must be a number > 0"),
 ])
+@pytest.mark.process
 def test_a_bad_flight_option_ends_with_one_sentence(tmp_path, argv, sentence):
     done = gs("record", "--simulate", *argv, "--duration", 1, "-o", tmp_path / "x.mcap", timeout=60)
     assert done.returncode == 2

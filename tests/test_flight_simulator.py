@@ -62,6 +62,7 @@ def test_mains_flicker_is_averaged_over_the_exposure():
     assert illumination_flicker(0.2, 7.0)(0.3) == 1.0 + 0.2 * math.sin(2 * math.pi * 7.0 * 0.3)   # instantaneous
 
 
+@pytest.mark.slow
 def test_the_ideal_options_are_the_first_releases_camera_and_other_options_change_the_frames():
     motion = AxisSteps((-60.0, 0.0, 45.0), 0.05, -120.0)
     ideal = SimulatedRig("B", motion, cameras=2, seed=3)
@@ -91,6 +92,7 @@ def test_options_describe_themselves_and_refuse_what_cannot_be():
             CameraOptions(**bad)
 
 
+@pytest.mark.slow
 def test_motion_blur_averages_the_exposure_and_leaves_a_still_camera_sharp():
     still = SimulatedSensor("B", ConstantRotation(0.0, 0.0), seed=1, noise_fraction=0.0)
     still_blur = SimulatedSensor("B", ConstantRotation(0.0, 0.0), seed=1, noise_fraction=0.0,
@@ -116,6 +118,7 @@ def test_motion_blur_averages_the_exposure_and_leaves_a_still_camera_sharp():
     assert np.abs(blurred.last_frame.astype(np.float64) - np.rint(255 * blurred.camera.gain * mean)).max() <= 1.0 + 1e-9
 
 
+@pytest.mark.slow
 def test_a_flight_through_the_room_has_a_truth_that_moves_and_a_v_over_d():
     world = make_world("room", "B", 0)
     flight = make_trajectory("forward", world.flight_volume)

@@ -168,6 +168,7 @@ def test_no_annotations_without_flow_or_over_an_image_that_is_not_recorded():
     assert {r.topic for r in topics.to_record(partial)} == {"/camera/0/flow", "/camera/0/cells"}
 
 
+@pytest.mark.process
 def test_done_when_a_simulated_recordings_annotations_are_valid_and_share_their_images_timestamps(tmp_path):
     """`groundstation record --simulate`, read back with the mcap package's indexed reader (as
     Foxglove reads a file): every annotation valid against Foxglove's published schema, >= 99 % of
@@ -305,6 +306,7 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.process
 def test_done_when_a_client_of_the_bridge_on_the_simulated_sensor_gets_every_stream_valid():
     """`groundstation bridge --simulate --foxglove 127.0.0.1:PORT`: a protocol client receives
     /serial/cells, images and foxglove.ImageAnnotations, all valid against the advertised schemas.
@@ -362,6 +364,7 @@ def test_done_when_a_client_of_the_bridge_on_the_simulated_sensor_gets_every_str
     assert f"serving Foxglove on ws://127.0.0.1:{port}" in err and "served " in err
 
 
+@pytest.mark.process
 def test_the_bridge_says_when_it_listens_beyond_loopback_and_refuses_a_split_without_a_file():
     port = free_tcp_port()
     proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "bridge", "--simulate", "--foxglove",
@@ -409,6 +412,7 @@ def record_split(tmp_path, seconds: float, split: Split, rate_hz: float = 350.0)
     return recorder, seqs
 
 
+@pytest.mark.slow
 def test_a_split_recording_is_complete_self_describing_parts_that_read_as_one_session(tmp_path, capsys):
     recorder, seqs = record_split(tmp_path, 3.6, Split(max_s=1.0))
     folder = tmp_path / "flight"
@@ -452,6 +456,7 @@ def test_a_split_recording_is_complete_self_describing_parts_that_read_as_one_se
     assert "parts" in s.metadata and "part" not in s.metadata
 
 
+@pytest.mark.slow
 def test_a_split_by_size_rotates_and_the_folder_must_be_new_or_empty(tmp_path):
     recorder, seqs = record_split(tmp_path, 2.5, Split(max_bytes=10**6))
     assert len(recorder.parts) >= 2, recorder.bytes_written
@@ -461,6 +466,7 @@ def test_a_split_by_size_rotates_and_the_folder_must_be_new_or_empty(tmp_path):
         Recorder(tmp_path / "flight.mcap", split=Split(max_s=5))
 
 
+@pytest.mark.process
 def test_record_split_on_the_command_line(tmp_path):
     out = tmp_path / "day.mcap"
     proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "record", "--simulate", "-o", str(out),

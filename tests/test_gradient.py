@@ -35,6 +35,7 @@ def _frames(scene: str, axis: float, rate: float, n: int, seed: int = 0):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scene,rate", [("C", 300.0), ("D", 60.0)])
 def test_fixed_point_sums_are_bit_exact_against_the_integer_reference(scene, rate):
     lut = fx.quantise(log_lut(16.0))
@@ -50,6 +51,7 @@ def test_fixed_point_sums_are_bit_exact_against_the_integer_reference(scene, rat
     assert abs(got[6]) > 100 and got[9] > 100                 # a moving scene drives the sums far above the LSB
 
 
+@pytest.mark.slow
 def test_float_sums_follow_the_reference_and_fixed_point_follows_float():
     lut_f = log_lut(16.0)
     lut_q = fx.quantise(lut_f)
@@ -107,6 +109,7 @@ def test_the_rate_and_axis_do_not_depend_on_the_scenes_contrast_the_papers_slope
     assert slope_hi / slope_lo > 5.0                        # the EMD's slope falls with the contrast squared
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("axis,rate", [(-60.0, 100.0), (0.0, -80.0), (45.0, 30.0)])
 def test_signs_and_axes_follow_the_right_hand_rule(axis, rate):
     sensor = SimulatedSensor("E", ConstantRotation(axis, rate), seed=0, renderer=renderer_for("E", 0))
@@ -154,6 +157,7 @@ def test_a_scene_without_texture_gives_no_estimate():
     assert not any(sensor.step()[0].flags & (FLAG_AXIS_VALID | FLAG_RATE_VALID) for _ in range(120))
 
 
+@pytest.mark.slow
 def test_the_paper_estimator_is_unchanged_by_the_choice():
     frames = _frames("D", 20.0, 60.0, 40)
     ours, papers = Pipeline(PipelineConfig()), Pipeline(PipelineConfig(estimator="paper"))

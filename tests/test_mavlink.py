@@ -73,6 +73,7 @@ def test_connection_strings():
             parse_connection(bad)
 
 
+@pytest.mark.process
 def test_an_independent_sender_is_recorded_exactly(tmp_path):
     """pymavlink's own encoder streams HIGHRES_IMU at 200 Hz and HEARTBEAT at 1 Hz into `groundstation
     record --mavlink`: at least 99 % of the messages are in /mavlink/HIGHRES_IMU, the values exact."""
@@ -138,6 +139,7 @@ def started_link(connection: str) -> tuple[MavlinkLink, list]:
     return link, got
 
 
+@pytest.mark.slow
 def test_the_link_asks_for_rates_keeps_time_and_sends_nothing_else():
     vehicle = Vehicle()
     link, got = started_link(f"udpout:127.0.0.1:{vehicle.port}")
@@ -175,6 +177,7 @@ def test_the_link_asks_for_rates_keeps_time_and_sends_nothing_else():
     assert any(isinstance(m, MavlinkMessage) and m.name == "HEARTBEAT" for m in got)
 
 
+@pytest.mark.slow
 def test_an_autopilot_that_never_answers_is_reported_not_fatal():
     port = free_udp_port()                       # nobody there
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
@@ -188,6 +191,7 @@ def test_an_autopilot_that_never_answers_is_reported_not_fatal():
         link.stop()
 
 
+@pytest.mark.slow
 def test_a_port_that_cannot_be_opened_is_retried():
     link = MavlinkLink("/dev/no-such-autopilot,57600")
     link.start()
@@ -228,6 +232,7 @@ def link_and_port():
     assert counters.get("bad_data", 0) + counters.get("crc_errors", 0) > 0     # the garbage was seen
 
 
+@pytest.mark.slow
 def test_the_simulated_autopilot_through_the_real_link():
     """The stand-in's flight controller into the station's link on loopback: its gyro arrives in the
     sensor's axes with the rotation's axis and rate, its clock is found by TIMESYNC, and the rates the
@@ -267,6 +272,7 @@ def test_the_simulated_autopilot_through_the_real_link():
     assert math.isfinite(link.clock.offset_ns) and link.clock.rtt_ms < 50
 
 
+@pytest.mark.slow
 def test_a_serial_port_that_vanishes_is_reported_and_reopened():
     import tty
     master, slave = os.openpty()
@@ -287,6 +293,7 @@ def test_a_serial_port_that_vanishes_is_reported_and_reopened():
         link.stop()
 
 
+@pytest.mark.slow
 def test_an_autopilot_without_highres_imu_is_asked_for_scaled_imu():
     vehicle = Vehicle()
     link = MavlinkLink(f"udpout:127.0.0.1:{vehicle.port}", request_retry_s=0.2, request_tries=2)

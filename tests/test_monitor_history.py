@@ -4,6 +4,7 @@ charts hold minutes of history that can be scrolled and zoomed when paused, on t
 sensor's clock; any numeric field of any topic can be added to a chart and stays with the layout;
 the VS profile reads in the calibration's full-scale unit, the raw values in its tooltip."""
 
+import json
 import math
 import subprocess
 import sys
@@ -11,6 +12,8 @@ import sys
 import numpy as np
 import pytest
 from PySide6 import QtCore
+
+from support import DEADLINE_S
 
 from groundstation import topics
 from groundstation.monitor.window import MonitorWindow
@@ -22,6 +25,7 @@ from transports import icd
 from transports.codecs import CellsRecord
 
 RATE_HZ = 350.0
+DEADLINE_MS = int(1000 * DEADLINE_S)
 
 
 @pytest.fixture(scope="module")
@@ -93,14 +97,23 @@ def test_a_seek_redraws_at_once_and_the_links_are_the_recorded_ones(replay_windo
     before = _image(window)
     source.seek(3.5)
     # at once: the frame of the new position, the charts filled up to it, the recorded link rows
-    qtbot.waitUntil(lambda: not np.array_equal(_image(window), before) and window.strips.points > 350, timeout=3000)
+    # (a seek while paused: nothing but the seek can redraw, so a generous deadline still tests that)
+    qtbot.waitUntil(lambda: not np.array_equal(_image(window), before) and window.strips.points > 350,
+                    timeout=DEADLINE_MS)
     assert not source.playing and source.position_s == pytest.approx(3.5)
     qtbot.waitUntil(lambda: window.link_rows() and window.link_rows()[0].status.startswith("recorded at"),
-                    timeout=3000)
-    recorded = {row.name for row in window.link_rows()}
-    assert {"serial", "udp"} <= recorded
-    serial = next(row for row in window.link_rows() if row.name == "serial")
-    assert serial.messages_per_s > 50 and serial.last_seen_age_s < 1.5      # what the operator saw at 3.5 s
+                    timeout=DEADLINE_MS)
+    # what the operator saw at 3.5 s: the rows of the file's newest /link/stats before it, as recorded
+    recording = source.recording
+    i = int(np.searchsorted(recording.link_stats_ns, recording.start_ns + 3_500_000_000, "right")) - 1
+    stats = json.loads(recording.link_stats[i].data)["links"]
+    rows = {row.name: row for row in window.link_rows()}
+    assert {"serial", "udp"} <= set(rows) == set(stats)
+    since = 3.5 - (int(recording.link_stats_ns[i]) - recording.start_ns) / 1e9
+    for name in ("serial", "udp"):
+        assert stats[name]["messages_per_s"] > 0
+        assert rows[name].messages_per_s == pytest.approx(stats[name]["messages_per_s"])
+        assert rows[name].last_seen_age_s == pytest.approx(stats[name]["last_seen_age_s"] + since, abs=1e-6)
 
 
 def test_the_charts_of_a_roll_and_its_arrows_read_as_a_roll(replay_window, qtbot):

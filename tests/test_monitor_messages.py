@@ -18,6 +18,8 @@ from groundstation.sources import open_source
 from groundstation.streams.hub import DataHub
 from groundstation.streams.live import LiveConfig
 
+pytestmark = pytest.mark.process       # every test here runs the command line in a process
+
 
 def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

@@ -89,6 +89,7 @@ def scene_a():
     return make_scene("A", seed=2, height=H)
 
 
+@pytest.mark.slow
 def test_the_panorama_renderer_with_the_nominal_lens_is_todays_bit_for_bit(scene_a):
     r = geometry.rotation_matrix(np.array([0.3, -0.5, 0.8]), 0.7)
     today = FisheyeRenderer(scene_a)

@@ -57,6 +57,7 @@ def test_rate_sign_follows_the_right_hand_rule(rate):
     # positive rate: the profile rises from VS1 to VS10 through the crossing
 
 
+@pytest.mark.slow
 def test_profile_crosses_zero_at_the_true_axis():
     errors = []
     for axis in np.arange(-60.0, 60.1, 15.0):
@@ -156,6 +157,7 @@ def test_velocity_optimum_is_at_a_temporal_frequency_of_7_3_hz(wavelength_px):
     np.testing.assert_allclose(resp / resp.max(), theory / theory.max(), atol=0.02)
 
 
+@pytest.mark.slow
 def test_the_papers_arena_grating_has_the_same_optimum():
     """The velocity experiment's own stimulus (stripes in elevation on the sphere, drifting down,
     through the camera model) at 24 deg, on the five sweep frequencies around the optimum."""

@@ -92,6 +92,7 @@ def test_the_compiled_exposure_is_the_numpy_formula_bit_for_bit(dtype, noise):
                                           _expose_in_numpy(radiance, gain, illumination, noise * 255.0, reference))
 
 
+@pytest.mark.slow
 def test_automatic_gain_brings_a_dark_scene_to_mid_range_without_overshoot():
     cam = CameraModel(seed=2)
     agc = AutoGain(TAU_GAIN, FPS, 128, 0.25, 0.25, 8.0)
@@ -107,6 +108,7 @@ def test_automatic_gain_brings_a_dark_scene_to_mid_range_without_overshoot():
     assert agc.gain == pytest.approx(128 / 51, rel=0.05)
 
 
+@pytest.mark.slow
 def test_gain_at_limit_is_flagged():
     p = Pipeline()
     dark = np.zeros((240, 240), np.uint8)

@@ -591,6 +591,7 @@ while True:                        # a serial link at 350 records/s
 """
 
 
+@pytest.mark.process
 def test_a_killed_recorder_loses_only_what_followed_its_last_flush_and_recover_completes_it(tmp_path):
     """The claim: what the recorder had written before its last flush survives kill -9 and `recover`.
     The loss in receive time is then the time since that flush (FLUSH_PERIOD_S, 0.5 s, when the
@@ -729,6 +730,7 @@ def simulated(tmp_path_factory):
     return path, received, source, recorder, error
 
 
+@pytest.mark.process
 def test_a_simulated_session_holds_every_record_in_order(simulated):
     path, received, source, recorder, error = simulated
     assert error is None and recorder.dropped == 0
@@ -740,6 +742,7 @@ def test_a_simulated_session_holds_every_record_in_order(simulated):
     assert sent["serial_write_errors"] == 0 and len(seqs) == sent["cells_records"]   # stopping drains first
 
 
+@pytest.mark.process
 def test_a_simulated_session_opens_with_the_standard_reader(simulated):
     path, _, _, recorder, _ = simulated
     with open(path, "rb") as fh:
@@ -763,6 +766,7 @@ def test_a_simulated_session_opens_with_the_standard_reader(simulated):
     assert stats and all(s["recorder_dropped"] == 0 and {"udp", "serial"} <= set(s["links"]) for s in stats)
 
 
+@pytest.mark.process
 def test_a_simulated_session_holds_the_can_bus_and_it_agrees_with_the_serial_link(simulated):
     """The FPGA's cell sets reach the station over the stand-in's CAN tap (an slcan adapter the
     station opens) and the ARM's CELLS over its serial pty: the file holds the bus's sets, and the
@@ -1021,6 +1025,7 @@ def free_cores(seconds: float = 0.5) -> float:
     return sum(float(p.communicate(timeout=30)[0]) for p in procs) / seconds
 
 
+@pytest.mark.process
 def test_done_when_two_simulated_cameras_are_recorded_and_the_file_checks_out_with_mcap_alone(tmp_path):
     """`groundstation record --simulate --cameras 2 -o F --duration 8`, then F read with the mcap
     package and json only, no project code (the topics by their names in the file): over the

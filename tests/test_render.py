@@ -110,6 +110,7 @@ def test_smooth_scene_renders_to_its_analytic_value_across_seam_and_poles(orient
     assert np.abs(image - expected)[MASK].max() < 3e-3
 
 
+@pytest.mark.slow
 def test_longitude_seam_has_no_visible_discontinuity():
     # Looking backwards, the panorama's lon = +-180 seam runs down the middle of the image. The
     # same panorama rolled by half a turn, seen looking forwards, shows the same world without a
@@ -134,6 +135,7 @@ def test_rendering_is_deterministic():
     assert np.array_equal(renderer.render(r), first)
 
 
+@pytest.mark.slow
 def test_render_sequence_stacks_frames():
     renderer = FisheyeRenderer(make_scene("B", seed=0, height=256))
     rots = [yaw(k) for k in (0.0, 5.0, 10.0)]

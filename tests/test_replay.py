@@ -375,6 +375,7 @@ def test_the_hub_clock_never_goes_backwards(replay):
     assert all(b > a for a, b in zip(readings, readings[1:]))
 
 
+@pytest.mark.slow
 def test_seek_in_a_long_recording_shows_the_ten_seconds_before(tmp_path):
     r = Recording.load(write_recording(tmp_path / "twelve.mcap", seconds=12.0, chunk_size=256 * 1024))
     hub = DataHub()
@@ -664,6 +665,7 @@ def _same_fields(a, b, names) -> bool:
     return all(_same(getattr(a, n), getattr(b, n)) for n in names if n != "sensor_time")
 
 
+@pytest.mark.slow
 def test_what_the_recorder_was_offered_replays_as_it_was_offered(tmp_path):
     """Serial cells of two cameras with and without estimates (NaN), fused estimates, both cameras'
     status, truth, raw and JPEG frames of both cameras with and without flow and cells, offered to

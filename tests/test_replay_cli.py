@@ -19,6 +19,8 @@ from groundstation.recording.replay import SPEED_MAX, SPEED_MIN, Recording, Repl
 from groundstation.streams.live import LiveConfig
 from groundstation.streams.simulated import SimulatedConfig
 
+pytestmark = pytest.mark.process       # every test here runs the command line in a process
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -20,6 +20,7 @@ MASK = geometry.circle_mask()
 # ---------------------------------------------------------------------------------- identity
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SCENE_NAMES)
 def test_scene_is_a_read_only_float32_panorama_in_range(name):
     scene = make_scene(name, seed=0, height=128)
@@ -33,6 +34,7 @@ def test_scene_is_a_read_only_float32_panorama_in_range(name):
         pano[0, 0] = 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n in SCENE_NAMES if n != "uniform"])
 def test_same_seed_same_scene_other_seed_other_scene(name):
     first = make_scene(name, seed=5, height=128).panorama.copy()
@@ -43,6 +45,7 @@ def test_same_seed_same_scene_other_seed_other_scene(name):
     assert np.mean(np.abs(first - other)) > 0.02
 
 
+@pytest.mark.slow
 def test_scene_does_not_depend_on_global_random_state():
     scenes.clear_scene_cache()
     np.random.seed(1)
@@ -54,6 +57,7 @@ def test_scene_does_not_depend_on_global_random_state():
     assert np.array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_kinds_and_groups():
     assert set(ARTIFICIAL) | set(NATURALISTIC) | set(CALIBRATION) | {"uniform"} == set(SCENE_NAMES)
     assert len(SCENE_NAMES) == len(set(SCENE_NAMES))
@@ -79,6 +83,7 @@ def test_bad_seed_and_height_are_rejected():
         make_scene("A", height=10)
 
 
+@pytest.mark.slow
 def test_calibration_scenes_are_not_copies_of_evaluation_scenes():
     evaluation = [make_scene(n, seed=0, height=128).panorama.ravel()
                   for n in ARTIFICIAL + NATURALISTIC]
@@ -127,6 +132,7 @@ def contrasts():
             for n in ARTIFICIAL + NATURALISTIC + CALIBRATION}
 
 
+@pytest.mark.slow
 def test_artificial_scenes_have_more_contrast_than_naturalistic(contrasts):
     art = [contrasts[n]["C_RMS"] for n in ARTIFICIAL]
     nat = [contrasts[n]["C_RMS"] for n in NATURALISTIC]
@@ -208,6 +214,7 @@ DOWN = geometry.rotation_matrix(np.array([0.0, 1.0, 0.0]), np.pi / 2)
 BACK = geometry.rotation_matrix(np.array([0.0, 0.0, 1.0]), np.pi)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ARTIFICIAL + ("cal-dots", "cal-pink"))
 def test_texture_is_isotropic_on_the_sphere(name):
     # looking at the zenith, the nadir or backwards the camera sees as much structure as looking

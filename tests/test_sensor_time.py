@@ -239,6 +239,7 @@ def test_a_file_of_an_earlier_release_is_unwrapped_when_it_is_read(tmp_path):
 
 # --- the simulated sensor ------------------------------------------------------------------------
 
+@pytest.mark.process
 def test_the_simulated_sensor_wraps_and_reboots_on_demand_and_the_recording_holds_one_time_line(tmp_path):
     """`record --simulate --start-t-us N --reboot-after S`: the serial link's t_us wraps 0.7 s in and
     the sensor reboots at 2 s; every topic's publish_time never decreases, the file marks the wrap
@@ -277,6 +278,7 @@ def test_the_simulated_sensor_wraps_and_reboots_on_demand_and_the_recording_hold
     assert "camera 0 1 wraps, 1 reboots" in info.stdout, info.stdout
 
 
+@pytest.mark.process
 def test_the_clock_options_are_checked():
     for argv, said in ((["--start-t-us", str(M)], "the sensor clock is a u32"),
                        (["--reboot-after", "0.5"], "a simulated reboot comes at least 1 s after the start")):

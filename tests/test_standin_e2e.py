@@ -90,6 +90,7 @@ def _check_network(cells) -> None:
     assert np.all(np.abs(axon - network_input @ w.T) <= tolerance)
 
 
+@pytest.mark.process
 def test_every_record_and_frame_arrives_and_matches():
     got = run_standin(700)
     standin, cells, frames = got.standin, got.cells, got.frames
@@ -147,6 +148,7 @@ def _check_against_the_pipeline(cells, camera: int, cameras: int = 1) -> None:
     assert flags_differ == 0 and max(axis_diff) < 0.05 and max(rate_diff) < 0.2
 
 
+@pytest.mark.process
 def test_two_cameras_in_lock_step_each_record_and_the_fused_estimate_arrive():
     got = run_standin(1400, cameras=2)
     standin = got.standin
@@ -196,6 +198,7 @@ def test_two_cameras_in_lock_step_each_record_and_the_fused_estimate_arrive():
             np.testing.assert_allclose(record.dendrites, f.cells.dendrites, atol=1 / 256 + scale + 1e-3, rtol=1e-6)
 
 
+@pytest.mark.process
 def test_a_first_release_receiver_still_reads_the_serial_icd_version_1():
     got = run_standin(350, serial_version=1)
     assert len(got.cells) == got.standin.arm.records >= 350 and not got.estimates
@@ -205,6 +208,7 @@ def test_a_first_release_receiver_still_reads_the_serial_icd_version_1():
     _check_network(got.cells)
 
 
+@pytest.mark.process
 def test_injected_loss_is_counted_and_version_1_loses_the_frames():
     got = run_standin(700, Faults(udp_loss_percent=0.5, serial_noise_percent=0.05, seed=3), udp_version=1)
     standin, serial_link, udp, cells, frames = got.standin, got.serial_link, got.udp, got.cells, got.frames
@@ -228,6 +232,7 @@ def test_injected_loss_is_counted_and_version_1_loses_the_frames():
     assert snap_serial.lost == cells_lost + serial_link.decoder.estimate_tracker.lost
 
 
+@pytest.mark.process
 def test_version_2_rebuilds_the_lost_fragments_of_every_frame():
     got = run_standin(700, Faults(udp_loss_percent=1.0, seed=3))
     standin, udp, frames = got.standin, got.udp, got.frames
@@ -242,6 +247,7 @@ def test_version_2_rebuilds_the_lost_fragments_of_every_frame():
     assert 15 < udp.assembler.overhead_percent < 25                 # 20 % parity and the heads, as received
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("udp_version", [1, 2])
 def test_corrupted_and_reordered_datagrams_never_deliver_a_wrong_frame(udp_version):
     got = run_standin(700, Faults(udp_corrupt_percent=0.5, udp_reorder_percent=3.0, seed=5), udp_version=udp_version)
@@ -267,6 +273,7 @@ def test_corrupted_and_reordered_datagrams_never_deliver_a_wrong_frame(udp_versi
         np.testing.assert_allclose(record.dendrites, f.cells.dendrites, atol=1 / 256 + scale + 1e-3, rtol=1e-6)
 
 
+@pytest.mark.process
 def test_subscription_and_stream_settings_over_the_control_channel():
     got = run_standin(700, stream_fps=10.0, control=True)
     assert any(isinstance(a, ControlAck) and a.ok and a.cmd == "subscribe" for a in got.acks)
@@ -274,6 +281,7 @@ def test_subscription_and_stream_settings_over_the_control_channel():
     assert len(got.frames) == got.standin.daemon.frames_sent >= 5
 
 
+@pytest.mark.slow
 def test_a_serial_port_that_cannot_be_opened_is_reported_and_retried(tmp_path):
     link = SerialReader(str(tmp_path / "no-such-port"))
     link.start()
@@ -298,6 +306,7 @@ def test_allow_list_drops_and_counts_other_senders():
     assert counted and got == [] and udp.stats.snapshot().counters["not_allowed"] == 3 * len(datagrams)
 
 
+@pytest.mark.process
 def test_can_traffic_of_the_standin_decodes_with_the_dbc_and_the_can_link():
     db = cantools.database.load_file(str(resources.files("resources") / "vs_sensor.dbc"))
     options = StandInOptions(scene="B", motion=ConstantRotation(0.0, 40.0), serial=None, control_port=0)
@@ -341,6 +350,7 @@ def test_can_traffic_of_the_standin_decodes_with_the_dbc_and_the_can_link():
     assert all(c.sums is not None for c in cells) and reader.decoder.sums_lost == 0
 
 
+@pytest.mark.process
 def test_stream_settings_are_obeyed_and_acknowledged():
     options = StandInOptions(scene="B", serial=None, control_port=0, stream=StreamSettings(5.0, "raw", 80, 4))
     standin = StandIn(options)
@@ -372,6 +382,7 @@ def _pty():
     return master, slave
 
 
+@pytest.mark.slow
 def test_a_serial_port_that_vanishes_is_reported_and_read_again_when_it_comes_back(tmp_path):
     # a stable name for a device that comes and goes, as udev's /dev/serial/by-id/... links are
     port = tmp_path / "ttyVS"
@@ -409,3 +420,27 @@ def test_nothing_from_a_wire_is_evaluated_or_unpickled():
         text = path.read_text()
         for bad in ("eval(", "exec(", "pickle", "marshal", "yaml.load("):
             assert bad not in text, f"{path.name} uses {bad}"
+
+
+def test_a_frame_taken_before_a_change_of_stride_goes_out_at_the_new_stride_or_waits():
+    """A camera process runs a few frames ahead: just after the operator asks for flow every 8th pixel,
+    the daemon still holds frames whose flow was taken every 4th. It sends them subsampled to the new
+    stride (the very values a frame taken at 8 holds), and holds back one taken coarser than asked."""
+    from transports.codecs import decode_frame
+    from transports.standin.daemon import CameraDaemon, Snapshot
+    from transports.standin.faults import FaultInjector
+    daemon = CameraDaemon(StreamSettings(30.0, "raw", 80, 8), [], None, FaultInjector(Faults()))
+    try:
+        full = np.random.default_rng(3).normal(size=(2, 240, 240)).astype(np.float32)
+        image = np.zeros((240, 240), np.uint8)
+
+        def snapshot(stride):
+            return Snapshot(7, 20_000, 1.0, 2850.0, image, np.ascontiguousarray(full[:, ::stride, ::stride]),
+                            (0.0,) * 13, (0.0,) * 10, 0.0, 0.0, 0, stride)
+
+        sent = decode_frame(daemon.encode(snapshot(4))[0]).flow
+        assert daemon.sendable(snapshot(4)) and sent.stride == 8 and sent.values.shape == (2, 30, 30)
+        assert np.allclose(sent.values, decode_frame(daemon.encode(snapshot(8))[0]).flow.values)
+        assert not daemon.sendable(snapshot(16))
+    finally:
+        daemon.sock.close()

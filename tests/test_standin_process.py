@@ -51,6 +51,7 @@ def _run_simulated(records: int):
     return source, hub, received
 
 
+@pytest.mark.process
 def test_the_simulated_sensor_runs_in_its_own_process_at_full_rate():
     source, hub, received = _run_simulated(5 * int(FPS))
     sent = source.standin.counters
@@ -79,6 +80,7 @@ def test_the_simulated_sensor_runs_in_its_own_process_at_full_rate():
     assert hub.links["udp"].stats.snapshot().messages > 10
 
 
+@pytest.mark.process
 def test_two_simulated_cameras_reach_the_station_over_pty_udp_and_the_can_tap():
     hub = DataHub()
     cells = {0: [], 1: []}
@@ -104,6 +106,7 @@ def test_two_simulated_cameras_reach_the_station_over_pty_udp_and_the_can_tap():
     assert abs(float(np.median(valid["axis"])) + 30.0) < 5.0         # the body's axis, from both ends
 
 
+@pytest.mark.process
 def test_a_serial_port_opened_late_loses_no_record(monkeypatch):
     # pyserial's open() discards what the pty holds: a reader that opens after the sensor started
     # would silently lose the first records. The source starts the sensor only once its links are open.
@@ -119,11 +122,13 @@ def test_a_serial_port_opened_late_loses_no_record(monkeypatch):
     assert seqs == list(range(len(seqs))) and len(seqs) == source.standin.counters["cells_records"]
 
 
+@pytest.mark.process
 def test_a_child_that_cannot_start_says_why():
     with pytest.raises(ValueError, match="scene"):
         StandInProcess(StandInOptions(scene="no-such-scene", control_port=0))
 
 
+@pytest.mark.process
 def test_the_child_does_not_outlive_a_killed_ground_station():
     script = textwrap.dedent("""
         import os, sys

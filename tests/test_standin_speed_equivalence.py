@@ -52,6 +52,7 @@ def scene():
     return make_scene("A", 0)
 
 
+@pytest.mark.slow
 def test_tile_order_renders_the_pixel_order_images_bit_for_bit(scene):
     renderer = FisheyeRenderer(scene)
     sibling = renderer.sibling()

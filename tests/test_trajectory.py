@@ -225,6 +225,7 @@ def test_a_gimbal_at_another_frame_rate_steps_at_that_rate():
 
 # -- BodyFrameMotion ------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_body_frame_motion_turns_as_a_constant_rotation_and_passes_its_point():
     motion = BodyFrameMotion(-35.0, 80.0, (1.5, -0.4, 0.2), 2.0 + 0.3 / FPS, (1.0, 2.0, -3.0))
     rotation = ConstantRotation(-35.0, 80.0)
@@ -250,6 +251,7 @@ def test_body_frame_motion_without_rotation_flies_straight():
 
 # -- all trajectories: the derivatives agree ---------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("trajectory", TRAJECTORIES, ids=IDS)
 def test_body_rates_are_the_attitudes_derivative(trajectory):
     """w = vee(log(C(t-h)^T C(t+h))) / 2h agrees with the reported body rates to 1e-5 rad/s; the
@@ -267,6 +269,7 @@ def test_body_rates_are_the_attitudes_derivative(trajectory):
             assert float(axis) == pytest.approx(s.axis_deg, abs=1e-9) or abs(abs(float(axis) - s.axis_deg) - 180) < 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("trajectory", TRAJECTORIES, ids=IDS)
 def test_velocity_is_the_positions_derivative_and_acceleration_the_velocitys(trajectory):
     h = 1e-4
@@ -288,6 +291,7 @@ def test_every_flight_stays_inside_its_volume_for_120_s(name, volume):
     assert all(volume.contains(p) for p in positions[::50])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", FLIGHTS)
 def test_a_flight_starts_at_rest_and_level_and_never_steps(name):
     """At t = 0 no velocity, acceleration or rotation (and before it, the same state); then no step
@@ -515,6 +519,7 @@ def test_the_cubic_spline_is_exact_for_a_cubic_and_c2():
 
 @pytest.mark.parametrize("trajectory", TRAJECTORIES + [ConstantRotation(10.0, 30.0, fps=200.0), Hover(ROOM, 9, 0.05)],
                          ids=IDS + ["ConstantRotation-200fps", "Hover-seed9"])
+@pytest.mark.slow
 def test_descriptions_round_trip_through_json_to_the_same_states(trajectory):
     description = trajectory.describe()
     text = json.dumps(description)
@@ -581,6 +586,7 @@ def test_the_quaternion_helpers_invert_each_other():
         assert np.allclose(matrix_to_quaternion(quaternion_to_matrix(q)), q, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_state_calls_are_cheap():
     """A guard against an accidental integration from the start per call: 3500 calls in time order
     (10 s of one camera) of each trajectory in well under a second each on a loaded machine."""

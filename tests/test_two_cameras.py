@@ -30,6 +30,7 @@ def test_camera_1_is_camera_0_turned_half_round_about_up():
     assert body_azimuth(1, 0.0) == -180.0 and body_azimuth(1, 30.0) == -150.0 and body_azimuth(0, 30.0) == 30.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("axis_deg", [0.0, 30.0, -45.0])
 def test_a_body_rotation_crosses_at_the_same_azimuth_with_opposite_slopes(axis_deg):
     rig = SimulatedRig("B", ConstantRotation(axis_deg, 80.0), cameras=2)
@@ -47,6 +48,7 @@ def test_a_body_rotation_crosses_at_the_same_azimuth_with_opposite_slopes(axis_d
         assert np.mean([np.sign(x.slope) == sign for x in c]) > 0.95, camera
 
 
+@pytest.mark.slow
 def test_camera_0_of_a_rig_is_the_single_camera_sensor():
     alone = SimulatedSensor("C", ConstantRotation(20.0, 60.0))
     rig = SimulatedRig("C", ConstantRotation(20.0, 60.0), cameras=2)
@@ -100,6 +102,7 @@ def test_gain_at_limit_on_any_camera_is_flagged():
         VALID | FLAG_GAIN_AT_LIMIT
 
 
+@pytest.mark.process
 def test_the_stand_in_s_camera_process_is_the_rig_s_camera_1_in_lock_step():
     """The stand-in runs camera 1 in a process of its own, ahead on credit: frame for frame it
     gives what the rig's camera 1 gives (dendrites bit for bit, in order), and the image and the
@@ -128,6 +131,7 @@ def test_the_stand_in_s_camera_process_is_the_rig_s_camera_1_in_lock_step():
         worker.take(4, 4)
 
 
+@pytest.mark.process
 def test_a_camera_process_that_dies_is_one_sentence_in_the_frame_loop():
     import os
     import signal

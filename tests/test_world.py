@@ -84,6 +84,7 @@ def corridor():
 # --- the panorama world -------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_panorama_world_is_todays_renderer_bit_for_bit():
     w = make_world("panorama", "B", 3)
     assert isinstance(w, PanoramaWorld) and w.flight_volume == UNBOUNDED
@@ -131,6 +132,7 @@ def test_a_negative_seed_is_refused():
         make_world("room", "A", -1)
 
 
+@pytest.mark.slow
 def test_the_same_name_scene_and_seed_build_the_same_world_and_frames(field):
     again = make_world("field", "A", 0)
     assert json.dumps(field.describe()) == json.dumps(again.describe())
@@ -256,6 +258,7 @@ def _lucas_kanade_shift(a: np.ndarray, b: np.ndarray, region) -> tuple[float, fl
     return float(du), float(dv)
 
 
+@pytest.mark.slow
 def test_a_translation_moves_a_wall_by_v_over_d_the_other_way(corridor):
     # the corridor's east wall 1 m away, seen at 90 deg from the direction of travel: the camera
     # looks east and moves 1 cm north, to its left; the wall slides right (+u) by 0.01 / 1 rad
@@ -425,6 +428,7 @@ def test_the_sub_sample_footprint_keeps_the_blur_of_a_pixel():
 # --- textures ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scene", ["A", "E"])
 def test_the_textures_carry_the_scenes_statistics(scene):
     w = make_world("room", scene, 0)

@@ -159,9 +159,14 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
     last = (t0, 0, 0, 0)
     next_progress = t0 + PROGRESS_PERIOD_S
     try:
-        while not stop and not interrupts.seen and (duration_s is None or time.monotonic() - t0 < duration_s) and \
-                (recorder is None or recorder.running):
+        while not stop and not interrupts.seen and (recorder is None or recorder.running) and \
+                (duration_s is None or source.session_time_s(time.monotonic() - t0) < duration_s):
             time.sleep(WATCH_PERIOD_S)
+            failure = source.standin.failure() if source.standin is not None else None
+            if failure:
+                print(("\n" if progress else "") + f"{prog}: {failure}; stopping", file=status, flush=True)
+                progress = False
+                break
             for line in watch.check():
                 print(("\n" if progress else "") + line, file=status, flush=True)
                 progress = False
@@ -172,7 +177,7 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
                 continue
             next_progress += PROGRESS_PERIOD_S
             dt = now - last[0]
-            line = f"\r{now - t0:6.1f} s"
+            line = f"\r{source.session_time_s(now - t0):6.1f} s"
             if recorder is not None:
                 line += (f"  recording {recorder.path.name}: {(recorder.records - last[1]) / dt:5.0f} records/s  "
                          f"{(recorder.frames - last[2]) / dt:5.1f} frames/s  {recorder.bytes_written / 1e6:7.2f} MB  "

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from sensor_core.config import FPS
 from sensor_core.simulator import CameraOptions
 from sensor_core.trajectory import AxisSteps, Trajectory
 from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
@@ -67,6 +68,7 @@ class SimulatedSource(Source):
     def __init__(self, hub: DataHub, config: SimulatedConfig):
         super().__init__(hub)
         self.config = config
+        self.frames_made = 0                # the simulated sensor's frames so far (its truth rows)
         udp = UdpReceiver((SIMULATED_BIND, 0))
         self._add(udp)
         mavlink = None
@@ -84,11 +86,20 @@ class SimulatedSource(Source):
                                                      faults=config.faults, can_tap="pty", cameras=config.cameras,
                                                      mavlink=mavlink, start_t_us=config.start_t_us,
                                                      reboot_after_s=config.reboot_after_s),
-                                      on_truth=lambda row: hub.publish(SIM_TRUTH, truth_sample(row)))
+                                      on_truth=self._truth)
         self._add(SerialReader(self.standin.serial_path))
         self._add(CanReader(interface="slcan-stream", channel=self.standin.can_tap_path))
         self.control = UdpControlClient(self.standin.control_address, subscribe_port=udp.address[1])
         self._add(self.control)
+
+    def _truth(self, row: TruthRow) -> None:
+        self.frames_made += 1
+        self.hub.publish(SIM_TRUTH, truth_sample(row))
+
+    def session_time_s(self, wall_s: float) -> float:
+        """The simulated sensor's own time: the frames it made at FPS, however long a busy machine
+        took to make them (`record --simulate --duration 4` holds 4 s of the sensor's flight)."""
+        return self.frames_made / FPS
 
     def describe(self) -> str:
         c = self.config

@@ -55,5 +55,10 @@ class Source:
         if self.standin is not None:
             self.standin.stop()
 
+    def session_time_s(self, wall_s: float) -> float:
+        """How far a session on this source has come, after `wall_s` seconds of wall time: the
+        wall time itself for a real sensor (a simulated one counts its own frames)."""
+        return wall_s
+
     def describe(self) -> str:
         return self.kind

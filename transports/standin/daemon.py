@@ -126,7 +126,14 @@ class CameraDaemon:
             if not dests:
                 continue
             for snapshot in snapshots:                  # each camera's newest frame, as a frame of its own
-                self._send_frame(snapshot, dests)
+                if self.sendable(snapshot):
+                    self._send_frame(snapshot, dests)
+
+    def sendable(self, s: Snapshot) -> bool:
+        """Whether the flow the snapshot holds gives the stride streamed now: a camera process runs
+        a few frames ahead, so just after a change of stride its frames may hold the old one (a
+        finer one is subsampled; a coarser one waits for the camera's next frame)."""
+        return self.settings.flow_stride % max(1, s.flow_stride) == 0
 
     def encode(self, s: Snapshot) -> tuple[bytes, bytes]:
         """The frame's bytes (META, image, FLOW, CELLS) and its head (META, CELLS: version 2's head datagram)."""
@@ -137,10 +144,8 @@ class CameraDaemon:
             image = ImageJpeg(buf.tobytes())
         else:
             image = ImageRaw(w, h, s.image)
-        if s.flow_stride > 1:
-            flow = Flow.from_values(s.flow, s.flow_stride)
-        else:
-            flow = Flow.from_values(np.ascontiguousarray(s.flow[:, ::st.flow_stride, ::st.flow_stride]), st.flow_stride)
+        k = st.flow_stride // max(1, s.flow_stride)          # the snapshot's flow is at its own stride
+        flow = Flow.from_values(s.flow if k == 1 else np.ascontiguousarray(s.flow[:, ::k, ::k]), st.flow_stride)
         meta = Meta(s.seq, s.t_us, s.gain, s.exposure_us, w, h, s.camera)
         cells = Cells(s.dendrites, s.axon, s.axis_deg, s.rate_dps)
         return encode_frame([meta, image, flow, cells]), encode_frame([meta, cells])
