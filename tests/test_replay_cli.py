@@ -81,9 +81,12 @@ def test_replay_play_at_a_speed_moves_at_that_speed(recording, tmp_path):
     assert r["speed"] == 2.0
     assert r["playing"] or r["at_end"]
     assert r["position_s"] > 1.0
-    # it played for at least the 1.5 s of --quit-after, at 2x, up to the end; for no longer than the window lived
-    assert r["position_s"] >= min(2 * 1.5, r["duration_s"]) - 0.1
-    assert r["position_s"] <= 2 * s["elapsed_s"] + 0.1
+    # from where it opened (the first camera frame, ReplaySource.start()), it played for at least the
+    # 1.5 s of --quit-after, at 2x, up to the end; for no longer than the window lived
+    rec = Recording.load(recording)
+    opened = (rec.first_frame_ns - rec.start_ns) / 1e9
+    assert r["position_s"] >= min(opened + 2 * 1.5, r["duration_s"]) - 0.1
+    assert r["position_s"] <= opened + 2 * s["elapsed_s"] + 0.1
 
 
 def test_replay_start_beyond_the_end_is_one_sentence_naming_the_duration(recording, tmp_path):
