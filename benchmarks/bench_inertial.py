@@ -31,11 +31,14 @@ rotation vector by `sensor_core.inertial.gyro_rotation_vector`.
    by the measured delay onto the visual times, `delayed`), modulo 180 deg, over the valid samples
    of the whole run where the true rate (delayed likewise) is at least 20 deg/s. "settled" leaves
    out the 0.3 s after each axis step (the estimate's filters turning to the new axis).
-3. Rate: `RateGainCalibrator` (350 Hz, tau 10 s, gain only) fed every visual sample of the first
-   --calibrate-s seconds with the gyro delayed by the measured delay and projected on the visual
-   axis, valid when the rate is; then the gain is frozen. Over the remaining samples with a valid
-   rate and a true rate (delayed by the measured delay) of at least 20 deg/s: the median of
-   |gain * visual - true| / |true| (fused) and of |visual - true| / |true| (raw). Goal: fused <= 5 %.
+3. Alignment and rate: the station's `AlignmentCalibrator` (350 Hz, tau 10 s: the 2 x 2 map of the
+   visual equatorial rotation onto the gyro's) fed every visual sample of the first --calibrate-s
+   seconds with the gyro delayed by the measured delay, valid when the rate is; then it is frozen.
+   Over the remaining samples with a valid rate and a true rate (delayed by the measured delay) of
+   at least 20 deg/s: the median of |aligned - true| / |true| (fused; the aligned rotation about
+   the visual axis) and of |visual - true| / |true| (raw). Goal: fused <= 5 %. The settled axis
+   RMSD of those seconds before and after the alignment, the angle it turns an axis by, and its
+   scale about the median visual axis ("gain").
    Beside it, how many calibration samples the RLS accepted, and "best one gain": the lowest
    median error any single gain gives on the evaluated samples (a search over the gain, knowing
    the truth), the floor of a gain-only correction: where it is far above 5 %, the estimate is not
@@ -51,16 +54,18 @@ import math
 import sys
 import time
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from sensor_core import PipelineConfig
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_VALID
-from sensor_core.inertial import (GAIN_TAU_S, RateGainCalibrator, axis_difference_deg, delayed, estimate_delay,
+from sensor_core.inertial import (GAIN_TAU_S, AlignmentCalibrator, axis_difference_deg, delayed, estimate_delay,
                                   gyro_axis_rate, gyro_rotation_vector, rate_on_axis)
 from sensor_core.scenes import ARTIFICIAL, NATURALISTIC
+from sensor_core.config import FPS
 from sensor_core.simulator import SimulatedSensor
+from sensor_core.trajectory import GimbalTrajectory
 from sensor_core.trials import renderer_for
 from transports.standin.autopilot import HIGHRES_IMU_INTERVAL_S, SEED_SALT, ImuModel, TrueMotion
 
@@ -105,8 +110,8 @@ class _Wander:
         return self.mid * t - self.half * np.sum(self.c / w * (np.cos(w * t + self.psi) - np.cos(self.psi)))
 
 
-@dataclass
-class SweptRate:
+@dataclass(frozen=True, eq=False)
+class SweptRate(GimbalTrajectory):
     """rate = A(t) sin(phi(t)), phi' = 2 pi f(t), about an axis that steps every dwell_s seconds."""
 
     seed: int
@@ -115,6 +120,7 @@ class SweptRate:
     frequency: _Wander
     phase0: float
     dwell_s: float = AXIS_DWELL_S
+    fps: float = field(default=FPS, kw_only=True)
 
     @classmethod
     def draw(cls, seed: int, seconds: float) -> SweptRate:
@@ -176,7 +182,7 @@ def run_scene(scene: str, seconds: float) -> Run:
             a, w, f = est[name]
             a[k], w[k], f[k] = e.axis_deg, e.rate_dps, e.flags
     # the flight controller's gyro on the same truth
-    truth = TrueMotion(motion, sensor.fps)
+    truth = TrueMotion(motion)
     imu = ImuModel(np.random.default_rng((motion.seed, SEED_SALT)))
     t_gyro = np.arange(math.floor(seconds * GYRO_RATE_HZ) + 1) / GYRO_RATE_HZ
     frd = np.array([imu.gyro(truth.rates(tg), tg, GYRO_RATE_HZ) for tg in t_gyro])
@@ -230,20 +236,29 @@ def analyse(run: Run, estimator: str, calibrate_s: float) -> dict:
     use = axis_ok & moving & np.isfinite(diff)
     since_step = np.mod(run.t - d, run.motion.dwell_s)
     settled = use & (since_step >= SETTLE_S)
-    # 3. the gain against the gyro over the first calibrate_s, frozen after
-    cal = RateGainCalibrator(run.fps, GAIN_TAU_S)
-    gyro_on_visual = rate_on_axis(gyro_d, axis_v)
+    # 3. the station's alignment against the gyro over the first calibrate_s, frozen after
+    cal = AlignmentCalibrator(run.fps, GAIN_TAU_S)
+    theta = np.radians(axis_v)
+    visual_xy = np.stack([rate_v * np.cos(theta), rate_v * np.sin(theta)], axis=1)
     for i in np.flatnonzero(run.t < calibrate_s):
-        cal.update(float(rate_v[i]), float(gyro_on_visual[i]), bool(rate_ok[i]))
-    gain = cal.gain
+        cal.update(visual_xy[i], gyro_d[i, :2], bool(rate_ok[i]))
+    a = cal.matrix
+    aligned_xy = visual_xy @ a.T
+    # the aligned rotation about the visual axis (signed as the visual rate) and its own axis
+    aligned_rate = aligned_xy[:, 0] * np.cos(theta) + aligned_xy[:, 1] * np.sin(theta)
+    aligned_axis = np.degrees(np.arctan2(aligned_xy[:, 1], aligned_xy[:, 0]))
     ev = (run.t >= calibrate_s) & rate_ok & moving
     truth = true_rate_d[ev]
     raw = np.abs(rate_v[ev] - truth) / np.abs(truth)
-    fused = np.abs(gain * rate_v[ev] - truth) / np.abs(truth)
+    fused = np.abs(aligned_rate[ev] - truth) / np.abs(truth)
     oracle_gain, oracle = best_gain(rate_v[ev], truth)
     after = run.t >= calibrate_s
+    diff_aligned = axis_difference_deg(aligned_axis, gyro_axis)
+    both = settled & after & np.isfinite(diff_aligned)          # the aligned axis needs the rate too
     return {"axis_rmsd": _rms(diff[use]), "axis_rmsd_settled": _rms(diff[settled]), "axis_samples": int(use.sum()),
-            "delay_ms": 1e3 * delay_s, "peak": peak, "gain": gain, "updates": cal.updates,
+            "axis_rmsd_aligned": _rms(diff_aligned[both]), "axis_rmsd_before": _rms(diff[both]),
+            "delay_ms": 1e3 * delay_s, "peak": peak, "gain": cal.scale_on_axis(float(np.nanmedian(axis_v[ev])))
+            if ev.any() else math.nan, "turn": cal.axis_offset_deg, "updates": cal.updates,
             "raw": _median(raw), "fused": _median(fused), "fused_p90": float(np.percentile(fused, 90)) if fused.size else math.nan,
             "rate_samples": int(ev.sum()), "oracle_gain": oracle_gain, "oracle": oracle,
             "axis_valid": float(np.mean(axis_ok[after])), "rate_valid": float(np.mean(rate_ok[after]))}
@@ -284,8 +299,8 @@ def main(argv=None) -> int:
           f"gyro {GYRO_RATE_HZ:.0f} Hz (stand-in autopilot's ImuModel on the camera's truth); delay by "
           f"cross-correlation (+-{MAX_LAG_S * 1e3:.0f} ms, {LAG_STEP_S * 1e3:g} ms steps) of the valid visual rate "
           f"with the gyro on the true axis; axis RMSD vs the delayed gyro's axis, mod 180, valid samples with "
-          f"|true| >= {MIN_TRUE_RATE_DPS:g} deg/s; gain by RLS (tau {GAIN_TAU_S:g} s, 350 Hz, gyro delayed and "
-          f"projected on the visual axis) over the first {args.calibrate_s:g} s, frozen, then median "
+          f"|true| >= {MIN_TRUE_RATE_DPS:g} deg/s; the station's 2 x 2 alignment by RLS (tau {GAIN_TAU_S:g} s, 350 Hz, "
+          f"gyro delayed) over the first {args.calibrate_s:g} s, frozen, then median "
           f"|rate - true| / |true| of the rest (valid, |true| >= {MIN_TRUE_RATE_DPS:g} deg/s, truth delayed)")
     print(f"motion: rate = A(t) sin(phi), phi' = 2 pi f(t), A in [{AMPLITUDE_DPS[0]:g}, {AMPLITUDE_DPS[1]:g}] "
           f"deg/s, f in [{FREQUENCY_HZ[0]:g}, {FREQUENCY_HZ[1]:g}] Hz (smooth random, {WANDER_HZ[0]:g}-"
@@ -306,8 +321,8 @@ def main(argv=None) -> int:
               f"{run.t.size} frames in {run.seconds:.1f} s")
 
     print()
-    print("scene  estimator  axis RMSD  (settled)  delay ms (peak r)  raw rate err  fused rate err  (p90)     "
-          "gain (RLS samples)  best one gain  valid axis/rate  goal <= 5 %")
+    print("scene  estimator  axis RMSD  (settled)  after: raw -> aligned  turn    delay ms (peak r)  raw rate err  "
+          "fused rate err  (p90)     gain (RLS samples)  best one gain  valid axis/rate  goal <= 5 %")
     missed = []
     for run in runs:
         for e in estimators:
@@ -316,6 +331,7 @@ def main(argv=None) -> int:
             if not ok:
                 missed.append(f"{run.scene}/{e}")
             print(f"{run.scene:5}  {e:9}  {r['axis_rmsd']:7.2f}°  ({r['axis_rmsd_settled']:5.2f}°)  "
+                  f"{r['axis_rmsd_before']:8.2f}° -> {r['axis_rmsd_aligned']:5.2f}°  {r['turn']:+5.2f}°  "
                   f"{r['delay_ms']:7.1f} ({r['peak']:.3f})    {100 * r['raw']:8.1f} %    {100 * r['fused']:8.1f} %   "
                   f"({100 * r['fused_p90']:5.1f} %)  {r['gain']:6.3f} ({r['updates']:5d})    "
                   f"{100 * r['oracle']:5.1f} % @ {r['oracle_gain']:<6.3g}  "

@@ -61,7 +61,7 @@ STATION_CELLS = "/station/cells"            # the station's ARM stage on each ca
 STATION_ESTIMATE = "/station/estimate"      # ... on the ARM's ESTIMATE: both estimators of the cameras fused
 STATION_GYRO = "/station/gyro"              # the flight controller's gyro in the sensor's axes (streams.inertial)
 STATION_TOPICS = (STATION_CELLS, STATION_ESTIMATE, STATION_GYRO)
-FUSION_ESTIMATE = "/fusion/estimate"        # recorded: the visual axis, the rate calibrated against the gyro
+FUSION_ESTIMATE = "/fusion/estimate"        # recorded: the visual estimate aligned against the gyro
 #: the serial records whose u32 t_us is unwrapped onto the session's time line (transports.sensor_time)
 SENSOR_TIME_TOPICS = frozenset((SERIAL_CELLS, SERIAL_STATUS, SERIAL_ESTIMATE))
 
@@ -235,19 +235,24 @@ class GyroSample:
 
 @dataclass(frozen=True, slots=True)
 class FusionEstimate:
-    """The visual axis with the gyro-calibrated rate (`streams.inertial`, /fusion/estimate); NaN where
-    there is no estimate."""
+    """The visual estimate aligned against the flight controller's gyro (`streams.inertial`,
+    /fusion/estimate): its equatorial rotation through the 2 x 2 alignment A learnt online
+    (`sensor_core.inertial.AlignmentCalibrator`); NaN where there is no estimate."""
 
     seq: int
     t_us: int                           # the visual estimate's sensor time on the session's time line
-    axis_deg: float
-    rate_dps: float                     # gain × the visual rate
+    axis_deg: float                     # the visual axis through the alignment against the gyro
+    rate_dps: float                     # the visual rate through it
     visual_rate_dps: float
-    gain: float
+    gain: float                         # the alignment's scale of a rate about the visual axis
     gyro_rate_on_axis_dps: float
     gyro_axis_deg: float
     delay_ms: float                     # of the visual estimate behind the gyro (nan before a measurement)
-    updates: int                        # samples the gain has learnt from
+    updates: int                        # samples the alignment has learnt from
+    visual_axis_deg: float = math.nan
+    axis_offset_deg: float = 0.0        # the angle the alignment turns an axis by
+    residual_dps: float = math.nan      # RMS of the gyro minus the aligned visual rotation over its memory
+    alignment: tuple = (1.0, 0.0, 0.0, 1.0)     # A: a_xx, a_xy, a_yx, a_yy (aligned = A · visual)
 
 
 def frame_camera(frame: Frame) -> int:
@@ -339,11 +344,17 @@ SCHEMAS: dict[str, dict] = {
                     "required": ["axis_deg", "rate_dps"]},
     "vs.FusionEstimate": {
         "type": "object", "title": "vs.FusionEstimate",
-        "description": "the visual axis (deg, camera 0 or body) with the visual rate times a gain calibrated online "
-                       "against the flight controller's gyro; the gyro's rate on that axis and its own axis; the delay "
-                       "of the visual estimate behind the gyro (ms)",
+        "description": "the visual axis and rate (deg, deg/s, camera 0 or body) through a 2 x 2 alignment learnt "
+                       "online against the flight controller's gyro (alignment: a_xx, a_xy, a_yx, a_yy; gain: its "
+                       "scale about the visual axis; axis_offset_deg: the angle it turns an axis by; residual_dps: "
+                       "the RMS of the gyro minus the aligned estimate over its memory); the visual estimate as it "
+                       "came; the gyro's rate on the visual axis and its own axis; the delay of the visual estimate "
+                       "behind the gyro (ms)",
         "properties": {"seq": {"type": "integer"}, "t_us": {"type": "integer"}, "axis_deg": NUMBER_OR_NULL,
-                       "rate_dps": NUMBER_OR_NULL, "visual_rate_dps": NUMBER_OR_NULL, "gain": {"type": "number"},
+                       "rate_dps": NUMBER_OR_NULL, "visual_axis_deg": NUMBER_OR_NULL,
+                       "visual_rate_dps": NUMBER_OR_NULL, "gain": {"type": "number"},
+                       "axis_offset_deg": {"type": "number"}, "residual_dps": NUMBER_OR_NULL,
+                       "alignment": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
                        "gyro_rate_on_axis_dps": NUMBER_OR_NULL, "gyro_axis_deg": NUMBER_OR_NULL,
                        "delay_ms": NUMBER_OR_NULL, "updates": {"type": "integer"}},
         "required": ["seq", "t_us", "axis_deg", "rate_dps", "gain"]},
@@ -755,7 +766,9 @@ def _truth_records(t: TruthSample, want) -> list[Recorded]:
 
 def _encode_fusion(m: FusionEstimate) -> bytes:
     return dumps({"seq": m.seq, "t_us": m.t_us, "axis_deg": _num(m.axis_deg), "rate_dps": _num(m.rate_dps),
-                  "visual_rate_dps": _num(m.visual_rate_dps), "gain": float(m.gain),
+                  "visual_axis_deg": _num(m.visual_axis_deg), "visual_rate_dps": _num(m.visual_rate_dps),
+                  "gain": float(m.gain), "axis_offset_deg": float(m.axis_offset_deg),
+                  "residual_dps": _num(m.residual_dps), "alignment": [float(a) for a in m.alignment],
                   "gyro_rate_on_axis_dps": _num(m.gyro_rate_on_axis_dps), "gyro_axis_deg": _num(m.gyro_axis_deg),
                   "delay_ms": _num(m.delay_ms), "updates": int(m.updates)})
 
@@ -795,7 +808,8 @@ TRUTH_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", 
 GYRO_DTYPE = np.dtype([("t_rx", "f8"), ("x", "f4"), ("y", "f4"), ("z", "f4"), ("axis", "f4"), ("rate", "f4")])
 CAN_CELLS_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("dendrites", "f4", (N_CELLS,))])
 FUSION_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("axis", "f4"), ("rate", "f4"), ("gain", "f4"),
-                         ("gyro_rate", "f4"), ("gyro_axis", "f4"), ("delay_ms", "f4")])
+                         ("gyro_rate", "f4"), ("gyro_axis", "f4"), ("delay_ms", "f4"), ("visual_axis", "f4"),
+                         ("axis_offset", "f4"), ("residual", "f4")])
 #: both estimators of a station row: `primary` indexes sensor_core.config.ESTIMATORS
 STATION_DTYPE = np.dtype([("t_rx", "f8"), ("seq", "u4"), ("primary", "u1"),
                           ("paper_flags", "u1"), ("paper_axis", "f4"), ("paper_rate", "f4"),
@@ -833,7 +847,8 @@ STREAMS = {
     STATION_GYRO: StreamSpec("series", GYRO_DTYPE, lambda m, t: (t, *m.vector, m.axis_deg, m.rate_dps)),
     FUSION_ESTIMATE: StreamSpec("series", FUSION_DTYPE, lambda m, t: (t, m.seq, m.axis_deg, m.rate_dps, m.gain,
                                                                       m.gyro_rate_on_axis_dps, m.gyro_axis_deg,
-                                                                      m.delay_ms)),
+                                                                      m.delay_ms, m.visual_axis_deg,
+                                                                      m.axis_offset_deg, m.residual_dps)),
 }
 MAILBOX = StreamSpec("mailbox")
 LATEST = StreamSpec("latest")

@@ -28,6 +28,8 @@ What is here:
 - `axis_difference_deg`: the difference of two axes as lines (modulo 180 deg).
 - `RateGainCalibrator`: recursive least squares with exponential forgetting of the visual rate's
   gain against the gyro.
+- `AlignmentCalibrator`: the same for the 2 x 2 map from the visual equatorial rotation onto the
+  gyro's: the camera-to-body alignment, a lens off its nominal and the rate gain at once.
 - `estimate_delay`, `delayed`: the lag of one series behind another from their cross-correlation
   (the visual estimate lags the gyro by the EMD's low-pass, the sums' low-pass and the pipeline),
   and a series shifted by a delay onto other sample times, to align the two before comparing.
@@ -40,6 +42,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .egomotion import equatorial
 
 #: axis azimuths are reported in (-AXIS_HALF_RANGE_DEG, AXIS_HALF_RANGE_DEG] (conventions section 4)
 AXIS_HALF_RANGE_DEG = 90.0
@@ -128,6 +132,22 @@ def forgetting_factor(tau_s: float, update_rate_hz: float) -> float:
     return math.exp(-1.0 / (tau_s * update_rate_hz))
 
 
+def _forgetting_fit(fit, update_rate_hz: float, tau_s: float, min_excitation_dps: float,
+                    min_information_s: float, max_information_taus: float) -> None:
+    """The settings both calibrators share: the forgetting per update, the excitation threshold and
+    the covariance's ceiling and floor (RateGainCalibrator's docstring)."""
+    fit.forgetting = forgetting_factor(tau_s, update_rate_hz)
+    if not (min_information_s > 0 and max_information_taus > 0):
+        raise ValueError("the covariance bounds need min_information_s > 0 and max_information_taus > 0")
+    fit.tau_s = tau_s
+    fit.update_rate_hz = update_rate_hz
+    fit.min_excitation_dps = min_excitation_dps
+    fit.covariance_ceiling = 1.0 / (min_information_s * update_rate_hz)
+    fit.covariance_floor = 1.0 / (max_information_taus * tau_s * update_rate_hz * MAX_INFORMATION_RATE_FACTOR ** 2)
+    if fit.covariance_floor >= fit.covariance_ceiling:
+        raise ValueError("the covariance floor must lie below its ceiling")
+
+
 class RateGainCalibrator:
     """Online gain of the visual rate against the gyro: omega_gyro_on_axis ~ gain * omega_visual
     (+ offset_dps with fit_offset), by recursive least squares with exponential forgetting.
@@ -158,18 +178,8 @@ class RateGainCalibrator:
     def __init__(self, update_rate_hz: float, tau_s: float = GAIN_TAU_S, *,
                  min_excitation_dps: float = MIN_EXCITATION_DPS, fit_offset: bool = False,
                  min_information_s: float = MIN_INFORMATION_S, max_information_taus: float = MAX_INFORMATION_TAUS):
-        self.forgetting = forgetting_factor(tau_s, update_rate_hz)
-        if not (min_information_s > 0 and max_information_taus > 0):
-            raise ValueError("the covariance bounds need min_information_s > 0 and max_information_taus > 0")
-        self.tau_s = tau_s
-        self.update_rate_hz = update_rate_hz
-        self.min_excitation_dps = min_excitation_dps
+        _forgetting_fit(self, update_rate_hz, tau_s, min_excitation_dps, min_information_s, max_information_taus)
         self.fit_offset = fit_offset
-        self.covariance_ceiling = 1.0 / (min_information_s * update_rate_hz)
-        self.covariance_floor = 1.0 / (max_information_taus * tau_s * update_rate_hz
-                                       * MAX_INFORMATION_RATE_FACTOR ** 2)
-        if self.covariance_floor >= self.covariance_ceiling:
-            raise ValueError("the covariance floor must lie below its ceiling")
         self.reset()
 
     def reset(self) -> None:
@@ -230,6 +240,126 @@ class RateGainCalibrator:
         w, v = np.linalg.eigh(p)
         w = np.clip(w, self.covariance_floor, self.covariance_ceiling)
         return (v * w) @ v.T
+
+
+class AlignmentCalibrator:
+    """Online camera-to-gyro alignment of the visual estimate: the gyro's equatorial rotation g (the
+    X and Y components of `gyro_rotation_vector`, deg/s) ~ A v, with v = rate (cos axis, sin axis)
+    the visual estimate's equatorial vector and A a 2 x 2 matrix, fitted by recursive least squares
+    with exponential forgetting (both rows share the regressor, hence one covariance). A = I is a
+    nominal lens on a nominal mount.
+
+    What A takes out: a lens whose angle per pixel is off scales the image motion of an oblique
+    rotation unlike that of a roll or a pitch (the axis of a 45 deg rotation moves by ~0.7 deg for a
+    2 % focal error); a centre off by a pixel, or a camera turned on its mount about its optical
+    axis, turns every axis by the same angle; both scale the rate. The gain of `RateGainCalibrator`
+    is A's scale along the one axis flown.
+
+    - Forgetting, freezing (invalid samples, non-finite rates, |v| below min_excitation_dps) and the
+      covariance's ceiling and floor are RateGainCalibrator's, with the same regressor scaling
+      (v / REFERENCE_RATE_DPS). A direction never excited keeps A's start there (the identity):
+      a flight that only ever rolls calibrates the roll and leaves the pitch nominal.
+    - `residual_dps`: the RMS over the memory of the gyro's equatorial vector minus the aligned
+      visual one (after each update): what the alignment does not explain (noise, a delay left,
+      the estimator's own errors).
+    """
+
+    def __init__(self, update_rate_hz: float, tau_s: float = GAIN_TAU_S, *,
+                 min_excitation_dps: float = MIN_EXCITATION_DPS,
+                 min_information_s: float = MIN_INFORMATION_S, max_information_taus: float = MAX_INFORMATION_TAUS):
+        _forgetting_fit(self, update_rate_hz, tau_s, min_excitation_dps, min_information_s, max_information_taus)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to A = I, the starting covariance, no updates and no residual."""
+        self._a = [1.0, 0.0, 0.0, 1.0]                  # a_xx, a_xy, a_yx, a_yy
+        c = self.covariance_ceiling
+        self._p = [c, 0.0, c]                           # p_xx, p_xy, p_yy (symmetric)
+        self._updates = 0
+        self._square = self._weight = 0.0
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """A (a copy), 2 x 2: aligned = A @ (v_x, v_y)."""
+        return np.array(self._a).reshape(2, 2)
+
+    @property
+    def updates(self) -> int:
+        return self._updates
+
+    @property
+    def axis_offset_deg(self) -> float:
+        """The angle A turns an axis by (its polar factor's rotation): + turns the visual axis up."""
+        a_xx, a_xy, a_yx, a_yy = self._a
+        return math.degrees(math.atan2(a_yx - a_xy, a_xx + a_yy))
+
+    @property
+    def residual_dps(self) -> float:
+        """RMS |g - A v| over the memory, deg/s (NaN before the first update)."""
+        return math.sqrt(self._square / self._weight) if self._weight > 0 else math.nan
+
+    def accepts(self, visual_xy, gyro_xy, valid: bool = True) -> bool:
+        """Whether `update` would use this sample."""
+        if not valid:
+            return False
+        vx, vy = float(visual_xy[0]), float(visual_xy[1])
+        gx, gy = float(gyro_xy[0]), float(gyro_xy[1])
+        return all(map(math.isfinite, (vx, vy, gx, gy))) and math.hypot(vx, vy) >= self.min_excitation_dps
+
+    def update(self, visual_xy, gyro_xy, valid: bool = True) -> bool:
+        """One pair of equatorial vectors (deg/s): the visual estimate's and the gyro's, aligned in
+        time. Returns whether it was used (see `accepts`)."""
+        if not self.accepts(visual_xy, gyro_xy, valid):
+            return False
+        ux, uy = float(visual_xy[0]) / REFERENCE_RATE_DPS, float(visual_xy[1]) / REFERENCE_RATE_DPS
+        yx, yy = float(gyro_xy[0]) / REFERENCE_RATE_DPS, float(gyro_xy[1]) / REFERENCE_RATE_DPS
+        lam = self.forgetting
+        p_xx, p_xy, p_yy = self._p
+        px, py = p_xx * ux + p_xy * uy, p_xy * ux + p_yy * uy          # P u
+        denominator = lam + ux * px + uy * py
+        kx, ky = px / denominator, py / denominator
+        a_xx, a_xy, a_yx, a_yy = self._a
+        ex, ey = yx - (a_xx * ux + a_xy * uy), yy - (a_yx * ux + a_yy * uy)
+        a_xx, a_xy, a_yx, a_yy = a_xx + ex * kx, a_xy + ex * ky, a_yx + ey * kx, a_yy + ey * ky
+        self._a = [a_xx, a_xy, a_yx, a_yy]
+        self._p = self._bounded((p_xx - kx * px) / lam, (p_xy - 0.5 * (kx * py + ky * px)) / lam,
+                                (p_yy - ky * py) / lam)
+        rx, ry = yx - (a_xx * ux + a_xy * uy), yy - (a_yx * ux + a_yy * uy)
+        self._square = lam * self._square + (rx * rx + ry * ry) * REFERENCE_RATE_DPS ** 2
+        self._weight = lam * self._weight + 1.0
+        self._updates += 1
+        return True
+
+    def aligned(self, axis_deg: float, rate_dps: float) -> tuple[float, float]:
+        """The visual (axis, rate) through A, folded as the sensor reports them (NaN in, NaN out)."""
+        if not (math.isfinite(axis_deg) and math.isfinite(rate_dps)):
+            return math.nan, math.nan
+        t = math.radians(axis_deg)
+        vx, vy = rate_dps * math.cos(t), rate_dps * math.sin(t)
+        a_xx, a_xy, a_yx, a_yy = self._a
+        return equatorial(a_xx * vx + a_xy * vy, a_yx * vx + a_yy * vy)
+
+    def scale_on_axis(self, axis_deg: float) -> float:
+        """|A n| for the unit vector n along the axis: how much the alignment scales a rate about it."""
+        t = math.radians(axis_deg)
+        c, s = math.cos(t), math.sin(t)
+        a_xx, a_xy, a_yx, a_yy = self._a
+        return math.hypot(a_xx * c + a_xy * s, a_yx * c + a_yy * s)
+
+    def _bounded(self, p_xx: float, p_xy: float, p_yy: float) -> list[float]:
+        """The symmetric 2 x 2 covariance with its eigenvalues clipped to [floor, ceiling]."""
+        half_trace, half_difference = 0.5 * (p_xx + p_yy), 0.5 * (p_xx - p_yy)
+        radius = math.hypot(half_difference, p_xy)
+        big, small = half_trace + radius, half_trace - radius
+        lo, hi = self.covariance_floor, self.covariance_ceiling
+        if lo <= small and big <= hi:
+            return [p_xx, p_xy, p_yy]
+        big, small = min(max(big, lo), hi), min(max(small, lo), hi)
+        if radius == 0.0:
+            return [big, 0.0, big]
+        c2, s2 = half_difference / radius, p_xy / radius                 # cos, sin of twice the angle
+        mean, spread = 0.5 * (big + small), 0.5 * (big - small)
+        return [mean + spread * c2, spread * s2, mean - spread * c2]
 
 
 # --- delay -------------------------------------------------------------------------------------------

@@ -1,10 +1,12 @@
 """The station's visual-inertial stage: gyro messages and visual estimates in, the gyro in the
 sensor's axes, the delay and the calibrated rate out, recorded as /fusion/estimate."""
 
+import json
 import math
 from types import MappingProxyType
 
 import numpy as np
+import pytest
 
 from groundstation import topics
 from groundstation.streams.hub import DataHub
@@ -60,6 +62,43 @@ def test_the_gyro_calibrates_the_visual_rate_and_the_delay_is_measured():
     assert topics.FUSION_ESTIMATE in recorded and topics.STATION_GYRO not in recorded
     (rec,) = topics.to_record(fused)
     assert rec.topic == topics.FUSION_ESTIMATE and rec.schema == "vs.FusionEstimate"
+    assert hub.inertial_errors == 0
+
+
+def test_a_camera_turned_on_its_mount_is_aligned_against_the_gyro_and_the_monitor_can_say_by_how_much():
+    """The visual axis reads 0.8 deg too low on every axis (a camera turned about its optical axis, or
+    its lens centre a pixel off) while the vehicle turns about axes from -60 to 60 deg. After 20 s
+    the aligned axis agrees with the gyro's to 0.1 deg, the alignment names the 0.8 deg, and the
+    recorded message carries the matrix."""
+    clock = Clock()
+    hub = DataHub(clock=clock)
+    t0, seq = clock.t, 0
+    axes = (-60.0, -20.0, 25.0, 60.0)
+    rate = lambda t: 80.0 + 40.0 * math.sin(2 * math.pi * t / 1.7)  # noqa: E731
+    axis_at = lambda t: axes[int(t // 1.5) % len(axes)]             # noqa: E731
+    events = [(t0 + k / 250.0, "gyro") for k in range(250 * 20)] + [(t0 + k / 350.0, "cells") for k in range(350 * 20)]
+    for t, kind in sorted(events):
+        clock.t = t
+        s = t - t0
+        if kind == "gyro":
+            w, a = math.radians(rate(s)), math.radians(axis_at(s))
+            hub.publish(topics.mavlink_topic("HIGHRES_IMU"), imu(-w * math.cos(a), -w * math.sin(a), 0.0, int(s * 1e6)), t)
+        else:
+            seq += 1
+            hub.publish(topics.SERIAL_CELLS, CellsRecord(seq, int(s * 1e6) % 2**32, 0, FLAG_AXIS_VALID | FLAG_RATE_VALID,
+                                                         (0.0,) * 13, (0.0,) * 10, axis_at(s) - 0.8, rate(s)), t)
+    rows = hub.history(topics.FUSION_ESTIMATE, 3.0)
+    steady = np.isfinite(rows["axis"]) & np.isfinite(rows["gyro_axis"])
+    steady[1:] &= rows["gyro_axis"][1:] == rows["gyro_axis"][:-1]             # not across an axis step
+    aligned = np.abs(rows["axis"][steady] - rows["gyro_axis"][steady])
+    unaligned = np.abs(rows["visual_axis"][steady] - rows["gyro_axis"][steady])
+    assert np.median(unaligned) == pytest.approx(0.8, abs=0.02) and np.median(aligned) < 0.1
+    fused = hub.newest(topics.FUSION_ESTIMATE)
+    assert fused.axis_offset_deg == pytest.approx(0.8, abs=0.1) and math.isfinite(fused.residual_dps)
+    assert abs(fused.delay_ms) < 3.0                        # the axis steps do not fool the delay measurement
+    doc = json.loads(topics.to_record(fused)[0].data)
+    assert doc["axis_offset_deg"] == pytest.approx(fused.axis_offset_deg) and len(doc["alignment"]) == 4
+    assert doc["alignment"][2] > 0 > doc["alignment"][1]                    # a turn: a_yx > 0 > a_xy
     assert hub.inertial_errors == 0
 
 

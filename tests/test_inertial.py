@@ -10,7 +10,7 @@ import pytest
 
 from sensor_core.egomotion import equatorial
 from sensor_core.geometry import direction, rotation_matrix
-from sensor_core.inertial import (RateGainCalibrator, axis_difference_deg, delayed, estimate_delay,
+from sensor_core.inertial import (AlignmentCalibrator, RateGainCalibrator, axis_difference_deg, delayed, estimate_delay,
                                   forgetting_factor, frd_angular_velocity, gyro_axis_rate, gyro_rotation_vector,
                                   rate_on_axis, visual_inertial_residuals)
 
@@ -245,6 +245,77 @@ def test_the_offset_term_when_asked_for():
     assert cal.fused_rate(80.0) == pytest.approx(100.0 + 3.0, abs=1.0)
     assert np.all(np.linalg.eigvalsh(cal.covariance) >= cal.covariance_floor * (1 - 1e-9))
     assert RateGainCalibrator(rate_hz).offset_dps == 0.0
+
+
+# --- the 2 x 2 alignment --------------------------------------------------------------------------------
+
+def _turn_and_stretch(turn_deg, stretch, along_deg):
+    """A lens-like map: a stretch by `stretch` along the axis `along_deg`, then a turn."""
+    t, a = math.radians(turn_deg), math.radians(along_deg)
+    rot = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+    n = np.array([math.cos(a), math.sin(a)])
+    return rot @ (np.eye(2) + (stretch - 1.0) * np.outer(n, n))
+
+
+def _axis_sweep(rate_hz, seconds, rng):
+    """Equatorial gyro vectors of a rotation whose axis sweeps slowly through every azimuth while its
+    rate varies: what a flight's turns give the calibrator."""
+    t = np.arange(0.0, seconds, 1.0 / rate_hz)
+    axis = np.radians(37.0 * t)
+    rate = 60.0 + 50.0 * np.sin(2 * math.pi * t / 2.3) + rng.normal(0.0, 1.0, t.size)
+    return np.stack([rate * np.cos(axis), rate * np.sin(axis)], axis=1)
+
+
+def test_the_alignment_learns_a_turned_and_stretched_lens_and_corrects_axes_it_never_saw_alone():
+    """The visual estimate sees g through a lens map L (turned 0.8 deg, stretched 2 % along 45 deg):
+    v = L^-1 g. After 20 s of turns A = L, every axis comes out right, and the residual is the noise."""
+    rate_hz, rng = 350.0, np.random.default_rng(2)
+    lens = _turn_and_stretch(0.8, 1.02, 45.0)
+    gyro = _axis_sweep(rate_hz, 20.0, rng)
+    noise = 0.5
+    visual = gyro @ np.linalg.inv(lens).T + rng.normal(0.0, noise, gyro.shape)
+    cal = AlignmentCalibrator(rate_hz)
+    assert all(cal.update(v, g) for v, g in zip(visual, gyro))
+    assert np.allclose(cal.matrix, lens, atol=2e-3)
+    assert cal.axis_offset_deg == pytest.approx(0.8, abs=0.05)
+    assert cal.residual_dps == pytest.approx(noise * math.sqrt(2), rel=0.15)
+    for axis in (-75.0, -45.0, 10.0, 45.0, 89.0):
+        g = 100.0 * np.array([math.cos(math.radians(axis)), math.sin(math.radians(axis))])
+        v = np.linalg.inv(lens) @ g
+        seen_axis, seen_rate = equatorial(*v)
+        aligned_axis, aligned_rate = cal.aligned(seen_axis, seen_rate)
+        assert abs(axis_difference_deg(seen_axis, axis)) > 0.2                     # off without it
+        assert abs(axis_difference_deg(aligned_axis, axis)) < 0.05
+        assert aligned_rate == pytest.approx(100.0, rel=2e-3)
+
+
+def test_one_axis_flown_calibrates_that_axis_and_leaves_the_other_nominal():
+    """Rolling about 30 deg only, the visual rate 0.8 x the gyro's: the rate about 30 deg is scaled by
+    1 / 0.8, the perpendicular axis keeps its scale of 1, and the covariance stays bounded there."""
+    rate_hz, rng = 350.0, np.random.default_rng(4)
+    n = np.array([math.cos(math.radians(30.0)), math.sin(math.radians(30.0))])
+    rates = 100.0 * np.sin(2 * math.pi * np.arange(0.0, 30.0, 1 / rate_hz) / 2.3)
+    cal = AlignmentCalibrator(rate_hz)
+    for r in rates:
+        cal.update(0.8 * r * n + rng.normal(0.0, 0.2, 2), r * n)
+    assert cal.scale_on_axis(30.0) == pytest.approx(1 / 0.8, rel=5e-3)
+    assert cal.scale_on_axis(120.0) == pytest.approx(1.0, abs=0.01)
+    axis, rate = cal.aligned(30.0, 80.0)
+    assert axis == pytest.approx(30.0, abs=0.05) and rate == pytest.approx(100.0, rel=5e-3)
+    p = cal._p
+    eig = np.linalg.eigvalsh(np.array([[p[0], p[1]], [p[1], p[2]]]))
+    assert cal.covariance_floor * (1 - 1e-9) <= eig.min() and eig.max() <= cal.covariance_ceiling * (1 + 1e-9)
+
+
+def test_the_alignment_freezes_on_invalid_or_slow_samples():
+    cal = AlignmentCalibrator(350.0)
+    assert not cal.update((80.0, 0.0), (100.0, 0.0), valid=False)
+    assert not cal.update((3.0, 0.0), (4.0, 0.0))                      # below the excitation threshold
+    assert not cal.update((math.nan, 0.0), (100.0, 0.0))
+    assert cal.updates == 0 and np.array_equal(cal.matrix, np.eye(2)) and math.isnan(cal.residual_dps)
+    assert all(math.isnan(x) for x in cal.aligned(math.nan, 10.0))
+    assert cal.update((80.0, 0.0), (100.0, 0.0)) and cal.updates == 1
+    assert 1.0 < cal.matrix[0, 0] < 1.25                              # one sample moves A only part of the way
 
 
 # --- delay ----------------------------------------------------------------------------------------------

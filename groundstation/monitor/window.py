@@ -812,15 +812,19 @@ class MonitorWindow(QtWidgets.QMainWindow):
                 self.inertial_label.setText("")
             return
         ok = np.isfinite(fusion["axis"]) & np.isfinite(fusion["gyro_axis"]) & np.isfinite(fusion["gyro_rate"])
-        axis_rms = rate_rms = math.nan
+        axis_rms = visual_rms = rate_rms = math.nan
         if ok.any():
-            axis_rms = float(np.sqrt(np.mean(axis_difference_deg(fusion["axis"][ok], fusion["gyro_axis"][ok]) ** 2)))
+            def rms_axis(axes):
+                return float(np.sqrt(np.mean(axis_difference_deg(axes[ok], fusion["gyro_axis"][ok]) ** 2)))
+            axis_rms, visual_rms = rms_axis(fusion["axis"]), rms_axis(fusion["visual_axis"])
             rate_rms = float(np.sqrt(np.mean((fusion["rate"][ok] - fusion["gyro_rate"][ok]) ** 2)))
         last = fusion[-1]
         delay = f"{last['delay_ms']:.0f} ms" if math.isfinite(last["delay_ms"]) else "—"
         fused = f"{last['rate']:+.1f} °/s" if math.isfinite(last["rate"]) else "—"
-        text = (f"fused rate {fused} · vs gyro: axis {axis_rms:.1f}° rms, rate {rate_rms:.1f} °/s rms, "
-                f"gain {last['gain']:.3f}, delay {delay}")
+        residual = f"{last['residual']:.1f} °/s" if math.isfinite(last["residual"]) else "—"
+        text = (f"aligned rate {fused} · vs gyro: axis {axis_rms:.2f}° rms (unaligned {visual_rms:.2f}°), "
+                f"rate {rate_rms:.1f} °/s rms · alignment {last['axis_offset']:+.2f}°, gain {last['gain']:.3f}, "
+                f"residual {residual}, delay {delay}")
         if self.inertial_label.text() != text:
             self.inertial_label.setText(text)
 

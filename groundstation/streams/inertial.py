@@ -6,11 +6,14 @@ the sender has one, else camera 0's CELLS records). It keeps:
 
 - `/station/gyro`: each gyro sample as the project's rotation vector in camera-0 axes (°/s,
   `sensor_core.inertial.gyro_rotation_vector`), its axis and rate as the sensor would report them;
-- `/fusion/estimate` (recorded), once a gyro has been heard: per visual estimate, the visual axis, the visual rate times a gain
-  calibrated online against the gyro (`RateGainCalibrator`: recursive least squares, 10 s memory,
-  frozen while the visual estimate is invalid or the motion too slow), the gyro's rate on the
-  visual axis, the gyro's axis, and the delay of the visual estimate behind the gyro, measured every
-  DELAY_EVERY_S by cross-correlation over the last DELAY_WINDOW_S (`estimate_delay`).
+- `/fusion/estimate` (recorded), once a gyro has been heard: per visual estimate, its axis and rate
+  through the camera's alignment learnt online against the gyro (`AlignmentCalibrator`: a 2 x 2
+  map of the equatorial rotation by recursive least squares, 10 s memory, frozen while the visual
+  estimate is invalid or the motion too slow; it takes out a lens or a mount off its nominal and
+  the rate gain), the alignment itself and its residual, the visual estimate as it came, the
+  gyro's rate on the visual axis, the gyro's axis, and the delay of the visual estimate behind the
+  gyro, measured every DELAY_EVERY_S by cross-correlation over the last DELAY_WINDOW_S
+  (`estimate_delay`), by which the gyro is shifted before the two are compared.
 
 Times are the station's receive times of both streams, so the delay is the visual pipeline's
 (the EMD low-pass, the estimator's low-pass) plus the serial link's latency less the MAVLink
@@ -27,7 +30,7 @@ import numpy as np
 
 from sensor_core.config import FPS
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_VALID
-from sensor_core.inertial import (RateGainCalibrator, estimate_delay, gyro_axis_rate, gyro_rotation_vector,
+from sensor_core.inertial import (AlignmentCalibrator, estimate_delay, gyro_axis_rate, gyro_rotation_vector,
                                   rate_on_axis)
 
 from transports.sensor_time import sensor_t_us
@@ -52,11 +55,12 @@ class StationInertial:
     GYRO_TOPICS = tuple(topics.mavlink_topic(name) for name in GYRO_MESSAGES)
 
     def __init__(self) -> None:
-        self.calibrator = RateGainCalibrator(FPS)
+        self.alignment = AlignmentCalibrator(FPS)
         self.gyro: deque = deque()
         self.visual: deque = deque()                 # (t_rx, rate) of valid visual estimates, for the delay
         self.delay_s = math.nan
         self.delay_correlation = math.nan
+        self._gain = 1.0                             # the alignment's scale about the newest valid axis
         self._next_delay = 0.0
         self._fused_source: str | None = None        # SERIAL_ESTIMATE once one came, else SERIAL_CELLS
         self._lock = threading.Lock()                # the gyro and the visual estimates come on two links' threads
@@ -128,21 +132,32 @@ class StationInertial:
             gyro_axis = float(gyro_axis_rate(vector)[0])
             if valid:
                 gyro_on_axis = float(rate_on_axis(vector, record.axis_deg))
-        cal = self.calibrator
-        cal.update(record.rate_dps, gyro_on_axis, valid and vector is not None)
-        rate = float(cal.fused_rate(record.rate_dps)) if valid else math.nan
+        cal = self.alignment
+        axis = rate = visual_axis = visual_rate = math.nan
+        if valid:
+            visual_axis, visual_rate = float(record.axis_deg), float(record.rate_dps)
+            t = math.radians(visual_axis)
+            cal.update((visual_rate * math.cos(t), visual_rate * math.sin(t)),
+                       (vector[0], vector[1]) if vector is not None else (math.nan, math.nan), vector is not None)
+            axis, rate = cal.aligned(visual_axis, visual_rate)
+            self._gain = cal.scale_on_axis(visual_axis)
         return topics.FUSION_ESTIMATE, FusionEstimate(
-            record.seq, sensor_t_us(record), record.axis_deg if valid else math.nan, rate, record.rate_dps if valid else math.nan,
-            float(cal.gain), gyro_on_axis, gyro_axis, 1000.0 * self.delay_s, cal.updates)
+            record.seq, sensor_t_us(record), axis, rate, visual_rate, self._gain, gyro_on_axis, gyro_axis,
+            1000.0 * self.delay_s, cal.updates, visual_axis, cal.axis_offset_deg, cal.residual_dps,
+            tuple(float(a) for a in cal.matrix.ravel()))
 
     def _measure_delay(self) -> None:
         if len(self.visual) < 64 or len(self.gyro) < 64:
             return
         t_g = np.array([s.t_rx for s in self.gyro])
-        vectors = np.array([s.vector for s in self.gyro])
+        gyro_xy = np.array([s.vector for s in self.gyro])[:, :2]
         t_v, rate_v, axis_v = (np.array(c) for c in zip(*self.visual))
-        # the gyro's rate on the newest visual axis: a line through the data the visual rate follows
-        on_axis = rate_on_axis(vectors, float(np.median(axis_v[-64:])))
-        delay, peak = estimate_delay(t_g, on_axis, t_v, rate_v, DELAY_MAX_LAG_S, DELAY_STEP_S)
+        visual_xy = rate_v[:, None] * np.stack([np.cos(np.radians(axis_v)), np.sin(np.radians(axis_v))], axis=1)
+        # both equatorial rotations on one fixed line, the gyro's direction of most motion (the visual
+        # rate is signed about its own axis, which may step: on a line of its own it would not follow
+        # the gyro's rate on a fixed one)
+        _, vectors = np.linalg.eigh(gyro_xy.T @ gyro_xy)
+        line = vectors[:, -1]
+        delay, peak = estimate_delay(t_g, gyro_xy @ line, t_v, visual_xy @ line, DELAY_MAX_LAG_S, DELAY_STEP_S)
         if math.isfinite(delay) and peak >= MIN_DELAY_CORRELATION:
             self.delay_s, self.delay_correlation = float(delay), float(peak)
