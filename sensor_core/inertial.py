@@ -251,8 +251,8 @@ class AlignmentCalibrator:
 
     What A takes out: a lens whose angle per pixel is off scales the image motion of an oblique
     rotation unlike that of a roll or a pitch (the axis of a 45 deg rotation moves by ~0.7 deg for a
-    2 % focal error); a centre off by a pixel, or a camera turned on its mount about its optical
-    axis, turns every axis by the same angle; both scale the rate. The gain of `RateGainCalibrator`
+    2 % focal error); a centre off by a pixel, or a camera yawed on its mount (turned about its
+    Z axis), turns every axis by the same angle; both scale the rate. The gain of `RateGainCalibrator`
     is A's scale along the one axis flown.
 
     - Forgetting, freezing (invalid samples, non-finite rates, |v| below min_excitation_dps) and the

@@ -52,7 +52,7 @@ class GradientTrialResult:
     axis_deg: float          # median axis over the window (frames with a valid axis); NaN if none
     rate_dps: float          # median rate over the window (frames with a valid rate); NaN if none
     raw_rate_dps: float      # median equatorial rate of the fit over every solved frame, flagged or not
-    yaw_dps: float           # median rotation about the optical axis (Z), which the VS cells cannot see
+    yaw_dps: float           # median rotation about the camera's Z (up) axis, which the VS cells cannot see
     snr: float               # median equatorial rate / its standard error
     residual: float          # median share of the temporal energy the fit leaves unexplained (rho)
     valid_fraction: float    # share of the window's frames with a valid axis
@@ -411,3 +411,63 @@ def _settle_gain(rig: SimulatedRig, light: float) -> None:
         gain = min(max(cfg.gain_target / mean, cfg.gain_min), cfg.gain_max) if mean > 0 else cfg.gain_max
         sensor.camera.gain = gain
         sensor.pipeline.agc.gain = gain
+
+
+# --------------------------------------------------------------------------------------------
+# the camera's alignment against a gyro (the station's AlignmentCalibrator)
+
+#: the alignment trial: turns at ALIGNMENT_RATE_DPS about each learning axis, then each held-out
+#: axis, ALIGNMENT_DWELL_S each; the first ALIGNMENT_SETTLE_S after each change are left out
+ALIGNMENT_LEARN_AXES = (-60.0, -30.0, 0.0, 30.0, 60.0)
+ALIGNMENT_HELD_OUT_AXES = (-45.0, -15.0, 15.0, 45.0)
+ALIGNMENT_DWELL_S = 1.2
+ALIGNMENT_SETTLE_S = 0.4
+ALIGNMENT_RATE_DPS = 100.0
+
+
+def _errors(axis_err: list, rate_err: list) -> dict:
+    a, r = np.asarray(axis_err, dtype=np.float64), np.asarray(rate_err, dtype=np.float64)
+    return {"mean_deg": float(a.mean()) if a.size else math.nan,
+            "rms_deg": float(np.sqrt(np.mean(a ** 2))) if a.size else math.nan,
+            "rate_median_error": float(np.median(r)) if r.size else math.nan}
+
+
+def run_alignment_trial(scene: str, seed: int = 0, options: CameraOptions | None = None,
+                        config: PipelineConfig | None = None) -> dict:
+    """The camera (with `options`: a lens or a mount off its nominal) turns about the learning axes,
+    then about the held-out ones. For each estimator an AlignmentCalibrator learns from its valid
+    estimates against the true body rate (a perfect gyro) on the learning axes and is then frozen.
+    Per estimator: the held-out frames' axis error (mean and RMS, deg) and the rate's median
+    relative error (signed), without the gyro and through the alignment; the alignment's turn
+    (deg), residual (deg/s) and updates."""
+    from .inertial import AlignmentCalibrator, axis_difference_deg, gyro_rotation_vector
+    from .trajectory import AxisSteps
+    axes = ALIGNMENT_LEARN_AXES + ALIGNMENT_HELD_OUT_AXES
+    sensor = SimulatedSensor(scene, AxisSteps(axes, ALIGNMENT_DWELL_S, ALIGNMENT_RATE_DPS), seed=seed,
+                             config=config, options=options)
+    per_step, settle = int(round(ALIGNMENT_DWELL_S * sensor.fps)), int(round(ALIGNMENT_SETTLE_S * sensor.fps))
+    learning_frames = len(ALIGNMENT_LEARN_AXES) * per_step
+    names = ("gradient", "paper")
+    calibrators = {name: AlignmentCalibrator(sensor.fps) for name in names}
+    errors = {name: {"without": ([], []), "aligned": ([], [])} for name in names}
+    for k in range(len(axes) * per_step):
+        result, truth = sensor.step()
+        if k % per_step < settle:
+            continue
+        gyro = gyro_rotation_vector(*truth.state.body_rates_frd)
+        for name, est in (("gradient", result.gradient), ("paper", result.paper)):
+            if (est.flags & (FLAG_AXIS_VALID | FLAG_RATE_VALID)) != (FLAG_AXIS_VALID | FLAG_RATE_VALID):
+                continue
+            cal = calibrators[name]
+            if k < learning_frames:
+                t = math.radians(est.axis_deg)
+                cal.update((est.rate_dps * math.cos(t), est.rate_dps * math.sin(t)), gyro[:2])
+                continue
+            for key, (axis, rate) in (("without", (est.axis_deg, est.rate_dps)),
+                                      ("aligned", cal.aligned(est.axis_deg, est.rate_dps))):
+                errors[name][key][0].append(float(axis_difference_deg(axis, truth.axis_deg)))
+                errors[name][key][1].append(abs(rate) / abs(truth.rate_dps) - 1.0)
+    return {name: {"without": _errors(*errors[name]["without"]), "aligned": _errors(*errors[name]["aligned"]),
+                   "frames": len(errors[name]["aligned"][0]), "axis_offset_deg": calibrators[name].axis_offset_deg,
+                   "residual_dps": calibrators[name].residual_dps, "updates": calibrators[name].updates}
+            for name in names}

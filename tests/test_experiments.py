@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from sensor_core import PipelineConfig, geometry
-from sensor_core.experiments import EXPERIMENTS, axis, flight, rate, receptive_fields, velocity
+from sensor_core.experiments import EXPERIMENTS, alignment, axis, flight, rate, receptive_fields, velocity
 from sensor_core.inertial import axis_difference_deg
 from sensor_core.experiments.cli import main
 from sensor_core.experiments.report import FIGURES
@@ -246,6 +246,7 @@ def tiny_sweeps(monkeypatch):
                               (flight.LENS, {"lenses": ["nominal", "focal x1.02"]}), (flight.BLUR, {})):
         monkeypatch.setattr(experiment, "_sweep", lambda quick, extra=extra: {
             "worlds": ["panorama"], "scenes": ["E"], "rotations": [(45.0, 100.0)], **extra})
+    monkeypatch.setattr(alignment, "sweep", lambda quick: {"scenes": ["E"], "conditions": ["centre u+1 px"]})
 
 
 @pytest.mark.slow
@@ -257,7 +258,7 @@ def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweep
     assert "computed" in printed and "Axis accuracy" in printed
     md = (out / "results.md").read_text()
     for heading in ("Fig. 5", "Figs. 6 and 7", "Table 1", "Fig. 10", "Illumination", "Flight: translation",
-                    "Pure translation", "Mains flicker", "The lens", "Motion blur"):
+                    "Pure translation", "Mains flicker", "The lens", "Motion blur", "The lens, aligned against the gyro"):
         assert heading in md
     assert "3.00°" in md                                   # the paper's RMSD for A beside ours
     for names in FIGURES.values():
@@ -373,7 +374,7 @@ def test_bad_options_end_with_one_sentence(tmp_path, capsys):
     assert captured.err.splitlines()[-1] == (
         "python -m sensor_core.experiments: error: argument experiment: invalid choice: 'no-such-experiment' "
         "(choose from 'velocity-tuning', 'receptive-fields', 'axis', 'rate', 'translation', 'flicker', 'noise', "
-        "'lens', 'blur', 'all')")
+        "'lens', 'blur', 'alignment', 'all')")
 
 
 # the smallest parameters that still exercise each kind of task (README: what each measures)
@@ -389,13 +390,16 @@ SMALLEST = {
     "illumination": dict(scene="A", axis=-20.0, rate=60.0, change="dim x0.25", duration=1.5),
     # 0.6 s of a 100 deg/s rotation about 45 deg while climbing at v/D 0.5 rad/s in the room, two cameras
     "flight_trial": dict(world="room", scene="B", axis=45.0, rate=100.0, direction="vertical", v_over_d=0.5),
+    # 10.8 s of turns about nine axes with the lens centre 1 px off: the alignment against a perfect gyro
+    "alignment_trial": dict(scene="E", centre_du=1.0),
 }
 
 
 @pytest.mark.slow
 def test_every_task_kind_a_plan_uses_runs(tiny_sweeps):
     kinds = {t.kind for m in EXPERIMENTS.values() for t in m.plan(True)}
-    assert kinds == {"trial", "grating", "rf_sweep", "scene_contrast", "illumination", "flight_trial"} == set(SMALLEST)
+    assert kinds == {"trial", "grating", "rf_sweep", "scene_contrast", "illumination", "flight_trial",
+                     "alignment_trial"} == set(SMALLEST)
     results = {kind: run_task(Task.make(kind, **params)) for kind, params in SMALLEST.items()}
 
     trial = results["trial"]
@@ -436,3 +440,10 @@ def test_every_task_kind_a_plan_uses_runs(tiny_sweeps):
     fused_error = abs(float(axis_difference_deg(fused["axis_deg"], 45.0)))
     assert one_error > 3.0 and one["rate_dps"] < 95.0
     assert fused_error < one_error / 2 and abs(fused["rate_dps"] - 100.0) < 100.0 - one["rate_dps"]
+
+    # a lens centre 1 px off turns every axis by about 0.7 deg (the same sign on every held-out axis);
+    # the alignment learnt against the gyro on other axes turns it back
+    lens = results["alignment_trial"]["gradient"]
+    assert lens["without"]["mean_deg"] > 0.5 and lens["without"]["rms_deg"] > 0.5
+    assert lens["aligned"]["rms_deg"] < 0.3 and abs(lens["aligned"]["mean_deg"]) < 0.15
+    assert -0.9 < lens["axis_offset_deg"] < -0.4 and lens["frames"] > 1000

@@ -281,6 +281,7 @@ def markdown(summaries: dict, meta: dict) -> str:
         out += _rate_markdown(summaries["rate"])
     out += _comparison_markdown(summaries)
     out += _flight_markdown(summaries)
+    out += _alignment_markdown(summaries)
     return "\n".join(out) + "\n"
 
 
@@ -394,6 +395,12 @@ def _verdict(summaries: dict) -> list[str]:
     rows, misses = _comparison_verdict(summaries)
     out += rows
     why += misses
+    if "alignment" in summaries:
+        al = summaries["alignment"]
+        out.append(f"| axis with a lens ±2 % / ±1 px, aligned against the gyro (the gradient estimator) | – | worst "
+                   f"held-out RMS {_f(al['gradient_worst_aligned_rms_deg'])}° (without the gyro "
+                   f"{_f(al['gradient_worst_without_rms_deg'])}°) | ≤ {al['goal_deg']:g}° | "
+                   f"{'met' if al['meets_goal'] else '**missed**'} |")
     out.append("")
     if why:
         out += ["Where we miss, and why:", "", *why, ""]
@@ -940,6 +947,8 @@ def _condition_figure(title: str):
 
 FIGURES.update({"translation": ["fig_translation.png"], "flicker": ["fig_flicker.png"], "noise": ["fig_noise.png"],
                 "lens": ["fig_lens.png"], "blur": ["fig_blur.png"]})
+FIGURES["alignment"] = []                   # a table only
+DRAW["alignment"] = []
 DRAW.update({"translation": [translation_figure], "flicker": [_condition_figure("Mains flicker")],
              "noise": [_condition_figure("Light level, the sensor's noise")],
              "lens": [_condition_figure("The true lens against the nominal templates")],
@@ -1113,3 +1122,39 @@ def _flight_markdown(summaries: dict) -> list[str]:
         out += _flight_rows(summaries[name], "condition")
         out += ["", f"![{title}](fig_{name}.png)", ""]
     return out + _earlier_markdown(summaries)
+
+
+def _alignment_markdown(summaries: dict) -> list[str]:
+    if "alignment" not in summaries:
+        return []
+    a = summaries["alignment"]
+    scenes = a["sweep"]["scenes"]
+    out = ["### The lens, aligned against the gyro", "",
+           "With a flight controller connected, the station learns the camera's alignment online: a 2 × 2 map of "
+           "the equatorial rotation onto the gyro's (docs/conventions.md section 14.7). Each trial "
+           "(`sensor_core.experiments.alignment`): the camera turns at 100 °/s about the axes −60..60° in 30° steps, "
+           "1.2 s each, while the alignment learns from the valid estimates against the true body rate (a perfect "
+           "gyro); then about the held-out axes −45, −15, 15 and 45° with the alignment frozen. The first 0.4 s "
+           "after each change of axis are left out. Each cell: the held-out axis RMS without the gyro → aligned; "
+           "the alignment's turn.", "",
+           "| true lens | " + " | ".join(f"gradient, {s}" for s in scenes) + " | "
+           + " | ".join(f"paper, {s}" for s in scenes) + " |",
+           "|---|" + "---|" * (2 * len(scenes))]
+    for label, by_scene in a["table"].items():
+        cells = []
+        for est in ("gradient", "paper"):
+            for scene in scenes:
+                r = by_scene[scene][est]
+                cells.append(f"{_f(r['without']['rms_deg'])}° → {_f(r['aligned']['rms_deg'])}° "
+                             f"({_f(r['axis_offset_deg'], '{:+.2f}')}°)")
+        out.append(f"| {label} | " + " | ".join(cells) + " |")
+    rate = [abs(by_scene[s]["gradient"][k]["rate_median_error"]) for by_scene in a["table"].values() for s in scenes
+            for k in ("without", "aligned")]
+    out += ["", f"Goal: the gradient estimator's axis within {a['goal_deg']:g}° after the alignment, for a lens "
+            f"±2 % and ±1 px: the worst held-out RMS is {_f(a['gradient_worst_aligned_rms_deg'])}°, "
+            f"**{'met' if a['meets_goal'] else 'missed'}**; without the gyro it is "
+            f"{_f(a['gradient_worst_without_rms_deg'])}°. The gradient estimator's rate moves by at most "
+            f"{100 * max(rate):.1f} % (median) in any row. The paper's estimator is not linear in the rotation (its "
+            "rate follows the contrast and the detectors' velocity tuning), so a linear map learnt on it does not "
+            "correct it.", ""]
+    return out

@@ -23,7 +23,7 @@ from ..scenes import DriftingGrating, SquareStimulus, contrast_metrics
 from ..simulator import ConstantRotation, SimulatedSensor, illumination_flicker, illumination_step
 from ..optics import Lens
 from ..simulator import CameraOptions
-from ..trials import renderer_for, run_flight_trial, run_rig_trial, run_trial
+from ..trials import renderer_for, run_alignment_trial, run_flight_trial, run_rig_trial, run_trial
 
 #: VS network variants the experiments compare (chain model of sensor_core.network, docs/conventions.md section 7)
 COUPLINGS = {
@@ -56,7 +56,9 @@ DEG_PER_PX = geometry.HALF_FOV_DEG / geometry.CIRCLE_RADIUS_PX
 OMITTED_DEFAULTS = {"trial": {"cameras": 1},
                     "flight_trial": {"seed": 0, "cameras": 2, "arithmetic": "float", "noise_model": "fixed", "noise": 1.0,
                                      "light": 1.0, "flicker_hz": 100.0, "flicker_depth": 0.0, "blur": False,
-                                     "focal_scale": 1.0, "centre_du": 0.0, "centre_dv": 0.0, "settled": False}}
+                                     "focal_scale": 1.0, "centre_du": 0.0, "centre_dv": 0.0, "settled": False},
+                    "alignment_trial": {"seed": 0, "focal_scale": 1.0, "centre_du": 0.0, "centre_dv": 0.0,
+                                        "mount_turn_deg": 0.0}}
 
 
 @dataclass(frozen=True, slots=True)
@@ -308,9 +310,19 @@ def flight_trial(world: str, scene: str, axis: float, rate: float, direction: st
     return out
 
 
+def alignment_trial(scene: str, seed: int = 0, focal_scale: float = 1.0, centre_du: float = 0.0,
+                    centre_dv: float = 0.0, mount_turn_deg: float = 0.0) -> dict:
+    """The online alignment against a perfect gyro (sensor_core.trials.run_alignment_trial), the true
+    lens off its nominal (focal_scale, centre) or the camera yawed on its mount (turned about its Z
+    axis) by mount_turn_deg; both estimators."""
+    options = CameraOptions(lens=Lens(focal_scale, (centre_du, centre_dv)), mount_error_deg=(0.0, 0.0, mount_turn_deg))
+    return run_alignment_trial(scene, seed=seed, options=options)
+
+
 KINDS = {
     "trial": trial,
     "flight_trial": flight_trial,
+    "alignment_trial": alignment_trial,
     "grating": grating,
     "rf_sweep": rf_sweep,
     "scene_contrast": scene_contrast,
