@@ -408,6 +408,10 @@ def record_split(tmp_path, seconds: float, split: Split, rate_hz: float = 350.0)
             hub.publish(topics.camera_topic(0, "image"), frame(frame_id=seq, t_us=seq * 2857, noise=True))
         seq += 1
         time.sleep(1 / rate_hz)
+    # the session ends on a record, as a sensor's does: a part the split opened at the last frame
+    # (a frame's messages go together) then holds that record too
+    hub.publish(topics.SERIAL_CELLS, cells(seq))
+    seqs.append(seq)
     assert recorder.stop() is None
     return recorder, seqs
 

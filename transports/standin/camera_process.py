@@ -82,9 +82,10 @@ def _serve(conn: Connection) -> None:
     try:
         sensor = build_sensor(world, motion, seed, config, camera, options)
     except BaseException as exc:                    # told to the parent, which says it in a sentence
-        conn.send(RuntimeError(f"camera {camera} could not start: {exc}"))
+        _tell(conn, RuntimeError(f"camera {camera} could not start: {exc}"))
         return
-    conn.send("ready")
+    if not _tell(conn, "ready"):                    # the parent stopped while this camera was starting
+        return
     credits, every, flow_stride = 0, 1, 1
     while True:
         try:
@@ -209,6 +210,15 @@ class CameraProcess:
             except subprocess.TimeoutExpired:
                 self._process.kill()
                 self._process.wait()
+
+
+def _tell(conn: Connection, message) -> bool:
+    """Sends to the parent; False (and nothing printed) when it has gone already."""
+    try:
+        conn.send(message)
+        return True
+    except (BrokenPipeError, ConnectionResetError, EOFError, OSError):
+        return False
 
 
 def serve_fd(fd: int) -> None:
