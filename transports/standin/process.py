@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import socket
 import subprocess
@@ -41,6 +42,8 @@ from sensor_core.trajectory import trajectory_from_description
 from .daemon import StreamSettings
 from .faults import Faults
 from .runner import StandInOptions
+
+log = logging.getLogger(__name__)
 
 #: one frame's truth on the wire from the child: seq, the sensor's t_us, the simulation's time,
 #: camera 0's equatorial rotation, the vehicle's state, and each camera's median depth (inf: at infinity)
@@ -134,6 +137,7 @@ class StandInProcess:
                              "use sensor-standin for real ports and interfaces")
         payload = options_to_json(options).encode()
         self.on_truth = on_truth
+        self.truth_errors = 0                       # truth rows on_truth raised on (logged once)
         self.counters: dict = {}
         self._stopping = False                      # halt/stop asked for: the child's end is no failure
         self._halted = threading.Event()
@@ -186,7 +190,12 @@ class StandInProcess:
             if message[0] == "truth":
                 if self.on_truth is not None:
                     for row in message[1]:
-                        self.on_truth(TruthRow.from_list(row))
+                        try:
+                            self.on_truth(TruthRow.from_list(row))
+                        except Exception:           # one bad row must not end this reader (pacing, halt)
+                            self.truth_errors += 1
+                            if self.truth_errors == 1:
+                                log.exception("the simulated sensor's truth row %r could not be taken", row[:3])
             elif message[0] == "pacing":
                 self.counters = message[1]
             elif message[0] == "halted":
