@@ -284,6 +284,11 @@ class AlignmentCalibrator:
         return np.array(self._a).reshape(2, 2)
 
     @property
+    def elements(self) -> tuple[float, float, float, float]:
+        """A as (a_xx, a_xy, a_yx, a_yy), without building an array (the station's per-record use)."""
+        return tuple(self._a)
+
+    @property
     def updates(self) -> int:
         return self._updates
 

@@ -822,11 +822,14 @@ class MonitorWindow(QtWidgets.QMainWindow):
         delay = f"{last['delay_ms']:.0f} ms" if math.isfinite(last["delay_ms"]) else "—"
         fused = f"{last['rate']:+.1f} °/s" if math.isfinite(last["rate"]) else "—"
         residual = f"{last['residual']:.1f} °/s" if math.isfinite(last["residual"]) else "—"
-        text = (f"aligned rate {fused} · vs gyro: axis {axis_rms:.2f}° rms (unaligned {visual_rms:.2f}°), "
-                f"rate {rate_rms:.1f} °/s rms · alignment {last['axis_offset']:+.2f}°, gain {last['gain']:.3f}, "
-                f"residual {residual}, delay {delay}")
+        # short enough for the status bar at 1280 px; the gain in the tooltip
+        text = (f"aligned {fused} · vs gyro: axis {axis_rms:.2f}° rms (raw {visual_rms:.2f}°), "
+                f"rate {rate_rms:.1f} °/s · turn {last['axis_offset']:+.2f}°, residual {residual}, delay {delay}")
         if self.inertial_label.text() != text:
             self.inertial_label.setText(text)
+            self.inertial_label.setToolTip(f"the visual estimate through its alignment learnt against the gyro; "
+                                           f"the alignment turns an axis by {last['axis_offset']:+.2f}° and scales "
+                                           f"the rate about this axis by {last['gain']:.3f}")
 
     def eventFilter(self, watched, event) -> bool:
         # receive -> paint: measured when Qt paints the strip chart that shows the newest record

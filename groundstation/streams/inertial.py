@@ -144,7 +144,7 @@ class StationInertial:
         return topics.FUSION_ESTIMATE, FusionEstimate(
             record.seq, sensor_t_us(record), axis, rate, visual_rate, self._gain, gyro_on_axis, gyro_axis,
             1000.0 * self.delay_s, cal.updates, visual_axis, cal.axis_offset_deg, cal.residual_dps,
-            tuple(float(a) for a in cal.matrix.ravel()))
+            cal.elements)
 
     def _measure_delay(self) -> None:
         if len(self.visual) < 64 or len(self.gyro) < 64:
