@@ -13,6 +13,13 @@ Cost: the link workers only queue (a bounded queue; a message that finds it full
 counted, `dropped`); the bridge's thread encodes a message only if a client subscribed to its
 channel (`Channel.has_sinks()`), so with nobody watching the images are never base64-encoded and
 the annotations never computed. A channel is advertised when its topic first carries a message.
+
+A channel advertised while a client is connected can lose that client's subscription: the SDK
+(0.30) sends the advertisement before it records the channel as advertised to the client, so a
+client that answers at once is told "Unknown channel ID" and the channel stays silent for it. A
+channel that nobody has subscribed to a second after its advertisement is therefore advertised
+again (closed and made anew), at most `READVERTISE_MAX` times; a client that does not want the
+topic sees it come and go that many times at the start.
 The server's own threads are native (the SDK's); subscription callbacks arrive on them and only
 update counters here.
 """
@@ -38,6 +45,8 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 QUEUE_CAPACITY = 4096               # > 10 s of 350 Hz records; frames are fewer than 1 in 10
 STATS_PERIOD_S = 1.0
+READVERTISE_AFTER_S = 1.0           # a new channel still without a subscriber after this is advertised again
+READVERTISE_MAX = 3
 SERVER_NAME = "vs-groundstation"
 
 
@@ -99,6 +108,8 @@ class FoxgloveBridge:
             raise ValueError(f"cannot serve Foxglove on {host}:{port}: {exc}") from None
         self.port = self.server.port
         self._channels: dict[tuple[str, str | None], foxglove.Channel] = {}
+        self._unsubscribed: dict[tuple[str, str | None], tuple[float, int]] = {}   # key -> (advertised, tries)
+        self.readvertised = 0
         self._queue: queue.Queue = queue.Queue(queue_capacity)
         self._stop = threading.Event()
         # receive times are monotonic; log_time is wall clock, as in a recording
@@ -134,12 +145,30 @@ class FoxgloveBridge:
         key = (topic, schema)
         channel = self._channels.get(key)
         if channel is None:
-            encoding, metadata = topics.channel_encoding(topic, schema)
-            fg_schema = (foxglove.Schema(name="", encoding="", data=b"") if schema is None else   # schemaless
-                         foxglove.Schema(name=schema, encoding="jsonschema", data=topics.schema_bytes(schema)))
-            channel = self._channels[key] = foxglove.Channel(topic, schema=fg_schema, message_encoding=encoding,
-                                                             context=self._context, metadata=metadata)
+            channel = self._advertise(key, tries=0)
         return channel
+
+    def _advertise(self, key: tuple[str, str | None], tries: int) -> foxglove.Channel:
+        topic, schema = key
+        encoding, metadata = topics.channel_encoding(topic, schema)
+        fg_schema = (foxglove.Schema(name="", encoding="", data=b"") if schema is None else   # schemaless
+                     foxglove.Schema(name=schema, encoding="jsonschema", data=topics.schema_bytes(schema)))
+        channel = self._channels[key] = foxglove.Channel(topic, schema=fg_schema, message_encoding=encoding,
+                                                         context=self._context, metadata=metadata)
+        self._unsubscribed[key] = (time.monotonic(), tries)
+        return channel
+
+    def _readvertise_unsubscribed(self, now: float) -> None:
+        """The SDK's race (see the module's docstring): advertise again a channel still without a
+        subscriber a while after its advertisement."""
+        for key, (advertised, tries) in list(self._unsubscribed.items()):
+            channel = self._channels[key]
+            if channel.has_sinks() or tries >= READVERTISE_MAX:
+                del self._unsubscribed[key]
+            elif now - advertised >= READVERTISE_AFTER_S:
+                channel.close()
+                self._advertise(key, tries + 1)
+                self.readvertised += 1
 
     def _wanted(self, topic: str, schema: str | None) -> bool:
         if self._channel(topic, schema).has_sinks():
@@ -181,6 +210,10 @@ class FoxgloveBridge:
                     self._link_stats()
                 except Exception:
                     log.exception("foxglove bridge: /link/stats failed")
+                try:
+                    self._readvertise_unsubscribed(now)
+                except Exception:
+                    log.exception("foxglove bridge: advertising a channel again failed")
 
     # --- control ----------------------------------------------------------------------------------
     def attach(self, hub) -> None:

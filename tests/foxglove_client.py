@@ -51,6 +51,7 @@ class FoxgloveClient:
         self.channels: dict[int, dict] = {}     # channel id -> advertisement
         self.data: dict[str, ChannelData] = {}  # topic -> what arrived
         self.errors: list[str] = []
+        self.statuses: list[dict] = []          # the server's status messages (its warnings and errors)
         self._subs: dict[int, str] = {}         # subscription id -> topic
         self._next_sub = 1
         self._lock = threading.Lock()
@@ -91,6 +92,11 @@ class FoxgloveClient:
                     for c in op["channels"]:
                         self.channels[c["id"]] = c
                     self._subscribe(op["channels"])
+                elif op.get("op") == "unadvertise":
+                    for cid in op["channelIds"]:
+                        self.channels.pop(cid, None)
+                elif op.get("op") == "status":
+                    self.statuses.append(op)
                 continue
             if len(message) < _DATA_HEAD.size or message[0] != MESSAGE_DATA:
                 continue

@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 
 from groundstation import topics
 from groundstation.annotations import LENGTH_BIN_COLOURS, flow_annotations
+from groundstation import bridge as bridge_module
 from groundstation.bridge import FoxgloveBridge, is_loopback, parse_address
 from groundstation.recording import commands
 from groundstation.recording.mcap_io import scan, session_parts
@@ -28,7 +29,7 @@ from groundstation.recording.replay import Recording
 from groundstation.streams.hub import DataHub
 from sensor_core.flowfield import arrow_scale, block_mean_field
 from transports import icd
-from transports.codecs import Cells, CellsRecord, Flow, Frame, ImageRaw, Meta
+from transports.codecs import Cells, CellsRecord, EstimateRecord, Flow, Frame, ImageRaw, Meta
 
 from foxglove_client import FoxgloveClient
 from support import wait_for, wait_until
@@ -277,6 +278,35 @@ def test_nothing_is_encoded_for_a_channel_nobody_subscribed_to(bridge, monkeypat
         assert set(client.data) == {"/serial/cells"}
 
 
+def test_a_channel_whose_subscription_was_lost_is_advertised_again_and_then_flows(bridge, monkeypatch):
+    """The SDK can lose a subscription that answers a channel's advertisement at once (it answers
+    "Unknown channel ID"): a client that lets the first advertisement of /serial/cells pass, as if
+    its subscription had been lost, still gets the cells, from the channel advertised again; a
+    channel nobody wants is advertised again only READVERTISE_MAX times."""
+    monkeypatch.setattr(bridge_module, "READVERTISE_AFTER_S", 0.3)
+    hub, b = bridge
+    seen = []
+
+    def want(topic):
+        seen.append(topic)
+        return topic == "/serial/cells" and seen.count(topic) > 1
+
+    with FoxgloveClient(b.url, want=want) as client:
+        hub.publish(topics.SERIAL_CELLS, cells(0))             # advertised while the client is connected
+        hub.publish(topics.SERIAL_ESTIMATE, EstimateRecord(0, 0, 0, 1, 1, 10.0, 20.0))   # nobody wants it
+        wait_for(lambda: b.clients == 1, what="the subscription to /serial/cells advertised again")
+        for seq in range(1, 21):
+            hub.publish(topics.SERIAL_CELLS, cells(seq))
+        wait_for(lambda: client.data["/serial/cells"].count >= 20, what="the cells")
+        assert seen.count("/serial/cells") == 2                 # once more, then subscribed: left alone
+        wait_for(lambda: seen.count("/serial/estimate") == 1 + bridge_module.READVERTISE_MAX,
+                 what="the unwanted channel advertised again")
+        time.sleep(1.0)
+        assert seen.count("/serial/estimate") == 1 + bridge_module.READVERTISE_MAX
+        assert "/serial/estimate" in client.topics()            # still served, for a client that comes later
+        assert not client.errors and not [s for s in client.statuses if s.get("level") == 2]
+
+
 def test_the_bridge_follows_a_new_hub_and_a_busy_port_is_one_sentence(bridge):
     hub, b = bridge
     other = DataHub()
@@ -337,7 +367,8 @@ def test_done_when_a_client_of_the_bridge_on_the_simulated_sensor_gets_every_str
 
             wait_until(lambda: all(n is not None and n > 10 for n in counts()[0].values()) or client.errors,
                        timeout=90)
-            assert all(n is not None and n > 10 for n in counts()[0].values()), f"streams (count, errors): {counts()}"
+            assert all(n is not None and n > 10 for n in counts()[0].values()), \
+                f"streams (count, errors): {counts()}, the server's statuses: {client.statuses[-5:]}"
             time.sleep(1.0)
             client.reset_counts()
             time.sleep(6.0)
