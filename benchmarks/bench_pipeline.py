@@ -28,8 +28,8 @@ import numpy as np
 
 from sensor_core import Pipeline, PipelineConfig
 from sensor_core import fixedpoint as fx
-from sensor_core.camera import CameraModel
-from sensor_core.gradient import GradientSums, reference_sums
+from sensor_core.camera import CameraModel, sigma_dn
+from sensor_core.gradient import N_SUMS, GradientSums, noise_table, reference_sums
 from sensor_core.geometry import VS_CENTRES_DEG, VS_SPACING_DEG, circle_mask, rotation_matrix, axis_vector
 from sensor_core.preprocess import log_lut
 from sensor_core.render import FisheyeRenderer
@@ -60,14 +60,14 @@ class NumpyPipeline:
         if self.fixed:
             self.lut = fx.quantise(self.lut).astype(np.int64)
             self.a_hp, self.a_lp = fx.quantise_alpha(self.a_hp), fx.quantise_alpha(self.a_lp)
+        # the camera's fixed noise does not depend on the gain: one noise table
+        self.noise = noise_table(self.lut, lambda mu: sigma_dn(mu, 1.0, config.noise_model, config.noise_fraction),
+                                 self.fixed)
 
     def step(self, frame):
         m = frame[self.mask].mean()                                   # automatic gain
         self.gain_lp = m if self.gain_lp is None else self.gain_lp + (m - self.gain_lp) / self.c.fps
         x = self.lut[frame]
-        sums = (reference_sums(self.log_prev, x, self.c.arithmetic) if self.gradient and self.log_prev is not None
-                else np.zeros(10))
-        self.log_prev = x
         if self.fixed:
             g = fx.STATE_GUARD_BITS
             if self.mean is None:
@@ -91,6 +91,10 @@ class NumpyPipeline:
 
             def corr(la, a, lb, b):
                 return la * b - a * lb
+        # the gradient sums, with the noise sum indexed by the high-pass's state after this frame
+        sums = (reference_sums(self.log_prev, x, self.c.arithmetic, self.mean, self.noise)
+                if self.gradient and self.log_prev is not None else np.zeros(N_SUMS))
+        self.log_prev = x
         flow = np.zeros((2,) + frame.shape, hp.dtype)
         flow[0, :, 1:] = corr(lp[:, :-1], hp[:, :-1], lp[:, 1:], hp[:, 1:])
         flow[1, 1:, :] = corr(lp[:-1, :], hp[:-1, :], lp[1:, :], hp[1:, :])

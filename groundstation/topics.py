@@ -325,7 +325,7 @@ SCHEMAS: dict[str, dict] = {
                        "gradient sums of ICD v2 (null when the set came without them)",
         "properties": {"seq": {"type": "integer"}, "camera": {"type": "integer"},
                        "dendrites": _ARRAY(icd.N_DENDRITES),
-                       "sums": {"type": ["array", "null"], "items": {"type": "number"}, "minItems": icd.N_SUMS,
+                       "sums": {"type": ["array", "null"], "items": {"type": "number"}, "minItems": icd.N_SUMS_WITHOUT_NOISE,
                                 "maxItems": icd.N_SUMS}},
         "required": ["seq", "camera", "dendrites", "sums"]},
     "vs.LinkStats": {"type": "object", "title": "vs.LinkStats", "properties": {"links": {"type": "object"}},
@@ -571,7 +571,7 @@ def decode_can_cells(data: bytes, t_rx: float = math.nan) -> CellsFromCan:
     d = json.loads(data)
     dendrites = tuple(float(v) for v in d["dendrites"])
     sums = d.get("sums")
-    if len(dendrites) != icd.N_DENDRITES or (sums is not None and len(sums) != icd.N_SUMS):
+    if len(dendrites) != icd.N_DENDRITES or (sums is not None and len(sums) not in (icd.N_SUMS_WITHOUT_NOISE, icd.N_SUMS)):
         raise ValueError("CAN cells of the wrong length")
     return CellsFromCan(int(d["camera"]), int(d["seq"]), dendrites, t_rx,
                         None if sums is None else tuple(float(v) for v in sums))

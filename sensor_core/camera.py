@@ -32,11 +32,10 @@ from statistics import NormalDist
 import numpy as np
 from numba import njit
 
-from .config import GAIN_TARGET, NOISE_FRACTION
+from .config import GAIN_TARGET, NOISE_FRACTION, NOISE_MODELS
 from .geometry import IMAGE_SIZE, circle_mask
 
 FULL_SCALE = 255.0
-NOISE_MODELS = ("fixed", "sensor")
 #: the sensor model's read noise, electrons rms: a CMOS image sensor of the paper's generation
 READ_NOISE_E = 10.0
 #: electrons at full scale at gain 1, such that sigma is the paper's 2.2 % at mid-range at gain 1:
@@ -47,6 +46,19 @@ FULL_SCALE_E = float(FULL_SCALE / _K_DN_PER_E)
 _NOISE_LEVELS = 1 << 16
 _WORDS_64 = IMAGE_SIZE * IMAGE_SIZE // 4        # a frame's 16-bit noise words in 64-bit draws
 assert IMAGE_SIZE * IMAGE_SIZE % 4 == 0
+
+
+def sigma_dn(mean_dn, gain: float, noise_model: str = "fixed", noise_fraction: float = NOISE_FRACTION):
+    """The temporal noise (DN rms, before rounding and clipping) of a pixel whose mean is mean_dn
+    (a number or an array) at the given gain, in either noise model (module docstring): the
+    camera's noise as its calibration knows it, which the ARM's noise table is made of."""
+    if noise_model not in NOISE_MODELS:
+        raise ValueError(f"noise_model must be one of {', '.join(NOISE_MODELS)}, got {noise_model!r}")
+    mean = np.maximum(np.asarray(mean_dn, np.float64), 0.0)
+    if noise_model == "fixed":
+        return np.full_like(mean, noise_fraction * FULL_SCALE)
+    k = float(gain) * FULL_SCALE / FULL_SCALE_E
+    return (noise_fraction / NOISE_FRACTION) * k * np.sqrt(mean / k + READ_NOISE_E ** 2)
 
 
 @lru_cache(maxsize=1)
@@ -125,11 +137,8 @@ class CameraModel:
     def sigma_dn(self, mean_dn: float, gain: float | None = None) -> float:
         """The temporal noise (DN rms, before rounding and clipping) of a pixel whose mean is
         mean_dn at the given gain (default: the current one)."""
-        if self.noise_model == "fixed":
-            return self.noise_sigma
-        g = self.gain if gain is None else float(gain)
-        k = g * FULL_SCALE / FULL_SCALE_E
-        return self.noise_scale * k * float(np.sqrt(max(mean_dn, 0.0) / k + READ_NOISE_E ** 2))
+        return float(sigma_dn(mean_dn, self.gain if gain is None else gain, self.noise_model,
+                              self.noise_sigma / FULL_SCALE))
 
     def expose(self, radiance: np.ndarray, illumination: float = 1.0) -> np.ndarray:
         """A new uint8 (240, 240) frame from float radiance in [0, 1] under a global illumination."""

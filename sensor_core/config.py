@@ -28,6 +28,8 @@ ARITHMETICS = ("float", "fixed")
 #: the rotation estimators of the ARM: "gradient", this project's, from the gradient sums
 #: (sensor_core.egomotion), and "paper", the VS profile's zero-crossing and slope (sensor_core.estimator)
 ESTIMATORS = ("gradient", "paper")
+#: the camera's noise models (sensor_core.camera)
+NOISE_MODELS = ("fixed", "sensor")
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,6 +55,10 @@ class PipelineConfig:
     hsn_into_vs10: bool = True      # the paper feeds VS10 + HSN into the network (Fig. 2)
     estimator: str = "gradient"     # which estimate fills axis, rate and flags: ESTIMATORS
     tau_sums: float = TAU_SUMS      # low-pass of the gradient sums on the ARM, s
+    #: the camera's temporal noise as its calibration knows it (camera.sigma_dn), of which the ARM
+    #: makes the noise table: noise model ("fixed" or "sensor") and noise fraction (paper: 2.2 %)
+    noise_model: str = "fixed"
+    noise_fraction: float = NOISE_FRACTION
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -63,6 +69,10 @@ class PipelineConfig:
         if not 0 < self.gain_min <= self.gain_max:
             raise ValueError(f"PipelineConfig gain limits must satisfy 0 < gain_min <= gain_max, "
                              f"got {self.gain_min!r}, {self.gain_max!r}")
+        if self.noise_model not in NOISE_MODELS:
+            raise ValueError(f"PipelineConfig.noise_model must be one of {NOISE_MODELS}, got {self.noise_model!r}")
+        if not isinstance(self.noise_fraction, (int, float)) or not 0 <= self.noise_fraction < 1:
+            raise ValueError(f"PipelineConfig.noise_fraction must be in [0, 1), got {self.noise_fraction!r}")
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"PipelineConfig.estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         if self.arithmetic not in ARITHMETICS:

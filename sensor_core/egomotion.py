@@ -37,13 +37,20 @@ import numpy as np
 from .calibration import GradientCalibration
 from .estimator import (FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID,
                         REASON_OK, REASON_RATE_SATURATED)
-from .gradient import N_SUMS, sampled_pixels
+from .gradient import N_SUMS, N_SUMS_WITHOUT_NOISE, NOISE_SUM, expected_noise, sampled_pixels
 
 REASON_NO_SIGNAL = "too little motion or texture"
+REASON_NO_TEXTURE = "too little texture"
 REASON_NO_SUMS = "no gradient sums"
 REASON_BEYOND_RANGE = "rate beyond the linear range"
 #: the time constant over which the ARM low-passes the sums (PipelineConfig.tau_sums)
 TAU_SUMS = 0.02
+#: the residual is judged at any reading once the energy the fit explains is this many times the
+#: camera noise's share of e_tt
+SIGNAL_OVER_NOISE = 1.0
+#: the image must hold at least this much gradient energy (M's equatorial trace, noise removed) per
+#: unit of what the noise alone adds to it, or the frame has too little texture to be read
+TEXTURE_OVER_NOISE = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,7 +74,7 @@ NO_ESTIMATE = GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO
 
 
 def normal_equations(sums) -> tuple[np.ndarray, np.ndarray, float]:
-    """(M 3x3, b 3, e) from the ten sums in SUM_NAMES order."""
+    """(M 3x3, b 3, e) from the first ten sums in SUM_NAMES order."""
     s = np.asarray(sums, dtype=np.float64)
     m = np.array([[s[0], s[3], s[4]], [s[3], s[1], s[5]], [s[4], s[5], s[2]]])
     return m, s[6:9].copy(), float(s[9])
@@ -79,10 +86,41 @@ def pack_sums(m: np.ndarray, b: np.ndarray, e: float) -> np.ndarray:
 
 
 def rotate_sums(sums, rotation: np.ndarray) -> np.ndarray:
-    """The sums of a camera whose frame is turned by `rotation` (camera to body) into the body frame:
-    the camera's w is R^T w_body, so M_body = R M R^T and b_body = R b."""
+    """The (ten) sums of a camera whose frame is turned by `rotation` (camera to body) into the body
+    frame: the camera's w is R^T w_body, so M_body = R M R^T and b_body = R b."""
     m, b, e = normal_equations(sums)
     return pack_sums(rotation @ m @ rotation.T, rotation @ b, e)
+
+
+def complete_sums(sums) -> np.ndarray:
+    """The sums as N_SUMS float64 values: the ten of a sender without the noise sum get it as 0
+    (not known), so recordings and senders of either length read alike. ValueError otherwise."""
+    s = np.asarray(sums, dtype=np.float64)
+    if s.shape == (N_SUMS_WITHOUT_NOISE,):
+        s = np.append(s, 0.0)
+    if s.shape != (N_SUMS,):
+        raise ValueError(f"expected {N_SUMS} (or {N_SUMS_WITHOUT_NOISE}) gradient sums, got shape {s.shape}")
+    return s
+
+
+def denoised(sums) -> tuple[np.ndarray, float, float]:
+    """(the ten sums with the camera's noise taken out, the noise's share of e_tt, its share of
+    M's equatorial trace M_xx + M_yy): errors in variables. The noise inflates M by what it adds to the gradients (so the rate reads low in dim
+    light) and e_tt by what it adds to L_t; its expectation follows from the noise sum
+    (gradient.expected_noise). Without a noise sum (0) the sums are returned as they are."""
+    s = np.array(sums[:10], dtype=np.float64)
+    noise = float(sums[NOISE_SUM]) if len(sums) > NOISE_SUM else 0.0
+    if not noise > 0.0:
+        return s, 0.0, 0.0
+    dm, de = expected_noise(noise)
+    s[0] -= dm[0, 0]
+    s[1] -= dm[1, 1]
+    s[2] -= dm[2, 2]
+    s[3] -= dm[0, 1]
+    s[4] -= dm[0, 2]
+    s[5] -= dm[1, 2]
+    s[9] -= de
+    return s, de, float(dm[0, 0] + dm[1, 1])
 
 
 def equatorial(omega_x: float, omega_y: float) -> tuple[float, float]:
@@ -109,12 +147,18 @@ def _inverse(sums) -> tuple | None:
 
 
 def solve(sums, calibration: GradientCalibration, fps: float, noise_scale: float = 1.0,
-          pixels: int | None = None) -> GradientEstimate:
+          pixels: int | None = None, noise_energy: float = 0.0, noise_texture: float = 0.0) -> GradientEstimate:
     """The estimate of one set of (low-passed) sums. noise_scale: how much the low-pass reduces the
     single-frame standard error; pixels: the number of sampled pixels the sums run over (default
-    one camera's, `sampled_pixels()`; fused sums of two cameras run over twice as many)."""
+    one camera's, `sampled_pixels()`; fused sums of two cameras run over twice as many). Sums with
+    a noise sum are `denoised` first; sums already denoised (fused ones) come with the noise's
+    share of e_tt and of M's equatorial trace that were taken out, `noise_energy`, `noise_texture`."""
+    if len(sums) > NOISE_SUM:
+        sums, noise_energy, noise_texture = denoised(sums)
     s = [float(v) for v in sums]
     e = s[9]
+    if noise_texture > 0.0 and s[0] + s[1] < TEXTURE_OVER_NOISE * noise_texture:
+        return GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO_TEXTURE, 0.0, math.nan)
     inv = _inverse(s) if e > 0.0 and all(map(math.isfinite, s)) else None
     if inv is None:                      # M is positive definite for any textured image
         return GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO_SIGNAL, 0.0, math.nan)
@@ -125,7 +169,7 @@ def solve(sums, calibration: GradientCalibration, fps: float, noise_scale: float
     residual = max(e + bx * w[0] + by * w[1] + bz * w[2], 0.0)
     rho = residual / e
     n = pixels if pixels is not None else sampled_pixels()
-    var = residual / n * (i_xx + i_yy) * noise_scale ** 2
+    var = (residual + noise_energy) / n * (i_xx + i_yy) * noise_scale ** 2     # the noise is what scatters w
     k = fps * calibration.rate_gain
     omega = (w[0] * k, w[1] * k, w[2] * k)
     axis, rate = equatorial(omega[0], omega[1])
@@ -133,7 +177,11 @@ def solve(sums, calibration: GradientCalibration, fps: float, noise_scale: float
     snr = abs(rate) / se if se > 0 else math.inf
     if snr < calibration.min_snr:
         return GradientEstimate(omega, math.nan, math.nan, 0, REASON_NO_SIGNAL, snr, rho)
-    if abs(rate) >= calibration.residual_check_dps and rho >= calibration.max_residual:
+    # rho says whether the model holds where the fit's own signal stands out of the noise: at a
+    # high reading, or where the explained energy exceeds the noise's (known from the noise sum)
+    judged = abs(rate) >= calibration.residual_check_dps or (
+        noise_energy > 0.0 and e - residual >= SIGNAL_OVER_NOISE * noise_energy)
+    if judged and rho >= calibration.max_residual:
         return GradientEstimate(omega, axis, math.nan, FLAG_AXIS_VALID | FLAG_RATE_SATURATED, REASON_BEYOND_RANGE,
                                 snr, rho)
     return GradientEstimate(omega, axis, rate, FLAG_AXIS_VALID | FLAG_RATE_VALID, REASON_OK, snr, rho)
@@ -170,9 +218,7 @@ class GradientEstimator:
         self._variance = 1.0
 
     def update(self, sums) -> np.ndarray | None:
-        s = np.asarray(sums, dtype=np.float64)
-        if s.shape != (N_SUMS,):
-            raise ValueError(f"expected {N_SUMS} gradient sums, got shape {s.shape}")
+        s = complete_sums(sums)
         if s[9] == 0.0 and s[0] == 0.0:
             return self.smoothed                    # no frame pair yet (or a black frame): nothing to add
         if self.smoothed is None:
@@ -195,17 +241,21 @@ def fuse_sums(smoothed: Sequence[np.ndarray | None], mounts: Sequence[np.ndarray
     """The body-frame estimate of several cameras' low-passed sums (None: no sums from that camera):
     each camera's normal equations turned into the body frame (`rotate_sums`) and added, one
     least-squares fit over every camera's pixels. Returns (estimate, bit mask of the cameras used)."""
-    total, used, count = np.zeros(N_SUMS), 0, 0
+    total, used, count, noise_energy, noise_texture = np.zeros(N_SUMS_WITHOUT_NOISE), 0, 0, 0.0, 0.0
     for camera, (s, mount) in enumerate(zip(smoothed, mounts)):
         if s is None:
             continue
-        total += rotate_sums(s, mount)
+        clean, energy, texture = denoised(s)
+        total += rotate_sums(clean, mount)
+        noise_energy += energy
+        noise_texture += texture
         used |= 1 << camera
         count += 1
     if not used:
         est = NO_ESTIMATE
     else:
-        est = solve(total, calibration, fps, noise_scale, pixels=count * sampled_pixels())
+        est = solve(total, calibration, fps, noise_scale, pixels=count * sampled_pixels(), noise_energy=noise_energy,
+                    noise_texture=noise_texture)
     if any(gain_at_limit):
         est = GradientEstimate(est.omega_dps, est.axis_deg, est.rate_dps, est.flags | FLAG_GAIN_AT_LIMIT,
                                est.reason, est.snr, est.residual)

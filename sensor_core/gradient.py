@@ -49,16 +49,26 @@ from . import fixedpoint as fx
 from .geometry import IMAGE_SIZE, pixel_polar, pixel_rays, ray_to_pixel, rotation_matrix
 
 GRADIENT_RADIUS = 0.95          # the sums take pixels at r <= 0.95: 6 px clear of the image circle's rim
-#: the ten sums, in the order the FPGA sends them (ICD v2 extra sums): the normal matrix M
+#: the sums, in the order the FPGA sends them (ICD v2 extra sums): the normal matrix M
 #: (symmetric: xx, yy, zz, xy, xz, yz), the right-hand side b and the temporal energy
-SUM_NAMES = ("m_xx", "m_yy", "m_zz", "m_xy", "m_xz", "m_yz", "b_x", "b_y", "b_z", "e_tt")
+#: (symmetric: xx, yy, zz, xy, xz, yz), the right-hand side b, the temporal energy, and the noise
+#: sum: the camera's known temporal variance of L over the same pixels, from the noise table
+SUM_NAMES = ("m_xx", "m_yy", "m_zz", "m_xy", "m_xz", "m_yz", "b_x", "b_y", "b_z", "e_tt", "n_ll")
 N_SUMS = len(SUM_NAMES)
+#: the sums ICD v2 carried at first, without the noise sum: a sender of those leaves it 0 (unknown)
+N_SUMS_WITHOUT_NOISE = 10
+NOISE_SUM = SUM_NAMES.index("n_ll")
 DERIVATIVE_GAIN = 24            # the five-point rule on the frame pair is 24 x the derivative
 TEMPLATE_FRAC_BITS = 17         # T = F / 24 in Q0.17
 _BLUR_SHIFT = 8                 # [1 4 6 4 1] twice: 256
 #: the products are taken on every second row (the odd rows 3 .. 237): the blur correlates neighbouring
 #: rows, so the estimate is as good (measured: docs/results.md), and the multipliers per pixel halve
 FIRST_SAMPLED_ROW = 3
+#: the first moments the FPGA sums beside the products, sum G_x, G_y, G_z and L_t, to centre them
+#: (the brightness term, `centred_fixed`); they do not travel
+N_MOMENTS = 4
+#: per sum of SUM_NAMES[:10], the two first moments (G_x, G_y, G_z, L_t) whose product it centres by
+_CENTRING = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2), (0, 3), (1, 3), (2, 3), (3, 3))
 _TEMPLATE_EPS_DEG = 1e-3
 
 
@@ -132,10 +142,12 @@ def _hrow(xr, hr, cols):
 
 
 @njit(cache=True, nogil=True, fastmath=True)
-def _frame(x, prev, now, hring, pring, tmpl, spans, fixed, do_sums, q_min, q_max, out):
+def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, spans, fixed, do_sums, q_min, q_max, out):
     """Blur, frame pair and sums in one pass down the image, a few rows in cache at a time:
     iteration v makes the horizontal pass of row v, the vertical pass (now) and the pair
-    (now + prev) of row v - 2, and the products of row v - 4 when it is a sampled row.
+    (now + prev) of row v - 2, and the products of row v - 4 when it is a sampled row, with the
+    noise table's entries of that row's pixels (`level`: the high-pass's mean of L per pixel, the
+    table's index floor(level * inv_step), at most 255; `noise`, 256 entries).
 
     float32 holds the fixed-point blur and pair exactly (256 |x| < 2^24: GradientSums checks the
     table) and D (< 2^24); G and its products are float64 (G < 2^17, products < 2^34, sums < 2^51),
@@ -148,7 +160,7 @@ def _frame(x, prev, now, hring, pring, tmpl, spans, fixed, do_sums, q_min, q_max
     lo32, hi32 = np.float32(q_min), np.float32(q_max)
     n = np.uint64(cols)
     hring[:] = 0.0
-    for k in range(10):
+    for k in range(out.shape[0]):
         out[k] = 0.0
     for v in range(rows + 4):
         if v < rows:
@@ -177,6 +189,7 @@ def _frame(x, prev, now, hring, pring, tmpl, spans, fixed, do_sums, q_min, q_max
         tux, tvx, tuy, tvy, tuz, tvz = tmpl[0, j], tmpl[1, j], tmpl[2, j], tmpl[3, j], tmpl[4, j], tmpl[5, j]
         if fixed:
             r0 = r1 = r2 = r3 = r4 = r5 = r6 = r7 = r8 = r9 = np.float64(0)
+            t0 = t1 = t2 = t3 = np.float64(0)
             for u in range(u0, u1):
                 du = min(max((a[u - two] - a[u + two]) + eight * (a[u + one] - a[u - one]), lo32), hi32)
                 dv = min(max((up2[u] - dn2[u]) + eight * (dn1[u] - up1[u]), lo32), hi32)
@@ -195,8 +208,13 @@ def _frame(x, prev, now, hring, pring, tmpl, spans, fixed, do_sums, q_min, q_max
                 r7 += gy * lt
                 r8 += gz * lt
                 r9 += lt * lt
+                t0 += gx
+                t1 += gy
+                t2 += gz
+                t3 += lt
         else:
             s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = np.float32(0)
+            q0 = q1 = q2 = q3 = np.float32(0)
             for u in range(u0, u1):
                 du = (a[u - two] - a[u + two]) + eight * (a[u + one] - a[u - one])
                 dv = (up2[u] - dn2[u]) + eight * (dn1[u] - up1[u])
@@ -214,6 +232,11 @@ def _frame(x, prev, now, hring, pring, tmpl, spans, fixed, do_sums, q_min, q_max
                 s7 += gy * lt
                 s8 += gz * lt
                 s9 += lt * lt
+                q0 += gx
+                q1 += gy
+                q2 += gz
+                q3 += lt
+            t0, t1, t2, t3 = np.float64(q0), np.float64(q1), np.float64(q2), np.float64(q3)
             r0, r1, r2, r3, r4 = np.float64(s0), np.float64(s1), np.float64(s2), np.float64(s3), np.float64(s4)
             r5, r6, r7, r8, r9 = np.float64(s5), np.float64(s6), np.float64(s7), np.float64(s8), np.float64(s9)
         out[0] += r0
@@ -226,6 +249,42 @@ def _frame(x, prev, now, hring, pring, tmpl, spans, fixed, do_sums, q_min, q_max
         out[7] += r7
         out[8] += r8
         out[9] += r9
+        out[11] += t0
+        out[12] += t1
+        out[13] += t2
+        out[14] += t3
+        lv = level[s]
+        r10 = np.float64(0)
+        for u in range(u0, u1):
+            r10 += noise[min(np.int64(np.floor(np.float64(lv[u]) * inv_step)), 255)]
+        out[10] += r10
+
+
+_MOMENT_SCALE = np.array([2.0 ** -TEMPLATE_FRAC_BITS] * 3 + [1.0])     # float: G carries the template's 2^17
+
+
+def centred_fixed(acc) -> np.ndarray:
+    """The brightness term, in the FPGA's integers: acc holds the ten products' accumulators (Q20.14),
+    the noise sum's, then the first moments (Q10.7); each product sum P_ab loses
+    round(S_a S_b / n) (half up, exact integer division, n = sampled_pixels()), which makes it the
+    sum about the means: the least squares of L_t + G . w + c = 0 with a brightness change c per
+    frame that the fit takes out. Returns the N_SUMS sums / 2^14, float64."""
+    n = sampled_pixels()
+    first = [int(v) for v in acc[N_SUMS:N_SUMS + N_MOMENTS]]
+    out = np.empty(N_SUMS)
+    for k, (a, b) in enumerate(_CENTRING):
+        out[k] = int(acc[k]) - (2 * first[a] * first[b] + n) // (2 * n)
+    out[NOISE_SUM] = acc[NOISE_SUM]
+    return out / (1 << (2 * fx.FRAC_BITS))
+
+
+def centred_float(sums: np.ndarray, moments: np.ndarray) -> np.ndarray:
+    """`centred_fixed` in floating point: sums (N_SUMS, real units) less S_a S_b / n."""
+    n = float(sampled_pixels())
+    out = sums.copy()
+    for k, (a, b) in enumerate(_CENTRING):
+        out[k] -= moments[a] * moments[b] / n
+    return out
 
 
 class GradientSums:
@@ -251,30 +310,47 @@ class GradientSums:
         self._prev = np.zeros(shape, np.float32)
         self._hring = np.zeros((5, IMAGE_SIZE), np.float32)
         self._pring = np.zeros((5, IMAGE_SIZE), np.float32)
-        self._acc = np.zeros(N_SUMS, np.float64)
+        self._acc = np.zeros(N_SUMS + N_MOMENTS, np.float64)    # and the first moments, for the centring
+        self._no_level = np.zeros(shape, np.float64 if fixed else np.float32)
+        self._inv_step = noise_index_scale(fixed)
+        self._no_noise = np.zeros(256, np.float64)
         if fixed:
             self._scale = np.full(N_SUMS, 1.0 / (1 << (2 * fx.FRAC_BITS)))
-        else:        # G = D T 2^-17: M carries two of the factors, b one, e none
+        else:        # G = D T 2^-17: M carries two of the factors, b one, e and the noise none
             g = 2.0 ** -TEMPLATE_FRAC_BITS
-            self._scale = np.array([g * g] * 6 + [g] * 3 + [1.0])
+            self._scale = np.array([g * g] * 6 + [g] * 3 + [1.0, 1.0])
         self._primed = False
 
     def reset(self) -> None:
         self._primed = False
 
-    def step(self, log_image: np.ndarray) -> np.ndarray:
+    def step(self, log_image: np.ndarray, level: np.ndarray | None = None, noise: np.ndarray | None = None) -> np.ndarray:
+        """This frame's sums. level: the high-pass's mean of L per pixel (float32 L, or the Q10.15
+        state in fixed point), and noise: the noise table (`noise_table`), for the noise sum;
+        without them it is 0 (not known)."""
         self._now, self._prev = self._prev, self._now
         primed = self._primed
-        _frame(log_image, self._prev, self._now, self._hring, self._pring, self._tmpl, self._spans, self.fixed,
-               primed, float(fx.Q_MIN), float(fx.Q_MAX), self._acc)
+        if level is None or noise is None:
+            level, noise = self._no_level, self._no_noise
+        _frame(log_image, level, self._inv_step, noise, self._prev, self._now, self._hring, self._pring, self._tmpl,
+               self._spans, self.fixed, primed, float(fx.Q_MIN), float(fx.Q_MAX), self._acc)
         self._primed = True
-        return self._acc * self._scale if primed else np.zeros(N_SUMS)
+        if not primed:
+            return np.zeros(N_SUMS)
+        if self.fixed:
+            return centred_fixed(self._acc)
+        sums = self._acc[:N_SUMS] * self._scale
+        moments = self._acc[N_SUMS:] * _MOMENT_SCALE
+        return centred_float(sums, moments)
 
 
-def reference_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = "float") -> np.ndarray:
-    """The ten sums of one frame pair written the obvious way with whole-array numpy: the
+def reference_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = "float",
+                   level: np.ndarray | None = None, noise: np.ndarray | None = None) -> np.ndarray:
+    """The sums of one frame pair written the obvious way with whole-array numpy: the
     specification the kernels above are checked against (bit for bit in fixed point, where every
-    step is int64 integer arithmetic with `>>` for the roundings) and the benchmark's baseline."""
+    step is int64 integer arithmetic with `>>` for the roundings) and the benchmark's baseline.
+    level, noise: the high-pass's mean of L at the later frame and the noise table (the noise sum
+    is 0 without them)."""
     fixed = arithmetic == "fixed"
 
     def blur(x):
@@ -302,7 +378,98 @@ def reference_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = 
     rows[FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2] = True
     take = gradient_mask() & rows[:, None]
     gx, gy, gz, lt = g[0][take], g[1][take], g[2][take], lt[take]
-    pairs = (gx * gx, gy * gy, gz * gz, gx * gy, gx * gz, gy * gz, gx * lt, gy * lt, gz * lt, lt * lt)
+    if level is None or noise is None:
+        variance = np.zeros(1, np.int64 if fixed else np.float64)
+    else:
+        if fixed:        # the Q10.15 state's top bits: floor(state / 2^(8 + 6))
+            index = np.asarray(level).astype(np.int64) >> (fx.STATE_GUARD_BITS + NOISE_STEP_BITS)
+        else:
+            index = np.floor(np.asarray(level, np.float64) / NOISE_STEP_L).astype(np.int64)
+        variance = np.asarray(noise)[np.minimum(index, 255)][take]
+        variance = variance.astype(np.int64) if fixed else variance
+    pairs = (gx * gx, gy * gy, gz * gz, gx * gy, gx * gz, gy * gz, gx * lt, gy * lt, gz * lt, lt * lt, variance)
+    moments = (gx, gy, gz, lt)
     if fixed:
-        return np.array([int(p.sum()) for p in pairs], np.float64) / (1 << (2 * fx.FRAC_BITS))
-    return np.array([float(p.sum()) for p in pairs])
+        return centred_fixed([int(p.sum()) for p in pairs] + [int(m.sum()) for m in moments])
+    return centred_float(np.array([float(p.sum()) for p in pairs]), np.array([float(m.sum()) for m in moments]))
+
+
+# --- the camera's noise ------------------------------------------------------------------------------
+
+_W1 = np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0       # the blur, one direction
+_D5 = np.array([-1.0, 8.0, 0.0, -8.0, 1.0])              # the five-point rule, 24 x the derivative
+#: white noise of variance s^2 in L leaves s^2 x BLUR_NOISE_GAIN in the blurred B, (70/256)^2
+BLUR_NOISE_GAIN = float(np.sum(_W1 ** 2) ** 2)
+#: ... and s^2 x DERIVATIVE_NOISE_GAIN in D of one blurred frame (the pair A doubles it)
+DERIVATIVE_NOISE_GAIN = float(np.sum(np.convolve(_D5, _W1) ** 2) * np.sum(_W1 ** 2))
+
+
+def _normal_cdf(x: np.ndarray) -> np.ndarray:
+    """Phi(x) to 1.5e-7 (Abramowitz and Stegun 7.1.26), vectorised."""
+    z = np.abs(x) / np.sqrt(2.0)
+    t = 1.0 / (1.0 + 0.3275911 * z)
+    erf = 1.0 - t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429)))) \
+        * np.exp(-z * z)
+    return 0.5 * (1.0 + np.sign(x) * erf)
+
+
+#: the noise table's index: the pixel's mean log value (the high-pass's low-pass state, a denoised
+#: level) in steps of 0.5 (64 raw Q10.7: the state's top bits), 178 entries at LOG_SCALE 16
+NOISE_STEP_BITS = 6
+NOISE_STEP_L = (1 << NOISE_STEP_BITS) / fx.ONE
+NOISE_TABLE_SIZE = 256
+
+
+def noise_index_scale(fixed: bool) -> float:
+    """The factor that turns the high-pass's state into the noise table's index (before floor)."""
+    return 1.0 / (1 << (fx.STATE_GUARD_BITS + NOISE_STEP_BITS)) if fixed else 1.0 / NOISE_STEP_L
+
+
+def noise_table(lut: np.ndarray, sigma_dn, fixed: bool = False) -> np.ndarray:
+    """The noise table the ARM writes into the FPGA, float64 (256,): entry i is the temporal
+    variance of L = lut[clip(rint(mu + n), 0, 255)], n ~ N(0, sigma_dn(mu)) (the camera's noise at
+    the mean pixel mu and the current gain, DN), for the mu whose mean L is the middle of step i
+    (NOISE_STEP_L). The index is the pixel's mean L, not its noisy value: in the dark the log
+    table's slope makes a noisy pixel's variance (taken at its own value) several times the
+    variance at its mean. In fixed point lut holds Q10.7 raw integers and the entries are rounded
+    to integers (Q20.14, the units of the products' sums)."""
+    lut = np.asarray(lut, np.float64)
+    mu = np.arange(0.0, 255.0 + 1e-9, 0.25)
+    sigma = np.broadcast_to(np.asarray(sigma_dn(mu), np.float64), mu.shape)
+    reach = int(np.ceil(6.0 * max(float(sigma.max()), 0.0))) + 1
+    k = np.arange(-reach, reach + 1, dtype=np.float64)
+    centre = np.rint(mu)[:, None] + k                         # the pixel values around each mean
+    s = np.maximum(sigma, 1e-9)[:, None]
+    prob = _normal_cdf((centre + 0.5 - mu[:, None]) / s) - _normal_cdf((centre - 0.5 - mu[:, None]) / s)
+    prob /= prob.sum(axis=1, keepdims=True)
+    values = lut[np.clip(centre, 0, 255).astype(np.int64)]
+    mean = (prob * values).sum(axis=1)
+    variance = (prob * (values - mean[:, None]) ** 2).sum(axis=1)
+    variance[sigma <= 0] = 0.0
+    step = NOISE_STEP_L * (fx.ONE if fixed else 1.0)
+    middles = (np.arange(NOISE_TABLE_SIZE) + 0.5) * step
+    mean = np.maximum.accumulate(mean) + np.arange(mu.size) * 1e-12   # increasing, for interp
+    table = np.interp(middles, mean, variance)
+    return np.round(table) if fixed else table
+
+
+@lru_cache(maxsize=1)
+def template_gram() -> np.ndarray:
+    """Q = sum over the sampled pixels of T_u T_u^T + T_v T_v^T (the ROM's templates, 3x3): white
+    noise of variance s^2 in L adds 2 DERIVATIVE_NOISE_GAIN s^2 Q to M. Read-only."""
+    rows = np.zeros(IMAGE_SIZE, bool)
+    rows[FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2] = True
+    take = gradient_mask() & rows[:, None]
+    t = template_q() * 2.0 ** -TEMPLATE_FRAC_BITS
+    tu, tv = t[:, 0][:, take], t[:, 1][:, take]             # (3, n)
+    q = tu @ tu.T + tv @ tv.T
+    q.setflags(write=False)
+    return q
+
+
+def expected_noise(noise_sum: float) -> tuple[np.ndarray, float]:
+    """What the camera's noise adds, on average, to the sums of one frame pair whose noise sum is
+    noise_sum (sum of sigma_L^2 over the sampled pixels, both frames taken alike): (to M 3x3, to
+    e_tt). b gains nothing on average: the pair's sum and difference have uncorrelated noise."""
+    mean_variance = noise_sum / sampled_pixels()
+    return 2.0 * DERIVATIVE_NOISE_GAIN * mean_variance * template_gram(), 2.0 * BLUR_NOISE_GAIN * noise_sum

@@ -8,8 +8,10 @@
       -> VSNetwork          axon = W d, d10 = VS10 + HSN                                   (ARM)
       -> RotationEstimator  zero-crossing, slope, calibration, flags: the paper's estimate (ARM)
     log image (the LUT's output)
-      -> GradientSums       blur, frame pair, derivatives, rotation templates: 10 sums     (FPGA)
-      -> GradientEstimator  low-pass, least squares, flags: this project's estimate        (ARM)
+      -> GradientSums       blur, frame pair, derivatives, rotation templates, and the
+                            noise table's entries of the pixels: 11 sums                   (FPGA)
+      -> GradientEstimator  noise removed, low-pass, least squares, flags: this project's  (ARM)
+                            estimate; the ARM rewrites the noise table as the gain changes
 
 Both estimates are made every frame; `PipelineConfig.estimator` says which one fills axis_deg,
 rate_dps, flags and reason ("gradient" by default, "paper" for the paper's exactly).
@@ -26,17 +28,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from .agc import AutoGain
+from .camera import sigma_dn
 from .config import PipelineConfig
 from .emd import MotionDetector
 from .egomotion import GradientEstimate, GradientEstimator
 from .estimator import FLAG_GAIN_AT_LIMIT, Estimate, RotationEstimator
-from .gradient import GradientSums
+from .gradient import GradientSums, noise_table
 from .geometry import IMAGE_SIZE
 from .integration import WideFieldIntegrator
 from .network import VSNetwork
 from .preprocess import Preprocessor
 
 FRAME_SHAPE = (IMAGE_SIZE, IMAGE_SIZE)
+#: the ARM rewrites the noise table when the gain has moved by more than this since (relative)
+NOISE_TABLE_GAIN_STEP = 0.02
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,7 +60,7 @@ class StepResult:
     reason: str               # why the estimate is (in)valid, for people
     gain: float               # camera gain commanded for the next exposure
     mean_pixel: float         # mean pixel value of this frame inside the image circle
-    sums: np.ndarray          # float64 (10,): the gradient sums (gradient.SUM_NAMES) the FPGA sends
+    sums: np.ndarray          # float64 (11,): the gradient sums (gradient.SUM_NAMES) the FPGA sends
     paper: Estimate           # the paper's estimate (VS zero-crossing), whichever estimator is chosen
     gradient: GradientEstimate  # this project's estimate from the gradient sums
 
@@ -80,16 +85,32 @@ class Pipeline:
         self.gradient_sums = GradientSums(config.arithmetic, float(np.max(np.abs(self.preprocessor.lut))))
         self.egomotion = GradientEstimator(config.calibration.gradient, config.fps, config.tau_sums)
         self._use_gradient = config.estimator == "gradient"
+        self._noise_table: np.ndarray | None = None
+        self._noise_gain = 0.0
         self.frame_index = 0
+
+    def noise_table(self, gain: float) -> np.ndarray:
+        """The noise table for a frame exposed at `gain` (gradient.noise_table of the camera's
+        noise, config.noise_model and noise_fraction), remade only when the gain has moved by more
+        than NOISE_TABLE_GAIN_STEP (the fixed model's does not depend on the gain)."""
+        config = self.config
+        if self._noise_table is None or (config.noise_model != "fixed" and
+                                         abs(gain - self._noise_gain) > NOISE_TABLE_GAIN_STEP * self._noise_gain):
+            self._noise_table = noise_table(
+                self.preprocessor.lut, lambda mu: sigma_dn(mu, gain, config.noise_model, config.noise_fraction),
+                config.arithmetic == "fixed")
+            self._noise_gain = gain
+        return self._noise_table
 
     def step(self, frame: np.ndarray) -> StepResult:
         if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.shape != FRAME_SHAPE:
             what = f"{frame.dtype} {frame.shape}" if isinstance(frame, np.ndarray) else type(frame).__name__
             raise ValueError(f"frame must be a uint8 array of shape {FRAME_SHAPE}, got {what}")
         frame = np.ascontiguousarray(frame)
+        noise = self.noise_table(self.agc.gain)          # the gain this frame was exposed at
         gain = self.agc.update(frame)
         flow = self.detector.step(self.preprocessor.step(frame))
-        sums = self.gradient_sums.step(self.preprocessor.log)
+        sums = self.gradient_sums.step(self.preprocessor.log, self.preprocessor.level, noise)
         dendrites = self.integrator.integrate(flow)
         axon = self.network.couple(dendrites)
         paper = self.estimator.estimate(axon)

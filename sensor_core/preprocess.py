@@ -81,6 +81,12 @@ class Preprocessor:
     def reset(self) -> None:
         self._primed = False
 
+    @property
+    def level(self) -> np.ndarray:
+        """The low-pass of L per pixel (the high-pass's state: float32 L, or Q10.15 raw integers in
+        float64 in fixed point): a denoised level, the noise table's index."""
+        return self._mean
+
     def step(self, frame: np.ndarray) -> np.ndarray:
         """High-passed log image (float32 values, or Q10.7 raw integers held in float64 in fixed mode),
         reused buffer."""

@@ -19,6 +19,7 @@ templates keep the nominal ones). `CameraOptions()` is the ideal camera of the f
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -184,6 +185,10 @@ class SimulatedSensor:
             raise TypeError(f"the simulator takes a trajectory (sensor_core.trajectory), got {type(motion).__name__}")
         self.motion = motion
         self.camera_index = camera
+        # the ARM's noise table is made from its camera's noise, as a calibration would know it
+        config = config if config is not None else PipelineConfig()
+        if (config.noise_model, config.noise_fraction) != (options.noise, noise_fraction):
+            config = dataclasses.replace(config, noise_model=options.noise, noise_fraction=noise_fraction)
         self.pipeline = Pipeline(config)
         self.fps = self.pipeline.config.fps
         # each camera its own noise: the seeds of camera 0 are the single-camera sensor's

@@ -26,8 +26,9 @@ def _profile(crossing_deg: float, slope: float) -> tuple[float, ...]:
 
 
 def _sums(axis_deg: float, rate_dps: float, camera: int = 0, unexplained: float = 0.2, scale: float = 3e5):
-    """Ten gradient sums whose least-squares rotation is (axis_deg, rate_dps) of the body, as camera
-    `camera` sees it (camera 1: X and Y reversed), with `unexplained` of e_tt left as residual."""
+    """Gradient sums whose least-squares rotation is (axis_deg, rate_dps) of the body, as camera
+    `camera` sees it (camera 1: X and Y reversed), with `unexplained` of e_tt left as residual; the
+    noise sum 0 (not known)."""
     a = math.radians(axis_deg)
     w = np.array([math.cos(a), math.sin(a), 0.0]) * rate_dps / (CONFIG.fps * GRADIENT.rate_gain)   # deg/frame
     if camera == 1:
@@ -35,7 +36,7 @@ def _sums(axis_deg: float, rate_dps: float, camera: int = 0, unexplained: float 
     m = scale * np.array([[1.0, 0.03, -0.02], [0.03, 0.8, 0.01], [-0.02, 0.01, 0.75]]) * (1 + 0.1 * camera)
     b = -m @ w
     e = float(w @ m @ w) / (1 - unexplained)
-    return (m[0, 0], m[1, 1], m[2, 2], m[0, 1], m[0, 2], m[1, 2], *b, e)
+    return (m[0, 0], m[1, 1], m[2, 2], m[0, 1], m[0, 2], m[1, 2], *b, e, 0.0)
 
 
 class Rig:

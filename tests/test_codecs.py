@@ -555,12 +555,17 @@ def test_can_sums_frames_follow_the_icd_and_go_before_the_cells():
     assert frames[2][1] == b"".join(v.to_bytes(2, "little", signed=True) for v in (-500, 2, 6173, 0))
     decoder = CanDecoder()
     (got,) = [m for i, d in frames for m in decoder.feed(i, d, 0.0)]
-    assert got.sums == (40000.0, -4.0, 2.0, 2.0, -2.0, 0.0, 16.0, -1000.0, 4.0, 12346.0)
+    assert got.sums == (40000.0, -4.0, 2.0, 2.0, -2.0, 0.0, 16.0, -1000.0, 4.0, 12346.0, 0.0)   # no noise sum: 0
     assert decoder.sums_lost == 0 and decoder.accepted_frames == 10
+    # with the noise sum: k = 9's last two bytes, the same exponent
+    frames = CanCellFrame(1, 0x1234_56AB, tuple([0.0] * 13), sums + (300.25,)).encode()
+    assert frames[2][1] == b"".join(v.to_bytes(2, "little", signed=True) for v in (-500, 2, 6173, 150))
+    (got,) = [m for i, d in frames for m in decoder.feed(i, d, 0.0)]
+    assert got.sums[-1] == 300.0
     with pytest.raises(ValueError, match="finite"):
         CanCellFrame(0, 1, tuple([0.0] * 13), (math.nan,) + sums[1:]).encode()
     with pytest.raises(ValueError, match="gradient sums"):
-        CanCellFrame(0, 1, tuple([0.0] * 13), sums[:-1]).encode()
+        CanCellFrame(0, 1, tuple([0.0] * 13), sums[:-2]).encode()
 
 
 def test_can_version_1_sender_decodes_without_sums_and_no_loss_is_counted():

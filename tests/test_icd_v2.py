@@ -383,12 +383,14 @@ def test_bandwidth_budget_numbers():
     one = 350 * (72 + 22) + 26
     assert (two, one) == (58152, 32926)
     assert icd.serial_v2_bytes_per_s(2, n_extra=0) == two and icd.serial_v2_bytes_per_s(1, n_extra=0) == one
-    # this release: the ten gradient sums as extra values, 72,152 bytes/s = 78.3 % with two cameras
-    assert icd.SERIAL_N_EXTRA == 10
-    two_sums, one_sums = 350 * (2 * 92 + 22) + 2 * 26, 350 * (92 + 22) + 26
-    assert (two_sums, one_sums) == (72152, 39926) and two_sums <= 73728
+    # the ten gradient sums and the noise sum as extra values: 73,552 bytes/s = 79.8 % with two cameras
+    assert icd.SERIAL_N_EXTRA == 11
+    two_sums, one_sums = 350 * (2 * 94 + 22) + 2 * 26, 350 * (94 + 22) + 26
+    assert (two_sums, one_sums) == (73552, 40626) and two_sums <= 73728
     assert icd.serial_v2_bytes_per_s(2) == two_sums and icd.serial_v2_bytes_per_s(1) == one_sums
-    assert (round(100 * two_sums / 92160, 1), round(100 * one_sums / 92160, 1)) == (78.3, 43.3)
+    assert (round(100 * two_sums / 92160, 1), round(100 * one_sums / 92160, 1)) == (79.8, 44.1)
+    # the first v2 senders' ten sums: 72,152 bytes/s, 78.3 %
+    assert round(100 * icd.serial_v2_bytes_per_s(2, n_extra=10) / 92160, 1) == 78.3
     fits = [n for n in range(100) if 350 * (2 * (72 + 2 * n) + 22) + 2 * 26 <= 73728]
     assert max(fits) == icd.SERIAL_MAX_EXTRA == 11
     # two cameras with the v1 records would not have fitted: 2 x 112 bytes at 350 Hz
@@ -403,7 +405,8 @@ def test_can_bus_load_numbers():
     assert 100 * 10 * bits / 1e6 == 47.25                                    # the page rounds it to 47.3 %
     assert icd.CAN_MAX_FRAMES_PER_CAMERA_FRAME == 12
     assert icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 == 10 and list(icd.CAN_SUMS_K) == [7, 8, 9]
-    assert icd.CAN_SUMS_SPLIT == (3, 4, 3) and list(icd.CAN_RESERVED_K) == list(range(10, 16))
+    assert icd.CAN_SUMS_SPLIT == (3, 4, 4) and list(icd.CAN_RESERVED_K) == list(range(10, 16))
+    assert icd.N_SUMS == 11 and icd.SUM_NAMES[-1] == "n_ll"      # the noise sum takes k = 9's last two bytes
 
 
 # ============================================================================ the page's examples
@@ -479,11 +482,12 @@ def test_the_pages_can_example_with_sums_is_what_the_encoder_sends():
     # worked by hand: peak 353,678.89: / 8 = 44,209.9 does not fit, / 16 = 22,104.93 does: exponent 4
     decoder = CanDecoder()
     (got,) = [m for i, d in frames for m in decoder.feed(i, d, 0.0)]
-    assert got.seq == 174 and got.sums == SUMS_SENT
+    assert got.seq == 174 and got.sums == SUMS_SENT + (0.0,)   # a sender without the noise sum: 0, not known
     assert [round(s / 16) for s in SUMS_FPGA] == [22105, 18119, 17204, 632, -586, -91, -3673, -1220, 83, 1493]
     assert all(abs(a - b) <= 8 for a, b in zip(SUMS_FPGA, SUMS_SENT))
     assert all((v * 2**14).is_integer() for v in SUMS_FPGA)                 # fixed point: multiples of 2**-14
     assert CanCellFrame(0, 174, got.dendrites, SUMS_FPGA).encode() == frames
+    assert CanCellFrame(0, 174, got.dendrites, SUMS_FPGA + (0.0,)).encode() == frames
 
 
 def test_the_pages_rotation_example_is_what_the_estimator_computes():
@@ -492,11 +496,11 @@ def test_the_pages_rotation_example_is_what_the_estimator_computes():
     from sensor_core.gradient import SUM_NAMES, sampled_pixels
     config = PipelineConfig()
     cal = config.calibration.gradient
-    assert SUM_NAMES == ("m_xx", "m_yy", "m_zz", "m_xy", "m_xz", "m_yz", "b_x", "b_y", "b_z", "e_tt")
+    assert SUM_NAMES == ("m_xx", "m_yy", "m_zz", "m_xy", "m_xz", "m_yz", "b_x", "b_y", "b_z", "e_tt", "n_ll")
     assert sampled_pixels() == 20430
     assert round(smoothing_alpha(config.fps, config.tau_sums), 7) == 0.1331221
     assert (cal.rate_gain, cal.min_snr, cal.max_residual, cal.residual_check_dps) == (
-        0.9878635267737014, 10.98430815449165, 0.5042357504897517, 150.0)
+        0.9831024604685598, 10.77953984687536, 0.49663338189666123, 150.0)
     # the page's numbers, by its recipe, in plain Python
     mxx, myy, mzz, mxy, mxz, myz, bx, by, bz, e = SUMS_SENT
     det = mxx * (myy * mzz - myz**2) - mxy * (mxy * mzz - myz * mxz) + mxz * (mxy * myz - myy * mxz)
@@ -512,7 +516,7 @@ def test_the_pages_rotation_example_is_what_the_estimator_computes():
     assert f"{det:.6e}" == "2.816961e+16" and (f"{i_xx:.6e}", f"{i_yy:.6e}") == ("2.832770e-06", "3.452922e-06")
     assert [round(x, 7) for x in w] == [0.1644294, 0.0616028, 0.0011022]
     assert (round(r, 2), round(r / e, 6), f"{var:.6e}") == (13023.79, 0.545202, "4.007025e-06")
-    assert (round(axis, 5), round(rate, 5), round(snr, 3)) == (20.53825, 60.71073, 87.718)
+    assert (round(axis, 5), round(rate, 5), round(snr, 3)) == (20.53825, 60.41813, 87.718)
     est = solve(SUMS_SENT, cal, config.fps, 1.0)
     assert est.flags == VALID and est.axis_deg == pytest.approx(axis, abs=1e-9) and est.rate_dps == pytest.approx(rate)
     assert est.snr == pytest.approx(snr) and est.residual == pytest.approx(r / e)

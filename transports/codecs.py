@@ -1045,7 +1045,10 @@ _CAN_SUMS_LAYOUT = tuple((icd.CAN_SUMS_FIRST_K + i, icd.CAN_SUMS_HEAD.size if i 
 def encode_can_sums(camera: int, seq: int, sums) -> list[tuple[int, bytes]]:
     """The sums frames k = 7..9 of one camera frame (ICD v2, docs/icd.md section 9): the N_SUMS
     gradient sums in block floating point (`block_float`: one i8 exponent, i16 mantissas), the
-    exponent and seq's low byte first; unused bytes of the last frame are 0. Sums must be finite."""
+    exponent and seq's low byte first; unused bytes of the last frame are 0. Sums must be finite;
+    the ten of a sender without the noise sum send it as 0 (not known)."""
+    if len(sums) == icd.N_SUMS_WITHOUT_NOISE:
+        sums = (*sums, 0.0)
     if len(sums) != icd.N_SUMS:
         raise ValueError(f"a camera frame carries {icd.N_SUMS} gradient sums, got {len(sums)}")
     exp, mantissas = block_float(sums, "gradient sums")
