@@ -1,7 +1,10 @@
 """The rotation from the gradient sums (ARM): this project's estimator, beside the paper's.
 
-The FPGA sends, per camera and frame, the ten sums of `gradient.SUM_NAMES`: the normal matrix
-M = sum G G^T (3x3, symmetric), b = sum G L_t and e = sum L_t^2. The ARM low-passes them (time
+The FPGA sends, per camera and frame, the eleven sums of `gradient.SUM_NAMES`: the normal matrix
+M = sum G G^T (3x3, symmetric), b = sum G L_t and e = sum L_t^2, all about their means (a
+brightness change per frame taken out), and the noise sum. The ARM first takes out of M and e what
+the camera's noise adds to them on average (`denoised`, errors in variables; a frame whose texture
+does not stand out of the noise is "too little texture"). The ARM low-passes them (time
 constant `tau_sums`: a least-squares fit over the last few frames, as the EMD's low-pass integrates
 over 45 ms) and solves
 
@@ -16,14 +19,18 @@ reports them; w_z, the yaw the VS cells cannot see, is estimated too (`omega_dps
 Validity:
 - too little motion or texture: the equatorial rate is below `min_snr` times its own standard
   error. The error comes from the fit's residual r = e + b.w (the energy of L_t the rotation does
-  not explain, per sampled pixel r / n), as s^2 M^-1 for a least-squares fit, reduced by the
-  low-pass. A static camera, a textureless scene or a dark one fail it.
+  not explain, per sampled pixel r / n, with the noise's share put back: the noise is what scatters
+  w), as s^2 M^-1 for a least-squares fit, reduced by the low-pass. A static camera, a textureless
+  scene or a dark one fail it.
 - beyond range: the linear model holds while a frame moves the image by less than the blur's
   width; faster, the estimate first overshoots, then falls (temporal aliasing). The share of L_t
   the fit leaves unexplained, rho = r / e, says so: it is small for a fast rotation the model
-  follows, large once it no longer does. With the reading at or above `residual_check_dps` and
-  rho at or above `max_residual` the rate is flagged as beyond range (NaN); below that reading
-  rho is dominated by camera noise and says nothing about the range.
+  follows, large once it no longer does. rho is judged where it means something: with the reading
+  at or above `residual_check_dps`, or, with a noise sum, wherever the energy the fit explains is
+  at least the noise's share of e_tt (SIGNAL_OVER_NOISE); there rho at or above `max_residual`
+  flags the rate as beyond range (NaN). The second condition catches a rotation so fast that its
+  reading has folded back to a slow one (C at 1587 deg/s reads ~50 deg/s); without a noise sum,
+  below residual_check_dps, rho is dominated by camera noise and is not judged.
 """
 
 from __future__ import annotations

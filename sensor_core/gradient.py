@@ -1,5 +1,5 @@
-"""The gradient sums (FPGA): ten image sums per frame from which the ARM reads the rotation,
-whatever the scene's contrast. This is this project's estimator, beyond the paper
+"""The gradient sums (FPGA): eleven image sums per frame from which the ARM reads the rotation,
+whatever the scene's contrast, the light's flicker and the camera's noise. This is this project's estimator, beyond the paper
 (docs/conventions.md section 13 and docs/results.md).
 
 The camera turns; a world point's image moves by the flow of the rotation, which for the rigid
@@ -15,6 +15,18 @@ have G = 0 and simply do not take part; an edge seen through the aperture constr
 motion across it, which is what G measures. The tenth sum, sum L_t^2, gives the residual of the
 fit, hence the estimate's noise and whether the linear model still holds (sensor_core.egomotion).
 
+Two departures from the ideal camera are taken out here and by the ARM:
+- Flicker and exposure steps change every pixel's L alike: L_t + G . w + c = 0 with a brightness
+  change c per frame. Its least squares is that of the sums taken about their means over the
+  pixels, M = sum (G - mean G)(G - mean G)^T and likewise b and e; so the FPGA also sums G_x, G_y,
+  G_z and L_t (four adders) and, once a frame, takes S_a S_b / n from each product sum
+  (`centred_fixed`). Those four sums do not travel.
+- Camera noise inflates M (errors in variables: the rate reads low in dim light) and e_tt. The
+  eleventh sum, n_ll, adds up a 256-entry noise table at each sampled pixel, indexed by the pixel's
+  mean log value (the high-pass's own low-pass state, a denoised level): the camera's temporal
+  variance of L there, which the ARM computes from the camera's noise at the current gain
+  (`noise_table`) and which tells it what to take out (`expected_noise`).
+
 Per pixel, in the FPGA's Q10.7 arithmetic (`fixedpoint`), on the log image the pre-processing
 already makes (the same 256-entry table):
   1. B = binomial 5x5 blur of L: [1 4 6 4 1] across, then down, one rounding (/256, half up).
@@ -27,9 +39,13 @@ already makes (the same 256-entry table):
      in 18-bit Q0.17 (`template_q`).
   5. Over the pixels at r <= GRADIENT_RADIUS (clear of the dark rim, whose static edge would
      dominate) on every second row: the ten products G_i G_j, G_i L_t, L_t^2, each exact
-     (Q20.14), summed exactly in wide accumulators (at most 2^50: 51-bit registers).
-Cost: 34 adders per pixel and, on the sampled rows, 16 multipliers (6 for G, 10 for the
-products; 8 per pixel on average), no new table look-up; one frame of B (57,600 x 18 bits) and
+     (Q20.14), summed exactly in wide accumulators (at most 2^50: 51-bit registers), the first
+     moments G_j, L_t, and the noise table's entries (integers in Q20.14).
+  6. At the end of the frame each product sum P_ab loses round(S_a S_b / n), half up, in exact
+     integers (n = 20,430): the sums about their means.
+Cost: 38 adders per pixel and, on the sampled rows, 16 multipliers (6 for G, 10 for the
+products; 8 per pixel on average) and the noise table's look-up; once a frame ten products of
+two first moments and a division by the constant n; one frame of B (57,600 x 18 bits) and
 eight line buffers; a template ROM of 6 coefficients per sampled pixel (or 2 by the lens's
 symmetries: roll is the pixel's own coordinates turned 90 deg, yaw is pitch transposed).
 docs/conventions.md section 13 has the whole estimator.

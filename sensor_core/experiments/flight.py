@@ -44,6 +44,11 @@ ROTATION_AXES = (-60.0, -30.0, 0.0, 30.0, 60.0)
 ROTATION_RATES = (30.0, 60.0, 100.0)
 FLICKERS = ((100.0, 0.1), (100.0, 0.2), (100.0, 0.5), (120.0, 0.2))
 LIGHTS = (1.0, 0.5, 0.25, 0.1)
+#: the goals these experiments judge (the gradient estimator, one camera and fused, every scene):
+#: under 100 Hz flicker of 20 % depth the axis RMSD, the rate's median error and the share of
+#: frames valid; in light x0.1 with the sensor's noise through the gain, the rate's median error
+FLICKER_GOAL = {"condition": "100 Hz 20 %", "axis_rmsd_deg": 0.5, "rate_median_error": 0.03, "valid_fraction": 0.9}
+NOISE_GOAL = {"condition": "sensor x0.1", "rate_median_error": 0.10}
 LENSES = {"nominal": (1.0, 0.0, 0.0), "focal x0.98": (0.98, 0.0, 0.0), "focal x1.02": (1.02, 0.0, 0.0),
           "centre u+1 px": (1.0, 1.0, 0.0), "centre u-1 px": (1.0, -1.0, 0.0), "centre v+1 px": (1.0, 0.0, 1.0),
           "centre v-1 px": (1.0, 0.0, -1.0)}

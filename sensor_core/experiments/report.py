@@ -401,10 +401,41 @@ def _verdict(summaries: dict) -> list[str]:
                    f"held-out RMS {_f(al['gradient_worst_aligned_rms_deg'])}° (without the gyro "
                    f"{_f(al['gradient_worst_without_rms_deg'])}°) | ≤ {al['goal_deg']:g}° | "
                    f"{'met' if al['meets_goal'] else '**missed**'} |")
+    out += _flight_goal_rows(summaries)
     out.append("")
     if why:
         out += ["Where we miss, and why:", "", *why, ""]
     return out
+
+
+def _flight_goal_rows(summaries: dict) -> list[str]:
+    """Summary rows of the flight experiments' goals (flight.FLICKER_GOAL, NOISE_GOAL): the gradient
+    estimator, camera 0 and fused, on every scene of the condition."""
+    from .flight import CAMERA_SETS, FLICKER_GOAL, NOISE_GOAL
+    names = {"one": "camera 0", "fused": "fused"}
+    rows = []
+    for name, goal, what, limit in (
+            ("flicker", FLICKER_GOAL, "100 Hz flicker at 20 % depth", "axis ≤ 0.5°, rate ≤ 3 %, ≥ 90 % of frames valid"),
+            ("noise", NOISE_GOAL, "light ×0.1 with the sensor's noise through the gain (settled)", "rate ≤ 10 %")):
+        if name not in summaries:
+            continue
+        cells, met = [], True
+        for key, t in summaries[name]["table"].items():
+            label, _, scene = key.split("|")
+            if label != goal["condition"]:
+                continue
+            for cams in CAMERA_SETS:
+                x = t["gradient"][cams]
+                valid = 1.0 - x["flagged_fraction"]
+                ok = x["rate_median_error"] <= goal["rate_median_error"] and (
+                    "axis_rmsd_deg" not in goal or (x["axis_rmsd_deg"] <= goal["axis_rmsd_deg"]
+                                                    and valid >= goal["valid_fraction"]))
+                met = met and ok
+                cells.append(f"{scene} {names[cams]} {_f(x['axis_rmsd_deg'])}° / {100 * x['rate_median_error']:.1f} % / "
+                             f"{100 * valid:.0f} % valid")
+        rows.append(f"| {what}, the gradient estimator (axis RMSD / rate median error / valid) | – | {'; '.join(cells)} "
+                    f"| {limit} | {'met' if met else '**missed**'} |")
+    return rows
 
 
 ESTIMATOR_NAMES = {"paper": "the paper's estimator", "gradient": "the gradient estimator"}
