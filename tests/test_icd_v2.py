@@ -559,3 +559,31 @@ def test_the_udp_v2_code_example_of_the_page():
     assert (n_data, n_parity, blocks) == (52, 11, 1)
     assert 72_161 + 52 * 24 == 73_409 and 72_161 + 11 * 1400 + 2 * 137 + 65 * 30 == 89_785
     assert frame_layout(288_161, 20) == (206, 42, 4)
+
+
+def test_the_pages_noise_sum_example_is_what_the_code_sends_and_computes():
+    """Section 7.10: the record of 7.7 with the noise sum, byte for byte; its CAN frame k = 9; and
+    the rotation the ARM computes from it, the noise taken out."""
+    from sensor_core import PipelineConfig
+    from sensor_core.egomotion import denoised, solve
+    body, packet = doc_blocks("### 7.10 Worked example")
+    assert len(body) == 92 and len(packet) == 94 and cobs_encode(body) + b"\x00" == packet
+    record = decode_one(packet)
+    assert record.extra == SUMS_SENT + (20976.0,)
+    before = decode_one(doc_blocks("### 7.7 Worked example")[5])
+    assert (record.dendrites, record.axon, record.flags, record.axis_deg) == (
+        before.dendrites, before.axon, before.flags, before.axis_deg)
+    assert encode_cells(record) == packet
+    (k9,) = doc_can_frames("### 7.10 Worked example")
+    assert k9 == (0x109, CAN_SUMS_FRAMES[2][:6] + bytes.fromhex("1F 05"))
+    from transports.codecs import CanCellFrame
+    assert CanCellFrame(0, 174, before.dendrites, SUMS_FPGA + (20975.25,)).encode()[2] == k9
+    # the rotation, as the page's table gives it
+    cal = PipelineConfig().calibration.gradient
+    clean, e_n, n_t = denoised(record.extra)
+    assert [round(clean[i] - SUMS_SENT[i], 4) for i in (0, 1, 2, 4)] == [-613.0342, -360.711, -360.711, -0.0132]
+    assert (round(e_n, 3), round(clean[9], 2), round(n_t, 3)) == (3136.67, 20751.33, 973.745)
+    est = solve(record.extra, cal, 350.0, 1.0)
+    assert (round(est.axis_deg, 5), round(est.rate_dps, 5), round(est.residual, 6), round(est.snr, 3)) == (
+        20.52621, 60.51768, 0.475591, 87.859)
+    assert est.flags == VALID and est.residual < cal.max_residual
