@@ -26,8 +26,8 @@ Validity:
   width; faster, the estimate first overshoots, then falls (temporal aliasing). The share of L_t
   the fit leaves unexplained, rho = r / e, says so: it is small for a fast rotation the model
   follows, large once it no longer does. rho is judged where it means something: with the reading
-  at or above `residual_check_dps`, or, with a noise sum, wherever the energy the fit explains is
-  at least the noise's share of e_tt (SIGNAL_OVER_NOISE); there rho at or above `max_residual`
+  at or above `residual_check_dps`, or, with a noise sum, wherever the temporal energy is
+  SIGNAL_OVER_NOISE times the noise's share of e_tt or more; there rho at or above `max_residual`
   flags the rate as beyond range (NaN). The second condition catches a rotation so fast that its
   reading has folded back to a slow one (C at 1587 deg/s reads ~50 deg/s); without a noise sum,
   below residual_check_dps, rho is dominated by camera noise and is not judged.
@@ -52,9 +52,10 @@ REASON_NO_SUMS = "no gradient sums"
 REASON_BEYOND_RANGE = "rate beyond the linear range"
 #: the time constant over which the ARM low-passes the sums (PipelineConfig.tau_sums)
 TAU_SUMS = 0.02
-#: the residual is judged at any reading once the energy the fit explains is this many times the
-#: camera noise's share of e_tt
-SIGNAL_OVER_NOISE = 1.0
+#: the residual is judged at any reading once the temporal energy (noise out) is this many times the
+#: camera noise's share of e_tt: a fold-back beyond the linear range has 500-800 times (scene C at
+#: 1260-2000 deg/s), a rotation at 100 deg/s 5 (scene A), one at 30 deg/s 0.06-1 (every panorama)
+SIGNAL_OVER_NOISE = 20.0
 #: the image must hold at least this much gradient energy (M's equatorial trace, noise removed) per
 #: unit of what the noise alone adds to it, or the frame has too little texture to be read
 TEXTURE_OVER_NOISE = 1.0
@@ -184,10 +185,10 @@ def solve(sums, calibration: GradientCalibration, fps: float, noise_scale: float
     snr = abs(rate) / se if se > 0 else math.inf
     if snr < calibration.min_snr:
         return GradientEstimate(omega, math.nan, math.nan, 0, REASON_NO_SIGNAL, snr, rho)
-    # rho says whether the model holds where the fit's own signal stands out of the noise: at a
-    # high reading, or where the explained energy exceeds the noise's (known from the noise sum)
+    # rho says whether the model holds where the image's change stands out of the noise: at a high
+    # reading, or where the temporal energy is far above the noise's (known from the noise sum)
     judged = abs(rate) >= calibration.residual_check_dps or (
-        noise_energy > 0.0 and e - residual >= SIGNAL_OVER_NOISE * noise_energy)
+        noise_energy > 0.0 and e >= SIGNAL_OVER_NOISE * noise_energy)
     if judged and rho >= calibration.max_residual:
         return GradientEstimate(omega, axis, math.nan, FLAG_AXIS_VALID | FLAG_RATE_SATURATED, REASON_BEYOND_RANGE,
                                 snr, rho)

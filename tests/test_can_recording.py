@@ -25,7 +25,7 @@ from groundstation.streams.hub import DataHub
 from support import wait_for
 from test_replay import FakeWall, record
 from transports import icd
-from transports.codecs import CanCellFrame, CanDecoder, CellsRecord, SerialDecoder, encode_cells
+from transports.codecs import CanCellFrame, CanDecoder, CellsFromCan, CellsRecord, SerialDecoder, encode_cells
 from transports.stats import LinkStats
 
 RATE_HZ = 350
@@ -250,3 +250,14 @@ def test_with_one_camera_the_can_rows_tooltip_and_colour_tell_a_disagreeing_bus(
     can.record(80, now[0])
     panel.show(CameraLinkRows.with_bus_check(hub, [can.snapshot()]))
     assert panel.row_state("can") == "warn" and "DISAGREE: 1 of 21 frames" in panel.item(0, 0).toolTip()
+
+
+def test_a_recording_of_ten_sums_reads_and_exports_with_no_noise_sum():
+    """A recording from a sender of the first ten sums (before the noise sum): decoded as it was,
+    exported with the noise sum empty (NaN)."""
+    from types import SimpleNamespace
+    sent = CellsFromCan(0, 5, dendrites_of(5, 0), 0.0, sums_of(5)[:10])
+    got = topics.decode_can_cells(topics.encode_can_cells(sent))
+    assert got.sums == sums_of(5)[:10]
+    row = export._row_can_cells(SimpleNamespace(data=topics.encode_can_cells(sent), log_time=1, publish_time=1))
+    assert row[4][:10] == list(sums_of(5)[:10]) and math.isnan(row[4][10]) and len(row[4]) == icd.N_SUMS

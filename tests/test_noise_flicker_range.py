@@ -15,6 +15,7 @@ from sensor_core.gradient import N_SUMS_WITHOUT_NOISE, NOISE_SUM, expected_noise
 from sensor_core.estimator import FLAG_RATE_VALID
 from sensor_core.simulator import CameraOptions, SimulatedSensor
 from sensor_core.trajectory import ConstantRotation
+from sensor_core.trials import renderer_for
 
 
 def run(scene, axis, rate, frames, keep, arithmetic="float", options=None, noise_fraction=NOISE_FRACTION, gain=None):
@@ -91,15 +92,20 @@ def test_mains_flicker_leaves_the_estimate_as_in_steady_light(hz, depth):
     assert a1 <= a0 + 0.1 and a1 <= 0.6 and r1 <= 0.03
 
 
-def test_a_rotation_so_fast_that_its_reading_folds_back_is_flagged():
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_rotation_so_fast_that_its_reading_folds_back_is_flagged(seed):
     """C at 1587 deg/s: the fit's reading folds down to a few tens of deg/s, where the reading alone
-    says nothing is wrong; its residual, judged because the fit's signal stands far out of the
-    camera's noise, withholds the rate. At 400 deg/s the rate stays valid."""
-    fast = run("C", 0.0, 1587.0, 200, 80)[1]
+    says nothing is wrong; its residual, judged because the image's change stands far out of the
+    camera's noise, withholds the rate. At 400 deg/s, and slowly (30 deg/s, where the residual
+    holds the noise's remnant), the rate stays valid."""
+    def on(rate, frames, keep):
+        sensor = SimulatedSensor("C", ConstantRotation(0.0, rate), seed=seed, renderer=renderer_for("C", seed))
+        return [sensor.step()[0] for _ in range(frames)][-keep:]
+
+    fast = on(1587.0, 200, 80)
     assert not any(r.flags & FLAG_RATE_VALID for r in fast)
     assert all(r.gradient.residual > 0.9 for r in fast)
-    ok = run("C", 0.0, 400.0, 150, 50)[1]
-    assert all(r.flags & FLAG_RATE_VALID for r in ok)
+    assert all(r.flags & FLAG_RATE_VALID for r in on(400.0, 150, 50) + on(30.0, 200, 50))
 
 
 def test_sums_without_the_noise_sum_read_as_before():

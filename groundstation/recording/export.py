@@ -325,8 +325,9 @@ def _row_truth(msg: RecordedMessage) -> tuple:
 
 def _row_can_cells(msg: RecordedMessage) -> tuple:
     m = topics.decode_can_cells(msg.data)
+    sums = [] if m.sums is None else _floats(m.sums, len(m.sums))
     return (msg.log_time, msg.publish_time, m.seq, _floats(m.dendrites, icd.N_DENDRITES),
-            [math.nan] * icd.N_SUMS if m.sums is None else _floats(m.sums, icd.N_SUMS))
+            sums + [math.nan] * (icd.N_SUMS - len(sums)))      # a recording of ten sums: no noise sum
 
 
 def _row_json(msg: RecordedMessage) -> tuple:

@@ -39,7 +39,7 @@ FAST_DPS = 400.0          # well beyond every scene's optimum: the paper's estim
 ESTIMATORS = ("paper", "gradient")
 #: the comparison's goals: median |relative error| over ERROR_RANGE_DPS, and the rate up to which
 #: the response must be monotone (beyond it: monotone or flagged)
-GOALS = {"median_abs_rel_error": 0.20, "monotone_to_dps": 500.0}
+GOALS = {"median_abs_rel_error": 0.20, "monotone_to_dps": 500.0, "max_valid_error": 0.20}
 
 
 def sweep(quick: bool) -> dict:
@@ -105,6 +105,9 @@ def _rate_stats(est: np.ndarray, rates: np.ndarray) -> dict:
            "rate_valid": float(np.isfinite(est[in_range]).mean()) if in_range.any() else math.nan,
            "flagged_fast": float((~np.isfinite(est[fast])).mean()) if np.any(fast) else math.nan,
            "abs_rel_errors": np.abs(finite).tolist(), **monotone_range(est, rates)}
+    every = np.abs(est / rates[:, None] - 1.0)           # every reading not withheld, at every rate
+    every = every[np.isfinite(every)]
+    out["max_valid_error"] = float(every.max()) if every.size else math.nan
     return _judge(out)
 
 
@@ -113,6 +116,8 @@ def _judge(stats: dict) -> dict:
     e = stats["median_abs_rel_error"]
     stats["meets_error"] = bool(math.isfinite(e) and e <= GOALS["median_abs_rel_error"])
     stats["meets_monotone"] = bool(stats["monotone_to_dps"] >= GOALS["monotone_to_dps"] and stats["unflagged_beyond"] == 0)
+    worst = stats.get("max_valid_error", math.nan)
+    stats["meets_valid_error"] = bool(math.isfinite(worst) and worst <= GOALS["max_valid_error"])
     return stats
 
 
@@ -250,11 +255,15 @@ def _comparison(per_scene: dict) -> dict:
             st = where(v)
             rows[sc] = {k: st[k] for k in ("median_ratio", "median_abs_rel_error", "rate_valid", "flagged_fast",
                                            "monotone_to_dps", "unflagged_beyond", "flagged_from_dps",
-                                           "meets_error", "meets_monotone") if k in st}
+                                           "max_valid_error", "meets_error", "meets_monotone",
+                                           "meets_valid_error") if k in st}
         out[f"{estimator}-{cameras}"] = {
             "estimator": estimator, "cameras": cameras, "scenes": rows,
             "meets_error": bool(rows) and all(r["meets_error"] for r in rows.values()),
             "meets_monotone": bool(rows) and all(r["meets_monotone"] for r in rows.values()),
+            "meets_valid_error": bool(rows) and all(r.get("meets_valid_error", False) for r in rows.values()),
+            "missed_valid_error": {sc: r.get("max_valid_error", math.nan) for sc, r in rows.items()
+                                   if not r.get("meets_valid_error", False)},
             "missed_error": {sc: r["median_abs_rel_error"] for sc, r in rows.items() if not r["meets_error"]},
             "missed_monotone": {sc: {"monotone_to_dps": r["monotone_to_dps"], "unflagged_beyond": r["unflagged_beyond"]}
                                 for sc, r in rows.items() if not r["meets_monotone"]}}

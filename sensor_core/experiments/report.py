@@ -470,9 +470,12 @@ def _comparison_goals(summaries: dict) -> list[tuple[str, dict]]:
         r = summaries["rate"]
         lo, hi = r["error_range_dps"]
         gl = r["goals"]
-        verdict_e, verdict_m = {}, {}
+        verdict_e, verdict_m, verdict_v = {}, {}, {}
         for c in r["comparison"].values():
             key = (c["estimator"], c["cameras"])
+            if "meets_valid_error" in c:
+                verdict_v[key] = (c["meets_valid_error"], _listing(c["missed_valid_error"],
+                                                                   lambda v: f"{_f(100 * v, '{:.0f}')} % off"))
             verdict_e[key] = (c["meets_error"], _listing(c["missed_error"], lambda v: f"{_f(100 * v, '{:.0f}')} %"))
             verdict_m[key] = (c["meets_monotone"], _listing(
                 c["missed_monotone"], lambda v: f"monotone to {v['monotone_to_dps']:.0f} °/s"
@@ -481,6 +484,9 @@ def _comparison_goals(summaries: dict) -> list[tuple[str, dict]]:
                       "on every scene", verdict_e))
         goals.append((f"rate response monotone to ≥ {gl['monotone_to_dps']:.0f} °/s, flagged invalid beyond "
                       "(every panorama)", verdict_m))
+        if verdict_v:
+            goals.append((f"no valid rate more than {100 * gl['max_valid_error']:.0f} % off, "
+                          f"{r['sweep']['rates'][0]:.0f}–{r['sweep']['rates'][-1]:.0f} °/s (every panorama)", verdict_v))
     return goals
 
 
