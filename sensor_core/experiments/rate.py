@@ -191,7 +191,10 @@ def summarise(results: dict, quick: bool) -> dict:
         rel = (est[in_range] / rates[in_range, None]) - 1.0
         finite = rel[np.isfinite(rel)]
         all_rel.extend(finite.tolist())
+        every = np.abs(est / rates[:, None] - 1.0)
+        every = every[np.isfinite(every)]
         paper = _judge({"median_abs_rel_error": float(np.median(np.abs(finite))) if finite.size else math.nan,
+                        "max_valid_error": float(every.max()) if every.size else math.nan,
                         **monotone_range(est, rates)})
         per_scene[sc] = {
             "slope_mean": s_mean, "slope_std": s_std, "rate_mean": e_mean, "rate_std": e_std,
@@ -204,6 +207,7 @@ def summarise(results: dict, quick: bool) -> dict:
             "monotone_to_dps": paper["monotone_to_dps"], "monotone_to_per_panorama_dps": paper["monotone_to_per_panorama_dps"],
             "unflagged_beyond": paper["unflagged_beyond"], "flagged_from_dps": paper["flagged_from_dps"],
             "meets_error": paper["meets_error"], "meets_monotone": paper["meets_monotone"],
+            "max_valid_error": paper["max_valid_error"], "meets_valid_error": paper["meets_valid_error"],
             "two_cameras": _two_cameras(results, s, sc),
             "gradient": _gradient_scene(results, s, sc),
             "two_cameras_gradient": _two_cameras_gradient(results, s, sc),

@@ -382,7 +382,7 @@ def _verdict(summaries: dict) -> list[str]:
                    f"{min(ratios):.2f}–{max(ratios):.2f} across the scenes). The paper calls its slope \"a crude "
                    "estimate of the rate\", notes the EMD's quadratic dependence on contrast, and shows the rate "
                    "only as a bell-shaped response, without an error. Nothing the ARM receives of the VS "
-                   "profile measures the contrast; the gradient estimator (below) reads the rate from ten image "
+                   "profile measures the contrast; the gradient estimator (below) reads the rate from image "
                    "sums in which the contrast cancels.")
         flagged = {sc: v["flagged_fast"] for sc, v in r["scenes"].items() if math.isfinite(v.get("flagged_fast", math.nan))}
         if flagged and min(flagged.values()) < 0.9:
@@ -515,17 +515,8 @@ def _comparison_verdict(summaries: dict) -> tuple[list[str], list[str]]:
 
 #: why the gradient estimator misses a goal, as measured (the lead's reading of the run and of a
 #: follow-up measurement), keyed by a word of the goal
-GRADIENT_MISS_CAUSES = {
-    "monotone": (
-        "Cause, measured on C's panoramas 0 and 1 (1.5 s rolls, medians of the last 0.5 s): the fit follows the "
-        "rotation while a frame moves the image by less than the blur's width, and C's fine dots leave that range "
-        "first; at 794-1260 °/s its reading falls (623-775, 362-520, 157-198 °/s) and is withheld once the "
-        "unexplained share rho reaches 0.504 (0.49-0.98 measured), but at 1587 °/s it has folded down to 34-51 °/s, below the 150 °/s "
-        "from which rho is judged (below it rho is mostly camera noise), so it passes with rho 0.997-0.999. "
-        "A's rolls at 1587 °/s still read 355-397 °/s and are withheld. A fix needs a test that holds at low "
-        "readings: the camera's known noise through the log table as the expected residual, or a second fit at "
-        "half the resolution, whose range is twice as wide; neither is built."),
-}
+GRADIENT_MISS_CAUSES: dict[str, str] = {}      # none missed in the last run (the fold-back of C at 1587 deg/s,
+                                               # the cause of the last miss, is withheld since the noise sum)
 
 
 def _comparison_markdown(summaries: dict) -> list[str]:
@@ -535,7 +526,7 @@ def _comparison_markdown(summaries: dict) -> list[str]:
         return []
     out = ["## The paper's estimator and the gradient estimator", "",
            "Every trial above gives both estimates from the same frames: the paper's (the VS profile's zero-crossing "
-           "and slope, `sensor_core.estimator`) and this project's (ten image-gradient sums on the FPGA, "
+           "and slope, `sensor_core.estimator`) and this project's (eleven image-gradient sums on the FPGA, "
            "`sensor_core.gradient`, and their least-squares rotation on the ARM, `sensor_core.egomotion`; the "
            "pipeline's default). With two cameras the paper's fused estimate is `fusion.fuse` of the cameras' "
            "estimates and the gradient's is one least-squares fit of both cameras' low-passed sums in the body frame "
