@@ -403,7 +403,7 @@ def test_records_without_the_sums_say_no_sums_for_the_gradient(qtbot, tmp_path, 
     assert np.isnan(window.strips.other_rate_curve.getData()[1]).all()
     # sums of another count, or not finite, are no sums either; and nothing raised
     hub, t = window.hub, FRAMES / 350
-    for k, extra in enumerate([(1.0, 2.0, 3.0), (math.nan,) * 10, (math.inf,) + (1.0,) * 9, tuple(range(11))]):
+    for k, extra in enumerate([(1.0, 2.0, 3.0), (math.nan,) * 10, (math.inf,) + (1.0,) * 9, tuple(range(12))]):
         record = _cells(FRAMES + k, 0, steps[-1][0], "paper", sums=False)
         hub.publish(topics.SERIAL_CELLS, dataclasses.replace(record, extra=extra), t + k / 350)
         window.redraw()
