@@ -571,7 +571,7 @@ def decode_can_cells(data: bytes, t_rx: float = math.nan) -> CellsFromCan:
     d = json.loads(data)
     dendrites = tuple(float(v) for v in d["dendrites"])
     sums = d.get("sums")
-    if len(dendrites) != icd.N_DENDRITES or (sums is not None and len(sums) not in (icd.N_SUMS_WITHOUT_NOISE, icd.N_SUMS)):
+    if len(dendrites) != icd.N_DENDRITES or (sums is not None and len(sums) not in icd.SUM_COUNTS):
         raise ValueError("CAN cells of the wrong length")
     return CellsFromCan(int(d["camera"]), int(d["seq"]), dendrites, t_rx,
                         None if sums is None else tuple(float(v) for v in sums))

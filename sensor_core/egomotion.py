@@ -44,7 +44,7 @@ import numpy as np
 from .calibration import GradientCalibration
 from .estimator import (FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID,
                         REASON_OK, REASON_RATE_SATURATED)
-from .gradient import N_SUMS, N_SUMS_WITHOUT_NOISE, NOISE_SUM, expected_noise, sampled_pixels
+from .gradient import N_SUMS, N_SUMS_WITHOUT_NOISE, NOISE_SUM, SUM_COUNTS, expected_noise, sampled_pixels
 
 REASON_NO_SIGNAL = "too little motion or texture"
 REASON_NO_TEXTURE = "too little texture"
@@ -104,31 +104,23 @@ def complete_sums(sums) -> np.ndarray:
     """The sums as N_SUMS float64 values: the ten of a sender without the noise sum get it as 0
     (not known), so recordings and senders of either length read alike. ValueError otherwise."""
     s = np.asarray(sums, dtype=np.float64)
-    if s.shape == (N_SUMS_WITHOUT_NOISE,):
-        s = np.append(s, 0.0)
-    if s.shape != (N_SUMS,):
+    if s.ndim != 1 or s.size not in SUM_COUNTS:
         raise ValueError(f"expected {N_SUMS} (or {N_SUMS_WITHOUT_NOISE}) gradient sums, got shape {s.shape}")
-    return s
+    return s if s.size == N_SUMS else np.append(s, 0.0)
 
 
 def denoised(sums) -> tuple[np.ndarray, float, float]:
     """(the ten sums with the camera's noise taken out, the noise's share of e_tt, its share of
-    M's equatorial trace M_xx + M_yy): errors in variables. The noise inflates M by what it adds to the gradients (so the rate reads low in dim
-    light) and e_tt by what it adds to L_t; its expectation follows from the noise sum
-    (gradient.expected_noise). Without a noise sum (0) the sums are returned as they are."""
-    s = np.array(sums[:10], dtype=np.float64)
+    M's equatorial trace M_xx + M_yy): errors in variables. The noise inflates M by what it adds
+    to the gradients (so the rate reads low in dim light) and e_tt by what it adds to L_t; its
+    expectation follows from the noise sum (gradient.expected_noise). Without a noise sum (0) the
+    sums are returned as they are."""
     noise = float(sums[NOISE_SUM]) if len(sums) > NOISE_SUM else 0.0
     if not noise > 0.0:
-        return s, 0.0, 0.0
+        return np.array(sums[:N_SUMS_WITHOUT_NOISE], dtype=np.float64), 0.0, 0.0
+    m, b, e = normal_equations(sums)
     dm, de = expected_noise(noise)
-    s[0] -= dm[0, 0]
-    s[1] -= dm[1, 1]
-    s[2] -= dm[2, 2]
-    s[3] -= dm[0, 1]
-    s[4] -= dm[0, 2]
-    s[5] -= dm[1, 2]
-    s[9] -= de
-    return s, de, float(dm[0, 0] + dm[1, 1])
+    return pack_sums(m - dm, b, e - de), de, float(dm[0, 0] + dm[1, 1])
 
 
 def equatorial(omega_x: float, omega_y: float) -> tuple[float, float]:

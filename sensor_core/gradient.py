@@ -66,7 +66,6 @@ from .geometry import IMAGE_SIZE, pixel_polar, pixel_rays, ray_to_pixel, rotatio
 
 GRADIENT_RADIUS = 0.95          # the sums take pixels at r <= 0.95: 6 px clear of the image circle's rim
 #: the sums, in the order the FPGA sends them (ICD v2 extra sums): the normal matrix M
-#: (symmetric: xx, yy, zz, xy, xz, yz), the right-hand side b and the temporal energy
 #: (symmetric: xx, yy, zz, xy, xz, yz), the right-hand side b, the temporal energy, and the noise
 #: sum: the camera's known temporal variance of L over the same pixels, from the noise table
 SUM_NAMES = ("m_xx", "m_yy", "m_zz", "m_xy", "m_xz", "m_yz", "b_x", "b_y", "b_z", "e_tt", "n_ll")
@@ -74,6 +73,8 @@ N_SUMS = len(SUM_NAMES)
 #: the sums ICD v2 carried at first, without the noise sum: a sender of those leaves it 0 (unknown)
 N_SUMS_WITHOUT_NOISE = 10
 NOISE_SUM = SUM_NAMES.index("n_ll")
+#: the counts of sums a sender may send: the first senders' ten, or with the noise sum
+SUM_COUNTS = (N_SUMS_WITHOUT_NOISE, N_SUMS)
 DERIVATIVE_GAIN = 24            # the five-point rule on the frame pair is 24 x the derivative
 TEMPLATE_FRAC_BITS = 17         # T = F / 24 in Q0.17
 _BLUR_SHIFT = 8                 # [1 4 6 4 1] twice: 256
@@ -163,7 +164,7 @@ def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, spans, fixe
     iteration v makes the horizontal pass of row v, the vertical pass (now) and the pair
     (now + prev) of row v - 2, and the products of row v - 4 when it is a sampled row, with the
     noise table's entries of that row's pixels (`level`: the high-pass's mean of L per pixel, the
-    table's index floor(level * inv_step), at most 255; `noise`, 256 entries).
+    table's index floor(level * inv_step), at most NOISE_TABLE_SIZE - 1; `noise`, its entries).
 
     float32 holds the fixed-point blur and pair exactly (256 |x| < 2^24: GradientSums checks the
     table) and D (< 2^24); G and its products are float64 (G < 2^17, products < 2^34, sums < 2^51),
@@ -272,7 +273,7 @@ def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, spans, fixe
         lv = level[s]
         r10 = np.float64(0)
         for u in range(u0, u1):
-            r10 += noise[min(np.int64(np.floor(np.float64(lv[u]) * inv_step)), 255)]
+            r10 += noise[min(np.int64(np.floor(np.float64(lv[u]) * inv_step)), NOISE_TABLE_SIZE - 1)]
         out[10] += r10
 
 
@@ -329,12 +330,11 @@ class GradientSums:
         self._acc = np.zeros(N_SUMS + N_MOMENTS, np.float64)    # and the first moments, for the centring
         self._no_level = np.zeros(shape, np.float64 if fixed else np.float32)
         self._inv_step = noise_index_scale(fixed)
-        self._no_noise = np.zeros(256, np.float64)
-        if fixed:
-            self._scale = np.full(N_SUMS, 1.0 / (1 << (2 * fx.FRAC_BITS)))
-        else:        # G = D T 2^-17: M carries two of the factors, b one, e and the noise none
-            g = 2.0 ** -TEMPLATE_FRAC_BITS
-            self._scale = np.array([g * g] * 6 + [g] * 3 + [1.0, 1.0])
+        self._no_noise = np.zeros(NOISE_TABLE_SIZE, np.float64)
+        # float: G = D T 2^-17, so M carries two of the factors, b one, e and the noise none (fixed
+        # point scales its integers in `centred_fixed`)
+        g = 2.0 ** -TEMPLATE_FRAC_BITS
+        self._scale = np.array([g * g] * 6 + [g] * 3 + [1.0, 1.0])
         self._primed = False
 
     def reset(self) -> None:
@@ -401,7 +401,7 @@ def reference_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = 
             index = np.asarray(level).astype(np.int64) >> (fx.STATE_GUARD_BITS + NOISE_STEP_BITS)
         else:
             index = np.floor(np.asarray(level, np.float64) / NOISE_STEP_L).astype(np.int64)
-        variance = np.asarray(noise)[np.minimum(index, 255)][take]
+        variance = np.asarray(noise)[np.minimum(index, NOISE_TABLE_SIZE - 1)][take]
         variance = variance.astype(np.int64) if fixed else variance
     pairs = (gx * gx, gy * gy, gz * gz, gx * gy, gx * gz, gy * gz, gx * lt, gy * lt, gz * lt, lt * lt, variance)
     moments = (gx, gy, gz, lt)

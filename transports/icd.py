@@ -14,7 +14,7 @@ from sensor_core.config import FPS as SENSOR_FPS
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID  # noqa: F401
 from sensor_core.fixedpoint import ONE as CELL_SCALE  # noqa: F401  (cell value = raw / 128, serial and CAN)
 from sensor_core.geometry import N_HS, N_VS
-from sensor_core.gradient import N_SUMS, N_SUMS_WITHOUT_NOISE, SUM_NAMES  # noqa: F401  (the gradient sums: CAN k = 7..9, serial extras)
+from sensor_core.gradient import N_SUMS, N_SUMS_WITHOUT_NOISE, SUM_COUNTS, SUM_NAMES  # noqa: F401  (the gradient sums: CAN k = 7..9, serial extras)
 
 # --- shared -----------------------------------------------------------------------------------
 BYTE_ORDER = "little"               # every multi-byte field on every link

@@ -51,7 +51,7 @@ from sensor_core.egomotion import NO_ESTIMATE, GradientEstimator, fuse_sums
 from sensor_core.estimator import FLAG_GAIN_AT_LIMIT, Estimate, RotationEstimator
 from sensor_core.fusion import fuse
 from sensor_core.geometry import CAMERA_MOUNTS
-from sensor_core.gradient import N_SUMS, N_SUMS_WITHOUT_NOISE
+from sensor_core.gradient import SUM_COUNTS
 from sensor_core.network import VSNetwork
 from transports import icd
 
@@ -263,7 +263,7 @@ class StationArm:
 def _sums(extra):
     """The gradient sums of a record's extra values (the ten of ICD v2's first senders, or with the
     noise sum), or None (none, another count, not finite)."""
-    if len(extra) not in (N_SUMS_WITHOUT_NOISE, N_SUMS):
+    if len(extra) not in SUM_COUNTS:
         return None
     try:
         return extra if math.isfinite(math.fsum(extra)) else None
