@@ -85,7 +85,10 @@ def test_replay_play_at_a_speed_moves_at_that_speed(recording, tmp_path):
     # 1.5 s of --quit-after, at 2x, up to the end; for no longer than the window lived
     rec = Recording.load(recording)
     opened = (rec.first_frame_ns - rec.start_ns) / 1e9
-    assert r["position_s"] >= min(opened + 2 * 1.5, r["duration_s"]) - 0.1
+    # (the playing starts with the window's first redraw, which a loaded machine delays: since the
+    # station recomputes the noise-corrected fit of every replayed record, 0.1 s of margin failed
+    # 2 runs in 7 on an idle machine, so the bound allows 0.25 s of the recording, 125 ms of wall time)
+    assert r["position_s"] >= min(opened + 2 * 1.5, r["duration_s"]) - 0.25
     assert r["position_s"] <= opened + 2 * s["elapsed_s"] + 0.1
 
 
