@@ -49,6 +49,13 @@ LIGHTS = (1.0, 0.5, 0.25, 0.1)
 #: frames valid; in light x0.1 with the sensor's noise through the gain, the rate's median error
 FLICKER_GOAL = {"condition": "100 Hz 20 %", "axis_rmsd_deg": 0.5, "rate_median_error": 0.03, "valid_fraction": 0.9}
 NOISE_GOAL = {"condition": "sensor x0.1", "rate_median_error": 0.10}
+#: the translation goals, per world and scene: up to SLOW_V_OVER_D in every direction the rotation
+#: within the limits per camera set with at most `flagged_fraction` of the frames flagged; at
+#: FAST_V_OVER_D the same, or the frames flagged (at least 1 - flagged_fraction of them); under pure
+#: translation at FAST_V_OVER_D a reported rotation of at most `phantom_dps`, or flagged
+TRANSLATION_GOAL = {"slow_v_over_d": 0.25, "fast_v_over_d": 0.5, "flagged_fraction": 0.10, "phantom_dps": 2.0,
+                    "one": {"axis_rmsd_deg": 2.0, "rate_median_error": 0.05},
+                    "fused": {"axis_rmsd_deg": 1.0, "rate_median_error": 0.03}}
 LENSES = {"nominal": (1.0, 0.0, 0.0), "focal x0.98": (0.98, 0.0, 0.0), "focal x1.02": (1.02, 0.0, 0.0),
           "centre u+1 px": (1.0, 1.0, 0.0), "centre u-1 px": (1.0, -1.0, 0.0), "centre v+1 px": (1.0, 0.0, 1.0),
           "centre v-1 px": (1.0, 0.0, -1.0)}

@@ -402,6 +402,10 @@ def _verdict(summaries: dict) -> list[str]:
                    f"{_f(al['gradient_worst_without_rms_deg'])}°) | ≤ {al['goal_deg']:g}° | "
                    f"{'met' if al['meets_goal'] else '**missed**'} |")
     out += _flight_goal_rows(summaries)
+    rows, misses = _translation_goal_rows(summaries)
+    out += rows
+    why += misses
+    out += _pure_rotation_goal_rows(summaries)
     out.append("")
     if why:
         out += ["Where we miss, and why:", "", *why, ""]
@@ -436,6 +440,109 @@ def _flight_goal_rows(summaries: dict) -> list[str]:
         rows.append(f"| {what}, the gradient estimator (axis RMSD / rate median error / valid) | – | {'; '.join(cells)} "
                     f"| {limit} | {'met' if met else '**missed**'} |")
     return rows
+
+
+#: pure rotation with ideal optics (Table 1's sweep, Fig. 10's rolls), the gradient estimator, one
+#: camera, every scene
+PURE_ROTATION_GOAL = {"axis_rmsd_deg": 0.3, "rate_median_error": 0.03}
+
+
+def _pure_rotation_goal_rows(summaries: dict) -> list[str]:
+    """The summary row of PURE_ROTATION_GOAL: the axis RMSD over Table 1's sweep (float and fixed)
+    and the rate's median error over the rolls, per scene."""
+    a, r = summaries.get("axis", {}).get("comparison"), summaries.get("rate", {}).get("comparison")
+    if not a or not r or "gradient-1" not in r:
+        return []
+    g = PURE_ROTATION_GOAL
+    cells, met = [], True
+    for sc, v in a["scenes"].items():
+        axis = max(v["gradient"]["float_deg"], v["gradient"]["fixed_deg"])
+        rate = r["gradient-1"]["scenes"].get(sc, {}).get("median_abs_rel_error", math.nan)
+        met = met and axis <= g["axis_rmsd_deg"] and rate <= g["rate_median_error"]
+        cells.append(f"{sc} {_f(axis)}° / {100 * rate:.1f} %")
+    return [f"| pure rotation, ideal optics, the gradient estimator, one camera (axis RMSD, the worse of float "
+            f"and fixed / rate median error) | – | {'; '.join(cells)} | axis ≤ {g['axis_rmsd_deg']:g}°, rate ≤ "
+            f"{100 * g['rate_median_error']:g} % | {'met' if met else '**missed**'} |"]
+
+
+def _translation_goal_rows(summaries: dict) -> tuple[list[str], list[str]]:
+    """The summary rows of flight.TRANSLATION_GOAL (the gradient estimator, camera 0 and fused, over
+    the translation experiment's worlds, scenes and directions), and why they are missed."""
+    from .flight import CAMERA_SETS, TRANSLATION_GOAL as G
+    if "translation" not in summaries:
+        return [], []
+    names = {"one": "camera 0", "fused": "fused"}
+    table = summaries["translation"]["table"]
+
+    def conditions(v_over_d):
+        for key, t in table.items():
+            label, world, scene = key.split("|")
+            direction, v = label.rsplit(" ", 1)
+            if direction != "none" and float(v) == v_over_d:
+                yield f"{direction} {world} {scene}", t
+
+    def accurate(x, cams):
+        return (x["axis_rmsd_deg"] <= G[cams]["axis_rmsd_deg"] and x["rate_median_error"] <= G[cams]["rate_median_error"]
+                and x["flagged_fraction"] <= G["flagged_fraction"])
+
+    def cell(x):
+        return f"{_f(x['axis_rmsd_deg'], '{:.1f}')}° / {100 * x['rate_median_error']:.0f} % / {100 * x['flagged_fraction']:.0f} %"
+
+    rows, why = [], []
+    slow = [v for v in sorted({float(k.split("|")[0].rsplit(" ", 1)[1]) for k in table}) if 0 < v <= G["slow_v_over_d"]]
+    for what, v_list, ok, limit in (
+            (f"translation at v/D ≤ {G['slow_v_over_d']:g} rad/s, every direction, with Table 1's rotations", slow,
+             accurate, f"camera 0 ≤ {G['one']['axis_rmsd_deg']:g}° and ≤ {100 * G['one']['rate_median_error']:g} %, fused "
+                       f"≤ {G['fused']['axis_rmsd_deg']:g}° and ≤ {100 * G['fused']['rate_median_error']:g} %, at most "
+                       f"{100 * G['flagged_fraction']:g} % of frames flagged"),
+            (f"translation at v/D {G['fast_v_over_d']:g} rad/s, with Table 1's rotations", [G["fast_v_over_d"]],
+             lambda x, cams: accurate(x, cams) or x["flagged_fraction"] >= 1.0 - G["flagged_fraction"],
+             "the same, or flagged")):
+        per = {cams: [] for cams in CAMERA_SETS}
+        for v in v_list:
+            for name, t in conditions(v):
+                for cams in CAMERA_SETS:
+                    x = t["gradient"][cams]
+                    per[cams].append((ok(x, cams), x["axis_rmsd_deg"], f"{name} {v:g}", x))
+        cells, met = [], True
+        for cams, items in per.items():
+            if not items:
+                continue
+            bad = [i for i in items if not i[0]]
+            met = met and not bad
+            worst = max(items, key=lambda i: i[1])
+            cells.append(f"{names[cams]}: {len(items) - len(bad)} of {len(items)} conditions within, the worst "
+                         f"{worst[2]} {cell(worst[3])}")
+        rows.append(f"| {what}, the gradient estimator (axis RMSD / rate median error / flagged) | – | {'; '.join(cells)} "
+                    f"| {limit} | {'met' if met else '**missed**'} |")
+    fast = G["fast_v_over_d"]
+    cells, met = [], True
+    for cams in CAMERA_SETS:
+        worst, bad, n = None, 0, 0
+        for key, t in table.items():
+            label, world, scene = key.split("|")
+            direction, v = label.rsplit(" ", 1)
+            if direction == "none" or float(v) != fast:
+                continue
+            x = t["gradient"][cams]
+            n += 1
+            phantom = x["phantom_dps"] if x["phantom_unflagged_fraction"] > G["flagged_fraction"] else 0.0
+            if math.isfinite(phantom) and phantom > G["phantom_dps"]:
+                bad += 1
+                if worst is None or phantom > worst[0]:
+                    worst = (phantom, f"{direction} {world} {scene}", x["phantom_unflagged_fraction"])
+        met = met and bad == 0
+        cells.append(f"{names[cams]}: {n - bad} of {n} within" + (
+            f", the worst {worst[1]} {worst[0]:.1f} °/s ({100 * worst[2]:.0f} % of frames unflagged)" if worst else ""))
+    rows.append(f"| pure translation at v/D {fast:g} rad/s, the gradient estimator (the rotation reported) | – | "
+                f"{'; '.join(cells)} | ≤ {G['phantom_dps']:g} °/s, or flagged | {'met' if met else '**missed**'} |")
+    if any("**missed**" in r for r in rows):
+        why.append("- **Translation.** Neither estimator models translation: the fit reads the flow that translation "
+                   "adds near surfaces partly as rotation, and no flag says so (docs/conventions.md section 13.3, "
+                   "with the measurements behind it). Two cameras cancel it where the depths ahead and behind are "
+                   "alike (the room's climb), not over a ground plane, which both cameras see move alike. A joint "
+                   "fit of rotation and translation needs sums that the wire does not carry in this release.")
+    return rows, why
 
 
 ESTIMATOR_NAMES = {"paper": "the paper's estimator", "gradient": "the gradient estimator"}
