@@ -15,10 +15,10 @@ condition:
   rotation only: axis RMSD / the rate's median |relative error| over the rotating trials, and
     the rotation reported under pure translation (median |w|), for camera 0 and two cameras fused;
   joint: the same with the constant-inverse-depth model;
-  |tau|: the joint fit's v/D (rad/s, camera 0, median), against the flight's;
-  flag: the share of frames where the two fits disagree by more than 2 deg/s + 3 % of the rate
-    (a "translation dominant" flag built on that disagreement).
-It reads no noise sum, so it is the ideal of either fit at the trials' own camera noise.
+  |tau|: the joint fit's v/D (rad/s, camera 0, median), against the flight's.
+Every sum of every frame is used and no noise sum is read: the ideal of either fit at the trials'
+own camera noise, not the shipped schedule (a third of the translation sums a frame, noise taken out)
+nor its flag, whose figures are the flight experiment's (docs/results.md).
 
     python benchmarks/translation_fit.py [--quick] [--jobs 2]
 """
@@ -41,12 +41,8 @@ from sensor_core import gradient as G  # noqa: E402
 from sensor_core.config import PipelineConfig  # noqa: E402
 from sensor_core.egomotion import equatorial, smoothing_alpha  # noqa: E402
 from sensor_core.geometry import CAMERA_MOUNTS, IMAGE_SIZE, pixel_rays, ray_to_pixel  # noqa: E402
-from sensor_core.simulator import SimulatedRig  # noqa: E402
-from sensor_core.trajectory import BodyFrameMotion  # noqa: E402
-from sensor_core.trials import FLIGHT_DIRECTIONS, world_renderer_for  # noqa: E402
-
-FRAMES, FIRST = 210, 105          # the flight experiment's window: the last 0.3 s of 0.6 s
-FLAG_DPS, FLAG_FRACTION = 2.0, 0.03
+from sensor_core.experiments.flight import FIRST, FRAMES, flight_rig  # noqa: E402
+from sensor_core.trials import FLIGHT_DIRECTIONS  # noqa: E402
 
 
 @lru_cache(maxsize=1)
@@ -107,20 +103,13 @@ def _body(systems):
 
 def trial(args) -> dict:
     world, scene, axis, rate, direction, v_over_d = args
-    w, renderer = world_renderer_for(world, scene, 0)
-    pass_t = (FIRST + (FRAMES - FIRST) / 2) / 350.0
-    centre = tuple(float(c) for c in w.flight_volume.centre)
-    probe = BodyFrameMotion(axis, rate, (0.0, 0.0, 0.0), pass_t, centre)
-    renderer.render_pose(probe.state(pass_t).camera_to_ned(0), np.asarray(centre))
-    depth = renderer.median_depth()
-    v = tuple(v_over_d * depth * c for c in FLIGHT_DIRECTIONS[direction]) if v_over_d else (0.0, 0.0, 0.0)
-    rig = SimulatedRig(w, BodyFrameMotion(axis, rate, v, pass_t, centre), cameras=2, seed=0, renderer=renderer)
+    rig = flight_rig(world, scene, axis, rate, direction, v_over_d, cameras=2)
     config = PipelineConfig()
     alpha = smoothing_alpha(350.0, config.tau_sums)
     gain = 350.0 * config.calibration.gradient.rate_gain       # deg/frame to the calibrated deg/s
     prev, smooth = [None, None], [None, None]
     est = {k: [] for k in ("one", "one_joint", "fused", "fused_joint")}
-    tau, flags = [], {"one": [], "fused": []}
+    tau = []
     truth_dps = None
     for k in range(FRAMES):
         _, truth = rig.step()
@@ -141,12 +130,9 @@ def trial(args) -> dict:
             est[key].append(value)
         x = -np.linalg.solve(smooth[0][:6, :6], smooth[0][:6, 6])
         tau.append(float(np.linalg.norm(x[3:])) * 350.0 * math.pi / 180)
-        for key, (r, j) in (("one", (one, one_j)), ("fused", (fused, fused_j))):
-            flags[key].append(float(np.linalg.norm(r - j) > FLAG_DPS + FLAG_FRACTION * np.linalg.norm(r)))
         # the camera turns by the body rate; the image (and the estimate) by its opposite
         truth_dps = -np.asarray(truth.state.body_rates_frd) * 180.0 / math.pi
-    out = {"tau": float(np.median(tau)), "flag_one": float(np.mean(flags["one"])),
-           "flag_fused": float(np.mean(flags["fused"]))}
+    out = {"tau": float(np.median(tau))}
     for key, values in est.items():
         wv = np.median(values, axis=0)
         if rate:
@@ -178,9 +164,9 @@ def main(argv=None) -> int:
         results = dict(zip(jobs, pool.map(trial, jobs)))
     print(f"{len(jobs)} trials in {time.perf_counter() - start:.0f} s on {args.jobs} processes. Per condition: "
           "axis RMSD / rate median error over the rotating trials, [rotation reported under pure translation]; "
-          "|tau| is camera 0's v/D (rad/s); flag: share of frames the disagreement flags")
+          "|tau| is camera 0's v/D (rad/s)")
     print(f"{'flight':<14} {'world':<6} sc | {'rotation only, cam 0':<22} {'joint, cam 0':<22} "
-          f"{'rotation only, fused':<22} {'joint, fused':<22} | |tau| | flag cam 0 / fused, rotating [pure]")
+          f"{'rotation only, fused':<22} {'joint, fused':<22} | |tau|")
 
     def cell(rows, key):
         turning = [r[key] for a, r in rows if a[3]]
@@ -194,14 +180,8 @@ def main(argv=None) -> int:
         return f"{text:<22}"
     for (w, s, d, v) in conditions:
         rows = [(a, r) for a, r in results.items() if a[0] == w and a[1] == s and a[4] == d and a[5] == v]
-        turning = [r for a, r in rows if a[3]]
-        pure = [r for a, r in rows if not a[3]]
-        flag = (f"{100 * np.mean([r['flag_one'] for r in turning]):3.0f} % / "
-                f"{100 * np.mean([r['flag_fused'] for r in turning]):3.0f} %")
-        if pure:
-            flag += f" [{100 * pure[0]['flag_one']:3.0f} % / {100 * pure[0]['flag_fused']:3.0f} %]"
         print(f"{(d or 'none') + f' {v:g}':<14} {w:<6} {s}  | " + " ".join(cell(rows, k) for k in
-              ("one", "one_joint", "fused", "fused_joint")) + f" | {np.median([r['tau'] for _, r in rows]):4.2f}  | {flag}")
+              ("one", "one_joint", "fused", "fused_joint")) + f" | {np.median([r['tau'] for _, r in rows]):4.2f}")
     return 0
 
 

@@ -39,7 +39,7 @@ from sensor_core.config import ESTIMATORS
 from sensor_core.geometry import N_CELLS, N_VS
 from transports import icd
 from transports.codecs import (Cells, CellsFromCan, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Flow, Frame,
-                               ImageJpeg, ImageRaw, StatusRecord)
+                               ImageJpeg, ImageRaw, StatusRecord, Translation)
 from transports.links.mavlink_link import MavlinkMessage, mavlink_message_id, mavlink_schema
 from transports.sensor_time import SensorTime, sensor_t_us
 
@@ -316,7 +316,12 @@ SCHEMAS: dict[str, dict] = {
         "type": "object", "title": "vs.CameraCells",
         "properties": {"frame_id": {"type": "integer"}, "seq": {"type": "integer"}, "t_us": {"type": "integer"},
                        "camera": {"type": "integer"}, "dendrites": _ARRAY(icd.N_DENDRITES), "axon": _ARRAY(icd.N_AXON),
-                       "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL, **_UNWRAPPED},
+                       "axis_deg": NUMBER_OR_NULL, "rate_dps": NUMBER_OR_NULL,
+                       "v_over_d": {"type": "array", "items": NUMBER_OR_NULL, "minItems": 3, "maxItems": 3,
+                                    "description": "the sensor's translation over depth, v/D (camera frame: X "
+                                                   "forward, Y right, Z up), rad/s, from the gradient estimator's "
+                                                   "joint fit (docs/icd.md section 9.7); null: not known"},
+                       **_UNWRAPPED},
         "required": ["frame_id", "seq", "t_us", "dendrites", "axon", "axis_deg", "rate_dps"]},
     "vs.CanCells": {
         "type": "object", "title": "vs.CanCells",
@@ -556,9 +561,12 @@ def encode_camera_cells(frame: Frame) -> bytes | None:
     c: Cells = frame.cells
     seq = frame.meta.seq if frame.meta else 0
     t_us = frame.meta.t_us if frame.meta else 0
-    return dumps(_with_time({"frame_id": frame.frame_id, "seq": seq, "t_us": t_us, "camera": frame_camera(frame),
-                             "dendrites": [float(v) for v in c.dendrites], "axon": [float(v) for v in c.axon],
-                             "axis_deg": _num(c.axis_deg), "rate_dps": _num(c.rate_dps)}, frame))
+    d = {"frame_id": frame.frame_id, "seq": seq, "t_us": t_us, "camera": frame_camera(frame),
+         "dendrites": [float(v) for v in c.dendrites], "axon": [float(v) for v in c.axon],
+         "axis_deg": _num(c.axis_deg), "rate_dps": _num(c.rate_dps)}
+    if frame.translation is not None:
+        d["v_over_d"] = [_num(v) for v in frame.translation.v_over_d]
+    return dumps(_with_time(d, frame))
 
 
 def encode_can_cells(m: CellsFromCan) -> bytes:
@@ -575,6 +583,17 @@ def decode_can_cells(data: bytes, t_rx: float = math.nan) -> CellsFromCan:
         raise ValueError("CAN cells of the wrong length")
     return CellsFromCan(int(d["camera"]), int(d["seq"]), dendrites, t_rx,
                         None if sums is None else tuple(float(v) for v in sums))
+
+
+def v_over_d_text(v_over_d) -> str:
+    """The sensor's v/D for people (camera 0's frame: forward, right, up); "" where it is not known."""
+    if v_over_d is None or not all(math.isfinite(v) for v in v_over_d):
+        return ""
+    x, y, z = (float(v) for v in v_over_d)
+
+    def signed(v: float) -> str:
+        return f"{v:+.2f}".replace("-0.00", "+0.00")
+    return f"sensor: v/D {math.sqrt(x * x + y * y + z * z):.2f} rad/s  fwd {signed(x)} right {signed(y)} up {signed(z)}"
 
 
 def image_frame_id(camera: int) -> str:
@@ -644,15 +663,19 @@ def decode_truth(data: bytes) -> TruthSample:
                        tuple(math.inf if v is None else float(v) for v in d.get("median_depth_m") or ()))
 
 
-def decode_camera_cells(data: bytes) -> tuple[int, int, int, Cells, SensorTime | None]:
-    """(frame_id, seq, t_us, Cells, the frame's stamp or None) of a /camera/<i>/cells message (the
-    camera is in the topic)."""
+def decode_camera_cells(data: bytes) -> tuple[int, int, int, Cells, SensorTime | None, Translation | None]:
+    """(frame_id, seq, t_us, Cells, the frame's stamp or None, its Translation or None) of a
+    /camera/<i>/cells message (the camera is in the topic)."""
     d = json.loads(data)
     dendrites, axon = tuple(float(v) for v in d["dendrites"]), tuple(float(v) for v in d["axon"])
     if len(dendrites) != icd.N_DENDRITES or len(axon) != icd.N_AXON:
         raise ValueError("camera cells of the wrong length")
+    v_over_d = d.get("v_over_d")
+    if v_over_d is not None and len(v_over_d) != 3:
+        raise ValueError("v_over_d of the wrong length")
     return (int(d["frame_id"]), int(d["seq"]), int(d["t_us"]),
-            Cells(dendrites, axon, _nan(d["axis_deg"]), _nan(d["rate_dps"])), _time_of(d))
+            Cells(dendrites, axon, _nan(d["axis_deg"]), _nan(d["rate_dps"])), _time_of(d),
+            None if v_over_d is None else Translation(tuple(_nan(v) for v in v_over_d)))
 
 
 def decode_image(data: bytes, schema: str = "") -> ImageRaw | ImageJpeg:

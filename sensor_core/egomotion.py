@@ -31,25 +31,43 @@ Validity:
   flags the rate as beyond range (NaN). The second condition catches a rotation so fast that its
   reading has folded back to a slow one (C at 1587 deg/s reads ~50 deg/s); without a noise sum,
   below residual_check_dps, rho is dominated by camera noise and is not judged.
+- translation dominant: with the FPGA's translation sums (a group of six a frame,
+  `GradientEstimator.update_translation`), the joint fit of rotation and translation with one
+  inverse depth (`joint_system`) gives the camera's v / D (`GradientEstimate.translation`, rad/s);
+  where its equatorial rotation differs from the rotation's own fit by more than the stated accuracy
+  (TRANSLATION_DPS + TRANSLATION_FRACTION x rate, beyond TRANSLATION_Z standard errors of the
+  difference) the reading is withheld (FLAG_TRANSLATION). docs/conventions.md section 13.3.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
 
 from .calibration import GradientCalibration
-from .estimator import (FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID,
+from .estimator import (FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID, FLAG_TRANSLATION,
                         REASON_OK, REASON_RATE_SATURATED)
-from .gradient import N_SUMS, N_SUMS_WITHOUT_NOISE, NOISE_SUM, SUM_COUNTS, expected_noise, sampled_pixels
+from .gradient import (DERIVATIVE_NOISE_GAIN, GROUP_SIZE, N_SUMS, N_SUMS_WITHOUT_NOISE, N_TRANSLATION_SUMS, NOISE_SUM,
+                       SUM_COUNTS, TRANSLATION_GROUPS, expected_noise, joint_template_gram, sampled_pixels)
 
 REASON_NO_SIGNAL = "too little motion or texture"
 REASON_NO_TEXTURE = "too little texture"
 REASON_NO_SUMS = "no gradient sums"
 REASON_BEYOND_RANGE = "rate beyond the linear range"
+REASON_TRANSLATION = "translation dominant"
+#: the translation check: a reading is withheld when the joint fit of rotation and translation (one
+#: inverse depth) moves the rotation by more than TRANSLATION_DPS + TRANSLATION_FRACTION x its rate,
+#: the rotation's stated accuracy (2 deg/s of phantom rotation, 3 % of rate; 3 % across the axis is
+#: 1.7 deg of axis)
+TRANSLATION_DPS = 2.0
+TRANSLATION_FRACTION = 0.03
+#: ... by that much beyond this many standard errors of the difference: the joint fit has three more
+#: unknowns, so it scatters more than the rotation alone; the difference of two nested least-squares
+#: fits has the covariance s^2 (M'^-1 - M^-1) (M' the rotation's system with the translation solved out)
+TRANSLATION_Z = 3.0
 #: the time constant over which the ARM low-passes the sums (PipelineConfig.tau_sums)
 TAU_SUMS = 0.02
 #: the residual is judged at any reading once the temporal energy (noise out) is this many times the
@@ -67,7 +85,9 @@ class GradientEstimate:
 
     omega_dps: (x, y, z) deg/s, NaN when the fit has no signal; axis_deg, rate_dps: the equatorial
     rotation as the ICD reports it (NaN when not valid); flags as the ICD's; snr: equatorial rate /
-    its standard error; residual: rho, the share of the temporal energy the fit leaves unexplained."""
+    its standard error; residual: rho, the share of the temporal energy the fit leaves unexplained;
+    translation: the joint fit's v / D (camera frame, rad/s; NaN without the translation sums, or
+    for fused cameras)."""
 
     omega_dps: tuple[float, float, float]
     axis_deg: float
@@ -76,6 +96,7 @@ class GradientEstimate:
     reason: str
     snr: float
     residual: float
+    translation: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
 
 NO_ESTIMATE = GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO_SUMS, 0.0, math.nan)
@@ -187,6 +208,85 @@ def solve(sums, calibration: GradientCalibration, fps: float, noise_scale: float
     return GradientEstimate(omega, axis, rate, FLAG_AXIS_VALID | FLAG_RATE_VALID, REASON_OK, snr, rho)
 
 
+def joint_system(sums, translation) -> tuple[np.ndarray, np.ndarray]:
+    """The joint normal equations of rotation and translation, A x = -r with x = (w, tau), 6x6 and
+    6, from a camera's (low-passed) sums and its eighteen translation sums
+    (gradient.TRANSLATION_SUM_NAMES), with the camera's noise taken out of every block."""
+    clean, _, _ = denoised(sums)
+    m, b, _ = normal_equations(clean)
+    t = np.asarray(translation, dtype=np.float64)
+    h = np.array([[t[0], t[3], t[4]], [t[3], t[1], t[5]], [t[4], t[5], t[2]]])
+    c = t[6:15].reshape(3, 3)                       # c[i, j] = sum G_i H_j
+    noise = float(sums[NOISE_SUM]) if len(sums) > NOISE_SUM else 0.0
+    if noise > 0.0:
+        q = 2.0 * DERIVATIVE_NOISE_GAIN * noise / sampled_pixels() * joint_template_gram()
+        h, c = h - q[3:, 3:], c - q[:3, 3:]
+    return np.block([[m, c], [c.T, h]]), np.concatenate([b, t[15:18]])
+
+
+def marginalised(sums, translation) -> tuple[np.ndarray, np.ndarray] | None:
+    """The rotation's normal equations with the translation solved out (the Schur complement of
+    the joint system): (M' 3x3, b' 3), M' w = -b'; None where the translation block is singular."""
+    a, r = joint_system(sums, translation)
+    try:
+        k = a[:3, 3:] @ np.linalg.inv(a[3:, 3:])
+    except np.linalg.LinAlgError:
+        return None
+    return a[:3, :3] - k @ a[3:, :3], r[:3] - k @ r[3:]
+
+
+def _difference_error(m: np.ndarray, reduced: np.ndarray, sums, omega_dps, k: float, pixels: int,
+                      noise_energy: float, noise_scale: float) -> float:
+    """The standard error (deg/s) of the difference between the equatorial rotation alone (normal
+    matrix m) and that of the joint fit (`reduced`, the rotation's system with the translation
+    solved out), from the residual of the rotation's fit as `solve` takes it (sums: the denoised ten)."""
+    _, b, e = normal_equations(sums)
+    w = np.asarray(omega_dps) / k
+    residual = max(e + float(b @ w), 0.0)
+    try:
+        d = np.linalg.inv(reduced) - np.linalg.inv(m)
+    except np.linalg.LinAlgError:
+        return math.inf
+    var = (residual + noise_energy) / pixels * max(float(d[0, 0] + d[1, 1]), 0.0) * noise_scale ** 2
+    return math.sqrt(var) * k
+
+
+def _checked(estimate: GradientEstimate, omega_joint: np.ndarray, translation, se_dps: float) -> GradientEstimate:
+    """The estimate withheld ("translation dominant") if the joint fit's equatorial rotation (what the
+    reading reports: axis and rate) differs from the estimate's by more than the stated accuracy
+    beyond the difference's own scatter (TRANSLATION_Z x se_dps); a reading that is not fully valid
+    is left as it is. The yaw is not judged: the joint fit's yaw is the part that lateral translation
+    and the noise correction disturb most (light x0.1 on scene E: 4-11 deg/s of yaw apart where the
+    equatorial parts agree to 2-4)."""
+    if estimate.reason != REASON_OK or not np.all(np.isfinite(omega_joint)):
+        return estimate
+    omega = np.asarray(estimate.omega_dps[:2])            # the reading: the equatorial rotation
+    limit = TRANSLATION_DPS + TRANSLATION_FRACTION * float(np.linalg.norm(omega)) + TRANSLATION_Z * se_dps
+    if float(np.linalg.norm(omega - omega_joint[:2])) > limit:
+        return GradientEstimate(estimate.omega_dps, math.nan, math.nan, FLAG_TRANSLATION, REASON_TRANSLATION,
+                                estimate.snr, estimate.residual, translation)
+    return replace(estimate, translation=translation)
+
+
+def translation_check(estimate: GradientEstimate, sums, translation, calibration: GradientCalibration,
+                      fps: float, noise_scale: float = 1.0) -> GradientEstimate:
+    """One camera's estimate with the joint fit beside it: its v / D filled in, and the reading
+    withheld where translation moves the rotation beyond its accuracy (`_checked`). translation:
+    the camera's eighteen low-passed translation sums, or None (not known: the estimate as it is)."""
+    if translation is None:
+        return estimate
+    a, r = joint_system(sums, translation)
+    try:
+        x = -np.linalg.solve(a, r)
+        reduced = a[:3, :3] - a[:3, 3:] @ np.linalg.solve(a[3:, 3:], a[3:, :3])
+    except np.linalg.LinAlgError:
+        return estimate
+    k = fps * calibration.rate_gain
+    clean, energy, _ = denoised(sums)
+    se = _difference_error(a[:3, :3], reduced, clean, estimate.omega_dps, k, sampled_pixels(), energy, noise_scale)
+    return _checked(estimate, x[:3] * k, tuple(float(v) for v in np.radians(x[3:] * k)), se)
+
+
 def smoothing_alpha(fps: float, tau_s: float) -> float:
     return -math.expm1(-1.0 / (fps * tau_s))
 
@@ -206,6 +306,10 @@ class GradientEstimator:
         self.alpha = smoothing_alpha(fps, tau_s)
         self.smoothed: np.ndarray | None = None
         self._variance = 1.0
+        # the translation sums arrive a group a frame: each group is low-passed at its own pace
+        self._group_alpha = -math.expm1(TRANSLATION_GROUPS * math.log1p(-self.alpha))
+        self._translation = np.zeros(N_TRANSLATION_SUMS)
+        self._groups = 0
 
     @property
     def noise_scale(self) -> float:
@@ -216,6 +320,28 @@ class GradientEstimator:
     def reset(self) -> None:
         self.smoothed = None
         self._variance = 1.0
+        self._groups = 0
+
+    @property
+    def translation(self) -> np.ndarray | None:
+        """The eighteen low-passed translation sums, once every group has come (else None)."""
+        return self._translation if self._groups == (1 << TRANSLATION_GROUPS) - 1 else None
+
+    def update_translation(self, translation) -> None:
+        """Low-pass one frame's translation group: (group, its GROUP_SIZE sums over the last
+        TRANSLATION_GROUPS frame pairs) as the FPGA sends it; their mean per frame pair is what
+        joins the other sums. ValueError for a group or a count that the ICD does not have."""
+        group, values = translation
+        v = np.asarray(values, dtype=np.float64) / TRANSLATION_GROUPS
+        if not 0 <= int(group) < TRANSLATION_GROUPS or v.shape != (GROUP_SIZE,):
+            raise ValueError(f"a translation group is (0..{TRANSLATION_GROUPS - 1}, {GROUP_SIZE} sums), "
+                             f"got ({group!r}, shape {v.shape})")
+        part = self._translation[int(group) * GROUP_SIZE:(int(group) + 1) * GROUP_SIZE]
+        if self._groups & (1 << int(group)):
+            part += self._group_alpha * (v - part)
+        else:
+            part[:] = v
+            self._groups |= 1 << int(group)
 
     def update(self, sums) -> np.ndarray | None:
         s = complete_sums(sums)
@@ -229,18 +355,27 @@ class GradientEstimator:
             self._variance = (1.0 - self.alpha) ** 2 * self._variance + self.alpha ** 2
         return self.smoothed
 
-    def estimate(self, sums) -> GradientEstimate:
+    def estimate(self, sums, translation=None) -> GradientEstimate:
+        """This frame's estimate from its sums and, where the FPGA sends them, its translation
+        group (group, six sums): then the joint fit checks the reading (`translation_check`)."""
         smoothed = self.update(sums)
+        if translation is not None:
+            self.update_translation(translation)
         if smoothed is None:
             return NO_ESTIMATE
-        return solve(smoothed, self.calibration, self.fps, self.noise_scale)
+        return translation_check(solve(smoothed, self.calibration, self.fps, self.noise_scale), smoothed,
+                                 self.translation, self.calibration, self.fps, self.noise_scale)
 
 
 def fuse_sums(smoothed: Sequence[np.ndarray | None], mounts: Sequence[np.ndarray], calibration: GradientCalibration,
-              fps: float, noise_scale: float, gain_at_limit: Sequence[bool] = ()) -> tuple[GradientEstimate, int]:
+              fps: float, noise_scale: float, gain_at_limit: Sequence[bool] = (),
+              translations: Sequence[np.ndarray | None] = ()) -> tuple[GradientEstimate, int]:
     """The body-frame estimate of several cameras' low-passed sums (None: no sums from that camera):
     each camera's normal equations turned into the body frame (`rotate_sums`) and added, one
-    least-squares fit over every camera's pixels. Returns (estimate, bit mask of the cameras used)."""
+    least-squares fit over every camera's pixels. With every used camera's translation sums
+    (`translations`, GradientEstimator.translation), the reading is checked against the joint fit in
+    which each camera keeps its own translation (their rotation systems with it solved out,
+    `marginalised`, added in the body frame). Returns (estimate, bit mask of the cameras used)."""
     total, used, count, noise_energy, noise_texture = np.zeros(N_SUMS_WITHOUT_NOISE), 0, 0, 0.0, 0.0
     for camera, (s, mount) in enumerate(zip(smoothed, mounts)):
         if s is None:
@@ -256,7 +391,30 @@ def fuse_sums(smoothed: Sequence[np.ndarray | None], mounts: Sequence[np.ndarray
     else:
         est = solve(total, calibration, fps, noise_scale, pixels=count * sampled_pixels(), noise_energy=noise_energy,
                     noise_texture=noise_texture)
+        est = _fused_check(est, total, smoothed, mounts, translations, fps * calibration.rate_gain,
+                           count * sampled_pixels(), noise_energy, noise_scale)
     if any(gain_at_limit):
         est = GradientEstimate(est.omega_dps, est.axis_deg, est.rate_dps, est.flags | FLAG_GAIN_AT_LIMIT,
                                est.reason, est.snr, est.residual)
     return est, used if est.flags & FLAG_AXIS_VALID else 0
+
+
+def _fused_check(est: GradientEstimate, total, smoothed, mounts, translations, k: float, pixels: int,
+                 noise_energy: float, noise_scale: float) -> GradientEstimate:
+    """`fuse_sums`' translation check: the fused reading (of the body-frame sums `total`) against the
+    cameras' joint fits."""
+    m, b = np.zeros((3, 3)), np.zeros(3)
+    for s, mount, t in zip(smoothed, mounts, list(translations) + [None] * len(smoothed)):
+        if s is None:
+            continue
+        reduced = marginalised(s, t) if t is not None else None
+        if reduced is None:
+            return est                   # a camera without its translation sums: not checked
+        m += mount @ reduced[0] @ mount.T
+        b += mount @ reduced[1]
+    try:
+        omega = -np.linalg.solve(m, b) * k
+    except np.linalg.LinAlgError:
+        return est
+    se = _difference_error(normal_equations(total)[0], m, total, est.omega_dps, k, pixels, noise_energy, noise_scale)
+    return _checked(est, omega, est.translation, se)

@@ -28,6 +28,9 @@ FLAG_AXIS_VALID = 0x01
 FLAG_RATE_VALID = 0x02
 FLAG_RATE_SATURATED = 0x04
 FLAG_GAIN_AT_LIMIT = 0x08
+#: the gradient estimator's reading is withheld because translation moves the image as much as the
+#: rotation's stated accuracy (egomotion.translation_check); axis and rate are then not valid
+FLAG_TRANSLATION = 0x10
 
 REASON_OK = "ok"
 REASON_LITTLE_MOTION = "too little motion"

@@ -27,6 +27,13 @@ Two departures from the ideal camera are taken out here and by the ARM:
   variance of L there, which the ARM computes from the camera's noise at the current gain
   (`noise_table`) and which tells it what to take out (`expected_noise`).
 
+Translation near surfaces adds flow the rotation does not explain and the fit reads partly as
+rotation. With one inverse depth for the view, L_t + G . w + H . tau + c = 0, H_j = grad L . S_j the
+translation's features (S: `translation_flow`); the FPGA also sums the eighteen products of
+TRANSLATION_SUM_NAMES about their means and sends a third of them a frame (`GradientSums.translation`),
+from which the ARM solves the joint fit and flags a reading that translation has moved
+(sensor_core.egomotion.translation_check; docs/conventions.md section 13.3).
+
 Per pixel, in the FPGA's Q10.7 arithmetic (`fixedpoint`), on the log image the pre-processing
 already makes (the same 256-entry table):
   1. B = binomial 5x5 blur of L: [1 4 6 4 1] across, then down, one rounding (/256, half up).
@@ -43,8 +50,12 @@ already makes (the same 256-entry table):
      moments G_j, L_t, and the noise table's entries (integers in Q20.14).
   6. At the end of the frame each product sum P_ab loses round(S_a S_b / n), half up, in exact
      integers (n = 20,430): the sums about their means.
+  7. Likewise H_j = (D_u S_uj + D_v S_vj) rounded and saturated, its first moments and the
+     eighteen translation products (G H, H H, H L_t), centred alike; each goes out as the total over
+     the last three frame pairs, a group of six a frame (the group: the frame's count mod 3).
 Cost: 38 adders per pixel and, on the sampled rows, 16 multipliers (6 for G, 10 for the
-products; 8 per pixel on average) and the noise table's look-up; once a frame ten products of
+products; 8 per pixel on average), 24 more for the translation (6 for H, 18 products), and the
+noise table's look-up; once a frame ten products of
 two first moments and a division by the constant n; one frame of B (57,600 x 18 bits) and
 eight line buffers; a template ROM of 6 coefficients per sampled pixel (or 2 by the lens's
 symmetries: roll is the pixel's own coordinates turned 90 deg, yaw is pitch transposed).
@@ -88,6 +99,25 @@ N_MOMENTS = 4
 _CENTRING = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2), (0, 3), (1, 3), (2, 3), (3, 3))
 _TEMPLATE_EPS_DEG = 1e-3
 
+#: the translation sums (docs/conventions.md section 13.3): with one inverse depth for the whole
+#: view, translation adds H . tau to the constraint, L_t + G . w + H . tau = 0, where
+#: H_j = grad L . S_j, S_j the image motion of a point when the camera moves along its axis j by
+#: one degree's worth of its depth (tau = v / Z in deg/frame, like w). The joint least squares
+#: needs H H^T (h), G H^T (c_ij = sum G_i H_j) and H L_t (d), all about their means: 18 sums, sent
+#: six a frame in TRANSLATION_GROUPS groups (the group of a frame is its seq mod 3; ICD CAN k = 10, 11)
+TRANSLATION_SUM_NAMES = ("h_xx", "h_yy", "h_zz", "h_xy", "h_xz", "h_yz",
+                         "c_xx", "c_xy", "c_xz", "c_yx", "c_yy", "c_yz",
+                         "c_zx", "c_zy", "c_zz", "d_x", "d_y", "d_z")
+N_TRANSLATION_SUMS = len(TRANSLATION_SUM_NAMES)
+TRANSLATION_GROUPS = 3
+GROUP_SIZE = N_TRANSLATION_SUMS // TRANSLATION_GROUPS
+#: per translation sum, its two factors among the features (G_x, G_y, G_z, H_x, H_y, H_z, L_t)
+_TRANSLATION_PAIRS = ((3, 3), (4, 4), (5, 5), (3, 4), (3, 5), (4, 5), (0, 3), (0, 4), (0, 5), (1, 3), (1, 4), (1, 5),
+                      (2, 3), (2, 4), (2, 5), (3, 6), (4, 6), (5, 6))
+#: per feature, its first moment's place in the accumulators (after the products and the noise sum)
+_FEATURE_MOMENT = (0, 1, 2, 4, 5, 6, 3)
+N_FEATURES = 7
+
 
 @lru_cache(maxsize=1)
 def rotation_flow() -> np.ndarray:
@@ -103,6 +133,25 @@ def rotation_flow() -> np.ndarray:
         ahead = ray_to_pixel(rays @ rotation_matrix(e, -np.radians(_TEMPLATE_EPS_DEG)).T)
         behind = ray_to_pixel(rays @ rotation_matrix(e, np.radians(_TEMPLATE_EPS_DEG)).T)
         flow[j] = np.moveaxis((ahead - behind) / (2 * _TEMPLATE_EPS_DEG), -1, 0)
+    flow.setflags(write=False)
+    return flow
+
+
+@lru_cache(maxsize=1)
+def translation_flow() -> np.ndarray:
+    """S: (3, 2, 240, 240) float64, the image motion (du, dv) in pixels of a world point at depth Z
+    when the camera moves along its X, Y, Z axis by Z x pi / 180 (one degree of v / Z), by central
+    differences of the lens model. Read-only."""
+    rays = pixel_rays()
+    flow = np.empty((3, 2, IMAGE_SIZE, IMAGE_SIZE))
+    eps = 1e-5
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = eps
+        ahead, behind = rays - e, rays + e            # the camera moved by +eps sees d at d - eps e_j
+        ahead /= np.linalg.norm(ahead, axis=-1, keepdims=True)
+        behind /= np.linalg.norm(behind, axis=-1, keepdims=True)
+        flow[j] = np.moveaxis((ray_to_pixel(ahead) - ray_to_pixel(behind)) / (2 * eps) * (np.pi / 180.0), -1, 0)
     flow.setflags(write=False)
     return flow
 
@@ -133,9 +182,11 @@ def _row_spans(mask: np.ndarray) -> np.ndarray:
     return spans
 
 
-def template_q() -> np.ndarray:
-    """T = F / 24 in Q0.17 (18-bit signed), int64 (3, 2, 240, 240)."""
-    t = np.round(rotation_flow() / DERIVATIVE_GAIN * (1 << TEMPLATE_FRAC_BITS))
+def template_q(translation: bool = False) -> np.ndarray:
+    """T = F / 24 in Q0.17 (18-bit signed), int64 (3, 2, 240, 240); with `translation`, the
+    translation's templates S / 24 alike."""
+    t = np.round((translation_flow() if translation else rotation_flow()) / DERIVATIVE_GAIN
+                 * (1 << TEMPLATE_FRAC_BITS))
     assert np.abs(t).max() < 1 << TEMPLATE_FRAC_BITS
     return t.astype(np.int64)
 
@@ -158,13 +209,120 @@ def _hrow(xr, hr, cols):
     hr[cols - 2] = c4 * y0 + c6 * y1 + c4 * y2 + y3
 
 
+@njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _translation_row(fixed, a, up2, up1, dn1, dn2, nw, pv, tmpl, ttmpl, j, u0, u1, lo32, hi32, half_t, inv_t, q_min,
+                     q_max, out):
+    """One sampled row's translation part, added to out[0:21]: the first moments of H_x, H_y, H_z,
+    then the eighteen products of _TRANSLATION_PAIRS, float64. D and G are made again (cheaper than
+    keeping them between the passes)."""
+    one, two, eight = np.uint64(1), np.uint64(2), np.float32(8)
+    sux, svx, suy, svy, suz, svz = ttmpl[0, j], ttmpl[1, j], ttmpl[2, j], ttmpl[3, j], ttmpl[4, j], ttmpl[5, j]
+    tux, tvx, tuy, tvy, tuz, tvz = tmpl[0, j], tmpl[1, j], tmpl[2, j], tmpl[3, j], tmpl[4, j], tmpl[5, j]
+    if fixed:
+        m0 = m1 = m2 = h0 = h1 = h2 = h3 = h4 = h5 = np.float64(0)
+        c0 = c1 = c2 = c3 = c4 = c5 = c6 = c7 = c8 = d0 = d1 = d2 = np.float64(0)
+        for u in range(u0, u1):
+            du = np.float64(min(max((a[u - two] - a[u + two]) + eight * (a[u + one] - a[u - one]), lo32), hi32))
+            dv = np.float64(min(max((up2[u] - dn2[u]) + eight * (dn1[u] - up1[u]), lo32), hi32))
+            lt = np.float64(nw[u] - pv[u])
+            gx = min(max(np.floor((du * np.float64(tux[u]) + dv * np.float64(tvx[u]) + half_t) * inv_t), q_min), q_max)
+            gy = min(max(np.floor((du * np.float64(tuy[u]) + dv * np.float64(tvy[u]) + half_t) * inv_t), q_min), q_max)
+            gz = min(max(np.floor((du * np.float64(tuz[u]) + dv * np.float64(tvz[u]) + half_t) * inv_t), q_min), q_max)
+            hx = min(max(np.floor((du * np.float64(sux[u]) + dv * np.float64(svx[u]) + half_t) * inv_t), q_min), q_max)
+            hy = min(max(np.floor((du * np.float64(suy[u]) + dv * np.float64(svy[u]) + half_t) * inv_t), q_min), q_max)
+            hz = min(max(np.floor((du * np.float64(suz[u]) + dv * np.float64(svz[u]) + half_t) * inv_t), q_min), q_max)
+            m0 += hx
+            m1 += hy
+            m2 += hz
+            h0 += hx * hx
+            h1 += hy * hy
+            h2 += hz * hz
+            h3 += hx * hy
+            h4 += hx * hz
+            h5 += hy * hz
+            c0 += gx * hx
+            c1 += gx * hy
+            c2 += gx * hz
+            c3 += gy * hx
+            c4 += gy * hy
+            c5 += gy * hz
+            c6 += gz * hx
+            c7 += gz * hy
+            c8 += gz * hz
+            d0 += hx * lt
+            d1 += hy * lt
+            d2 += hz * lt
+    else:
+        n0 = n1 = n2 = k0 = k1 = k2 = k3 = k4 = k5 = np.float32(0)
+        e0 = e1 = e2 = e3 = e4 = e5 = e6 = e7 = e8 = f0 = f1 = f2 = np.float32(0)
+        for u in range(u0, u1):
+            du = (a[u - two] - a[u + two]) + eight * (a[u + one] - a[u - one])
+            dv = (up2[u] - dn2[u]) + eight * (dn1[u] - up1[u])
+            lt = nw[u] - pv[u]
+            gx = du * np.float32(tux[u]) + dv * np.float32(tvx[u])
+            gy = du * np.float32(tuy[u]) + dv * np.float32(tvy[u])
+            gz = du * np.float32(tuz[u]) + dv * np.float32(tvz[u])
+            hx = du * np.float32(sux[u]) + dv * np.float32(svx[u])
+            hy = du * np.float32(suy[u]) + dv * np.float32(svy[u])
+            hz = du * np.float32(suz[u]) + dv * np.float32(svz[u])
+            n0 += hx
+            n1 += hy
+            n2 += hz
+            k0 += hx * hx
+            k1 += hy * hy
+            k2 += hz * hz
+            k3 += hx * hy
+            k4 += hx * hz
+            k5 += hy * hz
+            e0 += gx * hx
+            e1 += gx * hy
+            e2 += gx * hz
+            e3 += gy * hx
+            e4 += gy * hy
+            e5 += gy * hz
+            e6 += gz * hx
+            e7 += gz * hy
+            e8 += gz * hz
+            f0 += hx * lt
+            f1 += hy * lt
+            f2 += hz * lt
+        m0, m1, m2, h0, h1, h2 = np.float64(n0), np.float64(n1), np.float64(n2), np.float64(k0), np.float64(k1), np.float64(k2)
+        h3, h4, h5, c0, c1, c2 = np.float64(k3), np.float64(k4), np.float64(k5), np.float64(e0), np.float64(e1), np.float64(e2)
+        c3, c4, c5, c6, c7, c8 = np.float64(e3), np.float64(e4), np.float64(e5), np.float64(e6), np.float64(e7), np.float64(e8)
+        d0, d1, d2 = np.float64(f0), np.float64(f1), np.float64(f2)
+    out[0] += m0
+    out[1] += m1
+    out[2] += m2
+    out[3] += h0
+    out[4] += h1
+    out[5] += h2
+    out[6] += h3
+    out[7] += h4
+    out[8] += h5
+    out[9] += c0
+    out[10] += c1
+    out[11] += c2
+    out[12] += c3
+    out[13] += c4
+    out[14] += c5
+    out[15] += c6
+    out[16] += c7
+    out[17] += c8
+    out[18] += d0
+    out[19] += d1
+    out[20] += d2
+
+
 @njit(cache=True, nogil=True, fastmath=True)
-def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, spans, fixed, do_sums, q_min, q_max, out):
+def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, ttmpl, spans, fixed, do_sums, q_min, q_max, out):
     """Blur, frame pair and sums in one pass down the image, a few rows in cache at a time:
     iteration v makes the horizontal pass of row v, the vertical pass (now) and the pair
     (now + prev) of row v - 2, and the products of row v - 4 when it is a sampled row, with the
     noise table's entries of that row's pixels (`level`: the high-pass's mean of L per pixel, the
     table's index floor(level * inv_step), at most NOISE_TABLE_SIZE - 1; `noise`, its entries).
+
+    The translation's features H (templates `ttmpl`), their first moments and the eighteen
+    translation products follow in a second pass over the row (`_translation_row`).
 
     float32 holds the fixed-point blur and pair exactly (256 |x| < 2^24: GradientSums checks the
     table) and D (< 2^24); G and its products are float64 (G < 2^17, products < 2^34, sums < 2^51),
@@ -270,14 +428,13 @@ def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, spans, fixe
         out[12] += t1
         out[13] += t2
         out[14] += t3
+        _translation_row(fixed, a, up2, up1, dn1, dn2, nw, pv, tmpl, ttmpl, j, u0, u1, lo32, hi32, half_t, inv_t,
+                         q_min, q_max, out[N_SUMS + N_MOMENTS:])
         lv = level[s]
         r10 = np.float64(0)
         for u in range(u0, u1):
             r10 += noise[min(np.int64(np.floor(np.float64(lv[u]) * inv_step)), NOISE_TABLE_SIZE - 1)]
         out[10] += r10
-
-
-_MOMENT_SCALE = np.array([2.0 ** -TEMPLATE_FRAC_BITS] * 3 + [1.0])     # float: G carries the template's 2^17
 
 
 def centred_fixed(acc) -> np.ndarray:
@@ -304,6 +461,28 @@ def centred_float(sums: np.ndarray, moments: np.ndarray) -> np.ndarray:
     return out
 
 
+def centred_translation_fixed(products, moments) -> np.ndarray:
+    """The eighteen translation sums about their means, in the FPGA's integers as `centred_fixed`:
+    products (their accumulators, Q20.14), moments (the seven features' first moments in
+    _FEATURE_MOMENT order, Q10.7). Returns them / 2^14, float64."""
+    n = sampled_pixels()
+    first = [int(v) for v in moments]
+    out = np.empty(N_TRANSLATION_SUMS)
+    for k, (a, b) in enumerate(_TRANSLATION_PAIRS):
+        sa, sb = first[_FEATURE_MOMENT[a]], first[_FEATURE_MOMENT[b]]
+        out[k] = int(products[k]) - (2 * sa * sb + n) // (2 * n)
+    return out / (1 << (2 * fx.FRAC_BITS))
+
+
+def centred_translation_float(products: np.ndarray, moments: np.ndarray) -> np.ndarray:
+    """`centred_translation_fixed` in floating point (real units)."""
+    n = float(sampled_pixels())
+    out = np.array(products, np.float64)
+    for k, (a, b) in enumerate(_TRANSLATION_PAIRS):
+        out[k] -= moments[_FEATURE_MOMENT[a]] * moments[_FEATURE_MOMENT[b]] / n
+    return out
+
+
 class GradientSums:
     """The FPGA's gradient stage of one camera. `step(log_image)` takes this frame's log image (the
     pre-processing's table output: float32 values, or Q10.7 raw integers in fixed mode) and returns
@@ -320,14 +499,17 @@ class GradientSums:
         # only the sampled rows' coefficients, (6, rows, 240): u and v of X, Y, Z, as the Q0.17
         # integers of the ROM (|T| < 2^14: int16, a third of the cache float32 would take); float
         # arithmetic uses them too and scales its sums by 2^-17 per G at the end
-        self._tmpl = np.ascontiguousarray(
-            template_q().reshape(6, IMAGE_SIZE, IMAGE_SIZE)[:, FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2].astype(np.int16))
+        self._tmpl, self._ttmpl = (np.ascontiguousarray(
+            template_q(t).reshape(6, IMAGE_SIZE, IMAGE_SIZE)[:, FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2].astype(np.int16))
+            for t in (False, True))
+
         shape = (IMAGE_SIZE, IMAGE_SIZE)
         self._now = np.zeros(shape, np.float32)
         self._prev = np.zeros(shape, np.float32)
         self._hring = np.zeros((5, IMAGE_SIZE), np.float32)
         self._pring = np.zeros((5, IMAGE_SIZE), np.float32)
-        self._acc = np.zeros(N_SUMS + N_MOMENTS, np.float64)    # and the first moments, for the centring
+        # the eleven sums, the first moments (G, L_t, then H: for the centring), the group's six
+        self._acc = np.zeros(N_SUMS + N_FEATURES + N_TRANSLATION_SUMS, np.float64)
         self._no_level = np.zeros(shape, np.float64 if fixed else np.float32)
         self._inv_step = noise_index_scale(fixed)
         self._no_noise = np.zeros(NOISE_TABLE_SIZE, np.float64)
@@ -335,10 +517,21 @@ class GradientSums:
         # point scales its integers in `centred_fixed`)
         g = 2.0 ** -TEMPLATE_FRAC_BITS
         self._scale = np.array([g * g] * 6 + [g] * 3 + [1.0, 1.0])
+        self._translation_scale = np.array([g ** sum(f < 6 for f in pair) for pair in _TRANSLATION_PAIRS])
+        self._feature_scale = np.array([g] * 3 + [1.0] + [g] * 3)      # the moments, _FEATURE_MOMENT order
+        # the last TRANSLATION_GROUPS frame pairs' translation sums: each group goes out as their total
+        self._ring = np.zeros((TRANSLATION_GROUPS, N_TRANSLATION_SUMS))
+        self._pairs = 0                 # frame pairs since the start (or the reset)
+        self._count = 0
+        #: this frame's translation sums as the FPGA sends them: (group, its six sums over the last
+        #: three frame pairs), the group the frame's count mod TRANSLATION_GROUPS; None until three
+        #: frame pairs have been summed
+        self.translation: tuple[int, np.ndarray] | None = None
         self._primed = False
 
     def reset(self) -> None:
         self._primed = False
+        self._pairs = 0
 
     def step(self, log_image: np.ndarray, level: np.ndarray | None = None, noise: np.ndarray | None = None) -> np.ndarray:
         """This frame's sums. level: the high-pass's mean of L per pixel (float32 L, or the Q10.15
@@ -348,27 +541,31 @@ class GradientSums:
         primed = self._primed
         if level is None or noise is None:
             level, noise = self._no_level, self._no_noise
+        group = self._count % TRANSLATION_GROUPS
+        self._count += 1
         _frame(log_image, level, self._inv_step, noise, self._prev, self._now, self._hring, self._pring, self._tmpl,
-               self._spans, self.fixed, primed, float(fx.Q_MIN), float(fx.Q_MAX), self._acc)
+               self._ttmpl, self._spans, self.fixed, primed, float(fx.Q_MIN), float(fx.Q_MAX), self._acc)
         self._primed = True
+        self.translation = None
         if not primed:
             return np.zeros(N_SUMS)
+        acc, first = self._acc, N_SUMS + N_FEATURES
         if self.fixed:
-            return centred_fixed(self._acc)
-        sums = self._acc[:N_SUMS] * self._scale
-        moments = self._acc[N_SUMS:] * _MOMENT_SCALE
-        return centred_float(sums, moments)
+            sums = centred_fixed(acc)
+            self._ring[group] = centred_translation_fixed(acc[first:], acc[N_SUMS:first])
+        else:
+            moments = acc[N_SUMS:first] * self._feature_scale
+            sums = centred_float(acc[:N_SUMS] * self._scale, moments[:N_MOMENTS])
+            self._ring[group] = centred_translation_float(acc[first:] * self._translation_scale, moments)
+        self._pairs += 1
+        if self._pairs >= TRANSLATION_GROUPS:
+            self.translation = (group, self._ring[:, group * GROUP_SIZE:(group + 1) * GROUP_SIZE].sum(axis=0))
+        return sums
 
 
-def reference_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = "float",
-                   level: np.ndarray | None = None, noise: np.ndarray | None = None) -> np.ndarray:
-    """The sums of one frame pair written the obvious way with whole-array numpy: the
-    specification the kernels above are checked against (bit for bit in fixed point, where every
-    step is int64 integer arithmetic with `>>` for the roundings) and the benchmark's baseline.
-    level, noise: the high-pass's mean of L at the later frame and the noise table (the noise sum
-    is 0 without them)."""
-    fixed = arithmetic == "fixed"
-
+def _reference_features(log_prev: np.ndarray, log_now: np.ndarray, fixed: bool):
+    """The features of one frame pair, written the obvious way: (G (3, 240, 240), H (3, 240, 240),
+    L_t, the sampled pixels' mask)."""
     def blur(x):
         k = np.array([1, 4, 6, 4, 1], np.int64 if fixed else np.float64)
         p = np.pad(x.astype(np.int64 if fixed else np.float64), 2)
@@ -384,15 +581,27 @@ def reference_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = 
     lt = now - prev
     if fixed:
         du, dv = np.clip(du, fx.Q_MIN, fx.Q_MAX), np.clip(dv, fx.Q_MIN, fx.Q_MAX)
-        t = template_q()
-        g = np.clip((du * t[:, 0] + dv * t[:, 1] + (1 << (TEMPLATE_FRAC_BITS - 1))) >> TEMPLATE_FRAC_BITS,
-                    fx.Q_MIN, fx.Q_MAX)
-    else:
-        t = template_q() * 2.0 ** -TEMPLATE_FRAC_BITS          # both arithmetics use the ROM's coefficients
-        g = du * t[:, 0] + dv * t[:, 1]
+
+    def project(t):
+        if fixed:
+            return np.clip((du * t[:, 0] + dv * t[:, 1] + (1 << (TEMPLATE_FRAC_BITS - 1))) >> TEMPLATE_FRAC_BITS,
+                           fx.Q_MIN, fx.Q_MAX)
+        t = t * 2.0 ** -TEMPLATE_FRAC_BITS          # both arithmetics use the ROM's coefficients
+        return du * t[:, 0] + dv * t[:, 1]
     rows = np.zeros(IMAGE_SIZE, bool)
     rows[FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2] = True
-    take = gradient_mask() & rows[:, None]
+    return project(template_q()), project(template_q(True)), lt, gradient_mask() & rows[:, None]
+
+
+def reference_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = "float",
+                   level: np.ndarray | None = None, noise: np.ndarray | None = None) -> np.ndarray:
+    """The sums of one frame pair written the obvious way with whole-array numpy: the
+    specification the kernels above are checked against (bit for bit in fixed point, where every
+    step is int64 integer arithmetic with `>>` for the roundings) and the benchmark's baseline.
+    level, noise: the high-pass's mean of L at the later frame and the noise table (the noise sum
+    is 0 without them)."""
+    fixed = arithmetic == "fixed"
+    g, _, lt, take = _reference_features(log_prev, log_now, fixed)
     gx, gy, gz, lt = g[0][take], g[1][take], g[2][take], lt[take]
     if level is None or noise is None:
         variance = np.zeros(1, np.int64 if fixed else np.float64)
@@ -408,6 +617,22 @@ def reference_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = 
     if fixed:
         return centred_fixed([int(p.sum()) for p in pairs] + [int(m.sum()) for m in moments])
     return centred_float(np.array([float(p.sum()) for p in pairs]), np.array([float(m.sum()) for m in moments]))
+
+
+def reference_translation_sums(log_prev: np.ndarray, log_now: np.ndarray, arithmetic: str = "float") -> np.ndarray:
+    """The eighteen translation sums (TRANSLATION_SUM_NAMES) of one frame pair, the obvious way: the
+    specification of the kernel's (bit for bit in fixed point). The FPGA sends each group as the
+    total of the last TRANSLATION_GROUPS frame pairs' (`GradientSums.translation`)."""
+    fixed = arithmetic == "fixed"
+    g, h, lt, take = _reference_features(log_prev, log_now, fixed)
+    features = [g[0][take], g[1][take], g[2][take], h[0][take], h[1][take], h[2][take], lt[take]]
+    moments = [0] * N_FEATURES
+    for f, m in zip(features, _FEATURE_MOMENT):
+        moments[m] = int(f.sum()) if fixed else float(f.sum())
+    products = [features[a] * features[b] for a, b in _TRANSLATION_PAIRS]
+    if fixed:
+        return centred_translation_fixed([int(p.sum()) for p in products], moments)
+    return centred_translation_float(np.array([float(p.sum()) for p in products]), np.array(moments))
 
 
 # --- the camera's noise ------------------------------------------------------------------------------
@@ -478,6 +703,21 @@ def template_gram() -> np.ndarray:
     take = gradient_mask() & rows[:, None]
     t = template_q() * 2.0 ** -TEMPLATE_FRAC_BITS
     tu, tv = t[:, 0][:, take], t[:, 1][:, take]             # (3, n)
+    q = tu @ tu.T + tv @ tv.T
+    q.setflags(write=False)
+    return q
+
+
+@lru_cache(maxsize=1)
+def joint_template_gram() -> np.ndarray:
+    """`template_gram` of the rotation's and the translation's templates together (6x6: T then S):
+    what white noise adds to the joint normal matrix of G and H, per unit of
+    2 DERIVATIVE_NOISE_GAIN s^2. Read-only."""
+    rows = np.zeros(IMAGE_SIZE, bool)
+    rows[FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2] = True
+    take = gradient_mask() & rows[:, None]
+    t = np.concatenate([template_q(), template_q(True)]) * 2.0 ** -TEMPLATE_FRAC_BITS
+    tu, tv = t[:, 0][:, take], t[:, 1][:, take]             # (6, n)
     q = tu @ tu.T + tv @ tv.T
     q.setflags(write=False)
     return q

@@ -9,9 +9,11 @@
       -> RotationEstimator  zero-crossing, slope, calibration, flags: the paper's estimate (ARM)
     log image (the LUT's output)
       -> GradientSums       blur, frame pair, derivatives, rotation templates, and the
-                            noise table's entries of the pixels: 11 sums                   (FPGA)
-      -> GradientEstimator  noise removed, low-pass, least squares, flags: this project's  (ARM)
-                            estimate; the ARM rewrites the noise table as the gain changes
+                            noise table's entries of the pixels: 11 sums; and a third of
+                            the 18 translation sums (a group a frame)                      (FPGA)
+      -> GradientEstimator  noise removed, low-pass, least squares, the joint fit's check
+                            for translation, flags: this project's estimate; the ARM      (ARM)
+                            rewrites the noise table as the gain changes
 
 Both estimates are made every frame; `PipelineConfig.estimator` says which one fills axis_deg,
 rate_dps, flags and reason ("gradient" by default, "paper" for the paper's exactly).
@@ -63,6 +65,8 @@ class StepResult:
     sums: np.ndarray          # float64 (11,): the gradient sums (gradient.SUM_NAMES) the FPGA sends
     paper: Estimate           # the paper's estimate (VS zero-crossing), whichever estimator is chosen
     gradient: GradientEstimate  # this project's estimate from the gradient sums
+    #: the frame's translation sums as the FPGA sends them: (group, its six sums), None on the first frame
+    translation: tuple[int, np.ndarray] | None = None
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
@@ -114,11 +118,14 @@ class Pipeline:
         dendrites = self.integrator.integrate(flow)
         axon = self.network.couple(dendrites)
         paper = self.estimator.estimate(axon)
-        grad = self.egomotion.estimate(sums)
+        translation = self.gradient_sums.translation
+        if translation is not None:
+            translation = (translation[0], _read_only(translation[1]))
+        grad = self.egomotion.estimate(sums, translation)
         chosen = grad if self._use_gradient else paper
         flags = chosen.flags | (FLAG_GAIN_AT_LIMIT if self.agc.at_limit else 0)
         result = StepResult(self.frame_index, _read_only(flow), _read_only(dendrites), _read_only(axon),
                             paper.crossing_deg, paper.slope, chosen.axis_deg, chosen.rate_dps, flags, chosen.reason,
-                            gain, self.agc.mean_pixel, _read_only(sums), paper, grad)
+                            gain, self.agc.mean_pixel, _read_only(sums), paper, grad, translation)
         self.frame_index += 1
         return result

@@ -273,7 +273,8 @@ def _run_rig(rig: SimulatedRig, n: int, first: int, rules: Sequence[str], fuse: 
         for name in rules:
             fused[name].append(FUSION_RULES[name](views))
         g, used = fuse_sums([est.smoothed for est in estimators], CAMERA_MOUNTS[:cameras], cfg.calibration.gradient,
-                            cfg.fps, estimators[0].noise_scale, [bool(r.flags & FLAG_GAIN_AT_LIMIT) for r in results])
+                            cfg.fps, estimators[0].noise_scale, [bool(r.flags & FLAG_GAIN_AT_LIMIT) for r in results],
+                            [est.translation for est in estimators])
         fused_gradient.add(g, used == both)
     return windows, fused, fused_gradient, truths
 

@@ -48,8 +48,8 @@ class Rig:
         self.arm = ArmStage(self.arm_buses, self.out.extend, PipelineConfig(estimator=estimator), lambda: states,
                             cameras=cameras, version=version)
 
-    def send(self, camera, seq, dendrites, sums=None):
-        for i, data in CanCellFrame(camera, seq, dendrites, sums).encode():
+    def send(self, camera, seq, dendrites, sums=None, translation=None):
+        for i, data in CanCellFrame(camera, seq, dendrites, sums, translation).encode():
             self.fpga[camera].send(can.Message(arbitration_id=i, data=data, is_extended_id=False))
 
     def records(self):
@@ -192,3 +192,33 @@ def test_version_1_records_carry_the_configured_estimate_without_sums():
             assert cells[0].axis_deg == pytest.approx(-50.0, abs=0.05)     # b to 1 / 32767 of m_xx
         else:                                   # the crossing at 20 deg, through the shipped calibration
             assert 10.0 < cells[0].axis_deg < 25.0
+
+
+@pytest.mark.slow
+def test_a_climb_past_walls_comes_over_can_and_leaves_the_arm_flagged_translation():
+    """The FPGA's translation groups (k = 10, 11) of a climb at v/D 0.5 in the room, with two
+    cameras: the ARM withholds camera 0's reading (flags bit 4, no axis, no rate), as the pipeline
+    does; without the groups on the wire (an FPGA of the first senders) it cannot tell."""
+    from sensor_core.experiments.flight import flight_rig
+    sim = flight_rig("room", "B", 0.0, 0.0, "vertical", 0.5)
+    results = [sim.step()[0] for _ in range(120)]
+    with_groups, without = Rig(cameras=2), Rig(cameras=2)
+    try:
+        for seq, frame in enumerate(results):
+            for camera, r in enumerate(frame):
+                with_groups.send(camera, seq, tuple(r.dendrites), tuple(r.sums),
+                                 None if r.translation is None else (r.translation[0], tuple(r.translation[1])))
+                without.send(camera, seq, tuple(r.dendrites), tuple(r.sums))
+            with_groups.arm.poll()
+            without.arm.poll()
+        cells, _ = with_groups.records()
+        plain, _ = without.records()
+    finally:
+        with_groups.close()
+        without.close()
+    late = [c for c in cells if c.camera == 0 and c.seq >= 60]
+    assert np.mean([bool(c.flags & icd.FLAG_TRANSLATION) for c in late]) >= 0.9
+    assert all(math.isnan(c.axis_deg) and not c.flags & icd.FLAG_AXIS_VALID for c in late if c.flags & icd.FLAG_TRANSLATION)
+    pipeline = [bool(frame[0].flags & icd.FLAG_TRANSLATION) for frame in results[60:]]
+    assert np.mean(pipeline) >= 0.9
+    assert not any(c.flags & icd.FLAG_TRANSLATION for c in plain)

@@ -295,6 +295,22 @@ def test_jpeg_and_unknown_sections():
     assert frame.flow is None and frame.cells is None
 
 
+def test_the_translation_section_carries_the_sensors_v_over_d_and_is_checked():
+    from transports.codecs import Translation
+    sections = [Meta(1, 2, 1.0, 100.0, 240, 240, 0), Translation((0.015, -0.02, 0.48))]
+    data = encode_frame(sections)
+    assert data[-18:-12] == icd.SECTION_HEADER.pack(icd.SECTION_TRANSLATION, 0, 12)
+    frame = decode_frame(data)
+    assert frame.translation.v_over_d == pytest.approx((0.015, -0.02, 0.48), rel=1e-6)
+    assert frame.unknown_sections == 0 and frame.sections()[-1] == frame.translation
+    unknown = decode_frame(encode_frame([Translation((math.nan,) * 3)]))      # not known: NaN travels
+    assert all(math.isnan(v) for v in unknown.translation.v_over_d)
+    with pytest.raises(FrameFormatError, match="TRANSLATION"):
+        decode_frame(encode_frame([RawSection(icd.SECTION_TRANSLATION, bytes(8))]))
+    with pytest.raises(ValueError, match="3 values"):
+        encode_frame([Translation((1.0, 2.0))])
+
+
 def test_decode_frame_checks_every_length():
     good = encode_frame(full_frame_sections(np.random.default_rng(1), stride=8))
     for bad in (good[:-1], good + b"\x01", good[:3]):
@@ -515,10 +531,11 @@ def test_can_frames_decode_with_the_dbc():
     db = cantools.database.load_file(str(DBC_PATH))
     names = [f"VS{i}" for i in range(1, icd.N_VS + 1)] + ["HSN", "HSE", "HSS"]
     assert sorted(m.frame_id for m in db.messages) == sorted(
-        icd.can_id(c, k) for c in range(icd.N_CAMERAS) for k in range(icd.CAN_FRAMES_PER_CAMERA_FRAME_V2))
+        icd.can_id(c, k) for c in range(icd.N_CAMERAS) for k in range(icd.CAN_FRAMES_WITH_TRANSLATION))
     for camera in range(icd.N_CAMERAS):
         sums = tuple(rng_sums(camera))
-        frame = CanCellFrame(camera, U32 - 3, (1e12, -1e12) + can_frame(camera).dendrites[2:], sums)
+        group = (camera + 1, tuple(rng_sums(camera + 7, 1e9)[:icd.GROUP_SIZE]))
+        frame = CanCellFrame(camera, U32 - 3, (1e12, -1e12) + can_frame(camera).dendrites[2:], sums, group)
         decoder = CanDecoder()
         decoded = {}
         for arbitration_id, data in frame.encode():
@@ -530,12 +547,19 @@ def test_can_frames_decode_with_the_dbc():
         exp, seq8 = decoded.pop("SUMS_EXP"), decoded.pop("SUMS_SEQ8")
         assert seq8 == (U32 - 3) & 0xFF
         assert [decoded.pop(n.upper()) * 2.0**exp for n in icd.SUM_NAMES] == list(got[0].sums)
+        # the translation group: its own exponent, the group number after the mantissas
+        exp, seq8 = decoded.pop("TR_EXP"), decoded.pop("TR_SEQ8")
+        assert seq8 == (U32 - 3) & 0xFF and decoded.pop("TR_GROUP") == got[0].translation[0] == camera + 1
+        assert [decoded.pop(f"TR_M{i}") * 2.0**exp for i in range(icd.GROUP_SIZE)] == list(got[0].translation[1])
+        for sent, value in zip(group[1], got[0].translation[1]):
+            assert abs(sent - value) <= 2.0 ** exp / 2
         assert decoded == {}
     cells = [m for m in db.messages if m.frame_id % icd.CAN_CAMERA_STRIDE < icd.CAN_FRAMES_PER_CAMERA_FRAME]
     assert all(not s.is_float and s.length == 32 and s.byte_order == "little_endian" for m in cells for s in m.signals)
     assert {s.scale for m in cells for s in m.signals if s.name != "SEQ"} == {CELL_LSB}
     sums_frames = [m for m in db.messages if m not in cells]
-    assert all(s.byte_order == "little_endian" and s.scale == 1 and s.is_signed == (s.name != "SUMS_SEQ8")
+    assert all(s.byte_order == "little_endian" and s.scale == 1
+               and s.is_signed == (s.name not in ("SUMS_SEQ8", "TR_SEQ8", "TR_GROUP"))
                for m in sums_frames for s in m.signals)
 
 
@@ -599,6 +623,34 @@ def test_can_a_lost_sums_frame_loses_only_that_sets_sums():
     assert decoder.lost == 2
     assert decoder.frames == (decoder.accepted_frames + decoder.ignored + decoder.malformed + decoder.orphans
                               + decoder.duplicate_frames)
+
+
+def test_can_translation_frames_go_after_the_sums_and_are_lost_alone():
+    """k = 10, 11 carry a frame's translation group between its sums and its cells; a lost or
+    reordered translation frame loses that frame's group only, never its sums or its cells, and a
+    decoder reads senders without them (translation None) as before."""
+    def frame(seq):
+        return CanCellFrame(0, seq, can_frame(seq).dendrites, tuple(rng_sums(seq)),
+                            (seq % icd.TRANSLATION_GROUPS, tuple(rng_sums(seq + 50)[:icd.GROUP_SIZE])))
+    sets = [frame(seq) for seq in range(10, 16)]
+    wire = [f.encode() for f in sets]
+    assert [i - icd.CAN_BASE_ID for i, _ in wire[0]] == [7, 8, 9, 10, 11, 0, 1, 2, 3, 4, 5, 6]
+    wire[1] = wire[1][:3] + wire[1][4:]              # k = 10 lost: k = 11 is an orphan
+    wire[2] = wire[2][:4] + wire[2][5:]              # k = 11 lost: the group is incomplete
+    wire[3] = wire[3][:3] + wire[3][4:5] + wire[3][3:4] + wire[3][5:]     # 11 before 10: dropped
+    wire[4] = wire[4][:3] + wire[4][5:]              # a sender without them (or both lost)
+    decoder = CanDecoder()
+    got = [m for frames in wire for i, d in frames for m in decoder.feed(i, d, 0.0)]
+    assert [m.seq for m in got] == list(range(10, 16)) and all(m.sums is not None for m in got)
+    assert [m.translation is not None for m in got] == [True, False, False, False, False, True]
+    assert got[5].translation[0] == 15 % 3 and decoder.sums_lost == 0 and decoder.lost == 0
+    for m in (got[0], got[5]):
+        sent = sets[m.seq - 10].translation[1]
+        assert all(abs(a - b) <= 1e-4 * max(map(abs, sent)) for a, b in zip(sent, m.translation[1]))
+    assert decoder.frames == (decoder.accepted_frames + decoder.ignored + decoder.malformed + decoder.orphans
+                              + decoder.duplicate_frames)
+    with pytest.raises(ValueError, match="translation group"):
+        CanCellFrame(0, 1, can_frame(1).dendrites, None, (3, (0.0,) * icd.GROUP_SIZE)).encode()
 
 
 def test_can_sums_of_an_older_frame_are_never_taken():

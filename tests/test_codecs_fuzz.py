@@ -254,7 +254,7 @@ def frames_with_sections(draw):
     sections = [Meta(draw(st.integers(0, U32 - 1)), draw(st.integers(0, 2**64 - 1)), 1.0, 2.0, width, height, 0),
                 ImageRaw(width, height, rng.integers(0, 256, (height, width), dtype=np.uint8)),
                 Cells((1.5,) * icd.N_DENDRITES, (-0.25,) * icd.N_AXON, math.nan, 3.0),
-                RawSection(draw(st.integers(6, 255)), draw(st.binary(max_size=4000)))]
+                RawSection(draw(st.integers(icd.SECTION_TRANSLATION + 1, 255)), draw(st.binary(max_size=4000)))]
     sections = draw(st.permutations(sections))
     return sections, encode_frame(sections)
 

@@ -405,8 +405,11 @@ def test_can_bus_load_numbers():
     assert 100 * 10 * bits / 1e6 == 47.25                                    # the page rounds it to 47.3 %
     assert icd.CAN_MAX_FRAMES_PER_CAMERA_FRAME == 12
     assert icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 == 10 and list(icd.CAN_SUMS_K) == [7, 8, 9]
-    assert icd.CAN_SUMS_SPLIT == (3, 4, 4) and list(icd.CAN_RESERVED_K) == list(range(10, 16))
+    assert icd.CAN_SUMS_SPLIT == (3, 4, 4) and list(icd.CAN_RESERVED_K) == list(range(12, 16))
     assert icd.N_SUMS == 11 and icd.SUM_NAMES[-1] == "n_ll"      # the noise sum takes k = 9's last two bytes
+    # the translation group: k = 10, 11, twelve frames a camera frame, 56.7 % of the bus
+    assert icd.CAN_FRAMES_WITH_TRANSLATION == 12 and icd.CAN_TRANSLATION_FIRST_K == 10
+    assert round(100 * 12 * bits / 1e6, 1) == 56.7
 
 
 # ============================================================================ the page's examples
@@ -587,3 +590,23 @@ def test_the_pages_noise_sum_example_is_what_the_code_sends_and_computes():
     assert (round(est.axis_deg, 5), round(est.rate_dps, 5), round(est.residual, 6), round(est.snr, 3)) == (
         20.52621, 60.51768, 0.475591, 87.859)
     assert est.flags == VALID and est.residual < cal.max_residual
+
+
+# the translation group of section 9.7, as the FPGA computed it (totals over frames 172-174, group 0)
+TRANSLATION_FPGA = (893040.2868041992, 968791.2951049805, 884474.0140380859, 50209.65850830078,
+                    -14815.509338378906, -43671.50012207031)
+
+
+def test_the_pages_translation_example_is_what_the_encoder_sends_and_the_decoder_reads():
+    from transports.codecs import CanCellFrame, CanDecoder
+    frames = doc_can_frames("#### Worked example: a translation group")
+    assert [i for i, _ in frames] == [0x10A, 0x10B]
+    cells = doc_can_frames("### 9.4 Worked example")
+    assert CanCellFrame(0, 174, tuple([0.0] * 13), SUMS_FPGA, (174 % 3, TRANSLATION_FPGA)).encode()[3:5] == frames
+    # worked by hand: peak 968,791.30 / 16 = 60,549 does not fit, / 32 = 30,274.7 does: exponent 5
+    assert [round(v / 32) for v in TRANSLATION_FPGA] == [27908, 30275, 27640, 1569, -463, -1365]
+    assert all((v * 2**14).is_integer() for v in TRANSLATION_FPGA)
+    decoder = CanDecoder()
+    (got,) = [m for i, d in cells[:3] + frames + cells[3:] for m in decoder.feed(i, d, 0.0)]
+    assert got.translation == (0, (893056.0, 968800.0, 884480.0, 50208.0, -14816.0, -43680.0))
+    assert got.sums == SUMS_SENT + (0.0,) and got.seq == 174

@@ -504,6 +504,8 @@ def test_axis_dial_renders_valid_invalid_and_truth(qtbot):
     dial.show(math.nan, math.nan, False)
     assert dial.text == "no estimate"
     assert _colours(dial).std() > 0
+    dial.show(math.nan, math.nan, False, note="translation dominant")     # why, where the sensor says
+    assert dial.text == "no estimate: translation dominant"
 
 
 def test_axis_dial_shows_the_fused_label_and_each_cameras_axis(qtbot):

@@ -32,13 +32,13 @@ __all__ = [
     "CellsRecord", "StatusRecord", "EstimateRecord", "SerialMessage", "encode_cells", "encode_status",
     "encode_estimate", "block_float", "SerialDecoder",
     # UDP frames
-    "Meta", "ImageRaw", "ImageJpeg", "Flow", "Cells", "RawSection", "Frame",
+    "Meta", "ImageRaw", "ImageJpeg", "Flow", "Cells", "Translation", "RawSection", "Frame",
     "FrameFormatError", "encode_frame", "decode_frame", "DaemonStatus", "ControlAck",
     # UDP control
     "ControlError", "Subscribe", "SetStream", "StatusRequest", "ControlCommand",
     "encode_command", "decode_command", "validate_command",
     # CAN
-    "CanCellFrame", "CellsFromCan", "CanDecoder", "encode_can_sums",
+    "CanCellFrame", "CellsFromCan", "CanDecoder", "encode_can_sums", "encode_can_translation",
 ]
 
 _U32 = icd.SEQ_MODULUS - 1
@@ -704,6 +704,14 @@ class Cells:
 
 
 @dataclass(frozen=True, slots=True)
+class Translation:
+    """The sensor's translation over depth, v / D, in the camera frame (X forward, Y right, Z up),
+    rad/s, from the gradient estimator's joint fit (UDP TRANSLATION section); NaN where not known."""
+
+    v_over_d: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
 class RawSection:
     """A section this codec does not interpret, for senders of extensions (and tests)."""
 
@@ -711,7 +719,7 @@ class RawSection:
     data: bytes
 
 
-Section = Union[Meta, ImageRaw, ImageJpeg, Flow, Cells, RawSection]
+Section = Union[Meta, ImageRaw, ImageJpeg, Flow, Cells, Translation, RawSection]
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -730,10 +738,11 @@ class Frame:
     sender: Any = None
     complete: bool = True
     sensor_time: Any = field(default=None, compare=False)     # META's time on the session's line (CellsRecord)
+    translation: Translation | None = None
 
     def sections(self) -> list[Section]:
         """The known sections present, in canonical order, ready for encode_frame."""
-        return [s for s in (self.meta, self.image, self.flow, self.cells) if s is not None]
+        return [s for s in (self.meta, self.image, self.flow, self.cells, self.translation) if s is not None]
 
 
 @dataclass(frozen=True, slots=True)
@@ -807,6 +816,10 @@ def _encode_frame(sections: list) -> bytes:
                 raise ValueError(f"CELLS carries {icd.N_DENDRITES} dendrites and {icd.N_AXON} axon values")
             values = (*s.dendrites, *s.axon, s.axis_deg, s.rate_dps)
             chunks.append(_section(icd.SECTION_CELLS, icd.UDP_CELLS.pack(*map(_to_f32_range, values))))
+        elif kind is Translation:
+            if len(s.v_over_d) != 3:
+                raise ValueError("TRANSLATION carries 3 values (v/D x, y, z)")
+            chunks.append(_section(icd.SECTION_TRANSLATION, icd.UDP_TRANSLATION.pack(*map(_to_f32_range, s.v_over_d))))
         elif kind is RawSection:
             chunks.append(_section(s.section_id, bytes(s.data)))
         else:
@@ -820,7 +833,7 @@ def _encode_frame(sections: list) -> bytes:
 #: receiver policy: more sections than this in one frame is treated as hostile
 MAX_SECTIONS_PER_FRAME = 64
 _KNOWN_SECTIONS = (icd.SECTION_META, icd.SECTION_IMAGE_RAW, icd.SECTION_IMAGE_JPEG,
-                   icd.SECTION_FLOW, icd.SECTION_CELLS)
+                   icd.SECTION_FLOW, icd.SECTION_CELLS, icd.SECTION_TRANSLATION)
 
 
 def decode_frame(frame_bytes: bytes, frame_id: int = 0, sender: Any = None) -> Frame:
@@ -895,7 +908,13 @@ def decode_frame(frame_bytes: bytes, frame_id: int = 0, sender: Any = None) -> F
         v = icd.UDP_CELLS.unpack_from(buf, pos)
         nd = icd.N_DENDRITES
         cells = Cells(v[:nd], v[nd:nd + icd.N_AXON], v[-2], v[-1])
-    return Frame(frame_id, meta, image, flow, cells, unknown, sender)
+    translation = None
+    if icd.SECTION_TRANSLATION in found:
+        pos, length = found[icd.SECTION_TRANSLATION]
+        if length != icd.UDP_TRANSLATION.size:
+            raise FrameFormatError(f"TRANSLATION of {length} bytes, expected {icd.UDP_TRANSLATION.size}")
+        translation = Translation(icd.UDP_TRANSLATION.unpack_from(buf, pos))
+    return Frame(frame_id, meta, image, flow, cells, unknown, sender, translation=translation)
 
 
 # ============================================================================ 4.3 UDP control
@@ -1036,10 +1055,15 @@ def encode_command(command: ControlCommand) -> bytes:
 
 # ============================================================================ 4.4 CAN
 
-_CAN_SUMS_STRUCTS = tuple(struct.Struct(f"<{n}h") for n in icd.CAN_SUMS_SPLIT)
-# (k, offset of the first mantissa in the frame, struct, index of its first sum) of each sums frame
-_CAN_SUMS_LAYOUT = tuple((icd.CAN_SUMS_FIRST_K + i, icd.CAN_SUMS_HEAD.size if i == 0 else 0, _CAN_SUMS_STRUCTS[i],
-                          sum(icd.CAN_SUMS_SPLIT[:i])) for i in range(icd.CAN_SUMS_FRAMES))
+def _can_layout(first_k: int, split: tuple[int, ...]) -> tuple:
+    """(k, offset of the first mantissa in the frame, struct, index of its first sum) of each frame
+    of a block of sums frames whose first frame starts with CAN_SUMS_HEAD."""
+    return tuple((first_k + i, icd.CAN_SUMS_HEAD.size if i == 0 else 0, struct.Struct(f"<{n}h"), sum(split[:i]))
+                 for i, n in enumerate(split))
+
+
+_CAN_SUMS_LAYOUT = _can_layout(icd.CAN_SUMS_FIRST_K, icd.CAN_SUMS_SPLIT)
+_CAN_TRANSLATION_LAYOUT = _can_layout(icd.CAN_TRANSLATION_FIRST_K, icd.CAN_TRANSLATION_SPLIT)
 
 
 def encode_can_sums(camera: int, seq: int, sums) -> list[tuple[int, bytes]]:
@@ -1060,6 +1084,21 @@ def encode_can_sums(camera: int, seq: int, sums) -> list[tuple[int, bytes]]:
     return frames
 
 
+def encode_can_translation(camera: int, seq: int, translation) -> list[tuple[int, bytes]]:
+    """The translation frames k = 10, 11 of one camera frame (docs/icd.md section 9.2): the frame's
+    group of GROUP_SIZE translation sums, (group, sums), in block floating point of its own, the
+    exponent and seq's low byte first, the group number after the last mantissa."""
+    group, values = translation
+    if not 0 <= int(group) < icd.TRANSLATION_GROUPS or len(values) != icd.GROUP_SIZE:
+        raise ValueError(f"a translation group is (0..{icd.TRANSLATION_GROUPS - 1}, {icd.GROUP_SIZE} sums), "
+                         f"got ({group!r}, {len(values)} sums)")
+    exp, m = block_float(values, "translation sums")
+    n = icd.CAN_TRANSLATION_SPLIT[0]
+    head = icd.CAN_SUMS_HEAD.pack(exp, seq & icd.CAN_SUMS_SEQ_MASK) + _CAN_TRANSLATION_LAYOUT[0][2].pack(*m[:n])
+    tail = icd.CAN_TRANSLATION_TAIL.pack(*m[n:], int(group), 0)
+    return [(icd.can_id(camera, icd.CAN_TRANSLATION_FIRST_K), head), (icd.can_id(camera, icd.CAN_TRANSLATION_FIRST_K + 1), tail)]
+
+
 @dataclass(frozen=True, slots=True)
 class CanCellFrame:
     """The 13 dendritic cell values of one camera frame as the FPGA sends them on CAN, and (ICD v2)
@@ -1069,16 +1108,21 @@ class CanCellFrame:
     seq: int
     dendrites: tuple[float, ...]    # VS1..VS10, HSN, HSE, HSS
     sums: tuple[float, ...] | None = None   # gradient.SUM_NAMES order
+    #: the frame's translation group (group, GROUP_SIZE sums), None: a sender without them
+    translation: tuple[int, tuple[float, ...]] | None = None
 
     def encode(self) -> list[tuple[int, bytes]]:
         """The (arbitration_id, 8-byte data) frames in the order they go on the bus: the 3 sums frames
-        k = 7..9 if there are sums (`encode_can_sums`), then the 7 cell frames k = 0..6, raw =
+        k = 7..9 if there are sums (`encode_can_sums`), the 2 translation frames k = 10, 11 if there
+        is a translation group (`encode_can_translation`), then the 7 cell frames k = 0..6, raw =
         round(value * 128) saturated to i32, NaN -> 0, seq modulo 2**32."""
         if not 0 <= self.camera < icd.N_CAMERAS:
             raise ValueError(f"camera must be 0..{icd.N_CAMERAS - 1}, got {self.camera!r}")
         if len(self.dendrites) != icd.N_DENDRITES:
             raise ValueError(f"a CAN cell frame carries {icd.N_DENDRITES} values, got {len(self.dendrites)}")
         frames = [] if self.sums is None else encode_can_sums(self.camera, self.seq, self.sums)
+        if self.translation is not None:
+            frames += encode_can_translation(self.camera, self.seq, self.translation)
         raw = [_quantise(v, _INV_CELL_SCALE, _I32_MIN, _I32_MAX) for v in self.dendrites]
         frames.append((icd.can_id(self.camera, 0), icd.CAN_FIRST.pack(self.seq & _U32, raw[0])))
         pack = icd.CAN_PAIR.pack
@@ -1098,11 +1142,37 @@ class CellsFromCan:
     dendrites: tuple[float, ...]
     received_at: float
     sums: tuple[float, ...] | None = None
+    #: the translation group that came with it (group, GROUP_SIZE sums), None if none or lost
+    translation: tuple[int, tuple[float, ...]] | None = None
+
+
+class _CanBlock:
+    """A block of sums frames (the sums k = 7..9, or the translation group k = 10, 11) that came
+    since the last k = 0, in the order the FPGA sends them."""
+
+    __slots__ = ("layout", "full", "mask", "raw", "exp", "seq", "last_k", "last_data", "tail")
+
+    def __init__(self, layout) -> None:
+        self.layout = layout
+        self.full = (1 << len(layout)) - 1
+        self.mask = 0                   # 0: no block
+        self.raw = [0] * sum(entry[2].size // 2 for entry in layout)
+        self.exp = 0
+        self.seq = 0                    # seq & 0xFF the block names
+        self.last_k = 0
+        self.last_data = b""
+        self.tail = b""                 # the last frame's bytes after its mantissas
+
+    def values(self, seq: int) -> tuple[float, ...] | None:
+        """The block's sums if it is complete and names this seq (low byte), else None."""
+        if self.mask == self.full and self.seq == seq & icd.CAN_SUMS_SEQ_MASK:
+            return tuple(map(_POW2[self.exp].__mul__, self.raw))
+        return None
 
 
 class _CanSet:
-    __slots__ = ("seq", "mask", "raw", "last_k", "last_data", "sums", "sums_mask", "sums_raw", "sums_exp",
-                 "sums_seq", "sums_last_k", "sums_last_data", "sums_touched", "expects_sums", "had_sums")
+    __slots__ = ("seq", "mask", "raw", "last_k", "last_data", "sums", "translation", "blocks", "sums_touched",
+                 "expects_sums", "had_sums")
 
     def __init__(self) -> None:
         self.seq: int | None = None     # None: no set open
@@ -1111,13 +1181,9 @@ class _CanSet:
         self.last_k = 0                 # the FPGA sends k = 0..6 in order, and CAN keeps the order
         self.last_data = b""
         self.sums: tuple[float, ...] | None = None   # the open set's sums, taken at its k = 0
-        # the sums group that came since the last k = 0 (k = 7..9 go before their k = 0)
-        self.sums_mask = 0              # 0: no group
-        self.sums_raw = [0] * icd.N_SUMS
-        self.sums_exp = 0
-        self.sums_seq = 0               # seq & 0xFF the group names
-        self.sums_last_k = 0
-        self.sums_last_data = b""
+        self.translation: tuple[int, tuple[float, ...]] | None = None      # ... and its translation group
+        # the sums (k = 7..9) and the translation group (k = 10, 11) that came since the last k = 0
+        self.blocks = (_CanBlock(_CAN_SUMS_LAYOUT), _CanBlock(_CAN_TRANSLATION_LAYOUT))
         self.sums_touched = False       # a sums frame arrived since the last k = 0
         self.expects_sums = False       # the open set should have had sums
         self.had_sums = False           # a set with sums was delivered: this camera's FPGA sends them
@@ -1156,7 +1222,6 @@ class CanDecoder:
         self._sets = tuple(_CanSet() for _ in range(icd.N_CAMERAS))
         self.trackers = tuple(SequenceTracker() for _ in range(icd.N_CAMERAS))
         self._full = (1 << icd.CAN_FRAMES_PER_CAMERA_FRAME) - 1
-        self._sums_full = (1 << icd.CAN_SUMS_FRAMES) - 1
 
     lost = property(lambda self: sum(t.lost for t in self.trackers))
     duplicates = property(lambda self: sum(t.duplicates for t in self.trackers))
@@ -1174,7 +1239,7 @@ class CanDecoder:
         self.frames += 1
         self.bytes += len(data)
         camera, k = divmod(arbitration_id - icd.CAN_BASE_ID, icd.CAN_CAMERA_STRIDE)
-        if not (0 <= camera < icd.N_CAMERAS and k < icd.CAN_FRAMES_PER_CAMERA_FRAME_V2):
+        if not (0 <= camera < icd.N_CAMERAS and k < icd.CAN_FRAMES_WITH_TRANSLATION):
             self.ignored += 1
             return []
         if len(data) != icd.CAN_DLC:
@@ -1194,13 +1259,18 @@ class CanDecoder:
             s.seq, s.mask = seq, 1
             s.raw[0] = first
             # this camera frame's sums came just before its k = 0, or not at all
-            s.sums = None
-            if s.sums_mask == self._sums_full and s.sums_seq == seq & icd.CAN_SUMS_SEQ_MASK:
-                s.sums = tuple(map(_POW2[s.sums_exp].__mul__, s.sums_raw))
+            sums, translation = s.blocks
+            s.sums = sums.values(seq)
+            values = translation.values(seq)
+            s.translation = None
+            if values is not None and translation.tail[0] < icd.TRANSLATION_GROUPS:
+                s.translation = (translation.tail[0], values)
             s.expects_sums = s.had_sums or s.sums_touched
-            s.sums_mask, s.sums_touched = 0, False
+            sums.mask = translation.mask = 0
+            s.sums_touched = False
         else:
-            s.sums_mask = 0                         # sums before this frame: their k = 0 was lost
+            for block in s.blocks:                  # sums before this frame: their k = 0 was lost
+                block.mask = 0
             if s.seq is None:
                 self.orphans += 1
                 return []
@@ -1225,26 +1295,29 @@ class CanDecoder:
             s.had_sums = True
         elif s.expects_sums:
             self.sums_lost += 1
-        return [CellsFromCan(camera, seq, tuple(map(_INV_CELL_SCALE.__mul__, s.raw)), now, s.sums)]
+        return [CellsFromCan(camera, seq, tuple(map(_INV_CELL_SCALE.__mul__, s.raw)), now, s.sums, s.translation)]
 
     def _sums_frame(self, s: _CanSet, k: int, data: bytes) -> None:
-        s.sums_touched = True
+        if k < icd.CAN_TRANSLATION_FIRST_K:
+            s.sums_touched = True
         if s.seq is not None:                       # the open set's last frames were lost: the next began
             s.seq = None
             self.abandoned += 1
-        _, offset, layout, first = _CAN_SUMS_LAYOUT[k - icd.CAN_SUMS_FIRST_K]
-        if s.sums_mask and k == s.sums_last_k and data == s.sums_last_data:
+        b = s.blocks[k >= icd.CAN_TRANSLATION_FIRST_K]
+        _, offset, layout, first = b.layout[k - b.layout[0][0]]
+        if b.mask and k == b.last_k and data == b.last_data:
             self.duplicate_frames += 1
             return
-        if offset:                                  # k = 7 starts a group (a group still open is dropped)
-            s.sums_exp, s.sums_seq = icd.CAN_SUMS_HEAD.unpack_from(data)
-            s.sums_mask = 1
-        elif not s.sums_mask or k <= s.sums_last_k:     # no k = 7 before it, or out of order
-            s.sums_mask = 0
+        if offset:                                  # a block's first frame starts it (one still open is dropped)
+            b.exp, b.seq = icd.CAN_SUMS_HEAD.unpack_from(data)
+            b.mask = 1
+        elif not b.mask or k <= b.last_k:           # no first frame before it, or out of order
+            b.mask = 0
             self.orphans += 1
             return
         else:
-            s.sums_mask |= 1 << (k - icd.CAN_SUMS_FIRST_K)
-        s.sums_raw[first:first + layout.size // 2] = layout.unpack_from(data, offset)
-        s.sums_last_k, s.sums_last_data = k, data
+            b.mask |= 1 << (k - b.layout[0][0])
+        b.raw[first:first + layout.size // 2] = layout.unpack_from(data, offset)
+        b.tail = data[offset + layout.size:]
+        b.last_k, b.last_data = k, data
         self.accepted_frames += 1

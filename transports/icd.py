@@ -12,9 +12,11 @@ import struct
 # The cell layout and the CELLS flag bits are produced by the pipeline; sensor_core owns them.
 from sensor_core.config import FPS as SENSOR_FPS
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID  # noqa: F401
+from sensor_core.estimator import FLAG_TRANSLATION  # noqa: F401  (bit 4: the reading withheld for translation)
 from sensor_core.fixedpoint import ONE as CELL_SCALE  # noqa: F401  (cell value = raw / 128, serial and CAN)
 from sensor_core.geometry import N_HS, N_VS
 from sensor_core.gradient import N_SUMS, N_SUMS_WITHOUT_NOISE, SUM_COUNTS, SUM_NAMES  # noqa: F401  (the gradient sums: CAN k = 7..9, serial extras)
+from sensor_core.gradient import GROUP_SIZE, TRANSLATION_GROUPS  # noqa: F401  (the translation sums: CAN k = 10, 11)
 
 # --- shared -----------------------------------------------------------------------------------
 BYTE_ORDER = "little"               # every multi-byte field on every link
@@ -135,12 +137,14 @@ SECTION_IMAGE_RAW = 2
 SECTION_IMAGE_JPEG = 3
 SECTION_FLOW = 4
 SECTION_CELLS = 5
+SECTION_TRANSLATION = 6             # the sensor's v/D (camera frame, rad/s): 3 x f32
 
 META = struct.Struct("<IQffHHB")            # seq, t_us u64, gain, exposure_us, width, height, camera
 FLOW_HEADER = struct.Struct("<B3xfHH")      # stride u8, 3 pad bytes, scale f32, h u16, w u16
 FLOW_SAMPLE_DTYPE = "<i2"                   # then i16[2][h][w]: component 0 rightward, 1 downward
 FLOW_RAW_MAX = 2**15 - 1                    # the encoder maps max |value| to at most this
 UDP_CELLS = struct.Struct(f"<{N_DENDRITES}f{N_AXON}fff")   # dendrites, axon, axis_deg, rate_dps
+UDP_TRANSLATION = struct.Struct("<3f")                        # v/D x, y, z (camera frame), rad/s
 
 # --- UDP version 2 (docs/icd.md section 8): forward error correction over a frame's fragments -----
 FEC_GF_POLY = 0x11D                 # GF(2^8) = GF(2)[x] / (x^8 + x^4 + x^3 + x^2 + 1)
@@ -201,8 +205,17 @@ def _sums_split(n: int) -> tuple[int, ...]:
 CAN_SUMS_SPLIT = _sums_split(N_SUMS)                    # (3, 4, 3)
 CAN_SUMS_FRAMES = len(CAN_SUMS_SPLIT)                   # 3: k = 7, 8, 9
 CAN_SUMS_K = range(CAN_SUMS_FIRST_K, CAN_SUMS_FIRST_K + CAN_SUMS_FRAMES)
+# v2, later senders: k = 10, 11 carry a third of the 18 translation sums (one group of GROUP_SIZE, the
+# group the frame's seq mod 3), after k = 9 and before k = 0, in block floating point of their own:
+#   k = 10   exponent i8 | seq & 0xFF u8 | mantissas 0..2       (CAN_SUMS_HEAD, then 3 x i16)
+#   k = 11   mantissas 3..5 | group u8 | reserved u8 (0)        (CAN_TRANSLATION_TAIL)
+CAN_TRANSLATION_FIRST_K = CAN_SUMS_FIRST_K + CAN_SUMS_FRAMES          # 10
+CAN_TRANSLATION_SPLIT = (3, 3)
+CAN_TRANSLATION_FRAMES = len(CAN_TRANSLATION_SPLIT)                   # 2: k = 10, 11
+CAN_TRANSLATION_TAIL = struct.Struct("<3hBB")                         # k = 11: mantissas, group, reserved
 CAN_FRAMES_PER_CAMERA_FRAME_V2 = CAN_FRAMES_PER_CAMERA_FRAME + CAN_SUMS_FRAMES   # 10
-CAN_RESERVED_K = range(CAN_FRAMES_PER_CAMERA_FRAME_V2, CAN_CAMERA_STRIDE)     # k = 10..15: reserved
+CAN_FRAMES_WITH_TRANSLATION = CAN_FRAMES_PER_CAMERA_FRAME_V2 + CAN_TRANSLATION_FRAMES   # 12
+CAN_RESERVED_K = range(CAN_FRAMES_WITH_TRANSLATION, CAN_CAMERA_STRIDE)     # k = 12..15: reserved
 # Worst-case length of a standard (11-bit) data frame with CAN_DLC bytes, in bits: 34 + 8 n bits
 # are stuffed (SOF, identifier, RTR, IDE, r0, DLC, data, CRC), at most one stuff bit per 4 after
 # the first; 13 are not (CRC delimiter, ACK slot, ACK delimiter, 7 EOF, 3 interframe space).
@@ -240,6 +253,8 @@ assert CAN_MAX_FRAMES_PER_CAMERA_FRAME * CAN_FRAME_BITS_WORST * SENSOR_FPS <= CA
     < (CAN_MAX_FRAMES_PER_CAMERA_FRAME + 1) * CAN_FRAME_BITS_WORST * SENSOR_FPS
 assert CAN_FRAMES_PER_CAMERA_FRAME <= CAN_MAX_FRAMES_PER_CAMERA_FRAME <= CAN_CAMERA_STRIDE
 assert sum(CAN_SUMS_SPLIT) == N_SUMS and CAN_SUMS_SPLIT[0] * CAN_MANTISSA.size + CAN_SUMS_HEAD.size <= CAN_DLC
-assert CAN_FRAMES_PER_CAMERA_FRAME_V2 <= CAN_MAX_FRAMES_PER_CAMERA_FRAME     # the sums fit the 60 % bus budget
+assert CAN_FRAMES_WITH_TRANSLATION <= CAN_MAX_FRAMES_PER_CAMERA_FRAME     # the sums fit the 60 % bus budget
+assert sum(CAN_TRANSLATION_SPLIT) == GROUP_SIZE and CAN_TRANSLATION_TAIL.size == CAN_DLC
+assert CAN_SUMS_HEAD.size + 2 * CAN_TRANSLATION_SPLIT[0] == CAN_DLC
 assert N_SUMS <= SERIAL_MAX_EXTRA                       # ... and the 80 % serial budget with two cameras
 assert FLOW_HEADER.size == 12 and META.size == 25 and UDP_CELLS.size == 4 * (N_DENDRITES + N_AXON + 2)

@@ -616,6 +616,7 @@ class FrameAssembler:
             return bytes(out)
 
         meta, cells = (head.meta, head.cells) if head is not None else (None, None)
+        translation = head.translation if head is not None else None
         flow = image = None
         image_at = None
         pos, header = 0, icd.SECTION_HEADER
@@ -628,12 +629,14 @@ class FrameAssembler:
                 break
             if section_id == icd.SECTION_IMAGE_RAW:
                 image_at = (start, length)
-            elif section_id in (icd.SECTION_META, icd.SECTION_FLOW, icd.SECTION_CELLS) and have(start, stop):
+            elif section_id in (icd.SECTION_META, icd.SECTION_FLOW, icd.SECTION_CELLS,
+                                icd.SECTION_TRANSLATION) and have(start, stop):
                 try:
                     one = decode_frame(read(pos, stop), a.frame_id, a.sender)
                 except FrameFormatError:
                     break
                 meta, flow, cells = meta or one.meta, flow or one.flow, cells or one.cells
+                translation = translation or one.translation
             pos = stop
         if image_at is not None and meta is not None and image_at[1] == meta.width * meta.height and meta.width:
             start, length = image_at
@@ -649,4 +652,4 @@ class FrameAssembler:
                 image = ImageRaw(meta.width, meta.height, pixels, missing)
         if meta is None and cells is None and image is None:
             return None
-        return Frame(a.frame_id, meta, image, flow, cells, 0, a.sender, complete=False)
+        return Frame(a.frame_id, meta, image, flow, cells, 0, a.sender, complete=False, translation=translation)

@@ -31,7 +31,8 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from sensor_core import flowfield
-from sensor_core.estimator import FLAG_AXIS_VALID, zero_crossing
+from sensor_core.egomotion import REASON_TRANSLATION
+from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_TRANSLATION, zero_crossing
 from sensor_core.inertial import axis_difference_deg
 from transports import icd
 from transports.codecs import ImageJpeg, ImageRaw
@@ -131,12 +132,20 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.truth_label.setToolTip("the simulator's truth: the vehicle's speed, its velocity in body axes "
                                     "(forward, right, up) and camera 0's v/D, the speed over the median depth it sees")
         self.truth_label.setVisible(False)
+        # ... and what the sensor makes of it: camera 0's v/D from the gradient estimator's joint fit
+        self.v_over_d_label = QtWidgets.QLabel()
+        self.v_over_d_label.setToolTip("the sensor's translation over depth, v/D, from camera 0's joint fit of rotation "
+                                       "and translation (one inverse depth): its size and its components (forward, "
+                                       "right, up), rad/s; a reading it moves beyond the rotation's accuracy is "
+                                       "withheld as \"translation dominant\"")
+        self.v_over_d_label.setVisible(False)
         dial_box = QtWidgets.QWidget()
         dial_layout = QtWidgets.QVBoxLayout(dial_box)
         dial_layout.setContentsMargins(0, 0, 0, 0)
         dial_layout.setSpacing(0)
         dial_layout.addWidget(self.dial, 1)
         dial_layout.addWidget(self.truth_label)
+        dial_layout.addWidget(self.v_over_d_label)
         self.dial_dock = self._dock("Axis dial", dial_box, Right)
         self.strips_dock = self._dock("Axis and rate", self.strips, Bottom)
         self.links_dock = self._dock("Links", self.links, Bottom)
@@ -731,6 +740,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
             if image is None and not frame.complete:
                 continue                                # its image did not arrive: keep the previous picture
             self.camera_views[camera].show(image, flow, frame.flow.stride if frame.flow is not None else 1, missing)
+            if camera == 0:
+                self._show_v_over_d(frame.translation)
             self.frames_shown += 1
             self.frames_shown_per_camera[camera] += 1
             self.frame_latencies_ms.append(1000.0 * (self.hub.clock() - received.t_rx))
@@ -795,9 +806,16 @@ class MonitorWindow(QtWidgets.QMainWindow):
         note = "no sums" if no_sums else getattr(estimate, "reason", "")
         self.dial.show(record.axis_deg, record.rate_dps, bool(record.flags & FLAG_AXIS_VALID), truth_axis,
                        label=f"{names[0]}  axis", camera_axes=camera_axes,
+                       note=REASON_TRANSLATION if record.flags & FLAG_TRANSLATION else "",
                        other=(names[1], estimate.axis_deg, estimate.rate_dps, bool(estimate.flags & FLAG_AXIS_VALID),
                               note), gyro_axis_deg=gyro_axis)
         self._pending_rx = float(rows["t_rx"][-1])
+
+    def _show_v_over_d(self, translation) -> None:
+        text = topics.v_over_d_text(translation.v_over_d) if translation is not None else ""
+        if text != self.v_over_d_label.text():
+            self.v_over_d_label.setText(text)
+            self.v_over_d_label.setVisible(bool(text))
 
     def _show_truth(self, truth) -> None:
         text = truth.translation_text() if truth is not None else ""

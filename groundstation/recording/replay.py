@@ -301,10 +301,10 @@ def assemble_frame(recorded: RecordedFrame, malformed=lambda: None) -> Frame:
     what the other sections carry (seq, t_us, width, height) and the camera of the topic; gain and
     exposure are NaN. A section that does not decode is left out and reported through `malformed()`."""
     frame_id, seq, t_us = recorded.sequence, 0, recorded.publish_time // 1000
-    image = flow = cells = stamp = None
+    image = flow = cells = stamp = translation = None
     if recorded.cells is not None:
         try:
-            frame_id, seq, t_us, cells, stamp = topics.decode_camera_cells(recorded.cells.data)
+            frame_id, seq, t_us, cells, stamp, translation = topics.decode_camera_cells(recorded.cells.data)
         except _DECODE_ERRORS:
             malformed()
     if recorded.image is not None:
@@ -319,7 +319,7 @@ def assemble_frame(recorded: RecordedFrame, malformed=lambda: None) -> Frame:
             malformed()
     width, height = (image.width, image.height) if isinstance(image, ImageRaw) else (0, 0)
     meta = Meta(seq, t_us, math.nan, math.nan, width, height, recorded.camera)
-    return Frame(frame_id & 0xFFFFFFFF, meta, image, flow, cells, sensor_time=stamp)
+    return Frame(frame_id & 0xFFFFFFFF, meta, image, flow, cells, sensor_time=stamp, translation=translation)
 
 
 def frame_datagrams(frame: Frame) -> list[int]:

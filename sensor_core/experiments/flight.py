@@ -33,8 +33,12 @@ import math
 import numpy as np
 
 from ..inertial import axis_difference_deg
-from ..trials import FLIGHT_DIRECTIONS
+from ..trials import FLIGHT_DIRECTIONS, FLIGHT_DURATION_S, FLIGHT_WINDOW_S, FPS
 from .tasks import Task
+
+#: a flight trial's frames and the first of its window (the last FLIGHT_WINDOW_S)
+FRAMES = int(round(FLIGHT_DURATION_S * FPS))
+FIRST = FRAMES - int(round(FLIGHT_WINDOW_S * FPS))
 
 SCENES = ("B", "E")
 ESTIMATORS = ("gradient", "paper")
@@ -63,6 +67,24 @@ BLUR_RATES = (100.0, 300.0, 800.0)
 #: the rotations of the camera-condition experiments (flicker, noise, lens, blur)
 CONDITION_AXES = (-45.0, 0.0, 45.0)
 CONDITION_RATES = (30.0, 100.0)
+
+
+def flight_rig(world: str, scene: str, axis: float, rate: float, direction: str | None = None,
+               v_over_d: float = 0.0, cameras: int = 2):
+    """The simulated rig of a flight trial (`trials.run_flight_trial`'s, ideal camera, seed 0), to step
+    frame by frame: the rotation (axis, rate) while flying in `direction` at v_over_d times the median
+    depth camera 0 sees where it passes the world's centre, in the middle of the window."""
+    from ..simulator import SimulatedRig
+    from ..trajectory import BodyFrameMotion
+    from ..trials import world_renderer_for
+    w, renderer = world_renderer_for(world, scene, 0)
+    pass_t = (FIRST + (FRAMES - FIRST) / 2) / FPS
+    centre = tuple(float(c) for c in w.flight_volume.centre)
+    probe = BodyFrameMotion(axis, rate, (0.0, 0.0, 0.0), pass_t, centre)
+    renderer.render_pose(probe.state(pass_t).camera_to_ned(0), np.asarray(centre))
+    speed = v_over_d * renderer.median_depth() if direction and v_over_d else 0.0
+    v = tuple(speed * c for c in FLIGHT_DIRECTIONS[direction]) if speed else (0.0, 0.0, 0.0)
+    return SimulatedRig(w, BodyFrameMotion(axis, rate, v, pass_t, centre), cameras=cameras, seed=0, renderer=renderer)
 
 
 def flight_task(world: str = "panorama", scene: str = "B", axis: float = 0.0, rate: float = 0.0,

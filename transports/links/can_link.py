@@ -15,9 +15,11 @@ from .slcan_stream import SlcanStreamBus
 RECV_TIMEOUT_S = 0.1
 
 
-def can_set_bytes(has_sums: bool) -> int:
-    """Data bytes of a delivered set: its 7 cell frames, and its 3 sums frames if it has sums (ICD v2)."""
-    return icd.CAN_DLC * (icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 if has_sums else icd.CAN_FRAMES_PER_CAMERA_FRAME)
+def can_set_bytes(has_sums: bool, has_translation: bool = False) -> int:
+    """Data bytes of a delivered set: its 7 cell frames, its 3 sums frames if it has sums and its 2
+    translation frames if it has a translation group (ICD v2)."""
+    return icd.CAN_DLC * (icd.CAN_FRAMES_PER_CAMERA_FRAME + (icd.CAN_SUMS_FRAMES if has_sums else 0)
+                          + (icd.CAN_TRANSLATION_FRAMES if has_translation else 0))
 
 
 def parse_can(text: str) -> tuple[str, str]:
@@ -65,7 +67,7 @@ class CanReader(Link):
                 continue
             now = time.monotonic()                 # the decoder counts the frames (merged into stats)
             for cells in self.decoder.feed(msg.arbitration_id, bytes(msg.data), now):
-                self.stats.record(can_set_bytes(cells.sums is not None), now)
+                self.stats.record(can_set_bytes(cells.sums is not None, cells.translation is not None), now)
                 self._deliver(cells)
 
     def _close(self) -> None:

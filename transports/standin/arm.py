@@ -51,6 +51,7 @@ class CameraView:
     gradient: GradientEstimate
     smoothed: np.ndarray | None
     noise_scale: float
+    translation: np.ndarray | None = None     # the low-passed translation sums, once all groups came
 
 
 class ArmStage:
@@ -121,15 +122,15 @@ class ArmStage:
             while (msg := bus.recv(0)) is not None:
                 self.can_frames += 1
                 for cells in decoder.feed(msg.arbitration_id, bytes(msg.data), now):
-                    self._cells(cells.seq, cells.camera, cells.dendrites, cells.sums)
+                    self._cells(cells.seq, cells.camera, cells.dendrites, cells.sums, cells.translation)
         if now >= self._next_status:
             self._next_status += STATUS_PERIOD_S
             for camera in range(self.cameras if self.version == 2 else 1):
                 self._send(encode_status(self.status_record(now, camera), version=self.version))
                 self.status_records += 1
 
-    def _cells(self, seq: int, camera: int, dendrites, sums=None) -> None:
-        record, view = self.cells_record(seq, camera, dendrites, sums)
+    def _cells(self, seq: int, camera: int, dendrites, sums=None, translation=None) -> None:
+        record, view = self.cells_record(seq, camera, dendrites, sums, translation)
         self._send(encode_cells(record, version=self.version))
         self.records += 1
         self.last_seq = seq
@@ -150,7 +151,7 @@ class ArmStage:
             noise_scale = max((v.noise_scale for v in present), default=1.0)
             fused, cameras = fuse_sums([v.smoothed if v is not None else None for v in views],
                                        CAMERA_MOUNTS[:self.cameras], self.gradient_calibration, self.fps,
-                                       noise_scale, limits)
+                                       noise_scale, limits, [v.translation if v is not None else None for v in views])
             flags, axis, rate = fused.flags, fused.axis_deg, fused.rate_dps
         else:
             fused = fuse([v.paper if v is not None else None for v in views], limits)
@@ -162,24 +163,26 @@ class ArmStage:
     def _t_us(self, seq: int) -> int:
         return (self.start_t_us + int(round(seq * self.period_us))) % icd.SEQ_MODULUS
 
-    def _gradient(self, camera: int, sums) -> GradientEstimate:
-        """The gradient estimate of a camera's frame: its sums through the low-pass, or (no sums) the
-        held low-pass state's."""
+    def _gradient(self, camera: int, sums, translation=None) -> GradientEstimate:
+        """The gradient estimate of a camera's frame: its sums (and translation group) through the
+        low-pass, or (no sums) the held low-pass state's."""
         stage = self.gradient[camera]
         if sums is not None:
-            return stage.estimate(sums)
+            return stage.estimate(sums, translation)
         if stage.smoothed is None:
             return NO_ESTIMATE
         return solve(stage.smoothed, self.gradient_calibration, self.fps, stage.noise_scale)
 
-    def cells_record(self, seq: int, camera: int, dendrites, sums=None) -> tuple[CellsRecord, CameraView]:
+    def cells_record(self, seq: int, camera: int, dendrites, sums=None,
+                     translation=None) -> tuple[CellsRecord, CameraView]:
         d = np.asarray(dendrites, dtype=np.float64)
         axon = self.network.couple(d)
         paper = self.estimator.estimate(axon)
-        gradient = self._gradient(camera, sums)
+        gradient = self._gradient(camera, sums, translation)
         stage = self.gradient[camera]
+        joint = stage.translation
         view = CameraView(paper, gradient, None if stage.smoothed is None else stage.smoothed.copy(),
-                          stage.noise_scale)
+                          stage.noise_scale, None if joint is None else joint.copy())
         est = gradient if self.use_gradient else paper
         states = self.camera_state()
         state = states[camera] if camera < len(states) else {}

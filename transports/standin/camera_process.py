@@ -54,6 +54,10 @@ class CameraFrame:
     flow: np.ndarray | None           # float32 (2, H/s, W/s) at flow_stride s, when asked for
     flow_stride: int
     median_depth_m: float = float("inf")   # what the camera saw (sensor_core.world): the truth's v/D
+    #: the frame's translation group the FPGA sends (group, its six sums): CAN k = 10, 11; None on the first
+    translation: tuple | None = None
+    #: the camera's v/D from the gradient estimator's joint fit (camera frame, rad/s; NaN: not known)
+    v_over_d: tuple = (float("nan"),) * 3
 
 
 def camera_frame(result, image, images: bool, flow_stride: int, median_depth_m: float) -> CameraFrame:
@@ -61,7 +65,9 @@ def camera_frame(result, image, images: bool, flow_stride: int, median_depth_m: 
     flow = np.ascontiguousarray(result.flow[:, ::flow_stride, ::flow_stride]) if images else None
     return CameraFrame(result.frame_index, tuple(result.dendrites.tolist()), tuple(result.axon.tolist()),
                        tuple(result.sums.tolist()), result.axis_deg, result.rate_dps, result.flags, result.gain, result.mean_pixel,
-                       image if images else None, flow, flow_stride, median_depth_m)
+                       image if images else None, flow, flow_stride, median_depth_m,
+                       None if result.translation is None else (result.translation[0], tuple(result.translation[1].tolist())),
+                       tuple(float(v) for v in result.gradient.translation))
 
 
 def build_sensor(world: tuple, motion, seed: int, config, camera: int, options):

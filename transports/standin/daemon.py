@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from .. import icd
-from ..codecs import (Cells, ControlAck, ControlError, DaemonStatus, Flow, ImageJpeg, ImageRaw, Meta,
+from ..codecs import (Cells, ControlAck, ControlError, DaemonStatus, Flow, ImageJpeg, ImageRaw, Meta, Translation,
     SetStream, StatusRequest, Subscribe, decode_command, encode_frame)
 from ..udp_frames import encode_control_ack, encode_daemon_status, fragment_frame, frame_datagrams
 from .faults import FaultInjector
@@ -45,6 +45,7 @@ class Snapshot:
     rate_dps: float
     camera: int = 0
     flow_stride: int = 1            # > 1: `flow` was already taken at this stride (a camera process's)
+    v_over_d: tuple = (float("nan"),) * 3     # the gradient estimator's v/D (camera frame, rad/s)
 
 
 class CameraDaemon:
@@ -136,7 +137,8 @@ class CameraDaemon:
         return self.settings.flow_stride % max(1, s.flow_stride) == 0
 
     def encode(self, s: Snapshot) -> tuple[bytes, bytes]:
-        """The frame's bytes (META, image, FLOW, CELLS) and its head (META, CELLS: version 2's head datagram)."""
+        """The frame's bytes (META, image, FLOW, CELLS, TRANSLATION) and its head (META, CELLS,
+        TRANSLATION: version 2's head datagram)."""
         st = self.settings
         h, w = s.image.shape
         if st.image == "jpeg":
@@ -148,7 +150,8 @@ class CameraDaemon:
         flow = Flow.from_values(s.flow if k == 1 else np.ascontiguousarray(s.flow[:, ::k, ::k]), st.flow_stride)
         meta = Meta(s.seq, s.t_us, s.gain, s.exposure_us, w, h, s.camera)
         cells = Cells(s.dendrites, s.axon, s.axis_deg, s.rate_dps)
-        return encode_frame([meta, image, flow, cells]), encode_frame([meta, cells])
+        translation = Translation(tuple(s.v_over_d))
+        return encode_frame([meta, image, flow, cells, translation]), encode_frame([meta, cells, translation])
 
     def datagrams(self, snapshot: Snapshot) -> list[bytes]:
         """One frame's datagrams in the daemon's UDP version (before any fault injection)."""

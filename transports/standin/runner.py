@@ -463,9 +463,10 @@ class StandIn:
         if self.on_truth is not None:
             self.on_truth(seq, t_us, truth, [f.median_depth_m for f in frames])
         for camera, frame in enumerate(frames):
-            # the FPGA's frames of this camera frame: its gradient sums (k = 7..9), then its cells (k = 0..6)
-            messages = [_can_message(arbitration_id, data)
-                        for arbitration_id, data in CanCellFrame(camera, seq, frame.dendrites, frame.sums).encode()]
+            # the FPGA's frames of this camera frame: its gradient sums (k = 7..9), its translation group
+            # (k = 10, 11), then its cells (k = 0..6)
+            messages = [_can_message(arbitration_id, data) for arbitration_id, data in
+                        CanCellFrame(camera, seq, frame.dendrites, frame.sums, frame.translation).encode()]
             bus = self.fpga_buses[camera if len(self.fpga_buses) > 1 else 0]
             for message in messages:
                 bus.send(message)
@@ -480,5 +481,5 @@ class StandIn:
             for camera, frame in enumerate(frames):
                 self.daemon.offer(Snapshot(seq, t_us, frame.gain, EXPOSURE_US, frame.image, frame.flow,
                                            frame.dendrites, frame.axon, frame.axis_deg, frame.rate_dps, camera,
-                                           frame.flow_stride))
+                                           frame.flow_stride, frame.v_over_d))
         self.pacing.frames += 1

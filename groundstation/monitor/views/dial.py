@@ -84,7 +84,7 @@ class AxisDial(QtWidgets.QWidget):
 
     def show(self, axis_deg: float = QT_SHOW, rate_dps: float = math.nan, valid: bool = False,
              truth_axis_deg: float | None = None, *, label: str = "axis", camera_axes=(), other=None,
-             gyro_axis_deg: float | None = None) -> None:
+             gyro_axis_deg: float | None = None, note: str = "") -> None:
         if axis_deg is QT_SHOW:
             return super().show()
         camera_axes = tuple((finite_or_none(a), tuple(c)) for a, c in camera_axes)
@@ -96,7 +96,7 @@ class AxisDial(QtWidgets.QWidget):
             other_key = None
         gyro = finite_or_none(gyro_axis_deg) if gyro_axis_deg is not None else None
         key = (finite_or_none(axis_deg), finite_or_none(rate_dps), bool(valid), finite_or_none(truth_axis_deg),
-               label, camera_axes, other_key, gyro)
+               label, camera_axes, other_key, gyro, note)
         if key == self._key:
             return
         self._key = key
@@ -104,7 +104,8 @@ class AxisDial(QtWidgets.QWidget):
         self.truth_axis_deg = None if truth_axis_deg is None else float(truth_axis_deg)
         self.gyro_axis_deg = None if gyro_axis_deg is None else float(gyro_axis_deg)
         self.label, self.camera_axes = label, camera_axes
-        self.text = f"{label} {_reading(self.axis_deg, self.rate_dps)}" if math.isfinite(self.axis_deg) else "no estimate"
+        self.text = (f"{label} {_reading(self.axis_deg, self.rate_dps)}" if math.isfinite(self.axis_deg)
+                     else f"no estimate: {note}" if note else "no estimate")
         self.other = other
         if other is None:
             self.other_text = ""
