@@ -255,11 +255,12 @@ def _checked(estimate: GradientEstimate, omega_joint: np.ndarray, translation, s
     """The estimate withheld ("translation dominant") if the joint fit's equatorial rotation (what the
     reading reports: axis and rate) differs from the estimate's by more than the stated accuracy
     beyond the difference's own scatter (TRANSLATION_Z x se_dps); a reading that is not fully valid
-    is left as it is. The yaw is not judged: the joint fit's yaw is the part that lateral translation
+    is left as it is, with the translation beside it (a climb without rotation has too little
+    rotation to read, and its v / D all the same). The yaw is not judged: the joint fit's yaw is the part that lateral translation
     and the noise correction disturb most (light x0.1 on scene E: 4-11 deg/s of yaw apart where the
     equatorial parts agree to 2-4)."""
     if estimate.reason != REASON_OK or not np.all(np.isfinite(omega_joint)):
-        return estimate
+        return replace(estimate, translation=translation)
     omega = np.asarray(estimate.omega_dps[:2])            # the reading: the equatorial rotation
     limit = TRANSLATION_DPS + TRANSLATION_FRACTION * float(np.linalg.norm(omega)) + TRANSLATION_Z * se_dps
     if float(np.linalg.norm(omega - omega_joint[:2])) > limit:

@@ -262,6 +262,8 @@ def _run_rig(rig: SimulatedRig, n: int, first: int, rules: Sequence[str], fuse: 
         if fuse:
             for est, r in zip(estimators, results):
                 est.update(r.sums)
+                if r.translation is not None:           # the frame's translation group, as the ARM takes it
+                    est.update_translation(r.translation)
         if k < first:
             continue
         truths.append(truth)

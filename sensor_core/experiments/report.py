@@ -467,81 +467,88 @@ def _pure_rotation_goal_rows(summaries: dict) -> list[str]:
 
 def _translation_goal_rows(summaries: dict) -> tuple[list[str], list[str]]:
     """The summary rows of flight.TRANSLATION_GOAL (the gradient estimator, camera 0 and fused, over
-    the translation experiment's worlds, scenes and directions), and why they are missed."""
+    the translation experiment's worlds, scenes and directions), and why they are missed. Each
+    condition is within the goal, withheld (more frames flagged than the goal allows, the readings
+    off), or off without a flag."""
     from .flight import CAMERA_SETS, TRANSLATION_GOAL as G
     if "translation" not in summaries:
         return [], []
     names = {"one": "camera 0", "fused": "fused"}
     table = summaries["translation"]["table"]
 
-    def conditions(v_over_d):
+    def conditions(v_list):
         for key, t in table.items():
             label, world, scene = key.split("|")
             direction, v = label.rsplit(" ", 1)
-            if direction != "none" and float(v) == v_over_d:
-                yield f"{direction} {world} {scene}", t
+            if direction != "none" and float(v) in v_list:
+                yield f"{direction} {v} {world} {scene}", t
 
     def accurate(x, cams):
-        return (x["axis_rmsd_deg"] <= G[cams]["axis_rmsd_deg"] and x["rate_median_error"] <= G[cams]["rate_median_error"]
-                and x["flagged_fraction"] <= G["flagged_fraction"])
+        return x["axis_rmsd_deg"] <= G[cams]["axis_rmsd_deg"] and x["rate_median_error"] <= G[cams]["rate_median_error"]
 
     def cell(x):
         return f"{_f(x['axis_rmsd_deg'], '{:.1f}')}° / {100 * x['rate_median_error']:.0f} % / {100 * x['flagged_fraction']:.0f} %"
 
-    rows, why = [], []
+    rows, why, unflagged, withheld_total = [], [], [], 0
     slow = [v for v in sorted({float(k.split("|")[0].rsplit(" ", 1)[1]) for k in table}) if 0 < v <= G["slow_v_over_d"]]
-    for what, v_list, ok, limit in (
+    for what, v_list, or_flagged, limit in (
             (f"translation at v/D ≤ {G['slow_v_over_d']:g} rad/s, every direction, with Table 1's rotations", slow,
-             accurate, f"camera 0 ≤ {G['one']['axis_rmsd_deg']:g}° and ≤ {100 * G['one']['rate_median_error']:g} %, fused "
-                       f"≤ {G['fused']['axis_rmsd_deg']:g}° and ≤ {100 * G['fused']['rate_median_error']:g} %, at most "
-                       f"{100 * G['flagged_fraction']:g} % of frames flagged"),
+             False, f"camera 0 ≤ {G['one']['axis_rmsd_deg']:g}° and ≤ {100 * G['one']['rate_median_error']:g} %, fused "
+                    f"≤ {G['fused']['axis_rmsd_deg']:g}° and ≤ {100 * G['fused']['rate_median_error']:g} %, at most "
+                    f"{100 * G['flagged_fraction']:g} % of frames flagged"),
             (f"translation at v/D {G['fast_v_over_d']:g} rad/s, with Table 1's rotations", [G["fast_v_over_d"]],
-             lambda x, cams: accurate(x, cams) or x["flagged_fraction"] >= 1.0 - G["flagged_fraction"],
-             "the same, or flagged")):
-        per = {cams: [] for cams in CAMERA_SETS}
-        for v in v_list:
-            for name, t in conditions(v):
-                for cams in CAMERA_SETS:
-                    x = t["gradient"][cams]
-                    per[cams].append((ok(x, cams), x["axis_rmsd_deg"], f"{name} {v:g}", x))
+             True, "the same, or flagged")):
         cells, met = [], True
-        for cams, items in per.items():
-            if not items:
+        for cams in CAMERA_SETS:
+            within, withheld, off = [], [], []
+            for name, t in conditions(v_list):
+                x = t["gradient"][cams]
+                flagged = x["flagged_fraction"] > G["flagged_fraction"]
+                if (accurate(x, cams) and not flagged) or (
+                        or_flagged and x["flagged_fraction"] >= 1.0 - G["flagged_fraction"]):
+                    within.append(name)
+                elif flagged:
+                    withheld.append(name)
+                else:
+                    off.append((x["axis_rmsd_deg"], name, x))
+            n = len(within) + len(withheld) + len(off)
+            if not n:
                 continue
-            bad = [i for i in items if not i[0]]
-            met = met and not bad
-            worst = max(items, key=lambda i: i[1])
-            cells.append(f"{names[cams]}: {len(items) - len(bad)} of {len(items)} conditions within, the worst "
-                         f"{worst[2]} {cell(worst[3])}")
+            withheld_total += len(withheld)
+            met = met and len(within) == n
+            text = f"{names[cams]}: {len(within)} of {n} within, {len(withheld)} withheld, {len(off)} off unflagged"
+            if off:
+                worst = max(off, key=lambda o: o[0])
+                text += f" (the worst {worst[1]} {cell(worst[2])})"
+                unflagged.append(len(off))
+            cells.append(text)
         rows.append(f"| {what}, the gradient estimator (axis RMSD / rate median error / flagged) | – | {'; '.join(cells)} "
                     f"| {limit} | {'met' if met else '**missed**'} |")
     fast = G["fast_v_over_d"]
     cells, met = [], True
     for cams in CAMERA_SETS:
         worst, bad, n = None, 0, 0
-        for key, t in table.items():
-            label, world, scene = key.split("|")
-            direction, v = label.rsplit(" ", 1)
-            if direction == "none" or float(v) != fast:
-                continue
+        for name, t in conditions([fast]):
             x = t["gradient"][cams]
             n += 1
             phantom = x["phantom_dps"] if x["phantom_unflagged_fraction"] > G["flagged_fraction"] else 0.0
             if math.isfinite(phantom) and phantom > G["phantom_dps"]:
                 bad += 1
                 if worst is None or phantom > worst[0]:
-                    worst = (phantom, f"{direction} {world} {scene}", x["phantom_unflagged_fraction"])
+                    worst = (phantom, name, x["phantom_unflagged_fraction"])
         met = met and bad == 0
-        cells.append(f"{names[cams]}: {n - bad} of {n} within" + (
+        cells.append(f"{names[cams]}: {n - bad} of {n} within or flagged" + (
             f", the worst {worst[1]} {worst[0]:.1f} °/s ({100 * worst[2]:.0f} % of frames unflagged)" if worst else ""))
     rows.append(f"| pure translation at v/D {fast:g} rad/s, the gradient estimator (the rotation reported) | – | "
                 f"{'; '.join(cells)} | ≤ {G['phantom_dps']:g} °/s, or flagged | {'met' if met else '**missed**'} |")
     if any("**missed**" in r for r in rows):
-        why.append("- **Translation.** Neither estimator models translation: the fit reads the flow that translation "
-                   "adds near surfaces partly as rotation, and no flag says so (docs/conventions.md section 13.3, "
-                   "with the measurements behind it). Two cameras cancel it where the depths ahead and behind are "
-                   "alike (the room's climb), not over a ground plane, which both cameras see move alike. A joint "
-                   "fit of rotation and translation needs sums that the wire does not carry in this release.")
+        why.append("- **Translation.** The rotation's fit reads the flow that translation adds near surfaces partly as "
+                   "rotation. The gradient estimator withholds a reading where a joint fit of rotation and translation "
+                   "with one inverse depth disagrees with it beyond the stated accuracy (\"translation dominant\", "
+                   f"docs/conventions.md section 13.3). Of the rotating conditions above that miss, {withheld_total} are "
+                   f"withheld (more frames flagged than the goal allows) and {sum(unflagged)} are off without a flag: "
+                   "what both fits get wrong alike, such as a ground plane, whose inverse depth grows towards the "
+                   "ground and is zero at the sky, passes.")
     return rows, why
 
 
@@ -1020,23 +1027,31 @@ def translation_figure(summary: dict, path: Path) -> None:
     s = summary["sweep"]
     worlds, scenes, directions = s["worlds"], s["scenes"], s["directions"]
     v_d = [0.0] + list(s["v_over_d"])
-    fig, axes = plt.subplots(2, len(worlds), figsize=(5.5 * len(worlds), 7.5), squeeze=False)
+    fig, axes = plt.subplots(3, len(worlds), figsize=(5.5 * len(worlds), 10.5), squeeze=False)
     markers = {"forward": "o", "sideways": "s", "vertical": "^"}
+
+    def finite(values):
+        a = np.asarray(values, dtype=np.float64)
+        return a[np.isfinite(a)]
     for col, world in enumerate(worlds):
         for d in directions:
             for (est, cams), (colour, ls) in _EST_STYLE.items():
-                rmsd, err = [], []
+                rmsd, err, flagged = [], [], []
                 for v in v_d:
                     label = "none 0" if v == 0 else f"{d} {v:g}"
                     rows = [summary["table"][f"{label}|{world}|{sc}"][est][cams] for sc in scenes]
-                    rmsd.append(float(np.sqrt(np.nanmean([r["axis_rmsd_deg"] ** 2 for r in rows]))))
-                    err.append(100 * float(np.nanmedian([r["rate_median_error"] for r in rows])))
+                    a, e = finite([r["axis_rmsd_deg"] ** 2 for r in rows]), finite([r["rate_median_error"] for r in rows])
+                    rmsd.append(float(np.sqrt(np.mean(a))) if a.size else math.nan)     # a gap: every frame withheld
+                    err.append(100 * float(np.median(e)) if e.size else math.nan)
+                    flagged.append(100 * float(np.mean([r["flagged_fraction"] for r in rows])))
                 kw = dict(color=colour, ls=ls, marker=markers[d], ms=4,
                           label=f"{_EST_LABEL[(est, cams)]}, {d}" if col == 0 else None)
                 axes[0][col].plot(v_d, rmsd, **kw)
                 axes[1][col].plot(v_d, err, **kw)
+                axes[2][col].plot(v_d, flagged, **kw)
         axes[0][col].set(title=f"{world} (scenes {', '.join(scenes)})", ylabel="axis RMSD (°)", yscale="log")
-        axes[1][col].set(xlabel="v/D (rad/s)", ylabel="rate: median |error| (%)", yscale="log")
+        axes[1][col].set(ylabel="rate: median |error| (%)", yscale="log")
+        axes[2][col].set(xlabel="v/D (rad/s)", ylabel="frames flagged (%)", ylim=(-5, 105))
         for ax in axes[:, col]:
             ax.grid(alpha=0.3, which="both")
     axes[0][0].legend(fontsize=6, ncol=2)
@@ -1228,8 +1243,10 @@ def _flight_markdown(summaries: dict) -> list[str]:
            "depth of the surfaces camera 0 sees there. Each cell: axis RMSD / the rate's median |relative error| / "
            "the share of the window's frames flagged (axis not valid), over the rotating trials (Table 1's axes "
            "−60..60° in 30° steps at 30, 60 and 100 °/s for translation; −45, 0, 45° at 30 and 100 °/s for the "
-           "camera's conditions). These are the first results of the sensor outside pure rotation with ideal optics: "
-           "neither estimator models translation, flicker, the noise's bias or a lens off its nominal yet.", ""]
+           "camera's conditions). The paper's estimator models none of these conditions; the gradient estimator "
+           "takes a brightness change per frame and the camera's noise out of its fit, and withholds a reading "
+           "that translation moves beyond its accuracy (\"translation dominant\", docs/conventions.md section 13).",
+           ""]
     if "translation" in summaries:
         t = summaries["translation"]
         out += ["### Translation", "",
