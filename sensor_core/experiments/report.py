@@ -548,7 +548,8 @@ def _translation_goal_rows(summaries: dict) -> tuple[list[str], list[str]]:
                    f"docs/conventions.md section 13.3). Of the rotating conditions above that miss, {withheld_total} are "
                    f"withheld (more frames flagged than the goal allows) and {sum(unflagged)} are off without a flag: "
                    "what both fits get wrong alike, such as a ground plane, whose inverse depth grows towards the "
-                   "ground and is zero at the sky, passes.")
+                   "ground and is zero at the sky, passes, and so do errors just over the goal at low rates (the "
+                   "check's threshold is in °/s: 2 °/s + 3 %, while 2° of axis at 30 °/s is 1 °/s).")
     return rows, why
 
 
