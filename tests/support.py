@@ -39,3 +39,12 @@ def colour_name(rgb) -> str:
     if r > g + 50 and r > b + 50 and abs(g - b) < 40:
         return "red"
     return "other"
+
+
+def can_frames(cell_sets: int, cameras: int = 1) -> int:
+    """The CAN frames a sensor sends for `cell_sets` cell sets from its start: 12 a camera frame (cells,
+    sums and a translation group), 10 for each camera's first three (no translation group until three
+    frame pairs have been summed; docs/icd.md section 9.7)."""
+    from transports import icd
+    return (icd.CAN_FRAMES_WITH_TRANSLATION * cell_sets
+            - icd.CAN_TRANSLATION_FRAMES * icd.TRANSLATION_GROUPS * cameras)

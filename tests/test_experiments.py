@@ -429,17 +429,17 @@ def test_every_task_kind_a_plan_uses_runs(tiny_sweeps):
     # 0.25 * 0.75 * (0.5 - (1 - exp(-0.5))) = +2.0 % in 0.5 s
     assert light["gain_end"] / light["gain_before"] == pytest.approx(1.020, abs=0.008)
 
-    # climbing beside walls: camera 0 alone reads part of the translation as rotation (the rate reads
-    # low, the axis turns); the backward camera sees the translation's flow the same way round and
-    # the rotation's reversed, so the two cameras' fused fit cancels much of it
+    # climbing beside walls: camera 0 alone reads part of the translation as rotation (its fit's rate
+    # reads low), and the joint fit with the translation says so: the reading is withheld
+    # ("translation dominant"); the backward camera sees the translation's flow the same way round and
+    # the rotation's reversed, so the two cameras' fused fit cancels much of it and is read
     climb = results["flight_trial"]
     assert climb["v_over_d"] == pytest.approx(0.5, rel=0.25) and 0.5 < climb["speed_mps"] < 2.0
     one = climb["cameras"][0]["gradient"]
     fused = climb["fused_gradient"]
-    one_error = abs(float(axis_difference_deg(one["axis_deg"], 45.0)))
+    assert one["raw_rate_dps"] < 95.0 and one["valid_fraction"] < 0.1
     fused_error = abs(float(axis_difference_deg(fused["axis_deg"], 45.0)))
-    assert one_error > 3.0 and one["rate_dps"] < 95.0
-    assert fused_error < one_error / 2 and abs(fused["rate_dps"] - 100.0) < 100.0 - one["rate_dps"]
+    assert fused["valid_fraction"] > 0.9 and fused_error < 2.0 and abs(fused["rate_dps"] - 100.0) < 100.0 - one["raw_rate_dps"]
 
     # a lens centre 1 px off turns every axis by about 0.7 deg (the same sign on every held-out axis);
     # the alignment learnt against the gyro on other axes turns it back

@@ -34,6 +34,12 @@ from transports.codecs import CellsRecord, ControlAck, EstimateRecord, Frame, Im
 from transports.standin.faults import Faults
 
 
+def _no_v_over_d(estimate):
+    """The pipeline's gradient estimate as the station recomputes it from serial records: the
+    translation sums do not travel on serial, so without v/D."""
+    return dataclasses.replace(estimate, translation=(math.nan,) * 3)
+
+
 @pytest.fixture
 def monitor(qtbot, tmp_path):
     made = []
@@ -361,7 +367,9 @@ def test_the_dial_and_the_strips_show_the_sensors_estimate_and_the_other_one_rec
     last, result = records[-1], steps[-1][0]
     paper = _paper_of(last)
     assert paper == result.paper                       # the record's dendrites give the pipeline's own estimate
-    gradient = result.gradient                          # the station's low-pass saw every frame the pipeline did
+    # the station's low-pass saw every frame the pipeline did; the translation sums do not travel on
+    # serial, so its recomputation has no v/D
+    gradient = _no_v_over_d(result.gradient)
     other = "paper" if carries == "gradient" else "gradient"
     shown = {"gradient": gradient, "paper": paper}
     # the big line: the estimate the record carries, named; under it the other, recomputed
@@ -481,10 +489,10 @@ def test_a_replay_of_such_records_shows_both_and_a_seek_starts_the_gradient_low_
     source.seek(96.5 / 350)                     # between frames 96 and 97 (96: a frame that verifies the gradient)
     assert window.hub.arm is not arm
     station = window.hub.newest(topics.STATION_CELLS, key=0)
-    assert station.seq == 96 and station.gradient == steps[96][0].gradient and station.paper == steps[96][0].paper
+    assert station.seq == 96 and station.gradient == _no_v_over_d(steps[96][0].gradient) and station.paper == steps[96][0].paper
     source.step(16)
     station = window.hub.newest(topics.STATION_CELLS, key=0)
-    assert station.seq == 112 and station.gradient == steps[112][0].gradient and station.paper == steps[112][0].paper
+    assert station.seq == 112 and station.gradient == _no_v_over_d(steps[112][0].gradient) and station.paper == steps[112][0].paper
     window.redraw()
     g = steps[112][0].gradient
     assert window.dial.text == f"gradient (sensor)  axis {_reading(g.axis_deg, g.rate_dps)}"

@@ -23,7 +23,7 @@ from sensor_core.egomotion import GradientEstimator, fuse_sums
 from sensor_core.geometry import CAMERA_MOUNTS, CELL_NAMES, N_VS
 from sensor_core.gradient import N_SUMS, SUM_NAMES
 from sensor_core.simulator import ConstantRotation, SimulatedRig
-from support import DEADLINE_S, wait_until
+from support import DEADLINE_S, can_frames, wait_until
 from transports import icd
 from transports.codecs import (Cells, CellsRecord, ControlAck, DaemonStatus, EstimateRecord, Frame,
     StatusRecord, encode_cells, encode_frame)
@@ -327,21 +327,32 @@ def test_can_traffic_of_the_standin_decodes_with_the_dbc_and_the_can_link():
         frames.append(msg)
     sniffer.shutdown()
     reader.stop()
-    # every frame the FPGA stage sent is on the bus: 10 per camera frame, the sums (0x107..0x109)
-    # before the cells (0x100..0x106)
-    n = icd.CAN_FRAMES_PER_CAMERA_FRAME_V2
-    assert len(frames) == sent == n * len(cells)
-    assert [m.arbitration_id for m in frames[:n]] == [0x107, 0x108, 0x109] + [icd.CAN_BASE_ID + k for k in range(7)]
-    assert [m.arbitration_id for m in frames] == [m.arbitration_id for m in frames[:n]] * len(cells)
+    # every frame the FPGA stage sent is on the bus: 12 per camera frame, the sums (0x107..0x109) and
+    # the translation group (0x10A, 0x10B) before the cells (0x100..0x106); 10 for the first three
+    # camera frames, before three frame pairs have been summed
+    assert len(frames) == sent == can_frames(len(cells))
+    sets, start = [], 0
+    for i, m in enumerate(frames):
+        if m.arbitration_id == icd.CAN_BASE_ID + 6:
+            sets.append(frames[start:i + 1])
+            start = i + 1
+    cells_ids = [icd.CAN_BASE_ID + k for k in range(7)]
+    assert len(sets) == len(cells) and start == len(frames)
+    assert all([m.arbitration_id for m in f] == [0x107, 0x108, 0x109] + cells_ids for f in sets[:3])
+    assert all([m.arbitration_id for m in f] == [0x107, 0x108, 0x109, 0x10A, 0x10B] + cells_ids for f in sets[3:])
     by_seq = {c.seq: c for c in cells}
-    for start in (0, n * (len(cells) // 2), len(frames) - n):     # first, middle and last cell set
+    for one in (sets[0], sets[len(sets) // 2], sets[-1]):          # first, middle and last cell set
         decoded = {}
-        for m in frames[start:start + n]:
+        for m in one:
             decoded.update(db.decode_message(m.arbitration_id, m.data))
         c = by_seq[decoded.pop("SEQ")]
         assert decoded.pop("SUMS_SEQ8") == c.seq & 0xFF
         exp = decoded.pop("SUMS_EXP")
         assert [decoded.pop(name.upper()) * 2.0**exp for name in SUM_NAMES] == list(c.sums)
+        if "TR_EXP" in decoded:                                    # the translation group of seq mod 3
+            assert decoded.pop("TR_SEQ8") == c.seq & 0xFF and decoded.pop("TR_GROUP") == c.translation[0] == c.seq % 3
+            exp = decoded.pop("TR_EXP")
+            assert [decoded.pop(f"TR_M{i}") * 2.0**exp for i in range(icd.GROUP_SIZE)] == list(c.translation[1])
         assert sorted(decoded) == sorted(CELL_NAMES)
         for cell, name in enumerate(CELL_NAMES):
             assert decoded[name] == pytest.approx(c.dendrites[cell], abs=1 / 256)

@@ -18,7 +18,7 @@ from groundstation.topics import SERIAL_ESTIMATE, SIM_TRUTH, camera_topic, can_c
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from sensor_core.config import FPS
 from sensor_core.simulator import AxisSteps, ConstantRotation, SinusoidalRate
-from support import wait_until
+from support import can_frames, wait_until
 from transports import icd
 from transports.codecs import CanCellFrame, CellsRecord
 from transports.links import CanReader, SerialReader
@@ -73,7 +73,7 @@ def test_the_simulated_sensor_runs_in_its_own_process_at_full_rate():
     received_hz = (steady.size - 1) / (steady[-1] - steady[0])
     assert 0.9 < received_hz / produced < 1.1, f"{received_hz:.0f} records/s received, {produced:.0f} produced"
     can_snap = hub.links["can"].stats.snapshot()                     # the CAN bus through the tap
-    assert sent["can_tap_frames"] == sent["can_frames_sent"] == icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 * sent["cells_records"]
+    assert sent["can_tap_frames"] == sent["can_frames_sent"] == can_frames(sent["cells_records"], 1)
     assert can_snap.messages == sent["cells_records"] and can_snap.counters.get("malformed", 0) == 0
     assert hub.newest(can_cells_topic(0)).sums is not None and can_snap.counters.get("sums_lost", 0) == 0
     assert hub.count(SIM_TRUTH) == sent["frames"]                    # the simulator's truth, every frame
@@ -95,7 +95,7 @@ def test_two_simulated_cameras_reach_the_station_over_pty_udp_and_the_can_tap():
     assert hub.count(SERIAL_ESTIMATE) == sent["estimates"] == len(cells[1])
     # the CAN tap carries both cameras' buses: their cell sets reach the station's CAN link
     assert hub.count(can_cells_topic(0)) == hub.count(can_cells_topic(1)) == len(cells[0])
-    assert sent["can_tap_frames"] == sent["can_frames_sent"] == icd.CAN_FRAMES_PER_CAMERA_FRAME_V2 * sent["cells_records"]
+    assert sent["can_tap_frames"] == sent["can_frames_sent"] == can_frames(sent["cells_records"], 2)
     for camera in (0, 1):                                            # both cameras' frames over UDP
         assert hub.count(camera_topic(camera, "image")) > 10
         assert hub.newest(camera_topic(camera, "image")).meta.camera == camera
