@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sensor_core import gradient as G  # noqa: E402
 from sensor_core.config import PipelineConfig  # noqa: E402
 from sensor_core.egomotion import equatorial, smoothing_alpha  # noqa: E402
-from sensor_core.geometry import CAMERA_MOUNTS, IMAGE_SIZE, pixel_rays, ray_to_pixel  # noqa: E402
+from sensor_core.geometry import CAMERA_MOUNTS, IMAGE_SIZE  # noqa: E402
 from sensor_core.experiments.flight import FIRST, FRAMES, flight_rig  # noqa: E402
 from sensor_core.trials import FLIGHT_DIRECTIONS  # noqa: E402
 
@@ -50,18 +50,9 @@ def _templates():
     rows = np.zeros(IMAGE_SIZE, bool)
     rows[G.FIRST_SAMPLED_ROW:IMAGE_SIZE - 2:2] = True
     take = G.gradient_mask() & rows[:, None]
-    rays = pixel_rays()
-    eps = 1e-5
-    s = np.empty((3, 2, IMAGE_SIZE, IMAGE_SIZE))
-    for j in range(3):
-        e = np.zeros(3)
-        e[j] = eps
-        ahead, behind = rays - e, rays + e
-        ahead /= np.linalg.norm(ahead, axis=-1, keepdims=True)
-        behind /= np.linalg.norm(behind, axis=-1, keepdims=True)
-        # per unit of (displacement / depth) in degrees, so that tau reads in deg/frame like w
-        s[j] = np.moveaxis((ray_to_pixel(ahead) - ray_to_pixel(behind)) / (2 * eps) * math.pi / 180, -1, 0)
-    return take, G.rotation_flow()[:, :, take] / G.DERIVATIVE_GAIN, s[:, :, take] / G.DERIVATIVE_GAIN
+    # the lens's rotation and translation templates, in float (not the ROM's Q0.17 integers)
+    return (take, G.rotation_flow()[:, :, take] / G.DERIVATIVE_GAIN,
+            G.translation_flow()[:, :, take] / G.DERIVATIVE_GAIN)
 
 
 def _blur(x):
