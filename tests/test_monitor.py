@@ -64,7 +64,7 @@ def test_window_fills_from_the_simulated_sensor_within_3_s(monitor, qtbot):
     window, _ = monitor(SimulatedConfig(scene="B"))
     qtbot.waitUntil(lambda: window.frames_shown > 0 and window.hub.count(topics.SERIAL_CELLS) > 100, timeout=3000)
     qtbot.waitUntil(lambda: np.isfinite(window.profile.marker_x), timeout=3000)
-    assert window.camera.arrow_count > 0
+    qtbot.waitUntil(lambda: window.camera.arrow_count > 0, timeout=3000)   # the first frame has no flow
     qtbot.waitUntil(lambda: window.redraws > 10, timeout=1000)     # and it keeps redrawing (60 Hz timer)
     # one camera: one camera view without a title, the profile against cell index, no per-camera rows
     assert window.n_cameras == 1 and window.hub.cameras() == [0]
@@ -93,12 +93,14 @@ def test_two_cameras_fill_both_views_and_profiles_and_the_dial_shows_the_fused_a
     from sensor_core.simulator import ConstantRotation
     axis = -30.0
     window, _ = monitor(SimulatedConfig(scene="B", cameras=2, motion=ConstantRotation(axis, 60.0)))
-    # both camera views fill with their own camera's frames (images and flow arrows), side by side
-    qtbot.waitUntil(lambda: window.n_cameras == 2 and min(window.frames_shown_per_camera) > 3, timeout=20000)
+    # both camera views fill with their own camera's frames (images and flow arrows), side by side;
+    # the first frame has no flow yet (no frame before it), and under load the stand-in's daemon can
+    # send that one several times over (issue 29), so the arrows are waited for, not counted on
+    qtbot.waitUntil(lambda: window.n_cameras == 2 and min(window.frames_shown_per_camera) > 3
+                    and all(view.arrow_count > 0 for view in window.camera_views), timeout=20000)
     for i, view in enumerate(window.camera_views):
         assert view.isVisible() and window.camera_titles[i].isVisible(), i
         assert view.image_item.image is not None and view.image_item.image.std() > 10, i
-        assert view.arrow_count > 0, i
     # ... each its own camera's: a view's image matches that camera's newest frame (a frame or two
     # later the scene has turned a little) far better than the other camera's, which looks the other way
     def corr(a, b):

@@ -81,10 +81,20 @@ def test_a_replay_opens_on_its_first_frame_with_everything_drawn_without_play(re
     # the dial names the estimator of the recording (its first frame's estimate may not be valid yet:
     # the sensor had only just started)
     assert window.dial.label.endswith("(sensor)  axis")
-    # the link panel: rows for the links of the file, none of them "never" seen
+    # the link panel: rows for the links of the file; the UDP link, which brought the first frame, is
+    # seen; the serial link is "never" seen only where it had nothing yet (under load the stand-in's
+    # serial link can start after its first camera frame): as the file's newest /link/stats at the
+    # first frame says, or without one, as the replay delivered
     qtbot.waitUntil(lambda: window.links.rowCount() >= 2, timeout=3000)
-    ages = [window.links.item(r, window.links.COLUMNS.index("age")).text() for r in range(window.links.rowCount())]
-    assert "never" not in ages
+    column = window.links.COLUMNS.index("age")
+    ages = {r.name: window.links.item(k, column).text() for k, r in enumerate(window.link_rows())}
+    assert {"serial", "udp"} <= set(ages) and ages["udp"] != "never"
+    i = int(np.searchsorted(recording.link_stats_ns, recording.first_frame_ns, "right")) - 1
+    if i >= 0:
+        serial_seen = json.loads(recording.link_stats[i].data)["links"]["serial"].get("last_seen_age_s") is not None
+    else:
+        serial_seen = window.hub.count(topics.SERIAL_CELLS) > 0
+    assert (ages["serial"] != "never") == serial_seen
     # a replay has no camera daemon: its stream controls are disabled, the display's are not
     assert not window.send_button.isEnabled() and not window.stream_fps.isEnabled()
     assert window.block_px.isEnabled() and window.raw_detectors.isEnabled()
