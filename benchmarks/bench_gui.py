@@ -151,7 +151,7 @@ def in_process(seconds: float, udp_port: int, pty: str, history_s: float, fields
     if history_s:
         _fill_history(hub, history_s)
     after = _resident_mb()
-    source = open_source(hub, LiveConfig(udp=("127.0.0.1", udp_port), serial=pty)).start()
+    source = open_source(hub, LiveConfig.of(f"udp:127.0.0.1:{udp_port}", f"serial:{pty}")).start()
     with tempfile.TemporaryDirectory() as tmp:
         settings = QtCore.QSettings(os.path.join(tmp, "bench.ini"), QtCore.QSettings.Format.IniFormat)
         window = MonitorWindow(hub, source, settings, restore_layout=False)

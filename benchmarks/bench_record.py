@@ -43,7 +43,7 @@ def run(rate: float, seconds: float, tmp: Path, cameras: int = 1) -> dict:
     try:
         pty = standin.stdout.readline().strip().split(": ", 1)[1]
         hub = DataHub()
-        source = LiveSource(hub, LiveConfig(udp=("127.0.0.1", port), serial=pty)).start()
+        source = LiveSource(hub, LiveConfig.of(f"udp:127.0.0.1:{port}", f"serial:{pty}")).start()
         time.sleep(1.0)                                    # let the stand-in reach its pace
         path = tmp / f"bench-{rate:g}.mcap"
         recorder = Recorder(path, hub)

@@ -37,13 +37,6 @@ def _positive(text: str) -> float:
     return value
 
 
-def _axis(text: str) -> float:
-    value = _number(text, "a number of degrees")
-    if not -90 < value < 90:
-        raise argparse.ArgumentTypeError(f"the axis lies in (-90, 90) deg, got {text}")
-    return value
-
-
 def _replay_start(text: str) -> float:
     value = _number(text, "a number of seconds")
     if not value >= 0:
@@ -134,35 +127,29 @@ def _json_safe(obj):
 
 def _add_source_options(ap: argparse.ArgumentParser, console: bool = False):
     """The source options of the monitor (and console), record and bridge, in two argument groups
-    (the live sensor's links, the simulated sensor); the groups."""
-    from sensor_core.scenes import SCENE_NAMES
-    src = ap.add_argument_group("source: --simulate, or the live sensor on any of --udp/--serial/--can/--mavlink")
+    (the live sensor's links, one option per kind of link in `transports.links.registry`, and the
+    simulated sensor); the groups."""
+    from transports.links.registry import LINK_KINDS
+
+    from groundstation.streams.simulated import add_simulated_options
+    kinds = "/".join(f"--{name}" for name in LINK_KINDS)
+    src = ap.add_argument_group(f"source: --simulate, or the live sensor on any of {kinds} (or --link KIND:TARGET)")
     src.add_argument("--simulate", action="store_true", help="run the built-in simulated sensor on loopback links")
-    src.add_argument("--udp", metavar="HOST:PORT", help="receive camera frames (live: 0.0.0.0:5005)")
-    src.add_argument("--serial", metavar="PORT", help="read CELLS from a serial port or pyserial URL" +
-                     ("; console: show the estimates read there" if console else ""))
-    src.add_argument("--can", metavar="IF:CH", help="listen to the FPGA's CAN frames (python-can interface:channel)")
-    src.add_argument("--mavlink", metavar="CONNECTION", help="the flight controller over MAVLink 2: a pymavlink "
-                     "connection (udpin:0.0.0.0:14550, tcp:HOST:PORT) or a serial port PORT,BAUD")
-    src.add_argument("--daemon", metavar="HOST:PORT",
-                     help="camera daemon control port to subscribe to (e.g. 192.168.1.10:5006)")
-    src.add_argument("--allow", metavar="IP[,IP]", help="accept UDP only from these senders (the others are counted)")
+    for kind in LINK_KINDS.values():
+        extra = CONSOLE_LINK_HELP.get(kind.name, "") if console else ""
+        src.add_argument(f"--{kind.name}", metavar=kind.metavar, help=kind.help + extra)
+    for kind in LINK_KINDS.values():
+        for option in kind.options:
+            src.add_argument(f"--{option.name}", metavar=option.metavar, help=f"{option.help} (with --{kind.name})")
+    src.add_argument("--link", metavar="KIND:TARGET", action="append", default=[],
+                     help="any link by its spec, e.g. udp:0.0.0.0:5005?daemon=192.168.1.10:5006 or serial:loop:// "
+                          f"(kinds: {', '.join(LINK_KINDS)}); may be given more than once")
     sim = ap.add_argument_group("simulated sensor")
-    sim.add_argument("--scene", default="A", help=f"one of {', '.join(SCENE_NAMES)} (default A)")
-    sim.add_argument("--seed", type=int, default=0, help="random seed of the simulation (default 0)")
-    sim.add_argument("--axis", type=_axis, default=None, metavar="DEG",
-                     help="a constant rotation axis, deg in (-90, 90) (default: steps through -45..45 deg every 3 s"
-                          + (f"; console: a constant {CONSOLE_AXIS:g})" if console else ")"))
-    sim.add_argument("--rate", type=float, default=60.0, metavar="DEG/S", help="rotation rate, deg/s (default 60)")
-    sim.add_argument("--udp-loss", type=float, default=0.0, metavar="PERCENT",
-                     help="drop this %% of the UDP datagrams (default 0)")
-    sim.add_argument("--cameras", type=int, choices=(1, 2), default=1,
-                     help="1, or 2 cameras (the second looks backward)")
-    from transports.sensor_time import add_clock_options
-    add_clock_options(sim)
-    from transports.standin.flight import add_flight_options
-    add_flight_options(sim)
+    add_simulated_options(sim, console=console, console_axis=CONSOLE_AXIS)
     return src, sim
+
+
+CONSOLE_LINK_HELP = {"serial": "; console: show the estimates read there"}
 
 
 def file_command(command: str, argv: list[str]) -> int:
@@ -338,48 +325,33 @@ def _foxglove(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _mavlink(text: str) -> str:
-    from transports.links.mavlink_link import parse_connection
-    parse_connection(text)                             # ValueError with a sentence
-    return text
-
-
 def _source_config(args, ap):
     """The source the options name; ends the command (exit 2, one sentence) if they name none or a bad one."""
-    from sensor_core.trajectory import ConstantRotation
-    from transports.links.can_link import parse_can
-    from transports.links.udp import parse_host_port
-    from transports.standin.faults import Faults
+    from transports.links.registry import LINK_KINDS, link_spec, parse_link
 
-    from groundstation.streams.live import LIVE_BIND, LiveConfig
-    from groundstation.streams.simulated import SimulatedConfig
-    from sensor_core.scenes import SCENE_NAMES
-    if not (args.simulate or args.udp or args.serial or args.can or args.mavlink):
-        ap.error("choose a source: --simulate, or --udp HOST:PORT / --serial PORT / --can IF:CH / --mavlink CONNECTION "
-                 "for the live sensor")
-    if args.simulate and (args.udp or args.serial or args.can or args.mavlink):
-        ap.error("--simulate runs its own links; do not combine it with --udp, --serial, --can or --mavlink")
-    if args.simulate and args.scene not in SCENE_NAMES:
-        ap.error(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
+    from groundstation.streams.live import LiveConfig
+    from groundstation.streams.simulated import simulated_config
+    given = [kind for kind in LINK_KINDS.values() if getattr(args, kind.name)]
+    named = ", ".join(f"--{k.name}" for k in given) + (", --link" if args.link else "")
+    if not (args.simulate or given or args.link):
+        ap.error("choose a source: --simulate, or " + " / ".join(f"--{k.name} {k.metavar}" for k in LINK_KINDS.values())
+                 + " / --link KIND:TARGET for the live sensor")
+    if args.simulate and named:
+        ap.error(f"--simulate runs its own links; do not combine it with {named}")
     try:
         if args.simulate:
-            from transports.standin.flight import flight_from_args
-            flight = flight_from_args(args)
-            cfg = SimulatedConfig(scene=args.scene, seed=args.seed, faults=Faults(udp_loss_percent=args.udp_loss),
-                                  cameras=args.cameras, start_t_us=args.start_t_us, reboot_after_s=args.reboot_after,
-                                  world=flight["world"], trajectory=flight["trajectory"], speed=flight["speed"],
-                                  axis_deg=CONSOLE_AXIS if args.axis is None else args.axis, rate_dps=args.rate,
-                                  camera=flight["camera"])
-            if flight["motion"] is not None:
-                cfg.motion = flight["motion"]                   # a trajectory file
-            elif args.axis is not None:
-                cfg.motion = ConstantRotation(args.axis, args.rate)
-            return cfg
-        return LiveConfig(udp=parse_host_port(args.udp, default_host=LIVE_BIND) if args.udp else None,
-                          serial=args.serial, can=parse_can(args.can) if args.can else None,
-                          mavlink=_mavlink(args.mavlink) if args.mavlink else None,
-                          daemon=parse_host_port(args.daemon) if args.daemon else None,
-                          allow=set(a.strip() for a in args.allow.split(",")) if args.allow else None)
+            return simulated_config(args, default_axis=CONSOLE_AXIS)
+        links = []
+        for kind in LINK_KINDS.values():
+            options = {o.name: getattr(args, o.name) for o in kind.options}
+            if getattr(args, kind.name):
+                links.append(link_spec(kind.name, getattr(args, kind.name), **options))
+            else:
+                for name, value in options.items():
+                    if value:
+                        ap.error(f"--{name} belongs to --{kind.name}: give --{kind.name} too")
+        links += [parse_link(text) for text in args.link]
+        return LiveConfig.of(*links)
     except ValueError as exc:
         ap.error(str(exc))
 

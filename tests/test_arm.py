@@ -13,7 +13,7 @@ from sensor_core import PipelineConfig
 from sensor_core.geometry import VS_CENTRES_DEG
 from transports import icd
 from transports.codecs import CanCellFrame, CanDecoder, CellsRecord, EstimateRecord, SerialDecoder
-from transports.standin.arm import PENDING_FRAMES, ArmStage
+from transports.standin.arm_board import PENDING_FRAMES, ArmStage
 
 CONFIG = PipelineConfig()
 GRADIENT = CONFIG.calibration.gradient

@@ -42,7 +42,7 @@ def last_line(err: str) -> str:
     (["--simulate", "--axis", "95"], "the axis lies in (-90, 90) deg"),
     (["--simulate", "--udp-loss", "150"], "udp loss must be 0..100 %"),
     (["--simulate", "--quit-after", "-1"], "must be > 0"),
-    (["--simulate", "--serial", "/dev/ttyACM0"], "do not combine it with --udp, --serial, --can or --mavlink"),
+    (["--simulate", "--serial", "/dev/ttyACM0"], "--simulate runs its own links; do not combine it with --serial"),
     ([], "choose a source"),
     (["--bogus"], "unrecognized arguments: --bogus"),
     (["replay", "missing.mcap"], "missing.mcap: no such file"),

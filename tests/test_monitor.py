@@ -240,7 +240,7 @@ def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
     with pytest.raises(ValueError, match="port"):
         dialog.build_config()
     old_hub = window.hub
-    assert not window.switch_source(LiveConfig(udp=("203.0.113.1", 5005)))     # not an address of ours
+    assert not window.switch_source(LiveConfig.of("udp:203.0.113.1:5005"))     # not an address of ours
     assert window.hub is old_hub and window.n_cameras == 2
     old_source = window.source
     # scene B again (another seed), one camera: building scene A's panorama takes seconds longer,

@@ -47,7 +47,7 @@ def live_window(qtbot, tmp_path):
 
 
 def test_a_serial_port_that_cannot_be_opened_is_said_on_screen_and_on_stderr(live_window, qtbot, capfd):
-    window = live_window(LiveConfig(udp=("127.0.0.1", _free_udp_port()), serial="/dev/no-such-port"))
+    window = live_window(LiveConfig.of(f"udp:127.0.0.1:{_free_udp_port()}", "serial:/dev/no-such-port"))
     qtbot.waitUntil(lambda: "cannot open" in window.problems_label.text(), timeout=3000)
     text = window.problems_label.text()
     assert text.startswith("serial /dev/no-such-port: cannot open (No such file or directory)") and "retrying every" in text
@@ -59,7 +59,7 @@ def test_a_serial_port_that_cannot_be_opened_is_said_on_screen_and_on_stderr(liv
 
 def test_datagrams_refused_by_allow_are_shown_with_their_sender(live_window, qtbot):
     port = _free_udp_port()
-    window = live_window(LiveConfig(udp=("127.0.0.1", port), allow={"10.9.9.9"}))
+    window = live_window(LiveConfig.of(f"udp:127.0.0.1:{port}?allow=10.9.9.9"))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for _ in range(20):
             s.sendto(b"not from the sensor", ("127.0.0.1", port))

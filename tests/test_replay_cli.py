@@ -197,14 +197,14 @@ def test_the_source_dialog_shows_the_current_source(dialog, recording):
     assert accept(d)
     assert d.config.scene == "B" and d.config.cameras == 2 and d.config.seed == 7     # what it does not show is kept
 
-    d = dialog(current=LiveConfig(udp=("0.0.0.0", 5005), serial="loop://", can=("virtual", "bench"),
-                                  daemon=("192.168.1.10", 5006), mavlink="udpin:0.0.0.0:14550"))
+    live = LiveConfig.of("udp:0.0.0.0:5005?daemon=192.168.1.10:5006", "serial:loop://", "can:virtual:bench",
+                         "mavlink:udpin:0.0.0.0:14550")
+    d = dialog(current=live)
     assert d.live.isChecked()
-    assert (d.udp.text(), d.serial.currentText(), d.can.text(), d.daemon.text()) == \
-        ("0.0.0.0:5005", "loop://", "virtual:bench", "192.168.1.10:5006")
+    assert (d.udp.text(), d.serial.currentText(), d.can.text(), d.daemon.text(), d.mavlink.text()) == \
+        ("0.0.0.0:5005", "loop://", "virtual:bench", "192.168.1.10:5006", "udpin:0.0.0.0:14550")
     assert accept(d)
-    assert d.config == LiveConfig(udp=("0.0.0.0", 5005), serial="loop://", can=("virtual", "bench"),
-                                  daemon=("192.168.1.10", 5006), mavlink="udpin:0.0.0.0:14550")
+    assert d.config == live
 
     d = dialog(current=ReplayConfig(str(recording)))
     assert d.recording.isChecked() and d.path.text() == str(recording)

@@ -1,5 +1,6 @@
-"""Source selection: the simulated sensor, the live sensor's UDP address, serial port and CAN, or a
-recording to replay (a file, or a split recording's folder)."""
+"""Source selection: the simulated sensor, the live sensor on any kinds of link (one field per kind
+of `transports.links.registry`, and one per option of a kind), or a recording to replay (a file,
+or a split recording's folder)."""
 
 from __future__ import annotations
 
@@ -7,30 +8,21 @@ import dataclasses
 from pathlib import Path
 
 from PySide6 import QtWidgets
-from serial.tools import list_ports
 
-from transports import icd
-from transports.links.can_link import parse_can
-from transports.links.udp import parse_host_port
+from transports.links.registry import LINK_KINDS, link_spec
 
 from groundstation.recording.replay import ReplayConfig
-from groundstation.streams.live import LIVE_BIND, LiveConfig
+from groundstation.streams.live import LiveConfig
 from groundstation.streams.simulated import SimulatedConfig
-
-
-def present_serial_ports() -> list[str]:
-    return sorted(p.device for p in list_ports.comports())
-
-
-def _host_port(address: tuple[str, int] | None) -> str:
-    return f"{address[0]}:{address[1]}" if address else ""
 
 
 class SourceDialog(QtWidgets.QDialog):
     """`current`: the running source's SimulatedConfig, LiveConfig or ReplayConfig, if any: its choice
     is preselected with its fields filled, and what the dialog does not show (a simulated source's
-    seed, motion and faults; a live one's MAVLink connection and allowed senders) is kept when that
-    choice is accepted."""
+    seed, motion and faults) is kept when that choice is accepted.
+
+    `fields`: the live sensor's field of each kind of link and of each option (`fields["udp"]`,
+    `fields["daemon"]`), also attributes of the dialog (`dialog.serial`)."""
 
     def __init__(self, parent=None, scene_names=(), current=None):
         super().__init__(parent)
@@ -48,15 +40,19 @@ class SourceDialog(QtWidgets.QDialog):
         self.cameras = QtWidgets.QComboBox()
         self.cameras.addItems(["1", "2"])
         self.cameras.setToolTip("2: a second camera looking backward, its own CAN bus, the ARM's fused estimate")
-        self.udp = QtWidgets.QLineEdit(f"{LIVE_BIND}:{icd.GS_PORT}")
-        self.serial = QtWidgets.QComboBox()
-        self.serial.setEditable(True)
-        self.serial.addItems([""] + present_serial_ports())
-        self.serial.setToolTip("a present port, or any pyserial URL (socket://host:port, loop://)")
-        self.can = QtWidgets.QLineEdit()
-        self.can.setPlaceholderText("e.g. socketcan:can0 (empty: no CAN)")
-        self.daemon = QtWidgets.QLineEdit()
-        self.daemon.setPlaceholderText(f"camera daemon HOST:{icd.DAEMON_PORT} to subscribe (empty: fixed target)")
+        form = QtWidgets.QFormLayout()
+        form.addRow(self.simulated)
+        form.addRow("scene", self.scene)
+        form.addRow("cameras", self.cameras)
+        form.addRow(self.live)
+        self.fields: dict[str, QtWidgets.QWidget] = {}
+        default = LiveConfig().links
+        for kind in LINK_KINDS.values():
+            self._field(form, kind.name, kind.title, kind.help, kind.example, kind.suggestions())
+            for option in kind.options:
+                self._field(form, option.name, f"  {option.name}", option.help, f"{option.metavar} (with {kind.title})")
+        for spec in default:
+            self._set(spec.kind, spec.target)
         self.path = QtWidgets.QLineEdit()
         self.path.setPlaceholderText("an .mcap file, or the folder of a split recording (type or paste it)")
         self.path.textEdited.connect(lambda _text: self.recording.setChecked(True))
@@ -68,15 +64,6 @@ class SourceDialog(QtWidgets.QDialog):
         self.error = QtWidgets.QLabel()
         self.error.setStyleSheet("color: #c0392b")
         self.error.setWordWrap(True)
-        form = QtWidgets.QFormLayout()
-        form.addRow(self.simulated)
-        form.addRow("scene", self.scene)
-        form.addRow("cameras", self.cameras)
-        form.addRow(self.live)
-        form.addRow("UDP bind", self.udp)
-        form.addRow("serial", self.serial)
-        form.addRow("CAN", self.can)
-        form.addRow("daemon", self.daemon)
         form.addRow(self.recording)
         form.addRow("file or folder", path_row)
         buttons = QtWidgets.QDialogButtonBox(QtWidgets.QDialogButtonBox.StandardButton.Ok
@@ -91,6 +78,31 @@ class SourceDialog(QtWidgets.QDialog):
         if current is not None:
             self._show(current)
 
+    def _field(self, form, name: str, label: str, tip: str, placeholder: str, suggestions=()) -> None:
+        if suggestions:                                       # e.g. the serial ports present
+            widget = QtWidgets.QComboBox()
+            widget.setEditable(True)
+            widget.addItems([""] + list(suggestions))
+            widget.lineEdit().setPlaceholderText(placeholder)
+        else:
+            widget = QtWidgets.QLineEdit()
+            widget.setPlaceholderText(placeholder)
+        widget.setToolTip(tip)
+        form.addRow(label, widget)
+        self.fields[name] = widget
+        setattr(self, name, widget)
+
+    def _text(self, name: str) -> str:
+        widget = self.fields[name]
+        return (widget.currentText() if isinstance(widget, QtWidgets.QComboBox) else widget.text()).strip()
+
+    def _set(self, name: str, text: str) -> None:
+        widget = self.fields[name]
+        if isinstance(widget, QtWidgets.QComboBox):
+            widget.setCurrentText(text)
+        else:
+            widget.setText(text)
+
     def _show(self, config) -> None:
         """Preselect the choice of `config` and fill its fields."""
         if isinstance(config, SimulatedConfig):
@@ -100,10 +112,12 @@ class SourceDialog(QtWidgets.QDialog):
             self.cameras.setCurrentText(str(config.cameras))
         elif isinstance(config, LiveConfig):
             self.live.setChecked(True)
-            self.udp.setText(_host_port(config.udp))
-            self.serial.setCurrentText(config.serial or "")
-            self.can.setText(":".join(config.can) if config.can else "")
-            self.daemon.setText(_host_port(config.daemon))
+            for name in self.fields:
+                self._set(name, "")
+            for spec in config.links:
+                self._set(spec.kind, spec.target)
+                for name, value in spec.options:
+                    self._set(name, value)
         elif isinstance(config, ReplayConfig):
             self.recording.setChecked(True)
             path = config.path
@@ -135,18 +149,16 @@ class SourceDialog(QtWidgets.QDialog):
             if not path.exists():
                 raise ValueError(f"{path}: no such file or folder")
             return ReplayConfig(str(path))
-        udp = self.udp.text().strip()
-        serial = self.serial.currentText().strip()
-        can = self.can.text().strip()
-        daemon = self.daemon.text().strip()
-        if not (udp or serial or can):
-            raise ValueError("give at least one of UDP, serial or CAN")
-        chosen = {"udp": parse_host_port(udp, default_host=LIVE_BIND, default_port=icd.GS_PORT) if udp else None,
-                  "serial": serial or None, "can": parse_can(can) if can else None,
-                  "daemon": parse_host_port(daemon, default_port=icd.DAEMON_PORT) if daemon else None}
-        if isinstance(self.current, LiveConfig):
-            return dataclasses.replace(self.current, **chosen)
-        return LiveConfig(**chosen)
+        links = []
+        for kind in LINK_KINDS.values():
+            options = {o.name: self._text(o.name) or None for o in kind.options}
+            if self._text(kind.name):
+                links.append(link_spec(kind.name, self._text(kind.name), **options))
+            elif any(options.values()):
+                raise ValueError(f"{', '.join(n for n, v in options.items() if v)}: give {kind.title} too")
+        if not links:
+            raise ValueError(f"give at least one of {', '.join(k.title for k in LINK_KINDS.values())}")
+        return LiveConfig.of(*links)
 
     def _accept(self) -> None:
         try:

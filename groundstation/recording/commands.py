@@ -162,7 +162,7 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
         while not stop and not interrupts.seen and (recorder is None or recorder.running) and \
                 (duration_s is None or source.session_time_s(time.monotonic() - t0) < duration_s):
             time.sleep(WATCH_PERIOD_S)
-            failure = source.standin.failure() if source.standin is not None else None
+            failure = source.failure()
             if failure:
                 print(("\n" if progress else "") + f"{prog}: {failure}; stopping", file=status, flush=True)
                 progress = False

@@ -1,17 +1,19 @@
-"""The simulated sensor: `transports.standin` in its own process (as the sensor is its own computer)
-on loopback UDP, a pty for CELLS, a pty carrying the CAN bus as slcan text and the simulated flight
-controller's MAVLink on loopback UDP, so the monitor's receive path is the very one it uses with the
-real sensor."""
+"""The simulated sensor: `transports.standin` in its own process (as the sensor is its own computer),
+started as a device; the station then opens on the ports it reports the very links it opens to the
+real sensor (`live`'s kinds: loopback UDP, a pty for CELLS, a pty carrying the CAN bus as slcan text,
+the simulated flight controller's MAVLink on loopback UDP). Only this module starts the stand-in:
+the base `Source` and the command line know nothing of it (`add_simulated_options` and
+`simulated_config` give the command line its options)."""
 
 from __future__ import annotations
 
+import logging
+import time
 from dataclasses import dataclass, field
 
 from sensor_core.config import FPS
 from sensor_core.simulator import CameraOptions
-from sensor_core.trajectory import AxisSteps, Trajectory
-from transports.links import CanReader, SerialReader, UdpControlClient, UdpReceiver
-from transports.links.mavlink_link import MavlinkLink
+from sensor_core.trajectory import AxisSteps, ConstantRotation, Trajectory
 from transports.links.udp import free_udp_port
 from transports.standin import StandInOptions
 from transports.standin.daemon import StreamSettings
@@ -23,7 +25,10 @@ from groundstation.topics import SIM_TRUTH, TruthSample
 from .hub import DataHub
 from .source import Source
 
+log = logging.getLogger(__name__)
+
 SIMULATED_BIND = "127.0.0.1"
+LINK_READY_TIMEOUT_S = 10.0             # the simulated sensor's pty opens in milliseconds; this is for a stalled machine
 
 
 @dataclass
@@ -69,13 +74,8 @@ class SimulatedSource(Source):
         super().__init__(hub)
         self.config = config
         self.frames_made = 0                # the simulated sensor's frames so far (its truth rows)
-        udp = UdpReceiver((SIMULATED_BIND, 0))
-        self._add(udp)
-        mavlink = None
-        if config.with_flight_controller:
-            port = free_udp_port(SIMULATED_BIND)
-            self._add(MavlinkLink(f"udpin:{SIMULATED_BIND}:{port}"))
-            mavlink = f"udpout:{SIMULATED_BIND}:{port}"
+        mavlink = f"udpout:{SIMULATED_BIND}:{free_udp_port(SIMULATED_BIND)}" if config.with_flight_controller else None
+        # the device: constructed (its pty, tap and control port exist), not yet producing
         self.standin = StandInProcess(StandInOptions(scene=config.scene, seed=config.seed,
                                                      motion=None if config.trajectory else config.motion,
                                                      world=config.world, trajectory=config.trajectory,
@@ -87,10 +87,33 @@ class SimulatedSource(Source):
                                                      mavlink=mavlink, start_t_us=config.start_t_us,
                                                      reboot_after_s=config.reboot_after_s),
                                       on_truth=self._truth)
-        self._add(SerialReader(self.standin.serial_path))
-        self._add(CanReader(interface="slcan-stream", channel=self.standin.can_tap_path))
-        self.control = UdpControlClient(self.standin.control_address, subscribe_port=udp.address[1])
-        self._add(self.control)
+        try:
+            self.open_links(self.standin.station_links(SIMULATED_BIND))
+        except ValueError:
+            self.standin.stop()
+            raise
+
+    def start(self) -> "SimulatedSource":
+        """Starts the links, then the device once every link can receive: a serial port opened
+        after the sensor's first records would discard them (pyserial flushes on open)."""
+        super().start()
+        deadline = time.monotonic() + LINK_READY_TIMEOUT_S
+        for link in self.links:
+            if not link.wait_ready(max(0.0, deadline - time.monotonic())):
+                log.warning("%s link not open after %.0f s; starting the simulated sensor anyway: %s",
+                            link.name, LINK_READY_TIMEOUT_S, link.stats.status)
+        self.standin.start()
+        return self
+
+    def stop(self) -> None:
+        """Stops the device first and lets the links take what it already sent (a simulated
+        session's file then holds every record the ARM stage wrote), then the links and the device."""
+        self.standin.halt()
+        super().stop()
+        self.standin.stop()
+
+    def failure(self) -> str | None:
+        return self.standin.failure()
 
     def _truth(self, row: TruthRow) -> None:
         self.frames_made += 1
@@ -109,3 +132,54 @@ class SimulatedSource(Source):
         text = f"simulated: {world}scene {c.scene}{flight}{cameras}, serial {self.standin.serial_path}"
         failure = self.standin.failure()
         return f"{text} — stopped: {failure}; Ctrl+O starts another source" if failure else text
+
+
+# --- the command line's simulated sensor -------------------------------------------------------------
+def add_simulated_options(group, *, console: bool = False, console_axis: float = 20.0) -> None:
+    """The simulated sensor's options (scene, seed, rotation, UDP loss, cameras, its clock, its flight)
+    on an argparse parser or group."""
+    from sensor_core.scenes import SCENE_NAMES
+    from transports.sensor_time import add_clock_options
+    from transports.standin.flight import add_flight_options
+    group.add_argument("--scene", default="A", help=f"one of {', '.join(SCENE_NAMES)} (default A)")
+    group.add_argument("--seed", type=int, default=0, help="random seed of the simulation (default 0)")
+    group.add_argument("--axis", type=_axis, default=None, metavar="DEG",
+                       help="a constant rotation axis, deg in (-90, 90) (default: steps through -45..45 deg every 3 s"
+                            + (f"; console: a constant {console_axis:g})" if console else ")"))
+    group.add_argument("--rate", type=float, default=60.0, metavar="DEG/S", help="rotation rate, deg/s (default 60)")
+    group.add_argument("--udp-loss", type=float, default=0.0, metavar="PERCENT",
+                       help="drop this %% of the UDP datagrams (default 0)")
+    group.add_argument("--cameras", type=int, choices=(1, 2), default=1,
+                       help="1, or 2 cameras (the second looks backward)")
+    add_clock_options(group)
+    add_flight_options(group)
+
+
+def _axis(text: str) -> float:
+    import argparse
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of degrees, got {text!r}") from None
+    if not -90 < value < 90:
+        raise argparse.ArgumentTypeError(f"the axis lies in (-90, 90) deg, got {text}")
+    return value
+
+
+def simulated_config(args, *, default_axis: float = 20.0) -> SimulatedConfig:
+    """The SimulatedConfig of the options `add_simulated_options` added; ValueError with a sentence."""
+    from sensor_core.scenes import SCENE_NAMES
+    from transports.standin.flight import flight_from_args
+    if args.scene not in SCENE_NAMES:
+        raise ValueError(f"unknown scene {args.scene!r}; choose one of {', '.join(SCENE_NAMES)}")
+    flight = flight_from_args(args)
+    cfg = SimulatedConfig(scene=args.scene, seed=args.seed, faults=Faults(udp_loss_percent=args.udp_loss),
+                          cameras=args.cameras, start_t_us=args.start_t_us, reboot_after_s=args.reboot_after,
+                          world=flight["world"], trajectory=flight["trajectory"], speed=flight["speed"],
+                          axis_deg=default_axis if args.axis is None else args.axis, rate_dps=args.rate,
+                          camera=flight["camera"])
+    if flight["motion"] is not None:
+        cfg.motion = flight["motion"]                   # a trajectory file
+    elif args.axis is not None:
+        cfg.motion = ConstantRotation(args.axis, args.rate)
+    return cfg

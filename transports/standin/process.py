@@ -39,6 +39,8 @@ from multiprocessing.connection import Connection
 from sensor_core.simulator import CameraOptions, Truth
 from sensor_core.trajectory import trajectory_from_description
 
+from ..links.registry import LinkSpec, link_spec
+
 from .daemon import StreamSettings
 from .faults import Faults
 from .runner import StandInOptions
@@ -170,8 +172,20 @@ class StandInProcess:
             raise ValueError(first[1])
         _, self.serial_path, control, self.can_tap_path = first
         self.control_address = tuple(control)
+        self._mavlink = options.mavlink
         self._reader = threading.Thread(target=self._read, name="standin-process", daemon=True)
         self._reader.start()
+
+    def station_links(self, host: str = "127.0.0.1") -> tuple[LinkSpec, ...]:
+        """The links a station opens to this device, as it would to the sensor's boards: the frames
+        on UDP (received on `host`, any free port, subscribed on the daemon's control port), the
+        CELLS on the stand-in's pty, the CAN bus on its slcan tap, and the flight controller where
+        the device sends MAVLink (`StandInOptions.mavlink` udpout:HOST:PORT: the station listens there)."""
+        links = [link_spec("udp", f"{host}:0", daemon=f"{self.control_address[0]}:{self.control_address[1]}"),
+                 link_spec("serial", self.serial_path), link_spec("slcan", self.can_tap_path)]
+        if self._mavlink:
+            links.append(link_spec("mavlink", self._mavlink.replace("udpout:", "udpin:", 1)))
+        return tuple(links)
 
     def _send(self, *message) -> None:
         with self._lock:

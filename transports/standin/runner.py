@@ -30,7 +30,7 @@ from sensor_core.world import flight_volume
 from .. import icd
 from ..codecs import CanCellFrame
 from ..sensor_time import check_clock_options
-from .arm import ArmStage
+from .arm_board import ArmStage
 from .camera_process import CameraFrame, CameraProcess
 from .can_tap import SlcanTap
 from .daemon import CameraDaemon, Snapshot, StreamSettings
