@@ -19,7 +19,7 @@ from sensor_core.gradient import N_SUMS, N_SUMS_WITHOUT_NOISE, SUM_COUNTS, SUM_N
 from sensor_core.gradient import GROUP_SIZE, TRANSLATION_GROUPS  # noqa: F401  (the translation sums: CAN k = 10, 11)
 
 # --- shared -----------------------------------------------------------------------------------
-BYTE_ORDER = "little"               # every multi-byte field on every link
+# every multi-byte field on every link is little-endian (the codecs' struct formats say '<')
 SEQ_MODULUS = 2**32                 # seq, t_us (serial) and frame_id are u32 counters that wrap
 N_CAMERAS = 2                       # camera index 0 or 1
 N_DENDRITES = N_VS + N_HS           # dendritic vector order: VS1..VS10, HSN, HSE, HSS

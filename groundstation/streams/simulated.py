@@ -82,7 +82,7 @@ class SimulatedSource(Source):
                                                      speed=config.speed, axis_deg=config.axis_deg,
                                                      rate_dps=config.rate_dps, camera=config.camera,
                                                      serial="pty", udp_targets=[], control_port=0,
-                                                     stream=StreamSettings(config.stream_fps, "raw", 80, 4),
+                                                     stream=StreamSettings(config.stream_fps),
                                                      faults=config.faults, can_tap="pty", cameras=config.cameras,
                                                      mavlink=mavlink, start_t_us=config.start_t_us,
                                                      reboot_after_s=config.reboot_after_s),

@@ -553,9 +553,6 @@ def _translation_goal_rows(summaries: dict) -> tuple[list[str], list[str]]:
     return rows, why
 
 
-ESTIMATOR_NAMES = {"paper": "the paper's estimator", "gradient": "the gradient estimator"}
-
-
 def _listing(missed: dict, fmt) -> str:
     return ", ".join(f"{sc} {fmt(v)}" for sc, v in missed.items())
 

@@ -24,7 +24,7 @@ STATUS_PERIOD_S = 1.0               # a kind-2 status datagram to every destinat
 @dataclass(frozen=True)
 class StreamSettings:
     stream_fps: float = icd.DEFAULT_STREAM_FPS
-    image: str = "raw"
+    image: str = icd.DEFAULT_IMAGE_ENCODING
     jpeg_quality: int = icd.DEFAULT_JPEG_QUALITY
     flow_stride: int = icd.DEFAULT_FLOW_STRIDE
     fec: int = icd.DEFAULT_FEC_PERCENT      # ICD v2: parity shards per 100 data shards (0: none)
