@@ -222,3 +222,22 @@ def test_a_climb_past_walls_comes_over_can_and_leaves_the_arm_flagged_translatio
     pipeline = [bool(frame[0].flags & icd.FLAG_TRANSLATION) for frame in results[60:]]
     assert np.mean(pipeline) >= 0.9
     assert not any(c.flags & icd.FLAG_TRANSLATION for c in plain)
+
+
+def test_status_stays_at_one_a_second_after_a_stall_instead_of_catching_up_in_a_burst(monkeypatch):
+    """The frame loop starts seconds after the ARM stage is made (the station opens its links first),
+    and a loaded machine can hold it: STATUS stays one per camera per second, as documented."""
+    from transports.codecs import StatusRecord
+    from transports.standin import arm_board
+    clock = [1000.0]
+    monkeypatch.setattr(arm_board.time, "monotonic", lambda: clock[0])
+    rig = Rig(cameras=2)
+    try:
+        clock[0] += 5.0                                   # 5 s before the first poll
+        for _ in range(350):                              # then 1 s of polls at 350 Hz
+            rig.arm.poll()
+            clock[0] += 1.0 / 350
+        statuses = [m for m in SerialDecoder().feed(bytes(rig.out)) if isinstance(m, StatusRecord)]
+    finally:
+        rig.close()
+    assert sorted(s.camera for s in statuses) == [0, 1]   # one each for that second, not six

@@ -9,6 +9,7 @@ import json
 import math
 import os
 import socket
+import time
 import tty
 from importlib import resources
 from types import SimpleNamespace
@@ -455,3 +456,28 @@ def test_a_frame_taken_before_a_change_of_stride_goes_out_at_the_new_stride_or_w
         assert not daemon.sendable(snapshot(16))
     finally:
         daemon.sock.close()
+
+
+def test_the_daemon_sends_each_camera_frame_once_when_the_camera_is_slower_than_the_stream():
+    """On a loaded machine the camera makes fewer frames than the stream rate asks for: the daemon
+    sends each frame once (a recording and its video hold no frame twice), not the newest every tick."""
+    from transports.standin.daemon import CameraDaemon, Snapshot
+    from transports.standin.faults import FaultInjector
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.settimeout(0.5)
+    daemon = CameraDaemon(StreamSettings(100.0, "raw", 80, 8), [receiver.getsockname()], None,
+                          FaultInjector(Faults()), udp_version=icd.UDP_VERSION)
+    image = np.zeros((240, 240), np.uint8)
+    flow = np.zeros((2, 30, 30), np.float32)
+    try:
+        daemon.start()
+        for seq in (1, 2):
+            daemon.offer(Snapshot(seq, 1000 * seq, 1.0, 2850.0, image, flow, (0.0,) * 13, (0.0,) * 10, 0.0, 0.0,
+                                  0, 8))
+            assert wait_until(lambda: daemon.frames_sent >= seq, DEADLINE_S)
+            time.sleep(0.3)                               # 30 ticks of the 100 Hz stream without a new frame
+        assert daemon.frames_sent == 2
+    finally:
+        daemon.stop()
+        receiver.close()

@@ -124,7 +124,11 @@ class ArmStage:
                 for cells in decoder.feed(msg.arbitration_id, bytes(msg.data), now):
                     self._cells(cells.seq, cells.camera, cells.dendrites, cells.sums, cells.translation)
         if now >= self._next_status:
+            # once a second, and after a stall (the frame loop starts seconds after this stage is
+            # made, or a loaded machine held it) one STATUS, not a burst that catches up the seconds
             self._next_status += STATUS_PERIOD_S
+            if self._next_status <= now:
+                self._next_status = now + STATUS_PERIOD_S
             for camera in range(self.cameras if self.version == 2 else 1):
                 self._send(encode_status(self.status_record(now, camera), version=self.version))
                 self.status_records += 1

@@ -67,6 +67,7 @@ class CameraDaemon:
             raise ValueError(f"cannot open the control port {bind_host}:{control_port}: {exc.strerror or exc}") from None
         self.control_address = self.sock.getsockname()
         self._latest: dict[int, Snapshot] = {}        # the newest frame of each camera
+        self._sent: dict[int, Snapshot] = {}          # ... and the last one sent
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="standin-daemon", daemon=True)
@@ -115,6 +116,8 @@ class CameraDaemon:
             dests = self.destinations(now)
             if now >= next_status:
                 next_status += STATUS_PERIOD_S
+                if next_status <= now:                  # after a stall: one status, not a burst
+                    next_status = now + STATUS_PERIOD_S
                 status = encode_daemon_status(DaemonStatus({**self._settings_dict(), "frames_sent": self.frames_sent,
                                                             "subscribers": len(self.subscribers),
                                                             "uptime_s": round(now - started, 1)}), self.udp_version)
@@ -127,8 +130,11 @@ class CameraDaemon:
             if not dests:
                 continue
             for snapshot in snapshots:                  # each camera's newest frame, as a frame of its own
-                if self.sendable(snapshot):
+                # once: a camera slower than the stream rate (a loaded machine) has no new frame
+                # every tick, and a recording or a video must not hold one frame several times
+                if snapshot is not self._sent.get(snapshot.camera) and self.sendable(snapshot):
                     self._send_frame(snapshot, dests)
+                    self._sent[snapshot.camera] = snapshot
 
     def sendable(self, s: Snapshot) -> bool:
         """Whether the flow the snapshot holds gives the stride streamed now: a camera process runs
