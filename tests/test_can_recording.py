@@ -259,5 +259,6 @@ def test_a_recording_of_ten_sums_reads_and_exports_with_no_noise_sum():
     sent = CellsFromCan(0, 5, dendrites_of(5, 0), 0.0, sums_of(5)[:10])
     got = topics.decode_can_cells(topics.encode_can_cells(sent))
     assert got.sums == sums_of(5)[:10]
-    row = export._row_can_cells(SimpleNamespace(data=topics.encode_can_cells(sent), log_time=1, publish_time=1))
+    row = topics.export_of(topics.can_cells_topic(0)).row(SimpleNamespace(data=topics.encode_can_cells(sent), log_time=1,
+                                                                          publish_time=1))
     assert row[4][:10] == list(sums_of(5)[:10]) and math.isnan(row[4][10]) and len(row[4]) == icd.N_SUMS

@@ -36,7 +36,7 @@ from groundstation.recording.export import (BAND_PX, CAMERA_CSV_COLUMNS, ESTIMAT
 from groundstation.streams.hub import DataHub
 from groundstation.recording.mcap_io import scan
 from groundstation.recording.recorder import Recorder
-from groundstation.topics import TruthSample
+from groundstation.topics.messages import TruthSample
 from sensor_core.flowfield import DEFAULT_BLOCK_PX, block_mean_field
 from sensor_core.geometry import CELL_NAMES
 from transports import icd
@@ -1041,7 +1041,7 @@ def test_the_flight_controllers_messages_export_with_their_units(tmp_path):
     from types import MappingProxyType
 
     from groundstation.recording.export import export as export_file
-    from transports.links.mavlink_link import MavlinkMessage
+    from transports.mavlink_io import MavlinkMessage
     recorder = Recorder(tmp_path / "fc.mcap", None)
     for k in range(20):
         t = 1.0 + k / 350

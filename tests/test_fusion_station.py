@@ -12,7 +12,7 @@ from groundstation import topics
 from groundstation.streams.hub import DataHub
 from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_RATE_VALID
 from transports.codecs import CellsRecord
-from transports.links.mavlink_link import MavlinkMessage
+from transports.mavlink_io import MavlinkMessage
 
 
 class Clock:

@@ -42,7 +42,7 @@ from groundstation.streams.hub import DataHub
 from groundstation.recording.recorder import FLUSH_PERIOD_S, Recorder
 from groundstation.recording.commands import info, recover
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
-from groundstation.topics import TruthSample
+from groundstation.topics.messages import TruthSample
 from support import wait_for
 from transports import icd
 from transports.codecs import Cells, CellsRecord, EstimateRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord

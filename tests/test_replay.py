@@ -26,7 +26,7 @@ from groundstation.streams.hub import HISTORY_S, DataHub
 from groundstation.recording.recorder import Recorder
 from groundstation.recording.replay import SPEED_MAX, SPEED_MIN, Recording, ReplaySource
 from groundstation.streams.arm import NOT_RECOMPUTED, VERIFY_EVERY
-from groundstation.topics import TruthSample
+from groundstation.topics.messages import TruthSample
 from support import wait_for
 from transports import icd
 from transports.codecs import Cells, CellsRecord, EstimateRecord, Flow, Frame, ImageJpeg, ImageRaw, Meta, StatusRecord
@@ -1040,7 +1040,7 @@ def test_a_recording_with_the_flight_controller_replays_its_mavlink_topics_and_t
     import math
     from types import MappingProxyType
 
-    from transports.links.mavlink_link import MavlinkMessage
+    from transports.mavlink_io import MavlinkMessage
     events = []
     for k in range(round(2.0 * RATE_HZ)):
         t = k / RATE_HZ

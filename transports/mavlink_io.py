@@ -5,17 +5,70 @@ pymavlink's parser is a byte-stream parser. On UDP a cut or forged frame at the 
 (a MAVLink 2 start byte, a length byte of up to 255) would otherwise swallow the next datagrams,
 valid messages included, into one bad frame. A datagram holds whole messages; what is left over is
 dropped and counted.
+
+The message a MAVLink link delivers, `MavlinkMessage`, and the common dialect's look-ups by name
+(`mavlink_message_id`, `mavlink_message_class`, `mavlink_schema`) live here too, apart from the link
+and its thread: the station's topics (`groundstation.topics`) and the exporter read them.
 """
 
 from __future__ import annotations
 
 import os
 import socket
+from dataclasses import dataclass
+from typing import Any, Mapping
 
 # pymavlink chooses MAVLink 1 or 2 framing once per process, when mavutil is imported: MAVLink 2 here
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkMessage:
+    """One MAVLink message as pymavlink decodes it: `name` (e.g. "HIGHRES_IMU"), `fields` (pymavlink's
+    field names and values, read-only), the sender's system and component ids, its sequence number."""
+
+    name: str
+    msg_id: int
+    fields: Mapping[str, Any]
+    system: int
+    component: int
+    seq: int
+
+    @property
+    def time_ns(self) -> int:
+        """The message's own time in ns (time_usec or time_boot_ms), 0 when it has none."""
+        f = self.fields
+        if "time_usec" in f:
+            return int(f["time_usec"]) * 1000
+        if "time_boot_ms" in f:
+            return int(f["time_boot_ms"]) * 1_000_000
+        return 0
+
+
+
+def mavlink_message_id(name: str) -> int:
+    """The id of a message of the common dialect by its name (-1 if it has none)."""
+    return int(getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", -1))
+
+
+def mavlink_message_class(name: str):
+    """pymavlink's class of a message of the common dialect by its name (None if there is none)."""
+    return mavlink2.mavlink_map.get(mavlink_message_id(name))
+
+
+def mavlink_schema(name: str) -> dict:
+    """A JSON schema of a message as recorded (its pymavlink fields), from the dialect's definition."""
+    cls = mavlink_message_class(name)
+    properties: dict[str, dict] = {}
+    if cls is not None:
+        for fname, ftype, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths):
+            scalar = {"type": "string"} if ftype == "char" else \
+                {"type": ["number", "null"]} if ftype in ("float", "double") else {"type": "integer"}
+            properties[fname] = scalar if not length or ftype == "char" else {"type": "array", "items": scalar}
+    return {"type": "object", "title": f"mavlink.{name}", "properties": properties,
+            "description": f"MAVLink 2 {name} (common dialect), field names as pymavlink decodes them"}
 
 
 def is_datagram(conn) -> bool:

@@ -76,7 +76,6 @@ from __future__ import annotations
 
 import base64
 import csv
-import functools
 import json
 import math
 import os
@@ -93,12 +92,12 @@ import numpy as np
 
 from sensor_core.flowfield import ArrowField, arrow_scale, arrow_segments, block_mean_field
 from sensor_core.geometry import CELL_NAMES, IMAGE_SIZE
-from sensor_core.gradient import SUM_NAMES
 from transports import icd
-from transports.links.mavlink_link import mavlink_message_class
 from transports.sensor_time import SensorClocks
 
 from groundstation import topics
+from groundstation.topics import columns
+from groundstation.topics.columns import ExportSpec
 from groundstation.annotations import LENGTH_BIN_COLOURS, length_bins
 from groundstation.recording.mcap_io import RecordedMessage, scan
 
@@ -108,14 +107,11 @@ _ALIASES = {"h5": "hdf5"}
 
 Progress = Callable[[int, int], None]
 
-AXON_NAMES = tuple(f"axon_{name}" for name in CELL_NAMES[:icd.N_AXON])
-SERIAL_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "t_us_unwrapped", "epoch", "camera", "flags",
-                      "axis_deg", "rate_dps", *CELL_NAMES, *AXON_NAMES)
-CAMERA_CSV_COLUMNS = ("log_time_s", "publish_time_s", "frame_id", "seq", "t_us", "axis_deg", "rate_dps",
-                      *CELL_NAMES, *AXON_NAMES)
-CAN_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", *CELL_NAMES, *(f"sum_{n}" for n in SUM_NAMES))
-ESTIMATE_CSV_COLUMNS = ("log_time_s", "publish_time_s", "seq", "t_us", "t_us_unwrapped", "epoch", "flags", "cameras",
-                        "n_cameras", "axis_deg", "rate_dps")
+#: the CSV files' columns, from the topics' export columns (`topics.columns`)
+SERIAL_CSV_COLUMNS = columns.SERIAL_CELLS.csv_header()
+CAMERA_CSV_COLUMNS = columns.CAMERA_CELLS.csv_header()
+CAN_CSV_COLUMNS = columns.CAN_CELLS.csv_header()
+ESTIMATE_CSV_COLUMNS = columns.SERIAL_ESTIMATE.csv_header()
 
 VIDEO_FALLBACK_FPS = 12.0
 VIDEO_FPS_DECIMALS = 2          # the frame rate handed to OpenCV, rounded (see _frame_rate)
@@ -206,12 +202,6 @@ def _nan(x) -> float:
     return math.nan if x is None else float(x)
 
 
-def _floats(values, n: int) -> list[float]:
-    if len(values) != n:
-        raise ValueError(f"expected {n} values, got {len(values)}")
-    return [_nan(v) for v in values]
-
-
 def _jpeg_size(data: bytes) -> tuple[int, int] | None:
     """(height, width) from a JPEG's start-of-frame marker, without decoding it."""
     i = 2
@@ -276,157 +266,22 @@ def _decode_image(msg: RecordedMessage) -> tuple[np.ndarray, bool]:
     return pixels, False
 
 
-# Columns of the per-topic tables: name -> (dtype, trailing shape, units or None).
-_TIMES = {"log_time": (np.int64, (), "ns"), "publish_time": (np.int64, (), "ns")}
-_CELL_VALUES = {"dendrites": (np.float64, (icd.N_DENDRITES,), None), "axon": (np.float64, (icd.N_AXON,), None)}
-_ESTIMATE = {"axis_deg": (np.float64, (), "deg"), "rate_dps": (np.float64, (), "deg/s")}
-
-
-def _stamped(record, msg: RecordedMessage, clocks: SensorClocks):
-    """(record, its SensorTime, publish_time ns on the session's time line): the stamp the file holds,
-    or (a file of an earlier release) the one the hub would have given it from its receive time."""
-    record = clocks.stamp(record, msg.log_time / 1e9)
-    return record, record.sensor_time, record.sensor_time.t_us * 1000
-
-
-def _row_serial_cells(msg: RecordedMessage, clocks: SensorClocks) -> tuple:
-    r, st, publish = _stamped(topics.decode_serial_cells(msg.data), msg, clocks)
-    return (msg.log_time, publish, r.seq, r.t_us, st.t_us, st.epoch, r.camera, r.flags, r.axis_deg, r.rate_dps,
-            _floats(r.dendrites, icd.N_DENDRITES), _floats(r.axon, icd.N_AXON))
-
-
-def _row_camera_cells(msg: RecordedMessage) -> tuple:
-    d = json.loads(msg.data)
-    return (msg.log_time, msg.publish_time, int(d["frame_id"]), int(d["seq"]), int(d["t_us"]),
-            _nan(d["axis_deg"]), _nan(d["rate_dps"]),
-            _floats(d["dendrites"], icd.N_DENDRITES), _floats(d["axon"], icd.N_AXON))
-
-
-def _row_estimate(msg: RecordedMessage, clocks: SensorClocks) -> tuple:
-    r, st, publish = _stamped(topics.decode_serial_estimate(msg.data), msg, clocks)
-    return (msg.log_time, publish, r.seq, r.t_us, st.t_us, st.epoch, r.flags, r.cameras, r.n_cameras, r.axis_deg,
-            r.rate_dps)
-
-
-def _row_status(msg: RecordedMessage, clocks: SensorClocks) -> tuple:
-    # a first-release status has no camera: camera 0's
-    r, st, publish = _stamped(topics.decode_serial_status(msg.data), msg, clocks)
-    return (msg.log_time, publish, r.seq, r.t_us, st.t_us, st.epoch, r.camera, r.gain, float(r.exposure_us),
-            r.mean_pixel, r.can_errors, r.uptime_s)
-
-
-def _row_truth(msg: RecordedMessage) -> tuple:
-    t = topics.decode_truth(msg.data)
-    d = json.loads(msg.data)
-    depths = list(t.median_depth_m[:2]) + [math.nan] * (2 - len(t.median_depth_m[:2]))
-    return (msg.log_time, msg.publish_time, int(d.get("seq", -1)), t.axis_deg, t.rate_dps, list(t.position_ned),
-            list(t.velocity_ned), list(t.quaternion), list(t.body_rates_frd), depths, t.v_over_d)
-
-
-def _row_can_cells(msg: RecordedMessage) -> tuple:
-    m = topics.decode_can_cells(msg.data)
-    sums = [] if m.sums is None else _floats(m.sums, len(m.sums))
-    return (msg.log_time, msg.publish_time, m.seq, _floats(m.dendrites, icd.N_DENDRITES),
-            sums + [math.nan] * (icd.N_SUMS - len(sums)))      # a recording of ten sums: no noise sum
-
-
-def _row_json(msg: RecordedMessage) -> tuple:
-    return msg.log_time, msg.publish_time, msg.data.decode("utf-8", "replace")
-
-
-@dataclass(frozen=True)
-class _TopicKind:
-    columns: dict           # small columns, in row order
-    row: Callable | None    # message -> row tuple (None: images and flows, decoded by the big-array path)
-    big: str = ""           # name of the per-frame array column, if any
-    stamped: bool = False   # a serial record: row(message, clocks), unwrapped onto the session's time line
-
-
-#: the unwrapped sensor time beside the wire's u32 t_us (transports.sensor_time), and the boot
-_UNWRAPPED = {"t_us_unwrapped": (np.int64, (), "us"), "epoch": (np.int32, (), None)}
-
-_KINDS: dict[str, _TopicKind] = {
-    topics.SERIAL_CELLS: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
-                                     **_UNWRAPPED, "camera": (np.int8, (), None), "flags": (np.uint8, (), None),
-                                     **_ESTIMATE, **_CELL_VALUES}, _row_serial_cells, stamped=True),
-    topics.SERIAL_ESTIMATE: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
-                                        **_UNWRAPPED, "flags": (np.uint8, (), None), "cameras": (np.uint8, (), None),
-                                        "n_cameras": (np.int8, (), None), **_ESTIMATE}, _row_estimate, stamped=True),
-    topics.SERIAL_STATUS: _TopicKind({**_TIMES, "seq": (np.int64, (), None), "t_us": (np.int64, (), "us"),
-                                      **_UNWRAPPED, "camera": (np.int8, (), None), "gain": (np.float64, (), None),
-                                      "exposure_us": (np.float64, (), "us"), "mean_pixel": (np.int64, (), None),
-                                      "can_errors": (np.int64, (), None), "uptime_s": (np.int64, (), "s")}, _row_status,
-                                     stamped=True),
-    topics.SIM_TRUTH: _TopicKind({**_TIMES, "seq": (np.int64, (), None), **_ESTIMATE,
-                                  "position_ned": (np.float64, (3,), "m"), "velocity_ned": (np.float64, (3,), "m/s"),
-                                  "quaternion": (np.float64, (4,), None), "body_rates_frd": (np.float64, (3,), "rad/s"),
-                                  "median_depth": (np.float64, (2,), "m"), "v_over_d": (np.float64, (), "rad/s")},
-                                 _row_truth),
-}
-#: the kinds of a camera's topics, by part (`/camera/<i>/<part>`)
-_CAMERA_KINDS: dict[str, _TopicKind] = {
-    "cells": _TopicKind({**_TIMES, "frame_id": (np.int64, (), None), "seq": (np.int64, (), None),
-                         "t_us": (np.int64, (), "us"), **_ESTIMATE, **_CELL_VALUES}, _row_camera_cells),
-    "image": _TopicKind({**_TIMES, "width": (np.int32, (), "px"), "height": (np.int32, (), "px"),
-                         "jpeg": (np.bool_, (), None)}, None, big="pixels"),
-    "flow": _TopicKind({**_TIMES, "stride": (np.int32, (), "px"), "scale": (np.float32, (), None),
-                        "h": (np.int32, (), None), "w": (np.int32, (), None)}, None, big="values"),
-}
-_CAN_KIND = _TopicKind({**_TIMES, "seq": (np.int64, (), None), "dendrites": (np.float64, (icd.N_DENDRITES,), None),
-                        "sums": (np.float64, (icd.N_SUMS,), None)}, _row_can_cells)
-_JSON_KIND = _TopicKind({**_TIMES, "json": (object, (), None)}, _row_json)
-_BIG_UNITS = {"pixels": "8-bit grey level", "values": "EMD response, arbitrary units (component 0 rightward, "
-                                                      "1 downward; sample (i, j) at pixel (i*stride, j*stride))"}
-
-
 def _camera_part(topic: str) -> tuple[int, str] | None:
     return topics.parse_camera_topic(topic)
 
 
-@functools.lru_cache(maxsize=None)
-def _mavlink_fields(name: str) -> tuple[tuple[str, str, int, str | None], ...]:
-    """(field, pymavlink type, array length (0: scalar), units) of a MAVLink message's numeric fields."""
-    cls = mavlink_message_class(name)
-    if cls is None:
-        return ()
-    units = getattr(cls, "fieldunits_by_name", {}) or {}
-    return tuple((f, t, n, units.get(f) or None) for f, t, n in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths)
-                 if t != "char")
-
-
-@functools.lru_cache(maxsize=None)
-def _mavlink_kind(name: str) -> _TopicKind:
-    """A MAVLink message's table: its numeric fields (float64, arrays as columns of their length), with
-    the dialect's units."""
-    fields = _mavlink_fields(name)
-    columns = {**_TIMES, **{f: (np.float64, (n,) if n else (), unit) for f, _, n, unit in fields}}
-
-    def row(msg: RecordedMessage) -> tuple:
-        d = json.loads(msg.data)
-        return (msg.log_time, msg.publish_time,
-                *(_floats(d.get(f) or [], n) if n else _nan(d.get(f)) for f, _, n, _ in fields))
-    return _TopicKind(columns, row)
-
-
-def _kind_of(topic: str, message_encoding: str) -> _TopicKind | None:
-    """How a topic (a canonical name) is exported: its own kind, its camera part's, a MAVLink message's
-    fields, or its JSON text."""
-    if topic.startswith(topics.MAVLINK_PREFIX) and _mavlink_fields(topic[len(topics.MAVLINK_PREFIX):]):
-        return _mavlink_kind(topic[len(topics.MAVLINK_PREFIX):])
-    kind = _KINDS.get(topic)
-    if kind is None:
-        camera = _camera_part(topic)
-        if camera is not None:
-            kind = _CAMERA_KINDS[camera[1]]
-        elif topics.parse_can_cells_topic(topic) is not None:
-            kind = _CAN_KIND
+def _kind_of(topic: str, message_encoding: str) -> ExportSpec | None:
+    """How a topic (a canonical name) is exported: the table of its spec (`topics.export_of`: its own,
+    its camera part's, a MAVLink message's fields), else its JSON text."""
+    kind = topics.export_of(topic)
     if kind is None and message_encoding == "json":
-        return _JSON_KIND
+        return columns.JSON_TEXT
     return kind
 
 
 def _is_known(topic: str) -> bool:
-    return topic in _KINDS or _camera_part(topic) is not None
+    kind = topics.export_of(topic)
+    return kind is not None and kind.sensor
 
 
 def _prefix(topic: str) -> str:
@@ -543,32 +398,42 @@ def _cell(x):
     return "" if x is None or (isinstance(x, float) and x != x) else x
 
 
+def _csv_outputs(out: Path, s: _Survey) -> list[tuple[Path, str, ExportSpec]]:
+    """(file, topic, table) of each topic the CSV export writes (`ExportSpec.csv`): the serial cells
+    into `out`, the others beside it, in the order of their specs, then by camera or name."""
+    order = {spec: k for k, spec in enumerate(topics.SPECS)}
+    found = []
+    for topic in s.counts:
+        kind = topics.export_of(topic)
+        if kind is None or kind.csv is None:
+            continue
+        spec, fields = topics.lookup(topic)
+        suffix = kind.csv.format(**fields)
+        found.append(((order[spec], sorted(fields.items())), topic, kind,
+                      out if not suffix else out.with_name(f"{out.stem}{suffix}.csv")))
+    found.sort(key=lambda f: f[0])
+    return [(path, topic, kind) for _, topic, kind, path in found]
+
+
+def _csv_row(kind: ExportSpec, msg: RecordedMessage, clocks: SensorClocks) -> tuple:
+    """A CSV row: the times in seconds, empty cells for NaN, arrays spread over their columns."""
+    if kind.csv_row is not None:
+        return (_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, kind.csv_row(msg)))
+    row = kind.row(msg, clocks)
+    cells = []
+    for value in row[2:]:
+        if isinstance(value, (list, tuple, np.ndarray)):
+            cells += map(_cell, value)
+        else:
+            cells.append(_cell(value))
+    return (_seconds(row[0]), _seconds(row[1]), *cells)
+
+
 def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
     s = _survey(path, sizes=False)
     if not s.counts.get(topics.SERIAL_CELLS):
         raise _nothing_to_export(path, s, topics.SERIAL_CELLS)
-    # (file, topic, columns): the serial cells, the estimates when there are any, each camera's cells
-    outputs = [(out, topics.SERIAL_CELLS, SERIAL_CSV_COLUMNS)]
-    if s.counts.get(topics.SERIAL_ESTIMATE):
-        outputs.append((out.with_name(out.stem + ".estimate.csv"), topics.SERIAL_ESTIMATE, ESTIMATE_CSV_COLUMNS))
-    for camera in s.cameras_with("cells"):
-        outputs.append((out.with_name(f"{out.stem}.camera{camera}.csv"), topics.camera_topic(camera, "cells"),
-                        CAMERA_CSV_COLUMNS))
-    can = sorted((c, t) for t in s.counts if (c := topics.parse_can_cells_topic(t)) is not None)
-    for camera, topic in can:
-        outputs.append((out.with_name(f"{out.stem}.can{camera}.csv"), topic, CAN_CSV_COLUMNS))
-    can_topics = {topic for _, topic in can}
-    mavlink = {}                                  # topic -> the message's numeric fields
-    for topic in sorted(t for t in s.counts if t.startswith(topics.MAVLINK_PREFIX)):
-        name = topic[len(topics.MAVLINK_PREFIX):]
-        fields = _mavlink_fields(name)
-        if fields:
-            mavlink[topic] = fields
-            header = ["log_time_s", "publish_time_s"]
-            for f, _, n, unit in fields:
-                label = f"{f} [{unit}]" if unit else f
-                header += [f"{label}[{i}]" for i in range(n)] if n else [label]
-            outputs.append((out.with_name(f"{out.stem}.mavlink.{name}.csv"), topic, tuple(header)))
+    outputs = _csv_outputs(out, s)
     targets = [(final, _partial(final)) for final, _, _ in outputs]
     files = []
     try:
@@ -578,9 +443,9 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
         except OSError as exc:
             raise _cannot_write(targets[len(files)][0], exc) from None
         writers = {}
-        for fh, (_, topic, columns) in zip(files, outputs):
-            writers[topic] = csv.writer(fh)
-            writers[topic].writerow(columns)
+        for fh, (_, topic, kind) in zip(files, outputs):
+            writers[topic] = (csv.writer(fh), kind)
+            writers[topic][0].writerow(kind.csv_header())
         ticker = _Ticker(progress, s.total)
         clocks = SensorClocks()                   # the serial records' sensor time, unwrapped
         for msg in scan(path, canonical=True):
@@ -589,27 +454,7 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
             if writer is None:
                 continue
             try:
-                if msg.topic == topics.SERIAL_CELLS:
-                    row = _row_serial_cells(msg, clocks)
-                    writer.writerow((_seconds(msg.log_time), _seconds(row[1]), *map(_cell, row[2:10]),
-                                     *map(_cell, row[10]), *map(_cell, row[11])))
-                elif msg.topic in mavlink:
-                    d = json.loads(msg.data)
-                    values = []
-                    for f, _, n, _ in mavlink[msg.topic]:
-                        values += [_cell(v) for v in _floats(d.get(f) or [], n)] if n else [_cell(d.get(f))]
-                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *values))
-                elif msg.topic == topics.SERIAL_ESTIMATE:
-                    row = _row_estimate(msg, clocks)
-                    writer.writerow((_seconds(msg.log_time), _seconds(row[1]), *map(_cell, row[2:])))
-                elif msg.topic in can_topics:
-                    row = _row_can_cells(msg)
-                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), row[2],
-                                     *map(_cell, row[3]), *map(_cell, row[4])))
-                else:
-                    row = _row_camera_cells(msg)
-                    writer.writerow((_seconds(msg.log_time), _seconds(msg.publish_time), *map(_cell, row[2:7]),
-                                     *map(_cell, row[7]), *map(_cell, row[8])))
+                writer[0].writerow(_csv_row(writer[1], msg, clocks))
             except _DECODE_ERRORS:
                 continue
         for fh in files:
@@ -676,7 +521,7 @@ class _Table:
 
     BLOCK = 4096
 
-    def __init__(self, topic: str, kind: _TopicKind, n: int, big=None):
+    def __init__(self, topic: str, kind: ExportSpec, n: int, big=None):
         self.topic, self.kind, self.capacity = topic, kind, n
         self.arrays = {name: np.empty((n, *tail), dtype) for name, (dtype, tail, _) in kind.columns.items()}
         self.big = big
@@ -708,10 +553,7 @@ class _Table:
         return {name: a[:self.count] for name, a in self.arrays.items()}
 
     def units(self) -> dict[str, str]:
-        u = {name: unit for name, (_, _, unit) in self.kind.columns.items() if unit}
-        if self.kind.big:
-            u[self.kind.big] = _BIG_UNITS[self.kind.big]
-        return u
+        return self.kind.units()
 
 
 def _fill_tables(path: Path, s: _Survey, make_big, progress: Progress | None) -> tuple[dict[str, _Table], int]:
@@ -744,7 +586,7 @@ def _fill_tables(path: Path, s: _Survey, make_big, progress: Progress | None) ->
                 table.append((msg.log_time, msg.publish_time, stride, scale, values.shape[1], values.shape[2]),
                              values)
             else:
-                table.append(table.kind.row(msg, clocks) if table.kind.stamped else table.kind.row(msg))
+                table.append(table.kind.row(msg, clocks))
         except _DECODE_ERRORS:
             skipped += 1
     for table in tables.values():
@@ -753,7 +595,7 @@ def _fill_tables(path: Path, s: _Survey, make_big, progress: Progress | None) ->
     return tables, skipped
 
 
-def _big_shape(s: _Survey, topic: str, kind: _TopicKind, n: int) -> tuple[tuple[int, ...], type, float]:
+def _big_shape(s: _Survey, topic: str, kind: ExportSpec, n: int) -> tuple[tuple[int, ...], type, float]:
     # at least 1 x 1, for a topic none of whose messages decoded in the survey (HDF5 chunks must not be empty)
     if kind.big == "pixels":
         return (n, *(max(1, d) for d in s.image_hw.get(topic, (0, 0)))), np.uint8, 0
@@ -1210,11 +1052,6 @@ def _export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
 # --- entry point ----------------------------------------------------------------------------------
 
 _EXPORTERS = {"csv": _export_csv, "hdf5": _export_hdf5, "npz": _export_npz, "mp4": _export_mp4}
-
-
-def default_output(path: str | Path, to: str) -> Path:
-    """The input path with the format's suffix: rec.mcap -> rec.csv / rec.h5 / rec.npz / rec.mp4."""
-    return Path(path).with_suffix(SUFFIXES[_format(to)])
 
 
 def _format(to: str) -> str:

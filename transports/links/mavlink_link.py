@@ -20,9 +20,9 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Mapping
 
-from ..mavlink_io import is_datagram, open_connection, read_messages, reset_parser
+from ..mavlink_io import MavlinkMessage, is_datagram, open_connection, read_messages, reset_parser
 from .base import Link
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -48,29 +48,6 @@ TIMESYNC_FILTER = 0.2               # exponential filter of the clock offset (we
 TIMESYNC_MAX_RTT_S = 0.5            # replies slower than this are not used
 
 
-@dataclass(frozen=True, slots=True)
-class MavlinkMessage:
-    """One MAVLink message as pymavlink decodes it: `name` (e.g. "HIGHRES_IMU"), `fields` (pymavlink's
-    field names and values, read-only), the sender's system and component ids, its sequence number."""
-
-    name: str
-    msg_id: int
-    fields: Mapping[str, Any]
-    system: int
-    component: int
-    seq: int
-
-    @property
-    def time_ns(self) -> int:
-        """The message's own time in ns (time_usec or time_boot_ms), 0 when it has none."""
-        f = self.fields
-        if "time_usec" in f:
-            return int(f["time_usec"]) * 1000
-        if "time_boot_ms" in f:
-            return int(f["time_boot_ms"]) * 1_000_000
-        return 0
-
-
 def parse_connection(text: str) -> tuple[str, dict]:
     """A pymavlink connection string, plus 'DEVICE,BAUD' for a serial port -> (device, keyword args);
     ValueError with a sentence for what cannot be one."""
@@ -83,29 +60,6 @@ def parse_connection(text: str) -> tuple[str, dict]:
             raise ValueError(f"the baud rate of {text!r} must be a positive number")
         return device, {"baud": int(baud)}
     return text, {}
-
-
-def mavlink_message_id(name: str) -> int:
-    """The id of a message of the common dialect by its name (-1 if it has none)."""
-    return int(getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", -1))
-
-
-def mavlink_message_class(name: str):
-    """pymavlink's class of a message of the common dialect by its name (None if there is none)."""
-    return mavlink2.mavlink_map.get(mavlink_message_id(name))
-
-
-def mavlink_schema(name: str) -> dict:
-    """A JSON schema of a message as recorded (its pymavlink fields), from the dialect's definition."""
-    cls = mavlink_message_class(name)
-    properties: dict[str, dict] = {}
-    if cls is not None:
-        for fname, ftype, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths):
-            scalar = {"type": "string"} if ftype == "char" else \
-                {"type": ["number", "null"]} if ftype in ("float", "double") else {"type": "integer"}
-            properties[fname] = scalar if not length or ftype == "char" else {"type": "array", "items": scalar}
-    return {"type": "object", "title": f"mavlink.{name}", "properties": properties,
-            "description": f"MAVLink 2 {name} (common dialect), field names as pymavlink decodes them"}
 
 
 @dataclass

@@ -1,0 +1,60 @@
+"""The topics' names: the fixed ones, the families of a camera (`/camera/<i>/<part>`, `/can/<i>/cells`)
+or a MAVLink message (`/mavlink/<NAME>`), and the first release's names (`canonical`). The constants
+are the patterns of the `groundstation.topics` specs; parsing a name goes through those specs.
+"""
+
+from __future__ import annotations
+
+from transports.codecs import Frame
+
+SERIAL_CELLS = "/serial/cells"
+SERIAL_ESTIMATE = "/serial/estimate"
+SERIAL_STATUS = "/serial/status"
+LINK_STATS = "/link/stats"
+SIM_TRUTH = "/sim/truth"
+SIM_TF = "/sim/tf"                           # the vehicle's pose as foxglove.FrameTransforms, from the truth
+RECORDER_EVENTS = "/recorder/events"         # drops and sync markers (ULog's idea)
+MAVLINK_PREFIX = "/mavlink/"                 # the flight controller: /mavlink/<MESSAGE_NAME>, every message received
+CAMERA_PARTS = ("image", "flow", "cells")    # a camera frame is recorded as these three topics
+# seen by the hub, not recorded
+DAEMON_STATUS = "/camera/daemon/status"
+CONTROL_ACK = "/camera/daemon/ack"
+STATION_CELLS = "/station/cells"            # the station's ARM stage on each camera's CELLS record
+STATION_ESTIMATE = "/station/estimate"      # ... on the ARM's ESTIMATE: both estimators of the cameras fused
+STATION_GYRO = "/station/gyro"              # the flight controller's gyro in the sensor's axes (streams.inertial)
+STATION_TOPICS = (STATION_CELLS, STATION_ESTIMATE, STATION_GYRO)
+FUSION_ESTIMATE = "/fusion/estimate"        # recorded: the visual estimate aligned against the gyro
+#: the first release's names of camera 0's topics
+LEGACY_TOPICS = {f"/camera/{part}": f"/camera/0/{part}" for part in CAMERA_PARTS}
+
+
+def camera_topic(camera: int, part: str) -> str:
+    """`/camera/<camera>/<part>`, part one of image, flow, cells."""
+    if part not in CAMERA_PARTS:
+        raise ValueError(f"a camera topic is one of {', '.join(CAMERA_PARTS)}, got {part!r}")
+    return f"/camera/{camera}/{part}"
+
+
+def annotations_topic(camera: int) -> str:
+    """`/camera/<camera>/annotations`: the flow of its frames as foxglove.ImageAnnotations (recorded
+    and bridged, derived from the frame's flow; not a part of the frame the hub keeps)."""
+    return f"/camera/{camera}/annotations"
+
+
+def mavlink_topic(name: str) -> str:
+    """`/mavlink/<MESSAGE_NAME>` (e.g. /mavlink/HIGHRES_IMU)."""
+    return MAVLINK_PREFIX + name
+
+
+def can_cells_topic(camera: int) -> str:
+    """`/can/<camera>/cells`: the cell sets of a camera's FPGA as they crossed its CAN bus."""
+    return f"/can/{camera}/cells"
+
+
+def canonical(topic: str) -> str:
+    """The topic's name in this release (a first-release name becomes camera 0's)."""
+    return LEGACY_TOPICS.get(topic, topic)
+
+
+def frame_camera(frame: Frame) -> int:
+    return frame.meta.camera if frame.meta is not None else 0
