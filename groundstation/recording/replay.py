@@ -5,13 +5,17 @@ messages sorted by log_time under their topic names of this release (`topics.can
 release's `/camera/image`, `/camera/flow` and `/camera/cells` are camera 0's) and groups each
 camera's image, flow and cells into frames. `ReplaySource` is a Source whose worker thread advances a
 replay clock (replay time += wall dt x speed while playing) and publishes every message with
-log_time <= replay time into the hub by topic, as the live links' messages are published:
+log_time <= replay time into the hub by topic, as the live links' messages are published. What
+is played, how it is decoded and on which link it counts, with its size on the wire, is each topic's
+`topics.ReplaySpec` (`topics.REPLAYED`); a new played topic is a spec, not a branch here:
 
     /serial/cells       CellsRecord, every camera's (a first-release file's too)
     /serial/estimate    EstimateRecord, the ARM's fused estimate (files of this release)
     /serial/status      StatusRecord, each camera's (no camera field recorded: camera 0)
     /sim/truth          TruthSample
     /can/<i>/cells      CellsFromCan, camera i's cell sets as they crossed its CAN bus
+    /mavlink/<NAME>     MavlinkMessage, the flight controller's messages (so the station recomputes
+                        the gyro and the fused estimate)
     /camera/<i>/image   one Frame per recorded frame of camera i (image + flow + camera cells
                         recombined; META rebuilt, with the camera of the topic)
 
@@ -62,7 +66,6 @@ import numpy as np
 
 from transports import icd
 from transports.codecs import Frame, ImageJpeg, ImageRaw, Meta, SequenceTracker
-from transports.links.can_link import can_set_bytes
 from transports.stats import RATE_WINDOW_S, LinkSnapshot, LinkStats
 
 from groundstation import topics
@@ -83,31 +86,20 @@ OPENING_FRAMES = 30             # a replay opens on the first of these frames wi
 OPENING_RECORDS = 3500          # ... at or after the first of these CELLS records with a valid estimate (10 s)
 _NS = 1_000_000_000
 
-# what the timeline delivers; other topics (/link/stats, /recorder/events) are counted, not played
-CELLS, ESTIMATE, STATUS, TRUTH, FRAME, MAVLINK, CAN = range(7)
-_KINDS = {topics.SERIAL_CELLS: CELLS, topics.SERIAL_ESTIMATE: ESTIMATE, topics.SERIAL_STATUS: STATUS,
-          topics.SIM_TRUTH: TRUTH}
-#: the hub's topics a seek rebuilds (camera frames: the nearest one of each camera is shown instead),
-#: with the station's estimates the scratch hub recomputed from the serial records of that history
-HISTORY_TOPICS = (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE, topics.SERIAL_STATUS, topics.SIM_TRUTH,
-                  *topics.STATION_TOPICS, topics.FUSION_ESTIMATE)
-_SERIAL_DECODERS = {CELLS: (topics.SERIAL_CELLS, topics.decode_serial_cells),
-                    ESTIMATE: (topics.SERIAL_ESTIMATE, topics.decode_serial_estimate),
-                    STATUS: (topics.SERIAL_STATUS, topics.decode_serial_status),
-                    TRUTH: (topics.SIM_TRUTH, topics.decode_truth)}
+# what the timeline delivers, one event kind per spec a replay plays (`topics.REPLAYED`, with its
+# link, decoder and wire size: `topics.ReplaySpec`); other topics (/link/stats, /recorder/events, a
+# camera's annotations) are counted, not played
+_KIND = {spec: kind for kind, spec in enumerate(topics.REPLAYED)}
+CELLS, ESTIMATE, STATUS, TRUTH, FRAME, MAVLINK, CAN = (
+    _KIND[s] for s in (topics.SPEC_SERIAL_CELLS, topics.SPEC_SERIAL_ESTIMATE, topics.SPEC_SERIAL_STATUS,
+                       topics.SPEC_SIM_TRUTH, topics.SPEC_CAMERA_IMAGE, topics.SPEC_MAVLINK, topics.SPEC_CAN_CELLS))
+#: the hub's topics of one name a seek rebuilds: what the hub keeps rows of (the serial records', the
+#: truth's, and the station's estimates, which the scratch hub recomputes from that history) and the
+#: newest of what a replay plays (the status); camera frames are not rebuilt (the nearest frame of
+#: each camera is shown instead), the CAN buses' rows are added per camera
+HISTORY_TOPICS = tuple(s.pattern for s in topics.SPECS if s.regex is None and
+                       (s.storage.kind == "series" or s.replay is not None))
 _DECODE_ERRORS = (ValueError, KeyError, TypeError, IndexError, AttributeError, struct.error)
-
-# bytes on the serial wire, for the link panel's kB/s: version 2 when the file has estimates
-# (a version-2 ARM sends one per frame), else version 1
-_WIRE = {1: {STATUS: icd.serial_wire_size(icd.SERIAL_STATUS_PAYLOAD_SIZE)},
-         2: {STATUS: icd.serial_wire_size(icd.SERIAL_STATUS_V2_PAYLOAD_SIZE),
-             ESTIMATE: icd.serial_wire_size(icd.SERIAL_ESTIMATE_PAYLOAD_SIZE)}}
-
-
-def _cells_wire(record, version: int) -> int:
-    if version == 1:
-        return icd.serial_wire_size(icd.SERIAL_CELLS_PAYLOAD_SIZE)
-    return icd.serial_wire_size(icd.SERIAL_CELLS_V2_PAYLOAD_SIZE + icd.SERIAL_EXTRA_SIZE * len(record.extra))
 
 
 # ============================================================================ the recording
@@ -252,16 +244,14 @@ class Recording:
         """The timeline the replay walks: one event per delivered message or frame, by log_time."""
         ns, kind, items, cameras = [], [], [], []
         for m in self.messages:
-            k, camera = _KINDS.get(m.topic), -1
-            if k is None and m.topic.startswith(topics.MAVLINK_PREFIX):
-                k = MAVLINK
-            if k is None and (can_camera := topics.parse_can_cells_topic(m.topic)) is not None:
-                k, camera = CAN, can_camera
-            if k is None:
-                frame = self._frame_of_first.get(id(m))
+            spec, fields = topics.lookup(m.topic)
+            if spec is None or spec.replay is None or spec.replay.frame:
+                frame = self._frame_of_first.get(id(m))      # a camera's frame, by its first message
                 if frame is None:
                     continue
                 k, m, camera = FRAME, frame, frame.camera
+            else:
+                k, camera = _KIND[spec], fields.get("camera", -1)
             ns.append(m.log_time)
             kind.append(k)
             items.append(m)
@@ -270,9 +260,7 @@ class Recording:
         self.event_kind = np.array(kind, np.int8)
         self.event_items = items
         self.event_camera = np.array(cameras, np.int16)
-        self.cells_events = np.flatnonzero(self.event_kind == CELLS)
         self.status_events = np.flatnonzero(self.event_kind == STATUS)
-        self.frame_events = np.flatnonzero(self.event_kind == FRAME)
         self.frame_events_of = {c: np.flatnonzero((self.event_kind == FRAME) & (self.event_camera == c))
                                 for c in self.cameras}
         self.can_cameras = sorted(set(self.event_camera[self.event_kind == CAN].tolist()))
@@ -460,6 +448,7 @@ class ReplaySource(Source):
                 continue
             self.links.append(link)
             hub.links[link.name] = link
+        self._links = {link.name: link for link in self.links}     # by the name a ReplaySpec gives
         hub.clock = self.clock                   # the hub was made first (see the module docstring)
 
     # --- the clock ------------------------------------------------------------------------------
@@ -682,42 +671,12 @@ class ReplaySource(Source):
             link.stats.count("subscriber_errors")
 
     def _deliver(self, i: int, hub: DataHub) -> None:
+        """Play event i into `hub` as its link delivered it: decoded (a frame recombined) and counted on
+        its link as its spec says (`topics.ReplaySpec`)."""
         r = self.recording
         kind, item = r.event_kind[i], r.event_items[i]
         t_rx = self._mono(int(r.event_ns[i]), self._state.offset_s)
-        serial, wire = self.serial_link, _WIRE[self._wire_version]
-        if kind in _SERIAL_DECODERS:
-            topic, decode = _SERIAL_DECODERS[kind]
-            try:
-                message = decode(item.data)
-            except _DECODE_ERRORS:
-                if kind != TRUTH:                   # the truth is the simulator's, not the serial link's
-                    serial.stats.count("malformed")
-                return
-            if kind == CELLS:
-                serial.record((_cells_wire(message, self._wire_version),), t_rx, message.seq, message.camera)
-            elif kind == ESTIMATE:
-                serial.record((wire[ESTIMATE],), t_rx, message.seq, "estimate")
-            elif kind == STATUS:
-                serial.record((wire[STATUS],), t_rx)
-            self._publish(serial, hub, topic, message, t_rx)
-        elif kind == MAVLINK:
-            try:
-                message = topics.decode_mavlink(item.topic, item.data, item.sequence)
-            except (*_DECODE_ERRORS, json.JSONDecodeError):
-                self.mavlink_link.stats.count("malformed")
-                return
-            self.mavlink_link.record((len(item.data),), t_rx)
-            self._publish(self.mavlink_link, hub, item.topic, message, t_rx)
-        elif kind == CAN:
-            try:
-                message = topics.decode_can_cells(item.data, t_rx)
-            except (*_DECODE_ERRORS, json.JSONDecodeError):
-                self.can_link.stats.count("malformed")
-                return
-            self.can_link.record((can_set_bytes(message.sums is not None),), t_rx, message.seq, message.camera)
-            self._publish(self.can_link, hub, item.topic, message, t_rx)
-        elif kind == FRAME:
+        if kind == FRAME:
             camera = item.camera
             frame = self._frame(i)
             self.udp_link.record(self._frame_sizes[i], t_rx, frame.frame_id)
@@ -725,6 +684,19 @@ class ReplaySource(Source):
             self._last_frame[camera] = i
             if not shown:
                 self._publish(self.udp_link, hub, topics.camera_topic(camera, "image"), frame, t_rx)
+            return
+        replay = topics.REPLAYED[kind].replay
+        link = self._links[replay.link]
+        try:
+            message = replay.decode(item, t_rx)
+        except _DECODE_ERRORS:
+            if replay.wire is not None:             # the truth is the simulator's, not the serial link's
+                link.stats.count("malformed")
+            return
+        if replay.wire is not None:
+            sizes, seq, stream = replay.wire(message, item, self._wire_version)
+            link.record(sizes, t_rx, seq, stream)
+        self._publish(link, hub, item.topic, message, t_rx)
 
     def _frame(self, i: int) -> Frame:
         frame = assemble_frame(self.recording.event_items[i], lambda: self.udp_link.stats.count("malformed"))
