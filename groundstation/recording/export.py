@@ -6,6 +6,10 @@ block of frames at a time) and never holds an image twice. Messages that do not 
 skipped and counted. The output is written under a temporary name and renamed when complete, so
 a failed export leaves no half-written file behind. No Qt here: the CLI and the GUI both call it.
 
+What a topic becomes is its spec's: `topics.export_of(topic)` gives its table (columns with dtypes
+and units, the row of a message, its CSV file: `groundstation.topics.columns.ExportSpec`), and a JSON
+topic without one is exported as its text. A new recorded topic with a table needs nothing here.
+
 Topics come out under their names in this release (`topics.canonical`): a first-release recording's
 `/camera/image`, `/camera/flow` and `/camera/cells` are camera 0's `/camera/0/...`, its status
 records camera 0's.

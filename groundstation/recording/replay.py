@@ -100,6 +100,8 @@ CELLS, ESTIMATE, STATUS, TRUTH, FRAME, MAVLINK, CAN = (
 HISTORY_TOPICS = tuple(s.pattern for s in topics.SPECS if s.regex is None and
                        (s.storage.kind == "series" or s.replay is not None))
 _DECODE_ERRORS = (ValueError, KeyError, TypeError, IndexError, AttributeError, struct.error)
+#: the replay's links in the link panel's order (a link a new topic's ReplaySpec names comes after)
+_LINK_ORDER = ("serial", "udp", "mavlink", "can")
 
 
 # ============================================================================ the recording
@@ -434,21 +436,19 @@ class ReplaySource(Source):
         self._links_cache: tuple[int, list] = (-1, [])
         self._n = len(recording.event_items)
         self._wire_version = 2 if recording.has_estimate else 1
-        self.serial_link = ReplayLink("serial", self.clock, "lost")
-        self.udp_link = ReplayLink("udp", self.clock, "lost_frames")
-        # the flight controller's messages, when the file has them: played into the hub as the link
-        # delivered them, so the station recomputes the gyro and the fused estimate
-        self.mavlink_link = ReplayLink("mavlink", self.clock, "lost") \
-            if (recording.event_kind == MAVLINK).any() else None
-        # the CAN bus's cell sets, when the file has them (/can/<i>/cells): played as the CAN link
-        # delivered them, so the link panel checks them against the serial dendrites again
-        self.can_link = ReplayLink("can", self.clock, "lost") if recording.can_cameras else None
-        for link in (self.serial_link, self.udp_link, self.mavlink_link, self.can_link):
-            if link is None:
-                continue
+        # a link for each link the played topics count on (`topics.ReplaySpec.link`): the serial and
+        # UDP links always; the flight controller's (its messages played as the link delivered them,
+        # so the station recomputes the gyro and the fused estimate) and the CAN bus's (checked
+        # against the serial dendrites again) when the file has them
+        used = {topics.REPLAYED[k].replay.link for k in np.unique(recording.event_kind).tolist()}
+        names = [*_LINK_ORDER[:2], *(n for n in _LINK_ORDER[2:] if n in used), *sorted(used - set(_LINK_ORDER))]
+        for name in names:
+            link = ReplayLink(name, self.clock, "lost_frames" if name == "udp" else "lost")
             self.links.append(link)
             hub.links[link.name] = link
         self._links = {link.name: link for link in self.links}     # by the name a ReplaySpec gives
+        self.serial_link, self.udp_link = self._links["serial"], self._links["udp"]
+        self.mavlink_link, self.can_link = self._links.get("mavlink"), self._links.get("can")
         hub.clock = self.clock                   # the hub was made first (see the module docstring)
 
     # --- the clock ------------------------------------------------------------------------------

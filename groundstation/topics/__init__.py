@@ -41,21 +41,23 @@ The serial records' u32 t_us wraps every 71.6 minutes: their publish_time is the
 with the sensor's boot (`epoch`).
 
 Adding a recorded topic: its name in `names`, its message type in `messages` (or a link's), its
-schema and encoder in `codec`, then one spec in SPECS below, and a producer that publishes it. The
-vehicle's pose of issue 20, `/sim/tf`, is the worked example: its producer is the simulator's truth,
-so its spec rides on the truth's (`written_with`) and needs no hub storage of its own:
+schema and encoder in `codec`, its export columns in `columns`, then one spec in SPECS below, and a
+producer that publishes it. The vehicle's pose of issue 20, `/sim/tf`, is the worked example. Its
+producer is the simulator's truth, so its spec rides on the truth's (`written_with`) and needs no hub
+storage, replay or table of its own:
 
-    SPEC_SIM_TF = TopicSpec(SIM_TF, schema="foxglove.FrameTransforms", by_type=False,
-                            encode=lambda t: encode_tf(t, _truth_publish_ns(t), max(1, len(t.median_depth_m))),
-                            publish_ns=_truth_publish_ns, seq=_seq,
-                            writes=lambda t: t.seq % TF_EVERY == 0 and t.has_state)
-    SPEC_SIM_TRUTH = TopicSpec(SIM_TRUTH, TruthSample, ..., written_with=(SPEC_SIM_TF,))
+    SPEC_SIM_TF = TopicSpec(
+        SIM_TF, TruthSample, by_type=False, schema="foxglove.FrameTransforms",
+        encode=lambda t: encode_tf(t, _truth_publish_ns(t), max(1, len(t.median_depth_m))),
+        publish_ns=_truth_publish_ns, seq=_seq, writes=lambda t: t.seq % TF_EVERY == 0 and t.has_state)
+    SPEC_SIM_TRUTH = TopicSpec(SIM_TRUTH, TruthSample, ..., written_with=(SPEC_SIM_TF,), ...)
 
-The recorder and the bridge then write it (`to_record`), `info` lists it, the exporters give its JSON
-text. A topic of its own in the hub (a new message type a link delivers, e.g. a range finder) adds
-`message=`, `recorded=True`, `storage=StreamSpec("series", dtype, row)` for its strip chart,
-`export=ExportSpec(columns, row)` for its table and `replay=ReplaySpec(link, decode, wire)` to be
-played back: nothing else changes.
+The recorder and the bridge then write it (`to_record`), `info` lists it with its schema, the
+exporters give its JSON text (`columns.JSON_TEXT`). The truth itself is a topic with everything: a
+message type a link delivers (`TruthSample`, by the simulated source), `recorded=True`, a strip
+chart's rows (`storage=StreamSpec("series", TRUTH_DTYPE, row)`), a table (`export=columns.SIM_TRUTH`)
+and a replay (`replay=ReplaySpec("serial", decode)`); a new stream of that kind (say a range finder's)
+is the same four lines in one spec, and nothing in the hub, the recorder, replay or export changes.
 """
 
 from __future__ import annotations
