@@ -90,8 +90,7 @@ from .columns import ExportSpec
 from .messages import FusionEstimate, GyroSample, StationEstimates, TruthSample  # noqa: F401
 from .names import (CAMERA_PARTS, CONTROL_ACK, DAEMON_STATUS, FUSION_ESTIMATE, LEGACY_TOPICS, LINK_STATS,  # noqa: F401
                     MAVLINK_PREFIX, RECORDER_EVENTS, SERIAL_CELLS, SERIAL_ESTIMATE, SERIAL_STATUS, SIM_TF, SIM_TRUTH,
-                    STATION_CELLS, STATION_ESTIMATE, STATION_GYRO, STATION_TOPICS, annotations_topic, camera_topic,
-                    can_cells_topic, canonical, frame_camera, mavlink_topic)
+                    STATION_CELLS, STATION_ESTIMATE, STATION_GYRO, STATION_TOPICS, canonical, frame_camera)
 
 
 # ============================================================================ how the hub keeps a topic
@@ -407,6 +406,29 @@ def topic_of(message) -> str | None:
     """The hub topic of a message a link delivers (None: not one the hub keeps)."""
     spec = _spec_of_type(type(message))
     return None if spec is None else spec.topic_of(message)
+
+
+def camera_topic(camera: int, part: str) -> str:
+    """`/camera/<camera>/<part>`, part one of image, flow, cells."""
+    if part not in CAMERA_SPECS:
+        raise ValueError(f"a camera topic is one of {', '.join(CAMERA_PARTS)}, got {part!r}")
+    return CAMERA_SPECS[part].name(camera=camera)
+
+
+def annotations_topic(camera: int) -> str:
+    """`/camera/<camera>/annotations`: the flow of its frames as foxglove.ImageAnnotations (recorded
+    and bridged, derived from the frame's flow; not a part of the frame the hub keeps)."""
+    return SPEC_CAMERA_ANNOTATIONS.name(camera=camera)
+
+
+def mavlink_topic(name: str) -> str:
+    """`/mavlink/<MESSAGE_NAME>` (e.g. /mavlink/HIGHRES_IMU)."""
+    return SPEC_MAVLINK.name(name=name)
+
+
+def can_cells_topic(camera: int) -> str:
+    """`/can/<camera>/cells`: the cell sets of a camera's FPGA as they crossed its CAN bus."""
+    return SPEC_CAN_CELLS.name(camera=camera)
 
 
 def parse_camera_topic(topic: str) -> tuple[int, str] | None:

@@ -1,6 +1,7 @@
-"""The topics' names: the fixed ones, the families of a camera (`/camera/<i>/<part>`, `/can/<i>/cells`)
-or a MAVLink message (`/mavlink/<NAME>`), and the first release's names (`canonical`). The constants
-are the patterns of the `groundstation.topics` specs; parsing a name goes through those specs.
+"""The topics' fixed names and the first release's names (`canonical`). The constants are the
+patterns of the `groundstation.topics` specs; the families (a camera's `/camera/<i>/<part>`,
+`/can/<i>/cells`, a MAVLink message's `/mavlink/<NAME>`) are the specs' own patterns, and making or
+parsing such a name goes through the specs (`topics.camera_topic`, `topics.parse_camera_topic`, ...).
 """
 
 from __future__ import annotations
@@ -26,29 +27,6 @@ STATION_TOPICS = (STATION_CELLS, STATION_ESTIMATE, STATION_GYRO)
 FUSION_ESTIMATE = "/fusion/estimate"        # recorded: the visual estimate aligned against the gyro
 #: the first release's names of camera 0's topics
 LEGACY_TOPICS = {f"/camera/{part}": f"/camera/0/{part}" for part in CAMERA_PARTS}
-
-
-def camera_topic(camera: int, part: str) -> str:
-    """`/camera/<camera>/<part>`, part one of image, flow, cells."""
-    if part not in CAMERA_PARTS:
-        raise ValueError(f"a camera topic is one of {', '.join(CAMERA_PARTS)}, got {part!r}")
-    return f"/camera/{camera}/{part}"
-
-
-def annotations_topic(camera: int) -> str:
-    """`/camera/<camera>/annotations`: the flow of its frames as foxglove.ImageAnnotations (recorded
-    and bridged, derived from the frame's flow; not a part of the frame the hub keeps)."""
-    return f"/camera/{camera}/annotations"
-
-
-def mavlink_topic(name: str) -> str:
-    """`/mavlink/<MESSAGE_NAME>` (e.g. /mavlink/HIGHRES_IMU)."""
-    return MAVLINK_PREFIX + name
-
-
-def can_cells_topic(camera: int) -> str:
-    """`/can/<camera>/cells`: the cell sets of a camera's FPGA as they crossed its CAN bus."""
-    return f"/can/{camera}/cells"
 
 
 def canonical(topic: str) -> str:
