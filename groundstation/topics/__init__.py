@@ -57,7 +57,9 @@ exporters give its JSON text (`columns.JSON_TEXT`). The truth itself is a topic 
 message type a link delivers (`TruthSample`, by the simulated source), `recorded=True`, a strip
 chart's rows (`storage=StreamSpec("series", TRUTH_DTYPE, row)`), a table (`export=columns.SIM_TRUTH`)
 and a replay (`replay=ReplaySpec("serial", decode)`); a new stream of that kind (say a range finder's)
-is the same four lines in one spec, and nothing in the hub, the recorder, replay or export changes.
+is the same four lines in one spec, added to SPECS: the hub, the recorder, the bridge, replay and
+export read SPECS when they are imported and change nothing (a view that draws the new stream is the
+monitor's).
 """
 
 from __future__ import annotations
