@@ -6,7 +6,6 @@ the estimate the sensor sent and the other estimator, recomputed, side by side. 
 test in which an exception reaches the event loop. Every wait is a qtbot.waitUntil with a generous deadline (the simulated sensor is a child
 process that takes seconds to start on a busy machine), never a fixed sleep followed by a count."""
 
-import dataclasses
 import errno
 import json
 import math
@@ -28,16 +27,16 @@ from groundstation.streams.arm import NOT_RECOMPUTED, VERIFY_EVERY
 from groundstation.streams.hub import DataHub
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from sensor_core.simulator import AxisSteps
+import monitor_records
+from monitor_records import AXIS, FRAMES, RATE
+from monitor_records import cells_record as _cells
+from monitor_records import no_v_over_d as _no_v_over_d
+from monitor_records import paper_of as _paper_of
+from monitor_records import reading as _reading
 from support import colour_name
 from transports import icd
-from transports.codecs import CellsRecord, ControlAck, EstimateRecord, Frame, ImageJpeg, ImageRaw
+from transports.codecs import ControlAck, Frame, ImageJpeg, ImageRaw
 from transports.standin.faults import Faults
-
-
-def _no_v_over_d(estimate):
-    """The pipeline's gradient estimate as the station recomputes it from serial records: the
-    translation sums do not travel on serial, so without v/D."""
-    return dataclasses.replace(estimate, translation=(math.nan,) * 3)
 
 
 @pytest.fixture
@@ -303,39 +302,10 @@ def test_replay_in_the_monitor_plays_a_recording_with_the_timeline(qtbot, tmp_pa
 
 
 # --- both estimators, from records of the real pipeline ---------------------------------------------
-AXIS, RATE = 30.0, 60.0                 # the rotation of the body: about the axis at +30 deg, 60 deg/s
-FRAMES = 150
-
-
 @pytest.fixture(scope="module")
 def pipeline_run():
-    """150 frames of the real pipeline on two cameras (scene A, the body turning at 60 deg/s about
-    the axis at 30 deg): each frame's StepResult of each camera, and the rig (its pipelines' state)."""
-    from sensor_core.simulator import ConstantRotation, SimulatedRig
-    rig = SimulatedRig("A", ConstantRotation(AXIS, RATE), cameras=2)
-    return rig, [rig.step()[0] for _ in range(FRAMES)]
-
-
-def _cells(k: int, camera: int, result, carries: str = "gradient", sums: bool = True) -> CellsRecord:
-    """The CELLS record the ARM sends for a pipeline step: the estimate of `carries`, the ten sums."""
-    e = result.gradient if carries == "gradient" else result.paper
-    return CellsRecord(k, round(k * 1e6 / 350), camera, e.flags, tuple(float(v) for v in result.dendrites),
-                       tuple(float(v) for v in result.axon), e.axis_deg, e.rate_dps,
-                       tuple(float(v) for v in result.sums) if sums else ())
-
-
-def _paper_of(record):
-    """The paper's estimate of a record, as the ARM computes it: network, then zero-crossing."""
-    from sensor_core import PipelineConfig
-    from sensor_core.estimator import RotationEstimator
-    from sensor_core.network import VSNetwork
-    config = PipelineConfig()
-    axon = VSNetwork(config.coupling, config.hsn_into_vs10).couple(np.asarray(record.dendrites, dtype=np.float64))
-    return RotationEstimator(config.calibration).estimate(axon)
-
-
-def _reading(axis: float, rate: float) -> str:
-    return f"{axis:+.1f}° / {rate:+.1f} °/s"
+    """150 frames of the real pipeline on two cameras (`monitor_records`)."""
+    return monitor_records.pipeline_run()
 
 
 def _fed_window(qtbot, tmp_path, messages):
@@ -402,61 +372,30 @@ def test_the_dial_and_the_strips_show_the_sensors_estimate_and_the_other_one_rec
     assert window.hub.arm.errors == 0
 
 
-def test_records_without_the_sums_say_no_sums_for_the_gradient(qtbot, tmp_path, pipeline_run):
+def test_the_sensors_curve_goes_on_when_the_stations_recomputation_raises(qtbot, tmp_path, pipeline_run, monkeypatch):
+    """Issue 28: the strips redrew only when the station made a new row, so a recomputation that
+    raised froze the sensor's own curve (the model's tests check the same without Qt)."""
+    from groundstation.streams.arm import StationArm
     _, steps = pipeline_run
-    records = [_cells(k, 0, results[0], "paper", sums=False) for k, results in enumerate(steps)]
-    window = _fed_window(qtbot, tmp_path, [(k / 350, r) for k, r in enumerate(records)])
-    paper = _paper_of(records[-1])
-    assert window.dial.text == f"paper (sensor)  axis {_reading(paper.axis_deg, paper.rate_dps)}"
-    assert window.dial.other_text == "gradient (recomputed): no sums"
-    assert window.strips.other_name == "gradient (recomputed): no sums"
-    assert np.isnan(window.strips.other_rate_curve.getData()[1]).all()
-    # sums of another count, or not finite, are no sums either; and nothing raised
-    hub, t = window.hub, FRAMES / 350
-    for k, extra in enumerate([(1.0, 2.0, 3.0), (math.nan,) * 10, (math.inf,) + (1.0,) * 9, tuple(range(12))]):
-        record = _cells(FRAMES + k, 0, steps[-1][0], "paper", sums=False)
-        hub.publish(topics.SERIAL_CELLS, dataclasses.replace(record, extra=extra), t + k / 350)
-        window.redraw()
-        assert window.dial.other_text == "gradient (recomputed): no sums", extra
-    assert hub.arm.errors == 0 and window.hub.newest(topics.STATION_CELLS, key=0).sums is False
+    records = [_cells(k, 0, results[0], "gradient") for k, results in enumerate(steps)]
+    window = _fed_window(qtbot, tmp_path, [(k / 350, r) for k, r in enumerate(records[:80])])
+    assert window.strips.points == 80 and window.strips.other_points == 80
 
+    def feed(self, topic, message):
+        raise RuntimeError("a bug in the station's recomputation")
 
-@pytest.mark.parametrize("cells_carry", ["paper", "gradient"])
-def test_two_cameras_show_the_arms_fused_estimate_and_the_fused_gradient_of_both_cameras_sums(qtbot, tmp_path,
-                                                                                            pipeline_run, cells_carry):
-    from sensor_core.egomotion import fuse_sums
-    from sensor_core.fusion import fuse
-    from sensor_core.geometry import CAMERA_MOUNTS
-    rig, steps = pipeline_run
-    messages = []
-    # the ESTIMATE records carry the paper's estimates fused; the CELLS records the paper's too, or
-    # the gradient's: the fused readout is named by what the ESTIMATE records carry
-    for k, results in enumerate(steps):
-        messages += [(k / 350, _cells(k, camera, r, cells_carry)) for camera, r in enumerate(results)]
-        fused = fuse([r.paper for r in results])
-        messages.append((k / 350, EstimateRecord(k, round(k * 1e6 / 350), fused.flags, fused.cameras, 2,
-                                                 fused.axis_deg, fused.rate_dps)))
-    window = _fed_window(qtbot, tmp_path, messages)
-    assert window.n_cameras == 2
-    sent = messages[-1][1]
-    pipelines = [sensor.pipeline.egomotion for sensor in rig.sensors]
-    expected, used = fuse_sums([p.smoothed for p in pipelines], CAMERA_MOUNTS[:2], rig.sensors[0].pipeline.config.calibration.gradient,
-                               350.0, max(p.noise_scale for p in pipelines))
-    assert used == 0b11 and abs(expected.rate_dps - RATE) < 0.1 * RATE and abs(expected.axis_deg - AXIS) < 3.0
-    assert window.dial.text == f"fused paper (sensor)  axis {_reading(sent.axis_deg, sent.rate_dps)}"
-    assert window.dial.other_text == f"fused gradient (recomputed) {_reading(expected.axis_deg, expected.rate_dps)}"
-    station = window.hub.newest(topics.STATION_ESTIMATE)
-    assert station.gradient.rate_dps == pytest.approx(expected.rate_dps, rel=1e-9)
-    # the ARM's own fused estimate, recomputed on the frames that verify it, is the one it sent
-    rows = window.hub.history(topics.STATION_ESTIMATE, math.inf)
-    verified = rows[rows["seq"] % VERIFY_EVERY == 0]
-    sent_rates = {m.seq: m.rate_dps for _, m in messages if isinstance(m, EstimateRecord)}
-    assert verified.size == 10 and np.array_equal(verified["paper_rate"],
-                                                  np.array([sent_rates[k] for k in verified["seq"]], np.float32),
-                                                  equal_nan=True)
-    assert window.strips.estimate_name == "fused paper (sensor)" and window.strips.other_name == "fused gradient (recomputed)"
-    assert window.strips.other_points == FRAMES
-    assert window.hub.newest(topics.STATION_CELLS, key=1).primary == cells_carry
+    monkeypatch.setattr(StationArm, "feed", feed)
+    window.hub.clock = lambda: (FRAMES - 1) / 350                # the charts end at the newest record
+    for k in range(80, FRAMES):
+        window.hub.publish(topics.SERIAL_CELLS, records[k], k / 350)
+    window.redraw()
+    assert window.hub.arm.errors == FRAMES - 80
+    last = records[-1]
+    assert window.strips.points == FRAMES and window.strips.rate_curve.getData()[1][-1] == np.float32(last.rate_dps)
+    assert window.dial.text == f"gradient (sensor)  axis {_reading(last.axis_deg, last.rate_dps)}"
+    assert window.strips.other_points == 80                     # the station's rows end where it failed
+    assert window.dial.other_text == "paper (recomputed): not recomputed"     # 70 frames behind: not now
+    window.close()
 
 
 def test_a_replay_of_such_records_shows_both_and_a_seek_starts_the_gradient_low_pass_afresh(qtbot, tmp_path,

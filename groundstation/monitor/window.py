@@ -10,6 +10,11 @@ threads; a redraw only reads its newest rows.
 Threads: the links' workers receive and decode into the DataHub; this window redraws from a
 60 Hz QTimer with the newest data and never receives one signal per record.
 
+What to draw is decided by the window's `MonitorModel` (`monitor.model`, no Qt): the estimate and its
+names, the profiles' zero-crossings, the frames decoded with their flow field, the inertial line,
+the link rows and problems, the fields. This window lays the views out, binds the controls and
+hands the model's answers to the views.
+
 Two cameras: the window starts with one camera's layout and switches to two as soon as the hub
 has seen camera 1 (its CELLS or its frames), for the rest of the source: both images side by
 side, both VS profiles on one axis of body azimuth, per-camera rows in the link panel; the dial
@@ -26,37 +31,25 @@ import time
 from collections import deque
 from pathlib import Path
 
-import cv2
-import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from sensor_core import flowfield
-from sensor_core.egomotion import REASON_TRANSLATION
-from sensor_core.estimator import FLAG_AXIS_VALID, FLAG_TRANSLATION, zero_crossing
-from sensor_core.inertial import axis_difference_deg
 from transports import icd
-from transports.codecs import ImageJpeg, ImageRaw
 
-from groundstation import topics
 from groundstation.streams.arm import shipped_config
-from groundstation.streams.hub import HISTORY_S, DataHub, percentile
-from groundstation.monitor.camera_links import CameraLinkRows
-from groundstation.recording.commands import link_label, link_trouble
+from groundstation.streams.hub import HISTORY_S, KEPT_S, DataHub, percentile
+from groundstation.monitor.model import (CAMERA_NAMES, IMAGE_TOPICS, LINK_PANEL_PERIOD_S, TIME_AXES,  # noqa: F401
+                                         FieldRef, MonitorModel, estimate_names)
 from groundstation.monitor.views import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts
-from groundstation.monitor.views.fields import LINK_DTYPE, LINK_PREFIX, FieldChooser, FieldRef, numeric_fields
-from groundstation.streams.hub import KEPT_S, SERIES_CAPACITY, RingBuffer
+from groundstation.monitor.views.fields import FieldChooser
 
 REDRAW_INTERVAL_MS = 16              # ~60 Hz
-LINK_PANEL_PERIOD_S = 0.2
 SETTINGS_ORG, SETTINGS_APP = "vs-groundstation", "monitor"
 DEFAULT_SIZE = (1280, 800)
 LAYOUT_VERSION = 2                   # 2: links beside the charts, the timeline a toolbar, the fields dock
 FIELDS_PERIOD_S = 1.0                # the field list looks for new topics this often
-TIME_AXES = ("received", "sensor")   # the strip charts' x axis: seconds before now, or the sensor's clock
 STRIPS_HEIGHT = 290                  # the axis and rate charts at 1280x800: two plots of ~120 px
 LATENCY_SAMPLES = 3_600              # the last minute of redraws
-CAMERA_NAMES = ("camera 0 · forward", "camera 1 · backward")
-IMAGE_TOPICS = tuple(topics.camera_topic(i, "image") for i in range(icd.N_CAMERAS))
 
 
 class MonitorWindow(QtWidgets.QMainWindow):
@@ -64,9 +57,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
                  restore_layout: bool = True, foxglove=None):
         """`foxglove`: a `bridge.FoxgloveBridge` serving the window's hub (it follows a new source)."""
         super().__init__()
-        self.hub = hub
+        self.model = MonitorModel(hub, source)         # what to draw; this window lays it out and binds it
         self.foxglove = foxglove
-        self.source = source
         self.settings = settings if settings is not None else QtCore.QSettings(SETTINGS_ORG, SETTINGS_APP)
         self.setWindowTitle("VS ego-rotation ground station")
         self.setObjectName("MonitorWindow")
@@ -82,12 +74,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.frames_shown = 0
         self.frames_shown_per_camera = [0] * icd.N_CAMERAS
         self._last_links = 0.0
-        self.n_cameras = 1                              # the layout: 1, or 2 once camera 1 is seen
-        self._last_cells: list = [None] * icd.N_CAMERAS   # the newest CELLS record drawn, per camera
-        self._last_estimate = None                      # the newest record drawn in the strips and dial
-        self.camera_rows = CameraLinkRows()
         self._pending_rx: float | None = None          # receive time of the newest record drawn, not yet painted
-        self._time_reference = None                     # the newest serial rows: seq and t_rx to sensor time
         self.timeline = None
         self.timeline_dock = None
         self._build()
@@ -99,6 +86,36 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
         self.timer.timeout.connect(self.redraw)
         self.timer.start(REDRAW_INTERVAL_MS)
+
+    # --- the model's state, under the names the window has always had -------------------------------
+    @property
+    def hub(self) -> DataHub:
+        return self.model.hub
+
+    @property
+    def source(self):
+        return self.model.source
+
+    @property
+    def n_cameras(self) -> int:
+        return self.model.n_cameras
+
+    @property
+    def camera_rows(self):
+        return self.model.camera_rows
+
+    @property
+    def link_history(self) -> dict:
+        return self.model.link_history
+
+    @property
+    def _last_estimate(self):
+        return self.model._drawn.record
+
+    @_last_estimate.setter
+    def _last_estimate(self, value) -> None:
+        if value is None:                               # draw the estimate afresh at the next redraw
+            self.model.redraw_estimate()
 
     # --- layout ------------------------------------------------------------------------------
     def _dock(self, title: str, widget: QtWidgets.QWidget, area, orientation=None) -> QtWidgets.QDockWidget:
@@ -156,7 +173,6 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.fields_dock = self._dock("Plot fields", self.field_chooser, Left)
         self.tabifyDockWidget(self.controls_dock, self.fields_dock)
         self.controls_dock.raise_()
-        self.link_history: dict[str, RingBuffer] = {}   # the link panel's figures, sampled, as plottable fields
         self._last_fields = 0.0
         self._fields: list[FieldRef] = []
         self.resize(*DEFAULT_SIZE)
@@ -177,7 +193,6 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.problems_label = QtWidgets.QLabel()       # links that cannot open, senders refused by --allow
         self.problems_label.setStyleSheet("QLabel { color: #c0392b; font-weight: bold; }")
         bar.addWidget(self.problems_label, 2)
-        self._reported: dict[str, str] = {}             # what stderr was told of each link
         bar.addPermanentWidget(self.inertial_label)
         self.foxglove_label = QtWidgets.QLabel()
         self.foxglove_label.setToolTip("the live topics served to Foxglove (Open connection, Foxglove WebSocket, "
@@ -228,27 +243,15 @@ class MonitorWindow(QtWidgets.QMainWindow):
 
     def set_cameras(self, n: int) -> None:
         """The layout for `n` cameras (1 or 2): camera views, profile axis, link rows, labels."""
-        n = max(1, min(int(n), icd.N_CAMERAS))
-        if n == self.n_cameras:
-            return
-        self.n_cameras = n
+        if self.model.set_cameras(n):
+            self._lay_out_cameras()
+
+    def _lay_out_cameras(self) -> None:
+        n = self.model.n_cameras
         for i, column in enumerate(self._camera_columns):
             column.setVisible(i < n)
             self.camera_titles[i].setVisible(n > 1)
         self.profile.cameras = n
-        self._last_cells = [None] * icd.N_CAMERAS
-        self._last_estimate = None
-        self.camera_rows.reset()
-
-    def _cameras_seen(self) -> int:
-        """How many cameras the hub has seen (1 + the highest camera index of a CELLS record or a
-        frame); a few dict lookups, no iteration over the hub's topics."""
-        hub = self.hub
-        highest = max(hub.keys(topics.SERIAL_CELLS), default=0)
-        for i in range(icd.N_CAMERAS - 1, highest, -1):
-            if hub.count(IMAGE_TOPICS[i]):
-                return i + 1
-        return highest + 1
 
     def _set_views(self, name: str, value) -> None:
         for view in self.camera_views:
@@ -276,7 +279,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.block_px = QtWidgets.QSpinBox(minimum=8, maximum=120, value=flowfield.DEFAULT_BLOCK_PX, singleStep=4,
                                            suffix=" px")
         self.block_px.setToolTip("the size of the blocks whose mean flow each arrow shows")
-        self.block_px.valueChanged.connect(lambda v: self._set_views("block_px", v))
+        self.block_px.valueChanged.connect(self._set_block_px)
         self.arrow_stride = QtWidgets.QSpinBox(minimum=1, maximum=16, value=1)
         self.arrow_stride.setToolTip("raw detectors: every n-th flow sample in both directions")
         self.arrow_stride.setEnabled(False)
@@ -369,7 +372,12 @@ class MonitorWindow(QtWidgets.QMainWindow):
             action.triggered.connect(slot)
             self.addAction(action)
 
+    def _set_block_px(self, block_px: int) -> None:
+        self.model.block_px = int(block_px)            # the flow field the model computes from now on
+        self._set_views("block_px", block_px)
+
     def _set_arrow_mode(self, raw: bool) -> None:
+        self.model.flow_field = not raw
         self._set_views("mode", "detectors" if raw else "field")
         self.arrow_stride.setEnabled(raw)
         self.block_px.setEnabled(not raw)
@@ -468,13 +476,10 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if self.source is not None:
             self.source.stop()
         self.set_recording(False)
-        self.hub, self.source = hub, source.start()
+        self.model.attach(hub, source.start())      # one camera until the new source shows a second
+        self._lay_out_cameras()
         if self.foxglove is not None:
             self.foxglove.attach(hub)
-        self.set_cameras(1)                         # until the new source shows a second camera
-        self._last_cells = [None] * icd.N_CAMERAS
-        self._last_estimate = None
-        self.camera_rows.reset()
         self.source_label.setText(source.describe())
         self._attach_timeline()
         return True
@@ -514,13 +519,14 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.paused = paused
         self.strips.browse(paused)                      # first: browsing, the charts take every point
         if paused:
-            self._last_estimate = None
+            self.model.redraw_estimate()
             self._draw_cells(self.hub.clock(), KEPT_S)
             self._draw_fields(self.hub.clock(), KEPT_S)
 
     def _time_axis_changed(self, index: int) -> None:
+        self.model.time_axis = TIME_AXES[index]
         self.strips.set_time_label("time (sensor)" if TIME_AXES[index] == "sensor" else "time")
-        self._last_estimate = None                      # redraw at once in the new axis
+        self.model.redraw_estimate()                    # redraw at once in the new axis
         if self.paused:
             self.set_paused(True)
         elif TIME_AXES[index] == "received":
@@ -533,68 +539,13 @@ class MonitorWindow(QtWidgets.QMainWindow):
 
     def field_catalogue(self) -> list:
         """Every series topic the hub has (per camera where keyed) with its numeric fields, and the links'."""
-        out = []
-        for topic in self.hub.topics():
-            spec = topics.stream_spec(topic)
-            if spec.kind != "series":
-                continue
-            names = numeric_fields(spec.dtype)
-            for key in self.hub.keys(topic):
-                out.append((topic, key, [FieldRef(topic, key, c, i) for c, i in names]))
-        for name in self.link_history:
-            topic = LINK_PREFIX + name
-            out.append((topic, None, [FieldRef(topic, None, c, i) for c, i in numeric_fields(LINK_DTYPE)]))
-        return out
+        return self.model.field_catalogue()
 
     def _sample_links(self, snapshots) -> None:
-        now = self.hub.clock()
-        for s in snapshots:
-            ring = self.link_history.get(s.name)
-            if ring is None:
-                ring = self.link_history[s.name] = RingBuffer(LINK_DTYPE, int(KEPT_S / LINK_PANEL_PERIOD_S) + 64)
-            age = s.last_seen_age_s if math.isfinite(s.last_seen_age_s) else math.nan
-            ring.push((now, s.messages_per_s, s.bytes_per_s / 1000.0, s.loss_percent, age))
-
-    def _field_rows(self, ref: FieldRef, seconds: float) -> np.ndarray:
-        if ref.topic.startswith(LINK_PREFIX):
-            ring = self.link_history.get(ref.topic[len(LINK_PREFIX):])
-            return ring.since(self.hub.clock() - seconds) if ring is not None else np.zeros(0, LINK_DTYPE)
-        return self.hub.history(ref.topic, seconds, key=ref.key)
+        self.model.sample_links(snapshots)
 
     def _draw_fields(self, now: float, seconds: float) -> None:
-        series, rows_of = [], {}
-        for ref in self._fields:
-            where = (ref.topic, ref.key)
-            if where not in rows_of:                    # one copy per topic and camera, however many fields
-                rows_of[where] = self._field_rows(ref, seconds)
-            rows = rows_of[where]
-            try:
-                y = ref.values(rows) if rows.size else np.zeros(0)
-            except (ValueError, IndexError):            # a layout's field this topic does not have
-                continue
-            t = self._x_of(rows, now) if rows.size else np.zeros(0)
-            series.append((ref.label, t, y))
-        self.strips.show_fields(series)
-
-    def _sensor_axis(self) -> bool:
-        return TIME_AXES[self.time_axis.currentIndex()] == "sensor"
-
-    def _x_of(self, rows: np.ndarray, now: float) -> np.ndarray:
-        """The strip charts' x of these rows: receive time before now, or the sensor's clock (t_us of
-        the row, or of the serial record with its seq; the receive time mapped through the newest
-        records for rows with neither, e.g. the links')."""
-        if not self._sensor_axis():
-            return rows["t_rx"] - now
-        names = rows.dtype.names
-        if "t_us" in names:
-            return rows["t_us"] / 1e6
-        ref = self._time_reference
-        if ref is None or not ref.size:
-            return np.full(rows.size, np.nan)
-        if "seq" in names:
-            return np.interp(rows["seq"].astype(np.float64), ref["seq"].astype(np.float64), ref["t_us"] / 1e6,
-                             left=np.nan, right=np.nan)
-        return np.interp(rows["t_rx"], ref["t_rx"], ref["t_us"] / 1e6, left=np.nan, right=np.nan)
+        self.strips.show_fields(self.model.field_series(self._fields, now, seconds))
 
     def send_stream_settings(self) -> None:
         control = getattr(self.source, "control", None)
@@ -625,11 +576,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
     def redraw(self) -> None:
         t0 = time.perf_counter()
         now = self.hub.clock()
-        seen = self._cameras_seen()
-        if seen > self.n_cameras:
-            self.set_cameras(seen)
-        if self.n_cameras > 1:
-            self.camera_rows.watch(self.hub, range(self.n_cameras))
+        if self.model.follow_cameras():
+            self._lay_out_cameras()
         if not self.paused:
             self._draw_frames()
             self._draw_cells(now, self.strips.window_s)
@@ -661,21 +609,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.redraw_seconds += time.perf_counter() - t0
 
     def link_problems(self) -> list[str]:
-        """One sentence per link that cannot do its job now: not open (with its own reason and that
-        it retries), or refusing senders not in --allow. A replay's links have none."""
-        out = []
-        for name, link in self.hub.links.items():
-            stats = getattr(link, "stats", None)
-            if stats is None or getattr(self.source, "kind", "") == "replay":
-                continue
-            status = stats.status or ""
-            if not stats.connected and ("cannot open" in status or "vanished" in status):
-                out.append(f"{link_label(link)}: {link_trouble(link, status, 'vanished' in status)}")
-            refused = getattr(link, "refused_from", None)
-            if refused is not None:
-                n = stats.snapshot().counters.get("not_allowed", 0)
-                out.append(f"{link_label(link)}: {n:,} datagrams refused from {refused} (not in --allow)")
-        return out
+        """One sentence per link that cannot do its job now (`MonitorModel.link_problems`)."""
+        return self.model.link_problems()
 
     def _show_problems(self) -> None:
         """The links' problems on screen at once and, when one is new or changes, on stderr."""
@@ -684,12 +619,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
         if self.problems_label.text() != text:
             self.problems_label.setText(text)
             self.problems_label.setToolTip(text.replace(" · ", "\n"))
-        for line in problems:
-            name, what = line.split(": ", 1)
-            kind = what.split(" (")[0] if "refused" not in what else "refused"
-            if self._reported.get(name) != kind:           # each link's trouble once (as record says it)
-                self._reported[name] = kind
-                print(f"groundstation: {line}", file=sys.stderr, flush=True)
+        for line in self.model.new_problems(problems):
+            print(f"groundstation: {line}", file=sys.stderr, flush=True)
 
     def _show_camera_settings(self) -> None:
         """What the camera daemon reports it streams (its newest ack), in the stream controls and
@@ -713,141 +644,57 @@ class MonitorWindow(QtWidgets.QMainWindow):
                                      f"{st.get('image', '?')}, stride {st.get('flow_stride', '?')}{parity}")
 
     def link_rows(self) -> list:
-        """The link panel's rows: every link, and with two cameras each camera's rows after its link's.
-        A replay shows the link rows the recording wrote at its position (the health the operator
-        saw then; a file without them: the rates of what the replay delivers)."""
-        recorded = getattr(self.source, "recorded_links", None)
-        snapshots = (recorded() if recorded is not None else None) or self.hub.link_snapshots()
-        if self.n_cameras > 1:
-            snapshots = self.camera_rows.rows(self.hub, range(self.n_cameras), snapshots)
-        else:
-            snapshots = self.camera_rows.with_bus_check(self.hub, snapshots)
-        return snapshots
+        """The link panel's rows (`MonitorModel.link_rows`)."""
+        return self.model.link_rows()
 
     def _draw_frames(self) -> None:
-        for camera in range(self.n_cameras):
-            received = self.hub.take(IMAGE_TOPICS[camera])
-            if received is None:
-                continue
-            frame = received.frame
-            image = missing = None
-            if isinstance(frame.image, ImageRaw):
-                image, missing = frame.image.pixels, frame.image.missing_rows
-            elif isinstance(frame.image, ImageJpeg):
-                decoded = cv2.imdecode(np.frombuffer(frame.image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
-                image = decoded if decoded is not None else None
-            flow = frame.flow.values if frame.flow is not None else None
-            if image is None and not frame.complete:
-                continue                                # its image did not arrive: keep the previous picture
-            self.camera_views[camera].show(image, flow, frame.flow.stride if frame.flow is not None else 1, missing)
-            if camera == 0:
-                self._show_v_over_d(frame.translation)
+        for shown in self.model.frames():
+            camera = shown.camera
+            self.camera_views[camera].show(shown.image, shown.flow, shown.stride, shown.missing_rows, field=shown.field)
+            if shown.v_over_d_text is not None:
+                self._set_label(self.v_over_d_label, shown.v_over_d_text)
             self.frames_shown += 1
             self.frames_shown_per_camera[camera] += 1
-            self.frame_latencies_ms.append(1000.0 * (self.hub.clock() - received.t_rx))
+            self.frame_latencies_ms.append(1000.0 * (self.hub.clock() - shown.t_rx))
 
     def _draw_cells(self, now: float, seconds: float = HISTORY_S) -> None:
         """The profile, the dial and the strip charts from the newest records; the charts over the
         last `seconds` (the live window, or the whole kept history when paused)."""
-        hub, two = self.hub, self.n_cameras > 1
-        for camera in range(self.n_cameras):
-            record = hub.newest(topics.SERIAL_CELLS, key=camera)
-            if record is None or record is self._last_cells[camera]:
-                continue                                # nothing new from this camera since the last redraw
-            self._last_cells[camera] = record
-            axon = np.asarray(record.axon, dtype=np.float64)
-            crossing = zero_crossing(axon).azimuth_deg
-            valid = bool(record.flags & FLAG_AXIS_VALID)
-            self.profile.show(axon, record.dendrites, crossing, record.axis_deg, record.rate_dps,
-                              "" if valid else "no valid estimate", camera=camera)
-        # the strips and the dial: the ARM's fused estimate when the sender has one, else camera 0's,
-        # and beside it the other estimator, recomputed by the station from the same records
-        fused = hub.count(topics.SERIAL_ESTIMATE) > 0
-        topic, station_topic, key = ((topics.SERIAL_ESTIMATE, topics.STATION_ESTIMATE, None) if fused
-                                     else (topics.SERIAL_CELLS, topics.STATION_CELLS, 0))
-        station = hub.newest(station_topic, key=key)
-        if station is None or station is self._last_estimate:
+        for p in self.model.profiles():
+            self.profile.show(p.axon, p.dendrites, p.crossing_deg, p.axis_deg, p.rate_dps, p.reason, camera=p.camera)
+        shown = self.model.estimate(now, seconds)
+        if shown is None:
             return
-        self._last_estimate = station
-        rows = hub.history(topic, seconds, key=key)
-        if not rows.size:
-            return
-        self._time_reference = rows
-        x = self._x_of
-        other = station.other
-        derived = hub.history(station_topic, seconds, key=key)
-        other_curve = (x(derived, now), derived[f"{other}_axis"], derived[f"{other}_rate"])
-        truth = hub.history(topics.SIM_TRUTH, seconds)
-        t = x(rows, now)
-        fusion = hub.history(topics.FUSION_ESTIMATE, seconds)
-        gyro_curve = (x(fusion, now), fusion["gyro_axis"], fusion["gyro_rate"]) if fusion.size else None
-        gyro_axis = float(fusion["gyro_axis"][-1]) if fusion.size else None
-        self._show_inertial(fusion[fusion["t_rx"] >= now - HISTORY_S] if seconds > HISTORY_S else fusion)
-        if self._sensor_axis():
-            self.strips.x_end = float(t[-1])
-        if truth.size:
-            self.strips.show(t, rows["axis"], rows["rate"], x(truth, now), truth["axis"], truth["rate"],
-                             other=other_curve, gyro=gyro_curve)
-            truth_axis = float(truth["axis"][-1])
-            self._show_truth(hub.newest(topics.SIM_TRUTH))
-        else:
-            self.strips.show(t, rows["axis"], rows["rate"], other=other_curve, gyro=gyro_curve)
-            truth_axis = None
-        names = estimate_names(station, "fused " if fused and two else "camera 0 " if two else "")
-        no_sums = other == "gradient" and not station.sums
-        self.strips.estimate_name = names[0]
-        self.strips.other_name = f"{names[1]}: no sums" if no_sums else names[1]
-        if two:
-            camera_axes = [(r.axis_deg if r is not None and r.flags & FLAG_AXIS_VALID else math.nan,
-                            ProfilePlot.CAMERA_COLOURS[i]) for i, r in enumerate(self._last_cells[:self.n_cameras])]
-        else:
-            camera_axes = ()
-        record, estimate = station.record, station.estimate(other)
-        note = "no sums" if no_sums else getattr(estimate, "reason", "")
-        self.dial.show(record.axis_deg, record.rate_dps, bool(record.flags & FLAG_AXIS_VALID), truth_axis,
-                       label=f"{names[0]}  axis", camera_axes=camera_axes,
-                       note=REASON_TRANSLATION if record.flags & FLAG_TRANSLATION else "",
-                       other=(names[1], estimate.axis_deg, estimate.rate_dps, bool(estimate.flags & FLAG_AXIS_VALID),
-                              note), gyro_axis_deg=gyro_axis)
-        self._pending_rx = float(rows["t_rx"][-1])
+        strips, dial = shown.strips, shown.dial
+        self._show_inertial(shown.inertial)
+        if strips.x_end is not None:
+            self.strips.x_end = strips.x_end
+        truth = strips.truth or (None, None, None)
+        self.strips.show(strips.t, strips.axis, strips.rate, *truth, other=strips.other, gyro=strips.gyro)
+        if shown.truth_text is not None:
+            self._set_label(self.truth_label, shown.truth_text)
+        self.strips.estimate_name = strips.estimate_name
+        if strips.other_name is not None:
+            self.strips.other_name = strips.other_name
+        colours = ProfilePlot.CAMERA_COLOURS
+        self.dial.show(dial.axis_deg, dial.rate_dps, dial.valid, dial.truth_axis_deg, label=dial.label,
+                       camera_axes=[(a, colours[i]) for i, a in enumerate(dial.camera_axes)], note=dial.note,
+                       other=dial.other, gyro_axis_deg=dial.gyro_axis_deg)
+        self._pending_rx = shown.newest_rx
 
-    def _show_v_over_d(self, translation) -> None:
-        text = topics.v_over_d_text(translation.v_over_d) if translation is not None else ""
-        if text != self.v_over_d_label.text():
-            self.v_over_d_label.setText(text)
-            self.v_over_d_label.setVisible(bool(text))
+    @staticmethod
+    def _set_label(label: QtWidgets.QLabel, text: str) -> None:
+        """A label under the dial: its text, shown only when there is one."""
+        if text != label.text():
+            label.setText(text)
+            label.setVisible(bool(text))
 
-    def _show_truth(self, truth) -> None:
-        text = truth.translation_text() if truth is not None else ""
-        if text != self.truth_label.text():
-            self.truth_label.setText(text)
-            self.truth_label.setVisible(bool(text))
-
-    def _show_inertial(self, fusion: np.ndarray) -> None:
+    def _show_inertial(self, summary) -> None:
         """The status bar's line on the visual estimate against the gyro (empty without a gyro)."""
-        if not fusion.size or not np.isfinite(fusion["gyro_axis"]).any():
-            if self.inertial_label.text():
-                self.inertial_label.setText("")
-            return
-        ok = np.isfinite(fusion["axis"]) & np.isfinite(fusion["gyro_axis"]) & np.isfinite(fusion["gyro_rate"])
-        axis_rms = visual_rms = rate_rms = math.nan
-        if ok.any():
-            def rms_axis(axes):
-                return float(np.sqrt(np.mean(axis_difference_deg(axes[ok], fusion["gyro_axis"][ok]) ** 2)))
-            axis_rms, visual_rms = rms_axis(fusion["axis"]), rms_axis(fusion["visual_axis"])
-            rate_rms = float(np.sqrt(np.mean((fusion["rate"][ok] - fusion["gyro_rate"][ok]) ** 2)))
-        last = fusion[-1]
-        delay = f"{last['delay_ms']:.0f} ms" if math.isfinite(last["delay_ms"]) else "—"
-        fused = f"{last['rate']:+.1f} °/s" if math.isfinite(last["rate"]) else "—"
-        residual = f"{last['residual']:.1f} °/s" if math.isfinite(last["residual"]) else "—"
-        # short enough for the status bar at 1280 px; the gain in the tooltip
-        text = (f"aligned {fused} · vs gyro: axis {axis_rms:.2f}° rms (raw {visual_rms:.2f}°), "
-                f"rate {rate_rms:.1f} °/s · turn {last['axis_offset']:+.2f}°, residual {residual}, delay {delay}")
-        if self.inertial_label.text() != text:
-            self.inertial_label.setText(text)
-            self.inertial_label.setToolTip(f"the visual estimate through its alignment learnt against the gyro; "
-                                           f"the alignment turns an axis by {last['axis_offset']:+.2f}° and scales "
-                                           f"the rate about this axis by {last['gain']:.3f}")
+        if self.inertial_label.text() != summary.text:
+            self.inertial_label.setText(summary.text)
+            if summary.tooltip is not None:
+                self.inertial_label.setToolTip(summary.tooltip)
 
     def eventFilter(self, watched, event) -> bool:
         # receive -> paint: measured when Qt paints the strip chart that shows the newest record
@@ -883,22 +730,12 @@ class MonitorWindow(QtWidgets.QMainWindow):
 
     def _bus_check(self) -> dict:
         """Per camera heard on both links: the CAN bus's dendrites against the serial ones (for --stats)."""
-        now, out = self.hub.clock(), {}
-        for camera in self.hub.bus_check.cameras():
-            a = self.hub.bus_check.summary(camera, now)
-            out[str(camera)] = {"compared": a.compared_total, "disagreed": a.disagreed_total,
-                                "compared_last_10_s": a.compared, "worst": a.worst, "allowed": a.worst_tolerance}
-        return out
+        return self.model.bus_check()
 
     def _estimators(self) -> dict:
         """Which estimator the sensor's records carry, whether they had the gradient sums, and how many
         records the station could not recompute (for --stats)."""
-        station = self.hub.newest(topics.STATION_CELLS, key=0)
-        return {"sent": station.primary if station is not None else None,
-                "sums": bool(station.sums) if station is not None else None, "station_errors": self.hub.arm.errors}
+        return self.model.estimators()
 
 
-def estimate_names(station: topics.StationEstimates, prefix: str = "") -> tuple[str, str]:
-    """The names of the estimate the sensor sent and of the other one, as the dial and the legends
-    give them: ("gradient (sensor)", "paper (recomputed)"), with `prefix` ("fused ") before both."""
-    return f"{prefix}{station.primary} (sensor)", f"{prefix}{station.other} (recomputed)"
+__all__ = ["MonitorWindow", "estimate_names"]

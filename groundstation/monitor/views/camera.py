@@ -26,6 +26,8 @@ class CameraView(pg.GraphicsLayoutWidget):
     is also accepted; None removes the arrows), sample (i, j) being pixel (row i*stride, col j*stride).
     `missing_rows` (bool per row, a frame that arrived incomplete): those rows keep the previous
     frame's pixels (mid grey if there is none of that shape) and red ticks mark them at both edges.
+    `field`: the flow's block-mean field (`flowfield.block_mean_field` of this stride and block size),
+    computed by the caller off the paint path (the monitor's model); without it the view computes it.
 
     Arrows, `mode`:
       - "field" (the default): one arrow per `block_px` block, the mean of the detectors' local
@@ -99,6 +101,7 @@ class CameraView(pg.GraphicsLayoutWidget):
         self._grid_idx = self._grid_x0 = self._grid_y0 = None
         self._last_flow = None
         self._last_stride = 1
+        self._last_field = None                # the block-mean field of _last_flow, computed by the caller
         self.arrow_count = 0                   # segments drawn (3 per arrow)
         self.effective_scale = math.nan        # image pixels per flow unit used for the last frame
 
@@ -240,12 +243,13 @@ class CameraView(pg.GraphicsLayoutWidget):
 
     # --- data ------------------------------------------------------------------------------------------
     def show(self, image: np.ndarray | None = QT_SHOW, flow: np.ndarray | None = None, stride: int = 1,
-             missing_rows: np.ndarray | None = None) -> None:
+             missing_rows: np.ndarray | None = None, *, field: flowfield.ArrowField | None = None) -> None:
         if image is QT_SHOW:
             return super().show()
         self._show_image(image, missing_rows)
         self._last_flow = None if flow is None else flow
         self._last_stride = max(1, int(stride))
+        self._last_field = field
         self._redraw_arrows()
 
     def _show_image(self, image, missing_rows=None) -> None:
@@ -407,9 +411,19 @@ class CameraView(pg.GraphicsLayoutWidget):
             self._set_curve(self._single_curve, X.ravel(), Y.ravel())
         self.arrow_count = 3 * m
 
+    def _field(self, flow: np.ndarray) -> flowfield.ArrowField:
+        """The block-mean field of the flow shown: the one `show` was given (the monitor's model
+        computes it off the paint path) while it is of this block size, else computed here (a
+        caller without a model, or the block size changed since)."""
+        field = self._last_field
+        if field is not None and field.block_px == max(self._block_px, self._last_stride):
+            return field
+        field = self._last_field = flowfield.block_mean_field(flow, self._last_stride, self._block_px)
+        return field
+
     def _draw_field(self, flow: np.ndarray) -> None:
         """The block-mean field's arrows (see the class docstring)."""
-        field = flowfield.block_mean_field(flow, self._last_stride, self._block_px)
+        field = self._field(flow)
         scale = flowfield.arrow_scale(field) if self._auto_scale else self._arrow_scale
         self.effective_scale = scale
         if not (math.isfinite(scale) and scale > 0.0) or not len(field):

@@ -4,83 +4,18 @@ A field is named by a `FieldRef`: the topic, the key of its ring (the camera of 
 `/station/cells`, else None), the column of the topic's row dtype (`groundstation.topics`) and, for
 an array column, the element (the dendrites' and axons' cells by name). Its id,
 "topic|key|column|index", is what the layout keeps. The link panel's figures are fields too: the
-window samples every link's snapshot into a ring of `LINK_DTYPE` rows under `/link/<name>`.
+model samples every link's snapshot into a ring of `LINK_DTYPE` rows under `/link/<name>`.
+`FieldRef` and the catalogue are the monitor model's (`monitor.model`, no Qt); here is their view.
 The chooser is a tree of topics and their fields with a check box each, like PlotJuggler's.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import numpy as np
 from PySide6 import QtCore, QtWidgets
 
-from sensor_core.geometry import CELL_NAMES
-
-LINK_PREFIX = "/link/"
-LINK_DTYPE = np.dtype([("t_rx", "f8"), ("messages_per_s", "f4"), ("kB_per_s", "f4"), ("loss_percent", "f4"),
-                       ("last_seen_age_s", "f4")])
-#: columns that are not a quantity to plot: the receive time is the x axis
-NOT_PLOTTED = frozenset({"t_rx"})
-#: the element names of the array columns (dendrites: VS1..VS10, HSN, HSE, HSS; axon: VS1..VS10)
-ELEMENT_NAMES = {"dendrites": CELL_NAMES, "axon": CELL_NAMES[:10]}
-
-
-@dataclass(frozen=True, slots=True)
-class FieldRef:
-    topic: str
-    key: int | None
-    column: str
-    index: int | None = None
-
-    @property
-    def id(self) -> str:
-        return f"{self.topic}|{'' if self.key is None else self.key}|{self.column}|{'' if self.index is None else self.index}"
-
-    @classmethod
-    def parse(cls, text: str) -> "FieldRef":
-        """The field of an id (ValueError for one that is not: a layout written by hand)."""
-        parts = str(text).split("|")
-        if len(parts) != 4 or not parts[0].startswith("/") or not parts[2]:
-            raise ValueError(f"not a field: {text!r}")
-        key = int(parts[1]) if parts[1] else None
-        index = int(parts[3]) if parts[3] else None
-        return cls(parts[0], key, parts[2], index)
-
-    @property
-    def element(self) -> str:
-        """The column, and the element of an array column by its name."""
-        if self.index is None:
-            return self.column
-        names = ELEMENT_NAMES.get(self.column)
-        return f"{self.column} {names[self.index] if names and self.index < len(names) else self.index}"
-
-    @property
-    def label(self) -> str:
-        """How the legend and the chooser name it: '/serial/cells cam 0 · axon VS4'."""
-        where = self.topic if self.key is None else f"{self.topic} cam {self.key}"
-        return f"{where} · {self.element}"
-
-    def values(self, rows: np.ndarray) -> np.ndarray:
-        """This field's values in `rows` (the topic's rows), as float64."""
-        column = rows[self.column]
-        return (column if self.index is None else column[:, self.index]).astype(np.float64)
-
-
-def numeric_fields(dtype: np.dtype) -> list[tuple[str, int | None]]:
-    """(column, element index or None) of every numeric quantity of a row dtype, arrays expanded."""
-    out = []
-    for name in dtype.names or ():
-        if name in NOT_PLOTTED:
-            continue
-        base, shape = dtype[name].base, dtype[name].shape
-        if base.kind not in "iuf":
-            continue
-        if shape:
-            out += [(name, i) for i in range(int(np.prod(shape)))]
-        else:
-            out.append((name, None))
-    return out
+# the fields themselves are the model's (no Qt); the chooser is the view of their catalogue
+from groundstation.monitor.model import (ELEMENT_NAMES, LINK_DTYPE, LINK_PREFIX, NOT_PLOTTED,  # noqa: F401
+                                         FieldRef, numeric_fields)
 
 
 class FieldChooser(QtWidgets.QTreeWidget):
