@@ -1,6 +1,6 @@
 """What a new user meets when something is wrong (issue 17), in the monitor: a source that cannot
 be opened is said at once on screen and on stderr (the link keeps retrying and says so), senders
-refused by --allow are shown with their address, and Ctrl-C or SIGTERM ends the monitor once,
+refused by --allow are shown with their address (the line itself: `test_monitor_model.py`), and Ctrl-C or SIGTERM ends the monitor once,
 cleanly, before the simulated sensor's child sees anything."""
 
 import os
@@ -55,16 +55,6 @@ def test_a_serial_port_that_cannot_be_opened_is_said_on_screen_and_on_stderr(liv
     qtbot.wait(1500)                                                  # it keeps retrying: said once
     err = capfd.readouterr().err
     assert err.count("groundstation: serial /dev/no-such-port: cannot open") == 1
-
-
-def test_datagrams_refused_by_allow_are_shown_with_their_sender(live_window, qtbot):
-    port = _free_udp_port()
-    window = live_window(LiveConfig(udp=("127.0.0.1", port), allow={"10.9.9.9"}))
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        for _ in range(20):
-            s.sendto(b"not from the sensor", ("127.0.0.1", port))
-    qtbot.waitUntil(lambda: "refused" in window.problems_label.text(), timeout=3000)
-    assert f"udp 127.0.0.1:{port}: 20 datagrams refused from 127.0.0.1 (not in --allow)" in window.problems_label.text()
 
 
 #: how a shell sees the end of a command that stopped on Ctrl-C: 0, 130, or death by SIGINT (which a

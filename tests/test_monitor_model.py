@@ -401,3 +401,62 @@ def test_two_cameras_show_the_arms_fused_estimate_and_the_fused_gradient_of_both
     assert shown.strips.estimate_name == "fused paper (sensor)" and shown.strips.other_name == "fused gradient (recomputed)"
     assert shown.strips.other[0].size == FRAMES
     assert hub.newest(topics.STATION_CELLS, key=1).primary == cells_carry
+
+
+def test_datagrams_refused_by_allow_are_a_problem_line_with_their_sender():
+    """(moved here from test_monitor_messages.py: the line is the model's; the window's label and
+    stderr are checked there with a serial port that cannot open)"""
+    import socket
+
+    from groundstation.sources import open_source
+    from groundstation.streams.live import LiveConfig
+    from support import wait_for
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    hub = DataHub()
+    source = open_source(hub, LiveConfig(udp=("127.0.0.1", port), allow={"10.9.9.9"})).start()
+    try:
+        model = MonitorModel(hub, source)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for _ in range(20):
+                s.sendto(b"not from the sensor", ("127.0.0.1", port))
+        line = f"udp 127.0.0.1:{port}: 20 datagrams refused from 127.0.0.1 (not in --allow)"
+        wait_for(lambda: line in model.link_problems(), what=line)
+        assert model.new_problems(model.link_problems()) == [line]
+    finally:
+        source.stop()
+
+
+def test_a_new_layout_or_source_draws_everything_afresh():
+    hub, clock = _hub()
+    model = MonitorModel(hub)
+    _one_camera(hub, clock, 5)
+    assert model.profiles() and model.estimate(clock.t) is not None
+    assert model.profiles() == [] and model.estimate(clock.t) is None
+    model.redraw_estimate()                                           # a pause, a new time axis
+    assert model.profiles() == [] and model.estimate(clock.t) is not None
+    assert model.set_cameras(2) and not model.set_cameras(2)          # a new layout: everything again
+    assert len(model.profiles()) == 1 and model.estimate(clock.t) is not None
+    model.attach(DataHub(clock=clock), None)                          # a new source: nothing drawn yet
+    assert model.profiles() == [] and model.estimate(clock.t) is None and model.link_rows() == []
+
+
+def test_the_truth_line_and_the_link_rows_on_the_sensors_clock():
+    hub, clock = _hub()
+    model = MonitorModel(hub)
+    _one_camera(hub, clock, 10)
+    truth = topics.TruthSample(9, 10.0, 50.0)
+    hub.publish(topics.SIM_TRUTH, truth, clock.t)
+    shown = model.estimate(clock.t)
+    assert shown.truth_text == truth.translation_text() and shown.dial.truth_axis_deg == 10.0
+    assert shown.strips.truth[1][-1] == np.float32(10.0)
+    model.time_axis = "sensor"
+    model.redraw_estimate()
+    model.estimate(clock.t)                                           # the newest rows: the time reference
+    rows = np.zeros(1, [("t_rx", "f8"), ("value", "f4")])
+    rows["t_rx"] = 5 / RATE_HZ                                        # a link's row: by its receive time
+    newest = hub.history(topics.SERIAL_CELLS, 10.0, key=0)
+    assert model.x_of(rows, clock.t)[0] == pytest.approx(newest["t_us"][5] / 1e6)
+    rows["t_rx"] = 100.0                                              # after the newest record: unknown
+    assert math.isnan(model.x_of(rows, clock.t)[0])
