@@ -460,3 +460,17 @@ def test_the_truth_line_and_the_link_rows_on_the_sensors_clock():
     assert model.x_of(rows, clock.t)[0] == pytest.approx(newest["t_us"][5] / 1e6)
     rows["t_rx"] = 100.0                                              # after the newest record: unknown
     assert math.isnan(model.x_of(rows, clock.t)[0])
+
+
+def test_the_camera_daemons_settings_are_handed_out_once_and_the_stats_per_camera():
+    from groundstation.monitor.model import camera_settings_text
+    hub, clock = _hub()
+    ack = type("Ack", (), {"settings": {"stream_fps": 30.0, "image": "raw", "flow_stride": 4, "fec": 20}})()
+    source = type("Live", (), {"kind": "live", "control": type("Control", (), {"last_ack": ack})()})()
+    model = MonitorModel(hub, source)
+    assert model.new_camera_ack() is ack and model.new_camera_ack() is None
+    model.forget_camera_ack()                                         # the controls were reset
+    assert model.new_camera_ack() is ack
+    assert camera_settings_text(ack.settings) == "camera streams 30 frames/s raw, stride 4, parity 20 %"
+    assert camera_settings_text({"stream_fps": 15.0}) == "camera streams 15 frames/s ?, stride ?"
+    assert model.camera_row_stats() == {} and model.link_stats() == {}

@@ -256,6 +256,13 @@ def inertial_summary(fusion: np.ndarray) -> InertialSummary:
     return InertialSummary(text, tooltip)
 
 
+def camera_settings_text(settings: dict) -> str:
+    """What the camera daemon says it streams, for the stream controls' label."""
+    parity = f", parity {settings['fec']} %" if "fec" in settings else ""
+    return (f"camera streams {float(settings.get('stream_fps', math.nan)):g} frames/s "
+            f"{settings.get('image', '?')}, stride {settings.get('flow_stride', '?')}{parity}")
+
+
 def _seq_lag(newer: int, older: int) -> int:
     return (int(newer) - int(older)) % icd.SEQ_MODULUS
 
@@ -284,6 +291,7 @@ class MonitorModel:
         self._drawn = _Drawn()
         self._time_reference = None                     # the newest serial rows: seq and t_rx to sensor time
         self._reported: dict[str, str] = {}             # what stderr was told of each link
+        self._shown_ack = None                          # the camera daemon's newest ack handed out
 
     # --- the source and the layout ----------------------------------------------------------------
     def attach(self, hub, source) -> None:
@@ -508,6 +516,18 @@ class MonitorModel:
             age = s.last_seen_age_s if math.isfinite(s.last_seen_age_s) else math.nan
             ring.push((now, s.messages_per_s, s.bytes_per_s / 1000.0, s.loss_percent, age))
 
+    def new_camera_ack(self):
+        """The camera daemon's newest ack with its settings, if not handed out yet; else None."""
+        ack = getattr(getattr(self.source, "control", None), "last_ack", None)
+        if ack is None or ack is self._shown_ack or not ack.settings:
+            return None
+        self._shown_ack = ack
+        return ack
+
+    def forget_camera_ack(self) -> None:
+        """Hand out the newest ack again (the controls were reset)."""
+        self._shown_ack = None
+
     # --- any numeric field --------------------------------------------------------------------------
     def field_catalogue(self) -> list:
         """Every series topic the hub has (per camera where keyed) with its numeric fields, and the links'."""
@@ -547,6 +567,19 @@ class MonitorModel:
         return series
 
     # --- figures for --stats ------------------------------------------------------------------------
+    def link_stats(self) -> dict:
+        """Every link's snapshot, by name."""
+        return {s.name: {"messages": s.messages, "messages_per_s": s.messages_per_s, "bytes_per_s": s.bytes_per_s,
+                         "loss_percent": s.loss_percent, "last_seen_age_s": s.last_seen_age_s,
+                         "counters": s.counters} for s in self.hub.link_snapshots()}
+
+    def camera_row_stats(self) -> dict:
+        """With two cameras each camera's share of its link (its link panel rows); {} with one."""
+        if self.n_cameras < 2:
+            return {}
+        return {row.name: {"messages_per_s": row.messages_per_s, "loss_percent": row.loss_percent,
+                           "last_seen_age_s": row.last_seen_age_s} for row in self.link_rows() if " cam" in row.name}
+
     def estimators(self) -> dict:
         """Which estimator the sensor's records carry, whether they had the gradient sums, and how many
         records the station could not recompute."""

@@ -25,7 +25,6 @@ A one-camera source (live, simulated or a recording) looks as it did before two 
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from collections import deque
@@ -39,7 +38,7 @@ from transports import icd
 from groundstation.streams.arm import shipped_config
 from groundstation.streams.hub import HISTORY_S, KEPT_S, DataHub, percentile
 from groundstation.monitor.model import (CAMERA_NAMES, IMAGE_TOPICS, LINK_PANEL_PERIOD_S, TIME_AXES,  # noqa: F401
-                                         FieldRef, MonitorModel, estimate_names)
+                                         FieldRef, MonitorModel, camera_settings_text, estimate_names)
 from groundstation.monitor.views import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts
 from groundstation.monitor.views.fields import FieldChooser
 
@@ -321,7 +320,6 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.camera_settings.setWordWrap(True)
         self.camera_settings.setToolTip("what the camera daemon last reported it streams (its answer to the "
                                         "station's subscription, once a second)")
-        self._shown_ack = None
         self._stream_edited = False                     # the operator changed a stream control, not sent yet
         for signal_ in (self.stream_fps.valueChanged, self.image_mode.currentTextChanged, self.flow_stride.valueChanged,
                         self.fec.valueChanged):
@@ -388,7 +386,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         for w in self.live_controls:
             w.setEnabled(live)
         self.send_button.setToolTip("" if live else "a replay has no camera to send settings to")
-        self._shown_ack = None
+        self.model.forget_camera_ack()
         self.camera_settings.setText("camera: no settings reported yet" if live else "a replay: no camera")
 
     def _set_arrow_scale(self, value: float) -> None:
@@ -625,11 +623,9 @@ class MonitorWindow(QtWidgets.QMainWindow):
     def _show_camera_settings(self) -> None:
         """What the camera daemon reports it streams (its newest ack), in the stream controls and
         their label, until the operator changes a control: the controls then show what was asked."""
-        control = getattr(self.source, "control", None)
-        ack = getattr(control, "last_ack", None)
-        if ack is None or ack is self._shown_ack or not ack.settings:
+        ack = self.model.new_camera_ack()
+        if ack is None:
             return
-        self._shown_ack = ack
         st = ack.settings
         for widget, key, setter in ((self.stream_fps, "stream_fps", lambda w, v: w.setValue(float(v))),
                                     (self.image_mode, "image", lambda w, v: w.setCurrentText(str(v))),
@@ -639,9 +635,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
                 widget.blockSignals(True)
                 setter(widget, st[key])
                 widget.blockSignals(False)
-        parity = f", parity {st['fec']} %" if "fec" in st else ""
-        self.camera_settings.setText(f"camera streams {float(st.get('stream_fps', math.nan)):g} frames/s "
-                                     f"{st.get('image', '?')}, stride {st.get('flow_stride', '?')}{parity}")
+        self.camera_settings.setText(camera_settings_text(st))
 
     def link_rows(self) -> list:
         """The link panel's rows (`MonitorModel.link_rows`)."""
@@ -706,36 +700,19 @@ class MonitorWindow(QtWidgets.QMainWindow):
     # --- figures for --stats and the benchmark -----------------------------------------------------
     def stats(self) -> dict:
         elapsed = max(time.monotonic() - self.started, 1e-6)
-        snaps = {s.name: {"messages": s.messages, "messages_per_s": s.messages_per_s, "bytes_per_s": s.bytes_per_s,
-                          "loss_percent": s.loss_percent, "last_seen_age_s": s.last_seen_age_s,
-                          "counters": s.counters} for s in self.hub.link_snapshots()}
         lat = list(self.latencies_ms)
         lat = lat[20:] if len(lat) > 20 and len(lat) < LATENCY_SAMPLES else lat     # not the start-up's
-        cameras = {}                                # with two cameras: each camera's share of its link
-        if self.n_cameras > 1:
-            for row in self.link_rows():
-                if " cam" in row.name:
-                    cameras[row.name] = {"messages_per_s": row.messages_per_s, "loss_percent": row.loss_percent,
-                                         "last_seen_age_s": row.last_seen_age_s}
+        model = self.model
         return {"redraw_fps": self.redraws / elapsed, "redraw_ms_mean": 1000 * self.redraw_seconds / max(self.redraws, 1),
                 "gui_busy_fraction": self.redraw_seconds / elapsed,
                 "gui_thread_cpu_fraction": (time.thread_time() - self.thread_cpu_start) / elapsed,
-                "links": snaps,
+                "links": model.link_stats(),
                 "latency_ms": {"median": percentile(lat, 50), "p95": percentile(lat, 95),
                                "frame_median": percentile(self.frame_latencies_ms, 50)},
                 "frames_shown": self.frames_shown, "dropped_display_frames": self.hub.dropped(),
                 "cameras": self.n_cameras, "frames_shown_per_camera": self.frames_shown_per_camera[:self.n_cameras],
-                "camera_rows": cameras, "elapsed_s": elapsed, "estimators": self._estimators(),
-                "bus_check": self._bus_check()}
-
-    def _bus_check(self) -> dict:
-        """Per camera heard on both links: the CAN bus's dendrites against the serial ones (for --stats)."""
-        return self.model.bus_check()
-
-    def _estimators(self) -> dict:
-        """Which estimator the sensor's records carry, whether they had the gradient sums, and how many
-        records the station could not recompute (for --stats)."""
-        return self.model.estimators()
+                "camera_rows": model.camera_row_stats(), "elapsed_s": elapsed, "estimators": model.estimators(),
+                "bus_check": model.bus_check()}
 
 
 __all__ = ["MonitorWindow", "estimate_names"]

@@ -1,7 +1,8 @@
 """The monitor's views: thin views that redraw from plain numpy arrays.
 
 Every widget has a `show(...)` method that the monitor's 30-60 Hz redraw timer calls with the
-newest data; no widget owns a thread, a socket or a timer. `show()` is cheap by construction:
+newest data, as the monitor's model (`monitor.model`, no Qt) prepared it: the views decide nothing
+of what to show; no widget owns a thread, a socket or a timer. `show()` is cheap by construction:
 all graphics items are made once in the constructor and only fed new data,
 the point buffers handed to Qt are preallocated and reused, the arrow geometry is built with numpy
 without a Python loop per arrow, the view ranges are fixed (never auto-range), pens and brushes are
