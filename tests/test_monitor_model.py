@@ -1,8 +1,9 @@
 """The monitor's model without Qt: what it decides to show of a hub's records. The estimate of the
 dial and the strips (fused or camera 0's, the sensor's and the station's), its names and notes, the
 zero-crossing of each profile, the frames decoded with their flow field and v/D, the line on the
-visual estimate against the gyro, the links' rows and problems, the fields. No qtbot here: these run
-in `make test-fast`. The window's own tests (`test_monitor*.py`) check that the views show it."""
+visual estimate against the gyro, the links' rows and problems, the fields. No widget is opened:
+these run in `make test-fast` (but for three on the real pipeline's records, marked slow). The
+window's own tests (`test_monitor*.py`) check that the views show what the model says."""
 
 import dataclasses
 import math

@@ -181,6 +181,22 @@ def test_camera_field_mode_draws_one_arrow_per_block_from_its_samples_centre(qtb
     assert cam.arrow_count == 0
 
 
+def test_camera_draws_the_field_it_is_given_and_computes_one_only_for_another_block_size(qtbot):
+    """The monitor's model computes the block-mean field off the paint path and hands it over with
+    the flow; the view draws that one, and computes its own only when its block size is another."""
+    from sensor_core import flowfield
+    cam = _make(qtbot, CameraView, 400, 420)
+    flow = _uniform_flow(right=0.0, down=1.0)
+    field = flowfield.block_mean_field(flow, 4, 24)
+    one = flowfield.ArrowField(field.x[:1], field.y[:1], field.u[:1], field.v[:1], field.samples[:1], 24)
+    cam.show(None, flow, 4, field=one)
+    assert cam.field_arrows == 1                                           # the field given, not its own
+    cam.block_px = 48                                                      # another block: computed here
+    assert cam.field_arrows == len(flowfield.block_mean_field(flow, 4, 48)) > 1
+    cam.show(None, flow, 4, field=field)                                   # a field of 24 px blocks: not this one's
+    assert cam.field_arrows == len(flowfield.block_mean_field(flow, 4, 48))
+
+
 def test_a_block_with_a_few_detectors_only_has_no_arrow(qtbot):
     """A sliver of a block (at the image circle's rim, or rows that did not arrive) would average a
     few noisy detectors into one wild arrow: a block needs a quarter of a whole block's samples."""
