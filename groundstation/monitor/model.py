@@ -391,7 +391,6 @@ class MonitorModel:
         since the last call (neither the sensor's newest record nor the station's estimate)."""
         hub, two = self.hub, self.n_cameras > 1
         topic, station_topic, key = self.estimate_topics()
-        fused = topic == topics.SERIAL_ESTIMATE
         record = hub.newest(topic, key=key)
         station = hub.newest(station_topic, key=key)
         if record is None or (record is self._drawn.record and station is self._drawn.station):
@@ -401,46 +400,51 @@ class MonitorModel:
             return None
         self._drawn.record, self._drawn.station = record, station
         self._time_reference = rows
-        x = self.x_of
-        t = x(rows, now)
+        t = self.x_of(rows, now)
+        prefix = "fused " if topic == topics.SERIAL_ESTIMATE and two else "camera 0 " if two else ""
+        sent_name, other_curve, other_name, dial_other = self._other(record, station, station_topic, key, prefix,
+                                                                    now, seconds)
         truth = hub.history(topics.SIM_TRUTH, seconds)
-        fusion = hub.history(topics.FUSION_ESTIMATE, seconds)
-        gyro = (x(fusion, now), fusion["gyro_axis"], fusion["gyro_rate"]) if fusion.size else None
-        inertial = inertial_summary(fusion[fusion["t_rx"] >= now - HISTORY_S] if seconds > HISTORY_S else fusion)
-        truth_curve = (x(truth, now), truth["axis"], truth["rate"]) if truth.size else None
-        truth_axis = float(truth["axis"][-1]) if truth.size else None
-        truth_sample = hub.newest(topics.SIM_TRUTH) if truth.size else None
-        truth_text = (truth_sample.translation_text() if truth_sample is not None else "") if truth.size else None
-        prefix = "fused " if fused and two else "camera 0 " if two else ""
-        if station is not None:
-            other = station.other
-            derived = hub.history(station_topic, seconds, key=key)
-            other_curve = (x(derived, now), derived[f"{other}_axis"], derived[f"{other}_rate"])
-            sent_name, other_name = estimate_names(station, prefix)
-            no_sums = other == "gradient" and not station.sums
-            strips_other_name = f"{other_name}: no sums" if no_sums else other_name
-            if _seq_lag(record.seq, station.seq) <= STATION_LAG_FRAMES:
-                estimate = station.estimate(other)
-                note = "no sums" if no_sums else getattr(estimate, "reason", "")
-                dial_other = (other_name, estimate.axis_deg, estimate.rate_dps, bool(estimate.flags & FLAG_AXIS_VALID),
-                              note)
-            else:                                       # the station's recomputation has stopped: none now
-                dial_other = (other_name, math.nan, math.nan, False, NOT_RECOMPUTED_NOTE)
-        else:                                           # the station has recomputed none of these records
-            other_curve, strips_other_name, dial_other = None, None, None
-            sent_name = f"{prefix}estimate (sensor)"
-        strips = StripsShown(t, rows["axis"], rows["rate"], truth_curve, other_curve, gyro, sent_name,
-                             strips_other_name, float(t[-1]) if self.sensor_axis else None)
-        if two:
-            camera_axes = tuple(r.axis_deg if r is not None and r.flags & FLAG_AXIS_VALID else math.nan
-                                for r in self._drawn.cells[:self.n_cameras])
+        if truth.size:
+            truth_curve = (self.x_of(truth, now), truth["axis"], truth["rate"])
+            sample = hub.newest(topics.SIM_TRUTH)
+            truth_axis, truth_text = float(truth["axis"][-1]), sample.translation_text() if sample is not None else ""
         else:
-            camera_axes = ()
+            truth_curve = truth_axis = truth_text = None
+        fusion = hub.history(topics.FUSION_ESTIMATE, seconds)
+        gyro = (self.x_of(fusion, now), fusion["gyro_axis"], fusion["gyro_rate"]) if fusion.size else None
+        # paused, the charts hold the whole kept history; the inertial line stays the last 10 s
+        inertial = inertial_summary(fusion[fusion["t_rx"] >= now - HISTORY_S] if seconds > HISTORY_S else fusion)
+        strips = StripsShown(t, rows["axis"], rows["rate"], truth_curve, other_curve, gyro, sent_name, other_name,
+                             float(t[-1]) if self.sensor_axis else None)
+        camera_axes = tuple(r.axis_deg if r is not None and r.flags & FLAG_AXIS_VALID else math.nan
+                            for r in self._drawn.cells[:self.n_cameras]) if two else ()
         dial = DialShown(record.axis_deg, record.rate_dps, bool(record.flags & FLAG_AXIS_VALID), truth_axis,
                          f"{sent_name}  axis", camera_axes,
                          REASON_TRANSLATION if record.flags & FLAG_TRANSLATION else "", dial_other,
                          float(fusion["gyro_axis"][-1]) if fusion.size else None)
         return EstimateShown(strips, dial, inertial, truth_text, float(rows["t_rx"][-1]))
+
+    def _other(self, record, station, station_topic: str, key, prefix: str, now: float, seconds: float):
+        """(the sensor's estimate's name, the other estimator's curve, its name in the legends, its
+        reading on the dial) from the station's recomputation of these records. Without any station
+        row (its recomputation raised from the start) there is no other estimate and the sensor's is
+        "estimate (sensor)"; a station lagging more than STATION_LAG_FRAMES behind the record has
+        stopped: its curve stays (what it made), the dial says "not recomputed"."""
+        if station is None:
+            return f"{prefix}estimate (sensor)", None, None, None
+        other = station.other
+        derived = self.hub.history(station_topic, seconds, key=key)
+        curve = (self.x_of(derived, now), derived[f"{other}_axis"], derived[f"{other}_rate"])
+        sent_name, other_name = estimate_names(station, prefix)
+        no_sums = other == "gradient" and not station.sums
+        if _seq_lag(record.seq, station.seq) > STATION_LAG_FRAMES:
+            dial = (other_name, math.nan, math.nan, False, NOT_RECOMPUTED_NOTE)
+        else:
+            estimate = station.estimate(other)
+            note = "no sums" if no_sums else getattr(estimate, "reason", "")
+            dial = (other_name, estimate.axis_deg, estimate.rate_dps, bool(estimate.flags & FLAG_AXIS_VALID), note)
+        return sent_name, curve, f"{other_name}: no sums" if no_sums else other_name, dial
 
     # --- the strip charts' time axis --------------------------------------------------------------
     @property
