@@ -81,20 +81,21 @@ def test_a_replay_opens_on_its_first_frame_with_everything_drawn_without_play(re
     # the dial names the estimator of the recording (its first frame's estimate may not be valid yet:
     # the sensor had only just started)
     assert window.dial.label.endswith("(sensor)  axis")
-    # the link panel: rows for the links of the file; the UDP link, which brought the first frame, is
-    # seen; the serial link is "never" seen only where it had nothing yet (under load the stand-in's
-    # serial link can start after its first camera frame): as the file's newest /link/stats at the
-    # first frame says, or without one, as the replay delivered
+    # the link panel: the rows of the file's newest /link/stats at the first frame, "never" seen where
+    # that message says so (under load the stand-in's first frame or record can come after it); without
+    # one, the rates of what the replay delivered, where the UDP link brought the first frame
     qtbot.waitUntil(lambda: window.links.rowCount() >= 2, timeout=3000)
     column = window.links.COLUMNS.index("age")
     ages = {r.name: window.links.item(k, column).text() for k, r in enumerate(window.link_rows())}
-    assert {"serial", "udp"} <= set(ages) and ages["udp"] != "never"
+    assert {"serial", "udp"} <= set(ages)
     i = int(np.searchsorted(recording.link_stats_ns, recording.first_frame_ns, "right")) - 1
     if i >= 0:
-        serial_seen = json.loads(recording.link_stats[i].data)["links"]["serial"].get("last_seen_age_s") is not None
+        recorded = json.loads(recording.link_stats[i].data)["links"]
+        assert set(ages) == set(recorded)
+        assert {n for n, age in ages.items() if age == "never"} == \
+            {n for n, v in recorded.items() if v.get("last_seen_age_s") is None}
     else:
-        serial_seen = window.hub.count(topics.SERIAL_CELLS) > 0
-    assert (ages["serial"] != "never") == serial_seen
+        assert ages["udp"] != "never"
     # a replay has no camera daemon: its stream controls are disabled, the display's are not
     assert not window.send_button.isEnabled() and not window.stream_fps.isEnabled()
     assert window.block_px.isEnabled() and window.raw_detectors.isEnabled()
