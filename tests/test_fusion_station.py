@@ -62,7 +62,7 @@ def test_the_gyro_calibrates_the_visual_rate_and_the_delay_is_measured():
     assert topics.FUSION_ESTIMATE in recorded and topics.STATION_GYRO not in recorded
     (rec,) = topics.to_record(fused)
     assert rec.topic == topics.FUSION_ESTIMATE and rec.schema == "vs.FusionEstimate"
-    assert hub.inertial_errors == 0
+    assert hub.inertial.errors == 0
 
 
 def test_a_camera_turned_on_its_mount_is_aligned_against_the_gyro_and_the_monitor_can_say_by_how_much():
@@ -99,7 +99,7 @@ def test_a_camera_turned_on_its_mount_is_aligned_against_the_gyro_and_the_monito
     doc = json.loads(topics.to_record(fused)[0].data)
     assert doc["axis_offset_deg"] == pytest.approx(fused.axis_offset_deg) and len(doc["alignment"]) == 4
     assert doc["alignment"][2] > 0 > doc["alignment"][1]                    # a turn: a_yx > 0 > a_xy
-    assert hub.inertial_errors == 0
+    assert hub.inertial.errors == 0
 
 
 def test_without_a_gyro_there_is_no_fused_estimate():

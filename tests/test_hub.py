@@ -2,13 +2,17 @@
 camera's frames, sinks that see every published message (and whose failures stop nothing), and
 `adopt`, which swaps another hub's streams in whole (replay's seek)."""
 
+import logging
 import math
+from types import MappingProxyType
 
 import numpy as np
+import pytest
 
 from groundstation import topics
 from groundstation.streams.hub import SERIES_CAPACITY, DataHub, Mailbox, RingBuffer
-from transports.codecs import CellsRecord, EstimateRecord, Frame, Meta, StatusRecord
+from transports.codecs import CellsFromCan, CellsRecord, EstimateRecord, Frame, Meta, StatusRecord
+from transports.links.mavlink_link import MavlinkMessage
 
 
 def _cells(k: int, camera: int = 0, axis: float = 12.5) -> CellsRecord:
@@ -119,3 +123,96 @@ def test_since_finds_the_rows_of_the_last_seconds_in_a_full_ring_of_minutes():
         rows = ring.since(t0)
         expected = kept[kept / 350.0 >= t0]
         assert rows["v"].tolist() == expected.astype(np.float32).tolist(), t0
+
+
+class _Broken:
+    """A processor that raises on every message of the topics it consumes."""
+
+    replaces = False
+
+    def __init__(self, name: str, consumed=(topics.SERIAL_CELLS,), replaces: bool = False):
+        self.name, self.consumed, self.replaces, self.errors, self.calls = name, consumed, replaces, 0, 0
+
+    def consumes(self, topic: str) -> bool:
+        return topic in self.consumed
+
+    def process(self, topic, message, t_rx):
+        self.calls += 1
+        raise RuntimeError(f"{self.name}'s bug")
+
+
+class _Doubler:
+    """A processor that publishes each CELLS record's rate, doubled, as a status-like topic of its own."""
+
+    name, replaces = "doubler", False
+
+    def __init__(self):
+        self.errors = 0
+
+    def consumes(self, topic: str) -> bool:
+        return topic == topics.SERIAL_CELLS
+
+    def process(self, topic, message, t_rx):
+        return (("/test/doubled", 2 * message.rate_dps),)
+
+
+def test_a_raising_processor_stops_neither_the_others_nor_the_storage_and_every_failure_is_counted(caplog):
+    """The processors of the data plane: one that raises on every record (before the station's, and
+    one before storage) is counted on each, logged rate-limited, and the record is stored, stamped,
+    recomputed by the station's ARM stage, checked against the bus, derived by the next processor
+    and handed to the sinks all the same."""
+    t = [50.0]
+    hub = DataHub(clock=lambda: t[0])
+    assert [p.name for p in hub.processors] == ["sensor_time", "station_arm", "inertial", "bus_check"]
+    early, late = _Broken("early"), _Broken("stamp-breaker", replaces=True)
+    hub._processors.insert(1, early)                    # before the station's ARM stage (test only: the order)
+    hub.add_processor(late)
+    hub.add_processor(_Doubler())
+    with pytest.raises(ValueError):
+        hub.add_processor(_Broken("early"))             # names are unique: they key /link/stats
+    seen = []
+    hub.add_sink(lambda topic, message, t_rx: seen.append(topic))
+    with caplog.at_level(logging.ERROR, logger="groundstation.streams.hub"):
+        for k in range(20):
+            t[0] += 1 / 350
+            hub.publish(topics.SERIAL_CELLS, _cells(k))
+            hub.publish(topics.can_cells_topic(0), CellsFromCan(0, k, tuple([0.0] * 13), t[0]))
+    assert early.calls == early.errors == 20 and late.errors == 20
+    assert hub.count(topics.SERIAL_CELLS) == 20                                  # stored ...
+    assert hub.newest(topics.SERIAL_CELLS, key=0).sensor_time is not None        # ... stamped ...
+    assert hub.count(topics.STATION_CELLS) == 20 and hub.newest(topics.STATION_CELLS, key=0).seq == 19   # ... recomputed
+    assert hub.bus_check.summary(0, t[0]).compared == 20                         # ... checked ...
+    assert hub.newest("/test/doubled") == 80.0 and hub.count("/test/doubled") == 20   # ... derived by the next one
+    assert seen.count(topics.SERIAL_CELLS) == 20 and topics.STATION_CELLS not in seen   # ... and handed on
+    assert hub.processor_errors() == {"sensor_time": 0, "early": 20, "station_arm": 0, "inertial": 0,
+                                      "bus_check": 0, "stamp-breaker": 20, "doubler": 0}
+    failures = [r for r in caplog.records if "early" in r.getMessage()]
+    assert len(failures) == 1 and failures[0].exc_info is not None               # rate-limited: not 20 lines
+    assert hub.processor_stats() == {"processors": {name: {"errors": n} for name, n in hub.processor_errors().items()}}
+
+
+def test_a_processor_that_raises_before_storage_keeps_the_message_as_it_came():
+    hub = DataHub(processors=[_Broken("stamp", consumed=(topics.SERIAL_CELLS,), replaces=True)])
+    hub.publish(topics.SERIAL_CELLS, _cells(3), 1.0)
+    assert hub.newest(topics.SERIAL_CELLS, key=0) == _cells(3) and hub.processor_errors() == {"stamp": 1}
+    assert hub.processor_stats() == {"processors": {"stamp": {"errors": 1}}}
+    assert DataHub().processor_stats() == {}                # no failure: /link/stats as it always was
+
+
+def test_the_station_arm_failing_leaves_the_sensor_s_own_records_and_the_fusion_going():
+    """The station's recomputation raising on every record: the sensor's records are stored and
+    handed on, the inertial stage still fuses them with the gyro, and the failures are counted."""
+    hub = DataHub()
+
+    def broken(topic, message):
+        raise RuntimeError("the recomputation's bug")
+
+    hub.arm.feed = broken
+    fields = {"time_usec": 0, "xgyro": 0.1, "ygyro": 0.0, "zgyro": 0.0}
+    gyro = MavlinkMessage("HIGHRES_IMU", 105, MappingProxyType(fields), 1, 1, 0)
+    hub.publish(topics.mavlink_topic("HIGHRES_IMU"), gyro, 1.0)
+    for k in range(5):
+        hub.publish(topics.SERIAL_CELLS, _cells(k), 1.0 + k / 350)
+    assert hub.count(topics.SERIAL_CELLS) == 5 and hub.count(topics.STATION_CELLS) == 0
+    assert hub.count(topics.FUSION_ESTIMATE) == 5 and hub.count(topics.STATION_GYRO) == 1
+    assert hub.arm.errors == 5 and hub.inertial.errors == 0

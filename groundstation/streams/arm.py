@@ -142,11 +142,14 @@ class _Primary:
 
 
 class StationArm:
-    """The station's ARM stage of one hub. `feed(topic, message)` takes a serial record and returns
-    the (topic, StationEstimates) to keep beside it, or None for other topics. Thread-safe (a lock:
-    a replay publishes from its worker and, when seeking, from the GUI thread)."""
+    """The station's ARM stage of one hub, a hub processor (`processors.Processor`, "station_arm").
+    `feed(topic, message)` takes a serial record and returns the (topic, StationEstimates) to keep
+    beside it, or None for other topics. Thread-safe (a lock: a replay publishes from its worker
+    and, when seeking, from the GUI thread)."""
 
     INPUTS = (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE)
+    name = "station_arm"
+    replaces = False
 
     def __init__(self, config: PipelineConfig | None = None):
         config = config if config is not None else shipped_config()
@@ -161,6 +164,14 @@ class StationArm:
         self.errors = 0                         # records that could not be recomputed (should stay 0)
         self.thin = 1                           # > 1: estimates of every thin-th frame only (a seek's history)
         self._lock = threading.Lock()
+
+    def consumes(self, topic: str) -> bool:
+        return topic in self.INPUTS
+
+    def process(self, topic: str, message, t_rx: float) -> tuple[tuple[str, topics.StationEstimates]] | None:
+        """The hub's call: `feed`'s estimates to publish back, or None."""
+        derived = self.feed(topic, message)
+        return None if derived is None else (derived,)
 
     def feed(self, topic: str, message) -> tuple[str, topics.StationEstimates] | None:
         """(topic, estimates) to keep for a CELLS or ESTIMATE record; None for other topics (and for

@@ -9,8 +9,8 @@ dendrite differs by more than max(1/128, half the step of block_float(the bus's 
 pair that does not agree means a miswired bus (another camera's frames on this one), a bus that
 corrupts frames, or an ARM that sends what it did not receive.
 
-`BusCheck.can(...)` and `.serial(...)` are called by the hub on the publishing threads (the CAN
-and the serial link's workers); each side waits up to KEEP records for its partner, whichever
+`BusCheck.can(...)` and `.serial(...)` are called by the hub (`process`) on the publishing threads
+(the CAN and the serial link's workers); each side waits up to KEEP records for its partner, whichever
 arrives first. `summary(camera, now)` gives the counts over the last WINDOW_S and since the start.
 """
 
@@ -22,6 +22,8 @@ from collections import OrderedDict, deque
 from dataclasses import dataclass
 
 from transports.codecs import block_float
+
+from groundstation import topics
 
 WINDOW_S = 10.0         # the recent counts: as the link panel's loss window
 KEEP = 1024             # unmatched records kept per camera and side: about 3 s at 350 Hz
@@ -73,9 +75,23 @@ class _Camera:
 
 
 class BusCheck:
+    """The check of one hub, a hub processor (`processors.Processor`, "bus_check"): it consumes
+    `/serial/cells` and every `/can/<i>/cells` and publishes nothing back (`summary` is read)."""
+
+    name = "bus_check"
+    replaces = False
+
     def __init__(self):
         self._cameras: dict[int, _Camera] = {}
         self._lock = threading.Lock()
+        self.errors = 0
+
+    def consumes(self, topic: str) -> bool:
+        return topic == topics.SERIAL_CELLS or topics.parse_can_cells_topic(topic) is not None
+
+    def process(self, topic: str, message, t_rx: float) -> None:
+        check = self.serial if topic == topics.SERIAL_CELLS else self.can
+        check(message.camera, message.seq, message.dendrites, t_rx)
 
     def can(self, camera: int, seq: int, dendrites, t: float) -> None:
         self._add(camera, seq, dendrites, t, "can", "serial")

@@ -8,16 +8,21 @@ Every stream is named by its topic (`groundstation.topics`: `/serial/cells`, `/c
 `/serial/estimate`, `/sim/truth`, ...) and kept as the topic's spec says: a ring of rows (one per
 camera for `/serial/cells`), a latest-only mailbox (camera frames) or the newest message. A second
 camera, a flight controller or any new source adds topics; the hub has no field per stream.
-Sinks (the recorder, later the Foxglove bridge) get every published message on the worker's thread.
 
-The hub also runs the station's ARM stage (`arm.StationArm`): every CELLS and ESTIMATE record
-published is recomputed, on the publishing thread, into `/station/cells` and `/station/estimate`
-(both rotation estimators), kept beside the record and not handed to the sinks (nothing records them).
-Every serial record and camera frame is stamped with its sensor time on the session's time line
-before it is kept or handed on (`transports.sensor_time`: the u32 t_us unwrapped per clock, a reboot
-a new epoch), so the views, the recorder and the bridge read one monotone time. It also pairs each
-camera's cell sets from the CAN bus with the same frames' serial CELLS records and checks that
-their dendrites agree (`buscheck.BusCheck`: a miswired or corrupting bus shows).
+The hub stores and fans out. What the station derives is made by the hub's processors
+(`processors`: the protocol, the error counts, the rate-limited log), registered with
+`add_processor` as sinks are with `add_sink`, and run on the publishing thread in their order:
+`SensorTimeStamp` stamps every serial record and camera frame with its sensor time on the session's
+time line before it is kept or handed on; `arm.StationArm` recomputes every CELLS and
+ESTIMATE record into `/station/cells` and `/station/estimate` (both rotation estimators);
+`inertial.StationInertial` turns the gyro into `/station/gyro` and fuses it with the visual estimate
+into `/fusion/estimate`; `buscheck.BusCheck` pairs each camera's cell sets from the CAN bus with the
+same frames' serial CELLS records and checks that their dendrites agree. What a processor derives is
+published back into the hub and stored like any topic, before the sinks get the message it came
+from; the sinks get it only if it is recorded (the `/station/*` topics are not). A processor that
+raises stops neither the storing of the message, nor the other processors, nor the sinks; its
+errors are counted (`processor_errors`, on `/link/stats` once not zero: `processor_stats`).
+Sinks (the recorder, the Foxglove bridge) get every message published on the worker's thread.
 """
 
 from __future__ import annotations
@@ -33,12 +38,12 @@ import numpy as np
 
 from groundstation import topics
 
-from transports.codecs import CellsFromCan
 from transports.sensor_time import SensorClocks
 
 from .arm import StationArm
 from .buscheck import BusCheck
 from .inertial import StationInertial
+from .processors import FailureLog, Processor, SensorTimeStamp
 
 log = logging.getLogger(__name__)
 
@@ -151,38 +156,81 @@ class _Stream:
         self.count += 1
 
 
+class _Route:
+    """What the hub does with one topic's messages: the processors that consume it, those that run
+    before it is stored, and whether the sinks get it when a processor derived it (it is recorded)."""
+
+    __slots__ = ("before", "after", "recorded")
+
+    def __init__(self, topic: str, processors):
+        self.before = tuple(p for p in processors if p.replaces and p.consumes(topic))
+        self.after = tuple(p for p in processors if not p.replaces and p.consumes(topic))
+        self.recorded = topics.is_recorded(topic)
+
+
+def default_processors() -> list[Processor]:
+    """A hub's processors, in the order they run (`processors`): the time stamp, the station's ARM
+    stage, the visual-inertial stage, the bus check."""
+    return [SensorTimeStamp(), StationArm(), StationInertial(), BusCheck()]
+
+
 class DataHub:
-    def __init__(self, clock=time.monotonic):
+    """Stores what the links publish, by topic, and fans it out: to its processors (which publish
+    what they derive back into it) and to its sinks. See the module's docstring and `processors`."""
+
+    def __init__(self, clock=time.monotonic, processors: list[Processor] | None = None):
         self.clock = clock
         self._streams: dict[str, _Stream] = {}
         self._lock = threading.Lock()       # creating a stream; pushing into one takes the ring's own lock
         self._sinks: list[Sink] = []
         self.links: dict[str, object] = {}
-        self.arm = StationArm()
-        self.inertial = StationInertial()
-        self.inertial_errors = 0
-        self.bus_check = BusCheck()
-        self.bus_check_errors = 0
-        self.sensor_clocks = SensorClocks()
+        self._processors: list[Processor] = []
+        self._routes: dict[str, _Route] = {}
+        self._failures = FailureLog(log)
+        self.sink_errors = 0
+        for processor in default_processors() if processors is None else processors:
+            self.add_processor(processor)
 
     # --- called on link worker threads -----------------------------------------------------
     def publish(self, topic: str, message, t_rx: float | None = None) -> None:
-        """Keep `message` under `topic` and hand it to every sink."""
-        t_rx = self.clock() if t_rx is None else t_rx
-        if topics.has_sensor_time(topic, message):     # t_us unwrapped, once, for every view and sink
-            message = self.sensor_clocks.stamp(message, t_rx)
+        """Keep `message` under `topic`, with what the processors derive of it, and hand it to every sink."""
+        self._publish(topic, message, self.clock() if t_rx is None else t_rx, False)
+
+    def _publish(self, topic: str, message, t_rx: float, derived: bool) -> None:
+        route = self._routes.get(topic)
+        if route is None:
+            route = self._route(topic)
+        for processor in route.before:                  # the time stamp: once, for every view and sink
+            try:
+                message = processor.process(topic, message, t_rx)
+            except Exception:                           # kept as it came
+                self._failed(processor, topic)
         self._stream(topic).put(message, t_rx)
-        if topic in StationArm.INPUTS:
-            self._derive(topic, message, t_rx)
-        if self.inertial.inputs(topic):
-            self._derive_inertial(topic, message, t_rx)
-        if topic == topics.SERIAL_CELLS or type(message) is CellsFromCan:
-            self._check_bus(topic, message, t_rx)
+        for processor in route.after:
+            try:
+                out = processor.process(topic, message, t_rx)
+                if out is not None:
+                    for derived_topic, derived_message in out:
+                        self._publish(derived_topic, derived_message, t_rx, True)
+            except Exception:                           # a processor's bug must stop neither the link nor the others
+                self._failed(processor, topic)
+        if derived and not route.recorded:
+            return                                      # the station's own views' topics: kept, not handed on
         for sink in self._sinks:
             try:
                 sink(topic, message, t_rx)
-            except Exception:                   # a sink's bug must not stop the link
-                log.exception("hub: a sink failed on %s", topic)
+            except Exception:                           # a sink's bug must not stop the link
+                self.sink_errors += 1
+                self._failures.failed(f"a sink ({getattr(sink, '__qualname__', sink)})", topic, self.sink_errors)
+
+    def _failed(self, processor: Processor, topic: str) -> None:
+        processor.errors += 1
+        self._failures.failed(f"the processor {processor.name}", topic, processor.errors)
+
+    def _route(self, topic: str) -> _Route:
+        with self._lock:
+            route = self._routes[topic] = _Route(topic, self._processors)
+        return route
 
     def _stream(self, topic: str) -> _Stream:
         stream = self._streams.get(topic)
@@ -191,49 +239,61 @@ class DataHub:
                 stream = self._streams.setdefault(topic, _Stream(topics.stream_spec(topic)))
         return stream
 
-    def _derive(self, topic: str, message, t_rx: float) -> None:
-        """The station's estimates of a serial record, kept under their topic after the record's."""
-        arm = self.arm
-        try:
-            derived = arm.feed(topic, message)
-        except Exception:                       # a bug of the recomputation must not stop the link
-            arm.errors += 1
-            if arm.errors == 1:
-                log.exception("hub: the station's ARM stage failed on %s", topic)
-            return
-        if derived is not None:
-            self._stream(derived[0]).put(derived[1], t_rx)
-
-    def _check_bus(self, topic: str, message, t_rx: float) -> None:
-        try:
-            check = self.bus_check.serial if topic == topics.SERIAL_CELLS else self.bus_check.can
-            check(message.camera, message.seq, message.dendrites, t_rx)
-        except Exception:                       # a bug of the check must not stop the link
-            self.bus_check_errors += 1
-            if self.bus_check_errors == 1:
-                log.exception("hub: the bus check failed on %s", topic)
-
-    def _derive_inertial(self, topic: str, message, t_rx: float) -> None:
-        """The gyro in the sensor's axes (kept) and the fused estimate (kept and handed to the sinks)."""
-        try:
-            derived = self.inertial.feed(topic, message, t_rx)
-        except Exception:                       # a bug of the fusion must not stop the link
-            self.inertial_errors += 1
-            if self.inertial_errors == 1:
-                log.exception("hub: the visual-inertial stage failed on %s", topic)
-            return
-        if derived is None:
-            return
-        if derived[0] == topics.FUSION_ESTIMATE:
-            self.publish(*derived, t_rx)
-        else:
-            self._stream(derived[0]).put(derived[1], t_rx)
-
     def receive(self, message) -> None:
         """A link's subscriber: publishes the message under its topic (others are ignored)."""
         topic = topics.topic_of(message)
         if topic is not None:
             self.publish(topic, message)
+
+    def add_processor(self, processor: Processor) -> None:
+        """Run `processor` on the messages of the topics it consumes, after those added before it."""
+        if any(p.name == processor.name for p in self._processors):
+            raise ValueError(f"the hub has a processor named {processor.name!r} already")
+        with self._lock:
+            self._processors.append(processor)
+            self._routes = {}
+
+    def remove_processor(self, processor: Processor) -> None:
+        with self._lock:
+            if processor in self._processors:
+                self._processors.remove(processor)
+                self._routes = {}
+
+    @property
+    def processors(self) -> tuple[Processor, ...]:
+        return tuple(self._processors)
+
+    def processor(self, name: str) -> Processor | None:
+        return next((p for p in self._processors if p.name == name), None)
+
+    @property
+    def arm(self) -> StationArm:
+        """The station's ARM stage (`station_arm`): its estimators and error count."""
+        return self.processor(StationArm.name)
+
+    @property
+    def inertial(self) -> StationInertial:
+        return self.processor(StationInertial.name)
+
+    @property
+    def bus_check(self) -> BusCheck:
+        return self.processor(BusCheck.name)
+
+    @property
+    def sensor_clocks(self) -> SensorClocks:
+        return self.processor(SensorTimeStamp.name).clocks
+
+    def processor_errors(self) -> dict[str, int]:
+        """Each processor's error count, by name."""
+        return {p.name: p.errors for p in self._processors}
+
+    def processor_stats(self) -> dict:
+        """What `/link/stats` carries of the processors: {"processors": {name: {"errors": n}}} once
+        one has failed, else nothing (a session without failures writes the document it always did)."""
+        errors = self.processor_errors()
+        if not any(errors.values()):
+            return {}
+        return {"processors": {name: {"errors": n} for name, n in errors.items()}}
 
     def add_sink(self, sink: Sink) -> None:
         self._sinks.append(sink)
@@ -291,20 +351,25 @@ class DataHub:
     def adopt(self, other: "DataHub", names: list[str] | None = None) -> None:
         """Take `other`'s streams of these topics (all when None) whole, replacing ours: replay builds
         the history of a new position on a scratch hub and swaps it in at once. With the station's
-        topics comes `other`'s ARM stage, whose low-pass state is that history's."""
+        topics comes `other`'s ARM stage, whose low-pass state is that history's (with the serial
+        topics its time stamp's clocks, with the CAN topics its bus check)."""
         names = other.topics() if names is None else names
+        taken = []
+        if any(topic in names for topic in topics.STATION_TOPICS):
+            taken.append(StationArm.name)
+        if any(topic in names for topic in topics.SENSOR_TIME_TOPICS):
+            taken.append(SensorTimeStamp.name)
+        if any(topics.parse_can_cells_topic(topic) is not None for topic in names):
+            taken.append(BusCheck.name)
+        theirs = {p.name: p for p in other._processors if p.name in taken}
         with self._lock:
             for topic in names:
                 if topic in other._streams:
                     self._streams[topic] = other._streams[topic]
                 else:
                     self._streams.pop(topic, None)
-            if any(topic in names for topic in topics.STATION_TOPICS):
-                self.arm = other.arm
-            if any(topic in names for topic in topics.SENSOR_TIME_TOPICS):
-                self.sensor_clocks = other.sensor_clocks
-            if any(topics.parse_can_cells_topic(topic) is not None for topic in names):
-                self.bus_check = other.bus_check
+            self._processors = [theirs.get(p.name, p) for p in self._processors]
+            self._routes = {}
 
     def link_snapshots(self) -> list:
         return [link.stats.snapshot() for link in self.links.values()]

@@ -1,6 +1,6 @@
 """The visual estimate beside the flight controller's gyros, on the station (issue 13's fusion).
 
-Fed by the hub with every gyro message (`/mavlink/HIGHRES_IMU`, or SCALED_IMU / RAW_IMU when that is
+A processor of the hub (`processors`), fed with every gyro message (`/mavlink/HIGHRES_IMU`, or SCALED_IMU / RAW_IMU when that is
 what the autopilot sends, both in mrad/s) and every visual estimate (the ARM's fused ESTIMATE when
 the sender has one, else camera 0's CELLS records). It keeps:
 
@@ -50,23 +50,31 @@ VALID = FLAG_AXIS_VALID | FLAG_RATE_VALID
 
 
 class StationInertial:
-    """Gyro samples and the fused estimate (see the module)."""
+    """Gyro samples and the fused estimate (see the module); a hub processor
+    (`processors.Processor`, "inertial")."""
 
     GYRO_TOPICS = tuple(topics.mavlink_topic(name) for name in GYRO_MESSAGES)
+    name = "inertial"
+    replaces = False
 
     def __init__(self) -> None:
         self.alignment = AlignmentCalibrator(FPS)
         self.gyro: deque = deque()
         self.visual: deque = deque()                 # (t_rx, rate) of valid visual estimates, for the delay
         self.delay_s = math.nan
-        self.delay_correlation = math.nan
+        self.errors = 0
         self._gain = 1.0                             # the alignment's scale about the newest valid axis
         self._next_delay = 0.0
         self._fused_source: str | None = None        # SERIAL_ESTIMATE once one came, else SERIAL_CELLS
         self._lock = threading.Lock()                # the gyro and the visual estimates come on two links' threads
 
-    def inputs(self, topic: str) -> bool:
+    def consumes(self, topic: str) -> bool:
         return topic in self.GYRO_TOPICS or topic in (topics.SERIAL_ESTIMATE, topics.SERIAL_CELLS)
+
+    def process(self, topic: str, message, t_rx: float):
+        """The hub's call: `feed`'s derived message to publish back, or None."""
+        derived = self.feed(topic, message, t_rx)
+        return None if derived is None else (derived,)
 
     def feed(self, topic: str, message, t_rx: float):
         """(topic, derived message) or None."""
@@ -160,4 +168,4 @@ class StationInertial:
         line = vectors[:, -1]
         delay, peak = estimate_delay(t_g, gyro_xy @ line, t_v, visual_xy @ line, DELAY_MAX_LAG_S, DELAY_STEP_S)
         if math.isfinite(delay) and peak >= MIN_DELAY_CORRELATION:
-            self.delay_s, self.delay_correlation = float(delay), float(peak)
+            self.delay_s = float(delay)
