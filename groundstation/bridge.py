@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import ipaddress
 import logging
-import queue
 import threading
 import time
 
@@ -38,13 +37,13 @@ from foxglove.websocket import ServerListener
 from transports.links.udp import parse_host_port
 
 from groundstation import topics
+from groundstation.streams.sink import ENCODE_ERRORS, QueuedSink
 
 log = logging.getLogger(__name__)
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 QUEUE_CAPACITY = 4096               # > 10 s of 350 Hz records; frames are fewer than 1 in 10
-STATS_PERIOD_S = 1.0
 READVERTISE_AFTER_S = 1.0           # a new channel still without a subscriber after this is advertised again
 READVERTISE_MAX = 3
 SERVER_NAME = "vs-groundstation"
@@ -89,14 +88,16 @@ class _Subscriptions(ServerListener):
             return len({c for c, _ in self.active})
 
 
-class FoxgloveBridge:
-    """Serves the hub's recorded topics to Foxglove clients (see the module's docstring). Raises
-    ValueError with a sentence if the server cannot listen on (host, port)."""
+class FoxgloveBridge(QueuedSink):
+    """Serves the hub's recorded topics to Foxglove clients (see the module's docstring); a queued
+    sink (`streams.sink`) that drops what is queued when stopped. Raises ValueError with a sentence
+    if the server cannot listen on (host, port)."""
+
+    DROP_KEY = "bridge_dropped"
 
     def __init__(self, hub, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, queue_capacity: int = QUEUE_CAPACITY):
-        self.hub = hub
+        super().__init__(hub, queue_capacity, "foxglove-bridge")
         self.host = host
-        self.dropped = 0
         self.sent = 0                   # messages logged to subscribed channels
         self.skipped = 0                # messages nobody had subscribed to (not encoded)
         self._context = foxglove.Context()
@@ -110,13 +111,7 @@ class FoxgloveBridge:
         self._channels: dict[tuple[str, str | None], foxglove.Channel] = {}
         self._unsubscribed: dict[tuple[str, str | None], tuple[float, int]] = {}   # key -> (advertised, tries)
         self.readvertised = 0
-        self._queue: queue.Queue = queue.Queue(queue_capacity)
-        self._stop = threading.Event()
-        # receive times are monotonic; log_time is wall clock, as in a recording
-        self._wall_offset_ns = time.time_ns() - time.monotonic_ns()
-        self._thread = threading.Thread(target=self._run, name="foxglove-bridge", daemon=True)
-        self._thread.start()
-        hub.add_sink(self.offer)
+        self._start()
 
     @property
     def url(self) -> str:
@@ -130,15 +125,6 @@ class FoxgloveBridge:
     @property
     def channels(self) -> list[str]:
         return sorted({topic for topic, _ in list(self._channels)})
-
-    # --- called on the link workers' threads ---------------------------------------------------
-    def offer(self, topic: str, message, t_rx: float) -> None:
-        if self._stop.is_set() or not topics.is_recorded(topic):
-            return
-        try:
-            self._queue.put_nowait((message, t_rx))
-        except queue.Full:
-            self.dropped += 1
 
     # --- the bridge's thread ----------------------------------------------------------------------
     def _channel(self, topic: str, schema: str | None) -> foxglove.Channel:
@@ -176,8 +162,17 @@ class FoxgloveBridge:
         self.skipped += 1
         return False
 
+    def _handle(self, topic: str, message, t_rx: float) -> None:
+        try:
+            self._log(message, t_rx)
+        except ENCODE_ERRORS:
+            raise                                 # dropped and counted by the loop
+        except Exception:                         # the SDK's own errors must not end the bridge
+            self.dropped += 1
+            log.exception("foxglove bridge: a message failed")
+
     def _log(self, message, t_rx: float) -> None:
-        log_ns = int(t_rx * 1e9) + self._wall_offset_ns
+        log_ns = self.log_ns(t_rx)            # wall clock, as in a recording
         for r in topics.to_record(message, self._wanted):
             self._channels[(r.topic, r.schema)].log(r.data, log_time=log_ns)
             self.sent += 1
@@ -185,35 +180,18 @@ class FoxgloveBridge:
     def _link_stats(self) -> None:
         channel = self._channel(topics.LINK_STATS, "vs.LinkStats")
         if channel.has_sinks():
-            channel.log(topics.link_stats(self.hub.link_snapshots(), {"bridge_dropped": self.dropped}),
-                        log_time=time.time_ns())
+            channel.log(self.link_stats_document(), log_time=time.time_ns())
             self.sent += 1
 
-    def _run(self) -> None:
-        next_stats = time.monotonic() + STATS_PERIOD_S
-        while not self._stop.is_set():
-            try:
-                message, t_rx = self._queue.get(timeout=0.05)
-                self._log(message, t_rx)
-            except queue.Empty:
-                pass
-            except (ValueError, TypeError, KeyError, AttributeError) as exc:   # a message that cannot be encoded
-                self.dropped += 1
-                log.warning("foxglove bridge: dropped a message it cannot encode: %s", exc)
-            except Exception:                     # the SDK's own errors must not end the bridge
-                self.dropped += 1
-                log.exception("foxglove bridge: a message failed")
-            now = time.monotonic()
-            if now >= next_stats:
-                next_stats += STATS_PERIOD_S
-                try:
-                    self._link_stats()
-                except Exception:
-                    log.exception("foxglove bridge: /link/stats failed")
-                try:
-                    self._readvertise_unsubscribed(now)
-                except Exception:
-                    log.exception("foxglove bridge: advertising a channel again failed")
+    def _each_second(self, now: float) -> None:
+        try:
+            self._link_stats()
+        except Exception:
+            log.exception("foxglove bridge: /link/stats failed")
+        try:
+            self._readvertise_unsubscribed(now)
+        except Exception:
+            log.exception("foxglove bridge: advertising a channel again failed")
 
     # --- control ----------------------------------------------------------------------------------
     def attach(self, hub) -> None:
@@ -236,9 +214,7 @@ class FoxgloveBridge:
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop serving: leave the hub, end the thread, close the channels and the server."""
-        self.hub.remove_sink(self.offer)
-        self._stop.set()
-        self._thread.join(timeout)
+        self._leave(timeout)
         for channel in self._channels.values():
             channel.close()
         self.server.stop()

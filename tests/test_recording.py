@@ -792,6 +792,32 @@ def test_a_message_the_recorder_cannot_encode_is_counted_as_dropped_and_the_rest
     assert kept == [{"seq": 2, "axis_deg": 20.0, "rate_dps": 60.0}, {"event": "dropped", "dropped": 1}]
 
 
+def test_link_stats_carry_the_hub_processors_error_counts_once_one_has_failed(tmp_path):
+    """The station's processors report their error counts on /link/stats: a session without a
+    failure writes the document it always did; once the station's ARM stage raises, every
+    processor's count is there under "processors", and the record is recorded all the same."""
+    hub = DataHub()
+    recorder = Recorder(tmp_path / "errors.mcap", hub)
+    wait_for(lambda: recorder.written >= 1, what="the first /link/stats")
+
+    def broken(topic, message):
+        raise RuntimeError("the recomputation's bug")
+
+    hub.arm.feed = broken
+    for k in range(3):
+        hub.publish(topics.SERIAL_CELLS, CellsRecord(k, k * 2857, 0, 3, (0.0,) * 13, (0.0,) * 10, 12.5, 40.0))
+    wait_for(lambda: recorder.records == 3, what="the records")
+    written = recorder.written
+    wait_for(lambda: recorder.written > written, what="a /link/stats after the failures")
+    assert recorder.stop() is None
+    stats = [json.loads(m.data) for m in of_topic(recorder.path, topics.LINK_STATS)]
+    assert stats[0] == {"links": {}, "recorder_dropped": 0}
+    assert stats[-1] == {"links": {}, "recorder_dropped": 0, "processors": {
+        "sensor_time": {"errors": 0}, "station_arm": {"errors": 3}, "inertial": {"errors": 0}, "bus_check": {"errors": 0}}}
+    assert [json.loads(m.data)["seq"] for m in of_topic(recorder.path, topics.SERIAL_CELLS)] == [0, 1, 2]
+    assert "vs.LinkStats" in validate_json_messages(recorder.path)
+
+
 # --- a recording of the first release ---------------------------------------------------------------
 
 # The first release's schemas, as its recorder registered them (status and camera cells had no camera).

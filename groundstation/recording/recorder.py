@@ -21,10 +21,8 @@ import json
 import logging
 import os
 import platform
-import queue
 import re
 import socket
-import threading
 import time
 import uuid
 from dataclasses import dataclass
@@ -36,11 +34,11 @@ from transports.codecs import Frame
 from transports.sensor_time import SensorClocks, clock_key
 
 from groundstation import topics
+from groundstation.streams.sink import QueuedSink
 
 log = logging.getLogger(__name__)
 
 FLUSH_PERIOD_S = 0.5
-STATS_PERIOD_S = 1.0
 QUEUE_CAPACITY = 20_000             # ~57 s of 350 Hz records, or ~1.5 GB of frames never: frames are ~290 kB
 CHUNK_SIZE = 4 * 1024 * 1024        # the flush timer, not the size, closes chunks at the stream rates
 
@@ -94,24 +92,25 @@ def part_path(folder: Path, index: int) -> Path:
     return folder / f"{folder.name}-{index:04d}.mcap"
 
 
-class Recorder:
+class Recorder(QueuedSink):
     """Records the hub's recorded topics into `path`, or with `split` into the parts of the folder
-    `split_folder(path)` (which must not exist or be empty)."""
+    `split_folder(path)` (which must not exist or be empty). A queued sink (`streams.sink`) that
+    drains its queue when stopped and writes /link/stats into the file once a second."""
+
+    DROP_KEY = "recorder_dropped"
+    DRAIN_ON_STOP = True
 
     def __init__(self, path: str | Path, hub=None, session: dict | None = None,
                  compression: CompressionType = CompressionType.ZSTD, opener=open, queue_capacity: int | None = None,
                  split: Split | None = None):
+        super().__init__(hub, QUEUE_CAPACITY if queue_capacity is None else queue_capacity, "recorder")
         self.split = split
         self.folder = split_folder(path) if split else None
         self.parts: list[Path] = []
-        self.hub = hub
         self.error: str | None = None
-        self.dropped = 0
         self.written = 0
         self.frames = 0
         self.records = 0
-        self._queue: queue.Queue = queue.Queue(QUEUE_CAPACITY if queue_capacity is None else queue_capacity)
-        self._stop = threading.Event()
         self._dropped_reported = 0
         # serial records offered without a stamp (not through a hub) get one here, the hub's way
         self._clocks = SensorClocks()
@@ -121,8 +120,6 @@ class Recorder:
                          "settings": json.dumps(session or {}, default=str), "versions": json.dumps(_versions())}
         self._session_id = uuid.uuid4().hex
         self._closed_bytes = 0                      # of the parts before the one being written
-        # receive times are monotonic; log_time is wall clock: one offset fixed at the start
-        self._wall_offset_ns = time.time_ns() - time.monotonic_ns()
         if self.folder is not None:
             if self.folder.exists() and (not self.folder.is_dir() or any(self.folder.iterdir())):
                 raise ValueError(f"cannot record the parts into {self.folder}: it exists and is not an empty folder")
@@ -132,10 +129,7 @@ class Recorder:
                 raise ValueError(f"cannot record to {self.folder}: {exc.strerror or exc}") from None
         self.started = time.monotonic()
         self._open_part(part_path(self.folder, 0) if self.folder is not None else Path(path))
-        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
-        self._thread.start()
-        if hub is not None:
-            hub.add_sink(self.offer)
+        self._start()
 
     def _open_part(self, path: Path) -> None:
         """Open `path` and write the MCAP header and the session's metadata (ValueError with a sentence)."""
@@ -179,18 +173,12 @@ class Recorder:
         except ValueError as exc:
             raise OSError(str(exc)) from None
 
-    # --- called on the link workers' threads ---------------------------------------------------
-    def offer(self, topic: str, message, t_rx: float) -> None:
-        """A hub sink: queue what is recorded (see `topics.to_record`), drop and count when full."""
-        if self._stop.is_set() or not topics.is_recorded(topic):
-            return
+    # --- called on the link workers' threads (`offer`: see streams.sink) ---------------------------
+    def _accept(self, topic: str, message, t_rx: float):
         if topics.has_sensor_time(topic, message):
             # stamped as it is offered, not after the queue's drops (a hub has stamped it already)
-            message = self._clocks.stamp(message, t_rx)
-        try:
-            self._queue.put_nowait((topic, message, t_rx))
-        except queue.Full:
-            self.dropped += 1
+            return self._clocks.stamp(message, t_rx)
+        return message
 
     # --- the recorder thread --------------------------------------------------------------------
     def _channel(self, topic: str, schema_name: str | None, encoding: str = "json", metadata=None) -> int:
@@ -209,12 +197,11 @@ class Recorder:
 
     def _write(self, topic: str, schema: str | None, data: bytes, t_rx: float, publish_ns: int, seq: int = 0,
                encoding: str = "json", metadata=None) -> None:
-        log_ns = int(t_rx * 1e9) + self._wall_offset_ns
-        self._writer.add_message(self._channel(topic, schema, encoding, metadata), log_time=log_ns,
+        self._writer.add_message(self._channel(topic, schema, encoding, metadata), log_time=self.log_ns(t_rx),
                                  data=data, publish_time=publish_ns, sequence=seq % 2**32)
         self.written += 1
 
-    def _record(self, topic: str, message, t_rx: float) -> None:
+    def _handle(self, topic: str, message, t_rx: float) -> None:
         st = getattr(message, "sensor_time", None)
         if st is not None and st.event:
             self._clock_event(message, t_rx)
@@ -238,7 +225,7 @@ class Recorder:
     def _link_stats(self, now: float) -> None:
         if self.hub is None:
             return
-        self._write(topics.LINK_STATS, "vs.LinkStats", topics.link_stats(self.hub.link_snapshots(), {"recorder_dropped": self.dropped}), now, 0)
+        self._write(topics.LINK_STATS, "vs.LinkStats", self.link_stats_document(), now, 0)
 
     def _report_drops(self, now: float) -> None:
         if self.dropped != self._dropped_reported:
@@ -247,30 +234,22 @@ class Recorder:
                         topics.dumps({"event": "dropped", "dropped": dropped}), now, 0)
             self._dropped_reported = dropped
 
+    def _each_second(self, now: float) -> None:
+        self._link_stats(now)
+        self._report_drops(now)
+
+    def _each_pass(self, now: float) -> None:
+        if now >= self._next_flush:
+            self._next_flush = now + FLUSH_PERIOD_S
+            self._writer.flush()
+            os.fsync(self._fh.fileno())
+            if self.split is not None and self.split.due(self._fh.tell(), now - self._part_started):
+                self._rotate()
+
     def _run(self) -> None:
-        next_flush = time.monotonic() + FLUSH_PERIOD_S
-        next_stats = time.monotonic() + STATS_PERIOD_S
+        self._next_flush = time.monotonic() + FLUSH_PERIOD_S
         try:
-            while not (self._stop.is_set() and self._queue.empty()):
-                try:
-                    topic, message, t_rx = self._queue.get(timeout=0.05)
-                    self._record(topic, message, t_rx)
-                except queue.Empty:
-                    pass
-                except (ValueError, TypeError, KeyError, AttributeError) as exc:   # a message that cannot be encoded
-                    self.dropped += 1
-                    log.warning("recorder: dropped a %s message it cannot encode: %s", topic, exc)
-                now = time.monotonic()
-                if now >= next_stats:
-                    next_stats += STATS_PERIOD_S
-                    self._link_stats(now)
-                    self._report_drops(now)
-                if now >= next_flush:
-                    next_flush = now + FLUSH_PERIOD_S
-                    self._writer.flush()
-                    os.fsync(self._fh.fileno())
-                    if self.split is not None and self.split.due(self._fh.tell(), now - self._part_started):
-                        self._rotate()
+            super()._run()                           # until stopped and the queue is empty
             self._report_drops(time.monotonic())     # drops since the last 1 s tick go into the file too
             self._finish_part()
         except OSError as exc:
@@ -287,10 +266,6 @@ class Recorder:
                 pass
 
     # --- control ----------------------------------------------------------------------------------
-    @property
-    def running(self) -> bool:
-        return self._thread.is_alive()
-
     @property
     def elapsed_s(self) -> float:
         return time.monotonic() - self.started
@@ -310,10 +285,7 @@ class Recorder:
 
     def stop(self, timeout: float = 10.0) -> str | None:
         """Write what is queued, finish the file; returns the error, if recording failed."""
-        if self.hub is not None:
-            self.hub.remove_sink(self.offer)
-        self._stop.set()
-        self._thread.join(timeout)
+        self._leave(timeout)
         return self.error
 
 
