@@ -24,7 +24,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from groundstation import topics
 from groundstation.monitor.window import MonitorWindow
-from groundstation.streams.arm import NOT_RECOMPUTED, VERIFY_EVERY
+from groundstation.streams.station_arm import NOT_RECOMPUTED, VERIFY_EVERY
 from groundstation.streams.hub import DataHub
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from sensor_core.simulator import AxisSteps

@@ -19,7 +19,7 @@ from groundstation import topics
 from groundstation.monitor.window import MonitorWindow
 from groundstation.recording.replay import Recording, ReplayConfig
 from groundstation.sources import open_source
-from groundstation.streams.arm import shipped_config
+from groundstation.streams.station_arm import shipped_config
 from groundstation.streams.hub import DataHub
 from transports import icd
 from transports.codecs import CellsRecord

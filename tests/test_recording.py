@@ -813,7 +813,8 @@ def test_link_stats_carry_the_hub_processors_error_counts_once_one_has_failed(tm
     stats = [json.loads(m.data) for m in of_topic(recorder.path, topics.LINK_STATS)]
     assert stats[0] == {"links": {}, "recorder_dropped": 0}
     assert stats[-1] == {"links": {}, "recorder_dropped": 0, "processors": {
-        "sensor_time": {"errors": 0}, "station_arm": {"errors": 3}, "inertial": {"errors": 0}, "bus_check": {"errors": 0}}}
+        "sensor_time": {"errors": 0}, "station_arm": {"errors": 3}, "inertial": {"errors": 0},
+        "bus_check": {"errors": 0}}}
     assert [json.loads(m.data)["seq"] for m in of_topic(recorder.path, topics.SERIAL_CELLS)] == [0, 1, 2]
     assert "vs.LinkStats" in validate_json_messages(recorder.path)
 

@@ -25,7 +25,7 @@ from groundstation import topics
 from groundstation.streams.hub import HISTORY_S, DataHub
 from groundstation.recording.recorder import Recorder
 from groundstation.recording.replay import SPEED_MAX, SPEED_MIN, Recording, ReplaySource
-from groundstation.streams.arm import NOT_RECOMPUTED, VERIFY_EVERY
+from groundstation.streams.station_arm import NOT_RECOMPUTED, VERIFY_EVERY
 from groundstation.topics import TruthSample
 from support import wait_for
 from transports import icd

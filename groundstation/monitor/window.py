@@ -38,7 +38,7 @@ from transports import icd
 from transports.codecs import ImageJpeg, ImageRaw
 
 from groundstation import topics
-from groundstation.streams.arm import shipped_config
+from groundstation.streams.station_arm import shipped_config
 from groundstation.streams.hub import HISTORY_S, DataHub, percentile
 from groundstation.monitor.camera_links import CameraLinkRows
 from groundstation.recording.commands import link_label, link_trouble

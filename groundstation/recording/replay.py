@@ -36,7 +36,7 @@ Seek (and a step back): what the HISTORY_S before the new position holds is publ
 scratch DataHub (the same clock, no sinks), with the newest status of each camera even if it is
 older, and swapped into the hub at once with `hub.adopt`: no half-filled history on screen, and a
 recorder on the hub does not get the history a second time. The scratch hub's own ARM stage
-recomputes both estimators from that history (`streams.arm`; every SEEK_THIN-th frame's but in
+recomputes both estimators from that history (`streams.station_arm`; every SEEK_THIN-th frame's but in
 the last SEEK_FULL_RATE_S) and comes with it: the gradient estimators' low-pass starts again at
 the history's first record. Camera frames are not rebuilt: each camera's frame nearest in time to
 the new position is published instead.

@@ -13,7 +13,7 @@ The hub stores and fans out. What the station derives is made by the hub's proce
 (`processors`: the protocol, the error counts, the rate-limited log), registered with
 `add_processor` as sinks are with `add_sink`, and run on the publishing thread in their order:
 `SensorTimeStamp` stamps every serial record and camera frame with its sensor time on the session's
-time line before it is kept or handed on; `arm.StationArm` recomputes every CELLS and
+time line before it is kept or handed on; `station_arm.StationArm` recomputes every CELLS and
 ESTIMATE record into `/station/cells` and `/station/estimate` (both rotation estimators);
 `inertial.StationInertial` turns the gyro into `/station/gyro` and fuses it with the visual estimate
 into `/fusion/estimate`; `buscheck.BusCheck` pairs each camera's cell sets from the CAN bus with the
@@ -40,7 +40,7 @@ from groundstation import topics
 
 from transports.sensor_time import SensorClocks
 
-from .arm import StationArm
+from .station_arm import StationArm
 from .buscheck import BusCheck
 from .inertial import StationInertial
 from .processors import FailureLog, Processor, SensorTimeStamp
@@ -108,7 +108,6 @@ class Mailbox:
     def __init__(self):
         self._item = None
         self._lock = threading.Lock()
-        self.put_count = 0
         self.dropped = 0
         self.newest = None
 
@@ -118,7 +117,6 @@ class Mailbox:
                 self.dropped += 1
             self._item = item
             self.newest = item
-            self.put_count += 1
 
     def take(self):
         with self._lock:

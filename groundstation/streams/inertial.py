@@ -1,8 +1,9 @@
 """The visual estimate beside the flight controller's gyros, on the station (issue 13's fusion).
 
-A processor of the hub (`processors`), fed with every gyro message (`/mavlink/HIGHRES_IMU`, or SCALED_IMU / RAW_IMU when that is
-what the autopilot sends, both in mrad/s) and every visual estimate (the ARM's fused ESTIMATE when
-the sender has one, else camera 0's CELLS records). It keeps:
+A processor of the hub (`processors`), fed with every gyro message (`/mavlink/HIGHRES_IMU`, or
+SCALED_IMU / RAW_IMU when that is what the autopilot sends, both in mrad/s) and every visual
+estimate (the ARM's fused ESTIMATE when the sender has one, else camera 0's CELLS records). It
+keeps:
 
 - `/station/gyro`: each gyro sample as the project's rotation vector in camera-0 axes (°/s,
   `sensor_core.inertial.gyro_rotation_vector`), its axis and rate as the sensor would report them;

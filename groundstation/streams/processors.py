@@ -5,7 +5,7 @@ message is a processor, registered with `DataHub.add_processor` as a sink is wit
 
 - `SensorTimeStamp` (name "sensor_time"): every serial record and camera frame stamped with its
   sensor time on the session's time line (`transports.sensor_time`), before it is stored;
-- `arm.StationArm` ("station_arm"): both rotation estimators of every CELLS and ESTIMATE
+- `station_arm.StationArm` ("station_arm"): both rotation estimators of every CELLS and ESTIMATE
   record, into `/station/cells` and `/station/estimate`;
 - `inertial.StationInertial` ("inertial"): the gyro in the sensor's axes (`/station/gyro`) and the
   fused estimate (`/fusion/estimate`);
