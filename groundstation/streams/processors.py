@@ -45,6 +45,7 @@ from groundstation import topics
 
 log = logging.getLogger(__name__)
 
+_DERIVED = frozenset((*topics.STATION_TOPICS, topics.FUSION_ESTIMATE))
 LOG_EVERY_S = 10.0          # a failing processor (or sink) is logged at most once in this span
 
 
@@ -99,7 +100,9 @@ class SensorTimeStamp:
         self.errors = 0
 
     def consumes(self, topic: str) -> bool:
-        return True                 # a frame is known by its type, under whatever topic it comes
+        # a frame is known by its type, under whatever topic it comes; the station's own topics
+        # (what the processors derive) carry no sensor time of their own
+        return topic not in _DERIVED
 
     def process(self, topic: str, message, t_rx: float):
         if topics.has_sensor_time(topic, message):
