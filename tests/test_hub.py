@@ -11,6 +11,7 @@ import pytest
 
 from groundstation import topics
 from groundstation.streams.hub import SERIES_CAPACITY, DataHub, Mailbox, RingBuffer
+from groundstation.streams.processors import FailureLog
 from transports.codecs import CellsFromCan, CellsRecord, EstimateRecord, Frame, Meta, StatusRecord
 from transports.links.mavlink_link import MavlinkMessage
 
@@ -217,3 +218,18 @@ def test_the_station_arm_failing_leaves_the_sensor_s_own_records_and_the_fusion_
     assert hub.count(topics.SERIAL_CELLS) == 5 and hub.count(topics.STATION_CELLS) == 0
     assert hub.count(topics.FUSION_ESTIMATE) == 5 and hub.count(topics.STATION_GYRO) == 1
     assert hub.arm.errors == 5 and hub.inertial.errors == 0
+
+
+def test_repeated_failures_are_logged_once_and_then_once_per_period_with_their_count(caplog):
+    now = [0.0]
+    failures = FailureLog(logging.getLogger("test.failures"), every_s=10.0, clock=lambda: now[0])
+    with caplog.at_level(logging.ERROR, logger="test.failures"):
+        for total in range(1, 6):
+            try:
+                raise RuntimeError("again")
+            except RuntimeError:
+                failures.failed("the processor x", "/serial/cells", total)
+            now[0] += 3.0                                  # failures 1..5 at 0, 3, 6, 9, 12 s
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines == ["hub: the processor x failed on /serial/cells",
+                     "hub: the processor x failed 4 more times (5 in all), the last on /serial/cells"]

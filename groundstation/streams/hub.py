@@ -245,9 +245,9 @@ class DataHub:
 
     def add_processor(self, processor: Processor) -> None:
         """Run `processor` on the messages of the topics it consumes, after those added before it."""
-        if any(p.name == processor.name for p in self._processors):
-            raise ValueError(f"the hub has a processor named {processor.name!r} already")
         with self._lock:
+            if any(p.name == processor.name for p in self._processors):
+                raise ValueError(f"the hub has a processor named {processor.name!r} already")
             self._processors.append(processor)
             self._routes = {}
 
