@@ -23,7 +23,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from groundstation import topics
 from groundstation.monitor.window import MonitorWindow
-from groundstation.streams.arm import NOT_RECOMPUTED, VERIFY_EVERY
+from groundstation.streams.station_arm import NOT_RECOMPUTED, VERIFY_EVERY
 from groundstation.streams.hub import DataHub
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from sensor_core.simulator import AxisSteps
@@ -375,7 +375,7 @@ def test_the_dial_and_the_strips_show_the_sensors_estimate_and_the_other_one_rec
 def test_the_sensors_curve_goes_on_when_the_stations_recomputation_raises(qtbot, tmp_path, pipeline_run, monkeypatch):
     """Issue 28: the strips redrew only when the station made a new row, so a recomputation that
     raised froze the sensor's own curve (the model's tests check the same without Qt)."""
-    from groundstation.streams.arm import StationArm
+    from groundstation.streams.station_arm import StationArm
     _, steps = pipeline_run
     records = [_cells(k, 0, results[0], "gradient") for k, results in enumerate(steps)]
     window = _fed_window(qtbot, tmp_path, [(k / 350, r) for k, r in enumerate(records[:80])])

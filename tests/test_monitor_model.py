@@ -18,7 +18,7 @@ from monitor_records import AXIS, FRAMES, RATE, cells_record, paper_of, reading
 from groundstation import topics
 from groundstation.monitor.model import (CAMERA_NAMES, NOT_RECOMPUTED_NOTE, STATION_LAG_FRAMES, FieldRef,
                                          MonitorModel, decode_image, flow_field, inertial_summary)
-from groundstation.streams.arm import VERIFY_EVERY, StationArm
+from groundstation.streams.station_arm import VERIFY_EVERY, StationArm
 from groundstation.streams.hub import DataHub
 from sensor_core import flowfield
 from sensor_core.egomotion import REASON_TRANSLATION

@@ -4,7 +4,7 @@ zero-crossing, axis and rate strip charts, the axis dial, link health, stream co
 Two estimators: the dial and the strip charts show the estimate the sensor sent (named: "gradient
 (sensor)" or "paper (sensor)", whichever its records carry) and, in violet beside it, the other
 estimator as the station recomputed it from the same records ("paper (recomputed)"; "no sums" when
-the records carry no gradient sums). The recomputation is the hub's (`streams.arm`), on the links'
+the records carry no gradient sums). The recomputation is the hub's (`streams.station_arm`), on the links'
 threads; a redraw only reads its newest rows.
 
 Threads: the links' workers receive and decode into the DataHub; this window redraws from a
@@ -35,7 +35,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from sensor_core import flowfield
 from transports import icd
 
-from groundstation.streams.arm import shipped_config
+from groundstation.streams.station_arm import shipped_config
 from groundstation.streams.hub import HISTORY_S, KEPT_S, DataHub, percentile
 from groundstation.monitor.model import (CAMERA_NAMES, IMAGE_TOPICS, LINK_PANEL_PERIOD_S, TIME_AXES,  # noqa: F401
                                          FieldRef, MonitorModel, camera_settings_text, estimate_names)

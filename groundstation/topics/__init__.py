@@ -33,7 +33,7 @@ time_usec or time_boot_ms), `/can/<i>/cells` (each cell set of camera i's FPGA a
 bus: seq, the 13 dendrites, the gradient sums; the bus carries no time, so publish_time is 0 as for
 the station's own topics). The station's own recomputation of the ARM stage from those records,
 `/station/cells` (each camera's, both estimators) and `/station/estimate` (the two cameras fused),
-is kept by the hub and never recorded (`groundstation.streams.arm`). Recordings of the first
+is kept by the hub and never recorded (`groundstation.streams.station_arm`). Recordings of the first
 release name the camera topics `/camera/image` ...: `canonical()` reads them as camera 0's. log_time
 is the ground station's receive time (wall clock, ns), publish_time the sensor time (t_us * 1000).
 The serial records' u32 t_us wraps every 71.6 minutes: their publish_time is their unwrapped time

@@ -100,7 +100,7 @@ class StationEstimates:
     `FusedEstimate` for the fused), `gradient`: the estimate of the gradient sums (a
     `GradientEstimate`, `egomotion.NO_ESTIMATE` without sums); both have axis_deg, rate_dps and
     flags. `primary`: the estimator whose estimate the record carries ("paper" or "gradient", see
-    `groundstation.streams.arm`); `sums`: whether the record (for the fused: any camera's) had the
+    `groundstation.streams.station_arm`); `sums`: whether the record (for the fused: any camera's) had the
     ten gradient sums."""
 
     seq: int
