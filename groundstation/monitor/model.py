@@ -588,7 +588,7 @@ class MonitorModel:
         """Which estimator the sensor's records carry, whether they had the gradient sums, and how many
         records the station could not recompute."""
         station = self.hub.newest(topics.STATION_CELLS, key=0)
-        arm = getattr(self.hub, "arm", None)
+        arm = self.hub.arm                             # None in a hub made without the station's stage
         return {"sent": station.primary if station is not None else None,
                 "sums": bool(station.sums) if station is not None else None,
                 "station_errors": getattr(arm, "errors", None)}
