@@ -67,11 +67,13 @@ def test_the_simulated_sensor_runs_in_its_own_process_at_full_rate():
     produced = sent["frame_rate_hz"]
     assert produced <= 1.02 * FPS
     # ... and the station takes the records as fast as they come: records per second of its own clock
-    # after the first second (the child catches up after loading its kernels) = the production rate
+    # over the second half of the run, no slower than the child's average production (which counts its
+    # slow start: 312/s against 348/s steady once) and no faster than the pace (a backlog caught up;
+    # the first second is left out: in a fresh clone's full suite the child's start-up ran past it)
     t = np.array([t for _, t in received])
-    steady = t[t >= t[0] + 1.0]
+    steady = t[len(t) // 2:]
     received_hz = (steady.size - 1) / (steady[-1] - steady[0])
-    assert 0.9 < received_hz / produced < 1.1, f"{received_hz:.0f} records/s received, {produced:.0f} produced"
+    assert 0.9 * produced < received_hz < 1.1 * FPS, f"{received_hz:.0f} records/s received, {produced:.0f} produced"
     can_snap = hub.links["can"].stats.snapshot()                     # the CAN bus through the tap
     assert sent["can_tap_frames"] == sent["can_frames_sent"] == can_frames(sent["cells_records"], 1)
     assert can_snap.messages == sent["cells_records"] and can_snap.counters.get("malformed", 0) == 0
