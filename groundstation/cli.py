@@ -327,7 +327,7 @@ def _foxglove(text: str) -> tuple[str, int]:
 
 def _source_config(args, ap):
     """The source the options name; ends the command (exit 2, one sentence) if they name none or a bad one."""
-    from transports.links.registry import LINK_KINDS, link_spec, parse_link
+    from transports.links.registry import LINK_KINDS, links_from_fields, parse_link
 
     from groundstation.streams.live import LiveConfig
     from groundstation.streams.simulated import simulated_config
@@ -341,15 +341,8 @@ def _source_config(args, ap):
     try:
         if args.simulate:
             return simulated_config(args, default_axis=CONSOLE_AXIS)
-        links = []
-        for kind in LINK_KINDS.values():
-            options = {o.name: getattr(args, o.name) for o in kind.options}
-            if getattr(args, kind.name):
-                links.append(link_spec(kind.name, getattr(args, kind.name), **options))
-            else:
-                for name, value in options.items():
-                    if value:
-                        ap.error(f"--{name} belongs to --{kind.name}: give --{kind.name} too")
+        fields = [name for kind in LINK_KINDS.values() for name in (kind.name, *(o.name for o in kind.options))]
+        links = links_from_fields({name: getattr(args, name) for name in fields}, flag="--")
         links += [parse_link(text) for text in args.link]
         return LiveConfig.of(*links)
     except ValueError as exc:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from PySide6 import QtWidgets
 
-from transports.links.registry import LINK_KINDS, link_spec
+from transports.links.registry import LINK_KINDS, links_from_fields
 
 from groundstation.recording.replay import ReplayConfig
 from groundstation.streams.live import LiveConfig
@@ -149,13 +149,7 @@ class SourceDialog(QtWidgets.QDialog):
             if not path.exists():
                 raise ValueError(f"{path}: no such file or folder")
             return ReplayConfig(str(path))
-        links = []
-        for kind in LINK_KINDS.values():
-            options = {o.name: self._text(o.name) or None for o in kind.options}
-            if self._text(kind.name):
-                links.append(link_spec(kind.name, self._text(kind.name), **options))
-            elif any(options.values()):
-                raise ValueError(f"{', '.join(n for n, v in options.items() if v)}: give {kind.title} too")
+        links = links_from_fields({name: self._text(name) for name in self.fields})
         if not links:
             raise ValueError(f"give at least one of {', '.join(k.title for k in LINK_KINDS.values())}")
         return LiveConfig.of(*links)

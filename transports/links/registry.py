@@ -119,6 +119,23 @@ def as_spec(link: LinkSpec | str) -> LinkSpec:
     return link if isinstance(link, LinkSpec) else parse_link(link)
 
 
+def links_from_fields(values: dict[str, str | None], flag: str = "") -> list[LinkSpec]:
+    """The specs of a form with a field per kind and per option (the command line's options, the
+    Source dialog's fields): `values` by kind or option name, empty or None for not given, in the
+    registry's order; ValueError with a sentence for a bad value or an option without its kind
+    (`flag` before the names: "--" on a command line)."""
+    links = []
+    for kind in LINK_KINDS.values():
+        options = {o.name: values.get(o.name) or None for o in kind.options}
+        if values.get(kind.name):
+            links.append(link_spec(kind.name, values[kind.name], **options))
+        else:
+            for name, value in options.items():
+                if value:
+                    raise ValueError(f"{flag}{name} belongs to {flag}{kind.name}: give {flag}{kind.name} too")
+    return links
+
+
 def open_link(spec: LinkSpec) -> list:
     """The links of one spec, not started (a UDP spec with a daemon: the receiver and the daemon's
     control client); ValueError with a sentence if they cannot be set up."""
