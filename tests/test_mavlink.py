@@ -119,6 +119,10 @@ def test_an_independent_sender_is_recorded_exactly(tmp_path):
     messages = [m for m in scan(out) if m.topic.startswith("/mavlink/")]
     imu = [json.loads(m.data) for m in messages if m.topic == "/mavlink/HIGHRES_IMU"]
     assert len(imu) >= 0.99 * len(sent)
+    # the summary counts what the file holds, by family: a MAVLink-only session wrote its messages
+    # (it said "0 records" before)
+    summary = err.strip().splitlines()[-1]
+    assert f"/mavlink {len(messages):,}" in summary and ": 0 serial records, 0 camera frames" in summary, summary
     by_time = {d["time_usec"]: d for d in imu}
     names = ("time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro")
     for fields in sent:

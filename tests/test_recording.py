@@ -40,7 +40,7 @@ from groundstation.recording.export import export
 from groundstation.streams.buscheck import tolerance
 from groundstation.streams.hub import DataHub
 from groundstation.recording.recorder import FLUSH_PERIOD_S, Recorder
-from groundstation.recording.commands import info, recover
+from groundstation.recording.commands import info, message_rate_hz, recover
 from groundstation.streams.simulated import SimulatedConfig, SimulatedSource
 from groundstation.topics.messages import TruthSample
 from support import wait_for
@@ -270,26 +270,28 @@ def test_info_reports_channels_of_every_camera_counts_rates_duration_gaps_and_dr
     assert info(str(path), True, out) == 0
     summary = json.loads(out.getvalue())
     session_meta = summary.pop("metadata")["session"]
-    # offer i is received at i * 0.25 s: a rate is (messages) / (last - first receive time)
+    # offer i is received at i * 0.25 s: a rate is (messages - 1) / (last - first receive time), given
+    # for 3 messages or more over 1 s or more
     assert summary == {
         "file": str(path), "parts": [str(path)], "complete": True, "stopped_by": "", "messages": 17,
         "duration_s": 2.75, "cameras": [0, 1], "legacy_topics": [],
-        "channels": {"/camera/0/annotations": {"messages": 1, "schema": "foxglove.ImageAnnotations", "rate_hz": 0.0,
+        "channels": {"/camera/0/annotations": {"messages": 1, "schema": "foxglove.ImageAnnotations", "rate_hz": None,
                                                "camera": 0},
-                     "/camera/0/cells": {"messages": 2, "schema": "vs.CameraCells", "rate_hz": 2 / 1.75, "camera": 0},
-                     "/camera/0/flow": {"messages": 1, "schema": "", "rate_hz": 0.0, "camera": 0},
-                     "/camera/0/image": {"messages": 2, "schema": "foxglove.RawImage", "rate_hz": 2 / 1.75, "camera": 0},
-                     "/camera/1/cells": {"messages": 1, "schema": "vs.CameraCells", "rate_hz": 0.0, "camera": 1},
-                     "/camera/1/image": {"messages": 1, "schema": "foxglove.CompressedImage", "rate_hz": 0.0,
+                     "/camera/0/cells": {"messages": 2, "schema": "vs.CameraCells", "rate_hz": None, "camera": 0},
+                     "/camera/0/flow": {"messages": 1, "schema": "", "rate_hz": None, "camera": 0},
+                     "/camera/0/image": {"messages": 2, "schema": "foxglove.RawImage", "rate_hz": None, "camera": 0},
+                     "/camera/1/cells": {"messages": 1, "schema": "vs.CameraCells", "rate_hz": None, "camera": 1},
+                     "/camera/1/image": {"messages": 1, "schema": "foxglove.CompressedImage", "rate_hz": None,
                                          "camera": 1},
-                     "/serial/cells": {"messages": 3, "schema": "vs.SerialCells", "rate_hz": 2.0,
-                                       "by_camera": {"0": {"messages": 2, "rate_hz": 2 / 1.5},
-                                                     "1": {"messages": 1, "rate_hz": 0.0}}},
-                     "/serial/estimate": {"messages": 2, "schema": "vs.SerialEstimate", "rate_hz": 2 / 0.75},
-                     "/serial/status": {"messages": 2, "schema": "vs.SerialStatus", "rate_hz": 2 / 1.75,
-                                        "by_camera": {"0": {"messages": 1, "rate_hz": 0.0},
-                                                      "1": {"messages": 1, "rate_hz": 0.0}}},
-                     "/sim/truth": {"messages": 2, "schema": "vs.SimTruth", "rate_hz": 2 / 2.75}},
+                     # a rate only for 3 messages or more over 1 s or more: 2 intervals in 1.5 s
+                     "/serial/cells": {"messages": 3, "schema": "vs.SerialCells", "rate_hz": 2 / 1.5,
+                                       "by_camera": {"0": {"messages": 2, "rate_hz": None},
+                                                     "1": {"messages": 1, "rate_hz": None}}},
+                     "/serial/estimate": {"messages": 2, "schema": "vs.SerialEstimate", "rate_hz": None},
+                     "/serial/status": {"messages": 2, "schema": "vs.SerialStatus", "rate_hz": None,
+                                        "by_camera": {"0": {"messages": 1, "rate_hz": None},
+                                                      "1": {"messages": 1, "rate_hz": None}}},
+                     "/sim/truth": {"messages": 2, "schema": "vs.SimTruth", "rate_hz": None}},
         # camera 0 lost 1001..1006 (camera 1's 1001 is another camera's), the estimates 1002..1006,
         # the frames (one frame_id counter for both cameras: 5, 6, 8) frame 7
         "sequence_gaps": {"serial_seq": 6, "serial_seq_by_camera": {"0": 6, "1": 0}, "estimate_seq": 5,
@@ -307,20 +309,20 @@ def test_info_reports_channels_of_every_camera_counts_rates_duration_gaps_and_dr
         "  17 messages over 2.75 s; cameras: 0, 1",
         "  sequence gaps: serial camera 0 6, camera 1 0, estimate 5, camera frames 1; dropped by the recorder: 0",
         "  sensor clock (u32 t_us, a turn in 71.6 min): no wrap, no reboot",
-        "  /camera/0/annotations         1 messages      0.0 Hz  foxglove.ImageAnnotations",
-        "  /camera/0/cells               2 messages      1.1 Hz  vs.CameraCells",
-        "  /camera/0/flow                1 messages      0.0 Hz",
-        "  /camera/0/image               2 messages      1.1 Hz  foxglove.RawImage",
-        "  /camera/1/cells               1 messages      0.0 Hz  vs.CameraCells",
-        "  /camera/1/image               1 messages      0.0 Hz  foxglove.CompressedImage",
-        "  /serial/cells                 3 messages      2.0 Hz  vs.SerialCells",
-        "    camera 0                    2 messages      1.3 Hz",
-        "    camera 1                    1 messages      0.0 Hz",
-        "  /serial/estimate              2 messages      2.7 Hz  vs.SerialEstimate",
-        "  /serial/status                2 messages      1.1 Hz  vs.SerialStatus",
-        "    camera 0                    1 messages      0.0 Hz",
-        "    camera 1                    1 messages      0.0 Hz",
-        "  /sim/truth                    2 messages      0.7 Hz  vs.SimTruth"]
+        "  /camera/0/annotations         1 messages        -     foxglove.ImageAnnotations",
+        "  /camera/0/cells               2 messages        -     vs.CameraCells",
+        "  /camera/0/flow                1 messages        -",
+        "  /camera/0/image               2 messages        -     foxglove.RawImage",
+        "  /camera/1/cells               1 messages        -     vs.CameraCells",
+        "  /camera/1/image               1 messages        -     foxglove.CompressedImage",
+        "  /serial/cells                 3 messages      1.3 Hz  vs.SerialCells",
+        "    camera 0                    2 messages        -",
+        "    camera 1                    1 messages        -",
+        "  /serial/estimate              2 messages        -     vs.SerialEstimate",
+        "  /serial/status                2 messages        -     vs.SerialStatus",
+        "    camera 0                    1 messages        -",
+        "    camera 1                    1 messages        -",
+        "  /sim/truth                    2 messages        -     vs.SimTruth"]
     assert re.fullmatch(r"  session: started \d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ on " + re.escape(socket.gethostname()),
                         lines[-1])
 
@@ -943,17 +945,18 @@ def test_info_reports_a_first_release_recordings_names_as_what_they_are(first_re
         assert channels[f"/camera/{part}"]["legacy_name_of"] == f"/camera/0/{part}"
         assert channels[f"/camera/{part}"]["camera"] == 0 and channels[f"/camera/{part}"]["messages"] == V1_FRAMES
     assert "legacy_name_of" not in channels["/serial/cells"]
-    assert channels["/serial/cells"]["by_camera"] == {"0": {"messages": 345, "rate_hz": 345 / (round(349e9 / 350) / 1e9)}}
-    assert channels["/serial/status"]["by_camera"] == {"0": {"messages": 1, "rate_hz": 0.0}}    # no camera field: 0
+    # 345 records over 0.997 s: under a second, so no rate
+    assert channels["/serial/cells"]["by_camera"] == {"0": {"messages": 345, "rate_hz": None}}
+    assert channels["/serial/status"]["by_camera"] == {"0": {"messages": 1, "rate_hz": None}}    # no camera field: 0
     assert summary["sequence_gaps"] == {"serial_seq": 5, "serial_seq_by_camera": {"0": 5}, "estimate_seq": None,
                                         "camera_frame_id": 0}
     out = io.StringIO()
     assert info(str(first_release), False, out) == 0
     lines = out.getvalue().splitlines()
     assert lines[2] == "  sequence gaps: serial camera 0 5, camera frames 0; dropped by the recorder: 0"  # no estimate
-    assert "  /camera/image                12 messages     13.1 Hz  foxglove.RawImage  (first-release name of " \
+    assert "  /camera/image                12 messages        -     foxglove.RawImage  (first-release name of " \
            "/camera/0/image)" in lines
-    assert "  /camera/flow                 12 messages     13.1 Hz  (first-release name of /camera/0/flow)" in lines
+    assert "  /camera/flow                 12 messages        -  (first-release name of /camera/0/flow)" in lines
 
 
 def test_a_first_release_recording_replays_as_camera_0(first_release):
@@ -1153,3 +1156,12 @@ def test_done_when_two_simulated_cameras_are_recorded_and_the_file_checks_out_wi
         worst = max(max(abs(a - b) for a, b in zip(can_dendrites[k], serial_dendrites[k])) - tolerance(can_dendrites[k])
                     for k in both)
         assert worst <= 0, (camera, worst)
+
+
+def test_info_gives_no_rate_for_a_burst():
+    """`info` printed 7622.5 Hz for two messages 0.26 ms apart: a rate needs 3 messages or more over
+    1 s or more, and counts the intervals between the first and the last."""
+    assert message_rate_hz(2, 0, 262_000) is None
+    assert message_rate_hz(200, 0, 999_999_999) is None             # a burst, however many
+    assert message_rate_hz(3, 0, 1_000_000_000) == 2.0
+    assert message_rate_hz(351, 0, 1_000_000_000) == 350.0           # one second of full-rate records

@@ -167,7 +167,7 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
                 print(("\n" if progress else "") + f"{prog}: {failure}; stopping", file=status, flush=True)
                 progress = False
                 break
-            for line in watch.check():
+            for line in [*watch.check(), *(f"{prog}: {text}" for text in source.notices())]:
                 print(("\n" if progress else "") + line, file=status, flush=True)
                 progress = False
             if watch.silent and require_data:
@@ -207,8 +207,14 @@ def record(hub: DataHub, source, out: str | None, duration_s: float | None, sett
               file=status)
     if recorder is not None:
         parts = f" in {len(recorder.parts)} parts" if recorder.folder is not None else ""
-        print(f"wrote {recorder.output}{parts}: {recorder.records} records, {recorder.frames} frames, "
+        families = ", ".join(f"{name} {n:,}" for name, n in sorted(recorder.written_by_family.items()))
+        print(f"wrote {recorder.output}{parts}: {recorder.written:,} messages ({families or 'none'}): "
+              f"{recorder.records:,} serial records, {recorder.frames:,} camera frames; "
               f"{recorder.bytes_written / 1e6:.2f} MB, {recorder.dropped} dropped{refused}", file=status)
+        made = source.records_made()
+        if made is not None:
+            held = "all of them" if made == recorder.records else f"{recorder.records:,} of them"
+            print(f"the simulated sensor made {made:,} CELLS records; the file holds {held}", file=status)
     return EXIT_NO_DATA if watch.silent and require_data else 0
 
 
@@ -218,6 +224,20 @@ def _gap(prev: int | None, value: int) -> int:
         return 0
     gap = (value - prev - 1) % 2**32
     return gap if 0 < gap < 2**31 else 0
+
+
+#: `info` gives no rate for fewer messages than this, or over a shorter span: two messages 0.26 ms
+#: apart are not a 7.6 kHz stream
+RATE_MIN_MESSAGES, RATE_MIN_SPAN_S = 3, 1.0
+
+
+def message_rate_hz(messages: int, first_ns: int, last_ns: int) -> float | None:
+    """The intervals per second between the first and the last of `messages` receive times, or None
+    where that says nothing (fewer than RATE_MIN_MESSAGES, or a span under RATE_MIN_SPAN_S)."""
+    span_s = (last_ns - first_ns) / 1e9
+    if messages < RATE_MIN_MESSAGES or span_s < RATE_MIN_SPAN_S:
+        return None
+    return (messages - 1) / span_s
 
 
 class _Rate:
@@ -232,8 +252,8 @@ class _Rate:
         self.messages += 1
         self.last = log_time
 
-    def hz(self) -> float:
-        return self.messages / max((self.last - self.first) / 1e9, 1e-9) if self.messages > 1 else 0.0
+    def hz(self) -> float | None:
+        return message_rate_hz(self.messages, self.first, self.last)
 
 
 def summarise(path) -> dict:
@@ -296,7 +316,7 @@ def summarise(path) -> dict:
     channels = {}
     for t in sorted(counts):
         channel = {"messages": counts[t], "schema": schemas.get(t, ""),
-                   "rate_hz": counts[t] / max((last[t] - first[t]) / 1e9, 1e-9) if counts[t] > 1 else 0.0}
+                   "rate_hz": message_rate_hz(counts[t], first[t], last[t])}
         canonical = topics.canonical(t)
         camera_part = topics.parse_camera_topic(canonical)
         annotated = topics.parse_annotations_topic(canonical)
@@ -323,6 +343,10 @@ def summarise(path) -> dict:
             # the station unwraps them (transports.sensor_time) from the records and their receive times
             "sensor_clock": {str(k): {"wraps": c.wraps, "reboots": c.reboots}
                              for k, c in sorted(clocks.items(), key=lambda kc: str(kc[0]))}}
+
+
+def _hz(rate: float | None) -> str:
+    return f"{rate:7.1f} Hz" if rate is not None else f"{'-':>7}   "
 
 
 def info(path, as_json: bool, out=None) -> int:
@@ -356,12 +380,12 @@ def info(path, as_json: bool, out=None) -> int:
                          for k, c in clock.items()) or "no wrap, no reboot"
         print(f"  sensor clock (u32 t_us, a turn in 71.6 min): {each}", file=out)
     for topic, c in summary["channels"].items():
-        line = f"  {topic:22} {c['messages']:8d} messages  {c['rate_hz']:7.1f} Hz  {c['schema']}".rstrip()
+        line = f"  {topic:22} {c['messages']:8d} messages  {_hz(c['rate_hz'])}  {c['schema']}".rstrip()
         if "legacy_name_of" in c:
             line += f"  (first-release name of {c['legacy_name_of']})"
         print(line, file=out)
         for camera, r in c.get("by_camera", {}).items():
-            print(f"    camera {camera:<13} {r['messages']:8d} messages  {r['rate_hz']:7.1f} Hz", file=out)
+            print(f"    camera {camera:<13} {r['messages']:8d} messages  {_hz(r['rate_hz'])}".rstrip(), file=out)
     session = summary["metadata"].get("session", {})
     if session:
         print(f"  session: started {session.get('start_time_utc', '?')} on {session.get('host', '?')}", file=out)

@@ -109,6 +109,7 @@ class Recorder(QueuedSink):
         self.parts: list[Path] = []
         self.error: str | None = None
         self.written = 0
+        self.written_by_family: dict[str, int] = {}     # every message written, by topics.family
         self.frames = 0
         self.records = 0
         self._dropped_reported = 0
@@ -200,6 +201,8 @@ class Recorder(QueuedSink):
         self._writer.add_message(self._channel(topic, schema, encoding, metadata), log_time=self.log_ns(t_rx),
                                  data=data, publish_time=publish_ns, sequence=seq % 2**32)
         self.written += 1
+        name = topics.family(topic)
+        self.written_by_family[name] = self.written_by_family.get(name, 0) + 1
 
     def _handle(self, topic: str, message, t_rx: float) -> None:
         st = getattr(message, "sensor_time", None)

@@ -92,7 +92,7 @@ from .columns import ExportSpec
 from .messages import FusionEstimate, GyroSample, StationEstimates, TruthSample  # noqa: F401
 from .names import (CAMERA_PARTS, CONTROL_ACK, DAEMON_STATUS, FUSION_ESTIMATE, LEGACY_TOPICS, LINK_STATS,  # noqa: F401
                     MAVLINK_PREFIX, RECORDER_EVENTS, SERIAL_CELLS, SERIAL_ESTIMATE, SERIAL_STATUS, SIM_TF, SIM_TRUTH,
-                    STATION_CELLS, STATION_ESTIMATE, STATION_GYRO, STATION_TOPICS, canonical, frame_camera)
+                    STATION_CELLS, STATION_ESTIMATE, STATION_GYRO, STATION_TOPICS, canonical, family, frame_camera)
 
 
 # ============================================================================ how the hub keeps a topic

@@ -34,5 +34,11 @@ def canonical(topic: str) -> str:
     return LEGACY_TOPICS.get(topic, topic)
 
 
+def family(topic: str) -> str:
+    """The family a topic belongs to, its first name: /camera/1/image is /camera's, /mavlink/ATTITUDE
+    /mavlink's."""
+    return "/" + topic.strip("/").split("/", 1)[0]
+
+
 def frame_camera(frame: Frame) -> int:
     return frame.meta.camera if frame.meta is not None else 0
