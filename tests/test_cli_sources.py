@@ -164,7 +164,7 @@ def test_record_from_a_missing_serial_port_says_so_at_once_then_that_nothing_cam
     assert max(progress_before(said), default=0) < 1.0             # said in the first second
     silence = "groundstation record: nothing received in the first 5 s from serial /dev/nonexistent-port; still waiting\n"
     assert text.count(silence) == 1 and max(progress_before(silence)) >= 4.5
-    assert "wrote" in text.splitlines()[-1] and "0 records" in text.splitlines()[-1]
+    assert "wrote" in text.splitlines()[-1] and ": 0 serial records, 0 camera frames" in text.splitlines()[-1]
     info = gs("info", "--json", out)
     assert info.returncode == 0 and json.loads(info.stdout)["complete"] is True
 
@@ -227,16 +227,27 @@ def test_console_shows_the_live_sensors_estimates_read_on_a_serial_port():
                                 "--control-port", "0", "--axis", "-35", "--rate", "80", "--duration", "40"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     said = Lines(standin.stdout)
+    row = re.compile(r"^\s+\d+\.\ds \|", re.M)
+
+    def rows(text: str) -> list[list[str]]:
+        return [line.split() for line in text.splitlines() if row.match(line)]
+
     try:
         assert said.wait("\n", 60) and said.text.startswith("serial: /dev/pts/"), said.text
-        proc = gs("console", "--serial", said.text.split()[1], "--duration", 3, timeout=60)
+        # the table runs until it shows 3 estimates (a busy machine's stand-in starts late), then Ctrl-C
+        proc, out, err = spawn("console", "--serial", said.text.split()[1])
+        try:
+            assert wait_until(lambda: sum(r[2] != "---" for r in rows(out.text)) >= 3, 60), out.text
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(timeout=30) == 0
+        finally:
+            proc.kill()
     finally:
         standin.terminate()
         standin.wait(30)
-    assert proc.returncode == 0 and proc.stderr == ""
-    rows = [line.split() for line in proc.stdout.splitlines() if re.match(r"\s+\d+\.\ds \|", line)]
-    assert len(rows) >= 4                                   # twice a second
-    estimates = [(float(r[2]), float(r[3]), float(r[4])) for r in rows if r[2] != "---"]
+    assert err.join() == ""
+    shown = rows(out.join())
+    estimates = [(float(r[2]), float(r[3]), float(r[4])) for r in shown if r[2] != "---"]
     assert len(estimates) >= 3
     assert all(abs(axis + 35) < 3 and abs(rate - 80) < 8 and valid > 50 for axis, rate, valid in estimates[1:]), rows
 
@@ -338,7 +349,8 @@ def test_record_says_nothing_about_a_source_that_delivers(tmp_path, monkeypatch)
     assert commands.record(hub, source, str(tmp_path / "s.mcap"), commands.NO_DATA_S + 1.0, status=status,
                            require_data=True) == 0
     text = status.getvalue()
-    assert "groundstation record:" not in text and re.search(r"wrote .*: [1-9]\d* records", text), text
+    assert "groundstation record:" not in text, text
+    assert re.search(r"wrote .*: [1-9][\d,]* messages \(.*/serial [1-9][\d,]*.*\): [1-9][\d,]* serial records", text), text
 
 
 def test_the_link_watch_says_each_thing_once_and_when_a_port_comes_back():

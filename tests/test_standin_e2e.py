@@ -478,6 +478,7 @@ def test_the_daemon_sends_each_camera_frame_once_when_the_camera_is_slower_than_
             assert wait_until(lambda: daemon.frames_sent >= seq, DEADLINE_S)
             time.sleep(0.3)                               # 30 ticks of the 100 Hz stream without a new frame
         assert daemon.frames_sent == 2
+        assert daemon.frames_late >= 2 * 15                # each tick without a new frame is counted
     finally:
         daemon.stop()
         receiver.close()

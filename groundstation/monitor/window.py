@@ -47,6 +47,7 @@ SETTINGS_ORG, SETTINGS_APP = "vs-groundstation", "monitor"
 DEFAULT_SIZE = (1280, 800)
 LAYOUT_VERSION = 2                   # 2: links beside the charts, the timeline a toolbar, the fields dock
 FIELDS_PERIOD_S = 1.0                # the field list looks for new topics this often
+NOTICE_SHOWN_MS = 20_000             # a source's notice (a first run compiling) stays this long in the status bar
 STRIPS_HEIGHT = 290                  # the axis and rate charts at 1280x800: two plots of ~120 px
 LATENCY_SAMPLES = 3_600              # the last minute of redraws
 
@@ -597,6 +598,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self._update_record_label()
             if self.source is not None and self.source_label.text() != (text := self.source.describe()):
                 self.source_label.setText(text)         # e.g. the simulated sensor's process ended
+            for text in self.source.notices() if self.source is not None else ():
+                self.statusBar().showMessage(text, NOTICE_SHOWN_MS)     # e.g. a first run compiling
             elapsed = wall - self.started           # wall time, also during a replay
             self.clock_label.setText(f"session {int(elapsed // 3600):02d}:{int(elapsed % 3600 // 60):02d}:{elapsed % 60:04.1f}")
             fps = self.redraws / max(time.monotonic() - self.started, 1e-6) if self.redraws else 0.0

@@ -92,6 +92,9 @@ class SimulatedSource(Source):
         except ValueError:
             self.standin.stop()
             raise
+        except BaseException:                   # Ctrl-C while the links open: the device goes at once
+            self.standin.kill()
+            raise
 
     def start(self) -> "SimulatedSource":
         """Starts the links, then the device once every link can receive: a serial port opened
@@ -114,6 +117,13 @@ class SimulatedSource(Source):
 
     def failure(self) -> str | None:
         return self.standin.failure()
+
+    def notices(self) -> list[str]:
+        return self.standin.notices()
+
+    def records_made(self) -> int | None:
+        """The ARM stage's CELLS records (final once `stop` has halted the device)."""
+        return self.standin.counters.get("cells_records")
 
     def _truth(self, row: TruthRow) -> None:
         self.frames_made += 1

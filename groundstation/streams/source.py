@@ -56,6 +56,15 @@ class Source:
         """Why the source has stopped delivering for good, in a sentence (None: it has not)."""
         return None
 
+    def notices(self) -> list[str]:
+        """Sentences the user should read now, each once (a simulated sensor compiling its kernels)."""
+        return []
+
+    def records_made(self) -> int | None:
+        """The CELLS records the sensor made in the session, where the source knows (a simulated
+        sensor does; a real one is known only by what arrived)."""
+        return None
+
     def session_time_s(self, wall_s: float) -> float:
         """How far a session on this source has come, after `wall_s` seconds of wall time: the
         wall time itself for a real sensor (a simulated one counts its own frames)."""

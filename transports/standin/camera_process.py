@@ -227,6 +227,24 @@ def _tell(conn: Connection, message) -> bool:
         return False
 
 
+def end_with_parent() -> None:
+    """Linux: this process is sent SIGKILL when the one that started it ends, however it ends (a
+    parent killed while this one still starts, importing or compiling for seconds, would otherwise
+    leave it running until it next looks at its connection). Elsewhere: nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+    pr_set_pdeathsig = 1
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:                           # the parent was gone already
+        os._exit(0)
+
+
 def serve_fd(fd: int) -> None:
     """The child's entry point: serve the parent on the connection at file descriptor `fd`."""
+    end_with_parent()
     _serve(Connection(fd))

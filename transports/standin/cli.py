@@ -163,7 +163,7 @@ def _main(argv=None) -> int:
                 p = standin.pacing
                 print(f"{time.monotonic() - t0:6.0f} s  frames {p.frames}  late {p.late_frames}  "
                       f"jitter {p.jitter_ms():.2f} ms  CELLS {standin.arm.records}  estimates {standin.arm.estimates}  "
-                      f"UDP frames {standin.daemon.frames_sent}{tap_status(standin)}"
+                      f"UDP frames {standin.daemon.frames_sent} ({standin.daemon.frames_late} late){tap_status(standin)}"
                       f"{f'  reboots {standin.reboots}' if standin.reboots else ''}", flush=True)
     except KeyboardInterrupt:
         pass
@@ -171,7 +171,8 @@ def _main(argv=None) -> int:
         standin.stop()
     p = standin.pacing
     print(f"stopped: {p.frames} frames, {p.late_frames} late (max {p.max_lateness_ms:.1f} ms), "
-          f"{standin.arm.records} CELLS, {standin.daemon.frames_sent} UDP frames{tap_status(standin, ', ')}", flush=True)
+          f"{standin.arm.records} CELLS, {standin.daemon.frames_sent} UDP frames ({standin.daemon.frames_late} stream "
+          f"ticks without a new frame){tap_status(standin, ', ')}", flush=True)
     return 0
 
 

@@ -73,6 +73,9 @@ class CameraDaemon:
         self._thread = threading.Thread(target=self._run, name="standin-daemon", daemon=True)
         self.frame_id = 0
         self.frames_sent = 0
+        # stream ticks at which a camera had no frame newer than the one sent (it is late: a loaded
+        # machine): nothing is sent for it then, never the old frame again
+        self.frames_late = 0
         self.datagrams_sent = 0              # every datagram to a destination: fragments and status (not acks)
         self.send_errors = 0
         self.commands = 0
@@ -119,6 +122,7 @@ class CameraDaemon:
                 if next_status <= now:                  # after a stall: one status, not a burst
                     next_status = now + STATUS_PERIOD_S
                 status = encode_daemon_status(DaemonStatus({**self._settings_dict(), "frames_sent": self.frames_sent,
+                                                            "frames_late": self.frames_late,
                                                             "subscribers": len(self.subscribers),
                                                             "uptime_s": round(now - started, 1)}), self.udp_version)
                 for dest in dests:
@@ -132,7 +136,9 @@ class CameraDaemon:
             for snapshot in snapshots:                  # each camera's newest frame, as a frame of its own
                 # once: a camera slower than the stream rate (a loaded machine) has no new frame
                 # every tick, and a recording or a video must not hold one frame several times
-                if snapshot is not self._sent.get(snapshot.camera) and self.sendable(snapshot):
+                if snapshot is self._sent.get(snapshot.camera):
+                    self.frames_late += 1
+                elif self.sendable(snapshot):
                     self._send_frame(snapshot, dests)
                     self._sent[snapshot.camera] = snapshot
 

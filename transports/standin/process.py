@@ -33,6 +33,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
@@ -42,6 +43,8 @@ from sensor_core.trajectory import trajectory_from_description
 from ..links.registry import LinkSpec, link_spec
 
 from .daemon import StreamSettings
+from . import kernels
+from .camera_process import end_with_parent
 from .faults import Faults
 from .runner import StandInOptions
 
@@ -131,7 +134,8 @@ class StandInProcess:
     simulated frame. ``counters`` holds the child's figures, updated every second
     while it runs and final after `halt`
     (``cells_records`` of every camera, ``estimates``, ``serial_write_errors``, ``frames``, ``late_frames``, ``frame_rate_hz``, ``can_frames_sent``,
-    ``can_tap_frames``, ``can_tap_dropped``, ``udp_frames_sent``, ``drained``)."""
+    ``can_tap_frames``, ``can_tap_dropped``, ``udp_frames_sent``, ``udp_frames_late``: stream ticks a camera had no new
+    frame for, ``drained``)."""
 
     def __init__(self, options: StandInOptions, on_truth=None, start_timeout: float = START_TIMEOUT_S):
         if options.serial not in ("pty", None) or options.can_interface != "virtual":
@@ -141,6 +145,7 @@ class StandInProcess:
         self.on_truth = on_truth
         self.truth_errors = 0                       # truth rows on_truth raised on (logged once)
         self.counters: dict = {}
+        self._notices: list[str] = []              # what the child says the user should know (`notices`)
         self._stopping = False                      # halt/stop asked for: the child's end is no failure
         self._halted = threading.Event()
         self._lock = threading.Lock()
@@ -157,18 +162,18 @@ class StandInProcess:
             self._conn.send_bytes(payload)
             started = self._conn.poll(start_timeout)
         except BaseException:                       # Ctrl-C while it starts: it goes with us, at once
-            self._kill()
+            self.kill()
             raise
         if not started:
-            self._kill()
+            self.kill()
             raise ValueError(f"the simulated sensor did not start within {start_timeout:.0f} s")
         try:
             first = _recv_json(self._conn)
         except (EOFError, OSError, ValueError):
-            self._kill()
+            self.kill()
             raise ValueError("the simulated sensor's process ended while starting (see its message above)") from None
         if first[0] == "error":
-            self._kill()
+            self.kill()
             raise ValueError(first[1])
         _, self.serial_path, control, self.can_tap_path = first
         self.control_address = tuple(control)
@@ -212,6 +217,9 @@ class StandInProcess:
                                 log.exception("the simulated sensor's truth row %r could not be taken", row[:3])
             elif message[0] == "pacing":
                 self.counters = message[1]
+            elif message[0] == "notice":
+                with self._lock:
+                    self._notices.append(message[1])
             elif message[0] == "halted":
                 self.counters = message[1]
                 self._halted.set()
@@ -219,6 +227,13 @@ class StandInProcess:
     def start(self) -> "StandInProcess":
         self._send("start")
         return self
+
+    def notices(self) -> list[str]:
+        """The sentences the device said since the last call (that it compiles its kernels on a
+        first run, and how long that took)."""
+        with self._lock:
+            said, self._notices = self._notices, []
+        return said
 
     def halt(self) -> dict:
         """Stops producing and waits until what was written is read (the links must still run);
@@ -241,7 +256,9 @@ class StandInProcess:
                 self._proc.wait()
         self._conn.close()
 
-    def _kill(self) -> None:
+    def kill(self) -> None:
+        """Ends the child at once, without halting it (an interrupt while the station starts)."""
+        self._stopping = True
         self._proc.kill()
         self._proc.wait()
         self._conn.close()
@@ -260,6 +277,7 @@ class StandInProcess:
 
 
 def _child(fd: int) -> int:
+    end_with_parent()
     from .runner import StandIn
     conn = Connection(fd)
     lock = threading.Lock()
@@ -294,21 +312,31 @@ def _child(fd: int) -> int:
                 "max_lateness_ms": standin.pacing.max_lateness_ms, "frame_rate_hz": standin.pacing.rate_hz(),
                 "can_frames_sent": standin.can_frames_sent,
                 "can_tap_frames": tap.frames if tap else 0, "can_tap_dropped": tap.dropped if tap else 0,
-                "udp_frames_sent": standin.daemon.frames_sent}
+                "udp_frames_sent": standin.daemon.frames_sent, "udp_frames_late": standin.daemon.frames_late}
 
     running = False
+    compiling = len(kernels.uncached())            # a first run: its first frame waits for the compiler
+    started = 0.0
     try:
         while True:
             try:
                 if not conn.poll(PACING_PERIOD_S):
                     if running:                     # the sensor's own figures, live, once a second
                         send("pacing", counters())
+                        if compiling and standin.pacing.frames:
+                            send("notice", f"the simulated sensor compiled its kernels in "
+                                           f"{time.monotonic() - started:.0f} s (cached now for later runs)")
+                            compiling = 0
                     continue
                 command = _recv_json(conn)[0]
             except (EOFError, OSError, ValueError):
                 return 0                            # the parent went away
             if command == "start":
-                running = True
+                running, started = True, time.monotonic()
+                if compiling:
+                    send("notice", f"the simulated sensor is compiling its {compiling} kernels before its first "
+                                   f"frame (a first run after install: about {kernels.COLD_COMPILE_S} s on a "
+                                   f"2-core machine; `make` caches them at install)")
                 standin.start()
             elif command == "halt":
                 standin.halt()

@@ -360,7 +360,9 @@ class StandIn:
         self._halted = True
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(5.0)
+            # the frame being made; before the first one (a first run compiling its kernels, for
+            # seconds) nothing was written yet, and a Ctrl-C must not wait for the compiler
+            self._thread.join(5.0 if self.pacing.frames else 0.2)
         self.daemon.stop()
         if self.autopilot is not None:
             self.autopilot.stop()
