@@ -91,7 +91,9 @@ def _add_window_options(ap: argparse.ArgumentParser):
     out = ap.add_argument_group("tests and documentation")
     out.add_argument("--screenshot", metavar="FILE", help="save a PNG of the whole window before quitting "
                      "(in the default 1280x800 layout)")
-    out.add_argument("--quit-after", type=_positive, metavar="SECONDS", help="quit after this many seconds")
+    out.add_argument("--quit-after", type=_positive, metavar="SECONDS",
+                     help="quit after this many seconds (with --simulate, of the simulated sensor's time, as "
+                          "record --duration: a first run's compiling and a busy machine do not shorten it)")
     out.add_argument("--stats", metavar="FILE", help="write redraw, link and latency figures as JSON on exit")
     return out
 

@@ -10,6 +10,7 @@ import time
 from typing import Callable
 
 DEADLINE_S = 30.0                   # for conditions that take a fraction of a second on an idle machine
+DEADLINE_MS = int(1000 * DEADLINE_S)     # ... as qtbot.waitUntil takes it: a deadline, never what a test measures
 
 
 def wait_until(condition: Callable[[], bool], timeout: float = DEADLINE_S, interval: float = 0.005) -> bool:

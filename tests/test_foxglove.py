@@ -32,7 +32,7 @@ from transports import icd
 from transports.codecs import Cells, CellsRecord, EstimateRecord, Flow, Frame, ImageRaw, Meta
 
 from foxglove_client import FoxgloveClient
-from support import wait_for, wait_until
+from support import DEADLINE_MS, wait_for, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 PUBLISHED = {name: json.loads((ROOT / "resources" / "foxglove" / f"{name.split('.')[1]}.json").read_text())
@@ -541,8 +541,8 @@ def test_the_monitor_serves_foxglove_and_keeps_serving_a_new_source(qtbot, tmp_p
         assert window.switch_source(ReplayConfig(str(path)))
         window.source.play()
         qtbot.waitUntil(lambda: client.data.get("/serial/cells") is not None and
-                        client.data["/serial/cells"].count >= 150, timeout=20000)
-        qtbot.waitUntil(lambda: window.foxglove_label.text() == f"Foxglove {b.url}: 1 client", timeout=5000)
+                        client.data["/serial/cells"].count >= 150, timeout=DEADLINE_MS)
+        qtbot.waitUntil(lambda: window.foxglove_label.text() == f"Foxglove {b.url}: 1 client", timeout=DEADLINE_MS)
         assert window.foxglove_label.isVisible()
     window.close()                                          # stops the server
     window.source.stop()

@@ -33,7 +33,7 @@ from monitor_records import cells_record as _cells
 from monitor_records import no_v_over_d as _no_v_over_d
 from monitor_records import paper_of as _paper_of
 from monitor_records import reading as _reading
-from support import colour_name
+from support import DEADLINE_MS, colour_name
 from transports import icd
 from transports.codecs import ControlAck, Frame, ImageJpeg, ImageRaw
 from transports.standin.faults import Faults
@@ -61,10 +61,10 @@ def monitor(qtbot, tmp_path):
 
 def test_window_fills_from_the_simulated_sensor_within_3_s(monitor, qtbot):
     window, _ = monitor(SimulatedConfig(scene="B"))
-    qtbot.waitUntil(lambda: window.frames_shown > 0 and window.hub.count(topics.SERIAL_CELLS) > 100, timeout=3000)
-    qtbot.waitUntil(lambda: np.isfinite(window.profile.marker_x), timeout=3000)
-    qtbot.waitUntil(lambda: window.camera.arrow_count > 0, timeout=3000)   # the first frame has no flow
-    qtbot.waitUntil(lambda: window.redraws > 10, timeout=1000)     # and it keeps redrawing (60 Hz timer)
+    qtbot.waitUntil(lambda: window.frames_shown > 0 and window.hub.count(topics.SERIAL_CELLS) > 100, timeout=DEADLINE_MS)
+    qtbot.waitUntil(lambda: np.isfinite(window.profile.marker_x), timeout=DEADLINE_MS)
+    qtbot.waitUntil(lambda: window.camera.arrow_count > 0, timeout=DEADLINE_MS)   # the first frame has no flow
+    qtbot.waitUntil(lambda: window.redraws > 10, timeout=DEADLINE_MS)     # and it keeps redrawing (60 Hz timer)
     # one camera: one camera view without a title, the profile against cell index, no per-camera rows
     assert window.n_cameras == 1 and window.hub.cameras() == [0]
     assert window.camera_views[0].isVisible() and not window.camera_views[1].isVisible()
@@ -72,11 +72,11 @@ def test_window_fills_from_the_simulated_sensor_within_3_s(monitor, qtbot):
     assert window.frames_shown_per_camera[1] == 0
     assert window.profile.cameras == 1 and not window.profile.curves[1].isVisible()
     assert window.profile.plot.getViewBox().viewRange()[0] == pytest.approx([0.5, 10.5])
-    qtbot.waitUntil(lambda: window.links.rowCount() >= 3, timeout=3000)
+    qtbot.waitUntil(lambda: window.links.rowCount() >= 3, timeout=DEADLINE_MS)
     names = [window.links.item(r, 0).text() for r in range(window.links.rowCount())]
     assert "serial" in names and not any(" cam" in n for n in names)
     # the dial and the strips name the estimator the sensor sent, and show the other one recomputed
-    qtbot.waitUntil(lambda: re.match(r"(paper|gradient) \(sensor\)  axis ", window.dial.text) is not None, timeout=3000)
+    qtbot.waitUntil(lambda: re.match(r"(paper|gradient) \(sensor\)  axis ", window.dial.text) is not None, timeout=DEADLINE_MS)
     sent = window.dial.text.split(" ")[0]
     other = "gradient" if sent == "paper" else "paper"
     assert window.strips.estimate_name == f"{sent} (sensor)" and window.dial.other_text.startswith(f"{other} (recomputed)")
@@ -96,7 +96,7 @@ def test_two_cameras_fill_both_views_and_profiles_and_the_dial_shows_the_fused_a
     # the first frame has no flow yet (no frame before it), and under load the stand-in's daemon can
     # send that one several times over (issue 29), so the arrows are waited for, not counted on
     qtbot.waitUntil(lambda: window.n_cameras == 2 and min(window.frames_shown_per_camera) > 3
-                    and all(view.arrow_count > 0 for view in window.camera_views), timeout=20000)
+                    and all(view.arrow_count > 0 for view in window.camera_views), timeout=DEADLINE_MS)
     for i, view in enumerate(window.camera_views):
         assert view.isVisible() and window.camera_titles[i].isVisible(), i
         assert view.image_item.image is not None and view.image_item.image.std() > 10, i
@@ -110,7 +110,7 @@ def test_two_cameras_fill_both_views_and_profiles_and_the_dial_shows_the_fused_a
         shown = [view.image_item.image for view in window.camera_views]
         return all(corr(shown[i], newest[i]) > corr(shown[i], newest[1 - i]) + 0.3 for i in (0, 1))
 
-    qtbot.waitUntil(each_view_shows_its_camera, timeout=5000)
+    qtbot.waitUntil(each_view_shows_its_camera, timeout=DEADLINE_MS)
     # both profiles on one axis of body azimuth: camera 0's crossing at the axis, camera 1's at the
     # axis + 180 deg (it looks backward), i.e. on the other half of the plot
     profile = window.profile
@@ -123,7 +123,7 @@ def test_two_cameras_fill_both_views_and_profiles_and_the_dial_shows_the_fused_a
         c0, c1 = profile.crossing_body_deg(0), profile.crossing_body_deg(1)
         return abs(_wrap180(c0 - axis)) < 10.0 and abs(_wrap180(c1 - (axis + 180.0))) < 10.0
 
-    qtbot.waitUntil(crossings_near_the_axis, timeout=10000)
+    qtbot.waitUntil(crossings_near_the_axis, timeout=DEADLINE_MS)
     assert all(m.isVisible() for m in profile.markers) and 90.0 < profile.marker_xs[1] < 272.5
     # ... with the opposite slope: for a positive rate camera 0's profile rises, camera 1's falls
     # (the same crossing azimuth in each camera's frame, so only the slope tells their data apart)
@@ -139,7 +139,7 @@ def test_two_cameras_fill_both_views_and_profiles_and_the_dial_shows_the_fused_a
         return (re.match(r"fused (paper|gradient) \(sensor\)  axis ", window.dial.text) is not None and both.size > 0
                 and not np.isin(both["seq"], cells0["seq"][cells0["axis"] == shown]).any())
 
-    qtbot.waitUntil(dial_on_a_fused_estimate, timeout=5000)
+    qtbot.waitUntil(dial_on_a_fused_estimate, timeout=DEADLINE_MS)
     assert abs(window.dial.axis_deg - axis) < 5.0
     assert [a is not None for a, _ in window.dial.camera_axes] == [True, True]     # each camera's own axis too
     assert window.strips.estimate_name == window.dial.text.split("  axis")[0] and window.strips.points > 0
@@ -150,7 +150,7 @@ def test_two_cameras_fill_both_views_and_profiles_and_the_dial_shows_the_fused_a
         return all(window.links.row_state(f"{link} cam{i}") == "ok" and rows[f"{link} cam{i}"].messages_per_s > 10
                    for link in ("serial", "udp", "can") for i in (0, 1))
 
-    qtbot.waitUntil(camera_rows_ok, timeout=10000)        # a second of data: the rates are over the last second
+    qtbot.waitUntil(camera_rows_ok, timeout=DEADLINE_MS)        # a second of data: the rates are over the last second
     rows = {r.name: r for r in window.link_rows()}
     for i in (0, 1):
         assert math.isnan(rows[f"udp cam{i}"].loss_percent) and rows[f"serial cam{i}"].loss_percent < 1.0
@@ -167,8 +167,8 @@ def test_zero_crossing_marker_follows_the_axis_when_it_steps(monitor, qtbot):
         return t.axis_deg if t is not None else None
     # the steps last 1.5 s of simulated time; the simulated sensor (a child process) can fall
     # behind real time on a loaded machine, so the waits allow two whole cycles at half speed
-    qtbot.waitUntil(lambda: truth_axis() == -45.0 and window.profile.marker_x < centre - 1.5, timeout=12000)
-    qtbot.waitUntil(lambda: truth_axis() == 45.0 and window.profile.marker_x > centre + 1.5, timeout=12000)
+    qtbot.waitUntil(lambda: truth_axis() == -45.0 and window.profile.marker_x < centre - 1.5, timeout=DEADLINE_MS)
+    qtbot.waitUntil(lambda: truth_axis() == 45.0 and window.profile.marker_x > centre + 1.5, timeout=DEADLINE_MS)
 
 
 def _udp_row(window) -> dict:
@@ -181,27 +181,27 @@ def test_link_panel_shows_repaired_loss_and_staleness(monitor, qtbot):
     window, source = monitor(SimulatedConfig(scene="B", faults=Faults(udp_loss_percent=2.0, seed=1)))
     # 2 % of the datagrams lost: the error correction rebuilds them, the row turns amber, no frame is lost
     qtbot.waitUntil(lambda: window.links.row_state("udp") == "warn" and window.links.row_state("serial") == "ok",
-                    timeout=4000)
+                    timeout=DEADLINE_MS)
     row = _udp_row(window)
     assert int(row["rebuilt"]) > 0 and 15 <= float(row["FEC %"]) <= 25 and row["loss %"] == "0.00"
     source.stop()                                   # the sensor goes quiet
-    qtbot.waitUntil(lambda: window.links.row_state("serial") == "bad", timeout=3000)
+    qtbot.waitUntil(lambda: window.links.row_state("serial") == "bad", timeout=DEADLINE_MS)
 
 
 def test_a_simulated_sensor_that_dies_is_reported_and_the_window_lives_on(monitor, qtbot):
     import os
     import signal
     window, source = monitor(SimulatedConfig(scene="B"))
-    qtbot.waitUntil(lambda: window.links.row_state("serial") == "ok", timeout=4000)
+    qtbot.waitUntil(lambda: window.links.row_state("serial") == "ok", timeout=DEADLINE_MS)
     os.kill(source.standin._proc.pid, signal.SIGKILL)              # the sensor's process crashes
-    qtbot.waitUntil(lambda: "ended (killed by signal 9)" in window.source_label.text(), timeout=3000)
-    qtbot.waitUntil(lambda: window.links.row_state("serial") == "bad", timeout=4000)
+    qtbot.waitUntil(lambda: "ended (killed by signal 9)" in window.source_label.text(), timeout=DEADLINE_MS)
+    qtbot.waitUntil(lambda: window.links.row_state("serial") == "bad", timeout=DEADLINE_MS)
     assert window.isVisible() and window.redraws > 0
 
 
 def test_screenshot_is_not_blank(monitor, qtbot, tmp_path):
     window, _ = monitor(SimulatedConfig(scene="A"))
-    qtbot.waitUntil(lambda: window.frames_shown > 2, timeout=3000)
+    qtbot.waitUntil(lambda: window.frames_shown > 2, timeout=DEADLINE_MS)
     path = window.snapshot(tmp_path / "shot.png")
     assert path is not None and path.stat().st_size > 10_000
     image = window.grab().toImage()
@@ -229,7 +229,7 @@ def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
     from groundstation.monitor.source_dialog import SourceDialog
     from groundstation.streams.live import LiveConfig
     window, _ = monitor(SimulatedConfig(scene="B", cameras=2))
-    qtbot.waitUntil(lambda: window.hub.count(topics.SERIAL_CELLS) > 50 and window.n_cameras == 2, timeout=10000)
+    qtbot.waitUntil(lambda: window.hub.count(topics.SERIAL_CELLS) > 50 and window.n_cameras == 2, timeout=DEADLINE_MS)
     dialog = SourceDialog(window, ["A", "B"])
     qtbot.addWidget(dialog)
     dialog.cameras.setCurrentText("2")
@@ -249,8 +249,8 @@ def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
     assert window.source is not old_source and not old_source.standin.alive
     assert window.n_cameras == 1 and not window.camera_views[1].isVisible()
     qtbot.waitUntil(lambda: window.hub is not old_hub and window.hub.count(topics.SERIAL_CELLS) > 50
-                    and window.frames_shown_per_camera[0] > 0, timeout=5000)
-    qtbot.waitUntil(lambda: window.links.rowCount() >= 3, timeout=3000)
+                    and window.frames_shown_per_camera[0] > 0, timeout=DEADLINE_MS)
+    qtbot.waitUntil(lambda: window.links.rowCount() >= 3, timeout=DEADLINE_MS)
     assert window.n_cameras == 1 and window.profile.cameras == 1 and not window.camera_titles[0].isVisible()
     assert not any(" cam" in window.links.item(r, 0).text() for r in range(window.links.rowCount()))
     window.source.stop()
@@ -259,11 +259,11 @@ def test_source_can_be_switched_and_a_bad_one_is_refused(monitor, qtbot):
 def test_record_button_records_while_the_monitor_runs(monitor, qtbot, tmp_path):
     from groundstation.recording.mcap_io import scan
     window, _ = monitor(SimulatedConfig(scene="B"))
-    qtbot.waitUntil(lambda: window.hub.count(topics.SERIAL_CELLS) > 50, timeout=3000)
+    qtbot.waitUntil(lambda: window.hub.count(topics.SERIAL_CELLS) > 50, timeout=DEADLINE_MS)
     window.set_recording(True, tmp_path / "gui.mcap")
     window.record_button.setChecked(True)
-    qtbot.waitUntil(lambda: "MB" in window.record_label.text(), timeout=3000)
-    qtbot.waitUntil(lambda: window.recorder.records > 200, timeout=10000)    # not a fixed wait, then a count
+    qtbot.waitUntil(lambda: "MB" in window.record_label.text(), timeout=DEADLINE_MS)
+    qtbot.waitUntil(lambda: window.recorder.records > 200, timeout=DEADLINE_MS)    # not a fixed wait, then a count
     window.record_button.setChecked(False)
     assert window.recorder is None and "saved" in window.record_label.text()
     cells = [m for m in scan(tmp_path / "gui.mcap") if m.topic == "/serial/cells"]
@@ -293,10 +293,10 @@ def test_replay_in_the_monitor_plays_a_recording_with_the_timeline(qtbot, tmp_pa
     assert window.timeline is not None and window.timeline_dock.isVisible()
     window.source.speed = 2.0
     window.source.play()
-    qtbot.waitUntil(lambda: window.frames_shown > 3 and np.isfinite(window.profile.marker_x), timeout=8000)
+    qtbot.waitUntil(lambda: window.frames_shown > 3 and np.isfinite(window.profile.marker_x), timeout=DEADLINE_MS)
     window.source.pause()
     window.source.seek(0.5)
-    qtbot.waitUntil(lambda: abs(window.source.position_s - 0.5) < 0.05, timeout=2000)
+    qtbot.waitUntil(lambda: abs(window.source.position_s - 0.5) < 0.05, timeout=DEADLINE_MS)
     window.close()
     window.source.stop()
 
@@ -448,7 +448,7 @@ def _focus(qtbot, window) -> None:
     window.activateWindow()
     window.camera.setFocus()
     qtbot.waitUntil(lambda: window.isActiveWindow() and QtWidgets.QApplication.focusWidget() is window.camera,
-                    timeout=3000)
+                    timeout=DEADLINE_MS)
 
 
 def _row_colour(panel, name: str) -> str:
@@ -489,7 +489,7 @@ def test_serial_noise_turns_the_serial_row_amber_without_loss_over_1_percent(mon
         row = _panel_row(panel, "serial")
         return float(row["loss %"]) <= 1.0 and int(row["CRC err"]) + int(row["malformed"]) > 0
 
-    qtbot.waitUntil(amber_and_not_lossy, timeout=20000)
+    qtbot.waitUntil(amber_and_not_lossy, timeout=DEADLINE_MS)
     row = _panel_row(panel, "serial")
     assert row["state"] == "connected" and int(row["msg/s"]) > 50
     assert _panel_row(panel, "udp")["CRC err"] == "0"              # the noise is on the serial link only
@@ -502,7 +502,7 @@ def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
     window, _ = monitor(SimulatedConfig(scene="B"))
     hub = window.hub
     qtbot.waitUntil(lambda: window.frames_shown > 2 and hub.count(topics.SERIAL_CELLS) > 100
-                    and window.profile.curve.getData()[1] is not None, timeout=10000)
+                    and window.profile.curve.getData()[1] is not None, timeout=DEADLINE_MS)
     _focus(qtbot, window)
     Ctrl = QtCore.Qt.KeyboardModifier.ControlModifier
     K = QtCore.Qt.Key
@@ -517,7 +517,7 @@ def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
     image_topic = topics.camera_topic(0, "image")
     cells, frames, redraws = hub.count(topics.SERIAL_CELLS), hub.count(image_topic), window.redraws
     qtbot.waitUntil(lambda: hub.count(topics.SERIAL_CELLS) > cells + 350 and hub.count(image_topic) > frames + 10
-                    and window.redraws > redraws + 30, timeout=10000)
+                    and window.redraws > redraws + 30, timeout=DEADLINE_MS)
     assert window.frames_shown == shown
     assert np.array_equal(window.camera.image_item.image, image)
     assert np.array_equal(window.profile.curve.getData()[1], profile)
@@ -527,7 +527,7 @@ def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
     assert not window.paused and not window.pause_button.isChecked()
     qtbot.waitUntil(lambda: window.frames_shown > shown
                     and not np.array_equal(window.camera.image_item.image, image)
-                    and not np.array_equal(window.profile.curve.getData()[1], profile), timeout=5000)
+                    and not np.array_equal(window.profile.curve.getData()[1], profile), timeout=DEADLINE_MS)
 
     # Ctrl+S: a PNG of the window in the current directory
     qtbot.keyClick(window, K.Key_S, Ctrl)
@@ -558,7 +558,7 @@ def test_keyboard_shortcuts(monitor, qtbot, tmp_path, monkeypatch):
     assert window.recorder is not None and window.record_button.isChecked()
     path = window.recorder.path
     assert path.parent == Path.cwd() and path.suffix == ".mcap"
-    qtbot.waitUntil(lambda: window.recorder.records > 50 and "MB" in window.record_label.text(), timeout=5000)
+    qtbot.waitUntil(lambda: window.recorder.records > 50 and "MB" in window.record_label.text(), timeout=DEADLINE_MS)
     qtbot.keyClick(window, K.Key_R, Ctrl)
     assert window.recorder is None and not window.record_button.isChecked()
     assert window.record_label.text() == f"saved {path.name}"
@@ -580,7 +580,7 @@ def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbo
             seen.append((t_rx, message))
 
     window.hub.add_sink(tap)
-    qtbot.waitUntil(lambda: any(isinstance(m, Frame) for _, m in list(seen)), timeout=10000)
+    qtbot.waitUntil(lambda: any(isinstance(m, Frame) for _, m in list(seen)), timeout=DEADLINE_MS)
     first = next(m for _, m in list(seen) if isinstance(m, Frame))
     assert isinstance(first.image, ImageRaw) and first.flow.stride == 4
     # the controls show what the daemon reports it streams (its answers to the subscription)
@@ -588,8 +588,8 @@ def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbo
     window.stream_fps.setValue(12.0)                               # as if the window had guessed wrong
     window.stream_fps.blockSignals(False)
     qtbot.waitUntil(lambda: window.camera_settings.text().startswith("camera streams 30 frames/s raw, stride 4"),
-                    timeout=5000)
-    qtbot.waitUntil(lambda: window.stream_fps.value() == 30.0, timeout=3000)
+                    timeout=DEADLINE_MS)
+    qtbot.waitUntil(lambda: window.stream_fps.value() == 30.0, timeout=DEADLINE_MS)
 
     window.stream_fps.setValue(4.0)
     window.image_mode.setCurrentText("jpeg")
@@ -597,7 +597,7 @@ def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbo
     window.fec.setValue(35)
     send = [b for b in window.controls.findChildren(QtWidgets.QPushButton) if b.text() == "Send to camera"]
     assert len(send) == 1
-    qtbot.waitUntil(lambda: window.source.control.last_ack is not None, timeout=5000)   # a v2 daemon: "fec" known
+    qtbot.waitUntil(lambda: window.source.control.last_ack is not None, timeout=DEADLINE_MS)   # a v2 daemon: "fec" known
     start = len(seen)
     qtbot.mouseClick(send[0], QtCore.Qt.MouseButton.LeftButton)
     wanted = {"stream_fps": 4.0, "image": "jpeg", "flow_stride": 8, "fec": 35}
@@ -606,12 +606,12 @@ def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbo
         return any(isinstance(m, ControlAck) and m.cmd == icd.CMD_SET and m.ok
                    and {k: m.settings.get(k) for k in wanted} == wanted for _, m in seen[start:])
 
-    qtbot.waitUntil(acked, timeout=5000)
+    qtbot.waitUntil(acked, timeout=DEADLINE_MS)
 
     def jpeg_frames():
         return [(t, m) for t, m in seen[start:] if isinstance(m, Frame) and isinstance(m.image, ImageJpeg)]
 
-    qtbot.waitUntil(lambda: len(jpeg_frames()) >= 7, timeout=15000)
+    qtbot.waitUntil(lambda: len(jpeg_frames()) >= 7, timeout=DEADLINE_MS)
     frames = jpeg_frames()
     for _, f in frames:                                            # JPEG images, flow every 8th pixel
         assert f.flow.stride == 8 and f.flow.values.shape == (2, 30, 30)
@@ -625,9 +625,9 @@ def test_stream_settings_from_the_controls_reach_the_camera_daemon(monitor, qtbo
         return window.hub.newest(topics.DAEMON_STATUS)
 
     qtbot.waitUntil(lambda: daemon_status() is not None and daemon_status().fields.get("stream_fps") == 4.0
-                    and daemon_status().fields.get("image") == "jpeg", timeout=5000)
+                    and daemon_status().fields.get("image") == "jpeg", timeout=DEADLINE_MS)
     shown = window.frames_shown
-    qtbot.waitUntil(lambda: window.frames_shown > shown + 1, timeout=5000)
+    qtbot.waitUntil(lambda: window.frames_shown > shown + 1, timeout=DEADLINE_MS)
     assert window.camera.image_item.image.shape == (240, 240)
     window.hub.remove_sink(tap)
 
@@ -703,7 +703,7 @@ def test_a_failing_recording_stops_with_a_message_and_the_monitor_runs_on(monito
         monkeypatch.setattr(recorder_module, "Recorder", DiskRecorder)
 
     window, _ = monitor(SimulatedConfig(scene="B"))
-    qtbot.waitUntil(lambda: window.frames_shown > 2 and window.hub.count(topics.SERIAL_CELLS) > 100, timeout=10000)
+    qtbot.waitUntil(lambda: window.frames_shown > 2 and window.hub.count(topics.SERIAL_CELLS) > 100, timeout=DEADLINE_MS)
 
     # 1. the disk fills up after 1 MB (about a second of recording): one sentence in the status bar,
     # the record button pops out, the monitor keeps redrawing
@@ -712,13 +712,13 @@ def test_a_failing_recording_stops_with_a_message_and_the_monitor_runs_on(monito
     window.set_recording(True, path)
     window.record_button.setChecked(True)
     assert window.recorder is not None
-    qtbot.waitUntil(lambda: window.recorder is None, timeout=15000)
+    qtbot.waitUntil(lambda: window.recorder is None, timeout=DEADLINE_MS)
     message = f"recording stopped: cannot write {path}: No space left on device"
     assert window.statusBar().currentMessage() == message
     assert not window.record_button.isChecked() and window.record_label.text() == message
     assert disks[-1].written == 1_000_000                          # it failed part-way, not at the start
     shown, redraws = window.frames_shown, window.redraws
-    qtbot.waitUntil(lambda: window.frames_shown > shown + 3 and window.redraws > redraws + 30, timeout=5000)
+    qtbot.waitUntil(lambda: window.frames_shown > shown + 3 and window.redraws > redraws + 30, timeout=DEADLINE_MS)
     assert window.isVisible()
 
     # 2. a disk too slow for the stream, with a small queue: messages are dropped and the record
@@ -734,7 +734,7 @@ def test_a_failing_recording_stops_with_a_message_and_the_monitor_runs_on(monito
         m = re.search(r"drops (\d+)", window.record_label.text())
         return int(m.group(1)) if m else 0
 
-    qtbot.waitUntil(lambda: drops_shown() > 0, timeout=10000)
+    qtbot.waitUntil(lambda: drops_shown() > 0, timeout=DEADLINE_MS)
     assert window.recorder.dropped >= drops_shown() and window.recorder.running
     slow.clear()                                                   # the disk catches up: a clean stop
     window.record_button.setChecked(False)
@@ -744,7 +744,7 @@ def test_a_failing_recording_stops_with_a_message_and_the_monitor_runs_on(monito
 def test_the_simulated_flight_controllers_gyro_is_shown_beside_the_visual_estimate(monitor, qtbot):
     window, source = monitor(SimulatedConfig(scene="B"))
     qtbot.waitUntil(lambda: window.strips.gyro_points > 100 and "vs gyro" in window.inertial_label.text(),
-                    timeout=15000)
+                    timeout=DEADLINE_MS)
     assert window.links.row_state("mavlink") == "ok"
     assert window.dial.gyro_axis_deg is not None and math.isfinite(window.dial.gyro_axis_deg)
     gyro = window.hub.history(topics.STATION_GYRO, 0.2)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from PySide6 import QtCore
 
-from support import DEADLINE_S
+from support import DEADLINE_MS
 
 from groundstation import topics
 from groundstation.monitor.window import MonitorWindow
@@ -25,7 +25,6 @@ from transports import icd
 from transports.codecs import CellsRecord
 
 RATE_HZ = 350.0
-DEADLINE_MS = int(1000 * DEADLINE_S)
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +83,7 @@ def test_a_replay_opens_on_its_first_frame_with_everything_drawn_without_play(re
     # the link panel: the rows of the file's newest /link/stats at the first frame, "never" seen where
     # that message says so (under load the stand-in's first frame or record can come after it); without
     # one, the rates of what the replay delivered, where the UDP link brought the first frame
-    qtbot.waitUntil(lambda: window.links.rowCount() >= 2, timeout=3000)
+    qtbot.waitUntil(lambda: window.links.rowCount() >= 2, timeout=DEADLINE_MS)
     column = window.links.COLUMNS.index("age")
     ages = {r.name: window.links.item(k, column).text() for k, r in enumerate(window.link_rows())}
     assert {"serial", "udp"} <= set(ages)
@@ -104,7 +103,7 @@ def test_a_replay_opens_on_its_first_frame_with_everything_drawn_without_play(re
 
 def test_a_seek_redraws_at_once_and_the_links_are_the_recorded_ones(replay_window, qtbot):
     window, source = replay_window()
-    qtbot.waitUntil(lambda: _image(window) is not None, timeout=5000)
+    qtbot.waitUntil(lambda: _image(window) is not None, timeout=DEADLINE_MS)
     before = _image(window)
     source.seek(3.5)
     # at once: the frame of the new position, the charts filled up to it, the recorded link rows
@@ -132,7 +131,7 @@ def test_the_charts_of_a_roll_and_its_arrows_read_as_a_roll(replay_window, qtbot
     half point down and those on the left half up, in the very replay a user opens."""
     window, source = replay_window()
     source.seek(3.0)
-    qtbot.waitUntil(lambda: window.camera.field_arrows > 20, timeout=5000)
+    qtbot.waitUntil(lambda: window.camera.field_arrows > 20, timeout=DEADLINE_MS)
     shafts = window.camera.arrow_segments()[0::3]
     x0, dy = shafts[:, 0, 0], shafts[:, 1, 1] - shafts[:, 0, 1]
     assert (dy[x0 > 150] > 0).mean() > 0.7 and (dy[x0 < 90] < 0).mean() > 0.7

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 
 from PySide6 import QtCore, QtWidgets
 
@@ -16,6 +17,7 @@ from groundstation.streams.simulated import SimulatedConfig
 from groundstation.sources import open_source
 
 SIGNAL_POLL_MS = 100                    # how soon a Ctrl-C is seen while the window's loop runs
+QUIT_POLL_MS = 50                       # --quit-after looks at the session's time this often
 
 
 def _open(hub: DataHub, config, interrupts: Interrupts, prog: str = "groundstation"):
@@ -90,8 +92,21 @@ def _run_window(app: QtWidgets.QApplication, window: MonitorWindow, screenshot: 
         window.close()
         app.quit()
 
+    shown = time.monotonic()
+    ending = QtCore.QTimer()
+
+    def maybe_finish():
+        # the source's own time: a simulated sensor's frames (a busy machine makes them more slowly,
+        # and a first run compiles first), a live sensor's or a replay's wall time
+        source = window.source
+        done = source.session_time_s(time.monotonic() - shown) if source is not None else time.monotonic() - shown
+        if done >= quit_after:
+            ending.stop()
+            finish()
+
     if quit_after:
-        QtCore.QTimer.singleShot(int(quit_after * 1000), finish)
+        ending.timeout.connect(maybe_finish)
+        ending.start(QUIT_POLL_MS)
     app.aboutToQuit.connect(collect)
     interrupts.on_first = lambda: QtCore.QTimer.singleShot(0, close)
     if interrupts.seen:                             # a signal while the window was being built
@@ -103,6 +118,7 @@ def _run_window(app: QtWidgets.QApplication, window: MonitorWindow, screenshot: 
         app.exec()
     finally:
         poll.stop()
+        ending.stop()
         try:
             if window.source is not None:
                 window.source.stop()
