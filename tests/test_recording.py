@@ -1165,3 +1165,27 @@ def test_info_gives_no_rate_for_a_burst():
     assert message_rate_hz(200, 0, 999_999_999) is None             # a burst, however many
     assert message_rate_hz(3, 0, 1_000_000_000) == 2.0
     assert message_rate_hz(351, 0, 1_000_000_000) == 350.0           # one second of full-rate records
+
+
+@pytest.mark.process
+def test_a_short_simulated_recording_on_a_busy_machine_holds_every_record_the_sensor_made(tmp_path):
+    """Two busy loops on the cores, then `record --simulate --duration 2` (of the sensor's time):
+    the file holds every CELLS record the simulated sensor made, each once, and every camera image
+    once (a frame late for the stream is skipped, never sent again)."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        path = tmp_path / "busy.mcap"
+        proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "record", "--simulate", "--duration", "2",
+                               "-o", str(path)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+    assert proc.returncode == 0, proc.stderr
+    made = re.search(r"the simulated sensor made ([\d,]+) CELLS records; the file holds (.*)$", proc.stderr, re.M)
+    assert made and made.group(2) == "all of them", proc.stderr[-1000:]
+    seqs = [json.loads(m.data)["seq"] for m in of_topic(path, topics.SERIAL_CELLS)]
+    assert len(seqs) == int(made.group(1).replace(",", "")) >= 2 * 350
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))                      # in order, none twice
+    frames = [json.loads(m.data)["seq"] for m in of_topic(path, CELLS0)]        # each frame's sensor seq
+    assert frames and len(frames) == len(set(frames)) == len(of_topic(path, IMAGE0))   # no frame twice
