@@ -153,6 +153,7 @@ def test_monitor_quit_after_writes_the_documented_stats_and_a_screenshot(tmp_pat
     s = json.loads(stats.read_text())
     # the keys the README documents for --stats, with values a running monitor gives
     assert s["redraw_fps"] > 0 and s["frames_shown"] > 0
+    assert 0 < s["first_frame_s"] < s["elapsed_s"] + 30              # from the process's start: it came
     assert {"serial", "udp", "can"} <= set(s["links"])
     for name in ("serial", "udp", "can"):
         link = s["links"][name]

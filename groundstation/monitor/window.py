@@ -35,6 +35,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from sensor_core import flowfield
 from transports import icd
 
+import groundstation
 from groundstation.streams.station_arm import shipped_config
 from groundstation.streams.hub import HISTORY_S, KEPT_S, DataHub, percentile
 from groundstation.monitor.model import (CAMERA_NAMES, IMAGE_TOPICS, LINK_PANEL_PERIOD_S, TIME_AXES,  # noqa: F401
@@ -72,6 +73,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.latencies_ms: deque[float] = deque(maxlen=LATENCY_SAMPLES)
         self.frame_latencies_ms: deque[float] = deque(maxlen=LATENCY_SAMPLES)
         self.frames_shown = 0
+        self.first_frame_s: float | None = None     # seconds from the process's start to the first frame shown
         self.frames_shown_per_camera = [0] * icd.N_CAMERAS
         self._last_links = 0.0
         self._pending_rx: float | None = None          # receive time of the newest record drawn, not yet painted
@@ -650,6 +652,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self.camera_views[camera].show(shown.image, shown.flow, shown.stride, shown.missing_rows, field=shown.field)
             if shown.v_over_d_text is not None:
                 self._set_label(self.v_over_d_label, shown.v_over_d_text)
+            if not self.frames_shown:
+                self.first_frame_s = time.monotonic() - groundstation.STARTED
             self.frames_shown += 1
             self.frames_shown_per_camera[camera] += 1
             self.frame_latencies_ms.append(1000.0 * (self.hub.clock() - shown.t_rx))
@@ -712,7 +716,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
                 "links": model.link_stats(),
                 "latency_ms": {"median": percentile(lat, 50), "p95": percentile(lat, 95),
                                "frame_median": percentile(self.frame_latencies_ms, 50)},
-                "frames_shown": self.frames_shown, "dropped_display_frames": self.hub.dropped(),
+                "frames_shown": self.frames_shown, "first_frame_s": self.first_frame_s,
+                "dropped_display_frames": self.hub.dropped(),
                 "cameras": self.n_cameras, "frames_shown_per_camera": self.frames_shown_per_camera[:self.n_cameras],
                 "camera_rows": model.camera_row_stats(), "elapsed_s": elapsed, "estimators": model.estimators(),
                 "bus_check": model.bus_check()}
