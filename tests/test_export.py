@@ -30,9 +30,10 @@ from groundstation.recording import recorder as recorder_module
 from groundstation import topics
 from groundstation.cli import main as cli_main
 from groundstation.annotations import LENGTH_BIN_COLOURS, LENGTH_BIN_EDGES
-from groundstation.recording.export import (BAND_PX, CAMERA_CSV_COLUMNS, ESTIMATE_CSV_COLUMNS, FORMATS,
-                                           SERIAL_CSV_COLUMNS, TEXT_SCALE, TRUTH_MAX_SEQ_GAP, _arrow_lines, _fit_text,
-                                           _flow_field, _nearest_truth, camera_text, export, fused_text, text_progress)
+from groundstation.recording.export import (CAMERA_CSV_COLUMNS, ESTIMATE_CSV_COLUMNS, FORMATS, SERIAL_CSV_COLUMNS,
+                                           _flow_field, export, text_progress)
+from groundstation.recording.video import (BAND_PX, TEXT_SCALE, TRUTH_MAX_SEQ_GAP, _arrow_lines, _fit_text,
+                                          _nearest_truth, camera_text, fused_text)
 from groundstation.streams.hub import DataHub
 from groundstation.recording.mcap_io import scan
 from groundstation.recording.recorder import Recorder

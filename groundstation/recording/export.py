@@ -61,19 +61,7 @@ and `<stem>.camera<i>.csv` camera i's cells (CAMERA_CSV_COLUMNS) for each camera
 `<stem>.mavlink.<NAME>.csv` each MAVLink message's numeric fields, the units in the header
 ("xgyro [rad/s]").
 
-MP4: one video frame per image of the first camera (camera 0), upscaled by an integer factor
-towards 720 px, the flow drawn as the Foxglove annotations draw it: one arrow per block of 24
-pixels, the block mean of the local motion detectors inside the image circle
-(`sensor_core.flowfield`), coloured by its length in blocks (`annotations.LENGTH_BIN_COLOURS`), at
-one scale for the whole video (the 95th percentile of the block means of every frame spans one
-block, so lengths compare from frame to frame; no motion, no arrows). The top line gives the sensor
-time and the camera's own axis and rate. With two cameras camera 1's frame nearest in sensor time is
-drawn beside it, with its own flow and line. When the file has /serial/estimate, the bottom line
-gives the ARM's fused body-frame axis and rate of that sensor frame (by seq; else the newest
-estimate received before the image). When it has /sim/truth, the simulator's true axis and rate (of
-the sensor frame nearest by seq, within TRUTH_MAX_SEQ_GAP) follow the estimate to compare them with:
-the fused one's, else camera 0's. A line too long for its frame is drawn smaller, then without the
-words "axis" and "rate".
+MP4: `groundstation.recording.video`.
 """
 
 from __future__ import annotations
@@ -87,14 +75,13 @@ import re
 import struct
 import sys
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
 
 import numpy as np
 
-from sensor_core.flowfield import ArrowField, arrow_scale, arrow_segments, block_mean_field
+from sensor_core.flowfield import ArrowField, block_mean_field
 from sensor_core.geometry import CELL_NAMES, IMAGE_SIZE
 from transports import icd
 from transports.sensor_time import SensorClocks
@@ -102,7 +89,6 @@ from transports.sensor_time import SensorClocks
 from groundstation import topics
 from groundstation.topics import columns
 from groundstation.topics.columns import ExportSpec
-from groundstation.annotations import LENGTH_BIN_COLOURS, length_bins
 from groundstation.recording.mcap_io import RecordedMessage, scan
 
 FORMATS = ("csv", "hdf5", "npz", "mp4")
@@ -117,20 +103,6 @@ CAMERA_CSV_COLUMNS = columns.CAMERA_CELLS.csv_header()
 CAN_CSV_COLUMNS = columns.CAN_CELLS.csv_header()
 ESTIMATE_CSV_COLUMNS = columns.SERIAL_ESTIMATE.csv_header()
 
-VIDEO_FALLBACK_FPS = 12.0
-VIDEO_FPS_DECIMALS = 2          # the frame rate handed to OpenCV, rounded (see _frame_rate)
-VIDEO_TARGET_PX = 720           # the camera image is upscaled by an integer factor (1..3) towards this
-                                # (more for an image less than two text bands tall)
-ARROW_THICKNESS_PX = 2          # video pixels (the image is upscaled 3x: a block is 72 of them)
-ARROW_SHIFT = 4                 # fractional bits of the arrows' video coordinates (OpenCV's `shift`)
-TEXT_ORIGIN = (8, 22)           # baseline start of a line of text in its band (OpenCV Hershey simplex)
-TEXT_SCALE = 0.6
-TEXT_SCALES = (TEXT_SCALE, 0.5, 0.4)    # tried in turn until a line fits its frame (smaller is hard to read)
-BAND_PX = 32                    # the darkened band behind a line of text (top: the camera's, bottom: fused)
-TRUTH_MAX_SEQ_GAP = 8           # sensor frames: the truth shown beside an estimate is at most this far by seq
-_RECENT_BY_SEQ = 4096           # estimates and truths kept by seq for the frames not yet written
-_OUTLINE_KERNEL = np.ones((3, 3), np.uint8)    # the text's dark outline: its ink grown a pixel each way
-_ARROW_BGR = tuple(tuple(reversed(rgb)) for rgb in LENGTH_BIN_COLOURS)   # the annotations' colours, for OpenCV
 _DECODE_ERRORS = (ValueError, KeyError, TypeError, IndexError, AttributeError, struct.error)
 
 
@@ -708,22 +680,6 @@ def _export_hdf5(path: Path, out: Path, progress: Progress | None) -> Path:
 
 # --- MP4 ------------------------------------------------------------------------------------------
 
-def _frame_rate(times: list[tuple[int, int]]) -> float:
-    """The median image rate, from sensor time (publish_time), else receive time; fallback 12 fps.
-    Rounded to VIDEO_FPS_DECIMALS: OpenCV hands FFmpeg the rate as a fraction over the power of ten
-    that gets it within 0.001, and MPEG-4 takes time-base denominators up to 65535 only, so the
-    simulator's 87.497 frames/s of sensor time (87497/1000) left the video writer unopened."""
-    for column in (0, 1):
-        t = np.array([row[column] for row in times], dtype=np.int64)
-        dt = np.diff(t)
-        dt = dt[dt > 0]
-        if dt.size:
-            fps = 1e9 / float(np.median(dt))
-            if 0.5 <= fps <= 240:
-                return round(fps, VIDEO_FPS_DECIMALS)
-    return VIDEO_FALLBACK_FPS
-
-
 def _flow_field(values: np.ndarray, stride: int) -> ArrowField:
     """The arrows the video draws: the block means of the flow (`sensor_core.flowfield`), as the
     Foxglove annotations draw them, over the lens's image circle when the flow spans the sensor's
@@ -733,324 +689,9 @@ def _flow_field(values: np.ndarray, stride: int) -> ArrowField:
     return block_mean_field(values, stride, circle=h == w == -(-IMAGE_SIZE // max(1, stride)))
 
 
-def _video_arrow_scale(magnitudes: list[np.ndarray], block_px: list[int]) -> float:
-    """Image pixels per flow unit for the whole video, so that an arrow's length means the same
-    motion in every frame: flowfield.arrow_scale's rule (the SCALE_PERCENTILE of the magnitudes
-    spans one block) over the block means of every surveyed frame pooled; 0 (no arrows) when the
-    recording has no motion."""
-    if not magnitudes:
-        return 0.0
-    m = np.concatenate(magnitudes).astype(np.float64)
-    zeros = np.zeros_like(m)
-    pooled = ArrowField(zeros, zeros, m, zeros, np.ones(m.size, np.int64), int(np.median(block_px)))
-    scale = arrow_scale(pooled)
-    return scale if math.isfinite(scale) else 0.0
-
-
-def _arrow_lines(blocks: ArrowField, px_per_flow_unit: float,
-                 zoom: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """The arrows of `blocks` drawn at `px_per_flow_unit` image pixels per flow unit in a video frame
-    of `zoom` (x, y) video pixels per image pixel: (segments (n, 3, 2, 2) as flowfield.arrow_segments
-    gives them, in OpenCV's pixel coordinates of the video frame; colour bin of each arrow, its length
-    in blocks against the annotations' LENGTH_BIN_EDGES).
-
-    flowfield's coordinates are Foxglove's, continuous with pixel (r, c) covering [c, c + 1) x
-    [r, r + 1); scaling the image multiplies them, so image point (x, y) is video point (x * zx,
-    y * zy) in the same convention. OpenCV puts integer coordinates at pixel centres, half a pixel in
-    from those corners: subtract 0.5. (Image pixel centre c + 0.5 becomes c*k + (k - 1)/2, the centre
-    of its k video pixels.)"""
-    seg = arrow_segments(blocks, px_per_flow_unit)
-    return seg * np.asarray(zoom, np.float64) - 0.5, length_bins(seg, blocks.block_px)
-
-
-def _fmt(x: float, spec: str) -> str:
-    return "--" if x is None or not math.isfinite(x) else format(x, spec)
-
-
-def _truth_text(truth: tuple[float, float] | None, short: bool) -> str:
-    """The truth beside an estimate ('' when the recording has none; NaN: none near this frame)."""
-    if truth is None:
-        return ""
-    axis, rate = _fmt(truth[0], '+.1f'), _fmt(truth[1], '+.1f')
-    return f"  truth {axis} deg {rate} deg/s" if short else f"   truth axis {axis} deg   rate {rate} deg/s"
-
-
-def camera_text(cells: dict | None, truth: tuple[float, float] | None = None, label: str = "",
-                short: bool = False) -> str:
-    """A camera panel's top line: `label` (e.g. "cam 1"), the sensor time, axis and rate of its cells
-    (a dict with t_us, axis_deg, rate_dps; None: none for this frame), and the truth when given.
-    `short`: the form without the words "axis" and "rate", for frames too narrow for the long one."""
-    if cells is None:
-        text = "no camera cells for this frame"
-    else:
-        t, axis, rate = cells.get("t_us"), _fmt(cells["axis_deg"], '+.1f'), _fmt(cells["rate_dps"], '+.1f')
-        t = _fmt(None if t is None else t / 1e6, '.3f')
-        text = f"t {t} s  {axis} deg {rate} deg/s" if short else f"t {t} s   axis {axis} deg   rate {rate} deg/s"
-    if label:
-        text = f"{label}  {text}" if short else f"{label}   {text}"
-    return text + _truth_text(truth, short)
-
-
-def fused_text(estimate: tuple[float, float] | None, truth: tuple[float, float] | None = None,
-               short: bool = False) -> str:
-    """The MP4's bottom line: the ARM's fused body-frame estimate (axis, rate) of the frame (None:
-    none recorded), and the truth when given; `short` as for camera_text."""
-    if estimate is None:
-        text = "fused  no estimate" if short else "fused (body)   no estimate for this frame"
-    else:
-        axis, rate = _fmt(estimate[0], '+.1f'), _fmt(estimate[1], '+.1f')
-        text = f"fused {axis} deg {rate} deg/s" if short else f"fused (body)   axis {axis} deg   rate {rate} deg/s"
-    return text + _truth_text(truth, short)
-
-
-def _keep_recent(by_seq: dict, seq: int, value) -> None:
-    """Add a value by seq, dropping the oldest beyond _RECENT_BY_SEQ (frames wait a few dozen seqs)."""
-    by_seq[seq] = value
-    if len(by_seq) > _RECENT_BY_SEQ:
-        del by_seq[next(iter(by_seq))]
-
-
-def _nearest_truth(truths: dict[int, tuple[float, float]], seq: int | None) -> tuple[float, float]:
-    """The truth (axis, rate) of the sensor frame nearest `seq`, at most TRUTH_MAX_SEQ_GAP frames away;
-    NaNs (shown as "--") when there is none that near."""
-    if seq is not None:
-        for gap in range(TRUTH_MAX_SEQ_GAP + 1):
-            for k in (seq - gap, seq + gap):
-                if k in truths:
-                    return truths[k]
-    return math.nan, math.nan
-
-
-class _Renderer:
-    def __init__(self, height: int, width: int, px_per_flow_unit: float):
-        self.height, self.width = height, width
-        # at least two bands tall, so the top and the bottom line never overlap
-        self.up = max(1, min(3, VIDEO_TARGET_PX // max(height, width)), math.ceil(2 * BAND_PX / height))
-        self.size = (width * self.up, height * self.up)     # (w, h) as OpenCV wants
-        self.px_per_flow_unit = px_per_flow_unit            # image pixels per flow unit (0: no arrows)
-
-    def render(self, pixels: np.ndarray | None, flow: ArrowField | None, lines: tuple[str, ...]) -> np.ndarray:
-        """One camera's panel: the image upscaled (grey when None: no image yet), the flow's block-mean
-        arrows and the first of `lines` (longest first) that fits on top."""
-        import cv2
-        if pixels is None:
-            frame = np.full((self.size[1], self.size[0], 3), 64, np.uint8)
-            flow = None
-        else:
-            sy, sx = self.height / pixels.shape[0], self.width / pixels.shape[1]
-            if (sy, sx) != (1.0, 1.0):      # an image of another size than the first: fit it to the video
-                pixels = cv2.resize(pixels, (self.width, self.height), interpolation=cv2.INTER_AREA)
-            frame = cv2.resize(cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR), self.size, interpolation=cv2.INTER_NEAREST)
-        if flow is not None and len(flow) and self.px_per_flow_unit > 0:
-            self._arrows(frame, flow, (sx * self.up, sy * self.up))
-        _text_line(frame, lines, top=True)
-        return frame
-
-    def _arrows(self, frame: np.ndarray, blocks: ArrowField, zoom: tuple[float, float]) -> None:
-        """Every arrow's three strokes, a polyline call per colour (not a call per arrow)."""
-        import cv2
-        seg, colour = _arrow_lines(blocks, self.px_per_flow_unit, zoom)
-        points = np.round(seg * (1 << ARROW_SHIFT)).astype(np.int32).reshape(-1, 2, 2)
-        colour = np.repeat(colour, 3)
-        for c in np.unique(colour).tolist():
-            cv2.polylines(frame, points[colour == c], False, _ARROW_BGR[c], ARROW_THICKNESS_PX, cv2.LINE_AA,
-                          ARROW_SHIFT)
-
-
-def _fit_text(lines: tuple[str, ...], width: int) -> tuple[str, float]:
-    """(text, scale): the first of `lines` (longest first) at the largest of TEXT_SCALES whose width,
-    outline included, leaves the margin TEXT_ORIGIN[0] on both sides of a `width` pixels frame; the
-    last line at the smallest scale (cut off at the edge) when none does."""
-    import cv2
-    room = width - 2 * TEXT_ORIGIN[0]
-    for text in lines:
-        for scale in TEXT_SCALES:
-            if cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0][0] + 2 <= room:   # + the outline
-                return text, scale
-    return lines[-1], TEXT_SCALES[-1]
-
-
-def _text_line(frame: np.ndarray, lines: tuple[str, ...], top: bool) -> None:
-    """The first of `lines` that fits the frame's width (`_fit_text`), in white with a dark outline
-    on a darkened band at the top (or the bottom) of `frame`."""
-    import cv2
-    text, scale = _fit_text(lines, frame.shape[1])
-    band = frame[:BAND_PX] if top else frame[-BAND_PX:]
-    ink = np.zeros(band.shape[:2], np.uint8)
-    cv2.putText(ink, text, TEXT_ORIGIN, cv2.FONT_HERSHEY_SIMPLEX, scale, 255, 1, cv2.LINE_AA)
-    # the outline is the thin text's ink grown a pixel each way, drawn once (eight shifted copies of
-    # the text cost eight putText calls a line). Not thicker text: OpenCV draws that in a bolder face
-    # whose glyphs advance further, so a thickness-3 outline ran ahead of the white text and its
-    # last "s" stood beside the white one: "deg/ss"
-    band //= 2                                          # darken behind the text line
-    shade = cv2.cvtColor(255 - cv2.dilate(ink, _OUTLINE_KERNEL), cv2.COLOR_GRAY2BGR)
-    cv2.multiply(band, shade, band, scale=1 / 255)      # black under the outline ...
-    np.maximum(band, ink[..., None], out=band)          # ... the white text on it
-
-
-class _Assembler:
-    """One camera's frames from its image, flow and cells messages, which share the sensor time; with
-    equal times (no META) the newest frame still lacking a part takes it. A frame is handed on when
-    8 newer ones are pending (or at the end)."""
-
-    def __init__(self):
-        self.pending: list[dict] = []
-
-    def add(self, publish_time: int, parts: dict) -> list[dict]:
-        for entry in reversed(self.pending):
-            if entry["t"] == publish_time and not parts.keys() & entry.keys():
-                entry.update(parts)
-                return []
-        self.pending.append({"t": publish_time, **parts})
-        done = []
-        while len(self.pending) > 8:
-            done.append(self.pending.pop(0))
-        return done
-
-    def finish(self) -> list[dict]:
-        done, self.pending = self.pending, []
-        return done
-
-
-class _SideBySide:
-    """Pairs the first camera's frames with the nearest in sensor time of every other camera: a
-    frame of the first waits until each other camera has one at or after its time (at most 16
-    frames, for a camera that stopped sending), then `write(entries)` gets it with the others'."""
-
-    WAIT_FRAMES = 16
-    KEEP_FRAMES = 64
-
-    def __init__(self, cameras: list[int], write):
-        self.primary, self.others = cameras[0], cameras[1:]
-        self.queues = {c: deque() for c in cameras}
-        self.shown = {c: None for c in self.others}
-        self.write = write
-
-    def add(self, camera: int, entry: dict) -> None:
-        if "image" not in entry or camera not in self.queues:
-            return
-        self.queues[camera].append(entry)
-        if camera != self.primary and len(self.queues[camera]) > self.KEEP_FRAMES:
-            self.queues[camera].popleft()
-        self.drain(final=False)
-
-    def drain(self, final: bool) -> None:
-        primary = self.queues[self.primary]
-        while primary:
-            t = primary[0]["t"]
-            waiting = any(not self.queues[c] or self.queues[c][-1]["t"] < t for c in self.others)
-            if waiting and not final and len(primary) <= self.WAIT_FRAMES:
-                return
-            entries = [primary.popleft()]
-            for c in self.others:
-                q = self.queues[c]
-                while len(q) >= 2 and abs(q[1]["t"] - t) <= abs(q[0]["t"] - t):
-                    q.popleft()
-                if q:
-                    self.shown[c] = q[0]
-                entries.append(self.shown[c])
-            self.write(entries)
-
-
 def _export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
-    import cv2
-    s = _survey(path, sizes=True, magnitudes=True)
-    cameras = sorted(s.first_image_hw)
-    if not cameras:
-        raise _nothing_to_export(path, s, "camera image (/camera/<i>/image)")
-    fps = _frame_rate(s.image_times[cameras[0]])
-    px_per_flow_unit = _video_arrow_scale(s.flow_magnitudes, s.flow_block_px)   # one for every camera
-    s.flow_magnitudes.clear()
-    renderer = _Renderer(*s.first_image_hw[cameras[0]], px_per_flow_unit)    # every panel this size
-    with_estimate = bool(s.counts.get(topics.SERIAL_ESTIMATE))
-    with_truth = bool(s.counts.get(topics.SIM_TRUTH))
-    size = (renderer.size[0] * len(cameras), renderer.size[1])
-    tmp = _partial(out)
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, size, True)
-    try:
-        if not writer.isOpened():
-            raise ValueError(f"cannot write {out}: OpenCV could not open an mp4v video writer for it "
-                             f"(does the folder exist, and does the name end in .mp4?).")
-        estimates: dict[int, tuple[float, float]] = {}      # seq -> (axis, rate) of the recent estimates
-        truths: dict[int, tuple[float, float]] = {}         # seq -> (axis, rate) of the recent truths
-        newest_estimate: list = [None]                      # (seq, axis, rate)
-
-        def write(entries: list[dict | None]) -> None:
-            first = entries[0]
-            seq = (first.get("cells") or {}).get("seq")
-            shown = (seq, *estimates[seq]) if seq in estimates else first.get("estimate")
-            # the truth goes on the line of the estimate to compare it with: the fused one's, by its
-            # seq (else the frame's), or without fused estimates the first camera's, by its cells' seq
-            truth_seq = shown[0] if with_estimate and shown is not None else seq
-            truth = _nearest_truth(truths, truth_seq) if with_truth else None
-            panels = []
-            for k, (camera, entry) in enumerate(zip(cameras, entries)):
-                label = f"cam {camera}" if len(cameras) > 1 else ""
-                if entry is None:
-                    lines = (f"{label}   no image yet" if label else "no image yet",)
-                    panels.append(renderer.render(None, None, lines))
-                    continue
-                line_truth = truth if k == 0 and not with_estimate else None
-                lines = tuple(camera_text(entry.get("cells"), line_truth, label, short) for short in (False, True))
-                panels.append(renderer.render(entry["image"], entry.get("flow"), lines))
-            frame = np.hstack(panels) if len(panels) > 1 else panels[0]
-            for k in range(1, len(panels)):                  # a dark line between the panels
-                frame[:, k * renderer.size[0] - 1:k * renderer.size[0] + 1] = 0
-            if with_estimate:
-                estimate = None if shown is None else shown[1:]
-                _text_line(frame, tuple(fused_text(estimate, truth, short) for short in (False, True)), top=False)
-            writer.write(frame)
-
-        mixer = _SideBySide(cameras, write)
-        assemblers = {c: _Assembler() for c in cameras}
-        parts: dict[str, tuple[int, str] | None] = {}
-        ticker = _Ticker(progress, s.total)
-        for msg in scan(path, canonical=True):
-            ticker.tick()
-            try:
-                if msg.topic == topics.SERIAL_ESTIMATE:
-                    r = topics.decode_serial_estimate(msg.data)
-                    newest_estimate[0] = (r.seq, r.axis_deg, r.rate_dps)
-                    _keep_recent(estimates, r.seq, (r.axis_deg, r.rate_dps))
-                    continue
-                if msg.topic == topics.SIM_TRUTH:
-                    r = topics.decode_truth(msg.data)
-                    _keep_recent(truths, r.seq, (r.axis_deg, r.rate_dps))
-                    continue
-                if msg.topic not in parts:
-                    parts[msg.topic] = _camera_part(msg.topic)
-                camera_part = parts[msg.topic]
-                if camera_part is None or camera_part[0] not in assemblers:
-                    continue
-                camera, part = camera_part
-                if part == "image":
-                    new = {"image": _decode_image(msg)[0], "estimate": newest_estimate[0]}
-                elif part == "flow":
-                    stride, _, values = topics.decode_flow(msg.data)
-                    new = {"flow": _flow_field(values, stride)}
-                else:
-                    d = json.loads(msg.data)
-                    new = {"cells": {"t_us": d.get("t_us"), "seq": d.get("seq"), "axis_deg": _nan(d.get("axis_deg")),
-                                     "rate_dps": _nan(d.get("rate_dps"))}}
-                for entry in assemblers[camera].add(msg.publish_time, new):
-                    mixer.add(camera, entry)
-            except _DECODE_ERRORS:
-                continue
-        for camera, assembler in assemblers.items():
-            for entry in assembler.finish():
-                mixer.add(camera, entry)
-        mixer.drain(final=True)
-        writer.release()
-        if not tmp.is_file() or tmp.stat().st_size == 0:
-            raise ValueError(f"cannot write {out}: OpenCV wrote no video.")
-        os.replace(tmp, out)
-        ticker.finish()
-    except OSError as exc:
-        raise _cannot_write(out, exc) from None
-    finally:
-        writer.release()
-        _remove(tmp)
-    return out
+    from groundstation.recording.video import export_mp4
+    return export_mp4(path, out, progress)
 
 
 # --- entry point ----------------------------------------------------------------------------------
