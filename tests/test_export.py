@@ -806,7 +806,9 @@ def test_mp4_shows_the_truth_beside_the_fused_estimate_nearest_its_seq(tmp_path)
     path = tmp_path / "truth.mcap"
     record_truth_session(path)
     info, frames = _read_video(export(path, "mp4", tmp_path / "truth.mp4"))
-    assert info["fps"] == pytest.approx(87.5, rel=0.01) and len(frames) == len(TRUTH_FRAMES)   # 87.5: opened
+    # the frames at their sensor times (2857 us a seq): 4 frames over 40 seqs and the last one's median 4
+    span_s = (TRUTH_FRAMES[-1] - TRUTH_FRAMES[0] + 4) * 2857e-6
+    assert info["fps"] == pytest.approx(len(TRUTH_FRAMES) / span_s, rel=0.01) and len(frames) == len(TRUTH_FRAMES)
     cv2.imwrite(str(tmp_path / "truth-0.png"), frames[0])            # to look at when this fails
     candidates = sorted({s for s in range(1990, 2031) if s not in TRUTH_ABSENT} - set(SHOWN_TRUTH))
     for k, (frame, seq) in enumerate(zip(frames, SHOWN_TRUTH)):

@@ -13,6 +13,16 @@ estimate received before the image). When it has /sim/truth, the simulator's tru
 the sensor frame nearest by seq, within TRUTH_MAX_SEQ_GAP) follow the estimate to compare them with:
 the fused one's, else camera 0's. A line too long for its frame is drawn smaller, then without the
 words "axis" and "rate".
+
+Time: each video frame is shown at its image's sensor time (publish_time, on the session's time line),
+counted from the first image, in TIME_BASE ticks, and for the time to the next image (the last one for
+the median image interval): the video lasts as long as the recording's images, at their own, variable,
+rate. A file whose images carry no sensor time (all equal) is timed by their receive times.
+
+Codec: H.264 (yuv420p, what browsers play) through PyAV's FFmpeg, the first of H264_ENCODERS that
+opens; without one (or with GS_VIDEO_H264_ENCODERS naming none that opens) MPEG-4 Part 2, and the
+export says so in one line on stderr. The MP4's `comment` tag says which, and which clock timed the
+frames.
 """
 
 from __future__ import annotations
@@ -20,7 +30,9 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from collections import deque
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -29,13 +41,22 @@ from sensor_core.flowfield import ArrowField, arrow_scale, arrow_segments
 
 from groundstation import topics
 from groundstation.annotations import LENGTH_BIN_COLOURS, length_bins
-from groundstation.recording.export import (_DECODE_ERRORS, Progress, _camera_part, _cannot_write, _decode_image,
-                                            _flow_field, _nan, _nothing_to_export, _partial, _remove, _survey,
-                                            _Ticker)
+from groundstation.recording.export import (_DECODE_ERRORS, Progress, TextProgress, _camera_part, _cannot_write,
+                                            _decode_image, _flow_field, _nan, _nothing_to_export, _partial,
+                                            _remove, _survey, _Ticker)
 from groundstation.recording.mcap_io import scan
 
-VIDEO_FALLBACK_FPS = 12.0
-VIDEO_FPS_DECIMALS = 2          # the frame rate handed to OpenCV, rounded (see _frame_rate)
+VIDEO_FALLBACK_FPS = 12.0       # the duration of a video of a single image: 1 / this
+# each frame's presentation time is its sensor time in these ticks: 16.7 us against the sensor's 2857 us
+# frame period, exact for a variable frame rate, and within MPEG-4 Part 2's time-base limit (65535) so
+# that the fallback keeps the same times
+TIME_BASE = Fraction(1, 60_000)
+H264_ENCODERS = ("libx264", "libopenh264", "h264")     # tried in turn (PyAV's wheels bundle libx264)
+FALLBACK_ENCODER = "mpeg4"      # MPEG-4 Part 2: every FFmpeg build has it; browsers do not play it
+ENCODERS_ENV = "GS_VIDEO_H264_ENCODERS"   # the H.264 encoders to try instead, comma-separated ("" forces the fallback)
+PIXEL_FORMAT = "yuv420p"        # what browsers play
+ENCODER_OPTIONS = {"libx264": {"crf": "18", "preset": "fast"}}
+FALLBACK_BIT_RATE = 8_000_000
 VIDEO_TARGET_PX = 720           # the camera image is upscaled by an integer factor (1..3) towards this
                                 # (more for an image less than two text bands tall)
 ARROW_THICKNESS_PX = 2          # video pixels (the image is upscaled 3x: a block is 72 of them)
@@ -50,20 +71,129 @@ _OUTLINE_KERNEL = np.ones((3, 3), np.uint8)    # the text's dark outline: its in
 _ARROW_BGR = tuple(tuple(reversed(rgb)) for rgb in LENGTH_BIN_COLOURS)   # the annotations' colours, for OpenCV
 
 
-def _frame_rate(times: list[tuple[int, int]]) -> float:
-    """The median image rate, from sensor time (publish_time), else receive time; fallback 12 fps.
-    Rounded to VIDEO_FPS_DECIMALS: OpenCV hands FFmpeg the rate as a fraction over the power of ten
-    that gets it within 0.001, and MPEG-4 takes time-base denominators up to 65535 only, so the
-    simulator's 87.497 frames/s of sensor time (87497/1000) left the video writer unopened."""
-    for column in (0, 1):
-        t = np.array([row[column] for row in times], dtype=np.int64)
-        dt = np.diff(t)
-        dt = dt[dt > 0]
-        if dt.size:
-            fps = 1e9 / float(np.median(dt))
-            if 0.5 <= fps <= 240:
-                return round(fps, VIDEO_FPS_DECIMALS)
-    return VIDEO_FALLBACK_FPS
+def _frame_interval_ns(times: list[tuple[int, int]], column: int) -> int:
+    """The median interval of the images' times (column 0: sensor time, 1: receive time), in ns:
+    the last frame's duration; 1 / VIDEO_FALLBACK_FPS for a single image."""
+    dt = np.diff(np.array([row[column] for row in times], dtype=np.int64))
+    dt = dt[dt > 0]
+    return int(np.median(dt)) if dt.size else round(1e9 / VIDEO_FALLBACK_FPS)
+
+
+def _time_column(times: list[tuple[int, int]]) -> int:
+    """0 (the sensor time, publish_time) when the images' sensor times advance, else 1 (the receive
+    time: a file whose frames carry no sensor time)."""
+    t = np.array([row[0] for row in times], dtype=np.int64)
+    return 0 if t.size < 2 or bool(np.any(np.diff(t) > 0)) else 1
+
+
+def _h264_encoders() -> tuple[str, ...]:
+    names = os.environ.get(ENCODERS_ENV)
+    return H264_ENCODERS if names is None else tuple(n.strip() for n in names.split(",") if n.strip())
+
+
+def _opens(name: str, width: int, height: int) -> bool:
+    """Whether this FFmpeg build has the encoder `name` and it opens for this size (a hardware
+    encoder is listed without its hardware)."""
+    import av
+    if name not in av.codec.codecs_available:
+        return False
+    try:
+        ctx = av.CodecContext.create(name, "w")
+        if ctx.type != "video":
+            return False
+        ctx.width, ctx.height, ctx.pix_fmt, ctx.time_base = width, height, PIXEL_FORMAT, TIME_BASE
+        ctx.open()
+        return True
+    except (av.FFmpegError, ValueError, TypeError):
+        return False
+
+
+def choose_encoder(width: int, height: int) -> tuple[str, str]:
+    """(encoder, what the file says of its video): the first H.264 encoder of ENCODERS_ENV's list
+    (default H264_ENCODERS) that opens, else FALLBACK_ENCODER with the sentence that says why."""
+    tried = _h264_encoders()
+    for name in tried:
+        if _opens(name, width, height):
+            return name, f"H.264 ({name})"
+    return FALLBACK_ENCODER, (f"MPEG-4 Part 2 ({FALLBACK_ENCODER}), which browsers do not play: this FFmpeg has no "
+                              f"H.264 encoder that opens (tried {', '.join(tried) or 'none'})")
+
+
+def _say(progress: Progress | None, text: str) -> None:
+    """One line for the user: on the progress bar's stream (its line ended first), else stderr."""
+    stream = sys.stderr
+    if isinstance(progress, TextProgress):
+        progress.close()
+        stream = progress.stream
+    print(text, file=stream, flush=True)
+
+
+class _VideoFile:
+    """An MP4 whose frames are placed at their own times: each frame's PTS is its time since the
+    first frame in TIME_BASE ticks, its duration the time to the next frame (the last one's:
+    `last_ns`), so the video lasts from the first frame's time to the end of the last one's, at a
+    variable frame rate. A frame is encoded when the next one gives its duration."""
+
+    def __init__(self, path: Path, size: tuple[int, int], encoder: str, comment: str, last_ns: int):
+        import av
+        self.width, self.height = size[0] + size[0] % 2, size[1] + size[1] % 2    # 4:2:0 wants even sides
+        self.container = av.open(str(path), "w", format="mp4", options={"movflags": "+faststart"})
+        self.container.metadata["comment"] = comment
+        self.stream = self.container.add_stream(encoder)
+        self.stream.width, self.stream.height, self.stream.pix_fmt = self.width, self.height, PIXEL_FORMAT
+        self.stream.time_base = self.stream.codec_context.time_base = TIME_BASE
+        self.stream.options = ENCODER_OPTIONS.get(encoder, {})
+        if encoder == FALLBACK_ENCODER:
+            self.stream.bit_rate = FALLBACK_BIT_RATE
+        self.last_ticks = max(1, _ticks(last_ns))
+        self.t0: int | None = None
+        self.pending = None                 # (frame, pts) waiting for the next frame's time
+        self.durations: dict[int, int] = {}
+        self.frames = 0
+
+    def add(self, image: np.ndarray, t_ns: int) -> None:
+        import av
+        if self.t0 is None:
+            self.t0 = t_ns
+        pts = _ticks(t_ns - self.t0)
+        if self.pending is not None:
+            pts = max(pts, self.pending[1] + 1)        # times that repeat or go back still advance a tick
+            self._encode(*self.pending, pts - self.pending[1])
+        if image.shape[:2] != (self.height, self.width):
+            padded = np.zeros((self.height, self.width, 3), np.uint8)
+            padded[:image.shape[0], :image.shape[1]] = image
+            image = padded
+        frame = av.VideoFrame.from_ndarray(image, format="bgr24").reformat(format=PIXEL_FORMAT)
+        self.pending = (frame, pts)
+
+    def _encode(self, frame, pts: int, duration: int) -> None:
+        frame.pts, frame.time_base = pts, TIME_BASE
+        self.durations[pts] = duration
+        self._mux(self.stream.encode(frame))
+        self.frames += 1
+
+    def _mux(self, packets) -> None:
+        for packet in packets:
+            packet.duration = self.durations.pop(packet.pts, 0)
+            self.container.mux(packet)
+
+    def finish(self) -> None:
+        if self.pending is not None:
+            self._encode(*self.pending, self.last_ticks)
+            self.pending = None
+        self._mux(self.stream.encode())
+        self.container.close()
+
+    def close(self) -> None:
+        try:
+            self.container.close()
+        except Exception:       # closing after a failure: the partial file is removed anyway
+            pass
+
+
+def _ticks(ns: int) -> int:
+    """ns in TIME_BASE ticks (1 / its denominator s), rounded to the nearest."""
+    return (ns * TIME_BASE.denominator * 2 + 1_000_000_000) // 2_000_000_000
 
 
 def _video_arrow_scale(magnitudes: list[np.ndarray], block_px: list[int]) -> float:
@@ -287,24 +417,31 @@ class _SideBySide:
 
 def export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
     """The MP4 of the recording at `path` (see the module), written to `out`."""
-    import cv2
+    import av
     s = _survey(path, sizes=True, magnitudes=True)
     cameras = sorted(s.first_image_hw)
     if not cameras:
         raise _nothing_to_export(path, s, "camera image (/camera/<i>/image)")
-    fps = _frame_rate(s.image_times[cameras[0]])
+    column = _time_column(s.image_times[cameras[0]])          # the frames' times: sensor (0), else receive
+    last_ns = _frame_interval_ns(s.image_times[cameras[0]], column)
     px_per_flow_unit = _video_arrow_scale(s.flow_magnitudes, s.flow_block_px)   # one for every camera
     s.flow_magnitudes.clear()
     renderer = _Renderer(*s.first_image_hw[cameras[0]], px_per_flow_unit)    # every panel this size
     with_estimate = bool(s.counts.get(topics.SERIAL_ESTIMATE))
     with_truth = bool(s.counts.get(topics.SIM_TRUTH))
     size = (renderer.size[0] * len(cameras), renderer.size[1])
+    encoder, video = choose_encoder(size[0] + size[0] % 2, size[1] + size[1] % 2)
+    if encoder == FALLBACK_ENCODER:
+        _say(progress, f"export mp4: the video is {video}.")
+    clock = "sensor time" if column == 0 else "receive time (the frames carry no sensor time)"
+    comment = f"{video}; frame times: each camera-{cameras[0]} image's {clock}, from the first image"
     tmp = _partial(out)
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, size, True)
+    writer = None
     try:
-        if not writer.isOpened():
-            raise ValueError(f"cannot write {out}: OpenCV could not open an mp4v video writer for it "
-                             f"(does the folder exist, and does the name end in .mp4?).")
+        try:
+            writer = _VideoFile(tmp, size, encoder, comment, last_ns)
+        except (av.FFmpegError, ValueError) as exc:
+            raise ValueError(f"cannot write {out}: FFmpeg could not open an MP4 for it ({exc}).") from None
         estimates: dict[int, tuple[float, float]] = {}      # seq -> (axis, rate) of the recent estimates
         truths: dict[int, tuple[float, float]] = {}         # seq -> (axis, rate) of the recent truths
         newest_estimate: list = [None]                      # (seq, axis, rate)
@@ -333,7 +470,7 @@ def export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
             if with_estimate:
                 estimate = None if shown is None else shown[1:]
                 _text_line(frame, tuple(fused_text(estimate, truth, short) for short in (False, True)), top=False)
-            writer.write(frame)
+            writer.add(frame, first["t"] if column == 0 else first["log"])
 
         mixer = _SideBySide(cameras, write)
         assemblers = {c: _Assembler() for c in cameras}
@@ -358,7 +495,7 @@ def export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
                     continue
                 camera, part = camera_part
                 if part == "image":
-                    new = {"image": _decode_image(msg)[0], "estimate": newest_estimate[0]}
+                    new = {"image": _decode_image(msg)[0], "estimate": newest_estimate[0], "log": msg.log_time}
                 elif part == "flow":
                     stride, _, values = topics.decode_flow(msg.data)
                     new = {"flow": _flow_field(values, stride)}
@@ -374,14 +511,15 @@ def export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
             for entry in assembler.finish():
                 mixer.add(camera, entry)
         mixer.drain(final=True)
-        writer.release()
-        if not tmp.is_file() or tmp.stat().st_size == 0:
-            raise ValueError(f"cannot write {out}: OpenCV wrote no video.")
+        writer.finish()
+        if not writer.frames or not tmp.is_file() or tmp.stat().st_size == 0:
+            raise ValueError(f"cannot write {out}: no camera image decoded, so FFmpeg wrote no video.")
         os.replace(tmp, out)
         ticker.finish()
-    except OSError as exc:
+    except (OSError, av.FFmpegError) as exc:
         raise _cannot_write(out, exc) from None
     finally:
-        writer.release()
+        if writer is not None:
+            writer.close()
         _remove(tmp)
     return out
