@@ -1012,7 +1012,7 @@ def test_the_export_command_writes_the_file_and_says_so(small_recording, tmp_pat
     path, expected = small_recording
     out = tmp_path / f"out.{fmt}"
     code, stdout, stderr = run_cli(["export", str(path), "--to", fmt, "--out", str(out)], capsys)
-    assert (code, stdout) == (0, f"wrote {out}\n") and out.is_file()
+    assert (code, stdout) == (0, f"wrote {out}\n") and (out.is_dir() if fmt == "rosbag2" else out.is_file())
     assert stderr.endswith("100 %\n") and f"export {fmt} [" in stderr       # the progress bar, on stderr
     if fmt == "npz":
         with np.load(out) as z:
@@ -1020,8 +1020,8 @@ def test_the_export_command_writes_the_file_and_says_so(small_recording, tmp_pat
     copy = tmp_path / "copy.mcap"
     shutil.copy(path, copy)
     code, stdout, _ = run_cli(["export", str(copy), "--to", fmt], capsys)      # beside the input by default
-    default = copy.with_suffix({"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4"}[fmt])
-    assert (code, stdout) == (0, f"wrote {default}\n") and default.is_file()
+    default = copy.with_suffix({"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4", "rosbag2": ".rosbag2"}[fmt])
+    assert (code, stdout) == (0, f"wrote {default}\n") and default.exists()      # a rosbag2 is a folder
 
 
 def test_the_export_command_refuses_a_missing_file_or_format_with_status_2(small_recording, tmp_path, capsys):

@@ -91,8 +91,8 @@ from groundstation.topics import columns
 from groundstation.topics.columns import ExportSpec
 from groundstation.recording.mcap_io import RecordedMessage, scan
 
-FORMATS = ("csv", "hdf5", "npz", "mp4")
-SUFFIXES = {"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4"}
+FORMATS = ("csv", "hdf5", "npz", "mp4", "rosbag2")
+SUFFIXES = {"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4", "rosbag2": ".rosbag2"}    # rosbag2: a folder
 _ALIASES = {"h5": "hdf5"}
 
 Progress = Callable[[int, int], None]
@@ -144,6 +144,16 @@ class TextProgress:
             self.stream.write("\n")
             self.stream.flush()
             self._open = False
+
+
+def say(progress: Progress | None, text: str) -> None:
+    """One line for the user during an export: on the progress bar's stream (its line ended first),
+    else on stderr."""
+    stream = sys.stderr
+    if isinstance(progress, TextProgress):
+        progress.close()
+        stream = progress.stream
+    print(text, file=stream, flush=True)
 
 
 def text_progress(stream: TextIO | None = None, label: str | None = None,
@@ -694,9 +704,23 @@ def _export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
     return export_mp4(path, out, progress)
 
 
+# --- ROS 2 bag ------------------------------------------------------------------------------------
+
+def _export_rosbag2(path: Path, out: Path, progress: Progress | None) -> Path:
+    from groundstation.recording.rosbag import export_rosbag2
+    return export_rosbag2(path, out, progress)
+
+
+def _check_rosbag2_output(path: Path, out: Path) -> None:
+    from groundstation.recording.rosbag import check_output
+    check_output(path, out)
+
+
 # --- entry point ----------------------------------------------------------------------------------
 
-_EXPORTERS = {"csv": _export_csv, "hdf5": _export_hdf5, "npz": _export_npz, "mp4": _export_mp4}
+_EXPORTERS = {"csv": _export_csv, "hdf5": _export_hdf5, "npz": _export_npz, "mp4": _export_mp4,
+              "rosbag2": _export_rosbag2}
+_OUTPUT_CHECKS = {"rosbag2": _check_rosbag2_output}     # the others: _check_output
 
 
 def _format(to: str) -> str:
@@ -724,7 +748,7 @@ def export(path, to: str, out: str | Path | None = None, progress: Progress | No
     if not os.access(path, os.R_OK):
         raise ValueError(f"cannot read {path}: permission denied.")
     out = Path(out) if out is not None else path.with_suffix(SUFFIXES[fmt])
-    _check_output(path, out)
+    _OUTPUT_CHECKS.get(fmt, _check_output)(path, out)
     if isinstance(progress, TextProgress) and progress.label is None:
         progress.label = f"export {fmt}"
     try:

@@ -30,7 +30,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 from collections import deque
 from fractions import Fraction
 from pathlib import Path
@@ -41,9 +40,9 @@ from sensor_core.flowfield import ArrowField, arrow_scale, arrow_segments
 
 from groundstation import topics
 from groundstation.annotations import LENGTH_BIN_COLOURS, length_bins
-from groundstation.recording.export import (_DECODE_ERRORS, Progress, TextProgress, _camera_part, _cannot_write,
-                                            _decode_image, _flow_field, _nan, _nothing_to_export, _partial,
-                                            _remove, _survey, _Ticker)
+from groundstation.recording.export import (_DECODE_ERRORS, Progress, _camera_part, _cannot_write, _decode_image,
+                                            _flow_field, _nan, _nothing_to_export, _partial, _remove, _survey,
+                                            _Ticker, say)
 from groundstation.recording.mcap_io import scan
 
 VIDEO_FALLBACK_FPS = 12.0       # the duration of a video of a single image: 1 / this
@@ -117,15 +116,6 @@ def choose_encoder(width: int, height: int) -> tuple[str, str]:
             return name, f"H.264 ({name})"
     return FALLBACK_ENCODER, (f"MPEG-4 Part 2 ({FALLBACK_ENCODER}), which browsers do not play: this FFmpeg has no "
                               f"H.264 encoder that opens (tried {', '.join(tried) or 'none'})")
-
-
-def _say(progress: Progress | None, text: str) -> None:
-    """One line for the user: on the progress bar's stream (its line ended first), else stderr."""
-    stream = sys.stderr
-    if isinstance(progress, TextProgress):
-        progress.close()
-        stream = progress.stream
-    print(text, file=stream, flush=True)
 
 
 class _VideoFile:
@@ -432,7 +422,7 @@ def export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
     size = (renderer.size[0] * len(cameras), renderer.size[1])
     encoder, video = choose_encoder(size[0] + size[0] % 2, size[1] + size[1] % 2)
     if encoder == FALLBACK_ENCODER:
-        _say(progress, f"export mp4: the video is {video}.")
+        say(progress, f"export mp4: the video is {video}.")
     clock = "sensor time" if column == 0 else "receive time (the frames carry no sensor time)"
     comment = f"{video}; frame times: each camera-{cameras[0]} image's {clock}, from the first image"
     tmp = _partial(out)
