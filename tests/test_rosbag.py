@@ -117,7 +117,8 @@ def _stamp_ns(msg) -> int:
 def test_the_bag_is_an_mcap_rosbag2_folder_with_a_topic_per_stream(bag):
     out, _, messages = bag
     assert sorted(p.name for p in out.iterdir()) == ["metadata.yaml", "session_bag.mcap"]
-    assert "storage_identifier: mcap" in (out / "metadata.yaml").read_text()
+    metadata = (out / "metadata.yaml").read_text()
+    assert "storage_identifier: mcap" in metadata and "  version: 8\n" in metadata      # Iron's: Jazzy reads it too
     assert {t: len(m) for t, m in messages.items()} == {
         "/serial/camera0/rotation": N, "/serial/camera1/rotation": N, "/serial/estimate/rotation": N,
         "/fusion/estimate/rotation": N, IMU_TOPIC: N - 16, "/camera0/image": N // 8, "/camera1/image": N // 8,

@@ -1,4 +1,5 @@
-"""Export a recording (MCAP, complete or cut short) to CSV, HDF5, NumPy .npz or an MP4 video.
+"""Export a recording (MCAP, complete or cut short) to CSV, HDF5, NumPy .npz, an MP4 video
+(`groundstation.recording.video`) or a ROS 2 bag (`groundstation.recording.rosbag`).
 
 Every export reads the file twice with `mcap_io.scan`: a survey counts the messages per topic and
 measures image and flow sizes, so the second pass fills preallocated arrays (or HDF5 datasets, a
@@ -735,7 +736,8 @@ def export(path, to: str, out: str | Path | None = None, progress: Progress | No
 
     csv writes the serial cells to `out` and beside it `<stem>.estimate.csv` (if the recording has
     fused estimates), `<stem>.camera<i>.csv` (camera i's cells, for each camera that has them),
-    `<stem>.can<i>.csv` (camera i's CAN bus) and `<stem>.mavlink.<NAME>.csv`. Raises ValueError (one sentence) for an unknown format, a
+    `<stem>.can<i>.csv` (camera i's CAN bus) and `<stem>.mavlink.<NAME>.csv`; rosbag2 writes
+    `out` as a new folder (`groundstation.recording.rosbag`). Raises ValueError (one sentence) for an unknown format, a
     missing or unreadable input, an input without the messages the format needs, or an output
     that cannot be written. `progress(done, total)` is called as messages are processed.
     """

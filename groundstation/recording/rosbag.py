@@ -66,6 +66,9 @@ from groundstation.streams.inertial import GYRO_MESSAGES
 IMU_TOPIC = "/imu"
 IMU_FRAME = topics.TF_BODY                  # FRD, as the autopilot reports it (the /sim/tf body frame)
 ACCEL_MPS2 = {"HIGHRES_IMU": 1.0}           # m/s² per unit of xacc, ...; the others' units are not SI
+#: rosbag2's metadata.yaml version: 8 (Iron's) is read by Iron and Jazzy and writes the QoS profiles
+#: as the YAML string Humble's reader expects; 9 (Jazzy's) writes them as a list, which Humble cannot parse
+METADATA_VERSION = 8
 UNKNOWN = -1.0                              # a covariance's first element: no such data (REP 145)
 #: the sensor's own time, the session's time line: the topics whose publish_time it is
 _SENSOR_CLOCK = (topics.SERIAL_CELLS, topics.SERIAL_ESTIMATE, topics.SERIAL_STATUS)
@@ -130,7 +133,7 @@ class _Bag:
     def __init__(self, folder: Path):
         self.store = get_typestore(Stores.ROS2_JAZZY)
         self.t = self.store.types
-        self.writer = Writer(folder, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+        self.writer = Writer(folder, version=METADATA_VERSION, storage_plugin=StoragePlugin.MCAP)
         self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.writer.open()
         self.connections: dict[str, object] = {}
