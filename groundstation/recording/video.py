@@ -175,9 +175,10 @@ class _VideoFile:
         self.container.close()
 
     def close(self) -> None:
+        import av
         try:
             self.container.close()
-        except Exception:       # closing after a failure: the partial file is removed anyway
+        except (av.FFmpegError, OSError, ValueError):     # closing after a failure: the partial file goes anyway
             pass
 
 
