@@ -30,9 +30,10 @@ from groundstation.recording import recorder as recorder_module
 from groundstation import topics
 from groundstation.cli import main as cli_main
 from groundstation.annotations import LENGTH_BIN_COLOURS, LENGTH_BIN_EDGES
-from groundstation.recording.export import (BAND_PX, CAMERA_CSV_COLUMNS, ESTIMATE_CSV_COLUMNS, FORMATS,
-                                           SERIAL_CSV_COLUMNS, TEXT_SCALE, TRUTH_MAX_SEQ_GAP, _arrow_lines, _fit_text,
-                                           _flow_field, _nearest_truth, camera_text, export, fused_text, text_progress)
+from groundstation.recording.export import (CAMERA_CSV_COLUMNS, ESTIMATE_CSV_COLUMNS, FORMATS, SERIAL_CSV_COLUMNS,
+                                           _flow_field, export, text_progress)
+from groundstation.recording.video import (BAND_PX, TEXT_SCALE, TRUTH_MAX_SEQ_GAP, _arrow_lines, _fit_text,
+                                          _nearest_truth, camera_text, fused_text)
 from groundstation.streams.hub import DataHub
 from groundstation.recording.mcap_io import scan
 from groundstation.recording.recorder import Recorder
@@ -805,7 +806,9 @@ def test_mp4_shows_the_truth_beside_the_fused_estimate_nearest_its_seq(tmp_path)
     path = tmp_path / "truth.mcap"
     record_truth_session(path)
     info, frames = _read_video(export(path, "mp4", tmp_path / "truth.mp4"))
-    assert info["fps"] == pytest.approx(87.5, rel=0.01) and len(frames) == len(TRUTH_FRAMES)   # 87.5: opened
+    # the frames at their sensor times (2857 us a seq): 4 frames over 40 seqs and the last one's median 4
+    span_s = (TRUTH_FRAMES[-1] - TRUTH_FRAMES[0] + 4) * 2857e-6
+    assert info["fps"] == pytest.approx(len(TRUTH_FRAMES) / span_s, rel=0.01) and len(frames) == len(TRUTH_FRAMES)
     cv2.imwrite(str(tmp_path / "truth-0.png"), frames[0])            # to look at when this fails
     candidates = sorted({s for s in range(1990, 2031) if s not in TRUTH_ABSENT} - set(SHOWN_TRUTH))
     for k, (frame, seq) in enumerate(zip(frames, SHOWN_TRUTH)):
@@ -1009,7 +1012,7 @@ def test_the_export_command_writes_the_file_and_says_so(small_recording, tmp_pat
     path, expected = small_recording
     out = tmp_path / f"out.{fmt}"
     code, stdout, stderr = run_cli(["export", str(path), "--to", fmt, "--out", str(out)], capsys)
-    assert (code, stdout) == (0, f"wrote {out}\n") and out.is_file()
+    assert (code, stdout) == (0, f"wrote {out}\n") and (out.is_dir() if fmt == "rosbag2" else out.is_file())
     assert stderr.endswith("100 %\n") and f"export {fmt} [" in stderr       # the progress bar, on stderr
     if fmt == "npz":
         with np.load(out) as z:
@@ -1017,8 +1020,8 @@ def test_the_export_command_writes_the_file_and_says_so(small_recording, tmp_pat
     copy = tmp_path / "copy.mcap"
     shutil.copy(path, copy)
     code, stdout, _ = run_cli(["export", str(copy), "--to", fmt], capsys)      # beside the input by default
-    default = copy.with_suffix({"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4"}[fmt])
-    assert (code, stdout) == (0, f"wrote {default}\n") and default.is_file()
+    default = copy.with_suffix({"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4", "rosbag2": ".rosbag2"}[fmt])
+    assert (code, stdout) == (0, f"wrote {default}\n") and default.exists()      # a rosbag2 is a folder
 
 
 def test_the_export_command_refuses_a_missing_file_or_format_with_status_2(small_recording, tmp_path, capsys):
