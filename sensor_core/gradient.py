@@ -81,6 +81,10 @@ GRADIENT_RADIUS = 0.95          # the sums take pixels at r <= 0.95: 6 px clear 
 #: sum: the camera's known temporal variance of L over the same pixels, from the noise table
 SUM_NAMES = ("m_xx", "m_yy", "m_zz", "m_xy", "m_xz", "m_yz", "b_x", "b_y", "b_z", "e_tt", "n_ll")
 N_SUMS = len(SUM_NAMES)
+#: the unit of each sum of SUM_NAMES (docs/icd.md section 7.9); a log unit is one unit of the log
+#: image (16 ln(1 + pixel)), deg the rotation about a camera axis, frame one sensor frame
+SUM_UNITS = ("(log unit/deg)^2",) * 6 + ("log unit^2/(deg*frame)",) * 3 + ("(log unit/frame)^2", "log unit^2")
+assert len(SUM_UNITS) == N_SUMS
 #: the sums ICD v2 carried at first, without the noise sum: a sender of those leaves it 0 (unknown)
 N_SUMS_WITHOUT_NOISE = 10
 NOISE_SUM = SUM_NAMES.index("n_ll")

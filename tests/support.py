@@ -6,6 +6,9 @@ followed by a count: `wait_until` (a bool) and `wait_for` (asserts, naming what 
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
 import time
 from typing import Callable
 
@@ -26,6 +29,29 @@ def wait_until(condition: Callable[[], bool], timeout: float = DEADLINE_S, inter
 def wait_for(condition: Callable[[], bool], timeout: float = DEADLINE_S, what: str = "the condition") -> None:
     """Like `wait_until`, but fails the test (naming `what`) when the deadline passes."""
     assert wait_until(condition, timeout), f"timed out after {timeout:.0f} s waiting for {what}"
+
+
+def udp_port_bound(port: int) -> bool:
+    """Whether something (a recorder's MAVLink link) has bound the UDP port on loopback."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind(("127.0.0.1", port))
+        return False
+    except OSError:
+        return True
+    finally:
+        probe.close()
+
+
+def start_mavlink_recorder(out, duration_s: float = 30) -> tuple[subprocess.Popen, int]:
+    """(`groundstation record --mavlink udpin:127.0.0.1:PORT -o OUT` running, PORT) once it listens on PORT."""
+    from transports.links.udp import free_udp_port
+    port = free_udp_port()
+    recorder = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "record", "--mavlink",
+                                 f"udpin:127.0.0.1:{port}", "-o", str(out), "--duration", str(duration_s)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert wait_until(lambda: udp_port_bound(port) or recorder.poll() is not None, 30) and recorder.poll() is None
+    return recorder, port
 
 
 def colour_name(rgb) -> str:

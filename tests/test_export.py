@@ -189,7 +189,8 @@ def test_csv_has_one_row_per_serial_cells_message_with_the_values_offered(record
     assert out == tmp_path / "cells.csv"
     header, rows = _read_csv(out)
     assert header == list(SERIAL_CSV_COLUMNS)
-    assert header[10:23] == list(CELL_NAMES) and header[23:] == [f"axon_VS{k}" for k in range(1, 11)]
+    assert header[10:23] == [f"{n} [cell unit]" for n in CELL_NAMES]
+    assert header[23:33] == [f"axon_VS{k} [cell unit]" for k in range(1, 11)]
     assert len(rows) == N_CELLS
     for row, r, log in zip(rows, expected["serial"], expected["serial_log"]):
         assert row[0] == f"{log // 10**9}.{log % 10**9:09d}"                       # receive time, wall clock
@@ -301,7 +302,9 @@ def test_npz_holds_every_topic_as_flat_arrays(recording, tmp_path):
     assert units["serial_cells_axis_deg"] == "deg" and units["serial_cells_log_time"] == "ns"
     assert units["serial_cells_rate_dps"] == "deg/s"
     assert data["cell_names"].tolist() == list(CELL_NAMES)
-    assert set(data["link_stats_json"].tolist()) == {LINK_STATS_JSON}      # other JSON topics: their text
+    # other JSON topics: their text, as UTF-8 bytes one after the other and their offsets
+    assert data["link_stats_json_utf8"].tobytes().decode() == LINK_STATS_JSON
+    assert data["link_stats_json_offsets"].tolist() == [0, len(LINK_STATS_JSON)]
     assert json.loads(str(data["info"])) == {"source": str(path), "complete": True, "stopped_by": "",
                                              "skipped_messages": 0}
 
@@ -911,7 +914,7 @@ def test_a_recording_cut_in_the_middle_exports_what_it_holds(tmp_path):
 
 def test_bad_format_or_input_raise_one_clear_value_error(recording, tmp_path):
     path, _ = recording
-    with pytest.raises(ValueError, match="unknown export format 'xls'; choose one of csv, hdf5, npz, mp4"):
+    with pytest.raises(ValueError, match="unknown export format 'xls'; choose one of csv, hdf5, npz, parquet, mp4"):
         export(path, "xls")
     with pytest.raises(ValueError, match="no such recording"):
         export(tmp_path / "missing.mcap", "csv")
@@ -931,8 +934,8 @@ def test_bad_format_or_input_raise_one_clear_value_error(recording, tmp_path):
 def test_a_recording_without_the_needed_topic_is_refused(tmp_path):
     frames_only = tmp_path / "frames.mcap"
     record_session(frames_only, n_cells=0, n_raw=2, jpeg=False, n_truth=0)
-    with pytest.raises(ValueError, match="no /serial/cells messages"):
-        export(frames_only, "csv")
+    # no serial cells: the CSV export writes the camera's cells beside the name it was given (issue 29)
+    assert export(frames_only, "csv") == tmp_path / "frames.camera0.csv" and not (tmp_path / "frames.csv").exists()
     cells_only = tmp_path / "cells.mcap"
     record_session(cells_only, n_cells=20, n_raw=0, jpeg=False)
     with pytest.raises(ValueError, match=r"no camera image \(/camera/<i>/image\) messages"):
@@ -1009,7 +1012,7 @@ def test_the_export_command_writes_the_file_and_says_so(small_recording, tmp_pat
     path, expected = small_recording
     out = tmp_path / f"out.{fmt}"
     code, stdout, stderr = run_cli(["export", str(path), "--to", fmt, "--out", str(out)], capsys)
-    assert (code, stdout) == (0, f"wrote {out}\n") and out.is_file()
+    assert (code, stdout) == (0, f"wrote {out}\n") and (out.is_dir() if fmt == "parquet" else out.is_file())
     assert stderr.endswith("100 %\n") and f"export {fmt} [" in stderr       # the progress bar, on stderr
     if fmt == "npz":
         with np.load(out) as z:
@@ -1017,8 +1020,9 @@ def test_the_export_command_writes_the_file_and_says_so(small_recording, tmp_pat
     copy = tmp_path / "copy.mcap"
     shutil.copy(path, copy)
     code, stdout, _ = run_cli(["export", str(copy), "--to", fmt], capsys)      # beside the input by default
-    default = copy.with_suffix({"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4"}[fmt])
-    assert (code, stdout) == (0, f"wrote {default}\n") and default.is_file()
+    default = tmp_path / {"csv": "copy.csv", "hdf5": "copy.h5", "npz": "copy.npz", "parquet": "copy_parquet",
+                          "mp4": "copy.mp4"}[fmt]
+    assert (code, stdout) == (0, f"wrote {default}\n") and default.exists()
 
 
 def test_the_export_command_refuses_a_missing_file_or_format_with_status_2(small_recording, tmp_path, capsys):
@@ -1047,7 +1051,9 @@ def test_the_flight_controllers_messages_export_with_their_units(tmp_path):
         t = 1.0 + k / 350
         recorder.offer(topics.SERIAL_CELLS, CellsRecord(k, k, 0, 3, (0.0,) * 13, (0.0,) * 10, 10.0, 20.0), t)
         fields = {"time_usec": 5000 * k, "xgyro": 0.01 * k, "ygyro": -0.02, "zgyro": float("nan"), "xacc": 0.0,
-                  "yacc": 0.0, "zacc": -9.8, "fields_updated": 63}
+                  "yacc": 0.0, "zacc": -9.8, "xmag": 0.0, "ymag": 0.0, "zmag": 0.0, "abs_pressure": 1013.0,
+                  "diff_pressure": 0.0, "pressure_alt": 0.0, "temperature": 20.0, "fields_updated": 63,
+                  "id": 0}         # every field, as the link delivers it (a missing integer does not decode)
         m = MavlinkMessage("HIGHRES_IMU", 105, MappingProxyType(fields), 1, 1, k)
         recorder.offer(topics.topic_of(m), m, t + 0.001)
     assert recorder.stop() is None

@@ -5,8 +5,6 @@ import json
 import os
 import socket
 import struct
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -18,7 +16,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from groundstation.recording.mcap_io import scan  # noqa: E402
-from support import wait_until  # noqa: E402
+from support import start_mavlink_recorder, wait_until  # noqa: E402
 from transports.links.udp import free_udp_port  # noqa: E402
 from transports.links.mavlink_link import (SENT_COMMANDS, SENT_MESSAGE_IDS, MavlinkLink, MavlinkMessage,  # noqa: E402
                                            parse_connection)
@@ -77,27 +75,12 @@ def test_connection_strings():
 def test_an_independent_sender_is_recorded_exactly(tmp_path):
     """pymavlink's own encoder streams HIGHRES_IMU at 200 Hz and HEARTBEAT at 1 Hz into `groundstation
     record --mavlink`: at least 99 % of the messages are in /mavlink/HIGHRES_IMU, the values exact."""
-    port = free_udp_port()
     out = tmp_path / "fc.mcap"
-    recorder = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "record", "--mavlink",
-                                 f"udpin:127.0.0.1:{port}", "-o", str(out), "--duration", "30"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    recorder, port = start_mavlink_recorder(out)
     try:
         mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sent = []
-
-        def listening() -> bool:                 # the recorder has bound the port
-            probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            try:
-                probe.bind(("127.0.0.1", port))
-                return False
-            except OSError:
-                return True
-            finally:
-                probe.close()
-
-        assert wait_until(listening, 30) and recorder.poll() is None
         time.sleep(0.5)                          # the worker opens its connection after the bind
         t0 = time.perf_counter()
         for i in range(600):                     # 3 s at 200 Hz

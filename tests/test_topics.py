@@ -4,7 +4,7 @@ them (names, look-ups by type, recording, export columns) holds for every spec."
 import pytest
 
 from sensor_core.geometry import CELL_NAMES
-from sensor_core.gradient import SUM_NAMES
+from sensor_core.gradient import SUM_NAMES, SUM_UNITS
 from transports import icd
 from transports.codecs import CellsRecord
 
@@ -43,21 +43,26 @@ def test_every_written_channel_has_an_encoder_and_a_known_schema():
     assert topics.TOPIC_SCHEMA[topics.SIM_TF] == "foxglove.FrameTransforms"
 
 
-def test_the_csv_files_keep_their_columns():
-    """The CSV headers are derived from the export columns: they are the columns the files had."""
-    axon = tuple(f"axon_{name}" for name in CELL_NAMES[:icd.N_AXON])
+def test_the_csv_headers_name_each_unit_after_its_column():
+    """The CSV headers are derived from the export columns: `name [unit]`, the times in seconds, no
+    unit for the dimensionless ("1": seq, camera, flags), the flags' bits as named booleans at the end
+    (issue 29: these pins changed from `log_time_s` and bare names on purpose)."""
+    cells = tuple(f"{name} [cell unit]" for name in CELL_NAMES)
+    axon = tuple(f"axon_{name} [cell unit]" for name in CELL_NAMES[:icd.N_AXON])
+    flags = ("flag_axis_valid", "flag_rate_valid", "flag_rate_saturated", "flag_gain_at_limit", "flag_translation")
+    times = ("log_time [s]", "publish_time [s]")
     assert columns.SERIAL_CELLS.csv_header() == (
-        "log_time_s", "publish_time_s", "seq", "t_us", "t_us_unwrapped", "epoch", "camera", "flags", "axis_deg",
-        "rate_dps", *CELL_NAMES, *axon)
+        *times, "seq", "t_us [us]", "t_us_unwrapped [us]", "epoch", "camera", "flags", "axis_deg [deg]",
+        "rate_dps [deg/s]", *cells, *axon, *flags)
     assert columns.CAMERA_CELLS.csv_header() == (
-        "log_time_s", "publish_time_s", "frame_id", "seq", "t_us", "axis_deg", "rate_dps", *CELL_NAMES, *axon)
+        *times, "frame_id", "seq", "t_us [us]", "axis_deg [deg]", "rate_dps [deg/s]", *cells, *axon)
     assert columns.CAN_CELLS.csv_header() == (
-        "log_time_s", "publish_time_s", "seq", *CELL_NAMES, *(f"sum_{n}" for n in SUM_NAMES))
+        *times, "seq", *cells, *(f"sum_{n} [{u}]" for n, u in zip(SUM_NAMES, SUM_UNITS)))
     assert columns.SERIAL_ESTIMATE.csv_header() == (
-        "log_time_s", "publish_time_s", "seq", "t_us", "t_us_unwrapped", "epoch", "flags", "cameras", "n_cameras",
-        "axis_deg", "rate_dps")
+        *times, "seq", "t_us [us]", "t_us_unwrapped [us]", "epoch", "flags", "cameras", "n_cameras",
+        "axis_deg [deg]", "rate_dps [deg/s]", *flags)
     imu = topics.export_of(topics.mavlink_topic("HIGHRES_IMU")).csv_header()
-    assert imu[:3] == ("log_time_s", "publish_time_s", "time_usec [us]") and "xgyro [rad/s]" in imu
+    assert imu[:3] == (*times, "time_usec [us]") and "xgyro [rad/s]" in imu
 
 
 def test_where_the_camera_goes():

@@ -1,4 +1,4 @@
-"""Export a recording (MCAP, complete or cut short) to CSV, HDF5, NumPy .npz or an MP4 video.
+"""Export a recording (MCAP, complete or cut short) to CSV, HDF5, NumPy .npz, Parquet or an MP4 video.
 
 Every export reads the file twice with `mcap_io.scan`: a survey counts the messages per topic and
 measures image and flow sizes, so the second pass fills preallocated arrays (or HDF5 datasets, a
@@ -9,6 +9,15 @@ a failed export leaves no half-written file behind. No Qt here: the CLI and the 
 What a topic becomes is its spec's: `topics.export_of(topic)` gives its table (columns with dtypes
 and units, the row of a message, its CSV file: `groundstation.topics.columns.ExportSpec`), and a JSON
 topic without one is exported as its text. A new recorded topic with a table needs nothing here.
+Every format exports any recording that holds one table that is not text (the sensor's, the CAN
+bus's, the flight controller's: a MAVLink-only recording too); one that holds none is refused.
+
+Units: one style in every format (`groundstation.topics.columns`): each numeric column has one ("1"
+for the dimensionless: counts, indices, bit fields), the CSV header says `name [unit]` (none for
+"1"), HDF5 datasets have the attribute `units`, the npz its `units` JSON (and `attributes`: the
+same attributes as the HDF5 datasets), Parquet fields the metadata `units`. The cell values carry
+their full scale and resolution beside it (`full_scale`, `resolution`), the flags' boolean columns
+their bit (`bit`, `of`).
 
 Topics come out under their names in this release (`topics.canonical`): a first-release recording's
 `/camera/image`, `/camera/flow` and `/camera/cells` are camera 0's `/camera/0/...`, its status
@@ -26,11 +35,12 @@ the topic's slashes as underscores) per topic, so per camera for the camera topi
                                          epoch, camera, flags,
                                          axis_deg, rate_dps (NaN: no estimate), dendrites (n, 13),
                                          axon (n, 10): every camera's records as received (select
-                                         rows by camera)
+                                         rows by camera); flag_axis_valid .. flag_translation
+                                         (bool: the bits of flags)
   /serial/estimate   serial_estimate_*   log_time, publish_time, seq, t_us, t_us_unwrapped, epoch,
                                          flags, cameras (bit i:
                                          camera i contributed), n_cameras, axis_deg, rate_dps (the
-                                         ARM's fused estimate, body frame)
+                                         ARM's fused estimate, body frame), flag_* (the bits of flags)
   /serial/status     serial_status_*     log_time, publish_time, seq, t_us, t_us_unwrapped, epoch,
                                          camera, gain, exposure_us,
                                          mean_pixel, can_errors, uptime_s
@@ -48,9 +58,13 @@ the topic's slashes as underscores) per topic, so per camera for the camera topi
                                          dendrites (as they crossed camera i's CAN bus), sums (n, 10:
                                          the gradient sums, NaN for a set without them)
   /mavlink/<NAME>    mavlink_<NAME>_*    log_time, publish_time, and every numeric field of the message
-                                         as pymavlink names it (float64; arrays (n, length)), with the
-                                         dialect's units (xgyro rad/s, time_usec us, ...)
-  other JSON topics (/link/stats, /recorder/events, ...): log_time, publish_time, json (the text)
+                                         as pymavlink names it (integers in their MAVLink type, floats
+                                         float64; arrays (n, length)), with the dialect's units (xgyro
+                                         rad/s, time_usec us, ...)
+  other JSON topics (/link/stats, /recorder/events, /camera/<i>/annotations, ...): log_time,
+                     publish_time, json (the text; in the npz `<prefix>_json_utf8`, every text's UTF-8
+                     bytes one after the other, and `<prefix>_json_offsets` (n + 1): text i is
+                     bytes [offsets[i], offsets[i + 1]))
 Images or flows whose size changes within a topic are padded to the largest (pixels with 0, flow
 with NaN); width/height and h/w give each frame's own size.
 
@@ -59,7 +73,14 @@ CSV: `<out>` holds the serial cells of every camera (SERIAL_CSV_COLUMNS, with th
 and `<stem>.camera<i>.csv` camera i's cells (CAMERA_CSV_COLUMNS) for each camera that has them,
 `<stem>.can<i>.csv` the cell sets of camera i's CAN bus (CAN_CSV_COLUMNS) when the file has them, and
 `<stem>.mavlink.<NAME>.csv` each MAVLink message's numeric fields, the units in the header
-("xgyro [rad/s]").
+("xgyro [rad/s]"). A recording without serial cells has no `<out>`: the files beside it (export()
+returns the first one written).
+
+Parquet: `<out>` is a folder (default `<stem>_parquet` beside the recording) of one file per topic,
+`<prefix>.parquet` (serial_cells.parquet, mavlink_HIGHRES_IMU.parquet, ...), its columns as the
+CSV's (arrays spread over their elements, the times in ns), each field's units in its metadata; an
+image's pixels as its bytes (uint8, row-major height x width), a flow's values as float32 bytes
+(2, h, w); the file's metadata holds the topic, the session metadata and the export's info.
 
 MP4: one video frame per image of the first camera (camera 0), upscaled by an integer factor
 towards 720 px, the flow drawn as the Foxglove annotations draw it: one arrow per block of 24
@@ -105,8 +126,8 @@ from groundstation.topics.columns import ExportSpec
 from groundstation.annotations import LENGTH_BIN_COLOURS, length_bins
 from groundstation.recording.mcap_io import RecordedMessage, scan
 
-FORMATS = ("csv", "hdf5", "npz", "mp4")
-SUFFIXES = {"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "mp4": ".mp4"}
+FORMATS = ("csv", "hdf5", "npz", "parquet", "mp4")
+SUFFIXES = {"csv": ".csv", "hdf5": ".h5", "npz": ".npz", "parquet": "_parquet", "mp4": ".mp4"}
 _ALIASES = {"h5": "hdf5"}
 
 Progress = Callable[[int, int], None]
@@ -284,8 +305,9 @@ def _kind_of(topic: str, message_encoding: str) -> ExportSpec | None:
 
 
 def _is_known(topic: str) -> bool:
+    """Whether a topic has a table of its own (not only its JSON text)."""
     kind = topics.export_of(topic)
-    return kind is not None and kind.sensor
+    return kind is not None and not kind.text
 
 
 def _prefix(topic: str) -> str:
@@ -435,9 +457,9 @@ def _csv_row(kind: ExportSpec, msg: RecordedMessage, clocks: SensorClocks) -> tu
 
 def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
     s = _survey(path, sizes=False)
-    if not s.counts.get(topics.SERIAL_CELLS):
-        raise _nothing_to_export(path, s, topics.SERIAL_CELLS)
     outputs = _csv_outputs(out, s)
+    if not outputs:
+        raise _nothing_to_export(path, s, "cells, estimate, CAN or MAVLink")
     targets = [(final, _partial(final)) for final, _, _ in outputs]
     files = []
     try:
@@ -473,7 +495,7 @@ def _export_csv(path: Path, out: Path, progress: Progress | None) -> Path:
             fh.close()
         for _, tmp in targets:
             _remove(tmp)
-    return out
+    return outputs[0][0]
 
 
 # --- arrays (npz, HDF5) ---------------------------------------------------------------------------
@@ -608,14 +630,25 @@ def _big_shape(s: _Survey, topic: str, kind: ExportSpec, n: int) -> tuple[tuple[
 
 def _check_arrays_input(path: Path, s: _Survey) -> None:
     if not any(_is_known(t) for t in s.counts):
-        raise _nothing_to_export(path, s, "sensor (cells, status, truth, image or flow)")
+        raise _nothing_to_export(path, s, "sensor, CAN or MAVLink (cells, status, truth, image, flow, "
+                                          "flight controller)")
+
+
+def _utf8_with_offsets(texts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Texts as one uint8 array of their UTF-8 bytes one after the other and the (n + 1) offsets of
+    their starts: text i is data[offsets[i]:offsets[i + 1]] (no padding to the longest, no pickle)."""
+    encoded = [str(t).encode("utf-8") for t in texts]
+    offsets = np.zeros(len(encoded) + 1, np.int64)
+    np.cumsum([len(b) for b in encoded], out=offsets[1:])
+    return np.frombuffer(b"".join(encoded), np.uint8), offsets
 
 
 def _info(path: Path, s: _Survey, skipped: int) -> dict:
     return {"source": str(path), "complete": s.complete, "stopped_by": s.stopped_by, "skipped_messages": skipped}
 
 
-def _export_npz(path: Path, out: Path, progress: Progress | None) -> Path:
+def _in_memory_tables(path: Path, progress: Progress | None) -> tuple[_Survey, dict[str, _Table], int]:
+    """(survey, tables, skipped messages) of a recording, the images and flows held in memory."""
     s = _survey(path, sizes=True)
     _check_arrays_input(path, s)
 
@@ -624,17 +657,30 @@ def _export_npz(path: Path, out: Path, progress: Progress | None) -> Path:
         return _InMemory(shape, dtype, fill)
 
     tables, skipped = _fill_tables(path, s, make_big, progress)
+    return s, tables, skipped
+
+
+def _export_npz(path: Path, out: Path, progress: Progress | None) -> Path:
+    s, tables, skipped = _in_memory_tables(path, progress)
     arrays: dict[str, np.ndarray] = {}
-    units: dict[str, str] = {}
+    units: dict[str, str | list[str]] = {}
+    attributes: dict[str, dict] = {}
     for topic, table in tables.items():
         prefix = _prefix(topic)
         for name, a in table.columns().items():
-            arrays[f"{prefix}_{name}"] = a.astype(str) if a.dtype == object else a
+            if a.dtype == object:
+                arrays[f"{prefix}_{name}_utf8"], arrays[f"{prefix}_{name}_offsets"] = _utf8_with_offsets(a)
+            else:
+                arrays[f"{prefix}_{name}"] = a
         if table.big is not None:
             arrays[f"{prefix}_{table.kind.big}"] = table.big.array[:table.count]
         units.update({f"{prefix}_{name}": unit for name, unit in table.units().items()})
+        for name in (*table.kind.columns, table.kind.big):
+            if name and table.kind.attributes(name):
+                attributes[f"{prefix}_{name}"] = table.kind.attributes(name)
     arrays["metadata"] = np.array(json.dumps(s.metadata))
     arrays["units"] = np.array(json.dumps(units))
+    arrays["attributes"] = np.array(json.dumps(attributes))
     arrays["cell_names"] = np.array(CELL_NAMES)
     arrays["info"] = np.array(json.dumps(_info(path, s, skipped)))
     tmp = _partial(out)
@@ -689,11 +735,9 @@ def _export_hdf5(path: Path, out: Path, progress: Progress | None) -> Path:
                         group.create_dataset(name, data=a, **(_H5_COMPRESSION if len(a) else {}))
                 if topic in big:
                     big[topic].finish(table.count)
-                for name, unit in table.units().items():
-                    group[name].attrs["units"] = unit
-                for name in ("dendrites", "axon"):
-                    if name in group:
-                        group[name].attrs["columns"] = list(CELL_NAMES[:group[name].shape[1]])
+                for name in (*table.kind.columns, table.kind.big):
+                    if name:
+                        group[name].attrs.update(table.kind.attributes(name))
             f.attrs["metadata"] = json.dumps(s.metadata)
             f.attrs["cell_names"] = list(CELL_NAMES)
             for key, value in _info(path, s, skipped).items():
@@ -703,6 +747,80 @@ def _export_hdf5(path: Path, out: Path, progress: Progress | None) -> Path:
         raise _cannot_write(out, exc) from None
     finally:
         _remove(tmp)
+    return out
+
+
+# --- Parquet --------------------------------------------------------------------------------------
+
+def _field_metadata(attributes: dict) -> dict[bytes, bytes]:
+    """Parquet field metadata: strings as they are, other values as JSON."""
+    return {k.encode(): (v if isinstance(v, str) else json.dumps(v)).encode() for k, v in attributes.items()}
+
+
+def _parquet_table(topic: str, table: _Table, file_metadata: dict):
+    """A topic's table as a pyarrow Table: the CSV's columns (arrays spread over their elements), the
+    times in ns, each field with its attributes (units, full scale, ...) as metadata; the big array as
+    one binary value per row (the frame's own size)."""
+    import pyarrow as pa
+    kind = table.kind
+    names, arrays, fields = [], [], []
+    flat = iter(kind.element_names())
+    for name, a in table.columns().items():
+        attributes = kind.attributes(name)
+        parts = [a] if a.ndim == 1 else [a[:, i] for i in range(a.shape[1])]
+        for part in parts:
+            label, unit = next(flat)
+            meta = {k: v for k, v in attributes.items() if k != "columns"}
+            if unit:
+                meta["units"] = unit
+            column = pa.array(part.tolist(), pa.string()) if a.dtype == object else pa.array(part)
+            names.append(label)
+            arrays.append(column)
+            fields.append(pa.field(label, column.type, metadata=_field_metadata(meta) or None))
+    if table.big is not None:
+        big = table.big.array[:table.count]
+        if kind.big == "pixels":
+            sizes = zip(table.arrays["height"][:table.count], table.arrays["width"][:table.count])
+            values = [big[i, :h, :w].tobytes() for i, (h, w) in enumerate(sizes)]
+            layout = "uint8, row-major (height, width)"
+        else:
+            sizes = zip(table.arrays["h"][:table.count], table.arrays["w"][:table.count])
+            values = [big[i, :, :h, :w].astype("<f4").tobytes() for i, (h, w) in enumerate(sizes)]
+            layout = "float32 little-endian, row-major (2, h, w)"
+        column = pa.array(values, pa.binary())
+        arrays.append(column)
+        fields.append(pa.field(kind.big, column.type,
+                               metadata=_field_metadata({**kind.attributes(kind.big), "layout": layout})))
+    schema = pa.schema(fields, metadata=_field_metadata({"topic": topic, **file_metadata}))
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _is_parquet_folder(out: Path) -> bool:
+    """Whether `out` is a folder that an earlier Parquet export wrote (only .parquet files), to replace."""
+    return out.is_dir() and all(p.is_file() and p.suffix == ".parquet" for p in out.iterdir())
+
+
+def _export_parquet(path: Path, out: Path, progress: Progress | None) -> Path:
+    import shutil
+
+    import pyarrow.parquet as pq
+    s, tables, skipped = _in_memory_tables(path, progress)
+    file_metadata = {"metadata": json.dumps(s.metadata), "info": json.dumps(_info(path, s, skipped))}
+    tmp, old = _partial(out), out.with_name(f".{out.name}.old")
+    try:
+        for stale in (tmp, old):
+            shutil.rmtree(stale, ignore_errors=True)
+        tmp.mkdir()
+        for topic, table in tables.items():
+            pq.write_table(_parquet_table(topic, table, file_metadata), tmp / f"{_prefix(topic)}.parquet")
+        if out.exists():
+            out.rename(old)
+        tmp.rename(out)
+        shutil.rmtree(old, ignore_errors=True)
+    except OSError as exc:
+        raise _cannot_write(out, exc) from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
@@ -1055,7 +1173,8 @@ def _export_mp4(path: Path, out: Path, progress: Progress | None) -> Path:
 
 # --- entry point ----------------------------------------------------------------------------------
 
-_EXPORTERS = {"csv": _export_csv, "hdf5": _export_hdf5, "npz": _export_npz, "mp4": _export_mp4}
+_EXPORTERS = {"csv": _export_csv, "hdf5": _export_hdf5, "npz": _export_npz, "parquet": _export_parquet,
+              "mp4": _export_mp4}
 
 
 def _format(to: str) -> str:
@@ -1070,7 +1189,9 @@ def export(path, to: str, out: str | Path | None = None, progress: Progress | No
 
     csv writes the serial cells to `out` and beside it `<stem>.estimate.csv` (if the recording has
     fused estimates), `<stem>.camera<i>.csv` (camera i's cells, for each camera that has them),
-    `<stem>.can<i>.csv` (camera i's CAN bus) and `<stem>.mavlink.<NAME>.csv`. Raises ValueError (one sentence) for an unknown format, a
+    `<stem>.can<i>.csv` (camera i's CAN bus) and `<stem>.mavlink.<NAME>.csv` (it returns the first of
+    them written: `out` unless the recording has no serial cells); parquet writes the folder `out`
+    (default `<stem>_parquet`), a file per topic. Raises ValueError (one sentence) for an unknown format, a
     missing or unreadable input, an input without the messages the format needs, or an output
     that cannot be written. `progress(done, total)` is called as messages are processed.
     """
@@ -1082,8 +1203,13 @@ def export(path, to: str, out: str | Path | None = None, progress: Progress | No
         raise ValueError(f"{path}: no such recording.")
     if not os.access(path, os.R_OK):
         raise ValueError(f"cannot read {path}: permission denied.")
-    out = Path(out) if out is not None else path.with_suffix(SUFFIXES[fmt])
-    _check_output(path, out)
+    out = Path(out) if out is not None else path.with_name(path.stem + SUFFIXES[fmt])
+    if fmt == "parquet" and out.exists():
+        if not _is_parquet_folder(out):
+            raise ValueError(f"cannot write {out}: a Parquet export is a folder, and this is a file or a folder "
+                             f"with other files than .parquet ones.")
+    else:
+        _check_output(path, out)
     if isinstance(progress, TextProgress) and progress.label is None:
         progress.label = f"export {fmt}"
     try:
