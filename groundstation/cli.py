@@ -8,7 +8,7 @@
                          [--require-data]
     groundstation info FILE|FOLDER|PARTS... [--json]
     groundstation recover FILE|FOLDER|PARTS... -o OUT
-    groundstation export FILE --to csv|hdf5|npz|mp4
+    groundstation export FILE --to csv|hdf5|npz|parquet|mp4
     groundstation replay FILE|FOLDER|PARTS... [--start S] [--speed X] [--play]
                          [--quit-after S] [--screenshot FILE] [--stats FILE]
 """
@@ -60,7 +60,7 @@ COMMANDS = {
     "bridge": "serve a source to Foxglove live (--foxglove [HOST:]PORT), recording it too with -o FILE",
     "info": "what a recording holds: its topics, rates, sequence gaps and whether it is complete",
     "recover": "copy what a cut-short recording holds into a complete file",
-    "export": "convert a recording to csv, hdf5, npz or mp4",
+    "export": "convert a recording to csv, hdf5, npz, parquet or mp4",
     "replay": "replay a recording in the monitor, with a timeline",
 }
 FILE_COMMANDS = ("record", "bridge", "info", "recover", "export", "replay")
@@ -209,7 +209,8 @@ def file_command(command: str, argv: list[str]) -> int:
         from groundstation.recording.export import FORMATS, export, text_progress
         ap.add_argument("--to", required=True, choices=FORMATS, help="the format to write")
         ap.add_argument("--out", default=None, metavar="PATH",
-                        help="where to write (default: beside FILE, its name with the format's suffix)")
+                        help="where to write (default: beside FILE, its name with the format's suffix; "
+                             "parquet: a folder, FILE's name + _parquet)")
         args = ap.parse_args(argv)
         try:
             path = export(args.file, args.to, args.out, progress=text_progress())

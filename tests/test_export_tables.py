@@ -10,6 +10,7 @@ import json
 import os
 import socket
 import time
+import zipfile
 from types import MappingProxyType
 
 import h5py
@@ -426,6 +427,10 @@ def test_the_npz_holds_the_annotations_as_their_utf8_bytes_and_offsets(session, 
         assert [data[a:b].tobytes().decode() for a, b in zip(offsets[:-1], offsets[1:])] == texts
         # their bytes and nothing more: no padding to the longest, no 4 bytes a character
         assert data.nbytes == sum(len(t.encode()) for t in texts)
+    with zipfile.ZipFile(exported["npz"]) as archive:      # and compressed in the archive, unlike the images
+        member = archive.getinfo("camera_0_annotations_json_utf8.npy")
+        assert member.compress_type == zipfile.ZIP_DEFLATED and member.compress_size < data.nbytes / 3
+        assert archive.getinfo("camera_0_image_pixels.npy").compress_type == zipfile.ZIP_STORED
 
 
 # --- a real `record --mavlink`, exported ----------------------------------------------------------

@@ -643,6 +643,18 @@ def _utf8_with_offsets(texts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.frombuffer(b"".join(encoded), np.uint8), offsets
 
 
+def _save_npz(path: Path, arrays: dict[str, np.ndarray], deflated: set[str]) -> None:
+    """np.savez, but the arrays named in `deflated` (the texts: JSON compresses well, the images do not
+    and would only cost time) are compressed in the archive; np.load reads both kinds of member."""
+    import zipfile
+    with zipfile.ZipFile(path, "w", allowZip64=True) as z:
+        for name, a in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED if name in deflated else zipfile.ZIP_STORED
+            with z.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(a), allow_pickle=False)
+
+
 def _info(path: Path, s: _Survey, skipped: int) -> dict:
     return {"source": str(path), "complete": s.complete, "stopped_by": s.stopped_by, "skipped_messages": skipped}
 
@@ -685,8 +697,7 @@ def _export_npz(path: Path, out: Path, progress: Progress | None) -> Path:
     arrays["info"] = np.array(json.dumps(_info(path, s, skipped)))
     tmp = _partial(out)
     try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+        _save_npz(tmp, arrays, deflated={k for k in arrays if k.endswith("_utf8")})
         os.replace(tmp, out)
     except OSError as exc:
         raise _cannot_write(out, exc) from None
