@@ -414,7 +414,7 @@ def test_a_full_queue_drops_counts_and_the_count_is_in_the_file_and_in_info(tmp_
     assert info(str(path), False, out) == 0 and "dropped by the recorder: 7\n" in out.getvalue()
     assert cli_main(["info", str(path)]) == 0 and "dropped by the recorder: 7" in capsys.readouterr().out
     with np.load(export(path, "npz", tmp_path / "drops.npz")) as z:          # and the export carries the event
-        assert z["recorder_events_json"].tolist() == ['{"event":"dropped","dropped":7}']
+        assert z["recorder_events_json_utf8"].tobytes() == b'{"event":"dropped","dropped":7}'     # its one text
 
 
 def test_every_message_offered_is_in_the_file_or_counted_as_dropped(tmp_path):

@@ -196,9 +196,9 @@ def test_export_across_the_wrap_has_unwrapped_time_columns(wrapped, tmp_path):
     with open(tmp_path / "w.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     cam0 = [r for r in rows if r["camera"] == "0"]
-    publish = [float(r["publish_time_s"]) for r in cam0]
+    publish = [float(r["publish_time [s]"]) for r in cam0]
     assert publish == sorted(publish) and publish[-1] > M / 1e6
-    assert all(int(r["t_us_unwrapped"]) % M == int(r["t_us"]) and r["epoch"] == "0" for r in cam0)
+    assert all(int(r["t_us_unwrapped [us]"]) % M == int(r["t_us [us]"]) and r["epoch"] == "0" for r in cam0)
     export.export(path, "npz", tmp_path / "w.npz")
     with np.load(tmp_path / "w.npz") as z:
         cam = z["serial_cells_camera"] == 1

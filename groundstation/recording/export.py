@@ -784,7 +784,7 @@ def _parquet_table(topic: str, table: _Table, file_metadata: dict):
             meta = {k: v for k, v in attributes.items() if k != "columns"}
             if unit:
                 meta["units"] = unit
-            column = pa.array(part.tolist(), pa.string()) if a.dtype == object else pa.array(part)
+            column = pa.array(part.tolist(), pa.string()) if a.dtype == object else pa.array(np.ascontiguousarray(part))
             names.append(label)
             arrays.append(column)
             fields.append(pa.field(label, column.type, metadata=_field_metadata(meta) or None))
