@@ -457,7 +457,8 @@ def test_what_record_mavlink_writes_exports_to_every_table_format(tmp_path):
     header, rows = _read_csv(export(out, "csv", tmp_path / "fc.csv"))
     assert len(rows) == n and "xgyro [rad/s]" in header
     with np.load(export(out, "npz")) as z:
-        assert z["mavlink_HIGHRES_IMU_time_usec"].dtype == np.uint64 and z["mavlink_HIGHRES_IMU_time_usec"][0] >= BIG_USEC
+        usec = z["mavlink_HIGHRES_IMU_time_usec"]
+        assert usec.dtype == np.uint64 and usec[0] >= BIG_USEC
     with h5py.File(export(out, "hdf5")) as f:
         assert f[IMU]["time_usec"].shape == (n,)
     folder = export(out, "parquet")

@@ -109,6 +109,7 @@ import struct
 import sys
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
@@ -414,6 +415,20 @@ def _remove(p: Path) -> None:
         pass
 
 
+@contextmanager
+def _replacing(out: Path):
+    """The temporary name to write `out` under (`_partial`), renamed to `out` when the block ends
+    without an error, removed in any case; an OSError becomes one sentence (`_cannot_write`)."""
+    tmp = _partial(out)
+    try:
+        yield tmp
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise _cannot_write(out, exc) from None
+    finally:
+        _remove(tmp)
+
+
 # --- CSV ------------------------------------------------------------------------------------------
 
 def _seconds(ns: int) -> str:
@@ -695,69 +710,8 @@ def _export_npz(path: Path, out: Path, progress: Progress | None) -> Path:
     arrays["attributes"] = np.array(json.dumps(attributes))
     arrays["cell_names"] = np.array(CELL_NAMES)
     arrays["info"] = np.array(json.dumps(_info(path, s, skipped)))
-    tmp = _partial(out)
-    try:
+    with _replacing(out) as tmp:
         _save_npz(tmp, arrays, deflated={k for k in arrays if k.endswith("_utf8")})
-        os.replace(tmp, out)
-    except OSError as exc:
-        raise _cannot_write(out, exc) from None
-    finally:
-        _remove(tmp)
-    return out
-
-
-# gzip (readable everywhere HDF5 is: MATLAB, h5py, HDFView) at its fastest level; shuffle helps the
-# float columns and flows most (about 2x), noisy camera images gain little
-_H5_COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
-
-
-def _export_hdf5(path: Path, out: Path, progress: Progress | None) -> Path:
-    import h5py
-    s = _survey(path, sizes=True)
-    _check_arrays_input(path, s)
-    tmp = _partial(out)
-    try:
-        try:
-            f = h5py.File(tmp, "w")
-        except OSError as exc:
-            raise _cannot_write(out, exc) from None
-        with f:
-            big: dict[str, _Blocked] = {}
-
-            def make_big(topic, kind, n):
-                shape, dtype, fill = _big_shape(s, topic, kind, n)
-                dataset = f.create_dataset(f"{topic}/{kind.big}", shape=shape, maxshape=(None, *shape[1:]),
-                                           dtype=dtype, chunks=(1, *shape[1:]), fillvalue=fill, **_H5_COMPRESSION)
-                big[topic] = _Blocked(dataset, fill, rows=32)
-                return big[topic]
-
-            tables, skipped = _fill_tables(path, s, make_big, progress)
-            for topic, table in tables.items():
-                group = f.require_group(topic)
-                group.attrs["topic"] = topic
-                group.attrs["messages"] = table.count
-                camera_part = _camera_part(topic)
-                if camera_part is not None:
-                    group.attrs["camera"] = camera_part[0]
-                for name, a in table.columns().items():
-                    if a.dtype == object:
-                        group.create_dataset(name, data=a.astype(str).astype(object), dtype=h5py.string_dtype())
-                    else:
-                        group.create_dataset(name, data=a, **(_H5_COMPRESSION if len(a) else {}))
-                if topic in big:
-                    big[topic].finish(table.count)
-                for name in (*table.kind.columns, table.kind.big):
-                    if name:
-                        group[name].attrs.update(table.kind.attributes(name))
-            f.attrs["metadata"] = json.dumps(s.metadata)
-            f.attrs["cell_names"] = list(CELL_NAMES)
-            for key, value in _info(path, s, skipped).items():
-                f.attrs[key] = value
-        os.replace(tmp, out)
-    except OSError as exc:
-        raise _cannot_write(out, exc) from None
-    finally:
-        _remove(tmp)
     return out
 
 
@@ -832,6 +786,52 @@ def _export_parquet(path: Path, out: Path, progress: Progress | None) -> Path:
         raise _cannot_write(out, exc) from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+# --- HDF5 -----------------------------------------------------------------------------------------
+
+# gzip (readable everywhere HDF5 is: MATLAB, h5py, HDFView) at its fastest level; shuffle helps the
+# float columns and flows most (about 2x), noisy camera images gain little
+_H5_COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+
+
+def _export_hdf5(path: Path, out: Path, progress: Progress | None) -> Path:
+    import h5py
+    s = _survey(path, sizes=True)
+    _check_arrays_input(path, s)
+    with _replacing(out) as tmp, h5py.File(tmp, "w") as f:     # closed before it is renamed
+        big: dict[str, _Blocked] = {}
+
+        def make_big(topic, kind, n):
+            shape, dtype, fill = _big_shape(s, topic, kind, n)
+            dataset = f.create_dataset(f"{topic}/{kind.big}", shape=shape, maxshape=(None, *shape[1:]),
+                                       dtype=dtype, chunks=(1, *shape[1:]), fillvalue=fill, **_H5_COMPRESSION)
+            big[topic] = _Blocked(dataset, fill, rows=32)
+            return big[topic]
+
+        tables, skipped = _fill_tables(path, s, make_big, progress)
+        for topic, table in tables.items():
+            group = f.require_group(topic)
+            group.attrs["topic"] = topic
+            group.attrs["messages"] = table.count
+            camera_part = _camera_part(topic)
+            if camera_part is not None:
+                group.attrs["camera"] = camera_part[0]
+            for name, a in table.columns().items():
+                if a.dtype == object:
+                    group.create_dataset(name, data=a.astype(str).astype(object), dtype=h5py.string_dtype())
+                else:
+                    group.create_dataset(name, data=a, **(_H5_COMPRESSION if len(a) else {}))
+            if topic in big:
+                big[topic].finish(table.count)
+            for name in (*table.kind.columns, table.kind.big):
+                if name:
+                    group[name].attrs.update(table.kind.attributes(name))
+        f.attrs["metadata"] = json.dumps(s.metadata)
+        f.attrs["cell_names"] = list(CELL_NAMES)
+        for key, value in _info(path, s, skipped).items():
+            f.attrs[key] = value
     return out
 
 

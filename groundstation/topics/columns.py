@@ -8,8 +8,9 @@ dimensionless: counts, indices, bit fields, ratios), or one per element (the gra
 header names it after the column, `name [unit]` (none for "1"); HDF5 datasets carry it as the
 attribute `units`, the npz in its `units` JSON, Parquet as the field metadata `units`. The cell
 values (dendrites, axon terminals) are in cell units (raw / CELL_SCALE) and carry their full scale
-(`CELL_FULL_SCALE`, the 32-bit range of the serial and CAN fields) and resolution; the gradient sums
-their resolution (they never saturate). `attributes(name)` gives what a format writes beside a column.
+(`CELL_FULL_SCALE`: the ICD's fixed-point cell value, i32 raw / CELL_SCALE, where the FPGA saturates
+the dendrites; the ARM's axon terminals are clipped to it by serial CELLS v1 only) and resolution;
+the gradient sums their resolution (they never saturate). `attributes(name)` gives what a format writes beside a column.
 The flags are also given as named boolean columns, one per bit (`FLAG_BITS`, from the ICD's names).
 
 The serial records are stamped on the session's time line (`stamped`): their row takes the
@@ -45,7 +46,8 @@ Column = tuple[object, tuple, "str | tuple[str, ...] | None"]
 UNIT_ONE = "1"
 #: the cells' unit (docs/icd.md 1.2): a cell value is the wire's raw / CELL_SCALE
 CELL_UNIT = "cell unit"
-#: the cell values' full scale: the 32-bit range of the FPGA's cells, the serial and CAN fields, in cell units
+#: the cell values' full scale, in cell units: the range of the ICD's fixed-point cell value (i32 raw / 128,
+#: serial CELLS v1 and CAN), where the FPGA saturates its dendrites (sensor_core.integration)
 CELL_FULL_SCALE = (fixedpoint.ACC_MIN / icd.CELL_SCALE, fixedpoint.ACC_MAX / icd.CELL_SCALE)
 CELL_RESOLUTION = 1 / icd.CELL_SCALE
 #: the gradient sums add products of two Q10.7 values exactly: multiples of this, in wide accumulators
