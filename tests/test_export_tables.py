@@ -402,8 +402,14 @@ cells = hdf5_table(PATH, "/serial/cells")
 def test_the_documented_snippet_loads_an_hdf5_group_into_pandas_where_read_hdf_cannot(exported, session):
     pd = pytest.importorskip("pandas")
     _, expected = session
-    with pytest.raises((ValueError, TypeError, KeyError, ImportError)):
-        pd.read_hdf(exported["hdf5"], "/serial/cells")     # not a PyTables file: pandas' reader refuses it
+    try:
+        import tables  # noqa: F401  (PyTables: pandas' HDF5 layer, not a dependency of the project)
+    except ImportError:
+        with pytest.raises(ImportError):
+            pd.read_hdf(exported["hdf5"], "/serial/cells")
+    else:
+        with pytest.raises((ValueError, TypeError, KeyError)):      # not the layout pandas' HDFStore writes
+            pd.read_hdf(exported["hdf5"], "/serial/cells")
     scope = {"PATH": str(exported["hdf5"])}
     exec(HDF5_TO_PANDAS, scope)
     cells = scope["cells"]

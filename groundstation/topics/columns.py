@@ -52,7 +52,7 @@ CELL_FULL_SCALE = (fixedpoint.ACC_MIN / icd.CELL_SCALE, fixedpoint.ACC_MAX / icd
 CELL_RESOLUTION = 1 / icd.CELL_SCALE
 #: the gradient sums add products of two Q10.7 values exactly: multiples of this, in wide accumulators
 SUM_RESOLUTION = CELL_RESOLUTION ** 2
-#: the bits of a CELLS or ESTIMATE record's flags (docs/icd.md 2.3, 7.8): a boolean column each, named
+#: the bits of a CELLS or ESTIMATE record's flags (docs/icd.md 2.3, 7.2, 7.5): a boolean column each, named
 #: after its constant (FLAG_AXIS_VALID -> flag_axis_valid)
 FLAG_BITS = dict(sorted(((name.lower(), bit) for name, bit in vars(icd).items() if name.startswith("FLAG_")),
                         key=lambda item: item[1]))
