@@ -37,7 +37,7 @@ from sensor_core.scenes import make_scene
 
 
 #: the paper's stages alone in numpy (NumpyPipeline(gradient=False)), frames/s on this machine when
-#: it was quiet (the first release's README): a probe of how fast the machine runs today, so that
+#: it was quiet (docs/figures.md, `python benchmarks/bench_pipeline.py`): a probe of how fast the machine runs today, so that
 #: the absolute goals can be judged on a busy machine (goal x probe now / probe then)
 PROBE_REFERENCE = {"float": 2318.0, "fixed": 846.0}
 

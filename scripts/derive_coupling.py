@@ -4,7 +4,7 @@ write it to resources/coupling.json (model parameters included, so the file docu
 
     python scripts/derive_coupling.py [--g-gap 0.5] [--g-inh 0.25] [-o resources/coupling.json]
 
-The default strengths were chosen with the simulator (README, "Accuracy"): stronger gap junctions
+The default strengths were chosen with the simulator (docs/accuracy-and-speed.md, "The coupling"): stronger gap junctions
 help on fine, homogeneous textures and hurt on scenes whose contrast varies over tens of degrees
 (a bright sky over textured ground, one dense sector), because the network then mixes the large,
 texture-dependent responses of distal cells into the two cells that fix the crossing.

@@ -6,7 +6,7 @@ calibration scenes that never includes an evaluation scene, and builds the monot
 sensor_core.calibration. The default set is broad: the dedicated calibration generators
 (cal-dots, cal-pink, cal-mix) at seeds 0 and 1, plus the artificial and naturalistic generators
 at seed 100, i.e. other panoramas of the same kinds (the evaluation uses seed 0). `--strict` uses
-the dedicated calibration generators only; README quotes the accuracy of both.
+the dedicated calibration generators only; docs/accuracy-and-speed.md says where the accuracy of both is.
 
 1. axis: for axes -70..70 deg and rates 30..100 deg/s, the median raw crossing of each trial;
    averaged per axis over scenes and rates, it is the crossing -> axis table;

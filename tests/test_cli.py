@@ -1,7 +1,7 @@
-"""The command-line contract of the README: a bad option or path ends the command with exit status 2
+"""The command-line contract of the README and docs/monitor.md: a bad option or path ends the command with exit status 2
 and one sentence naming it (before anything else is said, with or without a display), no display
 means exit 1 and the alternatives, and the monitor's `--stats`, `--quit-after` and `--screenshot`
-write what the README lists."""
+write what docs/monitor.md lists."""
 
 import json
 import subprocess
@@ -151,7 +151,7 @@ def test_monitor_quit_after_writes_the_documented_stats_and_a_screenshot(tmp_pat
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     s = json.loads(stats.read_text())
-    # the keys the README documents for --stats, with values a running monitor gives
+    # the keys docs/monitor.md documents for --stats, with values a running monitor gives
     assert s["redraw_fps"] > 0 and s["frames_shown"] > 0
     assert {"serial", "udp", "can"} <= set(s["links"])
     for name in ("serial", "udp", "can"):

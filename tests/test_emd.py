@@ -32,7 +32,7 @@ def test_flow_sign_follows_motion(dx, dy, sign_x, sign_y):
 #   1 - exp(-1 / (350 * 0.045)) = 1 - exp(-0.063492063...) = 0.0615184324624834...
 ALPHA_LP = 0.06151843246248345
 #   the FPGA holds alpha in units of 1/128: 128 * 0.0615184 = 7.874 -> 8, i.e. 8/128 = 0.0625,
-#   which realises tau = -dt / ln(1 - 8/128) = 44.27 ms (README: "low-pass 8/128 -> tau = 44.3 ms")
+#   which realises tau = -dt / ln(1 - 8/128) = 44.27 ms (docs/pipeline.md: "low-pass 8/128 -> tau = 44.3 ms")
 ALPHA_LP_Q = 8
 TAU_LP_Q = 0.0442703
 

@@ -292,7 +292,7 @@ def test_all_writes_results_and_figures_and_then_comes_from_the_cache(tiny_sweep
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
-    """`python -m sensor_core.experiments {axis,rate} --quick`, as the README tells people to run it."""
+    """`python -m sensor_core.experiments {axis,rate} --quick`, as docs/pipeline.md tells people to run it."""
     cache = tmp_path_factory.mktemp("quick-cache")
     docs = {}
     for name in ("axis", "rate"):
@@ -348,7 +348,7 @@ def test_the_quick_run_shows_a_contrast_free_rate_and_its_range_flag(quick_run):
 
 
 def one_line(err: str) -> str:
-    """The single line a bad invocation printed on stderr (README: one sentence)."""
+    """The single line a bad invocation printed on stderr (docs/pipeline.md: one sentence)."""
     assert err.endswith("\n") and err.count("\n") == 1, err
     return err.rstrip("\n")
 
@@ -377,7 +377,7 @@ def test_bad_options_end_with_one_sentence(tmp_path, capsys):
         "'lens', 'blur', 'alignment', 'all')")
 
 
-# the smallest parameters that still exercise each kind of task (README: what each measures)
+# the smallest parameters that still exercise each kind of task (docs/pipeline.md: what each measures)
 SMALLEST = {
     # 1 s of rotation at 60 deg/s about the equatorial axis at azimuth 30 deg
     "trial": dict(scene="A", axis=30.0, rate=60.0, seed=0),

@@ -52,7 +52,7 @@ def test_coupling_model_shape_matches_the_paper():
 
 
 def compartment_chain(g_leak: float, g_gap: float, g_inh: float) -> np.ndarray:
-    """W of the README's model, built here from its description (not from sensor_core.network).
+    """W of docs/pipeline.md's model, built here from its description (not from sensor_core.network).
 
     Ten isopotential axon compartments V_1..V_10, each with a leak g_leak and fed by its dendrite as a
     current g_leak d_k; gap junctions g_gap (V_k - V_j) to each neighbour j = k +- 1 (an open chain: VS1
@@ -80,14 +80,14 @@ def shipped_coupling_file() -> dict:
 def test_shipped_coupling_is_the_documented_model():
     doc = shipped_coupling_file()
     m = doc["model"]
-    assert (m["g_leak"], m["g_gap"], m["g_inh"]) == (1.0, 0.5, 0.25)          # README: what we ship
+    assert (m["g_leak"], m["g_gap"], m["g_inh"]) == (1.0, 0.5, 0.25)          # docs/pipeline.md: what we ship
     shipped = np.array(doc["matrix"])
     np.testing.assert_allclose(shipped, compartment_chain(1.0, 0.5, 0.25), atol=1e-6)  # the file: 6 decimals
     np.testing.assert_array_equal(load_coupling(), shipped)                  # and what the pipeline loads
 
 
 def test_shipped_coupling_has_the_readme_values():
-    # README "VS network": self 0.58, neighbours 0.155, then 0.04, 0.01, and -0.14 between VS1 and
+    # docs/pipeline.md "VS network": self 0.58, neighbours 0.155, then 0.04, 0.01, and -0.14 between VS1 and
     # VS10, to the printed precision. These are the cells away from the ends of the chain (VS3..VS8),
     # where every cell has two neighbours on each side; the end cells VS1 and VS10 have one
     # neighbour, so self 0.76 and neighbour 0.20 there.

@@ -31,7 +31,7 @@ def test_static_scene_gives_zero_after_start(arithmetic):
 #   1 - exp(-1 / (350 * 0.033)) = 1 - exp(-0.086580086...) = 0.0829378985237612...
 ALPHA_HP = 0.08293789852376121
 #   Q10.7: 128 * 0.0829379 = 10.62 -> 11, alpha 11/128; tau = -dt / ln(1 - 11/128) = 31.80 ms
-#   (README: "high-pass 11/128 -> tau = 31.8 ms")
+#   (docs/pipeline.md: "high-pass 11/128 -> tau = 31.8 ms")
 ALPHA_HP_Q = 11
 TAU_HP_Q = 0.0317968
 

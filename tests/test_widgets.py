@@ -675,7 +675,7 @@ def test_link_panel_shows_the_error_correction_and_turns_amber_while_it_repairs(
 
 
 def test_link_panel_boundaries_match_the_readme(qtbot):
-    # README: "red when the link is stale (> 1 s) or lossy (> 1 %)": exactly 1 s and exactly 1 %
+    # docs/monitor.md: "red when the link is stale (> 1 s) or lossy (> 1 %)": exactly 1 s and exactly 1 %
     # are still green, anything above is red
     panel = _make(qtbot, LinkPanel, 640, 200)
     panel.show([_snap("loss 1.000", loss=1.0), _snap("loss 1.001", loss=1.001),
@@ -688,7 +688,7 @@ def test_link_panel_boundaries_match_the_readme(qtbot):
 
 
 def test_link_panel_amber_is_held_2_s_by_default_then_expires(qtbot):
-    # README: "amber when errors grew in the last 2 s"
+    # docs/monitor.md: "amber when errors grew in the last 2 s"
     clock = _Clock(100.0)
     panel = _make(qtbot, LinkPanel, 640, 120, clock=clock)
     assert panel.warn_hold_s == 2.0                                         # the default

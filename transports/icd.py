@@ -128,7 +128,7 @@ UDP_V2_CRC = struct.Struct("<I")
 UDP_V2_HEADER_SIZE = 30
 UDP_HEAD_COPIES = 2                 # the head before the frame's fragments and again after its parity
 FEC_PERCENT_RANGE = (0, 100)        # parity shards = ceil(data shards * fec / 100): at most one per data shard
-DEFAULT_FEC_PERCENT = 20            # chosen from benchmarks/bench_links.py (README, "Links")
+DEFAULT_FEC_PERCENT = 20            # chosen from benchmarks/bench_links.py (docs/standin.md, "A link that survives a lossy radio")
 FEC_BLOCK_DATA = 64                 # sender policy: blocks = ceil(data shards / 64) (receivers read it from the header)
 
 SECTION_HEADER = struct.Struct("<BBI")      # id u8 | reserved u8 | len u32, then data[len]

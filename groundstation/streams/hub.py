@@ -51,7 +51,7 @@ HISTORY_S = 10.0                        # what the strip charts show live, by de
 KEPT_S = 600.0                          # what a series keeps: 10 minutes at full rate, to scroll back over
 #: rows per ring: 2**18 = 12.5 minutes at 350 Hz. A ring holds each row twice (contiguous reads) in
 #: memory that is only touched as it fills: full, a camera's /serial/cells ring is 64 MB, a
-#: station estimate ring 16 MB, /sim/truth 10 MB (docs in the README, "Monitor")
+#: station estimate ring 16 MB, /sim/truth 10 MB (docs/monitor.md, "Memory of the history")
 SERIES_CAPACITY = 2 ** 18
 SEARCH_STEP = 4096                      # RingBuffer.since looks back this many rows first, then 4x more
 
