@@ -52,6 +52,11 @@ class Rig:
         for i, data in CanCellFrame(camera, seq, dendrites, sums, translation).encode():
             self.fpga[camera].send(can.Message(arbitration_id=i, data=data, is_extended_id=False))
 
+    def send_turn(self, seq, dendrites, cameras=(0, 1), axis_deg=-35.0, rate_dps=120.0):
+        """Each camera's set of frame `seq` with the sums of one body rotation, as that camera sees it."""
+        for camera in cameras:
+            self.send(camera, seq, dendrites, _sums(axis_deg, rate_dps, camera=camera))
+
     def records(self):
         got = SerialDecoder().feed(bytes(self.out))
         return [m for m in got if isinstance(m, CellsRecord)], [m for m in got if isinstance(m, EstimateRecord)]
@@ -141,8 +146,7 @@ def test_two_cameras_gradient_sums_are_fused_in_the_body_frame():
     flat = tuple([5.0] * 10 + [0.0] * 3)
     try:
         for seq in range(3):
-            rig.send(0, seq, flat, _sums(-35.0, 120.0, camera=0))
-            rig.send(1, seq, flat, _sums(-35.0, 120.0, camera=1))
+            rig.send_turn(seq, flat)
         rig.arm.poll()
         cells, estimates = rig.records()
     finally:
@@ -155,6 +159,32 @@ def test_two_cameras_gradient_sums_are_fused_in_the_body_frame():
     assert len(estimates) == 3
     for e in estimates:
         assert (e.cameras, e.n_cameras, e.flags) == (0b11, 2, icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID)
+        assert e.axis_deg == pytest.approx(-35.0, abs=0.01) and e.rate_dps == pytest.approx(120.0, abs=0.1)
+
+
+def test_the_gradient_estimate_fuses_the_cameras_whose_sets_came_with_or_without_sums():
+    """docs/icd.md 7.9, "Two cameras": a camera whose set of a frame never came is left out of that
+    frame's ESTIMATE, although its low-pass holds an s-bar; a camera whose set came without its sums
+    frames is fused with its held s-bar."""
+    rig = Rig()
+    flat = tuple([5.0] * 10 + [0.0] * 3)
+    try:
+        for seq in range(3):
+            rig.send_turn(seq, flat)
+        rig.send_turn(3, flat, cameras=(0,))
+        rig.send(1, 3, flat)                                         # camera 1: its set, without sums
+        for seq in range(4, 5 + PENDING_FRAMES):                      # camera 1's sets from seq 4 on never come
+            rig.send_turn(seq, flat, cameras=(0,))
+            rig.arm.poll()
+        cells, estimates = rig.records()
+    finally:
+        rig.close()
+    by_seq = {e.seq: e for e in estimates}
+    assert [len(c.extra) for c in cells if c.camera == 1 and c.seq == 3] == [0]
+    assert by_seq[3].cameras == 0b11                                  # held s-bar: fused
+    assert sorted(by_seq) == [0, 1, 2, 3, 4]                          # seq 4 once 9 frames waited
+    assert by_seq[4].cameras == 0b01                                  # no set: left out
+    for e in by_seq.values():
         assert e.axis_deg == pytest.approx(-35.0, abs=0.01) and e.rate_dps == pytest.approx(120.0, abs=0.1)
 
 

@@ -360,6 +360,32 @@ def test_the_station_can_reader_receives_cell_sets_from_the_tap():
     assert all(a.seq < b.seq for a, b in zip(cells, cells[1:]))
 
 
+@pytest.mark.process
+def test_with_two_cameras_one_tap_carries_both_buses_from_an_open_without_a_bitrate():
+    """docs/icd.md 9.8: before any S the tap runs at the bus's 1 Mbit/s, so an O alone starts the
+    frames; with two cameras the one tap carries both cameras' buses, told apart by identifier."""
+    standin = StandIn(StandInOptions(cameras=2, can_tap="pty", serial=None, control_port=None, realtime=False))
+    fd = os.open(standin.can_tap_path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        assert standin.can_tap.adapter.bitrate == icd.CAN_BITRATE
+        os.write(fd, b"O\r")
+        wait_for(lambda: is_open(standin.can_tap), DEADLINE_S, "the tap to take O")
+        standin.run_frames(3)
+        text = b""
+        while text.count(b"\r") < 1 + 3 * 2 * icd.CAN_FRAMES_PER_CAMERA_FRAME_V2:
+            ready, _, _ = select.select([fd], [], [], DEADLINE_S)
+            assert ready, text
+            text += os.read(fd, 65536)
+    finally:
+        os.close(fd)
+        standin.stop()
+    lines = text.split(b"\r")
+    assert lines[0] == b""                                       # the ACK of O
+    frames = [parse_slcan_line(line) for line in lines[1:1 + 3 * 2 * icd.CAN_FRAMES_PER_CAMERA_FRAME_V2]]
+    cameras = [(m.arbitration_id - icd.CAN_BASE_ID) // icd.CAN_CAMERA_STRIDE for m in frames]
+    assert cameras.count(0) == cameras.count(1) == 3 * icd.CAN_FRAMES_PER_CAMERA_FRAME_V2
+
+
 def test_the_arms_records_on_a_real_port_are_never_cut_when_it_fills():
     """The ARM's serial output to a real port (pyserial, as for /dev/ttyUSB0) that its reader leaves
     full: each write goes out whole or not at all (pyserial's own non-blocking write spun while the

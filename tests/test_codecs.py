@@ -165,15 +165,19 @@ def test_resync_after_garbage_recovers_every_intact_record():
         assert decoder.lost == 1
 
 
-def test_oversize_packet_is_dropped_without_buffering_it():
+@pytest.mark.parametrize("chunk", [7, 112, 333, 10**6])
+def test_oversize_packet_is_dropped_without_buffering_it(chunk):
+    """docs/icd.md 2.6: a run of more than 111 bytes without a 0x00 counts `oversize` once, however
+    long it is and however the reads split it, and costs nothing but itself."""
     decoder = SerialDecoder()
-    stream = encode_cells(cells_record(1)) + b"\x42" * 100_000 + b"\x00" + encode_cells(cells_record(2))
+    run = b"\x42" * 100_000 + b"\x00"
+    stream = encode_cells(cells_record(1)) + run + encode_cells(cells_record(2)) + run[-113:] + encode_cells(cells_record(3))
     got = []
-    for i in range(0, len(stream), 333):
-        got += decoder.feed(stream[i:i + 333])
+    for i in range(0, len(stream), chunk):
+        got += decoder.feed(stream[i:i + chunk])
         assert decoder.buffered <= SERIAL_MAX_PACKET
-    assert [m.seq for m in got] == [1, 2]
-    assert decoder.oversize == 1 and decoder.malformed == 0 and decoder.crc_errors == 0
+    assert [m.seq for m in got] == [1, 2, 3]
+    assert decoder.oversize == 2 and decoder.malformed == 0 and decoder.crc_errors == 0
 
 
 def test_wrong_length_unknown_type_version_and_camera_are_malformed():
@@ -664,6 +668,27 @@ def test_can_sums_of_an_older_frame_are_never_taken():
     same = CanCellFrame(0, 3 + 256, can_frame(3).dendrites, tuple(rng_sums(3))).encode()
     got = [m for i, d in old[:3] + old[4:] + same[3:] for m in decoder.feed(i, d, 0.0)]
     assert [(m.seq, m.sums) for m in got] == [(3 + 256, None)]
+
+
+def test_can_a_sums_group_dropped_by_a_later_frame_shows_only_through_what_its_set_lost():
+    """docs/icd.md 9.3: no counter counts a sums group that a later frame drops; it shows as
+    `sums_lost` when its k = 0 drops it, and as the set's seq in `lost` when a k = 1..6 (its k = 0
+    lost; those frames `orphans`) or the next camera frame's k = 7 (its whole set lost) drops it."""
+    def run(wire):
+        decoder = CanDecoder()
+        got = [m for i, d in wire for m in decoder.feed(i, d, 0.0)]
+        counts = {name: decoder.counters()[name] for name in ("sums_lost", "lost", "orphans", "abandoned")}
+        return [(m.seq, m.sums is not None) for m in got], counts
+    f = [CanCellFrame(0, seq, can_frame(seq).dendrites, tuple(rng_sums(seq))).encode() for seq in range(5)]
+    # dropped by its k = 0: 1's group is incomplete (k = 9 lost)
+    assert run(f[0] + f[1][:2] + f[1][3:] + f[2]) == (
+        [(0, True), (1, False), (2, True)], {"sums_lost": 1, "lost": 0, "orphans": 0, "abandoned": 0})
+    # dropped by a k = 1..6: 1's k = 0 lost
+    assert run(f[0] + f[1][:3] + f[1][4:] + f[2]) == (
+        [(0, True), (2, True)], {"sums_lost": 0, "lost": 1, "orphans": 6, "abandoned": 0})
+    # dropped by the next camera frame's k = 7: 1's k = 0..6 all lost
+    assert run(f[0] + f[1][:3] + f[2]) == (
+        [(0, True), (2, True)], {"sums_lost": 0, "lost": 1, "orphans": 0, "abandoned": 0})
 
 
 def test_can_abandoned_orphan_duplicate_and_foreign_frames():

@@ -477,6 +477,7 @@ def doc_can_frames(heading: str) -> list[tuple[int, bytes]]:
 
 
 def test_the_pages_can_example_with_sums_is_what_the_encoder_sends():
+    from sensor_core.gradient import SUM_NAMES
     from transports.codecs import CanCellFrame, CanDecoder
     frames = doc_can_frames("### 9.4 Worked example")
     assert [i for i, _ in frames] == [0x107, 0x108, 0x109] + list(range(0x100, 0x107))
@@ -488,6 +489,16 @@ def test_the_pages_can_example_with_sums_is_what_the_encoder_sends():
     assert got.seq == 174 and got.sums == SUMS_SENT + (0.0,)   # a sender without the noise sum: 0, not known
     assert [round(s / 16) for s in SUMS_FPGA] == [22105, 18119, 17204, 632, -586, -91, -3673, -1220, 83, 1493]
     assert all(abs(a - b) <= 8 for a, b in zip(SUMS_FPGA, SUMS_SENT))
+    # the page's "largest errors", from its table
+    errors = sorted(((abs(a - b), name) for a, b, name in zip(SUMS_FPGA, SUMS_SENT, SUM_NAMES)), reverse=True)
+    largest = ", ".join(f"{e:.2f} ({name})" for e, name in errors[:2])
+    assert largest == "7.93 (e_tt), 7.92 (m_yy)"
+    section = ICD_MD.read_text(encoding="utf-8").split("### 9.4 Worked example")[1].split("\n### ")[0]
+    assert "The largest errors are 7.93 (e_tt:" in section and "and 7.92 (m_yy:" in section
+    number = lambda s: float(s.replace(",", "").replace("−", "-"))      # noqa: E731
+    table = {m.group(1): (number(m.group(2)), number(m.group(3)))
+             for m in re.finditer(r"^\| (\w+) \| (−?[\d,.]+) \| [^|]+ \| [^|]+ \| (−?[\d,]+) \|$", section, re.M)}
+    assert len(table) == 10 and all(table[n] == (f, s) for n, f, s in zip(SUM_NAMES, SUMS_FPGA, SUMS_SENT))
     assert all((v * 2**14).is_integer() for v in SUMS_FPGA)                 # fixed point: multiples of 2**-14
     assert CanCellFrame(0, 174, got.dendrites, SUMS_FPGA).encode() == frames
     assert CanCellFrame(0, 174, got.dendrites, SUMS_FPGA + (0.0,)).encode() == frames
@@ -610,3 +621,37 @@ def test_the_pages_translation_example_is_what_the_encoder_sends_and_the_decoder
     (got,) = [m for i, d in cells[:3] + frames + cells[3:] for m in decoder.feed(i, d, 0.0)]
     assert got.translation == (0, (893056.0, 968800.0, 884480.0, 50208.0, -14816.0, -43680.0))
     assert got.sums == SUMS_SENT + (0.0,) and got.seq == 174
+
+
+@pytest.mark.slow
+def test_udp_and_serial_cells_of_a_frame_differ_by_the_can_quantisation_and_the_serial_rounding():
+    """docs/icd.md 3.5: the UDP CELLS carry the camera's estimate from its exact sums, the serial
+    CELLS the ARM's from the sums as they crossed CAN, rounded to 0.01 deg and 0.1 deg/s: within
+    0.005 deg and 0.005 deg/s before the rounding, within 0.01 deg and 0.06 deg/s after it."""
+    from sensor_core import PipelineConfig
+    from sensor_core.egomotion import GradientEstimator
+    from sensor_core.simulator import ConstantRotation, SimulatedSensor
+    from transports.codecs import CanCellFrame, CanDecoder
+    config = PipelineConfig()
+    sensor = SimulatedSensor("B", ConstantRotation(20.0, 60.0))
+    arm = GradientEstimator(config.calibration.gradient, config.fps, config.tau_sums)
+    decoder = CanDecoder()
+    before, after = [], []
+    for seq in range(150):
+        camera, _ = sensor.step()
+        frames = CanCellFrame(0, seq, tuple(camera.dendrites.tolist()), tuple(camera.sums.tolist())).encode()
+        (on_can,) = [m for i, d in frames for m in decoder.feed(i, d, 0.0)]
+        ours = arm.estimate(on_can.sums)
+        udp_axis, udp_rate = float(np.float32(camera.axis_deg)), float(np.float32(camera.rate_dps))
+        if math.isnan(udp_axis) or math.isnan(ours.axis_deg):
+            assert math.isnan(udp_axis) == math.isnan(ours.axis_deg) or seq < 20
+            continue
+        before.append((abs(ours.axis_deg - udp_axis), abs(ours.rate_dps - udp_rate)))
+        serial = decode_one(encode_cells(CellsRecord(seq, 0, 0, icd.FLAG_AXIS_VALID | icd.FLAG_RATE_VALID,
+                                                     tuple(camera.dendrites.tolist()), tuple(camera.axon.tolist()),
+                                                     ours.axis_deg, ours.rate_dps, on_can.sums)))
+        after.append((abs(serial.axis_deg - udp_axis), abs(serial.rate_dps - udp_rate)))
+    assert len(after) > 100
+    assert max(a for a, _ in before) <= 0.005 and max(r for _, r in before) <= 0.005
+    assert max(a for a, _ in after) <= 0.01 and max(r for _, r in after) <= 0.06
+    assert max(a for a, _ in before) > 0                  # the quantisation is there, not a copy

@@ -3,6 +3,7 @@ when datagrams are lost, corrupted, late or forged (docs/icd.md section 8)."""
 
 import itertools
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from transports.udp_frames import (FrameAssembler, fragment_frame, frame_datagra
                                    shard_block)
 
 RNG = np.random.default_rng(12)
+ICD_MD = Path(__file__).resolve().parents[1] / "docs" / "icd.md"
 
 
 def sample_frame(seq=7, camera=0, stride=4):
@@ -102,6 +104,27 @@ def test_bandwidth_overhead_is_the_parity_and_the_heads():
     sent = sum(map(len, frame_datagrams(0, frame, head, 20)))
     plain = sum(map(len, fragment_frame(0, frame)))
     assert 1.20 < sent / plain < 1.225                       # 11/52 parity + 2 heads + 6 more header bytes each
+
+
+def test_the_parity_share_of_section_8_4_counts_shards_and_bytes():
+    """docs/icd.md 8.4: at fec 20 the parity of the raw frame is 21.2 % of its shards and 21.3 % of
+    its bytes (a parity shard is a full 1,400 bytes, the last data shard is shorter)."""
+    frame, head, _ = sample_frame()
+    datagrams = frame_datagrams(0, frame, head, 20)
+    headers = [parse_header(d) for d in datagrams]
+    data = [d for d, h in zip(datagrams, headers) if h.kind == icd.UDP_KIND_FRAGMENT and h.frag_index < h.frag_count]
+    parity = [d for d, h in zip(datagrams, headers) if h.kind == icd.UDP_KIND_FRAGMENT and h.frag_index >= h.frag_count]
+    payload = lambda ds: sum(len(d) - icd.UDP_V2_HEADER_SIZE for d in ds)      # noqa: E731
+    assert (len(frame), len(data), len(parity), len(data[-1]) - icd.UDP_V2_HEADER_SIZE) == (72161, 52, 11, 761)
+    assert (payload(parity), sum(map(len, parity)), sum(map(len, data))) == (15400, 15730, 73721)
+    shares = [f"{100 * len(parity) / len(data):.1f} %", f"{100 * payload(parity) / payload(data):.1f} %",
+              f"{100 * sum(map(len, parity)) / sum(map(len, data)):.1f} %"]
+    assert shares == ["21.2 %", "21.3 %", "21.3 %"]
+    section = ICD_MD.read_text(encoding="utf-8").split("### 8.4 ")[1].split("\n### ")[0]
+    flat = " ".join(section.split())
+    assert ("11 shards for 52 data shards, 21.2 % of the shards" in flat
+            and "15,400 parity bytes for the frame's 72,161, 21.3 %" in flat
+            and "15,730 bytes of parity datagrams for 73,721 of data datagrams, 21.3 %" in flat)
 
 
 def test_blocks_deal_the_shards_round_robin():
