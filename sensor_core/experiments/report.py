@@ -357,7 +357,7 @@ def _verdict(summaries: dict) -> list[str]:
             why.append("  - The ARM sees only 10 VS and 3 HS sums; with one constant axis a cell's texture-made "
                        "signal cannot be told from its share of the rotation. Weaker coupling plus a correction for "
                        "the profile's asymmetry brought D under 4° in a colleague's offline study but put A over 2° "
-                       "and left E unchanged (docs/accuracy-and-speed.md, "The coupling"); per-cell motion-energy sums or orientation-aware "
+                       "and left E unchanged (docs/accuracy-and-speed.md#the-coupling); per-cell motion-energy sums or orientation-aware "
                        "sums on the FPGA would need a change of the ICD.")
     if "rate" in summaries:
         r = summaries["rate"]
