@@ -146,6 +146,18 @@ def test_every_relative_link_leads_to_a_file_and_its_heading():
     assert not broken, "\n".join(broken)
 
 
+def test_every_file_the_pages_name_exists():
+    """`groundstation/recorder.py` had moved to groundstation/recording/: every path into the
+    repository that the README and the manual write in code quotes is there."""
+    roots = ("groundstation", "transports", "sensor_core", "benchmarks", "scripts", "tests", "resources", "docs")
+    missing = []
+    for page in PAGES:
+        for path in re.findall(r"`((?:%s)/[\w/.-]+\.\w+)`" % "|".join(roots), page.read_text()):
+            if not (ROOT / path).exists():
+                missing.append(f"{page.relative_to(ROOT)}: {path}")
+    assert not missing, missing
+
+
 def test_the_commands_run_from_the_virtual_environment_as_written():
     """A new user pasted `groundstation --simulate` and got "command not found": every command of
     the shell blocks of the README and of the manual names the virtual environment's program."""

@@ -655,3 +655,14 @@ def test_udp_and_serial_cells_of_a_frame_differ_by_the_can_quantisation_and_the_
     assert max(a for a, _ in before) <= 0.005 and max(r for _, r in before) <= 0.005
     assert max(a for a, _ in after) <= 0.01 and max(r for _, r in after) <= 0.06
     assert max(a for a, _ in before) > 0                  # the quantisation is there, not a copy
+
+
+def test_the_pages_version_2_overview_says_what_version_2_holds():
+    """docs/icd.md section 6: its introduction names every part of version 2 as defined (UDP's error
+    correction is section 8), and 6.1's table holds every record the ARM sends, STATUS v2 included."""
+    text = ICD_MD.read_text(encoding="utf-8")
+    intro = text.split("# Version 2\n")[1].split("## 6. Rules of version 2")[0]
+    assert "not yet defined" not in intro and "(section 8)" in intro and "(section 9)" in intro
+    table = text.split("### 6.1 What the ARM sends in version 2")[1].split("\n\n")[1].splitlines()
+    assert [row.split("|")[1].strip() for row in table[2:]] == ["CELLS v2", "ESTIMATE", "STATUS v2"]
+    assert all(row.startswith("|") for row in table)
