@@ -237,7 +237,7 @@ def test_the_readmes_first_five_minutes_work_pasted_in_order(tmp_path):
         elif "replay" in words and "--quit-after" not in words:
             proc = start(line, {**headless, "QT_QPA_PLATFORM": "offscreen"})
             # up: its window runs (offscreen) for as long as a user looks at it
-            assert not wait_until(lambda: proc.poll() is not None, timeout=8), proc.communicate()[0]
+            assert not wait_until(lambda: proc.poll() is not None, timeout=5), proc.communicate()[0]
             code, said = _stop(proc)
             assert code == 0 and "Traceback" not in said, said
         elif "bridge" in words and "--duration" not in words:
