@@ -271,3 +271,27 @@ def test_status_stays_at_one_a_second_after_a_stall_instead_of_catching_up_in_a_
     finally:
         rig.close()
     assert sorted(s.camera for s in statuses) == [0, 1]   # one each for that second, not six
+
+
+def test_a_frame_whose_other_set_was_lost_alone_gets_its_estimate_nine_frames_later():
+    """docs/icd.md 7.9: camera 1's set of frame 3 is lost, every other frame completes: frame 3's
+    ESTIMATE (camera 0 alone) comes once a set PENDING_FRAMES newer has come, not never."""
+    rig = Rig()
+    flat = tuple([5.0] * 10 + [0.0] * 3)
+    try:
+        for seq in range(3):
+            rig.send_turn(seq, flat)
+        rig.send_turn(3, flat, cameras=(0,))
+        for seq in range(4, 4 + PENDING_FRAMES):
+            rig.send_turn(seq, flat)
+            rig.arm.poll()
+        _, before = rig.records()
+        rig.send_turn(4 + PENDING_FRAMES, flat)
+        rig.arm.poll()
+        _, estimates = rig.records()
+    finally:
+        rig.close()
+    assert 3 not in {e.seq for e in before}                           # 8 newer frames: still waiting
+    late = [e for e in estimates if e.seq == 3]
+    assert len(late) == 1 and late[0].cameras == 0b01                 # then written, camera 0 alone
+    assert sorted(e.seq for e in estimates) == list(range(5 + PENDING_FRAMES))

@@ -144,8 +144,11 @@ class ArmStage:
         views[camera] = view
         if all(v is not None for v in views):
             self._estimate(seq, self._pending.pop(seq))
-        while len(self._pending) > PENDING_FRAMES:           # a set that never came: fuse without it
-            oldest = next(iter(self._pending))               # (frames arrive in seq order)
+        # a set that never came: fuse without it once PENDING_FRAMES newer frames have come from any
+        # camera (frames arrive in seq order), or when more than that many wait
+        while self._pending and (len(self._pending) > PENDING_FRAMES
+                                 or next(iter(self._pending)) < seq - PENDING_FRAMES):
+            oldest = next(iter(self._pending))
             self._estimate(oldest, self._pending.pop(oldest))
 
     def _estimate(self, seq: int, views: list[CameraView | None]) -> None:
