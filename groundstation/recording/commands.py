@@ -10,13 +10,13 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from transports.sensor_time import SensorClock, stream_key
 
 from groundstation import topics
 from groundstation.streams.hub import DataHub
-from groundstation.recording.mcap_io import SessionScan, scan
+from groundstation.recording.mcap_io import SessionScan, Writer, scan
 from groundstation.recording.recorder import Recorder, Split
 from groundstation.bridge import FoxgloveBridge
 from groundstation.interrupts import install as install_interrupts

@@ -1,4 +1,5 @@
-"""Reading recordings, complete or cut short: a linear scan that stops cleanly at a truncation.
+"""Reading recordings, complete or cut short: a linear scan that stops cleanly at a truncation; and
+`Writer`, mcap's writer whose files an MCAP validator passes.
 
 `mcap.reader.make_reader(...).iter_messages()` on a seekable file looks for the summary and fails
 on a file whose writer was killed (no summary, no footer); `scan()` reads record by record with the
@@ -7,6 +8,13 @@ canonical=True)` gives every message under its topic's name in this release (`to
 first-release file's `/camera/image` is camera 0's `/camera/0/image`); the channels keep the file's
 names. A split recording (a folder of parts, or a list of them) is scanned as one session
 (`SessionScan`): its parts in order, their channel and schema ids made unique.
+
+mcap's `Writer.finish()` writes a Summary Offset record for every group kind it indexes, also for a
+group it has no record of (a recording has no attachments: an Attachment Index group of 0 bytes).
+In the MCAP specification (Records: Summary Offset, op=0x0E) "each Summary Offset record corresponds
+to a group of summary records with the same opcode", and a validator (`pymcap-cli doctor`) reports
+an offset whose group the summary does not hold as SUMMARY_OFFSET_WITHOUT_GROUP. `Writer` here is
+mcap's, but writes no Summary Offset for an empty group.
 """
 
 from __future__ import annotations
@@ -20,8 +28,31 @@ from typing import Iterator
 from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded, UnsupportedCompressionError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.writer import Writer as _McapWriter
 
 from groundstation import topics
+
+
+class _NonEmptyGroups(list):
+    """The summary offsets mcap's writer collects, without those of an empty group."""
+
+    def append(self, offset) -> None:
+        if offset.group_length:
+            super().append(offset)
+
+
+class Writer(_McapWriter):
+    """mcap's `Writer` (same arguments) that writes no Summary Offset for a summary group the file
+    does not hold (see the module's docstring)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # mcap keeps the offsets in a private list, appended to group by group in finish(); an
+        # mcap that no longer has it must fail here, not write what a validator refuses
+        if not isinstance(getattr(self, "_Writer__summary_offsets", None), list):
+            raise RuntimeError("this mcap version's Writer has no summary offset list: groundstation's Writer "
+                               "needs mending for it")
+        self._Writer__summary_offsets = _NonEmptyGroups()
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,13 +28,14 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from transports.codecs import Frame
 from transports.sensor_time import SensorClocks, clock_key
 
 from groundstation import topics
 from groundstation.streams.sink import QueuedSink
+from groundstation.recording.mcap_io import Writer
 
 log = logging.getLogger(__name__)
 
