@@ -548,3 +548,144 @@ def test_the_monitor_serves_foxglove_and_keeps_serving_a_new_source(qtbot, tmp_p
     window.source.stop()
     with pytest.raises(OSError):
         FoxgloveClient(b.url, open_timeout=2)
+
+
+# --- what connects, and the shipped layout ---------------------------------------------------------
+
+def test_the_bridge_speaks_foxglove_sdk_v1_and_refuses_the_legacy_subprotocol_with_http_400(bridge):
+    """foxglove-sdk 0.30's server accepts `foxglove.sdk.v1` (and its `.1` revision) and nothing else,
+    with no option to add one: a client that asks for `foxglove.websocket.v1` alone (the
+    @foxglove/ws-protocol client, Lichtblick before 1.22) gets HTTP 400; one that offers both connects."""
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+    _, b = bridge
+    with pytest.raises(InvalidStatus, match="HTTP 400"):
+        connect(b.url, subprotocols=["foxglove.websocket.v1"], open_timeout=10)
+    with connect(b.url, subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"], open_timeout=10) as ws:
+        assert ws.subprotocol == "foxglove.sdk.v1"
+        assert json.loads(ws.recv(timeout=10))["op"] == "serverInfo"
+
+
+LAYOUT = ROOT / "resources" / "foxglove" / "vs-groundstation-layout.json"
+
+
+def mosaic_leaves(node):
+    """The panel ids of a Foxglove layout's mosaic tree (a panel id, or a split of two nodes)."""
+    if isinstance(node, str):
+        yield node
+    else:
+        yield from mosaic_leaves(node["first"])
+        yield from mosaic_leaves(node["second"])
+
+
+def layout_paths(layout: dict) -> dict[str, set[str]]:
+    """topic -> the message fields the layout's panels name ('' for a topic a panel shows whole)."""
+    paths: dict[str, set[str]] = {}
+    for panel, config in layout["configById"].items():
+        kind = panel.split("!")[0]
+        if kind == "Image":
+            mode = config["imageMode"]
+            for topic in (mode["imageTopic"], *mode["annotations"]):
+                paths.setdefault(topic, set()).add("")
+        elif kind == "Plot":
+            for series in config["paths"]:
+                topic, field = series["value"].split(".", 1)
+                paths.setdefault(topic, set()).add(field)
+        elif kind == "RawMessages":
+            paths.setdefault(config["topicPath"], set()).add("")
+    return paths
+
+
+def field_of(document: dict, field: str):
+    for key in field.split(".") if field else ():
+        if not isinstance(document, dict) or key not in document:
+            return None
+        document = document[key]
+    return document
+
+
+def schema_field(schema: dict, field: str) -> dict | None:
+    for key in field.split("."):
+        schema = schema.get("properties", {}).get(key)
+        if schema is None:
+            return None
+    return schema
+
+
+def test_the_shipped_foxglove_layout_is_an_image_with_its_annotations_three_plots_and_the_link_stats():
+    layout = json.loads(LAYOUT.read_text())
+    assert set(layout) == {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
+    panels = list(mosaic_leaves(layout["layout"]))
+    assert sorted(panels) == sorted(layout["configById"])             # every panel placed, once
+    assert sorted(p.split("!")[0] for p in panels) == ["Image", "Plot", "Plot", "Plot", "RawMessages"]
+    config = layout["configById"]
+    mode = config["Image!camera0"]["imageMode"]
+    assert mode["imageTopic"] == topics.camera_topic(0, "image")
+    assert mode["annotations"] == {topics.annotations_topic(0): {"visible": True}}
+    plotted = {series["value"] for p in panels if p.startswith("Plot!") for series in config[p]["paths"]}
+    assert {f"{topics.SERIAL_ESTIMATE}.axis_deg", f"{topics.SERIAL_ESTIMATE}.rate_dps",
+            f"{topics.mavlink_topic('HIGHRES_IMU')}.xgyro"} <= plotted
+    assert config["RawMessages!linkstats"]["topicPath"] == topics.LINK_STATS
+    for topic in layout_paths(layout):
+        assert topics.spec_of(topic) is not None, topic                 # a topic of this station
+
+
+@pytest.mark.process
+def test_every_topic_and_field_of_the_layout_is_advertised_by_the_bridge_recorded_and_plotted(tmp_path):
+    """`groundstation bridge --simulate --foxglove PORT -o FILE` with a protocol client subscribed to
+    the layout's topics: each is advertised with a schema that has every field the layout names,
+    and carries a number there (a plot draws something) live and in the recording; the image and
+    annotations topics carry Foxglove's schemas. The listener of the docs (scripts/foxglove_listen.py)
+    prints /serial/estimate from the same bridge."""
+    layout = layout_paths(json.loads(LAYOUT.read_text()))
+    port = free_tcp_port()
+    out = tmp_path / "live.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "bridge", "--simulate", "--foxglove",
+                             f"127.0.0.1:{port}", "-o", str(out)], cwd=ROOT, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    found: dict[str, set[str]] = {t: set() for t in layout}
+    advertised: dict[str, dict] = {}
+    try:
+        deadline = time.monotonic() + 90
+        client = None
+        while client is None and time.monotonic() < deadline:
+            try:
+                client = FoxgloveClient(f"ws://127.0.0.1:{port}", want=lambda topic: topic in layout, keep=50)
+            except OSError:
+                time.sleep(0.2)
+        assert client is not None, "the bridge never listened"
+        with client:
+            def look() -> bool:
+                for topic, d in list(client.data.items()):
+                    advertised[topic] = d.channel
+                    for payload in d.payloads:
+                        message = json.loads(payload)
+                        found[topic] |= {f for f in layout[topic] if f == "" or
+                                         isinstance(field_of(message, f), (int, float))}
+                client.reset_counts()
+                return all(found[t] == layout[t] for t in layout) or bool(client.errors)
+            wait_until(look, timeout=150, interval=0.3)
+            assert not client.errors
+        assert found == layout, f"fields never carried a number: " \
+                                f"{ {t: layout[t] - found[t] for t in layout if found[t] != layout[t]} }"
+        listened = subprocess.run([sys.executable, "scripts/foxglove_listen.py", f"ws://127.0.0.1:{port}",
+                                   topics.SERIAL_ESTIMATE, "3"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert listened.returncode == 0, listened.stderr
+        lines = listened.stdout.splitlines()
+        assert len(lines) == 3 and all(set(json.loads(line.split(" ", 1)[1])) >= {"seq", "axis_deg"} for line in lines)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err[-2000:]
+    for topic, fields in layout.items():
+        schema = json.loads(advertised[topic]["schema"])
+        assert all(schema_field(schema, f) is not None for f in fields if f), (topic, fields)
+    assert advertised[topics.camera_topic(0, "image")]["schemaName"] in ("foxglove.RawImage", "foxglove.CompressedImage")
+    assert advertised[topics.annotations_topic(0)]["schemaName"] == "foxglove.ImageAnnotations"
+    recorded: dict[str, set[str]] = {t: set() for t in layout}
+    for m in scan(out):
+        if m.topic in layout and recorded[m.topic] != layout[m.topic]:
+            message = json.loads(m.data)
+            recorded[m.topic] |= {f for f in layout[m.topic] if f == "" or
+                                  isinstance(field_of(message, f), (int, float))}
+    assert recorded == layout
