@@ -1,9 +1,13 @@
 """Foxglove live: the station's topics served over Foxglove's WebSocket protocol, without Qt.
 
 `FoxgloveBridge(hub, host, port)` starts a `foxglove-sdk` WebSocket server (subprotocol
-`foxglove.sdk.v1`; in the Foxglove app: Open connection -> Foxglove WebSocket -> ws://HOST:PORT)
-and is a sink of the hub, like the recorder: it serves what the recorder records, under the same
-topic names, with the same JSON schemas and bytes (`topics.to_record`): /serial/cells,
+`foxglove.sdk.v1`; in the Foxglove app: Open connection -> Foxglove WebSocket -> ws://HOST:PORT).
+The SDK (0.30) accepts no other subprotocol and has no option for one: a client that offers only
+the legacy `foxglove.websocket.v1` (a WebSocket opened with @foxglove/ws-protocol's
+`FoxgloveClient.SUPPORTED_SUBPROTOCOL`, Lichtblick before 1.22.0) is refused with HTTP 400;
+`SUBPROTOCOL_NOTE` says who connects. The bridge is a sink of the hub, like the recorder: it
+serves what the recorder records, under the same topic names, with the same JSON schemas and
+bytes (`topics.to_record`): /serial/cells,
 /serial/estimate, /serial/status, /sim/truth, /fusion/estimate, /mavlink/<NAME>, and per camera
 /camera/<i>/image (foxglove.RawImage or CompressedImage), /camera/<i>/annotations (the flow as
 foxglove.ImageAnnotations, stamped like its image), /camera/<i>/cells and /camera/<i>/flow (the raw
@@ -47,6 +51,7 @@ QUEUE_CAPACITY = 4096               # > 10 s of 350 Hz records; frames are fewer
 READVERTISE_AFTER_S = 1.0           # a new channel still without a subscriber after this is advertised again
 READVERTISE_MAX = 3
 SERVER_NAME = "vs-groundstation"
+SUBPROTOCOL_NOTE = "subprotocol foxglove.sdk.v1: Foxglove, Lichtblick 1.22 or later"
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -202,7 +207,8 @@ class FoxgloveBridge(QueuedSink):
 
     def announcement(self) -> str:
         """What a command says as the server starts: where, and that the network can watch if so."""
-        text = f"serving Foxglove on {self.url} (in Foxglove: Open connection, Foxglove WebSocket, {self.url})"
+        text = (f"serving Foxglove on {self.url} (in Foxglove: Open connection, Foxglove WebSocket, {self.url}; "
+                f"{SUBPROTOCOL_NOTE})")
         if not is_loopback(self.host):
             text += (f"\nthe Foxglove server listens on {self.host}:{self.port}, not on loopback: anyone who can "
                      f"reach this machine can watch the stream")

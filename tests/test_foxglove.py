@@ -564,6 +564,7 @@ def test_the_bridge_speaks_foxglove_sdk_v1_and_refuses_the_legacy_subprotocol_wi
     with connect(b.url, subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"], open_timeout=10) as ws:
         assert ws.subprotocol == "foxglove.sdk.v1"
         assert json.loads(ws.recv(timeout=10))["op"] == "serverInfo"
+    assert "subprotocol foxglove.sdk.v1: Foxglove, Lichtblick 1.22 or later" in b.announcement()   # said at start
 
 
 LAYOUT = ROOT / "resources" / "foxglove" / "vs-groundstation-layout.json"
