@@ -229,7 +229,11 @@ def test_a_protocol_client_gets_the_recorders_topics_schemas_and_bytes(bridge):
         wait_for(lambda: b.clients == 1, what="the client's subscription")
         hub.publish(topics.camera_topic(0, "image"), frame())   # advertises the camera's topics
         wait_for(lambda: "/camera/0/annotations" in client.topics(), what="the camera topics advertised")
-        wait_for(lambda: len(b._subscriptions.active) >= 5, what="the subscriptions to every channel")
+        # every channel the bridge now has with a subscriber: under load a subscription can answer
+        # a channel that was already advertised again (see the bridge's docstring), so counting the
+        # subscriptions made is not enough
+        wait_for(lambda: len(b._channels) >= 5 and all(c.has_sinks() for c in list(b._channels.values())),
+                 what="a subscriber on every channel")
         for seq in range(1, 201):
             hub.publish(topics.SERIAL_CELLS, cells(seq))
         hub.publish(topics.camera_topic(0, "image"), frame(frame_id=8, t_us=200_000_000))
