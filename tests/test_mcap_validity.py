@@ -94,6 +94,7 @@ def test_simulated_recordings_whole_split_and_stopped_by_ctrl_c_pass_the_mcap_do
         finally:
             proc.kill()
     for path in (whole, *parts, stopped):
-        report = doctor(path)
-        assert report.message_count > 0, path
         assert problems(path) == [], path
+    # (a split's last part can hold no message: the rotation came just before the end)
+    assert doctor(whole).message_count > 0 and doctor(stopped).message_count > 0
+    assert sum(doctor(p).message_count for p in parts) > 0
