@@ -38,7 +38,7 @@ def test_a_cold_first_run_says_it_compiles_and_the_install_warms_the_cache(tmp_p
     cold = _run(["-m", "groundstation.cli", "record", "--simulate", "--duration", "1", "-o", str(out)], cache)
     assert cold.returncode == 0, cold.stderr
     said = cold.stderr
-    assert "the simulated sensor is compiling its" in said and "kernels before its first frame" in said, said
+    assert "the simulated sensor is compiling" in said and "kernels before its first frame" in said, said
     assert "the simulated sensor compiled its kernels in" in said, said
     # ... and a first run still holds every record the sensor made
     made = [line for line in said.splitlines() if line.startswith("the simulated sensor made")]

@@ -17,9 +17,9 @@ import time
 KERNEL_MODULES = ("camera", "emd", "gradient", "integration", "preprocess", "render", "world")
 TEST_ONLY = {"render.atan2_f32"}           # compiled by its test, never by the sensor
 
-#: what a first run compiles, measured from a fresh clone on the 2-core reference machine
-#: (`python -m transports.standin.kernels` in the clone, before anything else ran there)
-COLD_COMPILE_S = 40
+#: what the warm-up takes on a fresh clone of the 2-core reference machine (`make` in the clone: 55 s,
+#: docs/figures.md)
+COLD_COMPILE_S = 60
 
 
 def _dispatchers():

@@ -334,9 +334,8 @@ def _child(fd: int) -> int:
             if command == "start":
                 running, started = True, time.monotonic()
                 if compiling:
-                    send("notice", f"the simulated sensor is compiling its {compiling} kernels before its first "
-                                   f"frame (a first run after install: about {kernels.COLD_COMPILE_S} s on a "
-                                   f"2-core machine; `make` caches them at install)")
+                    send("notice", f"the simulated sensor is compiling {compiling} kernels before its first frame "
+                                   f"(their cache is cold: a first run; `make` fills it at install)")
                 standin.start()
             elif command == "halt":
                 standin.halt()
