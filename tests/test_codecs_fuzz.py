@@ -280,6 +280,7 @@ def mangle_datagrams(data, datagrams, ops: str):
     return operations, datagrams
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.lists(frames(), min_size=1, max_size=4), st.data())
 def test_udp_shuffled_dropped_duplicated_and_flipped_fragments(frame_list, data):

@@ -40,6 +40,7 @@ def test_grating_response_is_direction_selective_and_tuned():
     assert down > 2 * slow and down > 2 * fast  # a temporal-frequency optimum between 1 and 40 Hz
 
 
+@pytest.mark.slow
 def test_a_square_sweeping_down_a_cells_column_excites_that_cell():
     az = float(geometry.VS_CENTRES_DEG[2])      # VS3's column
     down = rf_sweep("v", az, -1, bins=12)

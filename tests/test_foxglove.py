@@ -282,6 +282,7 @@ def test_nothing_is_encoded_for_a_channel_nobody_subscribed_to(bridge, monkeypat
         assert set(client.data) == {"/serial/cells"}
 
 
+@pytest.mark.slow
 def test_a_channel_whose_subscription_was_lost_is_advertised_again_and_then_flows(bridge, monkeypatch):
     """The SDK can lose a subscription that answers a channel's advertisement at once (it answers
     "Unknown channel ID"): a client that lets the first advertisement of /serial/cells pass, as if

@@ -65,6 +65,7 @@ def test_the_gyro_calibrates_the_visual_rate_and_the_delay_is_measured():
     assert hub.inertial.errors == 0
 
 
+@pytest.mark.slow
 def test_a_camera_turned_on_its_mount_is_aligned_against_the_gyro_and_the_monitor_can_say_by_how_much():
     """The visual axis reads 0.8 deg too low on every axis (a camera turned about its optical axis, or
     its lens centre a pixel off) while the vehicle turns about axes from -60 to 60 deg. After 20 s

@@ -96,6 +96,7 @@ def _median_estimates(sensor, n: int, settle: int = 60):
     return float(np.nanmedian(rates)), float(np.nanmedian(axes)), float(np.nanmedian(paper))
 
 
+@pytest.mark.slow
 def test_the_rate_and_axis_do_not_depend_on_the_scenes_contrast_the_papers_slope_does():
     base = make_scene("A", 0)
     results = {}
@@ -118,6 +119,7 @@ def test_signs_and_axes_follow_the_right_hand_rule(axis, rate):
     assert got_rate == pytest.approx(rate, rel=0.1)
 
 
+@pytest.mark.slow
 def test_yaw_which_the_vs_cells_cannot_see_is_estimated_too():
     renderer = FisheyeRenderer(make_scene("B", 0))
     camera = CameraModel(seed=3)
@@ -134,6 +136,7 @@ def test_yaw_which_the_vs_cells_cannot_see_is_estimated_too():
     assert abs(wx) < 3.0 and abs(wy) < 3.0
 
 
+@pytest.mark.slow
 def test_response_is_monotone_past_500_dps_and_flagged_where_the_model_fails():
     readings = {}
     for rate in (200.0, 500.0, 2000.0):
@@ -171,6 +174,7 @@ def test_the_paper_estimator_is_unchanged_by_the_choice():
         PipelineConfig(estimator="fancy")
 
 
+@pytest.mark.slow
 def test_sums_turn_into_the_body_frame_and_two_cameras_fuse():
     m, b, e = normal_equations(np.arange(1.0, 11.0))
     assert np.array_equal(pack_sums(m, b, e), np.arange(1.0, 11.0))

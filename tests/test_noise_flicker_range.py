@@ -26,6 +26,7 @@ def run(scene, axis, rate, frames, keep, arithmetic="float", options=None, noise
     return sensor, [sensor.step()[0] for _ in range(frames)][-keep:]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arithmetic", ["fixed", "float"])
 def test_the_sums_with_the_noise_sum_and_the_brightness_term_are_the_references(arithmetic):
     """Bit for bit in fixed point (the noise table indexed by the high-pass's state, the centring in
@@ -46,6 +47,7 @@ def test_the_sums_with_the_noise_sum_and_the_brightness_term_are_the_references(
     assert r.sums[NOISE_SUM] > 0 and r.sums[9] > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scene,noise", [("B", 1.0), ("E", 1.0), ("E", 4.0)])
 def test_the_noise_sum_predicts_what_the_noise_adds_to_the_temporal_energy(scene, noise):
     """A camera that does not move: all of e_tt is noise, and the noise sum says how much (within
@@ -65,6 +67,7 @@ def test_noise_table_entries_grow_in_the_dark_and_with_the_noise():
     assert np.all(noise_table(lut, lambda mu: np.zeros_like(mu)) == 0)
 
 
+@pytest.mark.slow
 def test_in_dim_light_the_rate_no_longer_reads_low():
     """Light x0.1, the sensor's noise through the gain at its limit (8): without the noise sum the
     fit's rate reads ~40 % low (the noise inflates M); with it, within 10 %."""
@@ -77,6 +80,7 @@ def test_in_dim_light_the_rate_no_longer_reads_low():
     assert np.mean(np.isfinite(with_noise)) >= 0.9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("hz,depth", [(100.0, 0.2), (100.0, 0.5), (120.0, 0.2)])
 def test_mains_flicker_leaves_the_estimate_as_in_steady_light(hz, depth):
     steady = run("E", 45.0, 30.0, 250, 150)[1]
@@ -92,6 +96,7 @@ def test_mains_flicker_leaves_the_estimate_as_in_steady_light(hz, depth):
     assert a1 <= a0 + 0.1 and a1 <= 0.6 and r1 <= 0.03
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_rotation_so_fast_that_its_reading_folds_back_is_flagged(seed):
     """C at 1587 deg/s: the fit's reading folds down to a few tens of deg/s, where the reading alone

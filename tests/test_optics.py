@@ -99,6 +99,7 @@ def test_the_panorama_renderer_with_the_nominal_lens_is_todays_bit_for_bit(scene
             assert np.array_equal(renderer.render(r), today.render(r))
 
 
+@pytest.mark.slow
 def test_render_pose_is_render_of_the_panorama_view_bit_for_bit(scene_a):
     # a rotation-only pose: the attitude C = D R D (sensor_core.trajectory), so camera_to_ned = C D = D R
     r = geometry.rotation_matrix(np.array([-0.2, 0.9, 0.4]), 1.3)
@@ -128,6 +129,7 @@ def test_a_spot_is_seen_at_the_true_angle_through_a_longer_angle_per_pixel():
     assert wide[0] < nominal[0] - 0.6                           # 0.76 px nearer the centre
 
 
+@pytest.mark.slow
 def test_a_centre_offset_of_one_pixel_shifts_the_image_one_pixel_right(scene_a):
     r = geometry.rotation_matrix(np.array([0.1, 0.4, -0.9]), 2.1)
     nominal = FisheyeRenderer(scene_a).render(r)

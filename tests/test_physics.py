@@ -36,6 +36,7 @@ def mean_flow_about(axis, rate_dps=60.0, frames=60):
     return acc
 
 
+@pytest.mark.slow
 def test_flow_signs_follow_the_image_convention():
     # The project's camera frame (docs/conventions.md section 1; X forward, Y right, Z up) is left-handed: Rot(+Z) takes X to Y, so the camera
     # turns right and the world moves left in the image.
@@ -48,6 +49,7 @@ def test_flow_signs_follow_the_image_convention():
     assert roll[1, 60:180, 150:220].mean() > 0 and roll[1, 60:180, 20:90].mean() < 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rate", [60.0, -60.0])
 def test_rate_sign_follows_the_right_hand_rule(rate):
     r = run_trial(TEST_SCENE, 20.0, rate)
@@ -141,6 +143,7 @@ def image_grating_response(wavelength_px: float, tf_hz: float, seconds: float = 
 TFS_HZ = np.geomspace(3.0, 16.0, 15)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("wavelength_px", [16.0, 31.0, 62.0])     # 12, 24, 48 deg at the 0.77 deg pixels
 def test_velocity_optimum_is_at_a_temporal_frequency_of_7_3_hz(wavelength_px):
     measured = [image_grating_response(wavelength_px, f) for f in TFS_HZ]
@@ -168,6 +171,7 @@ def test_the_papers_arena_grating_has_the_same_optimum():
     assert log_parabola_peak(tfs, resp) == pytest.approx(discrete_optimum_hz(), rel=0.015), resp
 
 
+@pytest.mark.slow
 def test_static_scene_gives_no_valid_estimate():
     for scene in ("A", "D"):
         sensor = SimulatedSensor(scene, ConstantRotation(0.0, 0.0), seed=4, renderer=renderer_for(scene, 0))

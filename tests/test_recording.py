@@ -794,6 +794,7 @@ def test_a_message_the_recorder_cannot_encode_is_counted_as_dropped_and_the_rest
     assert kept == [{"seq": 2, "axis_deg": 20.0, "rate_dps": 60.0}, {"event": "dropped", "dropped": 1}]
 
 
+@pytest.mark.slow
 def test_link_stats_carry_the_hub_processors_error_counts_once_one_has_failed(tmp_path):
     """The station's processors report their error counts on /link/stats: a session without a
     failure writes the document it always did; once the station's ARM stage raises, every
