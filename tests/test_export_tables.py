@@ -8,9 +8,11 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import socket
 import time
 import zipfile
+from pathlib import Path
 from types import MappingProxyType
 
 import h5py
@@ -367,39 +369,22 @@ def test_parquet_reads_in_duckdb_and_polars_where_they_are_installed(exported):
 
 # --- 6. HDF5 into pandas ----------------------------------------------------------------------------
 
-#: the snippet of the HDF5 docs page, as it stands there
-HDF5_TO_PANDAS = '''
-import h5py
-import pandas as pd
-
-def hdf5_table(path, topic):
-    """One topic's group of an HDF5 export as a DataFrame (images and flows left out), the units in
-    df.attrs["units"]; an array dataset is spread over its elements (dendrites_VS1, ...)."""
-    columns, units = {}, {}
-    with h5py.File(path, "r") as f:
-        for name, ds in f[topic].items():
-            if ds.ndim > 2:
-                continue
-            data = ds[()]
-            unit = ds.attrs.get("units")
-            if data.dtype == object:
-                data = [x.decode() for x in data]
-            if ds.ndim == 1:
-                columns[name], units[name] = data, unit
-                continue
-            labels = ds.attrs.get("columns", range(ds.shape[1]))
-            for i, label in enumerate(labels):
-                columns[f"{name}_{label}"] = data[:, i]
-                units[f"{name}_{label}"] = unit if isinstance(unit, str) else unit[i]
-    df = pd.DataFrame(columns)
-    df.attrs["units"] = units
-    return df
-
-cells = hdf5_table(PATH, "/serial/cells")
-'''
+#: the page whose HDF5 section holds the snippet that loads a group into pandas
+RECORDING_PAGE = Path(__file__).resolve().parents[1] / "docs" / "recording.md"
 
 
-def test_the_documented_snippet_loads_an_hdf5_group_into_pandas_where_read_hdf_cannot(exported, session):
+def _hdf5_snippet() -> str:
+    """The python block of docs/recording.md that defines `hdf5_table`, as the page has it."""
+    blocks = re.findall(r"^```python\n(.*?)^```$", RECORDING_PAGE.read_text(), flags=re.M | re.S)
+    found = [block for block in blocks if "def hdf5_table(" in block]
+    assert len(found) == 1, f"{RECORDING_PAGE.name} holds {len(found)} python blocks defining hdf5_table"
+    return found[0]
+
+
+def test_the_documented_snippet_loads_an_hdf5_group_into_pandas_where_read_hdf_cannot(exported, session, tmp_path,
+                                                                                        monkeypatch):
+    """docs/recording.md's snippet, run as the page writes it, in a folder where its `flight.h5` is
+    this session's HDF5 export."""
     pd = pytest.importorskip("pandas")
     _, expected = session
     try:
@@ -410,8 +395,12 @@ def test_the_documented_snippet_loads_an_hdf5_group_into_pandas_where_read_hdf_c
     else:
         with pytest.raises((ValueError, TypeError, KeyError)):      # not the layout pandas' HDFStore writes
             pd.read_hdf(exported["hdf5"], "/serial/cells")
-    scope = {"PATH": str(exported["hdf5"])}
-    exec(HDF5_TO_PANDAS, scope)
+    snippet = _hdf5_snippet()
+    assert 'hdf5_table("flight.h5", "/serial/cells")' in snippet
+    (tmp_path / "flight.h5").symlink_to(exported["hdf5"])
+    monkeypatch.chdir(tmp_path)
+    scope = {}
+    exec(compile(snippet, str(RECORDING_PAGE), "exec"), scope)
     cells = scope["cells"]
     serial = expected["serial"]
     assert len(cells) == len(serial) and cells["seq"].tolist() == [r.seq for r in serial]
