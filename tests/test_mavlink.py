@@ -301,3 +301,22 @@ def test_an_autopilot_without_highres_imu_is_asked_for_scaled_imu():
     asked = [int(m.param1) for m in vehicle.received if m.get_type() == "COMMAND_LONG"]
     assert asked.count(mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU) == 2            # tried twice, never came ...
     assert mavlink2.MAVLINK_MSG_ID_SCALED_IMU in asked                       # ... so SCALED_IMU instead
+
+
+def test_a_message_whose_own_time_does_not_fit_an_mcap_time_is_recorded_at_time_0(tmp_path):
+    """A HIGHRES_IMU with time_usec = 2**60 (a u64 on the wire, 1000 times too many ns for MCAP's u64
+    publish_time) stopped the whole recording ("recorder stopped by an error"): it is recorded with
+    publish_time 0 (no own time), and the recording goes on."""
+    from groundstation import topics
+    from groundstation.recording.recorder import Recorder
+    fields = {"time_usec": 2**60, "xgyro": 0.5}
+    odd = MavlinkMessage("HIGHRES_IMU", 105, fields, 1, 1, 0)
+    assert odd.time_ns == 0
+    assert MavlinkMessage("HIGHRES_IMU", 105, {"time_usec": 5, "xgyro": 0.5}, 1, 1, 1).time_ns == 5000
+    path = tmp_path / "odd.mcap"
+    recorder = Recorder(path)
+    recorder.offer(topics.mavlink_topic("HIGHRES_IMU"), odd, 1.0)
+    recorder.offer(topics.mavlink_topic("HIGHRES_IMU"), MavlinkMessage("HIGHRES_IMU", 105, fields, 1, 1, 1), 1.1)
+    assert recorder.stop() is None
+    times = [m.publish_time for m in scan(path) if m.topic == "/mavlink/HIGHRES_IMU"]
+    assert times == [0, 0]

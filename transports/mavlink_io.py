@@ -38,13 +38,16 @@ class MavlinkMessage:
 
     @property
     def time_ns(self) -> int:
-        """The message's own time in ns (time_usec or time_boot_ms), 0 when it has none."""
+        """The message's own time in ns (time_usec or time_boot_ms), 0 when it has none or when it
+        does not fit an MCAP time (a u64 of ns: a time_usec of a u64 can be 1000 times more)."""
         f = self.fields
         if "time_usec" in f:
-            return int(f["time_usec"]) * 1000
-        if "time_boot_ms" in f:
-            return int(f["time_boot_ms"]) * 1_000_000
-        return 0
+            ns = int(f["time_usec"]) * 1000
+        elif "time_boot_ms" in f:
+            ns = int(f["time_boot_ms"]) * 1_000_000
+        else:
+            return 0
+        return ns if 0 <= ns < 2**64 else 0
 
 
 
