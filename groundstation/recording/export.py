@@ -56,7 +56,7 @@ the topic's slashes as underscores) per topic, so per camera for the camera topi
   /camera/<i>/image  camera_<i>_image_*  log_time, publish_time, width, height, jpeg, pixels (n, H, W) uint8
   /camera/<i>/flow   camera_<i>_flow_*   log_time, publish_time, stride, scale, h, w, values (n, 2, h, w) float32
   /can/<i>/cells     can_<i>_cells_*     log_time, publish_time (0: the bus carries no time), seq,
-                                         dendrites (as they crossed camera i's CAN bus), sums (n, 10:
+                                         dendrites (as they crossed camera i's CAN bus), sums (n, 11:
                                          the gradient sums, NaN for a set without them)
   /mavlink/<NAME>    mavlink_<NAME>_*    log_time, publish_time, and every numeric field of the message
                                          as pymavlink names it (integers in their MAVLink type, floats
