@@ -101,25 +101,40 @@ def test_a_replay_opens_on_its_first_frame_with_everything_drawn_without_play(re
     assert window.timeline_dock.isVisible() and window.timeline_dock.height() < 60   # a thin row of its own
 
 
+def _flowing(recording) -> int:
+    """The index of a /link/stats message at which both the serial and the UDP link were delivering,
+    with a second of serial records before it: where a seek shows full charts and live rows (a
+    recording made on a busy machine starts its sensor seconds into the file, so no fixed time is)."""
+    serial_ns = np.array([m.log_time for m in recording.by_topic[topics.SERIAL_CELLS]], np.int64)
+    for k, message in enumerate(recording.link_stats):
+        links = json.loads(message.data)["links"]
+        if all(links.get(name, {}).get("messages_per_s", 0) > 0 for name in ("serial", "udp")) and \
+                np.searchsorted(serial_ns, recording.link_stats_ns[k]) > RATE_HZ:
+            return k
+    raise AssertionError("the recording never had both links delivering with a second of records")
+
+
 def test_a_seek_redraws_at_once_and_the_links_are_the_recorded_ones(replay_window, qtbot):
     window, source = replay_window()
     qtbot.waitUntil(lambda: _image(window) is not None, timeout=DEADLINE_MS)
     before = _image(window)
-    source.seek(3.5)
+    recording = source.recording
+    i = _flowing(recording)
+    at = (int(recording.link_stats_ns[i]) - recording.start_ns) / 1e9 + 0.25
+    source.seek(at)
     # at once: the frame of the new position, the charts filled up to it, the recorded link rows
     # (a seek while paused: nothing but the seek can redraw, so a generous deadline still tests that)
-    qtbot.waitUntil(lambda: not np.array_equal(_image(window), before) and window.strips.points > 350,
+    qtbot.waitUntil(lambda: not np.array_equal(_image(window), before) and window.strips.points > RATE_HZ,
                     timeout=DEADLINE_MS)
-    assert not source.playing and source.position_s == pytest.approx(3.5)
+    assert not source.playing and source.position_s == pytest.approx(at)
     qtbot.waitUntil(lambda: window.link_rows() and window.link_rows()[0].status.startswith("recorded at"),
                     timeout=DEADLINE_MS)
-    # what the operator saw at 3.5 s: the rows of the file's newest /link/stats before it, as recorded
-    recording = source.recording
-    i = int(np.searchsorted(recording.link_stats_ns, recording.start_ns + 3_500_000_000, "right")) - 1
+    # what the operator saw there: the rows of the file's newest /link/stats before it, as recorded
+    assert int(np.searchsorted(recording.link_stats_ns, recording.start_ns + round(at * 1e9), "right")) - 1 == i
     stats = json.loads(recording.link_stats[i].data)["links"]
     rows = {row.name: row for row in window.link_rows()}
     assert {"serial", "udp"} <= set(rows) == set(stats)
-    since = 3.5 - (int(recording.link_stats_ns[i]) - recording.start_ns) / 1e9
+    since = at - (int(recording.link_stats_ns[i]) - recording.start_ns) / 1e9
     for name in ("serial", "udp"):
         assert stats[name]["messages_per_s"] > 0
         assert rows[name].messages_per_s == pytest.approx(stats[name]["messages_per_s"])

@@ -426,7 +426,13 @@ class StandIn:
                     time.sleep(-lateness)
 
     def _run(self) -> None:
-        self.run_frames(None)
+        try:
+            self.run_frames(None)
+        except Exception:
+            # halted in the middle of a frame (before the first one, `halt` does not wait for the
+            # compiler): the cameras' connections close under it; that is the end asked for
+            if not self._stop.is_set():
+                raise
 
     def _images_every(self) -> int:
         """Every how many frames the cameras hand their image and flow over: twice per daemon
