@@ -491,7 +491,7 @@ def test_serial_noise_turns_the_serial_row_amber_without_loss_over_1_percent(mon
 
     qtbot.waitUntil(amber_and_not_lossy, timeout=DEADLINE_MS)
     row = _panel_row(panel, "serial")
-    assert row["state"] == "connected" and int(row["msg/s"]) > 50
+    assert row["state"] == "open" and int(row["msg/s"]) > 50
     assert _panel_row(panel, "udp")["CRC err"] == "0"              # the noise is on the serial link only
 
 

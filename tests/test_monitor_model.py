@@ -217,6 +217,58 @@ def test_frames_are_decoded_with_their_flow_field_and_camera_0s_v_over_d():
     assert model.frames()[0].field.block_px == 48
 
 
+def test_with_a_preparer_frames_are_decoded_on_its_thread_and_a_replaced_one_is_counted_skipped(monkeypatch):
+    import threading
+    import time
+
+    from groundstation.monitor import model as model_module
+    hub, clock = _hub()
+    model = MonitorModel(hub)
+    decoded_on = []
+    plain = model_module.decode_image
+
+    def decode(image):
+        decoded_on.append(threading.current_thread().name)
+        return plain(image)
+    monkeypatch.setattr(model_module, "decode_image", decode)
+    preparer = model.prepare_frames()
+    try:
+        pixels = np.full((240, 240), 77, np.uint8)
+        frame = Frame(1, image=ImageRaw(240, 240, pixels), flow=_flow())
+        hub.publish(topics.camera_topic(0, "image"), frame, 1.0)
+
+        def ready(n):
+            deadline = time.monotonic() + 10.0
+            while len(decoded_on) < n and time.monotonic() < deadline:
+                time.sleep(0.005)
+            time.sleep(0.05)
+        ready(1)
+        (shown,) = model.frames()
+        assert decoded_on == ["monitor frames"]                       # not the caller's (the GUI's) thread
+        assert shown.image[0, 0] == 77 and len(shown.field) > 0 and model.skipped_frames() == 0
+        assert model.frames() == []                                   # taken
+        for seq in (2, 3):                                            # two frames before the window takes one
+            hub.publish(topics.camera_topic(0, "image"), Frame(seq, image=ImageRaw(240, 240, pixels), flow=_flow()), 1.0 + seq)
+            ready(seq)
+        assert [f.t_rx for f in model.frames()] == [4.0]              # the newer one is drawn ...
+        assert model.skipped_frames() == 1                            # ... the other one is counted
+        new_hub, _ = _hub()
+        model.attach(new_hub, None)                                   # a new source: its hub's frames
+        new_hub.publish(topics.camera_topic(0, "image"), frame, 9.0)
+        ready(4)
+        assert [f.t_rx for f in model.frames()] == [9.0]
+    finally:
+        model.stop()
+    assert not preparer._thread.is_alive()
+
+
+def test_the_status_bar_says_what_skipped_frames_are():
+    from groundstation.monitor.model import skipped_text
+    assert skipped_text(0) == "every camera frame drawn"
+    assert skipped_text(1) == "1 camera frame skipped (a newer one came before drawing)"
+    assert skipped_text(1234) == "1,234 camera frames skipped (a newer one came before drawing)"
+
+
 def test_a_frame_without_its_image_is_left_out_and_a_raw_one_keeps_its_missing_rows():
     hub, clock = _hub()
     model = MonitorModel(hub)

@@ -625,6 +625,39 @@ def test_colour_name_classifies_plain_colours():
     assert colour_name((0, 0, 255)) == "other" and colour_name((128, 128, 128)) == "other"
 
 
+def test_every_link_panel_column_is_whole_in_the_default_window(qtbot, tmp_path):
+    """At 1280x800 with two cameras' rows: no header or figure is cut ('loss %', 'CRC err' and
+    'rebuilt' were), and no column hides beyond the panel's right edge."""
+    from groundstation.monitor.window import MonitorWindow
+    from groundstation.streams.hub import DataHub
+    settings = QtCore.QSettings(str(tmp_path / "w.ini"), QtCore.QSettings.Format.IniFormat)
+    window = MonitorWindow(DataHub(), None, settings, restore_layout=False)
+    qtbot.addWidget(window)
+    window.show()
+    qtbot.waitExposed(window)
+    qtbot.wait(100)                                         # the default layout's last step
+    assert (window.width(), window.height()) == (1280, 800)
+    panel = window.links
+    counters = {"crc_errors": 0, "malformed": 0, "recovered_fragments": 1234, "data_bytes": 1,
+                "fec_overhead_percent": 21.3}
+    names = ("udp", "udp cam0", "udp cam1", "control", "serial", "serial cam0", "serial cam1", "can", "can cam0", "can cam1")
+    panel.show([SimpleNamespace(name=n, connected=False, messages_per_s=1350.0, bytes_per_s=123_400.0, loss_percent=12.34,
+                                counters=dict(counters), last_seen_age_s=0.512, status="", lost=0) for n in names])
+    qtbot.wait(50)
+    header = panel.horizontalHeader()
+    fm = QtGui.QFontMetrics(header.font())
+    right = 0
+    for c in range(panel.columnCount()):
+        width = header.sectionSize(c)
+        for line in panel.HEADERS[c].split("\n"):
+            assert fm.horizontalAdvance(line) < width, (panel.HEADERS[c], width)
+        for r in range(panel.rowCount()):
+            text = panel.item(r, c).text()
+            assert panel.fontMetrics().horizontalAdvance(text) < width, (text, width)
+        right = header.sectionViewportPosition(c) + width
+    assert right <= panel.viewport().width()
+
+
 def test_link_panel_colours_rows_by_health(qtbot):
     panel = _make(qtbot, LinkPanel, 640, 160, warn_hold_s=0.0)
     assert panel.row_state("serial") == "bad"                               # before the first update
@@ -723,7 +756,7 @@ def test_link_panel_shows_unknown_values_as_dashes(qtbot):
                                  counters={"crc_errors": None, "malformed": None}, status="camera 1")
     panel.show([_snap("serial"), camera_row])
     row = [panel.item(1, c).text() for c in range(panel.columnCount())]
-    assert row == ["serial cam1", "connected", "350", "—", "—", "—", "—", "—", "—", "10 ms"]
+    assert row == ["serial cam1", "open", "350", "—", "—", "—", "—", "—", "—", "10 ms"]
     assert panel.row_state("serial cam1") == "ok" and _row_colours(panel) == ["green", "green"]
     assert panel.item(0, 3).text() == "40.0" and panel.item(0, 5).text() == "0"     # a link's row as before
     # the per-camera loss from sequence numbers: gaps, a late record, a restart, the u32 wrap
@@ -807,11 +840,43 @@ def test_the_legend_says_truth_only_while_there_is_one(qtbot):
     strips = _make(qtbot, StripCharts, 700, 300)
     t = np.linspace(-9.9, 0.0, 100)
     strips.show(t, np.zeros(100), np.zeros(100))
-    labels = lambda: [label.text for _, label in strips.axis_plot.legend.items]   # noqa: E731
-    assert "truth" not in labels()
+    def labels(plot):
+        return [label.text for _, label in plot.legend.items]
+    for plot in (strips.axis_plot, strips.rate_plot):               # the rate chart names its truth too
+        assert "truth" not in labels(plot)
     strips.show(t, np.zeros(100), np.zeros(100), t, np.ones(100), np.ones(100))
-    assert labels().count("truth") == 1
     strips.show(t, np.zeros(100), np.zeros(100), t, np.ones(100), np.ones(100))
-    assert labels().count("truth") == 1
+    for plot in (strips.axis_plot, strips.rate_plot):
+        assert labels(plot).count("truth") == 1
     strips.show(t, np.zeros(100), np.zeros(100))
-    assert "truth" not in labels()
+    for plot in (strips.axis_plot, strips.rate_plot):
+        assert "truth" not in labels(plot)
+
+
+def test_the_rate_chart_draws_its_truth_dashed_over_the_estimate(qtbot):
+    strips = _make(qtbot, StripCharts, 700, 300)
+    t = np.linspace(-9.9, 0.0, 500)
+    strips.rate_range = 300.0
+    strips.show(t, np.zeros(500), np.full(500, 120.0), t, np.zeros(500), np.full(500, 120.0))
+    qtbot.wait(50)
+    top, bottom = strips.rate_plot.getViewBox().sceneBoundingRect().top(), strips.rate_plot.getViewBox().sceneBoundingRect().bottom()
+    pixels = _colours(strips)[int(top):int(bottom)]
+    # where the truth and the estimate coincide the truth's pink dashes show over the cyan
+    assert _colour_count(pixels, StripCharts.TRUTH_COLOUR) > 50
+    assert _colour_count(pixels, StripCharts.RATE_COLOUR) > 50
+
+
+def test_no_legend_lies_over_its_charts_curves(qtbot):
+    strips = _make(qtbot, StripCharts, 620, 260)
+    t = np.linspace(-9.9, 0.0, 500)
+    strips.other_name = "paper (recomputed)"
+    strips.estimate_name = "fused gradient (sensor)"
+    strips.show(t, np.zeros(500), np.full(500, 120.0), t, np.zeros(500), np.full(500, 120.0),
+                other=(t, np.zeros(500), np.full(500, 120.0)), gyro=(t, np.zeros(500), np.full(500, 120.0)))
+    qtbot.wait(50)
+    for plot in (strips.axis_plot, strips.rate_plot):
+        view = plot.getViewBox().sceneBoundingRect()
+        legend = plot.legend.sceneBoundingRect()
+        assert len(plot.legend.items) == 4                            # estimate, other, gyro, truth
+        assert not legend.intersects(view), (plot, legend, view)
+        assert legend.width() <= strips.width() and legend.height() <= 2 * StripCharts.LEGEND_HEIGHT_PX

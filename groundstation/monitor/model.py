@@ -13,19 +13,22 @@ views out and binds them to it (napari's `ViewerModel` beside thin Qt views):
   whether or not the station's recomputation made a row for it (a recomputation that raises leaves
   the other estimator's curve without new rows, never the sensor's);
 - the camera frames (`frames`): the JPEG decoded and the block-mean flow field (`flowfield`)
-  computed here, so the views' paint code only draws them; camera 0's v/D text;
+  computed here, so the views' paint code only draws them; camera 0's v/D text. With
+  `prepare_frames()` (the window) that work runs on a thread of its own (`FramePreparer`) as frames
+  arrive, and `frames()` hands out what it prepared;
 - the link panel's rows (per camera with two), the links' problems in words and which of them are
   new (for stderr), the link figures sampled as plottable fields, the field catalogue and the
   chosen fields' curves, the strip charts' time axis (receive time or the sensor's clock);
 - the figures of `--stats` that come from the hub: the estimators, the bus check.
 
-Everything here runs on the caller's thread (the window's redraw timer); the hub's own derivations
-run on the links' threads. The model imports no PySide6 or pyqtgraph (an import-linter contract).
+Everything else here runs on the caller's thread (the window's redraw timer); the hub's own
+derivations run on the links' threads. The model imports no PySide6 or pyqtgraph (an import-linter contract).
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field as dataclass_field
 
 import cv2
@@ -232,6 +235,14 @@ def flow_field(flow: np.ndarray | None, stride: int, block_px: int) -> flowfield
     return flowfield.block_mean_field(flow, max(1, int(stride)), max(1, int(block_px)))
 
 
+def skipped_text(n: int) -> str:
+    """The status bar's words for the camera frames the monitor did not draw: a newer frame of the
+    same camera arrived before the window drew it (the window draws at most one a redraw)."""
+    if n == 0:
+        return "every camera frame drawn"
+    return f"{n:,} camera frame{'s' if n != 1 else ''} skipped (a newer one came before drawing)"
+
+
 def inertial_summary(fusion: np.ndarray) -> InertialSummary:
     """The line on the visual estimate against the gyro over these /fusion/estimate rows: the axis
     RMS difference (aligned and raw), the rate's, the alignment's turn, its residual and the delay."""
@@ -276,6 +287,78 @@ class _Drawn:
     station: object = None              # ... and the station's newest estimate drawn with it
 
 
+class FramePreparer:
+    """Each camera's newest frame prepared to draw (`MonitorModel.prepare_frame`: the JPEG decoded, the
+    flow field) on a thread of its own as frames arrive, so the window's redraw only hands the views
+    what is ready: measured with two cameras, decoding and the field took 0.5 ms of the GUI thread a
+    redraw. A frame prepared and then replaced by a newer one before the window took it is counted
+    in `skipped`, with the hub's mailbox's own (frames replaced before they were prepared)."""
+
+    def __init__(self, model: "MonitorModel"):
+        self.model = model
+        self._ready: list[FrameShown | None] = [None] * icd.N_CAMERAS
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.skipped = 0                                # prepared, then replaced before it was taken
+        self._hub = None
+        self._thread = threading.Thread(target=self._run, name="monitor frames", daemon=True)
+
+    def start(self) -> "FramePreparer":
+        self.follow(self.model.hub)
+        self._thread.start()
+        return self
+
+    def follow(self, hub) -> None:
+        """Prepare the frames of `hub` (a new source's) from now on."""
+        if self._hub is not None:
+            self._hub.remove_sink(self._sink)
+        self._hub = hub
+        with self._lock:
+            self._ready = [None] * icd.N_CAMERAS
+        hub.add_sink(self._sink)
+        self._wake.set()
+
+    def _sink(self, topic: str, message, t_rx: float) -> None:
+        if topic in _IMAGE_TOPIC_SET:
+            self._wake.set()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(0.25)
+            self._wake.clear()
+            hub = self._hub
+            for camera in range(icd.N_CAMERAS):
+                try:
+                    shown = self.model.prepare_frame(hub, camera)
+                except Exception:                       # a frame that cannot be drawn is left out
+                    continue
+                if shown is None:
+                    continue
+                with self._lock:
+                    if self._ready[camera] is not None:
+                        self.skipped += 1
+                    self._ready[camera] = shown
+
+    def take(self, cameras: int) -> list[FrameShown]:
+        with self._lock:
+            out = [f for f in self._ready[:cameras] if f is not None]
+            for f in out:
+                self._ready[f.camera] = None
+        return out
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._hub is not None:
+            self._hub.remove_sink(self._sink)
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+
+
+_IMAGE_TOPIC_SET = frozenset(IMAGE_TOPICS)
+
+
 class MonitorModel:
     """What the monitor shows of `hub` (see the module docstring). `source`: the running source
     (its kind, its recorded link rows for a replay), or None."""
@@ -292,11 +375,14 @@ class MonitorModel:
         self._time_reference = None                     # the newest serial rows: seq and t_rx to sensor time
         self._reported: dict[str, str] = {}             # what stderr was told of each link
         self._shown_ack = None                          # the camera daemon's newest ack handed out
+        self.preparer: FramePreparer | None = None      # frames prepared on a thread of their own
 
     # --- the source and the layout ----------------------------------------------------------------
     def attach(self, hub, source) -> None:
         """A new source on a fresh hub: one camera until it shows a second, everything drawn afresh."""
         self.hub, self.source = hub, source
+        if self.preparer is not None:
+            self.preparer.follow(hub)
         self.set_cameras(1)
         self.invalidate()
 
@@ -343,25 +429,50 @@ class MonitorModel:
     # --- the camera frames --------------------------------------------------------------------------
     def frames(self) -> list[FrameShown]:
         """Each camera's frame not taken yet, decoded, with its flow field; a frame whose image did
-        not arrive is left out (the view keeps the previous picture)."""
+        not arrive is left out (the view keeps the previous picture). With `prepare_frames()` these
+        are the frames its thread prepared; without, they are prepared here."""
+        if self.preparer is not None:
+            return self.preparer.take(self.n_cameras)
         out = []
         for camera in range(self.n_cameras):
-            received = self.hub.take(IMAGE_TOPICS[camera])
-            if received is None:
-                continue
-            frame = received.frame
-            image, missing = decode_image(frame.image)
-            if image is None and not frame.complete:
-                continue
-            flow = frame.flow.values if frame.flow is not None else None
-            stride = frame.flow.stride if frame.flow is not None else 1
-            v_over_d = None
-            if camera == 0:
-                translation = frame.translation
-                v_over_d = topics.v_over_d_text(translation.v_over_d) if translation is not None else ""
-            field = flow_field(flow, stride, self.block_px) if self.flow_field else None
-            out.append(FrameShown(camera, image, missing, flow, stride, field, v_over_d, received.t_rx))
+            shown = self.prepare_frame(self.hub, camera)
+            if shown is not None:
+                out.append(shown)
         return out
+
+    def prepare_frames(self) -> FramePreparer:
+        """Prepare the frames on a thread of their own from now on (`FramePreparer`); `stop()` ends it."""
+        if self.preparer is None:
+            self.preparer = FramePreparer(self).start()
+        return self.preparer
+
+    def stop(self) -> None:
+        if self.preparer is not None:
+            self.preparer.stop()
+            self.preparer = None
+
+    def skipped_frames(self) -> int:
+        """Camera frames that were not drawn because a newer one of the same camera arrived first."""
+        return self.hub.dropped() + (self.preparer.skipped if self.preparer is not None else 0)
+
+    def prepare_frame(self, hub, camera: int) -> FrameShown | None:
+        """Camera `camera`'s frame not taken yet from `hub`, decoded, with its flow field (None: no
+        new frame, or one whose image did not arrive)."""
+        received = hub.take(IMAGE_TOPICS[camera])
+        if received is None:
+            return None
+        frame = received.frame
+        image, missing = decode_image(frame.image)
+        if image is None and not frame.complete:
+            return None
+        flow = frame.flow.values if frame.flow is not None else None
+        stride = frame.flow.stride if frame.flow is not None else 1
+        v_over_d = None
+        if camera == 0:
+            translation = frame.translation
+            v_over_d = topics.v_over_d_text(translation.v_over_d) if translation is not None else ""
+        field = flow_field(flow, stride, self.block_px) if self.flow_field else None
+        return FrameShown(camera, image, missing, flow, stride, field, v_over_d, received.t_rx)
 
     # --- the profiles ----------------------------------------------------------------------------
     def profiles(self) -> list[ProfileShown]:

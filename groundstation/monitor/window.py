@@ -39,7 +39,8 @@ import groundstation
 from groundstation.streams.station_arm import shipped_config
 from groundstation.streams.hub import HISTORY_S, KEPT_S, DataHub, percentile
 from groundstation.monitor.model import (CAMERA_NAMES, IMAGE_TOPICS, LINK_PANEL_PERIOD_S, TIME_AXES,  # noqa: F401
-                                         FieldRef, MonitorModel, camera_settings_text, estimate_names)
+                                         FieldRef, MonitorModel, camera_settings_text, estimate_names,
+                                         skipped_text)
 from groundstation.monitor.views import AxisDial, CameraView, LinkPanel, ProfilePlot, StripCharts
 from groundstation.monitor.views.fields import FieldChooser
 
@@ -59,6 +60,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         """`foxglove`: a `bridge.FoxgloveBridge` serving the window's hub (it follows a new source)."""
         super().__init__()
         self.model = MonitorModel(hub, source)         # what to draw; this window lays it out and binds it
+        self.model.prepare_frames()                     # frames decoded and their fields computed off this thread
         self.foxglove = foxglove
         self.settings = settings if settings is not None else QtCore.QSettings(SETTINGS_ORG, SETTINGS_APP)
         self.setWindowTitle("VS ego-rotation ground station")
@@ -179,8 +181,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self._fields: list[FieldRef] = []
         self.resize(*DEFAULT_SIZE)
         self.resizeDocks([self.strips_dock], [STRIPS_HEIGHT], QtCore.Qt.Orientation.Vertical)
-        self.resizeDocks([self.strips_dock, self.links_dock], [DEFAULT_SIZE[0] - 560, 420],
-                         QtCore.Qt.Orientation.Horizontal)
+        self._laid_out = False                          # the default layout's last step waits for the first show
         self.clock_label = QtWidgets.QLabel()
         self.source_label = QtWidgets.QLabel(self.source.describe() if self.source else "no source")
         self.fps_label = QtWidgets.QLabel()
@@ -403,14 +404,31 @@ class MonitorWindow(QtWidgets.QMainWindow):
         state = self.settings.value("state")
         if geometry is not None:
             self.restoreGeometry(geometry)
-        if state is not None:
-            self.restoreState(state, LAYOUT_VERSION)        # an older release's layout: the default one
+        if state is not None and self.restoreState(state, LAYOUT_VERSION):   # an older release's: the default one
+            self._laid_out = True                           # the operator's own layout
         fields = self.settings.value("fields")
         if fields:
             self.field_chooser.choose([fields] if isinstance(fields, str) else list(fields))
 
+    def showEvent(self, event) -> None:
+        super().showEvent(event)
+        if not self._laid_out:
+            self._laid_out = True
+            # the link panel as wide as its ten columns (LinkPanel.width_needed), the strip charts the
+            # rest: asked for before the window is shown, the docks' sizes are not settled yet
+            QtCore.QTimer.singleShot(0, self._fit_links)
+
+    def _fit_links(self, tries: int = 3) -> None:
+        """Widen the links dock until the panel has the width its columns need (resizeDocks shares
+        a request out among the docks beside it, so it may take a second step)."""
+        short = self.links.width_needed() - self.links.width()
+        if short > 0 and tries > 0:
+            self.resizeDocks([self.links_dock], [self.links_dock.width() + short], QtCore.Qt.Orientation.Horizontal)
+            QtCore.QTimer.singleShot(0, lambda: self._fit_links(tries - 1))
+
     def closeEvent(self, event) -> None:
         self.timer.stop()
+        self.model.stop()
         self.set_recording(False)
         if self.foxglove is not None:
             self.foxglove.stop()
@@ -605,7 +623,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
             elapsed = wall - self.started           # wall time, also during a replay
             self.clock_label.setText(f"session {int(elapsed // 3600):02d}:{int(elapsed % 3600 // 60):02d}:{elapsed % 60:04.1f}")
             fps = self.redraws / max(time.monotonic() - self.started, 1e-6) if self.redraws else 0.0
-            self.fps_label.setText(f"{fps:4.0f} redraws/s  dropped frames {self.hub.dropped()}")
+            self.fps_label.setText(f"{fps:4.0f} redraws/s · {skipped_text(self.model.skipped_frames())}")
             if self.foxglove is not None:
                 self.foxglove_label.setText(self.foxglove.describe())
         self.redraws += 1
@@ -717,7 +735,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
                 "latency_ms": {"median": percentile(lat, 50), "p95": percentile(lat, 95),
                                "frame_median": percentile(self.frame_latencies_ms, 50)},
                 "frames_shown": self.frames_shown, "first_frame_s": self.first_frame_s,
-                "dropped_display_frames": self.hub.dropped(),
+                "dropped_display_frames": model.skipped_frames(),
                 "cameras": self.n_cameras, "frames_shown_per_camera": self.frames_shown_per_camera[:self.n_cameras],
                 "camera_rows": model.camera_row_stats(), "elapsed_s": elapsed, "estimators": model.estimators(),
                 "bus_check": model.bus_check()}

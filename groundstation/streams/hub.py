@@ -294,11 +294,11 @@ class DataHub:
         return {"processors": {name: {"errors": n} for name, n in errors.items()}}
 
     def add_sink(self, sink: Sink) -> None:
-        self._sinks.append(sink)
+        # a new list, not one changed in place: a link's thread may be handing a message to every sink
+        self._sinks = [*self._sinks, sink]
 
     def remove_sink(self, sink: Sink) -> None:
-        if sink in self._sinks:
-            self._sinks.remove(sink)
+        self._sinks = [s for s in self._sinks if s != sink]
 
     # --- called by the GUI and by replay -----------------------------------------------------
     def topics(self) -> list[str]:

@@ -15,7 +15,7 @@ from sensor_core import flowfield
 
 from groundstation.annotations import LENGTH_BIN_COLOURS, length_bins
 
-from .common import QT_SHOW, PIXEL_CENTRE, VIEW_CENTRE, full_viewport_updates
+from .common import QT_SHOW, PIXEL_CENTRE, VIEW_CENTRE, ViewCurve, full_viewport_updates
 
 
 class CameraView(pg.GraphicsLayoutWidget):
@@ -82,7 +82,7 @@ class CameraView(pg.GraphicsLayoutWidget):
         self._has_image = False
 
         def arrow_curve(colour):
-            c = pg.PlotCurveItem(connect="pairs", skipFiniteCheck=True, antialias=False,
+            c = ViewCurve(connect="pairs", skipFiniteCheck=True, antialias=False,
                                  pen=pg.mkPen(colour, width=1))
             c.setSegmentedLineMode("on")
             c.setZValue(10)
@@ -106,7 +106,7 @@ class CameraView(pg.GraphicsLayoutWidget):
         self.effective_scale = math.nan        # image pixels per flow unit used for the last frame
 
         # the rows of an incomplete frame that are the previous frame's: red ticks at the image's edges
-        self._missing_bar = pg.PlotCurveItem(connect="pairs", skipFiniteCheck=True,
+        self._missing_bar = ViewCurve(connect="pairs", skipFiniteCheck=True,
                                              pen=pg.mkPen(self.MISSING_COLOUR, width=1))
         self._missing_bar.setZValue(12)
         self.view.addItem(self._missing_bar)
@@ -151,7 +151,7 @@ class CameraView(pg.GraphicsLayoutWidget):
                                              pen=pen)
         self._field_lines.setSegmentedLineMode("on")
         a = np.linspace(0.0, 2.0 * np.pi, 361)
-        self._circle = pg.PlotCurveItem(c + r * np.cos(a), c + r * np.sin(a), skipFiniteCheck=True, pen=pen)
+        self._circle = ViewCurve(c + r * np.cos(a), c + r * np.sin(a), skipFiniteCheck=True, pen=pen)
         self._labels = []
         font = QtGui.QFont()
         font.setPointSize(7)

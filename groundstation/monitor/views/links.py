@@ -37,7 +37,10 @@ class LinkPanel(QtWidgets.QTableWidget):
     """
 
     COLUMNS = ("link", "state", "msg/s", "kB/s", "loss %", "CRC err", "malformed", "rebuilt", "FEC %", "age")
-    HEADER_TIPS = ("the link, or one camera's part of it", "whether the link's port or socket is open",
+    #: the headers as shown: the long ones on two lines, so that all ten columns fit the dock's width
+    #: at 1280x800 (on one line 'loss %', 'CRC err' and 'rebuilt' were cut)
+    HEADERS = ("link", "state", "msg/s", "kB/s", "loss\n%", "CRC\nerr", "mal-\nformed", "re-\nbuilt", "FEC\n%", "age")
+    HEADER_TIPS = ("the link, or one camera's part of it", "open: the link's port or socket is open; closed: it is not",
                    "messages a second (records, frames, CAN sets)", "kilobytes a second on the wire",
                    "messages lost since the start, from sequence gaps (UDP: frames not delivered complete, "
                    "after error correction)",
@@ -58,7 +61,7 @@ class LinkPanel(QtWidgets.QTableWidget):
         self.stale_s = float(stale_s)
         self.loss_limit_percent = float(loss_limit_percent)
         self.warn_hold_s = float(warn_hold_s)
-        for c, (label, tip) in enumerate(zip(self.COLUMNS, self.HEADER_TIPS)):
+        for c, (label, tip) in enumerate(zip(self.HEADERS, self.HEADER_TIPS)):
             item = QtWidgets.QTableWidgetItem(label)
             item.setToolTip(tip)
             self.setHorizontalHeaderItem(c, item)
@@ -69,12 +72,16 @@ class LinkPanel(QtWidgets.QTableWidget):
         self.setAlternatingRowColors(False)
         self.setWordWrap(False)
         header = self.horizontalHeader()
-        # Stretch: widths follow the widget's size only, never the cell contents (no re-layout per call)
-        header.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Stretch)
-        # the words that must not be cut ("disconnected", "malformed") size their columns; they rarely change
-        for c in (self.COLUMNS.index("state"), self.COLUMNS.index("malformed")):
-            header.setSectionResizeMode(c, QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
-        header.setMinimumSectionSize(36)
+        # each column as wide as its contents (the numbers are short, the headers on two lines)
+        header.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
+        header.setStretchLastSection(False)
+        self.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        header.setMinimumSectionSize(24)
+        font = self.font()                            # a point smaller than the other docks' text
+        font.setPointSizeF(max(font.pointSizeF() - 1.0, 7.0))
+        self.setFont(font)
+        header.setFont(font)
+        self.setStyleSheet("QTableView::item { padding: 0px 3px; } QHeaderView::section { padding: 0px 3px; }")
         fm = self.fontMetrics()
         self.verticalHeader().setDefaultSectionSize(fm.height() + 6)
         self._brushes = {k: QtGui.QBrush(v) for k, v in self.BRUSHES.items()}
@@ -88,7 +95,17 @@ class LinkPanel(QtWidgets.QTableWidget):
         self._warn_until: dict[str, float] = {}
 
     def sizeHint(self) -> QtCore.QSize:
-        return QtCore.QSize(620, 120)
+        return QtCore.QSize(self.width_needed(), 120)
+
+    def width_needed(self) -> int:
+        """Pixels that show every column whole: each header's width, with room for the widest
+        figures the columns hold ("serial cam0", "closed", "1234", "100.00", "999 ms")."""
+        header = self.horizontalHeader()
+        fm = self.fontMetrics()
+        widest = ("serial cam0", "closed", "9999", "999.9", "100.00", "9999", "9999", "9999", "99", "999 ms")
+        pad = 2 * self.style().pixelMetric(QtWidgets.QStyle.PixelMetric.PM_HeaderMargin) + 8
+        width = sum(max(header.sectionSizeHint(c), fm.horizontalAdvance(text) + pad) for c, text in enumerate(widest))
+        return width + 2 * self.frameWidth() + 12
 
     def stale_after(self, name: str) -> float:
         """The age at which a link's row turns red: `stale_s`, or STALE_PERIODS of its own period for
@@ -99,11 +116,6 @@ class LinkPanel(QtWidgets.QTableWidget):
 
     def _rebuild(self, names: tuple[str, ...]) -> None:
         self._names = names
-        # a long name ("mavlink", the per-camera rows "serial cam1") widens the name column to fit
-        # it; the links' short names keep every column the same width
-        long_names = any(len(n) > 6 for n in names)
-        self.horizontalHeader().setSectionResizeMode(0, QtWidgets.QHeaderView.ResizeMode.ResizeToContents if long_names
-                                                     else QtWidgets.QHeaderView.ResizeMode.Stretch)
         self.setRowCount(len(names))
         self._items, self._texts = [], []
         align_right = QtCore.Qt.AlignmentFlag.AlignRight | QtCore.Qt.AlignmentFlag.AlignVCenter
@@ -156,7 +168,7 @@ class LinkPanel(QtWidgets.QTableWidget):
             stale = not (age <= self.stale_after(s.name))     # inf (never) and NaN are stale
             lossy = float(s.loss_percent) > self.loss_limit_percent
             state = "bad" if (stale or lossy or not s.connected) else ("warn" if grew else "ok")
-            texts = (s.name, "connected" if s.connected else "disconnected", f"{s.messages_per_s:.0f}",
+            texts = (s.name, "open" if s.connected else "closed", f"{s.messages_per_s:.0f}",
                      _number(s.bytes_per_s / 1000.0, 1), _number(s.loss_percent, 2),
                      DASH if crc_value is None else str(crc), DASH if malformed_value is None else str(malformed),
                      DASH if rebuilt is None else str(int(rebuilt)),

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from sensor_core.geometry import CAMERA_RATE_SIGN, CAMERA_YAW_DEG, CELL_NAMES, HALF_FOV_DEG, N_HS, N_VS, VS_CENTRES_DEG
-from .common import QT_SHOW, crossing_to_index, fixed_plot, full_viewport_updates
+from .common import QT_SHOW, ViewCurve, crossing_to_index, fixed_plot, full_viewport_updates
 
 MAX_CAMERAS = 2
 
@@ -102,13 +103,14 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
         self._dot_y = np.empty((MAX_CAMERAS, 2 * N_VS))
         for c in range(MAX_CAMERAS):
             colour = self.CAMERA_COLOURS[c]
-            self.curves.append(self.plot.plot(np.arange(1, N_VS + 1, dtype=np.float64), np.zeros(N_VS),
-                                              pen=pg.mkPen(colour, width=2)))
+            curve = ViewCurve(np.arange(1, N_VS + 1, dtype=np.float64), np.zeros(N_VS), pen=pg.mkPen(colour, width=2))
+            self.plot.addItem(curve)
+            self.curves.append(curve)
             # the cells' dots: a round-capped 7 px pen on a very short segment per cell, drawn with
             # one drawLines; a scatter symbol per cell cost 3-4 times as much per update
             dot_pen = pg.mkPen(colour, width=7)
             dot_pen.setCapStyle(QtCore.Qt.PenCapStyle.RoundCap)
-            dots = pg.PlotCurveItem(connect="pairs", pen=dot_pen, antialias=True, skipFiniteCheck=False)
+            dots = ViewCurve(connect="pairs", pen=dot_pen, antialias=True, skipFiniteCheck=False)
             dots.setSegmentedLineMode("on")
             self.plot.addItem(dots)
             self.dots.append(dots)
@@ -132,6 +134,8 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
         self.crossings_deg = [math.nan] * MAX_CAMERAS        # each camera's crossing, in its own frame
         self._marker_valid = [True] * MAX_CAMERAS
         self._texts = [""] * MAX_CAMERAS
+        self._text_at = [-math.inf] * MAX_CAMERAS       # when each text last changed (time.monotonic)
+        self._text_valid = [True] * MAX_CAMERAS
         self.plot.getViewBox().sigResized.connect(lambda *_: self._place_texts())
         self._cameras = 0
         self.cameras = cameras
@@ -205,6 +209,7 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
             self.crossings_deg[c] = math.nan
             self.markers[c].setVisible(False)
             self._texts[c] = None
+            self._text_at[c] = -math.inf
         self.seam.setVisible(two)
         self._place_texts()
 
@@ -279,6 +284,7 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
     # 1.25 times it when it leaves that band: the axes are re-laid out a few times per second at
     # most, not on every call (a range change re-renders the axis and re-processes the curve).
     RANGE_BAND = (1.05, 1.6)
+    TEXT_PERIOD_S = 0.1                         # the estimate's text changes at most 10 times a second
     RANGE_RESET = 1.25
 
     def _range(self, half: float, peak: float) -> float | None:
@@ -345,8 +351,12 @@ class ProfilePlot(pg.GraphicsLayoutWidget):
             text = f"axis {axis_deg:+.1f}°  rate {rate}" if not two else f"{axis_deg:+.1f}°  {rate}"
         else:
             text = f"no estimate: {reason}" if reason and not two else "no estimate"
-        if text != self._texts[camera]:
-            self._texts[camera] = text
+        now = time.monotonic()
+        # a number that changes 60 times a second cannot be read: the text follows at TEXT_PERIOD_S
+        # (a change of validity at once); laying the text out again was a fifth of the profile's update
+        if text != self._texts[camera] and (now - self._text_at[camera] >= self.TEXT_PERIOD_S
+                                            or valid != self._text_valid[camera]):
+            self._texts[camera], self._text_at[camera], self._text_valid[camera] = text, now, valid
             self.texts[camera].setText(text)
             if not self.texts[camera].isVisible():
                 self.texts[camera].setVisible(True)

@@ -8,7 +8,7 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtWidgets
 
-from .common import QT_SHOW, fixed_plot, full_viewport_updates
+from .common import QT_SHOW, ViewCurve, ViewDataItem, fixed_plot, full_viewport_updates
 
 
 class StripCharts(pg.GraphicsLayoutWidget):
@@ -25,8 +25,9 @@ class StripCharts(pg.GraphicsLayoutWidget):
     `other=(t_s, axis, rate)` is a second estimate of the same rotation, drawn in violet on both
     plots (the monitor: the estimator the sensor did not send, recomputed), named `other_name` in
     the legends; None removes it. `gyro=(t_s, axis, rate)` likewise draws the flight controller's
-    gyro (its axis, and its rate on the estimate's axis) in white. Each plot has a legend in one row:
-    the axis plot's names the truth and the axis curves, the rate plot's the rate curves.
+    gyro (its axis, and its rate on the estimate's axis) in white. Each plot has a legend in one row
+    above it (never over a curve): the axis plot's names the truth and the axis curves, the rate
+    plot's the truth and the rate curves. The truth is drawn dashed over the estimates.
 
     `show_fields([(label, t, y), ...])`: the chosen fields (`views.fields`), each a curve in its own
     colour on a third plot under the rate (auto-ranged in y; hidden while nothing is chosen).
@@ -52,12 +53,16 @@ class StripCharts(pg.GraphicsLayoutWidget):
         full_viewport_updates(self)
         self._window_s = float(window_s)
         self._rate_range = float(rate_range)
-        self.axis_plot: pg.PlotItem = self.addPlot(row=0, col=0)
-        self.rate_plot: pg.PlotItem = self.addPlot(row=1, col=0)
+        # each plot's legend in a row of its own above it, never over its curves (inside the view it
+        # sat on the rate chart's 120 deg/s line)
+        self.axis_legend = self._legend_row(0)
+        self.axis_plot: pg.PlotItem = self.addPlot(row=1, col=0)
+        self.rate_legend = self._legend_row(2)
+        self.rate_plot: pg.PlotItem = self.addPlot(row=3, col=0)
         self.rate_plot.setXLink(self.axis_plot)
         fixed_plot(self.axis_plot, (-self._window_s, 0.0), (-90.0, 90.0))
         fixed_plot(self.rate_plot, (-self._window_s, 0.0), (-self._rate_range, self._rate_range))
-        self.fields_plot: pg.PlotItem = self.addPlot(row=2, col=0)
+        self.fields_plot: pg.PlotItem = self.addPlot(row=self.FIELDS_ROW, col=0)
         self.fields_plot.setXLink(self.axis_plot)
         fixed_plot(self.fields_plot, (-self._window_s, 0.0), (-1.0, 1.0))
         self.fields_plot.setLabel("left", "fields")
@@ -80,14 +85,13 @@ class StripCharts(pg.GraphicsLayoutWidget):
             p.setClipToView(True)
             p.setDownsampling(auto=True, mode="peak")
             p.addItem(pg.InfiniteLine(pos=0.0, angle=0, pen=pg.mkPen((110, 110, 110), width=1)))
-        for p in (self.axis_plot, self.rate_plot):
-            # no fill: a dark box over the oldest seconds hid the curves under it
-            p.addLegend(offset=(5, 2), labelTextSize="8pt", colCount=3, verSpacing=-6, horSpacing=12)
+        self.axis_plot.legend, self.rate_plot.legend = self.axis_legend, self.rate_legend
 
         truth_pen = pg.mkPen(self.TRUTH_COLOUR, width=1, style=QtCore.Qt.PenStyle.DashLine)
 
         def curve(plot, pen, name, segmented):
-            c = plot.plot(pen=pen, name=name, connect="finite", skipFiniteCheck=False)
+            c = ViewDataItem(pen=pen, name=name, connect="finite", skipFiniteCheck=False)
+            plot.addItem(c)
             c.setClipToView(True)
             c.setDownsampling(auto=True, method="peak")
             # solid estimate curves: drawLines from a reused segment buffer (NaN gaps become
@@ -96,8 +100,10 @@ class StripCharts(pg.GraphicsLayoutWidget):
             c.curve.setSegmentedLineMode("on" if segmented else "off")
             return c
 
-        self.truth_axis_curve = curve(self.axis_plot, truth_pen, None, False)   # in the legend while shown
+        self.truth_axis_curve = curve(self.axis_plot, truth_pen, None, False)   # in the legends while shown
         self.truth_rate_curve = curve(self.rate_plot, truth_pen, None, False)
+        for c in (self.truth_axis_curve, self.truth_rate_curve):
+            c.setZValue(2)                            # dashed over the estimates: it shows where they hide it
         self.axis_curve = curve(self.axis_plot, pg.mkPen(self.AXIS_COLOUR, width=1), "estimate", True)
         self.rate_curve = curve(self.rate_plot, pg.mkPen(self.RATE_COLOUR, width=1), "estimate", True)
         self._other = _Overlay(self, self.OTHER_COLOUR, "other")
@@ -111,6 +117,19 @@ class StripCharts(pg.GraphicsLayoutWidget):
         self.truth_points = 0
         self._estimate_name = "estimate"
         self._cache_legends()
+
+    LEGEND_HEIGHT_PX = 16
+    FIELDS_ROW = 4                                    # rows: axis legend, axis, rate legend, rate, fields
+
+    def _legend_row(self, row: int) -> pg.LegendItem:
+        legend = pg.LegendItem(offset=None, labelTextSize="8pt", colCount=4, verSpacing=-6, horSpacing=12)
+        self.addItem(legend, row=row, col=0)
+        self.ci.layout.setRowStretchFactor(row, 0)
+        legend.setSizePolicy(QtWidgets.QSizePolicy.Policy.Preferred, QtWidgets.QSizePolicy.Policy.Fixed)
+        legend.layout.setContentsMargins(0, 0, 0, 0)
+        legend.setMaximumHeight(self.LEGEND_HEIGHT_PX)
+        self.ci.layout.setRowMaximumHeight(row, self.LEGEND_HEIGHT_PX)
+        return legend
 
     def sizeHint(self) -> QtCore.QSize:
         return QtCore.QSize(700, 300)
@@ -242,7 +261,7 @@ class StripCharts(pg.GraphicsLayoutWidget):
             return
         self._fields_shown = on
         self.fields_plot.setVisible(on)
-        self.ci.layout.setRowStretchFactor(2, 1 if on else 0)
+        self.ci.layout.setRowStretchFactor(self.FIELDS_ROW, 1 if on else 0)
         self.fields_plot.setMaximumHeight(1e6 if on else 0)
         self.rate_plot.getAxis("bottom").setStyle(showValues=not on)
         self.rate_plot.showLabel("bottom", not on)
@@ -275,7 +294,7 @@ class StripCharts(pg.GraphicsLayoutWidget):
             curve = self._field_curves.get(label)
             if curve is None:
                 colour = self.FIELD_COLOURS[len(self._field_curves) % len(self.FIELD_COLOURS)]
-                curve = pg.PlotCurveItem(pen=pg.mkPen(colour, width=1), connect="finite", skipFiniteCheck=False)
+                curve = ViewCurve(pen=pg.mkPen(colour, width=1), connect="finite", skipFiniteCheck=False)
                 curve.setSegmentedLineMode("on")
                 self.fields_plot.addItem(curve)
                 self.fields_plot.legend.addItem(curve, label)
@@ -337,6 +356,7 @@ class StripCharts(pg.GraphicsLayoutWidget):
             self.truth_rate_curve.setData(tb[0, :m], tb[2, :m])
             if not self._truth_shown:
                 self.axis_plot.legend.addItem(self.truth_axis_curve, "truth")
+                self.rate_plot.legend.addItem(self.truth_rate_curve, "truth")
                 self._cache_legends()
             self._truth_shown = True
             self.truth_points = m
@@ -345,6 +365,7 @@ class StripCharts(pg.GraphicsLayoutWidget):
             self.truth_axis_curve.setData(empty, empty)
             self.truth_rate_curve.setData(empty, empty)
             self.axis_plot.legend.removeItem(self.truth_axis_curve)
+            self.rate_plot.legend.removeItem(self.truth_rate_curve)
             self._truth_shown = False
             self.truth_points = 0
 
@@ -381,7 +402,7 @@ class _Overlay:
         pen = pg.mkPen(colour, width=1)
 
         def bare_curve(plot):
-            c = pg.PlotCurveItem(pen=pen, connect="finite", skipFiniteCheck=False, name=name)
+            c = ViewCurve(pen=pen, connect="finite", skipFiniteCheck=False, name=name)
             c.setSegmentedLineMode("on")
             c.setZValue(-1)                           # under the sensor's estimate
             plot.addItem(c)
