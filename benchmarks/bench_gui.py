@@ -12,13 +12,18 @@ simulated sensor, 30 UDP frames/s, plus its CAN tap) instead of talking to a sta
 ESTIMATE on the serial link, both cameras' frames over UDP, both CAN buses through the tap; the
 monitor then shows both cameras, and the figures per camera are printed too.
 
+With --replay the monitor replays a recording of the simulated sensor (made first, in this run, by
+`groundstation record --simulate` with as many cameras) and plays it at 1x: the sensor costs
+nothing then, so the figures are the monitor's own. --all runs the four cases one after the other
+(live and replayed, one camera and two) and prints them with the goals in one table.
+
 With --history the monitor runs in this process, twice in the same run: as it starts, and with the
 strip charts' hub holding 10 minutes of full-rate history (filled before the window opens: camera 0's
 CELLS at 350 Hz, with the station's estimates recomputed) and four extra fields plotted (two axon
 terminals, an HS dendrite and the recomputed paper rate); it prints both and the memory the history
 took (resident set before and after filling it).
 
-    python benchmarks/bench_gui.py [--seconds 10] [--stream-fps 30] [--simulate] [--cameras 2] [--history]
+    python benchmarks/bench_gui.py [--seconds 10] [--stream-fps 30] [--simulate | --replay | --all] [--cameras 2] [--history]
 """
 
 from __future__ import annotations
@@ -51,14 +56,21 @@ def run_monitor(source_args: list[str], seconds: float) -> tuple[dict, float]:
             return json.load(fh), wall
 
 
+#: the goals (redraws/s, latency median and p95 ms, GUI thread share, records/s per camera), by cameras
+GOALS = {1: {"redraw_fps": 60.0, "median_ms": 17.0, "p95_ms": None, "gui": 0.5, "records_per_s": 330.0},
+         2: {"redraw_fps": 55.0, "median_ms": 20.0, "p95_ms": 40.0, "gui": 0.5, "records_per_s": 330.0}}
+
+
 def report(stats: dict) -> None:
     links = stats["links"]
-    print(f"  redraws: {stats['redraw_fps']:.1f}/s (goal >= 50), mean redraw {stats['redraw_ms_mean']:.2f} ms")
+    goal = GOALS[stats.get("cameras", 1) if stats.get("cameras") in GOALS else 1]
+    p95_goal = "" if goal["p95_ms"] is None else f", p95 <= {goal['p95_ms']:.0f}"
+    print(f"  redraws: {stats['redraw_fps']:.1f}/s (goal >= {goal['redraw_fps']:.0f}), mean redraw {stats['redraw_ms_mean']:.2f} ms")
     print(f"  serial {links['serial']['messages_per_s']:.0f} records/s in the last second, UDP "
           f"{links['udp']['messages_per_s']:.1f} messages/s (frames + 1 status/s), frames shown {stats['frames_shown']}, "
           f"dropped display frames {stats['dropped_display_frames']}")
     print(f"  latency receive -> paint: median {stats['latency_ms']['median']:.1f} ms, p95 {stats['latency_ms']['p95']:.1f} ms "
-          f"(goal median <= 30); UDP frames median {stats['latency_ms']['frame_median']:.1f} ms")
+          f"(goal median <= {goal['median_ms']:.0f}{p95_goal}); UDP frames median {stats['latency_ms']['frame_median']:.1f} ms")
     print(f"  GUI thread CPU: {100 * stats['gui_thread_cpu_fraction']:.0f} % of one core (goal <= 50 %)")
     estimators = stats.get("estimators") or {}
     if estimators.get("sent"):
@@ -83,6 +95,57 @@ def simulated(seconds: float, cameras: int) -> int:
     print(f"  whole run: {links['serial']['messages']} serial records (CELLS + ESTIMATE + STATUS) in {elapsed:.1f} s "
           f"({links['serial']['messages'] / elapsed:.0f}/s), {links['can']['messages']} cell sets over the CAN tap, "
           f"{links['can']['counters'].get('malformed', 0)} malformed slcan lines")
+    return 0
+
+
+def records_per_camera(stats: dict) -> list[float]:
+    """CELLS records/s each camera's serial link delivered over the whole run (the station's view)."""
+    rows = stats.get("camera_rows") or {}
+    per = [row["messages_per_s"] for name, row in sorted(rows.items()) if name.startswith("serial cam")]
+    if per:
+        return per
+    return [stats["links"]["serial"]["messages_per_s"]]
+
+
+def replayed(seconds: float, cameras: int, quiet: bool = False) -> dict:
+    """The monitor replaying (at 1x) a recording of the simulated sensor made first in this run."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "bench.mcap")
+        subprocess.run([sys.executable, "-m", "groundstation.cli", "record", "--simulate", "--scene", "A",
+                        "--cameras", str(cameras), "--duration", str(seconds + 3.0), "-o", path],
+                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stats, wall = run_monitor(["replay", path, "--play", "--start", "1"], seconds)
+    if not quiet:
+        print(f"monitor offscreen replaying a {seconds + 3:.0f} s recording of the simulated sensor with {cameras} "
+              f"camera(s) at 1x (groundstation replay --play), {seconds:.0f} s, process ran {wall:.1f} s:")
+        report(stats)
+    return stats
+
+
+def live(seconds: float, cameras: int) -> dict:
+    stats, _ = run_monitor(["--simulate", "--scene", "A", "--cameras", str(cameras)], seconds)
+    return stats
+
+
+def every_case(seconds: float) -> int:
+    """The four cases, one after the other, in one table with the goals."""
+    rows = []
+    for cameras in (1, 2):
+        rows.append((f"live, {cameras} camera{'s' if cameras > 1 else ''}", cameras, live(seconds, cameras)))
+        rows.append((f"replay, {cameras} camera{'s' if cameras > 1 else ''}", cameras, replayed(seconds, cameras, True)))
+    print(f"the monitor offscreen at 1280x800, {seconds:.0f} s each; live: groundstation --simulate (make run), "
+          "replay: groundstation replay --play of a recording made first")
+    print(f"{'case':18} {'redraws/s':>10} {'median ms':>10} {'p95 ms':>8} {'GUI thread':>11} {'records/s per camera':>22}")
+    for name, cameras, st in rows:
+        goal = GOALS[cameras]
+        lat = st["latency_ms"]
+        per = "/".join(f"{r:.0f}" for r in records_per_camera(st))
+        print(f"{name:18} {st['redraw_fps']:10.1f} {lat['median']:10.1f} {lat['p95']:8.1f} "
+              f"{100 * st['gui_thread_cpu_fraction']:10.0f}% {per:>22}")
+        if name.startswith("live"):
+            print(f"{'  goal':18} {'>= ' + format(goal['redraw_fps'], '.0f'):>10} {'<= ' + format(goal['median_ms'], '.0f'):>10} "
+                  f"{'' if goal['p95_ms'] is None else '<= ' + format(goal['p95_ms'], '.0f'):>8} {'<= 50%':>11} "
+                  f"{'>= ' + format(goal['records_per_s'], '.0f'):>22}")
     return 0
 
 
@@ -196,9 +259,16 @@ def main(argv=None) -> int:
     ap.add_argument("--stream-fps", type=float, default=30.0)
     ap.add_argument("--simulate", action="store_true", help="the monitor's own simulated sensor (make run)")
     ap.add_argument("--cameras", type=int, choices=(1, 2), default=1, help="1, or 2 cameras (default 1)")
+    ap.add_argument("--replay", action="store_true", help="replay a recording of the simulated sensor made first")
+    ap.add_argument("--all", action="store_true", help="live and replayed, 1 and 2 cameras, in one table")
     ap.add_argument("--history", action="store_true",
                     help="in this process: as it starts, then with 10 minutes of history and 4 extra fields")
     args = ap.parse_args(argv)
+    if args.all:
+        return every_case(args.seconds)
+    if args.replay:
+        replayed(args.seconds, args.cameras)
+        return 0
     if args.history:
         return history(args.seconds, args.stream_fps)
     if args.simulate:

@@ -11,8 +11,10 @@ arrows: `pixels_per_flow_unit` (an arrow's end = its origin + that x the block's
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
+import math
 
 import numpy as np
 
@@ -40,6 +42,55 @@ def length_bins(segments: np.ndarray, block_px: int) -> np.ndarray:
     shaft = segments[:, 0]
     blocks = np.hypot(shaft[:, 1, 0] - shaft[:, 0, 0], shaft[:, 1, 1] - shaft[:, 0, 1]) / block_px
     return np.searchsorted(LENGTH_BIN_EDGES, blocks, side="right")
+
+
+#: a field's arrow is drawn at most this many blocks long (the monitor; its colour still says its length)
+MAX_FIELD_BLOCKS = 1.5
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class ArrowStyle:
+    """How the monitor draws a field's arrows: auto-scaled (the 95th percentile spans a block) or
+    `arrow_scale` image pixels per flow unit, in one colour or coloured by length."""
+
+    auto_scale: bool = True
+    arrow_scale: float = 1.0
+    colour_by_magnitude: bool = False
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class FieldArrows:
+    """A field's arrows as the monitor's curves take them: (x, y) of the segment pairs of the
+    single-colour curve and of each length bin's (all but one of them empty), the scale used and
+    the number of arrows, made with `style` for a field of `block_px`."""
+
+    style: ArrowStyle
+    block_px: int
+    scale: float
+    single: tuple
+    bins: tuple
+    count: int
+
+
+def field_arrows(field, style: ArrowStyle) -> FieldArrows:
+    """The arrows of a block-mean field (`flowfield.ArrowField`) for the monitor's camera view, each
+    drawn at most MAX_FIELD_BLOCKS long (the EMD's magnitude follows the local contrast: a block on a
+    strong edge would cross half the image) and binned by its true length (LENGTH_BIN_EDGES)."""
+    empty = (np.zeros(0), np.zeros(0))
+    scale = arrow_scale(field) if style.auto_scale else float(style.arrow_scale)
+    if not (math.isfinite(scale) and scale > 0.0) or not len(field):
+        return FieldArrows(style, field.block_px, scale, empty, (empty,) * len(LENGTH_BIN_COLOURS), 0)
+    cap = MAX_FIELD_BLOCKS * field.block_px / scale
+    shrink = np.minimum(1.0, cap / np.maximum(field.magnitude, 1e-300))
+    drawn = dataclasses.replace(field, u=field.u * shrink, v=field.v * shrink)
+    seg = arrow_segments(drawn, scale)                          # (n, 3, 2, 2): arrow, stroke, end, x/y
+    if style.colour_by_magnitude:
+        bins = length_bins(arrow_segments(field, scale), field.block_px)
+        binned = tuple((seg[bins == k][..., 0].ravel(), seg[bins == k][..., 1].ravel())
+                       for k in range(len(LENGTH_BIN_COLOURS)))
+        return FieldArrows(style, field.block_px, scale, empty, binned, len(seg))
+    return FieldArrows(style, field.block_px, scale, (seg[..., 0].ravel(), seg[..., 1].ravel()),
+                       (empty,) * len(LENGTH_BIN_COLOURS), len(seg))
 
 
 def foxglove_time(ns: int) -> tuple[int, int]:

@@ -211,6 +211,8 @@ def test_frames_are_decoded_with_their_flow_field_and_camera_0s_v_over_d():
     expected = flowfield.block_mean_field(frame.flow.values, 8, flowfield.DEFAULT_BLOCK_PX)
     assert len(shown.field) == len(expected) > 0 and np.array_equal(shown.field.u, expected.u)
     assert shown.v_over_d_text == topics.v_over_d_text((0.5, 0.0, 0.0)) != "" and shown.t_rx == 1.0
+    assert shown.arrows is not None and shown.arrows.count == len(expected)    # and its arrows, made here too
+    assert shown.arrows.style == model.arrow_style
     assert model.frames() == []                                       # taken
     model.block_px = 48                                               # the operator's block size
     hub.publish(topics.camera_topic(0, "image"), frame, 1.1)

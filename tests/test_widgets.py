@@ -197,6 +197,28 @@ def test_camera_draws_the_field_it_is_given_and_computes_one_only_for_another_bl
     assert cam.field_arrows == len(flowfield.block_mean_field(flow, 4, 48))
 
 
+def test_camera_draws_the_arrows_it_is_given_while_they_are_of_its_settings(qtbot):
+    """The model also makes the field's arrows off the paint path (annotations.field_arrows with the
+    view's arrow_style); the view draws those, and makes its own once its settings differ."""
+    from groundstation.annotations import ArrowStyle, field_arrows
+    from sensor_core import flowfield
+    cam = _make(qtbot, CameraView, 400, 420)
+    flow = _uniform_flow(right=0.0, down=1.0)
+    field = flowfield.block_mean_field(flow, 4, 24)
+    given = field_arrows(field, cam.arrow_style)
+    cam.show(None, flow, 4, field=field, arrows=given)
+    assert cam._last_arrows is given and cam.field_arrows == given.count == len(field)
+    x, y = given.single
+    drawn_x, drawn_y = cam.arrow_curves()[0].getData()
+    assert np.array_equal(drawn_x, x) and np.array_equal(drawn_y, y)
+    cam.colour_by_magnitude = True                                          # another style: made here
+    assert cam._last_arrows is not given and cam._last_arrows.style == ArrowStyle(True, 1.0, True)
+    assert cam.arrow_curves()[0].getData()[0] is None or len(cam.arrow_curves()[0].getData()[0]) == 0
+    assert sum(len(c.getData()[0]) for c in cam.arrow_curves()[1:] if c.getData()[0] is not None) == len(x)
+    cam.show(None, flow, 4, field=field, arrows=given)                     # given in the old style: remade
+    assert cam._last_arrows is not given and cam.field_arrows == len(field)
+
+
 def test_a_block_with_a_few_detectors_only_has_no_arrow(qtbot):
     """A sliver of a block (at the image circle's rim, or rows that did not arrive) would average a
     few noisy detectors into one wild arrow: a block needs a quarter of a whole block's samples."""

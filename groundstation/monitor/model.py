@@ -43,6 +43,7 @@ from transports import icd
 from transports.codecs import ImageJpeg, ImageRaw
 
 from groundstation import topics
+from groundstation.annotations import ArrowStyle, FieldArrows, field_arrows
 from groundstation.monitor.camera_links import CameraLinkRows
 from groundstation.recording.commands import link_label, link_trouble
 from groundstation.streams.hub import HISTORY_S, KEPT_S, RingBuffer
@@ -195,7 +196,8 @@ class EstimateShown:
 @dataclass(frozen=True, slots=True)
 class FrameShown:
     """A camera frame ready to draw: the image decoded (None: none), the rows that are the previous
-    frame's, the flow and its block-mean field (for the block size asked), camera 0's v/D text."""
+    frame's, the flow, its block-mean field (for the block size asked) and that field's arrows,
+    camera 0's v/D text."""
 
     camera: int
     image: np.ndarray | None
@@ -205,6 +207,7 @@ class FrameShown:
     field: flowfield.ArrowField | None
     v_over_d_text: str | None           # camera 0's; None for the other cameras
     t_rx: float
+    arrows: FieldArrows | None = None   # the field's arrows drawn with the model's arrow_style
 
 
 def estimate_names(station: topics.StationEstimates, prefix: str = "") -> tuple[str, str]:
@@ -369,6 +372,7 @@ class MonitorModel:
         self.time_axis = TIME_AXES[0]
         self.block_px = flowfield.DEFAULT_BLOCK_PX      # the block of the flow field computed for the views ...
         self.flow_field = True                          # ... if they draw it (not the raw detectors)
+        self.arrow_style = ArrowStyle()                 # ... and its arrows, as the views draw them
         self.camera_rows = CameraLinkRows()
         self.link_history: dict[str, RingBuffer] = {}   # the link panel's figures, sampled, as plottable fields
         self._drawn = _Drawn()
@@ -472,7 +476,8 @@ class MonitorModel:
             translation = frame.translation
             v_over_d = topics.v_over_d_text(translation.v_over_d) if translation is not None else ""
         field = flow_field(flow, stride, self.block_px) if self.flow_field else None
-        return FrameShown(camera, image, missing, flow, stride, field, v_over_d, received.t_rx)
+        arrows = field_arrows(field, self.arrow_style) if field is not None else None
+        return FrameShown(camera, image, missing, flow, stride, field, v_over_d, received.t_rx, arrows)
 
     # --- the profiles ----------------------------------------------------------------------------
     def profiles(self) -> list[ProfileShown]:

@@ -294,7 +294,7 @@ class MonitorWindow(QtWidgets.QMainWindow):
         self.arrow_scale.valueChanged.connect(self._set_arrow_scale)
         self.colour = QtWidgets.QCheckBox("colour by magnitude")
         self.colour.setToolTip("arrows coloured by length: blue < 1/2, cyan < 1, yellow < 1.5 blocks, red longer (C)")
-        self.colour.toggled.connect(lambda on: self._set_views("colour_by_magnitude", on))
+        self.colour.toggled.connect(self._set_colour)
         self.colour.setChecked(True)
         self.fields = QtWidgets.QCheckBox("receptive fields")
         self.fields.toggled.connect(lambda on: self._set_views("show_fields", on))
@@ -398,6 +398,11 @@ class MonitorWindow(QtWidgets.QMainWindow):
             view.auto_scale = value == 0.0
             if value:
                 view.arrow_scale = value
+        self.model.arrow_style = self.camera_views[0].arrow_style     # the arrows the model makes from now on
+
+    def _set_colour(self, on: bool) -> None:
+        self._set_views("colour_by_magnitude", on)
+        self.model.arrow_style = self.camera_views[0].arrow_style
 
     def _restore(self) -> None:
         geometry = self.settings.value("geometry")
@@ -416,15 +421,15 @@ class MonitorWindow(QtWidgets.QMainWindow):
             self._laid_out = True
             # the link panel as wide as its ten columns (LinkPanel.width_needed), the strip charts the
             # rest: asked for before the window is shown, the docks' sizes are not settled yet
-            QtCore.QTimer.singleShot(0, self._fit_links)
+            QtCore.QTimer.singleShot(0, self, self._fit_links)      # not after the window is gone
 
-    def _fit_links(self, tries: int = 3) -> None:
+    def _fit_links(self, tries: int = 6) -> None:
         """Widen the links dock until the panel has the width its columns need (resizeDocks shares
-        a request out among the docks beside it, so it may take a second step)."""
+        a request out with the dock beside it: each step gets about half of what it asks)."""
         short = self.links.width_needed() - self.links.width()
         if short > 0 and tries > 0:
-            self.resizeDocks([self.links_dock], [self.links_dock.width() + short], QtCore.Qt.Orientation.Horizontal)
-            QtCore.QTimer.singleShot(0, lambda: self._fit_links(tries - 1))
+            self.resizeDocks([self.links_dock], [self.links_dock.width() + 2 * short], QtCore.Qt.Orientation.Horizontal)
+            QtCore.QTimer.singleShot(0, self, lambda: self._fit_links(tries - 1))
 
     def closeEvent(self, event) -> None:
         self.timer.stop()
@@ -667,7 +672,8 @@ class MonitorWindow(QtWidgets.QMainWindow):
     def _draw_frames(self) -> None:
         for shown in self.model.frames():
             camera = shown.camera
-            self.camera_views[camera].show(shown.image, shown.flow, shown.stride, shown.missing_rows, field=shown.field)
+            self.camera_views[camera].show(shown.image, shown.flow, shown.stride, shown.missing_rows, field=shown.field,
+                                           arrows=shown.arrows)
             if shown.v_over_d_text is not None:
                 self._set_label(self.v_over_d_label, shown.v_over_d_text)
             if not self.frames_shown:

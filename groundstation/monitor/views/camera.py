@@ -13,7 +13,7 @@ from sensor_core.geometry import (CELL_NAMES, CENTRE_PX, CIRCLE_RADIUS_PX, HS_BA
                                   N_VS, VS_BAND_PX)
 from sensor_core import flowfield
 
-from groundstation.annotations import LENGTH_BIN_COLOURS, length_bins
+from groundstation.annotations import LENGTH_BIN_COLOURS, MAX_FIELD_BLOCKS, ArrowStyle, field_arrows
 
 from .common import QT_SHOW, PIXEL_CENTRE, VIEW_CENTRE, ViewCurve, full_viewport_updates
 
@@ -28,6 +28,8 @@ class CameraView(pg.GraphicsLayoutWidget):
     frame's pixels (mid grey if there is none of that shape) and red ticks mark them at both edges.
     `field`: the flow's block-mean field (`flowfield.block_mean_field` of this stride and block size),
     computed by the caller off the paint path (the monitor's model); without it the view computes it.
+    `arrows`: that field's arrows (`annotations.field_arrows`) made by the caller with the view's
+    `arrow_style`; without them, or made with other settings, the view makes them.
 
     Arrows, `mode`:
       - "field" (the default): one arrow per `block_px` block, the mean of the detectors' local
@@ -61,7 +63,7 @@ class CameraView(pg.GraphicsLayoutWidget):
     AUTO_SCALE_PERCENTILE = 98.0
     AUTO_SCALE_GRID = 2.0                    # the 98th-percentile arrow spans two grid steps
     MODES = ("field", "detectors")
-    MAX_FIELD_BLOCKS = 1.5                   # a field's arrow is drawn at most this many blocks long
+    MAX_FIELD_BLOCKS = MAX_FIELD_BLOCKS      # a field's arrow is drawn at most this many blocks long
 
     def __init__(self, parent=None, *, mode: str = "field", block_px: int = flowfield.DEFAULT_BLOCK_PX,
                  arrow_stride: int = 1, arrow_scale: float = 1.0, auto_scale: bool = True,
@@ -102,6 +104,8 @@ class CameraView(pg.GraphicsLayoutWidget):
         self._last_flow = None
         self._last_stride = 1
         self._last_field = None                # the block-mean field of _last_flow, computed by the caller
+        self._last_arrows = None               # its arrows (annotations.field_arrows), made by the caller or here
+        self._arrows_field = None              # the field they were made of
         self.arrow_count = 0                   # segments drawn (3 per arrow)
         self.effective_scale = math.nan        # image pixels per flow unit used for the last frame
 
@@ -243,13 +247,16 @@ class CameraView(pg.GraphicsLayoutWidget):
 
     # --- data ------------------------------------------------------------------------------------------
     def show(self, image: np.ndarray | None = QT_SHOW, flow: np.ndarray | None = None, stride: int = 1,
-             missing_rows: np.ndarray | None = None, *, field: flowfield.ArrowField | None = None) -> None:
+             missing_rows: np.ndarray | None = None, *, field: flowfield.ArrowField | None = None,
+             arrows=None) -> None:
         if image is QT_SHOW:
             return super().show()
         self._show_image(image, missing_rows)
         self._last_flow = None if flow is None else flow
         self._last_stride = max(1, int(stride))
         self._last_field = field
+        self._last_arrows = arrows                 # annotations.FieldArrows of `field`, or None
+        self._arrows_field = field
         self._redraw_arrows()
 
     def _show_image(self, image, missing_rows=None) -> None:
@@ -421,35 +428,30 @@ class CameraView(pg.GraphicsLayoutWidget):
         field = self._last_field = flowfield.block_mean_field(flow, self._last_stride, self._block_px)
         return field
 
+    @property
+    def arrow_style(self) -> ArrowStyle:
+        """The view's settings as `annotations.field_arrows` takes them."""
+        return ArrowStyle(self._auto_scale, self._arrow_scale, self._colour_by_magnitude)
+
     def _draw_field(self, flow: np.ndarray) -> None:
-        """The block-mean field's arrows (see the class docstring)."""
+        """The block-mean field's arrows (see the class docstring): the ones `show` was given
+        (the monitor's model makes them off the paint path) while they are of this field and these
+        settings, else made here."""
         field = self._field(flow)
-        scale = flowfield.arrow_scale(field) if self._auto_scale else self._arrow_scale
-        self.effective_scale = scale
-        if not (math.isfinite(scale) and scale > 0.0) or not len(field):
+        arrows = self._last_arrows
+        if arrows is None or arrows.style != self.arrow_style or self._arrows_field is not field:
+            arrows = self._last_arrows = field_arrows(field, self.arrow_style)
+            self._arrows_field = field
+        self.effective_scale = arrows.scale
+        if not arrows.count:
             self.field_arrows = 0
             self._clear_arrows()
             return
-        # drawn at most MAX_FIELD_BLOCKS long: the EMD's magnitude follows the local contrast, and a
-        # block on a strong edge would cross half the image; its colour (by its true length) says it
-        cap = self.MAX_FIELD_BLOCKS * field.block_px / scale
-        magnitude = field.magnitude
-        shrink = np.minimum(1.0, cap / np.maximum(magnitude, 1e-300))
-        drawn = dataclasses.replace(field, u=field.u * shrink, v=field.v * shrink)
-        seg = flowfield.arrow_segments(drawn, scale)            # (n, 3, 2, 2): arrow, stroke, end, x/y
-        self.field_arrows = len(seg)
-        empty = self._xbuf[:0].ravel()
-        if self._colour_by_magnitude:
-            bins = length_bins(flowfield.arrow_segments(field, scale), field.block_px)
-            self._set_curve(self._single_curve, empty, empty)
-            for k, curve in enumerate(self._bin_curves):
-                chosen = seg[bins == k]
-                self._set_curve(curve, chosen[..., 0].ravel(), chosen[..., 1].ravel())
-        else:
-            for curve in self._bin_curves:
-                self._set_curve(curve, empty, empty)
-            self._set_curve(self._single_curve, seg[..., 0].ravel(), seg[..., 1].ravel())
-        self.arrow_count = 3 * len(seg)
+        self.field_arrows = arrows.count
+        self._set_curve(self._single_curve, *arrows.single)
+        for curve, (x, y) in zip(self._bin_curves, arrows.bins):
+            self._set_curve(curve, x, y)
+        self.arrow_count = 3 * arrows.count
 
     def arrow_segments(self) -> np.ndarray:
         """The segments drawn, (n, 2, 2): (start, end) of (x, y) in image pixels, all curves."""

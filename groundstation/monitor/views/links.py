@@ -72,8 +72,9 @@ class LinkPanel(QtWidgets.QTableWidget):
         self.setAlternatingRowColors(False)
         self.setWordWrap(False)
         header = self.horizontalHeader()
-        # each column as wide as its contents (the numbers are short, the headers on two lines)
-        header.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
+        # each column as wide as its header (the long ones on two lines) or its widest figure, set once:
+        # ResizeToContents measured every cell again on every change (half the GUI thread's time)
+        header.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Interactive)
         header.setStretchLastSection(False)
         self.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         header.setMinimumSectionSize(24)
@@ -84,6 +85,8 @@ class LinkPanel(QtWidgets.QTableWidget):
         self.setStyleSheet("QTableView::item { padding: 0px 3px; } QHeaderView::section { padding: 0px 3px; }")
         fm = self.fontMetrics()
         self.verticalHeader().setDefaultSectionSize(fm.height() + 6)
+        for c, width in enumerate(self.column_widths()):
+            header.resizeSection(c, width)
         self._brushes = {k: QtGui.QBrush(v) for k, v in self.BRUSHES.items()}
         self._fg = QtGui.QBrush(QtGui.QColor(0, 0, 0))
         self._names: tuple[str, ...] = ()
@@ -97,15 +100,19 @@ class LinkPanel(QtWidgets.QTableWidget):
     def sizeHint(self) -> QtCore.QSize:
         return QtCore.QSize(self.width_needed(), 120)
 
-    def width_needed(self) -> int:
-        """Pixels that show every column whole: each header's width, with room for the widest
-        figures the columns hold ("serial cam0", "closed", "1234", "100.00", "999 ms")."""
+    #: the widest figure each column shows in practice (a longer one is elided)
+    WIDEST = ("serial cam0", "closed", "9999", "9999.9", "100.00", "9999", "9999", "9999", "99", "999 ms")
+
+    def column_widths(self) -> list[int]:
+        """Each column's width: its header's (two lines at most) or its widest figure's, with the margins."""
         header = self.horizontalHeader()
         fm = self.fontMetrics()
-        widest = ("serial cam0", "closed", "9999", "999.9", "100.00", "9999", "9999", "9999", "99", "999 ms")
         pad = 2 * self.style().pixelMetric(QtWidgets.QStyle.PixelMetric.PM_HeaderMargin) + 8
-        width = sum(max(header.sectionSizeHint(c), fm.horizontalAdvance(text) + pad) for c, text in enumerate(widest))
-        return width + 2 * self.frameWidth() + 12
+        return [max(header.sectionSizeHint(c), fm.horizontalAdvance(text) + pad) for c, text in enumerate(self.WIDEST)]
+
+    def width_needed(self) -> int:
+        """Pixels that show every column whole."""
+        return sum(self.column_widths()) + 2 * self.frameWidth() + 4
 
     def stale_after(self, name: str) -> float:
         """The age at which a link's row turns red: `stale_s`, or STALE_PERIODS of its own period for
