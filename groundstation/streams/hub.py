@@ -304,9 +304,15 @@ class DataHub:
     def topics(self) -> list[str]:
         return sorted(self._streams)
 
-    def count(self, topic: str) -> int:
+    def count(self, topic: str, key=None) -> int:
+        """Messages kept under `topic` (with `key`: that key's rows of a series, e.g. a camera's CELLS)."""
         stream = self._streams.get(topic)
-        return stream.count if stream else 0
+        if stream is None:
+            return 0
+        if key is None:
+            return stream.count
+        ring = stream.rings.get(key)
+        return ring.count if ring is not None else 0
 
     def keys(self, topic: str) -> list:
         """The keys a series topic has rows for (the cameras of `/serial/cells`)."""

@@ -22,6 +22,8 @@ import queue
 import threading
 import time
 
+from transports.threads import NamedThread
+
 from groundstation import topics
 
 log = logging.getLogger(__name__)
@@ -44,7 +46,7 @@ class QueuedSink:
         self._stop = threading.Event()
         # receive times are monotonic; log_time is wall clock: one offset fixed at the start
         self._wall_offset_ns = time.time_ns() - time.monotonic_ns()
-        self._thread = threading.Thread(target=self._run, name=thread_name, daemon=True)
+        self._thread = NamedThread(target=self._run, name=thread_name, daemon=True)
 
     def _start(self) -> None:
         """Start the thread and join the hub (the subclass's constructor calls this last)."""

@@ -7,6 +7,7 @@ import threading
 from typing import Callable
 
 from ..stats import LinkStats
+from ..threads import NamedThread
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +45,7 @@ class Link:
 
     def start(self) -> "Link":
         if self._thread is None:
-            self._thread = threading.Thread(target=self._guarded_run, name=f"{self.name}-link", daemon=True)
+            self._thread = NamedThread(target=self._guarded_run, name=f"{self.name}-link", daemon=True)
             self._thread.start()
         return self
 

@@ -55,6 +55,7 @@ from sensor_core.inertial import frd_angular_velocity
 from sensor_core.trajectory import GRAVITY_MPS2, Trajectory, VehicleState
 
 from .. import mavlink_io
+from ..threads import NamedThread
 from ..mavlink_io import is_datagram, read_messages, reset_parser
 
 SYSTEM_ID = 1
@@ -214,7 +215,7 @@ class SimulatedAutopilot:
         self.bad_input = 0
         self.no_peer = 0
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="standin-autopilot", daemon=True)
+        self._thread = NamedThread(target=self._run, name="standin-autopilot", daemon=True)
         self._closed = False
 
     # -- life cycle ----------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ import can
 
 from .. import icd
 from ..links.slcan_stream import TIMESTAMP_DIGITS, slcan_line
+from ..threads import NamedThread
 
 log = logging.getLogger(__name__)
 
@@ -172,7 +173,7 @@ class SlcanTap:
         self._queued_frames = 0
         self._lock = threading.Lock()           # the sensor's thread sends; drain's may call unread
         self._closed = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="can-tap-commands", daemon=True)
+        self._thread = NamedThread(target=self._serve, name="can-tap", daemon=True)
         self._thread.start()
 
     @property

@@ -15,6 +15,7 @@ import numpy as np
 from .. import icd
 from ..codecs import (Cells, ControlAck, ControlError, DaemonStatus, Flow, ImageJpeg, ImageRaw, Meta, Translation,
     SetStream, StatusRequest, Subscribe, decode_command, encode_frame)
+from ..threads import NamedThread
 from ..udp_frames import encode_control_ack, encode_daemon_status, fragment_frame, frame_datagrams
 from .faults import FaultInjector
 
@@ -70,7 +71,7 @@ class CameraDaemon:
         self._sent: dict[int, Snapshot] = {}          # ... and the last one sent
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="standin-daemon", daemon=True)
+        self._thread = NamedThread(target=self._run, name="standin-daemon", daemon=True)
         self.frame_id = 0
         self.frames_sent = 0
         # stream ticks at which a camera had no frame newer than the one sent (it is late: a loaded

@@ -41,6 +41,7 @@ from sensor_core.simulator import CameraOptions, Truth
 from sensor_core.trajectory import trajectory_from_description
 
 from ..links.registry import LinkSpec, link_spec
+from ..threads import NamedThread
 
 from .daemon import StreamSettings
 from . import kernels
@@ -178,7 +179,7 @@ class StandInProcess:
         _, self.serial_path, control, self.can_tap_path = first
         self.control_address = tuple(control)
         self._mavlink = options.mavlink
-        self._reader = threading.Thread(target=self._read, name="standin-process", daemon=True)
+        self._reader = NamedThread(target=self._read, name="standin-process", daemon=True)
         self._reader.start()
 
     def station_links(self, host: str = "127.0.0.1") -> tuple[LinkSpec, ...]:

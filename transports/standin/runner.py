@@ -30,6 +30,7 @@ from sensor_core.world import flight_volume
 from .. import icd
 from ..codecs import CanCellFrame
 from ..sensor_time import check_clock_options
+from ..threads import NamedThread
 from .arm_board import ArmStage
 from .camera_process import CameraFrame, CameraProcess
 from .can_tap import SlcanTap
@@ -348,7 +349,7 @@ class StandIn:
         self.daemon.start()
         if self.autopilot is not None:
             self.autopilot.start()
-        self._thread = threading.Thread(target=self._run, name="standin-fpga", daemon=True)
+        self._thread = NamedThread(target=self._run, name="standin-fpga", daemon=True)
         self._thread.start()
         return self
 
