@@ -352,11 +352,8 @@ def stage_split(cameras: int, scene: str, frames: int) -> dict:
             for message in out:
                 clock.time("station: link stats", stats["udp"].record, n, now)
                 station_publish(message)
-        while True:
-            msg = clock.time("station: slcan read and parse", slcan.recv, 0)
-            if msg is None:
-                break
-            for cells in clock.time("station: CAN decode", can_decoder.feed, msg.arbitration_id, bytes(msg.data), now):
+        for arbitration_id, data in _slcan_frames(slcan, clock):
+            for cells in clock.time("station: CAN decode", can_decoder.feed, arbitration_id, data, now):
                 clock.time("station: link stats", stats["can"].record, 96, now)
                 station_publish(cells)
     got = {"serial records": serial_decoder.messages, "UDP frames": assembler.frames, "CAN sets": can_decoder.messages,
@@ -370,6 +367,17 @@ def stage_split(cameras: int, scene: str, frames: int) -> dict:
     send_sock.close()
     udp_sock.close()
     return {"us": dict(clock.us), "frames": n_frames, "counted": n_frames - warm, "cameras": cameras, "got": got}
+
+
+def _slcan_frames(bus, clock: Clock) -> list[tuple[int, bytes]]:
+    """What the CAN link takes off its slcan stream now, as the link does: in one batch where the
+    bus gives one (`recv_frames`), else message by message."""
+    if hasattr(bus, "recv_frames"):
+        return clock.time("station: slcan read and parse", bus.recv_frames, 0)[0]
+    out = []
+    while (msg := clock.time("station: slcan read and parse", bus.recv, 0)) is not None:
+        out.append((msg.arbitration_id, bytes(msg.data)))
+    return out
 
 
 GROUPS = (

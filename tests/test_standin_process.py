@@ -196,3 +196,42 @@ def test_can_link_on_an_slcan_stream_counts_a_garbled_line_and_keeps_reading():
     os.close(slave)
     assert [c.seq for c in got] == [10, 11] and got[1].dendrites == tuple(float(k) for k in range(13))
     assert snap.counters.get("malformed") == 1
+
+
+def test_an_slcan_streams_batch_holds_the_frames_recv_gives_one_by_one_and_counts_the_garbled_line():
+    """The CAN link reads an slcan stream in batches (`recv_frames`, no can.Message per frame): the
+    same frames as python-can's `recv` of the same text, the garbled line counted once."""
+    import tty
+    from transports.links.slcan_stream import SlcanStreamBus
+    frames = [can.Message(arbitration_id=i, data=d, is_extended_id=False)
+              for seq in (10, 11) for i, d in CanCellFrame(1, seq, tuple(k / 8 for k in range(13)), tuple(range(11)),
+                                                           (2, tuple(range(6)))).encode()]
+    text = b"".join(slcan_line(m) for m in frames[:5]) + b"t12\r" + b"".join(slcan_line(m) for m in frames[5:])
+    got = {}
+    for way in ("batch", "one by one"):
+        master, slave = os.openpty()
+        tty.setraw(master)
+        tty.setraw(slave)
+        bus = SlcanStreamBus(os.ttyname(slave))
+        os.read(master, 16)                             # the bus opened the adapter ("O\r")
+        os.write(master, text)
+        out, bad = [], 0
+        deadline = time.monotonic() + 3
+        while len(out) < len(frames) and time.monotonic() < deadline:
+            if way == "batch":
+                batch, garbled = bus.recv_frames(0.05)
+                out += batch
+                bad += garbled
+            else:
+                try:
+                    m = bus.recv(0.05)
+                except ValueError:
+                    bad += 1
+                    continue
+                if m is not None:
+                    out.append((m.arbitration_id, bytes(m.data)))
+        bus.shutdown()
+        os.close(master)
+        os.close(slave)
+        got[way] = (out, bad)
+    assert got["batch"] == got["one by one"] == ([(m.arbitration_id, bytes(m.data)) for m in frames], 1)

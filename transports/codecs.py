@@ -30,7 +30,7 @@ __all__ = [
     "SequenceTracker", "cobs_encode", "cobs_decode", "SERIAL_MAX_PACKET",
     # serial
     "CellsRecord", "StatusRecord", "EstimateRecord", "SerialMessage", "encode_cells", "encode_status",
-    "encode_estimate", "block_float", "SerialDecoder",
+    "encode_estimate", "block_float", "block_float_exponent", "SerialDecoder",
     # UDP frames
     "Meta", "ImageRaw", "ImageJpeg", "Flow", "Cells", "Translation", "RawSection", "Frame",
     "FrameFormatError", "encode_frame", "decode_frame", "DaemonStatus", "ControlAck",
@@ -292,13 +292,12 @@ def _serial_packet(head: bytes, payload: bytes) -> bytes:
     return cobs_encode(body) + icd.SERIAL_DELIMITER
 
 
-def block_float(values, what: str = "values") -> tuple[int, list[int]]:
-    """(exponent, mantissas) of a group of values in ICD v2's block floating point:
-    value = mantissa * 2**exponent. The exponent is the smallest e in [-128, 127] with
-    round(max|v| / 2**e) <= 32767 (0 for a group of zeros or an empty one); mantissas are
-    round(v / 2**e), ties to even, clipped to [-32767, 32767] (which only a peak beyond
-    32767.5 * 2**127 needs). NaN or an infinity is a ValueError."""
-    values = [float(v) for v in values]
+def block_float_exponent(values, what: str = "values") -> int:
+    """The exponent `block_float` gives a group of values (the same checks), without its mantissas."""
+    return _block_exponent([float(v) for v in values], what)
+
+
+def _block_exponent(values: list, what: str) -> int:
     peak = 0.0
     for v in values:
         a = abs(v)
@@ -307,18 +306,31 @@ def block_float(values, what: str = "values") -> tuple[int, list[int]]:
         if a > peak:
             peak = a
     if peak == 0.0:
-        return 0, [0] * len(values)
+        return 0
     _, x = math.frexp(peak)                         # peak = m * 2**x, 0.5 <= m < 1
     e = x - 15                                      # peak / 2**e = m * 2**15 in [16384, 32768)
     if round(math.ldexp(peak, -e)) > icd.BFP_MANTISSA_MAX:
         e += 1                                      # m * 2**15 rounds to 32768
-    e = min(max(e, icd.BFP_EXP_MIN), icd.BFP_EXP_MAX)
+    return min(max(e, icd.BFP_EXP_MIN), icd.BFP_EXP_MAX)
+
+
+def block_float(values, what: str = "values") -> tuple[int, list[int]]:
+    """(exponent, mantissas) of a group of values in ICD v2's block floating point:
+    value = mantissa * 2**exponent. The exponent is the smallest e in [-128, 127] with
+    round(max|v| / 2**e) <= 32767 (0 for a group of zeros or an empty one); mantissas are
+    round(v / 2**e), ties to even, clipped to [-32767, 32767] (which only a peak beyond
+    32767.5 * 2**127 needs). NaN or an infinity is a ValueError."""
+    values = [float(v) for v in values]
+    e = _block_exponent(values, what)
+    if e == 0 and not any(values):
+        return 0, [0] * len(values)
+    # v * 2**-e is v / 2**e correctly rounded, as ldexp is: 2**-e (|e| <= 128) is exact in a float
+    scale = _POW2[-e & 0xFF] if -e <= icd.BFP_EXP_MAX else math.ldexp(1.0, -e)
     hi = icd.BFP_MANTISSA_MAX
     lo = -hi
-    out = []
-    for v in values:
-        m = round(math.ldexp(v, -e))
-        out.append(hi if m > hi else lo if m < lo else m)
+    out = [round(v * scale) for v in values]
+    if max(out, default=0) > hi or min(out, default=0) < lo:
+        out = [hi if m > hi else lo if m < lo else m for m in out]
     return e, out
 
 

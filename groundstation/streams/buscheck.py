@@ -21,7 +21,7 @@ import threading
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 
-from transports.codecs import block_float
+from transports.codecs import block_float_exponent
 
 from groundstation import topics
 
@@ -33,7 +33,7 @@ CELL_UNIT_STEP = 1.0 / 128.0     # Q10.7: the bus's resolution in cell units
 def tolerance(dendrites) -> float:
     """How far a serial record's dendrite may lie from the bus's value: 1/128, or half the block
     floating point step ICD v2 sends this group with when that is coarser."""
-    e, _ = block_float(dendrites, "dendrites")
+    e = block_float_exponent(dendrites, "dendrites")
     return max(CELL_UNIT_STEP, math.ldexp(1.0, e - 1))
 
 

@@ -53,6 +53,9 @@ class CanReader(Link):
     def _run(self) -> None:
         self.stats.connected = True
         self.stats.status = f"{self.bus.channel_info}"
+        if isinstance(self.bus, SlcanStreamBus) and not self.bus.filters:
+            self._run_frames()
+            return
         while not self._stop.is_set():
             try:
                 msg = self.bus.recv(RECV_TIMEOUT_S)
@@ -69,6 +72,27 @@ class CanReader(Link):
             for cells in self.decoder.feed(msg.arbitration_id, bytes(msg.data), now):
                 self.stats.record(can_set_bytes(cells.sums is not None, cells.translation is not None), now)
                 self._deliver(cells)
+
+    def _run_frames(self) -> None:
+        """An slcan stream's frames in batches (`SlcanStreamBus.recv_frames`): a text stream's 7,000
+        frames/s of two cameras cost the link's thread a can.Message and a recv call each before."""
+        recv, feed, record, deliver = self.bus.recv_frames, self.decoder.feed, self.stats.record, self._deliver
+        while not self._stop.is_set():
+            try:
+                frames, bad = recv(RECV_TIMEOUT_S)
+            except can.CanError as exc:
+                self.stats.count("bus_errors")
+                self.stats.status = f"bus error: {exc}"
+                continue
+            if bad:
+                self.stats.count("malformed", bad)
+            if not frames:
+                continue
+            now = time.monotonic()
+            for arbitration_id, data in frames:
+                for cells in feed(arbitration_id, data, now):
+                    record(can_set_bytes(cells.sums is not None, cells.translation is not None), now)
+                    deliver(cells)
 
     def _close(self) -> None:
         if self._own_bus:

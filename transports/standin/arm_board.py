@@ -93,6 +93,7 @@ class ArmStage:
         self.last_seq = None
         self._pending: dict[int, list] = {}    # seq -> [CameraView | None] per camera, until all are in
         self.start_t_us = 0                    # the clock at seq 0 (StandInOptions.start_t_us; 0 after a reboot)
+        self._batch: list[bytes] = []          # the records of the poll under way (`_write`)
 
     def reboot(self) -> None:
         """A restart of the ARM board with the sensor: its clock from 0, no frame waiting, the
@@ -105,13 +106,23 @@ class ArmStage:
         self._started = time.monotonic()
 
     def _send(self, packet: bytes) -> None:
-        packet = self.noise(packet)
+        """Queues a record for this poll's one write (`_write`)."""
+        self._batch.append(self.noise(packet))
+
+    def _write(self) -> None:
+        """Writes the records of this poll at once: one write per frame instead of three (two CELLS
+        and an ESTIMATE) cost the frame loop two pty writes a frame. The port takes all or none of
+        it (SerialOut.write), so each record of a failed write counts as a write error."""
+        batch, self._batch = self._batch, []
+        if not batch:
+            return
+        data = batch[0] if len(batch) == 1 else b"".join(batch)
         try:
-            self.write(packet)
+            self.write(data)
         except OSError:
-            self.write_errors += 1          # nobody reading the pty, or the port went away
+            self.write_errors += len(batch)     # nobody reading the pty, or the port went away
         else:
-            self.bytes_written += len(packet)
+            self.bytes_written += len(data)
 
     def poll(self) -> None:
         """Takes every CAN frame waiting on the buses, writes a CELLS record for each complete set, the
@@ -132,6 +143,7 @@ class ArmStage:
             for camera in range(self.cameras if self.version == 2 else 1):
                 self._send(encode_status(self.status_record(now, camera), version=self.version))
                 self.status_records += 1
+        self._write()
 
     def _cells(self, seq: int, camera: int, dendrites, sums=None, translation=None) -> None:
         record, view = self.cells_record(seq, camera, dendrites, sums, translation)

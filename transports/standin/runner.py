@@ -471,6 +471,7 @@ class StandIn:
         t_us = self._start_t_us + int(round(booted * 1e6 / self.fps))     # META's u64: it does not wrap
         if self.on_truth is not None:
             self.on_truth(seq, t_us, truth, [f.median_depth_m for f in frames])
+        tapped = []
         for camera, frame in enumerate(frames):
             # the FPGA's frames of this camera frame: its gradient sums (k = 7..9), its translation group
             # (k = 10, 11), then its cells (k = 0..6)
@@ -480,11 +481,12 @@ class StandIn:
             for message in messages:
                 bus.send(message)
             self.can_frames_sent += len(messages)
-            if self.can_tap is not None:
-                self.can_tap.send(messages)
+            tapped += messages
             self._camera_state[camera] = {"gain": frame.gain, "mean_pixel": frame.mean_pixel,
                                           "exposure_us": EXPOSURE_US,
                                           "gain_at_limit": bool(frame.flags & icd.FLAG_GAIN_AT_LIMIT)}
+        if self.can_tap is not None:                # every camera's frames in one write (in bus order)
+            self.can_tap.send(tapped)
         self.arm.poll()                             # the ARM takes the sets off its buses
         if images:                                  # every camera's snapshot of the same seq
             for camera, frame in enumerate(frames):
