@@ -187,9 +187,12 @@ class SlcanTap:
                 if self._queued_frames + len(messages) > self.queue_frames:
                     self._flush()               # make room first
                 taken = messages[:max(0, self.queue_frames - self._queued_frames)]
-                for line in self.adapter.frame_lines(taken):
+                lines = self.adapter.frame_lines(taken)
+                if not self._lines:
+                    lines = self._write_through(lines)
+                for line in lines:
                     self._queue(line)
-                self._queued_frames += len(taken)
+                self._queued_frames += len(lines)
                 if len(taken) < len(messages):
                     self.dropped += len(messages) - len(taken)
                     self.adapter.note_dropped()
@@ -246,6 +249,23 @@ class SlcanTap:
             return self.out.port.fileno()
         except (AttributeError, OSError, ValueError):    # a URL handler without one, or a test's port
             return None
+
+    def _write_through(self, lines: list[bytes]) -> list[bytes]:
+        """With nothing queued: offers the frames' lines to the port in one write, without queuing
+        them first; the lines it did not take whole are returned to be queued (the rest of one it
+        took in part, `_sent`, waits at the head as in `_flush`)."""
+        data = b"".join(lines)
+        try:
+            n = self.out.write_some(data)
+        except OSError:                         # a port that went away: the queue fills, frames drop
+            return lines
+        done = 0
+        while done < len(lines) and n >= len(lines[done]):
+            n -= len(lines[done])
+            done += 1
+        self.frames += done
+        self._sent = n
+        return lines[done:]
 
     def _queue(self, line: bytes) -> None:
         self._lines.append(line)
