@@ -137,3 +137,23 @@ def test_a_frames_records_that_find_the_port_full_each_count_as_a_write_error():
     for bus in buses + arm_buses:
         bus.shutdown()
     assert (arm.records, arm.estimates, arm.write_errors, arm.bytes_written) == (2, 1, 3, 0)
+
+
+def test_a_stamped_record_equals_what_dataclasses_replace_made_of_it_field_by_field():
+    import dataclasses
+
+    from transports.codecs import Cells, Frame, Meta, StatusRecord
+    from transports.sensor_time import SensorClocks
+    records = [CellsRecord(5, 1000, 1, 3, tuple(float(k) for k in range(13)), tuple(float(k) for k in range(10)),
+                           1.5, -2.0, (1.0, 2.0)),
+               EstimateRecord(5, 1000, 3, 3, 2, 10.0, 20.0), StatusRecord(5, 1000, 1.5, 2850, 40, 0, 3, 1),
+               Frame(7, Meta(5, 10_000, 1.0, 2850.0, 4, 4, 1), None, None, Cells((0.0,) * 13, (0.0,) * 10, 1.0, 2.0))]
+    fast, slow = SensorClocks(), SensorClocks()
+    for record in records:
+        got = fast.stamp(record, 1.0)
+        expected = slow.stamp(record, 1.0)                 # the same clocks' arithmetic, a second set
+        assert type(got) is type(record) and got.sensor_time == expected.sensor_time is not None
+        for f in dataclasses.fields(record):               # everything else is the record's own
+            if f.name != "sensor_time":
+                assert getattr(got, f.name) is getattr(record, f.name), f.name
+        assert record.sensor_time is None                  # the record itself is left as it came

@@ -27,6 +27,8 @@ Without a receive time (None) a forward advance of less than half the modulus co
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import operator
 import threading
 from dataclasses import dataclass, replace
 
@@ -125,6 +127,28 @@ def stream_key(stream: str, camera: int = 0) -> int | str:
     return "estimate" if stream == "estimate" else f"{stream} {int(camera)}"
 
 
+_REBUILD: dict[type, tuple | None] = {}     # a record type -> (sensor_time's place, its fields' getter)
+
+
+def _with_sensor_time(record, sensor_time):
+    """`dataclasses.replace(record, sensor_time=...)` without its per-call look at the fields (a
+    serial record is stamped 700 times a second with two cameras): the type's positional fields are
+    read once and kept. A type with a field that is not a plain positional one goes through replace."""
+    cls = type(record)
+    rebuild = _REBUILD.get(cls, False)
+    if rebuild is False:
+        fields = dataclasses.fields(cls)
+        plain = len(fields) > 1 and all(f.init and not f.kw_only for f in fields)
+        names = [f.name for f in fields]
+        rebuild = _REBUILD[cls] = (names.index("sensor_time"), operator.attrgetter(*names)) if plain else None
+    if rebuild is None:
+        return replace(record, sensor_time=sensor_time)
+    at, values = rebuild
+    row = list(values(record))
+    row[at] = sensor_time
+    return cls(*row)
+
+
 class SensorClocks:
     """A SensorClock per clock key (`clock_key`); `stamp(record, t_rx)` returns the record (a serial
     record, or a Frame by its META) with its `sensor_time` set (a record that has one, or a frame
@@ -152,7 +176,7 @@ class SensorClocks:
         clock = self.clocks.get(key)
         if clock is None:
             clock = self.clocks[key] = SensorClock(modulus)
-        return replace(record, sensor_time=clock.stamp(t_us, seq, t_rx))
+        return _with_sensor_time(record, clock.stamp(t_us, seq, t_rx))
 
     def counts(self) -> dict:
         """key -> {"wraps": n, "reboots": n}."""
