@@ -207,8 +207,9 @@ class ArmStage:
         state = states[camera] if camera < len(states) else {}
         flags = est.flags | (icd.FLAG_GAIN_AT_LIMIT if state.get("gain_at_limit") else 0)
         extra = tuple(sums) if sums is not None and self.version == 2 else ()
-        record = CellsRecord(seq % icd.SEQ_MODULUS, self._t_us(seq), camera, flags, tuple(float(v) for v in d),
-                             tuple(float(v) for v in axon), est.axis_deg, est.rate_dps, extra)
+        # tolist: the float64 values as Python floats, as float() of each makes them
+        record = CellsRecord(seq % icd.SEQ_MODULUS, self._t_us(seq), camera, flags, tuple(d.tolist()),
+                             tuple(np.asarray(axon, dtype=np.float64).tolist()), est.axis_deg, est.rate_dps, extra)
         return record, view
 
     def status_record(self, now: float, camera: int = 0) -> StatusRecord:
