@@ -157,3 +157,49 @@ def test_a_stamped_record_equals_what_dataclasses_replace_made_of_it_field_by_fi
             if f.name != "sensor_time":
                 assert getattr(got, f.name) is getattr(record, f.name), f.name
         assert record.sensor_time is None                  # the record itself is left as it came
+
+
+def test_the_udp_receiver_read_without_blocking_takes_every_datagram_and_still_gives_up_a_frame_left_incomplete():
+    """UdpReceiver reads its socket without blocking and waits on it only when it is empty: a burst
+    of frames arrives whole, and a frame missing a datagram is still delivered incomplete once the
+    reassembly's timeout has passed in silence."""
+    import socket
+    import time
+
+    import numpy as np
+
+    from transports.codecs import Cells, Flow, ImageRaw, Meta, encode_frame
+    from transports.links import UdpReceiver
+    from transports.udp_frames import frame_datagrams
+
+    receiver = UdpReceiver(("127.0.0.1", 0))
+    got = []
+    receiver.subscribe(got.append)
+    receiver.start()
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rng = np.random.default_rng(1)
+    frames = []
+    for frame_id in range(5):
+        meta = Meta(frame_id, 1000 * frame_id, 1.0, 2850.0, 120, 120, 0)
+        cells = Cells(tuple(float(k) for k in range(13)), (0.5,) * 10, 1.0, 2.0)
+        body = encode_frame([meta, ImageRaw(120, 120, rng.integers(0, 256, (120, 120), dtype=np.uint8)),
+                             Flow.from_values(rng.normal(size=(2, 30, 30)).astype(np.float32), 4), cells])
+        frames.append(frame_datagrams(frame_id, body, encode_frame([meta, cells]), 0))
+    try:
+        for datagrams in frames[:4]:
+            for d in datagrams:
+                sender.sendto(d, receiver.address)
+        for d in frames[4][:1] + frames[4][2:]:          # the last frame without its first data shard
+            sender.sendto(d, receiver.address)
+        deadline = time.monotonic() + 5
+        while len(got) < 5 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        started = time.monotonic()
+        receiver.stop()
+        stopped_in = time.monotonic() - started
+        sender.close()
+    assert [(f.frame_id, f.complete) for f in got] == [(0, True), (1, True), (2, True), (3, True), (4, False)]
+    assert got[4].meta.seq == 4 and got[4].cells is not None          # its head came
+    assert receiver.assembler.frames == 4 and receiver.assembler.frames_partial == 1
+    assert stopped_in < 1.0

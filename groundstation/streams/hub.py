@@ -71,8 +71,9 @@ class RingBuffer:
 
     def push(self, row: tuple) -> None:
         with self._lock:
-            self._data[self._i] = row
-            self._data[self._i + self.capacity] = row
+            data, i = self._data, self._i
+            data[i] = row
+            data[i + self.capacity] = data[i]       # its bytes: a tuple's second conversion cost as much again
             self._i = (self._i + 1) % self.capacity
             self.count += 1
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import select
 import socket
 import time
 
@@ -83,12 +84,23 @@ class UdpReceiver(Link):
         self.stats.status = f"listening on {self.address[0]}:{self.address[1]}"
         buf = bytearray(65536)
         view = memoryview(buf)
+        # the socket is read without blocking and waited on only when it is empty: a socket with a
+        # timeout polls before every read, two system calls for each of a frame's 65 datagrams
+        self.sock.setblocking(False)
+        recv, sock = self.sock.recvfrom_into, [self.sock]
         while not self._stop.is_set():
             try:
-                n, sender = self.sock.recvfrom_into(buf)
-            except socket.timeout:
-                for message in self.assembler.expire(time.monotonic()):     # incomplete v2 frames given up
-                    self._deliver(message)
+                n, sender = recv(buf)
+            except BlockingIOError:
+                try:
+                    ready = select.select(sock, [], [], POLL_S)[0]
+                except (OSError, ValueError):           # closed under us by stop()
+                    if self._stop.is_set():
+                        break
+                    raise
+                if not ready:
+                    for message in self.assembler.expire(time.monotonic()):     # incomplete v2 frames given up
+                        self._deliver(message)
                 continue
             except OSError:
                 if self._stop.is_set():
