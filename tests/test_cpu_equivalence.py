@@ -203,3 +203,28 @@ def test_the_udp_receiver_read_without_blocking_takes_every_datagram_and_still_g
     assert got[4].meta.seq == 4 and got[4].cells is not None          # its head came
     assert receiver.assembler.frames == 4 and receiver.assembler.frames_partial == 1
     assert stopped_in < 1.0
+
+
+def test_what_a_bus_node_receives_of_an_fpga_frame_is_the_message_python_cans_own_copy_makes():
+    import copy
+
+    from transports.standin.runner import _can_message
+    sent = _can_message(0x12B, bytes(range(8)))
+    mine = copy.deepcopy(sent)
+    theirs = can.Message.__deepcopy__(sent, {})            # python-can's own copy of the same message
+    assert type(mine) is can.Message is type(theirs)
+    for name in can.Message.__slots__:
+        if name != "__weakref__":
+            assert getattr(mine, name) == getattr(theirs, name), name
+            assert type(getattr(mine, name)) is type(getattr(theirs, name)), name
+    assert mine.data is not sent.data and isinstance(mine.data, bytearray)
+    mine.data[0] = 99                                      # a receiver's copy is its own
+    assert sent.data == bytes(range(8))
+    a, b = can.Bus(interface="virtual", channel="cpu-eq-copy"), can.Bus(interface="virtual", channel="cpu-eq-copy")
+    try:
+        a.send(sent)
+        got = b.recv(1.0)
+    finally:
+        a.shutdown()
+        b.shutdown()
+    assert type(got) is can.Message and (got.arbitration_id, bytes(got.data), got.is_rx) == (0x12B, bytes(range(8)), True)
