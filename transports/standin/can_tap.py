@@ -150,7 +150,8 @@ class SlcanTap:
     """Writes the frames the FPGA puts on the bus to ``out`` (a SerialOut) as slcan lines, once the
     host opened the adapter, and answers its commands (LawicelAdapter). The virtual bus delivers
     every frame to every node, so this is what a listening adapter receives; copying the frames as
-    they are sent costs one write per record instead of a bus node's receive and copy per frame.
+    they are sent costs one write per sensor frame (every camera's frames of it) instead of a bus
+    node's receive and copy per CAN frame.
 
     Lines wait in a queue of their own and go to the port without blocking, as much as it takes; the
     rest of a line the port took in part stays at the head of the queue, so the port only ever
