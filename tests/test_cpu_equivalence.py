@@ -1,5 +1,6 @@
 """The CPU work taken out of the stand-in's frame loop and the station's link threads changed no
-byte and no number: block floating point against the straightforward code it replaced (kept here),
+byte and no number: block floating point and its exponent alone (the bus check's) against the
+straightforward code of the first release (kept here),
 the slcan text of the CAN tap against python-can's format written out, and the ARM's serial output
 written once a frame against the records encoded one by one."""
 
@@ -15,7 +16,7 @@ from transports.links.slcan_stream import parse_slcan_frame, slcan_line
 
 
 def reference_block_float(values, what="values"):
-    """block_float as it was written first (ldexp per value, a clip per value)."""
+    """block_float as it was written first, in one function."""
     values = [float(v) for v in values]
     peak = 0.0
     for v in values:
@@ -48,7 +49,7 @@ def _groups():
         yield [rng.choice((rng.gauss(0, 1), rng.randint(-40000, 40000) / 2, 0.0)) * scale for _ in range(n)]
 
 
-def test_block_float_and_its_exponent_equal_the_code_they_replaced_on_every_group():
+def test_block_float_and_its_exponent_alone_equal_the_first_releases_code_on_every_group():
     for values in _groups():
         expected = reference_block_float(values)
         assert block_float(values) == expected, values

@@ -322,15 +322,12 @@ def block_float(values, what: str = "values") -> tuple[int, list[int]]:
     32767.5 * 2**127 needs). NaN or an infinity is a ValueError."""
     values = [float(v) for v in values]
     e = _block_exponent(values, what)
-    if e == 0 and not any(values):
-        return 0, [0] * len(values)
-    # v * 2**-e is v / 2**e correctly rounded, as ldexp is: 2**-e (|e| <= 128) is exact in a float
-    scale = _POW2[-e & 0xFF] if -e <= icd.BFP_EXP_MAX else math.ldexp(1.0, -e)
     hi = icd.BFP_MANTISSA_MAX
     lo = -hi
-    out = [round(v * scale) for v in values]
-    if max(out, default=0) > hi or min(out, default=0) < lo:
-        out = [hi if m > hi else lo if m < lo else m for m in out]
+    out = []
+    for v in values:
+        m = round(math.ldexp(v, -e))
+        out.append(hi if m > hi else lo if m < lo else m)
     return e, out
 
 
