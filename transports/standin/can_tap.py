@@ -30,6 +30,7 @@ import can
 
 from .. import icd
 from ..links.slcan_stream import TIMESTAMP_DIGITS, slcan_line
+from ..threads import NamedThread
 
 log = logging.getLogger(__name__)
 
@@ -149,7 +150,8 @@ class SlcanTap:
     """Writes the frames the FPGA puts on the bus to ``out`` (a SerialOut) as slcan lines, once the
     host opened the adapter, and answers its commands (LawicelAdapter). The virtual bus delivers
     every frame to every node, so this is what a listening adapter receives; copying the frames as
-    they are sent costs one write per record instead of a bus node's receive and copy per frame.
+    they are sent costs one write per sensor frame (every camera's frames of it) instead of a bus
+    node's receive and copy per CAN frame.
 
     Lines wait in a queue of their own and go to the port without blocking, as much as it takes; the
     rest of a line the port took in part stays at the head of the queue, so the port only ever
@@ -172,7 +174,7 @@ class SlcanTap:
         self._queued_frames = 0
         self._lock = threading.Lock()           # the sensor's thread sends; drain's may call unread
         self._closed = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="can-tap-commands", daemon=True)
+        self._thread = NamedThread(target=self._serve, name="can-tap", daemon=True)
         self._thread.start()
 
     @property
@@ -186,9 +188,12 @@ class SlcanTap:
                 if self._queued_frames + len(messages) > self.queue_frames:
                     self._flush()               # make room first
                 taken = messages[:max(0, self.queue_frames - self._queued_frames)]
-                for line in self.adapter.frame_lines(taken):
+                lines = self.adapter.frame_lines(taken)
+                if not self._lines:
+                    lines = self._write_through(lines)
+                for line in lines:
                     self._queue(line)
-                self._queued_frames += len(taken)
+                self._queued_frames += len(lines)
                 if len(taken) < len(messages):
                     self.dropped += len(messages) - len(taken)
                     self.adapter.note_dropped()
@@ -245,6 +250,23 @@ class SlcanTap:
             return self.out.port.fileno()
         except (AttributeError, OSError, ValueError):    # a URL handler without one, or a test's port
             return None
+
+    def _write_through(self, lines: list[bytes]) -> list[bytes]:
+        """With nothing queued: offers the frames' lines to the port in one write, without queuing
+        them first; the lines it did not take whole are returned to be queued (the rest of one it
+        took in part, `_sent`, waits at the head as in `_flush`)."""
+        data = b"".join(lines)
+        try:
+            n = self.out.write_some(data)
+        except OSError:                         # a port that went away: the queue fills, frames drop
+            return lines
+        done = 0
+        while done < len(lines) and n >= len(lines[done]):
+            n -= len(lines[done])
+            done += 1
+        self.frames += done
+        self._sent = n
+        return lines[done:]
 
     def _queue(self, line: bytes) -> None:
         self._lines.append(line)

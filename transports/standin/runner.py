@@ -30,6 +30,7 @@ from sensor_core.world import flight_volume
 from .. import icd
 from ..codecs import CanCellFrame
 from ..sensor_time import check_clock_options
+from ..threads import NamedThread
 from .arm_board import ArmStage
 from .camera_process import CameraFrame, CameraProcess
 from .can_tap import SlcanTap
@@ -43,6 +44,32 @@ EXPOSURE_US = EXPOSURE_S * 1e6  # paper 3.4: 2.85 ms per frame indoors
 DEFAULT_MOTION = ConstantRotation(20.0, 60.0)
 
 
+_MESSAGE_FIELDS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+                   "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
+
+
+class _SentMessage(can.Message):
+    """A frame the FPGA stage sends: what a bus node receives of it is a plain can.Message, field for
+    field as `Message.__deepcopy__` makes it (its data a fresh bytearray), copied without the
+    constructor and the nested deepcopy of every field (3.6 us a frame before, 1.9 after; the virtual
+    bus copies each of the 8,400 frames a second of two cameras)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo):
+        copy = _new_message(can.Message)
+        copy.timestamp, copy.arbitration_id, copy.is_extended_id = self.timestamp, self.arbitration_id, self.is_extended_id
+        copy.is_remote_frame, copy.is_error_frame, copy.channel = self.is_remote_frame, self.is_error_frame, self.channel
+        copy.dlc, copy.data, copy.is_fd, copy.is_rx = self.dlc, bytearray(self.data), self.is_fd, self.is_rx
+        copy.bitrate_switch, copy.error_state_indicator = self.bitrate_switch, self.error_state_indicator
+        return copy
+
+
+_new_message = object.__new__
+if set(can.Message.__slots__) != {"__weakref__", *_MESSAGE_FIELDS}:  # another python-can: its own deepcopy
+    _SentMessage = can.Message                                  # noqa: F811
+
+
 def _can_message(arbitration_id: int, data: bytes) -> can.Message:
     """A standard-id data frame whose payload stays the immutable ``bytes`` the codec made.
 
@@ -51,7 +78,7 @@ def _can_message(arbitration_id: int, data: bytes) -> can.Message:
     module's generic reduce-and-rebuild path: 10 us a frame, 0.1 ms of the frame loop per sensor frame. ``bytes`` is copied
     by reference; each receiver still gets a Message of its own with a fresh bytearray (the copy's
     constructor makes one), so what the ARM and any other node see is unchanged."""
-    message = can.Message(arbitration_id=arbitration_id, is_extended_id=False, dlc=len(data))
+    message = _SentMessage(arbitration_id=arbitration_id, is_extended_id=False, dlc=len(data))
     message.data = data
     return message
 
@@ -348,7 +375,7 @@ class StandIn:
         self.daemon.start()
         if self.autopilot is not None:
             self.autopilot.start()
-        self._thread = threading.Thread(target=self._run, name="standin-fpga", daemon=True)
+        self._thread = NamedThread(target=self._run, name="standin-fpga", daemon=True)
         self._thread.start()
         return self
 
@@ -470,6 +497,7 @@ class StandIn:
         t_us = self._start_t_us + int(round(booted * 1e6 / self.fps))     # META's u64: it does not wrap
         if self.on_truth is not None:
             self.on_truth(seq, t_us, truth, [f.median_depth_m for f in frames])
+        tapped = []
         for camera, frame in enumerate(frames):
             # the FPGA's frames of this camera frame: its gradient sums (k = 7..9), its translation group
             # (k = 10, 11), then its cells (k = 0..6)
@@ -479,11 +507,12 @@ class StandIn:
             for message in messages:
                 bus.send(message)
             self.can_frames_sent += len(messages)
-            if self.can_tap is not None:
-                self.can_tap.send(messages)
+            tapped += messages
             self._camera_state[camera] = {"gain": frame.gain, "mean_pixel": frame.mean_pixel,
                                           "exposure_us": EXPOSURE_US,
                                           "gain_at_limit": bool(frame.flags & icd.FLAG_GAIN_AT_LIMIT)}
+        if self.can_tap is not None:                # every camera's frames in one write (in bus order)
+            self.can_tap.send(tapped)
         self.arm.poll()                             # the ARM takes the sets off its buses
         if images:                                  # every camera's snapshot of the same seq
             for camera, frame in enumerate(frames):
