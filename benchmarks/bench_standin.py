@@ -39,7 +39,7 @@ def _wait(predicate, timeout_s: float) -> bool:
 def alone(frames: int, scene: str) -> dict:
     produced = []
     standin = StandInProcess(StandInOptions(scene=scene, serial=None, control_port=0),
-                             on_truth=lambda seq, axis, rate: produced.append(seq)).start()
+                             on_truth=lambda row: produced.append(row.seq)).start()
     try:
         _wait(lambda: len(produced) >= frames + int(FPS), 300)
     finally:
