@@ -49,9 +49,9 @@ log = logging.getLogger(__name__)
 
 HISTORY_S = 10.0                        # what the strip charts show live, by default
 KEPT_S = 600.0                          # what a series keeps: 10 minutes at full rate, to scroll back over
-#: rows per ring: 2**18 = 12.5 minutes at 350 Hz. A ring holds each row twice (contiguous reads) in
-#: memory that is only touched as it fills: full, a camera's /serial/cells ring is 64 MB, a
-#: station estimate ring 16 MB, /sim/truth 10 MB (docs/monitor.md, "Memory of the history")
+#: rows per ring: 2**18 = 12.5 minutes at 350 Hz, in memory that is only touched as it fills: full,
+#: a camera's /serial/cells ring is 32 MB, a station estimate ring 8 MB, /sim/truth 5 MB
+#: (docs/monitor.md, "Memory of the history")
 SERIES_CAPACITY = 2 ** 18
 SEARCH_STEP = 4096                      # RingBuffer.since looks back this many rows first, then 4x more
 
@@ -59,48 +59,52 @@ Sink = Callable[[str, object, float], None]
 
 
 class RingBuffer:
-    """Fixed-capacity ring of a structured dtype, written at i and i + capacity so that the last n
-    records are always one contiguous slice (no copy, no wrap handling for the reader)."""
+    """Fixed-capacity ring of a structured dtype: each row is held once; a read copies the newest
+    rows out in order, in one slice or two where they wrap (every read copied anyway, so holding each
+    row twice for one contiguous slice doubled the history's memory for nothing)."""
 
     def __init__(self, dtype: np.dtype, capacity: int):
         self.capacity = capacity
-        self._data = np.zeros(2 * capacity, dtype)
+        self._data = np.zeros(capacity, dtype)      # pages are touched only as the ring fills
         self._i = 0
         self.count = 0
         self._lock = threading.Lock()
 
     def push(self, row: tuple) -> None:
         with self._lock:
-            data, i = self._data, self._i
-            data[i] = row
-            data[i + self.capacity] = data[i]       # its bytes: a tuple's second conversion cost as much again
+            self._data[self._i] = row
             self._i = (self._i + 1) % self.capacity
             self.count += 1
+
+    def _newest(self, n: int, column: str | None = None) -> np.ndarray:
+        """A copy of the newest n rows (n <= stored), oldest first, of one column or all; under the lock."""
+        data = self._data if column is None else self._data[column]
+        i = self._i
+        if n <= i:
+            return data[i - n:i].copy()
+        return np.concatenate((data[self.capacity - (n - i):], data[:i]))
 
     def last(self, n: int | None = None) -> np.ndarray:
         """A copy of the newest min(n, stored) rows, oldest first."""
         with self._lock:
             stored = min(self.count, self.capacity)
             n = stored if n is None else min(n, stored)
-            end = self._i + self.capacity
-            return self._data[end - n:end].copy()
+            return self._newest(n)
 
     def since(self, t0: float) -> np.ndarray:
         """A copy of the stored rows received at or after t0 (rows arrive in t_rx order). The search
         looks back from the newest row in growing steps: a strip chart's seconds out of minutes of
-        history cost their own rows, not a copy of the whole ring's times (searchsorted on the
-        strided t_rx column of a full ring copies all of it: 14 ms a redraw with four fields)."""
+        history cost their own rows, not a copy of the whole ring's times (searchsorted on a full
+        ring's t_rx column copies all of it: 14 ms a redraw with four fields)."""
         with self._lock:
             stored = min(self.count, self.capacity)
-            end = self._i + self.capacity
-            view = self._data[end - stored:end]
-            times = view["t_rx"]
+            times = self._data["t_rx"]
             span = SEARCH_STEP
-            while span < stored and times[stored - span] >= t0:
+            while span < stored and times[(self._i - span) % self.capacity] >= t0:
                 span *= 4
             span = min(span, stored)
-            start = stored - span + int(np.searchsorted(times[stored - span:], t0, "left"))
-            return view[start:].copy()
+            tail = self._newest(span, "t_rx")
+            return self._newest(span - int(np.searchsorted(tail, t0, "left")))
 
 
 class Mailbox:
