@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
@@ -50,8 +51,11 @@ import numpy as np
 from .calibration import GradientCalibration
 from .estimator import (FLAG_AXIS_VALID, FLAG_GAIN_AT_LIMIT, FLAG_RATE_SATURATED, FLAG_RATE_VALID, FLAG_TRANSLATION,
                         REASON_OK, REASON_RATE_SATURATED)
-from .gradient import (DERIVATIVE_NOISE_GAIN, GROUP_SIZE, N_SUMS, N_SUMS_WITHOUT_NOISE, N_TRANSLATION_SUMS, NOISE_SUM,
-                       SUM_COUNTS, TRANSLATION_GROUPS, expected_noise, joint_template_gram, sampled_pixels)
+from numpy.linalg import LinAlgError, _umath_linalg
+
+from .gradient import (BLUR_NOISE_GAIN, DERIVATIVE_NOISE_GAIN, GROUP_SIZE, N_SUMS, N_SUMS_WITHOUT_NOISE,
+                       N_TRANSLATION_SUMS, NOISE_SUM, SUM_COUNTS, TRANSLATION_GROUPS, expected_noise,
+                       joint_template_gram, sampled_pixels, template_gram)
 
 REASON_NO_SIGNAL = "too little motion or texture"
 REASON_NO_TEXTURE = "too little texture"
@@ -144,6 +148,36 @@ def denoised(sums) -> tuple[np.ndarray, float, float]:
     return pack_sums(m - dm, b, e - de), de, float(dm[0, 0] + dm[1, 1])
 
 
+@lru_cache(maxsize=1)
+def _gram_factors() -> tuple:
+    """template_gram's packed entries (xx, yy, zz, xy, xz, yz) as Python floats, and the joint
+    gram's translation blocks (h: 3x3 of S, c: 3x3 of T with S) flattened, for `_denoised_floats`
+    and `_joint`."""
+    q, j = template_gram(), joint_template_gram()
+    packed = tuple(float(q[a, b]) for a, b in _PACKED)
+    return packed, np.ascontiguousarray(j[3:, 3:]).reshape(-1), np.ascontiguousarray(j[:3, 3:]).reshape(-1)
+
+
+#: the packed order of a symmetric 3x3 (SUM_NAMES' first six)
+_PACKED = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def _denoised_floats(sums) -> tuple[list, float, float]:
+    """`denoised` as Python floats: (the ten sums, the noise's share of e_tt, of M's equatorial
+    trace), the same numbers (each one the same float64 operations as numpy's elementwise ones)
+    without the arrays, whose per-call cost is what the ARM's tiny algebra pays for in Python."""
+    s = sums.tolist() if isinstance(sums, np.ndarray) else [float(v) for v in sums]
+    noise = float(s[NOISE_SUM]) if len(s) > NOISE_SUM else 0.0
+    if not noise > 0.0:
+        return s[:N_SUMS_WITHOUT_NOISE], 0.0, 0.0
+    (qxx, qyy, qzz, qxy, qxz, qyz), _, _ = _gram_factors()
+    f = 2.0 * DERIVATIVE_NOISE_GAIN * (noise / sampled_pixels())      # expected_noise's factor of Q
+    dxx, dyy = f * qxx, f * qyy
+    clean = [s[0] - dxx, s[1] - dyy, s[2] - f * qzz, s[3] - f * qxy, s[4] - f * qxz, s[5] - f * qyz,
+             s[6], s[7], s[8], s[9] - 2.0 * BLUR_NOISE_GAIN * noise]
+    return clean, 2.0 * BLUR_NOISE_GAIN * noise, float(dxx + dyy)
+
+
 def equatorial(omega_x: float, omega_y: float) -> tuple[float, float]:
     """(axis azimuth in (-90, 90] deg, signed rate) of the equatorial rotation (omega_x, omega_y)."""
     axis = math.degrees(math.atan2(omega_y, omega_x))
@@ -175,8 +209,15 @@ def solve(sums, calibration: GradientCalibration, fps: float, noise_scale: float
     a noise sum are `denoised` first; sums already denoised (fused ones) come with the noise's
     share of e_tt and of M's equatorial trace that were taken out, `noise_energy`, `noise_texture`."""
     if len(sums) > NOISE_SUM:
-        sums, noise_energy, noise_texture = denoised(sums)
-    s = [float(v) for v in sums]
+        s, noise_energy, noise_texture = _denoised_floats(sums)
+    else:
+        s = [float(v) for v in sums]
+    return _solve(s, calibration, fps, noise_scale, pixels, noise_energy, noise_texture)
+
+
+def _solve(s: list, calibration: GradientCalibration, fps: float, noise_scale: float, pixels: int | None,
+           noise_energy: float, noise_texture: float) -> GradientEstimate:
+    """`solve` of the ten sums s (Python floats) with the noise already taken out."""
     e = s[9]
     if noise_texture > 0.0 and s[0] + s[1] < TEXTURE_OVER_NOISE * noise_texture:
         return GradientEstimate((math.nan,) * 3, math.nan, math.nan, 0, REASON_NO_TEXTURE, 0.0, math.nan)
@@ -212,16 +253,57 @@ def joint_system(sums, translation) -> tuple[np.ndarray, np.ndarray]:
     """The joint normal equations of rotation and translation, A x = -r with x = (w, tau), 6x6 and
     6, from a camera's (low-passed) sums and its eighteen translation sums
     (gradient.TRANSLATION_SUM_NAMES), with the camera's noise taken out of every block."""
-    clean, _, _ = denoised(sums)
-    m, b, _ = normal_equations(clean)
+    clean, _, _ = _denoised_floats(sums)
+    return _joint(sums, clean, translation)
+
+
+#: where the joint matrix's entries come from (`_joint`): flat places in the 6x6 of the M block,
+#: from the packed clean sums; of the h block and of c (and c transposed) from the translation blocks
+_M_PLACES = np.array([0, 1, 2, 6, 7, 8, 12, 13, 14])
+_M_FROM = np.array([0, 3, 4, 3, 1, 5, 4, 5, 2])
+_H_PLACES = np.array([21, 22, 23, 27, 28, 29, 33, 34, 35])
+_H_FROM = np.array([0, 3, 4, 3, 1, 5, 4, 5, 2])
+_C_PLACES = np.array([3, 4, 5, 9, 10, 11, 15, 16, 17])
+_CT_PLACES = np.array([18, 24, 30, 19, 25, 31, 20, 26, 32])
+
+
+def _joint(sums, clean: list, translation) -> tuple[np.ndarray, np.ndarray]:
+    """`joint_system` of the sums whose denoised ten are `clean` (`_denoised_floats`): the same
+    entries as np.block of the blocks (each the same float64 operations), filled in place."""
     t = np.asarray(translation, dtype=np.float64)
-    h = np.array([[t[0], t[3], t[4]], [t[3], t[1], t[5]], [t[4], t[5], t[2]]])
-    c = t[6:15].reshape(3, 3)                       # c[i, j] = sum G_i H_j
+    h = t[_H_FROM]
+    c = t[6:15]                                      # c[i, j] = sum G_i H_j, row by row
     noise = float(sums[NOISE_SUM]) if len(sums) > NOISE_SUM else 0.0
     if noise > 0.0:
-        q = 2.0 * DERIVATIVE_NOISE_GAIN * noise / sampled_pixels() * joint_template_gram()
-        h, c = h - q[3:, 3:], c - q[:3, 3:]
-    return np.block([[m, c], [c.T, h]]), np.concatenate([b, t[15:18]])
+        _, qh, qc = _gram_factors()
+        g = 2.0 * DERIVATIVE_NOISE_GAIN * noise / sampled_pixels()
+        h, c = h - g * qh, c - g * qc
+    a = np.empty((6, 6))
+    flat = a.reshape(-1)
+    flat[_M_PLACES] = np.array(clean[:6])[_M_FROM]
+    flat[_C_PLACES] = c
+    flat[_CT_PLACES] = c
+    flat[_H_PLACES] = h
+    r = np.empty(6)
+    r[:3] = clean[6:9]
+    r[3:] = t[15:18]
+    return a, r
+
+
+def _solved(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.linalg.solve(a, b) by its own LAPACK kernel without the wrapper's checks (a fifth of its
+    cost on these sizes; the same numbers); a singular or non-finite case goes through
+    np.linalg.solve itself, which raises LinAlgError as it always did."""
+    with np.errstate(all="ignore"):
+        x = (_umath_linalg.solve1 if b.ndim == 1 else _umath_linalg.solve)(a, b, signature="dd->d")
+    return x if np.isfinite(x).all() else np.linalg.solve(a, b)
+
+
+def _inverted(a: np.ndarray) -> np.ndarray:
+    """np.linalg.inv(a), as `_solved`."""
+    with np.errstate(all="ignore"):
+        x = _umath_linalg.inv(a, signature="d->d")
+    return x if np.isfinite(x).all() else np.linalg.inv(a)
 
 
 def marginalised(sums, translation) -> tuple[np.ndarray, np.ndarray] | None:
@@ -230,7 +312,7 @@ def marginalised(sums, translation) -> tuple[np.ndarray, np.ndarray] | None:
     a, r = joint_system(sums, translation)
     try:
         k = a[:3, 3:] @ np.linalg.inv(a[3:, 3:])
-    except np.linalg.LinAlgError:
+    except LinAlgError:
         return None
     return a[:3, :3] - k @ a[3:, :3], r[:3] - k @ r[3:]
 
@@ -240,15 +322,21 @@ def _difference_error(m: np.ndarray, reduced: np.ndarray, sums, omega_dps, k: fl
     """The standard error (deg/s) of the difference between the equatorial rotation alone (normal
     matrix m) and that of the joint fit (`reduced`, the rotation's system with the translation
     solved out), from the residual of the rotation's fit as `solve` takes it (sums: the denoised ten)."""
-    _, b, e = normal_equations(sums)
+    b = np.array(sums[6:9], dtype=np.float64)
+    e = float(sums[9])
     w = np.asarray(omega_dps) / k
     residual = max(e + float(b @ w), 0.0)
     try:
-        d = np.linalg.inv(reduced) - np.linalg.inv(m)
-    except np.linalg.LinAlgError:
+        d = _inverted(reduced) - _inverted(m)
+    except LinAlgError:
         return math.inf
     var = (residual + noise_energy) / pixels * max(float(d[0, 0] + d[1, 1]), 0.0) * noise_scale ** 2
     return math.sqrt(var) * k
+
+
+def _norm(v: np.ndarray) -> float:
+    """np.linalg.norm of a vector, as it computes it (sqrt of v . v), without its checks."""
+    return math.sqrt(float(v.dot(v)))
 
 
 def _checked(estimate: GradientEstimate, omega_joint: np.ndarray, translation, se_dps: float) -> GradientEstimate:
@@ -259,11 +347,11 @@ def _checked(estimate: GradientEstimate, omega_joint: np.ndarray, translation, s
     rotation to read, and its v / D all the same). The yaw is not judged: the joint fit's yaw is the part that lateral translation
     and the noise correction disturb most (light x0.1 on scene E: 4-11 deg/s of yaw apart where the
     equatorial parts agree to 2-4)."""
-    if estimate.reason != REASON_OK or not np.all(np.isfinite(omega_joint)):
+    if estimate.reason != REASON_OK or not np.isfinite(omega_joint).all():
         return replace(estimate, translation=translation)
-    omega = np.asarray(estimate.omega_dps[:2])            # the reading: the equatorial rotation
-    limit = TRANSLATION_DPS + TRANSLATION_FRACTION * float(np.linalg.norm(omega)) + TRANSLATION_Z * se_dps
-    if float(np.linalg.norm(omega - omega_joint[:2])) > limit:
+    omega = np.array(estimate.omega_dps[:2])              # the reading: the equatorial rotation
+    limit = TRANSLATION_DPS + TRANSLATION_FRACTION * _norm(omega) + TRANSLATION_Z * se_dps
+    if _norm(omega - omega_joint[:2]) > limit:
         return GradientEstimate(estimate.omega_dps, math.nan, math.nan, FLAG_TRANSLATION, REASON_TRANSLATION,
                                 estimate.snr, estimate.residual, translation)
     return replace(estimate, translation=translation)
@@ -276,16 +364,22 @@ def translation_check(estimate: GradientEstimate, sums, translation, calibration
     the camera's eighteen low-passed translation sums, or None (not known: the estimate as it is)."""
     if translation is None:
         return estimate
-    a, r = joint_system(sums, translation)
+    clean, energy, _ = _denoised_floats(sums)
+    return _translation_check(estimate, sums, clean, energy, translation, calibration, fps, noise_scale)
+
+
+def _translation_check(estimate: GradientEstimate, sums, clean: list, energy: float, translation,
+                       calibration: GradientCalibration, fps: float, noise_scale: float) -> GradientEstimate:
+    """`translation_check` of sums whose denoised ten and noise energy are known (`_denoised_floats`)."""
+    a, r = _joint(sums, clean, translation)
     try:
-        x = -np.linalg.solve(a, r)
-        reduced = a[:3, :3] - a[:3, 3:] @ np.linalg.solve(a[3:, 3:], a[3:, :3])
-    except np.linalg.LinAlgError:
+        x = -_solved(a, r)
+        reduced = a[:3, :3] - a[:3, 3:] @ _solved(a[3:, 3:], a[3:, :3])
+    except LinAlgError:
         return estimate
     k = fps * calibration.rate_gain
-    clean, energy, _ = denoised(sums)
     se = _difference_error(a[:3, :3], reduced, clean, estimate.omega_dps, k, sampled_pixels(), energy, noise_scale)
-    return _checked(estimate, x[:3] * k, tuple(float(v) for v in np.radians(x[3:] * k)), se)
+    return _checked(estimate, x[:3] * k, tuple(np.radians(x[3:] * k).tolist()), se)
 
 
 def smoothing_alpha(fps: float, tau_s: float) -> float:
@@ -364,8 +458,18 @@ class GradientEstimator:
             self.update_translation(translation)
         if smoothed is None:
             return NO_ESTIMATE
-        return translation_check(solve(smoothed, self.calibration, self.fps, self.noise_scale), smoothed,
-                                 self.translation, self.calibration, self.fps, self.noise_scale)
+        return estimate_of(smoothed, self.translation, self.calibration, self.fps, self.noise_scale)
+
+
+def estimate_of(smoothed: np.ndarray, translation: np.ndarray | None, calibration: GradientCalibration, fps: float,
+                noise_scale: float) -> GradientEstimate:
+    """One camera's estimate of its low-passed sums and translation sums (None: not known yet):
+    `solve`, then `translation_check`, with the noise taken out once for both."""
+    clean, energy, texture = _denoised_floats(smoothed)
+    estimate = _solve(clean, calibration, fps, noise_scale, None, energy, texture)
+    if translation is None:
+        return estimate
+    return _translation_check(estimate, smoothed, clean, energy, translation, calibration, fps, noise_scale)
 
 
 def fuse_sums(smoothed: Sequence[np.ndarray | None], mounts: Sequence[np.ndarray], calibration: GradientCalibration,
