@@ -42,7 +42,7 @@ Validity:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Sequence
 
@@ -290,22 +290,6 @@ def _joint(sums, clean: list, translation) -> tuple[np.ndarray, np.ndarray]:
     return a, r
 
 
-def _solved(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """np.linalg.solve(a, b) by its own LAPACK kernel without the wrapper's checks (a fifth of its
-    cost on these sizes; the same numbers); a singular or non-finite case goes through
-    np.linalg.solve itself, which raises LinAlgError as it always did."""
-    with np.errstate(all="ignore"):
-        x = (_umath_linalg.solve1 if b.ndim == 1 else _umath_linalg.solve)(a, b, signature="dd->d")
-    return x if np.isfinite(x).all() else np.linalg.solve(a, b)
-
-
-def _inverted(a: np.ndarray) -> np.ndarray:
-    """np.linalg.inv(a), as `_solved`."""
-    with np.errstate(all="ignore"):
-        x = _umath_linalg.inv(a, signature="d->d")
-    return x if np.isfinite(x).all() else np.linalg.inv(a)
-
-
 def marginalised(sums, translation) -> tuple[np.ndarray, np.ndarray] | None:
     """The rotation's normal equations with the translation solved out (the Schur complement of
     the joint system): (M' 3x3, b' 3), M' w = -b'; None where the translation block is singular."""
@@ -327,7 +311,7 @@ def _difference_error(m: np.ndarray, reduced: np.ndarray, sums, omega_dps, k: fl
     w = np.asarray(omega_dps) / k
     residual = max(e + float(b @ w), 0.0)
     try:
-        d = _inverted(reduced) - _inverted(m)
+        d = np.linalg.inv(reduced) - np.linalg.inv(m)
     except LinAlgError:
         return math.inf
     var = (residual + noise_energy) / pixels * max(float(d[0, 0] + d[1, 1]), 0.0) * noise_scale ** 2
@@ -347,14 +331,19 @@ def _checked(estimate: GradientEstimate, omega_joint: np.ndarray, translation, s
     rotation to read, and its v / D all the same). The yaw is not judged: the joint fit's yaw is the part that lateral translation
     and the noise correction disturb most (light x0.1 on scene E: 4-11 deg/s of yaw apart where the
     equatorial parts agree to 2-4)."""
-    if estimate.reason != REASON_OK or not np.isfinite(omega_joint).all():
-        return replace(estimate, translation=translation)
+    if estimate.reason != REASON_OK or not all(map(math.isfinite, omega_joint.tolist())):
+        return _with_translation(estimate, translation)
     omega = np.array(estimate.omega_dps[:2])              # the reading: the equatorial rotation
     limit = TRANSLATION_DPS + TRANSLATION_FRACTION * _norm(omega) + TRANSLATION_Z * se_dps
     if _norm(omega - omega_joint[:2]) > limit:
         return GradientEstimate(estimate.omega_dps, math.nan, math.nan, FLAG_TRANSLATION, REASON_TRANSLATION,
                                 estimate.snr, estimate.residual, translation)
-    return replace(estimate, translation=translation)
+    return _with_translation(estimate, translation)
+
+
+def _with_translation(e: GradientEstimate, translation) -> GradientEstimate:
+    """dataclasses.replace(e, translation=translation), without its cost."""
+    return GradientEstimate(e.omega_dps, e.axis_deg, e.rate_dps, e.flags, e.reason, e.snr, e.residual, translation)
 
 
 def translation_check(estimate: GradientEstimate, sums, translation, calibration: GradientCalibration,
@@ -370,11 +359,35 @@ def translation_check(estimate: GradientEstimate, sums, translation, calibration
 
 def _translation_check(estimate: GradientEstimate, sums, clean: list, energy: float, translation,
                        calibration: GradientCalibration, fps: float, noise_scale: float) -> GradientEstimate:
-    """`translation_check` of sums whose denoised ten and noise energy are known (`_denoised_floats`)."""
+    """`translation_check` of sums whose denoised ten and noise energy are known (`_denoised_floats`).
+
+    numpy's solve and inv cost several times their LAPACK work in checks and error-state handling on
+    these sizes: their own kernels (numpy.linalg._umath_linalg, what np.linalg.solve and inv call)
+    are called directly, under one error state, and give the same numbers. Where any of them comes
+    out not finite (a singular system) the check is made again through np.linalg, which raises
+    LinAlgError as it always did (`_translation_check_numpy`)."""
     a, r = _joint(sums, clean, translation)
+    m = a[:3, :3]
+    with np.errstate(all="ignore"):
+        x = _umath_linalg.solve1(a, r, signature="dd->d")
+        reduced = m - a[:3, 3:] @ _umath_linalg.solve(a[3:, 3:], a[3:, :3], signature="dd->d")
+        d = _umath_linalg.inv(reduced, signature="d->d") - _umath_linalg.inv(m, signature="d->d")
+    if not all(map(math.isfinite, x.tolist() + d.reshape(-1).tolist() + reduced.reshape(-1).tolist())):
+        return _translation_check_numpy(estimate, a, r, clean, energy, calibration, fps, noise_scale)
+    x = -x
+    k = fps * calibration.rate_gain
+    w = np.asarray(estimate.omega_dps) / k
+    residual = max(clean[9] + float(np.array(clean[6:9]) @ w), 0.0)
+    var = (residual + energy) / sampled_pixels() * max(float(d[0, 0] + d[1, 1]), 0.0) * noise_scale ** 2
+    return _checked(estimate, x[:3] * k, tuple(np.radians(x[3:] * k).tolist()), math.sqrt(var) * k)
+
+
+def _translation_check_numpy(estimate: GradientEstimate, a: np.ndarray, r: np.ndarray, clean: list, energy: float,
+                             calibration: GradientCalibration, fps: float, noise_scale: float) -> GradientEstimate:
+    """`_translation_check` through np.linalg: where a system is singular."""
     try:
-        x = -_solved(a, r)
-        reduced = a[:3, :3] - a[:3, 3:] @ _solved(a[3:, 3:], a[3:, :3])
+        x = -np.linalg.solve(a, r)
+        reduced = a[:3, :3] - a[:3, 3:] @ np.linalg.solve(a[3:, 3:], a[3:, :3])
     except LinAlgError:
         return estimate
     k = fps * calibration.rate_gain
@@ -459,6 +472,23 @@ class GradientEstimator:
         if smoothed is None:
             return NO_ESTIMATE
         return estimate_of(smoothed, self.translation, self.calibration, self.fps, self.noise_scale)
+
+    def advance(self, sums, translation=None) -> tuple | None:
+        """`estimate`'s low-passes without the solve: the state moves on exactly as `estimate` moves
+        it, and what the solve would take is returned (a copy: later frames do not change it), so
+        that `estimate_later(...)` of it, at any later time, is this frame's `estimate`."""
+        smoothed = self.update(sums)
+        if translation is not None:
+            self.update_translation(translation)
+        if smoothed is None:
+            return None
+        t = self.translation
+        return (smoothed.copy(), None if t is None else t.copy(), self.calibration, self.fps, self.noise_scale)
+
+
+def estimate_later(state: tuple | None) -> GradientEstimate:
+    """The estimate of a frame whose state `GradientEstimator.advance` returned."""
+    return NO_ESTIMATE if state is None else estimate_of(*state)
 
 
 def estimate_of(smoothed: np.ndarray, translation: np.ndarray | None, calibration: GradientCalibration, fps: float,

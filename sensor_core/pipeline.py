@@ -15,8 +15,13 @@
                             for translation, flags: this project's estimate; the ARM      (ARM)
                             rewrites the noise table as the gain changes
 
-Both estimates are made every frame; `PipelineConfig.estimator` says which one fills axis_deg,
-rate_dps, flags and reason ("gradient" by default, "paper" for the paper's exactly).
+`PipelineConfig.estimator` says which estimate fills axis_deg, rate_dps, flags and reason
+("gradient" by default, "paper" for the paper's exactly). The chosen one is made every frame; the
+other when StepResult.paper (or crossing_deg, slope) or StepResult.gradient is first read, with the
+numbers it would have had in its frame: the paper's estimator keeps no state, and the gradient
+estimator's low-passes move on every frame whatever is read (only the solve and the joint fit wait).
+The FPGA stages, the gradient sums included, run every frame: the sums go out over CAN whichever
+estimator the ARM runs.
 
 `PipelineConfig(arithmetic="fixed")` runs the FPGA stages in the Q10.7 arithmetic of
 `fixedpoint`; the ARM stages compute in floating point in both modes, on dendrites that are
@@ -25,15 +30,13 @@ multiples of 1/128 in fixed mode (as they arrive over CAN).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from .agc import AutoGain
 from .camera import sigma_dn
 from .config import PipelineConfig
 from .emd import MotionDetector
-from .egomotion import GradientEstimate, GradientEstimator
+from .egomotion import GradientEstimate, GradientEstimator, estimate_later
 from .estimator import FLAG_GAIN_AT_LIMIT, Estimate, RotationEstimator
 from .gradient import GradientSums, noise_table
 from .geometry import IMAGE_SIZE
@@ -46,16 +49,21 @@ FRAME_SHAPE = (IMAGE_SIZE, IMAGE_SIZE)
 NOISE_TABLE_GAIN_STEP = 0.02
 
 
-@dataclass(frozen=True, slots=True)
 class StepResult:
-    """Everything the pipeline computed for one frame. Arrays are read-only."""
+    """Everything the pipeline computed for one frame. Arrays are read-only; the result is frozen.
+
+    The estimate of the estimator not chosen (PipelineConfig.estimator) is made when it is first
+    read (`paper`, with crossing_deg and slope, or `gradient`), from what its frame left: the same
+    numbers as if it had been made in the frame (the paper's estimator keeps no state; the gradient
+    estimator's low-passes move on every frame whatever is read, `GradientEstimator.advance`)."""
+
+    __slots__ = ("frame_index", "flow", "dendrites", "axon", "axis_deg", "rate_dps", "flags", "reason", "gain",
+                 "mean_pixel", "sums", "translation", "_paper", "_gradient")
 
     frame_index: int
     flow: np.ndarray          # float32 (2, 240, 240): [0] rightward, [1] downward local motion
     dendrites: np.ndarray     # float64 (13,): VS1..VS10, HSN, HSE, HSS
     axon: np.ndarray          # float64 (10,): VS axon terminals after network coupling
-    crossing_deg: float       # raw zero-crossing azimuth (NaN without a crossing)
-    slope: float              # profile slope at the crossing, axon units per degree
     axis_deg: float           # calibrated axis azimuth; NaN when not valid
     rate_dps: float           # calibrated signed rate; NaN when not valid
     flags: int                # ICD CELLS flags: bit0 axis, bit1 rate valid, bit2 saturated, bit3 gain limit
@@ -63,10 +71,61 @@ class StepResult:
     gain: float               # camera gain commanded for the next exposure
     mean_pixel: float         # mean pixel value of this frame inside the image circle
     sums: np.ndarray          # float64 (11,): the gradient sums (gradient.SUM_NAMES) the FPGA sends
-    paper: Estimate           # the paper's estimate (VS zero-crossing), whichever estimator is chosen
-    gradient: GradientEstimate  # this project's estimate from the gradient sums
     #: the frame's translation sums as the FPGA sends them: (group, its six sums), None on the first frame
-    translation: tuple[int, np.ndarray] | None = None
+    translation: tuple[int, np.ndarray] | None
+
+    def __init__(self, frame_index: int, flow: np.ndarray, dendrites: np.ndarray, axon: np.ndarray, axis_deg: float,
+                 rate_dps: float, flags: int, reason: str, gain: float, mean_pixel: float, sums: np.ndarray,
+                 paper, gradient, translation: tuple[int, np.ndarray] | None = None):
+        """paper, gradient: the estimate, or (function, argument) that makes it when it is first read."""
+        for name, value in (("frame_index", frame_index), ("flow", flow), ("dendrites", dendrites), ("axon", axon),
+                            ("axis_deg", axis_deg), ("rate_dps", rate_dps), ("flags", flags), ("reason", reason),
+                            ("gain", gain), ("mean_pixel", mean_pixel), ("sums", sums), ("translation", translation),
+                            ("_paper", paper), ("_gradient", gradient)):
+            object.__setattr__(self, name, value)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"a StepResult is frozen: cannot set {name!r}")
+
+    def __delattr__(self, name):
+        raise AttributeError(f"a StepResult is frozen: cannot delete {name!r}")
+
+    def _made(self, slot: str):
+        """The estimate in `slot`, made now if it is still (function, argument)."""
+        made = getattr(self, slot)
+        if isinstance(made, tuple):
+            made = made[0](made[1])
+            object.__setattr__(self, slot, made)
+        return made
+
+    @property
+    def paper(self) -> Estimate:
+        """The paper's estimate (VS zero-crossing), whichever estimator is chosen."""
+        return self._made("_paper")
+
+    @property
+    def gradient(self) -> GradientEstimate:
+        """This project's estimate from the gradient sums, whichever estimator is chosen."""
+        return self._made("_gradient")
+
+    @property
+    def crossing_deg(self) -> float:
+        """The raw zero-crossing azimuth of the paper's estimator (NaN without a crossing)."""
+        return self.paper.crossing_deg
+
+    @property
+    def slope(self) -> float:
+        """The profile slope at the crossing, axon units per degree (the paper's estimator)."""
+        return self.paper.slope
+
+    def __reduce__(self):
+        return (StepResult, (self.frame_index, self.flow, self.dendrites, self.axon, self.axis_deg, self.rate_dps,
+                             self.flags, self.reason, self.gain, self.mean_pixel, self.sums, self.paper,
+                             self.gradient, self.translation))
+
+    def __repr__(self) -> str:
+        return (f"StepResult(frame_index={self.frame_index}, axis_deg={self.axis_deg!r}, rate_dps={self.rate_dps!r}, "
+                f"flags={self.flags}, reason={self.reason!r}, gain={self.gain!r}, mean_pixel={self.mean_pixel!r})")
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
@@ -117,15 +176,20 @@ class Pipeline:
         sums = self.gradient_sums.step(self.preprocessor.log, self.preprocessor.level, noise)
         dendrites = self.integrator.integrate(flow)
         axon = self.network.couple(dendrites)
-        paper = self.estimator.estimate(axon)
+        axon = _read_only(axon)
         translation = self.gradient_sums.translation
         if translation is not None:
             translation = (translation[0], _read_only(translation[1]))
-        grad = self.egomotion.estimate(sums, translation)
-        chosen = grad if self._use_gradient else paper
+        # the chosen estimator's estimate now; the other's when someone reads it (StepResult)
+        if self._use_gradient:
+            chosen = grad = self.egomotion.estimate(sums, translation)
+            paper = (self.estimator.estimate, axon)
+        else:
+            chosen = paper = self.estimator.estimate(axon)
+            grad = (estimate_later, self.egomotion.advance(sums, translation))
         flags = chosen.flags | (FLAG_GAIN_AT_LIMIT if self.agc.at_limit else 0)
-        result = StepResult(self.frame_index, _read_only(flow), _read_only(dendrites), _read_only(axon),
-                            paper.crossing_deg, paper.slope, chosen.axis_deg, chosen.rate_dps, flags, chosen.reason,
+        result = StepResult(self.frame_index, _read_only(flow), _read_only(dendrites), axon,
+                            chosen.axis_deg, chosen.rate_dps, flags, chosen.reason,
                             gain, self.agc.mean_pixel, _read_only(sums), paper, grad, translation)
         self.frame_index += 1
         return result
