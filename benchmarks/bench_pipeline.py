@@ -1,15 +1,22 @@
 #!/usr/bin/env python3
 """Speed and memory of Pipeline.step on one core, against a straightforward numpy implementation
-of the same stages run in the same process on the same frames.
+of the same stages run in the same process on the same frames, and what the simulated camera of
+the stand-in costs a frame.
 
-    python benchmarks/bench_pipeline.py [--frames 3000] [--repeats 3]
+    python benchmarks/bench_pipeline.py [--frames 3000] [--repeats 3] [--camera-frames 300]
 
-Prints frames/s for float and fixed-point arithmetic, the goal judged against how fast the machine
-runs today (the first release's numpy stages as a probe, against their quiet rate), the numpy
-baselines (every stage, the gradient
-sums included: sensor_core.gradient.reference_sums), the speed-up, the largest difference between
-the two implementations' dendrites and gradient sums (they compute the same thing), what the
-gradient stage alone costs, and the memory one pipeline holds.
+Prints frames/s for float and fixed-point arithmetic and the goals judged in the same run: the
+ratio to the probe (the first release's naive numpy stages, NumpyPipeline(gradient=False), measured
+in the same run: float >= 5x, fixed >= 3.5x) and the absolute goals (10,000 float, 6,000 fixed
+frames/s on an idle core) scaled by how fast the machine runs today (the probe against its quiet
+rate); the numpy baselines (every stage, the gradient sums included:
+sensor_core.gradient.reference_sums), the speed-up, the largest difference between the two
+implementations' dendrites and gradient sums (they compute the same thing), what the gradient
+stage alone costs, and the memory one pipeline holds. Then the simulated camera's step
+(SimulatedSensor.step, as a stand-in's camera process runs it, then camera_frame) split into
+render, expose, pipeline and camera_frame, in us a frame, for the scene A and E panoramas and the
+world of `make warm-up`'s (field, circle): times on the process's CPU clock, so that a busy
+machine's other processes do not count.
 """
 
 from __future__ import annotations
@@ -40,6 +47,11 @@ from sensor_core.scenes import make_scene
 #: it was quiet (docs/figures.md, `python benchmarks/bench_pipeline.py`): a probe of how fast the machine runs today, so that
 #: the absolute goals can be judged on a busy machine (goal x probe now / probe then)
 PROBE_REFERENCE = {"float": 2318.0, "fixed": 846.0}
+#: the goals (the issue's): frames/s on an idle core, and at least this many times the probe's rate in the same run
+GOALS = {"float": (10_000, 5.0), "fixed": (6_000, 3.5)}
+#: the simulated cameras the camera line measures: (label, world, scene, trajectory, camera)
+CAMERA_RUNS = (("panorama A, camera 0", "panorama", "A", None, 0), ("panorama E, camera 1", "panorama", "E", None, 1),
+               ("field circle, camera 0", "field", "A", "circle", 0))
 
 
 class NumpyPipeline:
@@ -138,6 +150,49 @@ def rate(step, frames, n: int, repeats: int) -> float:
     return best
 
 
+class _Timed:
+    """Calls `call` and adds the CPU time it took to `totals[name]`: a stopwatch around a real part."""
+
+    def __init__(self, call, totals: dict, name: str):
+        self.call, self.totals, self.name = call, totals, name
+
+    def __call__(self, *a, **k):
+        t0 = time.process_time()
+        try:
+            return self.call(*a, **k)
+        finally:
+            self.totals[self.name] += time.process_time() - t0
+
+
+def camera_split(world: str, scene: str, trajectory: str | None, camera: int, frames: int, repeats: int) -> dict:
+    """us a frame of a stand-in camera's step (transports.standin.camera_process: build_sensor's
+    SimulatedSensor.step, then camera_frame, every frame with its image as at images_every 1 and
+    flow stride 4): render (the step less the exposure and the pipeline: the trajectory and the
+    truth are in it), expose, pipeline, camera_frame. The best of `repeats` runs of `frames`."""
+    from sensor_core.simulator import CameraOptions
+    from transports.standin.camera_process import build_sensor, camera_frame
+    from transports.standin.runner import StandInOptions, resolve_motion
+    motion = resolve_motion(StandInOptions(world=world, scene=scene, trajectory=trajectory, serial=None,
+                                           control_port=None))
+    sensor = build_sensor((world, scene, 0), motion, 0, PipelineConfig(), camera, CameraOptions())
+    totals = {"step": 0.0, "expose": 0.0, "pipeline": 0.0, "camera_frame": 0.0}
+    sensor.camera.expose = _Timed(sensor.camera.expose, totals, "expose")
+    sensor.pipeline.step = _Timed(sensor.pipeline.step, totals, "pipeline")
+    step, framed = _Timed(sensor.step, totals, "step"), _Timed(camera_frame, totals, "camera_frame")
+    best = None
+    for repeat in range(repeats + 1):                     # the first run warms up
+        for k in totals:
+            totals[k] = 0.0
+        for _ in range(frames):
+            result, truth = step()
+            framed(result, sensor.last_frame, True, 4, truth.median_depth_m)
+        split = {"render": totals["step"] - totals["expose"] - totals["pipeline"], "expose": totals["expose"],
+                 "pipeline": totals["pipeline"], "camera_frame": totals["camera_frame"]}
+        if repeat and (best is None or sum(split.values()) < sum(best.values())):
+            best = split
+    return {k: v / frames * 1e6 for k, v in best.items()}
+
+
 def pipeline_bytes(config: PipelineConfig) -> int:
     tracemalloc.start()
     p = Pipeline(config)
@@ -152,13 +207,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=3000)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--camera-frames", type=int, default=300)
     args = ap.parse_args(argv)
-    if args.frames < 10 or args.repeats < 1:
-        print("bench_pipeline: --frames must be >= 10 and --repeats >= 1", file=sys.stderr)
+    if args.frames < 10 or args.repeats < 1 or args.camera_frames < 10:
+        print("bench_pipeline: --frames and --camera-frames must be >= 10 and --repeats >= 1", file=sys.stderr)
         return 2
     frames = frames_for(64)
     print(f"Pipeline.step on one core, 240x240, {args.frames} frames (best of {args.repeats}), scene A rotating")
-    for arithmetic, goal in (("float", 7000), ("fixed", 3500)):
+    for arithmetic, (goal, times) in GOALS.items():
         cfg = PipelineConfig(arithmetic=arithmetic)
         ours = Pipeline(cfg)
         base = NumpyPipeline(cfg)
@@ -181,14 +237,23 @@ def main(argv=None) -> int:
         logs = [ours.preprocessor.lut[f] for f in frames]
         r_stage = rate(stage.step, logs, args.frames, args.repeats)
         scaled = goal * min(machine, 1.0)
-        print(f"{arithmetic:5}: {r_ours:7.0f} frames/s ({1e6 / r_ours:5.1f} us/frame, goal >= {goal}; the machine "
-              f"runs at {machine:.2f} of its quiet speed today (probe {r_probe:.0f} frames/s), so >= {scaled:.0f}: "
-              f"{'met' if r_ours >= scaled else 'MISSED'}); numpy baseline {r_base:6.0f} frames/s; "
-              f"speed-up {r_ours / r_base:4.1f}x; largest dendrite difference / largest dendrite {diff:.1e}, "
+        ratio = r_ours / r_probe
+        print(f"{arithmetic:5}: {r_ours:7.0f} frames/s ({1e6 / r_ours:5.1f} us/frame); "
+              f"{ratio:4.2f}x the probe ({r_probe:.0f} frames/s), goal >= {times}x: {'met' if ratio >= times else 'MISSED'}; "
+              f"goal >= {goal} frames/s on an idle core: the machine runs at {machine:.2f} of its quiet speed "
+              f"today, so >= {scaled:.0f}: {'met' if r_ours >= scaled else 'MISSED'}; numpy baseline {r_base:6.0f} "
+              f"frames/s; speed-up {r_ours / r_base:4.1f}x; largest dendrite difference / largest dendrite {diff:.1e}, "
               f"gradient sums {diff_s:.1e}, crossing difference {diff_x:.1e} deg")
         print(f"       the gradient stage alone: {1e6 / r_stage:5.1f} us/frame")
         print(f"       memory held by one pipeline: {pipeline_bytes(cfg) / 2**20:.2f} MiB "
               f"(plus {2 * 240 * 240 * 4 / 2**20:.2f} MiB for each StepResult's flow)")
+    print(f"the simulated camera's step, {args.camera_frames} frames (best of {args.repeats}), us a frame "
+          f"(CPU time), default options, float:")
+    for label, world, scene, trajectory, camera in CAMERA_RUNS:
+        split = camera_split(world, scene, trajectory, camera, args.camera_frames, args.repeats)
+        print(f"       {label:24}: render {split['render']:6.0f}, expose {split['expose']:5.0f}, "
+              f"pipeline {split['pipeline']:5.0f}, camera_frame {split['camera_frame']:4.0f}; "
+              f"total {sum(split.values()):6.0f} us")
     return 0
 
 
