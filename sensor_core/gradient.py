@@ -214,86 +214,57 @@ def _hrow(xr, hr, cols):
 
 
 @njit(cache=True, nogil=True, fastmath=True, inline="always")
-def _translation_row(fixed, a, up2, up1, dn1, dn2, nw, pv, tmpl, ttmpl, j, u0, u1, lo32, hi32, half_t, inv_t, q_min,
-                     q_max, out):
-    """One sampled row's translation part, added to out[0:21]: the first moments of H_x, H_y, H_z,
-    then the eighteen products of _TRANSLATION_PAIRS, float64. D and G are made again (cheaper than
-    keeping them between the passes)."""
+def _translation_row(a, up2, up1, dn1, dn2, nw, pv, tmpl, ttmpl, j, u0, u1, out):
+    """One sampled row's translation part in float arithmetic, added to out[0:21]: the first
+    moments of H_x, H_y, H_z, then the eighteen products of _TRANSLATION_PAIRS, float64. D and G
+    are made again (cheaper than keeping them between the passes). Fixed point takes them in the
+    row's one pass (`_frame`)."""
     one, two, eight = np.uint64(1), np.uint64(2), np.float32(8)
     sux, svx, suy, svy, suz, svz = ttmpl[0, j], ttmpl[1, j], ttmpl[2, j], ttmpl[3, j], ttmpl[4, j], ttmpl[5, j]
     tux, tvx, tuy, tvy, tuz, tvz = tmpl[0, j], tmpl[1, j], tmpl[2, j], tmpl[3, j], tmpl[4, j], tmpl[5, j]
-    if fixed:
-        m0 = m1 = m2 = h0 = h1 = h2 = h3 = h4 = h5 = np.float64(0)
-        c0 = c1 = c2 = c3 = c4 = c5 = c6 = c7 = c8 = d0 = d1 = d2 = np.float64(0)
-        for u in range(u0, u1):
-            du = np.float64(min(max((a[u - two] - a[u + two]) + eight * (a[u + one] - a[u - one]), lo32), hi32))
-            dv = np.float64(min(max((up2[u] - dn2[u]) + eight * (dn1[u] - up1[u]), lo32), hi32))
-            lt = np.float64(nw[u] - pv[u])
-            gx = min(max(np.floor((du * np.float64(tux[u]) + dv * np.float64(tvx[u]) + half_t) * inv_t), q_min), q_max)
-            gy = min(max(np.floor((du * np.float64(tuy[u]) + dv * np.float64(tvy[u]) + half_t) * inv_t), q_min), q_max)
-            gz = min(max(np.floor((du * np.float64(tuz[u]) + dv * np.float64(tvz[u]) + half_t) * inv_t), q_min), q_max)
-            hx = min(max(np.floor((du * np.float64(sux[u]) + dv * np.float64(svx[u]) + half_t) * inv_t), q_min), q_max)
-            hy = min(max(np.floor((du * np.float64(suy[u]) + dv * np.float64(svy[u]) + half_t) * inv_t), q_min), q_max)
-            hz = min(max(np.floor((du * np.float64(suz[u]) + dv * np.float64(svz[u]) + half_t) * inv_t), q_min), q_max)
-            m0 += hx
-            m1 += hy
-            m2 += hz
-            h0 += hx * hx
-            h1 += hy * hy
-            h2 += hz * hz
-            h3 += hx * hy
-            h4 += hx * hz
-            h5 += hy * hz
-            c0 += gx * hx
-            c1 += gx * hy
-            c2 += gx * hz
-            c3 += gy * hx
-            c4 += gy * hy
-            c5 += gy * hz
-            c6 += gz * hx
-            c7 += gz * hy
-            c8 += gz * hz
-            d0 += hx * lt
-            d1 += hy * lt
-            d2 += hz * lt
-    else:
-        n0 = n1 = n2 = k0 = k1 = k2 = k3 = k4 = k5 = np.float32(0)
-        e0 = e1 = e2 = e3 = e4 = e5 = e6 = e7 = e8 = f0 = f1 = f2 = np.float32(0)
-        for u in range(u0, u1):
-            du = (a[u - two] - a[u + two]) + eight * (a[u + one] - a[u - one])
-            dv = (up2[u] - dn2[u]) + eight * (dn1[u] - up1[u])
-            lt = nw[u] - pv[u]
-            gx = du * np.float32(tux[u]) + dv * np.float32(tvx[u])
-            gy = du * np.float32(tuy[u]) + dv * np.float32(tvy[u])
-            gz = du * np.float32(tuz[u]) + dv * np.float32(tvz[u])
-            hx = du * np.float32(sux[u]) + dv * np.float32(svx[u])
-            hy = du * np.float32(suy[u]) + dv * np.float32(svy[u])
-            hz = du * np.float32(suz[u]) + dv * np.float32(svz[u])
-            n0 += hx
-            n1 += hy
-            n2 += hz
-            k0 += hx * hx
-            k1 += hy * hy
-            k2 += hz * hz
-            k3 += hx * hy
-            k4 += hx * hz
-            k5 += hy * hz
-            e0 += gx * hx
-            e1 += gx * hy
-            e2 += gx * hz
-            e3 += gy * hx
-            e4 += gy * hy
-            e5 += gy * hz
-            e6 += gz * hx
-            e7 += gz * hy
-            e8 += gz * hz
-            f0 += hx * lt
-            f1 += hy * lt
-            f2 += hz * lt
-        m0, m1, m2, h0, h1, h2 = np.float64(n0), np.float64(n1), np.float64(n2), np.float64(k0), np.float64(k1), np.float64(k2)
-        h3, h4, h5, c0, c1, c2 = np.float64(k3), np.float64(k4), np.float64(k5), np.float64(e0), np.float64(e1), np.float64(e2)
-        c3, c4, c5, c6, c7, c8 = np.float64(e3), np.float64(e4), np.float64(e5), np.float64(e6), np.float64(e7), np.float64(e8)
-        d0, d1, d2 = np.float64(f0), np.float64(f1), np.float64(f2)
+    n0 = n1 = n2 = k0 = k1 = k2 = k3 = k4 = k5 = np.float32(0)
+    e0 = e1 = e2 = e3 = e4 = e5 = e6 = e7 = e8 = f0 = f1 = f2 = np.float32(0)
+    for u in range(u0, u1):
+        du = (a[u - two] - a[u + two]) + eight * (a[u + one] - a[u - one])
+        dv = (up2[u] - dn2[u]) + eight * (dn1[u] - up1[u])
+        lt = nw[u] - pv[u]
+        gx = du * np.float32(tux[u]) + dv * np.float32(tvx[u])
+        gy = du * np.float32(tuy[u]) + dv * np.float32(tvy[u])
+        gz = du * np.float32(tuz[u]) + dv * np.float32(tvz[u])
+        hx = du * np.float32(sux[u]) + dv * np.float32(svx[u])
+        hy = du * np.float32(suy[u]) + dv * np.float32(svy[u])
+        hz = du * np.float32(suz[u]) + dv * np.float32(svz[u])
+        n0 += hx
+        n1 += hy
+        n2 += hz
+        k0 += hx * hx
+        k1 += hy * hy
+        k2 += hz * hz
+        k3 += hx * hy
+        k4 += hx * hz
+        k5 += hy * hz
+        e0 += gx * hx
+        e1 += gx * hy
+        e2 += gx * hz
+        e3 += gy * hx
+        e4 += gy * hy
+        e5 += gy * hz
+        e6 += gz * hx
+        e7 += gz * hy
+        e8 += gz * hz
+        f0 += hx * lt
+        f1 += hy * lt
+        f2 += hz * lt
+    m0, m1, m2, h0, h1, h2 = np.float64(n0), np.float64(n1), np.float64(n2), np.float64(k0), np.float64(k1), np.float64(k2)
+    h3, h4, h5, c0, c1, c2 = np.float64(k3), np.float64(k4), np.float64(k5), np.float64(e0), np.float64(e1), np.float64(e2)
+    c3, c4, c5, c6, c7, c8 = np.float64(e3), np.float64(e4), np.float64(e5), np.float64(e6), np.float64(e7), np.float64(e8)
+    d0, d1, d2 = np.float64(f0), np.float64(f1), np.float64(f2)
+    _add_translation(out, m0, m1, m2, h0, h1, h2, h3, h4, h5, c0, c1, c2, c3, c4, c5, c6, c7, c8, d0, d1, d2)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _add_translation(out, m0, m1, m2, h0, h1, h2, h3, h4, h5, c0, c1, c2, c3, c4, c5, c6, c7, c8, d0, d1, d2):
+    """Adds one row's translation moments and products to out[0:21] (`_translation_row`'s order)."""
     out[0] += m0
     out[1] += m1
     out[2] += m2
@@ -367,8 +338,16 @@ def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, ttmpl, span
         j = (s - FIRST_SAMPLED_ROW) // 2
         tux, tvx, tuy, tvy, tuz, tvz = tmpl[0, j], tmpl[1, j], tmpl[2, j], tmpl[3, j], tmpl[4, j], tmpl[5, j]
         if fixed:
+            # every value here is an integer held exactly (module docstring), so the sums do not
+            # depend on their order: the translation's features and products, and the noise
+            # table's entries (integers in fixed point), join this loop instead of passes of their own
             r0 = r1 = r2 = r3 = r4 = r5 = r6 = r7 = r8 = r9 = np.float64(0)
             t0 = t1 = t2 = t3 = np.float64(0)
+            m0 = m1 = m2 = hh0 = hh1 = hh2 = hh3 = hh4 = hh5 = np.float64(0)
+            gh0 = gh1 = gh2 = gh3 = gh4 = gh5 = gh6 = gh7 = gh8 = d0 = d1 = d2 = np.float64(0)
+            r10 = np.float64(0)
+            sux, svx, suy, svy, suz, svz = ttmpl[0, j], ttmpl[1, j], ttmpl[2, j], ttmpl[3, j], ttmpl[4, j], ttmpl[5, j]
+            lv = level[s]
             for u in range(u0, u1):
                 du = min(max((a[u - two] - a[u + two]) + eight * (a[u + one] - a[u - one]), lo32), hi32)
                 dv = min(max((up2[u] - dn2[u]) + eight * (dn1[u] - up1[u]), lo32), hi32)
@@ -377,6 +356,31 @@ def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, ttmpl, span
                 gx = min(max(np.floor((du64 * np.float64(tux[u]) + dv64 * np.float64(tvx[u]) + half_t) * inv_t), q_min), q_max)
                 gy = min(max(np.floor((du64 * np.float64(tuy[u]) + dv64 * np.float64(tvy[u]) + half_t) * inv_t), q_min), q_max)
                 gz = min(max(np.floor((du64 * np.float64(tuz[u]) + dv64 * np.float64(tvz[u]) + half_t) * inv_t), q_min), q_max)
+                hx = min(max(np.floor((du64 * np.float64(sux[u]) + dv64 * np.float64(svx[u]) + half_t) * inv_t), q_min), q_max)
+                hy = min(max(np.floor((du64 * np.float64(suy[u]) + dv64 * np.float64(svy[u]) + half_t) * inv_t), q_min), q_max)
+                hz = min(max(np.floor((du64 * np.float64(suz[u]) + dv64 * np.float64(svz[u]) + half_t) * inv_t), q_min), q_max)
+                m0 += hx
+                m1 += hy
+                m2 += hz
+                hh0 += hx * hx
+                hh1 += hy * hy
+                hh2 += hz * hz
+                hh3 += hx * hy
+                hh4 += hx * hz
+                hh5 += hy * hz
+                gh0 += gx * hx
+                gh1 += gx * hy
+                gh2 += gx * hz
+                gh3 += gy * hx
+                gh4 += gy * hy
+                gh5 += gy * hz
+                gh6 += gz * hx
+                gh7 += gz * hy
+                gh8 += gz * hz
+                d0 += hx * lt
+                d1 += hy * lt
+                d2 += hz * lt
+                r10 += noise[min(np.int64(np.floor(np.float64(lv[u]) * inv_step)), NOISE_TABLE_SIZE - 1)]
                 r0 += gx * gx
                 r1 += gy * gy
                 r2 += gz * gz
@@ -432,8 +436,12 @@ def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, ttmpl, span
         out[12] += t1
         out[13] += t2
         out[14] += t3
-        _translation_row(fixed, a, up2, up1, dn1, dn2, nw, pv, tmpl, ttmpl, j, u0, u1, lo32, hi32, half_t, inv_t,
-                         q_min, q_max, out[N_SUMS + N_MOMENTS:])
+        if fixed:
+            _add_translation(out[N_SUMS + N_MOMENTS:], m0, m1, m2, hh0, hh1, hh2, hh3, hh4, hh5, gh0, gh1, gh2, gh3, gh4, gh5, gh6,
+                             gh7, gh8, d0, d1, d2)
+            out[10] += r10
+            continue
+        _translation_row(a, up2, up1, dn1, dn2, nw, pv, tmpl, ttmpl, j, u0, u1, out[N_SUMS + N_MOMENTS:])
         lv = level[s]
         r10 = np.float64(0)
         for u in range(u0, u1):
