@@ -172,9 +172,8 @@ class Pipeline:
         frame = np.ascontiguousarray(frame)
         noise = self.noise_table(self.agc.gain)          # the gain this frame was exposed at
         gain = self.agc.update(frame)
-        flow = self.detector.step(self.preprocessor.step(frame))
+        flow, dendrites = self.detector.step_integrated(self.preprocessor.step(frame), self.integrator)
         sums = self.gradient_sums.step(self.preprocessor.log, self.preprocessor.level, noise)
-        dendrites = self.integrator.integrate(flow)
         axon = self.network.couple(dendrites)
         axon = _read_only(axon)
         translation = self.gradient_sums.translation

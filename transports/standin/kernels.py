@@ -55,6 +55,23 @@ def warm() -> None:
             standin.run_frames(3)
         finally:
             standin.stop()
+    _warm_stages()
+
+
+def _warm_stages() -> None:
+    """The stages' kernels of their own that the pipeline fuses (it calls the motion detector and
+    the wide-field sums in one pass): compiled for whoever calls the stages alone."""
+    import numpy as np
+
+    from sensor_core.config import PipelineConfig
+    from sensor_core.emd import MotionDetector
+    from sensor_core.geometry import IMAGE_SIZE
+    from sensor_core.integration import WideFieldIntegrator
+
+    config = PipelineConfig()
+    for arithmetic in ("float", "fixed"):
+        x = np.zeros((IMAGE_SIZE, IMAGE_SIZE), np.float64 if arithmetic == "fixed" else np.float32)
+        WideFieldIntegrator(arithmetic).integrate(MotionDetector(config.tau_lp, config.fps, arithmetic).step(x))
 
 
 def main(argv=None) -> int:
