@@ -522,7 +522,7 @@ class GradientSums:
         self._pring = np.zeros((5, IMAGE_SIZE), np.float32)
         # the eleven sums, the first moments (G, L_t, then H: for the centring), the group's six
         self._acc = np.zeros(N_SUMS + N_FEATURES + N_TRANSLATION_SUMS, np.float64)
-        self._no_level = np.zeros(shape, np.float64 if fixed else np.float32)
+        self._no_level: np.ndarray | None = None     # made when a frame comes without a level (not the pipeline's)
         self._inv_step = noise_index_scale(fixed)
         self._no_noise = np.zeros(NOISE_TABLE_SIZE, np.float64)
         # float: G = D T 2^-17, so M carries two of the factors, b one, e and the noise none (fixed
@@ -552,6 +552,8 @@ class GradientSums:
         self._now, self._prev = self._prev, self._now
         primed = self._primed
         if level is None or noise is None:
+            if self._no_level is None:
+                self._no_level = np.zeros((IMAGE_SIZE, IMAGE_SIZE), np.float64 if self.fixed else np.float32)
             level, noise = self._no_level, self._no_noise
         group = self._count % TRANSLATION_GROUPS
         self._count += 1
