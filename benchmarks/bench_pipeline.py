@@ -15,8 +15,8 @@ implementations' dendrites and gradient sums (they compute the same thing), what
 stage alone costs, and the memory one pipeline holds. Then the simulated camera's step
 (SimulatedSensor.step, as a stand-in's camera process runs it, then camera_frame) split into
 render, expose, pipeline and camera_frame, in us a frame, for the scene A and E panoramas and the
-world of `make warm-up`'s (field, circle): times on the process's CPU clock, so that a busy
-machine's other processes do not count.
+world the kernel warm-up flies (field, circle). Every time is on the process's CPU clock, so that a
+busy machine's other processes do not count.
 """
 
 from __future__ import annotations
@@ -139,14 +139,16 @@ def frames_for(n_unique: int) -> list[np.ndarray]:
 
 
 def rate(step, frames, n: int, repeats: int) -> float:
+    """Frames/s of step, the best of `repeats` runs of n frames, on the process's CPU clock: on a
+    shared machine the time other processes take the core does not count (idle, it is the wall clock)."""
     for f in frames[:8]:
         step(f)
     best = 0.0
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for i in range(n):
             step(frames[i % len(frames)])
-        best = max(best, n / (time.perf_counter() - t0))
+        best = max(best, n / max(time.process_time() - t0, 1e-9))
     return best
 
 
