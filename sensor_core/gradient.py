@@ -467,10 +467,11 @@ def centred_fixed(acc) -> np.ndarray:
 def centred_float(sums: np.ndarray, moments: np.ndarray) -> np.ndarray:
     """`centred_fixed` in floating point: sums (N_SUMS, real units) less S_a S_b / n."""
     n = float(sampled_pixels())
-    out = sums.copy()
-    for k, (a, b) in enumerate(_CENTRING):
-        out[k] -= moments[a] * moments[b] / n
-    return out
+    m = moments.tolist() if isinstance(moments, np.ndarray) else [float(v) for v in moments]
+    out = sums.tolist() if isinstance(sums, np.ndarray) else [float(v) for v in sums]
+    for k, (a, b) in enumerate(_CENTRING):         # Python floats: numpy's float64 operations, one by one
+        out[k] -= m[a] * m[b] / n
+    return np.array(out)
 
 
 def centred_translation_fixed(products, moments) -> np.ndarray:
@@ -489,10 +490,11 @@ def centred_translation_fixed(products, moments) -> np.ndarray:
 def centred_translation_float(products: np.ndarray, moments: np.ndarray) -> np.ndarray:
     """`centred_translation_fixed` in floating point (real units)."""
     n = float(sampled_pixels())
-    out = np.array(products, np.float64)
+    m = moments.tolist() if isinstance(moments, np.ndarray) else [float(v) for v in moments]
+    out = np.asarray(products, np.float64).tolist()
     for k, (a, b) in enumerate(_TRANSLATION_PAIRS):
-        out[k] -= moments[_FEATURE_MOMENT[a]] * moments[_FEATURE_MOMENT[b]] / n
-    return out
+        out[k] -= m[_FEATURE_MOMENT[a]] * m[_FEATURE_MOMENT[b]] / n
+    return np.array(out)
 
 
 class GradientSums:
