@@ -297,7 +297,9 @@ def _frame(x, level, inv_step, noise, prev, now, hring, pring, tmpl, ttmpl, span
     table's index floor(level * inv_step), at most NOISE_TABLE_SIZE - 1; `noise`, its entries).
 
     The translation's features H (templates `ttmpl`), their first moments and the eighteen
-    translation products follow in a second pass over the row (`_translation_row`).
+    translation products follow in a second pass over the row in float (`_translation_row`); in
+    fixed point, where every sum is exact whatever its order, they and the noise table's entries
+    are taken in the row's one pass.
 
     float32 holds the fixed-point blur and pair exactly (256 |x| < 2^24: GradientSums checks the
     table) and D (< 2^24); G and its products are float64 (G < 2^17, products < 2^34, sums < 2^51),
