@@ -166,7 +166,7 @@ def _denoised_floats(sums) -> tuple[list, float, float]:
     """`denoised` as Python floats: (the ten sums, the noise's share of e_tt, of M's equatorial
     trace), the same numbers (each one the same float64 operations as numpy's elementwise ones)
     without the arrays, whose per-call cost is what the ARM's tiny algebra pays for in Python."""
-    s = sums.tolist() if isinstance(sums, np.ndarray) else [float(v) for v in sums]
+    s = np.asarray(sums, dtype=np.float64).tolist() if isinstance(sums, np.ndarray) else [float(v) for v in sums]
     noise = float(s[NOISE_SUM]) if len(s) > NOISE_SUM else 0.0
     if not noise > 0.0:
         return s[:N_SUMS_WITHOUT_NOISE], 0.0, 0.0

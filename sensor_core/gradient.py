@@ -469,8 +469,8 @@ def centred_fixed(acc) -> np.ndarray:
 def centred_float(sums: np.ndarray, moments: np.ndarray) -> np.ndarray:
     """`centred_fixed` in floating point: sums (N_SUMS, real units) less S_a S_b / n."""
     n = float(sampled_pixels())
-    m = moments.tolist() if isinstance(moments, np.ndarray) else [float(v) for v in moments]
-    out = sums.tolist() if isinstance(sums, np.ndarray) else [float(v) for v in sums]
+    m = [float(v) for v in moments] if not isinstance(moments, np.ndarray) else moments.astype(np.float64).tolist()
+    out = [float(v) for v in sums] if not isinstance(sums, np.ndarray) else sums.astype(np.float64).tolist()
     for k, (a, b) in enumerate(_CENTRING):         # Python floats: numpy's float64 operations, one by one
         out[k] -= m[a] * m[b] / n
     return np.array(out)
@@ -492,7 +492,7 @@ def centred_translation_fixed(products, moments) -> np.ndarray:
 def centred_translation_float(products: np.ndarray, moments: np.ndarray) -> np.ndarray:
     """`centred_translation_fixed` in floating point (real units)."""
     n = float(sampled_pixels())
-    m = moments.tolist() if isinstance(moments, np.ndarray) else [float(v) for v in moments]
+    m = [float(v) for v in moments] if not isinstance(moments, np.ndarray) else moments.astype(np.float64).tolist()
     out = np.asarray(products, np.float64).tolist()
     for k, (a, b) in enumerate(_TRANSLATION_PAIRS):
         out[k] -= m[_FEATURE_MOMENT[a]] * m[_FEATURE_MOMENT[b]] / n
