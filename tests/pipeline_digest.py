@@ -90,8 +90,16 @@ def digest(run, frames: int = FRAMES, read=lambda i: True) -> dict:
     return {f: h.hexdigest() for f, h in hashes.items()}
 
 
+def host_cpu() -> str:
+    """The CPU numba compiles for (llvmlite's name of it, e.g. znver5)."""
+    import llvmlite.binding
+    return llvmlite.binding.get_host_cpu_name()
+
+
 def main() -> int:
-    json.dump({run[0]: digest(run) for run in RUNS}, sys.stdout, indent=1)
+    machine = {"cpu": host_cpu(), "why": "numba compiles the float kernels (fastmath) for the host CPU: another "
+                                         "vector unit may round the float runs differently; fixed point is integer arithmetic"}
+    json.dump({"_machine": machine, **{run[0]: digest(run) for run in RUNS}}, sys.stdout, indent=1)
     print()
     return 0
 

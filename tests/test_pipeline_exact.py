@@ -15,13 +15,17 @@ from pathlib import Path
 
 import pytest
 
-from tests.pipeline_digest import FIELDS, RUNS, digest, sensor
+from tests.pipeline_digest import FIELDS, RUNS, digest, host_cpu, sensor
 
 RECORD = json.loads((Path(__file__).parent / "data" / "pipeline_digest.json").read_text())
 
 
 @pytest.mark.parametrize("run", RUNS, ids=[r[0] for r in RUNS])
 def test_every_output_is_the_one_recorded_before_the_speed_work(run):
+    recorded_on = RECORD["_machine"]["cpu"]
+    if run[5] == "float" and host_cpu() != recorded_on:
+        pytest.skip(f"the float record was made on a {recorded_on} CPU and this one is a {host_cpu()}: "
+                    f"{RECORD['_machine']['why']} (the fixed-point runs are compared here)")
     got = digest(run)
     differ = [f for f in FIELDS if got[f] != RECORD[run[0]][f]]
     assert not differ, f"{run[0]}: these outputs are no longer bit for bit the recorded ones: {differ}"
