@@ -184,9 +184,10 @@ def file_command(command: str, argv: list[str]) -> int:
             folder = Path(args.output).resolve().parent
             if not folder.is_dir():
                 ap.error(f"cannot record to {args.output}: the folder {folder} does not exist")
-        from groundstation.sources import open_source
+        from groundstation.sources import announce_start, open_source
         from groundstation.streams.hub import DataHub
         hub = DataHub()
+        announce_start(config, f"groundstation {command}")
         try:
             source = open_source(hub, config)
         except ValueError as exc:

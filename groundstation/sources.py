@@ -5,9 +5,18 @@ from __future__ import annotations
 from .recording.replay import ReplayConfig, open_replay
 from .streams.hub import DataHub
 from .streams.live import LiveConfig, LiveSource
-from .streams.simulated import SimulatedConfig, SimulatedSource
+import sys
+
+from .streams.simulated import SimulatedConfig, SimulatedSource, starting_text
 
 SourceConfig = LiveConfig | SimulatedConfig | ReplayConfig
+
+
+def announce_start(config: SourceConfig, prog: str, out=None) -> None:
+    """Before a simulated sensor is started (seconds of its processes' imports and world): one line
+    on stderr saying so, and how long the last start here took."""
+    if isinstance(config, SimulatedConfig):
+        print(f"{prog}: {starting_text(config)}", file=out or sys.stderr, flush=True)
 
 
 def open_source(hub: DataHub, config: SourceConfig):

@@ -25,7 +25,8 @@ def _records(path: Path) -> int:
 
 
 def _run(args, cache: Path, timeout: float = 600):
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "QT_QPA_PLATFORM": "offscreen"}
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "QT_QPA_PLATFORM": "offscreen",
+           "GS_SCENE_CACHE": str(cache.parent / "scenes")}
     return subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
 
 
@@ -44,6 +45,14 @@ def test_a_cold_first_run_says_it_compiles_and_the_install_warms_the_cache(tmp_p
     made = [line for line in said.splitlines() if line.startswith("the simulated sensor made")]
     assert made and made[0].endswith("the file holds all of them"), said
     assert _records(out) >= 350
+    # no silent seconds: what it waits for is said before the wait, and how long it took after it
+    lines = said.splitlines()
+    start = next(i for i, line in enumerate(lines) if "starting the simulated sensor" in line)
+    assert "a first start here also paints its scene" in lines[start], said
+    first = next(line for line in lines if "made its first frame" in line)
+    took = first.split("made its first frame ")[1].split(" s after")[0]
+    assert start < lines.index(first) and float(took) > 0, said
+    assert list((tmp_path / "scenes").glob("A-0-*.npz")), "the scene was not kept for the next start"
 
     warm = _run(["-m", "transports.standin.kernels"], cache)                          # what `make` runs
     assert warm.returncode == 0 and warm.stdout.splitlines()[-1].startswith("compiled in "), warm.stdout
@@ -53,3 +62,4 @@ def test_a_cold_first_run_says_it_compiles_and_the_install_warms_the_cache(tmp_p
     again = _run(["-m", "groundstation.cli", "record", "--simulate", "--duration", "1", "-o", str(tmp_path / "warm.mcap")],
                  cache)
     assert again.returncode == 0 and "compil" not in again.stderr, again.stderr
+    assert f"(the last start here took {took} s)" in again.stderr, again.stderr

@@ -14,7 +14,7 @@ from groundstation.monitor.window import MonitorWindow
 from groundstation.streams.hub import DataHub
 from groundstation.streams.live import LiveConfig
 from groundstation.streams.simulated import SimulatedConfig
-from groundstation.sources import open_source
+from groundstation.sources import announce_start, open_source
 
 SIGNAL_POLL_MS = 100                    # how soon a Ctrl-C is seen while the window's loop runs
 QUIT_POLL_MS = 50                       # --quit-after looks at the session's time this often
@@ -26,6 +26,7 @@ def _open(hub: DataHub, config, interrupts: Interrupts, prog: str = "groundstati
     try:
         if interrupts.seen:
             raise KeyboardInterrupt
+        announce_start(config, prog)
         return open_source(hub, config)
     except KeyboardInterrupt:
         interrupts.restore()

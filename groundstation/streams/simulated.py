@@ -8,6 +8,7 @@ the base `Source` and the command line know nothing of it (`add_simulated_option
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -19,6 +20,7 @@ from transports.standin import StandInOptions
 from transports.standin.daemon import StreamSettings
 from transports.standin.faults import Faults
 from transports.standin.process import StandInProcess, TruthRow
+from transports.standin.startup import last_start_s, remember_start
 
 from groundstation.topics import SIM_TRUTH, TruthSample
 
@@ -63,6 +65,17 @@ def truth_sample(row: TruthRow) -> TruthSample:
                        row.quaternion, row.body_rates_frd, row.median_depth_m)
 
 
+def starting_text(config: "SimulatedConfig") -> str:
+    """What the station says before it waits for the simulated sensor to start: what it is doing,
+    and how long the last start here took (a first start also paints the scene, and compiles)."""
+    n = config.cameras
+    last = last_start_s(n)
+    took = (f"the last start here took {last:.1f} s" if last is not None
+            else "a first start here also paints its scene, a few seconds more")
+    return (f"starting the simulated sensor: its process and {n} camera process{'es' if n > 1 else ''} import numpy, "
+            f"numba and OpenCV and build the {config.world} world ({took})")
+
+
 class SimulatedSource(Source):
     """The stand-in in a child process on loopback: CELLS over a pty, frames over UDP (subscribed
     on the control port), the CAN link reading the stand-in's slcan tap, and the simulator's truth.
@@ -74,6 +87,10 @@ class SimulatedSource(Source):
         super().__init__(hub)
         self.config = config
         self.frames_made = 0                # the simulated sensor's frames so far (its truth rows)
+        self.opened_at = time.monotonic()   # when its start began (its first record is timed from here)
+        self.first_record_s: float | None = None
+        self._said: list[str] = []          # this source's own notices (its start's time)
+        self._said_lock = threading.Lock()
         mavlink = f"udpout:{SIMULATED_BIND}:{free_udp_port(SIMULATED_BIND)}" if config.with_flight_controller else None
         # the device: constructed (its pty, tap and control port exist), not yet producing
         self.standin = StandInProcess(StandInOptions(scene=config.scene, seed=config.seed,
@@ -119,13 +136,20 @@ class SimulatedSource(Source):
         return self.standin.failure()
 
     def notices(self) -> list[str]:
-        return self.standin.notices()
+        with self._said_lock:
+            said, self._said = self._said, []
+        return said + self.standin.notices()
 
     def records_made(self) -> int | None:
         """The ARM stage's CELLS records (final once `stop` has halted the device)."""
         return self.standin.counters.get("cells_records")
 
     def _truth(self, row: TruthRow) -> None:
+        if not self.frames_made:
+            self.first_record_s = time.monotonic() - self.opened_at
+            remember_start(self.config.cameras, self.first_record_s)
+            with self._said_lock:
+                self._said.append(f"the simulated sensor made its first frame {self.first_record_s:.1f} s after its start")
         self.frames_made += 1
         self.hub.publish(SIM_TRUTH, truth_sample(row))
 

@@ -71,10 +71,16 @@ def camera_frame(result, image, images: bool, flow_stride: int, median_depth_m: 
 
 
 def build_sensor(world: tuple, motion, seed: int, config, camera: int, options):
-    """A camera's simulated sensor: world = (name, scene, seed) of sensor_core.world.make_world."""
+    """A camera's simulated sensor: world = (name, scene, seed) of sensor_core.world.make_world, its
+    scene read from the stand-in's scene cache when it was built before (scene_cache)."""
     from sensor_core.simulator import SimulatedSensor
-    from sensor_core.world import make_world
-    return SimulatedSensor(make_world(*world), motion, seed, config, camera=camera, options=options)
+    from sensor_core.world import WORLD_SCENES, make_world
+
+    from .scene_cache import scene as cached_scene
+    name, scene, world_seed = world
+    if isinstance(scene, str) and scene in WORLD_SCENES:
+        scene = cached_scene(scene, world_seed)
+    return SimulatedSensor(make_world(name, scene, world_seed), motion, seed, config, camera=camera, options=options)
 
 
 def _serve(conn: Connection) -> None:
