@@ -99,12 +99,13 @@ def simulated(seconds: float, cameras: int) -> int:
 
 
 def records_per_camera(stats: dict) -> list[float]:
-    """CELLS records/s each camera's serial link delivered over the whole run (the station's view)."""
+    """CELLS records/s each camera's link delivered in the run's last second (the station's view)."""
     rows = stats.get("camera_rows") or {}
     per = [row["messages_per_s"] for name, row in sorted(rows.items()) if name.startswith("serial cam")]
     if per:
         return per
-    return [stats["links"]["serial"]["messages_per_s"]]
+    # one camera: its frames' cell sets on the CAN tap (the serial link also carries its ESTIMATE records)
+    return [stats["links"]["can"]["messages_per_s"]]
 
 
 def replayed(seconds: float, cameras: int, quiet: bool = False) -> dict:
@@ -136,6 +137,7 @@ def every_case(seconds: float) -> int:
     print(f"the monitor offscreen at 1280x800, {seconds:.0f} s each; live: groundstation --simulate (make run), "
           "replay: groundstation replay --play of a recording made first")
     print(f"{'case':18} {'redraws/s':>10} {'median ms':>10} {'p95 ms':>8} {'GUI thread':>11} {'records/s per camera':>22}")
+    print(f"{'':18} {'':>10} {'':>10} {'':>8} {'':>11} {'(last second)':>22}")
     for name, cameras, st in rows:
         goal = GOALS[cameras]
         lat = st["latency_ms"]
