@@ -349,7 +349,10 @@ def test_record_says_nothing_about_a_source_that_delivers(tmp_path, monkeypatch)
     assert commands.record(hub, source, str(tmp_path / "s.mcap"), commands.NO_DATA_S + 1.0, status=status,
                            require_data=True) == 0
     text = status.getvalue()
-    assert "groundstation record:" not in text, text
+    said = [line for line in text.splitlines() if "groundstation record:" in line]
+    # no trouble line: only when its first frame came (the start itself is announced by the command)
+    assert len(said) == 1 and re.search(r"the simulated sensor made its first frame \d+\.\d s after its start$",
+                                        said[0]), text
     assert re.search(r"wrote .*: [1-9][\d,]* messages \(.*/serial [1-9][\d,]*.*\): [1-9][\d,]* serial records", text), text
 
 
