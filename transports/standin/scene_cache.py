@@ -57,16 +57,22 @@ def scene(name: str, seed: int, height: int = DEFAULT_HEIGHT) -> Scene:
     except (OSError, ValueError, KeyError, EOFError):
         pass                                        # not built yet, or unreadable: build it
     built = make_scene(name, seed, height)
+    write_whole(path, lambda fh: np.savez(fh, panorama=built.panorama, frame=built.frame, kind=np.array(built.kind)))
+    return built
+
+
+def write_whole(path: Path, write) -> None:
+    """`write(binary file)` into `path`, whole or not at all (another process may be reading it); a
+    folder that cannot be written is left as it is: what was to be kept is made again next time."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, panorama=built.panorama, frame=built.frame, kind=np.array(built.kind))
-            os.replace(tmp, path)                   # whole or not at all: another process may be reading
+                write(fh)
+            os.replace(tmp, path)
         except BaseException:
             os.unlink(tmp)
             raise
     except OSError:
-        pass                                        # a read-only home: the next start builds it again
-    return built
+        pass

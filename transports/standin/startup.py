@@ -11,10 +11,8 @@ only loses the estimate.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 
-from .scene_cache import cache_dir
+from .scene_cache import cache_dir, write_whole
 
 
 def _path():
@@ -33,16 +31,9 @@ def last_start_s(cameras: int) -> float | None:
 def remember_start(cameras: int, seconds: float) -> None:
     path = _path()
     try:
-        try:
-            kept = json.loads(path.read_text())
-            kept = kept if isinstance(kept, dict) else {}
-        except (OSError, ValueError):
-            kept = {}
-        kept[f"cameras {int(cameras)}"] = round(float(seconds), 2)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            json.dump(kept, fh)
-        os.replace(tmp, path)
-    except OSError:
-        pass
+        kept = json.loads(path.read_text())
+        kept = kept if isinstance(kept, dict) else {}
+    except (OSError, ValueError):
+        kept = {}
+    kept[f"cameras {int(cameras)}"] = round(float(seconds), 2)
+    write_whole(path, lambda fh: fh.write(json.dumps(kept).encode()))
