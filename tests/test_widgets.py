@@ -663,6 +663,9 @@ def test_every_link_panel_column_is_whole_in_the_default_window(qtbot, tmp_path)
     counters = {"crc_errors": 0, "malformed": 0, "recovered_fragments": 1234, "data_bytes": 1,
                 "fec_overhead_percent": 21.3}
     names = ("udp", "udp cam0", "udp cam1", "control", "serial", "serial cam0", "serial cam1", "can", "can cam0", "can cam1")
+    window.links.show([SimpleNamespace(name=n, connected=True, messages_per_s=1.0, bytes_per_s=1.0, loss_percent=0.0,
+                                       counters={}, last_seen_age_s=0.1, status="", lost=0) for n in names])
+    qtbot.wait(100)                                         # the dock fits its columns again
     panel.show([SimpleNamespace(name=n, connected=False, messages_per_s=1350.0, bytes_per_s=123_400.0, loss_percent=12.34,
                                 counters=dict(counters), last_seen_age_s=0.512, status="", lost=0) for n in names])
     qtbot.wait(50)
@@ -675,7 +678,8 @@ def test_every_link_panel_column_is_whole_in_the_default_window(qtbot, tmp_path)
             assert fm.horizontalAdvance(line) < width, (panel.HEADERS[c], width)
         for r in range(panel.rowCount()):
             text = panel.item(r, c).text()
-            assert panel.fontMetrics().horizontalAdvance(text) < width, (text, width)
+            drawn_in = QtGui.QFontMetrics(panel.item(r, c).font())        # the font the cell is painted in
+            assert drawn_in.horizontalAdvance(text) + 12 < width, (text, width)   # with its margins
         right = header.sectionViewportPosition(c) + width
     assert right <= panel.viewport().width()
 

@@ -107,7 +107,9 @@ class LinkPanel(QtWidgets.QTableWidget):
         """Each column's width: its header's (two lines at most) or its widest figure's, with the margins."""
         header = self.horizontalHeader()
         fm = self.fontMetrics()
-        pad = 2 * self.style().pixelMetric(QtWidgets.QStyle.PixelMetric.PM_HeaderMargin) + 8
+        # a cell's text is elided unless the column has room for its margins too: the style's focus
+        # frame and the item's padding (3 px) on each side, and a few pixels over
+        pad = 2 * (self.style().pixelMetric(QtWidgets.QStyle.PixelMetric.PM_FocusFrameHMargin) + 1 + 3) + 8
         return [max(header.sectionSizeHint(c), fm.horizontalAdvance(text) + pad) for c, text in enumerate(self.WIDEST)]
 
     def width_needed(self) -> int:
@@ -131,6 +133,7 @@ class LinkPanel(QtWidgets.QTableWidget):
             for c in range(len(self.COLUMNS)):
                 item = QtWidgets.QTableWidgetItem("")
                 item.setForeground(self._fg)
+                item.setFont(self.font())                 # the table's smaller font, which its widths are for
                 if c >= 2:
                     item.setTextAlignment(align_right)
                 self.setItem(r, c, item)
